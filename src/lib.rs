@@ -1,0 +1,2 @@
+//! stereoservo
+pub fn placeholder() {}
