@@ -1,0 +1,4 @@
+//! Simulators: a deterministic random source, the closed-loop point simulator, and the
+//! stereo renderer.
+
+pub mod rng;
