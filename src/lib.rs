@@ -10,6 +10,7 @@
 //! [`model`], and the simulators in [`sim`].
 #![deny(missing_docs)]
 
+pub mod calibration;
 pub mod model;
 pub mod rig;
 pub mod sim;
