@@ -23,9 +23,7 @@
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::model::{
-    MarkerPixels, ParamVector, StereoPixels, estimate_r_pq_rig_mm, r_pq_covariance_factor,
-};
+use crate::model::{MarkerPixels, ParamVector, StereoPixels, estimate_r_pq_rig_mm, r_pq_covariance_factor};
 
 /// Settings of the self-calibration. Every field has a documented default.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -312,8 +310,7 @@ pub fn closed_form_p6_p7(dx: [f64; 3], dz_increments: [f64; 2]) -> Option<(f64, 
         return None;
     }
     let p7 = -(p6 - dx0) * (p6 - dx1) * ddz0 / ddx0; // eq. (27), corrected
-    let physical =
-        p6 > 0.0 && p7 > 0.0 && dx.iter().all(|&d| p6 > d) && p6.is_finite() && p7.is_finite();
+    let physical = p6 > 0.0 && p7 > 0.0 && dx.iter().all(|&d| p6 > d) && p6.is_finite() && p7.is_finite();
     physical.then_some((p6, p7))
 }
 
@@ -334,20 +331,12 @@ pub struct DisparityFit {
 /// Zq_j = Zq_0 + (z_j − z_0) known from the robot, minimise
 /// Σ_j n_j (dx'_j − p6 + p7/(Zq_0 + z_j − z_0))² over (p6, p7, Zq_0) by Gauss–Newton from
 /// a starting (p6, p7).
-pub fn fit_disparity_model(
-    data: &WindowData,
-    p6: f64,
-    p7: f64,
-    iterations: usize,
-) -> Option<DisparityFit> {
+pub fn fit_disparity_model(data: &WindowData, p6: f64, p7: f64, iterations: usize) -> Option<DisparityFit> {
     let n = data.len();
     let z0 = data.q_rig_mm[0].z;
     let offsets: Vec<f64> = (0..n).map(|j| data.q_rig_mm[j].z - z0).collect();
     // Start Zq_0 from the mean of the per-station depths implied by (p6, p7).
-    let mut zq0 = (0..n)
-        .map(|j| p7 / (p6 - data.dx(j)) - offsets[j])
-        .sum::<f64>()
-        / n as f64;
+    let mut zq0 = (0..n).map(|j| p7 / (p6 - data.dx(j)) - offsets[j]).sum::<f64>() / n as f64;
     let (mut p6, mut p7) = (p6, p7);
     let cost = |p6: f64, p7: f64, zq0: f64| -> f64 {
         (0..n)
@@ -458,12 +447,7 @@ pub fn linear_p1_p5(
 
 /// The residual of eq. (23) for the step (a → b): Δs_pq − g(s_b, s_a, p) Δr_pq, px, and
 /// its Jacobian with respect to p (5×7).
-pub fn eq23_residual(
-    data: &WindowData,
-    a: usize,
-    b: usize,
-    p: &ParamVector,
-) -> (SVector<f64, 5>, SMatrix<f64, 5, 7>) {
+pub fn eq23_residual(data: &WindowData, a: usize, b: usize, p: &ParamVector) -> (SVector<f64, 5>, SMatrix<f64, 5, 7>) {
     let dr = data.delta_r(a, b);
     let ds = data.obs[b].s_pq() - data.obs[a].s_pq();
     let qa = data.obs[a].end_effector.as_array();
@@ -499,6 +483,8 @@ pub struct Refined {
     pub rms_residual_px: f64,
     /// Condition number of the column-scaled normal matrix JᵀJ.
     pub condition: f64,
+    /// Estimated pixel noise of one frame, px (floored at the configured minimum).
+    pub pixel_noise_px: f64,
 }
 
 fn column_scales(p: &ParamVector) -> SVector<f64, 7> {
@@ -612,10 +598,7 @@ pub fn refine_eq38(
     // pixel that was measured (each station's mean end-effector pixels, and the target's
     // mean over the window), the gradient noise that pixel's noise puts into Jᵀe.
     let sources = pixel_noise_sources(data, steps, &p);
-    let trace: f64 = sources
-        .iter()
-        .map(|s| s.variance_factor * s.residual_sensitivity)
-        .sum();
+    let trace: f64 = sources.iter().map(|s| s.variance_factor * s.residual_sensitivity).sum();
     let dof_factor = m as f64 / m.saturating_sub(7).max(1) as f64;
     let sigma2 = (rss * dof_factor / trace.max(1e-300)).max(min_noise_px * min_noise_px);
     let mut info = SMatrix::<f64, 7, 7>::zeros();
@@ -642,6 +625,7 @@ pub fn refine_eq38(
         covariance,
         rms_residual_px: (rss / m.max(1) as f64).sqrt(),
         condition,
+        pixel_noise_px: sigma2.sqrt(),
     })
 }
 
@@ -656,11 +640,7 @@ struct NoiseSource {
 }
 
 /// The noise sources of eq. (38) at p, by central differences of the residuals.
-fn pixel_noise_sources(
-    data: &WindowData,
-    steps: &[(usize, usize)],
-    p: &ParamVector,
-) -> Vec<NoiseSource> {
+fn pixel_noise_sources(data: &WindowData, steps: &[(usize, usize)], p: &ParamVector) -> Vec<NoiseSource> {
     const H: f64 = 1e-3;
     let n = data.len();
     let mut by_station: Vec<Vec<usize>> = vec![Vec::new(); n];
@@ -819,6 +799,8 @@ pub struct CalibrationEstimate {
     pub condition: f64,
     /// RMS residual of eq. (23) over the window, px.
     pub rms_residual_px: f64,
+    /// Estimated pixel noise of one frame, px.
+    pub pixel_noise_px: f64,
     /// Predicted relative standard deviation of Zp = p7/p6.
     pub rel_sigma_zp: f64,
     /// Predicted relative standard deviation of p7.
@@ -853,6 +835,7 @@ impl CalibrationEstimate {
             invalidity: Some(invalidity),
             condition: f64::INFINITY,
             rms_residual_px: f64::NAN,
+            pixel_noise_px: f64::NAN,
             rel_sigma_zp: f64::INFINITY,
             rel_sigma_p7: f64::INFINITY,
             stations,
@@ -899,8 +882,7 @@ pub fn calibrate_window(
     let [k2, k1, k0] = keys;
     let dz1 = data.delta_r(k2, k1).z;
     let dz0 = data.delta_r(k1, k0).z;
-    let Some((p6c, p7c)) = closed_form_p6_p7([data.dx(k2), data.dx(k1), data.dx(k0)], [dz1, dz0])
-    else {
+    let Some((p6c, p7c)) = closed_form_p6_p7([data.dx(k2), data.dx(k1), data.dx(k0)], [dz1, dz0]) else {
         return CalibrationEstimate::invalid(
             Invalidity::NoSolution {
                 stage: "the closed form of eqs. (25)-(27)".into(),
@@ -921,13 +903,7 @@ pub fn calibrate_window(
     };
     // Stage 3: eqs. (28)-(29).
     let steps = data.steps(&keys);
-    let Some(p15) = linear_p1_p5(
-        data,
-        &steps,
-        fit.p6,
-        fit.p7,
-        prior.map(|pr| (pr, fit.rms_px.max(1e-6))),
-    ) else {
+    let Some(p15) = linear_p1_p5(data, &steps, fit.p6, fit.p7, prior.map(|pr| (pr, fit.rms_px.max(1e-6)))) else {
         return CalibrationEstimate::invalid(
             Invalidity::NoSolution {
                 stage: "the least squares of eq. (29)".into(),
@@ -938,14 +914,7 @@ pub fn calibrate_window(
     };
     let start = ParamVector([p15[0], p15[1], p15[2], p15[3], p15[4], fit.p6, fit.p7]);
     // Stage 4: eq. (38).
-    let Some(refined) = refine_eq38(
-        data,
-        &steps,
-        start,
-        cfg.refine_iterations,
-        cfg.min_noise_px,
-        prior,
-    ) else {
+    let Some(refined) = refine_eq38(data, &steps, start, cfg.refine_iterations, cfg.min_noise_px, prior) else {
         return CalibrationEstimate::invalid(
             Invalidity::NoSolution {
                 stage: "the refinement of eq. (38)".into(),
@@ -965,9 +934,7 @@ pub fn calibrate_window(
     let var_zp = g6 * g6 * var_p6 + g7 * g7 * var_p7 + 2.0 * g6 * g7 * cov67;
     let rel_sigma_zp = var_zp.max(0.0).sqrt() / zp.abs();
     let rel_sigma_p7 = var_p7.max(0.0).sqrt() / p.p7().abs();
-    let zq_mm: Vec<f64> = (0..n)
-        .map(|j| p.end_effector_depth_mm(data.dx(j)))
-        .collect();
+    let zq_mm: Vec<f64> = (0..n).map(|j| p.end_effector_depth_mm(data.dx(j))).collect();
     let invalidity = if !p.is_physical() || (0..n).any(|j| p.p6() <= data.dx(j)) {
         Some(Invalidity::Implausible {
             what: "signs (p5, p6, p7 > 0 and p6 > dx' needed)".into(),
@@ -988,10 +955,7 @@ pub fn calibrate_window(
         Some(Invalidity::ResidualTooLarge {
             rms_px: refined.rms_residual_px,
         })
-    } else if rel_sigma_zp > cfg.max_rel_sigma_zp
-        || rel_sigma_p7 > cfg.max_rel_sigma_p7
-        || !rel_sigma_zp.is_finite()
-    {
+    } else if rel_sigma_zp > cfg.max_rel_sigma_zp || rel_sigma_p7 > cfg.max_rel_sigma_p7 || !rel_sigma_zp.is_finite() {
         Some(Invalidity::Uncertain {
             rel_sigma_zp,
             rel_sigma_p7,
@@ -1005,6 +969,7 @@ pub fn calibrate_window(
         invalidity,
         condition: refined.condition,
         rms_residual_px: refined.rms_residual_px,
+        pixel_noise_px: refined.pixel_noise_px,
         rel_sigma_zp,
         rel_sigma_p7,
         stations: n,
@@ -1107,16 +1072,9 @@ pub struct OnlineCalibrator {
 impl OnlineCalibrator {
     /// A calibrator for a rig whose hand-eye rotation is `rig_from_robot`, with images of
     /// `image_size_px` = (width, height) pixels (for the principal-point prior).
-    pub fn new(
-        cfg: CalibrationConfig,
-        rig_from_robot: Matrix3<f64>,
-        image_size_px: (u32, u32),
-    ) -> Self {
-        let prior = PrincipalPointPrior::for_image(
-            image_size_px.0,
-            image_size_px.1,
-            cfg.principal_point_prior_sigma_px,
-        );
+    pub fn new(cfg: CalibrationConfig, rig_from_robot: Matrix3<f64>, image_size_px: (u32, u32)) -> Self {
+        let prior =
+            PrincipalPointPrior::for_image(image_size_px.0, image_size_px.1, cfg.principal_point_prior_sigma_px);
         Self {
             cfg,
             rig_from_robot,
@@ -1141,12 +1099,8 @@ impl OnlineCalibrator {
                 return false;
             }
         }
-        self.stations
-            .push(Station::new(robot_mm, &self.rig_from_robot, obs));
-        let excess = self
-            .stations
-            .len()
-            .saturating_sub(self.cfg.window_stations.max(3));
+        self.stations.push(Station::new(robot_mm, &self.rig_from_robot, obs));
+        let excess = self.stations.len().saturating_sub(self.cfg.window_stations.max(3));
         if excess > 0 {
             self.stations.drain(..excess);
         }
@@ -1249,10 +1203,7 @@ mod tests {
             Vector3::new(-50.0, 60.0, 1000.0),
             Vector3::new(0.0, 40.0, 1150.0),
         ];
-        let dx: Vec<f64> = qs
-            .iter()
-            .map(|q| obs(&rig, &target, q).relative_disparity())
-            .collect();
+        let dx: Vec<f64> = qs.iter().map(|q| obs(&rig, &target, q).relative_disparity()).collect();
         // dZ = Zp − Zq, so ΔdZ = −ΔZq.
         let (dz1, dz0) = (-(qs[1].z - qs[0].z), -(qs[2].z - qs[1].z));
         let (p6, p7) = closed_form_p6_p7([dx[0], dx[1], dx[2]], [dz1, dz0]).unwrap();
@@ -1273,10 +1224,7 @@ mod tests {
         // The paper's (27) without the minus sign returns −D'ku.
         let rig = StereoRig::paper_nominal();
         let target = Vector3::new(0.0, 0.0, 1500.0);
-        let (qa, qb) = (
-            Vector3::new(0.0, 0.0, 1000.0),
-            Vector3::new(0.0, 0.0, 1100.0),
-        );
+        let (qa, qb) = (Vector3::new(0.0, 0.0, 1000.0), Vector3::new(0.0, 0.0, 1100.0));
         let (da, db) = (
             obs(&rig, &target, &qa).relative_disparity(),
             obs(&rig, &target, &qb).relative_disparity(),
@@ -1296,15 +1244,7 @@ mod tests {
             Vector3::new(25.0, -15.0, 80.0),
             Vector3::new(10.0, -5.0, 60.0),
         ];
-        let stations = stations_along(
-            &rig,
-            target,
-            Vector3::new(-150.0, 120.0, 900.0),
-            &steps,
-            0.0,
-            1,
-            1,
-        );
+        let stations = stations_along(&rig, target, Vector3::new(-150.0, 120.0, 900.0), &steps, 0.0, 1, 1);
         let est = calibrate(&stations, &CalibrationConfig::default(), PRIOR.as_ref());
         assert!(est.is_valid(), "{:?}", est.invalidity);
         let p = est.p.unwrap();
@@ -1324,28 +1264,13 @@ mod tests {
     fn two_steps_are_enough_on_exact_data() {
         let rig = StereoRig::paper_nominal();
         let target = Vector3::new(40.0, 30.0, 1500.0);
-        let steps = [
-            Vector3::new(30.0, -20.0, 100.0),
-            Vector3::new(-20.0, 30.0, 90.0),
-        ];
-        let stations = stations_along(
-            &rig,
-            target,
-            Vector3::new(-150.0, 120.0, 900.0),
-            &steps,
-            0.0,
-            1,
-            1,
-        );
+        let steps = [Vector3::new(30.0, -20.0, 100.0), Vector3::new(-20.0, 30.0, 90.0)];
+        let stations = stations_along(&rig, target, Vector3::new(-150.0, 120.0, 900.0), &steps, 0.0, 1, 1);
         let est = calibrate(&stations, &CalibrationConfig::default(), PRIOR.as_ref());
         let p = est.p.expect("estimate");
         let truth = rig.p_vector(1500.0);
         for k in 0..7 {
-            assert!(
-                (p.0[k] - truth.0[k]).abs() <= 1e-8 * truth.0[k].abs(),
-                "p{}",
-                k + 1
-            );
+            assert!((p.0[k] - truth.0[k]).abs() <= 1e-8 * truth.0[k].abs(), "p{}", k + 1);
         }
     }
 
@@ -1359,21 +1284,10 @@ mod tests {
             Vector3::new(-40.0, -30.0, 0.0),
             Vector3::new(50.0, 10.0, 0.0),
         ];
-        let stations = stations_along(
-            &rig,
-            target,
-            Vector3::new(-150.0, 120.0, 1100.0),
-            &steps,
-            0.0,
-            1,
-            1,
-        );
+        let stations = stations_along(&rig, target, Vector3::new(-150.0, 120.0, 1100.0), &steps, 0.0, 1, 1);
         let est = calibrate(&stations, &CalibrationConfig::default(), PRIOR.as_ref());
         assert!(!est.is_valid());
-        assert!(matches!(
-            est.invalidity,
-            Some(Invalidity::NoDepthMotion { .. })
-        ));
+        assert!(matches!(est.invalidity, Some(Invalidity::NoDepthMotion { .. })));
     }
 
     #[test]
@@ -1383,15 +1297,7 @@ mod tests {
         let rig = StereoRig::paper_nominal();
         let target = Vector3::new(40.0, 30.0, 1500.0);
         let steps = [Vector3::new(60.0, 0.0, 35.0), Vector3::new(0.0, 60.0, 35.0)];
-        let stations = stations_along(
-            &rig,
-            target,
-            Vector3::new(-150.0, 120.0, 1100.0),
-            &steps,
-            1.0,
-            1,
-            3,
-        );
+        let stations = stations_along(&rig, target, Vector3::new(-150.0, 120.0, 1100.0), &steps, 1.0, 1, 3);
         let est = calibrate(&stations, &CalibrationConfig::default(), PRIOR.as_ref());
         assert!(!est.is_valid(), "{:?}", est.p);
     }
@@ -1406,15 +1312,7 @@ mod tests {
         let mut z_errors = Vec::new();
         let mut sigmas = Vec::new();
         for seed in 0..40 {
-            let stations = stations_along(
-                &rig,
-                target,
-                Vector3::new(-150.0, 120.0, 800.0),
-                &steps,
-                1.0,
-                10,
-                seed,
-            );
+            let stations = stations_along(&rig, target, Vector3::new(-150.0, 120.0, 800.0), &steps, 1.0, 10, seed);
             let est = calibrate(&stations, &CalibrationConfig::default(), PRIOR.as_ref());
             let p = est.p.expect("estimate");
             z_errors.push((p.target_depth_mm() - 1500.0) / 1500.0);
@@ -1436,19 +1334,10 @@ mod tests {
         let target = Vector3::new(40.0, 30.0, 1500.0);
         let steps = [Vector3::new(40.0, -30.0, 100.0); 6];
         let p = rig.p_vector(1500.0);
-        let stations = stations_along(
-            &rig,
-            target,
-            Vector3::new(-150.0, 120.0, 800.0),
-            &steps,
-            0.0,
-            1,
-            1,
-        );
+        let stations = stations_along(&rig, target, Vector3::new(-150.0, 120.0, 800.0), &steps, 0.0, 1, 1);
         let data = WindowData::from_stations(&stations);
         let last = data.len() - 1;
-        let truth =
-            target - (Vector3::new(-150.0, 120.0, 800.0) + steps.iter().sum::<Vector3<f64>>());
+        let truth = target - (Vector3::new(-150.0, 120.0, 800.0) + steps.iter().sum::<Vector3<f64>>());
         for est in [
             RelativePositionEstimator::SingleFrame,
             RelativePositionEstimator::Window,
@@ -1458,38 +1347,16 @@ mod tests {
         }
         let (mut e1, mut ew) = (0.0, 0.0);
         for seed in 0..30 {
-            let stations = stations_along(
-                &rig,
-                target,
-                Vector3::new(-150.0, 120.0, 800.0),
-                &steps,
-                1.0,
-                1,
-                seed,
-            );
+            let stations = stations_along(&rig, target, Vector3::new(-150.0, 120.0, 800.0), &steps, 1.0, 1, seed);
             let data = WindowData::from_stations(&stations);
-            e1 += (estimate_relative_position(
-                &data,
-                last,
-                &p,
-                RelativePositionEstimator::SingleFrame,
-                1.0,
-                0.0,
-            )
-            .unwrap()
-            .r_pq_rig_mm
+            e1 += (estimate_relative_position(&data, last, &p, RelativePositionEstimator::SingleFrame, 1.0, 0.0)
+                .unwrap()
+                .r_pq_rig_mm
                 - truth)
                 .norm_squared();
-            ew += (estimate_relative_position(
-                &data,
-                last,
-                &p,
-                RelativePositionEstimator::Window,
-                1.0,
-                0.0,
-            )
-            .unwrap()
-            .r_pq_rig_mm
+            ew += (estimate_relative_position(&data, last, &p, RelativePositionEstimator::Window, 1.0, 0.0)
+                .unwrap()
+                .r_pq_rig_mm
                 - truth)
                 .norm_squared();
         }

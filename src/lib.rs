@@ -11,6 +11,8 @@
 #![deny(missing_docs)]
 
 pub mod calibration;
+pub mod control;
+pub mod experiments;
 pub mod model;
 pub mod rig;
 pub mod sim;

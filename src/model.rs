@@ -65,8 +65,7 @@ pub struct MarkerPixels {
 impl MarkerPixels {
     /// Relative disparity dx' = (u1p − u1q) − (u2p − u2q), pixels (section III-C).
     pub fn relative_disparity(&self) -> f64 {
-        (self.target.left.u - self.end_effector.left.u)
-            - (self.target.right.u - self.end_effector.right.u)
+        (self.target.left.u - self.end_effector.left.u) - (self.target.right.u - self.end_effector.right.u)
     }
 
     /// The image feature s_pq of eq. (12): [u1p−u1q, v1p−v1q, u2p−u2q, v2p−v2q, dx'].
@@ -134,10 +133,7 @@ impl ParamVector {
     }
     /// Whether the signs that the model needs hold: p5, p6, p7 > 0 and all finite.
     pub fn is_physical(&self) -> bool {
-        self.0.iter().all(|x| x.is_finite())
-            && self.p5() > 0.0
-            && self.p6() > 0.0
-            && self.p7() > 0.0
+        self.0.iter().all(|x| x.is_finite()) && self.p5() > 0.0 && self.p6() > 0.0 && self.p7() > 0.0
     }
 }
 
@@ -222,9 +218,7 @@ mod tests {
         assert!(obs.s_pq().norm() < 1e-12);
         let obs2 = MarkerPixels {
             target: obs.target,
-            end_effector: rig
-                .project(&(target + Vector3::new(0.0, 0.0, 1.0)))
-                .unwrap(),
+            end_effector: rig.project(&(target + Vector3::new(0.0, 0.0, 1.0))).unwrap(),
         };
         assert!(obs2.s_pq().norm() > 1e-3);
     }

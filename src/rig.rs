@@ -229,9 +229,7 @@ mod tests {
     #[test]
     fn parallel_rig_disparity_is_ku_d_over_z() {
         let rig = StereoRig::paper_nominal();
-        let px = rig
-            .project(&Vector3::new(10.0, 5.0, 1500.0))
-            .expect("in front");
+        let px = rig.project(&Vector3::new(10.0, 5.0, 1500.0)).expect("in front");
         assert!((px.left.u - px.right.u - 100.0).abs() < 1e-9);
         let p = rig.p_vector(1500.0);
         assert!((p.p6() - 100.0).abs() < 1e-12 && (p.p7() - 150000.0).abs() < 1e-9);

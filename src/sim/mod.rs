@@ -1,4 +1,5 @@
 //! Simulators: a deterministic random source, the closed-loop point simulator, and the
 //! stereo renderer.
 
+pub mod point;
 pub mod rng;

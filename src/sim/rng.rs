@@ -66,11 +66,7 @@ impl SimRng {
 
     /// Gaussian with standard deviation `sigma`.
     pub fn gaussian(&mut self, sigma: f64) -> f64 {
-        if sigma == 0.0 {
-            0.0
-        } else {
-            sigma * self.normal()
-        }
+        if sigma == 0.0 { 0.0 } else { sigma * self.normal() }
     }
 }
 

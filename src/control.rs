@@ -1,0 +1,426 @@
+//! The visual control laws of section V: position-based (eq. 31), image-based (eqs.
+//! 32–35, both variants of paper-notes item 6), the mixed law with its switch T_p (eq.
+//! 36), and the step clamp that keeps the robot safe.
+//!
+//! Every law returns a displacement of the end-effector Q in the rig frame, mm; the
+//! controller turns it into the robot base frame with the hand-eye rotation and clamps
+//! its length. Moving Q by +u reduces r_pq = P − Q by u.
+
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::calibration::{
+    CalibrationConfig, CalibrationEstimate, OnlineCalibrator, RelativePositionEstimator, WindowData,
+    estimate_relative_position,
+};
+use crate::model::{MarkerPixels, ParamVector, a_pq};
+
+/// Which image-based law runs while the rig is not calibrated (paper-notes item 6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum IbvsVariant {
+    /// u2 = K'p2 f_pq with K'p2 of eq. (40) taken literally (1.0 on each axis, the depth
+    /// axis with the sign of the corrected eq. 34). No rig parameter at all; its depth
+    /// gain is only D'ku/Zp² ≈ 0.05–0.1 per step: the paper's slow IBVS.
+    Literal,
+    /// u2 = Kp2 (L*_pq)⁻¹ f_pq (eq. 35) with L*_pq of eq. (34) built from a rough nominal
+    /// rig (ku0, D0, Zp0 from configuration) and Kp2 = I (default).
+    #[default]
+    Nominal,
+}
+
+/// A rough nominal rig, from configuration, for the nominal L*_pq of eq. (34).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NominalRig {
+    /// Nominal focal length ku0, px (default 1000).
+    pub ku_px: f64,
+    /// Nominal baseline D0, mm (default 150).
+    pub baseline_mm: f64,
+    /// Nominal target depth Zp0, mm (default 1500).
+    pub target_depth_mm: f64,
+}
+
+impl Default for NominalRig {
+    fn default() -> Self {
+        Self {
+            ku_px: 1000.0,
+            baseline_mm: 150.0,
+            target_depth_mm: 1500.0,
+        }
+    }
+}
+
+/// Settings of the controllers. Every field has a documented default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControlConfig {
+    /// Diagonal of Kp1, the position-based gain of eq. (31) (default 0.5, eq. 40).
+    pub kp1: [f64; 3],
+    /// Which image-based law (default `nominal`).
+    pub ibvs: IbvsVariant,
+    /// Diagonal of K'p2 for the literal law (default 1.0, eq. 40).
+    pub k_prime_p2: [f64; 3],
+    /// Diagonal of Kp2 for the nominal law (default 1.0).
+    pub kp2: [f64; 3],
+    /// The nominal rig of the nominal law.
+    pub nominal: NominalRig,
+    /// Longest command, mm (default 100, the paper's safety limit).
+    pub max_step_mm: f64,
+    /// Arrival when the estimated ‖r_pq − r*‖ is below this, mm, on position-based
+    /// control (default 2).
+    pub arrival_tolerance_mm: f64,
+    /// Arrival when ‖f_pq − f*‖ is below this, px, on image-based control (default 1.5).
+    pub arrival_tolerance_px: f64,
+    /// An axis runs position-based only when the predicted standard deviation of its
+    /// r_pq component is below this, mm … (default 10)
+    pub pbvs_axis_max_sigma_mm: f64,
+    /// … or below this fraction of the component's size (default 0.25).
+    pub pbvs_axis_max_rel_sigma: f64,
+    /// How r_pq is estimated from the calibration (default `window`).
+    pub estimator: RelativePositionEstimator,
+    /// Frames the robot must hold still before the controller issues the next command:
+    /// the frames of one station are averaged (default 10, 0.4 s at 25 Hz).
+    pub frames_per_step: usize,
+    /// The desired relative position r*_pq, rig frame, mm (default 0: the paper's case).
+    pub r_star_rig_mm: [f64; 3],
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        Self {
+            kp1: [0.5; 3],
+            ibvs: IbvsVariant::Nominal,
+            k_prime_p2: [1.0; 3],
+            kp2: [1.0; 3],
+            nominal: NominalRig::default(),
+            max_step_mm: 100.0,
+            arrival_tolerance_mm: 2.0,
+            arrival_tolerance_px: 1.5,
+            pbvs_axis_max_sigma_mm: 10.0,
+            pbvs_axis_max_rel_sigma: 0.25,
+            estimator: RelativePositionEstimator::Window,
+            frames_per_step: 10,
+            r_star_rig_mm: [0.0; 3],
+        }
+    }
+}
+
+/// Eq. (31): u1 = Kp1 (r_pq − r*), rig frame, mm.
+pub fn pbvs_u1(kp1: &[f64; 3], r_pq_rig_mm: &Vector3<f64>, r_star_rig_mm: &Vector3<f64>) -> Vector3<f64> {
+    Matrix3::from_diagonal(&Vector3::from(*kp1)) * (r_pq_rig_mm - r_star_rig_mm)
+}
+
+/// Eq. (34), corrected (paper-notes item 5): L*_pq = diag(k1, k1, −k2) with k1 = 2ku/Zp
+/// and k2 = D'ku/Zp². It maps r_pq (mm) to f_pq (px) near r_pq = 0.
+pub fn l_star_pq(ku_px: f64, equivalent_baseline_mm: f64, target_depth_mm: f64) -> Matrix3<f64> {
+    let k1 = 2.0 * ku_px / target_depth_mm;
+    let k2 = equivalent_baseline_mm * ku_px / (target_depth_mm * target_depth_mm);
+    Matrix3::from_diagonal(&Vector3::new(k1, k1, -k2))
+}
+
+/// Eq. (35): the image-based command u2, rig frame, mm, from f_pq − f* (px).
+pub fn ibvs_u2(cfg: &ControlConfig, f_error_px: &Vector3<f64>) -> Vector3<f64> {
+    match cfg.ibvs {
+        IbvsVariant::Literal => {
+            // K'p2 = Kp2 (L*)⁻¹ with the sign of the corrected (34) on the depth axis.
+            let k = cfg.k_prime_p2;
+            Vector3::new(k[0] * f_error_px.x, k[1] * f_error_px.y, -k[2] * f_error_px.z)
+        }
+        IbvsVariant::Nominal => {
+            let n = &cfg.nominal;
+            let l = l_star_pq(n.ku_px, n.baseline_mm, n.target_depth_mm);
+            let l_inv = Matrix3::from_diagonal(&l.diagonal().map(|x| 1.0 / x));
+            Matrix3::from_diagonal(&Vector3::from(cfg.kp2)) * l_inv * f_error_px
+        }
+    }
+}
+
+/// The feature f* that corresponds to r* (eq. 32): through A_pq when calibrated, else
+/// through the nominal L*_pq. Zero when r* is zero.
+pub fn f_star_px(cfg: &ControlConfig, p: Option<&ParamVector>, obs: &MarkerPixels) -> Vector3<f64> {
+    let r_star = Vector3::from(cfg.r_star_rig_mm);
+    if r_star == Vector3::zeros() {
+        return Vector3::zeros();
+    }
+    match p {
+        Some(p) => {
+            let s = a_pq(p, obs) * r_star;
+            Vector3::new(s[0] + s[2], s[1] + s[3], s[0] - s[2])
+        }
+        None => {
+            let n = &cfg.nominal;
+            l_star_pq(n.ku_px, n.baseline_mm, n.target_depth_mm) * r_star
+        }
+    }
+}
+
+/// Eq. (36): u = T_p u1 + (I − T_p) u2, with T_p = diag(t_px, t_py, t_pz).
+pub fn mixed_u(t_p: [bool; 3], u1: &Vector3<f64>, u2: &Vector3<f64>) -> Vector3<f64> {
+    Vector3::from_fn(|k, _| if t_p[k] { u1[k] } else { u2[k] })
+}
+
+/// Scales `u` down to at most `max_mm` long, keeping its direction. A non-finite command
+/// becomes zero.
+pub fn clamp_step(u: &Vector3<f64>, max_mm: f64) -> Vector3<f64> {
+    if !u.iter().all(|x| x.is_finite()) {
+        return Vector3::zeros();
+    }
+    let n = u.norm();
+    if n > max_mm && n > 0.0 { u * (max_mm / n) } else { *u }
+}
+
+/// Which controller drives the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum ControllerKind {
+    /// The paper's mixed law (36) with online self-calibration.
+    Mixed,
+    /// Image-based only (35), never calibrating.
+    Ibvs,
+    /// Position-based only (31) with a calibration known in advance (the paper's PBVS
+    /// with an offline-calibrated rig; in simulation, the true p).
+    PbvsFixed(ParamVector),
+}
+
+/// The control mode of a frame, as the summary reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Image-based on at least one axis.
+    Ibvs,
+    /// Position-based on all three axes.
+    Pbvs,
+    /// No command this frame.
+    None,
+}
+
+impl Mode {
+    /// "ibvs", "pbvs" or "none".
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Ibvs => "ibvs",
+            Mode::Pbvs => "pbvs",
+            Mode::None => "none",
+        }
+    }
+}
+
+/// What the controller decided at one frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decision {
+    /// The summary's mode.
+    pub mode: Mode,
+    /// T_p of eq. (36): which axes ran position-based (meaningful when a command was issued).
+    pub t_p: [bool; 3],
+    /// Estimated r_pq, rig frame, mm (None before a valid calibration).
+    pub r_pq_rig_mm: Option<Vector3<f64>>,
+    /// Predicted standard deviation of r_pq, mm.
+    pub r_pq_sigma_mm: Option<Vector3<f64>>,
+    /// The command, rig frame, mm, after clamping.
+    pub command_rig_mm: Option<Vector3<f64>>,
+    /// The command, robot base frame, mm, after clamping.
+    pub command_robot_mm: Option<Vector3<f64>>,
+    /// Whether the controller considers the target reached (no command then).
+    pub arrived: bool,
+}
+
+/// The mixed controller of Fig. 4 with its self-calibration module E and switch W: feed
+/// it one frame at a time.
+#[derive(Debug, Clone)]
+pub struct MixedController {
+    cfg: ControlConfig,
+    kind: ControllerKind,
+    calibrator: OnlineCalibrator,
+    robot_from_rig: Matrix3<f64>,
+    commanded_at_station: bool,
+    calibration: Option<CalibrationEstimate>,
+}
+
+impl MixedController {
+    /// A controller of `kind` for a rig whose hand-eye rotation is `rig_from_robot` and
+    /// whose images are `image_size_px` = (width, height).
+    pub fn new(
+        kind: ControllerKind,
+        cfg: ControlConfig,
+        calibration: CalibrationConfig,
+        rig_from_robot: Matrix3<f64>,
+        image_size_px: (u32, u32),
+    ) -> Self {
+        Self {
+            cfg,
+            kind,
+            calibrator: OnlineCalibrator::new(calibration, rig_from_robot, image_size_px),
+            robot_from_rig: rig_from_robot.transpose(),
+            commanded_at_station: false,
+            calibration: None,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ControlConfig {
+        &self.cfg
+    }
+
+    /// The self-calibration module.
+    pub fn calibrator(&self) -> &OnlineCalibrator {
+        &self.calibrator
+    }
+
+    /// The current calibration estimate (valid or not), when one was made.
+    pub fn calibration(&self) -> Option<&CalibrationEstimate> {
+        self.calibration.as_ref()
+    }
+
+    /// The parameters the position-based law may use now: the fixed ones of
+    /// [`ControllerKind::PbvsFixed`], or the current estimate's when valid.
+    fn usable_p(&self) -> Option<(ParamVector, f64, f64)> {
+        match self.kind {
+            ControllerKind::PbvsFixed(p) => Some((p, 0.0, 0.5)),
+            ControllerKind::Ibvs => None,
+            ControllerKind::Mixed => {
+                let c = self.calibration.as_ref()?;
+                let p = *c.valid_p()?;
+                Some((p, c.rel_sigma_zp, c.pixel_noise_px))
+            }
+        }
+    }
+
+    /// One frame with both markers found and a robot reading. Returns the decision.
+    pub fn on_frame(&mut self, frame: u64, obs: &MarkerPixels, robot_mm: Vector3<f64>) -> Decision {
+        if self.calibrator.add_frame(obs, robot_mm) {
+            self.commanded_at_station = false;
+        }
+        let settled = self
+            .calibrator
+            .stations()
+            .last()
+            .is_some_and(|s| s.n_frames >= self.cfg.frames_per_step.max(1));
+        let command_now = settled && !self.commanded_at_station;
+        if command_now && self.kind == ControllerKind::Mixed {
+            self.calibration = Some(self.calibrator.update(frame).clone());
+        }
+        let data = self.calibrator.window();
+        let current = data.len().saturating_sub(1);
+        let usable = self.usable_p();
+        let estimate = usable.as_ref().and_then(|(p, rel, noise)| {
+            estimate_relative_position(&data, current, p, self.cfg.estimator, *noise, *rel)
+        });
+        let mut decision = Decision {
+            mode: Mode::None,
+            t_p: [false; 3],
+            r_pq_rig_mm: estimate.map(|e| e.r_pq_rig_mm),
+            r_pq_sigma_mm: estimate.map(|e| e.sigma_rig_mm),
+            command_rig_mm: None,
+            command_robot_mm: None,
+            arrived: false,
+        };
+        if !command_now {
+            return decision;
+        }
+        self.commanded_at_station = true;
+        self.decide(&data, current, usable.map(|u| u.0), estimate, &mut decision);
+        decision
+    }
+
+    fn decide(
+        &self,
+        data: &WindowData,
+        current: usize,
+        p: Option<ParamVector>,
+        estimate: Option<crate::calibration::RelativePosition>,
+        decision: &mut Decision,
+    ) {
+        let r_star = Vector3::from(self.cfg.r_star_rig_mm);
+        let obs = &data.obs[current];
+        // The switch T_p: an axis is position-based when the calibration is usable and the
+        // predicted uncertainty of that component is small enough.
+        let t_p = match (&estimate, self.kind) {
+            (Some(e), _) => {
+                let err = e.r_pq_rig_mm - r_star;
+                std::array::from_fn(|k| {
+                    let s = e.sigma_rig_mm[k];
+                    s <= self.cfg.pbvs_axis_max_sigma_mm || s <= self.cfg.pbvs_axis_max_rel_sigma * err[k].abs()
+                })
+            }
+            (None, _) => [false; 3],
+        };
+        let t_p = if matches!(self.kind, ControllerKind::PbvsFixed(_)) {
+            [estimate.is_some(); 3]
+        } else {
+            t_p
+        };
+        let u1 = estimate
+            .map(|e| pbvs_u1(&self.cfg.kp1, &e.r_pq_rig_mm, &r_star))
+            .unwrap_or_default();
+        let f_err = obs.f_pq() - f_star_px(&self.cfg, p.as_ref(), obs);
+        let u2 = ibvs_u2(&self.cfg, &f_err);
+        let all_pbvs = t_p.iter().all(|&t| t);
+        let arrived = if all_pbvs {
+            estimate.is_some_and(|e| (e.r_pq_rig_mm - r_star).norm() <= self.cfg.arrival_tolerance_mm)
+        } else {
+            f_err.norm() <= self.cfg.arrival_tolerance_px
+        };
+        decision.t_p = t_p;
+        if arrived {
+            decision.arrived = true;
+            return;
+        }
+        let u = clamp_step(&mixed_u(t_p, &u1, &u2), self.cfg.max_step_mm);
+        decision.mode = if all_pbvs { Mode::Pbvs } else { Mode::Ibvs };
+        decision.command_rig_mm = Some(u);
+        decision.command_robot_mm = Some(self.robot_from_rig * u);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clamp_keeps_direction_and_bounds_length() {
+        let u = clamp_step(&Vector3::new(300.0, -400.0, 0.0), 100.0);
+        assert!((u.norm() - 100.0).abs() < 1e-9);
+        assert!((u.x / u.y + 0.75).abs() < 1e-12);
+        assert_eq!(
+            clamp_step(&Vector3::new(1.0, 2.0, 2.0), 100.0),
+            Vector3::new(1.0, 2.0, 2.0)
+        );
+        assert_eq!(clamp_step(&Vector3::new(f64::NAN, 0.0, 0.0), 100.0), Vector3::zeros());
+    }
+
+    #[test]
+    fn corrected_l_star_drives_depth_towards_the_target() {
+        // A target 200 mm deeper than Q: dZ > 0, so dx' < 0 and Q must move to +Z.
+        let cfg = ControlConfig::default();
+        let dz = 200.0;
+        let (zp, d_ku) = (1500.0, 150_000.0);
+        let dx = -d_ku * dz / (zp * (zp - dz));
+        let u = ibvs_u2(&cfg, &Vector3::new(0.0, 0.0, dx));
+        assert!(u.z > 0.0);
+        let lit = ibvs_u2(
+            &ControlConfig {
+                ibvs: IbvsVariant::Literal,
+                ..cfg.clone()
+            },
+            &Vector3::new(0.0, 0.0, dx),
+        );
+        assert!(
+            lit.z > 0.0 && lit.z < 0.1 * dz,
+            "literal depth gain is small: {}",
+            lit.z
+        );
+        // With +k2 as printed, the nominal law would move the wrong way.
+        let printed = 1.0 / (d_ku / (zp * zp)) * dx;
+        assert!(printed < 0.0);
+    }
+
+    #[test]
+    fn mixed_law_selects_per_axis() {
+        let u = mixed_u(
+            [true, false, true],
+            &Vector3::new(1.0, 2.0, 3.0),
+            &Vector3::new(10.0, 20.0, 30.0),
+        );
+        assert_eq!(u, Vector3::new(1.0, 20.0, 3.0));
+    }
+}

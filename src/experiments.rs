@@ -1,0 +1,343 @@
+//! The paper's experiments of section VI, reproduced in simulation: Table III (steps and
+//! final error of PBVS with a known calibration, IBVS and the mixed method) and the depth
+//! experiment of section VI-A (Fig. 6: the relative depth estimated with the
+//! self-calibrated rig while the mark moves from 600 to 1800 mm towards a target at
+//! 1900 mm).
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::calibration::{
+    CalibrationConfig, PrincipalPointPrior, RelativePositionEstimator, Station, WindowData, calibrate,
+    estimate_relative_position,
+};
+use crate::control::{ControllerKind, IbvsVariant};
+use crate::model::MarkerPixels;
+use crate::rig::StereoRig;
+use crate::sim::point::{Scenario, SimConfig, SimResult, simulate};
+use crate::sim::rng::SimRng;
+
+/// The controllers compared in Table III.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TableController {
+    /// PBVS with the true calibration.
+    PbvsTrue,
+    /// IBVS with the literal K'p2 of eq. (40).
+    IbvsLiteral,
+    /// IBVS with the nominal L* of eq. (34).
+    IbvsNominal,
+    /// The mixed method with online self-calibration.
+    Mixed,
+}
+
+impl TableController {
+    /// All four, in the table's order.
+    pub const ALL: [TableController; 4] = [
+        TableController::PbvsTrue,
+        TableController::IbvsLiteral,
+        TableController::IbvsNominal,
+        TableController::Mixed,
+    ];
+
+    /// A short name.
+    pub fn name(self) -> &'static str {
+        match self {
+            TableController::PbvsTrue => "PBVS, true calibration",
+            TableController::IbvsLiteral => "IBVS, literal K'p2 (40)",
+            TableController::IbvsNominal => "IBVS, nominal L* (34)",
+            TableController::Mixed => "mixed (36), self-calibrated",
+        }
+    }
+
+    /// Runs this controller on `scn` with settings `cfg`.
+    pub fn run(self, scn: &Scenario, cfg: &SimConfig) -> SimResult {
+        let mut cfg = cfg.clone();
+        let kind = match self {
+            TableController::PbvsTrue => ControllerKind::PbvsFixed(scn.rig.p_vector(scn.target_rig_mm().z)),
+            TableController::IbvsLiteral => {
+                cfg.control.ibvs = IbvsVariant::Literal;
+                ControllerKind::Ibvs
+            }
+            TableController::IbvsNominal => {
+                cfg.control.ibvs = IbvsVariant::Nominal;
+                ControllerKind::Ibvs
+            }
+            TableController::Mixed => ControllerKind::Mixed,
+        };
+        simulate(scn, kind, &cfg)
+    }
+}
+
+/// One row of Table III: a controller at one noise level, over several seeds.
+#[derive(Debug, Clone)]
+pub struct TableRow {
+    /// The controller.
+    pub controller: TableController,
+    /// Pixel noise, px.
+    pub noise_px: f64,
+    /// Seeds run.
+    pub runs: usize,
+    /// Runs that declared arrival.
+    pub converged: usize,
+    /// Median of the steps.
+    pub median_steps: f64,
+    /// Largest number of steps.
+    pub max_steps: usize,
+    /// Median final true error, mm.
+    pub median_error_mm: f64,
+    /// 90th percentile of the final true error, mm.
+    pub p90_error_mm: f64,
+    /// Median step at which PBVS took over (mixed), when it did.
+    pub median_pbvs_from: Option<f64>,
+}
+
+/// Median of a slice (NaN when empty).
+pub fn median(values: &[f64]) -> f64 {
+    percentile(values, 0.5)
+}
+
+/// Percentile `q` in [0, 1] of a slice by linear interpolation (NaN when empty).
+pub fn percentile(values: &[f64], q: f64) -> f64 {
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| !x.is_nan()).collect();
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let pos = q.clamp(0.0, 1.0) * (v.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    v[lo] + (v[hi] - v[lo]) * (pos - lo as f64)
+}
+
+/// Runs one row of Table III over `seeds`.
+pub fn table_row(
+    controller: TableController,
+    scn: &Scenario,
+    base: &SimConfig,
+    noise_px: f64,
+    seeds: std::ops::Range<u64>,
+) -> TableRow {
+    let results: Vec<SimResult> = seeds
+        .map(|seed| {
+            controller.run(
+                scn,
+                &SimConfig {
+                    noise_px,
+                    seed,
+                    ..base.clone()
+                },
+            )
+        })
+        .collect();
+    let steps: Vec<f64> = results.iter().map(|r| r.steps as f64).collect();
+    let errs: Vec<f64> = results.iter().map(|r| r.final_true_error_mm).collect();
+    let pbvs: Vec<f64> = results
+        .iter()
+        .filter_map(|r| r.pbvs_from_step.map(|s| s as f64))
+        .collect();
+    TableRow {
+        controller,
+        noise_px,
+        runs: results.len(),
+        converged: results.iter().filter(|r| r.converged).count(),
+        median_steps: median(&steps),
+        max_steps: results.iter().map(|r| r.steps).max().unwrap_or(0),
+        median_error_mm: median(&errs),
+        p90_error_mm: percentile(&errs, 0.9),
+        median_pbvs_from: (!pbvs.is_empty()).then(|| median(&pbvs)),
+    }
+}
+
+/// Table III over the noise levels `noises` and `seeds` seeds.
+pub fn table_iii(scn: &Scenario, base: &SimConfig, noises: &[f64], seeds: u64) -> Vec<TableRow> {
+    let mut rows = Vec::new();
+    for &noise in noises {
+        for c in TableController::ALL {
+            rows.push(table_row(c, scn, base, noise, 0..seeds));
+        }
+    }
+    rows
+}
+
+/// Table III as Markdown.
+pub fn format_table_iii(rows: &[TableRow]) -> String {
+    let mut out = String::from(
+        "| controller | noise (px) | converged | steps (median) | steps (max) | final error median (mm) | final error p90 (mm) | PBVS from step (median) |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        out += &format!(
+            "| {} | {:.1} | {}/{} | {:.1} | {} | {:.2} | {:.2} | {} |\n",
+            r.controller.name(),
+            r.noise_px,
+            r.converged,
+            r.runs,
+            r.median_steps,
+            r.max_steps,
+            r.median_error_mm,
+            r.p90_error_mm,
+            r.median_pbvs_from.map_or("-".to_string(), |s| format!("{s:.1}"))
+        );
+    }
+    out
+}
+
+/// Settings of the depth experiment of section VI-A.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DepthExperiment {
+    /// The rig.
+    pub rig: StereoRig,
+    /// The target (a fixed mark), rig frame, mm.
+    pub target_rig_mm: Vector3<f64>,
+    /// Lateral position of the moving mark, rig frame (X, Y), mm.
+    pub mark_xy_mm: [f64; 2],
+    /// Depths of the mark, mm (600 to 1800 every 100 in the paper).
+    pub depths_mm: Vec<f64>,
+    /// Frames averaged at each depth (the mark is held still while it is read).
+    pub frames_per_position: usize,
+    /// Pixel noise, px.
+    pub noise_px: f64,
+}
+
+impl Default for DepthExperiment {
+    fn default() -> Self {
+        Self {
+            rig: Scenario::paper().rig,
+            target_rig_mm: Vector3::new(30.0, 20.0, 1900.0),
+            mark_xy_mm: [0.0, 0.0],
+            depths_mm: (6..=18).map(|k| k as f64 * 100.0).collect(),
+            frames_per_position: 10,
+            noise_px: 0.5,
+        }
+    }
+}
+
+/// The depth experiment's result at one depth of the mark.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DepthRow {
+    /// True Zq, mm.
+    pub zq_mm: f64,
+    /// True dZ = Zp − Zq, mm.
+    pub true_dz_mm: f64,
+    /// RMS error of dZ from eq. (30) on that position alone, mm, over the seeds.
+    pub rms_error_single_mm: f64,
+    /// RMS error of dZ from the window estimator, mm.
+    pub rms_error_window_mm: f64,
+    /// Mean error of dZ from eq. (30) (bias), mm.
+    pub mean_error_single_mm: f64,
+    /// Eq. (37)'s figure for one pixel, mm: Zq Zp / (ku Xq) with Xq = D/2.
+    pub eq37_mm_per_px: f64,
+    /// One pixel of disparity: Zq² / (D'ku), mm.
+    pub disparity_mm_per_px: f64,
+}
+
+/// Runs the depth experiment over `seeds` seeds: at each seed the mark visits every depth,
+/// the rig is self-calibrated from all positions, and dZ is estimated at each.
+pub fn depth_experiment(exp: &DepthExperiment, cfg: &CalibrationConfig, seeds: u64) -> Vec<DepthRow> {
+    let n = exp.depths_mm.len();
+    let mut err_single = vec![Vec::new(); n];
+    let mut err_window = vec![Vec::new(); n];
+    let id = Matrix3::identity();
+    let prior = PrincipalPointPrior::for_image(640, 480, cfg.principal_point_prior_sigma_px);
+    for seed in 0..seeds {
+        let mut rng = SimRng::stream(seed, 11);
+        let Some(target_px) = exp.rig.project(&exp.target_rig_mm) else {
+            continue;
+        };
+        let mut stations = Vec::with_capacity(n);
+        for &z in &exp.depths_mm {
+            let q = Vector3::new(exp.mark_xy_mm[0], exp.mark_xy_mm[1], z);
+            let Some(q_px) = exp.rig.project(&q) else { continue };
+            let mut noisy = || MarkerPixels {
+                target: crate::model::StereoPixels::from_array(
+                    target_px.as_array().map(|x| x + rng.gaussian(exp.noise_px)),
+                ),
+                end_effector: crate::model::StereoPixels::from_array(
+                    q_px.as_array().map(|x| x + rng.gaussian(exp.noise_px)),
+                ),
+            };
+            let mut st = Station::new(q, &id, &noisy());
+            for _ in 1..exp.frames_per_position {
+                st.add(&noisy());
+            }
+            stations.push(st);
+        }
+        let est = calibrate(&stations, cfg, prior.as_ref());
+        let Some(p) = est.p else { continue };
+        let data = WindowData::from_stations(&stations);
+        for j in 0..data.len() {
+            let true_dz = exp.target_rig_mm.z - exp.depths_mm[j];
+            for (estimator, errs) in [
+                (RelativePositionEstimator::SingleFrame, &mut err_single),
+                (RelativePositionEstimator::Window, &mut err_window),
+            ] {
+                if let Some(r) =
+                    estimate_relative_position(&data, j, &p, estimator, est.pixel_noise_px, est.rel_sigma_zp)
+                {
+                    errs[j].push(r.r_pq_rig_mm.z - true_dz);
+                }
+            }
+        }
+    }
+    let rms = |v: &[f64]| (v.iter().map(|e| e * e).sum::<f64>() / v.len().max(1) as f64).sqrt();
+    let zp = exp.target_rig_mm.z;
+    let d_ku = exp.rig.equivalent_baseline_mm() * exp.rig.left.ku;
+    (0..n)
+        .map(|j| {
+            let zq = exp.depths_mm[j];
+            DepthRow {
+                zq_mm: zq,
+                true_dz_mm: zp - zq,
+                rms_error_single_mm: rms(&err_single[j]),
+                rms_error_window_mm: rms(&err_window[j]),
+                mean_error_single_mm: err_single[j].iter().sum::<f64>() / err_single[j].len().max(1) as f64,
+                eq37_mm_per_px: zq * zp / (exp.rig.left.ku * exp.rig.baseline_mm / 2.0),
+                disparity_mm_per_px: zq * zq / d_ku,
+            }
+        })
+        .collect()
+}
+
+/// The depth experiment as Markdown.
+pub fn format_depth_experiment(rows: &[DepthRow]) -> String {
+    let mut out = String::from(
+        "| Zq (mm) | true dZ (mm) | dZ RMS error, eq. (30) (mm) | dZ mean error, eq. (30) (mm) | dZ RMS error, window (mm) | eq. (37) per px (mm) | Zq²/(D'ku) per px (mm) |\n|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        out += &format!(
+            "| {:.0} | {:.0} | {:.2} | {:+.2} | {:.2} | {:.2} | {:.2} |\n",
+            r.zq_mm,
+            r.true_dz_mm,
+            r.rms_error_single_mm,
+            r.mean_error_single_mm,
+            r.rms_error_window_mm,
+            r.eq37_mm_per_px,
+            r.disparity_mm_per_px
+        );
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(percentile(&[0.0, 10.0], 0.9), 9.0);
+        assert!(median(&[]).is_nan());
+    }
+
+    #[test]
+    fn eq37_figure_matches_the_paper() {
+        let rows = depth_experiment(
+            &DepthExperiment {
+                depths_mm: vec![600.0, 1000.0, 1300.0, 1800.0],
+                ..Default::default()
+            },
+            &CalibrationConfig::default(),
+            1,
+        );
+        let r = rows.iter().find(|r| r.zq_mm == 1300.0).unwrap();
+        assert!((r.eq37_mm_per_px - 32.93).abs() < 0.01);
+        assert!((r.disparity_mm_per_px - 11.27).abs() < 0.01);
+    }
+}
