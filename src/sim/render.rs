@@ -837,22 +837,32 @@ impl StereoRenderer {
         let mut rng = SimRng::stream(self.seed ^ NOISE_SALT, frame_index.wrapping_mul(2) + side_k);
         let mut img = RgbImage::new(w, h);
         let raw: &mut [u8] = &mut img;
-        for y in 0..h as usize {
-            for x in 0..w as usize {
-                let idx = y * w as usize + x;
-                let mut g = g_t;
-                if spatial {
-                    let s = ((x as f64 * ca + y as f64 * sa) - pmin) / (pmax - pmin);
-                    g *= 1.0 + a_s * (2.0 * s - 1.0);
-                }
-                let g = g as f32;
-                let px = self.buffer[idx];
-                for c in 0..3 {
-                    let mut val = px[c] * g;
+        let w = w as usize;
+        // the gain is linear along a row: g(x) = row_gain + slope·x
+        let (norm, slope) = if spatial {
+            (1.0 / (pmax - pmin), 2.0 * a_s * ca / (pmax - pmin))
+        } else {
+            (0.0, 0.0)
+        };
+        for (y, (out_row, in_row)) in raw
+            .chunks_exact_mut(3 * w)
+            .zip(self.buffer.chunks_exact(w))
+            .enumerate()
+        {
+            let row_gain = if spatial {
+                1.0 + a_s * (2.0 * (y as f64 * sa - pmin) * norm - 1.0)
+            } else {
+                1.0
+            };
+            for (x, (o, px)) in out_row.chunks_exact_mut(3).zip(in_row).enumerate() {
+                let g = (g_t * (row_gain + slope * x as f64)) as f32;
+                for (o, &p) in o.iter_mut().zip(px) {
+                    let mut val = p * g;
                     if sigma > 0.0 {
                         val += sigma * irwin_hall_normal(&mut rng);
                     }
-                    raw[idx * 3 + c] = val.round().clamp(0.0, 255.0) as u8;
+                    // float-to-int casts saturate: this is round-half-up clamped to 0..=255
+                    *o = (val + 0.5) as u8;
                 }
             }
         }
