@@ -33,7 +33,8 @@ use crate::sim::silhouette::{polygon_area_centroid, silhouette_outline, undistor
 /// analytic silhouette centroid and area, and the border-clipping test.
 const OUTLINE_VERTICES: usize = 256;
 
-/// Appearance of one marker sphere.
+/// Appearance of one marker sphere. In a configuration file both fields must be given
+/// when the table is (the two markers have different defaults).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SphereStyle {
     /// Radius, mm.
