@@ -2,4 +2,6 @@
 //! stereo renderer.
 
 pub mod point;
+pub mod render;
 pub mod rng;
+pub mod silhouette;
