@@ -11,5 +11,6 @@
 #![deny(missing_docs)]
 
 pub mod model;
+pub mod recording;
 pub mod rig;
 pub mod sim;

@@ -1,0 +1,428 @@
+//! The directory form: `recording.json`, `frames.csv`, `left/`, `right/`, `truth.json`.
+
+use std::fs::{self, File};
+use std::io::{BufWriter, Write};
+use std::path::{Component, Path, PathBuf};
+
+use nalgebra::Vector3;
+
+use super::{
+    CompressedFormat, EncodedImage, FrameEntry, FrameIssue, ImageRef, Limits, RawPair,
+    RecordingError, RecordingEvent, RecordingMeta, Truth,
+};
+use crate::rig::Side;
+
+/// The header line of `frames.csv`, exactly.
+pub(crate) const CSV_HEADER: [&str; 7] = [
+    "frame",
+    "t_s",
+    "left",
+    "right",
+    "robot_x_mm",
+    "robot_y_mm",
+    "robot_z_mm",
+];
+
+/// Opens a directory recording: metadata, optional truth, and the frame iterator.
+pub(crate) fn open(
+    dir: &Path,
+) -> Result<(RecordingMeta, Option<Truth>, DirFrames), RecordingError> {
+    let meta_path = dir.join("recording.json");
+    let text = fs::read_to_string(&meta_path)
+        .map_err(|e| RecordingError::io("cannot read", &meta_path, e))?;
+    let meta = RecordingMeta::from_json(&text, &meta_path)?;
+    let rows = read_frames_csv(&dir.join("frames.csv"))?;
+    let truth_path = dir.join("truth.json");
+    let truth = if truth_path.exists() {
+        Some(Truth::read(&truth_path)?)
+    } else {
+        None
+    };
+    let root = fs::canonicalize(dir).map_err(|e| RecordingError::io("cannot open", dir, e))?;
+    let frames = DirFrames {
+        root,
+        rows: rows.into_iter(),
+        limits: Limits::for_meta(&meta),
+    };
+    Ok((meta, truth, frames))
+}
+
+fn csv_err(path: &Path, line: u64, message: impl Into<String>) -> RecordingError {
+    RecordingError::Csv {
+        path: path.to_path_buf(),
+        line,
+        message: message.into(),
+    }
+}
+
+fn from_csv_error(path: &Path, e: csv::Error) -> RecordingError {
+    match e.position() {
+        Some(p) => csv_err(path, p.line(), e.to_string()),
+        None => match e.into_kind() {
+            csv::ErrorKind::Io(io) => RecordingError::io("cannot read", path, io),
+            other => RecordingError::invalid(path, format!("{other:?}")),
+        },
+    }
+}
+
+/// Reads and checks every row of `frames.csv`. A malformed row is an error naming its
+/// line; empty robot cells are not (that row's `robot_mm` is `None`).
+pub fn read_frames_csv(path: &Path) -> Result<Vec<FrameEntry>, RecordingError> {
+    let file = File::open(path).map_err(|e| RecordingError::io("cannot read", path, e))?;
+    let mut reader = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_reader(std::io::BufReader::new(file));
+    let header = reader
+        .headers()
+        .map_err(|e| from_csv_error(path, e))?
+        .clone();
+    if header.iter().ne(CSV_HEADER.iter().copied()) {
+        return Err(csv_err(
+            path,
+            1,
+            format!(
+                "header is \"{}\", expected \"{}\"",
+                header.iter().collect::<Vec<_>>().join(","),
+                CSV_HEADER.join(",")
+            ),
+        ));
+    }
+    let mut rows: Vec<FrameEntry> = Vec::new();
+    for record in reader.records() {
+        let record = record.map_err(|e| from_csv_error(path, e))?;
+        let line = record.position().map_or(0, |p| p.line());
+        let cell = |i: usize| record.get(i).unwrap_or("");
+        let frame: u64 = cell(0).parse().map_err(|_| {
+            csv_err(
+                path,
+                line,
+                format!("frame \"{}\" is not a whole number", cell(0)),
+            )
+        })?;
+        let t_s: f64 = cell(1)
+            .parse()
+            .ok()
+            .filter(|t: &f64| t.is_finite())
+            .ok_or_else(|| csv_err(path, line, format!("t_s \"{}\" is not a number", cell(1))))?;
+        if let Some(prev) = rows.last() {
+            if frame <= prev.frame {
+                return Err(csv_err(
+                    path,
+                    line,
+                    format!("frame number {frame} is not after {}", prev.frame),
+                ));
+            }
+            if t_s < prev.t_s {
+                return Err(csv_err(
+                    path,
+                    line,
+                    format!("t_s {t_s} is before the previous row's {}", prev.t_s),
+                ));
+            }
+        }
+        let mut xyz = [None; 3];
+        for (k, slot) in xyz.iter_mut().enumerate() {
+            let text = cell(4 + k);
+            if !text.is_empty() {
+                let v: f64 = text
+                    .parse()
+                    .ok()
+                    .filter(|v: &f64| v.is_finite())
+                    .ok_or_else(|| {
+                        csv_err(
+                            path,
+                            line,
+                            format!("{} \"{text}\" is not a number", CSV_HEADER[4 + k]),
+                        )
+                    })?;
+                *slot = Some(v);
+            }
+        }
+        let robot_mm = match xyz {
+            [Some(x), Some(y), Some(z)] => Some(Vector3::new(x, y, z)),
+            _ => None,
+        };
+        rows.push(FrameEntry {
+            frame,
+            t_s,
+            robot_mm,
+            left: ImageRef(cell(2).to_string()),
+            right: ImageRef(cell(3).to_string()),
+        });
+    }
+    Ok(rows)
+}
+
+/// The frames of a directory recording; images are read when their frame is reached.
+pub(crate) struct DirFrames {
+    root: PathBuf,
+    rows: std::vec::IntoIter<FrameEntry>,
+    limits: Limits,
+}
+
+impl DirFrames {
+    pub(crate) fn len(&self) -> usize {
+        self.rows.len()
+    }
+}
+
+impl Iterator for DirFrames {
+    type Item = RecordingEvent;
+
+    fn next(&mut self) -> Option<RecordingEvent> {
+        let row = self.rows.next()?;
+        Some(RecordingEvent::Frame(RawPair {
+            frame: row.frame,
+            t_s: row.t_s,
+            robot_mm: row.robot_mm,
+            left: load_image(&self.root, Side::Left, &row.left, &self.limits),
+            right: load_image(&self.root, Side::Right, &row.right, &self.limits),
+        }))
+    }
+}
+
+/// Resolves a `frames.csv` path inside the (canonical) recording root, refusing
+/// absolute paths, `..` components and symlinks that lead outside.
+fn resolve(root: &Path, rel: &str) -> Result<PathBuf, String> {
+    if rel.is_empty() {
+        return Err("no path given".into());
+    }
+    let p = Path::new(rel);
+    if p.is_absolute()
+        || rel.starts_with('/')
+        || rel.starts_with('\\')
+        || p.components()
+            .any(|c| matches!(c, Component::RootDir | Component::Prefix(_)))
+    {
+        return Err("absolute path refused (paths must be relative to the recording)".into());
+    }
+    if p.components().any(|c| c == Component::ParentDir)
+        || rel.split(['/', '\\']).any(|s| s == "..")
+    {
+        return Err("path with '..' refused (it may leave the recording folder)".into());
+    }
+    let canon = fs::canonicalize(root.join(p)).map_err(|e| match e.kind() {
+        std::io::ErrorKind::NotFound => "missing file".to_string(),
+        _ => format!("cannot open: {e}"),
+    })?;
+    if !canon.starts_with(root) {
+        return Err("refused: a symlink leads outside the recording folder".into());
+    }
+    Ok(canon)
+}
+
+fn load_image(
+    root: &Path,
+    side: Side,
+    rel: &ImageRef,
+    limits: &Limits,
+) -> Result<EncodedImage, FrameIssue> {
+    let source = format!("{} image {}", side.name(), rel.0);
+    let issue = |why: String| FrameIssue(format!("{source}: {why}"));
+    let path = resolve(root, &rel.0).map_err(issue)?;
+    let md = fs::metadata(&path).map_err(|e| issue(format!("cannot open: {e}")))?;
+    if !md.is_file() {
+        return Err(issue("not a regular file".into()));
+    }
+    if md.len() > limits.max_file_bytes {
+        return Err(issue(format!(
+            "file of {} bytes exceeds limit {}",
+            md.len(),
+            limits.max_file_bytes
+        )));
+    }
+    let bytes = fs::read(&path).map_err(|e| issue(format!("cannot read: {e}")))?;
+    let format =
+        CompressedFormat::sniff(&bytes).ok_or_else(|| issue("not a PNG or JPEG file".into()))?;
+    Ok(EncodedImage::Compressed {
+        format,
+        bytes,
+        source,
+    })
+}
+
+/// Writes a recording in the directory form, frame by frame. `recording.json` and the
+/// `frames.csv` header are written at creation, so a run cut short still leaves a
+/// readable recording of the frames written so far.
+pub struct DirectoryWriter {
+    dir: PathBuf,
+    csv: csv::Writer<BufWriter<File>>,
+    last: Option<(u64, f64)>,
+    frames: usize,
+}
+
+impl DirectoryWriter {
+    /// Creates the recording directory (and `left/`, `right/`) and writes
+    /// `recording.json`. Refuses a directory that already holds a recording.
+    pub fn create(dir: &Path, meta: &RecordingMeta) -> Result<Self, RecordingError> {
+        meta.validate(dir)?;
+        for name in ["recording.json", "frames.csv"] {
+            if dir.join(name).exists() {
+                return Err(RecordingError::write(
+                    dir,
+                    format!("already holds a recording ({name} exists)"),
+                ));
+            }
+        }
+        for sub in [dir.to_path_buf(), dir.join("left"), dir.join("right")] {
+            fs::create_dir_all(&sub).map_err(|e| RecordingError::io("cannot create", &sub, e))?;
+        }
+        let meta_path = dir.join("recording.json");
+        fs::write(&meta_path, meta.to_json() + "\n")
+            .map_err(|e| RecordingError::io("cannot write", &meta_path, e))?;
+        let csv_path = dir.join("frames.csv");
+        let file = File::create(&csv_path)
+            .map_err(|e| RecordingError::io("cannot create", &csv_path, e))?;
+        let mut csv = csv::Writer::from_writer(BufWriter::new(file));
+        csv.write_record(CSV_HEADER)
+            .map_err(|e| RecordingError::write(&csv_path, e.to_string()))?;
+        Ok(DirectoryWriter {
+            dir: dir.to_path_buf(),
+            csv,
+            last: None,
+            frames: 0,
+        })
+    }
+
+    /// The number of frames written so far.
+    pub fn frames_written(&self) -> usize {
+        self.frames
+    }
+
+    /// Writes one frame: the two encoded images (`ext` "png", "jpg" or "jpeg", which must
+    /// match the bytes) as `left/NNNNNN.ext` and `right/NNNNNN.ext`, and its
+    /// `frames.csv` row. Frame numbers must increase and times must not go back.
+    #[allow(clippy::too_many_arguments)]
+    pub fn write_frame(
+        &mut self,
+        frame: u64,
+        t_s: f64,
+        robot_mm: Option<Vector3<f64>>,
+        left_encoded: &[u8],
+        left_ext: &str,
+        right_encoded: &[u8],
+        right_ext: &str,
+    ) -> Result<(), RecordingError> {
+        check_order(&self.dir, self.last, frame, t_s)?;
+        let mut rels = Vec::with_capacity(2);
+        for (side, bytes, ext) in [
+            (Side::Left, left_encoded, left_ext),
+            (Side::Right, right_encoded, right_ext),
+        ] {
+            let format = check_encoded(&self.dir, side, bytes, ext)?;
+            let rel = format!("{}/{frame:06}.{}", side.name(), format.extension());
+            let path = self.dir.join(&rel);
+            fs::write(&path, bytes).map_err(|e| RecordingError::io("cannot write", &path, e))?;
+            rels.push(rel);
+        }
+        let robot: [String; 3] = match robot_mm {
+            Some(r) => [r.x.to_string(), r.y.to_string(), r.z.to_string()],
+            None => Default::default(),
+        };
+        let csv_path = self.dir.join("frames.csv");
+        self.csv
+            .write_record([
+                frame.to_string().as_str(),
+                &t_s.to_string(),
+                &rels[0],
+                &rels[1],
+                &robot[0],
+                &robot[1],
+                &robot[2],
+            ])
+            .and_then(|_| self.csv.flush().map_err(csv::Error::from))
+            .map_err(|e| RecordingError::write(&csv_path, e.to_string()))?;
+        self.last = Some((frame, t_s));
+        self.frames += 1;
+        Ok(())
+    }
+
+    /// Like [`write_frame`](Self::write_frame) for decoded images, stored as PNG.
+    pub fn write_frame_rgb(
+        &mut self,
+        frame: u64,
+        t_s: f64,
+        robot_mm: Option<Vector3<f64>>,
+        left: &image::RgbImage,
+        right: &image::RgbImage,
+    ) -> Result<(), RecordingError> {
+        let l = super::encode_png(left).map_err(|m| RecordingError::write(&self.dir, m))?;
+        let r = super::encode_png(right).map_err(|m| RecordingError::write(&self.dir, m))?;
+        self.write_frame(frame, t_s, robot_mm, &l, "png", &r, "png")
+    }
+
+    /// Flushes `frames.csv` and writes `truth.json` when given. Returns the directory.
+    pub fn finish(mut self, truth: Option<&Truth>) -> Result<PathBuf, RecordingError> {
+        let csv_path = self.dir.join("frames.csv");
+        self.csv
+            .flush()
+            .map_err(|e| RecordingError::io("cannot write", &csv_path, e))?;
+        if let Some(truth) = truth {
+            let path = self.dir.join("truth.json");
+            let mut f =
+                File::create(&path).map_err(|e| RecordingError::io("cannot create", &path, e))?;
+            writeln!(f, "{}", truth.to_json())
+                .map_err(|e| RecordingError::io("cannot write", &path, e))?;
+        }
+        Ok(self.dir)
+    }
+}
+
+/// Frame numbers strictly increasing, times finite, non-negative and not going back.
+pub(crate) fn check_order(
+    out: &Path,
+    last: Option<(u64, f64)>,
+    frame: u64,
+    t_s: f64,
+) -> Result<(), RecordingError> {
+    if !(t_s.is_finite() && t_s >= 0.0) {
+        return Err(RecordingError::write(
+            out,
+            format!("frame {frame}: t_s {t_s} is not a time ≥ 0"),
+        ));
+    }
+    if let Some((f, t)) = last {
+        if frame <= f {
+            return Err(RecordingError::write(
+                out,
+                format!("frame number {frame} is not after {f}"),
+            ));
+        }
+        if t_s < t {
+            return Err(RecordingError::write(
+                out,
+                format!("frame {frame}: t_s {t_s} is before the previous frame's {t}"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The extension is png/jpg/jpeg and the bytes are of that format.
+pub(crate) fn check_encoded(
+    out: &Path,
+    side: Side,
+    bytes: &[u8],
+    ext: &str,
+) -> Result<CompressedFormat, RecordingError> {
+    let format = CompressedFormat::from_extension(ext).ok_or_else(|| {
+        RecordingError::write(
+            out,
+            format!(
+                "{} image: extension \"{ext}\" is not png or jpg",
+                side.name()
+            ),
+        )
+    })?;
+    if CompressedFormat::sniff(bytes) != Some(format) {
+        return Err(RecordingError::write(
+            out,
+            format!(
+                "{} image: the bytes are not a {} file",
+                side.name(),
+                format.ros_format()
+            ),
+        ));
+    }
+    Ok(format)
+}

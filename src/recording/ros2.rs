@@ -1,0 +1,185 @@
+//! The ROS 2 messages of the MCAP form, as serde structs for CDR (`re_cdr`), and their
+//! `ros2msg` definitions for MCAP schemas.
+
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+/// `builtin_interfaces/Time`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub(crate) struct Time {
+    pub sec: i32,
+    pub nanosec: u32,
+}
+
+impl Time {
+    /// From nanoseconds since the epoch (or recording start); `None` out of range.
+    pub fn from_ns(ns: i64) -> Option<Time> {
+        let sec = i32::try_from(ns.div_euclid(1_000_000_000)).ok()?;
+        let nanosec = u32::try_from(ns.rem_euclid(1_000_000_000)).ok()?;
+        Some(Time { sec, nanosec })
+    }
+
+    pub fn ns(&self) -> i64 {
+        i64::from(self.sec) * 1_000_000_000 + i64::from(self.nanosec)
+    }
+}
+
+/// `std_msgs/Header`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct Header {
+    pub stamp: Time,
+    pub frame_id: String,
+}
+
+/// A `uint8[]` written and read as one byte block rather than element by element.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub(crate) struct Bytes(pub Vec<u8>);
+
+impl Serialize for Bytes {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_bytes(&self.0)
+    }
+}
+
+impl<'de> Deserialize<'de> for Bytes {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = Bytes;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a byte sequence")
+            }
+            fn visit_bytes<E: serde::de::Error>(self, v: &[u8]) -> Result<Bytes, E> {
+                Ok(Bytes(v.to_vec()))
+            }
+            fn visit_byte_buf<E: serde::de::Error>(self, v: Vec<u8>) -> Result<Bytes, E> {
+                Ok(Bytes(v))
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<Bytes, A::Error> {
+                let mut out = Vec::new();
+                while let Some(b) = seq.next_element::<u8>()? {
+                    out.push(b);
+                }
+                Ok(Bytes(out))
+            }
+        }
+        d.deserialize_byte_buf(V)
+    }
+}
+
+/// `sensor_msgs/msg/Image`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct Image {
+    pub header: Header,
+    pub height: u32,
+    pub width: u32,
+    pub encoding: String,
+    pub is_bigendian: u8,
+    pub step: u32,
+    pub data: Bytes,
+}
+
+/// `sensor_msgs/msg/CompressedImage`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct CompressedImage {
+    pub header: Header,
+    pub format: String,
+    pub data: Bytes,
+}
+
+/// `geometry_msgs/msg/Point`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct Point {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+/// `geometry_msgs/msg/PointStamped`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct PointStamped {
+    pub header: Header,
+    pub point: Point,
+}
+
+/// Schema names and their `ros2msg` definitions (with dependencies, as ROS 2 bags
+/// store them).
+pub(crate) const IMAGE_NAME: &str = "sensor_msgs/msg/Image";
+pub(crate) const COMPRESSED_NAME: &str = "sensor_msgs/msg/CompressedImage";
+pub(crate) const POINT_STAMPED_NAME: &str = "geometry_msgs/msg/PointStamped";
+
+const SEP: &str =
+    "================================================================================\n";
+const HEADER_DEF: &str = "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n";
+const TIME_DEF: &str = "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n";
+
+pub(crate) fn image_definition() -> String {
+    format!(
+        "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\nuint8 is_bigendian\nuint32 step\nuint8[] data\n{SEP}{HEADER_DEF}{SEP}{TIME_DEF}"
+    )
+}
+
+pub(crate) fn compressed_definition() -> String {
+    format!("std_msgs/Header header\nstring format\nuint8[] data\n{SEP}{HEADER_DEF}{SEP}{TIME_DEF}")
+}
+
+pub(crate) fn point_stamped_definition() -> String {
+    format!(
+        "std_msgs/Header header\ngeometry_msgs/Point point\n{SEP}{HEADER_DEF}{SEP}{TIME_DEF}{SEP}MSG: geometry_msgs/Point\nfloat64 x\nfloat64 y\nfloat64 z\n"
+    )
+}
+
+/// CDR with its 4-byte encapsulation header (CDR_LE), as ROS 2 publishes it.
+pub(crate) fn encode<T: Serialize>(msg: &T) -> Result<Vec<u8>, String> {
+    let body = re_cdr::to_vec::<T, re_cdr::LittleEndian>(msg).map_err(|e| e.to_string())?;
+    let mut out = Vec::with_capacity(body.len() + 4);
+    out.extend_from_slice(&[0x00, 0x01, 0x00, 0x00]);
+    out.extend_from_slice(&body);
+    Ok(out)
+}
+
+/// Decodes CDR with its encapsulation header (CDR_BE or CDR_LE; byte order from it).
+pub(crate) fn decode<T: for<'de> Deserialize<'de>>(data: &[u8]) -> Result<T, String> {
+    if data.len() < 4 {
+        return Err("message shorter than the CDR header".into());
+    }
+    let body = &data[4..];
+    let decoded = match (data[0], data[1]) {
+        (0x00, 0x00) => re_cdr::from_bytes::<T, re_cdr::BigEndian>(body),
+        (0x00, 0x01) => re_cdr::from_bytes::<T, re_cdr::LittleEndian>(body),
+        (a, b) => return Err(format!("unsupported CDR encapsulation {a:#04x} {b:#04x}")),
+    };
+    decoded.map(|(v, _)| v).map_err(|e| format!("bad CDR: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn point_stamped_round_trips_and_has_ros_layout() {
+        let msg = PointStamped {
+            header: Header {
+                stamp: Time { sec: 1, nanosec: 2 },
+                frame_id: "a".into(),
+            },
+            point: Point {
+                x: 1.0,
+                y: 2.0,
+                z: 3.0,
+            },
+        };
+        let bytes = encode(&msg).unwrap();
+        // header 4 + sec 4 + nanosec 4 + len 4 + "a\0" 2, pad to 8-aligned body offset 16, 3×8.
+        assert_eq!(bytes.len(), 4 + 16 + 24);
+        assert_eq!(decode::<PointStamped>(&bytes).unwrap(), msg);
+        let img = Image {
+            encoding: "rgb8".into(),
+            data: Bytes(vec![1, 2, 3]),
+            ..Default::default()
+        };
+        assert_eq!(decode::<Image>(&encode(&img).unwrap()).unwrap(), img);
+    }
+}
