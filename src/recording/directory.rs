@@ -351,6 +351,47 @@ impl DirectoryWriter {
         self.write_frame(frame, t_s, robot_mm, &l, "png", &r, "png")
     }
 
+    /// Writes one frame as read from another recording: compressed images as they are,
+    /// raw ones encoded as PNG.
+    pub fn write_encoded(
+        &mut self,
+        frame: u64,
+        t_s: f64,
+        robot_mm: Option<Vector3<f64>>,
+        left: &EncodedImage,
+        right: &EncodedImage,
+    ) -> Result<(), RecordingError> {
+        let l = self.bytes_of(left)?;
+        let r = self.bytes_of(right)?;
+        self.write_frame(frame, t_s, robot_mm, &l.0, l.1, &r.0, r.1)
+    }
+
+    fn bytes_of(&self, image: &EncodedImage) -> Result<(Vec<u8>, &'static str), RecordingError> {
+        match image {
+            EncodedImage::Compressed { format, bytes, .. } => {
+                Ok((bytes.clone(), format.extension()))
+            }
+            EncodedImage::Rgb8 {
+                width,
+                height,
+                pixels,
+                source,
+            } => {
+                let img = image::RgbImage::from_raw(*width, *height, pixels.clone()).ok_or_else(
+                    || {
+                        RecordingError::write(
+                            &self.dir,
+                            format!("{source}: pixels do not fill {width}×{height}"),
+                        )
+                    },
+                )?;
+                let png =
+                    super::encode_png(&img).map_err(|m| RecordingError::write(&self.dir, m))?;
+                Ok((png, "png"))
+            }
+        }
+    }
+
     /// Flushes `frames.csv` and writes `truth.json` when given. Returns the directory.
     pub fn finish(mut self, truth: Option<&Truth>) -> Result<PathBuf, RecordingError> {
         let csv_path = self.dir.join("frames.csv");

@@ -296,3 +296,220 @@ fn meta_defaults_when_absent() {
     );
     assert!(bad.is_err());
 }
+
+// ---------------------------------------------------------------------------------------
+// MCAP form
+
+use super::ros2;
+use crate::rig::{Side, StereoRig};
+
+fn decoded(p: &RawPair, limits: &Limits) -> (RgbImage, RgbImage) {
+    (
+        decode_image(p.left.as_ref().unwrap(), limits).unwrap(),
+        decode_image(p.right.as_ref().unwrap(), limits).unwrap(),
+    )
+}
+
+#[test]
+fn mcap_round_trip_keeps_frames_robot_pixels_and_truth() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("rec");
+    make_dir(&dir, 5);
+    let truth = Truth::from_rig(&StereoRig::paper_nominal(), [40.0, 30.0, 1900.0]);
+    fs::write(dir.join("truth.json"), truth.to_json()).unwrap();
+    let mcap = tmp.path().join("rec.mcap");
+    let rep = convert(&dir, &mcap).unwrap();
+    assert_eq!((rep.frames_written, rep.robot_readings), (5, 4));
+    assert!(rep.skipped.is_empty() && rep.truncated.is_none() && rep.truth_copied);
+
+    let rec = open_recording(&mcap).unwrap();
+    assert_eq!(rec.form(), RecordingForm::Mcap);
+    assert_eq!(rec.meta(), &meta());
+    assert_eq!(rec.truth(), Some(&truth));
+    assert_eq!(rec.frame_count(), Some(5));
+    let events: Vec<_> = rec.collect();
+    assert_eq!(events.len(), 5, "no notes, no truncation: {events:?}");
+
+    let back = tmp.path().join("back");
+    let rep = convert(&mcap, &back).unwrap();
+    assert_eq!(rep.frames_written, 5);
+    let a = open_recording(&dir).unwrap();
+    let b = open_recording(&back).unwrap();
+    assert_eq!(b.meta(), a.meta());
+    assert_eq!(b.truth(), Some(&truth));
+    let limits = a.limits();
+    let (fa, fb) = (frames(a), frames(b));
+    assert_eq!(fa.len(), fb.len());
+    for (x, y) in fa.iter().zip(&fb) {
+        assert_eq!(x.frame, y.frame);
+        assert!((x.t_s - y.t_s).abs() < 1e-9, "{} vs {}", x.t_s, y.t_s);
+        match (x.robot_mm, y.robot_mm) {
+            (None, None) => {}
+            (Some(p), Some(q)) => assert!((p - q).norm() < 1e-9),
+            other => panic!("robot readings differ: {other:?}"),
+        }
+        assert_eq!(decoded(x, &limits), decoded(y, &limits));
+    }
+    // Refuses to overwrite.
+    assert!(convert(&dir, &mcap).is_err());
+}
+
+#[test]
+fn mcap_raw_images_rgb8_and_bgr8() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("raw.mcap");
+    let mut w = McapWriter::create(&path, &meta()).unwrap();
+    w.write_frame_rgb(0, 0.0, robot(0), &tiny_image(1), &tiny_image(2))
+        .unwrap();
+    // Frame at 0.04 s: left bgr8 with row padding, right rgb8.
+    let img = tiny_image(3);
+    let mut data = Vec::new();
+    for y in 0..H {
+        for x in 0..W {
+            let p = img.get_pixel(x, y).0;
+            data.extend_from_slice(&[p[2], p[1], p[0]]);
+        }
+        data.extend_from_slice(&[0, 0]);
+    }
+    let bgr = ros2::Image {
+        height: H,
+        width: W,
+        encoding: "bgr8".into(),
+        step: W * 3 + 2,
+        data: ros2::Bytes(data),
+        ..Default::default()
+    };
+    w.write_raw_message(Side::Left, 0.04, &bgr).unwrap();
+    let rgb = ros2::Image {
+        height: H,
+        width: W,
+        encoding: "rgb8".into(),
+        step: W * 3,
+        data: ros2::Bytes(tiny_image(4).into_raw()),
+        ..Default::default()
+    };
+    w.write_raw_message(Side::Right, 0.041, &rgb).unwrap();
+    w.finish(None).unwrap();
+    let rec = open_recording(&path).unwrap();
+    let limits = rec.limits();
+    let pairs = frames(rec);
+    assert_eq!(pairs.len(), 2);
+    assert_eq!(decoded(&pairs[0], &limits), (tiny_image(1), tiny_image(2)));
+    assert_eq!(pairs[0].robot_mm, robot(0));
+    assert_eq!(decoded(&pairs[1], &limits), (tiny_image(3), tiny_image(4)));
+    assert!((pairs[1].t_s - 0.04).abs() < 1e-12);
+    assert_eq!(pairs[1].robot_mm, None);
+}
+
+#[test]
+fn unpaired_left_frame_and_mono8_are_frame_issues() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("odd.mcap");
+    let mut w = McapWriter::create(&path, &meta()).unwrap();
+    for i in 0..3u64 {
+        w.write_frame(
+            i,
+            i as f64 * 0.04,
+            robot(i),
+            &tiny_png(1),
+            "png",
+            &tiny_png(2),
+            "png",
+        )
+        .unwrap();
+    }
+    let mono = ros2::Image {
+        height: H,
+        width: W,
+        encoding: "mono8".into(),
+        step: W,
+        data: ros2::Bytes(vec![7; (W * H) as usize]),
+        ..Default::default()
+    };
+    // A left frame 30 ms after the last pair (more than half a period from any right).
+    w.write_raw_message(Side::Left, 0.11, &mono).unwrap();
+    w.finish(None).unwrap();
+    let pairs = frames(open_recording(&path).unwrap());
+    assert_eq!(pairs.len(), 4);
+    assert!(pairs[..3].iter().all(|p| p.left.is_ok() && p.right.is_ok()));
+    let last = &pairs[3];
+    assert_eq!(
+        (last.frame, issue(&last.right).as_str()),
+        (3, "no right frame paired")
+    );
+    let e = issue(&last.left);
+    assert!(e.contains("mono8 image encoding not supported"), "{e}");
+    // The robot reading of frame 2 (at 0.08 s) is nearer frame 2 than frame 3.
+    assert_eq!(pairs[2].robot_mm, robot(2));
+    assert_eq!(last.robot_mm, None);
+}
+
+fn truncated_case(options: McapWriteOptions) {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("cut.mcap");
+    let mut w = McapWriter::create_with_options(&path, &meta(), options).unwrap();
+    for i in 0..10u64 {
+        w.write_frame(
+            i,
+            i as f64 * 0.04,
+            robot(i),
+            &tiny_png(1),
+            "png",
+            &tiny_png(2),
+            "png",
+        )
+        .unwrap();
+    }
+    w.finish(None).unwrap();
+    let bytes = fs::read(&path).unwrap();
+    fs::write(&path, &bytes[..bytes.len() * 6 / 10]).unwrap();
+    let events: Vec<_> = open_recording(&path).unwrap().collect();
+    let Some(RecordingEvent::Truncated(why)) = events.last() else {
+        panic!("no truncation report: {events:?}")
+    };
+    assert!(
+        why.contains("cut.mcap") && why.contains("messages"),
+        "{why}"
+    );
+    let good = events
+        .iter()
+        .filter(|e| matches!(e, RecordingEvent::Frame(p) if p.left.is_ok() && p.right.is_ok()))
+        .count();
+    assert!(
+        (3..10).contains(&good),
+        "{good} complete frames before the cut"
+    );
+    for (i, e) in events.iter().take(good).enumerate() {
+        let RecordingEvent::Frame(p) = e else {
+            panic!()
+        };
+        assert_eq!(p.frame, i as u64);
+    }
+}
+
+#[test]
+fn truncated_mcap_yields_what_came_before_and_says_where() {
+    truncated_case(McapWriteOptions {
+        chunk_size: None,
+        compression: None,
+    });
+    truncated_case(McapWriteOptions {
+        chunk_size: Some(200),
+        compression: None,
+    });
+}
+
+#[test]
+fn not_a_recording_is_an_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let p = tmp.path().join("x.mcap");
+    fs::write(&p, b"hello").unwrap();
+    let e = open_recording(&p).err().unwrap().to_string();
+    assert!(
+        e.contains("x.mcap") && e.contains("not an MCAP file"),
+        "{e}"
+    );
+    let q = tmp.path().join("x.txt");
+    fs::write(&q, b"hello").unwrap();
+    assert!(open_recording(&q).is_err());
+}
