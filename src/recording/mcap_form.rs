@@ -309,7 +309,11 @@ pub(crate) fn open(
                     ),
                     None => format!("after {messages} messages"),
                 };
-                let msg = format!("{}: file cut or damaged {where_}: {e}", path.display());
+                let msg = format!(
+                    "{} ({} bytes): file cut or damaged {where_}: {e}",
+                    path.display(),
+                    buf.len()
+                );
                 if data_end {
                     notes.push(format!(
                         "{msg} (in the summary section; all messages were read)"

@@ -616,7 +616,7 @@ pub struct ConvertReport {
 
 enum Sink {
     Dir(DirectoryWriter),
-    Mcap(McapWriter),
+    Mcap(Box<McapWriter>),
 }
 
 /// Converts a recording into the other form: a directory into `output` as an MCAP file
@@ -629,7 +629,7 @@ pub fn convert(input: &Path, output: &Path) -> Result<ConvertReport, RecordingEr
     let meta = rec.meta().clone();
     let truth = rec.truth.take();
     let mut sink = if is_mcap_path(output) {
-        Sink::Mcap(McapWriter::create(output, &meta)?)
+        Sink::Mcap(Box::new(McapWriter::create(output, &meta)?))
     } else {
         Sink::Dir(DirectoryWriter::create(output, &meta)?)
     };
