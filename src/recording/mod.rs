@@ -8,6 +8,29 @@
 //! A bad frame (missing or unsafe file, no partner image, …) is reported in the pair as a
 //! [`FrameIssue`], never as an error; only a recording that cannot be read at all (bad
 //! `recording.json`, malformed `frames.csv`, not an MCAP file) is a [`RecordingError`].
+//!
+//! Choices where the spec is silent:
+//! - `recording.json`: `image_width`/`image_height` are required; `fps` defaults to 25,
+//!   `rig_from_robot` to identity (it must be a rotation to 1e-3), `markers` to red
+//!   end-effector / yellow target. Unknown fields are ignored.
+//! - `frames.csv`: the header must be exactly the spec's; cells are trimmed; `t_s` must not
+//!   go back; a non-empty robot cell that is not a number is an error, an empty one makes
+//!   that frame's `robot_mm` `None`. An empty image path is a frame issue.
+//! - Image size: checked in [`decode_image`] from the header (limit 8192×8192 and the
+//!   recording's size, so left and right match); directory image files over 256 MiB are
+//!   refused unread.
+//! - MCAP reading loads the whole file and pairs at open (memory ≈ 2× the file). Frames
+//!   are numbered by index in stamp order, so frame numbers with gaps and a first `t_s` ≠ 0
+//!   are not kept through directory → MCAP → directory. An unpaired image becomes a frame
+//!   with the other side's issue. Messages whose CDR does not decode keep their frame (at
+//!   log time) with an issue; a robot message that does not decode is a
+//!   [`RecordingEvent::Note`]. A file without a data-end record is reported truncated.
+//! - MCAP writing: metadata record first (a cut file keeps it), 1 MiB chunks, no
+//!   compression, ROS 2 profile; truth as the attachment `truth.json`; stamps are `t_s`
+//!   from 0 (not wall-clock time); frame ids `stereo_left`, `stereo_right`, `robot_base`.
+//! - Writers refuse to overwrite an existing recording / file.
+//! - [`convert`] leaves out frames with an unreadable side (listed in the report); raw
+//!   MCAP images become PNG files.
 
 mod directory;
 mod mcap_form;
@@ -22,8 +45,8 @@ use image::{ImageFormat, ImageReader, RgbImage};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
-pub use directory::DirectoryWriter;
-pub use mcap_form::{McapWriteOptions, McapWriter};
+pub use directory::{DirectoryWriter, read_frames_csv};
+pub use mcap_form::{METADATA_NAME, McapWriteOptions, McapWriter, ROBOT_TOPIC, TRUTH_ATTACHMENT};
 pub use truth::{Truth, TruthFrame, TruthPixels, TruthRig};
 
 /// The `format` value of version 1 of the recording format.
@@ -614,9 +637,10 @@ pub struct ConvertReport {
     pub truth_copied: bool,
 }
 
+#[allow(clippy::large_enum_variant)] // one per conversion
 enum Sink {
     Dir(DirectoryWriter),
-    Mcap(Box<McapWriter>),
+    Mcap(McapWriter),
 }
 
 /// Converts a recording into the other form: a directory into `output` as an MCAP file
@@ -629,7 +653,7 @@ pub fn convert(input: &Path, output: &Path) -> Result<ConvertReport, RecordingEr
     let meta = rec.meta().clone();
     let truth = rec.truth.take();
     let mut sink = if is_mcap_path(output) {
-        Sink::Mcap(Box::new(McapWriter::create(output, &meta)?))
+        Sink::Mcap(McapWriter::create(output, &meta)?)
     } else {
         Sink::Dir(DirectoryWriter::create(output, &meta)?)
     };
