@@ -14,5 +14,6 @@ pub mod calibration;
 pub mod control;
 pub mod experiments;
 pub mod model;
+pub mod recording;
 pub mod rig;
 pub mod sim;

@@ -1,0 +1,515 @@
+//! Tests of both recording forms.
+
+use std::fs;
+use std::path::Path;
+
+use image::{Rgb, RgbImage};
+use nalgebra::Vector3;
+
+use super::*;
+
+pub(super) const W: u32 = 8;
+pub(super) const H: u32 = 6;
+
+pub(super) fn tiny_image(seed: u8) -> RgbImage {
+    RgbImage::from_fn(W, H, |x, y| {
+        Rgb([seed, (x * 20) as u8, (y * 30) as u8 ^ seed])
+    })
+}
+
+pub(super) fn tiny_png(seed: u8) -> Vec<u8> {
+    encode_png(&tiny_image(seed)).unwrap()
+}
+
+pub(super) fn robot(i: u64) -> Option<Vector3<f64>> {
+    (i != 2).then(|| Vector3::new(812.5 + i as f64, -40.0, 655.0 - 0.1 * i as f64))
+}
+
+pub(super) fn meta() -> RecordingMeta {
+    let mut m = RecordingMeta::new(W, H);
+    m.rig_from_robot = Matrix3::new(0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0);
+    m
+}
+
+/// A directory recording of `n` frames at 25 Hz; frame 2 has no robot reading.
+pub(super) fn make_dir(dir: &Path, n: u64) {
+    let mut w = DirectoryWriter::create(dir, &meta()).unwrap();
+    for i in 0..n {
+        w.write_frame(
+            i,
+            i as f64 * 0.04,
+            robot(i),
+            &tiny_png(i as u8 * 2),
+            "png",
+            &tiny_png(i as u8 * 2 + 1),
+            "png",
+        )
+        .unwrap();
+    }
+    w.finish(None).unwrap();
+}
+
+pub(super) fn frames(rec: Recording) -> Vec<RawPair> {
+    rec.filter_map(|e| match e {
+        RecordingEvent::Frame(p) => Some(p),
+        _ => None,
+    })
+    .collect()
+}
+
+fn issue(r: &Result<EncodedImage, FrameIssue>) -> String {
+    match r {
+        Ok(_) => String::new(),
+        Err(e) => e.0.clone(),
+    }
+}
+
+fn write_csv(dir: &Path, rows: &[&str]) {
+    let mut text = String::from("frame,t_s,left,right,robot_x_mm,robot_y_mm,robot_z_mm\n");
+    for r in rows {
+        text.push_str(r);
+        text.push('\n');
+    }
+    fs::write(dir.join("frames.csv"), text).unwrap();
+}
+
+#[test]
+fn directory_round_trip() {
+    let tmp = tempfile::tempdir().unwrap();
+    make_dir(tmp.path(), 4);
+    let rec = open_recording(tmp.path()).unwrap();
+    assert_eq!(rec.form(), RecordingForm::Directory);
+    assert_eq!(rec.meta(), &meta());
+    assert_eq!(rec.frame_count(), Some(4));
+    let limits = rec.limits();
+    let pairs = frames(rec);
+    assert_eq!(pairs.len(), 4);
+    for (i, p) in pairs.iter().enumerate() {
+        let i = i as u64;
+        assert_eq!(p.frame, i);
+        assert_eq!(p.t_s, i as f64 * 0.04);
+        assert_eq!(p.robot_mm, robot(i));
+        let l = decode_image(p.left.as_ref().unwrap(), &limits).unwrap();
+        let r = decode_image(p.right.as_ref().unwrap(), &limits).unwrap();
+        assert_eq!(l, tiny_image(i as u8 * 2));
+        assert_eq!(r, tiny_image(i as u8 * 2 + 1));
+    }
+}
+
+#[test]
+fn missing_file_is_that_frames_issue() {
+    let tmp = tempfile::tempdir().unwrap();
+    make_dir(tmp.path(), 4);
+    fs::remove_file(tmp.path().join("left/000001.png")).unwrap();
+    let pairs = frames(open_recording(tmp.path()).unwrap());
+    assert_eq!(pairs.len(), 4);
+    assert_eq!(
+        issue(&pairs[1].left),
+        "left image left/000001.png: missing file"
+    );
+    assert!(pairs[1].right.is_ok());
+    assert!(pairs[0].left.is_ok() && pairs[2].left.is_ok() && pairs[3].left.is_ok());
+}
+
+#[test]
+fn corrupt_png_is_a_decode_issue() {
+    let tmp = tempfile::tempdir().unwrap();
+    make_dir(tmp.path(), 2);
+    let png = tiny_png(9);
+    fs::write(tmp.path().join("right/000001.png"), &png[..png.len() / 2]).unwrap();
+    let rec = open_recording(tmp.path()).unwrap();
+    let limits = rec.limits();
+    let pairs = frames(rec);
+    let img = pairs[1].right.as_ref().unwrap();
+    let e = decode_image(img, &limits).unwrap_err();
+    assert!(
+        e.0.starts_with("right image right/000001.png: truncated or corrupt"),
+        "{e}"
+    );
+    assert!(decode_image(pairs[0].right.as_ref().unwrap(), &limits).is_ok());
+}
+
+#[test]
+fn empty_robot_cells_are_none_and_bad_numbers_are_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    make_dir(tmp.path(), 2);
+    write_csv(
+        tmp.path(),
+        &[
+            "0,0.0,left/000000.png,right/000000.png,1,,3",
+            "1,0.04,left/000001.png,right/000001.png,,,",
+        ],
+    );
+    let pairs = frames(open_recording(tmp.path()).unwrap());
+    assert_eq!(pairs[0].robot_mm, None);
+    assert_eq!(pairs[1].robot_mm, None);
+
+    write_csv(
+        tmp.path(),
+        &[
+            "0,0.0,left/000000.png,right/000000.png,1,2,3",
+            "1,0.04,left/000001.png,right/000001.png,1,x2,3",
+        ],
+    );
+    let e = open_recording(tmp.path()).err().unwrap().to_string();
+    assert!(
+        e.ends_with("frames.csv line 3: robot_y_mm \"x2\" is not a number"),
+        "{e}"
+    );
+
+    write_csv(
+        tmp.path(),
+        &[
+            "6,0.0,left/000000.png,right/000000.png,1,2,3",
+            "5,0.04,left/000001.png,right/000001.png,1,2,3",
+        ],
+    );
+    let e = open_recording(tmp.path()).err().unwrap().to_string();
+    assert!(
+        e.ends_with("frames.csv line 3: frame number 5 is not after 6"),
+        "{e}"
+    );
+
+    fs::write(tmp.path().join("frames.csv"), "frame,t,left,right\n").unwrap();
+    let e = open_recording(tmp.path()).err().unwrap().to_string();
+    assert!(e.contains("frames.csv line 1: header is"), "{e}");
+}
+
+#[test]
+fn paths_leaving_the_folder_are_refused() {
+    let outer = tempfile::tempdir().unwrap();
+    let dir = outer.path().join("rec");
+    make_dir(&dir, 2);
+    fs::write(outer.path().join("outside.png"), tiny_png(1)).unwrap();
+    let abs = outer.path().join("outside.png");
+    #[cfg(unix)]
+    std::os::unix::fs::symlink(&abs, dir.join("left/link.png")).unwrap();
+    write_csv(
+        &dir,
+        &[
+            "0,0.0,../outside.png,right/000000.png,1,2,3",
+            &format!("1,0.04,left/000001.png,{},1,2,3", abs.display()),
+            "2,0.08,left/link.png,right/000001.png,1,2,3",
+        ],
+    );
+    let pairs = frames(open_recording(&dir).unwrap());
+    assert!(
+        issue(&pairs[0].left).contains("'..' refused"),
+        "{}",
+        issue(&pairs[0].left)
+    );
+    assert!(issue(&pairs[1].right).contains("absolute path refused"));
+    assert!(pairs[1].left.is_ok());
+    #[cfg(unix)]
+    assert!(
+        issue(&pairs[2].left).contains("symlink leads outside"),
+        "{}",
+        issue(&pairs[2].left)
+    );
+}
+
+/// CRC-32 (PNG's) for patching chunks.
+fn crc32(data: &[u8]) -> u32 {
+    let mut c = 0xffff_ffffu32;
+    for &b in data {
+        c ^= u32::from(b);
+        for _ in 0..8 {
+            c = if c & 1 != 0 {
+                0xedb8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
+        }
+    }
+    !c
+}
+
+#[test]
+fn huge_header_is_refused_before_decoding() {
+    let mut png = tiny_png(3);
+    // IHDR data starts at 16 (8 signature + 4 length + 4 type); width, height are 4 bytes each.
+    png[16..20].copy_from_slice(&100_000u32.to_be_bytes());
+    png[20..24].copy_from_slice(&100_000u32.to_be_bytes());
+    let crc = crc32(&png[12..29]);
+    png[29..33].copy_from_slice(&crc.to_be_bytes());
+    let img = EncodedImage::Compressed {
+        format: CompressedFormat::Png,
+        bytes: png,
+        source: "left image left/000000.png".into(),
+    };
+    let e = decode_image(&img, &Limits::default()).unwrap_err();
+    assert_eq!(
+        e.0,
+        "left image left/000000.png: image 100000×100000 exceeds limit 8192×8192"
+    );
+    // A frame of the wrong size for the recording is refused too.
+    let small = EncodedImage::Compressed {
+        format: CompressedFormat::Png,
+        bytes: tiny_png(1),
+        source: "x".into(),
+    };
+    let lim = Limits {
+        expected: Some((W + 1, H)),
+        ..Limits::default()
+    };
+    assert!(
+        decode_image(&small, &lim)
+            .unwrap_err()
+            .0
+            .contains("recording says")
+    );
+}
+
+#[test]
+fn bad_recording_json_names_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    make_dir(tmp.path(), 1);
+    let json = tmp.path().join("recording.json");
+    let text = fs::read_to_string(&json).unwrap();
+    fs::write(
+        &json,
+        text.replace("stereo-recording/1", "stereo-recording/9"),
+    )
+    .unwrap();
+    let e = open_recording(tmp.path()).err().unwrap().to_string();
+    assert!(e.contains(&json.display().to_string()), "{e}");
+    assert!(e.contains("expected \"stereo-recording/1\""), "{e}");
+    fs::remove_file(&json).unwrap();
+    let e = open_recording(tmp.path()).err().unwrap().to_string();
+    assert!(
+        e.starts_with(&format!("cannot read {}", json.display())),
+        "{e}"
+    );
+}
+
+#[test]
+fn meta_defaults_when_absent() {
+    let m = RecordingMeta::from_json(
+        r#"{"format":"stereo-recording/1","image_width":640,"image_height":480}"#,
+        Path::new("recording.json"),
+    )
+    .unwrap();
+    assert_eq!(m, RecordingMeta::new(640, 480));
+    let bad = RecordingMeta::from_json(
+        r#"{"format":"stereo-recording/1","image_width":640,"image_height":480,"rig_from_robot":[[2,0,0],[0,1,0],[0,0,1]]}"#,
+        Path::new("recording.json"),
+    );
+    assert!(bad.is_err());
+}
+
+// ---------------------------------------------------------------------------------------
+// MCAP form
+
+use super::ros2;
+use crate::rig::{Side, StereoRig};
+
+fn decoded(p: &RawPair, limits: &Limits) -> (RgbImage, RgbImage) {
+    (
+        decode_image(p.left.as_ref().unwrap(), limits).unwrap(),
+        decode_image(p.right.as_ref().unwrap(), limits).unwrap(),
+    )
+}
+
+#[test]
+fn mcap_round_trip_keeps_frames_robot_pixels_and_truth() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("rec");
+    make_dir(&dir, 5);
+    let truth = Truth::from_rig(&StereoRig::paper_nominal(), [40.0, 30.0, 1900.0]);
+    fs::write(dir.join("truth.json"), truth.to_json()).unwrap();
+    let mcap = tmp.path().join("rec.mcap");
+    let rep = convert(&dir, &mcap).unwrap();
+    assert_eq!((rep.frames_written, rep.robot_readings), (5, 4));
+    assert!(rep.skipped.is_empty() && rep.truncated.is_none() && rep.truth_copied);
+
+    let rec = open_recording(&mcap).unwrap();
+    assert_eq!(rec.form(), RecordingForm::Mcap);
+    assert_eq!(rec.meta(), &meta());
+    assert_eq!(rec.truth(), Some(&truth));
+    assert_eq!(rec.frame_count(), Some(5));
+    let events: Vec<_> = rec.collect();
+    assert_eq!(events.len(), 5, "no notes, no truncation: {events:?}");
+
+    let back = tmp.path().join("back");
+    let rep = convert(&mcap, &back).unwrap();
+    assert_eq!(rep.frames_written, 5);
+    let a = open_recording(&dir).unwrap();
+    let b = open_recording(&back).unwrap();
+    assert_eq!(b.meta(), a.meta());
+    assert_eq!(b.truth(), Some(&truth));
+    let limits = a.limits();
+    let (fa, fb) = (frames(a), frames(b));
+    assert_eq!(fa.len(), fb.len());
+    for (x, y) in fa.iter().zip(&fb) {
+        assert_eq!(x.frame, y.frame);
+        assert!((x.t_s - y.t_s).abs() < 1e-9, "{} vs {}", x.t_s, y.t_s);
+        match (x.robot_mm, y.robot_mm) {
+            (None, None) => {}
+            (Some(p), Some(q)) => assert!((p - q).norm() < 1e-9),
+            other => panic!("robot readings differ: {other:?}"),
+        }
+        assert_eq!(decoded(x, &limits), decoded(y, &limits));
+    }
+    // Refuses to overwrite.
+    assert!(convert(&dir, &mcap).is_err());
+}
+
+#[test]
+fn mcap_raw_images_rgb8_and_bgr8() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("raw.mcap");
+    let mut w = McapWriter::create(&path, &meta()).unwrap();
+    w.write_frame_rgb(0, 0.0, robot(0), &tiny_image(1), &tiny_image(2))
+        .unwrap();
+    // Frame at 0.04 s: left bgr8 with row padding, right rgb8.
+    let img = tiny_image(3);
+    let mut data = Vec::new();
+    for y in 0..H {
+        for x in 0..W {
+            let p = img.get_pixel(x, y).0;
+            data.extend_from_slice(&[p[2], p[1], p[0]]);
+        }
+        data.extend_from_slice(&[0, 0]);
+    }
+    let bgr = ros2::Image {
+        height: H,
+        width: W,
+        encoding: "bgr8".into(),
+        step: W * 3 + 2,
+        data: ros2::Bytes(data),
+        ..Default::default()
+    };
+    w.write_raw_message(Side::Left, 0.04, &bgr).unwrap();
+    let rgb = ros2::Image {
+        height: H,
+        width: W,
+        encoding: "rgb8".into(),
+        step: W * 3,
+        data: ros2::Bytes(tiny_image(4).into_raw()),
+        ..Default::default()
+    };
+    w.write_raw_message(Side::Right, 0.041, &rgb).unwrap();
+    w.finish(None).unwrap();
+    let rec = open_recording(&path).unwrap();
+    let limits = rec.limits();
+    let pairs = frames(rec);
+    assert_eq!(pairs.len(), 2);
+    assert_eq!(decoded(&pairs[0], &limits), (tiny_image(1), tiny_image(2)));
+    assert_eq!(pairs[0].robot_mm, robot(0));
+    assert_eq!(decoded(&pairs[1], &limits), (tiny_image(3), tiny_image(4)));
+    assert!((pairs[1].t_s - 0.04).abs() < 1e-12);
+    assert_eq!(pairs[1].robot_mm, None);
+}
+
+#[test]
+fn unpaired_left_frame_and_mono8_are_frame_issues() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("odd.mcap");
+    let mut w = McapWriter::create(&path, &meta()).unwrap();
+    for i in 0..3u64 {
+        w.write_frame(
+            i,
+            i as f64 * 0.04,
+            robot(i),
+            &tiny_png(1),
+            "png",
+            &tiny_png(2),
+            "png",
+        )
+        .unwrap();
+    }
+    let mono = ros2::Image {
+        height: H,
+        width: W,
+        encoding: "mono8".into(),
+        step: W,
+        data: ros2::Bytes(vec![7; (W * H) as usize]),
+        ..Default::default()
+    };
+    // A left frame 30 ms after the last pair (more than half a period from any right).
+    w.write_raw_message(Side::Left, 0.11, &mono).unwrap();
+    w.finish(None).unwrap();
+    let pairs = frames(open_recording(&path).unwrap());
+    assert_eq!(pairs.len(), 4);
+    assert!(pairs[..3].iter().all(|p| p.left.is_ok() && p.right.is_ok()));
+    let last = &pairs[3];
+    assert_eq!(
+        (last.frame, issue(&last.right).as_str()),
+        (3, "no right frame paired")
+    );
+    let e = issue(&last.left);
+    assert!(e.contains("mono8 image encoding not supported"), "{e}");
+    // The robot reading of frame 2 (at 0.08 s) is nearer frame 2 than frame 3.
+    assert_eq!(pairs[2].robot_mm, robot(2));
+    assert_eq!(last.robot_mm, None);
+}
+
+fn truncated_case(options: McapWriteOptions) {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("cut.mcap");
+    let mut w = McapWriter::create_with_options(&path, &meta(), options).unwrap();
+    for i in 0..10u64 {
+        w.write_frame(
+            i,
+            i as f64 * 0.04,
+            robot(i),
+            &tiny_png(1),
+            "png",
+            &tiny_png(2),
+            "png",
+        )
+        .unwrap();
+    }
+    w.finish(None).unwrap();
+    let bytes = fs::read(&path).unwrap();
+    fs::write(&path, &bytes[..bytes.len() * 6 / 10]).unwrap();
+    let events: Vec<_> = open_recording(&path).unwrap().collect();
+    let Some(RecordingEvent::Truncated(why)) = events.last() else {
+        panic!("no truncation report: {events:?}")
+    };
+    assert!(
+        why.contains("cut.mcap") && why.contains("messages"),
+        "{why}"
+    );
+    let good = events
+        .iter()
+        .filter(|e| matches!(e, RecordingEvent::Frame(p) if p.left.is_ok() && p.right.is_ok()))
+        .count();
+    assert!(
+        (3..10).contains(&good),
+        "{good} complete frames before the cut"
+    );
+    for (i, e) in events.iter().take(good).enumerate() {
+        let RecordingEvent::Frame(p) = e else {
+            panic!()
+        };
+        assert_eq!(p.frame, i as u64);
+    }
+}
+
+#[test]
+fn truncated_mcap_yields_what_came_before_and_says_where() {
+    truncated_case(McapWriteOptions {
+        chunk_size: None,
+        compression: None,
+    });
+    truncated_case(McapWriteOptions {
+        chunk_size: Some(200),
+        compression: None,
+    });
+}
+
+#[test]
+fn not_a_recording_is_an_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let p = tmp.path().join("x.mcap");
+    fs::write(&p, b"hello").unwrap();
+    let e = open_recording(&p).err().unwrap().to_string();
+    assert!(
+        e.contains("x.mcap") && e.contains("not an MCAP file"),
+        "{e}"
+    );
+    let q = tmp.path().join("x.txt");
+    fs::write(&q, b"hello").unwrap();
+    assert!(open_recording(&q).is_err());
+}
