@@ -1,0 +1,831 @@
+//! The vision front end: colour segmentation of the two markers (the red end-effector
+//! mark Q and the yellow target ball P) and their sub-pixel centroids.
+//!
+//! Pipeline, per image (designed so that the passes can be fused later):
+//!
+//! 1. [`classify`]: one pass over the RGB pixels with integer arithmetic giving a
+//!    per-pixel class label (`u8`: 0 none, `1 + i` for the i-th [`ColorClass`]).
+//! 2. Connected components of the label image (imageproc's labelling, 8-connectivity;
+//!    pixels of different classes are never joined).
+//! 3. One pass accumulating raw moments (count, Σx, Σy, Σx², Σy², Σxy, bounding box)
+//!    per component.
+//! 4. Per class: candidates filtered by area and roundness, the best one picked by
+//!    size × roundness², the frame rejected when it is ambiguous or the blob clipped.
+//! 5. Refinement of the chosen blob only: holes (the white specular highlight) are
+//!    filled, and the centroid is computed with fractional (soft-edge) weights on the
+//!    boundary pixels, so that anti-aliased edges and the colour threshold do not bias
+//!    it.
+//!
+//! Pixel-centre convention: pixel (x, y) covers [x − 0.5, x + 0.5] × [y − 0.5, y + 0.5];
+//! the centroid of a single pixel at column 3 is u = 3.0.
+
+use image::{GrayImage, Luma, RgbImage};
+use imageproc::region_labelling::{Connectivity, connected_components};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::model::{MarkerPixels, PixelUv, StereoPixels};
+use crate::rig::Side;
+
+#[cfg(test)]
+mod tests;
+
+/// A colour test for one marker, in HSV terms (H in degrees, S = (max − min)/max in
+/// [0, 1], V = max(R, G, B) in 0..=255), evaluated with integer arithmetic.
+///
+/// A pixel belongs to the class when its hue lies in `[hue_min_deg, hue_max_deg]`
+/// (when `hue_min_deg > hue_max_deg` the range wraps through 0°, as red does), its
+/// saturation is at least `min_saturation` and its value at least `min_value`.
+///
+/// Hue and saturation do not change when a colour is scaled (shading, lighting) or
+/// mixed with grey (anti-aliased edges on a grey background), which is why the test is
+/// made in these terms; the value threshold only removes dark pixels whose hue is
+/// noise.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ColorClass {
+    /// Lower end of the hue range, degrees in [0, 360).
+    pub hue_min_deg: f64,
+    /// Upper end of the hue range, degrees in [0, 360); below `hue_min_deg` to wrap.
+    pub hue_max_deg: f64,
+    /// Minimum saturation (max − min)/max, in [0, 1].
+    pub min_saturation: f64,
+    /// Minimum value max(R, G, B), 0..=255.
+    pub min_value: u8,
+}
+
+impl Default for ColorClass {
+    fn default() -> Self {
+        Self::red()
+    }
+}
+
+impl ColorClass {
+    /// The red end-effector mark: hue 340°..18° (wrapping through 0°), S ≥ 0.35,
+    /// V ≥ 40.
+    ///
+    /// Pure red and its shades and tints have hue 0°; orange (≈30°) and brown (≈20–30°,
+    /// dark) stay out. S ≥ 0.35 rejects the grey background and the white highlight's
+    /// core (which is then filled as a hole). V ≥ 40 keeps the shaded side of a sphere
+    /// down to ≈ 25 % of a 200-level red at 0.8× lighting (40/(0.8·200)), with margin
+    /// over the required 35 %.
+    pub fn red() -> Self {
+        Self {
+            hue_min_deg: 340.0,
+            hue_max_deg: 18.0,
+            min_saturation: 0.35,
+            min_value: 40,
+        }
+    }
+
+    /// The yellow target ball: hue 42°..72°, S ≥ 0.35, V ≥ 40.
+    ///
+    /// A golden yellow (230, 200, 30) has hue 51°, 56° when clipped at 1.2× lighting;
+    /// orange stays below ≈ 35°, so the boundary sits half way at 42°. Same S and V
+    /// reasoning as for [`ColorClass::red`].
+    pub fn yellow() -> Self {
+        Self {
+            hue_min_deg: 42.0,
+            hue_max_deg: 72.0,
+            min_saturation: 0.35,
+            min_value: 40,
+        }
+    }
+
+    /// Whether an RGB pixel passes this colour test (the slow, readable form; the same
+    /// test as the integer one used by [`classify`]).
+    pub fn contains(&self, rgb: [u8; 3]) -> bool {
+        IntClass::new(self).test(rgb)
+    }
+
+    /// The centre of the hue range, degrees in [0, 360).
+    pub fn hue_center_deg(&self) -> f64 {
+        let (lo, mut hi) = (self.hue_min_deg, self.hue_max_deg);
+        if hi < lo {
+            hi += 360.0;
+        }
+        ((lo + hi) / 2.0).rem_euclid(360.0)
+    }
+}
+
+/// Parameters of the marker detector, loadable from a `[vision]` TOML table; every
+/// missing field takes its default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct VisionConfig {
+    /// Colour of the target P. Default: [`ColorClass::yellow`].
+    pub target: ColorClass,
+    /// Colour of the end-effector mark Q. Default: [`ColorClass::red`].
+    pub end_effector: ColorClass,
+    /// Smallest accepted blob, pixels. Default 50 (a disc of radius 4 px; the red
+    /// mark is ≥ 8 px in radius, i.e. ≥ 200 px, in the working range).
+    pub min_area_px: u32,
+    /// Largest accepted blob, pixels. Default 40 000 (radius 113 px; the yellow ball is
+    /// ≤ 60 px in radius, ≈ 11 300 px).
+    pub max_area_px: u32,
+    /// Smallest accepted roundness (see [`Blob::roundness`]). Default 0.7: a disc
+    /// scores ≈ 1, a digitised or JPEG-compressed one ≥ 0.9, a half disc 0.5.
+    pub min_roundness: f64,
+    /// The frame is ambiguous when the second-largest candidate of a class has at least
+    /// this fraction of the largest one's area. Default 0.5.
+    pub ambiguity_ratio: f64,
+    /// A blob whose bounding box comes within this many pixels of the image border is
+    /// clipped (pixels with x < margin or x ≥ width − margin, same for y). Default 2.
+    pub border_margin_px: u32,
+    /// Weight boundary pixels by their estimated fractional membership (soft-edge
+    /// centroid). Default true; false gives the plain binary-mask centroid.
+    pub soft_edges: bool,
+}
+
+impl Default for VisionConfig {
+    fn default() -> Self {
+        Self {
+            target: ColorClass::yellow(),
+            end_effector: ColorClass::red(),
+            min_area_px: 50,
+            max_area_px: 40_000,
+            min_roundness: 0.7,
+            ambiguity_ratio: 0.5,
+            border_margin_px: 2,
+            soft_edges: true,
+        }
+    }
+}
+
+/// One detected marker blob.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Blob {
+    /// Sub-pixel centroid (pixel-centre convention), pixels.
+    pub centroid: PixelUv,
+    /// Area in pixels: the pixels passing the colour test plus the enclosed holes.
+    pub area_px: u32,
+    /// Smallest column of the blob.
+    pub min_x: u32,
+    /// Smallest row of the blob.
+    pub min_y: u32,
+    /// Largest column of the blob.
+    pub max_x: u32,
+    /// Largest row of the blob.
+    pub max_y: u32,
+    /// Moment-based roundness in [0, 1]: sqrt(λmin/λmax) × min(1, A / (4π sqrt(λmin
+    /// λmax))), with λ the eigenvalues of the blob's second-moment matrix (each pixel
+    /// counted as a unit square, i.e. +1/12 on the diagonal) and A its area. The first
+    /// factor is the axis ratio of the equivalent ellipse, the second how well the
+    /// pixels fill that ellipse (1 for any filled ellipse, smaller for rings and
+    /// scattered pixels). 1 for a disc.
+    pub roundness: f64,
+    /// Confidence in [0, 1]: roundness × (1 − second/first) × min(1, A / (4 ×
+    /// min_area_px)), where second/first is the area ratio of the runner-up candidate
+    /// of the same class to this blob (0 when there is none). It falls for non-round,
+    /// nearly ambiguous and small blobs.
+    pub confidence: f64,
+}
+
+/// Why a marker could not be measured in one image.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum MarkerError {
+    /// No pixel group of the marker's colour passes the size and shape tests.
+    #[error("not found")]
+    NotFound,
+    /// Blobs of the colour exist but all are below the minimum area.
+    #[error("too small ({area_px} px)")]
+    TooSmall {
+        /// Area of the largest blob, pixels.
+        area_px: u32,
+    },
+    /// Blobs of the right size exist but none is round enough.
+    #[error("not round (roundness {roundness:.2})")]
+    NotRound {
+        /// Roundness of the largest such blob.
+        roundness: f64,
+    },
+    /// The marker's blob reaches the image border (within the margin).
+    #[error("clipped by the image border")]
+    Clipped,
+    /// Two or more candidates of similar size.
+    #[error("ambiguous ({candidates} candidates)")]
+    Ambiguous {
+        /// Number of candidates whose area is within the ambiguity ratio of the best.
+        candidates: usize,
+    },
+}
+
+/// Which of the two markers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Marker {
+    /// The target P (yellow ball).
+    Target,
+    /// The end-effector mark Q (red).
+    EndEffector,
+}
+
+impl Marker {
+    /// Both markers, target first.
+    pub const BOTH: [Marker; 2] = [Marker::Target, Marker::EndEffector];
+
+    /// "target" or "end-effector".
+    pub fn name(self) -> &'static str {
+        match self {
+            Marker::Target => "target",
+            Marker::EndEffector => "end-effector",
+        }
+    }
+}
+
+/// A frame pair that cannot be used, with which marker, which camera and why.
+#[derive(Debug, Clone, PartialEq, Error)]
+#[error("{} {} in {} image", marker.name(), reason_phrase(reason), side.name())]
+pub struct FrameSkip {
+    /// The marker that failed.
+    pub marker: Marker,
+    /// The camera in which it failed.
+    pub side: Side,
+    /// Why.
+    pub reason: MarkerError,
+}
+
+fn reason_phrase(e: &MarkerError) -> String {
+    e.to_string()
+}
+
+/// The four blobs of a usable frame pair.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MarkerDetections {
+    /// Target P in the left image.
+    pub target_left: Blob,
+    /// Target P in the right image.
+    pub target_right: Blob,
+    /// End-effector Q in the left image.
+    pub end_effector_left: Blob,
+    /// End-effector Q in the right image.
+    pub end_effector_right: Blob,
+}
+
+impl MarkerDetections {
+    /// The four centroids as the measurement model's observation.
+    pub fn pixels(&self) -> MarkerPixels {
+        MarkerPixels {
+            target: StereoPixels {
+                left: self.target_left.centroid,
+                right: self.target_right.centroid,
+            },
+            end_effector: StereoPixels {
+                left: self.end_effector_left.centroid,
+                right: self.end_effector_right.centroid,
+            },
+        }
+    }
+
+    /// The blob of one marker in one camera.
+    pub fn blob(&self, marker: Marker, side: Side) -> &Blob {
+        match (marker, side) {
+            (Marker::Target, Side::Left) => &self.target_left,
+            (Marker::Target, Side::Right) => &self.target_right,
+            (Marker::EndEffector, Side::Left) => &self.end_effector_left,
+            (Marker::EndEffector, Side::Right) => &self.end_effector_right,
+        }
+    }
+
+    /// The smallest confidence of the four blobs.
+    pub fn min_confidence(&self) -> f64 {
+        [
+            self.target_left.confidence,
+            self.target_right.confidence,
+            self.end_effector_left.confidence,
+            self.end_effector_right.confidence,
+        ]
+        .into_iter()
+        .fold(1.0, f64::min)
+    }
+}
+
+// ---------------------------------------------------------------------------------
+// Colour test, integer form.
+
+/// Hue in units of 1/HUE_SCALE degree.
+const HUE_SCALE: i32 = 16;
+const HUE_FULL: i32 = 360 * HUE_SCALE;
+
+/// A [`ColorClass`] turned into integer thresholds.
+#[derive(Debug, Clone, Copy)]
+struct IntClass {
+    hue_lo: i32,
+    hue_hi: i32,
+    wraps: bool,
+    /// min_saturation in 1/256 units: C·256 ≥ sat·V.
+    sat256: i32,
+    min_value: i32,
+    /// Linear class-strength projection (see `strength`), ×1024.
+    wr: i32,
+    wg: i32,
+    wb: i32,
+}
+
+impl IntClass {
+    fn new(c: &ColorClass) -> Self {
+        let h = |d: f64| ((d.rem_euclid(360.0)) * HUE_SCALE as f64).round() as i32;
+        let (hue_lo, hue_hi) = (h(c.hue_min_deg), h(c.hue_max_deg));
+        // Strength: the projection of the chroma vector (a, b) = (R − (G+B)/2,
+        // √3/2 (G − B)) on the class's central hue direction. Linear in RGB, zero for
+        // any grey, unchanged by adding white.
+        let hc = c.hue_center_deg().to_radians();
+        let (s, co) = hc.sin_cos();
+        let k = 3f64.sqrt() / 2.0;
+        let wr = co;
+        let wg = -0.5 * co + k * s;
+        let wb = -0.5 * co - k * s;
+        Self {
+            hue_lo,
+            hue_hi,
+            wraps: hue_lo > hue_hi,
+            sat256: (c.min_saturation.clamp(0.0, 1.0) * 256.0).round() as i32,
+            min_value: c.min_value as i32,
+            wr: (wr * 1024.0).round() as i32,
+            wg: (wg * 1024.0).round() as i32,
+            wb: (wb * 1024.0).round() as i32,
+        }
+    }
+
+    #[inline]
+    fn test(&self, [r, g, b]: [u8; 3]) -> bool {
+        let (r, g, b) = (r as i32, g as i32, b as i32);
+        let max = r.max(g).max(b);
+        let min = r.min(g).min(b);
+        let c = max - min;
+        if max < self.min_value || c == 0 || c * 256 < self.sat256 * max {
+            return false;
+        }
+        // HSV hue, 1/HUE_SCALE degree units.
+        let h = if max == r {
+            (60 * HUE_SCALE * (g - b)) / c
+        } else if max == g {
+            120 * HUE_SCALE + (60 * HUE_SCALE * (b - r)) / c
+        } else {
+            240 * HUE_SCALE + (60 * HUE_SCALE * (r - g)) / c
+        };
+        let h = if h < 0 { h + HUE_FULL } else { h };
+        if self.wraps {
+            h >= self.hue_lo || h <= self.hue_hi
+        } else {
+            h >= self.hue_lo && h <= self.hue_hi
+        }
+    }
+
+    /// Class strength ×1024 (see `new`).
+    #[inline]
+    fn strength(&self, [r, g, b]: [u8; 3]) -> i32 {
+        self.wr * r as i32 + self.wg * g as i32 + self.wb * b as i32
+    }
+}
+
+/// One pass over the image: label 0 for no class, `1 + i` for the first class `i` of
+/// `classes` that the pixel passes. At most 254 classes.
+pub fn classify(image: &RgbImage, classes: &[&ColorClass]) -> GrayImage {
+    let ints: Vec<IntClass> = classes.iter().take(254).map(|c| IntClass::new(c)).collect();
+    let (w, h) = image.dimensions();
+    let mut out = GrayImage::new(w, h);
+    for (dst, px) in out.as_mut().iter_mut().zip(image.as_raw().chunks_exact(3)) {
+        let rgb = [px[0], px[1], px[2]];
+        for (i, c) in ints.iter().enumerate() {
+            if c.test(rgb) {
+                *dst = (i + 1) as u8;
+                break;
+            }
+        }
+    }
+    out
+}
+
+/// The boolean mask of one class, 255 where the colour test passes and 0 elsewhere
+/// (for logging and inspection).
+pub fn class_mask(image: &RgbImage, class: &ColorClass) -> GrayImage {
+    let mut m = classify(image, &[class]);
+    for p in m.as_mut() {
+        *p = if *p != 0 { 255 } else { 0 };
+    }
+    m
+}
+
+// ---------------------------------------------------------------------------------
+// Components and moments.
+
+/// Raw moments of one connected component.
+#[derive(Debug, Clone, Copy)]
+struct Moments {
+    class: u8,
+    n: u64,
+    sx: u64,
+    sy: u64,
+    sxx: u64,
+    syy: u64,
+    sxy: u64,
+    min_x: u32,
+    min_y: u32,
+    max_x: u32,
+    max_y: u32,
+}
+
+impl Moments {
+    const EMPTY: Moments = Moments {
+        class: 0,
+        n: 0,
+        sx: 0,
+        sy: 0,
+        sxx: 0,
+        syy: 0,
+        sxy: 0,
+        min_x: u32::MAX,
+        min_y: u32::MAX,
+        max_x: 0,
+        max_y: 0,
+    };
+
+    #[inline]
+    fn add(&mut self, x: u32, y: u32) {
+        let (xu, yu) = (x as u64, y as u64);
+        self.n += 1;
+        self.sx += xu;
+        self.sy += yu;
+        self.sxx += xu * xu;
+        self.syy += yu * yu;
+        self.sxy += xu * yu;
+        self.min_x = self.min_x.min(x);
+        self.min_y = self.min_y.min(y);
+        self.max_x = self.max_x.max(x);
+        self.max_y = self.max_y.max(y);
+    }
+
+    fn roundness(&self) -> f64 {
+        if self.n == 0 {
+            return 0.0;
+        }
+        let n = self.n as f64;
+        let mx = self.sx as f64 / n;
+        let my = self.sy as f64 / n;
+        let cxx = self.sxx as f64 / n - mx * mx + 1.0 / 12.0;
+        let cyy = self.syy as f64 / n - my * my + 1.0 / 12.0;
+        let cxy = self.sxy as f64 / n - mx * my;
+        roundness_from_cov(n, cxx, cyy, cxy)
+    }
+
+    fn touches_border(&self, w: u32, h: u32, margin: u32) -> bool {
+        self.min_x < margin
+            || self.min_y < margin
+            || self.max_x + margin >= w
+            || self.max_y + margin >= h
+    }
+}
+
+/// See [`Blob::roundness`].
+fn roundness_from_cov(area: f64, cxx: f64, cyy: f64, cxy: f64) -> f64 {
+    let tr = cxx + cyy;
+    let det = cxx * cyy - cxy * cxy;
+    let disc = ((cxx - cyy).powi(2) / 4.0 + cxy * cxy).sqrt();
+    let l1 = tr / 2.0 + disc;
+    let l2 = tr / 2.0 - disc;
+    if !(l1 > 0.0 && l2 > 0.0 && det > 0.0) {
+        return 0.0;
+    }
+    let axis = (l2 / l1).sqrt();
+    let fill = (area / (4.0 * std::f64::consts::PI * det.sqrt())).min(1.0);
+    (axis * fill).clamp(0.0, 1.0)
+}
+
+/// Labelled components of one image with their moments.
+struct Components {
+    labels: image::ImageBuffer<Luma<u32>, Vec<u32>>,
+    /// Indexed by component label (0 unused).
+    moments: Vec<Moments>,
+}
+
+fn components(classes: &GrayImage) -> Components {
+    let labels = connected_components(classes, Connectivity::Eight, Luma([0u8]));
+    let max_label = labels.as_raw().iter().copied().max().unwrap_or(0) as usize;
+    let mut moments = vec![Moments::EMPTY; max_label + 1];
+    let w = classes.width() as usize;
+    for (i, (&l, &c)) in labels.as_raw().iter().zip(classes.as_raw()).enumerate() {
+        if l != 0 {
+            let m = &mut moments[l as usize];
+            m.class = c;
+            m.add((i % w) as u32, (i / w) as u32);
+        }
+    }
+    Components { labels, moments }
+}
+
+// ---------------------------------------------------------------------------------
+// Selection and refinement.
+
+fn select(
+    image: &RgbImage,
+    comps: &Components,
+    class_label: u8,
+    class: &ColorClass,
+    cfg: &VisionConfig,
+) -> Result<Blob, MarkerError> {
+    let (w, h) = image.dimensions();
+    let mut largest_small: u32 = 0;
+    let mut best_not_round: Option<(u64, f64)> = None;
+    let mut largest_clipped: u64 = 0;
+    // (label, area, roundness, score)
+    let mut cands: Vec<(u32, u64, f64, f64)> = Vec::new();
+    for (label, m) in comps.moments.iter().enumerate() {
+        if m.n == 0 || m.class != class_label {
+            continue;
+        }
+        if m.n < cfg.min_area_px as u64 {
+            largest_small = largest_small.max(m.n as u32);
+            continue;
+        }
+        if m.touches_border(w, h, cfg.border_margin_px) {
+            largest_clipped = largest_clipped.max(m.n);
+            continue;
+        }
+        if m.n > cfg.max_area_px as u64 {
+            continue;
+        }
+        let r = m.roundness();
+        if r < cfg.min_roundness {
+            if best_not_round.is_none_or(|(n, _)| m.n > n) {
+                best_not_round = Some((m.n, r));
+            }
+            continue;
+        }
+        cands.push((label as u32, m.n, r, m.n as f64 * r * r));
+    }
+    cands.sort_by(|a, b| b.3.total_cmp(&a.3));
+    let Some(&(best_label, best_area, _, _)) = cands.first() else {
+        return Err(if largest_clipped > 0 {
+            MarkerError::Clipped
+        } else if let Some((_, roundness)) = best_not_round {
+            MarkerError::NotRound { roundness }
+        } else if largest_small > 0 {
+            MarkerError::TooSmall {
+                area_px: largest_small,
+            }
+        } else {
+            MarkerError::NotFound
+        });
+    };
+    if largest_clipped > best_area {
+        return Err(MarkerError::Clipped);
+    }
+    let thresh = cfg.ambiguity_ratio * best_area as f64;
+    let similar = cands.iter().filter(|c| c.1 as f64 >= thresh).count();
+    if similar > 1 {
+        return Err(MarkerError::Ambiguous {
+            candidates: similar,
+        });
+    }
+    let second = cands
+        .iter()
+        .skip(1)
+        .map(|c| c.1)
+        .max()
+        .unwrap_or(0)
+        .max(largest_clipped);
+    let m = &comps.moments[best_label as usize];
+    let mut blob = refine(
+        image,
+        &comps.labels,
+        best_label,
+        m,
+        &IntClass::new(class),
+        cfg,
+    );
+    let sep = 1.0 - (second as f64 / blob.area_px.max(1) as f64).min(1.0);
+    let size = (blob.area_px as f64 / (4.0 * cfg.min_area_px.max(1) as f64)).min(1.0);
+    blob.confidence = (blob.roundness * sep * size).clamp(0.0, 1.0);
+    Ok(blob)
+}
+
+/// Hole filling and soft-edge centroid of one component.
+fn refine(
+    image: &RgbImage,
+    labels: &image::ImageBuffer<Luma<u32>, Vec<u32>>,
+    label: u32,
+    m: &Moments,
+    class: &IntClass,
+    cfg: &VisionConfig,
+) -> Blob {
+    let (w, h) = image.dimensions();
+    // Working window: the bounding box grown by PAD (clamped to the image).
+    const PAD: u32 = 3;
+    let x0 = m.min_x.saturating_sub(PAD);
+    let y0 = m.min_y.saturating_sub(PAD);
+    let x1 = (m.max_x + PAD).min(w - 1);
+    let y1 = (m.max_y + PAD).min(h - 1);
+    let ww = (x1 - x0 + 1) as usize;
+    let wh = (y1 - y0 + 1) as usize;
+    let idx = |x: u32, y: u32| (y - y0) as usize * ww + (x - x0) as usize;
+
+    // inside: 1 = component pixel, 2 = hole, 0 = outside (reached from the window
+    // border without crossing the component).
+    let mut inside = vec![1u8; ww * wh];
+    let mut stack: Vec<(u32, u32)> = Vec::new();
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            if labels.get_pixel(x, y)[0] != label {
+                inside[idx(x, y)] = 2; // provisional: not component
+                if x == x0 || x == x1 || y == y0 || y == y1 {
+                    inside[idx(x, y)] = 0;
+                    stack.push((x, y));
+                }
+            }
+        }
+    }
+    // 4-connected flood of the outside (the component is 8-connected).
+    while let Some((x, y)) = stack.pop() {
+        let mut visit = |nx: u32, ny: u32| {
+            let i = idx(nx, ny);
+            if inside[i] == 2 {
+                inside[i] = 0;
+                stack.push((nx, ny));
+            }
+        };
+        if x > x0 {
+            visit(x - 1, y);
+        }
+        if x < x1 {
+            visit(x + 1, y);
+        }
+        if y > y0 {
+            visit(x, y - 1);
+        }
+        if y < y1 {
+            visit(x, y + 1);
+        }
+    }
+
+    let strength = |x: u32, y: u32| {
+        let p = image.get_pixel(x, y).0;
+        class.strength(p) as f64
+    };
+    let is_in = |x: u32, y: u32| inside[idx(x, y)] != 0;
+
+    let (mut sw, mut swx, mut swy) = (0.0f64, 0.0f64, 0.0f64);
+    let (mut sxx, mut syy, mut sxy) = (0.0f64, 0.0f64, 0.0f64);
+    let mut area = 0u32;
+    let (mut bx0, mut by0, mut bx1, mut by1) = (u32::MAX, u32::MAX, 0u32, 0u32);
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let here = is_in(x, y);
+            if here {
+                area += 1;
+                bx0 = bx0.min(x);
+                by0 = by0.min(y);
+                bx1 = bx1.max(x);
+                by1 = by1.max(y);
+            }
+            // Moments for roundness: binary, holes filled.
+            if here {
+                let (fx, fy) = (x as f64, y as f64);
+                sxx += fx * fx;
+                syy += fy * fy;
+                sxy += fx * fy;
+            }
+            let wgt = if !cfg.soft_edges {
+                if here { 1.0 } else { 0.0 }
+            } else {
+                // Band: pixels with a neighbour of the other kind (8-neighbourhood).
+                let (nx0, nx1) = (x.saturating_sub(1).max(x0), (x + 1).min(x1));
+                let (ny0, ny1) = (y.saturating_sub(1).max(y0), (y + 1).min(y1));
+                let mut any_in = false;
+                let mut any_out = false;
+                for yy in ny0..=ny1 {
+                    for xx in nx0..=nx1 {
+                        if is_in(xx, yy) {
+                            any_in = true;
+                        } else {
+                            any_out = true;
+                        }
+                    }
+                }
+                if here && !any_out {
+                    1.0
+                } else if !any_in {
+                    0.0
+                } else {
+                    // Fractional membership: this pixel's class strength relative to
+                    // the strongest inside pixel of its 5×5 neighbourhood (the local
+                    // colour of the marker under its shading).
+                    let (rx0, rx1) = (x.saturating_sub(2).max(x0), (x + 2).min(x1));
+                    let (ry0, ry1) = (y.saturating_sub(2).max(y0), (y + 2).min(y1));
+                    let mut sref = 0.0f64;
+                    for yy in ry0..=ry1 {
+                        for xx in rx0..=rx1 {
+                            if inside[idx(xx, yy)] == 1 {
+                                sref = sref.max(strength(xx, yy));
+                            }
+                        }
+                    }
+                    if sref <= 0.0 {
+                        if here { 1.0 } else { 0.0 }
+                    } else if inside[idx(x, y)] == 2 {
+                        1.0
+                    } else {
+                        (strength(x, y) / sref).clamp(0.0, 1.0)
+                    }
+                }
+            };
+            if wgt > 0.0 {
+                sw += wgt;
+                swx += wgt * x as f64;
+                swy += wgt * y as f64;
+            }
+        }
+    }
+    let n = area.max(1) as f64;
+    // Binary centroid of the filled mask for the covariance.
+    let (mut bmx, mut bmy) = (0.0, 0.0);
+    for y in by0.min(y1)..=by1 {
+        for x in bx0.min(x1)..=bx1 {
+            if bx0 <= bx1 && is_in(x, y) {
+                bmx += x as f64;
+                bmy += y as f64;
+            }
+        }
+    }
+    bmx /= n;
+    bmy /= n;
+    let cxx = sxx / n - bmx * bmx + 1.0 / 12.0;
+    let cyy = syy / n - bmy * bmy + 1.0 / 12.0;
+    let cxy = sxy / n - bmx * bmy;
+    let centroid = if sw > 0.0 {
+        PixelUv::new(swx / sw, swy / sw)
+    } else {
+        PixelUv::new(bmx, bmy)
+    };
+    Blob {
+        centroid,
+        area_px: area,
+        min_x: bx0,
+        min_y: by0,
+        max_x: bx1,
+        max_y: by1,
+        roundness: roundness_from_cov(n, cxx, cyy, cxy),
+        confidence: 0.0,
+    }
+}
+
+/// Detects the marker of colour `class` in `image`: colour test, connected components,
+/// candidates filtered by area and roundness, the best by size × roundness², and its
+/// sub-pixel centroid (see the module documentation).
+pub fn detect_marker(
+    image: &RgbImage,
+    class: &ColorClass,
+    cfg: &VisionConfig,
+) -> Result<Blob, MarkerError> {
+    if image.width() == 0 || image.height() == 0 {
+        return Err(MarkerError::NotFound);
+    }
+    let labels = classify(image, &[class]);
+    let comps = components(&labels);
+    select(image, &comps, 1, class, cfg)
+}
+
+/// Both markers in one image (one colour pass, one labelling): (target, end-effector).
+pub fn detect_both(
+    image: &RgbImage,
+    cfg: &VisionConfig,
+) -> (Result<Blob, MarkerError>, Result<Blob, MarkerError>) {
+    if image.width() == 0 || image.height() == 0 {
+        return (Err(MarkerError::NotFound), Err(MarkerError::NotFound));
+    }
+    let labels = classify(image, &[&cfg.target, &cfg.end_effector]);
+    let comps = components(&labels);
+    (
+        select(image, &comps, 1, &cfg.target, cfg),
+        select(image, &comps, 2, &cfg.end_effector, cfg),
+    )
+}
+
+/// Detects both markers in both images. On failure, the first failure in the order
+/// left target, left end-effector, right target, right end-effector, e.g. "target not
+/// found in left image" or "end-effector ambiguous (2 candidates) in right image".
+pub fn detect_markers(
+    left: &RgbImage,
+    right: &RgbImage,
+    cfg: &VisionConfig,
+) -> Result<MarkerDetections, FrameSkip> {
+    let skip = |marker, side| {
+        move |reason| FrameSkip {
+            marker,
+            side,
+            reason,
+        }
+    };
+    let (tl, el) = detect_both(left, cfg);
+    let tl = tl.map_err(skip(Marker::Target, Side::Left))?;
+    let el = el.map_err(skip(Marker::EndEffector, Side::Left))?;
+    let (tr, er) = detect_both(right, cfg);
+    let tr = tr.map_err(skip(Marker::Target, Side::Right))?;
+    let er = er.map_err(skip(Marker::EndEffector, Side::Right))?;
+    Ok(MarkerDetections {
+        target_left: tl,
+        target_right: tr,
+        end_effector_left: el,
+        end_effector_right: er,
+    })
+}

@@ -1,0 +1,231 @@
+//! Tests of the marker detector on synthetic frames rendered here: shaded spheres
+//! (Lambert + ambient + a white specular highlight), anti-aliased by 4×4 supersampling
+//! at the edge, on a mildly textured grey background.
+
+use super::*;
+use crate::sim::rng::SimRng;
+use image::Rgb;
+use image::codecs::jpeg::JpegEncoder;
+
+const W: u32 = 640;
+const H: u32 = 480;
+
+const RED: [f64; 3] = [200.0, 25.0, 25.0];
+const YELLOW: [f64; 3] = [230.0, 200.0, 30.0];
+const ORANGE: [f64; 3] = [240.0, 130.0, 20.0];
+const BROWN: [f64; 3] = [130.0, 70.0, 30.0];
+
+/// Grey background (110) with a low-frequency texture (±6) and per-pixel noise
+/// (σ 2 common, σ 1 per channel).
+fn background(seed: u64) -> RgbImage {
+    let mut rng = SimRng::new(seed);
+    let mut img = RgbImage::new(W, H);
+    for y in 0..H {
+        for x in 0..W {
+            let t = 6.0 * ((x as f64 * 0.05).sin() * (y as f64 * 0.07).cos());
+            let common = 110.0 + t + rng.gaussian(2.0);
+            let mut p = [0u8; 3];
+            for c in &mut p {
+                *c = (common + rng.gaussian(1.0)).round().clamp(0.0, 255.0) as u8;
+            }
+            img.put_pixel(x, y, Rgb(p));
+        }
+    }
+    img
+}
+
+/// The colour of a sphere of base colour `base` at the point (dx, dy)/r of its disc
+/// (r ≤ 1): ambient 0.35 + Lambert with light from the upper left, plus a Phong-like
+/// white highlight.
+fn sphere_colour(base: &[f64; 3], nx: f64, ny: f64) -> [f64; 3] {
+    let nz = (1.0 - nx * nx - ny * ny).max(0.0).sqrt();
+    let l = {
+        let v = [-1.0f64, -1.0, 1.2];
+        let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        [v[0] / n, v[1] / n, v[2] / n]
+    };
+    let ndotl = (nx * l[0] + ny * l[1] + nz * l[2]).max(0.0);
+    let ambient = 0.35;
+    let shade = ambient + (1.0 - ambient) * ndotl;
+    // Half vector between light and viewer (0, 0, 1).
+    let hv = [l[0], l[1], l[2] + 1.0];
+    let hn = (hv[0] * hv[0] + hv[1] * hv[1] + hv[2] * hv[2]).sqrt();
+    let ndoth = ((nx * hv[0] + ny * hv[1] + nz * hv[2]) / hn).max(0.0);
+    let spec = 220.0 * ndoth.powi(60);
+    [
+        base[0] * shade + spec,
+        base[1] * shade + spec,
+        base[2] * shade + spec,
+    ]
+}
+
+/// Paints a shaded sphere of radius `r` centred at (cx, cy) (pixel-centre convention),
+/// 4×4 supersampled on the pixels near the rim.
+fn paint_sphere(img: &mut RgbImage, cx: f64, cy: f64, r: f64, base: &[f64; 3]) {
+    let x0 = ((cx - r - 2.0).floor().max(0.0)) as u32;
+    let y0 = ((cy - r - 2.0).floor().max(0.0)) as u32;
+    let x1 = ((cx + r + 2.0).ceil().min(W as f64 - 1.0)) as u32;
+    let y1 = ((cy + r + 2.0).ceil().min(H as f64 - 1.0)) as u32;
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let d = (x as f64 - cx).hypot(y as f64 - cy);
+            if d > r + 1.0 {
+                continue;
+            }
+            let bg = img.get_pixel(x, y).0;
+            let n = if d < r - 1.0 { 1 } else { 4 };
+            let mut acc = [0.0f64; 3];
+            for j in 0..n {
+                for i in 0..n {
+                    let sx = x as f64 - 0.5 + (i as f64 + 0.5) / n as f64;
+                    let sy = y as f64 - 0.5 + (j as f64 + 0.5) / n as f64;
+                    let (nx, ny) = ((sx - cx) / r, (sy - cy) / r);
+                    let c = if nx * nx + ny * ny <= 1.0 {
+                        let c = sphere_colour(base, nx, ny);
+                        [c[0].min(255.0), c[1].min(255.0), c[2].min(255.0)]
+                    } else {
+                        [bg[0] as f64, bg[1] as f64, bg[2] as f64]
+                    };
+                    for k in 0..3 {
+                        acc[k] += c[k];
+                    }
+                }
+            }
+            let nn = (n * n) as f64;
+            let p = [
+                (acc[0] / nn).round().clamp(0.0, 255.0) as u8,
+                (acc[1] / nn).round().clamp(0.0, 255.0) as u8,
+                (acc[2] / nn).round().clamp(0.0, 255.0) as u8,
+            ];
+            img.put_pixel(x, y, Rgb(p));
+        }
+    }
+}
+
+fn scale_lighting(img: &RgbImage, k: f64) -> RgbImage {
+    let mut out = img.clone();
+    for p in out.pixels_mut() {
+        for c in &mut p.0 {
+            *c = (*c as f64 * k).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    out
+}
+
+fn jpeg_roundtrip(img: &RgbImage, quality: u8) -> RgbImage {
+    let mut buf = Vec::new();
+    JpegEncoder::new_with_quality(&mut buf, quality)
+        .encode_image(img)
+        .unwrap();
+    image::load_from_memory_with_format(&buf, image::ImageFormat::Jpeg)
+        .unwrap()
+        .to_rgb8()
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+/// Centroid errors over a sweep of sub-pixel positions and radii 8..40 px, for one
+/// colour, after an optional image transform.
+fn sweep(base: &[f64; 3], class: &ColorClass, cfg: &VisionConfig, jpeg: Option<u8>) -> Vec<f64> {
+    let mut rng = SimRng::new(42);
+    let radii = [8.0, 11.0, 15.0, 20.0, 27.0, 34.0, 40.0];
+    let mut errs = Vec::new();
+    let bg = background(7);
+    for (k, &r) in radii.iter().enumerate() {
+        for i in 0..20 {
+            let cx = rng.uniform_in(60.0, W as f64 - 60.0);
+            let cy = rng.uniform_in(60.0, H as f64 - 60.0);
+            let r = r + 0.37 * ((i + k) % 3) as f64;
+            let mut img = bg.clone();
+            paint_sphere(&mut img, cx, cy, r, base);
+            let img = match jpeg {
+                Some(q) => jpeg_roundtrip(&img, q),
+                None => img,
+            };
+            let b = detect_marker(&img, class, cfg)
+                .unwrap_or_else(|e| panic!("r {r} at ({cx:.2}, {cy:.2}): {e}"));
+            errs.push(b.centroid.distance(&PixelUv::new(cx, cy)));
+        }
+    }
+    errs
+}
+
+fn stats(errs: &[f64]) -> (f64, f64) {
+    let mut e = errs.to_vec();
+    let max = e.iter().copied().fold(0.0, f64::max);
+    (median(&mut e), max)
+}
+
+#[test]
+fn pixel_centre_convention() {
+    let mut img = RgbImage::from_pixel(20, 20, Rgb([110, 110, 110]));
+    for y in 8..11 {
+        for x in 2..5 {
+            img.put_pixel(x, y, Rgb([200, 20, 20]));
+        }
+    }
+    let cfg = VisionConfig {
+        min_area_px: 1,
+        ..VisionConfig::default()
+    };
+    let b = detect_marker(&img, &ColorClass::red(), &cfg).unwrap();
+    assert!((b.centroid.u - 3.0).abs() < 1e-9, "{:?}", b.centroid);
+    assert!((b.centroid.v - 9.0).abs() < 1e-9, "{:?}", b.centroid);
+    assert_eq!((b.min_x, b.max_x, b.min_y, b.max_y), (2, 4, 8, 10));
+    assert_eq!(b.area_px, 9);
+}
+
+#[test]
+fn colour_classes_separate_the_scene_colours() {
+    let (red, yellow) = (ColorClass::red(), ColorClass::yellow());
+    for k in [0.35 * 0.8, 0.5, 1.0, 1.2] {
+        let s = |c: &[f64; 3]| {
+            [
+                (c[0] * k).min(255.0) as u8,
+                (c[1] * k).min(255.0) as u8,
+                (c[2] * k).min(255.0) as u8,
+            ]
+        };
+        assert!(red.contains(s(&RED)), "red ×{k}");
+        assert!(yellow.contains(s(&YELLOW)), "yellow ×{k}");
+        for d in [ORANGE, BROWN] {
+            assert!(
+                !red.contains(s(&d)) && !yellow.contains(s(&d)),
+                "{d:?} ×{k}"
+            );
+        }
+        assert!(!red.contains(s(&[110.0, 110.0, 110.0])));
+        assert!(!yellow.contains(s(&[110.0, 110.0, 110.0])));
+    }
+    assert!(!red.contains([255, 255, 255]) && !yellow.contains([255, 255, 255]));
+}
+
+#[test]
+fn clean_centroid_accuracy() {
+    let cfg = VisionConfig::default();
+    for (base, class) in [(RED, ColorClass::red()), (YELLOW, ColorClass::yellow())] {
+        let errs = sweep(&base, &class, &cfg, None);
+        let (med, max) = stats(&errs);
+        eprintln!("clean {class:?}: median {med:.3} max {max:.3} px");
+        assert!(med <= 0.15, "median {med}");
+    }
+}
+
+#[test]
+fn jpeg_centroid_accuracy() {
+    let cfg = VisionConfig::default();
+    for (base, class) in [(RED, ColorClass::red()), (YELLOW, ColorClass::yellow())] {
+        let errs = sweep(&base, &class, &cfg, Some(85));
+        let (med, max) = stats(&errs);
+        eprintln!("jpeg85 {class:?}: median {med:.3} max {max:.3} px");
+        assert!(med <= 0.5, "median {med}");
+    }
+}
