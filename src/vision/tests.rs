@@ -134,7 +134,12 @@ fn median(v: &mut [f64]) -> f64 {
 
 /// Centroid errors over a sweep of sub-pixel positions and radii 8..40 px, for one
 /// colour, after an optional image transform.
-fn sweep(base: &[f64; 3], class: &ColorClass, cfg: &VisionConfig, jpeg: Option<u8>) -> Vec<f64> {
+fn sweep(
+    base: &[f64; 3],
+    class: &ColorClass,
+    cfg: &VisionConfig,
+    jpeg: Option<u8>,
+) -> Vec<(f64, f64)> {
     let mut rng = SimRng::new(42);
     let radii = [8.0, 11.0, 15.0, 20.0, 27.0, 34.0, 40.0];
     let mut errs = Vec::new();
@@ -152,14 +157,14 @@ fn sweep(base: &[f64; 3], class: &ColorClass, cfg: &VisionConfig, jpeg: Option<u
             };
             let b = detect_marker(&img, class, cfg)
                 .unwrap_or_else(|e| panic!("r {r} at ({cx:.2}, {cy:.2}): {e}"));
-            errs.push(b.centroid.distance(&PixelUv::new(cx, cy)));
+            errs.push((b.centroid.u - cx, b.centroid.v - cy));
         }
     }
     errs
 }
 
-fn stats(errs: &[f64]) -> (f64, f64) {
-    let mut e = errs.to_vec();
+fn stats(errs: &[(f64, f64)]) -> (f64, f64) {
+    let mut e: Vec<f64> = errs.iter().map(|(x, y)| x.hypot(*y)).collect();
     let max = e.iter().copied().fold(0.0, f64::max);
     (median(&mut e), max)
 }
@@ -228,4 +233,237 @@ fn jpeg_centroid_accuracy() {
         eprintln!("jpeg85 {class:?}: median {med:.3} max {max:.3} px");
         assert!(med <= 0.5, "median {med}");
     }
+}
+
+fn bias(errs: &[(f64, f64)]) -> (f64, f64) {
+    let n = errs.len() as f64;
+    (
+        errs.iter().map(|e| e.0).sum::<f64>() / n,
+        errs.iter().map(|e| e.1).sum::<f64>() / n,
+    )
+}
+
+#[test]
+#[ignore = "diagnostic: prints bias of soft and binary centroids"]
+fn diagnostic_bias() {
+    for soft in [true, false] {
+        let cfg = VisionConfig {
+            soft_edges: soft,
+            ..VisionConfig::default()
+        };
+        for (base, class) in [(RED, ColorClass::red()), (YELLOW, ColorClass::yellow())] {
+            for jpeg in [None, Some(85)] {
+                let errs = sweep(&base, &class, &cfg, jpeg);
+                let (med, max) = stats(&errs);
+                let (bx, by) = bias(&errs);
+                eprintln!(
+                    "soft {soft} {:?} jpeg {jpeg:?}: median {med:.3} max {max:.3} bias ({bx:.3}, {by:.3})",
+                    base
+                );
+            }
+        }
+    }
+}
+
+/// A scene: the red mark and the yellow ball, plus optional extra discs.
+fn scene(seed: u64, extra: &[(f64, f64, f64, [f64; 3])]) -> RgbImage {
+    let mut img = background(seed);
+    paint_sphere(&mut img, 210.3, 240.6, 20.0, &RED);
+    paint_sphere(&mut img, 420.7, 200.2, 40.0, &YELLOW);
+    for (cx, cy, r, c) in extra {
+        paint_sphere(&mut img, *cx, *cy, *r, c);
+    }
+    img
+}
+
+const RED_AT: PixelUv = PixelUv { u: 210.3, v: 240.6 };
+const YELLOW_AT: PixelUv = PixelUv { u: 420.7, v: 200.2 };
+
+#[test]
+fn highlight_is_part_of_the_blob() {
+    let img = scene(1, &[]);
+    // The highlight's core is white, hence outside both classes ...
+    let mask = class_mask(&img, &ColorClass::yellow());
+    let holes = (380..460)
+        .flat_map(|x| (160..240).map(move |y| (x, y)))
+        .filter(|&(x, y)| {
+            let (dx, dy) = (x as f64 - YELLOW_AT.u, y as f64 - YELLOW_AT.v);
+            dx.hypot(dy) < 30.0 && mask.get_pixel(x, y)[0] == 0
+        })
+        .count();
+    assert!(
+        holes > 5,
+        "the test scene should have a highlight hole, {holes}"
+    );
+    // ... but the filled blob has the disc's area (π 40² = 5027; ±2 % for the rim).
+    let b = detect_marker(&img, &ColorClass::yellow(), &VisionConfig::default()).unwrap();
+    let disc = std::f64::consts::PI * 40.0 * 40.0;
+    assert!(
+        (b.area_px as f64 - disc).abs() < 0.02 * disc,
+        "{}",
+        b.area_px
+    );
+    assert!(b.roundness > 0.95, "{}", b.roundness);
+    assert!(b.confidence > 0.9, "{}", b.confidence);
+}
+
+#[test]
+fn both_markers_under_lighting_changes() {
+    let cfg = VisionConfig::default();
+    let base = scene(2, &[]);
+    for k in [0.8, 1.0, 1.2] {
+        let img = scale_lighting(&base, k);
+        let (t, e) = detect_both(&img, &cfg);
+        let (t, e) = (t.unwrap(), e.unwrap());
+        // Clipping at 1.2 and shading change the rim colour only slightly: stay well
+        // under the clean-frame tolerance scaled by 2.
+        assert!(
+            t.centroid.distance(&YELLOW_AT) < 0.3,
+            "×{k}: {:?}",
+            t.centroid
+        );
+        assert!(e.centroid.distance(&RED_AT) < 0.3, "×{k}: {:?}", e.centroid);
+    }
+}
+
+#[test]
+fn orange_and_brown_distractors_are_ignored() {
+    let cfg = VisionConfig::default();
+    // Larger than the markers, so that they would win if they passed the colour test.
+    let extra = [
+        (100.0, 100.0, 45.0, ORANGE),
+        (540.0, 380.0, 45.0, BROWN),
+        (300.0, 400.0, 30.0, ORANGE),
+        (120.0, 380.0, 30.0, BROWN),
+    ];
+    let base = scene(3, &extra);
+    for k in [0.8, 1.0, 1.2] {
+        for jpeg in [false, true] {
+            let img = scale_lighting(&base, k);
+            let img = if jpeg { jpeg_roundtrip(&img, 85) } else { img };
+            let (t, e) = detect_both(&img, &cfg);
+            let t = t.unwrap_or_else(|err| panic!("×{k} jpeg {jpeg}: target {err}"));
+            let e = e.unwrap_or_else(|err| panic!("×{k} jpeg {jpeg}: end-effector {err}"));
+            assert!(t.centroid.distance(&YELLOW_AT) < 0.5, "{:?}", t.centroid);
+            assert!(e.centroid.distance(&RED_AT) < 0.5, "{:?}", e.centroid);
+            assert!(t.confidence > 0.8 && e.confidence > 0.8, "{t:?} {e:?}");
+        }
+    }
+}
+
+#[test]
+fn missing_marker_is_not_found() {
+    let mut img = background(4);
+    paint_sphere(&mut img, 420.7, 200.2, 40.0, &YELLOW);
+    paint_sphere(&mut img, 200.0, 200.0, 25.0, &ORANGE);
+    let cfg = VisionConfig::default();
+    assert_eq!(
+        detect_marker(&img, &ColorClass::red(), &cfg),
+        Err(MarkerError::NotFound)
+    );
+    let err = detect_markers(&img, &img, &cfg).unwrap_err();
+    assert_eq!(err.marker, Marker::EndEffector);
+    assert_eq!(err.side, Side::Left);
+    assert_eq!(err.to_string(), "end-effector not found in left image");
+}
+
+#[test]
+fn marker_cut_by_the_border_is_clipped() {
+    let cfg = VisionConfig::default();
+    for (cx, cy) in [(10.0, 240.0), (630.5, 100.0), (300.0, 5.0), (300.0, 490.0)] {
+        let mut img = background(5);
+        paint_sphere(&mut img, cx, cy, 25.0, &RED);
+        assert_eq!(
+            detect_marker(&img, &ColorClass::red(), &cfg),
+            Err(MarkerError::Clipped),
+            "at ({cx}, {cy})"
+        );
+    }
+    // A clipped marker wins over a small stray blob elsewhere.
+    let mut img = background(5);
+    paint_sphere(&mut img, 10.0, 240.0, 25.0, &RED);
+    paint_sphere(&mut img, 300.0, 240.0, 6.0, &RED);
+    assert_eq!(
+        detect_marker(&img, &ColorClass::red(), &cfg),
+        Err(MarkerError::Clipped)
+    );
+}
+
+#[test]
+fn two_equal_balls_are_ambiguous() {
+    let cfg = VisionConfig::default();
+    let img = scene(6, &[(150.0, 100.0, 40.0, YELLOW)]);
+    assert_eq!(
+        detect_marker(&img, &ColorClass::yellow(), &cfg),
+        Err(MarkerError::Ambiguous { candidates: 2 })
+    );
+    let err = detect_markers(&scene(6, &[]), &img, &cfg).unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        "target ambiguous (2 candidates) in right image"
+    );
+    // The red mark is unaffected.
+    assert!(detect_marker(&img, &ColorClass::red(), &cfg).is_ok());
+    // A clearly smaller second ball is not ambiguous, but lowers the confidence.
+    let img = scene(6, &[(150.0, 100.0, 20.0, YELLOW)]);
+    let b = detect_marker(&img, &ColorClass::yellow(), &cfg).unwrap();
+    assert!(b.centroid.distance(&YELLOW_AT) < 0.3);
+    assert!(b.confidence < 0.8, "{}", b.confidence);
+}
+
+#[test]
+fn detect_markers_returns_the_four_blobs() {
+    let cfg = VisionConfig::default();
+    let left = scene(7, &[]);
+    let mut right = background(8);
+    paint_sphere(&mut right, 180.0, 240.0, 20.0, &RED);
+    paint_sphere(&mut right, 380.0, 200.0, 40.0, &YELLOW);
+    let d = detect_markers(&left, &right, &cfg).unwrap();
+    let px = d.pixels();
+    assert!(px.target.left.distance(&YELLOW_AT) < 0.3);
+    assert!(px.end_effector.left.distance(&RED_AT) < 0.3);
+    assert!(px.target.right.distance(&PixelUv::new(380.0, 200.0)) < 0.3);
+    assert!(px.end_effector.right.distance(&PixelUv::new(180.0, 240.0)) < 0.3);
+    assert!(d.min_confidence() > 0.8);
+    assert_eq!(d.blob(Marker::Target, Side::Right), &d.target_right);
+}
+
+#[test]
+fn small_and_odd_blobs_are_reported() {
+    let cfg = VisionConfig::default();
+    let mut img = background(9);
+    paint_sphere(&mut img, 300.0, 200.0, 3.0, &RED);
+    assert!(matches!(
+        detect_marker(&img, &ColorClass::red(), &cfg),
+        Err(MarkerError::TooSmall { .. })
+    ));
+    // A thin bar: right size, not round.
+    let mut img = background(9);
+    for y in 200..206 {
+        for x in 100..200 {
+            img.put_pixel(x, y, Rgb([200, 25, 25]));
+        }
+    }
+    assert!(matches!(
+        detect_marker(&img, &ColorClass::red(), &cfg),
+        Err(MarkerError::NotRound { .. })
+    ));
+}
+
+#[test]
+fn config_loads_from_a_partial_toml_table() {
+    #[derive(Deserialize)]
+    struct File {
+        vision: VisionConfig,
+    }
+    let f: File =
+        toml::from_str("[vision]\nmin_area_px = 80\n[vision.end_effector]\nhue_max_deg = 15.0\n")
+            .unwrap();
+    assert_eq!(f.vision.min_area_px, 80);
+    assert_eq!(f.vision.end_effector.hue_max_deg, 15.0);
+    assert_eq!(f.vision.end_effector.hue_min_deg, 340.0);
+    assert_eq!(f.vision.target, ColorClass::yellow());
+    let s = toml::to_string(&VisionConfig::default()).unwrap();
+    let back: VisionConfig = toml::from_str(&s).unwrap();
+    assert_eq!(back, VisionConfig::default());
 }
