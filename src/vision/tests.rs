@@ -467,3 +467,34 @@ fn config_loads_from_a_partial_toml_table() {
     let back: VisionConfig = toml::from_str(&s).unwrap();
     assert_eq!(back, VisionConfig::default());
 }
+
+#[test]
+fn orange_ball_highlight_is_not_a_target() {
+    let cfg = VisionConfig::default();
+    for r in [15.0, 25.0, 35.0, 45.0, 60.0] {
+        let mut img = background(10);
+        paint_sphere(&mut img, 300.3, 220.6, r, &ORANGE);
+        for k in [0.8, 1.0, 1.2] {
+            let img = scale_lighting(&img, k);
+            for jpeg in [false, true] {
+                let img = if jpeg {
+                    jpeg_roundtrip(&img, 85)
+                } else {
+                    img.clone()
+                };
+                // White added to orange clips R and turns the highlight's rim
+                // yellow (hue ≈ 50°): a ring, which the roundness test rejects.
+                let res = detect_marker(&img, &ColorClass::yellow(), &cfg);
+                assert!(
+                    matches!(
+                        res,
+                        Err(MarkerError::TooSmall { .. } | MarkerError::NotRound { .. })
+                    ),
+                    "orange r {r} ×{k} jpeg {jpeg}: {res:?}"
+                );
+                let res = detect_marker(&img, &ColorClass::red(), &cfg);
+                assert!(res.is_err(), "orange r {r} ×{k} jpeg {jpeg}: {res:?}");
+            }
+        }
+    }
+}
