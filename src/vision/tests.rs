@@ -122,6 +122,42 @@ fn jpeg_roundtrip(img: &RgbImage, quality: u8) -> RgbImage {
         .to_rgb8()
 }
 
+/// Emulates 4:2:0 chroma subsampling (JFIF YCbCr, chroma averaged over 2×2 blocks and
+/// replicated back), then a JPEG round trip at `quality`.
+fn jpeg420_roundtrip(img: &RgbImage, quality: u8) -> RgbImage {
+    let (w, h) = img.dimensions();
+    let ycc = |p: [u8; 3]| {
+        let (r, g, b) = (p[0] as f64, p[1] as f64, p[2] as f64);
+        (
+            0.299 * r + 0.587 * g + 0.114 * b,
+            -0.168736 * r - 0.331264 * g + 0.5 * b,
+            0.5 * r - 0.418688 * g - 0.081312 * b,
+        )
+    };
+    let mut out = img.clone();
+    for by in (0..h).step_by(2) {
+        for bx in (0..w).step_by(2) {
+            let mut px = Vec::new();
+            for y in by..(by + 2).min(h) {
+                for x in bx..(bx + 2).min(w) {
+                    px.push((x, y, ycc(img.get_pixel(x, y).0)));
+                }
+            }
+            let n = px.len() as f64;
+            let cb = px.iter().map(|p| p.2.1).sum::<f64>() / n;
+            let cr = px.iter().map(|p| p.2.2).sum::<f64>() / n;
+            for (x, y, (yy, _, _)) in px {
+                let r = yy + 1.402 * cr;
+                let g = yy - 0.344136 * cb - 0.714136 * cr;
+                let b = yy + 1.772 * cb;
+                let q = |v: f64| v.round().clamp(0.0, 255.0) as u8;
+                out.put_pixel(x, y, Rgb([q(r), q(g), q(b)]));
+            }
+        }
+    }
+    jpeg_roundtrip(&out, quality)
+}
+
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
@@ -133,7 +169,8 @@ fn median(v: &mut [f64]) -> f64 {
 }
 
 /// Centroid errors over a sweep of sub-pixel positions and radii 8..40 px, for one
-/// colour, after an optional image transform.
+/// colour, after an optional JPEG round trip at quality `jpeg` (`100 + q`: with 4:2:0
+/// chroma subsampling first).
 fn sweep(
     base: &[f64; 3],
     class: &ColorClass,
@@ -152,6 +189,7 @@ fn sweep(
             let mut img = bg.clone();
             paint_sphere(&mut img, cx, cy, r, base);
             let img = match jpeg {
+                Some(q) if q > 100 => jpeg420_roundtrip(&img, q - 100),
                 Some(q) => jpeg_roundtrip(&img, q),
                 None => img,
             };
@@ -228,10 +266,12 @@ fn clean_centroid_accuracy() {
 fn jpeg_centroid_accuracy() {
     let cfg = VisionConfig::default();
     for (base, class) in [(RED, ColorClass::red()), (YELLOW, ColorClass::yellow())] {
-        let errs = sweep(&base, &class, &cfg, Some(85));
-        let (med, max) = stats(&errs);
-        eprintln!("jpeg85 {class:?}: median {med:.3} max {max:.3} px");
-        assert!(med <= 0.5, "median {med}");
+        for q in [85, 185] {
+            let errs = sweep(&base, &class, &cfg, Some(q));
+            let (med, max) = stats(&errs);
+            eprintln!("jpeg {q} {base:?}: median {med:.3} max {max:.3} px");
+            assert!(med <= 0.5, "median {med}");
+        }
     }
 }
 
@@ -252,7 +292,7 @@ fn diagnostic_bias() {
             ..VisionConfig::default()
         };
         for (base, class) in [(RED, ColorClass::red()), (YELLOW, ColorClass::yellow())] {
-            for jpeg in [None, Some(85)] {
+            for jpeg in [None, Some(85), Some(185)] {
                 let errs = sweep(&base, &class, &cfg, jpeg);
                 let (med, max) = stats(&errs);
                 let (bx, by) = bias(&errs);
@@ -497,4 +537,35 @@ fn orange_ball_highlight_is_not_a_target() {
             }
         }
     }
+}
+
+#[test]
+#[ignore = "timing sanity check; meaningful only in release"]
+fn timing_sanity() {
+    let cfg = VisionConfig::default();
+    let img = scene(11, &[(100.0, 100.0, 45.0, ORANGE)]);
+    let n = 20;
+    let t0 = std::time::Instant::now();
+    for _ in 0..n {
+        let (t, e) = detect_both(&img, &cfg);
+        assert!(t.is_ok() && e.is_ok());
+    }
+    let per = t0.elapsed().as_secs_f64() / n as f64;
+    let t1 = std::time::Instant::now();
+    for _ in 0..n {
+        std::hint::black_box(classify(&img, &[&cfg.target, &cfg.end_effector]));
+    }
+    let cls = t1.elapsed().as_secs_f64() / n as f64;
+    let labels = classify(&img, &[&cfg.target, &cfg.end_effector]);
+    let t2 = std::time::Instant::now();
+    for _ in 0..n {
+        std::hint::black_box(components(&labels));
+    }
+    let comp = t2.elapsed().as_secs_f64() / n as f64;
+    eprintln!(
+        "per image: {:.2} ms (classify {:.2} ms, components+moments {:.2} ms)",
+        per * 1e3,
+        cls * 1e3,
+        comp * 1e3
+    );
 }
