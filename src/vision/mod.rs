@@ -235,7 +235,7 @@ impl Marker {
 
 /// A frame pair that cannot be used, with which marker, which camera and why.
 #[derive(Debug, Clone, PartialEq, Error)]
-#[error("{} {} in {} image", marker.name(), reason_phrase(reason), side.name())]
+#[error("{} {reason} in {} image", marker.name(), side.name())]
 pub struct FrameSkip {
     /// The marker that failed.
     pub marker: Marker,
@@ -243,10 +243,6 @@ pub struct FrameSkip {
     pub side: Side,
     /// Why.
     pub reason: MarkerError,
-}
-
-fn reason_phrase(e: &MarkerError) -> String {
-    e.to_string()
 }
 
 /// The four blobs of a usable frame pair.
@@ -665,6 +661,7 @@ fn refine(
     let is_in = |x: u32, y: u32| inside[idx(x, y)] != 0;
 
     let (mut sw, mut swx, mut swy) = (0.0f64, 0.0f64, 0.0f64);
+    let (mut bsx, mut bsy) = (0.0f64, 0.0f64);
     let (mut sxx, mut syy, mut sxy) = (0.0f64, 0.0f64, 0.0f64);
     let mut area = 0u32;
     let (mut bx0, mut by0, mut bx1, mut by1) = (u32::MAX, u32::MAX, 0u32, 0u32);
@@ -681,6 +678,8 @@ fn refine(
             // Moments for roundness: binary, holes filled.
             if here {
                 let (fx, fy) = (x as f64, y as f64);
+                bsx += fx;
+                bsy += fy;
                 sxx += fx * fx;
                 syy += fy * fy;
                 sxy += fx * fy;
@@ -736,19 +735,10 @@ fn refine(
             }
         }
     }
+    // Binary centroid of the filled mask, for the covariance (area ≥ 1: the
+    // component is not empty).
     let n = area.max(1) as f64;
-    // Binary centroid of the filled mask for the covariance.
-    let (mut bmx, mut bmy) = (0.0, 0.0);
-    for y in by0.min(y1)..=by1 {
-        for x in bx0.min(x1)..=bx1 {
-            if bx0 <= bx1 && is_in(x, y) {
-                bmx += x as f64;
-                bmy += y as f64;
-            }
-        }
-    }
-    bmx /= n;
-    bmy /= n;
+    let (bmx, bmy) = (bsx / n, bsy / n);
     let cxx = sxx / n - bmx * bmx + 1.0 / 12.0;
     let cyy = syy / n - bmy * bmy + 1.0 / 12.0;
     let cxy = sxy / n - bmx * bmy;
