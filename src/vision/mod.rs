@@ -654,11 +654,90 @@ fn refine(
         }
     }
 
-    let strength = |x: u32, y: u32| {
-        let p = image.get_pixel(x, y).0;
-        class.strength(p) as f64
-    };
+    let strength = |x: u32, y: u32| class.strength(image.get_pixel(x, y).0);
     let is_in = |x: u32, y: u32| inside[idx(x, y)] != 0;
+
+    // Kind of each window pixel: PURE_OUT, BAND_OUT (outside with an inside
+    // 8-neighbour), BAND_IN (inside with an outside 8-neighbour), PURE_IN.
+    const PURE_OUT: u8 = 0;
+    const BAND_OUT: u8 = 1;
+    const BAND_IN: u8 = 2;
+    const PURE_IN: u8 = 3;
+    let mut kind = vec![PURE_OUT; ww * wh];
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let here = is_in(x, y);
+            let (mut any_in, mut any_out) = (false, false);
+            for yy in y.saturating_sub(1).max(y0)..=(y + 1).min(y1) {
+                for xx in x.saturating_sub(1).max(x0)..=(x + 1).min(x1) {
+                    if is_in(xx, yy) {
+                        any_in = true;
+                    } else {
+                        any_out = true;
+                    }
+                }
+            }
+            kind[idx(x, y)] = match (here, any_in, any_out) {
+                (true, _, false) => PURE_IN,
+                (true, _, true) => BAND_IN,
+                (false, true, _) => BAND_OUT,
+                (false, false, _) => PURE_OUT,
+            };
+        }
+    }
+
+    // Fractional membership of a band pixel by two-colour unmixing: the pixel is
+    // modelled as β·c_in + (1 − α)·c_out (least squares in RGB), with c_in the strongest
+    // (by class strength) pure-inside component pixel of its 5×5 neighbourhood, taken
+    // as the marker's colour up to an unknown shading factor (hence the free β), and
+    // c_out the weakest pure-outside pixel of the same neighbourhood (the local
+    // background, or the other marker where they touch). α is clamped to [0, 1].
+    let alpha = |x: u32, y: u32| -> Option<f64> {
+        let mut c_in: Option<(i32, [u8; 3])> = None;
+        let mut c_out: Option<(i32, [u8; 3])> = None;
+        for yy in y.saturating_sub(2).max(y0)..=(y + 2).min(y1) {
+            for xx in x.saturating_sub(2).max(x0)..=(x + 2).min(x1) {
+                let k = kind[idx(xx, yy)];
+                let pure_component = k == PURE_IN && inside[idx(xx, yy)] == 1;
+                if pure_component || k == PURE_OUT {
+                    let s = strength(xx, yy);
+                    let px = image.get_pixel(xx, yy).0;
+                    if pure_component && c_in.is_none_or(|(b, _)| s > b) {
+                        c_in = Some((s, px));
+                    } else if k == PURE_OUT && c_out.is_none_or(|(b, _)| s < b) {
+                        c_out = Some((s, px));
+                    }
+                }
+            }
+        }
+        let (_, ci) = c_in?;
+        let (_, co) = c_out?;
+        let p = image.get_pixel(x, y).0;
+        let f = |c: [u8; 3]| [c[0] as f64, c[1] as f64, c[2] as f64];
+        let (c, o, p) = (f(ci), f(co), f(p));
+        let dot = |a: &[f64; 3], b: &[f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+        let (cc, co_, oo) = (dot(&c, &c), dot(&c, &o), dot(&o, &o));
+        let det = cc * oo - co_ * co_;
+        // The two colours must not be (nearly) parallel: sin² of their angle ≥ 0.05.
+        if !(det > 0.05 * cc * oo) {
+            return None;
+        }
+        let gamma = (cc * dot(&o, &p) - co_ * dot(&c, &p)) / det;
+        Some((1.0 - gamma).clamp(0.0, 1.0))
+    };
+    // Fallback when a band pixel has no pure pixel of one kind nearby: the class
+    // strength relative to the strongest inside pixel of the 5×5 neighbourhood.
+    let strength_ratio = |x: u32, y: u32| -> Option<f64> {
+        let mut sref = 0i32;
+        for yy in y.saturating_sub(2).max(y0)..=(y + 2).min(y1) {
+            for xx in x.saturating_sub(2).max(x0)..=(x + 2).min(x1) {
+                if inside[idx(xx, yy)] == 1 {
+                    sref = sref.max(strength(xx, yy));
+                }
+            }
+        }
+        (sref > 0).then(|| (strength(x, y) as f64 / sref as f64).clamp(0.0, 1.0))
+    };
 
     let (mut sw, mut swx, mut swy) = (0.0f64, 0.0f64, 0.0f64);
     let (mut bsx, mut bsy) = (0.0f64, 0.0f64);
@@ -669,14 +748,12 @@ fn refine(
         for x in x0..=x1 {
             let here = is_in(x, y);
             if here {
+                // Moments for area, bounding box and roundness: binary, holes filled.
                 area += 1;
                 bx0 = bx0.min(x);
                 by0 = by0.min(y);
                 bx1 = bx1.max(x);
                 by1 = by1.max(y);
-            }
-            // Moments for roundness: binary, holes filled.
-            if here {
                 let (fx, fy) = (x as f64, y as f64);
                 bsx += fx;
                 bsy += fy;
@@ -684,49 +761,16 @@ fn refine(
                 syy += fy * fy;
                 sxy += fx * fy;
             }
-            let wgt = if !cfg.soft_edges {
-                if here { 1.0 } else { 0.0 }
+            let k = kind[idx(x, y)];
+            let binary = if here { 1.0 } else { 0.0 };
+            let wgt = if !cfg.soft_edges || k == PURE_IN || k == PURE_OUT {
+                binary
+            } else if inside[idx(x, y)] == 2 {
+                1.0 // a hole pixel (highlight) at the rim
             } else {
-                // Band: pixels with a neighbour of the other kind (8-neighbourhood).
-                let (nx0, nx1) = (x.saturating_sub(1).max(x0), (x + 1).min(x1));
-                let (ny0, ny1) = (y.saturating_sub(1).max(y0), (y + 1).min(y1));
-                let mut any_in = false;
-                let mut any_out = false;
-                for yy in ny0..=ny1 {
-                    for xx in nx0..=nx1 {
-                        if is_in(xx, yy) {
-                            any_in = true;
-                        } else {
-                            any_out = true;
-                        }
-                    }
-                }
-                if here && !any_out {
-                    1.0
-                } else if !any_in {
-                    0.0
-                } else {
-                    // Fractional membership: this pixel's class strength relative to
-                    // the strongest inside pixel of its 5×5 neighbourhood (the local
-                    // colour of the marker under its shading).
-                    let (rx0, rx1) = (x.saturating_sub(2).max(x0), (x + 2).min(x1));
-                    let (ry0, ry1) = (y.saturating_sub(2).max(y0), (y + 2).min(y1));
-                    let mut sref = 0.0f64;
-                    for yy in ry0..=ry1 {
-                        for xx in rx0..=rx1 {
-                            if inside[idx(xx, yy)] == 1 {
-                                sref = sref.max(strength(xx, yy));
-                            }
-                        }
-                    }
-                    if sref <= 0.0 {
-                        if here { 1.0 } else { 0.0 }
-                    } else if inside[idx(x, y)] == 2 {
-                        1.0
-                    } else {
-                        (strength(x, y) / sref).clamp(0.0, 1.0)
-                    }
-                }
+                alpha(x, y)
+                    .or_else(|| strength_ratio(x, y))
+                    .unwrap_or(binary)
             };
             if wgt > 0.0 {
                 sw += wgt;

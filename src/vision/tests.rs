@@ -569,3 +569,22 @@ fn timing_sanity() {
         comp * 1e3
     );
 }
+
+#[test]
+fn touching_markers_do_not_bias_each_other() {
+    let cfg = VisionConfig::default();
+    // The red mark in front of the yellow ball's rim, as when Q reaches P.
+    for (dx, dy) in [(55.0, 0.0), (0.0, 58.0), (-42.0, -42.0)] {
+        let mut img = background(12);
+        paint_sphere(&mut img, 300.0, 240.0, 40.0, &YELLOW);
+        let (qx, qy) = (300.3 + dx, 240.6 + dy);
+        paint_sphere(&mut img, qx, qy, 20.0, &RED);
+        let e = detect_marker(&img, &ColorClass::red(), &cfg).unwrap();
+        // The unoccluded red mark keeps the clean-frame accuracy.
+        assert!(
+            e.centroid.distance(&PixelUv::new(qx, qy)) < 0.15,
+            "({dx}, {dy}): {:?}",
+            e.centroid
+        );
+    }
+}
