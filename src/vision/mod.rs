@@ -13,8 +13,11 @@
 //!    size × roundness², the frame rejected when it is ambiguous or the blob clipped.
 //! 5. Refinement of the chosen blob only: holes (the white specular highlight) are
 //!    filled, and the centroid is computed with fractional (soft-edge) weights on the
-//!    boundary pixels, so that anti-aliased edges and the colour threshold do not bias
-//!    it.
+//!    one-pixel band either side of the mask's boundary, so that anti-aliased edges,
+//!    shading and the colour threshold do not bias it. The weight of a band pixel is
+//!    its membership α from a two-colour unmixing p ≈ β·c_in + (1 − α)·c_out against
+//!    the nearby marker colour (free scale β, so shading does not matter) and the
+//!    nearby background (or the other marker where the two touch).
 //!
 //! Pixel-centre convention: pixel (x, y) covers [x − 0.5, x + 0.5] × [y − 0.5, y + 0.5];
 //! the centroid of a single pixel at column 3 is u = 3.0.
@@ -719,7 +722,7 @@ fn refine(
         let (cc, co_, oo) = (dot(&c, &c), dot(&c, &o), dot(&o, &o));
         let det = cc * oo - co_ * co_;
         // The two colours must not be (nearly) parallel: sin² of their angle ≥ 0.05.
-        if !(det > 0.05 * cc * oo) {
+        if det.is_nan() || det <= 0.05 * cc * oo {
             return None;
         }
         let gamma = (cc * dot(&o, &p) - co_ * dot(&c, &p)) / det;
