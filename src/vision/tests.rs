@@ -122,7 +122,8 @@ fn jpeg_roundtrip(img: &RgbImage, quality: u8) -> RgbImage {
         .to_rgb8()
 }
 
-/// Emulates 4:2:0 chroma subsampling (JFIF YCbCr, chroma averaged over 2×2 blocks and
+/// image 0.25's JpegEncoder writes all three components at 1×1 sampling (4:4:4),
+/// so camera-style 4:2:0 is emulated here: 4:2:0 chroma subsampling (JFIF YCbCr, chroma averaged over 2×2 blocks and
 /// replicated back), then a JPEG round trip at `quality`.
 fn jpeg420_roundtrip(img: &RgbImage, quality: u8) -> RgbImage {
     let (w, h) = img.dimensions();
