@@ -17,3 +17,4 @@ pub mod model;
 pub mod recording;
 pub mod rig;
 pub mod sim;
+pub mod vision;

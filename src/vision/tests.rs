@@ -1,0 +1,591 @@
+//! Tests of the marker detector on synthetic frames rendered here: shaded spheres
+//! (Lambert + ambient + a white specular highlight), anti-aliased by 4×4 supersampling
+//! at the edge, on a mildly textured grey background.
+
+use super::*;
+use crate::sim::rng::SimRng;
+use image::Rgb;
+use image::codecs::jpeg::JpegEncoder;
+
+const W: u32 = 640;
+const H: u32 = 480;
+
+const RED: [f64; 3] = [200.0, 25.0, 25.0];
+const YELLOW: [f64; 3] = [230.0, 200.0, 30.0];
+const ORANGE: [f64; 3] = [240.0, 130.0, 20.0];
+const BROWN: [f64; 3] = [130.0, 70.0, 30.0];
+
+/// Grey background (110) with a low-frequency texture (±6) and per-pixel noise
+/// (σ 2 common, σ 1 per channel).
+fn background(seed: u64) -> RgbImage {
+    let mut rng = SimRng::new(seed);
+    let mut img = RgbImage::new(W, H);
+    for y in 0..H {
+        for x in 0..W {
+            let t = 6.0 * ((x as f64 * 0.05).sin() * (y as f64 * 0.07).cos());
+            let common = 110.0 + t + rng.gaussian(2.0);
+            let mut p = [0u8; 3];
+            for c in &mut p {
+                *c = (common + rng.gaussian(1.0)).round().clamp(0.0, 255.0) as u8;
+            }
+            img.put_pixel(x, y, Rgb(p));
+        }
+    }
+    img
+}
+
+/// The colour of a sphere of base colour `base` at the point (dx, dy)/r of its disc
+/// (r ≤ 1): ambient 0.35 + Lambert with light from the upper left, plus a Phong-like
+/// white highlight.
+fn sphere_colour(base: &[f64; 3], nx: f64, ny: f64) -> [f64; 3] {
+    let nz = (1.0 - nx * nx - ny * ny).max(0.0).sqrt();
+    let l = {
+        let v = [-1.0f64, -1.0, 1.2];
+        let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        [v[0] / n, v[1] / n, v[2] / n]
+    };
+    let ndotl = (nx * l[0] + ny * l[1] + nz * l[2]).max(0.0);
+    let ambient = 0.35;
+    let shade = ambient + (1.0 - ambient) * ndotl;
+    // Half vector between light and viewer (0, 0, 1).
+    let hv = [l[0], l[1], l[2] + 1.0];
+    let hn = (hv[0] * hv[0] + hv[1] * hv[1] + hv[2] * hv[2]).sqrt();
+    let ndoth = ((nx * hv[0] + ny * hv[1] + nz * hv[2]) / hn).max(0.0);
+    let spec = 220.0 * ndoth.powi(60);
+    [
+        base[0] * shade + spec,
+        base[1] * shade + spec,
+        base[2] * shade + spec,
+    ]
+}
+
+/// Paints a shaded sphere of radius `r` centred at (cx, cy) (pixel-centre convention),
+/// 4×4 supersampled on the pixels near the rim.
+fn paint_sphere(img: &mut RgbImage, cx: f64, cy: f64, r: f64, base: &[f64; 3]) {
+    let x0 = ((cx - r - 2.0).floor().max(0.0)) as u32;
+    let y0 = ((cy - r - 2.0).floor().max(0.0)) as u32;
+    let x1 = ((cx + r + 2.0).ceil().min(W as f64 - 1.0)) as u32;
+    let y1 = ((cy + r + 2.0).ceil().min(H as f64 - 1.0)) as u32;
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let d = (x as f64 - cx).hypot(y as f64 - cy);
+            if d > r + 1.0 {
+                continue;
+            }
+            let bg = img.get_pixel(x, y).0;
+            let n = if d < r - 1.0 { 1 } else { 4 };
+            let mut acc = [0.0f64; 3];
+            for j in 0..n {
+                for i in 0..n {
+                    let sx = x as f64 - 0.5 + (i as f64 + 0.5) / n as f64;
+                    let sy = y as f64 - 0.5 + (j as f64 + 0.5) / n as f64;
+                    let (nx, ny) = ((sx - cx) / r, (sy - cy) / r);
+                    let c = if nx * nx + ny * ny <= 1.0 {
+                        let c = sphere_colour(base, nx, ny);
+                        [c[0].min(255.0), c[1].min(255.0), c[2].min(255.0)]
+                    } else {
+                        [bg[0] as f64, bg[1] as f64, bg[2] as f64]
+                    };
+                    for k in 0..3 {
+                        acc[k] += c[k];
+                    }
+                }
+            }
+            let nn = (n * n) as f64;
+            let p = [
+                (acc[0] / nn).round().clamp(0.0, 255.0) as u8,
+                (acc[1] / nn).round().clamp(0.0, 255.0) as u8,
+                (acc[2] / nn).round().clamp(0.0, 255.0) as u8,
+            ];
+            img.put_pixel(x, y, Rgb(p));
+        }
+    }
+}
+
+fn scale_lighting(img: &RgbImage, k: f64) -> RgbImage {
+    let mut out = img.clone();
+    for p in out.pixels_mut() {
+        for c in &mut p.0 {
+            *c = (*c as f64 * k).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    out
+}
+
+fn jpeg_roundtrip(img: &RgbImage, quality: u8) -> RgbImage {
+    let mut buf = Vec::new();
+    JpegEncoder::new_with_quality(&mut buf, quality)
+        .encode_image(img)
+        .unwrap();
+    image::load_from_memory_with_format(&buf, image::ImageFormat::Jpeg)
+        .unwrap()
+        .to_rgb8()
+}
+
+/// image 0.25's JpegEncoder writes all three components at 1×1 sampling (4:4:4),
+/// so camera-style 4:2:0 is emulated here: 4:2:0 chroma subsampling (JFIF YCbCr, chroma averaged over 2×2 blocks and
+/// replicated back), then a JPEG round trip at `quality`.
+fn jpeg420_roundtrip(img: &RgbImage, quality: u8) -> RgbImage {
+    let (w, h) = img.dimensions();
+    let ycc = |p: [u8; 3]| {
+        let (r, g, b) = (p[0] as f64, p[1] as f64, p[2] as f64);
+        (
+            0.299 * r + 0.587 * g + 0.114 * b,
+            -0.168736 * r - 0.331264 * g + 0.5 * b,
+            0.5 * r - 0.418688 * g - 0.081312 * b,
+        )
+    };
+    let mut out = img.clone();
+    for by in (0..h).step_by(2) {
+        for bx in (0..w).step_by(2) {
+            let mut px = Vec::new();
+            for y in by..(by + 2).min(h) {
+                for x in bx..(bx + 2).min(w) {
+                    px.push((x, y, ycc(img.get_pixel(x, y).0)));
+                }
+            }
+            let n = px.len() as f64;
+            let cb = px.iter().map(|p| p.2.1).sum::<f64>() / n;
+            let cr = px.iter().map(|p| p.2.2).sum::<f64>() / n;
+            for (x, y, (yy, _, _)) in px {
+                let r = yy + 1.402 * cr;
+                let g = yy - 0.344136 * cb - 0.714136 * cr;
+                let b = yy + 1.772 * cb;
+                let q = |v: f64| v.round().clamp(0.0, 255.0) as u8;
+                out.put_pixel(x, y, Rgb([q(r), q(g), q(b)]));
+            }
+        }
+    }
+    jpeg_roundtrip(&out, quality)
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+/// Centroid errors over a sweep of sub-pixel positions and radii 8..40 px, for one
+/// colour, after an optional JPEG round trip at quality `jpeg` (`100 + q`: with 4:2:0
+/// chroma subsampling first).
+fn sweep(
+    base: &[f64; 3],
+    class: &ColorClass,
+    cfg: &VisionConfig,
+    jpeg: Option<u8>,
+) -> Vec<(f64, f64)> {
+    let mut rng = SimRng::new(42);
+    let radii = [8.0, 11.0, 15.0, 20.0, 27.0, 34.0, 40.0];
+    let mut errs = Vec::new();
+    let bg = background(7);
+    for (k, &r) in radii.iter().enumerate() {
+        for i in 0..20 {
+            let cx = rng.uniform_in(60.0, W as f64 - 60.0);
+            let cy = rng.uniform_in(60.0, H as f64 - 60.0);
+            let r = r + 0.37 * ((i + k) % 3) as f64;
+            let mut img = bg.clone();
+            paint_sphere(&mut img, cx, cy, r, base);
+            let img = match jpeg {
+                Some(q) if q > 100 => jpeg420_roundtrip(&img, q - 100),
+                Some(q) => jpeg_roundtrip(&img, q),
+                None => img,
+            };
+            let b = detect_marker(&img, class, cfg)
+                .unwrap_or_else(|e| panic!("r {r} at ({cx:.2}, {cy:.2}): {e}"));
+            errs.push((b.centroid.u - cx, b.centroid.v - cy));
+        }
+    }
+    errs
+}
+
+fn stats(errs: &[(f64, f64)]) -> (f64, f64) {
+    let mut e: Vec<f64> = errs.iter().map(|(x, y)| x.hypot(*y)).collect();
+    let max = e.iter().copied().fold(0.0, f64::max);
+    (median(&mut e), max)
+}
+
+#[test]
+fn pixel_centre_convention() {
+    let mut img = RgbImage::from_pixel(20, 20, Rgb([110, 110, 110]));
+    for y in 8..11 {
+        for x in 2..5 {
+            img.put_pixel(x, y, Rgb([200, 20, 20]));
+        }
+    }
+    let cfg = VisionConfig {
+        min_area_px: 1,
+        ..VisionConfig::default()
+    };
+    let b = detect_marker(&img, &ColorClass::red(), &cfg).unwrap();
+    assert!((b.centroid.u - 3.0).abs() < 1e-9, "{:?}", b.centroid);
+    assert!((b.centroid.v - 9.0).abs() < 1e-9, "{:?}", b.centroid);
+    assert_eq!((b.min_x, b.max_x, b.min_y, b.max_y), (2, 4, 8, 10));
+    assert_eq!(b.area_px, 9);
+}
+
+#[test]
+fn colour_classes_separate_the_scene_colours() {
+    let (red, yellow) = (ColorClass::red(), ColorClass::yellow());
+    for k in [0.35 * 0.8, 0.5, 1.0, 1.2] {
+        let s = |c: &[f64; 3]| {
+            [
+                (c[0] * k).min(255.0) as u8,
+                (c[1] * k).min(255.0) as u8,
+                (c[2] * k).min(255.0) as u8,
+            ]
+        };
+        assert!(red.contains(s(&RED)), "red ×{k}");
+        assert!(yellow.contains(s(&YELLOW)), "yellow ×{k}");
+        for d in [ORANGE, BROWN] {
+            assert!(
+                !red.contains(s(&d)) && !yellow.contains(s(&d)),
+                "{d:?} ×{k}"
+            );
+        }
+        assert!(!red.contains(s(&[110.0, 110.0, 110.0])));
+        assert!(!yellow.contains(s(&[110.0, 110.0, 110.0])));
+    }
+    assert!(!red.contains([255, 255, 255]) && !yellow.contains([255, 255, 255]));
+}
+
+#[test]
+fn clean_centroid_accuracy() {
+    let cfg = VisionConfig::default();
+    for (base, class) in [(RED, ColorClass::red()), (YELLOW, ColorClass::yellow())] {
+        let errs = sweep(&base, &class, &cfg, None);
+        let (med, max) = stats(&errs);
+        eprintln!("clean {class:?}: median {med:.3} max {max:.3} px");
+        assert!(med <= 0.15, "median {med}");
+    }
+}
+
+#[test]
+fn jpeg_centroid_accuracy() {
+    let cfg = VisionConfig::default();
+    for (base, class) in [(RED, ColorClass::red()), (YELLOW, ColorClass::yellow())] {
+        for q in [85, 185] {
+            let errs = sweep(&base, &class, &cfg, Some(q));
+            let (med, max) = stats(&errs);
+            eprintln!("jpeg {q} {base:?}: median {med:.3} max {max:.3} px");
+            assert!(med <= 0.5, "median {med}");
+        }
+    }
+}
+
+fn bias(errs: &[(f64, f64)]) -> (f64, f64) {
+    let n = errs.len() as f64;
+    (
+        errs.iter().map(|e| e.0).sum::<f64>() / n,
+        errs.iter().map(|e| e.1).sum::<f64>() / n,
+    )
+}
+
+#[test]
+#[ignore = "diagnostic: prints bias of soft and binary centroids"]
+fn diagnostic_bias() {
+    for soft in [true, false] {
+        let cfg = VisionConfig {
+            soft_edges: soft,
+            ..VisionConfig::default()
+        };
+        for (base, class) in [(RED, ColorClass::red()), (YELLOW, ColorClass::yellow())] {
+            for jpeg in [None, Some(85), Some(185)] {
+                let errs = sweep(&base, &class, &cfg, jpeg);
+                let (med, max) = stats(&errs);
+                let (bx, by) = bias(&errs);
+                eprintln!(
+                    "soft {soft} {:?} jpeg {jpeg:?}: median {med:.3} max {max:.3} bias ({bx:.3}, {by:.3})",
+                    base
+                );
+            }
+        }
+    }
+}
+
+/// A scene: the red mark and the yellow ball, plus optional extra discs.
+fn scene(seed: u64, extra: &[(f64, f64, f64, [f64; 3])]) -> RgbImage {
+    let mut img = background(seed);
+    paint_sphere(&mut img, 210.3, 240.6, 20.0, &RED);
+    paint_sphere(&mut img, 420.7, 200.2, 40.0, &YELLOW);
+    for (cx, cy, r, c) in extra {
+        paint_sphere(&mut img, *cx, *cy, *r, c);
+    }
+    img
+}
+
+const RED_AT: PixelUv = PixelUv { u: 210.3, v: 240.6 };
+const YELLOW_AT: PixelUv = PixelUv { u: 420.7, v: 200.2 };
+
+#[test]
+fn highlight_is_part_of_the_blob() {
+    let img = scene(1, &[]);
+    // The highlight's core is white, hence outside both classes ...
+    let mask = class_mask(&img, &ColorClass::yellow());
+    let holes = (380..460)
+        .flat_map(|x| (160..240).map(move |y| (x, y)))
+        .filter(|&(x, y)| {
+            let (dx, dy) = (x as f64 - YELLOW_AT.u, y as f64 - YELLOW_AT.v);
+            dx.hypot(dy) < 30.0 && mask.get_pixel(x, y)[0] == 0
+        })
+        .count();
+    assert!(
+        holes > 5,
+        "the test scene should have a highlight hole, {holes}"
+    );
+    // ... but the filled blob has the disc's area (π 40² = 5027; ±2 % for the rim).
+    let b = detect_marker(&img, &ColorClass::yellow(), &VisionConfig::default()).unwrap();
+    let disc = std::f64::consts::PI * 40.0 * 40.0;
+    assert!(
+        (b.area_px as f64 - disc).abs() < 0.02 * disc,
+        "{}",
+        b.area_px
+    );
+    assert!(b.roundness > 0.95, "{}", b.roundness);
+    assert!(b.confidence > 0.9, "{}", b.confidence);
+}
+
+#[test]
+fn both_markers_under_lighting_changes() {
+    let cfg = VisionConfig::default();
+    let base = scene(2, &[]);
+    for k in [0.8, 1.0, 1.2] {
+        let img = scale_lighting(&base, k);
+        let (t, e) = detect_both(&img, &cfg);
+        let (t, e) = (t.unwrap(), e.unwrap());
+        // Clipping at 1.2 and shading change the rim colour only slightly: stay well
+        // under the clean-frame tolerance scaled by 2.
+        assert!(
+            t.centroid.distance(&YELLOW_AT) < 0.3,
+            "×{k}: {:?}",
+            t.centroid
+        );
+        assert!(e.centroid.distance(&RED_AT) < 0.3, "×{k}: {:?}", e.centroid);
+    }
+}
+
+#[test]
+fn orange_and_brown_distractors_are_ignored() {
+    let cfg = VisionConfig::default();
+    // Larger than the markers, so that they would win if they passed the colour test.
+    let extra = [
+        (100.0, 100.0, 45.0, ORANGE),
+        (540.0, 380.0, 45.0, BROWN),
+        (300.0, 400.0, 30.0, ORANGE),
+        (120.0, 380.0, 30.0, BROWN),
+    ];
+    let base = scene(3, &extra);
+    for k in [0.8, 1.0, 1.2] {
+        for jpeg in [false, true] {
+            let img = scale_lighting(&base, k);
+            let img = if jpeg { jpeg_roundtrip(&img, 85) } else { img };
+            let (t, e) = detect_both(&img, &cfg);
+            let t = t.unwrap_or_else(|err| panic!("×{k} jpeg {jpeg}: target {err}"));
+            let e = e.unwrap_or_else(|err| panic!("×{k} jpeg {jpeg}: end-effector {err}"));
+            assert!(t.centroid.distance(&YELLOW_AT) < 0.5, "{:?}", t.centroid);
+            assert!(e.centroid.distance(&RED_AT) < 0.5, "{:?}", e.centroid);
+            assert!(t.confidence > 0.8 && e.confidence > 0.8, "{t:?} {e:?}");
+        }
+    }
+}
+
+#[test]
+fn missing_marker_is_not_found() {
+    let mut img = background(4);
+    paint_sphere(&mut img, 420.7, 200.2, 40.0, &YELLOW);
+    paint_sphere(&mut img, 200.0, 200.0, 25.0, &ORANGE);
+    let cfg = VisionConfig::default();
+    assert_eq!(
+        detect_marker(&img, &ColorClass::red(), &cfg),
+        Err(MarkerError::NotFound)
+    );
+    let err = detect_markers(&img, &img, &cfg).unwrap_err();
+    assert_eq!(err.marker, Marker::EndEffector);
+    assert_eq!(err.side, Side::Left);
+    assert_eq!(err.to_string(), "end-effector not found in left image");
+}
+
+#[test]
+fn marker_cut_by_the_border_is_clipped() {
+    let cfg = VisionConfig::default();
+    for (cx, cy) in [(10.0, 240.0), (630.5, 100.0), (300.0, 5.0), (300.0, 490.0)] {
+        let mut img = background(5);
+        paint_sphere(&mut img, cx, cy, 25.0, &RED);
+        assert_eq!(
+            detect_marker(&img, &ColorClass::red(), &cfg),
+            Err(MarkerError::Clipped),
+            "at ({cx}, {cy})"
+        );
+    }
+    // A clipped marker wins over a small stray blob elsewhere.
+    let mut img = background(5);
+    paint_sphere(&mut img, 10.0, 240.0, 25.0, &RED);
+    paint_sphere(&mut img, 300.0, 240.0, 6.0, &RED);
+    assert_eq!(
+        detect_marker(&img, &ColorClass::red(), &cfg),
+        Err(MarkerError::Clipped)
+    );
+}
+
+#[test]
+fn two_equal_balls_are_ambiguous() {
+    let cfg = VisionConfig::default();
+    let img = scene(6, &[(150.0, 100.0, 40.0, YELLOW)]);
+    assert_eq!(
+        detect_marker(&img, &ColorClass::yellow(), &cfg),
+        Err(MarkerError::Ambiguous { candidates: 2 })
+    );
+    let err = detect_markers(&scene(6, &[]), &img, &cfg).unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        "target ambiguous (2 candidates) in right image"
+    );
+    // The red mark is unaffected.
+    assert!(detect_marker(&img, &ColorClass::red(), &cfg).is_ok());
+    // A clearly smaller second ball is not ambiguous, but lowers the confidence.
+    let img = scene(6, &[(150.0, 100.0, 20.0, YELLOW)]);
+    let b = detect_marker(&img, &ColorClass::yellow(), &cfg).unwrap();
+    assert!(b.centroid.distance(&YELLOW_AT) < 0.3);
+    assert!(b.confidence < 0.8, "{}", b.confidence);
+}
+
+#[test]
+fn detect_markers_returns_the_four_blobs() {
+    let cfg = VisionConfig::default();
+    let left = scene(7, &[]);
+    let mut right = background(8);
+    paint_sphere(&mut right, 180.0, 240.0, 20.0, &RED);
+    paint_sphere(&mut right, 380.0, 200.0, 40.0, &YELLOW);
+    let d = detect_markers(&left, &right, &cfg).unwrap();
+    let px = d.pixels();
+    assert!(px.target.left.distance(&YELLOW_AT) < 0.3);
+    assert!(px.end_effector.left.distance(&RED_AT) < 0.3);
+    assert!(px.target.right.distance(&PixelUv::new(380.0, 200.0)) < 0.3);
+    assert!(px.end_effector.right.distance(&PixelUv::new(180.0, 240.0)) < 0.3);
+    assert!(d.min_confidence() > 0.8);
+    assert_eq!(d.blob(Marker::Target, Side::Right), &d.target_right);
+}
+
+#[test]
+fn small_and_odd_blobs_are_reported() {
+    let cfg = VisionConfig::default();
+    let mut img = background(9);
+    paint_sphere(&mut img, 300.0, 200.0, 3.0, &RED);
+    assert!(matches!(
+        detect_marker(&img, &ColorClass::red(), &cfg),
+        Err(MarkerError::TooSmall { .. })
+    ));
+    // A thin bar: right size, not round.
+    let mut img = background(9);
+    for y in 200..206 {
+        for x in 100..200 {
+            img.put_pixel(x, y, Rgb([200, 25, 25]));
+        }
+    }
+    assert!(matches!(
+        detect_marker(&img, &ColorClass::red(), &cfg),
+        Err(MarkerError::NotRound { .. })
+    ));
+}
+
+#[test]
+fn config_loads_from_a_partial_toml_table() {
+    #[derive(Deserialize)]
+    struct File {
+        vision: VisionConfig,
+    }
+    let f: File =
+        toml::from_str("[vision]\nmin_area_px = 80\n[vision.end_effector]\nhue_max_deg = 15.0\n")
+            .unwrap();
+    assert_eq!(f.vision.min_area_px, 80);
+    assert_eq!(f.vision.end_effector.hue_max_deg, 15.0);
+    assert_eq!(f.vision.end_effector.hue_min_deg, 340.0);
+    assert_eq!(f.vision.target, ColorClass::yellow());
+    let s = toml::to_string(&VisionConfig::default()).unwrap();
+    let back: VisionConfig = toml::from_str(&s).unwrap();
+    assert_eq!(back, VisionConfig::default());
+}
+
+#[test]
+fn orange_ball_highlight_is_not_a_target() {
+    let cfg = VisionConfig::default();
+    for r in [15.0, 25.0, 35.0, 45.0, 60.0] {
+        let mut img = background(10);
+        paint_sphere(&mut img, 300.3, 220.6, r, &ORANGE);
+        for k in [0.8, 1.0, 1.2] {
+            let img = scale_lighting(&img, k);
+            for jpeg in [false, true] {
+                let img = if jpeg {
+                    jpeg_roundtrip(&img, 85)
+                } else {
+                    img.clone()
+                };
+                // White added to orange clips R and turns the highlight's rim
+                // yellow (hue ≈ 50°): a ring, which the roundness test rejects.
+                let res = detect_marker(&img, &ColorClass::yellow(), &cfg);
+                assert!(
+                    matches!(
+                        res,
+                        Err(MarkerError::TooSmall { .. } | MarkerError::NotRound { .. })
+                    ),
+                    "orange r {r} ×{k} jpeg {jpeg}: {res:?}"
+                );
+                let res = detect_marker(&img, &ColorClass::red(), &cfg);
+                assert!(res.is_err(), "orange r {r} ×{k} jpeg {jpeg}: {res:?}");
+            }
+        }
+    }
+}
+
+#[test]
+#[ignore = "timing sanity check; meaningful only in release"]
+fn timing_sanity() {
+    let cfg = VisionConfig::default();
+    let img = scene(11, &[(100.0, 100.0, 45.0, ORANGE)]);
+    let n = 20;
+    let t0 = std::time::Instant::now();
+    for _ in 0..n {
+        let (t, e) = detect_both(&img, &cfg);
+        assert!(t.is_ok() && e.is_ok());
+    }
+    let per = t0.elapsed().as_secs_f64() / n as f64;
+    let t1 = std::time::Instant::now();
+    for _ in 0..n {
+        std::hint::black_box(classify(&img, &[&cfg.target, &cfg.end_effector]));
+    }
+    let cls = t1.elapsed().as_secs_f64() / n as f64;
+    let labels = classify(&img, &[&cfg.target, &cfg.end_effector]);
+    let t2 = std::time::Instant::now();
+    for _ in 0..n {
+        std::hint::black_box(components(&labels));
+    }
+    let comp = t2.elapsed().as_secs_f64() / n as f64;
+    eprintln!(
+        "per image: {:.2} ms (classify {:.2} ms, components+moments {:.2} ms)",
+        per * 1e3,
+        cls * 1e3,
+        comp * 1e3
+    );
+}
+
+#[test]
+fn touching_markers_do_not_bias_each_other() {
+    let cfg = VisionConfig::default();
+    // The red mark in front of the yellow ball's rim, as when Q reaches P.
+    for (dx, dy) in [(55.0, 0.0), (0.0, 58.0), (-42.0, -42.0)] {
+        let mut img = background(12);
+        paint_sphere(&mut img, 300.0, 240.0, 40.0, &YELLOW);
+        let (qx, qy) = (300.3 + dx, 240.6 + dy);
+        paint_sphere(&mut img, qx, qy, 20.0, &RED);
+        let e = detect_marker(&img, &ColorClass::red(), &cfg).unwrap();
+        // The unoccluded red mark keeps the clean-frame accuracy.
+        assert!(
+            e.centroid.distance(&PixelUv::new(qx, qy)) < 0.15,
+            "({dx}, {dy}): {:?}",
+            e.centroid
+        );
+    }
+}
