@@ -60,6 +60,12 @@ pub struct CalibrationConfig {
     /// moving along a known line projects as u = A + B/Z, two numbers for three unknowns);
     /// the prior resolves it, and any curvature of the path lets the data dominate.
     pub principal_point_prior_sigma_px: f64,
+    /// Mean of the weak prior on the focal length p5, px (default 1000). Pure depth motion
+    /// leaves p5 unobservable (eq. 29); depth is still measured, and the predicted
+    /// uncertainty keeps the lateral axes on image-based control.
+    pub focal_length_prior_px: f64,
+    /// Standard deviation of that prior, px (default 500; 0 turns it off).
+    pub focal_length_prior_sigma_px: f64,
 }
 
 impl Default for CalibrationConfig {
@@ -77,42 +83,42 @@ impl Default for CalibrationConfig {
             refine_iterations: 20,
             min_noise_px: 0.02,
             principal_point_prior_sigma_px: 40.0,
+            focal_length_prior_px: 1000.0,
+            focal_length_prior_sigma_px: 500.0,
         }
     }
 }
 
-/// The weak prior on the principal points (see
-/// [`CalibrationConfig::principal_point_prior_sigma_px`]): p1, p3 near `centre_px[0]`,
-/// p2, p4 near `centre_px[1]`. It enters the least squares as one pseudo-observation per
-/// principal-point coordinate, weighted σ_n/σ_p against the data (σ_n the noise level of
-/// the data's residuals): a maximum a-posteriori estimate, whose pull vanishes where the
-/// data determine p and whose bias on exact data is nil.
+/// The weak prior on p1..p5 (see [`CalibrationConfig::principal_point_prior_sigma_px`]
+/// and [`CalibrationConfig::focal_length_prior_px`]): principal points near the image
+/// centre, focal length near a nominal value. It enters the least squares as one
+/// pseudo-observation per parameter, weighted σ_n/σ_k against the data (σ_n the noise
+/// level of the data's residuals): a maximum a-posteriori estimate, whose pull vanishes
+/// where the data determine p and whose bias on exact data is nil.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PrincipalPointPrior {
-    /// Image centre (u, v), px.
-    pub centre_px: [f64; 2],
-    /// Standard deviation, px.
-    pub sigma_px: f64,
+pub struct ParameterPrior {
+    /// Prior means of p1..p5, px.
+    pub mean: [f64; 5],
+    /// Prior standard deviations of p1..p5, px (0 or less: no prior on that one).
+    pub sigma: [f64; 5],
 }
 
-impl PrincipalPointPrior {
-    /// The prior for an image of `width` × `height` pixels, `None` when σ is 0.
-    pub fn for_image(width: u32, height: u32, sigma_px: f64) -> Option<Self> {
-        (sigma_px > 0.0).then(|| Self {
-            centre_px: [(width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0],
-            sigma_px,
+impl ParameterPrior {
+    /// The prior of `cfg` for an image of `width` × `height` pixels; `None` when both of
+    /// its standard deviations are 0.
+    pub fn from_config(cfg: &CalibrationConfig, width: u32, height: u32) -> Option<Self> {
+        let (u, v) = ((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0);
+        let s = cfg.principal_point_prior_sigma_px;
+        let f = cfg.focal_length_prior_sigma_px;
+        (s > 0.0 || f > 0.0).then_some(Self {
+            mean: [u, v, u, v, cfg.focal_length_prior_px],
+            sigma: [s, s, s, s, f],
         })
     }
 
-    /// The prior mean of p1..p4.
-    pub fn mean(&self) -> [f64; 4] {
-        let [u, v] = self.centre_px;
-        [u, v, u, v]
-    }
-
-    /// Weight of one pseudo-observation against data of noise `noise_px`: σ_n/σ_p.
-    pub fn weight(&self, noise_px: f64) -> f64 {
-        noise_px / self.sigma_px
+    /// Squared weights of the pseudo-observations against data of noise `noise_px`.
+    pub fn weights2(&self, noise_px: f64) -> [f64; 5] {
+        self.sigma.map(|s| if s > 0.0 { (noise_px / s).powi(2) } else { 0.0 })
     }
 }
 
@@ -412,16 +418,16 @@ pub fn linear_p1_p5(
     steps: &[(usize, usize)],
     p6: f64,
     p7: f64,
-    prior: Option<(&PrincipalPointPrior, f64)>,
+    prior: Option<(&ParameterPrior, f64)>,
 ) -> Option<[f64; 5]> {
     let mut ata = SMatrix::<f64, 5, 5>::zeros();
     let mut atb = SVector::<f64, 5>::zeros();
     if let Some((prior, noise)) = prior {
         // The rows below are the equations of (28) multiplied by p7: scale the prior alike.
-        let w2 = (prior.weight(noise) * p7).powi(2);
-        for (k, mu) in prior.mean().into_iter().enumerate() {
+        for (k, w2) in prior.weights2(noise).into_iter().enumerate() {
+            let w2 = w2 * p7 * p7;
             ata[(k, k)] += w2;
-            atb[k] += w2 * mu;
+            atb[k] += w2 * prior.mean[k];
         }
     }
     for &(a, b) in steps {
@@ -496,15 +502,15 @@ fn normal_equations(
     data: &WindowData,
     steps: &[(usize, usize)],
     p: &ParamVector,
-    prior: Option<(&PrincipalPointPrior, f64)>,
+    prior: Option<(&ParameterPrior, f64)>,
 ) -> (SMatrix<f64, 7, 7>, SVector<f64, 7>, f64, usize, f64) {
     let mut jtj = SMatrix::<f64, 7, 7>::zeros();
     let mut jte = SVector::<f64, 7>::zeros();
     let mut rss = 0.0;
     let mut prior_rss = 0.0;
     if let Some((prior, noise)) = prior {
-        let w2 = prior.weight(noise).powi(2);
-        for (k, mu) in prior.mean().into_iter().enumerate() {
+        for (k, w2) in prior.weights2(noise).into_iter().enumerate() {
+            let mu = prior.mean[k];
             jtj[(k, k)] += w2;
             jte[k] += w2 * (p.0[k] - mu);
             prior_rss += w2 * (p.0[k] - mu).powi(2);
@@ -527,7 +533,7 @@ pub fn refine_eq38(
     start: ParamVector,
     iterations: usize,
     min_noise_px: f64,
-    prior: Option<&PrincipalPointPrior>,
+    prior: Option<&ParameterPrior>,
 ) -> Option<Refined> {
     let mut p = start;
     let scales = column_scales(&start);
@@ -608,8 +614,7 @@ pub fn refine_eq38(
     }
     if let Some((pr, noise)) = prior {
         // The prior mean is uncertain by σ_p: its term w²(p − μ) adds w⁴σ_p² = w²σ_n².
-        let w2 = pr.weight(noise).powi(2);
-        for k in 0..4 {
+        for (k, w2) in pr.weights2(noise).into_iter().enumerate() {
             info[(k, k)] += w2 * noise * noise * scales[k] * scales[k];
         }
     }
@@ -846,11 +851,7 @@ impl CalibrationEstimate {
 }
 
 /// Self-calibrates from a window of stations (the whole of section IV plus eq. 38).
-pub fn calibrate(
-    stations: &[Station],
-    cfg: &CalibrationConfig,
-    prior: Option<&PrincipalPointPrior>,
-) -> CalibrationEstimate {
+pub fn calibrate(stations: &[Station], cfg: &CalibrationConfig, prior: Option<&ParameterPrior>) -> CalibrationEstimate {
     let data = WindowData::from_stations(stations);
     calibrate_window(&data, cfg, prior)
 }
@@ -859,7 +860,7 @@ pub fn calibrate(
 pub fn calibrate_window(
     data: &WindowData,
     cfg: &CalibrationConfig,
-    prior: Option<&PrincipalPointPrior>,
+    prior: Option<&ParameterPrior>,
 ) -> CalibrationEstimate {
     let n = data.len();
     let (zmin, zmax) = data
@@ -1002,9 +1003,10 @@ pub struct RelativePosition {
 }
 
 /// Estimates r_pq at station `current` of `data` (rig frame, mm) with calibration `p`.
-/// `noise_px` is the pixel noise of one frame (the calibration's residual is a good value);
+/// `noise_px` is the pixel noise of one frame (the calibration's estimate is a good value);
 /// `rel_calibration_sigma` the relative uncertainty of the calibration, which makes
-/// stations far from the target count less.
+/// stations far from the target count less in the window; `covariance` the covariance of
+/// p, which is propagated into the reported standard deviations (by central differences).
 pub fn estimate_relative_position(
     data: &WindowData,
     current: usize,
@@ -1012,34 +1014,57 @@ pub fn estimate_relative_position(
     estimator: RelativePositionEstimator,
     noise_px: f64,
     rel_calibration_sigma: f64,
+    covariance: Option<&SMatrix<f64, 7, 7>>,
 ) -> Option<RelativePosition> {
+    let (r, pixel_var) = relative_position_at(data, current, p, estimator, noise_px, rel_calibration_sigma)?;
+    let mut var = pixel_var;
+    if let Some(cov) = covariance {
+        let mut jac = SMatrix::<f64, 3, 7>::zeros();
+        for k in 0..7 {
+            let h = 1e-6 * p.0[k].abs().max(1.0);
+            let (mut plus, mut minus) = (*p, *p);
+            plus.0[k] += h;
+            minus.0[k] -= h;
+            let rp = relative_position_at(data, current, &plus, estimator, noise_px, rel_calibration_sigma)?.0;
+            let rm = relative_position_at(data, current, &minus, estimator, noise_px, rel_calibration_sigma)?.0;
+            jac.set_column(k, &((rp - rm) / (2.0 * h)));
+        }
+        let prop = jac * cov * jac.transpose();
+        var += prop.diagonal();
+    }
+    Some(RelativePosition {
+        r_pq_rig_mm: r,
+        sigma_rig_mm: var.map(|v| v.max(0.0).sqrt()),
+    })
+}
+
+/// The estimate of [`estimate_relative_position`] and the variance its pixel noise gives.
+fn relative_position_at(
+    data: &WindowData,
+    current: usize,
+    p: &ParamVector,
+    estimator: RelativePositionEstimator,
+    noise_px: f64,
+    rel_calibration_sigma: f64,
+) -> Option<(Vector3<f64>, Vector3<f64>)> {
     let one = |j: usize| -> Option<(Vector3<f64>, Vector3<f64>)> {
         let r = estimate_r_pq_rig_mm(p, &data.obs[j])?;
         let cov = r_pq_covariance_factor(p, &data.obs[j])?;
-        // Pixel noise of the mean of n frames; the target is averaged over the window.
-        let var_pix = noise_px * noise_px / data.n_frames[j] as f64;
-        let var = Vector3::new(cov[(0, 0)], cov[(1, 1)], cov[(2, 2)]) * var_pix;
-        Some((r, var))
+        // Pixel noise of the mean of n frames.
+        let var_pix = noise_px * noise_px / data.n_frames.get(j).copied().unwrap_or(1).max(1) as f64;
+        Some((r, cov.diagonal() * var_pix))
     };
     match estimator {
-        RelativePositionEstimator::SingleFrame => {
-            let (r, var) = one(current)?;
-            let calib = r.map(|x| (x * rel_calibration_sigma).powi(2));
-            Some(RelativePosition {
-                r_pq_rig_mm: r,
-                sigma_rig_mm: (var + calib).map(f64::sqrt),
-            })
-        }
+        RelativePositionEstimator::SingleFrame => one(current),
         RelativePositionEstimator::Window => {
-            let q_now = data.q_rig_mm[current];
+            let q_now = *data.q_rig_mm.get(current)?;
             let mut wsum = Vector3::<f64>::zeros();
             let mut acc = Vector3::<f64>::zeros();
             for j in 0..data.len() {
                 let Some((r, var)) = one(j) else { continue };
                 // Move station j's estimate to the current station: r_now = r_j − (Q_now − Q_j).
                 let moved = r - (q_now - data.q_rig_mm[j]);
-                let calib = r.map(|x| (x * rel_calibration_sigma).powi(2));
-                let total = var + calib;
+                let total = var + r.map(|x| (x * rel_calibration_sigma).powi(2));
                 for k in 0..3 {
                     let w = 1.0 / total[k].max(1e-12);
                     acc[k] += w * moved[k];
@@ -1049,10 +1074,7 @@ pub fn estimate_relative_position(
             if wsum.iter().any(|&w| w <= 0.0) {
                 return None;
             }
-            Some(RelativePosition {
-                r_pq_rig_mm: acc.component_div(&wsum),
-                sigma_rig_mm: wsum.map(|w| (1.0 / w).sqrt()),
-            })
+            Some((acc.component_div(&wsum), wsum.map(|w| 1.0 / w)))
         }
     }
 }
@@ -1063,7 +1085,7 @@ pub fn estimate_relative_position(
 pub struct OnlineCalibrator {
     cfg: CalibrationConfig,
     rig_from_robot: Matrix3<f64>,
-    prior: Option<PrincipalPointPrior>,
+    prior: Option<ParameterPrior>,
     stations: Vec<Station>,
     latest: Option<CalibrationEstimate>,
     latest_valid: Option<(CalibrationEstimate, u64)>,
@@ -1073,8 +1095,7 @@ impl OnlineCalibrator {
     /// A calibrator for a rig whose hand-eye rotation is `rig_from_robot`, with images of
     /// `image_size_px` = (width, height) pixels (for the principal-point prior).
     pub fn new(cfg: CalibrationConfig, rig_from_robot: Matrix3<f64>, image_size_px: (u32, u32)) -> Self {
-        let prior =
-            PrincipalPointPrior::for_image(image_size_px.0, image_size_px.1, cfg.principal_point_prior_sigma_px);
+        let prior = ParameterPrior::from_config(&cfg, image_size_px.0, image_size_px.1);
         Self {
             cfg,
             rig_from_robot,
@@ -1143,9 +1164,9 @@ mod tests {
     use crate::rig::StereoRig;
     use crate::sim::rng::SimRng;
 
-    const PRIOR: Option<PrincipalPointPrior> = Some(PrincipalPointPrior {
-        centre_px: [319.5, 239.5],
-        sigma_px: 40.0,
+    const PRIOR: Option<ParameterPrior> = Some(ParameterPrior {
+        mean: [319.5, 239.5, 319.5, 239.5, 1000.0],
+        sigma: [40.0, 40.0, 40.0, 40.0, 500.0],
     });
 
     fn obs(rig: &StereoRig, target: &Vector3<f64>, q: &Vector3<f64>) -> MarkerPixels {
@@ -1342,19 +1363,19 @@ mod tests {
             RelativePositionEstimator::SingleFrame,
             RelativePositionEstimator::Window,
         ] {
-            let r = estimate_relative_position(&data, last, &p, est, 0.1, 0.0).unwrap();
+            let r = estimate_relative_position(&data, last, &p, est, 0.1, 0.0, None).unwrap();
             assert!((r.r_pq_rig_mm - truth).norm() < 1e-6, "{est:?}");
         }
         let (mut e1, mut ew) = (0.0, 0.0);
         for seed in 0..30 {
             let stations = stations_along(&rig, target, Vector3::new(-150.0, 120.0, 800.0), &steps, 1.0, 1, seed);
             let data = WindowData::from_stations(&stations);
-            e1 += (estimate_relative_position(&data, last, &p, RelativePositionEstimator::SingleFrame, 1.0, 0.0)
+            e1 += (estimate_relative_position(&data, last, &p, RelativePositionEstimator::SingleFrame, 1.0, 0.0, None)
                 .unwrap()
                 .r_pq_rig_mm
                 - truth)
                 .norm_squared();
-            ew += (estimate_relative_position(&data, last, &p, RelativePositionEstimator::Window, 1.0, 0.0)
+            ew += (estimate_relative_position(&data, last, &p, RelativePositionEstimator::Window, 1.0, 0.0, None)
                 .unwrap()
                 .r_pq_rig_mm
                 - truth)

@@ -6,7 +6,7 @@
 //! controller turns it into the robot base frame with the hand-eye rotation and clamps
 //! its length. Moving Q by +u reduces r_pq = P − Q by u.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, SMatrix, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::calibration::{
@@ -273,14 +273,14 @@ impl MixedController {
 
     /// The parameters the position-based law may use now: the fixed ones of
     /// [`ControllerKind::PbvsFixed`], or the current estimate's when valid.
-    fn usable_p(&self) -> Option<(ParamVector, f64, f64)> {
+    fn usable_p(&self) -> Option<(ParamVector, f64, f64, Option<SMatrix<f64, 7, 7>>)> {
         match self.kind {
-            ControllerKind::PbvsFixed(p) => Some((p, 0.0, 0.5)),
+            ControllerKind::PbvsFixed(p) => Some((p, 0.0, 0.5, None)),
             ControllerKind::Ibvs => None,
             ControllerKind::Mixed => {
                 let c = self.calibration.as_ref()?;
                 let p = *c.valid_p()?;
-                Some((p, c.rel_sigma_zp, c.pixel_noise_px))
+                Some((p, c.rel_sigma_zp, c.pixel_noise_px, c.covariance))
             }
         }
     }
@@ -302,8 +302,8 @@ impl MixedController {
         let data = self.calibrator.window();
         let current = data.len().saturating_sub(1);
         let usable = self.usable_p();
-        let estimate = usable.as_ref().and_then(|(p, rel, noise)| {
-            estimate_relative_position(&data, current, p, self.cfg.estimator, *noise, *rel)
+        let estimate = usable.as_ref().and_then(|(p, rel, noise, cov)| {
+            estimate_relative_position(&data, current, p, self.cfg.estimator, *noise, *rel, cov.as_ref())
         });
         let mut decision = Decision {
             mode: Mode::None,

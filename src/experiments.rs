@@ -7,7 +7,7 @@
 use nalgebra::{Matrix3, Vector3};
 
 use crate::calibration::{
-    CalibrationConfig, PrincipalPointPrior, RelativePositionEstimator, Station, WindowData, calibrate,
+    CalibrationConfig, ParameterPrior, RelativePositionEstimator, Station, WindowData, calibrate,
     estimate_relative_position,
 };
 use crate::control::{ControllerKind, IbvsVariant};
@@ -235,7 +235,7 @@ pub fn depth_experiment(exp: &DepthExperiment, cfg: &CalibrationConfig, seeds: u
     let mut err_single = vec![Vec::new(); n];
     let mut err_window = vec![Vec::new(); n];
     let id = Matrix3::identity();
-    let prior = PrincipalPointPrior::for_image(640, 480, cfg.principal_point_prior_sigma_px);
+    let prior = ParameterPrior::from_config(cfg, 640, 480);
     for seed in 0..seeds {
         let mut rng = SimRng::stream(seed, 11);
         let Some(target_px) = exp.rig.project(&exp.target_rig_mm) else {
@@ -269,7 +269,7 @@ pub fn depth_experiment(exp: &DepthExperiment, cfg: &CalibrationConfig, seeds: u
                 (RelativePositionEstimator::Window, &mut err_window),
             ] {
                 if let Some(r) =
-                    estimate_relative_position(&data, j, &p, estimator, est.pixel_noise_px, est.rel_sigma_zp)
+                    estimate_relative_position(&data, j, &p, estimator, est.pixel_noise_px, est.rel_sigma_zp, None)
                 {
                     errs[j].push(r.r_pq_rig_mm.z - true_dz);
                 }

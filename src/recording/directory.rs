@@ -7,8 +7,8 @@ use std::path::{Component, Path, PathBuf};
 use nalgebra::Vector3;
 
 use super::{
-    CompressedFormat, EncodedImage, FrameEntry, FrameIssue, ImageRef, Limits, RawPair,
-    RecordingError, RecordingEvent, RecordingMeta, Truth,
+    CompressedFormat, EncodedImage, FrameEntry, FrameIssue, ImageRef, Limits, RawPair, RecordingError, RecordingEvent,
+    RecordingMeta, Truth,
 };
 use crate::rig::Side;
 
@@ -24,12 +24,9 @@ pub(crate) const CSV_HEADER: [&str; 7] = [
 ];
 
 /// Opens a directory recording: metadata, optional truth, and the frame iterator.
-pub(crate) fn open(
-    dir: &Path,
-) -> Result<(RecordingMeta, Option<Truth>, DirFrames), RecordingError> {
+pub(crate) fn open(dir: &Path) -> Result<(RecordingMeta, Option<Truth>, DirFrames), RecordingError> {
     let meta_path = dir.join("recording.json");
-    let text = fs::read_to_string(&meta_path)
-        .map_err(|e| RecordingError::io("cannot read", &meta_path, e))?;
+    let text = fs::read_to_string(&meta_path).map_err(|e| RecordingError::io("cannot read", &meta_path, e))?;
     let meta = RecordingMeta::from_json(&text, &meta_path)?;
     let rows = read_frames_csv(&dir.join("frames.csv"))?;
     let truth_path = dir.join("truth.json");
@@ -72,10 +69,7 @@ pub fn read_frames_csv(path: &Path) -> Result<Vec<FrameEntry>, RecordingError> {
     let mut reader = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .from_reader(std::io::BufReader::new(file));
-    let header = reader
-        .headers()
-        .map_err(|e| from_csv_error(path, e))?
-        .clone();
+    let header = reader.headers().map_err(|e| from_csv_error(path, e))?.clone();
     if header.iter().ne(CSV_HEADER.iter().copied()) {
         return Err(csv_err(
             path,
@@ -92,13 +86,9 @@ pub fn read_frames_csv(path: &Path) -> Result<Vec<FrameEntry>, RecordingError> {
         let record = record.map_err(|e| from_csv_error(path, e))?;
         let line = record.position().map_or(0, |p| p.line());
         let cell = |i: usize| record.get(i).unwrap_or("");
-        let frame: u64 = cell(0).parse().map_err(|_| {
-            csv_err(
-                path,
-                line,
-                format!("frame \"{}\" is not a whole number", cell(0)),
-            )
-        })?;
+        let frame: u64 = cell(0)
+            .parse()
+            .map_err(|_| csv_err(path, line, format!("frame \"{}\" is not a whole number", cell(0))))?;
         let t_s: f64 = cell(1)
             .parse()
             .ok()
@@ -124,16 +114,9 @@ pub fn read_frames_csv(path: &Path) -> Result<Vec<FrameEntry>, RecordingError> {
         for (k, slot) in xyz.iter_mut().enumerate() {
             let text = cell(4 + k);
             if !text.is_empty() {
-                let v: f64 = text
-                    .parse()
-                    .ok()
-                    .filter(|v: &f64| v.is_finite())
-                    .ok_or_else(|| {
-                        csv_err(
-                            path,
-                            line,
-                            format!("{} \"{text}\" is not a number", CSV_HEADER[4 + k]),
-                        )
+                let v: f64 =
+                    text.parse().ok().filter(|v: &f64| v.is_finite()).ok_or_else(|| {
+                        csv_err(path, line, format!("{} \"{text}\" is not a number", CSV_HEADER[4 + k]))
                     })?;
                 *slot = Some(v);
             }
@@ -196,9 +179,7 @@ fn resolve(root: &Path, rel: &str) -> Result<PathBuf, String> {
     {
         return Err("absolute path refused (paths must be relative to the recording)".into());
     }
-    if p.components().any(|c| c == Component::ParentDir)
-        || rel.split(['/', '\\']).any(|s| s == "..")
-    {
+    if p.components().any(|c| c == Component::ParentDir) || rel.split(['/', '\\']).any(|s| s == "..") {
         return Err("path with '..' refused (it may leave the recording folder)".into());
     }
     let canon = fs::canonicalize(root.join(p)).map_err(|e| match e.kind() {
@@ -211,12 +192,7 @@ fn resolve(root: &Path, rel: &str) -> Result<PathBuf, String> {
     Ok(canon)
 }
 
-fn load_image(
-    root: &Path,
-    side: Side,
-    rel: &ImageRef,
-    limits: &Limits,
-) -> Result<EncodedImage, FrameIssue> {
+fn load_image(root: &Path, side: Side, rel: &ImageRef, limits: &Limits) -> Result<EncodedImage, FrameIssue> {
     let source = format!("{} image {}", side.name(), rel.0);
     let issue = |why: String| FrameIssue(format!("{source}: {why}"));
     let path = resolve(root, &rel.0).map_err(issue)?;
@@ -232,13 +208,8 @@ fn load_image(
         )));
     }
     let bytes = fs::read(&path).map_err(|e| issue(format!("cannot read: {e}")))?;
-    let format =
-        CompressedFormat::sniff(&bytes).ok_or_else(|| issue("not a PNG or JPEG file".into()))?;
-    Ok(EncodedImage::Compressed {
-        format,
-        bytes,
-        source,
-    })
+    let format = CompressedFormat::sniff(&bytes).ok_or_else(|| issue("not a PNG or JPEG file".into()))?;
+    Ok(EncodedImage::Compressed { format, bytes, source })
 }
 
 /// Writes a recording in the directory form, frame by frame. `recording.json` and the
@@ -268,11 +239,9 @@ impl DirectoryWriter {
             fs::create_dir_all(&sub).map_err(|e| RecordingError::io("cannot create", &sub, e))?;
         }
         let meta_path = dir.join("recording.json");
-        fs::write(&meta_path, meta.to_json() + "\n")
-            .map_err(|e| RecordingError::io("cannot write", &meta_path, e))?;
+        fs::write(&meta_path, meta.to_json() + "\n").map_err(|e| RecordingError::io("cannot write", &meta_path, e))?;
         let csv_path = dir.join("frames.csv");
-        let file = File::create(&csv_path)
-            .map_err(|e| RecordingError::io("cannot create", &csv_path, e))?;
+        let file = File::create(&csv_path).map_err(|e| RecordingError::io("cannot create", &csv_path, e))?;
         let mut csv = csv::Writer::from_writer(BufWriter::new(file));
         csv.write_record(CSV_HEADER)
             .map_err(|e| RecordingError::write(&csv_path, e.to_string()))?;
@@ -368,25 +337,17 @@ impl DirectoryWriter {
 
     fn bytes_of(&self, image: &EncodedImage) -> Result<(Vec<u8>, &'static str), RecordingError> {
         match image {
-            EncodedImage::Compressed { format, bytes, .. } => {
-                Ok((bytes.clone(), format.extension()))
-            }
+            EncodedImage::Compressed { format, bytes, .. } => Ok((bytes.clone(), format.extension())),
             EncodedImage::Rgb8 {
                 width,
                 height,
                 pixels,
                 source,
             } => {
-                let img = image::RgbImage::from_raw(*width, *height, pixels.clone()).ok_or_else(
-                    || {
-                        RecordingError::write(
-                            &self.dir,
-                            format!("{source}: pixels do not fill {width}×{height}"),
-                        )
-                    },
-                )?;
-                let png =
-                    super::encode_png(&img).map_err(|m| RecordingError::write(&self.dir, m))?;
+                let img = image::RgbImage::from_raw(*width, *height, pixels.clone()).ok_or_else(|| {
+                    RecordingError::write(&self.dir, format!("{source}: pixels do not fill {width}×{height}"))
+                })?;
+                let png = super::encode_png(&img).map_err(|m| RecordingError::write(&self.dir, m))?;
                 Ok((png, "png"))
             }
         }
@@ -400,22 +361,15 @@ impl DirectoryWriter {
             .map_err(|e| RecordingError::io("cannot write", &csv_path, e))?;
         if let Some(truth) = truth {
             let path = self.dir.join("truth.json");
-            let mut f =
-                File::create(&path).map_err(|e| RecordingError::io("cannot create", &path, e))?;
-            writeln!(f, "{}", truth.to_json())
-                .map_err(|e| RecordingError::io("cannot write", &path, e))?;
+            let mut f = File::create(&path).map_err(|e| RecordingError::io("cannot create", &path, e))?;
+            writeln!(f, "{}", truth.to_json()).map_err(|e| RecordingError::io("cannot write", &path, e))?;
         }
         Ok(self.dir)
     }
 }
 
 /// Frame numbers strictly increasing, times finite, non-negative and not going back.
-pub(crate) fn check_order(
-    out: &Path,
-    last: Option<(u64, f64)>,
-    frame: u64,
-    t_s: f64,
-) -> Result<(), RecordingError> {
+pub(crate) fn check_order(out: &Path, last: Option<(u64, f64)>, frame: u64, t_s: f64) -> Result<(), RecordingError> {
     if !(t_s.is_finite() && t_s >= 0.0) {
         return Err(RecordingError::write(
             out,
@@ -449,10 +403,7 @@ pub(crate) fn check_encoded(
     let format = CompressedFormat::from_extension(ext).ok_or_else(|| {
         RecordingError::write(
             out,
-            format!(
-                "{} image: extension \"{ext}\" is not png or jpg",
-                side.name()
-            ),
+            format!("{} image: extension \"{ext}\" is not png or jpg", side.name()),
         )
     })?;
     if CompressedFormat::sniff(bytes) != Some(format) {

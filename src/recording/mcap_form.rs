@@ -20,8 +20,8 @@ use nalgebra::{Matrix3, Vector3};
 use super::directory::{check_encoded, check_order};
 use super::ros2::{self, Bytes, CompressedImage, Header, Image, Point, PointStamped, Time};
 use super::{
-    CompressedFormat, EncodedImage, FORMAT_V1, FrameIssue, Markers, RawPair, RecordingError,
-    RecordingEvent, RecordingMeta, Truth,
+    CompressedFormat, EncodedImage, FORMAT_V1, FrameIssue, Markers, RawPair, RecordingError, RecordingEvent,
+    RecordingMeta, Truth,
 };
 use crate::rig::Side;
 
@@ -164,35 +164,25 @@ fn to_encoded(side: Side, m: ImgMsg, t_s: f64) -> Result<EncodedImage, FrameIssu
     }
 }
 
-fn meta_from_map(
-    map: &BTreeMap<String, String>,
-    path: &Path,
-) -> Result<RecordingMeta, RecordingError> {
-    let bad =
-        |m: String| RecordingError::invalid(path, format!("metadata \"{METADATA_NAME}\": {m}"));
+fn meta_from_map(map: &BTreeMap<String, String>, path: &Path) -> Result<RecordingMeta, RecordingError> {
+    let bad = |m: String| RecordingError::invalid(path, format!("metadata \"{METADATA_NAME}\": {m}"));
     let get = |k: &str| map.get(k).map(|s| s.trim());
     let format = get("format").ok_or_else(|| bad("no format".into()))?;
     if format != FORMAT_V1 {
-        return Err(bad(format!(
-            "format is \"{format}\", expected \"{FORMAT_V1}\""
-        )));
+        return Err(bad(format!("format is \"{format}\", expected \"{FORMAT_V1}\"")));
     }
     let fps = match get("fps") {
-        Some(s) => s
-            .parse()
-            .map_err(|_| bad(format!("fps \"{s}\" is not a number")))?,
+        Some(s) => s.parse().map_err(|_| bad(format!("fps \"{s}\" is not a number")))?,
         None => 25.0,
     };
     let dim = |k: &str| -> Result<u32, RecordingError> {
         let s = get(k).ok_or_else(|| bad(format!("no {k}")))?;
-        s.parse()
-            .map_err(|_| bad(format!("{k} \"{s}\" is not a whole number")))
+        s.parse().map_err(|_| bad(format!("{k} \"{s}\" is not a whole number")))
     };
     let rig_from_robot = match get("rig_from_robot") {
         None | Some("") => Matrix3::identity(),
         Some(s) if s.starts_with('[') => {
-            let m: [[f64; 3]; 3] =
-                serde_json::from_str(s).map_err(|e| bad(format!("rig_from_robot: {e}")))?;
+            let m: [[f64; 3]; 3] = serde_json::from_str(s).map_err(|e| bad(format!("rig_from_robot: {e}")))?;
             Matrix3::from_fn(|i, j| m[i][j])
         }
         Some(s) => {
@@ -202,10 +192,7 @@ fn meta_from_map(
                 .collect::<Result<_, _>>()
                 .map_err(|_| bad(format!("rig_from_robot \"{s}\" is not nine numbers")))?;
             if v.len() != 9 {
-                return Err(bad(format!(
-                    "rig_from_robot has {} numbers, not nine",
-                    v.len()
-                )));
+                return Err(bad(format!("rig_from_robot has {} numbers, not nine", v.len())));
             }
             Matrix3::from_row_slice(&v)
         }
@@ -240,10 +227,7 @@ fn meta_to_map(meta: &RecordingMeta) -> BTreeMap<String, String> {
         ("image_width".to_string(), meta.image_width.to_string()),
         ("image_height".to_string(), meta.image_height.to_string()),
         ("rig_from_robot".to_string(), rig.join(",")),
-        (
-            "markers.end_effector".to_string(),
-            meta.markers.end_effector.clone(),
-        ),
+        ("markers.end_effector".to_string(), meta.markers.end_effector.clone()),
         ("markers.target".to_string(), meta.markers.target.clone()),
     ])
 }
@@ -262,21 +246,15 @@ enum Role {
 
 fn role_of(topic: &str) -> Option<Role> {
     match topic {
-        "/stereo/left/image_raw" | "/stereo/left/image_raw/compressed" => {
-            Some(Role::Image(Side::Left))
-        }
-        "/stereo/right/image_raw" | "/stereo/right/image_raw/compressed" => {
-            Some(Role::Image(Side::Right))
-        }
+        "/stereo/left/image_raw" | "/stereo/left/image_raw/compressed" => Some(Role::Image(Side::Left)),
+        "/stereo/right/image_raw" | "/stereo/right/image_raw/compressed" => Some(Role::Image(Side::Right)),
         ROBOT_TOPIC => Some(Role::Robot),
         _ => None,
     }
 }
 
 /// Opens an MCAP recording: metadata, truth attachment, and the paired frames.
-pub(crate) fn open(
-    path: &Path,
-) -> Result<(RecordingMeta, Option<Truth>, McapFrames), RecordingError> {
+pub(crate) fn open(path: &Path) -> Result<(RecordingMeta, Option<Truth>, McapFrames), RecordingError> {
     let buf = fs::read(path).map_err(|e| RecordingError::io("cannot read", path, e))?;
     if !buf.starts_with(mcap::MAGIC) {
         return Err(RecordingError::invalid(
@@ -303,10 +281,7 @@ pub(crate) fn open(
             Ok(r) => r,
             Err(e) => {
                 let where_ = match last_log_ns {
-                    Some(t) => format!(
-                        "after {messages} messages (last logged at {:.3} s)",
-                        t as f64 / 1e9
-                    ),
+                    Some(t) => format!("after {messages} messages (last logged at {:.3} s)", t as f64 / 1e9),
                     None => format!("after {messages} messages"),
                 };
                 let msg = format!(
@@ -315,9 +290,7 @@ pub(crate) fn open(
                     buf.len()
                 );
                 if data_end {
-                    notes.push(format!(
-                        "{msg} (in the summary section; all messages were read)"
-                    ));
+                    notes.push(format!("{msg} (in the summary section; all messages were read)"));
                 } else {
                     truncated = Some(msg);
                 }
@@ -425,9 +398,8 @@ pub(crate) fn open(
             path.display()
         ));
     }
-    let meta_map = meta_map.ok_or_else(|| {
-        RecordingError::invalid(path, format!("no \"{METADATA_NAME}\" metadata record"))
-    })?;
+    let meta_map =
+        meta_map.ok_or_else(|| RecordingError::invalid(path, format!("no \"{METADATA_NAME}\" metadata record")))?;
     let meta = meta_from_map(&meta_map, path)?;
     let [lefts, rights] = images;
     let frames = pair(lefts, rights, robots, meta.fps);
@@ -570,16 +542,13 @@ impl McapWriter {
         options: McapWriteOptions,
     ) -> Result<Self, RecordingError> {
         meta.validate(path)?;
-        let file =
-            File::create_new(path).map_err(|e| RecordingError::io("cannot create", path, e))?;
+        let file = File::create_new(path).map_err(|e| RecordingError::io("cannot create", path, e))?;
         let opts = mcap::WriteOptions::new()
             .profile("ros2")
             .compression(options.compression)
             .use_chunks(options.chunk_size.is_some())
             .chunk_size(options.chunk_size);
-        let mut writer = opts
-            .create(BufWriter::new(file))
-            .map_err(|e| mcap_err(path, e))?;
+        let mut writer = opts.create(BufWriter::new(file)).map_err(|e| mcap_err(path, e))?;
         writer
             .write_metadata(&Metadata {
                 name: METADATA_NAME.into(),
@@ -694,11 +663,7 @@ impl McapWriter {
             let m = p / 1000.0;
             let msg = PointStamped {
                 header: Self::header(None, stamp_ns),
-                point: Point {
-                    x: m.x,
-                    y: m.y,
-                    z: m.z,
-                },
+                point: Point { x: m.x, y: m.y, z: m.z },
             };
             let data = ros2::encode(&msg).map_err(|e| RecordingError::write(&self.path, e))?;
             self.write_msg(ROBOT_TOPIC, ros2::POINT_STAMPED_NAME, stamp_ns, &data)?;
@@ -708,12 +673,7 @@ impl McapWriter {
         Ok(())
     }
 
-    fn write_side(
-        &mut self,
-        side: Side,
-        stamp_ns: i64,
-        image: &EncodedImage,
-    ) -> Result<(), RecordingError> {
+    fn write_side(&mut self, side: Side, stamp_ns: i64, image: &EncodedImage) -> Result<(), RecordingError> {
         let header = Self::header(Some(side), stamp_ns);
         let (topic, schema, data) = match image {
             EncodedImage::Compressed { format, bytes, .. } => {
@@ -722,17 +682,10 @@ impl McapWriter {
                     format: format.ros_format().into(),
                     data: Bytes(bytes.clone()),
                 };
-                (
-                    image_topic(side, true),
-                    ros2::COMPRESSED_NAME,
-                    ros2::encode(&msg),
-                )
+                (image_topic(side, true), ros2::COMPRESSED_NAME, ros2::encode(&msg))
             }
             EncodedImage::Rgb8 {
-                width,
-                height,
-                pixels,
-                ..
+                width, height, pixels, ..
             } => {
                 let msg = Image {
                     header,
@@ -743,11 +696,7 @@ impl McapWriter {
                     step: width * 3,
                     data: Bytes(pixels.clone()),
                 };
-                (
-                    image_topic(side, false),
-                    ros2::IMAGE_NAME,
-                    ros2::encode(&msg),
-                )
+                (image_topic(side, false), ros2::IMAGE_NAME, ros2::encode(&msg))
             }
         };
         let data = data.map_err(|e| RecordingError::write(&self.path, e))?;
@@ -820,12 +769,7 @@ impl McapWriter {
 
     /// Writes a single raw image message (tests: odd encodings, unpaired frames).
     #[cfg(test)]
-    pub(crate) fn write_raw_message(
-        &mut self,
-        side: Side,
-        t_s: f64,
-        img: &Image,
-    ) -> Result<(), RecordingError> {
+    pub(crate) fn write_raw_message(&mut self, side: Side, t_s: f64, img: &Image) -> Result<(), RecordingError> {
         let stamp = (t_s * 1e9).round() as i64;
         let mut img = img.clone();
         img.header = Self::header(Some(side), stamp);

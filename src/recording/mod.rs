@@ -182,8 +182,7 @@ impl RecordingMeta {
         }
         let r = &self.rig_from_robot;
         let ortho = (r.transpose() * r - Matrix3::identity()).abs().max();
-        if !r.iter().all(|x| x.is_finite()) || ortho > 1e-3 || (r.determinant() - 1.0).abs() > 1e-3
-        {
+        if !r.iter().all(|x| x.is_finite()) || ortho > 1e-3 || (r.determinant() - 1.0).abs() > 1e-3 {
             return Err(RecordingError::invalid(
                 path,
                 "rig_from_robot is not a rotation matrix (orthonormal, determinant +1)",
@@ -194,8 +193,7 @@ impl RecordingMeta {
 
     /// Parses `recording.json` text; `path` names the file in errors.
     pub fn from_json(text: &str, path: &Path) -> Result<Self, RecordingError> {
-        let raw: RawMetaJson =
-            serde_json::from_str(text).map_err(|e| RecordingError::invalid(path, e.to_string()))?;
+        let raw: RawMetaJson = serde_json::from_str(text).map_err(|e| RecordingError::invalid(path, e.to_string()))?;
         if raw.format != FORMAT_V1 {
             return Err(RecordingError::invalid(
                 path,
@@ -445,13 +443,8 @@ pub fn decode_image(image: &EncodedImage, limits: &Limits) -> Result<RgbImage, F
                 ))
             })
         }
-        EncodedImage::Compressed {
-            format,
-            bytes,
-            source,
-        } => {
-            let corrupt =
-                |e: image::ImageError| FrameIssue(format!("{source}: truncated or corrupt: {e}"));
+        EncodedImage::Compressed { format, bytes, source } => {
+            let corrupt = |e: image::ImageError| FrameIssue(format!("{source}: truncated or corrupt: {e}"));
             let (w, h) = ImageReader::with_format(Cursor::new(bytes), format.image_format())
                 .into_dimensions()
                 .map_err(corrupt)?;
@@ -669,12 +662,8 @@ pub fn convert(input: &Path, output: &Path) -> Result<ConvertReport, RecordingEr
                     }
                 };
                 match &mut sink {
-                    Sink::Dir(w) => {
-                        w.write_encoded(pair.frame, pair.t_s, pair.robot_mm, left, right)?
-                    }
-                    Sink::Mcap(w) => {
-                        w.write_encoded(pair.frame, pair.t_s, pair.robot_mm, left, right)?
-                    }
+                    Sink::Dir(w) => w.write_encoded(pair.frame, pair.t_s, pair.robot_mm, left, right)?,
+                    Sink::Mcap(w) => w.write_encoded(pair.frame, pair.t_s, pair.robot_mm, left, right)?,
                 }
                 report.frames_written += 1;
                 report.robot_readings += usize::from(pair.robot_mm.is_some());

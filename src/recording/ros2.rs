@@ -54,10 +54,7 @@ impl<'de> Deserialize<'de> for Bytes {
             fn visit_byte_buf<E: serde::de::Error>(self, v: Vec<u8>) -> Result<Bytes, E> {
                 Ok(Bytes(v))
             }
-            fn visit_seq<A: serde::de::SeqAccess<'de>>(
-                self,
-                mut seq: A,
-            ) -> Result<Bytes, A::Error> {
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Bytes, A::Error> {
                 let mut out = Vec::new();
                 while let Some(b) = seq.next_element::<u8>()? {
                     out.push(b);
@@ -110,8 +107,7 @@ pub(crate) const IMAGE_NAME: &str = "sensor_msgs/msg/Image";
 pub(crate) const COMPRESSED_NAME: &str = "sensor_msgs/msg/CompressedImage";
 pub(crate) const POINT_STAMPED_NAME: &str = "geometry_msgs/msg/PointStamped";
 
-const SEP: &str =
-    "================================================================================\n";
+const SEP: &str = "================================================================================\n";
 const HEADER_DEF: &str = "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n";
 const TIME_DEF: &str = "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n";
 
@@ -165,11 +161,7 @@ mod tests {
                 stamp: Time { sec: 1, nanosec: 2 },
                 frame_id: "a".into(),
             },
-            point: Point {
-                x: 1.0,
-                y: 2.0,
-                z: 3.0,
-            },
+            point: Point { x: 1.0, y: 2.0, z: 3.0 },
         };
         let bytes = encode(&msg).unwrap();
         // header 4 + sec 4 + nanosec 4 + len 4 + "a\0" 2, pad to 8-aligned body offset 16, 3×8.

@@ -12,9 +12,7 @@ pub(super) const W: u32 = 8;
 pub(super) const H: u32 = 6;
 
 pub(super) fn tiny_image(seed: u8) -> RgbImage {
-    RgbImage::from_fn(W, H, |x, y| {
-        Rgb([seed, (x * 20) as u8, (y * 30) as u8 ^ seed])
-    })
+    RgbImage::from_fn(W, H, |x, y| Rgb([seed, (x * 20) as u8, (y * 30) as u8 ^ seed]))
 }
 
 pub(super) fn tiny_png(seed: u8) -> Vec<u8> {
@@ -103,10 +101,7 @@ fn missing_file_is_that_frames_issue() {
     fs::remove_file(tmp.path().join("left/000001.png")).unwrap();
     let pairs = frames(open_recording(tmp.path()).unwrap());
     assert_eq!(pairs.len(), 4);
-    assert_eq!(
-        issue(&pairs[1].left),
-        "left image left/000001.png: missing file"
-    );
+    assert_eq!(issue(&pairs[1].left), "left image left/000001.png: missing file");
     assert!(pairs[1].right.is_ok());
     assert!(pairs[0].left.is_ok() && pairs[2].left.is_ok() && pairs[3].left.is_ok());
 }
@@ -165,10 +160,7 @@ fn empty_robot_cells_are_none_and_bad_numbers_are_errors() {
         ],
     );
     let e = open_recording(tmp.path()).err().unwrap().to_string();
-    assert!(
-        e.ends_with("frames.csv line 3: frame number 5 is not after 6"),
-        "{e}"
-    );
+    assert!(e.ends_with("frames.csv line 3: frame number 5 is not after 6"), "{e}");
 
     fs::write(tmp.path().join("frames.csv"), "frame,t,left,right\n").unwrap();
     let e = open_recording(tmp.path()).err().unwrap().to_string();
@@ -214,11 +206,7 @@ fn crc32(data: &[u8]) -> u32 {
     for &b in data {
         c ^= u32::from(b);
         for _ in 0..8 {
-            c = if c & 1 != 0 {
-                0xedb8_8320 ^ (c >> 1)
-            } else {
-                c >> 1
-            };
+            c = if c & 1 != 0 { 0xedb8_8320 ^ (c >> 1) } else { c >> 1 };
         }
     }
     !c
@@ -252,12 +240,7 @@ fn huge_header_is_refused_before_decoding() {
         expected: Some((W + 1, H)),
         ..Limits::default()
     };
-    assert!(
-        decode_image(&small, &lim)
-            .unwrap_err()
-            .0
-            .contains("recording says")
-    );
+    assert!(decode_image(&small, &lim).unwrap_err().0.contains("recording says"));
 }
 
 #[test]
@@ -266,20 +249,13 @@ fn bad_recording_json_names_the_file() {
     make_dir(tmp.path(), 1);
     let json = tmp.path().join("recording.json");
     let text = fs::read_to_string(&json).unwrap();
-    fs::write(
-        &json,
-        text.replace("stereo-recording/1", "stereo-recording/9"),
-    )
-    .unwrap();
+    fs::write(&json, text.replace("stereo-recording/1", "stereo-recording/9")).unwrap();
     let e = open_recording(tmp.path()).err().unwrap().to_string();
     assert!(e.contains(&json.display().to_string()), "{e}");
     assert!(e.contains("expected \"stereo-recording/1\""), "{e}");
     fs::remove_file(&json).unwrap();
     let e = open_recording(tmp.path()).err().unwrap().to_string();
-    assert!(
-        e.starts_with(&format!("cannot read {}", json.display())),
-        "{e}"
-    );
+    assert!(e.starts_with(&format!("cannot read {}", json.display())), "{e}");
 }
 
 #[test]
@@ -407,16 +383,8 @@ fn unpaired_left_frame_and_mono8_are_frame_issues() {
     let path = tmp.path().join("odd.mcap");
     let mut w = McapWriter::create(&path, &meta()).unwrap();
     for i in 0..3u64 {
-        w.write_frame(
-            i,
-            i as f64 * 0.04,
-            robot(i),
-            &tiny_png(1),
-            "png",
-            &tiny_png(2),
-            "png",
-        )
-        .unwrap();
+        w.write_frame(i, i as f64 * 0.04, robot(i), &tiny_png(1), "png", &tiny_png(2), "png")
+            .unwrap();
     }
     let mono = ros2::Image {
         height: H,
@@ -433,10 +401,7 @@ fn unpaired_left_frame_and_mono8_are_frame_issues() {
     assert_eq!(pairs.len(), 4);
     assert!(pairs[..3].iter().all(|p| p.left.is_ok() && p.right.is_ok()));
     let last = &pairs[3];
-    assert_eq!(
-        (last.frame, issue(&last.right).as_str()),
-        (3, "no right frame paired")
-    );
+    assert_eq!((last.frame, issue(&last.right).as_str()), (3, "no right frame paired"));
     let e = issue(&last.left);
     assert!(e.contains("mono8 image encoding not supported"), "{e}");
     // The robot reading of frame 2 (at 0.08 s) is nearer frame 2 than frame 3.
@@ -449,16 +414,8 @@ fn truncated_case(options: McapWriteOptions) {
     let path = tmp.path().join("cut.mcap");
     let mut w = McapWriter::create_with_options(&path, &meta(), options).unwrap();
     for i in 0..10u64 {
-        w.write_frame(
-            i,
-            i as f64 * 0.04,
-            robot(i),
-            &tiny_png(1),
-            "png",
-            &tiny_png(2),
-            "png",
-        )
-        .unwrap();
+        w.write_frame(i, i as f64 * 0.04, robot(i), &tiny_png(1), "png", &tiny_png(2), "png")
+            .unwrap();
     }
     w.finish(None).unwrap();
     let bytes = fs::read(&path).unwrap();
@@ -467,22 +424,14 @@ fn truncated_case(options: McapWriteOptions) {
     let Some(RecordingEvent::Truncated(why)) = events.last() else {
         panic!("no truncation report: {events:?}")
     };
-    assert!(
-        why.contains("cut.mcap") && why.contains("messages"),
-        "{why}"
-    );
+    assert!(why.contains("cut.mcap") && why.contains("messages"), "{why}");
     let good = events
         .iter()
         .filter(|e| matches!(e, RecordingEvent::Frame(p) if p.left.is_ok() && p.right.is_ok()))
         .count();
-    assert!(
-        (3..10).contains(&good),
-        "{good} complete frames before the cut"
-    );
+    assert!((3..10).contains(&good), "{good} complete frames before the cut");
     for (i, e) in events.iter().take(good).enumerate() {
-        let RecordingEvent::Frame(p) = e else {
-            panic!()
-        };
+        let RecordingEvent::Frame(p) = e else { panic!() };
         assert_eq!(p.frame, i as u64);
     }
 }
@@ -505,10 +454,7 @@ fn not_a_recording_is_an_error() {
     let p = tmp.path().join("x.mcap");
     fs::write(&p, b"hello").unwrap();
     let e = open_recording(&p).err().unwrap().to_string();
-    assert!(
-        e.contains("x.mcap") && e.contains("not an MCAP file"),
-        "{e}"
-    );
+    assert!(e.contains("x.mcap") && e.contains("not an MCAP file"), "{e}");
     let q = tmp.path().join("x.txt");
     fs::write(&q, b"hello").unwrap();
     assert!(open_recording(&q).is_err());

@@ -211,8 +211,7 @@ impl Truth {
 
     /// Reads `truth.json`.
     pub fn read(path: &Path) -> Result<Self, RecordingError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| RecordingError::io("cannot read", path, e))?;
+        let text = std::fs::read_to_string(path).map_err(|e| RecordingError::io("cannot read", path, e))?;
         Self::from_json(&text, path)
     }
 

@@ -537,23 +537,15 @@ impl StereoRenderer {
         end_effector_rig_mm: Vector3<f64>,
         frame_index: u64,
     ) -> RenderedPair {
-        let (left, lt, le, lc) =
-            self.render_side(0, &target_rig_mm, &end_effector_rig_mm, frame_index);
-        let (right, rt, re, rc) =
-            self.render_side(1, &target_rig_mm, &end_effector_rig_mm, frame_index);
+        let (left, lt, le, lc) = self.render_side(0, &target_rig_mm, &end_effector_rig_mm, frame_index);
+        let (right, rt, re, rc) = self.render_side(1, &target_rig_mm, &end_effector_rig_mm, frame_index);
         RenderedPair {
             left,
             right,
             truth: FrameTruth {
                 frame_index,
-                target: StereoMarkerTruth {
-                    left: lt,
-                    right: rt,
-                },
-                end_effector: StereoMarkerTruth {
-                    left: le,
-                    right: re,
-                },
+                target: StereoMarkerTruth { left: lt, right: rt },
+                end_effector: StereoMarkerTruth { left: le, right: re },
                 clutter_left: lc,
                 clutter_right: rc,
             },
@@ -586,24 +578,13 @@ impl StereoRenderer {
         let coverage = self.draw_spheres(k, &spheres);
 
         let truths: Vec<MarkerTruth> = (0..2)
-            .map(|i| {
-                marker_truth(
-                    self.rig.project_side(side, &centres[i]),
-                    &spheres[i],
-                    &coverage[i],
-                )
-            })
+            .map(|i| marker_truth(self.rig.project_side(side, &centres[i]), &spheres[i], &coverage[i]))
             .collect();
         let image = self.finish(side, frame_index);
         (image, truths[0], truths[1], clutter)
     }
 
-    fn prepare_sphere(
-        &self,
-        cam: &CameraRaster,
-        centre: &Vector3<f64>,
-        style: &SphereStyle,
-    ) -> SphereFrame {
+    fn prepare_sphere(&self, cam: &CameraRaster, centre: &Vector3<f64>, style: &SphereStyle) -> SphereFrame {
         let (w, h) = (self.config.width as f64, self.config.height as f64);
         let rel = centre - cam.centre_rig;
         let d = rel.norm();
@@ -628,11 +609,7 @@ impl StereoRenderer {
         }
         let beta = (radius / d).asin();
         let margin = 1.25 * cam.pixel_angle;
-        s.cos_inner = if beta > margin {
-            (beta - margin).cos()
-        } else {
-            2.0
-        };
+        s.cos_inner = if beta > margin { (beta - margin).cos() } else { 2.0 };
         s.cos_outer = (beta + margin).min(std::f64::consts::PI).cos();
         match silhouette_outline(&self.rig, cam.side, centre, radius, OUTLINE_VERTICES) {
             Some(outline) => {
@@ -691,11 +668,8 @@ impl StereoRenderer {
     fn draw_spheres(&mut self, k: usize, spheres: &[SphereFrame]) -> [Coverage; 2] {
         let mut cov = [Coverage::default(); 2];
         let w = self.config.width as usize;
-        let boxes: Vec<(usize, usize, usize, usize)> = spheres
-            .iter()
-            .filter(|s| s.drawable)
-            .filter_map(|s| s.bbox)
-            .collect();
+        let boxes: Vec<(usize, usize, usize, usize)> =
+            spheres.iter().filter(|s| s.drawable).filter_map(|s| s.bbox).collect();
         if boxes.is_empty() {
             return cov;
         }
@@ -845,11 +819,7 @@ impl StereoRenderer {
         } else {
             (0.0, 0.0)
         };
-        for (y, (out_row, in_row)) in raw
-            .chunks_exact_mut(3 * w)
-            .zip(self.buffer.chunks_exact(w))
-            .enumerate()
-        {
+        for (y, (out_row, in_row)) in raw.chunks_exact_mut(3 * w).zip(self.buffer.chunks_exact(w)).enumerate() {
             let row_gain = if spatial {
                 1.0 + a_s * (2.0 * (y as f64 * sa - pmin) * norm - 1.0)
             } else {
@@ -876,11 +846,10 @@ pub fn encode_image(image: &RgbImage, encoding: ImageEncoding) -> Vec<u8> {
     let mut out = Vec::new();
     let (w, h) = image.dimensions();
     let result = match encoding {
-        ImageEncoding::Png => {
-            PngEncoder::new(&mut out).write_image(image.as_raw(), w, h, ExtendedColorType::Rgb8)
+        ImageEncoding::Png => PngEncoder::new(&mut out).write_image(image.as_raw(), w, h, ExtendedColorType::Rgb8),
+        ImageEncoding::Jpeg { quality } => {
+            JpegEncoder::new_with_quality(&mut out, quality).write_image(image.as_raw(), w, h, ExtendedColorType::Rgb8)
         }
-        ImageEncoding::Jpeg { quality } => JpegEncoder::new_with_quality(&mut out, quality)
-            .write_image(image.as_raw(), w, h, ExtendedColorType::Rgb8),
     };
     // In-memory encoding of an 8-bit RGB buffer whose size matches its dimensions cannot
     // fail for the sizes `validate` admits (1..=65535, JPEG's limit).
@@ -909,8 +878,7 @@ fn validate(c: &RenderConfig) -> Result<(), RenderError> {
     }
     if c.clutter.count > 0
         && (c.clutter.palette.is_empty()
-            || !(c.clutter.min_radius_px > 0.0
-                && c.clutter.max_radius_px >= c.clutter.min_radius_px))
+            || !(c.clutter.min_radius_px > 0.0 && c.clutter.max_radius_px >= c.clutter.min_radius_px))
     {
         return bad("clutter needs a palette and 0 < min_radius_px <= max_radius_px");
     }
@@ -941,18 +909,15 @@ fn irwin_hall_normal(rng: &mut SimRng) -> f32 {
 
 fn marker_truth(projected: Option<PixelUv>, s: &SphereFrame, cov: &Coverage) -> MarkerTruth {
     let area = s.outline_area_centroid.map(|(a, _)| a);
-    let visible_centroid = (cov.visible > 0.0)
-        .then(|| PixelUv::new(cov.visible_u / cov.visible, cov.visible_v / cov.visible));
+    let visible_centroid =
+        (cov.visible > 0.0).then(|| PixelUv::new(cov.visible_u / cov.visible, cov.visible_v / cov.visible));
     let hidden = (cov.unoccluded - cov.visible).max(0.0);
     let occluded = hidden > 1e-9;
     let visibility = if cov.visible <= 0.0 {
         Visibility::NotVisible
     } else {
         let (outside, hidden_fraction) = match area {
-            Some(a) if a > 0.0 => (
-                (1.0 - cov.unoccluded / a).clamp(0.0, 1.0),
-                (hidden / a).clamp(0.0, 1.0),
-            ),
+            Some(a) if a > 0.0 => ((1.0 - cov.unoccluded / a).clamp(0.0, 1.0), (hidden / a).clamp(0.0, 1.0)),
             _ => (1.0, 0.0),
         };
         match (s.clipped, occluded) {
@@ -982,8 +947,7 @@ impl CameraRaster {
         let (w, h) = (config.width as usize, config.height as usize);
         let centre_rig = rig.rig_from_camera(side, &Vector3::zeros());
         let col = |e: Vector3<f64>| rig.rig_from_camera(side, &e) - centre_rig;
-        let rig_from_cam =
-            Matrix3::from_columns(&[col(Vector3::x()), col(Vector3::y()), col(Vector3::z())]);
+        let rig_from_cam = Matrix3::from_columns(&[col(Vector3::x()), col(Vector3::y()), col(Vector3::z())]);
         let mut cam = Self {
             side,
             centre_rig,
@@ -995,11 +959,9 @@ impl CameraRaster {
         };
         for y in 0..h {
             for x in 0..w {
-                let r = cam.ray_at(rig, x as f64, y as f64).unwrap_or(Vector3::new(
-                    f64::NAN,
-                    f64::NAN,
-                    f64::NAN,
-                ));
+                let r = cam
+                    .ray_at(rig, x as f64, y as f64)
+                    .unwrap_or(Vector3::new(f64::NAN, f64::NAN, f64::NAN));
                 cam.rays.push(r);
             }
         }
@@ -1034,12 +996,7 @@ impl CameraRaster {
             h,
             &mut SimRng::stream(seed ^ BACKGROUND_SALT, side_k),
         );
-        cam.clutter = clutter_slots(
-            &config.clutter,
-            w,
-            h,
-            &mut SimRng::stream(seed ^ CLUTTER_SALT, side_k),
-        );
+        cam.clutter = clutter_slots(&config.clutter, w, h, &mut SimRng::stream(seed ^ CLUTTER_SALT, side_k));
         cam
     }
 
@@ -1051,12 +1008,7 @@ impl CameraRaster {
     }
 }
 
-fn background_texture(
-    style: &BackgroundStyle,
-    w: usize,
-    h: usize,
-    rng: &mut SimRng,
-) -> Vec<[f32; 3]> {
+fn background_texture(style: &BackgroundStyle, w: usize, h: usize, rng: &mut SimRng) -> Vec<[f32; 3]> {
     const WAVES: usize = 4;
     let waves: Vec<(f64, f64, f64)> = (0..WAVES)
         .map(|_| {
@@ -1097,8 +1049,7 @@ fn clutter_slots(cfg: &ClutterConfig, w: usize, h: usize, rng: &mut SimRng) -> V
             let b = a * rng.uniform_in(0.6, 1.0);
             let angle = rng.uniform_in(0.0, std::f64::consts::PI);
             let bright = rng.uniform_in(0.95, 1.03);
-            let rgb =
-                cfg.palette[i % cfg.palette.len()].map(|c| (c as f64 * bright).min(255.0) as f32);
+            let rgb = cfg.palette[i % cfg.palette.len()].map(|c| (c as f64 * bright).min(255.0) as f32);
             let m = a + 1.0;
             let candidates = (0..cfg.candidate_positions.max(1))
                 .map(|_| {
@@ -1155,9 +1106,7 @@ fn draw_clutter(
                     1.0
                 } else {
                     // signed distance to the boundary ≈ (ρ − 1)/|∇ρ|
-                    let grad = ((p / (slot.a * slot.a)).powi(2) + (q / (slot.b * slot.b)).powi(2))
-                        .sqrt()
-                        / rho;
+                    let grad = ((p / (slot.a * slot.a)).powi(2) + (q / (slot.b * slot.b)).powi(2)).sqrt() / rho;
                     (0.5 - (rho - 1.0) / grad).clamp(0.0, 1.0)
                 };
                 if coverage <= 0.0 {
@@ -1198,10 +1147,7 @@ mod tests {
         let dd: f64 = d.iter().map(|x| x * x).sum();
         img.enumerate_pixels()
             .filter_map(|(x, y, p)| {
-                let cov = (0..3)
-                    .map(|c| (p[c] as f64 - bg[c] as f64) * d[c])
-                    .sum::<f64>()
-                    / dd;
+                let cov = (0..3).map(|c| (p[c] as f64 - bg[c] as f64) * d[c]).sum::<f64>() / dd;
                 (cov > 0.02).then_some((x as f64, y as f64, cov.min(1.0)))
             })
             .collect()
@@ -1239,14 +1185,8 @@ mod tests {
         // supersampling leaves ±1/32 coverage errors on ~150 edge pixels that mostly
         // cancel (≪ 0.5 %); 8-bit rounding is ±0.5/190 per edge pixel; the binary mask
         // adds up to ±½ px per edge pixel, random along the rim (≈ 1 %)
-        assert!(
-            (area / expected - 1.0).abs() < 0.005,
-            "{area} vs {expected}"
-        );
-        assert!(
-            (bin_area / expected - 1.0).abs() < 0.02,
-            "{bin_area} vs {expected}"
-        );
+        assert!((area / expected - 1.0).abs() < 0.005, "{area} vs {expected}");
+        assert!((bin_area / expected - 1.0).abs() < 0.02, "{bin_area} vs {expected}");
         assert!(c.distance(&PixelUv::new(320.0, 240.0)) < 0.02, "{c:?}");
         let t = pair.truth.target.left;
         assert_eq!(t.visibility, Visibility::Full);
@@ -1260,33 +1200,19 @@ mod tests {
         rig.right.yaw_rad = -0.03;
         let mut r = flat_renderer(&rig);
         let cfg = r.config().clone();
-        for p in [
-            Vector3::new(40.0, 30.0, 1500.0),
-            Vector3::new(200.0, -120.0, 1000.0),
-        ] {
+        for p in [Vector3::new(40.0, 30.0, 1500.0), Vector3::new(200.0, -120.0, 1000.0)] {
             let pair = r.render_pair(p, BEHIND, 0);
             for side in Side::BOTH {
-                let e = ideal_silhouette_ellipse(
-                    rig.camera(side),
-                    &rig.camera_from_rig(side, &p),
-                    cfg.target.radius_mm,
-                )
-                .unwrap();
+                let e =
+                    ideal_silhouette_ellipse(rig.camera(side), &rig.camera_from_rig(side, &p), cfg.target.radius_mm)
+                        .unwrap();
                 let cov = coverage_map(pair.image(side), cfg.target.rgb, cfg.background.rgb);
                 let ((area, c), (_, cb)) = measure(&cov);
                 // coverage weighting is unbiased up to the 1/16 supersampling steps, which
                 // average out over the rim (≪ 0.03 px); the binary mask's ±½ px edge
                 // decisions do not cancel as well (~0.05 px for a 25-px radius)
-                assert!(
-                    c.distance(&e.centroid) < 0.03,
-                    "{side:?} {c:?} vs {:?}",
-                    e.centroid
-                );
-                assert!(
-                    cb.distance(&e.centroid) < 0.1,
-                    "{side:?} {cb:?} vs {:?}",
-                    e.centroid
-                );
+                assert!(c.distance(&e.centroid) < 0.03, "{side:?} {c:?} vs {:?}", e.centroid);
+                assert!(cb.distance(&e.centroid) < 0.1, "{side:?} {cb:?} vs {:?}", e.centroid);
                 assert!((area / e.area_px - 1.0).abs() < 0.005);
                 let t = pair.truth.target.side(side);
                 assert!(t.silhouette_centroid.unwrap().distance(&e.centroid) < 1e-3);
@@ -1359,31 +1285,20 @@ mod tests {
         // the visible centroid moves away from the occluder; the whole-silhouette one
         // does not
         assert!(tl.visible_centroid.unwrap().u < 319.0);
-        assert!(
-            tl.silhouette_centroid
-                .unwrap()
-                .distance(&PixelUv::new(320.0, 240.0))
-                < 1e-3
-        );
+        assert!(tl.silhouette_centroid.unwrap().distance(&PixelUv::new(320.0, 240.0)) < 1e-3);
         // swapped depths: the target hides the mark, partly (25 px off centre, 7.2 px
         // radius) or wholly (15 px off centre)
         let pair = r.render_pair(target, Vector3::new(-12.5, 0.0, 2500.0), 0);
         assert_eq!(pair.left.get_pixel(335, 240).0, cfg.target.rgb);
         assert!(
-            matches!(
-                pair.truth.end_effector.left.visibility,
-                Visibility::Occluded { .. }
-            ),
+            matches!(pair.truth.end_effector.left.visibility, Visibility::Occluded { .. }),
             "{:?}",
             pair.truth.end_effector.left.visibility
         );
         assert_eq!(pair.truth.target.left.visibility, Visibility::Full);
         let pair = r.render_pair(target, Vector3::new(-37.5, 0.0, 2500.0), 0);
         assert_eq!(pair.left.get_pixel(335, 240).0, cfg.target.rgb);
-        assert_eq!(
-            pair.truth.end_effector.left.visibility,
-            Visibility::NotVisible
-        );
+        assert_eq!(pair.truth.end_effector.left.visibility, Visibility::NotVisible);
     }
 
     #[test]
@@ -1412,10 +1327,7 @@ mod tests {
     fn typical_geometry_centroid_offsets() {
         let rig = StereoRig::paper_nominal();
         let mut r = flat_renderer(&rig);
-        let (target, mark) = (
-            Vector3::new(40.0, 30.0, 1500.0),
-            Vector3::new(-150.0, 120.0, 900.0),
-        );
+        let (target, mark) = (Vector3::new(40.0, 30.0, 1500.0), Vector3::new(-150.0, 120.0, 900.0));
         let pair = r.render_pair(target, mark, 0);
         for (name, p, radius, truth) in [
             ("target", target, 35.0, &pair.truth.target),
@@ -1467,10 +1379,7 @@ mod tests {
     #[test]
     fn same_seed_same_bytes() {
         let rig = StereoRig::paper_nominal();
-        let (t, q) = (
-            Vector3::new(40.0, 30.0, 1500.0),
-            Vector3::new(-150.0, 120.0, 900.0),
-        );
+        let (t, q) = (Vector3::new(40.0, 30.0, 1500.0), Vector3::new(-150.0, 120.0, 900.0));
         let mut a = StereoRenderer::new(&rig, busy_config(), 7).unwrap();
         let mut b = StereoRenderer::new(&rig, busy_config(), 7).unwrap();
         let mut c = StereoRenderer::new(&rig, busy_config(), 8).unwrap();
@@ -1495,11 +1404,7 @@ mod tests {
             ..busy_config()
         };
         let mut r = StereoRenderer::new(&rig, cfg, 3).unwrap();
-        let pair = r.render_pair(
-            Vector3::new(40.0, 30.0, 1500.0),
-            Vector3::new(-150.0, 120.0, 900.0),
-            0,
-        );
+        let pair = r.render_pair(Vector3::new(40.0, 30.0, 1500.0), Vector3::new(-150.0, 120.0, 900.0), 0);
         let jpg = r.encode(&pair.left);
         let png = encode_image(&pair.left, ImageEncoding::Png);
         assert_eq!(&jpg[..2], &[0xFF, 0xD8]);
@@ -1553,11 +1458,7 @@ mod tests {
             ..RenderConfig::default()
         };
         let mut r = StereoRenderer::new(&rig, cfg, 11).unwrap();
-        let pair = r.render_pair(
-            Vector3::new(40.0, 30.0, 1500.0),
-            Vector3::new(-150.0, 120.0, 900.0),
-            0,
-        );
+        let pair = r.render_pair(Vector3::new(40.0, 30.0, 1500.0), Vector3::new(-150.0, 120.0, 900.0), 0);
         for side in Side::BOTH {
             let blobs = match side {
                 Side::Left => &pair.truth.clutter_left,
@@ -1583,21 +1484,14 @@ mod tests {
                 }
                 for m in [&pair.truth.target, &pair.truth.end_effector] {
                     let c = m.side(side).silhouette_centroid.unwrap();
-                    let rad =
-                        (m.side(side).silhouette_area_px.unwrap() / std::f64::consts::PI).sqrt();
+                    let rad = (m.side(side).silhouette_area_px.unwrap() / std::f64::consts::PI).sqrt();
                     assert!(b.centre.distance(&c) > rad + b.semi_major_px + 5.0);
                 }
             }
-            assert!(
-                orange >= 1 && brown >= 1 && white >= 1,
-                "{orange} {brown} {white}"
-            );
+            assert!(orange >= 1 && brown >= 1 && white >= 1, "{orange} {brown} {white}");
             // the markers themselves are untouched by clutter
             let t = pair.truth.target.side(side).projected_centre.unwrap();
-            let p = pair
-                .image(side)
-                .get_pixel(t.u.round() as u32, t.v.round() as u32)
-                .0;
+            let p = pair.image(side).get_pixel(t.u.round() as u32, t.v.round() as u32).0;
             assert!(p[0] > 150 && p[1] > 120 && p[2] < 60, "{p:?}");
         }
     }
@@ -1620,10 +1514,8 @@ mod tests {
 
     #[test]
     fn config_defaults_fill_missing_fields() {
-        let cfg: RenderConfig = toml::from_str(
-            "width = 320\nnoise_sigma = 0.5\n[encoding]\nformat = \"jpeg\"\nquality = 85\n",
-        )
-        .unwrap();
+        let cfg: RenderConfig =
+            toml::from_str("width = 320\nnoise_sigma = 0.5\n[encoding]\nformat = \"jpeg\"\nquality = 85\n").unwrap();
         assert_eq!((cfg.width, cfg.height), (320, 480));
         assert_eq!(cfg.encoding, ImageEncoding::Jpeg { quality: 85 });
         assert_eq!(cfg.target, RenderConfig::default().target);

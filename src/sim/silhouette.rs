@@ -74,11 +74,7 @@ pub fn silhouette_outline(
     let axis = c / d;
     let sin_b = radius_mm / d;
     let cos_b = (1.0 - sin_b * sin_b).sqrt();
-    let helper = if axis.x.abs() < 0.9 {
-        Vector3::x()
-    } else {
-        Vector3::y()
-    };
+    let helper = if axis.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
     let e1 = axis.cross(&helper).normalize();
     let e2 = axis.cross(&e1);
     let cam = rig.camera(side);
@@ -140,11 +136,7 @@ pub struct SilhouetteEllipse {
 /// at tan(φ ± β), so the ellipse's centre is at
 /// (tan(φ+β) + tan(φ−β))/2 = sin 2φ / (cos 2φ + cos 2β) along the radial direction.
 /// `None` when the cone is not entirely in front of the camera.
-pub fn ideal_silhouette_ellipse(
-    cam: &Camera,
-    c_cam_mm: &Vector3<f64>,
-    radius_mm: f64,
-) -> Option<SilhouetteEllipse> {
+pub fn ideal_silhouette_ellipse(cam: &Camera, c_cam_mm: &Vector3<f64>, radius_mm: f64) -> Option<SilhouetteEllipse> {
     let d = c_cam_mm.norm();
     if d <= radius_mm {
         return None;
@@ -166,10 +158,7 @@ pub fn ideal_silhouette_ellipse(
         (1.0, 0.0)
     };
     Some(SilhouetteEllipse {
-        centroid: PixelUv::new(
-            cam.u0 + cam.ku * xc * cos_psi,
-            cam.v0 + cam.kv * xc * sin_psi,
-        ),
+        centroid: PixelUv::new(cam.u0 + cam.ku * xc * cos_psi, cam.v0 + cam.kv * xc * sin_psi),
         area_px: std::f64::consts::PI * a * b * cam.ku * cam.kv,
         radial_semi_axis: a,
         tangential_semi_axis: b,
@@ -198,16 +187,11 @@ mod tests {
         let p = Vector3::new(240.0, -130.0, 1100.0);
         let outline = silhouette_outline(&rig, Side::Left, &p, 35.0, 720).unwrap();
         let (area, c) = polygon_area_centroid(&outline).unwrap();
-        let e = ideal_silhouette_ellipse(&rig.left, &rig.camera_from_rig(Side::Left, &p), 35.0)
-            .unwrap();
+        let e = ideal_silhouette_ellipse(&rig.left, &rig.camera_from_rig(Side::Left, &p), 35.0).unwrap();
         // an inscribed 720-gon loses (2π/720)²/6 ≈ 1.3e-5 of the area; its vertices are
         // evenly spaced about the centre's ray, not the ellipse's centre, so its centroid
         // is off by O((2π/720)²) of the ~1 px centre offset: ~1e-5 px
-        assert!(
-            (area / e.area_px - 1.0).abs() < 3e-5,
-            "{area} vs {}",
-            e.area_px
-        );
+        assert!((area / e.area_px - 1.0).abs() < 3e-5, "{area} vs {}", e.area_px);
         assert!(c.distance(&e.centroid) < 1e-4, "{c:?} vs {:?}", e.centroid);
     }
 }

@@ -469,10 +469,7 @@ impl Moments {
     }
 
     fn touches_border(&self, w: u32, h: u32, margin: u32) -> bool {
-        self.min_x < margin
-            || self.min_y < margin
-            || self.max_x + margin >= w
-            || self.max_y + margin >= h
+        self.min_x < margin || self.min_y < margin || self.max_x + margin >= w || self.max_y + margin >= h
     }
 }
 
@@ -560,9 +557,7 @@ fn select(
         } else if let Some((_, roundness)) = best_not_round {
             MarkerError::NotRound { roundness }
         } else if largest_small > 0 {
-            MarkerError::TooSmall {
-                area_px: largest_small,
-            }
+            MarkerError::TooSmall { area_px: largest_small }
         } else {
             MarkerError::NotFound
         });
@@ -573,9 +568,7 @@ fn select(
     let thresh = cfg.ambiguity_ratio * best_area as f64;
     let similar = cands.iter().filter(|c| c.1 as f64 >= thresh).count();
     if similar > 1 {
-        return Err(MarkerError::Ambiguous {
-            candidates: similar,
-        });
+        return Err(MarkerError::Ambiguous { candidates: similar });
     }
     let second = cands
         .iter()
@@ -585,14 +578,7 @@ fn select(
         .unwrap_or(0)
         .max(largest_clipped);
     let m = &comps.moments[best_label as usize];
-    let mut blob = refine(
-        image,
-        &comps.labels,
-        best_label,
-        m,
-        &IntClass::new(class),
-        cfg,
-    );
+    let mut blob = refine(image, &comps.labels, best_label, m, &IntClass::new(class), cfg);
     let sep = 1.0 - (second as f64 / blob.area_px.max(1) as f64).min(1.0);
     let size = (blob.area_px as f64 / (4.0 * cfg.min_area_px.max(1) as f64)).min(1.0);
     blob.confidence = (blob.roundness * sep * size).clamp(0.0, 1.0);
@@ -771,9 +757,7 @@ fn refine(
             } else if inside[idx(x, y)] == 2 {
                 1.0 // a hole pixel (highlight) at the rim
             } else {
-                alpha(x, y)
-                    .or_else(|| strength_ratio(x, y))
-                    .unwrap_or(binary)
+                alpha(x, y).or_else(|| strength_ratio(x, y)).unwrap_or(binary)
             };
             if wgt > 0.0 {
                 sw += wgt;
@@ -809,11 +793,7 @@ fn refine(
 /// Detects the marker of colour `class` in `image`: colour test, connected components,
 /// candidates filtered by area and roundness, the best by size × roundness², and its
 /// sub-pixel centroid (see the module documentation).
-pub fn detect_marker(
-    image: &RgbImage,
-    class: &ColorClass,
-    cfg: &VisionConfig,
-) -> Result<Blob, MarkerError> {
+pub fn detect_marker(image: &RgbImage, class: &ColorClass, cfg: &VisionConfig) -> Result<Blob, MarkerError> {
     if image.width() == 0 || image.height() == 0 {
         return Err(MarkerError::NotFound);
     }
@@ -823,10 +803,7 @@ pub fn detect_marker(
 }
 
 /// Both markers in one image (one colour pass, one labelling): (target, end-effector).
-pub fn detect_both(
-    image: &RgbImage,
-    cfg: &VisionConfig,
-) -> (Result<Blob, MarkerError>, Result<Blob, MarkerError>) {
+pub fn detect_both(image: &RgbImage, cfg: &VisionConfig) -> (Result<Blob, MarkerError>, Result<Blob, MarkerError>) {
     if image.width() == 0 || image.height() == 0 {
         return (Err(MarkerError::NotFound), Err(MarkerError::NotFound));
     }
@@ -841,18 +818,8 @@ pub fn detect_both(
 /// Detects both markers in both images. On failure, the first failure in the order
 /// left target, left end-effector, right target, right end-effector, e.g. "target not
 /// found in left image" or "end-effector ambiguous (2 candidates) in right image".
-pub fn detect_markers(
-    left: &RgbImage,
-    right: &RgbImage,
-    cfg: &VisionConfig,
-) -> Result<MarkerDetections, FrameSkip> {
-    let skip = |marker, side| {
-        move |reason| FrameSkip {
-            marker,
-            side,
-            reason,
-        }
-    };
+pub fn detect_markers(left: &RgbImage, right: &RgbImage, cfg: &VisionConfig) -> Result<MarkerDetections, FrameSkip> {
+    let skip = |marker, side| move |reason| FrameSkip { marker, side, reason };
     let (tl, el) = detect_both(left, cfg);
     let tl = tl.map_err(skip(Marker::Target, Side::Left))?;
     let el = el.map_err(skip(Marker::EndEffector, Side::Left))?;

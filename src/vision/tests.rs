@@ -52,11 +52,7 @@ fn sphere_colour(base: &[f64; 3], nx: f64, ny: f64) -> [f64; 3] {
     let hn = (hv[0] * hv[0] + hv[1] * hv[1] + hv[2] * hv[2]).sqrt();
     let ndoth = ((nx * hv[0] + ny * hv[1] + nz * hv[2]) / hn).max(0.0);
     let spec = 220.0 * ndoth.powi(60);
-    [
-        base[0] * shade + spec,
-        base[1] * shade + spec,
-        base[2] * shade + spec,
-    ]
+    [base[0] * shade + spec, base[1] * shade + spec, base[2] * shade + spec]
 }
 
 /// Paints a shaded sphere of radius `r` centred at (cx, cy) (pixel-centre convention),
@@ -172,12 +168,7 @@ fn median(v: &mut [f64]) -> f64 {
 /// Centroid errors over a sweep of sub-pixel positions and radii 8..40 px, for one
 /// colour, after an optional JPEG round trip at quality `jpeg` (`100 + q`: with 4:2:0
 /// chroma subsampling first).
-fn sweep(
-    base: &[f64; 3],
-    class: &ColorClass,
-    cfg: &VisionConfig,
-    jpeg: Option<u8>,
-) -> Vec<(f64, f64)> {
+fn sweep(base: &[f64; 3], class: &ColorClass, cfg: &VisionConfig, jpeg: Option<u8>) -> Vec<(f64, f64)> {
     let mut rng = SimRng::new(42);
     let radii = [8.0, 11.0, 15.0, 20.0, 27.0, 34.0, 40.0];
     let mut errs = Vec::new();
@@ -194,8 +185,7 @@ fn sweep(
                 Some(q) => jpeg_roundtrip(&img, q),
                 None => img,
             };
-            let b = detect_marker(&img, class, cfg)
-                .unwrap_or_else(|e| panic!("r {r} at ({cx:.2}, {cy:.2}): {e}"));
+            let b = detect_marker(&img, class, cfg).unwrap_or_else(|e| panic!("r {r} at ({cx:.2}, {cy:.2}): {e}"));
             errs.push((b.centroid.u - cx, b.centroid.v - cy));
         }
     }
@@ -241,10 +231,7 @@ fn colour_classes_separate_the_scene_colours() {
         assert!(red.contains(s(&RED)), "red ×{k}");
         assert!(yellow.contains(s(&YELLOW)), "yellow ×{k}");
         for d in [ORANGE, BROWN] {
-            assert!(
-                !red.contains(s(&d)) && !yellow.contains(s(&d)),
-                "{d:?} ×{k}"
-            );
+            assert!(!red.contains(s(&d)) && !yellow.contains(s(&d)), "{d:?} ×{k}");
         }
         assert!(!red.contains(s(&[110.0, 110.0, 110.0])));
         assert!(!yellow.contains(s(&[110.0, 110.0, 110.0])));
@@ -332,18 +319,11 @@ fn highlight_is_part_of_the_blob() {
             dx.hypot(dy) < 30.0 && mask.get_pixel(x, y)[0] == 0
         })
         .count();
-    assert!(
-        holes > 5,
-        "the test scene should have a highlight hole, {holes}"
-    );
+    assert!(holes > 5, "the test scene should have a highlight hole, {holes}");
     // ... but the filled blob has the disc's area (π 40² = 5027; ±2 % for the rim).
     let b = detect_marker(&img, &ColorClass::yellow(), &VisionConfig::default()).unwrap();
     let disc = std::f64::consts::PI * 40.0 * 40.0;
-    assert!(
-        (b.area_px as f64 - disc).abs() < 0.02 * disc,
-        "{}",
-        b.area_px
-    );
+    assert!((b.area_px as f64 - disc).abs() < 0.02 * disc, "{}", b.area_px);
     assert!(b.roundness > 0.95, "{}", b.roundness);
     assert!(b.confidence > 0.9, "{}", b.confidence);
 }
@@ -358,11 +338,7 @@ fn both_markers_under_lighting_changes() {
         let (t, e) = (t.unwrap(), e.unwrap());
         // Clipping at 1.2 and shading change the rim colour only slightly: stay well
         // under the clean-frame tolerance scaled by 2.
-        assert!(
-            t.centroid.distance(&YELLOW_AT) < 0.3,
-            "×{k}: {:?}",
-            t.centroid
-        );
+        assert!(t.centroid.distance(&YELLOW_AT) < 0.3, "×{k}: {:?}", t.centroid);
         assert!(e.centroid.distance(&RED_AT) < 0.3, "×{k}: {:?}", e.centroid);
     }
 }
@@ -424,10 +400,7 @@ fn marker_cut_by_the_border_is_clipped() {
     let mut img = background(5);
     paint_sphere(&mut img, 10.0, 240.0, 25.0, &RED);
     paint_sphere(&mut img, 300.0, 240.0, 6.0, &RED);
-    assert_eq!(
-        detect_marker(&img, &ColorClass::red(), &cfg),
-        Err(MarkerError::Clipped)
-    );
+    assert_eq!(detect_marker(&img, &ColorClass::red(), &cfg), Err(MarkerError::Clipped));
 }
 
 #[test]
@@ -439,10 +412,7 @@ fn two_equal_balls_are_ambiguous() {
         Err(MarkerError::Ambiguous { candidates: 2 })
     );
     let err = detect_markers(&scene(6, &[]), &img, &cfg).unwrap_err();
-    assert_eq!(
-        err.to_string(),
-        "target ambiguous (2 candidates) in right image"
-    );
+    assert_eq!(err.to_string(), "target ambiguous (2 candidates) in right image");
     // The red mark is unaffected.
     assert!(detect_marker(&img, &ColorClass::red(), &cfg).is_ok());
     // A clearly smaller second ball is not ambiguous, but lowers the confidence.
@@ -497,9 +467,7 @@ fn config_loads_from_a_partial_toml_table() {
     struct File {
         vision: VisionConfig,
     }
-    let f: File =
-        toml::from_str("[vision]\nmin_area_px = 80\n[vision.end_effector]\nhue_max_deg = 15.0\n")
-            .unwrap();
+    let f: File = toml::from_str("[vision]\nmin_area_px = 80\n[vision.end_effector]\nhue_max_deg = 15.0\n").unwrap();
     assert_eq!(f.vision.min_area_px, 80);
     assert_eq!(f.vision.end_effector.hue_max_deg, 15.0);
     assert_eq!(f.vision.end_effector.hue_min_deg, 340.0);
@@ -518,19 +486,12 @@ fn orange_ball_highlight_is_not_a_target() {
         for k in [0.8, 1.0, 1.2] {
             let img = scale_lighting(&img, k);
             for jpeg in [false, true] {
-                let img = if jpeg {
-                    jpeg_roundtrip(&img, 85)
-                } else {
-                    img.clone()
-                };
+                let img = if jpeg { jpeg_roundtrip(&img, 85) } else { img.clone() };
                 // White added to orange clips R and turns the highlight's rim
                 // yellow (hue ≈ 50°): a ring, which the roundness test rejects.
                 let res = detect_marker(&img, &ColorClass::yellow(), &cfg);
                 assert!(
-                    matches!(
-                        res,
-                        Err(MarkerError::TooSmall { .. } | MarkerError::NotRound { .. })
-                    ),
+                    matches!(res, Err(MarkerError::TooSmall { .. } | MarkerError::NotRound { .. })),
                     "orange r {r} ×{k} jpeg {jpeg}: {res:?}"
                 );
                 let res = detect_marker(&img, &ColorClass::red(), &cfg);
