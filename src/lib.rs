@@ -17,4 +17,5 @@ pub mod model;
 pub mod recording;
 pub mod rig;
 pub mod sim;
+pub mod summary;
 pub mod vision;

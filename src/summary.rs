@@ -1,0 +1,231 @@
+//! The summary JSON of a run (`stereo-summary/1`, shared/spec/recording-format.md): what
+//! `process` and `simulate` write with `--summary FILE`, and what `evaluate` reads.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::control::{Decision, Mode};
+use crate::model::{MarkerPixels, StereoPixels};
+
+/// The format tag of a summary.
+pub const SUMMARY_FORMAT: &str = "stereo-summary/1";
+
+/// A point in both cameras, as `{ "left": [u, v], "right": [u, v] }`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StereoPxJson {
+    /// Left camera [u, v], px.
+    pub left: [f64; 2],
+    /// Right camera [u, v], px.
+    pub right: [f64; 2],
+}
+
+impl From<StereoPixels> for StereoPxJson {
+    fn from(s: StereoPixels) -> Self {
+        Self {
+            left: [s.left.u, s.left.v],
+            right: [s.right.u, s.right.v],
+        }
+    }
+}
+
+impl From<StereoPxJson> for StereoPixels {
+    fn from(s: StereoPxJson) -> Self {
+        StereoPixels::from_array([s.left[0], s.left[1], s.right[0], s.right[1]])
+    }
+}
+
+/// The calibration part of a summary.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationSummary {
+    /// Whether a valid estimate was made during the run.
+    pub valid: bool,
+    /// The frame at which the latest valid estimate was made.
+    pub at_frame: Option<u64>,
+    /// The latest valid p, or null.
+    pub p: Option<[f64; 7]>,
+}
+
+/// One frame of a summary.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrameSummary {
+    /// Frame number.
+    pub frame: u64,
+    /// `ibvs`, `pbvs` or `none`.
+    pub mode: Mode,
+    /// Target pixels, when found.
+    pub target_px: Option<StereoPxJson>,
+    /// End-effector pixels, when found.
+    pub end_effector_px: Option<StereoPxJson>,
+    /// Estimated target minus end-effector, rig frame, mm; null before calibration.
+    pub r_pq_rig_mm: Option<[f64; 3]>,
+    /// The incremental move issued this frame, robot base frame, mm.
+    pub command_robot_mm: Option<[f64; 3]>,
+    /// Why the frame was not used, or null.
+    pub skipped: Option<String>,
+}
+
+impl FrameSummary {
+    /// A skipped frame.
+    pub fn skipped(frame: u64, reason: impl Into<String>) -> Self {
+        Self {
+            frame,
+            mode: Mode::None,
+            target_px: None,
+            end_effector_px: None,
+            r_pq_rig_mm: None,
+            command_robot_mm: None,
+            skipped: Some(reason.into()),
+        }
+    }
+
+    /// A used frame: its pixels and the controller's decision.
+    pub fn used(frame: u64, obs: &MarkerPixels, decision: &Decision) -> Self {
+        Self {
+            frame,
+            mode: decision.mode,
+            target_px: Some(obs.target.into()),
+            end_effector_px: Some(obs.end_effector.into()),
+            r_pq_rig_mm: decision.r_pq_rig_mm.map(|r| [r.x, r.y, r.z]),
+            command_robot_mm: decision.command_robot_mm.map(|u| [u.x, u.y, u.z]),
+            skipped: None,
+        }
+    }
+}
+
+/// What a closed-loop simulation adds, since it knows the truth.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimulationSummary {
+    /// Commands issued.
+    pub steps: usize,
+    /// Whether the controller declared arrival.
+    pub converged: bool,
+    /// ‖true r_pq − r*‖ at the end, mm.
+    pub final_true_error_mm: f64,
+    /// First step that was position-based on all axes, or null.
+    pub pbvs_from_step: Option<usize>,
+}
+
+/// The whole summary document.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Always `stereo-summary/1`.
+    pub format: String,
+    /// Frames in the recording (or simulated).
+    pub frames_total: usize,
+    /// Frames not skipped.
+    pub frames_used: usize,
+    /// The calibration.
+    pub calibration: CalibrationSummary,
+    /// Every frame, in order.
+    pub frames: Vec<FrameSummary>,
+    /// Present for closed-loop simulations only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub simulation: Option<SimulationSummary>,
+}
+
+/// Errors reading or writing a summary.
+#[derive(Debug, thiserror::Error)]
+pub enum SummaryError {
+    /// The file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The file is not a summary.
+    #[error("{path}: not a stereo-summary/1 document: {message}")]
+    Invalid {
+        /// The file.
+        path: String,
+        /// Why.
+        message: String,
+    },
+}
+
+impl Summary {
+    /// A summary from its frames and calibration; counts are derived from the frames.
+    pub fn new(frames: Vec<FrameSummary>, calibration: CalibrationSummary) -> Self {
+        Self {
+            format: SUMMARY_FORMAT.to_string(),
+            frames_total: frames.len(),
+            frames_used: frames.iter().filter(|f| f.skipped.is_none()).count(),
+            calibration,
+            frames,
+            simulation: None,
+        }
+    }
+
+    /// The document as pretty JSON, with a final newline. Deterministic.
+    pub fn to_json(&self) -> String {
+        let mut s = serde_json::to_string_pretty(self).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"));
+        s.push('\n');
+        s
+    }
+
+    /// Writes the document to `path`.
+    pub fn write(&self, path: &Path) -> Result<(), SummaryError> {
+        std::fs::write(path, self.to_json()).map_err(|source| SummaryError::Io {
+            path: path.display().to_string(),
+            source,
+        })
+    }
+
+    /// Reads a summary from `path`.
+    pub fn read(path: &Path) -> Result<Self, SummaryError> {
+        let text = std::fs::read_to_string(path).map_err(|source| SummaryError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let s: Summary = serde_json::from_str(&text).map_err(|e| SummaryError::Invalid {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        if s.format != SUMMARY_FORMAT {
+            return Err(SummaryError::Invalid {
+                path: path.display().to_string(),
+                message: format!("format is {:?}", s.format),
+            });
+        }
+        Ok(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn summary_round_trips_and_matches_the_spec_field_names() {
+        let mut s = Summary::new(
+            vec![FrameSummary::skipped(0, "left image left/000000.png: missing file")],
+            CalibrationSummary {
+                valid: false,
+                at_frame: None,
+                p: None,
+            },
+        );
+        s.simulation = Some(SimulationSummary {
+            steps: 3,
+            converged: true,
+            final_true_error_mm: 1.5,
+            pbvs_from_step: None,
+        });
+        let json = s.to_json();
+        for key in [
+            "\"format\": \"stereo-summary/1\"",
+            "\"frames_total\": 1",
+            "\"frames_used\": 0",
+            "\"mode\": \"none\"",
+            "\"skipped\": \"left image",
+            "\"pbvs_from_step\": null",
+            "\"p\": null",
+        ] {
+            assert!(json.contains(key), "{key} missing in {json}");
+        }
+        let back: Summary = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, s);
+    }
+}
