@@ -84,6 +84,12 @@ pub struct ControlConfig {
     pub frames_per_step: usize,
     /// The desired relative position r*_pq, rig frame, mm (default 0: the paper's case).
     pub r_star_rig_mm: [f64; 3],
+    /// Lateral excitation added to image-based commands while the rig is not yet
+    /// calibrated, mm, alternating in sign from step to step (default 0: off; the rendered pre-grasp scenarios use 40, since an offset goal r* lies off the approach line, where the confounding shows). A straight
+    /// approach leaves the focal length and the principal points confounded (see
+    /// `calibration.principal_point_prior_sigma_px`); a zig-zag of a few centimetres makes
+    /// them observable.
+    pub ibvs_excitation_mm: f64,
 }
 
 impl Default for ControlConfig {
@@ -102,6 +108,7 @@ impl Default for ControlConfig {
             estimator: RelativePositionEstimator::Window,
             frames_per_step: 10,
             r_star_rig_mm: [0.0; 3],
+            ibvs_excitation_mm: 0.0,
         }
     }
 }
@@ -233,6 +240,7 @@ pub struct MixedController {
     calibrator: OnlineCalibrator,
     robot_from_rig: Matrix3<f64>,
     commanded_at_station: bool,
+    commands: usize,
     calibration: Option<CalibrationEstimate>,
 }
 
@@ -252,6 +260,7 @@ impl MixedController {
             calibrator: OnlineCalibrator::new(calibration, rig_from_robot, image_size_px),
             robot_from_rig: rig_from_robot.transpose(),
             commanded_at_station: false,
+            commands: 0,
             calibration: None,
         }
     }
@@ -289,6 +298,11 @@ impl MixedController {
     pub fn on_frame(&mut self, frame: u64, obs: &MarkerPixels, robot_mm: Vector3<f64>) -> Decision {
         if self.calibrator.add_frame(obs, robot_mm) {
             self.commanded_at_station = false;
+            // The previous station is complete: re-estimate, so that r_pq is known even
+            // when the robot never holds still long enough for a command.
+            if self.kind == ControllerKind::Mixed && self.calibrator.stations().len() > 3 {
+                self.calibration = Some(self.calibrator.update(frame).clone());
+            }
         }
         let settled = self
             .calibrator
@@ -323,7 +337,7 @@ impl MixedController {
     }
 
     fn decide(
-        &self,
+        &mut self,
         data: &WindowData,
         current: usize,
         p: Option<ParamVector>,
@@ -365,10 +379,19 @@ impl MixedController {
             decision.arrived = true;
             return;
         }
-        let u = clamp_step(&mixed_u(t_p, &u1, &u2), self.cfg.max_step_mm);
+        let mut u = mixed_u(t_p, &u1, &u2);
+        if self.kind == ControllerKind::Mixed && estimate.is_none() && self.cfg.ibvs_excitation_mm > 0.0 {
+            // Perpendicular to the command, in the plane that contains the rig's Y axis.
+            let dir = u.try_normalize(1e-9).unwrap_or_else(Vector3::z);
+            let side = dir.cross(&Vector3::y()).try_normalize(1e-6).unwrap_or_else(Vector3::x);
+            let sign = if self.commands % 2 == 0 { 1.0 } else { -1.0 };
+            u += side * (sign * self.cfg.ibvs_excitation_mm);
+        }
+        let u = clamp_step(&u, self.cfg.max_step_mm);
         decision.mode = if all_pbvs { Mode::Pbvs } else { Mode::Ibvs };
         decision.command_rig_mm = Some(u);
         decision.command_robot_mm = Some(self.robot_from_rig * u);
+        self.commands += 1;
     }
 }
 

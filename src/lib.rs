@@ -11,9 +11,11 @@
 #![deny(missing_docs)]
 
 pub mod calibration;
+pub mod config;
 pub mod control;
 pub mod experiments;
 pub mod model;
+pub mod pipeline;
 pub mod recording;
 pub mod rig;
 pub mod sim;

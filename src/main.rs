@@ -1,1 +1,344 @@
-fn main() {}
+//! The `stereoservo` command line. All logic lives in the library.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand, ValueEnum};
+use stereoservo::config::AppConfig;
+use stereoservo::control::{ControllerKind, IbvsVariant};
+use stereoservo::experiments::{
+    DepthExperiment, depth_experiment, format_depth_experiment, format_table_iii, table_iii,
+};
+use stereoservo::pipeline::{FrameSink, ProcessError, process_recording};
+use stereoservo::sim::closed_loop::{RecordTo, RenderScenario, RenderedRunOptions, SCENARIO_NAMES, run_rendered};
+use stereoservo::sim::point::{Scenario, SimConfig, simulate};
+
+const PROCESS_EXAMPLE: &str = "Example:\n  stereoservo process fixtures/paper --summary out/summary.json\n  stereoservo process run.mcap --config cfg.toml --realtime";
+
+#[derive(Parser)]
+#[command(
+    name = "stereoservo",
+    version,
+    about = "Online self-calibration of a stereo rig and mixed IBVS/PBVS control of a robot's approach (Shen et al., IEEE TIM 2010)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Process a recorded approach run (a recording folder or an .mcap file).
+    #[command(after_help = PROCESS_EXAMPLE)]
+    Process {
+        /// The recording: a folder (recording.json, frames.csv, left/, right/) or an .mcap file.
+        recording: PathBuf,
+        /// Write the summary JSON here.
+        #[arg(long)]
+        summary: Option<PathBuf>,
+        /// Configuration file (TOML: [vision], [calibration], [control], [pipeline]).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Replay at the recording's frame rate instead of as fast as possible.
+        #[arg(long)]
+        realtime: bool,
+    },
+    /// Run one closed-loop approach in simulation.
+    #[command(
+        after_help = "Examples:\n  stereoservo simulate --controller mixed --noise-px 1.0 --seed 7\n  stereoservo simulate --render --scenario distortion --record out/run"
+    )]
+    Simulate {
+        /// Which controller.
+        #[arg(long, value_enum, default_value_t = Controller::Mixed)]
+        controller: Controller,
+        /// Pixel noise of the point simulator, px.
+        #[arg(long, default_value_t = 0.0)]
+        noise_px: f64,
+        /// Actuation noise per axis per step, mm.
+        #[arg(long, default_value_t = 0.0)]
+        actuation_noise_mm: f64,
+        /// Seed of the noise (and of the renderer).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// The longest run, in commands.
+        #[arg(long, default_value_t = 60)]
+        max_steps: usize,
+        /// Render every frame and run it through the real vision pipeline.
+        #[arg(long)]
+        render: bool,
+        /// Rendered scenario: paper, second-rig, distortion, cluttered-jpeg.
+        #[arg(long, default_value = "paper", requires = "render")]
+        scenario: String,
+        /// Record the rendered run as a recording (folder, or .mcap file).
+        #[arg(long, requires = "render")]
+        record: Option<PathBuf>,
+        /// Write the summary JSON here.
+        #[arg(long)]
+        summary: Option<PathBuf>,
+        /// Configuration file.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Reproduce the paper's experiments (Table III, section VI-A) in simulation.
+    Experiments {
+        /// Seeds per configuration.
+        #[arg(long, default_value_t = 20)]
+        seeds: u64,
+    },
+    /// Convert a recording between the folder and the MCAP form.
+    #[command(
+        after_help = "Examples:\n  stereoservo convert fixtures/paper out/paper.mcap\n  stereoservo convert out/paper.mcap out/paper-again"
+    )]
+    Convert {
+        /// Input recording (folder or .mcap).
+        input: PathBuf,
+        /// Output (an .mcap path makes the MCAP form, anything else a folder).
+        output: PathBuf,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Controller {
+    /// The paper's mixed law with online self-calibration.
+    Mixed,
+    /// IBVS with the nominal L* of eq. (34).
+    Ibvs,
+    /// IBVS with the literal K'p2 of eq. (40).
+    IbvsLiteral,
+    /// PBVS with the true calibration.
+    PbvsTrue,
+}
+
+/// A failure with its exit code: 2 for bad arguments or unreadable input, 1 otherwise.
+struct Failure {
+    code: u8,
+    error: anyhow::Error,
+}
+
+fn usage(error: anyhow::Error) -> Failure {
+    Failure { code: 2, error }
+}
+
+fn internal(error: anyhow::Error) -> Failure {
+    Failure { code: 1, error }
+}
+
+fn load_config(path: Option<&Path>) -> Result<AppConfig, Failure> {
+    match path {
+        Some(p) => AppConfig::read(p).map_err(|e| usage(e.into())),
+        None => Ok(AppConfig::default()),
+    }
+}
+
+fn progress_bar(total: Option<usize>) -> Option<Box<dyn Fn(u64) + Send + Sync>> {
+    if !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let bar = match total {
+        Some(n) => indicatif::ProgressBar::new(n as u64),
+        None => indicatif::ProgressBar::new_spinner(),
+    };
+    Some(Box::new(move |done| bar.set_position(done)))
+}
+
+fn write_summary(summary: &stereoservo::summary::Summary, path: Option<&Path>) -> Result<(), Failure> {
+    if let Some(p) = path {
+        if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create {}", dir.display()))
+                .map_err(internal)?;
+        }
+        summary.write(p).map_err(|e| internal(e.into()))?;
+        eprintln!("summary written to {}", p.display());
+    }
+    Ok(())
+}
+
+fn run(cli: Cli) -> Result<(), Failure> {
+    match cli.command {
+        Command::Process {
+            recording,
+            summary,
+            config,
+            realtime,
+        } => {
+            let config = load_config(config.as_deref())?;
+            let sinks: Vec<Box<dyn FrameSink>> = Vec::new();
+            let report =
+                process_recording(&recording, config, realtime, sinks, progress_bar(None)).map_err(|e| match e {
+                    ProcessError::Recording(e) => usage(e.into()),
+                    ProcessError::Pipeline(e) => internal(e.into()),
+                })?;
+            let s = &report.summary;
+            for n in &report.notes {
+                eprintln!("note: {n}");
+            }
+            if let Some(t) = &report.truncated {
+                eprintln!("warning: recording truncated: {t}");
+            }
+            println!("{}", report.stage_table());
+            if realtime {
+                println!("real time: {} frames missed their deadline", report.missed_deadlines);
+            }
+            println!(
+                "frames: {} total, {} used, {} skipped",
+                s.frames_total,
+                s.frames_used,
+                s.frames_total - s.frames_used
+            );
+            match (&s.calibration.p, s.calibration.at_frame) {
+                (Some(p), Some(at)) => println!(
+                    "calibration: valid at frame {at}: p = [{:.2}, {:.2}, {:.2}, {:.2}, {:.2}, {:.3}, {:.1}] (Zp = {:.1} mm)",
+                    p[0],
+                    p[1],
+                    p[2],
+                    p[3],
+                    p[4],
+                    p[5],
+                    p[6],
+                    p[6] / p[5]
+                ),
+                _ => println!("calibration: not valid (the motion so far could not calibrate the rig)"),
+            }
+            if let Some(last) = s.frames.iter().rev().find_map(|f| f.r_pq_rig_mm) {
+                println!("last r_pq (rig, mm): [{:.1}, {:.1}, {:.1}]", last[0], last[1], last[2]);
+            }
+            write_summary(s, summary.as_deref())
+        }
+        Command::Simulate {
+            controller,
+            noise_px,
+            actuation_noise_mm,
+            seed,
+            max_steps,
+            render,
+            scenario,
+            record,
+            summary,
+            config,
+        } => {
+            let config = load_config(config.as_deref())?;
+            if !(noise_px >= 0.0 && noise_px.is_finite()) {
+                return Err(usage(anyhow::anyhow!(
+                    "--noise-px must be a finite number >= 0, got {noise_px}"
+                )));
+            }
+            let mut app = config;
+            if matches!(controller, Controller::IbvsLiteral) {
+                app.control.ibvs = IbvsVariant::Literal;
+            }
+            if render {
+                let Some(scn) = RenderScenario::by_name(&scenario) else {
+                    return Err(usage(anyhow::anyhow!(
+                        "unknown scenario {scenario:?}: one of {}",
+                        SCENARIO_NAMES.join(", ")
+                    )));
+                };
+                let kind = match controller {
+                    Controller::Mixed => ControllerKind::Mixed,
+                    Controller::Ibvs | Controller::IbvsLiteral => ControllerKind::Ibvs,
+                    Controller::PbvsTrue => {
+                        ControllerKind::PbvsFixed(scn.scene.rig.p_vector(scn.scene.target_rig_mm().z))
+                    }
+                };
+                let opts = RenderedRunOptions {
+                    seed,
+                    max_steps,
+                    actuation_noise_mm,
+                    record: record.as_deref().map(RecordTo::from_path),
+                };
+                let run = run_rendered(&scn, app, kind, &opts, Vec::new()).map_err(|e| internal(e.into()))?;
+                println!("{}", run.report.stage_table());
+                println!("rendering: {:.1} pairs/s", run.render_pairs_per_s);
+                print_sim(
+                    &run.simulation.steps,
+                    run.simulation.converged,
+                    run.simulation.final_true_error_mm,
+                    run.simulation.pbvs_from_step,
+                );
+                if let Some(p) = &run.recorded {
+                    eprintln!("recording written to {}", p.display());
+                }
+                write_summary(&run.report.summary, summary.as_deref())
+            } else {
+                let scn = Scenario::paper();
+                let kind = match controller {
+                    Controller::Mixed => ControllerKind::Mixed,
+                    Controller::Ibvs | Controller::IbvsLiteral => ControllerKind::Ibvs,
+                    Controller::PbvsTrue => ControllerKind::PbvsFixed(scn.rig.p_vector(scn.target_rig_mm().z)),
+                };
+                let cfg = SimConfig {
+                    noise_px,
+                    actuation_noise_mm,
+                    max_steps,
+                    seed,
+                    control: app.control,
+                    calibration: app.calibration,
+                };
+                let r = simulate(&scn, kind, &cfg);
+                print_sim(&r.steps, r.converged, r.final_true_error_mm, r.pbvs_from_step);
+                write_summary(&r.summary(), summary.as_deref())
+            }
+        }
+        Command::Experiments { seeds } => {
+            if seeds == 0 {
+                return Err(usage(anyhow::anyhow!("--seeds must be at least 1")));
+            }
+            let scn = Scenario::paper();
+            println!("## Table III (simulated, paper setup, {seeds} seeds per row)\n");
+            println!(
+                "{}",
+                format_table_iii(&table_iii(&scn, &SimConfig::default(), &[0.0, 0.5, 1.0], seeds))
+            );
+            println!("## Depth experiment of section VI-A (sigma = 0.5 px, 10 frames per position, {seeds} seeds)\n");
+            let rows = depth_experiment(&DepthExperiment::default(), &AppConfig::default().calibration, seeds);
+            println!("{}", format_depth_experiment(&rows));
+            Ok(())
+        }
+        Command::Convert { input, output } => {
+            if input == output {
+                return Err(usage(anyhow::anyhow!(
+                    "input and output are the same path: {}",
+                    input.display()
+                )));
+            }
+            let report = stereoservo::recording::convert(&input, &output).map_err(|e| usage(e.into()))?;
+            println!(
+                "{} frames written to {} ({} robot readings)",
+                report.frames_written,
+                output.display(),
+                report.robot_readings
+            );
+            for s in &report.skipped {
+                eprintln!("skipped: {s}");
+            }
+            if let Some(t) = &report.truncated {
+                eprintln!("warning: input truncated: {t}");
+            }
+            Ok(())
+        }
+    }
+}
+
+fn print_sim(steps: &usize, converged: bool, err: f64, pbvs_from: Option<usize>) {
+    println!("steps: {steps}");
+    println!("converged: {converged}");
+    println!("final true error: {err:.2} mm");
+    match pbvs_from {
+        Some(s) => println!("PBVS took over at step {s}"),
+        None => println!("PBVS never took over"),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Failure { code, error }) => {
+            eprintln!("error: {}", format!("{error:#}").replace('\n', " "));
+            ExitCode::from(code)
+        }
+    }
+}

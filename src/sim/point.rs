@@ -290,3 +290,35 @@ mod tests {
         assert!(r.final_true_error_mm <= 2.0 + 1e-6, "{}", r.final_true_error_mm);
     }
 }
+
+impl SimResult {
+    /// The run as the spec's summary JSON, with its `simulation` object.
+    pub fn summary(&self) -> crate::summary::Summary {
+        use crate::summary::{CalibrationSummary, FrameSummary, SimulationSummary, Summary};
+        let frames = self
+            .frames
+            .iter()
+            .map(|f| FrameSummary::used(f.frame, &f.measured, &f.decision))
+            .collect();
+        let calibration = match self.controller.calibrator().latest_valid() {
+            Some((est, frame)) => CalibrationSummary {
+                valid: true,
+                at_frame: Some(frame),
+                p: est.p.map(|p| p.0),
+            },
+            None => CalibrationSummary {
+                valid: false,
+                at_frame: None,
+                p: None,
+            },
+        };
+        let mut s = Summary::new(frames, calibration);
+        s.simulation = Some(SimulationSummary {
+            steps: self.steps,
+            converged: self.converged,
+            final_true_error_mm: self.final_true_error_mm,
+            pbvs_from_step: self.pbvs_from_step,
+        });
+        s
+    }
+}

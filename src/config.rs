@@ -1,0 +1,94 @@
+//! The configuration file (`--config cfg.toml`): one TOML table per stage, every field
+//! optional with a documented default.
+//!
+//! ```toml
+//! [vision]          # colour classes, blob limits (vision::VisionConfig)
+//! [calibration]     # window, validity thresholds, priors (calibration::CalibrationConfig)
+//! [control]         # gains, IBVS variant, clamp, arrival (control::ControlConfig)
+//! [pipeline]        # worker threads, channel capacity (pipeline::PipelineSettings)
+//! ```
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::calibration::CalibrationConfig;
+use crate::control::ControlConfig;
+use crate::pipeline::PipelineSettings;
+use crate::vision::VisionConfig;
+
+/// The whole configuration.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AppConfig {
+    /// Marker segmentation.
+    pub vision: VisionConfig,
+    /// Self-calibration.
+    pub calibration: CalibrationConfig,
+    /// Control laws.
+    pub control: ControlConfig,
+    /// Threads and channels.
+    pub pipeline: PipelineSettings,
+}
+
+/// A configuration file that could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("config {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML for this program.
+    #[error("config {path}: {message}")]
+    Invalid {
+        /// The file.
+        path: String,
+        /// What is wrong, on one line.
+        message: String,
+    },
+}
+
+impl AppConfig {
+    /// Reads a configuration file.
+    pub fn read(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml(&text, path)
+    }
+
+    /// Parses a configuration; `path` names it in errors.
+    pub fn from_toml(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Invalid {
+            path: path.display().to_string(),
+            message: e
+                .to_string()
+                .lines()
+                .filter(|l| !l.trim().is_empty())
+                .collect::<Vec<_>>()
+                .join(" "),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn partial_config_keeps_defaults_and_unknown_keys_are_refused() {
+        let c = AppConfig::from_toml("[control]\nmax_step_mm = 50.0\n", Path::new("c.toml")).unwrap();
+        assert_eq!(c.control.max_step_mm, 50.0);
+        assert_eq!(c.control.kp1, [0.5; 3]);
+        let e = AppConfig::from_toml("[control]\nmax_stp_mm = 50.0\n", Path::new("c.toml")).unwrap_err();
+        assert!(
+            e.to_string().contains("c.toml") && e.to_string().contains("max_stp_mm"),
+            "{e}"
+        );
+    }
+}
