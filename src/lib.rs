@@ -12,6 +12,7 @@
 
 pub mod calibration;
 pub mod control;
+pub mod evaluate;
 pub mod experiments;
 pub mod model;
 pub mod recording;
