@@ -24,6 +24,14 @@
 //! - "Step" counts commands, from 1, as the simulator's `pbvs_from_step` does: the first
 //!   PBVS step is 1 + the number of frames with a command before the first PBVS frame.
 //! - Depth bins are 100 mm wide, `[k·100, (k+1)·100)` of the end-effector's true Zq.
+//! - `truth.json` has pixels for both markers in every truth frame, so a marker is "not
+//!   visible" in truth when its frame is missing or its pixels are within the border
+//!   margin or outside the image. (Should the truth format gain null pixels for an unseen
+//!   marker, only `truth_marker_px` needs to change.)
+//! - Plots: `trajectory.png` shows r_pq = P − Q per axis against the step, taking the
+//!   last frame of each step; `depth*.png` use every used frame with truth and an
+//!   estimate. They are drawn by plotters with the bundled DejaVu Sans (pure Rust
+//!   `ab_glyph`, no system fonts) into a buffer and encoded by the `image` crate.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write as _;
@@ -785,6 +793,19 @@ fn plot_err(path: &Path, e: impl std::fmt::Display) -> EvaluateError {
     }
 }
 
+/// A tick label: no decimals for large values, up to two for small ones.
+fn tick(v: f64) -> String {
+    if v.abs() < 1e-9 {
+        "0".to_string()
+    } else if v.abs() >= 100.0 {
+        format!("{v:.0}")
+    } else if v.abs() >= 1.0 {
+        format!("{v:.1}")
+    } else {
+        format!("{v:.2}")
+    }
+}
+
 /// A padded axis range covering `values` (0..1 when there are none).
 fn axis_range<'a>(values: impl IntoIterator<Item = &'a f64>) -> std::ops::Range<f64> {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -881,6 +902,8 @@ fn draw_depth(path: &Path, pts: &[(f64, f64, f64)]) -> Result<(), EvaluateError>
             .x_desc("true Zq (mm)")
             .y_desc("dZ (mm)")
             .label_style((FONT, 15))
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_label_formatter(&|y| tick(*y))
             .draw()
             .map_err(|e| plot_err(path, e))?;
         chart
@@ -934,6 +957,8 @@ fn draw_depth_error(path: &Path, pts: &[(f64, f64, f64)]) -> Result<(), Evaluate
             .x_desc("true Zq (mm)")
             .y_desc("estimated − true dZ (mm)")
             .label_style((FONT, 15))
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_label_formatter(&|y| tick(*y))
             .draw()
             .map_err(|e| plot_err(path, e))?;
         chart
@@ -982,17 +1007,26 @@ fn draw_trajectory(
                 .map_err(|e| plot_err(path, e))?;
             chart
                 .configure_mesh()
-                .x_desc("step")
+                .x_desc("step (commands issued so far)")
                 .y_desc(format!("{name} of r_pq (mm)"))
                 .label_style((FONT, 14))
+                // Steps are whole numbers: no label on fractional ticks.
+                .x_label_formatter(&|x| {
+                    if (x - x.round()).abs() < 1e-6 {
+                        format!("{x:.0}")
+                    } else {
+                        String::new()
+                    }
+                })
+                .y_label_formatter(&|y| tick(*y))
                 .draw()
                 .map_err(|e| plot_err(path, e))?;
             if let Some(g) = goal {
                 chart
-                    .draw_series(LineSeries::new([(x0, g), (x1, g)], GOAL_COLOR))
+                    .draw_series(DashedLineSeries::new([(x0, g), (x1, g)], 8, 5, BLACK.stroke_width(1)))
                     .map_err(|e| plot_err(path, e))?
                     .label("goal r*")
-                    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], GOAL_COLOR));
+                    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
             }
             chart
                 .draw_series(LineSeries::new(tv.iter().copied(), TRUE_COLOR.stroke_width(2)))
