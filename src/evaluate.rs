@@ -1324,4 +1324,46 @@ mod tests {
         let empty = Summary::new(Vec::new(), s.calibration.clone());
         assert_eq!(write_plots(&empty, &truth, &out).unwrap().len(), 3);
     }
+
+    #[test]
+    fn errors_are_one_line_and_name_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("nope.json");
+        let e = evaluate_files(&missing, dir.path(), [0.0; 3]).unwrap_err().to_string();
+        assert!(e.contains("nope.json") && !e.contains('\n'), "{e}");
+        let summary = dir.path().join("summary.json");
+        Summary::new(
+            Vec::new(),
+            CalibrationSummary {
+                valid: false,
+                at_frame: None,
+                p: None,
+            },
+        )
+        .write(&summary)
+        .unwrap();
+        let e = evaluate_files(&summary, &dir.path().join("rec"), [0.0; 3])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("rec") && !e.contains('\n'), "{e}");
+        // A file where the plot directory should be.
+        let e = write_plots(
+            &Summary::new(
+                Vec::new(),
+                CalibrationSummary {
+                    valid: false,
+                    at_frame: None,
+                    p: None,
+                },
+            ),
+            &truth(),
+            &summary,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.starts_with("cannot create directory") && e.contains("summary.json"),
+            "{e}"
+        );
+    }
 }
