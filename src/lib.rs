@@ -13,6 +13,7 @@
 pub mod calibration;
 pub mod config;
 pub mod control;
+pub mod evaluate;
 pub mod experiments;
 pub mod model;
 pub mod pipeline;
