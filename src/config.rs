@@ -6,6 +6,7 @@
 //! [calibration]     # window, validity thresholds, priors (calibration::CalibrationConfig)
 //! [control]         # gains, IBVS variant, clamp, arrival (control::ControlConfig)
 //! [pipeline]        # worker threads, channel capacity (pipeline::PipelineSettings)
+//! [render]          # look of rendered frames, simulate --render only (sim::render::RenderConfig)
 //! ```
 
 use std::path::Path;
@@ -15,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::calibration::CalibrationConfig;
 use crate::control::ControlConfig;
 use crate::pipeline::PipelineSettings;
+use crate::sim::render::RenderConfig;
 use crate::vision::VisionConfig;
 
 /// The whole configuration.
@@ -29,6 +31,9 @@ pub struct AppConfig {
     pub control: ControlConfig,
     /// Threads and channels.
     pub pipeline: PipelineSettings,
+    /// How rendered frames look (`simulate --render`); when absent, the scenario's own.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub render: Option<RenderConfig>,
 }
 
 /// A configuration file that could not be used.

@@ -846,23 +846,30 @@ fn depth_points(summary: &Summary, truth: &Truth) -> Vec<(f64, f64, f64)> {
     pts
 }
 
-/// Per step (commands issued before the frame, from 0): the true and the estimated r_pq
-/// of the last frame of that step that has them.
+/// Per step (the robot positions of the run, from 0: a new step starts where the true
+/// end-effector position changes): the true and the estimated r_pq of the last frame of
+/// that step that has them.
 type StepSeries = BTreeMap<usize, [f64; 3]>;
 
 fn trajectory_points(summary: &Summary, truth: &Truth) -> (StepSeries, StepSeries) {
     let by_frame = truth_index(truth);
     let (mut tru, mut est) = (BTreeMap::new(), BTreeMap::new());
     let mut step = 0usize;
+    let mut last_q: Option<[f64; 3]> = None;
     for f in &summary.frames {
         if let Some(tf) = by_frame.get(&f.frame) {
+            let q = tf.end_effector_rig_mm;
+            if let Some(prev) = last_q {
+                let moved = (0..3).map(|k| (q[k] - prev[k]).powi(2)).sum::<f64>().sqrt();
+                if moved > 1e-6 {
+                    step += 1;
+                }
+            }
+            last_q = Some(q);
             tru.insert(step, true_r_pq(truth, tf));
         }
         if let (None, Some(r)) = (&f.skipped, f.r_pq_rig_mm) {
             est.insert(step, r);
-        }
-        if f.command_robot_mm.is_some() {
-            step += 1;
         }
     }
     (tru, est)
@@ -1007,7 +1014,7 @@ fn draw_trajectory(
                 .map_err(|e| plot_err(path, e))?;
             chart
                 .configure_mesh()
-                .x_desc("step (commands issued so far)")
+                .x_desc("step (robot positions so far)")
                 .y_desc(format!("{name} of r_pq (mm)"))
                 .label_style((FONT, 14))
                 // Steps are whole numbers: no label on fractional ticks.

@@ -87,6 +87,26 @@ enum Command {
         #[arg(long, default_value_t = 20)]
         seeds: u64,
     },
+    /// Score a summary against a synthetic recording's truth.json.
+    #[command(
+        after_help = "Example:\n  stereoservo evaluate out/summary.json fixtures/paper --r-star 0,110,0 --plots out/plots"
+    )]
+    Evaluate {
+        /// The summary JSON written by `process --summary` or `simulate --summary`.
+        summary: PathBuf,
+        /// The recording it was made from (must hold truth.json).
+        recording: PathBuf,
+        /// The desired relative position r*, rig frame, mm, as X,Y,Z (the rendered
+        /// scenarios use 0,110,0).
+        #[arg(long, value_parser = parse_vec3, default_value = "0,0,0")]
+        r_star: [f64; 3],
+        /// Write figures in the manner of the paper (Fig. 6, Fig. 8) as PNGs here.
+        #[arg(long)]
+        plots: Option<PathBuf>,
+        /// Also write the evaluation as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Convert a recording between the folder and the MCAP form.
     #[command(
         after_help = "Examples:\n  stereoservo convert fixtures/paper out/paper.mcap\n  stereoservo convert out/paper.mcap out/paper-again"
@@ -297,6 +317,31 @@ fn run(cli: Cli) -> Result<(), Failure> {
             println!("{}", format_depth_experiment(&rows));
             Ok(())
         }
+        Command::Evaluate {
+            summary,
+            recording,
+            r_star,
+            plots,
+            json,
+        } => {
+            let (ev, summary, truth) =
+                stereoservo::evaluate::evaluate_files(&summary, &recording, r_star).map_err(|e| usage(e.into()))?;
+            println!("{}", ev.to_markdown());
+            if let Some(path) = json {
+                let text = serde_json::to_string_pretty(&ev).map_err(|e| internal(e.into()))?;
+                std::fs::write(&path, text + "\n")
+                    .with_context(|| format!("cannot write {}", path.display()))
+                    .map_err(internal)?;
+            }
+            if let Some(dir) = plots {
+                let files = stereoservo::evaluate::write_plots_with_goal(&summary, &truth, &dir, Some(r_star))
+                    .map_err(|e| internal(e.into()))?;
+                for f in files {
+                    eprintln!("figure written to {}", f.display());
+                }
+            }
+            Ok(())
+        }
         Command::Convert { input, output } => {
             if input == output {
                 return Err(usage(anyhow::anyhow!(
@@ -320,6 +365,22 @@ fn run(cli: Cli) -> Result<(), Failure> {
             Ok(())
         }
     }
+}
+
+fn parse_vec3(text: &str) -> Result<[f64; 3], String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let [x, y, z] = parts.as_slice() else {
+        return Err(format!(
+            "expected X,Y,Z (three numbers separated by commas), got {text:?}"
+        ));
+    };
+    let num = |s: &str| {
+        s.parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("{s:?} is not a finite number"))
+    };
+    Ok([num(x)?, num(y)?, num(z)?])
 }
 
 fn print_sim(steps: &usize, converged: bool, err: f64, pbvs_from: Option<usize>) {

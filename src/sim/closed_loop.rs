@@ -260,6 +260,11 @@ pub fn run_rendered(
     opts: &RenderedRunOptions,
     sinks: Vec<Box<dyn FrameSink>>,
 ) -> Result<RenderedRun, ClosedLoopError> {
+    let mut scn = scn.clone();
+    if let Some(render) = config.render.take() {
+        scn.render = render;
+    }
+    let scn = &scn;
     config.control.r_star_rig_mm = scn.r_star_rig_mm;
     config.control.ibvs_excitation_mm = scn.ibvs_excitation_mm;
     let scene = scn.scene.clone();
