@@ -1,0 +1,141 @@
+//! The command line: exit codes and one-line errors.
+
+use std::path::Path;
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_stereoservo"))
+}
+
+fn fixture(name: &str) -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures")
+        .join(name)
+        .display()
+        .to_string()
+}
+
+fn one_line(stderr: &[u8]) -> String {
+    let text = String::from_utf8_lossy(stderr).to_string();
+    let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert!(!lines.is_empty(), "no error message");
+    lines[0].to_string()
+}
+
+#[test]
+fn process_on_the_bundled_recording_succeeds_with_skipped_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let summary = dir.path().join("out").join("s.json");
+    let out = bin()
+        .args(["process", &fixture("bad-input"), "--summary"])
+        .arg(&summary)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("pairs/s") && stdout.contains("decode") && stdout.contains("segment"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("6 skipped"), "{stdout}");
+    assert!(summary.exists());
+}
+
+#[test]
+fn a_missing_recording_exits_2_with_one_line_naming_it() {
+    let out = bin().args(["process", "/nonexistent/recording"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let line = one_line(&out.stderr);
+    assert!(
+        line.starts_with("error:") && line.contains("/nonexistent/recording"),
+        "{line}"
+    );
+    assert_eq!(String::from_utf8_lossy(&out.stderr).lines().count(), 1);
+}
+
+#[test]
+fn an_unreadable_recording_json_exits_2() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("recording.json"), "{ not json").unwrap();
+    std::fs::write(
+        dir.path().join("frames.csv"),
+        "frame,t_s,left,right,robot_x_mm,robot_y_mm,robot_z_mm\n",
+    )
+    .unwrap();
+    let out = bin().arg("process").arg(dir.path()).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(one_line(&out.stderr).contains("recording.json"));
+}
+
+#[test]
+fn wrong_arguments_exit_2() {
+    for args in [
+        vec!["process"],
+        vec!["simulate", "--controller", "nonsense"],
+        vec!["simulate", "--noise-px", "abc"],
+        vec!["simulate", "--render", "--scenario", "mars"],
+        vec!["evaluate", "a.json", "b", "--r-star", "1,2"],
+        vec!["frobnicate"],
+    ] {
+        let out = bin().args(&args).output().unwrap();
+        assert_eq!(
+            out.status.code(),
+            Some(2),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(!one_line(&out.stderr).is_empty());
+    }
+}
+
+#[test]
+fn a_bad_config_exits_2_naming_the_file_and_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("cfg.toml");
+    std::fs::write(&cfg, "[control]\nmax_stp_mm = 3\n").unwrap();
+    let out = bin()
+        .args(["process", &fixture("bad-input"), "--config"])
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let line = one_line(&out.stderr);
+    assert!(line.contains("cfg.toml") && line.contains("max_stp_mm"), "{line}");
+}
+
+#[test]
+fn simulate_prints_steps_error_and_takeover_and_writes_the_spec_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let summary = dir.path().join("s.json");
+    let out = bin()
+        .args([
+            "simulate",
+            "--controller",
+            "mixed",
+            "--noise-px",
+            "1.0",
+            "--seed",
+            "7",
+            "--summary",
+        ])
+        .arg(&summary)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("steps:") && stdout.contains("final true error:") && stdout.contains("PBVS"),
+        "{stdout}"
+    );
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    assert_eq!(json["format"], "stereo-summary/1");
+    assert!(json["simulation"]["steps"].as_u64().is_some());
+    assert!(json["simulation"]["converged"].as_bool().unwrap());
+}
+
+#[test]
+fn help_shows_an_example() {
+    let out = bin().args(["process", "--help"]).output().unwrap();
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stdout).contains("Example"));
+}

@@ -1,0 +1,159 @@
+//! The front end end to end (issue 3): recordings in, threaded pipeline, summary out.
+
+use std::path::{Path, PathBuf};
+
+use stereoservo::config::AppConfig;
+use stereoservo::pipeline::{RunReport, process_recording};
+use stereoservo::recording::{Truth, convert};
+use stereoservo::summary::Summary;
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures").join(name)
+}
+
+fn process(path: &Path, config: AppConfig) -> RunReport {
+    process_recording(path, config, false, Vec::new(), None).expect("process")
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+#[test]
+fn bundled_recording_calibrates_to_within_one_percent_and_measures_r_pq_to_2_mm() {
+    let rec = fixture("paper");
+    let report = process(&rec, AppConfig::default());
+    let s = &report.summary;
+    let truth = Truth::read(&rec.join("truth.json")).unwrap();
+    assert!(s.calibration.valid);
+    let p = s.calibration.p.unwrap();
+    for k in 0..7 {
+        let rel = (p[k] - truth.p[k]).abs() / truth.p[k].abs();
+        assert!(
+            rel < 0.01,
+            "p{} = {} vs true {} ({:.2} %)",
+            k + 1,
+            p[k],
+            truth.p[k],
+            rel * 100.0
+        );
+    }
+    let t = truth.target_rig_mm;
+    let errors: Vec<f64> = s
+        .frames
+        .iter()
+        .filter_map(|f| {
+            let r = f.r_pq_rig_mm?;
+            let tf = truth.frames.iter().find(|t| t.frame == f.frame)?;
+            let q = tf.end_effector_rig_mm;
+            Some(
+                ((r[0] - (t[0] - q[0])).powi(2) + (r[1] - (t[1] - q[1])).powi(2) + (r[2] - (t[2] - q[2])).powi(2))
+                    .sqrt(),
+            )
+        })
+        .collect();
+    assert!(errors.len() > 20, "{} frames with an estimate", errors.len());
+    let m = median(errors);
+    assert!(m < 2.0, "median r_pq error {m} mm");
+    assert_eq!(s.frames_used, s.frames_total);
+}
+
+#[test]
+fn summary_is_byte_identical_whatever_the_threads() {
+    let rec = fixture("bad-input");
+    let mut one = AppConfig::default();
+    one.pipeline.decode_workers = 1;
+    one.pipeline.segment_workers = 1;
+    one.pipeline.channel_capacity = 1;
+    let mut many = AppConfig::default();
+    many.pipeline.decode_workers = 3;
+    many.pipeline.segment_workers = 4;
+    many.pipeline.channel_capacity = 16;
+    let a = process(&rec, one).summary.to_json();
+    let b = process(&rec, many.clone()).summary.to_json();
+    let c = process(&rec, many).summary.to_json();
+    assert_eq!(a, b);
+    assert_eq!(b, c);
+}
+
+#[test]
+fn both_forms_of_a_recording_give_the_same_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = dir.path().join("paper.mcap");
+    convert(&fixture("paper"), &mcap).unwrap();
+    let a = process(&fixture("paper"), AppConfig::default()).summary;
+    let b = process(&mcap, AppConfig::default()).summary;
+    assert_eq!(a.frames_total, b.frames_total);
+    assert_eq!(a.to_json(), b.to_json());
+    // And back to a folder.
+    let back = dir.path().join("back");
+    convert(&mcap, &back).unwrap();
+    assert_eq!(process(&back, AppConfig::default()).summary.to_json(), a.to_json());
+}
+
+#[test]
+fn each_kind_of_bad_input_is_skipped_with_its_reason_and_the_rest_is_unaffected() {
+    let bad = process(&fixture("bad-input"), AppConfig::default()).summary;
+    let reason = |frame: u64| {
+        bad.frames
+            .iter()
+            .find(|f| f.frame == frame)
+            .and_then(|f| f.skipped.clone())
+    };
+    let expect = [
+        (3, "truncated or corrupt"),
+        (5, "missing file"),
+        (7, "no robot reading"),
+        (9, "refused"),
+        (11, "target not found"),
+        (13, "exceeds limit"),
+    ];
+    for (frame, text) in expect {
+        let r = reason(frame).unwrap_or_else(|| panic!("frame {frame} not skipped"));
+        assert!(r.contains(text), "frame {frame}: {r:?} does not say {text:?}");
+    }
+    assert_eq!(bad.frames_total, 40);
+    assert_eq!(bad.frames_used, 34);
+    // The good frames see the same pixels as in the intact recording.
+    let good = process(&fixture("paper"), AppConfig::default()).summary;
+    for f in bad.frames.iter().filter(|f| f.skipped.is_none()) {
+        let g = good.frames.iter().find(|g| g.frame == f.frame).unwrap();
+        assert_eq!(f.target_px, g.target_px, "frame {}", f.frame);
+        assert_eq!(f.end_effector_px, g.end_effector_px, "frame {}", f.frame);
+    }
+}
+
+#[test]
+fn a_truncated_mcap_processes_everything_before_the_cut_and_reports_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = dir.path().join("paper.mcap");
+    convert(&fixture("paper"), &mcap).unwrap();
+    let bytes = std::fs::read(&mcap).unwrap();
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 6 / 10]).unwrap();
+    let report = process(&cut, AppConfig::default());
+    assert!(report.truncated.is_some(), "the cut must be reported");
+    let full = process(&mcap, AppConfig::default()).summary;
+    let n = report.summary.frames_total;
+    assert!(
+        n > 20 && n < full.frames_total,
+        "{n} frames before the cut of {}",
+        full.frames_total
+    );
+    // Frames before the cut that have both images are the same as in the full file.
+    for f in report.summary.frames.iter().filter(|f| f.skipped.is_none()) {
+        let g = full.frames.iter().find(|g| g.frame == f.frame).unwrap();
+        assert_eq!(f.target_px, g.target_px);
+    }
+}
+
+#[test]
+fn summary_file_round_trips() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("s.json");
+    let s = process(&fixture("bad-input"), AppConfig::default()).summary;
+    s.write(&path).unwrap();
+    let back = Summary::read(&path).unwrap();
+    assert!(back == s, "the summary read back differs from the one written");
+}

@@ -1,0 +1,88 @@
+//! The closed loop with rendered images (issue 6): every frame rendered, through the real
+//! vision front end, self-calibration and mixed control; recorded runs replay exactly.
+
+use stereoservo::config::AppConfig;
+use stereoservo::control::ControllerKind;
+use stereoservo::pipeline::process_recording;
+use stereoservo::sim::closed_loop::{
+    PRE_GRASP_EXCITATION_MM, PRE_GRASP_R_STAR_MM, RecordTo, RenderScenario, RenderedRun, RenderedRunOptions,
+    run_rendered,
+};
+
+fn run(name: &str, seed: u64, record: Option<RecordTo>) -> RenderedRun {
+    let scn = RenderScenario::by_name(name).expect("scenario");
+    let opts = RenderedRunOptions {
+        seed,
+        record,
+        ..RenderedRunOptions::default()
+    };
+    run_rendered(&scn, AppConfig::default(), ControllerKind::Mixed, &opts, Vec::new()).expect("rendered run")
+}
+
+#[test]
+fn paper_scenario_converges_within_12_steps_to_2_mm_over_several_seeds() {
+    for seed in 0..3 {
+        let r = run("paper", seed, None);
+        let s = &r.simulation;
+        assert!(s.converged, "seed {seed}: {s:?}");
+        assert!(s.steps <= 12, "seed {seed}: {} steps", s.steps);
+        assert!(
+            s.final_true_error_mm <= 2.0,
+            "seed {seed}: {} mm",
+            s.final_true_error_mm
+        );
+        assert!(
+            s.pbvs_from_step.is_some_and(|k| k >= 2),
+            "seed {seed}: {:?}",
+            s.pbvs_from_step
+        );
+        assert_eq!(
+            r.report.summary.frames_used, r.report.summary.frames_total,
+            "no frame may be lost"
+        );
+    }
+}
+
+#[test]
+fn the_other_scenarios_converge_too() {
+    // Measured (seed 0): second-rig 11 steps / 1.5 mm, distortion 11 / 1.4 mm,
+    // cluttered-jpeg 11 / 2.2 mm. The bound here is the issue's step bar and 3 mm: the
+    // distortion biases p by several percent and JPEG adds 0.1 px of centroid error.
+    for name in ["second-rig", "distortion", "cluttered-jpeg"] {
+        let r = run(name, 0, None);
+        let s = &r.simulation;
+        assert!(s.converged, "{name}: {s:?}");
+        assert!(s.steps <= 12, "{name}: {} steps", s.steps);
+        assert!(s.final_true_error_mm <= 3.0, "{name}: {} mm", s.final_true_error_mm);
+    }
+}
+
+#[test]
+fn a_recorded_run_replays_to_the_same_per_frame_estimates() {
+    let dir = tempfile::tempdir().unwrap();
+    for target in [
+        RecordTo::Directory(dir.path().join("run")),
+        RecordTo::Mcap(dir.path().join("run.mcap")),
+    ] {
+        let path = match &target {
+            RecordTo::Directory(p) | RecordTo::Mcap(p) => p.clone(),
+        };
+        let live = run("paper", 5, Some(target));
+        // The replay runs with the loop's goal: r* and the excitation of the pre-grasp scenarios.
+        let mut cfg = AppConfig::default();
+        cfg.control.r_star_rig_mm = PRE_GRASP_R_STAR_MM;
+        cfg.control.ibvs_excitation_mm = PRE_GRASP_EXCITATION_MM;
+        let replay = process_recording(&path, cfg, false, Vec::new(), None).expect("replay");
+        let (a, b) = (&live.report.summary, &replay.summary);
+        assert_eq!(a.frames.len(), b.frames.len(), "{}", path.display());
+        for (fa, fb) in a.frames.iter().zip(&b.frames) {
+            assert!(
+                fa == fb,
+                "{}: frame {} differs between the loop and its replay",
+                path.display(),
+                fa.frame
+            );
+        }
+        assert_eq!(a.calibration, b.calibration);
+    }
+}
