@@ -341,3 +341,78 @@ mod tests {
         assert!((r.disparity_mm_per_px - 11.27).abs() < 0.01);
     }
 }
+
+/// One row of the rendered-loop table: a scenario over several seeds.
+#[derive(Debug, Clone)]
+pub struct RenderedRow {
+    /// Scenario name.
+    pub scenario: String,
+    /// Seeds run.
+    pub runs: usize,
+    /// Runs that declared arrival.
+    pub converged: usize,
+    /// Median steps.
+    pub median_steps: f64,
+    /// Median final true error, mm.
+    pub median_error_mm: f64,
+    /// Largest final true error, mm.
+    pub max_error_mm: f64,
+    /// Median step at which PBVS took over.
+    pub median_pbvs_from: Option<f64>,
+    /// Frames skipped over all runs.
+    pub skipped: usize,
+    /// Rendered pairs per second (render time only), median over runs.
+    pub render_pairs_per_s: f64,
+}
+
+/// Runs the rendered closed loop on `scenarios` over `seeds` seeds with the mixed controller.
+pub fn rendered_table(scenarios: &[&str], seeds: u64) -> Result<Vec<RenderedRow>, crate::sim::closed_loop::ClosedLoopError> {
+    use crate::sim::closed_loop::{RenderScenario, RenderedRunOptions, run_rendered};
+    let mut rows = Vec::new();
+    for &name in scenarios {
+        let Some(scn) = RenderScenario::by_name(name) else { continue };
+        let mut runs = Vec::new();
+        for seed in 0..seeds {
+            let opts = RenderedRunOptions { seed, ..RenderedRunOptions::default() };
+            runs.push(run_rendered(&scn, crate::config::AppConfig::default(), ControllerKind::Mixed, &opts, Vec::new())?);
+        }
+        let steps: Vec<f64> = runs.iter().map(|r| r.simulation.steps as f64).collect();
+        let errs: Vec<f64> = runs.iter().map(|r| r.simulation.final_true_error_mm).collect();
+        let pbvs: Vec<f64> = runs.iter().filter_map(|r| r.simulation.pbvs_from_step.map(|s| s as f64)).collect();
+        let fps: Vec<f64> = runs.iter().map(|r| r.render_pairs_per_s).collect();
+        rows.push(RenderedRow {
+            scenario: name.to_string(),
+            runs: runs.len(),
+            converged: runs.iter().filter(|r| r.simulation.converged).count(),
+            median_steps: median(&steps),
+            median_error_mm: median(&errs),
+            max_error_mm: errs.iter().copied().fold(0.0, f64::max),
+            median_pbvs_from: (!pbvs.is_empty()).then(|| median(&pbvs)),
+            skipped: runs.iter().map(|r| r.report.summary.frames_total - r.report.summary.frames_used).sum(),
+            render_pairs_per_s: median(&fps),
+        });
+    }
+    Ok(rows)
+}
+
+/// The rendered-loop table as Markdown.
+pub fn format_rendered_table(rows: &[RenderedRow]) -> String {
+    let mut out = String::from(
+        "| scenario | converged | steps (median) | final error median (mm) | final error max (mm) | PBVS from step (median) | frames skipped | rendered pairs/s |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        out += &format!(
+            "| {} | {}/{} | {:.1} | {:.2} | {:.2} | {} | {} | {:.0} |\n",
+            r.scenario,
+            r.converged,
+            r.runs,
+            r.median_steps,
+            r.median_error_mm,
+            r.max_error_mm,
+            r.median_pbvs_from.map_or("-".to_string(), |s| format!("{s:.1}")),
+            r.skipped,
+            r.render_pairs_per_s
+        );
+    }
+    out
+}

@@ -86,6 +86,9 @@ enum Command {
         /// Seeds per configuration.
         #[arg(long, default_value_t = 20)]
         seeds: u64,
+        /// Also run the rendered closed loop on every scenario, with this many seeds each.
+        #[arg(long)]
+        rendered_seeds: Option<u64>,
     },
     /// Score a summary against a synthetic recording's truth.json.
     #[command(
@@ -302,7 +305,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 write_summary(&r.summary(), summary.as_deref())
             }
         }
-        Command::Experiments { seeds } => {
+        Command::Experiments { seeds, rendered_seeds } => {
             if seeds == 0 {
                 return Err(usage(anyhow::anyhow!("--seeds must be at least 1")));
             }
@@ -315,6 +318,11 @@ fn run(cli: Cli) -> Result<(), Failure> {
             println!("## Depth experiment of section VI-A (sigma = 0.5 px, 10 frames per position, {seeds} seeds)\n");
             let rows = depth_experiment(&DepthExperiment::default(), &AppConfig::default().calibration, seeds);
             println!("{}", format_depth_experiment(&rows));
+            if let Some(n) = rendered_seeds.filter(|&n| n > 0) {
+                println!("## Rendered closed loop (mixed controller, pre-grasp goal r* = (0, 110, 0) mm, {n} seeds)\n");
+                let rows = stereoservo::experiments::rendered_table(&SCENARIO_NAMES, n).map_err(|e| internal(e.into()))?;
+                println!("{}", stereoservo::experiments::format_rendered_table(&rows));
+            }
             Ok(())
         }
         Command::Evaluate {
