@@ -366,19 +366,36 @@ pub struct RenderedRow {
 }
 
 /// Runs the rendered closed loop on `scenarios` over `seeds` seeds with the mixed controller.
-pub fn rendered_table(scenarios: &[&str], seeds: u64) -> Result<Vec<RenderedRow>, crate::sim::closed_loop::ClosedLoopError> {
+pub fn rendered_table(
+    scenarios: &[&str],
+    seeds: u64,
+) -> Result<Vec<RenderedRow>, crate::sim::closed_loop::ClosedLoopError> {
     use crate::sim::closed_loop::{RenderScenario, RenderedRunOptions, run_rendered};
     let mut rows = Vec::new();
     for &name in scenarios {
-        let Some(scn) = RenderScenario::by_name(name) else { continue };
+        let Some(scn) = RenderScenario::by_name(name) else {
+            continue;
+        };
         let mut runs = Vec::new();
         for seed in 0..seeds {
-            let opts = RenderedRunOptions { seed, ..RenderedRunOptions::default() };
-            runs.push(run_rendered(&scn, crate::config::AppConfig::default(), ControllerKind::Mixed, &opts, Vec::new())?);
+            let opts = RenderedRunOptions {
+                seed,
+                ..RenderedRunOptions::default()
+            };
+            runs.push(run_rendered(
+                &scn,
+                crate::config::AppConfig::default(),
+                ControllerKind::Mixed,
+                &opts,
+                Vec::new(),
+            )?);
         }
         let steps: Vec<f64> = runs.iter().map(|r| r.simulation.steps as f64).collect();
         let errs: Vec<f64> = runs.iter().map(|r| r.simulation.final_true_error_mm).collect();
-        let pbvs: Vec<f64> = runs.iter().filter_map(|r| r.simulation.pbvs_from_step.map(|s| s as f64)).collect();
+        let pbvs: Vec<f64> = runs
+            .iter()
+            .filter_map(|r| r.simulation.pbvs_from_step.map(|s| s as f64))
+            .collect();
         let fps: Vec<f64> = runs.iter().map(|r| r.render_pairs_per_s).collect();
         rows.push(RenderedRow {
             scenario: name.to_string(),
@@ -388,7 +405,10 @@ pub fn rendered_table(scenarios: &[&str], seeds: u64) -> Result<Vec<RenderedRow>
             median_error_mm: median(&errs),
             max_error_mm: errs.iter().copied().fold(0.0, f64::max),
             median_pbvs_from: (!pbvs.is_empty()).then(|| median(&pbvs)),
-            skipped: runs.iter().map(|r| r.report.summary.frames_total - r.report.summary.frames_used).sum(),
+            skipped: runs
+                .iter()
+                .map(|r| r.report.summary.frames_total - r.report.summary.frames_used)
+                .sum(),
             render_pairs_per_s: median(&fps),
         });
     }

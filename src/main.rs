@@ -320,7 +320,8 @@ fn run(cli: Cli) -> Result<(), Failure> {
             println!("{}", format_depth_experiment(&rows));
             if let Some(n) = rendered_seeds.filter(|&n| n > 0) {
                 println!("## Rendered closed loop (mixed controller, pre-grasp goal r* = (0, 110, 0) mm, {n} seeds)\n");
-                let rows = stereoservo::experiments::rendered_table(&SCENARIO_NAMES, n).map_err(|e| internal(e.into()))?;
+                let rows =
+                    stereoservo::experiments::rendered_table(&SCENARIO_NAMES, n).map_err(|e| internal(e.into()))?;
                 println!("{}", stereoservo::experiments::format_rendered_table(&rows));
             }
             Ok(())

@@ -46,6 +46,24 @@ pub struct CalibrationSummary {
     pub p: Option<[f64; 7]>,
 }
 
+impl CalibrationSummary {
+    /// The latest valid estimate of a calibrator, or `valid: false` when there was none.
+    pub fn latest_valid(calibrator: &crate::calibration::OnlineCalibrator) -> Self {
+        match calibrator.latest_valid() {
+            Some((est, frame)) => Self {
+                valid: true,
+                at_frame: Some(frame),
+                p: est.p.map(|p| p.0),
+            },
+            None => Self {
+                valid: false,
+                at_frame: None,
+                p: None,
+            },
+        }
+    }
+}
+
 /// One frame of a summary.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FrameSummary {

@@ -487,18 +487,7 @@ where
                     next += 1;
                 }
             }
-            let cal = match controller.calibrator().latest_valid() {
-                Some((est, frame)) => CalibrationSummary {
-                    valid: true,
-                    at_frame: Some(frame),
-                    p: est.p.map(|p| p.0),
-                },
-                None => CalibrationSummary {
-                    valid: false,
-                    at_frame: None,
-                    p: None,
-                },
-            };
+            let cal = CalibrationSummary::latest_valid(controller.calibrator());
             let _ = ctl_tx.send(ControlOut::End(cal));
             drop(fb_tx);
             (times, latencies, missed)

@@ -300,18 +300,7 @@ impl SimResult {
             .iter()
             .map(|f| FrameSummary::used(f.frame, &f.measured, &f.decision))
             .collect();
-        let calibration = match self.controller.calibrator().latest_valid() {
-            Some((est, frame)) => CalibrationSummary {
-                valid: true,
-                at_frame: Some(frame),
-                p: est.p.map(|p| p.0),
-            },
-            None => CalibrationSummary {
-                valid: false,
-                at_frame: None,
-                p: None,
-            },
-        };
+        let calibration = CalibrationSummary::latest_valid(self.controller.calibrator());
         let mut s = Summary::new(frames, calibration);
         s.simulation = Some(SimulationSummary {
             steps: self.steps,
