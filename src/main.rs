@@ -272,7 +272,11 @@ fn run(cli: Cli) -> Result<(), Failure> {
                     actuation_noise_mm,
                     record: record.as_deref().map(RecordTo::from_path),
                 };
-                let run = run_rendered(&scn, app, kind, &opts, Vec::new()).map_err(|e| internal(e.into()))?;
+                let run = run_rendered(&scn, app, kind, &opts, Vec::new()).map_err(|e| match e {
+                    // A recording that cannot be created (exists already, no permission) is the user's to fix.
+                    stereoservo::sim::closed_loop::ClosedLoopError::Record(e) => usage(e.into()),
+                    other => internal(other.into()),
+                })?;
                 println!("{}", run.report.stage_table());
                 println!("rendering: {:.1} pairs/s", run.render_pairs_per_s);
                 print_sim(
