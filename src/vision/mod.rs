@@ -1,14 +1,20 @@
 //! The vision front end: colour segmentation of the two markers (the red end-effector
 //! mark Q and the yellow target ball P) and their sub-pixel centroids.
 //!
-//! Pipeline, per image (designed so that the passes can be fused later):
+//! Pipeline, per image:
 //!
-//! 1. [`classify`]: one pass over the RGB pixels with integer arithmetic giving a
-//!    per-pixel class label (`u8`: 0 none, `1 + i` for the i-th [`ColorClass`]).
-//! 2. Connected components of the label image (imageproc's labelling, 8-connectivity;
-//!    pixels of different classes are never joined).
-//! 3. One pass accumulating raw moments (count, Σx, Σy, Σx², Σy², Σxy, bounding box)
-//!    per component.
+//! 1. One fused pass over the RGB pixels, row by row: a branch-free, division-free
+//!    prefilter (the loosest saturation and value thresholds of the classes) marks the
+//!    few pixels that may belong to a class; only those get the exact integer hue test
+//!    (the same test as [`classify`], which gives a per-pixel class label for logging:
+//!    `u8`, 0 none, `1 + i` for the i-th [`ColorClass`]). Consecutive pixels of one
+//!    class on a row form a run.
+//! 2. Connected components (8-connectivity; pixels of different classes are never
+//!    joined) by union-find over the runs of consecutive rows, not over pixels.
+//! 3. Raw moments (count, Σx, Σy, Σx², Σy², Σxy, bounding box) per component,
+//!    accumulated per run in closed form. The components and moments are exactly those
+//!    of imageproc's labelling of the label image (the reference pipeline,
+//!    [`detect_both_reference`]).
 //! 4. Per class: candidates filtered by area and roundness, the best one picked by
 //!    size × roundness², the frame rejected when it is ambiguous or the blob clipped.
 //! 5. Refinement of the chosen blob only: holes (the white specular highlight) are
@@ -382,15 +388,12 @@ impl IntClass {
 /// `classes` that the pixel passes. At most 254 classes.
 pub fn classify(image: &RgbImage, classes: &[&ColorClass]) -> GrayImage {
     let ints: Vec<IntClass> = classes.iter().take(254).map(|c| IntClass::new(c)).collect();
+    let pre = Prefilter::new(&ints);
     let (w, h) = image.dimensions();
     let mut out = GrayImage::new(w, h);
     for (dst, px) in out.as_mut().iter_mut().zip(image.as_raw().chunks_exact(3)) {
-        let rgb = [px[0], px[1], px[2]];
-        for (i, c) in ints.iter().enumerate() {
-            if c.test(rgb) {
-                *dst = (i + 1) as u8;
-                break;
-            }
+        if pre.test(px[0], px[1], px[2]) != 0 {
+            *dst = class_of(&ints, [px[0], px[1], px[2]]);
         }
     }
     out
@@ -510,12 +513,246 @@ fn components(classes: &GrayImage) -> Components {
     Components { labels, moments }
 }
 
+/// Where [`refine`] finds the pixels of a component.
+#[derive(Clone, Copy)]
+enum CompSource<'a> {
+    /// A label image (the reference pipeline).
+    Labels(&'a image::ImageBuffer<Luma<u32>, Vec<u32>>),
+    /// Run-length segments (the fast pipeline).
+    Runs(&'a Segmentation),
+}
+
+// ---------------------------------------------------------------------------------
+// Fused pass: colour test, run-length encoding, run labelling, moments.
+
+/// A horizontal run of pixels of one class on one row: columns `x0..x1`.
+#[derive(Debug, Clone, Copy)]
+struct Run {
+    y: u32,
+    x0: u32,
+    x1: u32,
+    class: u8,
+}
+
+/// The run-length segmentation of one image.
+struct Segmentation {
+    /// All runs, in raster order.
+    runs: Vec<Run>,
+    /// Component label of each run (1-based, in order of first appearance).
+    run_label: Vec<u32>,
+    /// `runs[row_start[y]..row_start[y + 1]]` are the runs of row y (height + 1 entries).
+    row_start: Vec<u32>,
+    /// Indexed by component label (0 unused).
+    moments: Vec<Moments>,
+}
+
+/// The loosest of the classes' saturation and value thresholds: a cheap, division-free
+/// test that every pixel of any class passes (and almost no background pixel does).
+#[derive(Debug, Clone, Copy)]
+struct Prefilter {
+    sat256: u32,
+    min_value: u32,
+}
+
+impl Prefilter {
+    fn new(classes: &[IntClass]) -> Self {
+        Self {
+            sat256: classes.iter().map(|c| c.sat256).min().unwrap_or(0).max(0) as u32,
+            min_value: classes.iter().map(|c| c.min_value).min().unwrap_or(0).max(0) as u32,
+        }
+    }
+
+    /// 1 when the pixel may belong to a class, else 0; branch-free.
+    #[inline(always)]
+    fn test(&self, r: u8, g: u8, b: u8) -> u8 {
+        let (r, g, b) = (r as u32, g as u32, b as u32);
+        let max = r.max(g).max(b);
+        let min = r.min(g).min(b);
+        let c = max - min;
+        ((max >= self.min_value) & (c > 0) & (c * 256 >= self.sat256 * max)) as u8
+    }
+}
+
+/// The class label of a pixel: 0 for none, `1 + i` for the first class `i` it passes.
+#[inline]
+fn class_of(ints: &[IntClass], rgb: [u8; 3]) -> u8 {
+    for (i, c) in ints.iter().enumerate() {
+        if c.test(rgb) {
+            return (i + 1) as u8;
+        }
+    }
+    0
+}
+
+/// Calls `f(x)` for each nonzero byte of `flags`, in increasing order.
+#[inline]
+fn for_each_set(flags: &[u8], mut f: impl FnMut(usize)) {
+    let mut chunks = flags.chunks_exact(8);
+    let mut base = 0usize;
+    for chunk in &mut chunks {
+        let mut word = u64::from_le_bytes([
+            chunk[0], chunk[1], chunk[2], chunk[3], chunk[4], chunk[5], chunk[6], chunk[7],
+        ]);
+        while word != 0 {
+            let k = (word.trailing_zeros() / 8) as usize;
+            f(base + k);
+            word &= !(0xFFu64 << (8 * k));
+        }
+        base += 8;
+    }
+    for (k, &v) in chunks.remainder().iter().enumerate() {
+        if v != 0 {
+            f(base + k);
+        }
+    }
+}
+
+/// Appends the runs of one image row to `runs`. `flags` is a scratch row of the image's
+/// width.
+fn row_runs(row: &[u8], y: u32, ints: &[IntClass], pre: &Prefilter, flags: &mut [u8], runs: &mut Vec<Run>) {
+    for (f, px) in flags.iter_mut().zip(row.chunks_exact(3)) {
+        *f = pre.test(px[0], px[1], px[2]);
+    }
+    // The open run: (class, x0, x1).
+    let mut open: Option<(u8, u32, u32)> = None;
+    for_each_set(flags, |x| {
+        let k = class_of(ints, [row[3 * x], row[3 * x + 1], row[3 * x + 2]]);
+        let x = x as u32;
+        match open {
+            Some((c, _, ref mut x1)) if c == k && *x1 == x => *x1 = x + 1,
+            _ => {
+                if let Some((class, x0, x1)) = open.take() {
+                    runs.push(Run { y, x0, x1, class });
+                }
+                if k != 0 {
+                    open = Some((k, x, x + 1));
+                }
+            }
+        }
+    });
+    if let Some((class, x0, x1)) = open {
+        runs.push(Run { y, x0, x1, class });
+    }
+}
+
+fn find(parent: &mut [u32], mut i: u32) -> u32 {
+    while parent[i as usize] != i {
+        let p = parent[i as usize];
+        parent[i as usize] = parent[p as usize];
+        i = p;
+    }
+    i
+}
+
+/// Joins the sets of runs `a` and `b`; the root is the smaller index (the set's first
+/// run in raster order).
+fn union(parent: &mut [u32], a: u32, b: u32) {
+    let (ra, rb) = (find(parent, a), find(parent, b));
+    if ra < rb {
+        parent[rb as usize] = ra;
+    } else if rb < ra {
+        parent[ra as usize] = rb;
+    }
+}
+
+/// Σ k² for k in 0..m.
+#[inline]
+fn sum_sq_below(m: u64) -> u64 {
+    if m == 0 { 0 } else { m * (m - 1) * (2 * m - 1) / 6 }
+}
+
+impl Moments {
+    /// Adds the pixels of a run (closed-form sums).
+    #[inline]
+    fn add_run(&mut self, run: &Run) {
+        let (x0, x1, y) = (run.x0 as u64, run.x1 as u64, run.y as u64);
+        let n = x1 - x0;
+        let sx = (x0 + x1 - 1) * n / 2;
+        self.n += n;
+        self.sx += sx;
+        self.sy += y * n;
+        self.sxx += sum_sq_below(x1) - sum_sq_below(x0);
+        self.syy += y * y * n;
+        self.sxy += y * sx;
+        self.min_x = self.min_x.min(run.x0);
+        self.max_x = self.max_x.max(run.x1 - 1);
+        self.min_y = self.min_y.min(run.y);
+        self.max_y = self.max_y.max(run.y);
+    }
+}
+
+/// The fused pass: colour test of every pixel (division-free prefilter, the exact
+/// integer hue test only on saturated pixels), run-length segments per class and row,
+/// 8-connected labelling of the runs by union-find, moments per component from the runs.
+/// Components and moments are identical to those of [`components`] on [`classify`]'s
+/// output.
+fn segment(image: &RgbImage, classes: &[&ColorClass]) -> Segmentation {
+    let ints: Vec<IntClass> = classes.iter().take(254).map(|c| IntClass::new(c)).collect();
+    let pre = Prefilter::new(&ints);
+    let (w, h) = image.dimensions();
+    let stride = 3 * w as usize;
+    let mut flags = vec![0u8; w as usize];
+    let mut runs: Vec<Run> = Vec::new();
+    let mut row_start: Vec<u32> = Vec::with_capacity(h as usize + 1);
+    let mut parent: Vec<u32> = Vec::new();
+    let mut prev = 0..0usize;
+    for (y, row) in image.as_raw().chunks_exact(stride.max(1)).take(h as usize).enumerate() {
+        let start = runs.len();
+        row_start.push(start as u32);
+        row_runs(row, y as u32, &ints, &pre, &mut flags, &mut runs);
+        let cur = start..runs.len();
+        parent.extend(cur.clone().map(|i| i as u32));
+        // 8-connectivity between rows: [a, b) on row y − 1 touches [c, d) on row y iff
+        // a ≤ d and c ≤ b.
+        let mut p = prev.start;
+        for i in cur.clone() {
+            let r = runs[i];
+            while p < prev.end && runs[p].x1 < r.x0 {
+                p += 1;
+            }
+            let mut j = p;
+            while j < prev.end && runs[j].x0 <= r.x1 {
+                if runs[j].class == r.class {
+                    union(&mut parent, j as u32, i as u32);
+                }
+                j += 1;
+            }
+        }
+        prev = cur;
+    }
+    row_start.push(runs.len() as u32);
+    // Labels in order of first appearance; the root of a set is its first run.
+    let mut moments = vec![Moments::EMPTY];
+    let mut run_label = vec![0u32; runs.len()];
+    for i in 0..runs.len() {
+        let root = find(&mut parent, i as u32) as usize;
+        let label = if root == i {
+            moments.push(Moments {
+                class: runs[i].class,
+                ..Moments::EMPTY
+            });
+            (moments.len() - 1) as u32
+        } else {
+            run_label[root]
+        };
+        run_label[i] = label;
+        moments[label as usize].add_run(&runs[i]);
+    }
+    Segmentation {
+        runs,
+        run_label,
+        row_start,
+        moments,
+    }
+}
+
 // ---------------------------------------------------------------------------------
 // Selection and refinement.
 
 fn select(
     image: &RgbImage,
-    comps: &Components,
+    moments: &[Moments],
+    source: CompSource<'_>,
     class_label: u8,
     class: &ColorClass,
     cfg: &VisionConfig,
@@ -526,7 +763,7 @@ fn select(
     let mut largest_clipped: u64 = 0;
     // (label, area, roundness, score)
     let mut cands: Vec<(u32, u64, f64, f64)> = Vec::new();
-    for (label, m) in comps.moments.iter().enumerate() {
+    for (label, m) in moments.iter().enumerate() {
         if m.n == 0 || m.class != class_label {
             continue;
         }
@@ -577,8 +814,8 @@ fn select(
         .max()
         .unwrap_or(0)
         .max(largest_clipped);
-    let m = &comps.moments[best_label as usize];
-    let mut blob = refine(image, &comps.labels, best_label, m, &IntClass::new(class), cfg);
+    let m = &moments[best_label as usize];
+    let mut blob = refine(image, source, best_label, m, &IntClass::new(class), cfg);
     let sep = 1.0 - (second as f64 / blob.area_px.max(1) as f64).min(1.0);
     let size = (blob.area_px as f64 / (4.0 * cfg.min_area_px.max(1) as f64)).min(1.0);
     blob.confidence = (blob.roundness * sep * size).clamp(0.0, 1.0);
@@ -588,7 +825,7 @@ fn select(
 /// Hole filling and soft-edge centroid of one component.
 fn refine(
     image: &RgbImage,
-    labels: &image::ImageBuffer<Luma<u32>, Vec<u32>>,
+    source: CompSource<'_>,
     label: u32,
     m: &Moments,
     class: &IntClass,
@@ -607,16 +844,35 @@ fn refine(
 
     // inside: 1 = component pixel, 2 = hole, 0 = outside (reached from the window
     // border without crossing the component).
-    let mut inside = vec![1u8; ww * wh];
+    // Provisionally 2 (not component), then 1 on the component's pixels.
+    let mut inside = vec![2u8; ww * wh];
+    match source {
+        CompSource::Labels(labels) => {
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    if labels.get_pixel(x, y)[0] == label {
+                        inside[idx(x, y)] = 1;
+                    }
+                }
+            }
+        }
+        CompSource::Runs(seg) => {
+            // The component's runs lie inside its bounding box, hence in the window.
+            let rows = seg.row_start[m.min_y as usize] as usize..seg.row_start[m.max_y as usize + 1] as usize;
+            for (run, &l) in seg.runs[rows.clone()].iter().zip(&seg.run_label[rows]) {
+                if l == label {
+                    let i = idx(run.x0, run.y);
+                    inside[i..i + (run.x1 - run.x0) as usize].fill(1);
+                }
+            }
+        }
+    }
     let mut stack: Vec<(u32, u32)> = Vec::new();
     for y in y0..=y1 {
         for x in x0..=x1 {
-            if labels.get_pixel(x, y)[0] != label {
-                inside[idx(x, y)] = 2; // provisional: not component
-                if x == x0 || x == x1 || y == y0 || y == y1 {
-                    inside[idx(x, y)] = 0;
-                    stack.push((x, y));
-                }
+            if (x == x0 || x == x1 || y == y0 || y == y1) && inside[idx(x, y)] == 2 {
+                inside[idx(x, y)] = 0;
+                stack.push((x, y));
             }
         }
     }
@@ -797,9 +1053,8 @@ pub fn detect_marker(image: &RgbImage, class: &ColorClass, cfg: &VisionConfig) -
     if image.width() == 0 || image.height() == 0 {
         return Err(MarkerError::NotFound);
     }
-    let labels = classify(image, &[class]);
-    let comps = components(&labels);
-    select(image, &comps, 1, class, cfg)
+    let seg = segment(image, &[class]);
+    select(image, &seg.moments, CompSource::Runs(&seg), 1, class, cfg)
 }
 
 /// Both markers in one image (one colour pass, one labelling): (target, end-effector).
@@ -807,11 +1062,32 @@ pub fn detect_both(image: &RgbImage, cfg: &VisionConfig) -> (Result<Blob, Marker
     if image.width() == 0 || image.height() == 0 {
         return (Err(MarkerError::NotFound), Err(MarkerError::NotFound));
     }
+    let seg = segment(image, &[&cfg.target, &cfg.end_effector]);
+    let source = CompSource::Runs(&seg);
+    (
+        select(image, &seg.moments, source, 1, &cfg.target, cfg),
+        select(image, &seg.moments, source, 2, &cfg.end_effector, cfg),
+    )
+}
+
+/// [`detect_both`] by the reference pipeline: [`classify`] into a label image,
+/// imageproc's `connected_components`, a moments pass over the label image. Same
+/// results as [`detect_both`], several times slower; kept as the in-process baseline of
+/// the benchmarks and as the oracle of the tests.
+#[doc(hidden)]
+pub fn detect_both_reference(
+    image: &RgbImage,
+    cfg: &VisionConfig,
+) -> (Result<Blob, MarkerError>, Result<Blob, MarkerError>) {
+    if image.width() == 0 || image.height() == 0 {
+        return (Err(MarkerError::NotFound), Err(MarkerError::NotFound));
+    }
     let labels = classify(image, &[&cfg.target, &cfg.end_effector]);
     let comps = components(&labels);
+    let source = CompSource::Labels(&comps.labels);
     (
-        select(image, &comps, 1, &cfg.target, cfg),
-        select(image, &comps, 2, &cfg.end_effector, cfg),
+        select(image, &comps.moments, source, 1, &cfg.target, cfg),
+        select(image, &comps.moments, source, 2, &cfg.end_effector, cfg),
     )
 }
 

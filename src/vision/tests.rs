@@ -550,3 +550,71 @@ fn touching_markers_do_not_bias_each_other() {
         );
     }
 }
+
+/// The fast pipeline (runs + union-find) gives exactly the reference pipeline's
+/// (imageproc labelling) results, on clean, JPEG, cluttered and failing frames.
+#[test]
+fn fast_pipeline_matches_the_reference() {
+    let cfg = VisionConfig::default();
+    let extra = [
+        (100.0, 100.0, 45.0, ORANGE),
+        (540.0, 380.0, 45.0, BROWN),
+        (300.0, 400.0, 30.0, ORANGE),
+        (150.0, 300.0, 20.0, YELLOW),
+        (500.0, 100.0, 6.0, RED),
+    ];
+    let mut frames = vec![
+        scene(20, &[]),
+        scene(21, &extra),
+        scene(6, &[(150.0, 100.0, 40.0, YELLOW)]),
+    ];
+    frames.push(jpeg_roundtrip(&frames[1], 85));
+    frames.push(jpeg420_roundtrip(&frames[0], 85));
+    frames.push(scale_lighting(&frames[1], 1.2));
+    let mut clipped = background(22);
+    paint_sphere(&mut clipped, 10.0, 240.0, 25.0, &RED);
+    paint_sphere(&mut clipped, 639.0, 479.0, 30.0, &YELLOW);
+    frames.push(clipped);
+    let mut touching = background(12);
+    paint_sphere(&mut touching, 300.0, 240.0, 40.0, &YELLOW);
+    paint_sphere(&mut touching, 355.3, 240.6, 20.0, &RED);
+    frames.push(touching);
+    frames.push(RgbImage::from_pixel(7, 5, Rgb([200, 20, 20])));
+    frames.push(RgbImage::from_pixel(9, 1, Rgb([200, 20, 20])));
+    for (i, img) in frames.iter().enumerate() {
+        assert_eq!(detect_both(img, &cfg), detect_both_reference(img, &cfg), "frame {i}");
+    }
+    // A random label pattern stresses the run labelling (diagonal contacts, class
+    // boundaries inside a run).
+    let mut rng = SimRng::new(23);
+    let mut img = RgbImage::from_pixel(64, 48, Rgb([110, 110, 110]));
+    for p in img.pixels_mut() {
+        let u = rng.uniform_in(0.0, 1.0);
+        if u < 0.3 {
+            *p = Rgb([200, 25, 25]);
+        } else if u < 0.55 {
+            *p = Rgb([230, 200, 30]);
+        }
+    }
+    let labels = classify(&img, &[&cfg.target, &cfg.end_effector]);
+    let reference = components(&labels);
+    let seg = segment(&img, &[&cfg.target, &cfg.end_effector]);
+    assert_eq!(seg.moments.len(), reference.moments.len());
+    for (a, b) in seg.moments.iter().zip(&reference.moments) {
+        assert_eq!(
+            (
+                a.class, a.n, a.sx, a.sy, a.sxx, a.syy, a.sxy, a.min_x, a.max_x, a.min_y, a.max_y
+            ),
+            (
+                b.class, b.n, b.sx, b.sy, b.sxx, b.syy, b.sxy, b.min_x, b.max_x, b.min_y, b.max_y
+            )
+        );
+    }
+    let small = VisionConfig {
+        min_area_px: 1,
+        min_roundness: 0.0,
+        ambiguity_ratio: 2.0,
+        ..VisionConfig::default()
+    };
+    assert_eq!(detect_both(&img, &small), detect_both_reference(&img, &small));
+}
