@@ -392,7 +392,7 @@ pub fn classify(image: &RgbImage, classes: &[&ColorClass]) -> GrayImage {
     let (w, h) = image.dimensions();
     let mut out = GrayImage::new(w, h);
     for (dst, px) in out.as_mut().iter_mut().zip(image.as_raw().chunks_exact(3)) {
-        if pre.test(px[0], px[1], px[2]) != 0 {
+        if pre.test(px[0], px[1], px[2]) {
             *dst = class_of(&ints, [px[0], px[1], px[2]]);
         }
     }
@@ -546,30 +546,115 @@ struct Segmentation {
     moments: Vec<Moments>,
 }
 
-/// The loosest of the classes' saturation and value thresholds: a cheap, division-free
-/// test that every pixel of any class passes (and almost no background pixel does).
+/// A cheap, division-free superset of the classes' colour tests: value at least the
+/// smallest `min_value` and chroma c = max − min at least max >> `shift`, with 2^−shift
+/// no larger than the smallest saturation threshold. Every pixel of any class passes it
+/// (and almost no background pixel does); the exact test follows on those that pass.
 #[derive(Debug, Clone, Copy)]
 struct Prefilter {
-    sat256: u32,
-    min_value: u32,
+    shift: u32,
+    min_value: u8,
 }
+
+/// Byte masks of the pixel starts (byte offsets ≡ 0 mod 3) in an 8-byte word whose
+/// first byte has offset ≡ `o` mod 3, indexed by o.
+const PIXEL_START_MASKS: [u64; 3] = {
+    let mut m = [0u64; 3];
+    let mut o = 0;
+    while o < 3 {
+        let mut k = 0;
+        while k < 8 {
+            if (o + k) % 3 == 0 {
+                m[o] |= 0xFF << (8 * k);
+            }
+            k += 1;
+        }
+        o += 1;
+    }
+    m
+};
 
 impl Prefilter {
     fn new(classes: &[IntClass]) -> Self {
+        let sat256 = classes.iter().map(|c| c.sat256).min().unwrap_or(0).clamp(0, 256);
+        // Smallest shift with sat256 · 2^shift ≥ 256: then c·256 ≥ sat256·max implies
+        // c ≥ max / 2^shift ≥ max >> shift.
+        let shift = (0..8).find(|&k| sat256 << k >= 256).unwrap_or(8);
         Self {
-            sat256: classes.iter().map(|c| c.sat256).min().unwrap_or(0).max(0) as u32,
-            min_value: classes.iter().map(|c| c.min_value).min().unwrap_or(0).max(0) as u32,
+            shift,
+            min_value: classes.iter().map(|c| c.min_value).min().unwrap_or(0).clamp(0, 255) as u8,
         }
     }
 
-    /// 1 when the pixel may belong to a class, else 0; branch-free.
+    /// Whether a pixel may belong to a class.
     #[inline(always)]
-    fn test(&self, r: u8, g: u8, b: u8) -> u8 {
-        let (r, g, b) = (r as u32, g as u32, b as u32);
+    fn test(&self, r: u8, g: u8, b: u8) -> bool {
         let max = r.max(g).max(b);
         let min = r.min(g).min(b);
         let c = max - min;
-        ((max >= self.min_value) & (c > 0) & (c * 256 >= self.sat256 * max)) as u8
+        max >= self.min_value && c >= ((max as u32) >> self.shift) as u8
+    }
+
+    /// [`Prefilter::test`] at every byte offset i of an RGB row, on the bytes i, i + 1,
+    /// i + 2, into `flags` (length ≥ row length − 2): contiguous u8 arithmetic, which the
+    /// compiler vectorises. The offsets 3x are the pixels; the others are ignored.
+    #[inline]
+    fn test_row(&self, row: &[u8], flags: &mut [u8]) {
+        let (minv, shift) = (self.min_value, self.shift);
+        let one = |a: u8, b: u8, c: u8| {
+            let max = a.max(b).max(c);
+            let min = a.min(b).min(c);
+            // `max >> shift` in u16 (shift ≤ 8; a u8 shift by 8 would overflow).
+            let need = ((max as u16) >> shift) as u8;
+            ((max >= minv) & (max - min >= need)) as u8
+        };
+        let n = row.len().saturating_sub(2).min(flags.len());
+        // Blocks of B offsets with fixed-size arrays, so that the loop has no bounds
+        // checks and vectorises.
+        const B: usize = 32;
+        let mut i = 0;
+        while i + B + 2 <= row.len() && i + B <= n {
+            let Ok(win) = <&[u8; B + 2]>::try_from(&row[i..i + B + 2]) else {
+                break;
+            };
+            let Ok(out) = <&mut [u8; B]>::try_from(&mut flags[i..i + B]) else {
+                break;
+            };
+            for k in 0..B {
+                out[k] = one(win[k], win[k + 1], win[k + 2]);
+            }
+            i += B;
+        }
+        while i < n {
+            flags[i] = one(row[i], row[i + 1], row[i + 2]);
+            i += 1;
+        }
+    }
+}
+
+/// Calls `f(x)` for each pixel x whose flag (at byte offset 3x, see
+/// [`Prefilter::test_row`]) is set, in increasing order.
+#[inline]
+fn for_each_flagged_pixel(flags: &[u8], width: usize, mut f: impl FnMut(usize)) {
+    let flags = &flags[..flags.len().min(3 * width)];
+    let mut chunks = flags.chunks_exact(8);
+    let mut base = 0usize;
+    for chunk in &mut chunks {
+        let word = u64::from_le_bytes([
+            chunk[0], chunk[1], chunk[2], chunk[3], chunk[4], chunk[5], chunk[6], chunk[7],
+        ]);
+        let mut word = word & PIXEL_START_MASKS[base % 3];
+        while word != 0 {
+            let k = (word.trailing_zeros() / 8) as usize;
+            f((base + k) / 3);
+            word &= !(0xFFu64 << (8 * k));
+        }
+        base += 8;
+    }
+    for (k, &v) in chunks.remainder().iter().enumerate() {
+        if v != 0 && (base + k) % 3 == 0 {
+            f((base + k) / 3);
+        }
     }
 }
 
@@ -584,38 +669,13 @@ fn class_of(ints: &[IntClass], rgb: [u8; 3]) -> u8 {
     0
 }
 
-/// Calls `f(x)` for each nonzero byte of `flags`, in increasing order.
-#[inline]
-fn for_each_set(flags: &[u8], mut f: impl FnMut(usize)) {
-    let mut chunks = flags.chunks_exact(8);
-    let mut base = 0usize;
-    for chunk in &mut chunks {
-        let mut word = u64::from_le_bytes([
-            chunk[0], chunk[1], chunk[2], chunk[3], chunk[4], chunk[5], chunk[6], chunk[7],
-        ]);
-        while word != 0 {
-            let k = (word.trailing_zeros() / 8) as usize;
-            f(base + k);
-            word &= !(0xFFu64 << (8 * k));
-        }
-        base += 8;
-    }
-    for (k, &v) in chunks.remainder().iter().enumerate() {
-        if v != 0 {
-            f(base + k);
-        }
-    }
-}
-
-/// Appends the runs of one image row to `runs`. `flags` is a scratch row of the image's
-/// width.
+/// Appends the runs of one image row to `runs`. `flags` is a scratch buffer of the
+/// row's length in bytes.
 fn row_runs(row: &[u8], y: u32, ints: &[IntClass], pre: &Prefilter, flags: &mut [u8], runs: &mut Vec<Run>) {
-    for (f, px) in flags.iter_mut().zip(row.chunks_exact(3)) {
-        *f = pre.test(px[0], px[1], px[2]);
-    }
+    pre.test_row(row, flags);
     // The open run: (class, x0, x1).
     let mut open: Option<(u8, u32, u32)> = None;
-    for_each_set(flags, |x| {
+    for_each_flagged_pixel(flags, row.len() / 3, |x| {
         let k = class_of(ints, [row[3 * x], row[3 * x + 1], row[3 * x + 2]]);
         let x = x as u32;
         match open {
@@ -691,7 +751,7 @@ fn segment(image: &RgbImage, classes: &[&ColorClass]) -> Segmentation {
     let pre = Prefilter::new(&ints);
     let (w, h) = image.dimensions();
     let stride = 3 * w as usize;
-    let mut flags = vec![0u8; w as usize];
+    let mut flags = vec![0u8; stride];
     let mut runs: Vec<Run> = Vec::new();
     let mut row_start: Vec<u32> = Vec::with_capacity(h as usize + 1);
     let mut parent: Vec<u32> = Vec::new();
@@ -1068,6 +1128,15 @@ pub fn detect_both(image: &RgbImage, cfg: &VisionConfig) -> (Result<Blob, Marker
         select(image, &seg.moments, source, 1, &cfg.target, cfg),
         select(image, &seg.moments, source, 2, &cfg.end_effector, cfg),
     )
+}
+
+/// The fused pass of [`detect_both`] alone (colour test, runs, labelling, moments),
+/// without selection and refinement: (number of runs, number of components). For the
+/// benchmarks' stage breakdown.
+#[doc(hidden)]
+pub fn segment_only(image: &RgbImage, cfg: &VisionConfig) -> (usize, usize) {
+    let seg = segment(image, &[&cfg.target, &cfg.end_effector]);
+    (seg.runs.len(), seg.moments.len() - 1)
 }
 
 /// [`detect_both`] by the reference pipeline: [`classify`] into a label image,

@@ -618,3 +618,35 @@ fn fast_pipeline_matches_the_reference() {
     };
     assert_eq!(detect_both(&img, &small), detect_both_reference(&img, &small));
 }
+
+/// The prefilter is a superset of both colour tests, and the row form (over byte
+/// offsets) agrees with the per-pixel form, on every RGB colour.
+#[test]
+fn row_prefilter_matches_the_pixel_prefilter() {
+    let ints = [IntClass::new(&ColorClass::yellow()), IntClass::new(&ColorClass::red())];
+    let pre = Prefilter::new(&ints);
+    let mut row = vec![0u8; 3 * 257];
+    let mut flags = vec![0u8; 3 * 257];
+    let mut flagged = Vec::new();
+    for r in 0..=255u8 {
+        for g in 0..=255u8 {
+            for b in 0..=255u8 {
+                row[3 * b as usize..3 * b as usize + 3].copy_from_slice(&[r, g, b]);
+            }
+            row[768..771].copy_from_slice(&[g, r, 7]);
+            pre.test_row(&row, &mut flags);
+            flagged.clear();
+            for_each_flagged_pixel(&flags, 257, |x| flagged.push(x));
+            let expect: Vec<usize> = (0..257)
+                .filter(|&x| pre.test(row[3 * x], row[3 * x + 1], row[3 * x + 2]))
+                .collect();
+            assert_eq!(flagged, expect, "r {r} g {g}");
+            for x in 0..257 {
+                let px = [row[3 * x], row[3 * x + 1], row[3 * x + 2]];
+                if class_of(&ints, px) != 0 {
+                    assert!(pre.test(px[0], px[1], px[2]), "{px:?}");
+                }
+            }
+        }
+    }
+}

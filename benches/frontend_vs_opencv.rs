@@ -1,0 +1,178 @@
+//! Our front end on a recording, for `tools/compare.sh`: decodes and segments every
+//! frame pair of a directory recording and prints per-pair times and centroids as JSON
+//! (the same JSON as `tools/opencv_baseline.py`). Not a criterion benchmark
+//! (`harness = false`); arguments after `--`:
+//!
+//! - `--make-recording DIR [--frames N] [--jpeg Q]`: renders the paper scenario's
+//!   approach (N pairs, default 60; PNG, or JPEG at quality Q) into a new recording DIR;
+//! - `--recording DIR [--repeat K] [--out FILE]`: times decode and segmentation of every
+//!   pair, each the minimum over K runs (default 5), single thread;
+//! - `--stages`: minimum-of-N timings of the stages on one rendered pair.
+//!
+//! e.g. `cargo bench --bench frontend_vs_opencv -- --recording /tmp/rec --repeat 5`.
+
+mod common;
+
+use std::hint::black_box;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use serde_json::json;
+use stereoservo::recording::{DirectoryWriter, RecordingEvent, RecordingMeta, decode_image, open_recording};
+use stereoservo::sim::point::Scenario;
+use stereoservo::sim::render::{ImageEncoding, RenderConfig};
+use stereoservo::vision::{Blob, MarkerError, VisionConfig, detect_both, detect_both_reference, segment_only};
+
+fn arg_value(args: &[String], name: &str) -> Option<String> {
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1).cloned())
+}
+
+fn parse<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> Result<T> {
+    match arg_value(args, name) {
+        Some(v) => v.parse().ok().with_context(|| format!("bad value for {name}: {v}")),
+        None => Ok(default),
+    }
+}
+
+/// Minimum wall time of `f` over `k` runs, ms, and its last result.
+fn min_ms<T>(k: usize, mut f: impl FnMut() -> T) -> (f64, T) {
+    let mut best = f64::INFINITY;
+    let mut out = None;
+    for _ in 0..k.max(1) {
+        let t = Instant::now();
+        let r = black_box(f());
+        best = best.min(t.elapsed().as_secs_f64() * 1e3);
+        out = Some(r);
+    }
+    (best, out.expect("at least one run"))
+}
+
+fn make_recording(dir: &PathBuf, frames: usize, jpeg: Option<u8>) -> Result<()> {
+    let scn = Scenario::paper();
+    let encoding = match jpeg {
+        Some(quality) => ImageEncoding::Jpeg { quality },
+        None => ImageEncoding::Png,
+    };
+    let config = RenderConfig {
+        encoding,
+        ..RenderConfig::default()
+    };
+    let mut r = common::renderer(&scn, config);
+    std::fs::create_dir_all(dir)?;
+    let mut meta = RecordingMeta::new(640, 480);
+    meta.rig_from_robot = scn.rig_from_robot;
+    let mut w = DirectoryWriter::create(dir, &meta)?;
+    let ext = encoding.extension();
+    for k in 0..frames {
+        let q_rig = common::end_effector_rig_mm(&scn, k, frames);
+        let robot = scn.rig_from_robot.transpose() * (q_rig - scn.robot_origin_rig_mm);
+        let pair = common::paper_pair(&mut r, &scn, k, frames);
+        let (l, rt) = (r.encode(&pair.left), r.encode(&pair.right));
+        w.write_frame(k as u64, k as f64 / 25.0, Some(robot), &l, ext, &rt, ext)?;
+    }
+    let path = w.finish(None)?;
+    eprintln!("wrote {frames} pairs to {}", path.display());
+    Ok(())
+}
+
+fn blob_json(b: &Result<Blob, MarkerError>) -> serde_json::Value {
+    match b {
+        Ok(b) => json!([b.centroid.u, b.centroid.v]),
+        Err(_) => serde_json::Value::Null,
+    }
+}
+
+fn run_recording(dir: &PathBuf, repeat: usize, out: Option<PathBuf>) -> Result<()> {
+    let rec = open_recording(dir)?;
+    let limits = rec.limits();
+    let cfg = VisionConfig::default();
+    let mut pairs = Vec::new();
+    for ev in rec {
+        let RecordingEvent::Frame(raw) = ev else { continue };
+        let (Ok(l), Ok(r)) = (&raw.left, &raw.right) else {
+            eprintln!("frame {}: unreadable image, skipped", raw.frame);
+            continue;
+        };
+        let (decode_ms, decoded) = min_ms(repeat, || (decode_image(l, &limits), decode_image(r, &limits)));
+        let (Ok(li), Ok(ri)) = decoded else {
+            eprintln!("frame {}: undecodable image, skipped", raw.frame);
+            continue;
+        };
+        let (segment_ms, ((tl, el), (tr, er))) = min_ms(repeat, || (detect_both(&li, &cfg), detect_both(&ri, &cfg)));
+        pairs.push(json!({
+            "frame": raw.frame,
+            "decode_ms": decode_ms,
+            "segment_ms": segment_ms,
+            "centroids": {
+                "target_left": blob_json(&tl),
+                "end_effector_left": blob_json(&el),
+                "target_right": blob_json(&tr),
+                "end_effector_right": blob_json(&er),
+            },
+        }));
+    }
+    let doc = json!({
+        "tool": "stereoservo",
+        "recording": dir.display().to_string(),
+        "repeat": repeat,
+        "threads": 1,
+        "pairs": pairs,
+    });
+    let text = serde_json::to_string_pretty(&doc)?;
+    match out {
+        Some(p) => std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?,
+        None => println!("{text}"),
+    }
+    Ok(())
+}
+
+fn stages() {
+    let scn = Scenario::paper();
+    let mut r = common::renderer(&scn, RenderConfig::default());
+    let pair = common::paper_pair(&mut r, &scn, 10, 60);
+    let cfg = VisionConfig::default();
+    let n = 200;
+    let (full, _) = min_ms(n, || (detect_both(&pair.left, &cfg), detect_both(&pair.right, &cfg)));
+    let (pass, _) = min_ms(n, || (segment_only(&pair.left, &cfg), segment_only(&pair.right, &cfg)));
+    let (reference, _) = min_ms(n / 4, || {
+        (
+            detect_both_reference(&pair.left, &cfg),
+            detect_both_reference(&pair.right, &cfg),
+        )
+    });
+    println!(
+        "per pair, min of {n}: detect {full:.3} ms (fused pass {pass:.3} ms, select+refine {:.3} ms), reference {reference:.3} ms, ratio {:.2}",
+        full - pass,
+        reference / full
+    );
+}
+
+fn main() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    if let Some(dir) = arg_value(&args, "--make-recording") {
+        let frames = parse(&args, "--frames", 60usize)?;
+        let jpeg = arg_value(&args, "--jpeg").map(|q| q.parse::<u8>()).transpose()?;
+        return make_recording(&PathBuf::from(dir), frames, jpeg);
+    }
+    if let Some(dir) = arg_value(&args, "--recording") {
+        let repeat = parse(&args, "--repeat", 5usize)?;
+        return run_recording(
+            &PathBuf::from(dir),
+            repeat,
+            arg_value(&args, "--out").map(PathBuf::from),
+        );
+    }
+    if args.iter().any(|a| a == "--stages") {
+        stages();
+        return Ok(());
+    }
+    if args.iter().any(|a| a == "--bench") && args.len() == 1 {
+        // `cargo bench` without arguments: nothing to do.
+        eprintln!("frontend_vs_opencv: pass --make-recording DIR, --recording DIR or --stages");
+        return Ok(());
+    }
+    bail!("usage: --make-recording DIR [--frames N] [--jpeg Q] | --recording DIR [--repeat K] [--out FILE] | --stages")
+}
