@@ -136,6 +136,11 @@ fn stages() {
     let cfg = VisionConfig::default();
     let n = 200;
     let (full, _) = min_ms(n, || (detect_both(&pair.left, &cfg), detect_both(&pair.right, &cfg)));
+    let hard = VisionConfig {
+        soft_edges: false,
+        ..cfg.clone()
+    };
+    let (binary, _) = min_ms(n, || (detect_both(&pair.left, &hard), detect_both(&pair.right, &hard)));
     let (pass, _) = min_ms(n, || (segment_only(&pair.left, &cfg), segment_only(&pair.right, &cfg)));
     let (reference, _) = min_ms(n / 4, || {
         (
@@ -144,7 +149,7 @@ fn stages() {
         )
     });
     println!(
-        "per pair, min of {n}: detect {full:.3} ms (fused pass {pass:.3} ms, select+refine {:.3} ms), reference {reference:.3} ms, ratio {:.2}",
+        "per pair, min of {n}: detect {full:.3} ms (fused pass {pass:.3} ms, select+refine {:.3} ms; binary centroids {binary:.3} ms), reference {reference:.3} ms, ratio {:.2}",
         full - pass,
         reference / full
     );

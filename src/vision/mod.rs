@@ -554,6 +554,8 @@ struct Segmentation {
 struct Prefilter {
     shift: u32,
     min_value: u8,
+    /// The CPU has AVX2 (x86_64): [`Prefilter::test_row`] runs its AVX2 build.
+    avx2: bool,
 }
 
 /// Byte masks of the pixel starts (byte offsets ≡ 0 mod 3) in an 8-byte word whose
@@ -583,6 +585,7 @@ impl Prefilter {
         Self {
             shift,
             min_value: classes.iter().map(|c| c.min_value).min().unwrap_or(0).clamp(0, 255) as u8,
+            avx2: has_avx2(),
         }
     }
 
@@ -598,8 +601,19 @@ impl Prefilter {
     /// [`Prefilter::test`] at every byte offset i of an RGB row, on the bytes i, i + 1,
     /// i + 2, into `flags` (length ≥ row length − 2): contiguous u8 arithmetic, which the
     /// compiler vectorises. The offsets 3x are the pixels; the others are ignored.
+    /// Returns whether any flag was set (a row without one needs no scan).
     #[inline]
-    fn test_row(&self, row: &[u8], flags: &mut [u8]) {
+    fn test_row(&self, row: &[u8], flags: &mut [u8]) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if self.avx2 {
+            // SAFETY: the CPU supports AVX2 (checked at run time in `has_avx2`).
+            return unsafe { test_row_avx2(self, row, flags) };
+        }
+        self.test_row_portable(row, flags)
+    }
+
+    #[inline(always)]
+    fn test_row_portable(&self, row: &[u8], flags: &mut [u8]) -> bool {
         let (minv, shift) = (self.min_value, self.shift);
         let one = |a: u8, b: u8, c: u8| {
             let max = a.max(b).max(c);
@@ -613,6 +627,7 @@ impl Prefilter {
         // checks and vectorises.
         const B: usize = 32;
         let mut i = 0;
+        let mut any = 0u8;
         while i + B + 2 <= row.len() && i + B <= n {
             let Ok(win) = <&[u8; B + 2]>::try_from(&row[i..i + B + 2]) else {
                 break;
@@ -620,16 +635,40 @@ impl Prefilter {
             let Ok(out) = <&mut [u8; B]>::try_from(&mut flags[i..i + B]) else {
                 break;
             };
+            let mut acc = 0u8;
             for k in 0..B {
                 out[k] = one(win[k], win[k + 1], win[k + 2]);
+                acc |= out[k];
             }
+            any |= acc;
             i += B;
         }
         while i < n {
             flags[i] = one(row[i], row[i + 1], row[i + 2]);
+            any |= flags[i];
             i += 1;
         }
+        any != 0
     }
+}
+
+/// Whether the CPU has AVX2 (cached by the standard library).
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// [`Prefilter::test_row`]'s portable code compiled for AVX2 (32 bytes per operation).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn test_row_avx2(pre: &Prefilter, row: &[u8], flags: &mut [u8]) -> bool {
+    pre.test_row_portable(row, flags)
 }
 
 /// Calls `f(x)` for each pixel x whose flag (at byte offset 3x, see
@@ -672,7 +711,9 @@ fn class_of(ints: &[IntClass], rgb: [u8; 3]) -> u8 {
 /// Appends the runs of one image row to `runs`. `flags` is a scratch buffer of the
 /// row's length in bytes.
 fn row_runs(row: &[u8], y: u32, ints: &[IntClass], pre: &Prefilter, flags: &mut [u8], runs: &mut Vec<Run>) {
-    pre.test_row(row, flags);
+    if !pre.test_row(row, flags) {
+        return;
+    }
     // The open run: (class, x0, x1).
     let mut open: Option<(u8, u32, u32)> = None;
     for_each_flagged_pixel(flags, row.len() / 3, |x| {
@@ -959,30 +1000,43 @@ fn refine(
         }
     }
 
-    let strength = |x: u32, y: u32| class.strength(image.get_pixel(x, y).0);
+    // The window's pixels and class strengths, row-major.
+    let mut win_px: Vec<[u8; 3]> = Vec::with_capacity(ww * wh);
+    for y in y0..=y1 {
+        let start = 3 * (y as usize * w as usize + x0 as usize);
+        let row = &image.as_raw()[start..start + 3 * ww];
+        win_px.extend(row.chunks_exact(3).map(|p| [p[0], p[1], p[2]]));
+    }
+    let win_st: Vec<i32> = win_px.iter().map(|&p| class.strength(p)).collect();
+    let strength = |x: u32, y: u32| win_st[idx(x, y)];
     let is_in = |x: u32, y: u32| inside[idx(x, y)] != 0;
 
     // Kind of each window pixel: PURE_OUT, BAND_OUT (outside with an inside
-    // 8-neighbour), BAND_IN (inside with an outside 8-neighbour), PURE_IN.
+    // 8-neighbour), BAND_IN (inside with an outside 8-neighbour), PURE_IN. The 3×3
+    // neighbourhood (clamped to the window) is tested separably: first whether any /
+    // all of the three pixels of each row segment are inside, then over three rows.
     const PURE_OUT: u8 = 0;
     const BAND_OUT: u8 = 1;
     const BAND_IN: u8 = 2;
     const PURE_IN: u8 = 3;
+    let mut h_any = vec![false; ww * wh];
+    let mut h_all = vec![false; ww * wh];
+    for r in 0..wh {
+        let row = &inside[r * ww..(r + 1) * ww];
+        for c in 0..ww {
+            let seg = &row[c.saturating_sub(1)..(c + 2).min(ww)];
+            h_any[r * ww + c] = seg.iter().any(|&v| v != 0);
+            h_all[r * ww + c] = seg.iter().all(|&v| v != 0);
+        }
+    }
     let mut kind = vec![PURE_OUT; ww * wh];
-    for y in y0..=y1 {
-        for x in x0..=x1 {
-            let here = is_in(x, y);
-            let (mut any_in, mut any_out) = (false, false);
-            for yy in y.saturating_sub(1).max(y0)..=(y + 1).min(y1) {
-                for xx in x.saturating_sub(1).max(x0)..=(x + 1).min(x1) {
-                    if is_in(xx, yy) {
-                        any_in = true;
-                    } else {
-                        any_out = true;
-                    }
-                }
-            }
-            kind[idx(x, y)] = match (here, any_in, any_out) {
+    for r in 0..wh {
+        let rows = r.saturating_sub(1)..(r + 2).min(wh);
+        for c in 0..ww {
+            let here = inside[r * ww + c] != 0;
+            let any_in = rows.clone().any(|rr| h_any[rr * ww + c]);
+            let any_out = !rows.clone().all(|rr| h_all[rr * ww + c]);
+            kind[r * ww + c] = match (here, any_in, any_out) {
                 (true, _, false) => PURE_IN,
                 (true, _, true) => BAND_IN,
                 (false, true, _) => BAND_OUT,
@@ -997,27 +1051,49 @@ fn refine(
     // as the marker's colour up to an unknown shading factor (hence the free β), and
     // c_out the weakest pure-outside pixel of the same neighbourhood (the local
     // background, or the other marker where they touch). α is clamped to [0, 1].
+    // Candidate strengths: of the pure-inside component pixels for c_in (i32::MIN
+    // elsewhere), of the pure-outside pixels for c_out (i32::MAX elsewhere).
+    let in_s: Vec<i32> = (0..ww * wh)
+        .map(|i| {
+            if kind[i] == PURE_IN && inside[i] == 1 {
+                win_st[i]
+            } else {
+                i32::MIN
+            }
+        })
+        .collect();
+    let out_s: Vec<i32> = (0..ww * wh)
+        .map(|i| if kind[i] == PURE_OUT { win_st[i] } else { i32::MAX })
+        .collect();
     let alpha = |x: u32, y: u32| -> Option<f64> {
-        let mut c_in: Option<(i32, [u8; 3])> = None;
-        let mut c_out: Option<(i32, [u8; 3])> = None;
+        // The first strongest / weakest in raster order over the clamped 5×5.
+        let (mut best_in, mut c_in) = (i32::MIN, None);
+        let (mut best_out, mut c_out) = (i32::MAX, None);
+        let (xa, xb) = (
+            (x.saturating_sub(2).max(x0) - x0) as usize,
+            ((x + 2).min(x1) - x0) as usize,
+        );
         for yy in y.saturating_sub(2).max(y0)..=(y + 2).min(y1) {
-            for xx in x.saturating_sub(2).max(x0)..=(x + 2).min(x1) {
-                let k = kind[idx(xx, yy)];
-                let pure_component = k == PURE_IN && inside[idx(xx, yy)] == 1;
-                if pure_component || k == PURE_OUT {
-                    let s = strength(xx, yy);
-                    let px = image.get_pixel(xx, yy).0;
-                    if pure_component && c_in.is_none_or(|(b, _)| s > b) {
-                        c_in = Some((s, px));
-                    } else if k == PURE_OUT && c_out.is_none_or(|(b, _)| s < b) {
-                        c_out = Some((s, px));
-                    }
+            let r0 = (yy - y0) as usize * ww;
+            for (k, (&si, &so)) in in_s[r0 + xa..=r0 + xb]
+                .iter()
+                .zip(&out_s[r0 + xa..=r0 + xb])
+                .enumerate()
+            {
+                if si > best_in {
+                    best_in = si;
+                    c_in = Some(r0 + xa + k);
+                }
+                if so < best_out {
+                    best_out = so;
+                    c_out = Some(r0 + xa + k);
                 }
             }
         }
+        let (c_in, c_out) = (c_in.map(|i| ((), win_px[i])), c_out.map(|i| ((), win_px[i])));
         let (_, ci) = c_in?;
         let (_, co) = c_out?;
-        let p = image.get_pixel(x, y).0;
+        let p = win_px[idx(x, y)];
         let f = |c: [u8; 3]| [c[0] as f64, c[1] as f64, c[2] as f64];
         let (c, o, p) = (f(ci), f(co), f(p));
         let dot = |a: &[f64; 3], b: &[f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
