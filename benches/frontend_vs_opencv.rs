@@ -3,8 +3,9 @@
 //! (the same JSON as `tools/opencv_baseline.py`). Not a criterion benchmark
 //! (`harness = false`); arguments after `--`:
 //!
-//! - `--make-recording DIR [--frames N] [--jpeg Q]`: renders the paper scenario's
-//!   approach (N pairs, default 60; PNG, or JPEG at quality Q) into a new recording DIR;
+//! - `--make-recording DIR [--frames N] [--jpeg Q] [--truth FILE]`: renders the paper
+//!   scenario's approach (N pairs, default 60; PNG, or JPEG at quality Q) into a new
+//!   recording DIR, and the renderer's visible-area centroids into FILE (JSON);
 //! - `--recording DIR [--repeat K] [--out FILE]`: times decode and segmentation of every
 //!   pair, each the minimum over K runs (default 5), single thread;
 //! - `--stages`: minimum-of-N timings of the stages on one rendered pair.
@@ -50,7 +51,7 @@ fn min_ms<T>(k: usize, mut f: impl FnMut() -> T) -> (f64, T) {
     (best, out.expect("at least one run"))
 }
 
-fn make_recording(dir: &PathBuf, frames: usize, jpeg: Option<u8>) -> Result<()> {
+fn make_recording(dir: &PathBuf, frames: usize, jpeg: Option<u8>, truth_out: Option<&PathBuf>) -> Result<()> {
     let scn = Scenario::paper();
     let encoding = match jpeg {
         Some(quality) => ImageEncoding::Jpeg { quality },
@@ -66,15 +67,31 @@ fn make_recording(dir: &PathBuf, frames: usize, jpeg: Option<u8>) -> Result<()> 
     meta.rig_from_robot = scn.rig_from_robot;
     let mut w = DirectoryWriter::create(dir, &meta)?;
     let ext = encoding.extension();
+    let mut truth = Vec::new();
     for k in 0..frames {
         let q_rig = common::end_effector_rig_mm(&scn, k, frames);
         let robot = scn.rig_from_robot.transpose() * (q_rig - scn.robot_origin_rig_mm);
         let pair = common::paper_pair(&mut r, &scn, k, frames);
         let (l, rt) = (r.encode(&pair.left), r.encode(&pair.right));
+        let c = |m: &stereoservo::sim::render::MarkerTruth| m.visible_centroid.map(|p| [p.u, p.v]);
+        truth.push(json!({
+            "frame": k,
+            "centroids": {
+                "target_left": c(&pair.truth.target.left),
+                "end_effector_left": c(&pair.truth.end_effector.left),
+                "target_right": c(&pair.truth.target.right),
+                "end_effector_right": c(&pair.truth.end_effector.right),
+            },
+        }));
         w.write_frame(k as u64, k as f64 / 25.0, Some(robot), &l, ext, &rt, ext)?;
     }
     let path = w.finish(None)?;
     eprintln!("wrote {frames} pairs to {}", path.display());
+    if let Some(t) = truth_out {
+        let doc = json!({ "what": "rendered visible-area centroids (renderer ground truth)", "pairs": truth });
+        std::fs::write(t, serde_json::to_string_pretty(&doc)?)
+            .with_context(|| format!("cannot write {}", t.display()))?;
+    }
     Ok(())
 }
 
@@ -160,7 +177,8 @@ fn main() -> Result<()> {
     if let Some(dir) = arg_value(&args, "--make-recording") {
         let frames = parse(&args, "--frames", 60usize)?;
         let jpeg = arg_value(&args, "--jpeg").map(|q| q.parse::<u8>()).transpose()?;
-        return make_recording(&PathBuf::from(dir), frames, jpeg);
+        let truth = arg_value(&args, "--truth").map(PathBuf::from);
+        return make_recording(&PathBuf::from(dir), frames, jpeg, truth.as_ref());
     }
     if let Some(dir) = arg_value(&args, "--recording") {
         let repeat = parse(&args, "--repeat", 5usize)?;
@@ -179,5 +197,7 @@ fn main() -> Result<()> {
         eprintln!("frontend_vs_opencv: pass --make-recording DIR, --recording DIR or --stages");
         return Ok(());
     }
-    bail!("usage: --make-recording DIR [--frames N] [--jpeg Q] | --recording DIR [--repeat K] [--out FILE] | --stages")
+    bail!(
+        "usage: --make-recording DIR [--frames N] [--jpeg Q] [--truth FILE] | --recording DIR [--repeat K] [--out FILE] | --stages"
+    )
 }

@@ -7,11 +7,11 @@ use stereoservo::sim::point::Scenario;
 use stereoservo::sim::render::{RenderConfig, RenderedPair, StereoRenderer};
 
 /// The end-effector mark's rig position at `frame` of `frames`: from the paper
-/// scenario's start, in a straight line towards a point 150 mm short of the target (so
-/// that the marks do not overlap).
+/// scenario's start, in a straight line towards a point 150 mm short of the target and
+/// 80 mm to its left (so that the marks do not overlap in the images).
 pub fn end_effector_rig_mm(scn: &Scenario, frame: usize, frames: usize) -> Vector3<f64> {
     let start = scn.rig_from_robot_point(&scn.start_robot_mm);
-    let goal = scn.target_rig_mm() - Vector3::new(0.0, 0.0, 150.0);
+    let goal = scn.target_rig_mm() - Vector3::new(80.0, 0.0, 150.0);
     let s = if frames > 1 {
         frame as f64 / (frames - 1) as f64
     } else {

@@ -635,6 +635,9 @@ fn row_prefilter_matches_the_pixel_prefilter() {
             }
             row[768..771].copy_from_slice(&[g, r, 7]);
             pre.test_row(&row, &mut flags);
+            let mut portable = vec![0u8; flags.len()];
+            pre.test_row_portable(&row, &mut portable);
+            assert_eq!(flags[..row.len() - 2], portable[..row.len() - 2], "r {r} g {g}");
             flagged.clear();
             for_each_flagged_pixel(&flags, 257, |x| flagged.push(x));
             let expect: Vec<usize> = (0..257)
