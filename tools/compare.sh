@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Our front end vs the usual OpenCV front end on the same recording, in one call.
 #
-#   tools/compare.sh [RECORDING_DIR] [--rounds N] [--repeat K] [--frames N] [--jpeg Q] [--keep DIR]
+#   tools/compare.sh [RECORDING_DIR] [--rounds N] [--repeat K] [--frames N] [--jpeg Q] [--tuned] [--keep DIR]
 #
 # Without RECORDING_DIR, a synthetic recording of the paper scenario (60 pairs, PNG, or
 # JPEG with --jpeg Q) is rendered into a temporary directory first, with the renderer's
@@ -11,13 +11,14 @@
 # each timing decode and segmentation of every pair (minimum over K runs, default 5,
 # single thread), and prints per-pair times (ms), the ratio ours/OpenCV (min, median,
 # max over pairs and rounds) and the centroid agreement (px; and against the ground
-# truth when the recording was rendered here). Needs: cargo, python3 with
+# truth when the recording was rendered here). --tuned runs the OpenCV baseline with
+# numpy inRange bounds and the BBDT labelling (its fastest variant here). Needs: cargo, python3 with
 # tools/requirements.txt installed. Uses CARGO_TARGET_DIR when set.
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 root="$(dirname "$here")"
-rec="" rounds=3 repeat=5 frames=60 jpeg="" keep=""
+rec="" rounds=3 repeat=5 frames=60 jpeg="" keep="" tuned=()
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --rounds) rounds="$2"; shift 2 ;;
@@ -25,7 +26,8 @@ while [[ $# -gt 0 ]]; do
     --frames) frames="$2"; shift 2 ;;
     --jpeg) jpeg="$2"; shift 2 ;;
     --keep) keep="$2"; shift 2 ;;
-    -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
+    --tuned) tuned=(--tuned); shift ;;
+    -h|--help) sed -n '2,18p' "$0"; exit 0 ;;
     *) rec="$1"; shift ;;
   esac
 done
@@ -48,7 +50,7 @@ for r in $(seq 1 "$rounds"); do
   echo "round $r/$rounds: ours" >&2
   bench --recording "$rec" --repeat "$repeat" --out "$work/ours_$r.json"
   echo "round $r/$rounds: OpenCV" >&2
-  python3 "$here/opencv_baseline.py" "$rec" --repeat "$repeat" --out "$work/opencv_$r.json"
+  python3 "$here/opencv_baseline.py" "$rec" --repeat "$repeat" --out "$work/opencv_$r.json" "${tuned[@]}"
 done
 
 python3 - "$work" "$rounds" "$truth" <<'PY'
@@ -64,7 +66,8 @@ def mmm(xs):
     return f"min {xs[0]:.3f}  median {statistics.median(xs):.3f}  max {xs[-1]:.3f}" if xs else "n/a"
 
 print(f"recording: {ours[0]['recording']}  ({len(ours[0]['pairs'])} pairs, {rounds} rounds, "
-      f"each time the min of {ours[0]['repeat']} runs; OpenCV {cv[0].get('opencv')}, 1 thread)")
+      f"each time the min of {ours[0]['repeat']} runs; OpenCV {cv[0].get('opencv')}, 1 thread"
+      f"{', tuned' if cv[0].get('tuned') else ''})")
 print()
 print("per pair, ms            ours                                      OpenCV")
 for key in ("decode_ms", "segment_ms"):

@@ -14,7 +14,7 @@ Output: JSON on stdout or to --out, the same schema as
 `cargo bench --bench frontend_vs_opencv -- --recording DIR`.
 
     pip install -r tools/requirements.txt
-    python3 tools/opencv_baseline.py RECORDING_DIR [--repeat 5] [--out FILE]
+    python3 tools/opencv_baseline.py RECORDING_DIR [--repeat 5] [--out FILE] [--tuned]
 """
 
 import argparse
@@ -36,16 +36,33 @@ YELLOW_BANDS = [(21, 36)]  # 42..72 deg
 KERNEL = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
 
 
+# --tuned: bounds as numpy arrays (inRange is ~2x faster than with tuples) and the
+# BBDT labelling algorithm (~3x faster with stats than the default in OpenCV 5.1).
+TUNED = False
+
+
+def bounds(lo, hi):
+    lo, hi = (lo, SAT_MIN, VAL_MIN), (hi, 255, 255)
+    if TUNED:
+        return np.array(lo, np.uint8), np.array(hi, np.uint8)
+    return lo, hi
+
+
 def mask_of(hsv, bands):
     m = None
     for lo, hi in bands:
-        b = cv2.inRange(hsv, (lo, SAT_MIN, VAL_MIN), (hi, 255, 255))
+        b = cv2.inRange(hsv, *bounds(lo, hi))
         m = b if m is None else cv2.bitwise_or(m, b)
     return cv2.morphologyEx(m, cv2.MORPH_OPEN, KERNEL)
 
 
 def largest_centroid(mask):
-    n, _labels, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if TUNED:
+        n, _labels, stats, centroids = cv2.connectedComponentsWithStatsWithAlgorithm(
+            mask, 8, cv2.CV_32S, cv2.CCL_BBDT
+        )
+    else:
+        n, _labels, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
     if n <= 1:
         return None
     areas = stats[1:, cv2.CC_STAT_AREA]
@@ -76,7 +93,10 @@ def main():
     ap.add_argument("recording", help="recording directory (recording.json, frames.csv, left/, right/)")
     ap.add_argument("--repeat", type=int, default=5, help="runs per pair, the minimum is reported (default 5)")
     ap.add_argument("--out", help="write the JSON here instead of stdout")
+    ap.add_argument("--tuned", action="store_true", help="numpy bounds for inRange and the BBDT labelling")
     args = ap.parse_args()
+    global TUNED
+    TUNED = args.tuned
 
     cv2.setNumThreads(1)
     rows = []
@@ -117,6 +137,7 @@ def main():
         "recording": args.recording,
         "repeat": args.repeat,
         "threads": cv2.getNumThreads(),
+        "tuned": TUNED,
         "pairs": pairs,
     }
     text = json.dumps(doc, indent=2)
