@@ -15,7 +15,7 @@
 mod common;
 
 use std::hint::black_box;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -51,7 +51,7 @@ fn min_ms<T>(k: usize, mut f: impl FnMut() -> T) -> (f64, T) {
     (best, out.expect("at least one run"))
 }
 
-fn make_recording(dir: &PathBuf, frames: usize, jpeg: Option<u8>, truth_out: Option<&PathBuf>) -> Result<()> {
+fn make_recording(dir: &Path, frames: usize, jpeg: Option<u8>, truth_out: Option<&Path>) -> Result<()> {
     let scn = Scenario::paper();
     let encoding = match jpeg {
         Some(quality) => ImageEncoding::Jpeg { quality },
@@ -102,7 +102,7 @@ fn blob_json(b: &Result<Blob, MarkerError>) -> serde_json::Value {
     }
 }
 
-fn run_recording(dir: &PathBuf, repeat: usize, out: Option<PathBuf>) -> Result<()> {
+fn run_recording(dir: &Path, repeat: usize, out: Option<PathBuf>) -> Result<()> {
     let rec = open_recording(dir)?;
     let limits = rec.limits();
     let cfg = VisionConfig::default();
@@ -178,7 +178,7 @@ fn main() -> Result<()> {
         let frames = parse(&args, "--frames", 60usize)?;
         let jpeg = arg_value(&args, "--jpeg").map(|q| q.parse::<u8>()).transpose()?;
         let truth = arg_value(&args, "--truth").map(PathBuf::from);
-        return make_recording(&PathBuf::from(dir), frames, jpeg, truth.as_ref());
+        return make_recording(&PathBuf::from(dir), frames, jpeg, truth.as_deref());
     }
     if let Some(dir) = arg_value(&args, "--recording") {
         let repeat = parse(&args, "--repeat", 5usize)?;

@@ -691,7 +691,7 @@ fn for_each_flagged_pixel(flags: &[u8], width: usize, mut f: impl FnMut(usize)) 
         base += 8;
     }
     for (k, &v) in chunks.remainder().iter().enumerate() {
-        if v != 0 && (base + k) % 3 == 0 {
+        if v != 0 && (base + k).is_multiple_of(3) {
             f((base + k) / 3);
         }
     }
