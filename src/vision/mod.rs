@@ -312,6 +312,56 @@ impl MarkerDetections {
 const HUE_SCALE: i32 = 16;
 const HUE_FULL: i32 = 360 * HUE_SCALE;
 
+/// ⌈2³² / d⌉ for d in 1..=255 (0 for d = 0): ⌊n / d⌋ = (n · RECIP[d]) >> 32 exactly for
+/// 0 ≤ n < 2³² / 255 (with RECIP[d]·d = 2³² + e, e < d, the error n·e / (d·2³²) stays
+/// below 1/d).
+const RECIP: [u64; 256] = {
+    let mut t = [0u64; 256];
+    let mut d = 1;
+    while d < 256 {
+        t[d] = (1u64 << 32).div_ceil(d as u64);
+        d += 1;
+    }
+    t
+};
+
+/// A pixel's integer HSV: V = max, chroma C = max − min, hue in 1/HUE_SCALE degree
+/// (HSV hue with the divisions truncated toward zero, as `i32` division does; 0 when C
+/// = 0).
+#[derive(Debug, Clone, Copy)]
+struct IntHsv {
+    max: i32,
+    c: i32,
+    h: i32,
+}
+
+impl IntHsv {
+    #[inline]
+    fn of([r, g, b]: [u8; 3]) -> Self {
+        let (r, g, b) = (r as i32, g as i32, b as i32);
+        let max = r.max(g).max(b);
+        let min = r.min(g).min(b);
+        let c = max - min;
+        if c == 0 {
+            return Self { max, c, h: 0 };
+        }
+        // n / c truncated toward zero, by the reciprocal table (|n| ≤ 960 · 255).
+        let div = |n: i32| {
+            let q = ((n.unsigned_abs() as u64 * RECIP[c as usize]) >> 32) as i32;
+            if n < 0 { -q } else { q }
+        };
+        let h = if max == r {
+            div(60 * HUE_SCALE * (g - b))
+        } else if max == g {
+            120 * HUE_SCALE + div(60 * HUE_SCALE * (b - r))
+        } else {
+            240 * HUE_SCALE + div(60 * HUE_SCALE * (r - g))
+        };
+        let h = if h < 0 { h + HUE_FULL } else { h };
+        Self { max, c, h }
+    }
+}
+
 /// A [`ColorClass`] turned into integer thresholds.
 #[derive(Debug, Clone, Copy)]
 struct IntClass {
@@ -353,27 +403,20 @@ impl IntClass {
     }
 
     #[inline]
-    fn test(&self, [r, g, b]: [u8; 3]) -> bool {
-        let (r, g, b) = (r as i32, g as i32, b as i32);
-        let max = r.max(g).max(b);
-        let min = r.min(g).min(b);
-        let c = max - min;
-        if max < self.min_value || c == 0 || c * 256 < self.sat256 * max {
+    fn test(&self, rgb: [u8; 3]) -> bool {
+        self.test_hsv(&IntHsv::of(rgb))
+    }
+
+    /// The test on a pixel's integer HSV.
+    #[inline]
+    fn test_hsv(&self, p: &IntHsv) -> bool {
+        if p.max < self.min_value || p.c == 0 || p.c * 256 < self.sat256 * p.max {
             return false;
         }
-        // HSV hue, 1/HUE_SCALE degree units.
-        let h = if max == r {
-            (60 * HUE_SCALE * (g - b)) / c
-        } else if max == g {
-            120 * HUE_SCALE + (60 * HUE_SCALE * (b - r)) / c
-        } else {
-            240 * HUE_SCALE + (60 * HUE_SCALE * (r - g)) / c
-        };
-        let h = if h < 0 { h + HUE_FULL } else { h };
         if self.wraps {
-            h >= self.hue_lo || h <= self.hue_hi
+            p.h >= self.hue_lo || p.h <= self.hue_hi
         } else {
-            h >= self.hue_lo && h <= self.hue_hi
+            p.h >= self.hue_lo && p.h <= self.hue_hi
         }
     }
 
@@ -554,8 +597,8 @@ struct Segmentation {
 struct Prefilter {
     shift: u32,
     min_value: u8,
-    /// The CPU has AVX2 (x86_64): [`Prefilter::test_row`] runs its AVX2 build.
-    avx2: bool,
+    /// The build of [`Prefilter::test_row`] to run.
+    simd: Simd,
 }
 
 /// Byte masks of the pixel starts (byte offsets ≡ 0 mod 3) in an 8-byte word whose
@@ -585,7 +628,7 @@ impl Prefilter {
         Self {
             shift,
             min_value: classes.iter().map(|c| c.min_value).min().unwrap_or(0).clamp(0, 255) as u8,
-            avx2: has_avx2(),
+            simd: Simd::detect(),
         }
     }
 
@@ -605,27 +648,47 @@ impl Prefilter {
     #[inline]
     fn test_row(&self, row: &[u8], flags: &mut [u8]) -> bool {
         #[cfg(target_arch = "x86_64")]
-        if self.avx2 {
-            // SAFETY: the CPU supports AVX2 (checked at run time in `has_avx2`).
-            return unsafe { test_row_avx2(self, row, flags) };
+        match self.simd {
+            // SAFETY: the CPU supports AVX-512BW (checked at run time in `Simd::detect`).
+            Simd::Avx512 => return unsafe { test_row_avx512(self, row, flags) },
+            // SAFETY: the CPU supports AVX2 (checked at run time in `Simd::detect`).
+            Simd::Avx2 => return unsafe { test_row_avx2(self, row, flags) },
+            Simd::Portable => {}
         }
         self.test_row_portable(row, flags)
     }
 
+    /// The row test with the shift as a constant (a u8 shift by a constant vectorises
+    /// without widening to u16).
     #[inline(always)]
     fn test_row_portable(&self, row: &[u8], flags: &mut [u8]) -> bool {
-        let (minv, shift) = (self.min_value, self.shift);
+        match self.shift {
+            0 => self.test_row_k::<0>(row, flags),
+            1 => self.test_row_k::<1>(row, flags),
+            2 => self.test_row_k::<2>(row, flags),
+            3 => self.test_row_k::<3>(row, flags),
+            4 => self.test_row_k::<4>(row, flags),
+            5 => self.test_row_k::<5>(row, flags),
+            6 => self.test_row_k::<6>(row, flags),
+            7 => self.test_row_k::<7>(row, flags),
+            _ => self.test_row_k::<8>(row, flags),
+        }
+    }
+
+    #[inline(always)]
+    fn test_row_k<const K: u32>(&self, row: &[u8], flags: &mut [u8]) -> bool {
+        let minv = self.min_value;
         let one = |a: u8, b: u8, c: u8| {
             let max = a.max(b).max(c);
             let min = a.min(b).min(c);
-            // `max >> shift` in u16 (shift ≤ 8; a u8 shift by 8 would overflow).
-            let need = ((max as u16) >> shift) as u8;
+            // `max >> K` (K ≤ 8; a u8 shift by 8 would overflow).
+            let need = if K >= 8 { 0 } else { max >> (K & 7) };
             ((max >= minv) & (max - min >= need)) as u8
         };
         let n = row.len().saturating_sub(2).min(flags.len());
         // Blocks of B offsets with fixed-size arrays, so that the loop has no bounds
         // checks and vectorises.
-        const B: usize = 32;
+        const B: usize = 64;
         let mut i = 0;
         let mut any = 0u8;
         while i + B + 2 <= row.len() && i + B <= n {
@@ -652,15 +715,30 @@ impl Prefilter {
     }
 }
 
-/// Whether the CPU has AVX2 (cached by the standard library).
-fn has_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
+/// Which build of [`Prefilter::test_row`] the CPU can run (ordered: each needs more of
+/// the CPU than the one before).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum Simd {
+    Portable,
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    Avx2,
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    Avx512,
+}
+
+impl Simd {
+    /// The best build for this CPU (feature detection is cached by the standard library).
+    fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512bw") {
+                return Simd::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return Simd::Avx2;
+            }
+        }
+        Simd::Portable
     }
 }
 
@@ -668,6 +746,14 @@ fn has_avx2() -> bool {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn test_row_avx2(pre: &Prefilter, row: &[u8], flags: &mut [u8]) -> bool {
+    pre.test_row_portable(row, flags)
+}
+
+/// [`Prefilter::test_row`]'s portable code compiled for AVX-512BW (64 bytes per
+/// operation).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw")]
+fn test_row_avx512(pre: &Prefilter, row: &[u8], flags: &mut [u8]) -> bool {
     pre.test_row_portable(row, flags)
 }
 
@@ -700,8 +786,9 @@ fn for_each_flagged_pixel(flags: &[u8], width: usize, mut f: impl FnMut(usize)) 
 /// The class label of a pixel: 0 for none, `1 + i` for the first class `i` it passes.
 #[inline]
 fn class_of(ints: &[IntClass], rgb: [u8; 3]) -> u8 {
+    let hsv = IntHsv::of(rgb);
     for (i, c) in ints.iter().enumerate() {
-        if c.test(rgb) {
+        if c.test_hsv(&hsv) {
             return (i + 1) as u8;
         }
     }

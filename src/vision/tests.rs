@@ -635,9 +635,14 @@ fn row_prefilter_matches_the_pixel_prefilter() {
             }
             row[768..771].copy_from_slice(&[g, r, 7]);
             pre.test_row(&row, &mut flags);
-            let mut portable = vec![0u8; flags.len()];
-            pre.test_row_portable(&row, &mut portable);
-            assert_eq!(flags[..row.len() - 2], portable[..row.len() - 2], "r {r} g {g}");
+            for simd in [Simd::Portable, Simd::Avx2, Simd::Avx512] {
+                if simd > Simd::detect() {
+                    continue;
+                }
+                let mut other = vec![0u8; flags.len()];
+                Prefilter { simd, ..pre }.test_row(&row, &mut other);
+                assert_eq!(flags[..row.len() - 2], other[..row.len() - 2], "{simd:?} r {r} g {g}");
+            }
             flagged.clear();
             for_each_flagged_pixel(&flags, 257, |x| flagged.push(x));
             let expect: Vec<usize> = (0..257)
@@ -649,6 +654,35 @@ fn row_prefilter_matches_the_pixel_prefilter() {
                 if class_of(&ints, px) != 0 {
                     assert!(pre.test(px[0], px[1], px[2]), "{px:?}");
                 }
+            }
+        }
+    }
+}
+
+/// The integer HSV with the reciprocal table gives exactly the hue of the plain `i32`
+/// divisions (the previous form of the test), on every RGB colour.
+#[test]
+fn reciprocal_hue_matches_integer_division() {
+    for r in 0..=255u8 {
+        for g in 0..=255u8 {
+            for b in 0..=255u8 {
+                let p = IntHsv::of([r, g, b]);
+                let (ri, gi, bi) = (r as i32, g as i32, b as i32);
+                let max = ri.max(gi).max(bi);
+                let c = max - ri.min(gi).min(bi);
+                assert_eq!((p.max, p.c), (max, c));
+                if c == 0 {
+                    continue;
+                }
+                let h = if max == ri {
+                    (60 * HUE_SCALE * (gi - bi)) / c
+                } else if max == gi {
+                    120 * HUE_SCALE + (60 * HUE_SCALE * (bi - ri)) / c
+                } else {
+                    240 * HUE_SCALE + (60 * HUE_SCALE * (ri - gi)) / c
+                };
+                let h = if h < 0 { h + HUE_FULL } else { h };
+                assert_eq!(p.h, h, "({r}, {g}, {b})");
             }
         }
     }
