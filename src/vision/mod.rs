@@ -1056,12 +1056,14 @@ fn refine(
         }
     }
     let mut stack: Vec<(u32, u32)> = Vec::new();
-    for y in y0..=y1 {
-        for x in x0..=x1 {
-            if (x == x0 || x == x1 || y == y0 || y == y1) && inside[idx(x, y)] == 2 {
-                inside[idx(x, y)] = 0;
-                stack.push((x, y));
-            }
+    // Seeds: the window's border pixels outside the component (each once).
+    let border = (x0..=x1)
+        .flat_map(|x| [(x, y0), (x, y1)])
+        .chain((y0 + 1..y1).flat_map(|y| [(x0, y), (x1, y)]));
+    for (x, y) in border {
+        if inside[idx(x, y)] == 2 {
+            inside[idx(x, y)] = 0;
+            stack.push((x, y));
         }
     }
     // 4-connected flood of the outside (the component is 8-connected).
