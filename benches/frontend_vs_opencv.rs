@@ -18,7 +18,7 @@ use std::hint::black_box;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use serde_json::json;
 use stereoservo::recording::{DirectoryWriter, RecordingEvent, RecordingMeta, decode_image, open_recording};
 use stereoservo::sim::point::Scenario;
@@ -192,12 +192,10 @@ fn main() -> Result<()> {
         stages();
         return Ok(());
     }
-    if args.iter().any(|a| a == "--bench") && args.len() == 1 {
-        // `cargo bench` without arguments: nothing to do.
-        eprintln!("frontend_vs_opencv: pass --make-recording DIR, --recording DIR or --stages");
-        return Ok(());
-    }
-    bail!(
-        "usage: --make-recording DIR [--frames N] [--jpeg Q] [--truth FILE] | --recording DIR [--repeat K] [--out FILE] | --stages"
-    )
+    // No mode (e.g. `cargo bench` or `cargo test --benches` running every bench
+    // target): nothing to do, not an error.
+    eprintln!(
+        "frontend_vs_opencv: usage: --make-recording DIR [--frames N] [--jpeg Q] [--truth FILE] | --recording DIR [--repeat K] [--out FILE] | --stages"
+    );
+    Ok(())
 }
