@@ -407,6 +407,32 @@ impl IntClass {
         self.test_hsv(&IntHsv::of(rgb))
     }
 
+    /// The test as it was written before the fused pass (per class, with `i32`
+    /// divisions); the same results as [`IntClass::test`]. Used by the reference
+    /// pipeline only, so that it keeps the previous pipeline's cost.
+    fn test_by_division(&self, [r, g, b]: [u8; 3]) -> bool {
+        let (r, g, b) = (r as i32, g as i32, b as i32);
+        let max = r.max(g).max(b);
+        let min = r.min(g).min(b);
+        let c = max - min;
+        if max < self.min_value || c == 0 || c * 256 < self.sat256 * max {
+            return false;
+        }
+        let h = if max == r {
+            (60 * HUE_SCALE * (g - b)) / c
+        } else if max == g {
+            120 * HUE_SCALE + (60 * HUE_SCALE * (b - r)) / c
+        } else {
+            240 * HUE_SCALE + (60 * HUE_SCALE * (r - g)) / c
+        };
+        let h = if h < 0 { h + HUE_FULL } else { h };
+        if self.wraps {
+            h >= self.hue_lo || h <= self.hue_hi
+        } else {
+            h >= self.hue_lo && h <= self.hue_hi
+        }
+    }
+
     /// The test on a pixel's integer HSV.
     #[inline]
     fn test_hsv(&self, p: &IntHsv) -> bool {
@@ -437,6 +463,24 @@ pub fn classify(image: &RgbImage, classes: &[&ColorClass]) -> GrayImage {
     for (dst, px) in out.as_mut().iter_mut().zip(image.as_raw().chunks_exact(3)) {
         if pre.test(px[0], px[1], px[2]) {
             *dst = class_of(&ints, [px[0], px[1], px[2]]);
+        }
+    }
+    out
+}
+
+/// [`classify`] as it was written before the fused pass: every class tested on every
+/// pixel with `i32` divisions. The same output; the reference pipeline's first step.
+fn classify_reference(image: &RgbImage, classes: &[&ColorClass]) -> GrayImage {
+    let ints: Vec<IntClass> = classes.iter().take(254).map(|c| IntClass::new(c)).collect();
+    let (w, h) = image.dimensions();
+    let mut out = GrayImage::new(w, h);
+    for (dst, px) in out.as_mut().iter_mut().zip(image.as_raw().chunks_exact(3)) {
+        let rgb = [px[0], px[1], px[2]];
+        for (i, c) in ints.iter().enumerate() {
+            if c.test_by_division(rgb) {
+                *dst = (i + 1) as u8;
+                break;
+            }
         }
     }
     out
@@ -1304,10 +1348,12 @@ pub fn segment_only(image: &RgbImage, cfg: &VisionConfig) -> (usize, usize) {
     (seg.runs.len(), seg.moments.len() - 1)
 }
 
-/// [`detect_both`] by the reference pipeline: [`classify`] into a label image,
-/// imageproc's `connected_components`, a moments pass over the label image. Same
-/// results as [`detect_both`], several times slower; kept as the in-process baseline of
-/// the benchmarks and as the oracle of the tests.
+/// [`detect_both`] by the reference pipeline, the one before the fused pass: the
+/// per-pixel colour test into a label image (as [`classify`] was written, with `i32`
+/// divisions), imageproc's `connected_components`, a moments pass over the label
+/// image, then the same selection and refinement. Same results as [`detect_both`],
+/// several times slower; kept as the in-process baseline of the benchmarks and as the
+/// oracle of the tests.
 #[doc(hidden)]
 pub fn detect_both_reference(
     image: &RgbImage,
@@ -1316,7 +1362,7 @@ pub fn detect_both_reference(
     if image.width() == 0 || image.height() == 0 {
         return (Err(MarkerError::NotFound), Err(MarkerError::NotFound));
     }
-    let labels = classify(image, &[&cfg.target, &cfg.end_effector]);
+    let labels = classify_reference(image, &[&cfg.target, &cfg.end_effector]);
     let comps = components(&labels);
     let source = CompSource::Labels(&comps.labels);
     (

@@ -583,6 +583,8 @@ fn fast_pipeline_matches_the_reference() {
     frames.push(RgbImage::from_pixel(9, 1, Rgb([200, 20, 20])));
     for (i, img) in frames.iter().enumerate() {
         assert_eq!(detect_both(img, &cfg), detect_both_reference(img, &cfg), "frame {i}");
+        let classes = [&cfg.target, &cfg.end_effector];
+        assert_eq!(classify(img, &classes), classify_reference(img, &classes), "frame {i}");
     }
     // A random label pattern stresses the run labelling (diagonal contacts, class
     // boundaries inside a run).
