@@ -1152,28 +1152,36 @@ fn refine(
     const BAND_OUT: u8 = 1;
     const BAND_IN: u8 = 2;
     const PURE_IN: u8 = 3;
-    let mut h_any = vec![false; ww * wh];
-    let mut h_all = vec![false; ww * wh];
-    for r in 0..wh {
-        let row = &inside[r * ww..(r + 1) * ww];
+    // Row pass: of each pixel's horizontal 3-segment (clamped), whether any / all of
+    // its pixels are inside (bytes 0/1, branch-free).
+    let is_in_b: Vec<u8> = inside.iter().map(|&v| (v != 0) as u8).collect();
+    let mut h_any = vec![0u8; ww * wh];
+    let mut h_all = vec![0u8; ww * wh];
+    for ((row, any), all) in is_in_b
+        .chunks_exact(ww)
+        .zip(h_any.chunks_exact_mut(ww))
+        .zip(h_all.chunks_exact_mut(ww))
+    {
         for c in 0..ww {
-            let seg = &row[c.saturating_sub(1)..(c + 2).min(ww)];
-            h_any[r * ww + c] = seg.iter().any(|&v| v != 0);
-            h_all[r * ww + c] = seg.iter().all(|&v| v != 0);
+            let (l, r) = (row[c.saturating_sub(1)], row[(c + 1).min(ww - 1)]);
+            any[c] = l | row[c] | r;
+            all[c] = l & row[c] & r;
         }
     }
+    // Column pass over three rows (clamped) and the kind.
     let mut kind = vec![PURE_OUT; ww * wh];
     for r in 0..wh {
-        let rows = r.saturating_sub(1)..(r + 2).min(wh);
+        let (ra, rb) = (r.saturating_sub(1) * ww, (r + 1).min(wh - 1) * ww);
+        let rc = r * ww;
         for c in 0..ww {
-            let here = inside[r * ww + c] != 0;
-            let any_in = rows.clone().any(|rr| h_any[rr * ww + c]);
-            let any_out = !rows.clone().all(|rr| h_all[rr * ww + c]);
-            kind[r * ww + c] = match (here, any_in, any_out) {
-                (true, _, false) => PURE_IN,
-                (true, _, true) => BAND_IN,
-                (false, true, _) => BAND_OUT,
-                (false, false, _) => PURE_OUT,
+            let any_in = h_any[ra + c] | h_any[rc + c] | h_any[rb + c];
+            let all_in = h_all[ra + c] & h_all[rc + c] & h_all[rb + c];
+            let here = is_in_b[rc + c];
+            kind[rc + c] = match (here != 0, all_in != 0, any_in != 0) {
+                (true, true, _) => PURE_IN,
+                (true, false, _) => BAND_IN,
+                (false, _, true) => BAND_OUT,
+                (false, _, false) => PURE_OUT,
             };
         }
     }
