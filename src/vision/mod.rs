@@ -1,14 +1,20 @@
 //! The vision front end: colour segmentation of the two markers (the red end-effector
 //! mark Q and the yellow target ball P) and their sub-pixel centroids.
 //!
-//! Pipeline, per image (designed so that the passes can be fused later):
+//! Pipeline, per image:
 //!
-//! 1. [`classify`]: one pass over the RGB pixels with integer arithmetic giving a
-//!    per-pixel class label (`u8`: 0 none, `1 + i` for the i-th [`ColorClass`]).
-//! 2. Connected components of the label image (imageproc's labelling, 8-connectivity;
-//!    pixels of different classes are never joined).
-//! 3. One pass accumulating raw moments (count, Σx, Σy, Σx², Σy², Σxy, bounding box)
-//!    per component.
+//! 1. One fused pass over the RGB pixels, row by row: a branch-free, division-free
+//!    prefilter (the loosest saturation and value thresholds of the classes) marks the
+//!    few pixels that may belong to a class; only those get the exact integer hue test
+//!    (the same test as [`classify`], which gives a per-pixel class label for logging:
+//!    `u8`, 0 none, `1 + i` for the i-th [`ColorClass`]). Consecutive pixels of one
+//!    class on a row form a run.
+//! 2. Connected components (8-connectivity; pixels of different classes are never
+//!    joined) by union-find over the runs of consecutive rows, not over pixels.
+//! 3. Raw moments (count, Σx, Σy, Σx², Σy², Σxy, bounding box) per component,
+//!    accumulated per run in closed form. The components and moments are exactly those
+//!    of imageproc's labelling of the label image (the reference pipeline,
+//!    [`detect_both_reference`]).
 //! 4. Per class: candidates filtered by area and roundness, the best one picked by
 //!    size × roundness², the frame rejected when it is ambiguous or the blob clipped.
 //! 5. Refinement of the chosen blob only: holes (the white specular highlight) are
@@ -306,6 +312,56 @@ impl MarkerDetections {
 const HUE_SCALE: i32 = 16;
 const HUE_FULL: i32 = 360 * HUE_SCALE;
 
+/// ⌈2³² / d⌉ for d in 1..=255 (0 for d = 0): ⌊n / d⌋ = (n · RECIP[d]) >> 32 exactly for
+/// 0 ≤ n < 2³² / 255 (with RECIP[d]·d = 2³² + e, e < d, the error n·e / (d·2³²) stays
+/// below 1/d).
+const RECIP: [u64; 256] = {
+    let mut t = [0u64; 256];
+    let mut d = 1;
+    while d < 256 {
+        t[d] = (1u64 << 32).div_ceil(d as u64);
+        d += 1;
+    }
+    t
+};
+
+/// A pixel's integer HSV: V = max, chroma C = max − min, hue in 1/HUE_SCALE degree
+/// (HSV hue with the divisions truncated toward zero, as `i32` division does; 0 when C
+/// = 0).
+#[derive(Debug, Clone, Copy)]
+struct IntHsv {
+    max: i32,
+    c: i32,
+    h: i32,
+}
+
+impl IntHsv {
+    #[inline]
+    fn of([r, g, b]: [u8; 3]) -> Self {
+        let (r, g, b) = (r as i32, g as i32, b as i32);
+        let max = r.max(g).max(b);
+        let min = r.min(g).min(b);
+        let c = max - min;
+        if c == 0 {
+            return Self { max, c, h: 0 };
+        }
+        // n / c truncated toward zero, by the reciprocal table (|n| ≤ 960 · 255).
+        let div = |n: i32| {
+            let q = ((n.unsigned_abs() as u64 * RECIP[c as usize]) >> 32) as i32;
+            if n < 0 { -q } else { q }
+        };
+        let h = if max == r {
+            div(60 * HUE_SCALE * (g - b))
+        } else if max == g {
+            120 * HUE_SCALE + div(60 * HUE_SCALE * (b - r))
+        } else {
+            240 * HUE_SCALE + div(60 * HUE_SCALE * (r - g))
+        };
+        let h = if h < 0 { h + HUE_FULL } else { h };
+        Self { max, c, h }
+    }
+}
+
 /// A [`ColorClass`] turned into integer thresholds.
 #[derive(Debug, Clone, Copy)]
 struct IntClass {
@@ -347,7 +403,14 @@ impl IntClass {
     }
 
     #[inline]
-    fn test(&self, [r, g, b]: [u8; 3]) -> bool {
+    fn test(&self, rgb: [u8; 3]) -> bool {
+        self.test_hsv(&IntHsv::of(rgb))
+    }
+
+    /// The test as it was written before the fused pass (per class, with `i32`
+    /// divisions); the same results as [`IntClass::test`]. Used by the reference
+    /// pipeline only, so that it keeps the previous pipeline's cost.
+    fn test_by_division(&self, [r, g, b]: [u8; 3]) -> bool {
         let (r, g, b) = (r as i32, g as i32, b as i32);
         let max = r.max(g).max(b);
         let min = r.min(g).min(b);
@@ -355,7 +418,6 @@ impl IntClass {
         if max < self.min_value || c == 0 || c * 256 < self.sat256 * max {
             return false;
         }
-        // HSV hue, 1/HUE_SCALE degree units.
         let h = if max == r {
             (60 * HUE_SCALE * (g - b)) / c
         } else if max == g {
@@ -371,6 +433,19 @@ impl IntClass {
         }
     }
 
+    /// The test on a pixel's integer HSV.
+    #[inline]
+    fn test_hsv(&self, p: &IntHsv) -> bool {
+        if p.max < self.min_value || p.c == 0 || p.c * 256 < self.sat256 * p.max {
+            return false;
+        }
+        if self.wraps {
+            p.h >= self.hue_lo || p.h <= self.hue_hi
+        } else {
+            p.h >= self.hue_lo && p.h <= self.hue_hi
+        }
+    }
+
     /// Class strength ×1024 (see `new`).
     #[inline]
     fn strength(&self, [r, g, b]: [u8; 3]) -> i32 {
@@ -382,12 +457,27 @@ impl IntClass {
 /// `classes` that the pixel passes. At most 254 classes.
 pub fn classify(image: &RgbImage, classes: &[&ColorClass]) -> GrayImage {
     let ints: Vec<IntClass> = classes.iter().take(254).map(|c| IntClass::new(c)).collect();
+    let pre = Prefilter::new(&ints);
+    let (w, h) = image.dimensions();
+    let mut out = GrayImage::new(w, h);
+    for (dst, px) in out.as_mut().iter_mut().zip(image.as_raw().chunks_exact(3)) {
+        if pre.test(px[0], px[1], px[2]) {
+            *dst = class_of(&ints, [px[0], px[1], px[2]]);
+        }
+    }
+    out
+}
+
+/// [`classify`] as it was written before the fused pass: every class tested on every
+/// pixel with `i32` divisions. The same output; the reference pipeline's first step.
+fn classify_reference(image: &RgbImage, classes: &[&ColorClass]) -> GrayImage {
+    let ints: Vec<IntClass> = classes.iter().take(254).map(|c| IntClass::new(c)).collect();
     let (w, h) = image.dimensions();
     let mut out = GrayImage::new(w, h);
     for (dst, px) in out.as_mut().iter_mut().zip(image.as_raw().chunks_exact(3)) {
         let rgb = [px[0], px[1], px[2]];
         for (i, c) in ints.iter().enumerate() {
-            if c.test(rgb) {
+            if c.test_by_division(rgb) {
                 *dst = (i + 1) as u8;
                 break;
             }
@@ -510,12 +600,391 @@ fn components(classes: &GrayImage) -> Components {
     Components { labels, moments }
 }
 
+/// Where [`refine`] finds the pixels of a component.
+#[derive(Clone, Copy)]
+enum CompSource<'a> {
+    /// A label image (the reference pipeline).
+    Labels(&'a image::ImageBuffer<Luma<u32>, Vec<u32>>),
+    /// Run-length segments (the fast pipeline).
+    Runs(&'a Segmentation),
+}
+
+// ---------------------------------------------------------------------------------
+// Fused pass: colour test, run-length encoding, run labelling, moments.
+
+/// A horizontal run of pixels of one class on one row: columns `x0..x1`.
+#[derive(Debug, Clone, Copy)]
+struct Run {
+    y: u32,
+    x0: u32,
+    x1: u32,
+    class: u8,
+}
+
+/// The run-length segmentation of one image.
+struct Segmentation {
+    /// All runs, in raster order.
+    runs: Vec<Run>,
+    /// Component label of each run (1-based, in order of first appearance).
+    run_label: Vec<u32>,
+    /// `runs[row_start[y]..row_start[y + 1]]` are the runs of row y (height + 1 entries).
+    row_start: Vec<u32>,
+    /// Indexed by component label (0 unused).
+    moments: Vec<Moments>,
+}
+
+/// A cheap, division-free superset of the classes' colour tests: value at least the
+/// smallest `min_value` and chroma c = max − min at least max >> `shift`, with 2^−shift
+/// no larger than the smallest saturation threshold. Every pixel of any class passes it
+/// (and almost no background pixel does); the exact test follows on those that pass.
+#[derive(Debug, Clone, Copy)]
+struct Prefilter {
+    shift: u32,
+    min_value: u8,
+    /// The build of [`Prefilter::test_row`] to run.
+    simd: Simd,
+}
+
+/// Byte masks of the pixel starts (byte offsets ≡ 0 mod 3) in an 8-byte word whose
+/// first byte has offset ≡ `o` mod 3, indexed by o.
+const PIXEL_START_MASKS: [u64; 3] = {
+    let mut m = [0u64; 3];
+    let mut o = 0;
+    while o < 3 {
+        let mut k = 0;
+        while k < 8 {
+            if (o + k) % 3 == 0 {
+                m[o] |= 0xFF << (8 * k);
+            }
+            k += 1;
+        }
+        o += 1;
+    }
+    m
+};
+
+impl Prefilter {
+    fn new(classes: &[IntClass]) -> Self {
+        let sat256 = classes.iter().map(|c| c.sat256).min().unwrap_or(0).clamp(0, 256);
+        // Smallest shift with sat256 · 2^shift ≥ 256: then c·256 ≥ sat256·max implies
+        // c ≥ max / 2^shift ≥ max >> shift.
+        let shift = (0..8).find(|&k| sat256 << k >= 256).unwrap_or(8);
+        Self {
+            shift,
+            min_value: classes.iter().map(|c| c.min_value).min().unwrap_or(0).clamp(0, 255) as u8,
+            simd: Simd::detect(),
+        }
+    }
+
+    /// Whether a pixel may belong to a class.
+    #[inline(always)]
+    fn test(&self, r: u8, g: u8, b: u8) -> bool {
+        let max = r.max(g).max(b);
+        let min = r.min(g).min(b);
+        let c = max - min;
+        max >= self.min_value && c >= ((max as u32) >> self.shift) as u8
+    }
+
+    /// [`Prefilter::test`] at every byte offset i of an RGB row, on the bytes i, i + 1,
+    /// i + 2, into `flags` (length ≥ row length − 2): contiguous u8 arithmetic, which the
+    /// compiler vectorises. The offsets 3x are the pixels; the others are ignored.
+    /// Returns whether any flag was set (a row without one needs no scan).
+    #[inline]
+    fn test_row(&self, row: &[u8], flags: &mut [u8]) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        match self.simd {
+            // SAFETY: the CPU supports AVX-512BW (checked at run time in `Simd::detect`).
+            Simd::Avx512 => return unsafe { test_row_avx512(self, row, flags) },
+            // SAFETY: the CPU supports AVX2 (checked at run time in `Simd::detect`).
+            Simd::Avx2 => return unsafe { test_row_avx2(self, row, flags) },
+            Simd::Portable => {}
+        }
+        self.test_row_portable(row, flags)
+    }
+
+    /// The row test with the shift as a constant (a u8 shift by a constant vectorises
+    /// without widening to u16).
+    #[inline(always)]
+    fn test_row_portable(&self, row: &[u8], flags: &mut [u8]) -> bool {
+        match self.shift {
+            0 => self.test_row_k::<0>(row, flags),
+            1 => self.test_row_k::<1>(row, flags),
+            2 => self.test_row_k::<2>(row, flags),
+            3 => self.test_row_k::<3>(row, flags),
+            4 => self.test_row_k::<4>(row, flags),
+            5 => self.test_row_k::<5>(row, flags),
+            6 => self.test_row_k::<6>(row, flags),
+            7 => self.test_row_k::<7>(row, flags),
+            _ => self.test_row_k::<8>(row, flags),
+        }
+    }
+
+    #[inline(always)]
+    fn test_row_k<const K: u32>(&self, row: &[u8], flags: &mut [u8]) -> bool {
+        let minv = self.min_value;
+        let one = |a: u8, b: u8, c: u8| {
+            let max = a.max(b).max(c);
+            let min = a.min(b).min(c);
+            // `max >> K` (K ≤ 8; a u8 shift by 8 would overflow).
+            let need = if K >= 8 { 0 } else { max >> (K & 7) };
+            ((max >= minv) & (max - min >= need)) as u8
+        };
+        let n = row.len().saturating_sub(2).min(flags.len());
+        // Blocks of B offsets with fixed-size arrays, so that the loop has no bounds
+        // checks and vectorises.
+        const B: usize = 64;
+        let mut i = 0;
+        let mut any = 0u8;
+        while i + B + 2 <= row.len() && i + B <= n {
+            let Ok(win) = <&[u8; B + 2]>::try_from(&row[i..i + B + 2]) else {
+                break;
+            };
+            let Ok(out) = <&mut [u8; B]>::try_from(&mut flags[i..i + B]) else {
+                break;
+            };
+            let mut acc = 0u8;
+            for k in 0..B {
+                out[k] = one(win[k], win[k + 1], win[k + 2]);
+                acc |= out[k];
+            }
+            any |= acc;
+            i += B;
+        }
+        while i < n {
+            flags[i] = one(row[i], row[i + 1], row[i + 2]);
+            any |= flags[i];
+            i += 1;
+        }
+        any != 0
+    }
+}
+
+/// Which build of [`Prefilter::test_row`] the CPU can run (ordered: each needs more of
+/// the CPU than the one before).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum Simd {
+    Portable,
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    Avx2,
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    Avx512,
+}
+
+impl Simd {
+    /// The best build for this CPU (feature detection is cached by the standard library).
+    fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512bw") {
+                return Simd::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return Simd::Avx2;
+            }
+        }
+        Simd::Portable
+    }
+}
+
+/// [`Prefilter::test_row`]'s portable code compiled for AVX2 (32 bytes per operation).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn test_row_avx2(pre: &Prefilter, row: &[u8], flags: &mut [u8]) -> bool {
+    pre.test_row_portable(row, flags)
+}
+
+/// [`Prefilter::test_row`]'s portable code compiled for AVX-512BW (64 bytes per
+/// operation).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw")]
+fn test_row_avx512(pre: &Prefilter, row: &[u8], flags: &mut [u8]) -> bool {
+    pre.test_row_portable(row, flags)
+}
+
+/// Calls `f(x)` for each pixel x whose flag (at byte offset 3x, see
+/// [`Prefilter::test_row`]) is set, in increasing order.
+#[inline]
+fn for_each_flagged_pixel(flags: &[u8], width: usize, mut f: impl FnMut(usize)) {
+    let flags = &flags[..flags.len().min(3 * width)];
+    let mut chunks = flags.chunks_exact(8);
+    let mut base = 0usize;
+    for chunk in &mut chunks {
+        let word = u64::from_le_bytes([
+            chunk[0], chunk[1], chunk[2], chunk[3], chunk[4], chunk[5], chunk[6], chunk[7],
+        ]);
+        let mut word = word & PIXEL_START_MASKS[base % 3];
+        while word != 0 {
+            let k = (word.trailing_zeros() / 8) as usize;
+            f((base + k) / 3);
+            word &= !(0xFFu64 << (8 * k));
+        }
+        base += 8;
+    }
+    for (k, &v) in chunks.remainder().iter().enumerate() {
+        if v != 0 && (base + k).is_multiple_of(3) {
+            f((base + k) / 3);
+        }
+    }
+}
+
+/// The class label of a pixel: 0 for none, `1 + i` for the first class `i` it passes.
+#[inline]
+fn class_of(ints: &[IntClass], rgb: [u8; 3]) -> u8 {
+    let hsv = IntHsv::of(rgb);
+    for (i, c) in ints.iter().enumerate() {
+        if c.test_hsv(&hsv) {
+            return (i + 1) as u8;
+        }
+    }
+    0
+}
+
+/// Appends the runs of one image row to `runs`. `flags` is a scratch buffer of the
+/// row's length in bytes.
+fn row_runs(row: &[u8], y: u32, ints: &[IntClass], pre: &Prefilter, flags: &mut [u8], runs: &mut Vec<Run>) {
+    if !pre.test_row(row, flags) {
+        return;
+    }
+    // The open run: (class, x0, x1).
+    let mut open: Option<(u8, u32, u32)> = None;
+    for_each_flagged_pixel(flags, row.len() / 3, |x| {
+        let k = class_of(ints, [row[3 * x], row[3 * x + 1], row[3 * x + 2]]);
+        let x = x as u32;
+        match open {
+            Some((c, _, ref mut x1)) if c == k && *x1 == x => *x1 = x + 1,
+            _ => {
+                if let Some((class, x0, x1)) = open.take() {
+                    runs.push(Run { y, x0, x1, class });
+                }
+                if k != 0 {
+                    open = Some((k, x, x + 1));
+                }
+            }
+        }
+    });
+    if let Some((class, x0, x1)) = open {
+        runs.push(Run { y, x0, x1, class });
+    }
+}
+
+fn find(parent: &mut [u32], mut i: u32) -> u32 {
+    while parent[i as usize] != i {
+        let p = parent[i as usize];
+        parent[i as usize] = parent[p as usize];
+        i = p;
+    }
+    i
+}
+
+/// Joins the sets of runs `a` and `b`; the root is the smaller index (the set's first
+/// run in raster order).
+fn union(parent: &mut [u32], a: u32, b: u32) {
+    let (ra, rb) = (find(parent, a), find(parent, b));
+    if ra < rb {
+        parent[rb as usize] = ra;
+    } else if rb < ra {
+        parent[ra as usize] = rb;
+    }
+}
+
+/// Σ k² for k in 0..m.
+#[inline]
+fn sum_sq_below(m: u64) -> u64 {
+    if m == 0 { 0 } else { m * (m - 1) * (2 * m - 1) / 6 }
+}
+
+impl Moments {
+    /// Adds the pixels of a run (closed-form sums).
+    #[inline]
+    fn add_run(&mut self, run: &Run) {
+        let (x0, x1, y) = (run.x0 as u64, run.x1 as u64, run.y as u64);
+        let n = x1 - x0;
+        let sx = (x0 + x1 - 1) * n / 2;
+        self.n += n;
+        self.sx += sx;
+        self.sy += y * n;
+        self.sxx += sum_sq_below(x1) - sum_sq_below(x0);
+        self.syy += y * y * n;
+        self.sxy += y * sx;
+        self.min_x = self.min_x.min(run.x0);
+        self.max_x = self.max_x.max(run.x1 - 1);
+        self.min_y = self.min_y.min(run.y);
+        self.max_y = self.max_y.max(run.y);
+    }
+}
+
+/// The fused pass: colour test of every pixel (division-free prefilter, the exact
+/// integer hue test only on saturated pixels), run-length segments per class and row,
+/// 8-connected labelling of the runs by union-find, moments per component from the runs.
+/// Components and moments are identical to those of [`components`] on [`classify`]'s
+/// output.
+fn segment(image: &RgbImage, classes: &[&ColorClass]) -> Segmentation {
+    let ints: Vec<IntClass> = classes.iter().take(254).map(|c| IntClass::new(c)).collect();
+    let pre = Prefilter::new(&ints);
+    let (w, h) = image.dimensions();
+    let stride = 3 * w as usize;
+    let mut flags = vec![0u8; stride];
+    let mut runs: Vec<Run> = Vec::new();
+    let mut row_start: Vec<u32> = Vec::with_capacity(h as usize + 1);
+    let mut parent: Vec<u32> = Vec::new();
+    let mut prev = 0..0usize;
+    for (y, row) in image.as_raw().chunks_exact(stride.max(1)).take(h as usize).enumerate() {
+        let start = runs.len();
+        row_start.push(start as u32);
+        row_runs(row, y as u32, &ints, &pre, &mut flags, &mut runs);
+        let cur = start..runs.len();
+        parent.extend(cur.clone().map(|i| i as u32));
+        // 8-connectivity between rows: [a, b) on row y − 1 touches [c, d) on row y iff
+        // a ≤ d and c ≤ b.
+        let mut p = prev.start;
+        for i in cur.clone() {
+            let r = runs[i];
+            while p < prev.end && runs[p].x1 < r.x0 {
+                p += 1;
+            }
+            let mut j = p;
+            while j < prev.end && runs[j].x0 <= r.x1 {
+                if runs[j].class == r.class {
+                    union(&mut parent, j as u32, i as u32);
+                }
+                j += 1;
+            }
+        }
+        prev = cur;
+    }
+    row_start.push(runs.len() as u32);
+    // Labels in order of first appearance; the root of a set is its first run.
+    let mut moments = vec![Moments::EMPTY];
+    let mut run_label = vec![0u32; runs.len()];
+    for i in 0..runs.len() {
+        let root = find(&mut parent, i as u32) as usize;
+        let label = if root == i {
+            moments.push(Moments {
+                class: runs[i].class,
+                ..Moments::EMPTY
+            });
+            (moments.len() - 1) as u32
+        } else {
+            run_label[root]
+        };
+        run_label[i] = label;
+        moments[label as usize].add_run(&runs[i]);
+    }
+    Segmentation {
+        runs,
+        run_label,
+        row_start,
+        moments,
+    }
+}
+
 // ---------------------------------------------------------------------------------
 // Selection and refinement.
 
 fn select(
     image: &RgbImage,
-    comps: &Components,
+    moments: &[Moments],
+    source: CompSource<'_>,
     class_label: u8,
     class: &ColorClass,
     cfg: &VisionConfig,
@@ -526,7 +995,7 @@ fn select(
     let mut largest_clipped: u64 = 0;
     // (label, area, roundness, score)
     let mut cands: Vec<(u32, u64, f64, f64)> = Vec::new();
-    for (label, m) in comps.moments.iter().enumerate() {
+    for (label, m) in moments.iter().enumerate() {
         if m.n == 0 || m.class != class_label {
             continue;
         }
@@ -577,8 +1046,8 @@ fn select(
         .max()
         .unwrap_or(0)
         .max(largest_clipped);
-    let m = &comps.moments[best_label as usize];
-    let mut blob = refine(image, &comps.labels, best_label, m, &IntClass::new(class), cfg);
+    let m = &moments[best_label as usize];
+    let mut blob = refine(image, source, best_label, m, &IntClass::new(class), cfg);
     let sep = 1.0 - (second as f64 / blob.area_px.max(1) as f64).min(1.0);
     let size = (blob.area_px as f64 / (4.0 * cfg.min_area_px.max(1) as f64)).min(1.0);
     blob.confidence = (blob.roundness * sep * size).clamp(0.0, 1.0);
@@ -588,7 +1057,7 @@ fn select(
 /// Hole filling and soft-edge centroid of one component.
 fn refine(
     image: &RgbImage,
-    labels: &image::ImageBuffer<Luma<u32>, Vec<u32>>,
+    source: CompSource<'_>,
     label: u32,
     m: &Moments,
     class: &IntClass,
@@ -607,17 +1076,38 @@ fn refine(
 
     // inside: 1 = component pixel, 2 = hole, 0 = outside (reached from the window
     // border without crossing the component).
-    let mut inside = vec![1u8; ww * wh];
-    let mut stack: Vec<(u32, u32)> = Vec::new();
-    for y in y0..=y1 {
-        for x in x0..=x1 {
-            if labels.get_pixel(x, y)[0] != label {
-                inside[idx(x, y)] = 2; // provisional: not component
-                if x == x0 || x == x1 || y == y0 || y == y1 {
-                    inside[idx(x, y)] = 0;
-                    stack.push((x, y));
+    // Provisionally 2 (not component), then 1 on the component's pixels.
+    let mut inside = vec![2u8; ww * wh];
+    match source {
+        CompSource::Labels(labels) => {
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    if labels.get_pixel(x, y)[0] == label {
+                        inside[idx(x, y)] = 1;
+                    }
                 }
             }
+        }
+        CompSource::Runs(seg) => {
+            // The component's runs lie inside its bounding box, hence in the window.
+            let rows = seg.row_start[m.min_y as usize] as usize..seg.row_start[m.max_y as usize + 1] as usize;
+            for (run, &l) in seg.runs[rows.clone()].iter().zip(&seg.run_label[rows]) {
+                if l == label {
+                    let i = idx(run.x0, run.y);
+                    inside[i..i + (run.x1 - run.x0) as usize].fill(1);
+                }
+            }
+        }
+    }
+    let mut stack: Vec<(u32, u32)> = Vec::new();
+    // Seeds: the window's border pixels outside the component (each once).
+    let border = (x0..=x1)
+        .flat_map(|x| [(x, y0), (x, y1)])
+        .chain((y0 + 1..y1).flat_map(|y| [(x0, y), (x1, y)]));
+    for (x, y) in border {
+        if inside[idx(x, y)] == 2 {
+            inside[idx(x, y)] = 0;
+            stack.push((x, y));
         }
     }
     // 4-connected flood of the outside (the component is 8-connected).
@@ -643,34 +1133,55 @@ fn refine(
         }
     }
 
-    let strength = |x: u32, y: u32| class.strength(image.get_pixel(x, y).0);
+    // The window's pixels and class strengths, row-major.
+    let mut win_px: Vec<[u8; 3]> = Vec::with_capacity(ww * wh);
+    for y in y0..=y1 {
+        let start = 3 * (y as usize * w as usize + x0 as usize);
+        let row = &image.as_raw()[start..start + 3 * ww];
+        win_px.extend(row.chunks_exact(3).map(|p| [p[0], p[1], p[2]]));
+    }
+    let win_st: Vec<i32> = win_px.iter().map(|&p| class.strength(p)).collect();
+    let strength = |x: u32, y: u32| win_st[idx(x, y)];
     let is_in = |x: u32, y: u32| inside[idx(x, y)] != 0;
 
     // Kind of each window pixel: PURE_OUT, BAND_OUT (outside with an inside
-    // 8-neighbour), BAND_IN (inside with an outside 8-neighbour), PURE_IN.
+    // 8-neighbour), BAND_IN (inside with an outside 8-neighbour), PURE_IN. The 3×3
+    // neighbourhood (clamped to the window) is tested separably: first whether any /
+    // all of the three pixels of each row segment are inside, then over three rows.
     const PURE_OUT: u8 = 0;
     const BAND_OUT: u8 = 1;
     const BAND_IN: u8 = 2;
     const PURE_IN: u8 = 3;
+    // Row pass: of each pixel's horizontal 3-segment (clamped), whether any / all of
+    // its pixels are inside (bytes 0/1, branch-free).
+    let is_in_b: Vec<u8> = inside.iter().map(|&v| (v != 0) as u8).collect();
+    let mut h_any = vec![0u8; ww * wh];
+    let mut h_all = vec![0u8; ww * wh];
+    for ((row, any), all) in is_in_b
+        .chunks_exact(ww)
+        .zip(h_any.chunks_exact_mut(ww))
+        .zip(h_all.chunks_exact_mut(ww))
+    {
+        for c in 0..ww {
+            let (l, r) = (row[c.saturating_sub(1)], row[(c + 1).min(ww - 1)]);
+            any[c] = l | row[c] | r;
+            all[c] = l & row[c] & r;
+        }
+    }
+    // Column pass over three rows (clamped) and the kind.
     let mut kind = vec![PURE_OUT; ww * wh];
-    for y in y0..=y1 {
-        for x in x0..=x1 {
-            let here = is_in(x, y);
-            let (mut any_in, mut any_out) = (false, false);
-            for yy in y.saturating_sub(1).max(y0)..=(y + 1).min(y1) {
-                for xx in x.saturating_sub(1).max(x0)..=(x + 1).min(x1) {
-                    if is_in(xx, yy) {
-                        any_in = true;
-                    } else {
-                        any_out = true;
-                    }
-                }
-            }
-            kind[idx(x, y)] = match (here, any_in, any_out) {
-                (true, _, false) => PURE_IN,
-                (true, _, true) => BAND_IN,
-                (false, true, _) => BAND_OUT,
-                (false, false, _) => PURE_OUT,
+    for r in 0..wh {
+        let (ra, rb) = (r.saturating_sub(1) * ww, (r + 1).min(wh - 1) * ww);
+        let rc = r * ww;
+        for c in 0..ww {
+            let any_in = h_any[ra + c] | h_any[rc + c] | h_any[rb + c];
+            let all_in = h_all[ra + c] & h_all[rc + c] & h_all[rb + c];
+            let here = is_in_b[rc + c];
+            kind[rc + c] = match (here != 0, all_in != 0, any_in != 0) {
+                (true, true, _) => PURE_IN,
+                (true, false, _) => BAND_IN,
+                (false, _, true) => BAND_OUT,
+                (false, _, false) => PURE_OUT,
             };
         }
     }
@@ -681,27 +1192,49 @@ fn refine(
     // as the marker's colour up to an unknown shading factor (hence the free β), and
     // c_out the weakest pure-outside pixel of the same neighbourhood (the local
     // background, or the other marker where they touch). α is clamped to [0, 1].
+    // Candidate strengths: of the pure-inside component pixels for c_in (i32::MIN
+    // elsewhere), of the pure-outside pixels for c_out (i32::MAX elsewhere).
+    let in_s: Vec<i32> = (0..ww * wh)
+        .map(|i| {
+            if kind[i] == PURE_IN && inside[i] == 1 {
+                win_st[i]
+            } else {
+                i32::MIN
+            }
+        })
+        .collect();
+    let out_s: Vec<i32> = (0..ww * wh)
+        .map(|i| if kind[i] == PURE_OUT { win_st[i] } else { i32::MAX })
+        .collect();
     let alpha = |x: u32, y: u32| -> Option<f64> {
-        let mut c_in: Option<(i32, [u8; 3])> = None;
-        let mut c_out: Option<(i32, [u8; 3])> = None;
+        // The first strongest / weakest in raster order over the clamped 5×5.
+        let (mut best_in, mut c_in) = (i32::MIN, None);
+        let (mut best_out, mut c_out) = (i32::MAX, None);
+        let (xa, xb) = (
+            (x.saturating_sub(2).max(x0) - x0) as usize,
+            ((x + 2).min(x1) - x0) as usize,
+        );
         for yy in y.saturating_sub(2).max(y0)..=(y + 2).min(y1) {
-            for xx in x.saturating_sub(2).max(x0)..=(x + 2).min(x1) {
-                let k = kind[idx(xx, yy)];
-                let pure_component = k == PURE_IN && inside[idx(xx, yy)] == 1;
-                if pure_component || k == PURE_OUT {
-                    let s = strength(xx, yy);
-                    let px = image.get_pixel(xx, yy).0;
-                    if pure_component && c_in.is_none_or(|(b, _)| s > b) {
-                        c_in = Some((s, px));
-                    } else if k == PURE_OUT && c_out.is_none_or(|(b, _)| s < b) {
-                        c_out = Some((s, px));
-                    }
+            let r0 = (yy - y0) as usize * ww;
+            for (k, (&si, &so)) in in_s[r0 + xa..=r0 + xb]
+                .iter()
+                .zip(&out_s[r0 + xa..=r0 + xb])
+                .enumerate()
+            {
+                if si > best_in {
+                    best_in = si;
+                    c_in = Some(r0 + xa + k);
+                }
+                if so < best_out {
+                    best_out = so;
+                    c_out = Some(r0 + xa + k);
                 }
             }
         }
+        let (c_in, c_out) = (c_in.map(|i| ((), win_px[i])), c_out.map(|i| ((), win_px[i])));
         let (_, ci) = c_in?;
         let (_, co) = c_out?;
-        let p = image.get_pixel(x, y).0;
+        let p = win_px[idx(x, y)];
         let f = |c: [u8; 3]| [c[0] as f64, c[1] as f64, c[2] as f64];
         let (c, o, p) = (f(ci), f(co), f(p));
         let dot = |a: &[f64; 3], b: &[f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
@@ -797,9 +1330,8 @@ pub fn detect_marker(image: &RgbImage, class: &ColorClass, cfg: &VisionConfig) -
     if image.width() == 0 || image.height() == 0 {
         return Err(MarkerError::NotFound);
     }
-    let labels = classify(image, &[class]);
-    let comps = components(&labels);
-    select(image, &comps, 1, class, cfg)
+    let seg = segment(image, &[class]);
+    select(image, &seg.moments, CompSource::Runs(&seg), 1, class, cfg)
 }
 
 /// Both markers in one image (one colour pass, one labelling): (target, end-effector).
@@ -807,11 +1339,43 @@ pub fn detect_both(image: &RgbImage, cfg: &VisionConfig) -> (Result<Blob, Marker
     if image.width() == 0 || image.height() == 0 {
         return (Err(MarkerError::NotFound), Err(MarkerError::NotFound));
     }
-    let labels = classify(image, &[&cfg.target, &cfg.end_effector]);
-    let comps = components(&labels);
+    let seg = segment(image, &[&cfg.target, &cfg.end_effector]);
+    let source = CompSource::Runs(&seg);
     (
-        select(image, &comps, 1, &cfg.target, cfg),
-        select(image, &comps, 2, &cfg.end_effector, cfg),
+        select(image, &seg.moments, source, 1, &cfg.target, cfg),
+        select(image, &seg.moments, source, 2, &cfg.end_effector, cfg),
+    )
+}
+
+/// The fused pass of [`detect_both`] alone (colour test, runs, labelling, moments),
+/// without selection and refinement: (number of runs, number of components). For the
+/// benchmarks' stage breakdown.
+#[doc(hidden)]
+pub fn segment_only(image: &RgbImage, cfg: &VisionConfig) -> (usize, usize) {
+    let seg = segment(image, &[&cfg.target, &cfg.end_effector]);
+    (seg.runs.len(), seg.moments.len() - 1)
+}
+
+/// [`detect_both`] by the reference pipeline, the one before the fused pass: the
+/// per-pixel colour test into a label image (as [`classify`] was written, with `i32`
+/// divisions), imageproc's `connected_components`, a moments pass over the label
+/// image, then the same selection and refinement. Same results as [`detect_both`],
+/// several times slower; kept as the in-process baseline of the benchmarks and as the
+/// oracle of the tests.
+#[doc(hidden)]
+pub fn detect_both_reference(
+    image: &RgbImage,
+    cfg: &VisionConfig,
+) -> (Result<Blob, MarkerError>, Result<Blob, MarkerError>) {
+    if image.width() == 0 || image.height() == 0 {
+        return (Err(MarkerError::NotFound), Err(MarkerError::NotFound));
+    }
+    let labels = classify_reference(image, &[&cfg.target, &cfg.end_effector]);
+    let comps = components(&labels);
+    let source = CompSource::Labels(&comps.labels);
+    (
+        select(image, &comps.moments, source, 1, &cfg.target, cfg),
+        select(image, &comps.moments, source, 2, &cfg.end_effector, cfg),
     )
 }
 

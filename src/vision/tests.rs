@@ -550,3 +550,142 @@ fn touching_markers_do_not_bias_each_other() {
         );
     }
 }
+
+/// The fast pipeline (runs + union-find) gives exactly the reference pipeline's
+/// (imageproc labelling) results, on clean, JPEG, cluttered and failing frames.
+#[test]
+fn fast_pipeline_matches_the_reference() {
+    let cfg = VisionConfig::default();
+    let extra = [
+        (100.0, 100.0, 45.0, ORANGE),
+        (540.0, 380.0, 45.0, BROWN),
+        (300.0, 400.0, 30.0, ORANGE),
+        (150.0, 300.0, 20.0, YELLOW),
+        (500.0, 100.0, 6.0, RED),
+    ];
+    let mut frames = vec![
+        scene(20, &[]),
+        scene(21, &extra),
+        scene(6, &[(150.0, 100.0, 40.0, YELLOW)]),
+    ];
+    frames.push(jpeg_roundtrip(&frames[1], 85));
+    frames.push(jpeg420_roundtrip(&frames[0], 85));
+    frames.push(scale_lighting(&frames[1], 1.2));
+    let mut clipped = background(22);
+    paint_sphere(&mut clipped, 10.0, 240.0, 25.0, &RED);
+    paint_sphere(&mut clipped, 639.0, 479.0, 30.0, &YELLOW);
+    frames.push(clipped);
+    let mut touching = background(12);
+    paint_sphere(&mut touching, 300.0, 240.0, 40.0, &YELLOW);
+    paint_sphere(&mut touching, 355.3, 240.6, 20.0, &RED);
+    frames.push(touching);
+    frames.push(RgbImage::from_pixel(7, 5, Rgb([200, 20, 20])));
+    frames.push(RgbImage::from_pixel(9, 1, Rgb([200, 20, 20])));
+    for (i, img) in frames.iter().enumerate() {
+        assert_eq!(detect_both(img, &cfg), detect_both_reference(img, &cfg), "frame {i}");
+        let classes = [&cfg.target, &cfg.end_effector];
+        assert_eq!(classify(img, &classes), classify_reference(img, &classes), "frame {i}");
+    }
+    // A random label pattern stresses the run labelling (diagonal contacts, class
+    // boundaries inside a run).
+    let mut rng = SimRng::new(23);
+    let mut img = RgbImage::from_pixel(64, 48, Rgb([110, 110, 110]));
+    for p in img.pixels_mut() {
+        let u = rng.uniform_in(0.0, 1.0);
+        if u < 0.3 {
+            *p = Rgb([200, 25, 25]);
+        } else if u < 0.55 {
+            *p = Rgb([230, 200, 30]);
+        }
+    }
+    let labels = classify(&img, &[&cfg.target, &cfg.end_effector]);
+    let reference = components(&labels);
+    let seg = segment(&img, &[&cfg.target, &cfg.end_effector]);
+    assert_eq!(seg.moments.len(), reference.moments.len());
+    for (a, b) in seg.moments.iter().zip(&reference.moments) {
+        assert_eq!(
+            (
+                a.class, a.n, a.sx, a.sy, a.sxx, a.syy, a.sxy, a.min_x, a.max_x, a.min_y, a.max_y
+            ),
+            (
+                b.class, b.n, b.sx, b.sy, b.sxx, b.syy, b.sxy, b.min_x, b.max_x, b.min_y, b.max_y
+            )
+        );
+    }
+    let small = VisionConfig {
+        min_area_px: 1,
+        min_roundness: 0.0,
+        ambiguity_ratio: 2.0,
+        ..VisionConfig::default()
+    };
+    assert_eq!(detect_both(&img, &small), detect_both_reference(&img, &small));
+}
+
+/// The prefilter is a superset of both colour tests, and the row form (over byte
+/// offsets) agrees with the per-pixel form, on every RGB colour.
+#[test]
+fn row_prefilter_matches_the_pixel_prefilter() {
+    let ints = [IntClass::new(&ColorClass::yellow()), IntClass::new(&ColorClass::red())];
+    let pre = Prefilter::new(&ints);
+    let mut row = vec![0u8; 3 * 257];
+    let mut flags = vec![0u8; 3 * 257];
+    let mut flagged = Vec::new();
+    for r in 0..=255u8 {
+        for g in 0..=255u8 {
+            for b in 0..=255u8 {
+                row[3 * b as usize..3 * b as usize + 3].copy_from_slice(&[r, g, b]);
+            }
+            row[768..771].copy_from_slice(&[g, r, 7]);
+            pre.test_row(&row, &mut flags);
+            for simd in [Simd::Portable, Simd::Avx2, Simd::Avx512] {
+                if simd > Simd::detect() {
+                    continue;
+                }
+                let mut other = vec![0u8; flags.len()];
+                Prefilter { simd, ..pre }.test_row(&row, &mut other);
+                assert_eq!(flags[..row.len() - 2], other[..row.len() - 2], "{simd:?} r {r} g {g}");
+            }
+            flagged.clear();
+            for_each_flagged_pixel(&flags, 257, |x| flagged.push(x));
+            let expect: Vec<usize> = (0..257)
+                .filter(|&x| pre.test(row[3 * x], row[3 * x + 1], row[3 * x + 2]))
+                .collect();
+            assert_eq!(flagged, expect, "r {r} g {g}");
+            for x in 0..257 {
+                let px = [row[3 * x], row[3 * x + 1], row[3 * x + 2]];
+                if class_of(&ints, px) != 0 {
+                    assert!(pre.test(px[0], px[1], px[2]), "{px:?}");
+                }
+            }
+        }
+    }
+}
+
+/// The integer HSV with the reciprocal table gives exactly the hue of the plain `i32`
+/// divisions (the previous form of the test), on every RGB colour.
+#[test]
+fn reciprocal_hue_matches_integer_division() {
+    for r in 0..=255u8 {
+        for g in 0..=255u8 {
+            for b in 0..=255u8 {
+                let p = IntHsv::of([r, g, b]);
+                let (ri, gi, bi) = (r as i32, g as i32, b as i32);
+                let max = ri.max(gi).max(bi);
+                let c = max - ri.min(gi).min(bi);
+                assert_eq!((p.max, p.c), (max, c));
+                if c == 0 {
+                    continue;
+                }
+                let h = if max == ri {
+                    (60 * HUE_SCALE * (gi - bi)) / c
+                } else if max == gi {
+                    120 * HUE_SCALE + (60 * HUE_SCALE * (bi - ri)) / c
+                } else {
+                    240 * HUE_SCALE + (60 * HUE_SCALE * (ri - gi)) / c
+                };
+                let h = if h < 0 { h + HUE_FULL } else { h };
+                assert_eq!(p.h, h, "({r}, {g}, {b})");
+            }
+        }
+    }
+}
