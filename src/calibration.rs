@@ -516,10 +516,19 @@ fn normal_equations(
             prior_rss += w2 * (p.0[k] - mu).powi(2);
         }
     }
+    // J is sparse: row r < 4 of a step has entries in columns r, 4, 5, 6 only, row 4 in 5, 6.
     for &(a, b) in steps {
         let (e, j) = eq23_residual(data, a, b, p);
-        jtj += j.transpose() * j;
-        jte += j.transpose() * e;
+        for r in 0..5 {
+            let cols: &[usize] = if r < 4 { &[r, 4, 5, 6][..] } else { &[5, 6][..] };
+            for &c1 in cols {
+                let v = j[(r, c1)];
+                jte[c1] += v * e[r];
+                for &c2 in cols {
+                    jtj[(c1, c2)] += v * j[(r, c2)];
+                }
+            }
+        }
         rss += e.norm_squared();
     }
     (jtj, jte, rss, steps.len() * 5, prior_rss)
@@ -558,7 +567,11 @@ pub fn refine_eq38(
                 lambda *= 10.0;
                 continue;
             };
-            let step = chol.solve(&(-g)).component_mul(&scales);
+            let step_scaled = chol.solve(&(-g));
+            if step_scaled.amax() < 1e-10 {
+                break; // converged: no parameter would change by more than 1e-10 of itself
+            }
+            let step = step_scaled.component_mul(&scales);
             let mut trial = p;
             for k in 0..7 {
                 trial.0[k] += step[k];
@@ -572,7 +585,7 @@ pub fn refine_eq38(
                 let gain = rss + prior_rss - trss - tprior;
                 p = trial;
                 (jtj, jte) = (tj, te);
-                let done = gain <= 1e-14 * (rss + prior_rss).max(1e-300);
+                let done = gain <= 1e-12 * (rss + prior_rss).max(1e-300);
                 rss = trss;
                 prior_rss = tprior;
                 lambda = (lambda * 0.2).max(1e-12);
@@ -644,73 +657,172 @@ struct NoiseSource {
     variance_factor: f64,
 }
 
-/// The noise sources of eq. (38) at p, by central differences of the residuals.
-fn pixel_noise_sources(data: &WindowData, steps: &[(usize, usize)], p: &ParamVector) -> Vec<NoiseSource> {
-    const H: f64 = 1e-3;
-    let n = data.len();
-    let mut by_station: Vec<Vec<usize>> = vec![Vec::new(); n];
-    for (k, &(a, b)) in steps.iter().enumerate() {
-        by_station[a].push(k);
-        by_station[b].push(k);
+/// Derivatives of the residual of eq. (23) for the step (a → b) with respect to the
+/// measured pixels [u1, v1, u2, v2]: of the end-effector at station a, at station b, and
+/// of the target (shared by every station). Analytic; see [`eq23_residual`].
+pub fn eq23_pixel_derivatives(
+    data: &WindowData,
+    a: usize,
+    b: usize,
+    p: &ParamVector,
+) -> (SMatrix<f64, 5, 4>, SMatrix<f64, 5, 4>, SMatrix<f64, 5, 4>) {
+    let dr = data.delta_r(a, b);
+    let qa = data.obs[a].end_effector.as_array();
+    let (dx_a, dx_b) = (data.dx(a), data.dx(b));
+    let (p5, p6, p7) = (p.p5(), p.p6(), p.p7());
+    let c = (p6 - dx_b) / p7;
+    // m of each row, as in eq23_residual.
+    let mut m = [0.0; 5];
+    for (row, mr) in m.iter_mut().enumerate().take(4) {
+        let lateral = if row % 2 == 0 { dr.x } else { dr.y };
+        *mr = p5 * lateral - (qa[row] - p.0[row]) * dr.z;
     }
-    let mut work = data.clone();
-    let mut sources = Vec::with_capacity(4 * n + 4);
-    let eval = |work: &WindowData, which: &[usize]| -> (SVector<f64, 7>, Vec<SVector<f64, 5>>) {
-        let mut g = SVector::<f64, 7>::zeros();
-        let mut es = Vec::with_capacity(which.len());
-        for &k in which {
-            let (a, b) = steps[k];
-            let (e, j) = eq23_residual(work, a, b, p);
-            g += j.transpose() * e;
-            es.push(e);
+    m[4] = -(p6 - dx_a) * dr.z;
+    // ∂dx'/∂[u1q, v1q, u2q, v2q] = [−1, 0, +1, 0]; ∂dx'/∂[u1p, v1p, u2p, v2p] = [+1, 0, −1, 0].
+    let ddx_q = [-1.0, 0.0, 1.0, 0.0];
+    let (mut d_a, mut d_b, mut d_t) = (
+        SMatrix::<f64, 5, 4>::zeros(),
+        SMatrix::<f64, 5, 4>::zeros(),
+        SMatrix::<f64, 5, 4>::zeros(),
+    );
+    for k in 0..4 {
+        let dc_b = -ddx_q[k] / p7; // c = (p6 − dx'_b)/p7
+        let dc_t = ddx_q[k] / p7;
+        for row in 0..5 {
+            // Station b: Δs = s_b − s_a, s = target − end-effector; c depends on dx'_b.
+            let ds_b = if row < 4 {
+                -f64::from(u8::from(row == k))
+            } else {
+                ddx_q[k]
+            };
+            d_b[(row, k)] = ds_b - dc_b * m[row];
+            // Station a: −s_a in Δs, and m depends on the pixels of station a.
+            let ds_a = if row < 4 {
+                f64::from(u8::from(row == k))
+            } else {
+                -ddx_q[k]
+            };
+            let dm_a = if row < 4 {
+                if row == k { -dr.z } else { 0.0 }
+            } else {
+                // m5 = −(p6 − dx'_a) dz: ∂m5/∂dx'_a = dz.
+                dr.z * ddx_q[k]
+            };
+            d_a[(row, k)] = ds_a - c * dm_a;
+            // Target: cancels in Δs; enters c (through dx'_b) and m5 (through dx'_a).
+            let dm_t = if row < 4 { 0.0 } else { -dr.z * ddx_q[k] };
+            d_t[(row, k)] = -dc_t * m[row] - c * dm_t;
         }
-        (g, es)
-    };
-    let sensitivity = |ep: &[SVector<f64, 5>], em: &[SVector<f64, 5>]| -> f64 {
-        ep.iter()
-            .zip(em)
-            .map(|(a, b)| ((a - b) / (2.0 * H)).norm_squared())
-            .sum()
-    };
-    for j in 0..n {
-        for c in 0..4 {
-            let base = work.obs[j].end_effector.as_array();
-            let mut plus = base;
-            plus[c] += H;
-            work.obs[j].end_effector = StereoPixels::from_array(plus);
-            let (gp, ep) = eval(&work, &by_station[j]);
-            let mut minus = base;
-            minus[c] -= H;
-            work.obs[j].end_effector = StereoPixels::from_array(minus);
-            let (gm, em) = eval(&work, &by_station[j]);
-            work.obs[j].end_effector = StereoPixels::from_array(base);
+    }
+    (d_a, d_b, d_t)
+}
+
+/// The noise sources of eq. (38) at p: for each measured pixel coordinate, Jᵀ ∂e/∂n summed
+/// over the steps (the Gauss–Newton approximation, which drops (∂J/∂n)ᵀ e, second order
+/// at the solution) and Σ ‖∂e/∂n‖². The columns of the derivatives of
+/// [`eq23_pixel_derivatives`] are sparse combinations of unit vectors and of the vector m
+/// of eq. (23); they are used in that form here (the test checks it against the dense one).
+fn pixel_noise_sources(data: &WindowData, steps: &[(usize, usize)], p: &ParamVector) -> Vec<NoiseSource> {
+    let n = data.len();
+    let mut grads = vec![SMatrix::<f64, 7, 4>::zeros(); n + 1];
+    let mut sens = vec![[0.0f64; 4]; n + 1];
+    const DDX_Q: [f64; 4] = [-1.0, 0.0, 1.0, 0.0];
+    let p7 = p.p7();
+    for &(a, b) in steps {
+        let (_, jac) = eq23_residual(data, a, b, p);
+        let dz = data.delta_r(a, b).z;
+        let c = (p.p6() - data.dx(b)) / p7;
+        let (dr, qa, dx_a) = (data.delta_r(a, b), data.obs[a].end_effector.as_array(), data.dx(a));
+        let mut m = SVector::<f64, 5>::zeros();
+        for row in 0..4 {
+            let lateral = if row % 2 == 0 { dr.x } else { dr.y };
+            m[row] = p.p5() * lateral - (qa[row] - p.0[row]) * dz;
+        }
+        m[4] = -(p.p6() - dx_a) * dz;
+        let jt_m: SVector<f64, 7> = jac.transpose() * m;
+        let row4: SVector<f64, 7> = jac.row(4).transpose();
+        let f_a = 1.0 + c * dz;
+        let m_over = m / p7;
+        let mut t_vec = -m_over;
+        t_vec[4] += c * dz;
+        for k in 0..4 {
+            let rowk: SVector<f64, 7> = jac.row(k).transpose();
+            let ddx = DDX_Q[k];
+            // Station a: column k = (1 + c dz)(e_k − ddx e_4).
+            let mut ga = rowk;
+            let mut gb = -rowk;
+            if ddx != 0.0 {
+                ga -= row4 * ddx;
+                // Station b: column k = −e_k + ddx (e_4 + m/p7).
+                gb += (row4 + jt_m / p7) * ddx;
+                // Target: column k = ddx (−m/p7 + c dz e_4).
+                let gt = (-jt_m / p7 + row4 * (c * dz)) * ddx;
+                let mut col = grads[n].column_mut(k);
+                col += gt;
+                sens[n][k] += t_vec.norm_squared();
+            }
+            {
+                let mut col = grads[a].column_mut(k);
+                col += ga * f_a;
+            }
+            {
+                let mut col = grads[b].column_mut(k);
+                col += gb;
+            }
+            sens[a][k] += f_a * f_a * (1.0 + ddx * ddx);
+            let mut db = m_over * ddx;
+            db[k] -= 1.0;
+            db[4] += ddx;
+            sens[b][k] += db.norm_squared();
+        }
+    }
+    let total_frames: usize = data.n_frames.iter().sum();
+    let mut sources = Vec::with_capacity(4 * (n + 1));
+    for j in 0..=n {
+        let variance_factor = if j < n {
+            1.0 / data.n_frames[j].max(1) as f64
+        } else {
+            1.0 / total_frames.max(1) as f64
+        };
+        for k in 0..4 {
             sources.push(NoiseSource {
-                gradient: (gp - gm) / (2.0 * H),
-                residual_sensitivity: sensitivity(&ep, &em),
-                variance_factor: 1.0 / data.n_frames[j].max(1) as f64,
+                gradient: grads[j].column(k).into_owned(),
+                residual_sensitivity: sens[j][k],
+                variance_factor,
             });
         }
     }
-    let all: Vec<usize> = (0..steps.len()).collect();
-    let total_frames: usize = data.n_frames.iter().sum();
-    for c in 0..4 {
-        let set = |work: &mut WindowData, delta: f64| {
-            for o in work.obs.iter_mut() {
-                let mut t = o.target.as_array();
-                t[c] += delta;
-                o.target = StereoPixels::from_array(t);
-            }
-        };
-        set(&mut work, H);
-        let (gp, ep) = eval(&work, &all);
-        set(&mut work, -2.0 * H);
-        let (gm, em) = eval(&work, &all);
-        set(&mut work, H);
-        sources.push(NoiseSource {
-            gradient: (gp - gm) / (2.0 * H),
-            residual_sensitivity: sensitivity(&ep, &em),
-            variance_factor: 1.0 / total_frames.max(1) as f64,
-        });
+    sources
+}
+
+/// [`pixel_noise_sources`] computed from the dense derivatives: the reference for the test.
+#[cfg(test)]
+fn pixel_noise_sources_dense(data: &WindowData, steps: &[(usize, usize)], p: &ParamVector) -> Vec<NoiseSource> {
+    let n = data.len();
+    let mut grads = vec![SMatrix::<f64, 7, 4>::zeros(); n + 1];
+    let mut sens = vec![[0.0f64; 4]; n + 1];
+    for &(a, b) in steps {
+        let (_, jac) = eq23_residual(data, a, b, p);
+        let (d_a, d_b, d_t) = eq23_pixel_derivatives(data, a, b, p);
+        let jt = jac.transpose();
+        grads[a] += jt * d_a;
+        grads[b] += jt * d_b;
+        grads[n] += jt * d_t;
+        for k in 0..4 {
+            sens[a][k] += d_a.column(k).norm_squared();
+            sens[b][k] += d_b.column(k).norm_squared();
+            sens[n][k] += d_t.column(k).norm_squared();
+        }
+    }
+    let mut sources = Vec::new();
+    for j in 0..=n {
+        for k in 0..4 {
+            sources.push(NoiseSource {
+                gradient: grads[j].column(k).into_owned(),
+                residual_sensitivity: sens[j][k],
+                variance_factor: 1.0,
+            });
+        }
     }
     sources
 }
@@ -1292,6 +1404,75 @@ mod tests {
         let truth = rig.p_vector(1500.0);
         for k in 0..7 {
             assert!((p.0[k] - truth.0[k]).abs() <= 1e-8 * truth.0[k].abs(), "p{}", k + 1);
+        }
+    }
+
+    #[test]
+    fn pixel_derivatives_of_eq23_match_finite_differences() {
+        let rig = StereoRig::paper_nominal();
+        let target = Vector3::new(40.0, 30.0, 1500.0);
+        let steps = [Vector3::new(30.0, -20.0, 100.0), Vector3::new(-20.0, 30.0, 90.0)];
+        let stations = stations_along(&rig, target, Vector3::new(-150.0, 120.0, 900.0), &steps, 0.3, 1, 2);
+        let data = WindowData::from_stations(&stations);
+        let p = ParamVector([321.0, 236.0, 318.0, 243.0, 990.0, 101.0, 149000.0]);
+        let (a, b) = (0, 2);
+        let (d_a, d_b, d_t) = eq23_pixel_derivatives(&data, a, b, &p);
+        let h = 1e-4;
+        for k in 0..4 {
+            for (which, analytic) in [(0, &d_a), (1, &d_b), (2, &d_t)] {
+                let mut plus = data.clone();
+                let mut minus = data.clone();
+                let bump = |w: &mut WindowData, delta: f64| match which {
+                    0 | 1 => {
+                        let j = if which == 0 { a } else { b };
+                        let mut q = w.obs[j].end_effector.as_array();
+                        q[k] += delta;
+                        w.obs[j].end_effector = StereoPixels::from_array(q);
+                    }
+                    _ => {
+                        for o in w.obs.iter_mut() {
+                            let mut t = o.target.as_array();
+                            t[k] += delta;
+                            o.target = StereoPixels::from_array(t);
+                        }
+                    }
+                };
+                bump(&mut plus, h);
+                bump(&mut minus, -h);
+                let num = (eq23_residual(&plus, a, b, &p).0 - eq23_residual(&minus, a, b, &p).0) / (2.0 * h);
+                for row in 0..5 {
+                    assert!(
+                        (num[row] - analytic[(row, k)]).abs() < 1e-6,
+                        "source {which} coord {k} row {row}: {} vs {}",
+                        num[row],
+                        analytic[(row, k)]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn sparse_noise_sources_equal_the_dense_ones() {
+        let rig = StereoRig::paper_nominal();
+        let target = Vector3::new(40.0, 30.0, 1500.0);
+        let steps = [
+            Vector3::new(30.0, -20.0, 100.0),
+            Vector3::new(-20.0, 30.0, 90.0),
+            Vector3::new(10.0, 5.0, 60.0),
+        ];
+        let stations = stations_along(&rig, target, Vector3::new(-150.0, 120.0, 900.0), &steps, 0.3, 2, 4);
+        let data = WindowData::from_stations(&stations);
+        let p = ParamVector([321.0, 236.0, 318.0, 243.0, 990.0, 101.0, 149000.0]);
+        let pairs = data.steps(&key_stations(&data).unwrap());
+        let (fast, dense) = (
+            pixel_noise_sources(&data, &pairs, &p),
+            pixel_noise_sources_dense(&data, &pairs, &p),
+        );
+        assert_eq!(fast.len(), dense.len());
+        for (f, d) in fast.iter().zip(&dense) {
+            assert!((f.gradient - d.gradient).norm() <= 1e-9 * (1.0 + d.gradient.norm()));
+            assert!((f.residual_sensitivity - d.residual_sensitivity).abs() <= 1e-9 * (1.0 + d.residual_sensitivity));
         }
     }
 
