@@ -15,6 +15,7 @@ pub mod config;
 pub mod control;
 pub mod evaluate;
 pub mod experiments;
+pub mod logging;
 pub mod model;
 pub mod pipeline;
 pub mod recording;

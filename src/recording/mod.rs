@@ -34,7 +34,7 @@
 
 mod directory;
 mod mcap_form;
-mod ros2;
+pub(crate) mod ros2;
 mod truth;
 
 use std::fmt;

@@ -101,11 +101,54 @@ pub(crate) struct PointStamped {
     pub point: Point,
 }
 
+/// `geometry_msgs/msg/Vector3`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct Vector3 {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+/// `geometry_msgs/msg/Vector3Stamped`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct Vector3Stamped {
+    pub header: Header,
+    pub vector: Vector3,
+}
+
+/// `sensor_msgs/msg/RegionOfInterest`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct RegionOfInterest {
+    pub x_offset: u32,
+    pub y_offset: u32,
+    pub height: u32,
+    pub width: u32,
+    pub do_rectify: bool,
+}
+
+/// `sensor_msgs/msg/CameraInfo` (fixed-size arrays are CDR arrays: no length prefix).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct CameraInfo {
+    pub header: Header,
+    pub height: u32,
+    pub width: u32,
+    pub distortion_model: String,
+    pub d: Vec<f64>,
+    pub k: [f64; 9],
+    pub r: [f64; 9],
+    pub p: [f64; 12],
+    pub binning_x: u32,
+    pub binning_y: u32,
+    pub roi: RegionOfInterest,
+}
+
 /// Schema names and their `ros2msg` definitions (with dependencies, as ROS 2 bags
 /// store them).
 pub(crate) const IMAGE_NAME: &str = "sensor_msgs/msg/Image";
 pub(crate) const COMPRESSED_NAME: &str = "sensor_msgs/msg/CompressedImage";
 pub(crate) const POINT_STAMPED_NAME: &str = "geometry_msgs/msg/PointStamped";
+pub(crate) const VECTOR3_STAMPED_NAME: &str = "geometry_msgs/msg/Vector3Stamped";
+pub(crate) const CAMERA_INFO_NAME: &str = "sensor_msgs/msg/CameraInfo";
 
 const SEP: &str = "================================================================================\n";
 const HEADER_DEF: &str = "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n";
@@ -125,6 +168,30 @@ pub(crate) fn point_stamped_definition() -> String {
     format!(
         "std_msgs/Header header\ngeometry_msgs/Point point\n{SEP}{HEADER_DEF}{SEP}{TIME_DEF}{SEP}MSG: geometry_msgs/Point\nfloat64 x\nfloat64 y\nfloat64 z\n"
     )
+}
+
+pub(crate) fn vector3_stamped_definition() -> String {
+    format!(
+        "std_msgs/Header header\ngeometry_msgs/Vector3 vector\n{SEP}{HEADER_DEF}{SEP}{TIME_DEF}{SEP}MSG: geometry_msgs/Vector3\nfloat64 x\nfloat64 y\nfloat64 z\n"
+    )
+}
+
+pub(crate) fn camera_info_definition() -> String {
+    format!(
+        "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\nfloat64[] d\nfloat64[9] k\nfloat64[9] r\nfloat64[12] p\nuint32 binning_x\nuint32 binning_y\nsensor_msgs/RegionOfInterest roi\n{SEP}{HEADER_DEF}{SEP}{TIME_DEF}{SEP}MSG: sensor_msgs/RegionOfInterest\nuint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify\n"
+    )
+}
+
+/// The `ros2msg` definition of a schema name known here.
+pub(crate) fn definition(name: &str) -> Option<String> {
+    Some(match name {
+        IMAGE_NAME => image_definition(),
+        COMPRESSED_NAME => compressed_definition(),
+        POINT_STAMPED_NAME => point_stamped_definition(),
+        VECTOR3_STAMPED_NAME => vector3_stamped_definition(),
+        CAMERA_INFO_NAME => camera_info_definition(),
+        _ => return None,
+    })
 }
 
 /// CDR with its 4-byte encapsulation header (CDR_LE), as ROS 2 publishes it.

@@ -1,0 +1,72 @@
+//! Log writers of a run: every intermediate of every frame (images, marker masks, blobs,
+//! calibration state, the rig estimate against the truth, the controller's mode and
+//! commands), for inspection after the fact.
+//!
+//! - [`RrdSink`]: a Rerun recording (`.rrd`) written with the `rerun` SDK, for the Rerun
+//!   viewer (no viewer is started);
+//! - [`McapLogSink`]: ROS 2 messages (CDR) and a JSON state channel in an MCAP file, for
+//!   Foxglove, `ros2 bag` and the like.
+//!
+//! Both implement [`crate::pipeline::FrameSink`]; hand them to
+//! [`crate::pipeline::process_recording`] or a closed-loop simulation. The entity paths
+//! and topics are listed in `docs/logging.md`.
+//!
+//! Conventions common to both:
+//! - the frame's stamp is the recording's `t_s` (seconds since the start of the run);
+//! - rig positions (P, Q, r_pq) are in the rig frame, commands in the rig frame (Rerun)
+//!   or the robot base frame (MCAP), as the summary has them;
+//! - "estimated P − Q" is the controller's r_pq estimate (`Decision::r_pq_rig_mm`); the
+//!   "true P − Q" is the truth target minus the truth end-effector of the frame.
+
+mod mcap_sink;
+mod rrd_sink;
+
+#[cfg(test)]
+mod tests;
+
+pub use mcap_sink::{McapLogSink, STATE_SCHEMA_NAME, STATE_TOPIC};
+pub use rrd_sink::{FRAME_TIMELINE, RrdImageEncoding, RrdOptions, RrdSink, TIME_TIMELINE};
+
+use std::path::PathBuf;
+
+use crate::pipeline::FrameOutcome;
+
+/// A log file could not be created or written.
+#[derive(Debug, thiserror::Error)]
+pub enum LoggingError {
+    /// The file could not be created or written.
+    #[error("{}: {message}", path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        message: String,
+    },
+}
+
+impl LoggingError {
+    pub(crate) fn write(path: &std::path::Path, message: impl std::fmt::Display) -> Self {
+        LoggingError::Write {
+            path: path.to_path_buf(),
+            message: message.to_string(),
+        }
+    }
+}
+
+/// True P − Q of a frame (rig frame, mm): the truth target minus the truth end-effector.
+pub(crate) fn true_r_pq(outcome: &FrameOutcome, target_truth: Option<[f64; 3]>) -> Option<[f64; 3]> {
+    let t = target_truth?;
+    let q = outcome.truth.as_ref()?.end_effector_rig_mm;
+    Some([t[0] - q[0], t[1] - q[1], t[2] - q[2]])
+}
+
+/// PNG bytes of an RGB image, fast compression (the log is for inspection).
+pub(crate) fn png_bytes(img: &image::RgbImage) -> Result<Vec<u8>, String> {
+    use image::ImageEncoder;
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    let mut out = Vec::with_capacity(img.as_raw().len() / 4);
+    PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Sub)
+        .write_image(img.as_raw(), img.width(), img.height(), image::ExtendedColorType::Rgb8)
+        .map_err(|e| format!("PNG encoding failed: {e}"))?;
+    Ok(out)
+}

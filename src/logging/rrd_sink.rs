@@ -1,0 +1,391 @@
+//! [`RrdSink`]: the intermediates of a run as a Rerun recording (`.rrd`).
+
+use std::path::{Path, PathBuf};
+
+use image::RgbImage;
+use rerun::RecordingStream;
+
+use super::{LoggingError, png_bytes, true_r_pq};
+use crate::control::Mode;
+use crate::pipeline::{FrameOutcome, FrameSink};
+use crate::rig::Side;
+use crate::summary::Summary;
+use crate::vision::{Blob, VisionConfig, class_mask};
+
+/// The sequence timeline: the frame number.
+pub const FRAME_TIMELINE: &str = "frame";
+/// The duration timeline: seconds since the start (`t_s`).
+pub const TIME_TIMELINE: &str = "time";
+
+/// Class ids of the segmentation masks (and their annotation context at `/camera`).
+const TARGET_CLASS: u16 = 1;
+const END_EFFECTOR_CLASS: u16 = 2;
+
+/// How camera images go into the recording.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum RrdImageEncoding {
+    /// PNG (`rerun::EncodedImage`, lossless): about 5–10× smaller files than raw RGB
+    /// for rendered frames, at the cost of encoding every image (fast PNG settings).
+    #[default]
+    Png,
+    /// Raw RGB8 (`rerun::Image`): no encoding cost, 3 bytes a pixel in the file.
+    Raw,
+}
+
+/// Options of the [`RrdSink`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RrdOptions {
+    /// Log the images and masks of every `image_every`-th frame (by position in the run);
+    /// 1 (the default) logs every frame, 0 logs none. Everything else is logged every
+    /// frame.
+    pub image_every: usize,
+    /// How images are stored.
+    pub image_encoding: RrdImageEncoding,
+}
+
+impl Default for RrdOptions {
+    fn default() -> Self {
+        RrdOptions {
+            image_every: 1,
+            image_encoding: RrdImageEncoding::Png,
+        }
+    }
+}
+
+/// Writes the intermediates of a run to a Rerun recording file (application id
+/// `stereoservo`; no viewer is started). Timelines: `frame` (sequence, the frame
+/// number) and `time` (duration, `t_s`). Entity paths are listed in `docs/logging.md`.
+///
+/// 2-D positions are shifted by +0.5 px from the crate's pixel-centre convention (pixel
+/// (0, 0) centred at (0, 0)) to Rerun's (pixel (0, 0) covering [0, 1)²), so that points
+/// and boxes sit on the pixels they describe.
+///
+/// In 3-D (rig frame, mm, X right, Y down, Z forward), the estimate is drawn as two
+/// points: when the true target P is known, the estimated P is put at the true P and
+/// the estimated Q at P − r̂_pq, so the gap between `/rig/estimate/q` and `/rig/truth/q`
+/// is the error of r̂_pq; without the truth, the estimated P is put on the Z axis at the
+/// calibrated depth Zp = p7/p6 (at the origin before any valid calibration) and Q at
+/// P − r̂_pq. The command (rig frame) is an arrow from the estimated Q.
+pub struct RrdSink {
+    path: PathBuf,
+    rec: Option<RecordingStream>,
+    vision: VisionConfig,
+    target_truth: Option<[f64; 3]>,
+    options: RrdOptions,
+    zp_mm: Option<f64>,
+}
+
+fn rr_err(e: impl std::fmt::Display) -> String {
+    e.to_string()
+}
+
+impl RrdSink {
+    /// Creates the recording file with the default options (images every frame, PNG).
+    /// `vision` is the segmentation configuration (for the masks); `target_truth` is the
+    /// true target position P in the rig frame, mm (`Truth::target_rig_mm`), when known.
+    pub fn create(path: &Path, vision: &VisionConfig, target_truth: Option<[f64; 3]>) -> Result<Self, LoggingError> {
+        Self::create_with_options(path, vision, target_truth, RrdOptions::default())
+    }
+
+    /// [`create`](Self::create) with options.
+    pub fn create_with_options(
+        path: &Path,
+        vision: &VisionConfig,
+        target_truth: Option<[f64; 3]>,
+        options: RrdOptions,
+    ) -> Result<Self, LoggingError> {
+        let rec = rerun::RecordingStreamBuilder::new("stereoservo")
+            .send_properties(false)
+            .save(path)
+            .map_err(|e| LoggingError::write(path, e))?;
+        let sink = RrdSink {
+            path: path.to_path_buf(),
+            rec: Some(rec),
+            vision: vision.clone(),
+            target_truth,
+            options,
+            zp_mm: None,
+        };
+        sink.log_static().map_err(|e| LoggingError::write(path, e))?;
+        Ok(sink)
+    }
+
+    fn rec(&self) -> Result<&RecordingStream, String> {
+        self.rec
+            .as_ref()
+            .ok_or_else(|| "recording already finished".to_string())
+    }
+
+    fn log_static(&self) -> Result<(), String> {
+        let rec = self.rec()?;
+        rec.log_static(
+            "/camera",
+            &rerun::AnnotationContext::new([
+                (TARGET_CLASS, "target P", rerun::Rgba32::from_rgb(255, 220, 0)),
+                (
+                    END_EFFECTOR_CLASS,
+                    "end-effector Q",
+                    rerun::Rgba32::from_rgb(255, 40, 40),
+                ),
+            ]),
+        )
+        .map_err(rr_err)?;
+        rec.log_static("/rig", &rerun::ViewCoordinates::RDF()).map_err(rr_err)?;
+        if let Some(t) = self.target_truth {
+            rec.log_static(
+                "/rig/truth/p",
+                &rerun::Points3D::new([to_f32(t)])
+                    .with_labels(["P (truth)"])
+                    .with_colors([rerun::Color::from_rgb(255, 220, 0)])
+                    .with_radii([4.0]),
+            )
+            .map_err(rr_err)?;
+        }
+        Ok(())
+    }
+
+    fn log_images(&self, side: Side, img: &RgbImage) -> Result<(), String> {
+        let rec = self.rec()?;
+        let base = format!("/camera/{}", side.name());
+        match self.options.image_encoding {
+            RrdImageEncoding::Png => rec
+                .log(
+                    format!("{base}/image"),
+                    &rerun::EncodedImage::from_file_contents(png_bytes(img)?).with_media_type(rerun::MediaType::PNG),
+                )
+                .map_err(rr_err)?,
+            RrdImageEncoding::Raw => rec
+                .log(
+                    format!("{base}/image"),
+                    &rerun::Image::from_rgb24(img.as_raw().clone(), [img.width(), img.height()]),
+                )
+                .map_err(rr_err)?,
+        }
+        for (name, class, id) in [
+            ("target", &self.vision.target, TARGET_CLASS),
+            ("end_effector", &self.vision.end_effector, END_EFFECTOR_CLASS),
+        ] {
+            let mask = class_mask(img, class);
+            let (w, h) = mask.dimensions();
+            let ids: Vec<u8> = mask
+                .into_raw()
+                .into_iter()
+                .map(|m| if m != 0 { id as u8 } else { 0 })
+                .collect();
+            rec.log(
+                format!("{base}/markers/{name}/mask"),
+                &rerun::SegmentationImage::new(
+                    ids,
+                    rerun::datatypes::ImageFormat::segmentation([w, h], rerun::datatypes::ChannelDatatype::U8),
+                )
+                .with_opacity(0.5),
+            )
+            .map_err(rr_err)?;
+        }
+        Ok(())
+    }
+
+    fn log_blob(&self, side: Side, name: &str, label: &str, class: u16, blob: &Blob) -> Result<(), String> {
+        let rec = self.rec()?;
+        let base = format!("/camera/{}/markers/{name}", side.name());
+        let c = [(blob.centroid.u + 0.5) as f32, (blob.centroid.v + 0.5) as f32];
+        rec.log(
+            base.as_str(),
+            &rerun::Points2D::new([c])
+                .with_labels([format!("{label} ({:.2}, {:.2})", blob.centroid.u, blob.centroid.v)])
+                .with_class_ids([class])
+                .with_radii([3.0]),
+        )
+        .map_err(rr_err)?;
+        let min = [blob.min_x as f32, blob.min_y as f32];
+        let size = [
+            (blob.max_x + 1 - blob.min_x) as f32,
+            (blob.max_y + 1 - blob.min_y) as f32,
+        ];
+        rec.log(
+            format!("{base}/box"),
+            &rerun::Boxes2D::from_mins_and_sizes([min], [size])
+                .with_labels([format!(
+                    "area {} px, roundness {:.2}, confidence {:.2}",
+                    blob.area_px, blob.roundness, blob.confidence
+                )])
+                .with_class_ids([class]),
+        )
+        .map_err(rr_err)
+    }
+
+    fn scalar(&self, path: &str, value: f64) -> Result<(), String> {
+        if !value.is_finite() {
+            return Ok(());
+        }
+        self.rec()?.log(path, &rerun::Scalars::single(value)).map_err(rr_err)
+    }
+
+    fn frame_inner(&mut self, o: &FrameOutcome) -> Result<(), String> {
+        if let Some(p) = o.calibration.as_deref().and_then(|c| c.valid_p()) {
+            self.zp_mm = Some(p.target_depth_mm()).filter(|z| z.is_finite());
+        }
+        let rec = self.rec()?;
+        rec.set_time_sequence(FRAME_TIMELINE, i64::try_from(o.frame).unwrap_or(i64::MAX));
+        rec.set_duration_secs(TIME_TIMELINE, o.t_s);
+
+        // Images and masks.
+        let every = self.options.image_every;
+        if let Some(images) = &o.images
+            && every > 0
+            && o.seq % every as u64 == 0
+        {
+            for (side, img) in Side::BOTH.into_iter().zip(images.iter()) {
+                self.log_images(side, img)?;
+            }
+        }
+        // Blobs.
+        if let Some(d) = &o.detections {
+            self.log_blob(Side::Left, "target", "P", TARGET_CLASS, &d.target_left)?;
+            self.log_blob(Side::Right, "target", "P", TARGET_CLASS, &d.target_right)?;
+            self.log_blob(
+                Side::Left,
+                "end_effector",
+                "Q",
+                END_EFFECTOR_CLASS,
+                &d.end_effector_left,
+            )?;
+            self.log_blob(
+                Side::Right,
+                "end_effector",
+                "Q",
+                END_EFFECTOR_CLASS,
+                &d.end_effector_right,
+            )?;
+        }
+        // The rig in 3-D.
+        let rec = self.rec()?;
+        if let Some(truth) = &o.truth {
+            rec.log(
+                "/rig/truth/q",
+                &rerun::Points3D::new([to_f32(truth.end_effector_rig_mm)])
+                    .with_labels(["Q (truth)"])
+                    .with_colors([rerun::Color::from_rgb(255, 40, 40)])
+                    .with_radii([4.0]),
+            )
+            .map_err(rr_err)?;
+        }
+        let decision = o.decision.as_ref();
+        if let Some(r) = decision.and_then(|d| d.r_pq_rig_mm) {
+            let p_est = match self.target_truth {
+                Some(t) => t,
+                None => [0.0, 0.0, self.zp_mm.unwrap_or(0.0)],
+            };
+            let q_est = [p_est[0] - r.x, p_est[1] - r.y, p_est[2] - r.z];
+            rec.log(
+                "/rig/estimate/p",
+                &rerun::Points3D::new([to_f32(p_est)])
+                    .with_labels(["P (estimate)"])
+                    .with_colors([rerun::Color::from_rgb(200, 200, 255)])
+                    .with_radii([3.0]),
+            )
+            .map_err(rr_err)?;
+            rec.log(
+                "/rig/estimate/q",
+                &rerun::Points3D::new([to_f32(q_est)])
+                    .with_labels([format!("Q (estimate), r_pq = ({:.1}, {:.1}, {:.1}) mm", r.x, r.y, r.z)])
+                    .with_colors([rerun::Color::from_rgb(120, 160, 255)])
+                    .with_radii([3.0]),
+            )
+            .map_err(rr_err)?;
+            if let Some(u) = decision.and_then(|d| d.command_rig_mm) {
+                rec.log(
+                    "/rig/command",
+                    &rerun::Arrows3D::from_vectors([[u.x as f32, u.y as f32, u.z as f32]])
+                        .with_origins([to_f32(q_est)])
+                        .with_labels([format!("command ({:.2}, {:.2}, {:.2}) mm", u.x, u.y, u.z)]),
+                )
+                .map_err(rr_err)?;
+            }
+            if let Some(true_r) = true_r_pq(o, self.target_truth) {
+                let e = [r.x - true_r[0], r.y - true_r[1], r.z - true_r[2]];
+                self.scalar("/rig/r_pq_error_mm", (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt())?;
+            }
+        }
+        // Calibration.
+        if let Some(cal) = o.calibration.as_deref() {
+            if let Some(p) = cal.p {
+                for (i, v) in p.0.iter().enumerate() {
+                    self.scalar(&format!("/calibration/p{}", i + 1), *v)?;
+                }
+            }
+            self.scalar("/calibration/residual_px", cal.rms_residual_px)?;
+            self.scalar("/calibration/rel_sigma_zp", cal.rel_sigma_zp)?;
+            self.scalar("/calibration/valid", if cal.is_valid() { 1.0 } else { 0.0 })?;
+        } else {
+            self.scalar("/calibration/valid", 0.0)?;
+        }
+        // Control.
+        if let Some(d) = decision {
+            for (axis, on) in ["x", "y", "z"].into_iter().zip(d.t_p) {
+                self.scalar(&format!("/control/t_p/{axis}"), if on { 1.0 } else { 0.0 })?;
+            }
+        }
+        let mode = match o.summary.mode {
+            Mode::None => 0.0,
+            Mode::Ibvs => 1.0,
+            Mode::Pbvs => 2.0,
+        };
+        self.scalar("/control/mode", mode)?;
+        // Skipped frames.
+        if let Some(reason) = &o.summary.skipped {
+            self.rec()?
+                .log(
+                    "/log",
+                    &rerun::TextLog::new(format!("frame {} skipped: {reason}", o.frame))
+                        .with_level(rerun::TextLogLevel::WARN),
+                )
+                .map_err(rr_err)?;
+        }
+        Ok(())
+    }
+
+    fn close(&mut self) -> Result<(), String> {
+        let rec = self
+            .rec
+            .take()
+            .ok_or_else(|| "recording already finished".to_string())?;
+        rec.flush_blocking().map_err(rr_err)?;
+        // Writes the footer and closes the file (the file sink finalises on shutdown).
+        rec.finalize_deferred_sinks();
+        drop(rec);
+        Ok(())
+    }
+}
+
+fn to_f32(v: [f64; 3]) -> [f32; 3] {
+    [v[0] as f32, v[1] as f32, v[2] as f32]
+}
+
+impl FrameSink for RrdSink {
+    fn name(&self) -> &str {
+        "rerun log"
+    }
+
+    fn frame(&mut self, outcome: &FrameOutcome) -> Result<(), String> {
+        self.frame_inner(outcome)
+            .map_err(|e| format!("{}: frame {}: {e}", self.path.display(), outcome.frame))
+    }
+
+    fn finish(&mut self, summary: &Summary) -> Result<(), String> {
+        let rec = self.rec()?;
+        rec.reset_time();
+        let text = format!(
+            "run finished: {} frames, {} used; calibration {}",
+            summary.frames_total,
+            summary.frames_used,
+            match (&summary.calibration.p, summary.calibration.at_frame) {
+                (Some(p), Some(f)) => format!("valid from frame {f}: p = {p:?}"),
+                _ => "never valid".to_string(),
+            }
+        );
+        rec.log_static("/summary", &rerun::TextDocument::new(text))
+            .map_err(rr_err)?;
+        self.close().map_err(|e| format!("{}: {e}", self.path.display()))
+    }
+}
