@@ -80,7 +80,8 @@ fn rr_err(e: impl std::fmt::Display) -> String {
 }
 
 impl RrdSink {
-    /// Creates the recording file with the default options (images every frame, PNG).
+    /// Creates the recording file (refusing one that exists) with the default options
+    /// (images every frame, PNG).
     /// `vision` is the segmentation configuration (for the masks); `target_truth` is the
     /// true target position P in the rig frame, mm (`Truth::target_rig_mm`), when known.
     pub fn create(path: &Path, vision: &VisionConfig, target_truth: Option<[f64; 3]>) -> Result<Self, LoggingError> {
@@ -94,6 +95,11 @@ impl RrdSink {
         target_truth: Option<[f64; 3]>,
         options: RrdOptions,
     ) -> Result<Self, LoggingError> {
+        // The SDK's file sink truncates an existing file; refuse it, like every writer
+        // of the crate.
+        if path.exists() {
+            return Err(LoggingError::write(path, "cannot create: the file exists"));
+        }
         let rec = rerun::RecordingStreamBuilder::new("stereoservo")
             .send_properties(false)
             .save(path)

@@ -68,7 +68,7 @@ fn run(steps: usize) -> Run {
 
 #[test]
 fn both_sinks_log_a_run_that_reads_back() {
-    let r = run(3);
+    let r = run(5);
     let summary = &r.report.summary;
     let skipped: Vec<_> = summary.frames.iter().filter(|f| f.skipped.is_some()).collect();
     assert_eq!(skipped.len(), 1, "{skipped:?}");
@@ -121,6 +121,7 @@ fn check_mcap(path: &Path, frames: usize, with_images: usize, used: usize, reaso
             other => panic!("unexpected topic {other}"),
         }
     }
+    eprintln!("mcap messages: {counts:?}");
     let expect_schema = |topic: &str, name: &str| {
         let (s, enc, msg_enc) = schema_of.get(topic).unwrap_or_else(|| panic!("no channel {topic}"));
         assert_eq!(s, name, "{topic}");
@@ -213,6 +214,7 @@ fn read_rrd(path: &Path) -> (BTreeMap<String, usize>, Vec<String>, BTreeSet<Stri
 
 fn check_rrd(path: &Path, frames: usize, with_images: usize, used: usize, reason: &str) {
     let (rows, texts, timelines) = read_rrd(path);
+    eprintln!("rrd rows: {rows:?}\n/log: {texts:?}");
     for t in [FRAME_TIMELINE, TIME_TIMELINE] {
         assert!(timelines.contains(t), "timeline {t} missing: {timelines:?}");
     }
@@ -276,6 +278,18 @@ fn sinks_refuse_to_overwrite_and_name_the_file() {
         panic!("overwrote");
     };
     assert!(e.to_string().contains("x.mcap"), "{e}");
+    let cfg = AppConfig::default();
+    let rrd = dir.path().join("x.rrd");
+    std::fs::write(&rrd, b"keep").unwrap();
+    let Err(e) = RrdSink::create(&rrd, &cfg.vision, None) else {
+        panic!("overwrote");
+    };
+    assert!(e.to_string().contains("x.rrd"), "{e}");
+    assert_eq!(std::fs::read(&rrd).unwrap(), b"keep");
+    let missing = dir.path().join("no/such/dir/y.rrd");
+    assert!(RrdSink::create(&missing, &cfg.vision, None).is_err());
+    let missing = dir.path().join("no/such/dir/y.mcap");
+    assert!(McapLogSink::create(&missing, None).is_err());
 }
 
 /// The cost of the sinks: pairs/s of `process_recording` on a rendered recording of

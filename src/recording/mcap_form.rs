@@ -586,11 +586,8 @@ impl McapWriter {
         let schema_id = match self.schemas.get(schema) {
             Some(&id) => id,
             None => {
-                let def = match schema {
-                    ros2::IMAGE_NAME => ros2::image_definition(),
-                    ros2::COMPRESSED_NAME => ros2::compressed_definition(),
-                    _ => ros2::point_stamped_definition(),
-                };
+                let def = ros2::definition(schema)
+                    .ok_or_else(|| RecordingError::write(&path, format!("no definition of schema {schema}")))?;
                 let id = self
                     .writer()?
                     .add_schema(schema, "ros2msg", def.as_bytes())
