@@ -239,7 +239,7 @@ impl RrdSink {
         let every = self.options.image_every;
         if let Some(images) = &o.images
             && every > 0
-            && o.seq % every as u64 == 0
+            && o.seq.is_multiple_of(every as u64)
         {
             for (side, img) in Side::BOTH.into_iter().zip(images.iter()) {
                 self.log_images(side, img)?;
