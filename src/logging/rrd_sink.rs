@@ -24,8 +24,10 @@ const END_EFFECTOR_CLASS: u16 = 2;
 /// How camera images go into the recording.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum RrdImageEncoding {
-    /// PNG (`rerun::EncodedImage`, lossless): about 5–10× smaller files than raw RGB
-    /// for rendered frames, at the cost of encoding every image (fast PNG settings).
+    /// PNG (`rerun::EncodedImage`, lossless, fast settings): about half the size of
+    /// raw RGB for the (noisy) rendered frames, and in a debug build faster overall
+    /// than raw, whose larger chunks cost more to compress and write than the PNG
+    /// encoding (~6 ms an image) costs.
     #[default]
     Png,
     /// Raw RGB8 (`rerun::Image`): no encoding cost, 3 bytes a pixel in the file.
