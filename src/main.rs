@@ -44,6 +44,12 @@ enum Command {
         /// Replay at the recording's frame rate instead of as fast as possible.
         #[arg(long)]
         realtime: bool,
+        /// Save every intermediate as a Rerun recording (.rrd) here.
+        #[arg(long)]
+        rrd: Option<PathBuf>,
+        /// Save every intermediate as ROS 2 messages in an MCAP file here.
+        #[arg(long)]
+        mcap: Option<PathBuf>,
     },
     /// Run one closed-loop approach in simulation.
     #[command(
@@ -80,6 +86,12 @@ enum Command {
         /// Configuration file.
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Save every intermediate of the rendered run as a Rerun recording (.rrd) here.
+        #[arg(long, requires = "render")]
+        rrd: Option<PathBuf>,
+        /// Save every intermediate of the rendered run as ROS 2 messages in an MCAP file here.
+        #[arg(long, requires = "render")]
+        mcap: Option<PathBuf>,
     },
     /// Reproduce the paper's experiments (Table III, section VI-A) in simulation.
     Experiments {
@@ -186,9 +198,14 @@ fn run(cli: Cli) -> Result<(), Failure> {
             summary,
             config,
             realtime,
+            rrd,
+            mcap,
         } => {
             let config = load_config(config.as_deref())?;
-            let sinks: Vec<Box<dyn FrameSink>> = Vec::new();
+            let target_truth = stereoservo::recording::open_recording(&recording)
+                .ok()
+                .and_then(|r| stereoservo::recording::RecordingSource::truth(&r).map(|t| t.target_rig_mm));
+            let sinks = log_sinks(rrd.as_deref(), mcap.as_deref(), &config, target_truth)?;
             let report =
                 process_recording(&recording, config, realtime, sinks, progress_bar(None)).map_err(|e| match e {
                     ProcessError::Recording(e) => usage(e.into()),
@@ -241,6 +258,8 @@ fn run(cli: Cli) -> Result<(), Failure> {
             record,
             summary,
             config,
+            rrd,
+            mcap,
         } => {
             let config = load_config(config.as_deref())?;
             if !(noise_px >= 0.0 && noise_px.is_finite()) {
@@ -272,7 +291,9 @@ fn run(cli: Cli) -> Result<(), Failure> {
                     actuation_noise_mm,
                     record: record.as_deref().map(RecordTo::from_path),
                 };
-                let run = run_rendered(&scn, app, kind, &opts, Vec::new()).map_err(|e| match e {
+                let t = scn.scene.target_rig_mm();
+                let sinks = log_sinks(rrd.as_deref(), mcap.as_deref(), &app, Some([t.x, t.y, t.z]))?;
+                let run = run_rendered(&scn, app, kind, &opts, sinks).map_err(|e| match e {
                     // A recording that cannot be created (exists already, no permission) is the user's to fix.
                     stereoservo::sim::closed_loop::ClosedLoopError::Record(e) => usage(e.into()),
                     other => internal(other.into()),
@@ -378,6 +399,33 @@ fn run(cli: Cli) -> Result<(), Failure> {
             Ok(())
         }
     }
+}
+
+/// The log writers asked for on the command line.
+fn log_sinks(
+    rrd: Option<&Path>,
+    mcap: Option<&Path>,
+    config: &AppConfig,
+    target_truth: Option<[f64; 3]>,
+) -> Result<Vec<Box<dyn FrameSink>>, Failure> {
+    let mut sinks: Vec<Box<dyn FrameSink>> = Vec::new();
+    for path in [rrd, mcap].into_iter().flatten() {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create {}", dir.display()))
+                .map_err(usage)?;
+        }
+    }
+    if let Some(path) = rrd {
+        let sink =
+            stereoservo::logging::RrdSink::create(path, &config.vision, target_truth).map_err(|e| usage(e.into()))?;
+        sinks.push(Box::new(sink));
+    }
+    if let Some(path) = mcap {
+        let sink = stereoservo::logging::McapLogSink::create(path, target_truth).map_err(|e| usage(e.into()))?;
+        sinks.push(Box::new(sink));
+    }
+    Ok(sinks)
 }
 
 fn parse_vec3(text: &str) -> Result<[f64; 3], String> {

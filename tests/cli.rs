@@ -139,3 +139,29 @@ fn help_shows_an_example() {
     assert!(out.status.success());
     assert!(String::from_utf8_lossy(&out.stdout).contains("Example"));
 }
+
+#[test]
+fn process_writes_both_logs_when_asked() {
+    let dir = tempfile::tempdir().unwrap();
+    let (rrd, mcap) = (
+        dir.path().join("logs").join("run.rrd"),
+        dir.path().join("logs").join("run.mcap"),
+    );
+    let out = bin()
+        .args(["process", &fixture("bad-input"), "--rrd"])
+        .arg(&rrd)
+        .arg("--mcap")
+        .arg(&mcap)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(std::fs::metadata(&rrd).unwrap().len() > 1000);
+    assert!(std::fs::metadata(&mcap).unwrap().len() > 1000);
+    // A second run refuses to overwrite them.
+    let again = bin()
+        .args(["process", &fixture("bad-input"), "--mcap"])
+        .arg(&mcap)
+        .output()
+        .unwrap();
+    assert_eq!(again.status.code(), Some(2));
+}
