@@ -157,3 +157,43 @@ fn summary_file_round_trips() {
     let back = Summary::read(&path).unwrap();
     assert!(back == s, "the summary read back differs from the one written");
 }
+
+/// A log writer that fails at a given frame.
+struct FailingSink {
+    at: u64,
+}
+
+impl stereoservo::pipeline::FrameSink for FailingSink {
+    fn name(&self) -> &str {
+        "failing sink"
+    }
+    fn frame(&mut self, outcome: &stereoservo::pipeline::FrameOutcome) -> Result<(), String> {
+        if outcome.seq == self.at {
+            Err("disk full".into())
+        } else {
+            Ok(())
+        }
+    }
+    fn finish(&mut self, _: &Summary) -> Result<(), String> {
+        Ok(())
+    }
+}
+
+#[test]
+fn a_failing_stage_ends_the_run_with_an_error_naming_it_and_no_partial_summary() {
+    let result = process_recording(
+        &fixture("paper"),
+        AppConfig::default(),
+        false,
+        vec![Box::new(FailingSink { at: 5 })],
+        None,
+    );
+    let err = result.err().expect("the run must fail");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("sink") && msg.contains("failing sink") && msg.contains("disk full"),
+        "{msg}"
+    );
+    assert!(!msg.contains('\n'));
+    // Every stage thread was joined (scoped threads): returning at all shows none hangs.
+}
