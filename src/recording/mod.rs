@@ -460,6 +460,61 @@ pub fn decode_image(image: &EncodedImage, limits: &Limits) -> Result<RgbImage, F
     }
 }
 
+/// A writer of recordings, either form: [`DirectoryWriter`] or [`McapWriter`].
+pub trait FrameWriter: Send {
+    /// Writes one frame of encoded images (`ext` "png", "jpg" or "jpeg", matching the
+    /// bytes) and the robot reading, robot base frame, mm.
+    #[allow(clippy::too_many_arguments)]
+    fn write_encoded_frame(
+        &mut self,
+        frame: u64,
+        t_s: f64,
+        robot_mm: Option<Vector3<f64>>,
+        left: &[u8],
+        left_ext: &str,
+        right: &[u8],
+        right_ext: &str,
+    ) -> Result<(), RecordingError>;
+
+    /// Finishes the recording (with `truth.json` when given) and returns its path.
+    fn finish_boxed(self: Box<Self>, truth: Option<&Truth>) -> Result<PathBuf, RecordingError>;
+}
+
+macro_rules! impl_frame_writer {
+    ($t:ty) => {
+        impl FrameWriter for $t {
+            fn write_encoded_frame(
+                &mut self,
+                frame: u64,
+                t_s: f64,
+                robot_mm: Option<Vector3<f64>>,
+                left: &[u8],
+                left_ext: &str,
+                right: &[u8],
+                right_ext: &str,
+            ) -> Result<(), RecordingError> {
+                self.write_frame(frame, t_s, robot_mm, left, left_ext, right, right_ext)
+            }
+
+            fn finish_boxed(self: Box<Self>, truth: Option<&Truth>) -> Result<PathBuf, RecordingError> {
+                (*self).finish(truth)
+            }
+        }
+    };
+}
+impl_frame_writer!(DirectoryWriter);
+impl_frame_writer!(McapWriter);
+
+/// Creates a writer for `path`: an `.mcap` path gives the MCAP form, anything else a
+/// folder in the directory form.
+pub fn create_writer(path: &Path, meta: &RecordingMeta) -> Result<Box<dyn FrameWriter>, RecordingError> {
+    if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("mcap")) {
+        Ok(Box::new(McapWriter::create(path, meta)?))
+    } else {
+        Ok(Box::new(DirectoryWriter::create(path, meta)?))
+    }
+}
+
 /// One stereo frame as read, images still encoded.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RawPair {

@@ -16,8 +16,8 @@ use crate::pipeline::{
     FrameSink, PipelineError, RunOptions, RunReport, SourceEvent, SourceImage, SourcePair, run_pipeline,
 };
 use crate::recording::{
-    CompressedFormat, DirectoryWriter, EncodedImage, Limits, McapWriter, RecordingError, RecordingMeta, Truth,
-    TruthFrame, TruthPixels,
+    CompressedFormat, EncodedImage, Limits, RecordingError, RecordingMeta, Truth, TruthFrame, TruthPixels,
+    create_writer,
 };
 use crate::rig::{Camera, StereoRig};
 use crate::sim::point::Scenario;
@@ -158,36 +158,6 @@ impl RecordTo {
     }
 }
 
-enum Writer {
-    Directory(DirectoryWriter),
-    Mcap(McapWriter),
-}
-
-impl Writer {
-    #[allow(clippy::too_many_arguments)]
-    fn write(
-        &mut self,
-        frame: u64,
-        t_s: f64,
-        robot: Vector3<f64>,
-        l: &[u8],
-        r: &[u8],
-        ext: &str,
-    ) -> Result<(), RecordingError> {
-        match self {
-            Writer::Directory(w) => w.write_frame(frame, t_s, Some(robot), l, ext, r, ext),
-            Writer::Mcap(w) => w.write_frame(frame, t_s, Some(robot), l, ext, r, ext),
-        }
-    }
-
-    fn finish(self, truth: &Truth) -> Result<PathBuf, RecordingError> {
-        match self {
-            Writer::Directory(w) => w.finish(Some(truth)),
-            Writer::Mcap(w) => w.finish(Some(truth)),
-        }
-    }
-}
-
 /// Settings of one rendered closed-loop run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RenderedRunOptions {
@@ -275,8 +245,7 @@ pub fn run_rendered(
     meta.rig_from_robot = scene.rig_from_robot;
     let mut writer = match &opts.record {
         None => None,
-        Some(RecordTo::Directory(p)) => Some(Writer::Directory(DirectoryWriter::create(p, &meta)?)),
-        Some(RecordTo::Mcap(p)) => Some(Writer::Mcap(McapWriter::create(p, &meta)?)),
+        Some(RecordTo::Directory(p) | RecordTo::Mcap(p)) => Some(create_writer(p, &meta)?),
     };
     let state = Arc::new(Mutex::new(LoopState {
         robot: scene.start_robot_mm,
@@ -354,7 +323,8 @@ pub fn run_rendered(
                 s.rendered += 1;
                 s.truth_frames.push(truth.clone());
                 if let (Some(w), Some((l, r))) = (writer.as_mut(), bytes.as_ref()) {
-                    if let Err(e) = w.write(frame, t_s, robot, l, r, encoding.extension()) {
+                    let ext = encoding.extension();
+                    if let Err(e) = w.write_encoded_frame(frame, t_s, Some(robot), l, ext, r, ext) {
                         s.writer_error = Some(e);
                         return Err("recording could not be written".into());
                     }
@@ -395,7 +365,7 @@ pub fn run_rendered(
         if let Some(w) = writer.take() {
             let mut truth = Truth::from_rig(&scene.rig, [target_rig.x, target_rig.y, target_rig.z]);
             truth.frames = s.truth_frames.clone();
-            if let Err(e) = w.finish(&truth) {
+            if let Err(e) = w.finish_boxed(Some(&truth)) {
                 s.writer_error = Some(e);
                 return Err("recording could not be finished".into());
             }
