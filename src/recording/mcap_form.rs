@@ -1,24 +1,26 @@
 //! The MCAP form: ROS 2 messages (CDR) on `/stereo/{left,right}/image_raw[/compressed]`
 //! and `/robot/end_effector`, and a `stereo-recording` metadata record.
 //!
-//! Reading loads the file, decodes every message once and pairs left and right frames
-//! by header stamp (nearest, within half a frame period); the frames are then yielded in
-//! stamp order, numbered from 0. A file cut short yields every message before the cut and
+//! Reading streams the file twice. Opening reads it through once, keeping only the small
+//! records, the robot readings and each image's header stamp, and pairs left and right
+//! frames by header stamp (nearest, within half a frame period); iterating reads it again
+//! and decodes each image as it comes, yielding the frames in stamp order, numbered from
+//! 0, and holding only the images of frames not yet complete. A file cut short yields every message before the cut and
 //! then a [`RecordingEvent::Truncated`]. The truth of a synthetic recording travels as an
 //! MCAP attachment named `truth.json`.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
-use std::fs::{self, File};
-use std::io::{BufWriter, Write};
+use std::fs::File;
+use std::io::{BufWriter, Read, Seek, Write};
 use std::path::{Path, PathBuf};
 
 use image::RgbImage;
-use mcap::read::{ChunkFlattener, Options};
 use mcap::records::{MessageHeader, Metadata, Record};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use nalgebra::{Matrix3, Vector3};
 
 use super::directory::{check_encoded, check_order};
-use super::ros2::{self, Bytes, CompressedImage, Header, Image, Point, PointStamped, Time};
+use super::ros2::{self, Bytes, CompressedHead, CompressedImage, Header, Image, ImageHead, Point, PointStamped, Time};
 use super::{
     CompressedFormat, EncodedImage, FORMAT_V1, FrameIssue, Markers, RawPair, RecordingError, RecordingEvent,
     RecordingMeta, Truth,
@@ -43,7 +45,7 @@ fn image_topic(side: Side, compressed: bool) -> String {
 // ---------------------------------------------------------------------------------------
 // Reading
 
-/// One image message, as stored until its frame is yielded.
+/// One image message, decoded when its frame is about to be yielded.
 enum ImgContent {
     Compressed { format: String, data: Vec<u8> },
     Raw(Image),
@@ -56,24 +58,190 @@ struct ImgMsg {
     content: ImgContent,
 }
 
-struct PlannedFrame {
+/// What the index pass keeps of an image message: where it is, its stamp, and why it
+/// cannot be used, if so — not its pixels.
+struct ImgRec {
+    /// Its index among all the file's message records, in file order.
+    index: usize,
     stamp_ns: i64,
-    left: Result<ImgMsg, FrameIssue>,
-    right: Result<ImgMsg, FrameIssue>,
+    topic: String,
+    compressed: bool,
+    bad: Option<String>,
+}
+
+/// A left–right pairing decided at open.
+struct Paired {
+    stamp_ns: i64,
+    left: Result<ImgRec, FrameIssue>,
+    right: Result<ImgRec, FrameIssue>,
     robot: Option<(i64, Vector3<f64>)>,
 }
 
-/// The frames of an MCAP recording, paired at open.
+/// One side of a frame still to be yielded.
+enum Slot {
+    Issue(FrameIssue),
+    /// Its message is further on in the file.
+    Waiting(ImgRec),
+    Ready(ImgMsg),
+    Taken,
+}
+
+struct PlannedFrame {
+    stamp_ns: i64,
+    sides: [Slot; 2],
+    robot: Option<(i64, Vector3<f64>)>,
+}
+
+/// Size of each read from the file.
+const READ_SIZE: usize = 256 * 1024;
+
+/// Streams the records of an MCAP file (chunks flattened), reading it in pieces.
+struct Scanner {
+    file: File,
+    reader: LinearReader,
+}
+
+impl Scanner {
+    fn new(file: File) -> Self {
+        let options = LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_validate_chunk_crcs(true);
+        Scanner {
+            file,
+            reader: LinearReader::new_with_options(options),
+        }
+    }
+
+    /// Hands the next record to `f`; `None` at the end of the file, `Err` when the file
+    /// is cut or damaged there.
+    fn next_with<T>(&mut self, f: impl FnOnce(Record<'_>) -> T) -> Option<Result<T, String>> {
+        loop {
+            match self.reader.next_event()? {
+                Ok(LinearReadEvent::ReadRequest(need)) => {
+                    let buf = self.reader.insert(need.max(READ_SIZE));
+                    let n = loop {
+                        match self.file.read(buf) {
+                            Ok(n) => break n,
+                            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                            Err(e) => return Some(Err(format!("read error: {e}"))),
+                        }
+                    };
+                    self.reader.notify_read(n);
+                }
+                Ok(LinearReadEvent::Record { data, opcode }) => {
+                    return Some(mcap::parse_record(opcode, data).map(f).map_err(|e| e.to_string()));
+                }
+                Err(e) => return Some(Err(e.to_string())),
+            }
+        }
+    }
+}
+
+/// The frames of an MCAP recording: paired at open from an index pass, their images
+/// read in a second pass as they are yielded (holding only frames not yet complete).
 pub(crate) struct McapFrames {
     notes: std::vec::IntoIter<String>,
-    frames: std::iter::Enumerate<std::vec::IntoIter<PlannedFrame>>,
+    frames: Vec<PlannedFrame>,
+    next: usize,
+    /// Where each awaited message goes: message index → (frame, side, compressed).
+    wanted: HashMap<usize, (usize, usize, bool)>,
+    /// The second pass; `None` before it is needed, or when it is over.
+    scanner: Option<Scanner>,
+    file: Option<File>,
+    messages_seen: usize,
     first_ns: i64,
     truncated: Option<String>,
 }
 
 impl McapFrames {
     pub(crate) fn len(&self) -> usize {
-        self.frames.len()
+        self.frames.len() - self.next
+    }
+
+    /// Frames not yet yielded that hold an image read from the file.
+    #[cfg(test)]
+    pub(crate) fn buffered(&self) -> usize {
+        let read = |s: &Slot| matches!(s, Slot::Ready(m) if !matches!(m.content, ImgContent::Bad(_)));
+        self.frames[self.next..]
+            .iter()
+            .filter(|f| f.sides.iter().any(read))
+            .count()
+    }
+
+    fn waiting(&self, i: usize) -> bool {
+        self.frames[i].sides.iter().any(|s| matches!(s, Slot::Waiting(_)))
+    }
+
+    /// Reads on until frame `i` has both its images (or the file gives out).
+    fn fill(&mut self, i: usize) {
+        while self.waiting(i) {
+            if self.scanner.is_none() {
+                let started = self.file.take().map(|mut f| f.rewind().map(|_| f));
+                match started {
+                    Some(Ok(f)) => self.scanner = Some(Scanner::new(f)),
+                    Some(Err(e)) => return self.give_up(&format!("cannot read the file again: {e}")),
+                    None => return self.give_up("the file ended before it"),
+                }
+            }
+            let Some(scanner) = self.scanner.as_mut() else { return };
+            let wanted = &self.wanted;
+            let seen = &mut self.messages_seen;
+            let got = scanner.next_with(|record| {
+                let Record::Message { data, .. } = record else {
+                    return None;
+                };
+                let index = *seen;
+                *seen += 1;
+                let &(frame, side, compressed) = wanted.get(&index)?;
+                let content = if compressed {
+                    match ros2::decode::<CompressedImage>(&data) {
+                        Ok(m) => ImgContent::Compressed {
+                            format: m.format,
+                            data: m.data.0,
+                        },
+                        Err(e) => ImgContent::Bad(e),
+                    }
+                } else {
+                    match ros2::decode::<Image>(&data) {
+                        Ok(m) => ImgContent::Raw(m),
+                        Err(e) => ImgContent::Bad(e),
+                    }
+                };
+                Some((index, frame, side, content))
+            });
+            match got {
+                Some(Ok(None)) => {}
+                Some(Ok(Some((index, frame, side, content)))) => {
+                    self.wanted.remove(&index);
+                    let slot = &mut self.frames[frame].sides[side];
+                    if let Slot::Waiting(rec) = std::mem::replace(slot, Slot::Taken) {
+                        *slot = Slot::Ready(ImgMsg {
+                            stamp_ns: rec.stamp_ns,
+                            topic: rec.topic,
+                            content,
+                        });
+                    }
+                }
+                Some(Err(e)) => return self.give_up(&format!("the file reads differently now: {e}")),
+                None => return self.give_up("the file ended before it"),
+            }
+        }
+    }
+
+    /// The file no longer gives the awaited messages (changed since it was opened).
+    fn give_up(&mut self, why: &str) {
+        self.scanner = None;
+        self.wanted.clear();
+        for f in &mut self.frames[self.next..] {
+            for slot in &mut f.sides {
+                if let Slot::Waiting(rec) = slot {
+                    *slot = Slot::Issue(FrameIssue(format!(
+                        "image {} (message {}) could not be read: {why}",
+                        rec.topic, rec.index
+                    )));
+                }
+            }
+        }
     }
 }
 
@@ -84,21 +252,32 @@ impl Iterator for McapFrames {
         if let Some(note) = self.notes.next() {
             return Some(RecordingEvent::Note(note));
         }
-        if let Some((i, f)) = self.frames.next() {
+        if self.next < self.frames.len() {
+            let i = self.next;
+            self.fill(i);
+            self.next += 1;
+            if self.next == self.frames.len() {
+                self.scanner = None;
+                self.file = None;
+            }
+            let f = &mut self.frames[i];
             let t_s = (f.stamp_ns - self.first_ns) as f64 / 1e9;
             let first_ns = self.first_ns;
-            let side = |side: Side, m: Result<ImgMsg, FrameIssue>| {
-                m.and_then(|m| {
+            let [left, right] = std::mem::replace(&mut f.sides, [Slot::Taken, Slot::Taken]);
+            let side = |side: Side, slot: Slot| match slot {
+                Slot::Issue(issue) => Err(issue),
+                Slot::Ready(m) => {
                     let t = (m.stamp_ns - first_ns) as f64 / 1e9;
                     to_encoded(side, m, t)
-                })
+                }
+                Slot::Waiting(_) | Slot::Taken => Err(FrameIssue::new("image not read")),
             };
             return Some(RecordingEvent::Frame(RawPair {
                 frame: i as u64,
                 t_s,
                 robot_mm: f.robot.map(|(_, p)| p),
-                left: side(Side::Left, f.left),
-                right: side(Side::Right, f.right),
+                left: side(Side::Left, left),
+                right: side(Side::Right, right),
             }));
         }
         self.truncated.take().map(RecordingEvent::Truncated)
@@ -254,21 +433,30 @@ fn role_of(topic: &str) -> Option<Role> {
 }
 
 /// Opens an MCAP recording: metadata, truth attachment, and the paired frames.
+///
+/// Reads the file once through, keeping only stamps, robot readings and the small
+/// records; the images are read in a second pass while iterating.
 pub(crate) fn open(path: &Path) -> Result<(RecordingMeta, Option<Truth>, McapFrames), RecordingError> {
-    let buf = fs::read(path).map_err(|e| RecordingError::io("cannot read", path, e))?;
-    if !buf.starts_with(mcap::MAGIC) {
-        return Err(RecordingError::invalid(
-            path,
-            "not an MCAP file (no MCAP magic at the start)",
-        ));
+    let mut file = File::open(path).map_err(|e| RecordingError::io("cannot read", path, e))?;
+    let file_len = file
+        .metadata()
+        .map_err(|e| RecordingError::io("cannot read", path, e))?
+        .len();
+    let mut magic = [0u8; 8];
+    let not_mcap = || RecordingError::invalid(path, "not an MCAP file (no MCAP magic at the start)");
+    match file.read_exact(&mut magic[..mcap::MAGIC.len()]) {
+        Ok(()) if magic[..mcap::MAGIC.len()] == *mcap::MAGIC => {}
+        Ok(()) => return Err(not_mcap()),
+        Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Err(not_mcap()),
+        Err(e) => return Err(RecordingError::io("cannot read", path, e)),
     }
-    let reader = ChunkFlattener::new_with_options(&buf, Options::IgnoreEndMagic.into())
-        .map_err(|e| RecordingError::invalid(path, e.to_string()))?;
+    file.rewind().map_err(|e| RecordingError::io("cannot read", path, e))?;
+    let mut scanner = Scanner::new(file);
     let mut schemas: HashMap<u16, String> = HashMap::new();
     let mut channels: HashMap<u16, ChannelInfo> = HashMap::new();
     let mut meta_map = None;
     let mut truth = None;
-    let mut images: [Vec<ImgMsg>; 2] = [Vec::new(), Vec::new()];
+    let mut images: [Vec<ImgRec>; 2] = [Vec::new(), Vec::new()];
     let mut robots: Vec<(i64, Vector3<f64>)> = Vec::new();
     let mut notes = Vec::new();
     let mut noted_channels = HashSet::new();
@@ -276,18 +464,110 @@ pub(crate) fn open(path: &Path) -> Result<(RecordingMeta, Option<Truth>, McapFra
     let mut last_log_ns = None;
     let mut data_end = false;
     let mut truncated = None;
-    for record in reader {
-        let record = match record {
-            Ok(r) => r,
-            Err(e) => {
+    loop {
+        let step = scanner.next_with(|record| -> Result<(), RecordingError> {
+            match record {
+                Record::Schema { header, .. } => {
+                    schemas.insert(header.id, header.name);
+                }
+                Record::Channel(c) => {
+                    let schema = schemas.get(&c.schema_id).cloned().unwrap_or_default();
+                    channels.insert(
+                        c.id,
+                        ChannelInfo {
+                            topic: c.topic,
+                            schema,
+                            encoding: c.message_encoding,
+                        },
+                    );
+                }
+                Record::Metadata(m) if m.name == METADATA_NAME => meta_map = Some(m.metadata),
+                Record::Attachment { header, data, .. } if header.name == TRUTH_ATTACHMENT => {
+                    let text = String::from_utf8_lossy(&data);
+                    let where_ = path.join(TRUTH_ATTACHMENT);
+                    truth = Some(Truth::from_json(&text, &where_)?);
+                }
+                Record::DataEnd(_) => data_end = true,
+                Record::Message { header, data } => {
+                    let index = messages;
+                    messages += 1;
+                    last_log_ns = Some(header.log_time);
+                    let Some(ch) = channels.get(&header.channel_id) else {
+                        return Ok(());
+                    };
+                    let Some(role) = role_of(&ch.topic) else {
+                        return Ok(());
+                    };
+                    if !ch.encoding.eq_ignore_ascii_case("cdr") {
+                        if noted_channels.insert(header.channel_id) {
+                            notes.push(format!(
+                                "{}: topic {} has message encoding \"{}\", not cdr; its messages are left out",
+                                path.display(),
+                                ch.topic,
+                                ch.encoding
+                            ));
+                        }
+                        return Ok(());
+                    }
+                    let log_ns = i64::try_from(header.log_time).unwrap_or(i64::MAX);
+                    match role {
+                        Role::Robot => match ros2::decode::<PointStamped>(&data) {
+                            Ok(p) => {
+                                let v = Vector3::new(p.point.x, p.point.y, p.point.z) * 1000.0;
+                                if v.iter().all(|x| x.is_finite()) {
+                                    robots.push((p.header.stamp.ns(), v));
+                                } else {
+                                    notes.push(format!(
+                                        "{ROBOT_TOPIC} at stamp {:.3} s: position is not finite, left out",
+                                        p.header.stamp.ns() as f64 / 1e9
+                                    ));
+                                }
+                            }
+                            Err(e) => notes.push(format!(
+                                "{ROBOT_TOPIC} message logged at {:.3} s: {e}; left out",
+                                log_ns as f64 / 1e9
+                            )),
+                        },
+                        Role::Image(side) => {
+                            let compressed = if ch.schema.is_empty() {
+                                ch.topic.ends_with("/compressed")
+                            } else {
+                                ch.schema.contains("CompressedImage")
+                            };
+                            let head = if compressed {
+                                ros2::decode::<CompressedHead>(&data).map(|m| m.header)
+                            } else {
+                                ros2::decode::<ImageHead>(&data).map(|m| m.header)
+                            };
+                            let (stamp_ns, bad) = match head {
+                                Ok(h) => (h.stamp.ns(), None),
+                                Err(e) => (log_ns, Some(e)),
+                            };
+                            images[side as usize].push(ImgRec {
+                                index,
+                                stamp_ns,
+                                topic: ch.topic.clone(),
+                                compressed,
+                                bad,
+                            });
+                        }
+                    }
+                }
+                _ => {}
+            }
+            Ok(())
+        });
+        match step {
+            None => break,
+            Some(Ok(r)) => r?,
+            Some(Err(e)) => {
                 let where_ = match last_log_ns {
                     Some(t) => format!("after {messages} messages (last logged at {:.3} s)", t as f64 / 1e9),
                     None => format!("after {messages} messages"),
                 };
                 let msg = format!(
-                    "{} ({} bytes): file cut or damaged {where_}: {e}",
+                    "{} ({file_len} bytes): file cut or damaged {where_}: {e}",
                     path.display(),
-                    buf.len()
                 );
                 if data_end {
                     notes.push(format!("{msg} (in the summary section; all messages were read)"));
@@ -296,100 +576,6 @@ pub(crate) fn open(path: &Path) -> Result<(RecordingMeta, Option<Truth>, McapFra
                 }
                 break;
             }
-        };
-        match record {
-            Record::Schema { header, .. } => {
-                schemas.insert(header.id, header.name);
-            }
-            Record::Channel(c) => {
-                let schema = schemas.get(&c.schema_id).cloned().unwrap_or_default();
-                channels.insert(
-                    c.id,
-                    ChannelInfo {
-                        topic: c.topic,
-                        schema,
-                        encoding: c.message_encoding,
-                    },
-                );
-            }
-            Record::Metadata(m) if m.name == METADATA_NAME => meta_map = Some(m.metadata),
-            Record::Attachment { header, data, .. } if header.name == TRUTH_ATTACHMENT => {
-                let text = String::from_utf8_lossy(&data);
-                let where_ = path.join(TRUTH_ATTACHMENT);
-                truth = Some(Truth::from_json(&text, &where_)?);
-            }
-            Record::DataEnd(_) => data_end = true,
-            Record::Message { header, data } => {
-                messages += 1;
-                last_log_ns = Some(header.log_time);
-                let Some(ch) = channels.get(&header.channel_id) else {
-                    continue;
-                };
-                let Some(role) = role_of(&ch.topic) else {
-                    continue;
-                };
-                if !ch.encoding.eq_ignore_ascii_case("cdr") {
-                    if noted_channels.insert(header.channel_id) {
-                        notes.push(format!(
-                            "{}: topic {} has message encoding \"{}\", not cdr; its messages are left out",
-                            path.display(),
-                            ch.topic,
-                            ch.encoding
-                        ));
-                    }
-                    continue;
-                }
-                let log_ns = i64::try_from(header.log_time).unwrap_or(i64::MAX);
-                match role {
-                    Role::Robot => match ros2::decode::<PointStamped>(&data) {
-                        Ok(p) => {
-                            let v = Vector3::new(p.point.x, p.point.y, p.point.z) * 1000.0;
-                            if v.iter().all(|x| x.is_finite()) {
-                                robots.push((p.header.stamp.ns(), v));
-                            } else {
-                                notes.push(format!(
-                                    "{ROBOT_TOPIC} at stamp {:.3} s: position is not finite, left out",
-                                    p.header.stamp.ns() as f64 / 1e9
-                                ));
-                            }
-                        }
-                        Err(e) => notes.push(format!(
-                            "{ROBOT_TOPIC} message logged at {:.3} s: {e}; left out",
-                            log_ns as f64 / 1e9
-                        )),
-                    },
-                    Role::Image(side) => {
-                        let compressed = if ch.schema.is_empty() {
-                            ch.topic.ends_with("/compressed")
-                        } else {
-                            ch.schema.contains("CompressedImage")
-                        };
-                        let (stamp_ns, content) = if compressed {
-                            match ros2::decode::<CompressedImage>(&data) {
-                                Ok(m) => (
-                                    m.header.stamp.ns(),
-                                    ImgContent::Compressed {
-                                        format: m.format,
-                                        data: m.data.0,
-                                    },
-                                ),
-                                Err(e) => (log_ns, ImgContent::Bad(e)),
-                            }
-                        } else {
-                            match ros2::decode::<Image>(&data) {
-                                Ok(m) => (m.header.stamp.ns(), ImgContent::Raw(m)),
-                                Err(e) => (log_ns, ImgContent::Bad(e)),
-                            }
-                        };
-                        images[side as usize].push(ImgMsg {
-                            stamp_ns,
-                            topic: ch.topic.clone(),
-                            content,
-                        });
-                    }
-                }
-            }
-            _ => {}
         }
     }
     if truncated.is_none() && !data_end {
@@ -402,14 +588,45 @@ pub(crate) fn open(path: &Path) -> Result<(RecordingMeta, Option<Truth>, McapFra
         meta_map.ok_or_else(|| RecordingError::invalid(path, format!("no \"{METADATA_NAME}\" metadata record")))?;
     let meta = meta_from_map(&meta_map, path)?;
     let [lefts, rights] = images;
-    let frames = pair(lefts, rights, robots, meta.fps);
-    let first_ns = frames.first().map_or(0, |f| f.stamp_ns);
+    let paired = pair(lefts, rights, robots, meta.fps);
+    let first_ns = paired.first().map_or(0, |f| f.stamp_ns);
+    let mut wanted = HashMap::new();
+    let frames = paired
+        .into_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let mut slot = |side: usize, r: Result<ImgRec, FrameIssue>| match r {
+                Err(issue) => Slot::Issue(issue),
+                Ok(rec) => match rec.bad {
+                    Some(why) => Slot::Ready(ImgMsg {
+                        stamp_ns: rec.stamp_ns,
+                        topic: rec.topic,
+                        content: ImgContent::Bad(why),
+                    }),
+                    None => {
+                        wanted.insert(rec.index, (i, side, rec.compressed));
+                        Slot::Waiting(rec)
+                    }
+                },
+            };
+            PlannedFrame {
+                stamp_ns: p.stamp_ns,
+                sides: [slot(0, p.left), slot(1, p.right)],
+                robot: p.robot,
+            }
+        })
+        .collect();
     Ok((
         meta,
         truth,
         McapFrames {
             notes: notes.into_iter(),
-            frames: frames.into_iter().enumerate(),
+            frames,
+            next: 0,
+            wanted,
+            scanner: None,
+            file: Some(scanner.file),
+            messages_seen: 0,
             first_ns,
             truncated,
         },
@@ -420,12 +637,7 @@ pub(crate) fn open(path: &Path) -> Result<(RecordingMeta, Option<Truth>, McapFra
 /// (closest pairs first), keeps the unpaired ones as frames with an issue, sorts by stamp
 /// and gives each frame the robot reading nearest to it (each reading goes to its
 /// nearest frame; a frame that is nearest to several keeps the closest).
-fn pair(
-    mut lefts: Vec<ImgMsg>,
-    mut rights: Vec<ImgMsg>,
-    robots: Vec<(i64, Vector3<f64>)>,
-    fps: f64,
-) -> Vec<PlannedFrame> {
+fn pair(mut lefts: Vec<ImgRec>, mut rights: Vec<ImgRec>, robots: Vec<(i64, Vector3<f64>)>, fps: f64) -> Vec<Paired> {
     lefts.sort_by_key(|m| m.stamp_ns);
     rights.sort_by_key(|m| m.stamp_ns);
     let tol = (1e9 / (2.0 * fps)).round() as i64;
@@ -448,13 +660,13 @@ fn pair(
             right_taken[j] = true;
         }
     }
-    let mut rights: Vec<Option<ImgMsg>> = rights.into_iter().map(Some).collect();
+    let mut rights: Vec<Option<ImgRec>> = rights.into_iter().map(Some).collect();
     let mut frames = Vec::with_capacity(lefts.len() + rights.len());
     for (l, mate) in lefts.into_iter().zip(left_mate) {
         let right = mate
             .and_then(|j| rights[j].take())
             .ok_or_else(|| FrameIssue::new("no right frame paired"));
-        frames.push(PlannedFrame {
+        frames.push(Paired {
             stamp_ns: l.stamp_ns,
             left: Ok(l),
             right,
@@ -462,7 +674,7 @@ fn pair(
         });
     }
     for r in rights.into_iter().flatten() {
-        frames.push(PlannedFrame {
+        frames.push(Paired {
             stamp_ns: r.stamp_ns,
             left: Err(FrameIssue::new("no left frame paired")),
             right: Ok(r),

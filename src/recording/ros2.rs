@@ -66,6 +66,53 @@ impl<'de> Deserialize<'de> for Bytes {
     }
 }
 
+/// A `uint8[]` read over without copying it (the index pass wants everything but the
+/// pixels; CDR has to be walked through, so the block is borrowed and dropped).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub(crate) struct Skipped;
+
+impl<'de> Deserialize<'de> for Skipped {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = Skipped;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a byte sequence")
+            }
+            fn visit_bytes<E: serde::de::Error>(self, _: &[u8]) -> Result<Skipped, E> {
+                Ok(Skipped)
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Skipped, A::Error> {
+                while seq.next_element::<serde::de::IgnoredAny>()?.is_some() {}
+                Ok(Skipped)
+            }
+        }
+        d.deserialize_bytes(V)
+    }
+}
+
+/// [`Image`] without its pixels: decodes (and fails) exactly as `Image` does.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[allow(dead_code)]
+pub(crate) struct ImageHead {
+    pub header: Header,
+    pub height: u32,
+    pub width: u32,
+    pub encoding: String,
+    pub is_bigendian: u8,
+    pub step: u32,
+    pub data: Skipped,
+}
+
+/// [`CompressedImage`] without its data: decodes (and fails) exactly as it does.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[allow(dead_code)]
+pub(crate) struct CompressedHead {
+    pub header: Header,
+    pub format: String,
+    pub data: Skipped,
+}
+
 /// `sensor_msgs/msg/Image`.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub(crate) struct Image {

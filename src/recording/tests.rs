@@ -459,3 +459,67 @@ fn not_a_recording_is_an_error() {
     fs::write(&q, b"hello").unwrap();
     assert!(open_recording(&q).is_err());
 }
+
+fn raw_rgb(seed: u8) -> ros2::Image {
+    ros2::Image {
+        height: H,
+        width: W,
+        encoding: "rgb8".into(),
+        step: W * 3,
+        data: ros2::Bytes(tiny_image(seed).into_raw()),
+        ..Default::default()
+    }
+}
+
+#[test]
+fn mcap_frames_come_in_stamp_order_whatever_the_log_order() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("scrambled.mcap");
+    let mut w = McapWriter::create(&path, &meta()).unwrap();
+    // All the right images first, newest first, then the left ones oldest first.
+    for i in (0..4u8).rev() {
+        w.write_raw_message(Side::Right, f64::from(i) * 0.04, &raw_rgb(100 + i))
+            .unwrap();
+    }
+    for i in 0..4u8 {
+        w.write_raw_message(Side::Left, f64::from(i) * 0.04 + 0.001, &raw_rgb(i))
+            .unwrap();
+    }
+    w.finish(None).unwrap();
+    let rec = open_recording(&path).unwrap();
+    assert_eq!(rec.frame_count(), Some(4));
+    let limits = rec.limits();
+    let pairs = frames(rec);
+    assert_eq!(pairs.len(), 4);
+    for (i, p) in pairs.iter().enumerate() {
+        assert_eq!(p.frame, i as u64);
+        assert_eq!(decoded(p, &limits), (tiny_image(i as u8), tiny_image(100 + i as u8)));
+    }
+}
+
+#[test]
+fn mcap_reading_holds_only_the_frame_being_built() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("long.mcap");
+    let mut w = McapWriter::create(&path, &meta()).unwrap();
+    for i in 0..40u64 {
+        w.write_frame_rgb(i, i as f64 * 0.04, robot(i), &tiny_image(1), &tiny_image(2))
+            .unwrap();
+    }
+    w.finish(None).unwrap();
+    let Inner::Mcap(mut frames) = open_recording(&path).unwrap().inner else {
+        panic!("not mcap")
+    };
+    let mut n = 0;
+    while let Some(ev) = frames.next() {
+        if let RecordingEvent::Frame(_) = ev {
+            n += 1;
+            assert!(
+                frames.buffered() <= 1,
+                "frame {n}: {} frames buffered",
+                frames.buffered()
+            );
+        }
+    }
+    assert_eq!(n, 40);
+}
