@@ -324,10 +324,18 @@ fn to_encoded(side: Side, m: ImgMsg, t_s: f64) -> Result<EncodedImage, FrameIssu
                     img.data.0.len()
                 )));
             }
-            let mut pixels = Vec::with_capacity(row * h);
-            for y in 0..h {
-                pixels.extend_from_slice(&img.data.0[y * step..y * step + row]);
-            }
+            let mut pixels = if step == row {
+                // Rows already packed: keep the decoded buffer rather than copy it.
+                let mut data = img.data.0;
+                data.truncate(row * h);
+                data
+            } else {
+                let mut pixels = Vec::with_capacity(row * h);
+                for y in 0..h {
+                    pixels.extend_from_slice(&img.data.0[y * step..y * step + row]);
+                }
+                pixels
+            };
             if bgr {
                 for px in pixels.chunks_exact_mut(3) {
                     px.swap(0, 2);
