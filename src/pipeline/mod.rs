@@ -404,6 +404,7 @@ where
         let kind = opts.controller;
         let rig_from_robot = opts.rig_from_robot;
         let image_size = opts.image_size_px;
+        let keep_images = !sinks.is_empty();
         let control = scope.spawn(move || -> (Vec<f64>, Vec<f64>, usize) {
             let mut controller = MixedController::new(
                 kind,
@@ -434,7 +435,8 @@ where
                         frame: pair.frame,
                         t_s: pair.t_s,
                         robot_mm: pair.robot_mm,
-                        images: images.ok(),
+                        // The images travel on only when a log writer will use them.
+                        images: if keep_images { images.ok() } else { None },
                         detections: detections.as_ref().ok().copied(),
                         decision: None,
                         calibration: None,
