@@ -1226,11 +1226,11 @@ impl OnlineCalibrator {
     /// Adds one frame: its marker pixels and the robot's reading. Returns whether the
     /// frame started a new station (the robot had moved).
     pub fn add_frame(&mut self, obs: &MarkerPixels, robot_mm: Vector3<f64>) -> bool {
-        if let Some(last) = self.stations.last_mut() {
-            if (last.robot_mm - robot_mm).norm() <= self.cfg.station_tolerance_mm {
-                last.add(obs);
-                return false;
-            }
+        if let Some(last) = self.stations.last_mut()
+            && (last.robot_mm - robot_mm).norm() <= self.cfg.station_tolerance_mm
+        {
+            last.add(obs);
+            return false;
         }
         self.stations.push(Station::new(robot_mm, &self.rig_from_robot, obs));
         let excess = self.stations.len().saturating_sub(self.cfg.window_stations.max(3));

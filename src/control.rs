@@ -384,7 +384,7 @@ impl MixedController {
             // Perpendicular to the command, in the plane that contains the rig's Y axis.
             let dir = u.try_normalize(1e-9).unwrap_or_else(Vector3::z);
             let side = dir.cross(&Vector3::y()).try_normalize(1e-6).unwrap_or_else(Vector3::x);
-            let sign = if self.commands % 2 == 0 { 1.0 } else { -1.0 };
+            let sign = if self.commands.is_multiple_of(2) { 1.0 } else { -1.0 };
             u += side * (sign * self.cfg.ibvs_excitation_mm);
         }
         let u = clamp_step(&u, self.cfg.max_step_mm);

@@ -188,7 +188,7 @@ fn a_failing_stage_ends_the_run_with_an_error_naming_it_and_no_partial_summary()
         vec![Box::new(FailingSink { at: 5 })],
         None,
     );
-    let err = result.err().expect("the run must fail");
+    let err = result.expect_err("the run must fail");
     let msg = err.to_string();
     assert!(
         msg.contains("sink") && msg.contains("failing sink") && msg.contains("disk full"),

@@ -296,7 +296,7 @@ where
     let vision = opts.config.vision.clone();
     let realtime = opts.realtime_fps.filter(|f| *f > 0.0);
 
-    let result = std::thread::scope(|scope| {
+    std::thread::scope(|scope| {
         // Source.
         let source_handle = scope.spawn(move || -> Result<(), PipelineError> {
             source(src_tx, fb_rx).map_err(|message| PipelineError::Stage {
@@ -440,7 +440,7 @@ where
                         detections: detections.as_ref().ok().copied(),
                         decision: None,
                         calibration: None,
-                        truth: pair.truth.clone(),
+                        truth: pair.truth,
                         summary: FrameSummary::skipped(pair.frame, ""),
                     };
                     outcome.summary = match (&detections, pair.robot_mm) {
@@ -591,8 +591,7 @@ where
             truncated,
             summary,
         })
-    });
-    result
+    })
 }
 
 fn same_estimate(a: &CalibrationEstimate, b: &CalibrationEstimate) -> bool {
@@ -610,7 +609,7 @@ pub fn recording_source(
         use crate::recording::{RecordingEvent, RecordingSource};
         let truth: std::collections::HashMap<u64, TruthFrame> = recording
             .truth()
-            .map(|t| t.frames.iter().map(|f| (f.frame, f.clone())).collect())
+            .map(|t| t.frames.iter().map(|f| (f.frame, *f)).collect())
             .unwrap_or_default();
         for ev in recording {
             let out = match ev {

@@ -321,7 +321,7 @@ pub fn run_rendered(
                 let mut s = st.lock().map_err(|_| "state lock poisoned".to_string())?;
                 s.render_s += t0.elapsed().as_secs_f64();
                 s.rendered += 1;
-                s.truth_frames.push(truth.clone());
+                s.truth_frames.push(truth);
                 if let (Some(w), Some((l, r))) = (writer.as_mut(), bytes.as_ref()) {
                     let ext = encoding.extension();
                     if let Err(e) = w.write_encoded_frame(frame, t_s, Some(robot), l, ext, r, ext) {

@@ -265,6 +265,27 @@ pub fn simulate(scn: &Scenario, kind: ControllerKind, cfg: &SimConfig) -> SimRes
     }
 }
 
+impl SimResult {
+    /// The run as the spec's summary JSON, with its `simulation` object.
+    pub fn summary(&self) -> crate::summary::Summary {
+        use crate::summary::{CalibrationSummary, FrameSummary, SimulationSummary, Summary};
+        let frames = self
+            .frames
+            .iter()
+            .map(|f| FrameSummary::used(f.frame, &f.measured, &f.decision))
+            .collect();
+        let calibration = CalibrationSummary::latest_valid(self.controller.calibrator());
+        let mut s = Summary::new(frames, calibration);
+        s.simulation = Some(SimulationSummary {
+            steps: self.steps,
+            converged: self.converged,
+            final_true_error_mm: self.final_true_error_mm,
+            pbvs_from_step: self.pbvs_from_step,
+        });
+        s
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -288,26 +309,5 @@ mod tests {
         assert!(r.converged, "steps {} err {}", r.steps, r.final_true_error_mm);
         // Arrival is declared at 2 mm estimated with an exact estimate.
         assert!(r.final_true_error_mm <= 2.0 + 1e-6, "{}", r.final_true_error_mm);
-    }
-}
-
-impl SimResult {
-    /// The run as the spec's summary JSON, with its `simulation` object.
-    pub fn summary(&self) -> crate::summary::Summary {
-        use crate::summary::{CalibrationSummary, FrameSummary, SimulationSummary, Summary};
-        let frames = self
-            .frames
-            .iter()
-            .map(|f| FrameSummary::used(f.frame, &f.measured, &f.decision))
-            .collect();
-        let calibration = CalibrationSummary::latest_valid(self.controller.calibrator());
-        let mut s = Summary::new(frames, calibration);
-        s.simulation = Some(SimulationSummary {
-            steps: self.steps,
-            converged: self.converged,
-            final_true_error_mm: self.final_true_error_mm,
-            pbvs_from_step: self.pbvs_from_step,
-        });
-        s
     }
 }
