@@ -875,6 +875,25 @@ fn trajectory_points(summary: &Summary, truth: &Truth) -> (StepSeries, StepSerie
     (tru, est)
 }
 
+/// Draws a figure of `size` pixels with `draw` on a white canvas and saves it as PNG.
+fn draw_png(
+    path: &Path,
+    size: (u32, u32),
+    draw: impl FnOnce(
+        &plotters::drawing::DrawingArea<plotters::prelude::BitMapBackend<'_>, plotters::coord::Shift>,
+    ) -> Result<(), EvaluateError>,
+) -> Result<(), EvaluateError> {
+    use plotters::prelude::*;
+    let mut buf = vec![0u8; size.0 as usize * size.1 as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, size).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+        draw(&root)?;
+        root.present().map_err(|e| plot_err(path, e))?;
+    }
+    save_png(path, size, buf)
+}
+
 fn save_png(path: &Path, (w, h): (u32, u32), buf: Vec<u8>) -> Result<(), EvaluateError> {
     let img = image::RgbImage::from_raw(w, h, buf).ok_or_else(|| plot_err(path, "pixel buffer has the wrong size"))?;
     img.save_with_format(path, image::ImageFormat::Png)
@@ -890,14 +909,10 @@ const GOAL_COLOR: plotters::style::RGBColor = plotters::style::RGBColor(120, 120
 
 fn draw_depth(path: &Path, pts: &[(f64, f64, f64)]) -> Result<(), EvaluateError> {
     use plotters::prelude::*;
-    let size = DEPTH_PLOT_SIZE;
-    let mut buf = vec![0u8; size.0 as usize * size.1 as usize * 3];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, size).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+    draw_png(path, DEPTH_PLOT_SIZE, |root| {
         let xr = axis_range(pts.iter().map(|p| &p.0));
         let yr = axis_range(pts.iter().flat_map(|p| [&p.1, &p.2]));
-        let mut chart = ChartBuilder::on(&root)
+        let mut chart = ChartBuilder::on(root)
             .caption("Relative depth dZ = Zp − Zq against the end-effector depth", (FONT, 22))
             .margin(15)
             .x_label_area_size(45)
@@ -936,23 +951,18 @@ fn draw_depth(path: &Path, pts: &[(f64, f64, f64)]) -> Result<(), EvaluateError>
             .border_style(BLACK)
             .draw()
             .map_err(|e| plot_err(path, e))?;
-        root.present().map_err(|e| plot_err(path, e))?;
-    }
-    save_png(path, size, buf)
+        Ok(())
+    })
 }
 
 fn draw_depth_error(path: &Path, pts: &[(f64, f64, f64)]) -> Result<(), EvaluateError> {
     use plotters::prelude::*;
-    let size = DEPTH_ERROR_PLOT_SIZE;
-    let mut buf = vec![0u8; size.0 as usize * size.1 as usize * 3];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, size).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+    draw_png(path, DEPTH_ERROR_PLOT_SIZE, |root| {
         let errs: Vec<f64> = pts.iter().map(|p| p.2 - p.1).chain([0.0]).collect();
         let xr = axis_range(pts.iter().map(|p| &p.0));
         let yr = axis_range(&errs);
         let (x0, x1) = (xr.start, xr.end);
-        let mut chart = ChartBuilder::on(&root)
+        let mut chart = ChartBuilder::on(root)
             .caption("Error of the estimated dZ against the end-effector depth", (FONT, 22))
             .margin(15)
             .x_label_area_size(45)
@@ -977,9 +987,8 @@ fn draw_depth_error(path: &Path, pts: &[(f64, f64, f64)]) -> Result<(), Evaluate
         chart
             .draw_series(pts.iter().map(|p| Circle::new((p.0, p.2 - p.1), 3, EST_COLOR.filled())))
             .map_err(|e| plot_err(path, e))?;
-        root.present().map_err(|e| plot_err(path, e))?;
-    }
-    save_png(path, size, buf)
+        Ok(())
+    })
 }
 
 fn draw_trajectory(
@@ -989,11 +998,7 @@ fn draw_trajectory(
     r_star: Option<[f64; 3]>,
 ) -> Result<(), EvaluateError> {
     use plotters::prelude::*;
-    let size = TRAJECTORY_PLOT_SIZE;
-    let mut buf = vec![0u8; size.0 as usize * size.1 as usize * 3];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, size).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+    draw_png(path, TRAJECTORY_PLOT_SIZE, |root| {
         let root = root
             .titled("Approach trajectory: r_pq = P − Q in the rig frame", (FONT, 22))
             .map_err(|e| plot_err(path, e))?;
@@ -1056,9 +1061,8 @@ fn draw_trajectory(
                 .draw()
                 .map_err(|e| plot_err(path, e))?;
         }
-        root.present().map_err(|e| plot_err(path, e))?;
-    }
-    save_png(path, size, buf)
+        Ok(())
+    })
 }
 
 /// Writes `depth.png` (Fig. 6: true and estimated dZ against true Zq), `depth_error.png`
