@@ -296,13 +296,9 @@ impl MixedController {
 
     /// One frame with both markers found and a robot reading. Returns the decision.
     pub fn on_frame(&mut self, frame: u64, obs: &MarkerPixels, robot_mm: Vector3<f64>) -> Decision {
-        if self.calibrator.add_frame(obs, robot_mm) {
+        let new_station = self.calibrator.add_frame(obs, robot_mm);
+        if new_station {
             self.commanded_at_station = false;
-            // The previous station is complete: re-estimate, so that r_pq is known even
-            // when the robot never holds still long enough for a command.
-            if self.kind == ControllerKind::Mixed && self.calibrator.stations().len() > 3 {
-                self.calibration = Some(self.calibrator.update(frame).clone());
-            }
         }
         let settled = self
             .calibrator
@@ -310,7 +306,11 @@ impl MixedController {
             .last()
             .is_some_and(|s| s.n_frames >= self.cfg.frames_per_step.max(1));
         let command_now = settled && !self.commanded_at_station;
-        if command_now && self.kind == ControllerKind::Mixed {
+        // Re-estimate before a command, and when a station is complete (the robot moved)
+        // so that r_pq is known even when the robot never holds still long enough for a
+        // command. Once per frame at most.
+        let refresh = command_now || (new_station && self.calibrator.stations().len() > 3);
+        if refresh && self.kind == ControllerKind::Mixed {
             self.calibration = Some(self.calibrator.update(frame).clone());
         }
         let data = self.calibrator.window();
