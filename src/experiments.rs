@@ -15,6 +15,7 @@ use crate::model::MarkerPixels;
 use crate::rig::StereoRig;
 use crate::sim::point::{Scenario, SimConfig, SimResult, simulate};
 use crate::sim::rng::SimRng;
+use crate::stats::{median, percentile};
 
 /// The controllers compared in Table III.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -88,23 +89,6 @@ pub struct TableRow {
     pub p90_error_mm: f64,
     /// Median step at which PBVS took over (mixed), when it did.
     pub median_pbvs_from: Option<f64>,
-}
-
-/// Median of a slice (NaN when empty).
-pub fn median(values: &[f64]) -> f64 {
-    percentile(values, 0.5)
-}
-
-/// Percentile `q` in [0, 1] of a slice by linear interpolation (NaN when empty).
-pub fn percentile(values: &[f64], q: f64) -> f64 {
-    let mut v: Vec<f64> = values.iter().copied().filter(|x| !x.is_nan()).collect();
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let pos = q.clamp(0.0, 1.0) * (v.len() - 1) as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    v[lo] + (v[hi] - v[lo]) * (pos - lo as f64)
 }
 
 /// Runs one row of Table III over `seeds`.
@@ -318,13 +302,6 @@ pub fn format_depth_experiment(rows: &[DepthRow]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn percentiles() {
-        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
-        assert_eq!(percentile(&[0.0, 10.0], 0.9), 9.0);
-        assert!(median(&[]).is_nan());
-    }
 
     #[test]
     fn eq37_figure_matches_the_paper() {

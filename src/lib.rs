@@ -21,5 +21,6 @@ pub mod pipeline;
 pub mod recording;
 pub mod rig;
 pub mod sim;
+pub mod stats;
 pub mod summary;
 pub mod vision;

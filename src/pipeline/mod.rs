@@ -254,7 +254,7 @@ fn decode_one(img: &SourceImage, limits: &Limits) -> Result<Arc<RgbImage>, Strin
 }
 
 fn percentile_ms(v: &mut [f64], q: f64) -> f64 {
-    crate::experiments::percentile(v, q)
+    crate::stats::percentile(v, q)
 }
 
 fn stats(name: &'static str, mut v: Vec<f64>) -> StageStats {
