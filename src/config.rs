@@ -5,7 +5,7 @@
 //! [vision]          # colour classes, blob limits (vision::VisionConfig)
 //! [calibration]     # window, validity thresholds, priors (calibration::CalibrationConfig)
 //! [control]         # gains, IBVS variant, clamp, arrival (control::ControlConfig)
-//! [pipeline]        # worker threads, channel capacity (pipeline::PipelineSettings)
+//! [pipeline]        # worker threads, channel capacity (config::PipelineSettings)
 //! [render]          # look of rendered frames, simulate --render only (sim::render::RenderConfig)
 //! ```
 
@@ -15,7 +15,6 @@ use serde::{Deserialize, Serialize};
 
 use crate::calibration::CalibrationConfig;
 use crate::control::ControlConfig;
-use crate::pipeline::PipelineSettings;
 use crate::sim::render::RenderConfig;
 use crate::vision::VisionConfig;
 
@@ -34,6 +33,42 @@ pub struct AppConfig {
     /// How rendered frames look (`simulate --render`); when absent, the scenario's own.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub render: Option<RenderConfig>,
+}
+
+/// Threads and channels of the pipeline.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PipelineSettings {
+    /// Decode worker threads (default 2).
+    pub decode_workers: usize,
+    /// Segmentation worker threads (default 2).
+    pub segment_workers: usize,
+    /// Capacity of each channel, in pairs (default 8): bounds the memory in flight.
+    pub channel_capacity: usize,
+}
+
+impl Default for PipelineSettings {
+    fn default() -> Self {
+        Self {
+            decode_workers: 2,
+            segment_workers: 2,
+            channel_capacity: 8,
+        }
+    }
+}
+
+/// What the pipeline's stages are built from: the part of the configuration that a run
+/// uses (the render table only shapes rendered sources).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct StageConfigs {
+    /// Marker segmentation (the segment stage).
+    pub vision: VisionConfig,
+    /// Self-calibration (the control stage).
+    pub calibration: CalibrationConfig,
+    /// Control laws (the control stage).
+    pub control: ControlConfig,
+    /// Threads and channels.
+    pub pipeline: PipelineSettings,
 }
 
 /// A configuration file that could not be used.
@@ -58,6 +93,16 @@ pub enum ConfigError {
 }
 
 impl AppConfig {
+    /// The configurations of the pipeline's stages.
+    pub fn stages(&self) -> StageConfigs {
+        StageConfigs {
+            vision: self.vision.clone(),
+            calibration: self.calibration.clone(),
+            control: self.control.clone(),
+            pipeline: self.pipeline.clone(),
+        }
+    }
+
     /// Reads a configuration file.
     pub fn read(path: &Path) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {

@@ -189,6 +189,71 @@ pub enum ControllerKind {
     PbvsFixed(ParamVector),
 }
 
+/// The controllers a run can be asked for (`--controller`, the rows of Table III).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Controller {
+    /// The paper's mixed law (36) with online self-calibration.
+    Mixed,
+    /// IBVS with the nominal L* of eq. (34).
+    Ibvs,
+    /// IBVS with the literal K'p2 of eq. (40).
+    IbvsLiteral,
+    /// PBVS with the true calibration.
+    PbvsTrue,
+}
+
+impl Controller {
+    /// Every controller, in the order of Table III.
+    pub const TABLE_III: [Controller; 4] = [
+        Controller::PbvsTrue,
+        Controller::IbvsLiteral,
+        Controller::Ibvs,
+        Controller::Mixed,
+    ];
+
+    /// The name on the command line: `mixed`, `ibvs`, `ibvs-literal`, `pbvs-true`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Controller::Mixed => "mixed",
+            Controller::Ibvs => "ibvs",
+            Controller::IbvsLiteral => "ibvs-literal",
+            Controller::PbvsTrue => "pbvs-true",
+        }
+    }
+
+    /// The controller of a command-line name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::TABLE_III.into_iter().find(|c| c.name() == name)
+    }
+
+    /// The label in the tables of results.
+    pub fn label(self) -> &'static str {
+        match self {
+            Controller::PbvsTrue => "PBVS, true calibration",
+            Controller::IbvsLiteral => "IBVS, literal K'p2 (40)",
+            Controller::Ibvs => "IBVS, nominal L* (34)",
+            Controller::Mixed => "mixed (36), self-calibrated",
+        }
+    }
+
+    /// The [`ControllerKind`] to run, with `control.ibvs` set to this choice's variant;
+    /// `true_p` is the calibration a PBVS with a known rig uses.
+    pub fn configure(self, true_p: ParamVector, control: &mut ControlConfig) -> ControllerKind {
+        match self {
+            Controller::Mixed => ControllerKind::Mixed,
+            Controller::Ibvs => {
+                control.ibvs = IbvsVariant::Nominal;
+                ControllerKind::Ibvs
+            }
+            Controller::IbvsLiteral => {
+                control.ibvs = IbvsVariant::Literal;
+                ControllerKind::Ibvs
+            }
+            Controller::PbvsTrue => ControllerKind::PbvsFixed(true_p),
+        }
+    }
+}
+
 /// The control mode of a frame, as the summary reports it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -210,6 +275,19 @@ impl Mode {
             Mode::None => "none",
         }
     }
+}
+
+/// The step at which position-based control first drove all three axes, counting the
+/// commands of a run from 1, given each frame's mode and whether it carried a command.
+pub fn pbvs_from_step(frames: impl IntoIterator<Item = (Mode, bool)>) -> Option<usize> {
+    let mut commands = 0usize;
+    for (mode, commanded) in frames {
+        commands += usize::from(commanded);
+        if mode == Mode::Pbvs {
+            return Some(commands + usize::from(!commanded));
+        }
+    }
+    None
 }
 
 /// What the controller decided at one frame.

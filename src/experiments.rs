@@ -10,69 +10,25 @@ use crate::calibration::{
     CalibrationConfig, ParameterPrior, RelativePositionEstimator, Station, WindowData, calibrate,
     estimate_relative_position,
 };
-use crate::control::{ControllerKind, IbvsVariant};
+use crate::control::{Controller, ControllerKind};
 use crate::model::MarkerPixels;
 use crate::rig::StereoRig;
 use crate::sim::point::{Scenario, SimConfig, SimResult, simulate};
 use crate::sim::rng::SimRng;
 use crate::stats::{median, percentile};
 
-/// The controllers compared in Table III.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum TableController {
-    /// PBVS with the true calibration.
-    PbvsTrue,
-    /// IBVS with the literal K'p2 of eq. (40).
-    IbvsLiteral,
-    /// IBVS with the nominal L* of eq. (34).
-    IbvsNominal,
-    /// The mixed method with online self-calibration.
-    Mixed,
-}
-
-impl TableController {
-    /// All four, in the table's order.
-    pub const ALL: [TableController; 4] = [
-        TableController::PbvsTrue,
-        TableController::IbvsLiteral,
-        TableController::IbvsNominal,
-        TableController::Mixed,
-    ];
-
-    /// A short name.
-    pub fn name(self) -> &'static str {
-        match self {
-            TableController::PbvsTrue => "PBVS, true calibration",
-            TableController::IbvsLiteral => "IBVS, literal K'p2 (40)",
-            TableController::IbvsNominal => "IBVS, nominal L* (34)",
-            TableController::Mixed => "mixed (36), self-calibrated",
-        }
-    }
-
-    /// Runs this controller on `scn` with settings `cfg`.
-    pub fn run(self, scn: &Scenario, cfg: &SimConfig) -> SimResult {
-        let mut cfg = cfg.clone();
-        let kind = match self {
-            TableController::PbvsTrue => ControllerKind::PbvsFixed(scn.rig.p_vector(scn.target_rig_mm().z)),
-            TableController::IbvsLiteral => {
-                cfg.control.ibvs = IbvsVariant::Literal;
-                ControllerKind::Ibvs
-            }
-            TableController::IbvsNominal => {
-                cfg.control.ibvs = IbvsVariant::Nominal;
-                ControllerKind::Ibvs
-            }
-            TableController::Mixed => ControllerKind::Mixed,
-        };
-        simulate(scn, kind, &cfg)
-    }
+/// Runs the controller `choice` on `scn` with settings `cfg`.
+pub fn run_controller(choice: Controller, scn: &Scenario, cfg: &SimConfig) -> SimResult {
+    let mut cfg = cfg.clone();
+    let kind = choice.configure(scn.rig.p_vector(scn.target_rig_mm().z), &mut cfg.control);
+    simulate(scn, kind, &cfg)
 }
 
 /// One row of Table III: a controller at one noise level, over several seeds.
 #[derive(Debug, Clone)]
 pub struct TableRow {
     /// The controller.
-    pub controller: TableController,
+    pub controller: Controller,
     /// Pixel noise, px.
     pub noise_px: f64,
     /// Seeds run.
@@ -93,7 +49,7 @@ pub struct TableRow {
 
 /// Runs one row of Table III over `seeds`.
 pub fn table_row(
-    controller: TableController,
+    controller: Controller,
     scn: &Scenario,
     base: &SimConfig,
     noise_px: f64,
@@ -101,7 +57,8 @@ pub fn table_row(
 ) -> TableRow {
     let results: Vec<SimResult> = seeds
         .map(|seed| {
-            controller.run(
+            run_controller(
+                controller,
                 scn,
                 &SimConfig {
                     noise_px,
@@ -134,7 +91,7 @@ pub fn table_row(
 pub fn table_iii(scn: &Scenario, base: &SimConfig, noises: &[f64], seeds: u64) -> Vec<TableRow> {
     let mut rows = Vec::new();
     for &noise in noises {
-        for c in TableController::ALL {
+        for c in Controller::TABLE_III {
             rows.push(table_row(c, scn, base, noise, 0..seeds));
         }
     }
@@ -149,7 +106,7 @@ pub fn format_table_iii(rows: &[TableRow]) -> String {
     for r in rows {
         out += &format!(
             "| {} | {:.1} | {}/{} | {:.1} | {} | {:.2} | {:.2} | {} |\n",
-            r.controller.name(),
+            r.controller.label(),
             r.noise_px,
             r.converged,
             r.runs,
@@ -361,7 +318,7 @@ pub fn rendered_table(
             };
             runs.push(run_rendered(
                 &scn,
-                crate::config::AppConfig::default(),
+                crate::config::AppConfig::default().stages(),
                 ControllerKind::Mixed,
                 &opts,
                 Vec::new(),

@@ -5,9 +5,9 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Parser, Subcommand};
 use stereoservo::config::AppConfig;
-use stereoservo::control::{ControllerKind, IbvsVariant};
+use stereoservo::control::Controller;
 use stereoservo::experiments::{
     DepthExperiment, depth_experiment, format_depth_experiment, format_table_iii, table_iii,
 };
@@ -56,8 +56,8 @@ enum Command {
         after_help = "Examples:\n  stereoservo simulate --controller mixed --noise-px 1.0 --seed 7\n  stereoservo simulate --render --scenario distortion --record out/run"
     )]
     Simulate {
-        /// Which controller.
-        #[arg(long, value_enum, default_value_t = Controller::Mixed)]
+        /// Which controller: mixed, ibvs, ibvs-literal, pbvs-true.
+        #[arg(long, value_parser = parse_controller, default_value = "mixed")]
         controller: Controller,
         /// Pixel noise of the point simulator, px.
         #[arg(long, default_value_t = 0.0)]
@@ -134,16 +134,11 @@ enum Command {
     },
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum Controller {
-    /// The paper's mixed law with online self-calibration.
-    Mixed,
-    /// IBVS with the nominal L* of eq. (34).
-    Ibvs,
-    /// IBVS with the literal K'p2 of eq. (40).
-    IbvsLiteral,
-    /// PBVS with the true calibration.
-    PbvsTrue,
+fn parse_controller(name: &str) -> Result<Controller, String> {
+    Controller::from_name(name).ok_or_else(|| {
+        let names: Vec<&str> = Controller::TABLE_III.iter().map(|c| c.name()).collect();
+        format!("unknown controller {name:?}: one of {}", names.join(", "))
+    })
 }
 
 /// A failure with its exit code: 2 for bad arguments or unreadable input, 1 otherwise.
@@ -200,53 +195,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             realtime,
             rrd,
             mcap,
-        } => {
-            let config = load_config(config.as_deref())?;
-            let target_truth = stereoservo::recording::open_recording(&recording)
-                .ok()
-                .and_then(|r| stereoservo::recording::RecordingSource::truth(&r).map(|t| t.target_rig_mm));
-            let sinks = log_sinks(rrd.as_deref(), mcap.as_deref(), &config, target_truth)?;
-            let report =
-                process_recording(&recording, config, realtime, sinks, progress_bar(None)).map_err(|e| match e {
-                    ProcessError::Recording(e) => usage(e.into()),
-                    ProcessError::Pipeline(e) => internal(e.into()),
-                })?;
-            let s = &report.summary;
-            for n in &report.notes {
-                eprintln!("note: {n}");
-            }
-            if let Some(t) = &report.truncated {
-                eprintln!("warning: recording truncated: {t}");
-            }
-            println!("{}", report.stage_table());
-            if realtime {
-                println!("real time: {} frames missed their deadline", report.missed_deadlines);
-            }
-            println!(
-                "frames: {} total, {} used, {} skipped",
-                s.frames_total,
-                s.frames_used,
-                s.frames_total - s.frames_used
-            );
-            match (&s.calibration.p, s.calibration.at_frame) {
-                (Some(p), Some(at)) => println!(
-                    "calibration: valid at frame {at}: p = [{:.2}, {:.2}, {:.2}, {:.2}, {:.2}, {:.3}, {:.1}] (Zp = {:.1} mm)",
-                    p[0],
-                    p[1],
-                    p[2],
-                    p[3],
-                    p[4],
-                    p[5],
-                    p[6],
-                    p[6] / p[5]
-                ),
-                _ => println!("calibration: not valid (the motion so far could not calibrate the rig)"),
-            }
-            if let Some(last) = s.frames.iter().rev().find_map(|f| f.r_pq_rig_mm) {
-                println!("last r_pq (rig, mm): [{:.1}, {:.1}, {:.1}]", last[0], last[1], last[2]);
-            }
-            write_summary(s, summary.as_deref())
-        }
+        } => process(&recording, summary.as_deref(), config.as_deref(), realtime, Logs { rrd, mcap }),
         Command::Simulate {
             controller,
             noise_px,
@@ -261,153 +210,241 @@ fn run(cli: Cli) -> Result<(), Failure> {
             rrd,
             mcap,
         } => {
-            let config = load_config(config.as_deref())?;
             if !(noise_px >= 0.0 && noise_px.is_finite()) {
                 return Err(usage(anyhow::anyhow!(
                     "--noise-px must be a finite number >= 0, got {noise_px}"
                 )));
             }
-            let mut app = config;
-            if matches!(controller, Controller::IbvsLiteral) {
-                app.control.ibvs = IbvsVariant::Literal;
-            }
+            let run = SimRun {
+                controller,
+                noise_px,
+                actuation_noise_mm,
+                seed,
+                max_steps,
+                config: load_config(config.as_deref())?,
+            };
             if render {
-                let Some(scn) = RenderScenario::by_name(&scenario) else {
-                    return Err(usage(anyhow::anyhow!(
-                        "unknown scenario {scenario:?}: one of {}",
-                        SCENARIO_NAMES.join(", ")
-                    )));
-                };
-                let kind = match controller {
-                    Controller::Mixed => ControllerKind::Mixed,
-                    Controller::Ibvs | Controller::IbvsLiteral => ControllerKind::Ibvs,
-                    Controller::PbvsTrue => {
-                        ControllerKind::PbvsFixed(scn.scene.rig.p_vector(scn.scene.target_rig_mm().z))
-                    }
-                };
-                let opts = RenderedRunOptions {
-                    seed,
-                    max_steps,
-                    actuation_noise_mm,
-                    record: record.as_deref().map(RecordTo::from_path),
-                };
-                let t = scn.scene.target_rig_mm();
-                let sinks = log_sinks(rrd.as_deref(), mcap.as_deref(), &app, Some([t.x, t.y, t.z]))?;
-                let run = run_rendered(&scn, app, kind, &opts, sinks).map_err(|e| match e {
-                    // A recording that cannot be created (exists already, no permission) is the user's to fix.
-                    stereoservo::sim::closed_loop::ClosedLoopError::Record(e) => usage(e.into()),
-                    other => internal(other.into()),
-                })?;
-                println!("{}", run.report.stage_table());
-                println!("rendering: {:.1} pairs/s", run.render_pairs_per_s);
-                print_sim(
-                    &run.simulation.steps,
-                    run.simulation.converged,
-                    run.simulation.final_true_error_mm,
-                    run.simulation.pbvs_from_step,
-                );
-                if let Some(p) = &run.recorded {
-                    eprintln!("recording written to {}", p.display());
-                }
-                write_summary(&run.report.summary, summary.as_deref())
+                simulate_rendered(run, &scenario, record.as_deref(), summary.as_deref(), Logs { rrd, mcap })
             } else {
-                let scn = Scenario::paper();
-                let kind = match controller {
-                    Controller::Mixed => ControllerKind::Mixed,
-                    Controller::Ibvs | Controller::IbvsLiteral => ControllerKind::Ibvs,
-                    Controller::PbvsTrue => ControllerKind::PbvsFixed(scn.rig.p_vector(scn.target_rig_mm().z)),
-                };
-                let cfg = SimConfig {
-                    noise_px,
-                    actuation_noise_mm,
-                    max_steps,
-                    seed,
-                    control: app.control,
-                    calibration: app.calibration,
-                };
-                let r = simulate(&scn, kind, &cfg);
-                print_sim(&r.steps, r.converged, r.final_true_error_mm, r.pbvs_from_step);
-                write_summary(&r.summary(), summary.as_deref())
+                simulate_points(run, summary.as_deref())
             }
         }
-        Command::Experiments { seeds, rendered_seeds } => {
-            if seeds == 0 {
-                return Err(usage(anyhow::anyhow!("--seeds must be at least 1")));
-            }
-            let scn = Scenario::paper();
-            println!("## Table III (simulated, paper setup, {seeds} seeds per row)\n");
-            println!(
-                "{}",
-                format_table_iii(&table_iii(&scn, &SimConfig::default(), &[0.0, 0.5, 1.0], seeds))
-            );
-            println!("## Depth experiment of section VI-A (sigma = 0.5 px, 10 frames per position, {seeds} seeds)\n");
-            let rows = depth_experiment(&DepthExperiment::default(), &AppConfig::default().calibration, seeds);
-            println!("{}", format_depth_experiment(&rows));
-            if let Some(n) = rendered_seeds.filter(|&n| n > 0) {
-                println!("## Rendered closed loop (mixed controller, pre-grasp goal r* = (0, 110, 0) mm, {n} seeds)\n");
-                let rows =
-                    stereoservo::experiments::rendered_table(&SCENARIO_NAMES, n).map_err(|e| internal(e.into()))?;
-                println!("{}", stereoservo::experiments::format_rendered_table(&rows));
-            }
-            Ok(())
-        }
+        Command::Experiments { seeds, rendered_seeds } => experiments(seeds, rendered_seeds),
         Command::Evaluate {
             summary,
             recording,
             r_star,
             plots,
             json,
-        } => {
-            let (ev, summary, truth) =
-                stereoservo::evaluate::evaluate_files(&summary, &recording, r_star).map_err(|e| usage(e.into()))?;
-            println!("{}", ev.to_markdown());
-            if let Some(path) = json {
-                let text = serde_json::to_string_pretty(&ev).map_err(|e| internal(e.into()))?;
-                std::fs::write(&path, text + "\n")
-                    .with_context(|| format!("cannot write {}", path.display()))
-                    .map_err(internal)?;
-            }
-            if let Some(dir) = plots {
-                let files = stereoservo::evaluate::write_plots_with_goal(&summary, &truth, &dir, Some(r_star))
-                    .map_err(|e| internal(e.into()))?;
-                for f in files {
-                    eprintln!("figure written to {}", f.display());
-                }
-            }
-            Ok(())
-        }
-        Command::Convert { input, output } => {
-            if input == output {
-                return Err(usage(anyhow::anyhow!(
-                    "input and output are the same path: {}",
-                    input.display()
-                )));
-            }
-            let report = stereoservo::recording::convert(&input, &output).map_err(|e| usage(e.into()))?;
-            println!(
-                "{} frames written to {} ({} robot readings)",
-                report.frames_written,
-                output.display(),
-                report.robot_readings
-            );
-            for s in &report.skipped {
-                eprintln!("skipped: {s}");
-            }
-            if let Some(t) = &report.truncated {
-                eprintln!("warning: input truncated: {t}");
-            }
-            Ok(())
-        }
+        } => evaluate(&summary, &recording, r_star, plots.as_deref(), json.as_deref()),
+        Command::Convert { input, output } => convert(&input, &output),
     }
 }
 
+/// The log files asked for.
+struct Logs {
+    rrd: Option<PathBuf>,
+    mcap: Option<PathBuf>,
+}
+
+fn process(
+    recording: &Path,
+    summary: Option<&Path>,
+    config: Option<&Path>,
+    realtime: bool,
+    logs: Logs,
+) -> Result<(), Failure> {
+    let config = load_config(config)?;
+    let target_truth = stereoservo::recording::open_recording(recording)
+        .ok()
+        .and_then(|r| stereoservo::recording::RecordingSource::truth(&r).map(|t| t.target_rig_mm));
+    let sinks = log_sinks(&logs, &config, target_truth)?;
+    let report = process_recording(recording, config.stages(), realtime, sinks, progress_bar(None)).map_err(
+        |e| match e {
+            ProcessError::Recording(e) => usage(e.into()),
+            ProcessError::Pipeline(e) => internal(e.into()),
+        },
+    )?;
+    let s = &report.summary;
+    for n in &report.notes {
+        eprintln!("note: {n}");
+    }
+    if let Some(t) = &report.truncated {
+        eprintln!("warning: recording truncated: {t}");
+    }
+    println!("{}", report.stage_table());
+    if realtime {
+        println!("real time: {} frames missed their deadline", report.missed_deadlines);
+    }
+    println!(
+        "frames: {} total, {} used, {} skipped",
+        s.frames_total,
+        s.frames_used,
+        s.frames_total - s.frames_used
+    );
+    match (&s.calibration.p, s.calibration.at_frame) {
+        (Some(p), Some(at)) => println!(
+            "calibration: valid at frame {at}: p = [{:.2}, {:.2}, {:.2}, {:.2}, {:.2}, {:.3}, {:.1}] (Zp = {:.1} mm)",
+            p[0],
+            p[1],
+            p[2],
+            p[3],
+            p[4],
+            p[5],
+            p[6],
+            p[6] / p[5]
+        ),
+        _ => println!("calibration: not valid (the motion so far could not calibrate the rig)"),
+    }
+    if let Some(last) = s.frames.iter().rev().find_map(|f| f.r_pq_rig_mm) {
+        println!("last r_pq (rig, mm): [{:.1}, {:.1}, {:.1}]", last[0], last[1], last[2]);
+    }
+    write_summary(s, summary)
+}
+
+/// The settings of a simulated run common to both simulators.
+struct SimRun {
+    controller: Controller,
+    noise_px: f64,
+    actuation_noise_mm: f64,
+    seed: u64,
+    max_steps: usize,
+    config: AppConfig,
+}
+
+fn simulate_rendered(
+    run: SimRun,
+    scenario: &str,
+    record: Option<&Path>,
+    summary: Option<&Path>,
+    logs: Logs,
+) -> Result<(), Failure> {
+    let Some(scn) = RenderScenario::by_name(scenario) else {
+        return Err(usage(anyhow::anyhow!(
+            "unknown scenario {scenario:?}: one of {}",
+            SCENARIO_NAMES.join(", ")
+        )));
+    };
+    let scn = scn.with_render(run.config.render.clone());
+    let mut stages = run.config.stages();
+    let kind = run
+        .controller
+        .configure(scn.scene.rig.p_vector(scn.scene.target_rig_mm().z), &mut stages.control);
+    let opts = RenderedRunOptions {
+        seed: run.seed,
+        max_steps: run.max_steps,
+        actuation_noise_mm: run.actuation_noise_mm,
+        record: record.map(RecordTo::from_path),
+    };
+    let t = scn.scene.target_rig_mm();
+    let sinks = log_sinks(&logs, &run.config, Some([t.x, t.y, t.z]))?;
+    let result = run_rendered(&scn, stages, kind, &opts, sinks).map_err(|e| match e {
+        // A recording that cannot be created (exists already, no permission) is the user's to fix.
+        stereoservo::sim::closed_loop::ClosedLoopError::Record(e) => usage(e.into()),
+        other => internal(other.into()),
+    })?;
+    println!("{}", result.report.stage_table());
+    println!("rendering: {:.1} pairs/s", result.render_pairs_per_s);
+    print_sim(&result.simulation);
+    if let Some(p) = &result.recorded {
+        eprintln!("recording written to {}", p.display());
+    }
+    write_summary(&result.report.summary, summary)
+}
+
+fn simulate_points(run: SimRun, summary: Option<&Path>) -> Result<(), Failure> {
+    let scn = Scenario::paper();
+    let mut control = run.config.control;
+    let kind = run.controller.configure(scn.rig.p_vector(scn.target_rig_mm().z), &mut control);
+    let cfg = SimConfig {
+        noise_px: run.noise_px,
+        actuation_noise_mm: run.actuation_noise_mm,
+        max_steps: run.max_steps,
+        seed: run.seed,
+        control,
+        calibration: run.config.calibration,
+    };
+    let r = simulate(&scn, kind, &cfg);
+    let s = r.summary();
+    if let Some(sim) = &s.simulation {
+        print_sim(sim);
+    }
+    write_summary(&s, summary)
+}
+
+fn experiments(seeds: u64, rendered_seeds: Option<u64>) -> Result<(), Failure> {
+    if seeds == 0 {
+        return Err(usage(anyhow::anyhow!("--seeds must be at least 1")));
+    }
+    let scn = Scenario::paper();
+    println!("## Table III (simulated, paper setup, {seeds} seeds per row)\n");
+    println!(
+        "{}",
+        format_table_iii(&table_iii(&scn, &SimConfig::default(), &[0.0, 0.5, 1.0], seeds))
+    );
+    println!("## Depth experiment of section VI-A (sigma = 0.5 px, 10 frames per position, {seeds} seeds)\n");
+    let rows = depth_experiment(&DepthExperiment::default(), &AppConfig::default().calibration, seeds);
+    println!("{}", format_depth_experiment(&rows));
+    if let Some(n) = rendered_seeds.filter(|&n| n > 0) {
+        println!("## Rendered closed loop (mixed controller, pre-grasp goal r* = (0, 110, 0) mm, {n} seeds)\n");
+        let rows = stereoservo::experiments::rendered_table(&SCENARIO_NAMES, n).map_err(|e| internal(e.into()))?;
+        println!("{}", stereoservo::experiments::format_rendered_table(&rows));
+    }
+    Ok(())
+}
+
+fn evaluate(
+    summary: &Path,
+    recording: &Path,
+    r_star: [f64; 3],
+    plots: Option<&Path>,
+    json: Option<&Path>,
+) -> Result<(), Failure> {
+    let (ev, summary, truth) =
+        stereoservo::evaluate::evaluate_files(summary, recording, r_star).map_err(|e| usage(e.into()))?;
+    println!("{}", ev.to_markdown());
+    if let Some(path) = json {
+        let text = serde_json::to_string_pretty(&ev).map_err(|e| internal(e.into()))?;
+        std::fs::write(path, text + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))
+            .map_err(internal)?;
+    }
+    if let Some(dir) = plots {
+        let files = stereoservo::evaluate::write_plots_with_goal(&summary, &truth, dir, Some(r_star))
+            .map_err(|e| internal(e.into()))?;
+        for f in files {
+            eprintln!("figure written to {}", f.display());
+        }
+    }
+    Ok(())
+}
+
+fn convert(input: &Path, output: &Path) -> Result<(), Failure> {
+    if input == output {
+        return Err(usage(anyhow::anyhow!(
+            "input and output are the same path: {}",
+            input.display()
+        )));
+    }
+    let report = stereoservo::recording::convert(input, output).map_err(|e| usage(e.into()))?;
+    println!(
+        "{} frames written to {} ({} robot readings)",
+        report.frames_written,
+        output.display(),
+        report.robot_readings
+    );
+    for s in &report.skipped {
+        eprintln!("skipped: {s}");
+    }
+    if let Some(t) = &report.truncated {
+        eprintln!("warning: input truncated: {t}");
+    }
+    Ok(())
+}
+
 /// The log writers asked for on the command line.
-fn log_sinks(
-    rrd: Option<&Path>,
-    mcap: Option<&Path>,
-    config: &AppConfig,
-    target_truth: Option<[f64; 3]>,
-) -> Result<Vec<Box<dyn FrameSink>>, Failure> {
+fn log_sinks(logs: &Logs, config: &AppConfig, target_truth: Option<[f64; 3]>) -> Result<Vec<Box<dyn FrameSink>>, Failure> {
+    let (rrd, mcap) = (logs.rrd.as_deref(), logs.mcap.as_deref());
     let mut sinks: Vec<Box<dyn FrameSink>> = Vec::new();
     for path in [rrd, mcap].into_iter().flatten() {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -444,11 +481,11 @@ fn parse_vec3(text: &str) -> Result<[f64; 3], String> {
     Ok([num(x)?, num(y)?, num(z)?])
 }
 
-fn print_sim(steps: &usize, converged: bool, err: f64, pbvs_from: Option<usize>) {
-    println!("steps: {steps}");
-    println!("converged: {converged}");
-    println!("final true error: {err:.2} mm");
-    match pbvs_from {
+fn print_sim(sim: &stereoservo::summary::SimulationSummary) {
+    println!("steps: {}", sim.steps);
+    println!("converged: {}", sim.converged);
+    println!("final true error: {:.2} mm", sim.final_true_error_mm);
+    match sim.pbvs_from_step {
         Some(s) => println!("PBVS took over at step {s}"),
         None => println!("PBVS never took over"),
     }

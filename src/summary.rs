@@ -176,6 +176,11 @@ impl Summary {
         }
     }
 
+    /// The step at which PBVS took over (commands counted from 1), if it did.
+    pub fn pbvs_from_step(&self) -> Option<usize> {
+        crate::control::pbvs_from_step(self.frames.iter().map(|f| (f.mode, f.command_robot_mm.is_some())))
+    }
+
     /// The document as pretty JSON, with a final newline. Deterministic.
     pub fn to_json(&self) -> String {
         let mut s = serde_json::to_string_pretty(self).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"));

@@ -4,7 +4,8 @@
 use nalgebra::{Matrix3, Vector3};
 use stereoservo::calibration::CalibrationConfig;
 use stereoservo::control::{ControlConfig, ControllerKind, MixedController, Mode};
-use stereoservo::experiments::{DepthExperiment, TableController, depth_experiment, table_row};
+use stereoservo::control::Controller;
+use stereoservo::experiments::{DepthExperiment, depth_experiment, run_controller, table_row};
 use stereoservo::model::MarkerPixels;
 use stereoservo::sim::point::{Scenario, SimConfig};
 use stereoservo::sim::rng::SimRng;
@@ -14,7 +15,7 @@ const SEEDS: u64 = 20;
 #[test]
 fn mixed_controller_at_one_pixel_converges_within_12_steps_and_5_mm() {
     let row = table_row(
-        TableController::Mixed,
+        Controller::Mixed,
         &Scenario::paper(),
         &SimConfig::default(),
         1.0,
@@ -38,7 +39,7 @@ fn mixed_controller_at_one_pixel_converges_within_12_steps_and_5_mm() {
 #[test]
 fn mixed_controller_at_half_a_pixel_converges_within_10_steps_and_3_mm() {
     let row = table_row(
-        TableController::Mixed,
+        Controller::Mixed,
         &Scenario::paper(),
         &SimConfig::default(),
         0.5,
@@ -60,8 +61,8 @@ fn literal_ibvs_is_the_papers_slow_one_and_mixed_is_faster() {
     // pixels, and 1.5 px of disparity is about 22 mm of depth at Zp = 1500 mm).
     let scn = Scenario::paper();
     let base = SimConfig::default();
-    let lit = table_row(TableController::IbvsLiteral, &scn, &base, 0.0, 0..1);
-    let mixed = table_row(TableController::Mixed, &scn, &base, 0.0, 0..1);
+    let lit = table_row(Controller::IbvsLiteral, &scn, &base, 0.0, 0..1);
+    let mixed = table_row(Controller::Mixed, &scn, &base, 0.0, 0..1);
     assert!(
         lit.median_steps > 2.0 * mixed.median_steps,
         "literal {} mixed {}",
@@ -140,9 +141,10 @@ fn no_command_is_ever_longer_than_the_clamp() {
     for clamp in [100.0, 30.0] {
         let mut base = SimConfig::default();
         base.control.max_step_mm = clamp;
-        for c in TableController::ALL {
+        for c in Controller::TABLE_III {
             for seed in 0..3 {
-                let r = c.run(
+                let r = run_controller(
+                    c,
                     &scn,
                     &SimConfig {
                         noise_px: 1.0,

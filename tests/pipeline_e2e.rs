@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use stereoservo::config::AppConfig;
-use stereoservo::pipeline::{RunReport, process_recording};
+use stereoservo::pipeline::{RunReport, SinkError, process_recording};
 use stereoservo::recording::{Truth, convert};
 use stereoservo::summary::Summary;
 
@@ -12,7 +12,7 @@ fn fixture(name: &str) -> PathBuf {
 }
 
 fn process(path: &Path, config: AppConfig) -> RunReport {
-    process_recording(path, config, false, Vec::new(), None).expect("process")
+    process_recording(path, config.stages(), false, Vec::new(), None).expect("process")
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -167,14 +167,14 @@ impl stereoservo::pipeline::FrameSink for FailingSink {
     fn name(&self) -> &str {
         "failing sink"
     }
-    fn frame(&mut self, outcome: &stereoservo::pipeline::FrameOutcome) -> Result<(), String> {
+    fn frame(&mut self, outcome: &stereoservo::pipeline::FrameOutcome) -> Result<(), SinkError> {
         if outcome.seq == self.at {
-            Err("disk full".into())
+            Err(SinkError::write(Path::new("log.mcap"), "disk full"))
         } else {
             Ok(())
         }
     }
-    fn finish(&mut self, _: &Summary) -> Result<(), String> {
+    fn finish(&mut self, _: &Summary) -> Result<(), SinkError> {
         Ok(())
     }
 }
@@ -183,7 +183,7 @@ impl stereoservo::pipeline::FrameSink for FailingSink {
 fn a_failing_stage_ends_the_run_with_an_error_naming_it_and_no_partial_summary() {
     let result = process_recording(
         &fixture("paper"),
-        AppConfig::default(),
+        AppConfig::default().stages(),
         false,
         vec![Box::new(FailingSink { at: 5 })],
         None,

@@ -16,7 +16,7 @@ fn run(name: &str, seed: u64, record: Option<RecordTo>) -> RenderedRun {
         record,
         ..RenderedRunOptions::default()
     };
-    run_rendered(&scn, AppConfig::default(), ControllerKind::Mixed, &opts, Vec::new()).expect("rendered run")
+    run_rendered(&scn, AppConfig::default().stages(), ControllerKind::Mixed, &opts, Vec::new()).expect("rendered run")
 }
 
 #[test]
@@ -72,7 +72,7 @@ fn a_recorded_run_replays_to_the_same_per_frame_estimates() {
         let mut cfg = AppConfig::default();
         cfg.control.r_star_rig_mm = PRE_GRASP_R_STAR_MM;
         cfg.control.ibvs_excitation_mm = PRE_GRASP_EXCITATION_MM;
-        let replay = process_recording(&path, cfg, false, Vec::new(), None).expect("replay");
+        let replay = process_recording(&path, cfg.stages(), false, Vec::new(), None).expect("replay");
         let (a, b) = (&live.report.summary, &replay.summary);
         assert_eq!(a.frames.len(), b.frames.len(), "{}", path.display());
         for (fa, fb) in a.frames.iter().zip(&b.frames) {

@@ -8,10 +8,10 @@ use std::path::{Path, PathBuf};
 use mcap::records::MessageHeader;
 use serde::Serialize;
 
-use super::{LoggingError, png_bytes, true_r_pq};
+use super::{png_bytes, true_r_pq};
 use crate::calibration::CalibrationEstimate;
 use crate::model::ParamVector;
-use crate::pipeline::{FrameOutcome, FrameSink};
+use crate::pipeline::{FrameOutcome, FrameSink, SinkError};
 use crate::recording::ros2::{
     self, Bytes, CameraInfo, CompressedImage, Header, Point, PointStamped, RegionOfInterest, Time, Vector3,
     Vector3Stamped,
@@ -101,15 +101,15 @@ impl McapLogSink {
     /// Creates the file (refusing one that exists). `target_truth` is the true target
     /// position P in the rig frame, mm (`Truth::target_rig_mm`), when known: with it and
     /// the per-frame truth, `/rig/truth/r_pq` is written.
-    pub fn create(path: &Path, target_truth: Option<[f64; 3]>) -> Result<Self, LoggingError> {
-        let file = File::create_new(path).map_err(|e| LoggingError::write(path, format!("cannot create: {e}")))?;
+    pub fn create(path: &Path, target_truth: Option<[f64; 3]>) -> Result<Self, SinkError> {
+        let file = File::create_new(path).map_err(|e| SinkError::write(path, format!("cannot create: {e}")))?;
         let writer = mcap::WriteOptions::new()
             .profile("ros2")
             .compression(None)
             .use_chunks(true)
             .chunk_size(Some(1 << 20))
             .create(BufWriter::new(file))
-            .map_err(|e| LoggingError::write(path, e))?;
+            .map_err(|e| SinkError::write(path, e))?;
         Ok(McapLogSink {
             path: path.to_path_buf(),
             writer: Some(writer),
@@ -336,17 +336,15 @@ impl FrameSink for McapLogSink {
         "mcap log"
     }
 
-    fn frame(&mut self, outcome: &FrameOutcome) -> Result<(), String> {
+    fn frame(&mut self, outcome: &FrameOutcome) -> Result<(), SinkError> {
         self.frame_inner(outcome)
-            .map_err(|e| format!("{}: frame {}: {e}", self.path.display(), outcome.frame))
+            .map_err(|e| SinkError::write(&self.path, format!("frame {}: {e}", outcome.frame)))
     }
 
-    fn finish(&mut self, summary: &Summary) -> Result<(), String> {
-        let path = self.path.display().to_string();
-        let mut writer = self
-            .writer
-            .take()
-            .ok_or_else(|| format!("{path}: writer already finished"))?;
+    fn finish(&mut self, summary: &Summary) -> Result<(), SinkError> {
+        let path = self.path.clone();
+        let fail = |e: &dyn std::fmt::Display| SinkError::write(&path, e);
+        let mut writer = self.writer.take().ok_or_else(|| fail(&"writer already finished"))?;
         let json = summary.to_json();
         writer
             .attach(&mcap::Attachment {
@@ -356,8 +354,8 @@ impl FrameSink for McapLogSink {
                 media_type: "application/json".into(),
                 data: std::borrow::Cow::Borrowed(json.as_bytes()),
             })
-            .map_err(|e| format!("{path}: {e}"))?;
-        writer.finish().map_err(|e| format!("{path}: {e}"))?;
-        writer.into_inner().flush().map_err(|e| format!("{path}: {e}"))
+            .map_err(|e| fail(&e))?;
+        writer.finish().map_err(|e| fail(&e))?;
+        writer.into_inner().flush().map_err(|e| fail(&e))
     }
 }

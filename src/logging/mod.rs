@@ -25,33 +25,10 @@ mod rrd_sink;
 mod tests;
 
 pub use mcap_sink::{McapLogSink, STATE_SCHEMA_NAME, STATE_TOPIC};
+pub use crate::pipeline::SinkError;
 pub use rrd_sink::{FRAME_TIMELINE, RrdImageEncoding, RrdOptions, RrdSink, TIME_TIMELINE};
 
-use std::path::PathBuf;
-
 use crate::pipeline::FrameOutcome;
-
-/// A log file could not be created or written.
-#[derive(Debug, thiserror::Error)]
-pub enum LoggingError {
-    /// The file could not be created or written.
-    #[error("{}: {message}", path.display())]
-    Write {
-        /// The file.
-        path: PathBuf,
-        /// Why.
-        message: String,
-    },
-}
-
-impl LoggingError {
-    pub(crate) fn write(path: &std::path::Path, message: impl std::fmt::Display) -> Self {
-        LoggingError::Write {
-            path: path.to_path_buf(),
-            message: message.to_string(),
-        }
-    }
-}
 
 /// True P − Q of a frame (rig frame, mm): the truth target minus the truth end-effector.
 pub(crate) fn true_r_pq(outcome: &FrameOutcome, target_truth: Option<[f64; 3]>) -> Option<[f64; 3]> {

@@ -5,9 +5,9 @@ use std::path::{Path, PathBuf};
 use image::RgbImage;
 use rerun::RecordingStream;
 
-use super::{LoggingError, png_bytes, true_r_pq};
+use super::{png_bytes, true_r_pq};
 use crate::control::Mode;
-use crate::pipeline::{FrameOutcome, FrameSink};
+use crate::pipeline::{FrameOutcome, FrameSink, SinkError};
 use crate::rig::Side;
 use crate::summary::Summary;
 use crate::vision::{Blob, VisionConfig, class_mask};
@@ -86,7 +86,7 @@ impl RrdSink {
     /// (images every frame, PNG).
     /// `vision` is the segmentation configuration (for the masks); `target_truth` is the
     /// true target position P in the rig frame, mm (`Truth::target_rig_mm`), when known.
-    pub fn create(path: &Path, vision: &VisionConfig, target_truth: Option<[f64; 3]>) -> Result<Self, LoggingError> {
+    pub fn create(path: &Path, vision: &VisionConfig, target_truth: Option<[f64; 3]>) -> Result<Self, SinkError> {
         Self::create_with_options(path, vision, target_truth, RrdOptions::default())
     }
 
@@ -96,16 +96,16 @@ impl RrdSink {
         vision: &VisionConfig,
         target_truth: Option<[f64; 3]>,
         options: RrdOptions,
-    ) -> Result<Self, LoggingError> {
+    ) -> Result<Self, SinkError> {
         // The SDK's file sink truncates an existing file; refuse it, like every writer
         // of the crate.
         if path.exists() {
-            return Err(LoggingError::write(path, "cannot create: the file exists"));
+            return Err(SinkError::write(path, "cannot create: the file exists"));
         }
         let rec = rerun::RecordingStreamBuilder::new("stereoservo")
             .send_properties(false)
             .save(path)
-            .map_err(|e| LoggingError::write(path, e))?;
+            .map_err(|e| SinkError::write(path, e))?;
         let sink = RrdSink {
             path: path.to_path_buf(),
             rec: Some(rec),
@@ -114,7 +114,7 @@ impl RrdSink {
             options,
             zp_mm: None,
         };
-        sink.log_static().map_err(|e| LoggingError::write(path, e))?;
+        sink.log_static().map_err(|e| SinkError::write(path, e))?;
         Ok(sink)
     }
 
@@ -375,12 +375,18 @@ impl FrameSink for RrdSink {
         "rerun log"
     }
 
-    fn frame(&mut self, outcome: &FrameOutcome) -> Result<(), String> {
+    fn frame(&mut self, outcome: &FrameOutcome) -> Result<(), SinkError> {
         self.frame_inner(outcome)
-            .map_err(|e| format!("{}: frame {}: {e}", self.path.display(), outcome.frame))
+            .map_err(|e| SinkError::write(&self.path, format!("frame {}: {e}", outcome.frame)))
     }
 
-    fn finish(&mut self, summary: &Summary) -> Result<(), String> {
+    fn finish(&mut self, summary: &Summary) -> Result<(), SinkError> {
+        self.finish_inner(summary).map_err(|e| SinkError::write(&self.path, e))
+    }
+}
+
+impl RrdSink {
+    fn finish_inner(&mut self, summary: &Summary) -> Result<(), String> {
         let rec = self.rec()?;
         rec.reset_time();
         let text = format!(
@@ -394,6 +400,6 @@ impl FrameSink for RrdSink {
         );
         rec.log_static("/summary", &rerun::TextDocument::new(text))
             .map_err(rr_err)?;
-        self.close().map_err(|e| format!("{}: {e}", self.path.display()))
+        self.close()
     }
 }

@@ -19,7 +19,7 @@ fn recording(dir: &Path, steps: usize) -> (PathBuf, [f64; 3]) {
     let scn = RenderScenario::by_name("paper").expect("paper scenario");
     run_rendered(
         &scn,
-        AppConfig::default(),
+        AppConfig::default().stages(),
         ControllerKind::Mixed,
         &RenderedRunOptions {
             max_steps: steps,
@@ -57,7 +57,7 @@ fn run(steps: usize) -> Run {
         Box::new(RrdSink::create(&rrd, &cfg.vision, Some(target)).unwrap()),
         Box::new(McapLogSink::create(&mcap, Some(target)).unwrap()),
     ];
-    let report = process_recording(&rec, cfg, false, sinks, None).unwrap();
+    let report = process_recording(&rec, cfg.stages(), false, sinks, None).unwrap();
     Run {
         report,
         mcap,
@@ -303,7 +303,7 @@ fn measure_sink_cost() {
     let scn = RenderScenario::by_name("paper").unwrap();
     run_rendered(
         &scn,
-        AppConfig::default(),
+        AppConfig::default().stages(),
         ControllerKind::Mixed,
         &RenderedRunOptions {
             max_steps: 11,
@@ -316,7 +316,7 @@ fn measure_sink_cost() {
     let target = open_recording(&rec).unwrap().truth().map(|t| t.target_rig_mm);
     let cfg = AppConfig::default();
     let run = |name: &str, sinks: Vec<Box<dyn FrameSink>>, file: Option<&Path>| {
-        let r = process_recording(&rec, cfg.clone(), false, sinks, None).unwrap();
+        let r = process_recording(&rec, cfg.stages(), false, sinks, None).unwrap();
         let size = file.map_or(0, |f| std::fs::metadata(f).unwrap().len());
         println!(
             "{name:<10} {} pairs, {:.1} pairs/s, sink p50 {:.2} ms, file {:.1} MB",

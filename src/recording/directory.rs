@@ -7,7 +7,8 @@ use std::path::{Component, Path, PathBuf};
 use nalgebra::Vector3;
 
 use super::{
-    CompressedFormat, EncodedImage, FrameEntry, FrameIssue, ImageRef, Limits, RawPair, RecordingError, RecordingEvent,
+    CompressedFormat, EncodedFrame, EncodedImage, FrameEntry, FrameIssue, ImageRef, Limits, RawPair, RecordingError,
+    RecordingEvent,
     RecordingMeta, Truth,
 };
 use crate::rig::Side;
@@ -261,23 +262,11 @@ impl DirectoryWriter {
     /// Writes one frame: the two encoded images (`ext` "png", "jpg" or "jpeg", which must
     /// match the bytes) as `left/NNNNNN.ext` and `right/NNNNNN.ext`, and its
     /// `frames.csv` row. Frame numbers must increase and times must not go back.
-    #[allow(clippy::too_many_arguments)]
-    pub fn write_frame(
-        &mut self,
-        frame: u64,
-        t_s: f64,
-        robot_mm: Option<Vector3<f64>>,
-        left_encoded: &[u8],
-        left_ext: &str,
-        right_encoded: &[u8],
-        right_ext: &str,
-    ) -> Result<(), RecordingError> {
+    pub fn write_frame(&mut self, f: &EncodedFrame<'_>) -> Result<(), RecordingError> {
+        let (frame, t_s, robot_mm) = (f.frame, f.t_s, f.robot_mm);
         check_order(&self.dir, self.last, frame, t_s)?;
         let mut rels = Vec::with_capacity(2);
-        for (side, bytes, ext) in [
-            (Side::Left, left_encoded, left_ext),
-            (Side::Right, right_encoded, right_ext),
-        ] {
+        for (side, bytes, ext) in [(Side::Left, f.left, f.left_ext), (Side::Right, f.right, f.right_ext)] {
             let format = check_encoded(&self.dir, side, bytes, ext)?;
             let rel = format!("{}/{frame:06}.{}", side.name(), format.extension());
             let path = self.dir.join(&rel);
@@ -317,7 +306,15 @@ impl DirectoryWriter {
     ) -> Result<(), RecordingError> {
         let l = super::encode_png(left).map_err(|m| RecordingError::write(&self.dir, m))?;
         let r = super::encode_png(right).map_err(|m| RecordingError::write(&self.dir, m))?;
-        self.write_frame(frame, t_s, robot_mm, &l, "png", &r, "png")
+        self.write_frame(&EncodedFrame {
+            frame,
+            t_s,
+            robot_mm,
+            left: &l,
+            left_ext: "png",
+            right: &r,
+            right_ext: "png",
+        })
     }
 
     /// Writes one frame as read from another recording: compressed images as they are,
@@ -332,7 +329,15 @@ impl DirectoryWriter {
     ) -> Result<(), RecordingError> {
         let l = self.bytes_of(left)?;
         let r = self.bytes_of(right)?;
-        self.write_frame(frame, t_s, robot_mm, &l.0, l.1, &r.0, r.1)
+        self.write_frame(&EncodedFrame {
+            frame,
+            t_s,
+            robot_mm,
+            left: &l.0,
+            left_ext: l.1,
+            right: &r.0,
+            right_ext: r.1,
+        })
     }
 
     fn bytes_of(&self, image: &EncodedImage) -> Result<(Vec<u8>, &'static str), RecordingError> {

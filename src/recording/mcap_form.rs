@@ -22,7 +22,7 @@ use nalgebra::{Matrix3, Vector3};
 use super::directory::{check_encoded, check_order};
 use super::ros2::{self, Bytes, CompressedHead, CompressedImage, Header, Image, ImageHead, Point, PointStamped, Time};
 use super::{
-    CompressedFormat, EncodedImage, FORMAT_V1, FrameIssue, Markers, RawPair, RecordingError, RecordingEvent,
+    CompressedFormat, EncodedFrame, EncodedImage, FORMAT_V1, FrameIssue, Markers, RawPair, RecordingError, RecordingEvent,
     RecordingMeta, Truth,
 };
 use crate::rig::Side;
@@ -360,7 +360,7 @@ fn meta_from_map(map: &BTreeMap<String, String>, path: &Path) -> Result<Recordin
     }
     let fps = match get("fps") {
         Some(s) => s.parse().map_err(|_| bad(format!("fps \"{s}\" is not a number")))?,
-        None => 25.0,
+        None => super::FRAME_RATE_HZ,
     };
     let dim = |k: &str| -> Result<u32, RecordingError> {
         let s = get(k).ok_or_else(|| bad(format!("no {k}")))?;
@@ -924,30 +924,20 @@ impl McapWriter {
     /// bytes) as `sensor_msgs/CompressedImage`, and the robot reading (in metres) as a
     /// `geometry_msgs/PointStamped`, all stamped `t_s`. `frame` only has to increase:
     /// MCAP frame numbers are the index in stamp order.
-    #[allow(clippy::too_many_arguments)]
-    pub fn write_frame(
-        &mut self,
-        frame: u64,
-        t_s: f64,
-        robot_mm: Option<Vector3<f64>>,
-        left_encoded: &[u8],
-        left_ext: &str,
-        right_encoded: &[u8],
-        right_ext: &str,
-    ) -> Result<(), RecordingError> {
-        let lf = check_encoded(&self.path, Side::Left, left_encoded, left_ext)?;
-        let rf = check_encoded(&self.path, Side::Right, right_encoded, right_ext)?;
+    pub fn write_frame(&mut self, f: &EncodedFrame<'_>) -> Result<(), RecordingError> {
+        let lf = check_encoded(&self.path, Side::Left, f.left, f.left_ext)?;
+        let rf = check_encoded(&self.path, Side::Right, f.right, f.right_ext)?;
         let l = EncodedImage::Compressed {
             format: lf,
-            bytes: left_encoded.to_vec(),
+            bytes: f.left.to_vec(),
             source: String::new(),
         };
         let r = EncodedImage::Compressed {
             format: rf,
-            bytes: right_encoded.to_vec(),
+            bytes: f.right.to_vec(),
             source: String::new(),
         };
-        self.write_encoded(frame, t_s, robot_mm, &l, &r)
+        self.write_encoded(f.frame, f.t_s, f.robot_mm, &l, &r)
     }
 
     /// Writes one frame of decoded images as raw `sensor_msgs/Image` rgb8.

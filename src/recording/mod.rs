@@ -52,6 +52,10 @@ pub use truth::{Truth, TruthFrame, TruthPixels, TruthRig};
 /// The `format` value of version 1 of the recording format.
 pub const FORMAT_V1: &str = "stereo-recording/1";
 
+/// The frame rate of a recording that does not say (PAL video, 25 Hz), and of the
+/// simulators' frames.
+pub const FRAME_RATE_HZ: f64 = 25.0;
+
 /// An error that makes a recording unreadable (or unwritable). Its message is one line
 /// naming the file and, where it applies, the line.
 #[derive(Debug, thiserror::Error)]
@@ -157,7 +161,7 @@ impl RecordingMeta {
     /// Metadata with the defaults (25 Hz, identity hand-eye rotation, red/yellow markers).
     pub fn new(image_width: u32, image_height: u32) -> Self {
         RecordingMeta {
-            fps: 25.0,
+            fps: FRAME_RATE_HZ,
             image_width,
             image_height,
             rig_from_robot: Matrix3::identity(),
@@ -201,7 +205,7 @@ impl RecordingMeta {
             ));
         }
         let meta = RecordingMeta {
-            fps: raw.fps.unwrap_or(25.0),
+            fps: raw.fps.unwrap_or(FRAME_RATE_HZ),
             image_width: raw.image_width,
             image_height: raw.image_height,
             rig_from_robot: raw
@@ -460,21 +464,30 @@ pub fn decode_image(image: &EncodedImage, limits: &Limits) -> Result<RgbImage, F
     }
 }
 
+/// One frame to write: both images encoded (`*_ext` "png", "jpg" or "jpeg", matching
+/// the bytes) and the robot reading.
+#[derive(Debug, Clone, Copy)]
+pub struct EncodedFrame<'a> {
+    /// Frame number; must increase from frame to frame.
+    pub frame: u64,
+    /// Seconds since the start; must not go back.
+    pub t_s: f64,
+    /// End-effector position reported by the robot, robot base frame, mm.
+    pub robot_mm: Option<Vector3<f64>>,
+    /// Left image, encoded.
+    pub left: &'a [u8],
+    /// Its file extension.
+    pub left_ext: &'a str,
+    /// Right image, encoded.
+    pub right: &'a [u8],
+    /// Its file extension.
+    pub right_ext: &'a str,
+}
+
 /// A writer of recordings, either form: [`DirectoryWriter`] or [`McapWriter`].
 pub trait FrameWriter: Send {
-    /// Writes one frame of encoded images (`ext` "png", "jpg" or "jpeg", matching the
-    /// bytes) and the robot reading, robot base frame, mm.
-    #[allow(clippy::too_many_arguments)]
-    fn write_encoded_frame(
-        &mut self,
-        frame: u64,
-        t_s: f64,
-        robot_mm: Option<Vector3<f64>>,
-        left: &[u8],
-        left_ext: &str,
-        right: &[u8],
-        right_ext: &str,
-    ) -> Result<(), RecordingError>;
+    /// Writes one frame of encoded images and the robot reading.
+    fn write_encoded_frame(&mut self, frame: &EncodedFrame<'_>) -> Result<(), RecordingError>;
 
     /// Finishes the recording (with `truth.json` when given) and returns its path.
     fn finish_boxed(self: Box<Self>, truth: Option<&Truth>) -> Result<PathBuf, RecordingError>;
@@ -483,17 +496,8 @@ pub trait FrameWriter: Send {
 macro_rules! impl_frame_writer {
     ($t:ty) => {
         impl FrameWriter for $t {
-            fn write_encoded_frame(
-                &mut self,
-                frame: u64,
-                t_s: f64,
-                robot_mm: Option<Vector3<f64>>,
-                left: &[u8],
-                left_ext: &str,
-                right: &[u8],
-                right_ext: &str,
-            ) -> Result<(), RecordingError> {
-                self.write_frame(frame, t_s, robot_mm, left, left_ext, right, right_ext)
+            fn write_encoded_frame(&mut self, frame: &EncodedFrame<'_>) -> Result<(), RecordingError> {
+                self.write_frame(frame)
             }
 
             fn finish_boxed(self: Box<Self>, truth: Option<&Truth>) -> Result<PathBuf, RecordingError> {

@@ -33,15 +33,15 @@ pub(super) fn meta() -> RecordingMeta {
 pub(super) fn make_dir(dir: &Path, n: u64) {
     let mut w = DirectoryWriter::create(dir, &meta()).unwrap();
     for i in 0..n {
-        w.write_frame(
-            i,
-            i as f64 * 0.04,
-            robot(i),
-            &tiny_png(i as u8 * 2),
-            "png",
-            &tiny_png(i as u8 * 2 + 1),
-            "png",
-        )
+        w.write_frame(&EncodedFrame {
+            frame: i,
+            t_s: i as f64 * 0.04,
+            robot_mm: robot(i),
+            left: &tiny_png(i as u8 * 2),
+            left_ext: "png",
+            right: &tiny_png(i as u8 * 2 + 1),
+            right_ext: "png",
+        })
         .unwrap();
     }
     w.finish(None).unwrap();
@@ -383,7 +383,15 @@ fn unpaired_left_frame_and_mono8_are_frame_issues() {
     let path = tmp.path().join("odd.mcap");
     let mut w = McapWriter::create(&path, &meta()).unwrap();
     for i in 0..3u64 {
-        w.write_frame(i, i as f64 * 0.04, robot(i), &tiny_png(1), "png", &tiny_png(2), "png")
+        w.write_frame(&EncodedFrame {
+            frame: i,
+            t_s: i as f64 * 0.04,
+            robot_mm: robot(i),
+            left: &tiny_png(1),
+            left_ext: "png",
+            right: &tiny_png(2),
+            right_ext: "png",
+        })
             .unwrap();
     }
     let mono = ros2::Image {
@@ -414,7 +422,15 @@ fn truncated_case(options: McapWriteOptions) {
     let path = tmp.path().join("cut.mcap");
     let mut w = McapWriter::create_with_options(&path, &meta(), options).unwrap();
     for i in 0..10u64 {
-        w.write_frame(i, i as f64 * 0.04, robot(i), &tiny_png(1), "png", &tiny_png(2), "png")
+        w.write_frame(&EncodedFrame {
+            frame: i,
+            t_s: i as f64 * 0.04,
+            robot_mm: robot(i),
+            left: &tiny_png(1),
+            left_ext: "png",
+            right: &tiny_png(2),
+            right_ext: "png",
+        })
             .unwrap();
     }
     w.finish(None).unwrap();

@@ -6,22 +6,25 @@
 //! `control.frames_per_step` frames per step, as a real controller at 25 Hz would.
 
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 use nalgebra::Vector3;
 
-use crate::config::AppConfig;
+use crate::config::StageConfigs;
 use crate::control::ControllerKind;
 use crate::pipeline::{
-    FrameSink, PipelineError, RunOptions, RunReport, SourceEvent, SourceImage, SourcePair, run_pipeline,
+    AsFastAsPossible, Feedback, Flow, FrameSink, PipelineError, RunOptions, RunReport, Source, SourceError,
+    SourceEvent, SourceImage, SourcePair, run_pipeline,
 };
 use crate::recording::{
-    CompressedFormat, EncodedImage, Limits, RecordingError, RecordingMeta, Truth, TruthFrame, TruthPixels,
-    create_writer,
+    CompressedFormat, EncodedFrame, EncodedImage, FRAME_RATE_HZ, FrameWriter, Limits, RecordingError,
+    RecordingMeta, Truth, TruthFrame, TruthPixels, create_writer,
 };
 use crate::rig::{Camera, StereoRig};
 use crate::sim::point::Scenario;
-use crate::sim::render::{ClutterConfig, ImageEncoding, LightingRamp, RenderConfig, StereoRenderer};
+use crate::sim::render::{
+    ClutterConfig, ImageEncoding, LightingRamp, MarkerTruth, RenderConfig, RenderedPair, StereoRenderer,
+};
 use crate::sim::rng::SimRng;
 use crate::summary::SimulationSummary;
 
@@ -51,6 +54,15 @@ pub const PRE_GRASP_R_STAR_MM: [f64; 3] = [0.0, 110.0, 0.0];
 pub const SCENARIO_NAMES: [&str; 4] = ["paper", "second-rig", "distortion", "cluttered-jpeg"];
 
 impl RenderScenario {
+    /// The scenario with its frames' look replaced by `render` when given (a
+    /// configuration's `[render]` table).
+    pub fn with_render(mut self, render: Option<RenderConfig>) -> Self {
+        if let Some(r) = render {
+            self.render = r;
+        }
+        self
+    }
+
     /// A scenario by name: `paper`, `second-rig`, `distortion` or `cluttered-jpeg`.
     pub fn by_name(name: &str) -> Option<Self> {
         let paper = Scenario::paper();
@@ -211,216 +223,224 @@ pub enum ClosedLoopError {
     Pipeline(#[from] PipelineError),
 }
 
-#[derive(Default)]
-struct LoopState {
-    steps: usize,
-    converged: bool,
+/// The rendered simulator as a closed-loop [`Source`]: renders each pair from the robot's
+/// current position, records it when asked, and moves the robot by each command it is
+/// told of (holding still for `frames_per_step` frames per step, as a real controller at
+/// 25 Hz would).
+struct RenderSource {
+    scene: Scenario,
+    target_rig: Vector3<f64>,
+    renderer: StereoRenderer,
+    encoding: ImageEncoding,
+    writer: Option<Box<dyn FrameWriter>>,
+    rng: SimRng,
+    frames_per_step: usize,
+    max_frames: u64,
+    max_steps: usize,
+    actuation_noise_mm: f64,
+    // State of the run.
+    frame: u64,
     robot: Vector3<f64>,
+    steps: usize,
+    lost: usize,
+    converged: bool,
     truth_frames: Vec<TruthFrame>,
     render_s: f64,
-    rendered: usize,
-    writer_error: Option<RecordingError>,
 }
 
-/// Runs one rendered closed-loop approach.
+impl RenderSource {
+    /// The pair's images as the pipeline takes them: encoded when the run is JPEG (the
+    /// decoder must see the compression), decoded otherwise; and the encoded bytes when
+    /// they are needed (JPEG or recording).
+    fn images(&self, pair: RenderedPair, frame: u64) -> (SourceImage, SourceImage, Option<(Vec<u8>, Vec<u8>)>) {
+        let jpeg = matches!(self.encoding, ImageEncoding::Jpeg { .. });
+        if !jpeg && self.writer.is_none() {
+            return (
+                SourceImage::Decoded(Arc::new(pair.left)),
+                SourceImage::Decoded(Arc::new(pair.right)),
+                None,
+            );
+        }
+        let (l, r) = (self.renderer.encode(&pair.left), self.renderer.encode(&pair.right));
+        if !jpeg {
+            return (
+                SourceImage::Decoded(Arc::new(pair.left)),
+                SourceImage::Decoded(Arc::new(pair.right)),
+                Some((l, r)),
+            );
+        }
+        let enc = |b: &Vec<u8>, side: &str| {
+            SourceImage::Encoded(EncodedImage::Compressed {
+                format: CompressedFormat::Jpeg,
+                bytes: b.clone(),
+                source: format!("rendered {side} frame {frame}"),
+            })
+        };
+        (enc(&l, "left"), enc(&r, "right"), Some((l, r)))
+    }
+
+    fn truth_frame(frame: u64, q_rig: Vector3<f64>, truth: &crate::sim::render::FrameTruth) -> TruthFrame {
+        let px = |m: &MarkerTruth| m.projected_centre.map_or([f64::NAN; 2], |p| [p.u, p.v]);
+        TruthFrame {
+            frame,
+            end_effector_rig_mm: [q_rig.x, q_rig.y, q_rig.z],
+            end_effector_px: TruthPixels {
+                left: px(&truth.end_effector.left),
+                right: px(&truth.end_effector.right),
+            },
+            target_px: TruthPixels {
+                left: px(&truth.target.left),
+                right: px(&truth.target.right),
+            },
+        }
+    }
+
+    fn truth(&self) -> Truth {
+        let t = self.target_rig;
+        let mut truth = Truth::from_rig(&self.scene.rig, [t.x, t.y, t.z]);
+        truth.frames = self.truth_frames.clone();
+        truth
+    }
+}
+
+impl Source for RenderSource {
+    fn next_event(&mut self) -> Result<Option<SourceEvent>, SourceError> {
+        if self.frame >= self.max_frames {
+            return Ok(None);
+        }
+        let frame = self.frame;
+        let q_rig = self.scene.rig_from_robot_point(&self.robot);
+        let t0 = std::time::Instant::now();
+        let pair = self.renderer.render_pair(self.target_rig, q_rig, frame);
+        let t_s = frame as f64 / FRAME_RATE_HZ;
+        let truth = Self::truth_frame(frame, q_rig, &pair.truth);
+        let (left, right, bytes) = self.images(pair, frame);
+        self.render_s += t0.elapsed().as_secs_f64();
+        self.truth_frames.push(truth);
+        if let (Some(w), Some((l, r))) = (self.writer.as_mut(), bytes.as_ref()) {
+            let ext = self.encoding.extension();
+            w.write_encoded_frame(&EncodedFrame {
+                frame,
+                t_s,
+                robot_mm: Some(self.robot),
+                left: l,
+                left_ext: ext,
+                right: r,
+                right_ext: ext,
+            })?;
+        }
+        self.frame += 1;
+        Ok(Some(SourceEvent::Pair(SourcePair {
+            frame,
+            t_s,
+            robot_mm: Some(self.robot),
+            left,
+            right,
+            truth: Some(truth),
+        })))
+    }
+
+    fn closed_loop(&self) -> bool {
+        true
+    }
+
+    fn feedback(&mut self, fb: &Feedback) -> Result<Flow, SourceError> {
+        self.lost = if fb.used { 0 } else { self.lost + 1 };
+        if self.lost >= 3 * self.frames_per_step {
+            return Ok(Flow::Stop); // the markers have been lost for three steps' worth of frames
+        }
+        if fb.arrived {
+            self.converged = true;
+            return Ok(Flow::Stop);
+        }
+        if let Some(u) = fb.command_robot_mm {
+            let noise = self.actuation_noise_mm;
+            self.robot += u + Vector3::from_fn(|_, _| self.rng.gaussian(noise));
+            self.steps += 1;
+            if self.steps >= self.max_steps {
+                return Ok(Flow::Stop);
+            }
+        }
+        Ok(Flow::Continue)
+    }
+
+    fn finish(&mut self) -> Result<(), SourceError> {
+        if let Some(w) = self.writer.take() {
+            w.finish_boxed(Some(&self.truth()))?;
+        }
+        Ok(())
+    }
+}
+
+/// Runs one rendered closed-loop approach with the stage configurations `stages` (the
+/// scenario sets the goal r* and the IBVS excitation of `stages.control`).
 pub fn run_rendered(
     scn: &RenderScenario,
-    mut config: AppConfig,
+    mut stages: StageConfigs,
     controller: ControllerKind,
     opts: &RenderedRunOptions,
     sinks: Vec<Box<dyn FrameSink>>,
 ) -> Result<RenderedRun, ClosedLoopError> {
-    let mut scn = scn.clone();
-    if let Some(render) = config.render.take() {
-        scn.render = render;
-    }
-    let scn = &scn;
-    config.control.r_star_rig_mm = scn.r_star_rig_mm;
-    config.control.ibvs_excitation_mm = scn.ibvs_excitation_mm;
+    stages.control.r_star_rig_mm = scn.r_star_rig_mm;
+    stages.control.ibvs_excitation_mm = scn.ibvs_excitation_mm;
     let scene = scn.scene.clone();
-    let target_rig = scene.target_rig_mm();
-    let mut renderer = StereoRenderer::new(&scene.rig, scn.render.clone(), opts.seed)
+    let renderer = StereoRenderer::new(&scene.rig, scn.render.clone(), opts.seed)
         .map_err(|e| ClosedLoopError::Render(e.to_string()))?;
     let mut meta = RecordingMeta::new(scn.render.width, scn.render.height);
     meta.rig_from_robot = scene.rig_from_robot;
-    let mut writer = match &opts.record {
+    let writer = match &opts.record {
         None => None,
         Some(RecordTo::Directory(p) | RecordTo::Mcap(p)) => Some(create_writer(p, &meta)?),
     };
-    let state = Arc::new(Mutex::new(LoopState {
+    let frames_per_step = stages.control.frames_per_step.max(1);
+    let mut source = RenderSource {
+        target_rig: scene.target_rig_mm(),
         robot: scene.start_robot_mm,
-        ..LoopState::default()
-    }));
-    let frames_per_step = config.control.frames_per_step.max(1);
-    let max_frames = (opts.max_steps + 1) * frames_per_step * 3;
-    let encoding = scn.render.encoding;
-    let jpeg = matches!(encoding, ImageEncoding::Jpeg { .. });
-    let record_any = writer.is_some();
-    let max_steps = opts.max_steps;
-    let actuation = opts.actuation_noise_mm;
-    let seed = opts.seed;
-    let st = Arc::clone(&state);
-    let source = move |tx: crossbeam_channel::Sender<SourceEvent>,
-                       feedback: Option<crossbeam_channel::Receiver<crate::pipeline::Feedback>>|
-          -> Result<(), String> {
-        let Some(feedback) = feedback else {
-            return Err("closed loop without feedback".into());
-        };
-        let mut rng = SimRng::stream(seed, 2);
-        let mut robot = scene.start_robot_mm;
-        let mut steps = 0usize;
-        let mut lost = 0usize;
-        for frame in 0..max_frames as u64 {
-            let q_rig = scene.rig_from_robot_point(&robot);
-            let t0 = std::time::Instant::now();
-            let pair = renderer.render_pair(target_rig, q_rig, frame);
-            let t_s = frame as f64 / 25.0;
-            let (left, right, bytes) = if jpeg || record_any {
-                let (l, r) = (renderer.encode(&pair.left), renderer.encode(&pair.right));
-                let enc = |b: &Vec<u8>, side: &str| {
-                    SourceImage::Encoded(EncodedImage::Compressed {
-                        format: if jpeg {
-                            CompressedFormat::Jpeg
-                        } else {
-                            CompressedFormat::Png
-                        },
-                        bytes: b.clone(),
-                        source: format!("rendered {side} frame {frame}"),
-                    })
-                };
-                if jpeg {
-                    (enc(&l, "left"), enc(&r, "right"), Some((l, r)))
-                } else {
-                    (
-                        SourceImage::Decoded(Arc::new(pair.left)),
-                        SourceImage::Decoded(Arc::new(pair.right)),
-                        Some((l, r)),
-                    )
-                }
-            } else {
-                (
-                    SourceImage::Decoded(Arc::new(pair.left)),
-                    SourceImage::Decoded(Arc::new(pair.right)),
-                    None,
-                )
-            };
-            let px = |m: &crate::sim::render::MarkerTruth| m.projected_centre.map_or([f64::NAN; 2], |p| [p.u, p.v]);
-            let truth = TruthFrame {
-                frame,
-                end_effector_rig_mm: [q_rig.x, q_rig.y, q_rig.z],
-                end_effector_px: TruthPixels {
-                    left: px(&pair.truth.end_effector.left),
-                    right: px(&pair.truth.end_effector.right),
-                },
-                target_px: TruthPixels {
-                    left: px(&pair.truth.target.left),
-                    right: px(&pair.truth.target.right),
-                },
-            };
-            {
-                let mut s = st.lock().map_err(|_| "state lock poisoned".to_string())?;
-                s.render_s += t0.elapsed().as_secs_f64();
-                s.rendered += 1;
-                s.truth_frames.push(truth);
-                if let (Some(w), Some((l, r))) = (writer.as_mut(), bytes.as_ref()) {
-                    let ext = encoding.extension();
-                    if let Err(e) = w.write_encoded_frame(frame, t_s, Some(robot), l, ext, r, ext) {
-                        s.writer_error = Some(e);
-                        return Err("recording could not be written".into());
-                    }
-                }
-            }
-            let sent = SourcePair {
-                frame,
-                t_s,
-                robot_mm: Some(robot),
-                left,
-                right,
-                truth: Some(truth),
-            };
-            if tx.send(SourceEvent::Pair(sent)).is_err() {
-                break;
-            }
-            let Ok(fb) = feedback.recv() else { break };
-            lost = if fb.used { 0 } else { lost + 1 };
-            if lost >= 3 * frames_per_step {
-                break; // the markers have been lost for three steps' worth of frames
-            }
-            if fb.arrived {
-                let mut s = st.lock().map_err(|_| "state lock poisoned".to_string())?;
-                s.converged = true;
-                break;
-            }
-            if let Some(u) = fb.command_robot_mm {
-                robot += u + Vector3::from_fn(|_, _| rng.gaussian(actuation));
-                steps += 1;
-                if steps >= max_steps {
-                    break;
-                }
-            }
-        }
-        let mut s = st.lock().map_err(|_| "state lock poisoned".to_string())?;
-        s.steps = steps;
-        s.robot = robot;
-        if let Some(w) = writer.take() {
-            let mut truth = Truth::from_rig(&scene.rig, [target_rig.x, target_rig.y, target_rig.z]);
-            truth.frames = s.truth_frames.clone();
-            if let Err(e) = w.finish_boxed(Some(&truth)) {
-                s.writer_error = Some(e);
-                return Err("recording could not be finished".into());
-            }
-        }
-        Ok(())
+        renderer,
+        encoding: scn.render.encoding,
+        writer,
+        rng: SimRng::stream(opts.seed, 2),
+        frames_per_step,
+        max_frames: ((opts.max_steps + 1) * frames_per_step * 3) as u64,
+        max_steps: opts.max_steps,
+        actuation_noise_mm: opts.actuation_noise_mm,
+        frame: 0,
+        steps: 0,
+        lost: 0,
+        converged: false,
+        truth_frames: Vec::new(),
+        render_s: 0.0,
+        scene,
     };
     let run_opts = RunOptions {
-        config,
+        stages,
         controller,
         rig_from_robot: scn.scene.rig_from_robot,
         image_size_px: (scn.render.width, scn.render.height),
         limits: Limits::default(),
-        realtime_fps: None,
+        clock: Box::new(AsFastAsPossible),
         progress: None,
     };
-    let result = run_pipeline(source, true, run_opts, sinks);
-    let mut s = state
-        .lock()
-        .map_err(|_| ClosedLoopError::Render("state lock poisoned".into()))?;
-    if let Some(e) = s.writer_error.take() {
-        return Err(ClosedLoopError::Record(e));
-    }
-    let mut report = result?;
-    let final_q = scn.scene.rig_from_robot_point(&s.robot);
+    let mut report = run_pipeline(&mut source, run_opts, sinks).map_err(|e| match e {
+        PipelineError::Source(SourceError::Recording(e)) => ClosedLoopError::Record(e),
+        other => ClosedLoopError::Pipeline(other),
+    })?;
+    let final_q = source.scene.rig_from_robot_point(&source.robot);
     let r_star = Vector3::from(scn.r_star_rig_mm);
-    let pbvs_from_step = {
-        let mut commands = 0usize;
-        let mut first = None;
-        for f in &report.summary.frames {
-            if f.command_robot_mm.is_some() {
-                commands += 1;
-                if f.mode == crate::control::Mode::Pbvs && first.is_none() {
-                    first = Some(commands);
-                }
-            }
-        }
-        first
-    };
     let simulation = SimulationSummary {
-        steps: s.steps,
-        converged: s.converged,
-        final_true_error_mm: ((target_rig - final_q) - r_star).norm(),
-        pbvs_from_step,
+        steps: source.steps,
+        converged: source.converged,
+        final_true_error_mm: ((source.target_rig - final_q) - r_star).norm(),
+        pbvs_from_step: report.summary.pbvs_from_step(),
     };
     report.summary.simulation = Some(simulation.clone());
-    let mut truth = Truth::from_rig(&scn.scene.rig, [target_rig.x, target_rig.y, target_rig.z]);
-    truth.frames = std::mem::take(&mut s.truth_frames);
-    let recorded = opts.record.as_ref().map(|r| match r {
-        RecordTo::Directory(p) | RecordTo::Mcap(p) => p.clone(),
-    });
     Ok(RenderedRun {
         report,
         simulation,
-        truth,
-        recorded,
-        render_pairs_per_s: s.rendered as f64 / s.render_s.max(1e-9),
+        truth: source.truth(),
+        recorded: opts.record.as_ref().map(|r| match r {
+            RecordTo::Directory(p) | RecordTo::Mcap(p) => p.clone(),
+        }),
+        render_pairs_per_s: source.truth_frames.len() as f64 / source.render_s.max(1e-9),
     })
 }

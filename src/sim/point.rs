@@ -7,7 +7,7 @@ use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::calibration::CalibrationConfig;
-use crate::control::{ControlConfig, ControllerKind, Decision, MixedController, Mode};
+use crate::control::{ControlConfig, ControllerKind, Decision, MixedController};
 use crate::model::{MarkerPixels, PixelUv, StereoPixels};
 use crate::rig::{Camera, StereoRig};
 use crate::sim::rng::SimRng;
@@ -215,7 +215,6 @@ pub fn simulate(scn: &Scenario, kind: ControllerKind, cfg: &SimConfig) -> SimRes
     let mut frames = Vec::new();
     let mut steps = 0usize;
     let mut converged = false;
-    let mut pbvs_from_step = None;
     let frames_per_step = cfg.control.frames_per_step.max(1);
     let mut frame: u64 = 0;
     'run: while steps < cfg.max_steps {
@@ -228,12 +227,9 @@ pub fn simulate(scn: &Scenario, kind: ControllerKind, cfg: &SimConfig) -> SimRes
             let decision = controller.on_frame(frame, &measured, robot);
             let command = decision.command_robot_mm;
             let arrived = decision.arrived;
-            if decision.mode == Mode::Pbvs && pbvs_from_step.is_none() {
-                pbvs_from_step = Some(steps + 1);
-            }
             frames.push(SimFrame {
                 frame,
-                t_s: frame as f64 / 25.0,
+                t_s: frame as f64 / crate::recording::FRAME_RATE_HZ,
                 robot_mm: robot,
                 measured,
                 truth_px,
@@ -258,7 +254,9 @@ pub fn simulate(scn: &Scenario, kind: ControllerKind, cfg: &SimConfig) -> SimRes
         steps,
         converged,
         final_true_error_mm: ((target - final_q) - r_star).norm(),
-        pbvs_from_step,
+        pbvs_from_step: crate::control::pbvs_from_step(
+            frames.iter().map(|f| (f.decision.mode, f.decision.command_robot_mm.is_some())),
+        ),
         frames,
         true_p: scn.rig.p_vector(target.z),
         controller,

@@ -1,0 +1,265 @@
+//! The pipeline's processing stages, each a struct built from its own configuration with
+//! one `process` method, testable alone: [`DecodeStage`] (encoded images → RGB),
+//! [`SegmentStage`] (RGB pair → marker detections) and [`ControlStage`] (detections and
+//! the robot reading → the self-calibration and the mixed controller's decision).
+
+use std::sync::Arc;
+
+use image::RgbImage;
+use nalgebra::Matrix3;
+
+use super::FrameOutcome;
+use super::source::{Feedback, SourceImage, SourcePair};
+use crate::calibration::{CalibrationConfig, CalibrationEstimate};
+use crate::control::{ControlConfig, ControllerKind, MixedController};
+use crate::recording::{Limits, decode_image};
+use crate::summary::{CalibrationSummary, FrameSummary};
+use crate::vision::{MarkerDetections, VisionConfig, detect_markers};
+
+/// A decoded stereo pair (left, right).
+pub type ImagePair = [Arc<RgbImage>; 2];
+
+/// Decodes both images of a pair, checking their size before decoding.
+#[derive(Debug, Clone)]
+pub struct DecodeStage {
+    limits: Limits,
+}
+
+impl DecodeStage {
+    /// A decoder that refuses images beyond `limits`.
+    pub fn new(limits: Limits) -> Self {
+        Self { limits }
+    }
+
+    fn one(&self, img: &SourceImage) -> Result<Arc<RgbImage>, String> {
+        match img {
+            SourceImage::Decoded(i) => Ok(Arc::clone(i)),
+            SourceImage::Failed(reason) => Err(reason.clone()),
+            SourceImage::Encoded(e) => decode_image(e, &self.limits).map(Arc::new).map_err(|e| e.to_string()),
+        }
+    }
+
+    /// Both images, or why the pair cannot be used (the skip reason).
+    pub fn process(&self, pair: &SourcePair) -> Result<ImagePair, String> {
+        let left = self.one(&pair.left);
+        let right = self.one(&pair.right);
+        match (left, right) {
+            (Ok(l), Ok(r)) if l.dimensions() == r.dimensions() => Ok([l, r]),
+            (Ok(l), Ok(r)) => Err(format!(
+                "left image {:?} and right image {:?} differ in size",
+                l.dimensions(),
+                r.dimensions()
+            )),
+            (Err(e), _) | (_, Err(e)) => Err(e),
+        }
+    }
+}
+
+/// Finds the two markers in both images ([`crate::vision::detect_markers`]).
+#[derive(Debug, Clone)]
+pub struct SegmentStage {
+    vision: VisionConfig,
+}
+
+impl SegmentStage {
+    /// A segmenter with the colour classes and blob limits of `vision`.
+    pub fn new(vision: VisionConfig) -> Self {
+        Self { vision }
+    }
+
+    /// The four blobs, or why the frame is skipped.
+    pub fn process(&self, images: &ImagePair) -> Result<MarkerDetections, String> {
+        let [l, r] = images;
+        detect_markers(l, r, &self.vision).map_err(|e| e.to_string())
+    }
+}
+
+/// What the control stage is built from.
+#[derive(Debug, Clone)]
+pub struct ControlStageConfig {
+    /// Which controller.
+    pub controller: ControllerKind,
+    /// Control laws.
+    pub control: ControlConfig,
+    /// Self-calibration.
+    pub calibration: CalibrationConfig,
+    /// Hand-eye rotation of the recording.
+    pub rig_from_robot: Matrix3<f64>,
+    /// Image size (width, height), px.
+    pub image_size_px: (u32, u32),
+    /// Whether the decoded images travel on in the outcome (only a log writer uses them).
+    pub keep_images: bool,
+}
+
+/// One frame as it reaches the control stage: the pair, its images and its detections
+/// (or why each is missing).
+pub struct ControlInput {
+    /// Position in the run, from 0.
+    pub seq: u64,
+    /// The pair as the source sent it.
+    pub pair: SourcePair,
+    /// The decoded images.
+    pub images: Result<ImagePair, String>,
+    /// The markers found.
+    pub detections: Result<MarkerDetections, String>,
+}
+
+/// The stateful part of the run, in frame order: self-calibration and the mixed
+/// controller (Fig. 4 of the paper), one frame at a time.
+pub struct ControlStage {
+    controller: MixedController,
+    calibration: Option<Arc<CalibrationEstimate>>,
+    keep_images: bool,
+}
+
+impl ControlStage {
+    /// A controller in its initial state.
+    pub fn new(cfg: ControlStageConfig) -> Self {
+        Self {
+            controller: MixedController::new(
+                cfg.controller,
+                cfg.control,
+                cfg.calibration,
+                cfg.rig_from_robot,
+                cfg.image_size_px,
+            ),
+            calibration: None,
+            keep_images: cfg.keep_images,
+        }
+    }
+
+    /// The frame's outcome: its decision when it is usable, else its skip reason.
+    pub fn process(&mut self, input: ControlInput) -> FrameOutcome {
+        let ControlInput {
+            seq,
+            pair,
+            images,
+            detections,
+        } = input;
+        let mut outcome = FrameOutcome {
+            seq,
+            frame: pair.frame,
+            t_s: pair.t_s,
+            robot_mm: pair.robot_mm,
+            images: if self.keep_images { images.ok() } else { None },
+            detections: detections.as_ref().ok().copied(),
+            decision: None,
+            calibration: None,
+            truth: pair.truth,
+            summary: FrameSummary::skipped(pair.frame, ""),
+        };
+        outcome.summary = match (&detections, pair.robot_mm) {
+            (Err(reason), _) => FrameSummary::skipped(pair.frame, reason.clone()),
+            (Ok(_), None) => FrameSummary::skipped(pair.frame, "no robot reading"),
+            (Ok(det), Some(robot)) if robot.iter().all(|x| x.is_finite()) => {
+                let obs = det.pixels();
+                let decision = self.controller.on_frame(pair.frame, &obs, robot);
+                let summary = FrameSummary::used(pair.frame, &obs, &decision);
+                outcome.decision = Some(decision);
+                summary
+            }
+            (Ok(_), Some(_)) => FrameSummary::skipped(pair.frame, "robot reading is not finite"),
+        };
+        if let Some(est) = self.controller.calibration() {
+            if self.calibration.as_ref().is_none_or(|c| !same_estimate(c, est)) {
+                self.calibration = Some(Arc::new(est.clone()));
+            }
+        }
+        outcome.calibration = self.calibration.clone();
+        outcome
+    }
+
+    /// The calibration part of the summary at the end of the run.
+    pub fn finish(&self) -> CalibrationSummary {
+        CalibrationSummary::latest_valid(self.controller.calibrator())
+    }
+}
+
+/// What a closed-loop source is told about an outcome.
+pub fn feedback_of(outcome: &FrameOutcome) -> Feedback {
+    let d = outcome.decision.as_ref();
+    Feedback {
+        seq: outcome.seq,
+        command_robot_mm: d.and_then(|d| d.command_robot_mm),
+        arrived: d.is_some_and(|d| d.arrived),
+        used: d.is_some(),
+    }
+}
+
+fn same_estimate(a: &CalibrationEstimate, b: &CalibrationEstimate) -> bool {
+    a.p == b.p
+        && a.stations == b.stations
+        && a.invalidity == b.invalidity
+        && a.rms_residual_px.to_bits() == b.rms_residual_px.to_bits()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::recording::{CompressedFormat, EncodedImage};
+    use nalgebra::Vector3;
+
+    fn pair(left: SourceImage, right: SourceImage, robot: Option<Vector3<f64>>) -> SourcePair {
+        SourcePair {
+            frame: 7,
+            t_s: 0.28,
+            robot_mm: robot,
+            left,
+            right,
+            truth: None,
+        }
+    }
+
+    fn grey(w: u32, h: u32) -> SourceImage {
+        SourceImage::Decoded(Arc::new(RgbImage::from_pixel(w, h, image::Rgb([90, 90, 90]))))
+    }
+
+    #[test]
+    fn decode_stage_reports_the_failing_side_and_size_mismatches() {
+        let stage = DecodeStage::new(Limits::default());
+        assert!(stage.process(&pair(grey(8, 6), grey(8, 6), None)).is_ok());
+        let e = stage.process(&pair(grey(8, 6), grey(6, 8), None)).unwrap_err();
+        assert!(e.contains("differ in size"), "{e}");
+        let e = stage
+            .process(&pair(grey(8, 6), SourceImage::Failed("right image: missing file".into()), None))
+            .unwrap_err();
+        assert_eq!(e, "right image: missing file");
+        let corrupt = SourceImage::Encoded(EncodedImage::Compressed {
+            format: CompressedFormat::Png,
+            bytes: vec![0x89, b'P', b'N', b'G', 0, 0],
+            source: "left image a.png".into(),
+        });
+        let e = stage.process(&pair(corrupt, grey(8, 6), None)).unwrap_err();
+        assert!(e.contains("a.png"), "{e}");
+    }
+
+    #[test]
+    fn segment_stage_skips_an_empty_scene_with_a_reason() {
+        let stage = SegmentStage::new(VisionConfig::default());
+        let SourceImage::Decoded(img) = grey(64, 48) else { unreachable!() };
+        let e = stage.process(&[Arc::clone(&img), img]).unwrap_err();
+        assert!(!e.is_empty());
+    }
+
+    #[test]
+    fn control_stage_skips_frames_without_a_usable_robot_reading() {
+        let mut stage = ControlStage::new(ControlStageConfig {
+            controller: ControllerKind::Mixed,
+            control: ControlConfig::default(),
+            calibration: CalibrationConfig::default(),
+            rig_from_robot: Matrix3::identity(),
+            image_size_px: (640, 480),
+            keep_images: false,
+        });
+        let out = stage.process(ControlInput {
+            seq: 0,
+            pair: pair(grey(8, 6), grey(8, 6), None),
+            images: Err("left image: missing file".into()),
+            detections: Err("left image: missing file".into()),
+        });
+        assert_eq!(out.summary.skipped.as_deref(), Some("left image: missing file"));
+        assert!(out.images.is_none() && out.decision.is_none());
+        assert!(!feedback_of(&out).used);
+        assert!(!stage.finish().valid);
+    }
+}
