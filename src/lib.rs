@@ -8,7 +8,26 @@
 //! Modules follow the data flow: [`recording`] → [`vision`] → [`calibration`] →
 //! [`control`] → [`pipeline`] → [`logging`], with the geometry in [`rig`] and
 //! [`model`], and the simulators in [`sim`].
+//!
+//! The entry points:
+//! - [`process_recording`]: a recording (folder or MCAP) through the whole pipeline, to a
+//!   [`Summary`] and optional logs ([`logging`]);
+//! - [`detect_markers`]: the two markers in a stereo pair (section V of the paper);
+//! - [`calibrate`]: the self-calibration of eqs. (24)–(29) and (38) over robot stations;
+//! - [`MixedController`]: the mixed IBVS/PBVS law of eq. (36), frame by frame;
+//! - [`open_recording`]: the frames of a recording, in order;
+//! - [`AppConfig`]: every stage's configuration (`--config`), with documented defaults.
+//!
+//! `docs/architecture.md` shows the module tree and where each equation lives.
 #![deny(missing_docs)]
+
+pub use calibration::{CalibrationConfig, CalibrationEstimate, OnlineCalibrator, calibrate};
+pub use config::{AppConfig, PipelineSettings, StageConfigs};
+pub use control::{ControlConfig, Controller, ControllerKind, Decision, MixedController};
+pub use pipeline::{FrameSink, RunReport, process_recording, run_pipeline};
+pub use recording::{Recording, RecordingMeta, open_recording};
+pub use summary::Summary;
+pub use vision::{MarkerDetections, VisionConfig, detect_markers};
 
 pub mod calibration;
 pub mod config;

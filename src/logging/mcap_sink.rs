@@ -1,17 +1,16 @@
 //! [`McapLogSink`]: the intermediates of a run as ROS 2 messages in an MCAP file.
 
-use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use mcap::records::MessageHeader;
 use serde::Serialize;
 
 use super::{png_bytes, true_r_pq};
 use crate::calibration::CalibrationEstimate;
 use crate::model::ParamVector;
 use crate::pipeline::{FrameOutcome, FrameSink, SinkError};
+use crate::recording::mcap::{ChannelRegistry, SchemaDef, ros2_schema};
 use crate::recording::ros2::{
     self, Bytes, CameraInfo, CompressedImage, Header, Point, PointStamped, RegionOfInterest, Time, Vector3,
     Vector3Stamped,
@@ -27,6 +26,19 @@ pub const STATE_SCHEMA_NAME: &str = "stereoservo/State";
 
 const RIG_FRAME: &str = "stereo_rig";
 const ROBOT_FRAME: &str = "robot_base";
+
+/// The definition of a schema of the log: the JSON state's, or a ROS 2 message's.
+fn schema_def(name: &'static str) -> Option<SchemaDef> {
+    if name == STATE_SCHEMA_NAME {
+        Some(SchemaDef {
+            encoding: "jsonschema",
+            message_encoding: "json",
+            text: STATE_SCHEMA.to_string(),
+        })
+    } else {
+        ros2_schema(name)
+    }
+}
 
 /// The JSON schema of [`STATE_TOPIC`].
 const STATE_SCHEMA: &str = r#"{
@@ -89,9 +101,7 @@ fn finite(x: f64) -> Option<f64> {
 pub struct McapLogSink {
     path: PathBuf,
     writer: Option<mcap::Writer<BufWriter<File>>>,
-    schemas: HashMap<&'static str, u16>,
-    channels: HashMap<String, u16>,
-    sequence: u32,
+    channels: ChannelRegistry,
     target_truth: Option<[f64; 3]>,
     latest_valid: Option<ParamVector>,
     messages: usize,
@@ -113,9 +123,7 @@ impl McapLogSink {
         Ok(McapLogSink {
             path: path.to_path_buf(),
             writer: Some(writer),
-            schemas: HashMap::new(),
-            channels: HashMap::new(),
-            sequence: 0,
+            channels: ChannelRegistry::default(),
             target_truth,
             latest_valid: None,
             messages: 0,
@@ -127,56 +135,13 @@ impl McapLogSink {
         self.messages
     }
 
-    fn writer(&mut self) -> Result<&mut mcap::Writer<BufWriter<File>>, String> {
-        self.writer
-            .as_mut()
-            .ok_or_else(|| "writer already finished".to_string())
-    }
-
-    fn channel(&mut self, topic: &str, schema: &'static str) -> Result<u16, String> {
-        if let Some(&id) = self.channels.get(topic) {
-            return Ok(id);
-        }
-        let (encoding, message_encoding) = if schema == STATE_SCHEMA_NAME {
-            ("jsonschema", "json")
-        } else {
-            ("ros2msg", "cdr")
-        };
-        let schema_id = match self.schemas.get(schema) {
-            Some(&id) => id,
-            None => {
-                let def = if schema == STATE_SCHEMA_NAME {
-                    STATE_SCHEMA.to_string()
-                } else {
-                    ros2::definition(schema).ok_or_else(|| format!("no definition of schema {schema}"))?
-                };
-                let id = self
-                    .writer()?
-                    .add_schema(schema, encoding, def.as_bytes())
-                    .map_err(|e| e.to_string())?;
-                self.schemas.insert(schema, id);
-                id
-            }
-        };
-        let id = self
-            .writer()?
-            .add_channel(schema_id, topic, message_encoding, &BTreeMap::new())
-            .map_err(|e| e.to_string())?;
-        self.channels.insert(topic.to_string(), id);
-        Ok(id)
-    }
-
     fn write(&mut self, topic: &str, schema: &'static str, stamp_ns: u64, data: &[u8]) -> Result<(), String> {
-        let channel_id = self.channel(topic, schema)?;
-        self.sequence = self.sequence.wrapping_add(1);
-        let header = MessageHeader {
-            channel_id,
-            sequence: self.sequence,
-            log_time: stamp_ns,
-            publish_time: stamp_ns,
-        };
-        self.writer()?
-            .write_to_known_channel(&header, data)
+        let writer = self
+            .writer
+            .as_mut()
+            .ok_or_else(|| "writer already finished".to_string())?;
+        self.channels
+            .write(writer, topic, schema, schema_def, stamp_ns, data)
             .map_err(|e| e.to_string())?;
         self.messages += 1;
         Ok(())

@@ -33,7 +33,7 @@
 //!   MCAP images become PNG files.
 
 mod directory;
-mod mcap_form;
+pub(crate) mod mcap;
 pub(crate) mod ros2;
 mod truth;
 
@@ -46,7 +46,7 @@ use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 pub use directory::{DirectoryWriter, read_frames_csv};
-pub use mcap_form::{METADATA_NAME, McapWriteOptions, McapWriter, ROBOT_TOPIC, TRUTH_ATTACHMENT};
+pub use mcap::{METADATA_NAME, McapWriteOptions, McapWriter, ROBOT_TOPIC, TRUTH_ATTACHMENT};
 pub use truth::{Truth, TruthFrame, TruthPixels, TruthRig};
 
 /// The `format` value of version 1 of the recording format.
@@ -568,7 +568,7 @@ pub trait RecordingSource: Iterator<Item = RecordingEvent> + Send {
 
 enum Inner {
     Dir(directory::DirFrames),
-    Mcap(mcap_form::McapFrames),
+    Mcap(mcap::McapFrames),
 }
 
 /// An opened recording: its metadata, and an iterator of its frames in order.
@@ -638,7 +638,7 @@ pub fn open_recording(path: &Path) -> Result<Recording, RecordingError> {
             inner: Inner::Dir(frames),
         })
     } else if is_mcap_path(path) {
-        let (meta, truth, frames) = mcap_form::open(path)?;
+        let (meta, truth, frames) = mcap::open(path)?;
         Ok(Recording {
             path: path.to_path_buf(),
             form: RecordingForm::Mcap,

@@ -1,0 +1,95 @@
+//! Schemas and channels of an MCAP file being written, registered on first use: one
+//! registry for the recording writer and the MCAP log sink.
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::{Seek, Write};
+
+use mcap::records::MessageHeader;
+
+/// A schema as an MCAP file declares it.
+pub(crate) struct SchemaDef {
+    /// Schema encoding (`ros2msg`, `jsonschema`).
+    pub encoding: &'static str,
+    /// Message encoding of its channels (`cdr`, `json`).
+    pub message_encoding: &'static str,
+    /// The definition text.
+    pub text: String,
+}
+
+/// Why a message could not be written.
+#[derive(Debug, thiserror::Error)]
+pub(crate) enum ChannelError {
+    /// No definition is known for the schema.
+    #[error("no definition of schema {0}")]
+    NoDefinition(&'static str),
+    /// The writer failed.
+    #[error(transparent)]
+    Mcap(#[from] mcap::McapError),
+}
+
+/// The schema and channel ids of one file, and the message sequence number.
+#[derive(Default)]
+pub(crate) struct ChannelRegistry {
+    schemas: HashMap<&'static str, u16>,
+    channels: HashMap<String, u16>,
+    sequence: u32,
+}
+
+impl ChannelRegistry {
+    /// The channel of `topic`, adding it (and its schema `schema`, defined by `define`)
+    /// on first use.
+    fn channel<W: Write + Seek>(
+        &mut self,
+        writer: &mut mcap::Writer<W>,
+        topic: &str,
+        schema: &'static str,
+        define: impl FnOnce(&'static str) -> Option<SchemaDef>,
+    ) -> Result<u16, ChannelError> {
+        if let Some(&id) = self.channels.get(topic) {
+            return Ok(id);
+        }
+        let def = define(schema).ok_or(ChannelError::NoDefinition(schema))?;
+        let schema_id = match self.schemas.get(schema) {
+            Some(&id) => id,
+            None => {
+                let id = writer.add_schema(schema, def.encoding, def.text.as_bytes())?;
+                self.schemas.insert(schema, id);
+                id
+            }
+        };
+        let id = writer.add_channel(schema_id, topic, def.message_encoding, &BTreeMap::new())?;
+        self.channels.insert(topic.to_string(), id);
+        Ok(id)
+    }
+
+    /// Writes one message on `topic`, with log and publish time `stamp_ns`.
+    pub(crate) fn write<W: Write + Seek>(
+        &mut self,
+        writer: &mut mcap::Writer<W>,
+        topic: &str,
+        schema: &'static str,
+        define: impl FnOnce(&'static str) -> Option<SchemaDef>,
+        stamp_ns: u64,
+        data: &[u8],
+    ) -> Result<(), ChannelError> {
+        let channel_id = self.channel(writer, topic, schema, define)?;
+        self.sequence = self.sequence.wrapping_add(1);
+        let header = MessageHeader {
+            channel_id,
+            sequence: self.sequence,
+            log_time: stamp_ns,
+            publish_time: stamp_ns,
+        };
+        writer.write_to_known_channel(&header, data)?;
+        Ok(())
+    }
+}
+
+/// The definition of a ROS 2 message type, as the ros2 profile declares it.
+pub(crate) fn ros2_schema(name: &'static str) -> Option<SchemaDef> {
+    super::super::ros2::definition(name).map(|text| SchemaDef {
+        encoding: "ros2msg",
+        message_encoding: "cdr",
+        text,
+    })
+}

@@ -1,0 +1,569 @@
+//! Reading the MCAP form: an index pass at open (stamps, robot readings, small records),
+//! then the images read in a second pass as the frames are yielded.
+
+use std::collections::{HashMap, HashSet};
+use std::fs::File;
+use std::io::{Read, Seek};
+use std::path::Path;
+
+use mcap::records::Record;
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use nalgebra::Vector3;
+
+use super::meta::meta_from_map;
+use super::pairing::{ImgRec, pair};
+use super::{METADATA_NAME, ROBOT_TOPIC, TRUTH_ATTACHMENT};
+use crate::recording::ros2::{self, CompressedHead, CompressedImage, Image, ImageHead, PointStamped};
+use crate::recording::{CompressedFormat, EncodedImage, FrameIssue, RawPair, RecordingError, RecordingEvent, RecordingMeta, Truth};
+use crate::rig::Side;
+
+/// One image message, decoded when its frame is about to be yielded.
+enum ImgContent {
+    Compressed { format: String, data: Vec<u8> },
+    Raw(Image),
+    Bad(String),
+}
+
+struct ImgMsg {
+    stamp_ns: i64,
+    topic: String,
+    content: ImgContent,
+}
+
+/// One side of a frame still to be yielded.
+enum Slot {
+    Issue(FrameIssue),
+    /// Its message is further on in the file.
+    Waiting(ImgRec),
+    Ready(ImgMsg),
+    Taken,
+}
+
+struct PlannedFrame {
+    stamp_ns: i64,
+    sides: [Slot; 2],
+    robot: Option<(i64, Vector3<f64>)>,
+}
+
+/// Size of each read from the file.
+const READ_SIZE: usize = 256 * 1024;
+
+/// Streams the records of an MCAP file (chunks flattened), reading it in pieces.
+struct Scanner {
+    file: File,
+    reader: LinearReader,
+}
+
+impl Scanner {
+    fn new(file: File) -> Self {
+        let options = LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_validate_chunk_crcs(true);
+        Scanner {
+            file,
+            reader: LinearReader::new_with_options(options),
+        }
+    }
+
+    /// Hands the next record to `f`; `None` at the end of the file, `Err` when the file
+    /// is cut or damaged there.
+    fn next_with<T>(&mut self, f: impl FnOnce(Record<'_>) -> T) -> Option<Result<T, String>> {
+        loop {
+            match self.reader.next_event()? {
+                Ok(LinearReadEvent::ReadRequest(need)) => {
+                    let buf = self.reader.insert(need.max(READ_SIZE));
+                    let n = loop {
+                        match self.file.read(buf) {
+                            Ok(n) => break n,
+                            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                            Err(e) => return Some(Err(format!("read error: {e}"))),
+                        }
+                    };
+                    self.reader.notify_read(n);
+                }
+                Ok(LinearReadEvent::Record { data, opcode }) => {
+                    return Some(mcap::parse_record(opcode, data).map(f).map_err(|e| e.to_string()));
+                }
+                Err(e) => return Some(Err(e.to_string())),
+            }
+        }
+    }
+}
+
+/// The frames of an MCAP recording: paired at open from an index pass, their images
+/// read in a second pass as they are yielded (holding only frames not yet complete).
+pub(crate) struct McapFrames {
+    notes: std::vec::IntoIter<String>,
+    frames: Vec<PlannedFrame>,
+    next: usize,
+    /// Where each awaited message goes: message index → (frame, side, compressed).
+    wanted: HashMap<usize, (usize, usize, bool)>,
+    /// The second pass; `None` before it is needed, or when it is over.
+    scanner: Option<Scanner>,
+    file: Option<File>,
+    messages_seen: usize,
+    first_ns: i64,
+    truncated: Option<String>,
+}
+
+impl McapFrames {
+    pub(crate) fn len(&self) -> usize {
+        self.frames.len() - self.next
+    }
+
+    /// Frames not yet yielded that hold an image read from the file.
+    #[cfg(test)]
+    pub(crate) fn buffered(&self) -> usize {
+        let read = |s: &Slot| matches!(s, Slot::Ready(m) if !matches!(m.content, ImgContent::Bad(_)));
+        self.frames[self.next..]
+            .iter()
+            .filter(|f| f.sides.iter().any(read))
+            .count()
+    }
+
+    fn waiting(&self, i: usize) -> bool {
+        self.frames[i].sides.iter().any(|s| matches!(s, Slot::Waiting(_)))
+    }
+
+    /// Reads on until frame `i` has both its images (or the file gives out).
+    fn fill(&mut self, i: usize) {
+        while self.waiting(i) {
+            if self.scanner.is_none() {
+                let started = self.file.take().map(|mut f| f.rewind().map(|_| f));
+                match started {
+                    Some(Ok(f)) => self.scanner = Some(Scanner::new(f)),
+                    Some(Err(e)) => return self.give_up(&format!("cannot read the file again: {e}")),
+                    None => return self.give_up("the file ended before it"),
+                }
+            }
+            let Some(scanner) = self.scanner.as_mut() else { return };
+            let wanted = &self.wanted;
+            let seen = &mut self.messages_seen;
+            let got = scanner.next_with(|record| {
+                let Record::Message { data, .. } = record else {
+                    return None;
+                };
+                let index = *seen;
+                *seen += 1;
+                let &(frame, side, compressed) = wanted.get(&index)?;
+                let content = if compressed {
+                    match ros2::decode::<CompressedImage>(&data) {
+                        Ok(m) => ImgContent::Compressed {
+                            format: m.format,
+                            data: m.data.0,
+                        },
+                        Err(e) => ImgContent::Bad(e),
+                    }
+                } else {
+                    match ros2::decode::<Image>(&data) {
+                        Ok(m) => ImgContent::Raw(m),
+                        Err(e) => ImgContent::Bad(e),
+                    }
+                };
+                Some((index, frame, side, content))
+            });
+            match got {
+                Some(Ok(None)) => {}
+                Some(Ok(Some((index, frame, side, content)))) => {
+                    self.wanted.remove(&index);
+                    let slot = &mut self.frames[frame].sides[side];
+                    if let Slot::Waiting(rec) = std::mem::replace(slot, Slot::Taken) {
+                        *slot = Slot::Ready(ImgMsg {
+                            stamp_ns: rec.stamp_ns,
+                            topic: rec.topic,
+                            content,
+                        });
+                    }
+                }
+                Some(Err(e)) => return self.give_up(&format!("the file reads differently now: {e}")),
+                None => return self.give_up("the file ended before it"),
+            }
+        }
+    }
+
+    /// The file no longer gives the awaited messages (changed since it was opened).
+    fn give_up(&mut self, why: &str) {
+        self.scanner = None;
+        self.wanted.clear();
+        for f in &mut self.frames[self.next..] {
+            for slot in &mut f.sides {
+                if let Slot::Waiting(rec) = slot {
+                    *slot = Slot::Issue(FrameIssue(format!(
+                        "image {} (message {}) could not be read: {why}",
+                        rec.topic, rec.index
+                    )));
+                }
+            }
+        }
+    }
+}
+
+impl Iterator for McapFrames {
+    type Item = RecordingEvent;
+
+    fn next(&mut self) -> Option<RecordingEvent> {
+        if let Some(note) = self.notes.next() {
+            return Some(RecordingEvent::Note(note));
+        }
+        if self.next < self.frames.len() {
+            let i = self.next;
+            self.fill(i);
+            self.next += 1;
+            if self.next == self.frames.len() {
+                self.scanner = None;
+                self.file = None;
+            }
+            let f = &mut self.frames[i];
+            let t_s = (f.stamp_ns - self.first_ns) as f64 / 1e9;
+            let first_ns = self.first_ns;
+            let [left, right] = std::mem::replace(&mut f.sides, [Slot::Taken, Slot::Taken]);
+            let side = |side: Side, slot: Slot| match slot {
+                Slot::Issue(issue) => Err(issue),
+                Slot::Ready(m) => {
+                    let t = (m.stamp_ns - first_ns) as f64 / 1e9;
+                    to_encoded(side, m, t)
+                }
+                Slot::Waiting(_) | Slot::Taken => Err(FrameIssue::new("image not read")),
+            };
+            return Some(RecordingEvent::Frame(RawPair {
+                frame: i as u64,
+                t_s,
+                robot_mm: f.robot.map(|(_, p)| p),
+                left: side(Side::Left, left),
+                right: side(Side::Right, right),
+            }));
+        }
+        self.truncated.take().map(RecordingEvent::Truncated)
+    }
+}
+
+/// Turns a stored message into the image the pipeline gets (bgr8 swapped, rows packed).
+fn to_encoded(side: Side, m: ImgMsg, t_s: f64) -> Result<EncodedImage, FrameIssue> {
+    let source = format!("{} image {} at t = {t_s:.3} s", side.name(), m.topic);
+    let issue = |why: String| FrameIssue(format!("{source}: {why}"));
+    match m.content {
+        ImgContent::Bad(why) => Err(issue(why)),
+        ImgContent::Compressed { format, data } => {
+            let fmt = CompressedFormat::sniff(&data).ok_or_else(|| {
+                issue(format!(
+                    "compressed format \"{format}\" not supported (png or jpeg only), or the data is corrupt"
+                ))
+            })?;
+            Ok(EncodedImage::Compressed {
+                format: fmt,
+                bytes: data,
+                source,
+            })
+        }
+        ImgContent::Raw(img) => {
+            let enc = img.encoding.to_ascii_lowercase();
+            let bgr = match enc.as_str() {
+                "rgb8" => false,
+                "bgr8" => true,
+                _ => {
+                    return Err(issue(format!(
+                        "{} image encoding not supported (rgb8 or bgr8 only)",
+                        img.encoding
+                    )));
+                }
+            };
+            let (w, h) = (img.width as usize, img.height as usize);
+            let row = w * 3;
+            let step = img.step as usize;
+            let needed = if h == 0 { 0 } else { step * (h - 1) + row };
+            if w == 0 || h == 0 || step < row || img.data.0.len() < needed {
+                return Err(issue(format!(
+                    "raw image {w}×{h} step {step} does not fit its {} bytes of data",
+                    img.data.0.len()
+                )));
+            }
+            let mut pixels = if step == row {
+                // Rows already packed: keep the decoded buffer rather than copy it.
+                let mut data = img.data.0;
+                data.truncate(row * h);
+                data
+            } else {
+                let mut pixels = Vec::with_capacity(row * h);
+                for y in 0..h {
+                    pixels.extend_from_slice(&img.data.0[y * step..y * step + row]);
+                }
+                pixels
+            };
+            if bgr {
+                for px in pixels.chunks_exact_mut(3) {
+                    px.swap(0, 2);
+                }
+            }
+            Ok(EncodedImage::Rgb8 {
+                width: img.width,
+                height: img.height,
+                pixels,
+                source,
+            })
+        }
+    }
+}
+
+struct ChannelInfo {
+    topic: String,
+    schema: String,
+    encoding: String,
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Role {
+    Image(Side),
+    Robot,
+}
+
+fn role_of(topic: &str) -> Option<Role> {
+    match topic {
+        ROBOT_TOPIC => Some(Role::Robot),
+        _ => Side::BOTH
+            .into_iter()
+            .find(|&side| topic == super::image_topic(side, false) || topic == super::image_topic(side, true))
+            .map(Role::Image),
+    }
+}
+
+/// What the index pass gathers.
+struct IndexPass<'a> {
+    path: &'a Path,
+    schemas: HashMap<u16, String>,
+    channels: HashMap<u16, ChannelInfo>,
+    meta_map: Option<std::collections::BTreeMap<String, String>>,
+    truth: Option<Truth>,
+    images: [Vec<ImgRec>; 2],
+    robots: Vec<(i64, Vector3<f64>)>,
+    notes: Vec<String>,
+    noted_channels: HashSet<u16>,
+    messages: usize,
+    last_log_ns: Option<u64>,
+    data_end: bool,
+}
+
+impl<'a> IndexPass<'a> {
+    fn new(path: &'a Path) -> Self {
+        Self {
+            path,
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            meta_map: None,
+            truth: None,
+            images: [Vec::new(), Vec::new()],
+            robots: Vec::new(),
+            notes: Vec::new(),
+            noted_channels: HashSet::new(),
+            messages: 0,
+            last_log_ns: None,
+            data_end: false,
+        }
+    }
+
+    fn record(&mut self, record: Record<'_>) -> Result<(), RecordingError> {
+        match record {
+            Record::Schema { header, .. } => {
+                self.schemas.insert(header.id, header.name);
+            }
+            Record::Channel(c) => {
+                let schema = self.schemas.get(&c.schema_id).cloned().unwrap_or_default();
+                let info = ChannelInfo {
+                    topic: c.topic,
+                    schema,
+                    encoding: c.message_encoding,
+                };
+                self.channels.insert(c.id, info);
+            }
+            Record::Metadata(m) if m.name == METADATA_NAME => self.meta_map = Some(m.metadata),
+            Record::Attachment { header, data, .. } if header.name == TRUTH_ATTACHMENT => {
+                let text = String::from_utf8_lossy(&data);
+                self.truth = Some(Truth::from_json(&text, &self.path.join(TRUTH_ATTACHMENT))?);
+            }
+            Record::DataEnd(_) => self.data_end = true,
+            Record::Message { header, data } => self.message(header.channel_id, header.log_time, &data),
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn message(&mut self, channel_id: u16, log_time: u64, data: &[u8]) {
+        let index = self.messages;
+        self.messages += 1;
+        self.last_log_ns = Some(log_time);
+        let Some(ch) = self.channels.get(&channel_id) else { return };
+        let Some(role) = role_of(&ch.topic) else { return };
+        if !ch.encoding.eq_ignore_ascii_case("cdr") {
+            if self.noted_channels.insert(channel_id) {
+                self.notes.push(format!(
+                    "{}: topic {} has message encoding \"{}\", not cdr; its messages are left out",
+                    self.path.display(),
+                    ch.topic,
+                    ch.encoding
+                ));
+            }
+            return;
+        }
+        let log_ns = i64::try_from(log_time).unwrap_or(i64::MAX);
+        match role {
+            Role::Robot => self.robot(data, log_ns),
+            Role::Image(side) => {
+                let compressed = if ch.schema.is_empty() {
+                    ch.topic.ends_with("/compressed")
+                } else {
+                    ch.schema.contains("CompressedImage")
+                };
+                let head = if compressed {
+                    ros2::decode::<CompressedHead>(data).map(|m| m.header)
+                } else {
+                    ros2::decode::<ImageHead>(data).map(|m| m.header)
+                };
+                let (stamp_ns, bad) = match head {
+                    Ok(h) => (h.stamp.ns(), None),
+                    Err(e) => (log_ns, Some(e)),
+                };
+                let topic = ch.topic.clone();
+                self.images[side as usize].push(ImgRec {
+                    index,
+                    stamp_ns,
+                    topic,
+                    compressed,
+                    bad,
+                });
+            }
+        }
+    }
+
+    fn robot(&mut self, data: &[u8], log_ns: i64) {
+        match ros2::decode::<PointStamped>(data) {
+            Ok(p) => {
+                let v = Vector3::new(p.point.x, p.point.y, p.point.z) * 1000.0;
+                if v.iter().all(|x| x.is_finite()) {
+                    self.robots.push((p.header.stamp.ns(), v));
+                } else {
+                    self.notes.push(format!(
+                        "{ROBOT_TOPIC} at stamp {:.3} s: position is not finite, left out",
+                        p.header.stamp.ns() as f64 / 1e9
+                    ));
+                }
+            }
+            Err(e) => self.notes.push(format!(
+                "{ROBOT_TOPIC} message logged at {:.3} s: {e}; left out",
+                log_ns as f64 / 1e9
+            )),
+        }
+    }
+
+    /// Where the file was cut, if it was, given the read error that stopped the pass.
+    fn cut(&mut self, error: Option<String>, file_len: u64) -> Option<String> {
+        let messages = self.messages;
+        match error {
+            Some(e) => {
+                let where_ = match self.last_log_ns {
+                    Some(t) => format!("after {messages} messages (last logged at {:.3} s)", t as f64 / 1e9),
+                    None => format!("after {messages} messages"),
+                };
+                let msg = format!("{} ({file_len} bytes): file cut or damaged {where_}: {e}", self.path.display());
+                if self.data_end {
+                    self.notes.push(format!("{msg} (in the summary section; all messages were read)"));
+                    None
+                } else {
+                    Some(msg)
+                }
+            }
+            None if !self.data_end => Some(format!(
+                "{}: file ends without its data-end record after {messages} messages (cut short?)",
+                self.path.display()
+            )),
+            None => None,
+        }
+    }
+}
+
+/// Opens the file and checks that it starts with the MCAP magic.
+fn open_mcap_file(path: &Path) -> Result<(File, u64), RecordingError> {
+    let mut file = File::open(path).map_err(|e| RecordingError::io("cannot read", path, e))?;
+    let file_len = file
+        .metadata()
+        .map_err(|e| RecordingError::io("cannot read", path, e))?
+        .len();
+    let mut magic = [0u8; 8];
+    let not_mcap = || RecordingError::invalid(path, "not an MCAP file (no MCAP magic at the start)");
+    match file.read_exact(&mut magic[..mcap::MAGIC.len()]) {
+        Ok(()) if magic[..mcap::MAGIC.len()] == *mcap::MAGIC => {}
+        Ok(()) => return Err(not_mcap()),
+        Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Err(not_mcap()),
+        Err(e) => return Err(RecordingError::io("cannot read", path, e)),
+    }
+    file.rewind().map_err(|e| RecordingError::io("cannot read", path, e))?;
+    Ok((file, file_len))
+}
+
+/// The frames to yield, from the pairing, and where each awaited image message goes.
+fn plan(paired: Vec<super::pairing::Paired>) -> (Vec<PlannedFrame>, HashMap<usize, (usize, usize, bool)>) {
+    let mut wanted = HashMap::new();
+    let frames = paired
+        .into_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let mut slot = |side: usize, r: Result<ImgRec, FrameIssue>| match r {
+                Err(issue) => Slot::Issue(issue),
+                Ok(rec) => match rec.bad {
+                    Some(why) => Slot::Ready(ImgMsg {
+                        stamp_ns: rec.stamp_ns,
+                        topic: rec.topic,
+                        content: ImgContent::Bad(why),
+                    }),
+                    None => {
+                        wanted.insert(rec.index, (i, side, rec.compressed));
+                        Slot::Waiting(rec)
+                    }
+                },
+            };
+            PlannedFrame {
+                stamp_ns: p.stamp_ns,
+                sides: [slot(0, p.left), slot(1, p.right)],
+                robot: p.robot,
+            }
+        })
+        .collect();
+    (frames, wanted)
+}
+
+/// Opens an MCAP recording: metadata, truth attachment, and the paired frames.
+///
+/// Reads the file once through, keeping only stamps, robot readings and the small
+/// records; the images are read in a second pass while iterating.
+pub(crate) fn open(path: &Path) -> Result<(RecordingMeta, Option<Truth>, McapFrames), RecordingError> {
+    let (file, file_len) = open_mcap_file(path)?;
+    let mut scanner = Scanner::new(file);
+    let mut pass = IndexPass::new(path);
+    let error = loop {
+        match scanner.next_with(|record| pass.record(record)) {
+            None => break None,
+            Some(Ok(r)) => r?,
+            Some(Err(e)) => break Some(e),
+        }
+    };
+    let truncated = pass.cut(error, file_len);
+    let meta_map = pass
+        .meta_map
+        .take()
+        .ok_or_else(|| RecordingError::invalid(path, format!("no \"{METADATA_NAME}\" metadata record")))?;
+    let meta = meta_from_map(&meta_map, path)?;
+    let [lefts, rights] = std::mem::take(&mut pass.images);
+    let paired = pair(lefts, rights, std::mem::take(&mut pass.robots), meta.fps);
+    let first_ns = paired.first().map_or(0, |f| f.stamp_ns);
+    let (frames, wanted) = plan(paired);
+    let frames = McapFrames {
+        notes: std::mem::take(&mut pass.notes).into_iter(),
+        frames,
+        next: 0,
+        wanted,
+        scanner: None,
+        file: Some(scanner.file),
+        messages_seen: 0,
+        first_ns,
+        truncated,
+    };
+    Ok((meta, pass.truth, frames))
+}
