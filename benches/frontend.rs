@@ -48,7 +48,7 @@ fn decode_pair(c: &mut Criterion) {
     let scn = Scenario::paper();
     let mut r = common::renderer(&scn, RenderConfig::default());
     let pair = common::paper_pair(&mut r, &scn, 10, 60);
-    let limits = Limits::for_meta(&RecordingMeta::new(640, 480));
+    let limits = RecordingMeta::new(640, 480).limits();
     let mut g = c.benchmark_group("decode_pair");
     for (name, enc, format) in [
         ("png", ImageEncoding::Png, CompressedFormat::Png),

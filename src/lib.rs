@@ -30,6 +30,7 @@ pub use summary::Summary;
 pub use vision::{MarkerDetections, VisionConfig, detect_markers};
 
 pub mod calibration;
+pub mod codec;
 pub mod config;
 pub mod control;
 pub mod evaluate;

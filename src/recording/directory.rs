@@ -40,7 +40,7 @@ pub(crate) fn open(dir: &Path) -> Result<(RecordingMeta, Option<Truth>, DirFrame
     let frames = DirFrames {
         root,
         rows: rows.into_iter(),
-        limits: Limits::for_meta(&meta),
+        limits: meta.limits(),
     };
     Ok((meta, truth, frames))
 }

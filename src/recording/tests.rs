@@ -4,7 +4,7 @@ use std::fs;
 use std::path::Path;
 
 use image::{Rgb, RgbImage};
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
 
 use super::*;
 

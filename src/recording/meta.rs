@@ -1,0 +1,173 @@
+//! The metadata of a recording (`recording.json`) and the rows of `frames.csv`.
+
+use std::fmt;
+use std::path::Path;
+
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::RecordingError;
+use crate::codec::Limits;
+
+/// The `format` value of version 1 of the recording format.
+pub const FORMAT_V1: &str = "stereo-recording/1";
+
+/// The frame rate of a recording that does not say (PAL video, 25 Hz), and of the
+/// simulators' frames.
+pub const FRAME_RATE_HZ: f64 = 25.0;
+
+/// Which colour marks which point.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Markers {
+    /// Colour of the end-effector mark Q (e.g. "red").
+    pub end_effector: String,
+    /// Colour of the target P (e.g. "yellow").
+    pub target: String,
+}
+
+impl Default for Markers {
+    /// The paper's set-up: a red end-effector mark and a yellow target ball.
+    fn default() -> Self {
+        Markers {
+            end_effector: "red".into(),
+            target: "yellow".into(),
+        }
+    }
+}
+
+/// The metadata of a recording (`recording.json`, or the MCAP `stereo-recording`
+/// metadata record).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordingMeta {
+    /// Frame rate, Hz (default 25, PAL).
+    pub fps: f64,
+    /// Image width, pixels; every frame must have it.
+    pub image_width: u32,
+    /// Image height, pixels; every frame must have it.
+    pub image_height: u32,
+    /// Hand-eye rotation: v_rig = R · v_robot (identity when absent).
+    pub rig_from_robot: Matrix3<f64>,
+    /// Marker colours.
+    pub markers: Markers,
+}
+
+impl RecordingMeta {
+    /// Metadata with the defaults (25 Hz, identity hand-eye rotation, red/yellow markers).
+    pub fn new(image_width: u32, image_height: u32) -> Self {
+        RecordingMeta {
+            fps: FRAME_RATE_HZ,
+            image_width,
+            image_height,
+            rig_from_robot: Matrix3::identity(),
+            markers: Markers::default(),
+        }
+    }
+
+    /// The default decoding limits, expecting this recording's image size.
+    pub fn limits(&self) -> Limits {
+        Limits::for_size(self.image_width, self.image_height)
+    }
+
+    /// Checks the values: positive finite fps, non-zero size, `rig_from_robot` a
+    /// rotation (orthonormal with determinant +1, to 1e-3). `path` names the source.
+    pub fn validate(&self, path: &Path) -> Result<(), RecordingError> {
+        if !(self.fps.is_finite() && self.fps > 0.0) {
+            return Err(RecordingError::invalid(
+                path,
+                format!("fps must be a positive number, not {}", self.fps),
+            ));
+        }
+        if self.image_width == 0 || self.image_height == 0 {
+            return Err(RecordingError::invalid(
+                path,
+                "image_width and image_height must be positive",
+            ));
+        }
+        let r = &self.rig_from_robot;
+        let ortho = (r.transpose() * r - Matrix3::identity()).abs().max();
+        if !r.iter().all(|x| x.is_finite()) || ortho > 1e-3 || (r.determinant() - 1.0).abs() > 1e-3 {
+            return Err(RecordingError::invalid(
+                path,
+                "rig_from_robot is not a rotation matrix (orthonormal, determinant +1)",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Parses `recording.json` text; `path` names the file in errors.
+    pub fn from_json(text: &str, path: &Path) -> Result<Self, RecordingError> {
+        let raw: RawMetaJson = serde_json::from_str(text).map_err(|e| RecordingError::invalid(path, e.to_string()))?;
+        if raw.format != FORMAT_V1 {
+            return Err(RecordingError::invalid(
+                path,
+                format!("format is \"{}\", expected \"{FORMAT_V1}\"", raw.format),
+            ));
+        }
+        let meta = RecordingMeta {
+            fps: raw.fps.unwrap_or(FRAME_RATE_HZ),
+            image_width: raw.image_width,
+            image_height: raw.image_height,
+            rig_from_robot: raw
+                .rig_from_robot
+                .map(|m| Matrix3::from_fn(|i, j| m[i][j]))
+                .unwrap_or_else(Matrix3::identity),
+            markers: raw.markers.unwrap_or_default(),
+        };
+        meta.validate(path)?;
+        Ok(meta)
+    }
+
+    /// The `recording.json` text.
+    pub fn to_json(&self) -> String {
+        let r = &self.rig_from_robot;
+        let raw = RawMetaJson {
+            format: FORMAT_V1.into(),
+            fps: Some(self.fps),
+            image_width: self.image_width,
+            image_height: self.image_height,
+            rig_from_robot: Some(std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)]))),
+            markers: Some(self.markers.clone()),
+        };
+        // Plain numbers and strings always serialise.
+        serde_json::to_string_pretty(&raw).unwrap_or_default()
+    }
+}
+
+#[derive(Serialize, Deserialize)]
+struct RawMetaJson {
+    format: String,
+    #[serde(default)]
+    fps: Option<f64>,
+    image_width: u32,
+    image_height: u32,
+    #[serde(default)]
+    rig_from_robot: Option<[[f64; 3]; 3]>,
+    #[serde(default)]
+    markers: Option<Markers>,
+}
+
+/// An image path as written in `frames.csv`, relative to the recording directory.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ImageRef(pub String);
+
+impl fmt::Display for ImageRef {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+/// One row of `frames.csv`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameEntry {
+    /// Frame number (strictly increasing).
+    pub frame: u64,
+    /// Seconds since the start of the recording.
+    pub t_s: f64,
+    /// End-effector position, robot base frame, mm; `None` when any cell is empty.
+    pub robot_mm: Option<Vector3<f64>>,
+    /// Left image path.
+    pub left: ImageRef,
+    /// Right image path.
+    pub right: ImageRef,
+}
+
