@@ -200,12 +200,46 @@ pub fn decode_image(image: &EncodedImage, limits: &Limits) -> Result<RgbImage, F
 }
 
 
-/// Encodes an image as PNG.
-pub fn encode_png(image: &RgbImage) -> Result<Vec<u8>, String> {
+/// An image that could not be encoded.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot encode {format}: {source}")]
+pub struct EncodeError {
+    /// The format asked for.
+    pub format: &'static str,
+    /// Why.
+    #[source]
+    pub source: image::ImageError,
+}
+
+/// Encodes an image as PNG with the `image` crate's default compression (the recording
+/// writers' and the renderer's frames).
+pub fn encode_png(image: &RgbImage) -> Result<Vec<u8>, EncodeError> {
+    use image::ImageEncoder;
     let mut out = Vec::new();
-    image
-        .write_to(&mut Cursor::new(&mut out), ImageFormat::Png)
-        .map_err(|e| format!("cannot encode PNG: {e}"))?;
+    image::codecs::png::PngEncoder::new(&mut out)
+        .write_image(image.as_raw(), image.width(), image.height(), image::ExtendedColorType::Rgb8)
+        .map_err(|source| EncodeError { format: "PNG", source })?;
     Ok(out)
 }
 
+/// Encodes an image as PNG with fast compression and the Sub filter (the log sinks: the
+/// log is for inspection, and encoding is most of their cost).
+pub fn encode_png_fast(image: &RgbImage) -> Result<Vec<u8>, EncodeError> {
+    use image::ImageEncoder;
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    let mut out = Vec::with_capacity(image.as_raw().len() / 4);
+    PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Sub)
+        .write_image(image.as_raw(), image.width(), image.height(), image::ExtendedColorType::Rgb8)
+        .map_err(|source| EncodeError { format: "PNG", source })?;
+    Ok(out)
+}
+
+/// Encodes an image as baseline JPEG at `quality` (1–100).
+pub fn encode_jpeg(image: &RgbImage, quality: u8) -> Result<Vec<u8>, EncodeError> {
+    use image::ImageEncoder;
+    let mut out = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality)
+        .write_image(image.as_raw(), image.width(), image.height(), image::ExtendedColorType::Rgb8)
+        .map_err(|source| EncodeError { format: "JPEG", source })?;
+    Ok(out)
+}

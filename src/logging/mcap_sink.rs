@@ -6,11 +6,12 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use super::{png_bytes, true_r_pq};
+use super::true_r_pq;
+use crate::codec::encode_png_fast;
 use crate::calibration::CalibrationEstimate;
 use crate::model::ParamVector;
 use crate::pipeline::{FrameOutcome, FrameSink, SinkError};
-use crate::recording::mcap::{ChannelRegistry, SchemaDef, ros2_schema};
+use crate::recording::mcap::{ChannelRegistry, SchemaDef, image_topic, ros2_schema};
 use crate::recording::ros2::{
     self, Bytes, CameraInfo, CompressedImage, Header, Point, PointStamped, RegionOfInterest, Time, Vector3,
     Vector3Stamped,
@@ -163,57 +164,69 @@ impl McapLogSink {
         if !(0.0..=f64::from(i32::MAX) * 1e9).contains(&ns) {
             return Err(format!("frame {}: t_s {} out of range for a ROS time", o.frame, o.t_s));
         }
-        let stamp_ns = ns as u64;
-        let stamp = Time::from_ns(ns as i64).unwrap_or_default();
-        let header = |frame_id: &str| Header {
-            stamp,
-            frame_id: frame_id.into(),
+        let stamp = Stamp {
+            ns: ns as u64,
+            time: Time::from_ns(ns as i64).unwrap_or_default(),
         };
-        let camera_frame = |side: Side| format!("stereo_{}", side.name());
         if let Some(cal) = o.calibration.as_deref()
             && let Some(p) = cal.valid_p()
         {
             self.latest_valid = Some(*p);
         }
-        // Images, and the camera models of the latest valid calibration.
-        if let Some(images) = &o.images {
-            for (side, img) in Side::BOTH.into_iter().zip(images.iter()) {
-                let msg = CompressedImage {
-                    header: header(&camera_frame(side)),
-                    format: "png".into(),
-                    data: Bytes(png_bytes(img)?),
-                };
-                let topic = format!("/stereo/{}/image_raw/compressed", side.name());
-                self.write_cdr(&topic, ros2::COMPRESSED_NAME, stamp_ns, &msg)?;
-                if let Some(p) = self.latest_valid {
-                    let info = camera_info(side, &p, img.width(), img.height(), header(&camera_frame(side)));
-                    let topic = format!("/stereo/{}/camera_info", side.name());
-                    self.write_cdr(&topic, ros2::CAMERA_INFO_NAME, stamp_ns, &info)?;
-                }
+        self.write_images(o, &stamp)?;
+        self.write_markers(o, &stamp)?;
+        self.write_rig(o, &stamp)?;
+        // State, every frame.
+        let state = state_of(o);
+        let json = serde_json::to_vec(&state).map_err(|e| e.to_string())?;
+        self.write(STATE_TOPIC, STATE_SCHEMA_NAME, stamp.ns, &json)
+    }
+
+    /// Images, and the camera models of the latest valid calibration.
+    fn write_images(&mut self, o: &FrameOutcome, stamp: &Stamp) -> Result<(), String> {
+        let Some(images) = &o.images else { return Ok(()) };
+        for (side, img) in Side::BOTH.into_iter().zip(images.iter()) {
+            let msg = CompressedImage {
+                header: stamp.header(&camera_frame(side)),
+                format: "png".into(),
+                data: Bytes(encode_png_fast(img).map_err(|e| e.to_string())?),
+            };
+            self.write_cdr(&image_topic(side, true), ros2::COMPRESSED_NAME, stamp.ns, &msg)?;
+            if let Some(p) = self.latest_valid {
+                let info = camera_info(side, &p, img.width(), img.height(), stamp.header(&camera_frame(side)));
+                let topic = format!("/stereo/{}/camera_info", side.name());
+                self.write_cdr(&topic, ros2::CAMERA_INFO_NAME, stamp.ns, &info)?;
             }
         }
-        // Centroids, pixels.
-        if let Some(d) = &o.detections {
-            let blobs: [(Side, &str, &Blob); 4] = [
-                (Side::Left, "target", &d.target_left),
-                (Side::Left, "end_effector", &d.end_effector_left),
-                (Side::Right, "target", &d.target_right),
-                (Side::Right, "end_effector", &d.end_effector_right),
-            ];
-            for (side, name, blob) in blobs {
-                let msg = PointStamped {
-                    header: header(&camera_frame(side)),
-                    point: Point {
-                        x: blob.centroid.u,
-                        y: blob.centroid.v,
-                        z: 0.0,
-                    },
-                };
-                let topic = format!("/markers/{}/{name}", side.name());
-                self.write_cdr(&topic, ros2::POINT_STAMPED_NAME, stamp_ns, &msg)?;
-            }
+        Ok(())
+    }
+
+    /// Marker centroids, pixels.
+    fn write_markers(&mut self, o: &FrameOutcome, stamp: &Stamp) -> Result<(), String> {
+        let Some(d) = &o.detections else { return Ok(()) };
+        let blobs: [(Side, &str, &Blob); 4] = [
+            (Side::Left, "target", &d.target_left),
+            (Side::Left, "end_effector", &d.end_effector_left),
+            (Side::Right, "target", &d.target_right),
+            (Side::Right, "end_effector", &d.end_effector_right),
+        ];
+        for (side, name, blob) in blobs {
+            let msg = PointStamped {
+                header: stamp.header(&camera_frame(side)),
+                point: Point {
+                    x: blob.centroid.u,
+                    y: blob.centroid.v,
+                    z: 0.0,
+                },
+            };
+            let topic = format!("/markers/{}/{name}", side.name());
+            self.write_cdr(&topic, ros2::POINT_STAMPED_NAME, stamp.ns, &msg)?;
         }
-        // Rig: estimated and true P − Q, metres.
+        Ok(())
+    }
+
+    /// The rig: estimated and true P − Q and the command, metres.
+    fn write_rig(&mut self, o: &FrameOutcome, stamp: &Stamp) -> Result<(), String> {
         let point_m = |v: [f64; 3]| Point {
             x: v[0] / 1000.0,
             y: v[1] / 1000.0,
@@ -221,34 +234,50 @@ impl McapLogSink {
         };
         if let Some(r) = o.decision.as_ref().and_then(|d| d.r_pq_rig_mm) {
             let msg = PointStamped {
-                header: header(RIG_FRAME),
+                header: stamp.header(RIG_FRAME),
                 point: point_m([r.x, r.y, r.z]),
             };
-            self.write_cdr("/rig/estimate/r_pq", ros2::POINT_STAMPED_NAME, stamp_ns, &msg)?;
+            self.write_cdr("/rig/estimate/r_pq", ros2::POINT_STAMPED_NAME, stamp.ns, &msg)?;
         }
         if let Some(r) = true_r_pq(o, self.target_truth) {
             let msg = PointStamped {
-                header: header(RIG_FRAME),
+                header: stamp.header(RIG_FRAME),
                 point: point_m(r),
             };
-            self.write_cdr("/rig/truth/r_pq", ros2::POINT_STAMPED_NAME, stamp_ns, &msg)?;
+            self.write_cdr("/rig/truth/r_pq", ros2::POINT_STAMPED_NAME, stamp.ns, &msg)?;
         }
         if let Some(u) = o.decision.as_ref().and_then(|d| d.command_robot_mm) {
             let msg = Vector3Stamped {
-                header: header(ROBOT_FRAME),
+                header: stamp.header(ROBOT_FRAME),
                 vector: Vector3 {
                     x: u.x / 1000.0,
                     y: u.y / 1000.0,
                     z: u.z / 1000.0,
                 },
             };
-            self.write_cdr("/control/command", ros2::VECTOR3_STAMPED_NAME, stamp_ns, &msg)?;
+            self.write_cdr("/control/command", ros2::VECTOR3_STAMPED_NAME, stamp.ns, &msg)?;
         }
-        // State, every frame.
-        let state = state_of(o);
-        let json = serde_json::to_vec(&state).map_err(|e| e.to_string())?;
-        self.write(STATE_TOPIC, STATE_SCHEMA_NAME, stamp_ns, &json)
+        Ok(())
     }
+}
+
+/// A frame's stamp: nanoseconds for the MCAP log time, and the ROS time of the headers.
+struct Stamp {
+    ns: u64,
+    time: Time,
+}
+
+impl Stamp {
+    fn header(&self, frame_id: &str) -> Header {
+        Header {
+            stamp: self.time,
+            frame_id: frame_id.into(),
+        }
+    }
+}
+
+fn camera_frame(side: Side) -> String {
+    format!("stereo_{}", side.name())
 }
 
 fn state_of(o: &FrameOutcome) -> State<'_> {

@@ -32,18 +32,5 @@ use crate::pipeline::FrameOutcome;
 
 /// True P − Q of a frame (rig frame, mm): the truth target minus the truth end-effector.
 pub(crate) fn true_r_pq(outcome: &FrameOutcome, target_truth: Option<[f64; 3]>) -> Option<[f64; 3]> {
-    let t = target_truth?;
-    let q = outcome.truth.as_ref()?.end_effector_rig_mm;
-    Some([t[0] - q[0], t[1] - q[1], t[2] - q[2]])
-}
-
-/// PNG bytes of an RGB image, fast compression (the log is for inspection).
-pub(crate) fn png_bytes(img: &image::RgbImage) -> Result<Vec<u8>, String> {
-    use image::ImageEncoder;
-    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
-    let mut out = Vec::with_capacity(img.as_raw().len() / 4);
-    PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Sub)
-        .write_image(img.as_raw(), img.width(), img.height(), image::ExtendedColorType::Rgb8)
-        .map_err(|e| format!("PNG encoding failed: {e}"))?;
-    Ok(out)
+    Some(outcome.truth.as_ref()?.r_pq_rig_mm(target_truth?))
 }

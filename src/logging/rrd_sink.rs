@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 use image::RgbImage;
 use rerun::RecordingStream;
 
-use super::{png_bytes, true_r_pq};
+use super::true_r_pq;
+use crate::codec::encode_png_fast;
 use crate::control::Mode;
 use crate::pipeline::{FrameOutcome, FrameSink, SinkError};
 use crate::rig::Side;
@@ -159,7 +160,7 @@ impl RrdSink {
             RrdImageEncoding::Png => rec
                 .log(
                     format!("{base}/image"),
-                    &rerun::EncodedImage::from_file_contents(png_bytes(img)?).with_media_type(rerun::MediaType::PNG),
+                    &rerun::EncodedImage::from_file_contents(encode_png_fast(img).map_err(|e| e.to_string())?).with_media_type(rerun::MediaType::PNG),
                 )
                 .map_err(rr_err)?,
             RrdImageEncoding::Raw => rec
@@ -266,7 +267,23 @@ impl RrdSink {
                 &d.end_effector_right,
             )?;
         }
-        // The rig in 3-D.
+        self.log_rig(o)?;
+        self.log_state(o)?;
+        // Skipped frames.
+        if let Some(reason) = &o.summary.skipped {
+            self.rec()?
+                .log(
+                    "/log",
+                    &rerun::TextLog::new(format!("frame {} skipped: {reason}", o.frame))
+                        .with_level(rerun::TextLogLevel::WARN),
+                )
+                .map_err(rr_err)?;
+        }
+        Ok(())
+    }
+
+    /// The rig in 3-D: the true Q, the estimated P and Q, the command, the r_pq error.
+    fn log_rig(&self, o: &FrameOutcome) -> Result<(), String> {
         let rec = self.rec()?;
         if let Some(truth) = &o.truth {
             rec.log(
@@ -315,6 +332,12 @@ impl RrdSink {
                 self.scalar("/rig/r_pq_error_mm", (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt())?;
             }
         }
+        Ok(())
+    }
+
+    /// The calibration and the controller's state as scalar series.
+    fn log_state(&self, o: &FrameOutcome) -> Result<(), String> {
+        let decision = o.decision.as_ref();
         // Calibration.
         if let Some(cal) = o.calibration.as_deref() {
             if let Some(p) = cal.p {
@@ -339,18 +362,7 @@ impl RrdSink {
             Mode::Ibvs => 1.0,
             Mode::Pbvs => 2.0,
         };
-        self.scalar("/control/mode", mode)?;
-        // Skipped frames.
-        if let Some(reason) = &o.summary.skipped {
-            self.rec()?
-                .log(
-                    "/log",
-                    &rerun::TextLog::new(format!("frame {} skipped: {reason}", o.frame))
-                        .with_level(rerun::TextLogLevel::WARN),
-                )
-                .map_err(rr_err)?;
-        }
-        Ok(())
+        self.scalar("/control/mode", mode)
     }
 
     fn close(&mut self) -> Result<(), String> {

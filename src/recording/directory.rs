@@ -304,8 +304,8 @@ impl DirectoryWriter {
         left: &image::RgbImage,
         right: &image::RgbImage,
     ) -> Result<(), RecordingError> {
-        let l = super::encode_png(left).map_err(|m| RecordingError::write(&self.dir, m))?;
-        let r = super::encode_png(right).map_err(|m| RecordingError::write(&self.dir, m))?;
+        let l = super::encode_png(left).map_err(|e| RecordingError::write(&self.dir, e.to_string()))?;
+        let r = super::encode_png(right).map_err(|e| RecordingError::write(&self.dir, e.to_string()))?;
         self.write_frame(&EncodedFrame {
             frame,
             t_s,
@@ -352,7 +352,7 @@ impl DirectoryWriter {
                 let img = image::RgbImage::from_raw(*width, *height, pixels.clone()).ok_or_else(|| {
                     RecordingError::write(&self.dir, format!("{source}: pixels do not fill {width}×{height}"))
                 })?;
-                let png = super::encode_png(&img).map_err(|m| RecordingError::write(&self.dir, m))?;
+                let png = super::encode_png(&img).map_err(|e| RecordingError::write(&self.dir, e.to_string()))?;
                 Ok((png, "png"))
             }
         }

@@ -166,6 +166,14 @@ pub struct TruthFrame {
     pub target_px: TruthPixels,
 }
 
+impl TruthFrame {
+    /// The true relative position r_pq = P − Q of this frame, rig frame, mm, given the
+    /// true target P (`Truth::target_rig_mm`).
+    pub fn r_pq_rig_mm(&self, target_rig_mm: [f64; 3]) -> [f64; 3] {
+        std::array::from_fn(|i| target_rig_mm[i] - self.end_effector_rig_mm[i])
+    }
+}
+
 /// The contents of `truth.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Truth {
