@@ -40,7 +40,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use crate::control::Mode;
-use crate::recording::{RecordingError, RecordingSource, Truth, TruthFrame, TruthPixels, open_recording};
+use crate::recording::{RecordingError, RecordingSource, Truth, TruthFrame, open_recording};
 use crate::summary::{SimulationSummary, StereoPxJson, Summary, SummaryError};
 
 /// How far inside the image (px) a truth pixel must be for its marker to count as fully
@@ -301,7 +301,7 @@ pub struct Evaluation {
 }
 
 /// Visibility of one marker according to truth.
-fn marker_visible(px: Option<&TruthPixels>, size: [f64; 2]) -> bool {
+fn marker_visible(px: Option<&StereoPxJson>, size: [f64; 2]) -> bool {
     let Some(px) = px else { return false };
     [px.left, px.right].iter().all(|&[u, v]| {
         u.is_finite()
@@ -315,7 +315,7 @@ fn marker_visible(px: Option<&TruthPixels>, size: [f64; 2]) -> bool {
 
 /// The truth pixels of (target, end-effector). Kept as options so that a truth format
 /// with null pixels for an unseen marker needs no change here.
-fn truth_marker_px(tf: &TruthFrame) -> (Option<&TruthPixels>, Option<&TruthPixels>) {
+fn truth_marker_px(tf: &TruthFrame) -> (Option<&StereoPxJson>, Option<&StereoPxJson>) {
     (Some(&tf.target_px), Some(&tf.end_effector_px))
 }
 
@@ -336,7 +336,7 @@ fn sub3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     std::array::from_fn(|i| a[i] - b[i])
 }
 
-fn centroid_errors(est: Option<&StereoPxJson>, truth: Option<&TruthPixels>, out: &mut Vec<f64>) {
+fn centroid_errors(est: Option<&StereoPxJson>, truth: Option<&StereoPxJson>, out: &mut Vec<f64>) {
     if let (Some(e), Some(t)) = (est, truth) {
         out.push(dist2(e.left, t.left));
         out.push(dist2(e.right, t.right));
@@ -1110,8 +1110,8 @@ mod tests {
     const OFFSET_PX: f64 = 0.3;
     const R_ERR: [f64; 3] = [3.0, 4.0, 0.0];
 
-    fn px(left: [f64; 2], right: [f64; 2]) -> TruthPixels {
-        TruthPixels { left, right }
+    fn px(left: [f64; 2], right: [f64; 2]) -> StereoPxJson {
+        StereoPxJson { left, right }
     }
 
     /// Ten frames; Q moves from Z = 1000 to 1900 mm while the target is fixed.
@@ -1142,7 +1142,7 @@ mod tests {
         t
     }
 
-    fn shifted(p: &TruthPixels) -> StereoPxJson {
+    fn shifted(p: &StereoPxJson) -> StereoPxJson {
         StereoPxJson {
             left: [p.left[0] + OFFSET_PX, p.left[1]],
             right: [p.right[0], p.right[1] - OFFSET_PX],

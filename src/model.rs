@@ -183,6 +183,30 @@ pub fn r_pq_covariance_factor(p: &ParamVector, obs: &MarkerPixels) -> Option<Mat
     (a.transpose() * a).try_inverse()
 }
 
+/// A point in both cameras, as `{ "left": [u, v], "right": [u, v] }`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StereoPxJson {
+    /// Left camera [u, v], px.
+    pub left: [f64; 2],
+    /// Right camera [u, v], px.
+    pub right: [f64; 2],
+}
+
+impl From<StereoPixels> for StereoPxJson {
+    fn from(s: StereoPixels) -> Self {
+        Self {
+            left: [s.left.u, s.left.v],
+            right: [s.right.u, s.right.v],
+        }
+    }
+}
+
+impl From<StereoPxJson> for StereoPixels {
+    fn from(s: StereoPxJson) -> Self {
+        StereoPixels::from_array([s.left[0], s.left[1], s.right[0], s.right[1]])
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

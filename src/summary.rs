@@ -6,34 +6,12 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::control::{Decision, Mode};
-use crate::model::{MarkerPixels, StereoPixels};
+use crate::model::MarkerPixels;
 
 /// The format tag of a summary.
 pub const SUMMARY_FORMAT: &str = "stereo-summary/1";
 
-/// A point in both cameras, as `{ "left": [u, v], "right": [u, v] }`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct StereoPxJson {
-    /// Left camera [u, v], px.
-    pub left: [f64; 2],
-    /// Right camera [u, v], px.
-    pub right: [f64; 2],
-}
-
-impl From<StereoPixels> for StereoPxJson {
-    fn from(s: StereoPixels) -> Self {
-        Self {
-            left: [s.left.u, s.left.v],
-            right: [s.right.u, s.right.v],
-        }
-    }
-}
-
-impl From<StereoPxJson> for StereoPixels {
-    fn from(s: StereoPxJson) -> Self {
-        StereoPixels::from_array([s.left[0], s.left[1], s.right[0], s.right[1]])
-    }
-}
+pub use crate::model::StereoPxJson;
 
 /// The calibration part of a summary.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

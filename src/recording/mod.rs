@@ -53,7 +53,7 @@ pub use error::RecordingError;
 pub use meta::{FORMAT_V1, FRAME_RATE_HZ, FrameEntry, ImageRef, Markers, RecordingMeta};
 pub use writer::{EncodedFrame, FrameWriter, create_writer};
 pub use mcap::{METADATA_NAME, McapWriteOptions, McapWriter, ROBOT_TOPIC, TRUTH_ATTACHMENT};
-pub use truth::{Truth, TruthFrame, TruthPixels, TruthRig};
+pub use truth::{Truth, TruthFrame, TruthRig};
 
 /// One stereo frame as read, images still encoded.
 #[derive(Debug, Clone, PartialEq)]

@@ -5,7 +5,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::RecordingError;
-use crate::model::{ParamVector, PixelUv, StereoPixels};
+use crate::model::{ParamVector, StereoPxJson};
 use crate::rig::{Camera, StereoRig};
 
 /// The rig of `truth.json`: one focal length pair for both cameras (assumption 1 of the
@@ -126,33 +126,6 @@ impl From<&TruthRig> for StereoRig {
     }
 }
 
-/// A point's pixels in both cameras as `{ "left": [u, v], "right": [u, v] }`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct TruthPixels {
-    /// Camera 1 pixel [u, v].
-    pub left: [f64; 2],
-    /// Camera 2 pixel [u, v].
-    pub right: [f64; 2],
-}
-
-impl From<TruthPixels> for StereoPixels {
-    fn from(p: TruthPixels) -> Self {
-        StereoPixels {
-            left: PixelUv::new(p.left[0], p.left[1]),
-            right: PixelUv::new(p.right[0], p.right[1]),
-        }
-    }
-}
-
-impl From<StereoPixels> for TruthPixels {
-    fn from(p: StereoPixels) -> Self {
-        TruthPixels {
-            left: [p.left.u, p.left.v],
-            right: [p.right.u, p.right.v],
-        }
-    }
-}
-
 /// One frame's ground truth.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TruthFrame {
@@ -161,9 +134,9 @@ pub struct TruthFrame {
     /// True end-effector mark position Q, rig frame, mm.
     pub end_effector_rig_mm: [f64; 3],
     /// True pixels of Q.
-    pub end_effector_px: TruthPixels,
+    pub end_effector_px: StereoPxJson,
     /// True pixels of the target P.
-    pub target_px: TruthPixels,
+    pub target_px: StereoPxJson,
 }
 
 impl TruthFrame {

@@ -18,9 +18,10 @@ use crate::pipeline::{
 };
 use crate::recording::{
     CompressedFormat, EncodedFrame, EncodedImage, FRAME_RATE_HZ, FrameWriter, Limits, RecordingError,
-    RecordingMeta, Truth, TruthFrame, TruthPixels, create_writer,
+    RecordingMeta, Truth, TruthFrame, create_writer,
 };
 use crate::rig::{Camera, StereoRig};
+use crate::model::StereoPxJson;
 use crate::sim::point::Scenario;
 use crate::sim::render::{
     ClutterConfig, ImageEncoding, LightingRamp, MarkerTruth, RenderConfig, RenderedPair, StereoRenderer,
@@ -284,11 +285,11 @@ impl RenderSource {
         TruthFrame {
             frame,
             end_effector_rig_mm: [q_rig.x, q_rig.y, q_rig.z],
-            end_effector_px: TruthPixels {
+            end_effector_px: StereoPxJson {
                 left: px(&truth.end_effector.left),
                 right: px(&truth.end_effector.right),
             },
-            target_px: TruthPixels {
+            target_px: StereoPxJson {
                 left: px(&truth.target.left),
                 right: px(&truth.target.right),
             },
