@@ -2,6 +2,10 @@
 //! (Lambert + ambient + a white specular highlight), anti-aliased by 4×4 supersampling
 //! at the edge, on a mildly textured grey background.
 
+use super::classes::{HUE_FULL, HUE_SCALE, IntClass, IntHsv, class_of};
+use super::labelling::segment;
+use super::prefilter::{Prefilter, Simd, for_each_flagged_pixel};
+use super::reference::{classify_reference, components};
 use super::*;
 use crate::sim::rng::SimRng;
 use image::Rgb;
@@ -662,7 +666,7 @@ fn row_prefilter_matches_the_pixel_prefilter() {
 }
 
 /// The integer HSV with the reciprocal table gives exactly the hue of the plain `i32`
-/// divisions (the previous form of the test), on every RGB colour.
+/// divisions, on every RGB colour.
 #[test]
 fn reciprocal_hue_matches_integer_division() {
     for r in 0..=255u8 {
