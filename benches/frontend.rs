@@ -25,8 +25,8 @@ use image::{GrayImage, Luma, RgbImage};
 use imageproc::region_labelling::{Connectivity, connected_components};
 use nalgebra::{Matrix3, Vector3};
 use stereoservo::calibration::{
-    CalibrationConfig, ParameterPrior, RelativePositionEstimator, Station, WindowData, calibrate,
-    estimate_relative_position, linear_p1_p5,
+    CalibrationConfig, ParameterPrior, RelativePositionEstimator, Station, UsableCalibration, WindowData,
+    calibrate, estimate_relative_position, linear_p1_p5,
 };
 use stereoservo::model::{MarkerPixels, estimate_r_pq_rig_mm};
 use stereoservo::recording::{CompressedFormat, EncodedImage, Limits, RecordingMeta, decode_image};
@@ -234,35 +234,28 @@ fn calibration(c: &mut Criterion) {
 
     let last = data.len() - 1;
     let obs = st[last].observation();
-    let cov = est.covariance;
+    let without_cov = UsableCalibration {
+        p,
+        noise_px: 0.1,
+        rel_sigma: 0.0,
+        covariance: None,
+    };
+    let with_cov = UsableCalibration {
+        covariance: est.covariance,
+        ..without_cov
+    };
     let mut g = c.benchmark_group("r_pq");
     g.bench_function("baseline_eq30_single_observation", |b| {
         b.iter(|| estimate_r_pq_rig_mm(black_box(&p), black_box(&obs)))
     });
     g.bench_function("ours_window_estimator", |b| {
         b.iter(|| {
-            estimate_relative_position(
-                black_box(&data),
-                last,
-                &p,
-                RelativePositionEstimator::Window,
-                0.1,
-                0.0,
-                None,
-            )
+            estimate_relative_position(black_box(&data), last, RelativePositionEstimator::Window, &without_cov)
         })
     });
     g.bench_function("ours_window_estimator_with_covariance", |b| {
         b.iter(|| {
-            estimate_relative_position(
-                black_box(&data),
-                last,
-                &p,
-                RelativePositionEstimator::Window,
-                0.1,
-                0.0,
-                cov.as_ref(),
-            )
+            estimate_relative_position(black_box(&data), last, RelativePositionEstimator::Window, &with_cov)
         })
     });
     g.finish();

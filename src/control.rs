@@ -6,12 +6,12 @@
 //! controller turns it into the robot base frame with the hand-eye rotation and clamps
 //! its length. Moving Q by +u reduces r_pq = P − Q by u.
 
-use nalgebra::{Matrix3, SMatrix, Vector3};
+use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::calibration::{
-    CalibrationConfig, CalibrationEstimate, OnlineCalibrator, RelativePositionEstimator, WindowData,
-    estimate_relative_position,
+    CalibrationConfig, CalibrationEstimate, OnlineCalibrator, RelativePositionEstimator, UsableCalibration,
+    WindowData, estimate_relative_position,
 };
 use crate::model::{MarkerPixels, ParamVector, a_pq};
 
@@ -282,15 +282,16 @@ impl MixedController {
 
     /// The parameters the position-based law may use now: the fixed ones of
     /// [`ControllerKind::PbvsFixed`], or the current estimate's when valid.
-    fn usable_p(&self) -> Option<(ParamVector, f64, f64, Option<SMatrix<f64, 7, 7>>)> {
+    fn usable_p(&self) -> Option<UsableCalibration> {
         match self.kind {
-            ControllerKind::PbvsFixed(p) => Some((p, 0.0, 0.5, None)),
+            ControllerKind::PbvsFixed(p) => Some(UsableCalibration {
+                p,
+                noise_px: 0.5,
+                rel_sigma: 0.0,
+                covariance: None,
+            }),
             ControllerKind::Ibvs => None,
-            ControllerKind::Mixed => {
-                let c = self.calibration.as_ref()?;
-                let p = *c.valid_p()?;
-                Some((p, c.rel_sigma_zp, c.pixel_noise_px, c.covariance))
-            }
+            ControllerKind::Mixed => UsableCalibration::from_estimate(self.calibration.as_ref()?),
         }
     }
 
@@ -316,9 +317,9 @@ impl MixedController {
         let data = self.calibrator.window();
         let current = data.len().saturating_sub(1);
         let usable = self.usable_p();
-        let estimate = usable.as_ref().and_then(|(p, rel, noise, cov)| {
-            estimate_relative_position(&data, current, p, self.cfg.estimator, *noise, *rel, cov.as_ref())
-        });
+        let estimate = usable
+            .as_ref()
+            .and_then(|u| estimate_relative_position(&data, current, self.cfg.estimator, u));
         let mut decision = Decision {
             mode: Mode::None,
             t_p: [false; 3],
@@ -332,7 +333,7 @@ impl MixedController {
             return decision;
         }
         self.commanded_at_station = true;
-        self.decide(&data, current, usable.map(|u| u.0), estimate, &mut decision);
+        self.decide(&data, current, usable.map(|u| u.p), estimate, &mut decision);
         decision
     }
 

@@ -7,7 +7,7 @@
 use nalgebra::{Matrix3, Vector3};
 
 use crate::calibration::{
-    CalibrationConfig, ParameterPrior, RelativePositionEstimator, Station, WindowData, calibrate,
+    CalibrationConfig, ParameterPrior, RelativePositionEstimator, Station, UsableCalibration, WindowData, calibrate,
     estimate_relative_position,
 };
 use crate::control::{ControllerKind, IbvsVariant};
@@ -245,6 +245,12 @@ pub fn depth_experiment(exp: &DepthExperiment, cfg: &CalibrationConfig, seeds: u
         }
         let est = calibrate(&stations, cfg, prior.as_ref());
         let Some(p) = est.p else { continue };
+        let cal = UsableCalibration {
+            p,
+            noise_px: est.pixel_noise_px,
+            rel_sigma: est.rel_sigma_zp,
+            covariance: None,
+        };
         let data = WindowData::from_stations(&stations);
         for j in 0..data.len() {
             let true_dz = exp.target_rig_mm.z - exp.depths_mm[j];
@@ -252,9 +258,7 @@ pub fn depth_experiment(exp: &DepthExperiment, cfg: &CalibrationConfig, seeds: u
                 (RelativePositionEstimator::SingleFrame, &mut err_single),
                 (RelativePositionEstimator::Window, &mut err_window),
             ] {
-                if let Some(r) =
-                    estimate_relative_position(&data, j, &p, estimator, est.pixel_noise_px, est.rel_sigma_zp, None)
-                {
+                if let Some(r) = estimate_relative_position(&data, j, estimator, &cal) {
                     errs[j].push(r.r_pq_rig_mm.z - true_dz);
                 }
             }

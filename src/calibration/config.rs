@@ -1,0 +1,101 @@
+//! Settings of the self-calibration and the weak prior on p1..p5 derived from them.
+
+use serde::{Deserialize, Serialize};
+
+
+/// Settings of the self-calibration. Every field has a documented default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CalibrationConfig {
+    /// How many of the most recent stations the estimate uses (default 30).
+    pub window_stations: usize,
+    /// Two robot readings closer than this are the same station, mm (default 0.05).
+    pub station_tolerance_mm: f64,
+    /// Least spread in depth of the end-effector over the window, mm; below it p6 and p7
+    /// are not observable and the calibration stays invalid (default 60).
+    pub min_depth_span_mm: f64,
+    /// Largest RMS residual of eq. (23) over the window for a valid estimate, px (default 2).
+    pub max_residual_px: f64,
+    /// Largest predicted relative standard deviation of Zp = p7/p6 (default 0.03).
+    pub max_rel_sigma_zp: f64,
+    /// Largest predicted relative standard deviation of p7 (default 0.03).
+    pub max_rel_sigma_p7: f64,
+    /// Largest condition number of the (column-scaled) normal matrix of eq. (38)
+    /// (default 1e10).
+    pub max_condition: f64,
+    /// Plausible range of the focal length p5, px (default 100..20000).
+    pub p5_range_px: [f64; 2],
+    /// Plausible range of the target depth Zp, mm (default 100..20000).
+    pub zp_range_mm: [f64; 2],
+    /// Iterations of the refinement of eq. (38); 0 turns the refinement off (default 20).
+    pub refine_iterations: usize,
+    /// Floor of the pixel noise used to predict uncertainties, px (default 0.02): an
+    /// estimate from noise-free data is not claimed to be infinitely precise.
+    pub min_noise_px: f64,
+    /// Standard deviation of the weak prior that puts the principal points p1..p4 near
+    /// the image centre, px (default 40; 0 turns the prior off). A straight-line approach
+    /// leaves one combination of focal length and principal point unobservable (a point
+    /// moving along a known line projects as u = A + B/Z, two numbers for three unknowns);
+    /// the prior resolves it, and any curvature of the path lets the data dominate.
+    pub principal_point_prior_sigma_px: f64,
+    /// Mean of the weak prior on the focal length p5, px (default 1000). Pure depth motion
+    /// leaves p5 unobservable (eq. 29); depth is still measured, and the predicted
+    /// uncertainty keeps the lateral axes on image-based control.
+    pub focal_length_prior_px: f64,
+    /// Standard deviation of that prior, px (default 500; 0 turns it off).
+    pub focal_length_prior_sigma_px: f64,
+}
+
+impl Default for CalibrationConfig {
+    fn default() -> Self {
+        Self {
+            window_stations: 30,
+            station_tolerance_mm: 0.05,
+            min_depth_span_mm: 60.0,
+            max_residual_px: 2.0,
+            max_rel_sigma_zp: 0.03,
+            max_rel_sigma_p7: 0.03,
+            max_condition: 1e10,
+            p5_range_px: [100.0, 20000.0],
+            zp_range_mm: [100.0, 20000.0],
+            refine_iterations: 20,
+            min_noise_px: 0.02,
+            principal_point_prior_sigma_px: 40.0,
+            focal_length_prior_px: 1000.0,
+            focal_length_prior_sigma_px: 500.0,
+        }
+    }
+}
+
+/// The weak prior on p1..p5 (see [`CalibrationConfig::principal_point_prior_sigma_px`]
+/// and [`CalibrationConfig::focal_length_prior_px`]): principal points near the image
+/// centre, focal length near a nominal value. It enters the least squares as one
+/// pseudo-observation per parameter, weighted σ_n/σ_k against the data (σ_n the noise
+/// level of the data's residuals): a maximum a-posteriori estimate, whose pull vanishes
+/// where the data determine p and whose bias on exact data is nil.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ParameterPrior {
+    /// Prior means of p1..p5, px.
+    pub mean: [f64; 5],
+    /// Prior standard deviations of p1..p5, px (0 or less: no prior on that one).
+    pub sigma: [f64; 5],
+}
+
+impl ParameterPrior {
+    /// The prior of `cfg` for an image of `width` × `height` pixels; `None` when both of
+    /// its standard deviations are 0.
+    pub fn from_config(cfg: &CalibrationConfig, width: u32, height: u32) -> Option<Self> {
+        let (u, v) = ((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0);
+        let s = cfg.principal_point_prior_sigma_px;
+        let f = cfg.focal_length_prior_sigma_px;
+        (s > 0.0 || f > 0.0).then_some(Self {
+            mean: [u, v, u, v, cfg.focal_length_prior_px],
+            sigma: [s, s, s, s, f],
+        })
+    }
+
+    /// Squared weights of the pseudo-observations against data of noise `noise_px`.
+    pub fn weights2(&self, noise_px: f64) -> [f64; 5] {
+        self.sigma.map(|s| if s > 0.0 { (noise_px / s).powi(2) } else { 0.0 })
+    }
+}

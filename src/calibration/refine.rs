@@ -1,0 +1,207 @@
+//! The refinement of eq. (38): Levenberg–Marquardt on the normal equations of the
+//! residuals of eq. (23) over every step, with the parameters' columns scaled, and the
+//! condition number of the scaled normal matrix.
+
+use nalgebra::{SMatrix, SVector};
+
+use super::config::ParameterPrior;
+use super::covariance::sandwich_covariance;
+use super::residual::eq23_residual;
+use super::stations::WindowData;
+use crate::model::ParamVector;
+
+/// What eq. (38)'s refinement returns: p, its covariance and the fit's statistics.
+#[derive(Debug, Clone)]
+pub struct Refined {
+    /// The refined parameter vector.
+    pub p: ParamVector,
+    /// Covariance of p, from σ̂² (JᵀJ)⁻¹.
+    pub covariance: SMatrix<f64, 7, 7>,
+    /// RMS of the residual of eq. (23) over all residual rows, px.
+    pub rms_residual_px: f64,
+    /// Condition number of the column-scaled normal matrix JᵀJ.
+    pub condition: f64,
+    /// Estimated pixel noise of one frame, px (floored at the configured minimum).
+    pub pixel_noise_px: f64,
+}
+
+/// The column scales of eq. (38)'s unknowns at p: |p_k|, at least 1.
+pub(super) fn column_scales(p: &ParamVector) -> SVector<f64, 7> {
+    SVector::<f64, 7>::from_iterator(p.0.iter().map(|x| x.abs().max(1.0)))
+}
+
+/// `a` with row r and column c multiplied by `scales[r] · scales[c]`: D a D with D the
+/// diagonal matrix of `scales`, the change of variables between p and the scaled
+/// unknowns p_k / scales_k (or back, for a covariance).
+pub(super) fn scale_symmetric(a: &SMatrix<f64, 7, 7>, scales: &SVector<f64, 7>) -> SMatrix<f64, 7, 7> {
+    let mut out = SMatrix::<f64, 7, 7>::zeros();
+    for r in 0..7 {
+        for c in 0..7 {
+            out[(r, c)] = a[(r, c)] * scales[r] * scales[c];
+        }
+    }
+    out
+}
+
+/// The least-squares problem of eq. (38): the window's data, its steps and the prior
+/// with the noise level its weights are relative to.
+#[derive(Clone, Copy)]
+pub(super) struct Problem<'a> {
+    pub(super) data: &'a WindowData,
+    pub(super) steps: &'a [(usize, usize)],
+    pub(super) prior: Option<(&'a ParameterPrior, f64)>,
+}
+
+/// The normal equations of eq. (38) at one p.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct NormalEquations {
+    /// JᵀJ, data and prior.
+    pub(super) jtj: SMatrix<f64, 7, 7>,
+    /// Jᵀe, data and prior.
+    pub(super) jte: SVector<f64, 7>,
+    /// Residual sum of squares of the data, px².
+    pub(super) rss: f64,
+    /// Number of data residual rows.
+    pub(super) rows: usize,
+    /// Weighted sum of squares of the prior's pseudo-observations.
+    pub(super) prior_rss: f64,
+}
+
+impl Problem<'_> {
+    /// The normal equations at p.
+    pub(super) fn normal_equations(&self, p: &ParamVector) -> NormalEquations {
+        let mut jtj = SMatrix::<f64, 7, 7>::zeros();
+        let mut jte = SVector::<f64, 7>::zeros();
+        let mut rss = 0.0;
+        let mut prior_rss = 0.0;
+        if let Some((prior, noise)) = self.prior {
+            for (k, w2) in prior.weights2(noise).into_iter().enumerate() {
+                let mu = prior.mean[k];
+                jtj[(k, k)] += w2;
+                jte[k] += w2 * (p.0[k] - mu);
+                prior_rss += w2 * (p.0[k] - mu).powi(2);
+            }
+        }
+        // J is sparse: row r < 4 of a step has entries in columns r, 4, 5, 6 only, row 4 in 5, 6.
+        for &(a, b) in self.steps {
+            let (e, j) = eq23_residual(self.data, a, b, p);
+            for r in 0..5 {
+                let cols: &[usize] = if r < 4 { &[r, 4, 5, 6][..] } else { &[5, 6][..] };
+                for &c1 in cols {
+                    let v = j[(r, c1)];
+                    jte[c1] += v * e[r];
+                    for &c2 in cols {
+                        jtj[(c1, c2)] += v * j[(r, c2)];
+                    }
+                }
+            }
+            rss += e.norm_squared();
+        }
+        NormalEquations {
+            jtj,
+            jte,
+            rss,
+            rows: self.steps.len() * 5,
+            prior_rss,
+        }
+    }
+
+    /// Levenberg–Marquardt from `start` on the scaled unknowns, for at most `iterations`
+    /// accepted steps: the final p and its normal equations.
+    fn levenberg_marquardt(
+        &self,
+        start: ParamVector,
+        scales: &SVector<f64, 7>,
+        iterations: usize,
+    ) -> (ParamVector, NormalEquations) {
+        let mut p = start;
+        let mut ne = self.normal_equations(&p);
+        let mut lambda = 1e-4;
+        for _ in 0..iterations {
+            let mut accepted = false;
+            for _ in 0..8 {
+                let mut a = scale_symmetric(&ne.jtj, scales);
+                for r in 0..7 {
+                    a[(r, r)] *= 1.0 + lambda;
+                }
+                let g = ne.jte.component_mul(scales);
+                let Some(chol) = a.cholesky() else {
+                    lambda *= 10.0;
+                    continue;
+                };
+                let step_scaled = chol.solve(&(-g));
+                if step_scaled.amax() < 1e-10 {
+                    break; // converged: no parameter would change by more than 1e-10 of itself
+                }
+                let step = step_scaled.component_mul(scales);
+                let mut trial = p;
+                for k in 0..7 {
+                    trial.0[k] += step[k];
+                }
+                if !trial.is_physical() {
+                    lambda *= 10.0;
+                    continue;
+                }
+                let t = self.normal_equations(&trial);
+                if t.rss.is_finite() && t.rss + t.prior_rss <= ne.rss + ne.prior_rss {
+                    let gain = ne.rss + ne.prior_rss - t.rss - t.prior_rss;
+                    p = trial;
+                    let done = gain <= 1e-12 * (ne.rss + ne.prior_rss).max(1e-300);
+                    ne = t;
+                    lambda = (lambda * 0.2).max(1e-12);
+                    accepted = !done;
+                    break;
+                }
+                lambda *= 10.0;
+            }
+            if !accepted {
+                break;
+            }
+        }
+        (p, ne)
+    }
+}
+
+/// The condition number of a symmetric matrix (infinite when not positive definite).
+fn condition_number(a: &SMatrix<f64, 7, 7>) -> f64 {
+    let eig = a.symmetric_eigen().eigenvalues;
+    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+    for &e in eig.iter() {
+        lo = lo.min(e);
+        hi = hi.max(e);
+    }
+    if lo > 0.0 { hi / lo } else { f64::INFINITY }
+}
+
+/// Eq. (38): minimise Σ ‖Δs_pq − g(s_b, s_a, p) Δr_pq‖² over p by Levenberg–Marquardt
+/// from `start`, over all `steps`. `iterations` = 0 evaluates the covariance at `start`.
+pub fn refine_eq38(
+    data: &WindowData,
+    steps: &[(usize, usize)],
+    start: ParamVector,
+    iterations: usize,
+    min_noise_px: f64,
+    prior: Option<&ParameterPrior>,
+) -> Option<Refined> {
+    let scales = column_scales(&start);
+    // The prior's weight is fixed from the data's residual at the start.
+    let at_start = Problem { data, steps, prior: None }.normal_equations(&start);
+    let noise0 = (at_start.rss / at_start.rows.max(1) as f64).sqrt().max(1e-6);
+    let problem = Problem {
+        data,
+        steps,
+        prior: prior.map(|pr| (pr, noise0)),
+    };
+    let (p, ne) = problem.levenberg_marquardt(start, &scales, iterations);
+    let scaled = scale_symmetric(&ne.jtj, &scales);
+    let condition = condition_number(&scaled);
+    let inv_scaled = scaled.try_inverse()?;
+    let (covariance, sigma2) = sandwich_covariance(&problem, &p, &ne, &scales, &inv_scaled, min_noise_px);
+    Some(Refined {
+        p,
+        covariance,
+        rms_residual_px: (ne.rss / ne.rows.max(1) as f64).sqrt(),
+        condition,
+        pixel_noise_px: sigma2.sqrt(),
+    })
+}

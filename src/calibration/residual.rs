@@ -1,0 +1,102 @@
+//! Eq. (23) over one step (a → b): the vector m, the residual Δs_pq − g(s_b, s_a, p) Δr_pq
+//! and its derivatives with respect to p and to the measured pixels.
+
+use nalgebra::{SMatrix, SVector};
+
+use super::stations::WindowData;
+use crate::model::ParamVector;
+
+/// The vector m of eq. (23) for the step (a → b) at p, so that g(s_b, s_a, p) Δr_pq =
+/// c·m with c = (p6 − dx'_b)/p7: rows 1–4 m_r = p5 Δr_lat − (q_{a,r} − p_r) Δr_z (Δr_lat
+/// the x increment for the u rows, y for the v rows), row 5 m_5 = −(p6 − dx'_a) Δr_z.
+pub(super) fn eq23_m(data: &WindowData, a: usize, b: usize, p: &ParamVector) -> SVector<f64, 5> {
+    let dr = data.delta_r(a, b);
+    let qa = data.obs[a].end_effector.as_array();
+    let mut m = SVector::<f64, 5>::zeros();
+    for row in 0..4 {
+        let lateral = if row % 2 == 0 { dr.x } else { dr.y };
+        m[row] = p.p5() * lateral - (qa[row] - p.0[row]) * dr.z;
+    }
+    m[4] = -(p.p6() - data.dx(a)) * dr.z;
+    m
+}
+
+/// The residual of eq. (23) for the step (a → b): Δs_pq − g(s_b, s_a, p) Δr_pq, px, and
+/// its Jacobian with respect to p (5×7).
+pub fn eq23_residual(data: &WindowData, a: usize, b: usize, p: &ParamVector) -> (SVector<f64, 5>, SMatrix<f64, 5, 7>) {
+    let dr = data.delta_r(a, b);
+    let ds = data.obs[b].s_pq() - data.obs[a].s_pq();
+    let (dx_a, dx_b) = (data.dx(a), data.dx(b));
+    let (p6, p7) = (p.p6(), p.p7());
+    let c = (p6 - dx_b) / p7;
+    let m = eq23_m(data, a, b, p);
+    let mut e = SVector::<f64, 5>::zeros();
+    let mut jac = SMatrix::<f64, 5, 7>::zeros();
+    for row in 0..4 {
+        let lateral = if row % 2 == 0 { dr.x } else { dr.y };
+        e[row] = ds[row] - c * m[row];
+        jac[(row, row)] = -c * dr.z;
+        jac[(row, 4)] = -c * lateral;
+        jac[(row, 5)] = -m[row] / p7;
+        jac[(row, 6)] = c * m[row] / p7;
+    }
+    e[4] = ds[4] - c * m[4];
+    jac[(4, 5)] = ((p6 - dx_a) + (p6 - dx_b)) * dr.z / p7;
+    jac[(4, 6)] = -(p6 - dx_b) * (p6 - dx_a) * dr.z / (p7 * p7);
+    (e, jac)
+}
+
+/// Derivatives of the residual of eq. (23) for the step (a → b) with respect to the
+/// measured pixels [u1, v1, u2, v2]: of the end-effector at station a, at station b, and
+/// of the target (shared by every station). Analytic; see [`eq23_residual`]. The dense
+/// form of the derivatives that [`pixel_noise_sources`](super::covariance) uses in sparse
+/// form: the reference of its test.
+#[cfg(test)]
+pub(super) fn eq23_pixel_derivatives(
+    data: &WindowData,
+    a: usize,
+    b: usize,
+    p: &ParamVector,
+) -> (SMatrix<f64, 5, 4>, SMatrix<f64, 5, 4>, SMatrix<f64, 5, 4>) {
+    let dr = data.delta_r(a, b);
+    let (p6, p7) = (p.p6(), p.p7());
+    let c = (p6 - data.dx(b)) / p7;
+    let m = eq23_m(data, a, b, p);
+    // ∂dx'/∂[u1q, v1q, u2q, v2q] = [−1, 0, +1, 0]; ∂dx'/∂[u1p, v1p, u2p, v2p] = [+1, 0, −1, 0].
+    let ddx_q = [-1.0, 0.0, 1.0, 0.0];
+    let (mut d_a, mut d_b, mut d_t) = (
+        SMatrix::<f64, 5, 4>::zeros(),
+        SMatrix::<f64, 5, 4>::zeros(),
+        SMatrix::<f64, 5, 4>::zeros(),
+    );
+    for k in 0..4 {
+        let dc_b = -ddx_q[k] / p7; // c = (p6 − dx'_b)/p7
+        let dc_t = ddx_q[k] / p7;
+        for row in 0..5 {
+            // Station b: Δs = s_b − s_a, s = target − end-effector; c depends on dx'_b.
+            let ds_b = if row < 4 {
+                -f64::from(u8::from(row == k))
+            } else {
+                ddx_q[k]
+            };
+            d_b[(row, k)] = ds_b - dc_b * m[row];
+            // Station a: −s_a in Δs, and m depends on the pixels of station a.
+            let ds_a = if row < 4 {
+                f64::from(u8::from(row == k))
+            } else {
+                -ddx_q[k]
+            };
+            let dm_a = if row < 4 {
+                if row == k { -dr.z } else { 0.0 }
+            } else {
+                // m5 = −(p6 − dx'_a) dz: ∂m5/∂dx'_a = dz.
+                dr.z * ddx_q[k]
+            };
+            d_a[(row, k)] = ds_a - c * dm_a;
+            // Target: cancels in Δs; enters c (through dx'_b) and m5 (through dx'_a).
+            let dm_t = if row < 4 { 0.0 } else { -dr.z * ddx_q[k] };
+            d_t[(row, k)] = -dc_t * m[row] - c * dm_t;
+        }
+    }
+    (d_a, d_b, d_t)
+}

@@ -1,0 +1,164 @@
+//! The data of the estimate: stations (robot positions held, with their frames
+//! averaged), the window of stations reduced to what the estimators need, its steps
+//! (eqs. 13 and 15) and its key stations.
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::model::{MarkerPixels, StereoPixels};
+
+/// One robot position held for one or more frames, with the marker pixels averaged over
+/// those frames.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Station {
+    /// The end-effector position the robot reported, robot base frame, mm.
+    pub robot_mm: Vector3<f64>,
+    /// The same position turned into the rig frame, `rig_from_robot * robot_mm`, mm. It
+    /// equals the rig-frame position of Q up to a constant offset, which cancels in every
+    /// step.
+    pub q_rig_mm: Vector3<f64>,
+    /// Sum of the end-effector pixels [u1q, v1q, u2q, v2q] over the frames.
+    end_effector_sum: [f64; 4],
+    /// Sum of the target pixels [u1p, v1p, u2p, v2p] over the frames.
+    target_sum: [f64; 4],
+    /// How many frames were averaged.
+    pub n_frames: usize,
+}
+
+impl Station {
+    /// A station from its first frame.
+    pub fn new(robot_mm: Vector3<f64>, rig_from_robot: &Matrix3<f64>, obs: &MarkerPixels) -> Self {
+        Self {
+            robot_mm,
+            q_rig_mm: rig_from_robot * robot_mm,
+            end_effector_sum: obs.end_effector.as_array(),
+            target_sum: obs.target.as_array(),
+            n_frames: 1,
+        }
+    }
+
+    /// Adds one more frame seen at this station.
+    pub fn add(&mut self, obs: &MarkerPixels) {
+        let (q, p) = (obs.end_effector.as_array(), obs.target.as_array());
+        for k in 0..4 {
+            self.end_effector_sum[k] += q[k];
+            self.target_sum[k] += p[k];
+        }
+        self.n_frames += 1;
+    }
+
+    /// The mean end-effector pixels at this station.
+    pub fn end_effector(&self) -> StereoPixels {
+        StereoPixels::from_array(self.end_effector_sum.map(|x| x / self.n_frames as f64))
+    }
+
+    /// The mean target pixels at this station.
+    pub fn target(&self) -> StereoPixels {
+        StereoPixels::from_array(self.target_sum.map(|x| x / self.n_frames as f64))
+    }
+
+    /// The mean observation at this station.
+    pub fn observation(&self) -> MarkerPixels {
+        MarkerPixels {
+            target: self.target(),
+            end_effector: self.end_effector(),
+        }
+    }
+}
+
+/// The target pixels averaged over all frames of `stations`: the target is still (eq.
+/// 14), so every frame measures it.
+pub fn mean_target(stations: &[Station]) -> StereoPixels {
+    let mut sum = [0.0; 4];
+    let mut n = 0usize;
+    for s in stations {
+        for (acc, x) in sum.iter_mut().zip(s.target_sum) {
+            *acc += x;
+        }
+        n += s.n_frames;
+    }
+    StereoPixels::from_array(sum.map(|x| x / n.max(1) as f64))
+}
+
+/// The stations of a window, reduced to what the estimate needs: mean pixels (with the
+/// target averaged over the window), the rig-frame position of Q up to a constant, and a
+/// weight (the number of frames averaged).
+#[derive(Debug, Clone)]
+pub struct WindowData {
+    /// Mean observation per station, the target averaged over the whole window.
+    pub obs: Vec<MarkerPixels>,
+    /// `rig_from_robot * robot` per station, mm.
+    pub q_rig_mm: Vec<Vector3<f64>>,
+    /// Frames averaged per station.
+    pub n_frames: Vec<usize>,
+}
+
+impl WindowData {
+    /// Reduces `stations` to the window's data.
+    pub fn from_stations(stations: &[Station]) -> Self {
+        let target = mean_target(stations);
+        Self {
+            obs: stations
+                .iter()
+                .map(|s| MarkerPixels {
+                    target,
+                    end_effector: s.end_effector(),
+                })
+                .collect(),
+            q_rig_mm: stations.iter().map(|s| s.q_rig_mm).collect(),
+            n_frames: stations.iter().map(|s| s.n_frames).collect(),
+        }
+    }
+
+    /// Number of stations.
+    pub fn len(&self) -> usize {
+        self.obs.len()
+    }
+
+    /// Whether there are no stations.
+    pub fn is_empty(&self) -> bool {
+        self.obs.is_empty()
+    }
+
+    /// Relative disparity dx' at station `j`.
+    pub fn dx(&self, j: usize) -> f64 {
+        self.obs[j].relative_disparity()
+    }
+
+    /// The steps used by the estimate: every consecutive pair, and every station paired
+    /// with each of the key stations (wide baselines in depth). Pairs are (earlier, later)
+    /// in the sense of eq. (13): (j−1, j).
+    pub fn steps(&self, keys: &[usize]) -> Vec<(usize, usize)> {
+        let n = self.len();
+        let mut steps: Vec<(usize, usize)> = (1..n).map(|j| (j - 1, j)).collect();
+        for &k in keys {
+            for j in 0..n {
+                if j != k && j + 1 != k && k + 1 != j {
+                    steps.push((k, j));
+                }
+            }
+        }
+        steps
+    }
+
+    /// Δr_pq of the step (a → b) = −(Q_b − Q_a), rig frame, mm (eq. 15).
+    pub fn delta_r(&self, a: usize, b: usize) -> Vector3<f64> {
+        -(self.q_rig_mm[b] - self.q_rig_mm[a])
+    }
+}
+
+/// The three key stations: nearest, farthest, and the one nearest the middle depth.
+/// `None` when fewer than three distinct stations exist.
+pub fn key_stations(data: &WindowData) -> Option<[usize; 3]> {
+    let n = data.len();
+    if n < 3 {
+        return None;
+    }
+    let z = |j: usize| data.q_rig_mm[j].z;
+    let near = (0..n).min_by(|&a, &b| z(a).total_cmp(&z(b)))?;
+    let far = (0..n).max_by(|&a, &b| z(a).total_cmp(&z(b)))?;
+    let mid_z = 0.5 * (z(near) + z(far));
+    let mid = (0..n)
+        .filter(|&j| j != near && j != far)
+        .min_by(|&a, &b| (z(a) - mid_z).abs().total_cmp(&(z(b) - mid_z).abs()))?;
+    Some([near, mid, far])
+}
