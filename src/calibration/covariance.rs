@@ -139,10 +139,10 @@ pub(super) fn pixel_noise_sources_dense(data: &WindowData, steps: &[(usize, usiz
         grads[a] += jt * d_a;
         grads[b] += jt * d_b;
         grads[n] += jt * d_t;
-        for k in 0..4 {
-            sens[a][k] += d_a.column(k).norm_squared();
-            sens[b][k] += d_b.column(k).norm_squared();
-            sens[n][k] += d_t.column(k).norm_squared();
+        for (j, d) in [(a, &d_a), (b, &d_b), (n, &d_t)] {
+            for (k, s) in sens[j].iter_mut().enumerate() {
+                *s += d.column(k).norm_squared();
+            }
         }
     }
     let mut sources = Vec::new();

@@ -14,8 +14,8 @@ use super::{Blob, MarkerError};
 
 impl IntClass {
     /// The colour test with plain `i32` divisions and no prefilter: the same results as
-    /// the reciprocal-table test of [`classify`](super::classify), at the cost of a straightforward
-    /// per-pixel implementation.
+    /// the reciprocal-table test of [`classify`](super::classify), at the cost of a
+    /// straightforward per-pixel implementation.
     fn test_by_division(&self, [r, g, b]: [u8; 3]) -> bool {
         let (r, g, b) = (r as i32, g as i32, b as i32);
         let max = r.max(g).max(b);
@@ -24,14 +24,7 @@ impl IntClass {
         if max < self.min_value || c == 0 || c * 256 < self.sat256 * max {
             return false;
         }
-        let h = if max == r {
-            (60 * HUE_SCALE * (g - b)) / c
-        } else if max == g {
-            120 * HUE_SCALE + (60 * HUE_SCALE * (b - r)) / c
-        } else {
-            240 * HUE_SCALE + (60 * HUE_SCALE * (r - g)) / c
-        };
-        let h = if h < 0 { h + HUE_FULL } else { h };
+        let h = hue_by_division([r, g, b], max, c);
         if self.wraps {
             h >= self.hue_lo || h <= self.hue_hi
         } else {
@@ -40,9 +33,23 @@ impl IntClass {
     }
 }
 
+/// The HSV hue of (r, g, b), in 1/HUE_SCALE degree, by plain `i32` divisions truncated
+/// toward zero, given max = max(r, g, b) and the chroma c = max − min > 0.
+#[inline]
+pub(super) fn hue_by_division([r, g, b]: [i32; 3], max: i32, c: i32) -> i32 {
+    let h = if max == r {
+        (60 * HUE_SCALE * (g - b)) / c
+    } else if max == g {
+        120 * HUE_SCALE + (60 * HUE_SCALE * (b - r)) / c
+    } else {
+        240 * HUE_SCALE + (60 * HUE_SCALE * (r - g)) / c
+    };
+    if h < 0 { h + HUE_FULL } else { h }
+}
+
 impl Moments {
-    #[inline]
     /// Adds one pixel.
+    #[inline]
     fn add(&mut self, x: u32, y: u32) {
         let (xu, yu) = (x as u64, y as u64);
         self.n += 1;

@@ -2,10 +2,10 @@
 //! (Lambert + ambient + a white specular highlight), anti-aliased by 4×4 supersampling
 //! at the edge, on a mildly textured grey background.
 
-use super::classes::{HUE_FULL, HUE_SCALE, IntClass, IntHsv, class_of};
+use super::classes::{IntClass, IntHsv, class_of};
 use super::labelling::segment;
 use super::prefilter::{Prefilter, Simd, for_each_flagged_pixel};
-use super::reference::{classify_reference, components};
+use super::reference::{classify_reference, components, hue_by_division};
 use super::*;
 use crate::sim::rng::SimRng;
 use image::Rgb;
@@ -680,15 +680,7 @@ fn reciprocal_hue_matches_integer_division() {
                 if c == 0 {
                     continue;
                 }
-                let h = if max == ri {
-                    (60 * HUE_SCALE * (gi - bi)) / c
-                } else if max == gi {
-                    120 * HUE_SCALE + (60 * HUE_SCALE * (bi - ri)) / c
-                } else {
-                    240 * HUE_SCALE + (60 * HUE_SCALE * (ri - gi)) / c
-                };
-                let h = if h < 0 { h + HUE_FULL } else { h };
-                assert_eq!(p.h, h, "({r}, {g}, {b})");
+                assert_eq!(p.h, hue_by_division([ri, gi, bi], max, c), "({r}, {g}, {b})");
             }
         }
     }
