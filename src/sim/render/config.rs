@@ -1,0 +1,265 @@
+//! How a rendered frame pair looks: image size, the two spheres' styles, background,
+//! lighting, clutter, illumination ramp, sensor noise, supersampling and output
+//! encoding, each with its default, and the check of a configuration's ranges.
+
+use serde::{Deserialize, Serialize};
+
+/// Appearance of one marker sphere. In a configuration file both fields must be given
+/// when the table is (the two markers have different defaults).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SphereStyle {
+    /// Radius, mm.
+    pub radius_mm: f64,
+    /// Albedo as 8-bit RGB: the colour of a surface facing the light at gain 1.
+    pub rgb: [u8; 3],
+}
+
+/// Background: a grey with a mild low-frequency texture.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct BackgroundStyle {
+    /// Mean colour, 8-bit RGB. Default (110, 110, 110).
+    pub rgb: [u8; 3],
+    /// Standard deviation of the texture, grey levels (a sum of four seeded plane
+    /// waves). Default 3.
+    pub texture_sigma: f64,
+    /// Typical wavelength of the texture, pixels. Default 160.
+    pub texture_wavelength_px: f64,
+}
+
+impl Default for BackgroundStyle {
+    fn default() -> Self {
+        Self {
+            rgb: [110, 110, 110],
+            texture_sigma: 3.0,
+            texture_wavelength_px: 160.0,
+        }
+    }
+}
+
+/// Lighting of the spheres (the background and clutter are not shaded).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LightStyle {
+    /// Direction towards the light in the rig frame (need not be unit). Default
+    /// (−0.45, −0.6, −0.65): from the upper left, on the camera side.
+    pub direction_to_light: [f64; 3],
+    /// Ambient term, fraction of the albedo. Default 0.4, so the unlit side keeps its hue.
+    pub ambient: f64,
+    /// Lambert term, fraction of the albedo. Default 0.6.
+    pub diffuse: f64,
+    /// Specular (white) Blinn–Phong term, fraction of 255. Default 0.25.
+    pub specular: f64,
+    /// Blinn–Phong exponent. Default 40 (a small highlight).
+    pub shininess: f64,
+}
+
+impl Default for LightStyle {
+    fn default() -> Self {
+        Self {
+            direction_to_light: [-0.45, -0.6, -0.65],
+            ambient: 0.4,
+            diffuse: 0.6,
+            specular: 0.25,
+            shininess: 40.0,
+        }
+    }
+}
+
+/// Distractor blobs: flat-shaded ellipses of neighbouring hues at fixed seeded positions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ClutterConfig {
+    /// Number of blobs per camera. Default 0 (no clutter).
+    pub count: usize,
+    /// Smallest semi-major axis, pixels. Default 5.
+    pub min_radius_px: f64,
+    /// Largest semi-major axis, pixels. Default 14.
+    pub max_radius_px: f64,
+    /// Colours, used in turn. Default orange (230, 120, 30), brown (120, 70, 40),
+    /// white (235, 235, 235).
+    pub palette: Vec<[u8; 3]>,
+    /// Alternative positions per blob: each frame a blob takes the first of its seeded
+    /// positions that keeps it clear of both markers' silhouettes, and is left out when
+    /// none does. Default 6.
+    pub candidate_positions: usize,
+    /// Clearance kept between a blob and a marker's silhouette, pixels. Default 6.
+    pub clearance_px: f64,
+}
+
+impl Default for ClutterConfig {
+    fn default() -> Self {
+        Self {
+            count: 0,
+            min_radius_px: 5.0,
+            max_radius_px: 14.0,
+            palette: vec![[230, 120, 30], [120, 70, 40], [235, 235, 235]],
+            candidate_positions: 6,
+            clearance_px: 6.0,
+        }
+    }
+}
+
+/// Multiplicative illumination gain, applied to the whole image before the noise.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LightingRamp {
+    /// Spatial ramp a: the gain goes linearly from 1 − a to 1 + a across the image
+    /// (0.2 for ±20 %). Default 0 (off).
+    pub spatial_amplitude: f64,
+    /// Direction of increasing gain, degrees from +u towards +v. Default 0 (left to right).
+    pub spatial_angle_deg: f64,
+    /// Temporal ramp a_t: the gain goes linearly (triangle wave) between 1 − a_t and
+    /// 1 + a_t with the frame index. Default 0 (off).
+    pub temporal_amplitude: f64,
+    /// Period of the temporal triangle wave, frames. Default 200.
+    pub temporal_period_frames: f64,
+}
+
+impl Default for LightingRamp {
+    fn default() -> Self {
+        Self {
+            spatial_amplitude: 0.0,
+            spatial_angle_deg: 0.0,
+            temporal_amplitude: 0.0,
+            temporal_period_frames: 200.0,
+        }
+    }
+}
+
+/// How [`super::StereoRenderer::encode`] writes an image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "format", rename_all = "lowercase")]
+#[derive(Default)]
+pub enum ImageEncoding {
+    /// Lossless PNG.
+    #[default]
+    Png,
+    /// Baseline JPEG (the `image` crate's encoder, 4:2:0 chroma subsampling).
+    Jpeg {
+        /// Quality 1–100.
+        quality: u8,
+    },
+}
+
+impl ImageEncoding {
+    /// File extension without the dot: "png" or "jpg".
+    pub fn extension(&self) -> &'static str {
+        match self {
+            ImageEncoding::Png => "png",
+            ImageEncoding::Jpeg { .. } => "jpg",
+        }
+    }
+}
+
+/// Everything about how a frame pair looks. Every field has a default (see each).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RenderConfig {
+    /// Image width, pixels. Default 640.
+    pub width: u32,
+    /// Image height, pixels. Default 480.
+    pub height: u32,
+    /// The target ball P. Default radius 35 mm, yellow (230, 200, 40).
+    pub target: SphereStyle,
+    /// The end-effector mark Q. Default radius 18 mm, red (210, 35, 30).
+    pub end_effector: SphereStyle,
+    /// Background. See [`BackgroundStyle`].
+    pub background: BackgroundStyle,
+    /// Sphere lighting. See [`LightStyle`].
+    pub light: LightStyle,
+    /// Distractor blobs. Default none.
+    pub clutter: ClutterConfig,
+    /// Illumination ramp. Default none.
+    pub ramp: LightingRamp,
+    /// Sensor noise σ per channel, grey levels (approximately Gaussian: a scaled sum of
+    /// four uniforms, bounded at ±3.46σ), drawn afresh each frame. Default 2.
+    pub noise_sigma: f64,
+    /// Supersampling N: edge pixels are computed from N×N rays. Default 4.
+    pub supersample: u32,
+    /// Output encoding. Default PNG.
+    pub encoding: ImageEncoding,
+}
+
+impl Default for RenderConfig {
+    fn default() -> Self {
+        Self {
+            width: 640,
+            height: 480,
+            target: SphereStyle {
+                radius_mm: 35.0,
+                rgb: [230, 200, 40],
+            },
+            end_effector: SphereStyle {
+                radius_mm: 18.0,
+                rgb: [210, 35, 30],
+            },
+            background: BackgroundStyle::default(),
+            light: LightStyle::default(),
+            clutter: ClutterConfig::default(),
+            ramp: LightingRamp::default(),
+            noise_sigma: 2.0,
+            supersample: 4,
+            encoding: ImageEncoding::Png,
+        }
+    }
+}
+
+impl RenderConfig {
+    /// A noiseless, untextured, flat-shaded configuration (ambient 1, no diffuse or
+    /// specular term): every sphere pixel has exactly the albedo, so colour is a direct
+    /// measure of coverage. Used to check the geometry.
+    pub fn flat() -> Self {
+        Self {
+            background: BackgroundStyle {
+                texture_sigma: 0.0,
+                ..BackgroundStyle::default()
+            },
+            light: LightStyle {
+                ambient: 1.0,
+                diffuse: 0.0,
+                specular: 0.0,
+                ..LightStyle::default()
+            },
+            noise_sigma: 0.0,
+            ..Self::default()
+        }
+    }
+}
+
+/// Why a renderer could not be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RenderError {
+    /// A configuration value is out of range.
+    #[error("invalid render configuration: {0}")]
+    InvalidConfig(String),
+}
+
+/// Checks the ranges of a configuration: what [`super::StereoRenderer::new`] refuses.
+pub(super) fn validate(c: &RenderConfig) -> Result<(), RenderError> {
+    let bad = |m: &str| Err(RenderError::InvalidConfig(m.to_string()));
+    if c.width == 0 || c.height == 0 || c.width > 65535 || c.height > 65535 {
+        return bad("width and height must be 1..=65535");
+    }
+    if !(c.target.radius_mm > 0.0 && c.end_effector.radius_mm > 0.0) {
+        return bad("sphere radii must be positive");
+    }
+    if !(1..=16).contains(&c.supersample) {
+        return bad("supersample must be 1..=16");
+    }
+    if let ImageEncoding::Jpeg { quality } = c.encoding
+        && !(1..=100).contains(&quality)
+    {
+        return bad("JPEG quality must be 1..=100");
+    }
+    if !(c.noise_sigma >= 0.0 && c.noise_sigma.is_finite()) {
+        return bad("noise_sigma must be finite and non-negative");
+    }
+    if c.clutter.count > 0
+        && (c.clutter.palette.is_empty()
+            || !(c.clutter.min_radius_px > 0.0 && c.clutter.max_radius_px >= c.clutter.min_radius_px))
+    {
+        return bad("clutter needs a palette and 0 < min_radius_px <= max_radius_px");
+    }
+    Ok(())
+}

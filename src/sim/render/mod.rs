@@ -1,0 +1,210 @@
+//! The stereo renderer: synthetic camera images of the target ball (yellow) and the
+//! end-effector mark (red) as seen through the rig model of [`crate::rig`], yaw and
+//! radial distortion included.
+//!
+//! The spheres are true silhouettes, not painted discs: every pixel of each camera has
+//! its viewing ray precomputed once (undistorted by Newton's method, rotated into the
+//! rig frame), and each frame intersects those rays with the spheres, shades the hit by
+//! ambient + Lambert + Blinn–Phong specular, and z-tests so the nearer sphere occludes
+//! the farther. Pixels whose ray passes within about a pixel of a silhouette edge are
+//! supersampled (N×N exact rays) for anti-aliasing. Work is restricted to the bounding
+//! box of each sphere's exact outline.
+//!
+//! Pixel convention: the centre of pixel column `i`, row `j` is at (u, v) = (i, j), the
+//! convention of [`crate::rig::Camera::pixel_of_camera_point`]; the image covers
+//! u ∈ [−0.5, width − 0.5], v ∈ [−0.5, height − 0.5].
+//!
+//! Determinism: the background texture and clutter are drawn from the renderer's seed,
+//! the sensor noise of a frame from (seed, frame index, camera); the same seed and
+//! inputs give byte-identical images whatever was rendered before.
+//!
+//! The parts: `config` (how a pair looks), `scene` (the rays of each camera and the
+//! spheres prepared for a frame), `raster` (background, clutter, shading, supersampling,
+//! ramp and noise), `truth` (what is where: projected centres, the analytic silhouette
+//! centroid and area, clipping, occlusion and the visible centroid).
+
+mod config;
+mod raster;
+mod scene;
+mod truth;
+
+use image::codecs::jpeg::JpegEncoder;
+use image::codecs::png::PngEncoder;
+use image::{ExtendedColorType, ImageEncoder, RgbImage};
+use nalgebra::Vector3;
+
+use self::config::validate;
+pub use self::config::{
+    BackgroundStyle, ClutterConfig, ImageEncoding, LightStyle, LightingRamp, RenderConfig, RenderError, SphereStyle,
+};
+use self::scene::{CameraRaster, prepare_sphere};
+use self::truth::marker_truth;
+pub use self::truth::{ClutterBlob, FrameTruth, MarkerTruth, StereoMarkerTruth, Visibility};
+use crate::rig::{Side, StereoRig};
+
+/// A rendered stereo pair with its ground truth.
+#[derive(Debug, Clone)]
+pub struct RenderedPair {
+    /// Camera 1's image.
+    pub left: RgbImage,
+    /// Camera 2's image.
+    pub right: RgbImage,
+    /// What is where.
+    pub truth: FrameTruth,
+}
+
+impl RenderedPair {
+    /// The image of camera `side`.
+    pub fn image(&self, side: Side) -> &RgbImage {
+        match side {
+            Side::Left => &self.left,
+            Side::Right => &self.right,
+        }
+    }
+}
+
+/// One camera's image of a pair with the truth of what it shows.
+struct SideRender {
+    image: RgbImage,
+    target: MarkerTruth,
+    end_effector: MarkerTruth,
+    clutter: Vec<ClutterBlob>,
+}
+
+/// Renders stereo pairs of the two markers through a fixed rig.
+#[derive(Debug, Clone)]
+pub struct StereoRenderer {
+    rig: StereoRig,
+    config: RenderConfig,
+    seed: u64,
+    cams: [CameraRaster; 2],
+    light: Vector3<f64>,
+    buffer: Vec<[f32; 3]>,
+}
+
+/// Salts of the renderer's seed for its three random streams.
+const NOISE_SALT: u64 = 0x6E6F_6973_6553_414C;
+const BACKGROUND_SALT: u64 = 0x6267_7465_7874_7572;
+const CLUTTER_SALT: u64 = 0x636C_7574_7465_7221;
+
+impl StereoRenderer {
+    /// A renderer for `rig` with `config`; `seed` fixes the background texture, the
+    /// clutter and the noise sequence. Builds the per-pixel ray tables of both cameras.
+    pub fn new(rig: &StereoRig, config: RenderConfig, seed: u64) -> Result<Self, RenderError> {
+        validate(&config)?;
+        let cams = [
+            CameraRaster::build(rig, &config, seed, Side::Left),
+            CameraRaster::build(rig, &config, seed, Side::Right),
+        ];
+        let l = config.light.direction_to_light;
+        let light = Vector3::new(l[0], l[1], l[2]);
+        let light = if light.norm() > 0.0 {
+            light.normalize()
+        } else {
+            Vector3::new(0.0, 0.0, -1.0)
+        };
+        let n = config.width as usize * config.height as usize;
+        Ok(Self {
+            rig: *rig,
+            config,
+            seed,
+            cams,
+            light,
+            buffer: vec![[0.0; 3]; n],
+        })
+    }
+
+    /// The rig the images are rendered through.
+    pub fn rig(&self) -> &StereoRig {
+        &self.rig
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &RenderConfig {
+        &self.config
+    }
+
+    /// Renders both cameras' images of the target (centre `target_rig_mm`) and the
+    /// end-effector mark (centre `end_effector_rig_mm`), rig frame, mm. `frame_index`
+    /// selects the noise and the temporal lighting ramp.
+    pub fn render_pair(
+        &mut self,
+        target_rig_mm: Vector3<f64>,
+        end_effector_rig_mm: Vector3<f64>,
+        frame_index: u64,
+    ) -> RenderedPair {
+        let centres = [target_rig_mm, end_effector_rig_mm];
+        let left = self.render_side(0, &centres, frame_index);
+        let right = self.render_side(1, &centres, frame_index);
+        RenderedPair {
+            left: left.image,
+            right: right.image,
+            truth: FrameTruth {
+                frame_index,
+                target: StereoMarkerTruth {
+                    left: left.target,
+                    right: right.target,
+                },
+                end_effector: StereoMarkerTruth {
+                    left: left.end_effector,
+                    right: right.end_effector,
+                },
+                clutter_left: left.clutter,
+                clutter_right: right.clutter,
+            },
+        }
+    }
+
+    /// Encodes an image per the configuration's [`ImageEncoding`].
+    pub fn encode(&self, image: &RgbImage) -> Vec<u8> {
+        encode_image(image, self.config.encoding)
+    }
+
+    /// Renders camera `k`'s image of the spheres at `centres` (target, end-effector).
+    fn render_side(&mut self, k: usize, centres: &[Vector3<f64>; 2], frame_index: u64) -> SideRender {
+        let cam = &self.cams[k];
+        let side = cam.side;
+        let (w, h) = (self.config.width as usize, self.config.height as usize);
+        let styles = [self.config.target, self.config.end_effector];
+        let spheres: Vec<_> = (0..2)
+            .map(|i| prepare_sphere(&self.rig, cam, &centres[i], &styles[i], (w as f64, h as f64)))
+            .collect();
+
+        self.buffer.copy_from_slice(&cam.background);
+        let clutter = raster::draw_clutter(&mut self.buffer, w, h, cam, &spheres, &self.config.clutter);
+        let coverage = self.draw_spheres(k, &spheres);
+
+        let [target, end_effector] = [0, 1].map(|i| {
+            marker_truth(
+                self.rig.project_side(side, &centres[i]),
+                &spheres[i].outline,
+                &coverage[i],
+            )
+        });
+        SideRender {
+            image: self.finish(side, frame_index),
+            target,
+            end_effector,
+            clutter,
+        }
+    }
+}
+
+/// Encodes an image as PNG or JPEG.
+pub fn encode_image(image: &RgbImage, encoding: ImageEncoding) -> Vec<u8> {
+    let mut out = Vec::new();
+    let (w, h) = image.dimensions();
+    let result = match encoding {
+        ImageEncoding::Png => PngEncoder::new(&mut out).write_image(image.as_raw(), w, h, ExtendedColorType::Rgb8),
+        ImageEncoding::Jpeg { quality } => {
+            JpegEncoder::new_with_quality(&mut out, quality).write_image(image.as_raw(), w, h, ExtendedColorType::Rgb8)
+        }
+    };
+    // In-memory encoding of an 8-bit RGB buffer whose size matches its dimensions cannot
+    // fail for the sizes `validate` admits (1..=65535, JPEG's limit).
+    result.expect("in-memory encoding of a valid RGB image");
+    out
+}
+
+#[cfg(test)]
+mod tests;
