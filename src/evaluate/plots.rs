@@ -4,6 +4,7 @@
 //! `trajectory.png` (Fig. 8: each axis of r_pq against the step).
 
 use std::collections::BTreeMap;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 use nalgebra::Vector3;
@@ -53,7 +54,7 @@ fn tick(v: f64) -> String {
 }
 
 /// A padded axis range covering `values` (0..1 when there are none).
-fn axis_range<'a>(values: impl IntoIterator<Item = &'a f64>) -> std::ops::Range<f64> {
+fn axis_range<'a>(values: impl IntoIterator<Item = &'a f64>) -> Range<f64> {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for &v in values {
         if v.is_finite() {
@@ -125,9 +126,7 @@ fn trajectory_points(summary: &Summary, truth: &Truth) -> (StepSeries, StepSerie
 fn draw_png(
     path: &Path,
     size: (u32, u32),
-    draw: impl FnOnce(
-        &plotters::drawing::DrawingArea<plotters::prelude::BitMapBackend<'_>, plotters::coord::Shift>,
-    ) -> Result<(), EvaluateError>,
+    draw: impl FnOnce(&Root<'_>) -> Result<(), EvaluateError>,
 ) -> Result<(), EvaluateError> {
     use plotters::prelude::*;
     let mut buf = vec![0u8; size.0 as usize * size.1 as usize * 3];
@@ -153,51 +152,99 @@ const EST_COLOR: plotters::style::RGBColor = plotters::style::RGBColor(214, 39, 
 const TRUE_COLOR: plotters::style::RGBColor = plotters::style::RGBColor(31, 119, 180);
 const GOAL_COLOR: plotters::style::RGBColor = plotters::style::RGBColor(120, 120, 120);
 
-fn draw_depth(path: &Path, pts: &[(f64, f64, f64)]) -> Result<(), EvaluateError> {
+/// The drawing area of a figure.
+type Root<'b> = plotters::drawing::DrawingArea<plotters::prelude::BitMapBackend<'b>, plotters::coord::Shift>;
+/// A chart with f64 axes on a figure.
+type Chart<'a, 'b> = plotters::prelude::ChartContext<
+    'a,
+    plotters::prelude::BitMapBackend<'b>,
+    plotters::prelude::Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// The chart of a depth figure on `root`: `caption`, the true Zq on the x axis and
+/// `y_desc` on the y axis, over `xr` × `yr`.
+fn depth_chart<'a, 'b>(
+    root: &'a Root<'b>,
+    path: &Path,
+    caption: &str,
+    y_desc: &str,
+    (xr, yr): (Range<f64>, Range<f64>),
+) -> Result<Chart<'a, 'b>, EvaluateError> {
     use plotters::prelude::*;
+    let mut chart = ChartBuilder::on(root)
+        .caption(caption, (FONT, 22))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d(xr, yr)
+        .map_err(|e| plot_err(path, e))?;
+    chart
+        .configure_mesh()
+        .x_desc("true Zq (mm)")
+        .y_desc(y_desc)
+        .label_style((FONT, 15))
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| tick(*y))
+        .draw()
+        .map_err(|e| plot_err(path, e))?;
+    Ok(chart)
+}
+
+/// Draws the true values as a thick line, `label` in the legend.
+fn draw_truth(chart: &mut Chart<'_, '_>, path: &Path, pts: &[(f64, f64)], label: &str) -> Result<(), EvaluateError> {
+    use plotters::prelude::*;
+    chart
+        .draw_series(LineSeries::new(pts.iter().copied(), TRUE_COLOR.stroke_width(2)))
+        .map_err(|e| plot_err(path, e))?
+        .label(label)
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], TRUE_COLOR.stroke_width(2)));
+    Ok(())
+}
+
+/// Draws the estimates as a thin line through dots, `label` in the legend when given.
+fn draw_estimates(
+    chart: &mut Chart<'_, '_>,
+    path: &Path,
+    pts: &[(f64, f64)],
+    label: Option<&str>,
+) -> Result<(), EvaluateError> {
+    use plotters::prelude::*;
+    chart
+        .draw_series(LineSeries::new(pts.iter().copied(), EST_COLOR))
+        .map_err(|e| plot_err(path, e))?;
+    let dots = chart
+        .draw_series(pts.iter().map(|&p| Circle::new(p, 3, EST_COLOR.filled())))
+        .map_err(|e| plot_err(path, e))?;
+    if let Some(label) = label {
+        dots.label(label)
+            .legend(|(x, y)| Circle::new((x + 10, y), 3, EST_COLOR.filled()));
+    }
+    Ok(())
+}
+
+/// Draws the legend box, labels in `font_size` points.
+fn draw_legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, path: &Path, font_size: u32) -> Result<(), EvaluateError> {
+    use plotters::prelude::*;
+    chart
+        .configure_series_labels()
+        .label_font((FONT, font_size))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| plot_err(path, e))
+}
+
+fn draw_depth(path: &Path, pts: &[(f64, f64, f64)]) -> Result<(), EvaluateError> {
     draw_png(path, DEPTH_PLOT_SIZE, |root| {
         let xr = axis_range(pts.iter().map(|p| &p.0));
         let yr = axis_range(pts.iter().flat_map(|p| [&p.1, &p.2]));
-        let mut chart = ChartBuilder::on(root)
-            .caption("Relative depth dZ = Zp − Zq against the end-effector depth", (FONT, 22))
-            .margin(15)
-            .x_label_area_size(45)
-            .y_label_area_size(70)
-            .build_cartesian_2d(xr, yr)
-            .map_err(|e| plot_err(path, e))?;
-        chart
-            .configure_mesh()
-            .x_desc("true Zq (mm)")
-            .y_desc("dZ (mm)")
-            .label_style((FONT, 15))
-            .x_label_formatter(&|x| format!("{x:.0}"))
-            .y_label_formatter(&|y| tick(*y))
-            .draw()
-            .map_err(|e| plot_err(path, e))?;
-        chart
-            .draw_series(LineSeries::new(
-                pts.iter().map(|p| (p.0, p.1)),
-                TRUE_COLOR.stroke_width(2),
-            ))
-            .map_err(|e| plot_err(path, e))?
-            .label("true dZ")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], TRUE_COLOR.stroke_width(2)));
-        chart
-            .draw_series(LineSeries::new(pts.iter().map(|p| (p.0, p.2)), EST_COLOR))
-            .map_err(|e| plot_err(path, e))?;
-        chart
-            .draw_series(pts.iter().map(|p| Circle::new((p.0, p.2), 3, EST_COLOR.filled())))
-            .map_err(|e| plot_err(path, e))?
-            .label("estimated dZ")
-            .legend(|(x, y)| Circle::new((x + 10, y), 3, EST_COLOR.filled()));
-        chart
-            .configure_series_labels()
-            .label_font((FONT, 15))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| plot_err(path, e))?;
-        Ok(())
+        let caption = "Relative depth dZ = Zp − Zq against the end-effector depth";
+        let mut chart = depth_chart(root, path, caption, "dZ (mm)", (xr, yr))?;
+        let true_dz: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.1)).collect();
+        let est_dz: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.2)).collect();
+        draw_truth(&mut chart, path, &true_dz, "true dZ")?;
+        draw_estimates(&mut chart, path, &est_dz, Some("estimated dZ"))?;
+        draw_legend(&mut chart, path, 15)
     })
 }
 
@@ -208,32 +255,13 @@ fn draw_depth_error(path: &Path, pts: &[(f64, f64, f64)]) -> Result<(), Evaluate
         let xr = axis_range(pts.iter().map(|p| &p.0));
         let yr = axis_range(&errs);
         let (x0, x1) = (xr.start, xr.end);
-        let mut chart = ChartBuilder::on(root)
-            .caption("Error of the estimated dZ against the end-effector depth", (FONT, 22))
-            .margin(15)
-            .x_label_area_size(45)
-            .y_label_area_size(70)
-            .build_cartesian_2d(xr, yr)
-            .map_err(|e| plot_err(path, e))?;
-        chart
-            .configure_mesh()
-            .x_desc("true Zq (mm)")
-            .y_desc("estimated − true dZ (mm)")
-            .label_style((FONT, 15))
-            .x_label_formatter(&|x| format!("{x:.0}"))
-            .y_label_formatter(&|y| tick(*y))
-            .draw()
-            .map_err(|e| plot_err(path, e))?;
+        let caption = "Error of the estimated dZ against the end-effector depth";
+        let mut chart = depth_chart(root, path, caption, "estimated − true dZ (mm)", (xr, yr))?;
         chart
             .draw_series(LineSeries::new([(x0, 0.0), (x1, 0.0)], GOAL_COLOR))
             .map_err(|e| plot_err(path, e))?;
-        chart
-            .draw_series(LineSeries::new(pts.iter().map(|p| (p.0, p.2 - p.1)), EST_COLOR))
-            .map_err(|e| plot_err(path, e))?;
-        chart
-            .draw_series(pts.iter().map(|p| Circle::new((p.0, p.2 - p.1), 3, EST_COLOR.filled())))
-            .map_err(|e| plot_err(path, e))?;
-        Ok(())
+        let err_dz: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.2 - p.1)).collect();
+        draw_estimates(&mut chart, path, &err_dz, None)
     })
 }
 
@@ -286,26 +314,9 @@ fn draw_trajectory(
                     .label("goal r*")
                     .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
             }
-            chart
-                .draw_series(LineSeries::new(tv.iter().copied(), TRUE_COLOR.stroke_width(2)))
-                .map_err(|e| plot_err(path, e))?
-                .label("true")
-                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], TRUE_COLOR.stroke_width(2)));
-            chart
-                .draw_series(LineSeries::new(ev.iter().copied(), EST_COLOR))
-                .map_err(|e| plot_err(path, e))?;
-            chart
-                .draw_series(ev.iter().map(|&p| Circle::new(p, 3, EST_COLOR.filled())))
-                .map_err(|e| plot_err(path, e))?
-                .label("estimated")
-                .legend(|(x, y)| Circle::new((x + 10, y), 3, EST_COLOR.filled()));
-            chart
-                .configure_series_labels()
-                .label_font((FONT, 14))
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .draw()
-                .map_err(|e| plot_err(path, e))?;
+            draw_truth(&mut chart, path, &tv, "true")?;
+            draw_estimates(&mut chart, path, &ev, Some("estimated"))?;
+            draw_legend(&mut chart, path, 14)?;
         }
         Ok(())
     })
