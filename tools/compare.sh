@@ -6,7 +6,7 @@
 # Without RECORDING_DIR, a synthetic recording of the paper scenario (60 pairs, PNG, or
 # JPEG with --jpeg Q) is rendered into a temporary directory first, with the renderer's
 # ground-truth centroids. Then, alternating, N rounds (default 3) of
-#   ours:   cargo bench --bench frontend_vs_opencv -- --recording DIR --repeat K
+#   ours:   cargo bench --features bench-internals --bench frontend_vs_opencv -- --recording DIR --repeat K
 #   OpenCV: python3 tools/opencv_baseline.py DIR --repeat K
 # each timing decode and segmentation of every pair (minimum over K runs, default 5,
 # single thread), and prints per-pair times (ms), the ratio ours/OpenCV (min, median,
@@ -35,7 +35,7 @@ done
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
 cd "$root"
-bench() { cargo bench --quiet --bench frontend_vs_opencv -- "$@"; }
+bench() { cargo bench --quiet --features bench-internals --bench frontend_vs_opencv -- "$@"; }
 
 truth=""
 if [[ -z "$rec" ]]; then

@@ -11,7 +11,7 @@ V >= 40 (OpenCV's 8-bit HSV has H in degrees / 2, S and V in 0..255).
 
 Single thread (cv2.setNumThreads(1)); each time is the minimum over --repeat runs.
 Output: JSON on stdout or to --out, the same schema as
-`cargo bench --bench frontend_vs_opencv -- --recording DIR`.
+`cargo bench --features bench-internals --bench frontend_vs_opencv -- --recording DIR`.
 
     pip install -r tools/requirements.txt
     python3 tools/opencv_baseline.py RECORDING_DIR [--repeat 5] [--out FILE] [--tuned]
