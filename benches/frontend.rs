@@ -29,7 +29,7 @@ use stereoservo::calibration::{
     calibrate, estimate_relative_position, linear_p1_p5,
 };
 use stereoservo::model::{MarkerPixels, estimate_r_pq_rig_mm};
-use stereoservo::recording::{CompressedFormat, EncodedImage, Limits, RecordingMeta, decode_image};
+use stereoservo::recording::{CompressedFormat, EncodedImage, RecordingMeta, decode_image};
 use stereoservo::rig::StereoRig;
 use stereoservo::sim::point::Scenario;
 use stereoservo::sim::render::{ImageEncoding, RenderConfig, encode_image};

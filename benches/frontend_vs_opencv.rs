@@ -20,7 +20,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use serde_json::json;
-use stereoservo::recording::{DirectoryWriter, RecordingEvent, RecordingMeta, decode_image, open_recording};
+use stereoservo::recording::{
+    DirectoryWriter, EncodedFrame, FRAME_RATE_HZ, RecordingEvent, RecordingMeta, decode_image, open_recording,
+};
 use stereoservo::sim::point::Scenario;
 use stereoservo::sim::render::{ImageEncoding, RenderConfig};
 use stereoservo::vision::{Blob, MarkerError, VisionConfig, detect_both, detect_both_reference, segment_only};
@@ -83,7 +85,15 @@ fn make_recording(dir: &Path, frames: usize, jpeg: Option<u8>, truth_out: Option
                 "end_effector_right": c(&pair.truth.end_effector.right),
             },
         }));
-        w.write_frame(k as u64, k as f64 / 25.0, Some(robot), &l, ext, &rt, ext)?;
+        w.write_frame(&EncodedFrame {
+            frame: k as u64,
+            t_s: k as f64 / FRAME_RATE_HZ,
+            robot_mm: Some(robot),
+            left: &l,
+            left_ext: ext,
+            right: &rt,
+            right_ext: ext,
+        })?;
     }
     let path = w.finish(None)?;
     eprintln!("wrote {frames} pairs to {}", path.display());

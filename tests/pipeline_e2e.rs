@@ -28,16 +28,9 @@ fn bundled_recording_calibrates_to_within_one_percent_and_measures_r_pq_to_2_mm(
     let truth = Truth::read(&rec.join("truth.json")).unwrap();
     assert!(s.calibration.valid);
     let p = s.calibration.p.unwrap();
-    for k in 0..7 {
-        let rel = (p[k] - truth.p[k]).abs() / truth.p[k].abs();
-        assert!(
-            rel < 0.01,
-            "p{} = {} vs true {} ({:.2} %)",
-            k + 1,
-            p[k],
-            truth.p[k],
-            rel * 100.0
-        );
+    for (k, (est, tru)) in p.iter().zip(truth.p.iter()).enumerate() {
+        let rel = (est - tru).abs() / tru.abs();
+        assert!(rel < 0.01, "p{} = {est} vs true {tru} ({:.2} %)", k + 1, rel * 100.0);
     }
     let t = truth.target_rig_mm;
     let errors: Vec<f64> = s

@@ -42,6 +42,9 @@ pub struct SourcePair {
 }
 
 /// What a source sends.
+// Pairs are nearly every event and travel by value through a bounded channel; boxing
+// them would add an allocation per frame to save a few bytes on the rare notes.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum SourceEvent {
     /// A pair.

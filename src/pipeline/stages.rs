@@ -160,10 +160,10 @@ impl ControlStage {
             }
             (Ok(_), Some(_)) => FrameSummary::skipped(pair.frame, "robot reading is not finite"),
         };
-        if let Some(est) = self.controller.calibration() {
-            if self.calibration.as_ref().is_none_or(|c| !same_estimate(c, est)) {
-                self.calibration = Some(Arc::new(est.clone()));
-            }
+        if let Some(est) = self.controller.calibration()
+            && self.calibration.as_ref().is_none_or(|c| !same_estimate(c, est))
+        {
+            self.calibration = Some(Arc::new(est.clone()));
         }
         outcome.calibration = self.calibration.clone();
         outcome

@@ -104,7 +104,7 @@ pub trait RecordingSource: Iterator<Item = RecordingEvent> + Send {
 
 enum Inner {
     Dir(directory::DirFrames),
-    Mcap(mcap::McapFrames),
+    Mcap(Box<mcap::McapFrames>),
 }
 
 /// An opened recording: its metadata, and an iterator of its frames in order.
@@ -180,7 +180,7 @@ pub fn open_recording(path: &Path) -> Result<Recording, RecordingError> {
             form: RecordingForm::Mcap,
             meta,
             truth,
-            inner: Inner::Mcap(frames),
+            inner: Inner::Mcap(Box::new(frames)),
         })
     } else {
         Err(RecordingError::invalid(

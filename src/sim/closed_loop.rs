@@ -224,6 +224,13 @@ pub enum ClosedLoopError {
     Pipeline(#[from] PipelineError),
 }
 
+/// A rendered pair as the pipeline takes it, with the encoded bytes when they are needed.
+struct PairImages {
+    left: SourceImage,
+    right: SourceImage,
+    encoded: Option<(Vec<u8>, Vec<u8>)>,
+}
+
 /// The rendered simulator as a closed-loop [`Source`]: renders each pair from the robot's
 /// current position, records it when asked, and moves the robot by each command it is
 /// told of (holding still for `frames_per_step` frames per step, as a real controller at
@@ -253,22 +260,22 @@ impl RenderSource {
     /// The pair's images as the pipeline takes them: encoded when the run is JPEG (the
     /// decoder must see the compression), decoded otherwise; and the encoded bytes when
     /// they are needed (JPEG or recording).
-    fn images(&self, pair: RenderedPair, frame: u64) -> (SourceImage, SourceImage, Option<(Vec<u8>, Vec<u8>)>) {
+    fn images(&self, pair: RenderedPair, frame: u64) -> PairImages {
         let jpeg = matches!(self.encoding, ImageEncoding::Jpeg { .. });
         if !jpeg && self.writer.is_none() {
-            return (
-                SourceImage::Decoded(Arc::new(pair.left)),
-                SourceImage::Decoded(Arc::new(pair.right)),
-                None,
-            );
+            return PairImages {
+                left: SourceImage::Decoded(Arc::new(pair.left)),
+                right: SourceImage::Decoded(Arc::new(pair.right)),
+                encoded: None,
+            };
         }
         let (l, r) = (self.renderer.encode(&pair.left), self.renderer.encode(&pair.right));
         if !jpeg {
-            return (
-                SourceImage::Decoded(Arc::new(pair.left)),
-                SourceImage::Decoded(Arc::new(pair.right)),
-                Some((l, r)),
-            );
+            return PairImages {
+                left: SourceImage::Decoded(Arc::new(pair.left)),
+                right: SourceImage::Decoded(Arc::new(pair.right)),
+                encoded: Some((l, r)),
+            };
         }
         let enc = |b: &Vec<u8>, side: &str| {
             SourceImage::Encoded(EncodedImage::Compressed {
@@ -277,7 +284,11 @@ impl RenderSource {
                 source: format!("rendered {side} frame {frame}"),
             })
         };
-        (enc(&l, "left"), enc(&r, "right"), Some((l, r)))
+        PairImages {
+            left: enc(&l, "left"),
+            right: enc(&r, "right"),
+            encoded: Some((l, r)),
+        }
     }
 
     fn truth_frame(frame: u64, q_rig: Vector3<f64>, truth: &crate::sim::render::FrameTruth) -> TruthFrame {
@@ -315,7 +326,11 @@ impl Source for RenderSource {
         let pair = self.renderer.render_pair(self.target_rig, q_rig, frame);
         let t_s = frame as f64 / FRAME_RATE_HZ;
         let truth = Self::truth_frame(frame, q_rig, &pair.truth);
-        let (left, right, bytes) = self.images(pair, frame);
+        let PairImages {
+            left,
+            right,
+            encoded: bytes,
+        } = self.images(pair, frame);
         self.render_s += t0.elapsed().as_secs_f64();
         self.truth_frames.push(truth);
         if let (Some(w), Some((l, r))) = (self.writer.as_mut(), bytes.as_ref()) {

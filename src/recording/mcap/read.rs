@@ -96,8 +96,7 @@ pub(crate) struct McapFrames {
     notes: std::vec::IntoIter<String>,
     frames: Vec<PlannedFrame>,
     next: usize,
-    /// Where each awaited message goes: message index → (frame, side, compressed).
-    wanted: HashMap<usize, (usize, usize, bool)>,
+    wanted: Wanted,
     /// The second pass; `None` before it is needed, or when it is over.
     scanner: Option<Scanner>,
     file: Option<File>,
@@ -326,6 +325,9 @@ fn role_of(topic: &str) -> Option<Role> {
     }
 }
 
+/// Where each awaited image message goes: message index → (frame, side, compressed).
+type Wanted = HashMap<usize, (usize, usize, bool)>;
+
 /// What the index pass gathers.
 struct IndexPass<'a> {
     path: &'a Path,
@@ -499,7 +501,7 @@ fn open_mcap_file(path: &Path) -> Result<(File, u64), RecordingError> {
 }
 
 /// The frames to yield, from the pairing, and where each awaited image message goes.
-fn plan(paired: Vec<super::pairing::Paired>) -> (Vec<PlannedFrame>, HashMap<usize, (usize, usize, bool)>) {
+fn plan(paired: Vec<super::pairing::Paired>) -> (Vec<PlannedFrame>, Wanted) {
     let mut wanted = HashMap::new();
     let frames = paired
         .into_iter()
