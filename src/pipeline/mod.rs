@@ -282,12 +282,13 @@ fn run_sinks(mut stage: SinkStage, rx: Receiver<ControlOut>, progress: Option<&(
         match out {
             ControlOut::Frame(outcome) => {
                 let t0 = Instant::now();
-                if let Err(e) = stage.process(&outcome) {
+                let seq = outcome.seq;
+                if let Err(e) = stage.process(*outcome) {
                     r.error = Some(e);
                     break; // closing the channel stops the stages upstream
                 }
                 if let Some(p) = progress {
-                    p(outcome.seq + 1);
+                    p(seq + 1);
                 }
                 r.times_ms.push(t0.elapsed().as_secs_f64() * 1e3);
             }

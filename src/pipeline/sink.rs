@@ -71,14 +71,14 @@ impl SinkStage {
     }
 
     /// One frame, in order: to every log writer, then into the summary.
-    pub fn process(&mut self, outcome: &FrameOutcome) -> Result<(), NamedSinkError> {
+    pub fn process(&mut self, outcome: FrameOutcome) -> Result<(), NamedSinkError> {
         for s in self.sinks.iter_mut() {
-            s.frame(outcome).map_err(|source| NamedSinkError {
+            s.frame(&outcome).map_err(|source| NamedSinkError {
                 sink: s.name().to_string(),
                 source,
             })?;
         }
-        self.frames.push(outcome.summary.clone());
+        self.frames.push(outcome.summary);
         Ok(())
     }
 
@@ -149,7 +149,7 @@ mod tests {
         let mut stage = SinkStage::new(vec![Box::new(Counting { frames: 0, fail_at: None })]);
         assert!(stage.has_writers());
         for seq in 0..3 {
-            stage.process(&outcome(seq)).expect("frame");
+            stage.process(outcome(seq)).expect("frame");
         }
         let s = stage.finish(no_calibration()).expect("finish");
         assert_eq!(s.frames.iter().map(|f| f.frame).collect::<Vec<_>>(), vec![0, 1, 2]);
@@ -158,8 +158,8 @@ mod tests {
     #[test]
     fn a_failing_writer_is_named_with_its_cause_once() {
         let mut stage = SinkStage::new(vec![Box::new(Counting { frames: 0, fail_at: Some(1) })]);
-        stage.process(&outcome(0)).expect("frame 0");
-        let e = stage.process(&outcome(1)).unwrap_err().to_string();
+        stage.process(outcome(0)).expect("frame 0");
+        let e = stage.process(outcome(1)).unwrap_err().to_string();
         assert_eq!(e, "counting: log.mcap: disk full");
     }
 }

@@ -343,16 +343,10 @@ impl DirectoryWriter {
     fn bytes_of(&self, image: &EncodedImage) -> Result<(Vec<u8>, &'static str), RecordingError> {
         match image {
             EncodedImage::Compressed { format, bytes, .. } => Ok((bytes.clone(), format.extension())),
-            EncodedImage::Rgb8 {
-                width,
-                height,
-                pixels,
-                source,
-            } => {
-                let img = image::RgbImage::from_raw(*width, *height, pixels.clone()).ok_or_else(|| {
-                    RecordingError::write(&self.dir, format!("{source}: pixels do not fill {width}×{height}"))
-                })?;
-                let png = super::encode_png(&img).map_err(|e| RecordingError::write(&self.dir, e.to_string()))?;
+            EncodedImage::Rgb8 { .. } => {
+                let fail = |e: &dyn std::fmt::Display| RecordingError::write(&self.dir, e.to_string());
+                let img = super::decode_image(image, &Limits::default()).map_err(|e| fail(&e))?;
+                let png = super::encode_png(&img).map_err(|e| fail(&e))?;
                 Ok((png, "png"))
             }
         }
