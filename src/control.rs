@@ -311,6 +311,37 @@ pub struct Decision {
 
 /// The mixed controller of Fig. 4 with its self-calibration module E and switch W: feed
 /// it one frame at a time.
+///
+/// ```
+/// use stereoservo::control::Mode;
+/// use stereoservo::model::MarkerPixels;
+/// use stereoservo::sim::point::Scenario;
+/// use stereoservo::{CalibrationConfig, ControlConfig, ControllerKind, MixedController};
+///
+/// let scn = Scenario::paper();
+/// let mut ctl = MixedController::new(
+///     ControllerKind::Mixed,
+///     ControlConfig::default(),
+///     CalibrationConfig::default(),
+///     scn.rig_from_robot,
+///     scn.image_size_px,
+/// );
+/// let robot_mm = scn.start_robot_mm;
+/// let obs = MarkerPixels {
+///     target: scn.rig.project(&scn.target_rig_mm()).expect("target in view"),
+///     end_effector: scn.rig.project(&scn.rig_from_robot_point(&robot_mm)).expect("mark in view"),
+/// };
+/// // The robot holds still: one command once the station has its frames, image-based
+/// // because nothing is calibrated yet, and within the clamp.
+/// let commands: Vec<_> = (0..10)
+///     .map(|frame| ctl.on_frame(frame, &obs, robot_mm))
+///     .filter(|d| d.command_robot_mm.is_some())
+///     .collect();
+/// assert_eq!(commands.len(), 1);
+/// assert_eq!(commands[0].mode, Mode::Ibvs);
+/// let step = commands[0].command_robot_mm.expect("a command").norm();
+/// assert!(step > 0.0 && step <= ControlConfig::default().max_step_mm);
+/// ```
 #[derive(Debug, Clone)]
 pub struct MixedController {
     cfg: ControlConfig,

@@ -1,4 +1,4 @@
-//! The paper's core in closed loop (issue 2): Table III and the depth experiment of
+//! The paper's core in closed loop: Table III and the depth experiment of
 //! section VI-A in simulation, the switch's safety, and the clamp.
 
 use nalgebra::{Matrix3, Vector3};
@@ -8,7 +8,6 @@ use stereoservo::control::Controller;
 use stereoservo::experiments::{DepthExperiment, depth_experiment, run_controller, table_row};
 use stereoservo::model::MarkerPixels;
 use stereoservo::sim::point::{Scenario, SimConfig};
-use stereoservo::sim::rng::SimRng;
 
 const SEEDS: u64 = 20;
 
@@ -92,6 +91,24 @@ fn depth_experiment_at_half_a_pixel_is_within_10_mm_rms_at_every_depth() {
     }
 }
 
+/// Gaussian pixel noise for the tests here (xorshift64* and Box–Muller): any noise will
+/// do, the claims below hold for every draw.
+struct Noise(u64);
+
+impl Noise {
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        ((self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+
+    fn gaussian(&mut self, sigma: f64) -> f64 {
+        let (u1, u2) = (self.uniform(), self.uniform());
+        sigma * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+}
+
 /// Feeds the controller a robot that moves only sideways (no change in depth).
 #[test]
 fn pure_lateral_motion_never_calibrates_and_never_moves_by_pbvs() {
@@ -104,14 +121,14 @@ fn pure_lateral_motion_never_calibrates_and_never_moves_by_pbvs() {
         (640, 480),
     );
     let target = Vector3::new(40.0, 30.0, 1500.0);
-    let mut rng = SimRng::new(3);
+    let mut rng = Noise(0x9e37_79b9_7f4a_7c15);
     let mut frame = 0;
     let mut commands = 0;
     for k in 0..30 {
         // A square path in X and Y at a fixed depth.
         let q = Vector3::new(-100.0 + 20.0 * (k % 5) as f64, 80.0 - 20.0 * (k / 5 % 5) as f64, 1100.0);
         for _ in 0..10 {
-            let noisy = |p: Vector3<f64>, rng: &mut SimRng| {
+            let noisy = |p: Vector3<f64>, rng: &mut Noise| {
                 let s = scn.rig.project(&p).unwrap();
                 stereoservo::model::StereoPixels::from_array(s.as_array().map(|x| x + rng.gaussian(0.3)))
             };

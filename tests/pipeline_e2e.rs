@@ -1,4 +1,4 @@
-//! The front end end to end (issue 3): recordings in, threaded pipeline, summary out.
+//! The front end end to end: recordings in, threaded pipeline, summary out.
 
 use std::path::{Path, PathBuf};
 

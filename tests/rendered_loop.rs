@@ -1,4 +1,4 @@
-//! The closed loop with rendered images (issue 6): every frame rendered, through the real
+//! The closed loop with rendered images: every frame rendered, through the real
 //! vision front end, self-calibration and mixed control; recorded runs replay exactly.
 
 use stereoservo::config::AppConfig;

@@ -111,13 +111,13 @@ pub struct RunOptions {
 struct Decoded {
     seq: u64,
     pair: SourcePair,
-    images: Result<ImagePair, String>,
+    images: Result<ImagePair, crate::codec::FrameIssue>,
     decoded_at: Instant,
 }
 
 struct Segmented {
     decoded: Decoded,
-    detections: Result<MarkerDetections, String>,
+    detections: Result<MarkerDetections, crate::codec::FrameIssue>,
 }
 
 enum ControlOut {

@@ -125,7 +125,7 @@ mod tests {
         FrameOutcome {
             seq,
             frame: seq,
-            t_s: seq as f64 / 25.0,
+            t_s: seq as f64 / crate::recording::FRAME_RATE_HZ,
             robot_mm: None,
             images: None,
             detections: None,

@@ -12,7 +12,7 @@ use super::FrameOutcome;
 use super::source::{Feedback, SourceImage, SourcePair};
 use crate::calibration::{CalibrationConfig, CalibrationEstimate};
 use crate::control::{ControlConfig, ControllerKind, MixedController};
-use crate::recording::{Limits, decode_image};
+use crate::codec::{FrameIssue, Limits, decode_image};
 use crate::summary::{CalibrationSummary, FrameSummary};
 use crate::vision::{MarkerDetections, VisionConfig, detect_markers};
 
@@ -31,25 +31,25 @@ impl DecodeStage {
         Self { limits }
     }
 
-    fn one(&self, img: &SourceImage) -> Result<Arc<RgbImage>, String> {
+    fn one(&self, img: &SourceImage) -> Result<Arc<RgbImage>, FrameIssue> {
         match img {
             SourceImage::Decoded(i) => Ok(Arc::clone(i)),
-            SourceImage::Failed(reason) => Err(reason.clone()),
-            SourceImage::Encoded(e) => decode_image(e, &self.limits).map(Arc::new).map_err(|e| e.to_string()),
+            SourceImage::Failed(reason) => Err(FrameIssue::new(reason.clone())),
+            SourceImage::Encoded(e) => decode_image(e, &self.limits).map(Arc::new),
         }
     }
 
     /// Both images, or why the pair cannot be used (the skip reason).
-    pub fn process(&self, pair: &SourcePair) -> Result<ImagePair, String> {
+    pub fn process(&self, pair: &SourcePair) -> Result<ImagePair, FrameIssue> {
         let left = self.one(&pair.left);
         let right = self.one(&pair.right);
         match (left, right) {
             (Ok(l), Ok(r)) if l.dimensions() == r.dimensions() => Ok([l, r]),
-            (Ok(l), Ok(r)) => Err(format!(
+            (Ok(l), Ok(r)) => Err(FrameIssue(format!(
                 "left image {:?} and right image {:?} differ in size",
                 l.dimensions(),
                 r.dimensions()
-            )),
+            ))),
             (Err(e), _) | (_, Err(e)) => Err(e),
         }
     }
@@ -68,9 +68,9 @@ impl SegmentStage {
     }
 
     /// The four blobs, or why the frame is skipped.
-    pub fn process(&self, images: &ImagePair) -> Result<MarkerDetections, String> {
+    pub fn process(&self, images: &ImagePair) -> Result<MarkerDetections, FrameIssue> {
         let [l, r] = images;
-        detect_markers(l, r, &self.vision).map_err(|e| e.to_string())
+        detect_markers(l, r, &self.vision).map_err(|e| FrameIssue(e.to_string()))
     }
 }
 
@@ -99,9 +99,9 @@ pub struct ControlInput {
     /// The pair as the source sent it.
     pub pair: SourcePair,
     /// The decoded images.
-    pub images: Result<ImagePair, String>,
+    pub images: Result<ImagePair, FrameIssue>,
     /// The markers found.
-    pub detections: Result<MarkerDetections, String>,
+    pub detections: Result<MarkerDetections, FrameIssue>,
 }
 
 /// The stateful part of the run, in frame order: self-calibration and the mixed
@@ -149,7 +149,7 @@ impl ControlStage {
             summary: FrameSummary::skipped(pair.frame, ""),
         };
         outcome.summary = match (&detections, pair.robot_mm) {
-            (Err(reason), _) => FrameSummary::skipped(pair.frame, reason.clone()),
+            (Err(reason), _) => FrameSummary::skipped(pair.frame, reason.0.clone()),
             (Ok(_), None) => FrameSummary::skipped(pair.frame, "no robot reading"),
             (Ok(det), Some(robot)) if robot.iter().all(|x| x.is_finite()) => {
                 let obs = det.pixels();
@@ -218,18 +218,18 @@ mod tests {
     fn decode_stage_reports_the_failing_side_and_size_mismatches() {
         let stage = DecodeStage::new(Limits::default());
         assert!(stage.process(&pair(grey(8, 6), grey(8, 6), None)).is_ok());
-        let e = stage.process(&pair(grey(8, 6), grey(6, 8), None)).unwrap_err();
+        let e = stage.process(&pair(grey(8, 6), grey(6, 8), None)).unwrap_err().0;
         assert!(e.contains("differ in size"), "{e}");
         let e = stage
             .process(&pair(grey(8, 6), SourceImage::Failed("right image: missing file".into()), None))
             .unwrap_err();
-        assert_eq!(e, "right image: missing file");
+        assert_eq!(e.0, "right image: missing file");
         let corrupt = SourceImage::Encoded(EncodedImage::Compressed {
             format: CompressedFormat::Png,
             bytes: vec![0x89, b'P', b'N', b'G', 0, 0],
             source: "left image a.png".into(),
         });
-        let e = stage.process(&pair(corrupt, grey(8, 6), None)).unwrap_err();
+        let e = stage.process(&pair(corrupt, grey(8, 6), None)).unwrap_err().0;
         assert!(e.contains("a.png"), "{e}");
     }
 
@@ -238,7 +238,7 @@ mod tests {
         let stage = SegmentStage::new(VisionConfig::default());
         let SourceImage::Decoded(img) = grey(64, 48) else { unreachable!() };
         let e = stage.process(&[Arc::clone(&img), img]).unwrap_err();
-        assert!(!e.is_empty());
+        assert!(!e.0.is_empty());
     }
 
     #[test]
@@ -254,8 +254,8 @@ mod tests {
         let out = stage.process(ControlInput {
             seq: 0,
             pair: pair(grey(8, 6), grey(8, 6), None),
-            images: Err("left image: missing file".into()),
-            detections: Err("left image: missing file".into()),
+            images: Err(FrameIssue::new("left image: missing file")),
+            detections: Err(FrameIssue::new("left image: missing file")),
         });
         assert_eq!(out.summary.skipped.as_deref(), Some("left image: missing file"));
         assert!(out.images.is_none() && out.decision.is_none());

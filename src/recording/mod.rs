@@ -162,6 +162,15 @@ impl RecordingSource for Recording {
 }
 
 /// Opens a recording: a directory is the directory form, a `.mcap` file the MCAP form.
+///
+/// ```
+/// use stereoservo::recording::{RecordingEvent, RecordingSource, open_recording};
+/// let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/paper");
+/// let recording = open_recording(&dir).expect("the bundled recording");
+/// assert_eq!((recording.meta().image_width, recording.meta().image_height), (640, 480));
+/// let frames = recording.filter(|e| matches!(e, RecordingEvent::Frame(_))).count();
+/// assert!(frames > 0);
+/// ```
 pub fn open_recording(path: &Path) -> Result<Recording, RecordingError> {
     let md = std::fs::metadata(path).map_err(|e| RecordingError::io("cannot open", path, e))?;
     if md.is_dir() {

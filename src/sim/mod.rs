@@ -4,5 +4,8 @@
 pub mod closed_loop;
 pub mod point;
 pub mod render;
+#[cfg(feature = "bench-internals")]
 pub mod rng;
+#[cfg(not(feature = "bench-internals"))]
+pub(crate) mod rng;
 pub mod silhouette;
