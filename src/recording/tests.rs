@@ -377,22 +377,27 @@ fn mcap_raw_images_rgb8_and_bgr8() {
     assert_eq!(pairs[1].robot_mm, None);
 }
 
+/// Frame `i` of two tiny PNGs at 25 Hz, with the robot reading of [`robot`].
+fn write_tiny_frame(w: &mut McapWriter, i: u64) {
+    w.write_frame(&EncodedFrame {
+        frame: i,
+        t_s: i as f64 * 0.04,
+        robot_mm: robot(i),
+        left: &tiny_png(1),
+        left_ext: "png",
+        right: &tiny_png(2),
+        right_ext: "png",
+    })
+    .unwrap();
+}
+
 #[test]
 fn unpaired_left_frame_and_mono8_are_frame_issues() {
     let tmp = tempfile::tempdir().unwrap();
     let path = tmp.path().join("odd.mcap");
     let mut w = McapWriter::create(&path, &meta()).unwrap();
     for i in 0..3u64 {
-        w.write_frame(&EncodedFrame {
-            frame: i,
-            t_s: i as f64 * 0.04,
-            robot_mm: robot(i),
-            left: &tiny_png(1),
-            left_ext: "png",
-            right: &tiny_png(2),
-            right_ext: "png",
-        })
-            .unwrap();
+        write_tiny_frame(&mut w, i);
     }
     let mono = ros2::Image {
         height: H,
@@ -422,16 +427,7 @@ fn truncated_case(options: McapWriteOptions) {
     let path = tmp.path().join("cut.mcap");
     let mut w = McapWriter::create_with_options(&path, &meta(), options).unwrap();
     for i in 0..10u64 {
-        w.write_frame(&EncodedFrame {
-            frame: i,
-            t_s: i as f64 * 0.04,
-            robot_mm: robot(i),
-            left: &tiny_png(1),
-            left_ext: "png",
-            right: &tiny_png(2),
-            right_ext: "png",
-        })
-            .unwrap();
+        write_tiny_frame(&mut w, i);
     }
     w.finish(None).unwrap();
     let bytes = fs::read(&path).unwrap();
