@@ -112,8 +112,18 @@ impl AppConfig {
         Self::from_toml(&text, path)
     }
 
-    /// Parses a configuration; `path` names it in errors.
+    /// Parses a configuration and checks every value against its domain
+    /// ([`AppConfig::validate`]); `path` names it in errors.
     pub fn from_toml(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let config: Self = Self::parse(text, path)?;
+        config.validate().map_err(|message| ConfigError::Invalid {
+            path: path.display().to_string(),
+            message,
+        })?;
+        Ok(config)
+    }
+
+    fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
         toml::from_str(text).map_err(|e| ConfigError::Invalid {
             path: path.display().to_string(),
             message: e
@@ -126,9 +136,187 @@ impl AppConfig {
     }
 }
 
+/// Collects the first value found outside its domain, as "[table] key = value: must be …".
+struct Domain {
+    table: &'static str,
+    error: Option<String>,
+}
+
+impl Domain {
+    fn table(table: &'static str) -> Self {
+        Self { table, error: None }
+    }
+
+    fn require(&mut self, key: &str, value: impl std::fmt::Debug, ok: bool, allowed: &str) -> &mut Self {
+        if !ok && self.error.is_none() {
+            self.error = Some(format!("[{}] {key} = {value:?}: must be {allowed}", self.table));
+        }
+        self
+    }
+
+    /// A finite number in `[lo, hi]`.
+    fn range(&mut self, key: &str, v: f64, lo: f64, hi: f64) -> &mut Self {
+        let allowed = format!("a finite number in [{lo}, {hi}]");
+        self.require(key, v, v.is_finite() && (lo..=hi).contains(&v), &allowed)
+    }
+
+    /// A finite number > 0.
+    fn positive(&mut self, key: &str, v: f64) -> &mut Self {
+        self.require(key, v, v.is_finite() && v > 0.0, "a finite number > 0")
+    }
+
+    /// A finite number ≥ 0.
+    fn non_negative(&mut self, key: &str, v: f64) -> &mut Self {
+        self.require(key, v, v.is_finite() && v >= 0.0, "a finite number >= 0")
+    }
+
+    /// A count in `[lo, hi]`.
+    fn count(&mut self, key: &str, v: usize, lo: usize, hi: usize) -> &mut Self {
+        self.require(key, v, (lo..=hi).contains(&v), &format!("a whole number in [{lo}, {hi}]"))
+    }
+
+    fn done(&mut self) -> Result<(), String> {
+        self.error.take().map_or(Ok(()), Err)
+    }
+}
+
+impl AppConfig {
+    /// Checks every value of the stages' tables against its domain: a NaN, infinite or
+    /// negative step clamp, a gain that makes the proportional laws diverge, a window
+    /// that cannot calibrate, zero workers, … The error names the table, the key, the
+    /// value and what is allowed. (`[render]` is checked when a renderer is made.)
+    pub fn validate(&self) -> Result<(), String> {
+        validate_control(&self.control)?;
+        validate_calibration(&self.calibration)?;
+        validate_vision(&self.vision)?;
+        let p = &self.pipeline;
+        Domain::table("pipeline")
+            .count("decode_workers", p.decode_workers, 1, 64)
+            .count("segment_workers", p.segment_workers, 1, 64)
+            .count("channel_capacity", p.channel_capacity, 1, 1024)
+            .done()
+    }
+}
+
+fn validate_control(c: &ControlConfig) -> Result<(), String> {
+    let mut d = Domain::table("control");
+    // The proportional step u = −K e converges for 0 < K < 2 per axis, and oscillates
+    // without end at K = 2.
+    for (k, v) in c.kp1.iter().enumerate() {
+        d.require(&format!("kp1[{k}]"), v, v.is_finite() && *v > 0.0 && *v < 2.0, "a number in (0, 2)");
+    }
+    for (k, v) in c.kp2.iter().enumerate() {
+        d.require(&format!("kp2[{k}]"), v, v.is_finite() && *v > 0.0 && *v < 2.0, "a number in (0, 2)");
+    }
+    for (k, v) in c.k_prime_p2.iter().enumerate() {
+        d.non_negative(&format!("k_prime_p2[{k}]"), *v);
+    }
+    for (k, v) in c.r_star_rig_mm.iter().enumerate() {
+        d.require(&format!("r_star_rig_mm[{k}]"), v, v.is_finite(), "a finite number");
+    }
+    d.positive("nominal.ku_px", c.nominal.ku_px)
+        .positive("nominal.baseline_mm", c.nominal.baseline_mm)
+        .positive("nominal.target_depth_mm", c.nominal.target_depth_mm)
+        .positive("max_step_mm", c.max_step_mm)
+        .positive("arrival_tolerance_mm", c.arrival_tolerance_mm)
+        .positive("arrival_tolerance_px", c.arrival_tolerance_px)
+        .non_negative("pbvs_axis_max_sigma_mm", c.pbvs_axis_max_sigma_mm)
+        .non_negative("pbvs_axis_max_rel_sigma", c.pbvs_axis_max_rel_sigma)
+        .count("frames_per_step", c.frames_per_step, 1, 10_000)
+        .non_negative("ibvs_excitation_mm", c.ibvs_excitation_mm)
+        .done()
+}
+
+fn validate_calibration(c: &CalibrationConfig) -> Result<(), String> {
+    let ordered = |r: [f64; 2]| r.iter().all(|x| x.is_finite()) && r[0] < r[1];
+    Domain::table("calibration")
+        // Eqs. (24)–(27) need three stations.
+        .count("window_stations", c.window_stations, 3, 10_000)
+        .non_negative("station_tolerance_mm", c.station_tolerance_mm)
+        .non_negative("min_depth_span_mm", c.min_depth_span_mm)
+        .positive("max_residual_px", c.max_residual_px)
+        .positive("max_rel_sigma_zp", c.max_rel_sigma_zp)
+        .positive("max_rel_sigma_p7", c.max_rel_sigma_p7)
+        .require("max_condition", c.max_condition, c.max_condition > 0.0, "a number > 0")
+        .require("p5_range_px", c.p5_range_px, ordered(c.p5_range_px), "[low, high] with low < high")
+        .require(
+            "zp_range_mm",
+            c.zp_range_mm,
+            ordered(c.zp_range_mm) && c.zp_range_mm[0] > 0.0,
+            "[low, high] with 0 < low < high",
+        )
+        .count("refine_iterations", c.refine_iterations, 1, 10_000)
+        .non_negative("min_noise_px", c.min_noise_px)
+        .positive("principal_point_prior_sigma_px", c.principal_point_prior_sigma_px)
+        .positive("focal_length_prior_px", c.focal_length_prior_px)
+        .positive("focal_length_prior_sigma_px", c.focal_length_prior_sigma_px)
+        .done()
+}
+
+fn validate_vision(v: &VisionConfig) -> Result<(), String> {
+    let mut d = Domain::table("vision");
+    for (name, c) in [("target", &v.target), ("end_effector", &v.end_effector)] {
+        d.require(
+            &format!("{name}.hue_min_deg"),
+            c.hue_min_deg,
+            c.hue_min_deg.is_finite() && (0.0..360.0).contains(&c.hue_min_deg),
+            "a number in [0, 360)",
+        )
+        .require(
+            &format!("{name}.hue_max_deg"),
+            c.hue_max_deg,
+            c.hue_max_deg.is_finite() && (0.0..360.0).contains(&c.hue_max_deg),
+            "a number in [0, 360)",
+        )
+        .range(&format!("{name}.min_saturation"), c.min_saturation, 0.0, 1.0);
+    }
+    d.require("min_area_px", v.min_area_px, v.min_area_px >= 1, "at least 1")
+        .require(
+            "max_area_px",
+            v.max_area_px,
+            v.max_area_px >= v.min_area_px,
+            "at least min_area_px",
+        )
+        .range("min_roundness", v.min_roundness, 0.0, 1.0)
+        .range("ambiguity_ratio", v.ambiguity_ratio, 0.0, 1.0)
+        .done()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn refused(toml: &str) -> String {
+        AppConfig::from_toml(toml, Path::new("c.toml")).expect_err(toml).to_string()
+    }
+
+    #[test]
+    fn defaults_and_the_bundled_configs_validate() {
+        assert_eq!(AppConfig::default().validate(), Ok(()));
+        for f in ["fixtures/fixture.toml", "fixtures/pre-grasp.toml"] {
+            let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(f);
+            AppConfig::read(&path).unwrap_or_else(|e| panic!("{f}: {e}"));
+        }
+    }
+
+    #[test]
+    fn values_outside_their_domain_are_refused_naming_file_table_and_key() {
+        for (toml, key) in [
+            ("[control]\nmax_step_mm = nan\n", "[control] max_step_mm"),
+            ("[control]\nmax_step_mm = inf\n", "[control] max_step_mm"),
+            ("[control]\nmax_step_mm = -10.0\n", "[control] max_step_mm"),
+            ("[control]\nkp1 = [0.5, 2.5, 0.5]\n", "[control] kp1[1]"),
+            ("[control]\nframes_per_step = 0\n", "[control] frames_per_step"),
+            ("[calibration]\nwindow_stations = 2\n", "[calibration] window_stations"),
+            ("[calibration]\nzp_range_mm = [2000.0, 100.0]\n", "[calibration] zp_range_mm"),
+            ("[pipeline]\ndecode_workers = 0\n", "[pipeline] decode_workers"),
+            ("[vision]\nmin_roundness = 1.5\n", "[vision] min_roundness"),
+            ("[vision.target]\nmin_saturation = nan\n", "[vision] target.min_saturation"),
+        ] {
+            let e = refused(toml);
+            assert!(e.contains("c.toml") && e.contains(key) && e.contains("must be"), "{toml}: {e}");
+        }
+    }
 
     #[test]
     fn partial_config_keeps_defaults_and_unknown_keys_are_refused() {
