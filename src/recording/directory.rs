@@ -31,13 +31,20 @@ pub(crate) fn open(dir: &Path) -> Result<(RecordingMeta, Option<Truth>, DirFrame
     let meta = RecordingMeta::from_json(&text, &meta_path)?;
     let rows = read_frames_csv(&dir.join("frames.csv"))?;
     let truth_path = dir.join("truth.json");
-    let truth = if truth_path.exists() {
-        Some(Truth::read(&truth_path)?)
-    } else {
-        None
+    // The estimator never needs the truth: a truth.json that does not read is reported
+    // and the recording is processed without it.
+    let mut notes = Vec::new();
+    let truth = match truth_path.exists().then(|| Truth::read(&truth_path)) {
+        Some(Ok(t)) => Some(t),
+        Some(Err(e)) => {
+            notes.push(format!("{e}; processed without ground truth"));
+            None
+        }
+        None => None,
     };
     let root = fs::canonicalize(dir).map_err(|e| RecordingError::io("cannot open", dir, e))?;
     let frames = DirFrames {
+        notes: notes.into_iter(),
         root,
         rows: rows.into_iter(),
         limits: meta.limits(),
@@ -139,6 +146,7 @@ pub fn read_frames_csv(path: &Path) -> Result<Vec<FrameEntry>, RecordingError> {
 
 /// The frames of a directory recording; images are read when their frame is reached.
 pub(crate) struct DirFrames {
+    notes: std::vec::IntoIter<String>,
     root: PathBuf,
     rows: std::vec::IntoIter<FrameEntry>,
     limits: Limits,
@@ -154,6 +162,9 @@ impl Iterator for DirFrames {
     type Item = RecordingEvent;
 
     fn next(&mut self) -> Option<RecordingEvent> {
+        if let Some(note) = self.notes.next() {
+            return Some(RecordingEvent::Note(note));
+        }
         let row = self.rows.next()?;
         Some(RecordingEvent::Frame(RawPair {
             frame: row.frame,

@@ -16,6 +16,11 @@ pub const FORMAT_V1: &str = "stereo-recording/1";
 /// simulators' frames.
 pub const FRAME_RATE_HZ: f64 = 25.0;
 
+/// The lowest frame rate a recording may declare, Hz.
+pub const MIN_FPS: f64 = 0.1;
+/// The highest frame rate a recording may declare, Hz.
+pub const MAX_FPS: f64 = 1000.0;
+
 /// Which colour marks which point.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Markers {
@@ -68,13 +73,14 @@ impl RecordingMeta {
         Limits::for_size(self.image_width, self.image_height)
     }
 
-    /// Checks the values: positive finite fps, non-zero size, `rig_from_robot` a
+    /// Checks the values: fps in [0.1, 1000] (the timing arithmetic of pairing and real-time
+    /// replay stays in range), non-zero size, `rig_from_robot` a
     /// rotation (orthonormal with determinant +1, to 1e-3). `path` names the source.
     pub fn validate(&self, path: &Path) -> Result<(), RecordingError> {
-        if !(self.fps.is_finite() && self.fps > 0.0) {
+        if !(MIN_FPS..=MAX_FPS).contains(&self.fps) {
             return Err(RecordingError::invalid(
                 path,
-                format!("fps must be a positive number, not {}", self.fps),
+                format!("fps must be a number in [{MIN_FPS}, {MAX_FPS}], not {}", self.fps),
             ));
         }
         if self.image_width == 0 || self.image_height == 0 {

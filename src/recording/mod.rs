@@ -10,7 +10,8 @@
 //! `recording.json`, malformed `frames.csv`, not an MCAP file) is a [`RecordingError`].
 //!
 //! Choices where the spec is silent:
-//! - `recording.json`: `image_width`/`image_height` are required; `fps` defaults to 25,
+//! - `recording.json`: `image_width`/`image_height` are required; `fps` defaults to 25
+//!   and must lie in [0.1, 1000],
 //!   `rig_from_robot` to identity (it must be a rotation to 1e-3), `markers` to red
 //!   end-effector / yellow target. Unknown fields are ignored.
 //! - `frames.csv`: the header must be exactly the spec's; cells are trimmed; `t_s` must not
@@ -29,6 +30,8 @@
 //! - MCAP writing: metadata record first (a cut file keeps it), 1 MiB chunks, no
 //!   compression, ROS 2 profile; truth as the attachment `truth.json`; stamps are `t_s`
 //!   from 0 (not wall-clock time); frame ids `stereo_left`, `stereo_right`, `robot_base`.
+//! - A `truth.json` (or truth attachment) that does not read is a
+//!   [`RecordingEvent::Note`]: the recording is processed without ground truth.
 //! - Writers refuse to overwrite an existing recording / file.
 //! - [`convert`] leaves out frames with an unreadable side (listed in the report); raw
 //!   MCAP images become PNG files.

@@ -95,6 +95,44 @@ fn directory_round_trip() {
 }
 
 #[test]
+fn a_corrupt_truth_is_noted_and_the_frames_are_still_read() {
+    let tmp = tempfile::tempdir().unwrap();
+    make_dir(tmp.path(), 3);
+    fs::write(tmp.path().join("truth.json"), "{ \"rig\": ").unwrap();
+    let rec = open_recording(tmp.path()).expect("a bad truth.json does not make the recording unreadable");
+    assert!(rec.truth().is_none());
+    let events: Vec<RecordingEvent> = rec.collect();
+    let RecordingEvent::Note(note) = &events[0] else { panic!("{:?}", events[0]) };
+    assert!(note.contains("truth.json") && note.contains("without ground truth"), "{note}");
+    assert_eq!(events.iter().filter(|e| matches!(e, RecordingEvent::Frame(_))).count(), 3);
+    // The same in the MCAP form: the attachment is noted, the frames are read.
+    let mcap = tmp.path().join("bad-truth.mcap");
+    let mut w = McapWriter::create(&mcap, &meta()).unwrap();
+    for i in 0..3u64 {
+        write_tiny_frame(&mut w, i);
+    }
+    let mut truth = Truth::from_rig(&StereoRig::paper_nominal(), [40.0, 30.0, 1900.0]);
+    truth.rig.baseline_mm = f64::NAN; // serialises as null: not a truth that reads back
+    w.finish(Some(&truth)).unwrap();
+    let rec = open_recording(&mcap).expect("a bad truth attachment does not make the file unreadable");
+    assert!(rec.truth().is_none());
+    let events: Vec<RecordingEvent> = rec.collect();
+    assert!(matches!(&events[0], RecordingEvent::Note(n) if n.contains("without ground truth")), "{:?}", events[0]);
+    assert_eq!(events.iter().filter(|e| matches!(e, RecordingEvent::Frame(_))).count(), 3);
+}
+
+#[test]
+fn a_frame_rate_outside_its_range_is_refused() {
+    for fps in ["1e-9", "0.0", "1e6", "-25"] {
+        let text = format!("{{\"format\": \"stereo-recording/1\", \"fps\": {fps}, \"image_width\": 8, \"image_height\": 6}}");
+        let e = RecordingMeta::from_json(&text, Path::new("recording.json")).expect_err(fps).to_string();
+        assert!(e.contains("recording.json") && e.contains("fps must be a number in [0.1, 1000]"), "{fps}: {e}");
+    }
+    let ok = "{\"format\": \"stereo-recording/1\", \"fps\": 0.1, \"image_width\": 8, \"image_height\": 6}";
+    assert!(RecordingMeta::from_json(ok, Path::new("recording.json")).is_ok());
+}
+
+#[test]
 fn missing_file_is_that_frames_issue() {
     let tmp = tempfile::tempdir().unwrap();
     make_dir(tmp.path(), 4);

@@ -21,7 +21,7 @@ pub(super) struct Paired {
     pub(super) stamp_ns: i64,
     pub(super) left: Result<ImgRec, FrameIssue>,
     pub(super) right: Result<ImgRec, FrameIssue>,
-    pub(super) robot: Option<(i64, Vector3<f64>)>,
+    pub(super) robot: Option<(u64, Vector3<f64>)>,
 }
 
 /// Pairs left and right images one-to-one by nearest stamp within half a frame period
@@ -34,12 +34,12 @@ pub(super) fn pair(mut lefts: Vec<ImgRec>, mut rights: Vec<ImgRec>, robots: Vec<
     let tol = (1e9 / (2.0 * fps)).round() as i64;
     let mut candidates = Vec::new();
     for (i, l) in lefts.iter().enumerate() {
-        let start = rights.partition_point(|r| r.stamp_ns < l.stamp_ns - tol);
+        let start = rights.partition_point(|r| r.stamp_ns < l.stamp_ns.saturating_sub(tol));
         for (j, r) in rights.iter().enumerate().skip(start) {
-            if r.stamp_ns > l.stamp_ns + tol {
+            if r.stamp_ns > l.stamp_ns.saturating_add(tol) {
                 break;
             }
-            candidates.push(((r.stamp_ns - l.stamp_ns).abs(), i, j));
+            candidates.push((r.stamp_ns.abs_diff(l.stamp_ns), i, j));
         }
     }
     candidates.sort_unstable();
@@ -78,12 +78,12 @@ pub(super) fn pair(mut lefts: Vec<ImgRec>, mut rights: Vec<ImgRec>, robots: Vec<
             let k = frames.partition_point(|f| f.stamp_ns < t);
             let nearest = if k == 0 {
                 0
-            } else if k == frames.len() || t - frames[k - 1].stamp_ns <= frames[k].stamp_ns - t {
+            } else if k == frames.len() || t.abs_diff(frames[k - 1].stamp_ns) <= frames[k].stamp_ns.abs_diff(t) {
                 k - 1
             } else {
                 k
             };
-            let dt = (t - frames[nearest].stamp_ns).abs();
+            let dt = t.abs_diff(frames[nearest].stamp_ns);
             let slot = &mut frames[nearest].robot;
             if slot.is_none_or(|(d, _)| dt < d) {
                 *slot = Some((dt, p));

@@ -42,7 +42,7 @@ enum Slot {
 struct PlannedFrame {
     stamp_ns: i64,
     sides: [Slot; 2],
-    robot: Option<(i64, Vector3<f64>)>,
+    robot: Option<(u64, Vector3<f64>)>,
 }
 
 /// Size of each read from the file.
@@ -378,8 +378,13 @@ impl<'a> IndexPass<'a> {
             }
             Record::Metadata(m) if m.name == METADATA_NAME => self.meta_map = Some(m.metadata),
             Record::Attachment { header, data, .. } if header.name == TRUTH_ATTACHMENT => {
+                // The estimator never needs the truth: one that does not read is reported
+                // and the recording is processed without it.
                 let text = String::from_utf8_lossy(&data);
-                self.truth = Some(Truth::from_json(&text, &self.path.join(TRUTH_ATTACHMENT))?);
+                match Truth::from_json(&text, &self.path.join(TRUTH_ATTACHMENT)) {
+                    Ok(t) => self.truth = Some(t),
+                    Err(e) => self.notes.push(format!("{e}; processed without ground truth")),
+                }
             }
             Record::DataEnd(_) => self.data_end = true,
             Record::Message { header, data } => self.message(header.channel_id, header.log_time, &data),
