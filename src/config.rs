@@ -300,6 +300,22 @@ mod tests {
     }
 
     #[test]
+    fn a_partial_marker_table_keeps_that_markers_defaults_and_typos_are_refused() {
+        let c = AppConfig::from_toml("[vision.target]\nmin_saturation = 0.5\n", Path::new("c.toml")).unwrap();
+        let yellow = crate::vision::ColorClass::yellow();
+        assert_eq!((c.vision.target.hue_min_deg, c.vision.target.hue_max_deg), (yellow.hue_min_deg, yellow.hue_max_deg));
+        assert_eq!(c.vision.target.min_saturation, 0.5);
+        assert_eq!(c.vision.end_effector, crate::vision::ColorClass::red());
+        for (toml, key) in [
+            ("[vision]\nmin_area = 80\n", "min_area"),
+            ("[vision.target]\nhue_min = 40.0\n", "hue_min"),
+        ] {
+            let e = refused(toml);
+            assert!(e.contains("c.toml") && e.contains(key), "{toml}: {e}");
+        }
+    }
+
+    #[test]
     fn values_outside_their_domain_are_refused_naming_file_table_and_key() {
         for (toml, key) in [
             ("[control]\nmax_step_mm = nan\n", "[control] max_step_mm"),

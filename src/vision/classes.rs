@@ -19,7 +19,7 @@ use super::prefilter::Prefilter;
 /// made in these terms; the value threshold only removes dark pixels whose hue is
 /// noise.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct ColorClass {
     /// Lower end of the hue range, degrees in [0, 360).
     pub hue_min_deg: f64,
@@ -85,14 +85,48 @@ impl ColorClass {
     }
 }
 
+/// A `[vision.target]` or `[vision.end_effector]` table: every field optional, each
+/// missing one taken from that marker's own default class (not from another marker's).
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ColorClassTable {
+    hue_min_deg: Option<f64>,
+    hue_max_deg: Option<f64>,
+    min_saturation: Option<f64>,
+    min_value: Option<u8>,
+}
+
+impl ColorClassTable {
+    fn over(self, base: ColorClass) -> ColorClass {
+        ColorClass {
+            hue_min_deg: self.hue_min_deg.unwrap_or(base.hue_min_deg),
+            hue_max_deg: self.hue_max_deg.unwrap_or(base.hue_max_deg),
+            min_saturation: self.min_saturation.unwrap_or(base.min_saturation),
+            min_value: self.min_value.unwrap_or(base.min_value),
+        }
+    }
+}
+
+fn target_class<'de, D: serde::Deserializer<'de>>(d: D) -> Result<ColorClass, D::Error> {
+    Ok(ColorClassTable::deserialize(d)?.over(ColorClass::yellow()))
+}
+
+fn end_effector_class<'de, D: serde::Deserializer<'de>>(d: D) -> Result<ColorClass, D::Error> {
+    Ok(ColorClassTable::deserialize(d)?.over(ColorClass::red()))
+}
+
 /// Parameters of the marker detector, loadable from a `[vision]` TOML table; every
-/// missing field takes its default.
+/// missing field takes its default, and an unknown one is refused.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct VisionConfig {
-    /// Colour of the target P. Default: [`ColorClass::yellow`].
+    /// Colour of the target P. Default: [`ColorClass::yellow`]; a partial table fills
+    /// its missing fields from it.
+    #[serde(deserialize_with = "target_class")]
     pub target: ColorClass,
-    /// Colour of the end-effector mark Q. Default: [`ColorClass::red`].
+    /// Colour of the end-effector mark Q. Default: [`ColorClass::red`]; a partial table
+    /// fills its missing fields from it.
+    #[serde(deserialize_with = "end_effector_class")]
     pub end_effector: ColorClass,
     /// Smallest accepted blob, pixels. Default 50 (a disc of radius 4 px; the red
     /// mark is ≥ 8 px in radius, i.e. ≥ 200 px, in the working range).

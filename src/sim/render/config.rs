@@ -16,7 +16,7 @@ pub struct SphereStyle {
 
 /// Background: a grey with a mild low-frequency texture.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct BackgroundStyle {
     /// Mean colour, 8-bit RGB. Default (110, 110, 110).
     pub rgb: [u8; 3],
@@ -39,7 +39,7 @@ impl Default for BackgroundStyle {
 
 /// Lighting of the spheres (the background and clutter are not shaded).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct LightStyle {
     /// Direction towards the light in the rig frame (need not be unit). Default
     /// (−0.45, −0.6, −0.65): from the upper left, on the camera side.
@@ -68,7 +68,7 @@ impl Default for LightStyle {
 
 /// Distractor blobs: flat-shaded ellipses of neighbouring hues at fixed seeded positions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct ClutterConfig {
     /// Number of blobs per camera. Default 0 (no clutter).
     pub count: usize,
@@ -102,7 +102,7 @@ impl Default for ClutterConfig {
 
 /// Multiplicative illumination gain, applied to the whole image before the noise.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct LightingRamp {
     /// Spatial ramp a: the gain goes linearly from 1 − a to 1 + a across the image
     /// (0.2 for ±20 %). Default 0 (off).
@@ -154,7 +154,7 @@ impl ImageEncoding {
 
 /// Everything about how a frame pair looks. Every field has a default (see each).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct RenderConfig {
     /// Image width, pixels. Default 640.
     pub width: u32,
