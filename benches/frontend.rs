@@ -25,8 +25,8 @@ use image::{GrayImage, Luma, RgbImage};
 use imageproc::region_labelling::{Connectivity, connected_components};
 use nalgebra::{Matrix3, Vector3};
 use stereoservo::calibration::{
-    CalibrationConfig, ParameterPrior, RelativePositionEstimator, Station, UsableCalibration, WindowData,
-    calibrate, estimate_relative_position, linear_p1_p5,
+    CalibrationConfig, ParameterPrior, RelativePositionEstimator, Station, UsableCalibration, WindowData, calibrate,
+    estimate_relative_position, linear_p1_p5,
 };
 use stereoservo::model::{MarkerPixels, estimate_r_pq_rig_mm};
 use stereoservo::recording::{CompressedFormat, EncodedImage, RecordingMeta, decode_image};
@@ -249,14 +249,10 @@ fn calibration(c: &mut Criterion) {
         b.iter(|| estimate_r_pq_rig_mm(black_box(&p), black_box(&obs)))
     });
     g.bench_function("ours_window_estimator", |b| {
-        b.iter(|| {
-            estimate_relative_position(black_box(&data), last, RelativePositionEstimator::Window, &without_cov)
-        })
+        b.iter(|| estimate_relative_position(black_box(&data), last, RelativePositionEstimator::Window, &without_cov))
     });
     g.bench_function("ours_window_estimator_with_covariance", |b| {
-        b.iter(|| {
-            estimate_relative_position(black_box(&data), last, RelativePositionEstimator::Window, &with_cov)
-        })
+        b.iter(|| estimate_relative_position(black_box(&data), last, RelativePositionEstimator::Window, &with_cov))
     });
     g.finish();
 }

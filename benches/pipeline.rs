@@ -66,7 +66,9 @@ fn pipeline(c: &mut Criterion) {
         g.throughput(Throughput::Elements(pairs));
         g.sample_size(10);
         g.bench_function("ours_pipeline", |b| {
-            b.iter(|| process_recording(&path, AppConfig::default().stages(), false, Vec::new(), None).expect("process"))
+            b.iter(|| {
+                process_recording(&path, AppConfig::default().stages(), false, Vec::new(), None).expect("process")
+            })
         });
         g.bench_function("baseline_plain_loop_one_thread", |b| b.iter(|| plain_loop(&path)));
         g.finish();

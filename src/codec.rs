@@ -199,7 +199,6 @@ pub fn decode_image(image: &EncodedImage, limits: &Limits) -> Result<RgbImage, F
     }
 }
 
-
 /// An image that could not be encoded.
 #[derive(Debug, thiserror::Error)]
 #[error("cannot encode {format}: {source}")]
@@ -217,7 +216,12 @@ pub fn encode_png(image: &RgbImage) -> Result<Vec<u8>, EncodeError> {
     use image::ImageEncoder;
     let mut out = Vec::new();
     image::codecs::png::PngEncoder::new(&mut out)
-        .write_image(image.as_raw(), image.width(), image.height(), image::ExtendedColorType::Rgb8)
+        .write_image(
+            image.as_raw(),
+            image.width(),
+            image.height(),
+            image::ExtendedColorType::Rgb8,
+        )
         .map_err(|source| EncodeError { format: "PNG", source })?;
     Ok(out)
 }
@@ -229,7 +233,12 @@ pub fn encode_png_fast(image: &RgbImage) -> Result<Vec<u8>, EncodeError> {
     use image::codecs::png::{CompressionType, FilterType, PngEncoder};
     let mut out = Vec::with_capacity(image.as_raw().len() / 4);
     PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Sub)
-        .write_image(image.as_raw(), image.width(), image.height(), image::ExtendedColorType::Rgb8)
+        .write_image(
+            image.as_raw(),
+            image.width(),
+            image.height(),
+            image::ExtendedColorType::Rgb8,
+        )
         .map_err(|source| EncodeError { format: "PNG", source })?;
     Ok(out)
 }
@@ -239,7 +248,12 @@ pub fn encode_jpeg(image: &RgbImage, quality: u8) -> Result<Vec<u8>, EncodeError
     use image::ImageEncoder;
     let mut out = Vec::new();
     image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality)
-        .write_image(image.as_raw(), image.width(), image.height(), image::ExtendedColorType::Rgb8)
+        .write_image(
+            image.as_raw(),
+            image.width(),
+            image.height(),
+            image::ExtendedColorType::Rgb8,
+        )
         .map_err(|source| EncodeError { format: "JPEG", source })?;
     Ok(out)
 }

@@ -172,7 +172,12 @@ impl Domain {
 
     /// A count in `[lo, hi]`.
     fn count(&mut self, key: &str, v: usize, lo: usize, hi: usize) -> &mut Self {
-        self.require(key, v, (lo..=hi).contains(&v), &format!("a whole number in [{lo}, {hi}]"))
+        self.require(
+            key,
+            v,
+            (lo..=hi).contains(&v),
+            &format!("a whole number in [{lo}, {hi}]"),
+        )
     }
 
     fn done(&mut self) -> Result<(), String> {
@@ -203,10 +208,20 @@ fn validate_control(c: &ControlConfig) -> Result<(), String> {
     // The proportional step u = −K e converges for 0 < K < 2 per axis, and oscillates
     // without end at K = 2.
     for (k, v) in c.kp1.iter().enumerate() {
-        d.require(&format!("kp1[{k}]"), v, v.is_finite() && *v > 0.0 && *v < 2.0, "a number in (0, 2)");
+        d.require(
+            &format!("kp1[{k}]"),
+            v,
+            v.is_finite() && *v > 0.0 && *v < 2.0,
+            "a number in (0, 2)",
+        );
     }
     for (k, v) in c.kp2.iter().enumerate() {
-        d.require(&format!("kp2[{k}]"), v, v.is_finite() && *v > 0.0 && *v < 2.0, "a number in (0, 2)");
+        d.require(
+            &format!("kp2[{k}]"),
+            v,
+            v.is_finite() && *v > 0.0 && *v < 2.0,
+            "a number in (0, 2)",
+        );
     }
     for (k, v) in c.k_prime_p2.iter().enumerate() {
         d.non_negative(&format!("k_prime_p2[{k}]"), *v);
@@ -238,7 +253,12 @@ fn validate_calibration(c: &CalibrationConfig) -> Result<(), String> {
         .positive("max_rel_sigma_zp", c.max_rel_sigma_zp)
         .positive("max_rel_sigma_p7", c.max_rel_sigma_p7)
         .require("max_condition", c.max_condition, c.max_condition > 0.0, "a number > 0")
-        .require("p5_range_px", c.p5_range_px, ordered(c.p5_range_px), "[low, high] with low < high")
+        .require(
+            "p5_range_px",
+            c.p5_range_px,
+            ordered(c.p5_range_px),
+            "[low, high] with low < high",
+        )
         .require(
             "zp_range_mm",
             c.zp_range_mm,
@@ -287,7 +307,9 @@ mod tests {
     use super::*;
 
     fn refused(toml: &str) -> String {
-        AppConfig::from_toml(toml, Path::new("c.toml")).expect_err(toml).to_string()
+        AppConfig::from_toml(toml, Path::new("c.toml"))
+            .expect_err(toml)
+            .to_string()
     }
 
     #[test]
@@ -303,7 +325,10 @@ mod tests {
     fn a_partial_marker_table_keeps_that_markers_defaults_and_typos_are_refused() {
         let c = AppConfig::from_toml("[vision.target]\nmin_saturation = 0.5\n", Path::new("c.toml")).unwrap();
         let yellow = crate::vision::ColorClass::yellow();
-        assert_eq!((c.vision.target.hue_min_deg, c.vision.target.hue_max_deg), (yellow.hue_min_deg, yellow.hue_max_deg));
+        assert_eq!(
+            (c.vision.target.hue_min_deg, c.vision.target.hue_max_deg),
+            (yellow.hue_min_deg, yellow.hue_max_deg)
+        );
         assert_eq!(c.vision.target.min_saturation, 0.5);
         assert_eq!(c.vision.end_effector, crate::vision::ColorClass::red());
         for (toml, key) in [
@@ -324,13 +349,22 @@ mod tests {
             ("[control]\nkp1 = [0.5, 2.5, 0.5]\n", "[control] kp1[1]"),
             ("[control]\nframes_per_step = 0\n", "[control] frames_per_step"),
             ("[calibration]\nwindow_stations = 2\n", "[calibration] window_stations"),
-            ("[calibration]\nzp_range_mm = [2000.0, 100.0]\n", "[calibration] zp_range_mm"),
+            (
+                "[calibration]\nzp_range_mm = [2000.0, 100.0]\n",
+                "[calibration] zp_range_mm",
+            ),
             ("[pipeline]\ndecode_workers = 0\n", "[pipeline] decode_workers"),
             ("[vision]\nmin_roundness = 1.5\n", "[vision] min_roundness"),
-            ("[vision.target]\nmin_saturation = nan\n", "[vision] target.min_saturation"),
+            (
+                "[vision.target]\nmin_saturation = nan\n",
+                "[vision] target.min_saturation",
+            ),
         ] {
             let e = refused(toml);
-            assert!(e.contains("c.toml") && e.contains(key) && e.contains("must be"), "{toml}: {e}");
+            assert!(
+                e.contains("c.toml") && e.contains(key) && e.contains("must be"),
+                "{toml}: {e}"
+            );
         }
     }
 

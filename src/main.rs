@@ -195,7 +195,13 @@ fn run(cli: Cli) -> Result<(), Failure> {
             realtime,
             rrd,
             mcap,
-        } => process(&recording, summary.as_deref(), config.as_deref(), realtime, Logs { rrd, mcap }),
+        } => process(
+            &recording,
+            summary.as_deref(),
+            config.as_deref(),
+            realtime,
+            Logs { rrd, mcap },
+        ),
         Command::Simulate {
             controller,
             noise_px,
@@ -224,7 +230,13 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 config: load_config(config.as_deref())?,
             };
             if render {
-                simulate_rendered(run, &scenario, record.as_deref(), summary.as_deref(), Logs { rrd, mcap })
+                simulate_rendered(
+                    run,
+                    &scenario,
+                    record.as_deref(),
+                    summary.as_deref(),
+                    Logs { rrd, mcap },
+                )
             } else {
                 simulate_points(run, summary.as_deref())
             }
@@ -259,12 +271,11 @@ fn process(
         .ok()
         .and_then(|r| stereoservo::recording::RecordingSource::truth(&r).map(|t| t.target_rig_mm));
     let sinks = log_sinks(&logs, &config, target_truth)?;
-    let report = process_recording(recording, config.stages(), realtime, sinks, progress_bar(None)).map_err(
-        |e| match e {
+    let report =
+        process_recording(recording, config.stages(), realtime, sinks, progress_bar(None)).map_err(|e| match e {
             ProcessError::Recording(e) => usage(e.into()),
             ProcessError::Pipeline(e) => internal(e.into()),
-        },
-    )?;
+        })?;
     let s = &report.summary;
     for n in &report.notes {
         eprintln!("note: {n}");
@@ -355,7 +366,9 @@ fn simulate_rendered(
 fn simulate_points(run: SimRun, summary: Option<&Path>) -> Result<(), Failure> {
     let scn = Scenario::paper();
     let mut control = run.config.control;
-    let kind = run.controller.configure(scn.rig.p_vector(scn.target_rig_mm().z), &mut control);
+    let kind = run
+        .controller
+        .configure(scn.rig.p_vector(scn.target_rig_mm().z), &mut control);
     let cfg = SimConfig {
         noise_px: run.noise_px,
         actuation_noise_mm: run.actuation_noise_mm,
@@ -443,7 +456,11 @@ fn convert(input: &Path, output: &Path) -> Result<(), Failure> {
 }
 
 /// The log writers asked for on the command line.
-fn log_sinks(logs: &Logs, config: &AppConfig, target_truth: Option<[f64; 3]>) -> Result<Vec<Box<dyn FrameSink>>, Failure> {
+fn log_sinks(
+    logs: &Logs,
+    config: &AppConfig,
+    target_truth: Option<[f64; 3]>,
+) -> Result<Vec<Box<dyn FrameSink>>, Failure> {
     let (rrd, mcap) = (logs.rrd.as_deref(), logs.mcap.as_deref());
     let mut sinks: Vec<Box<dyn FrameSink>> = Vec::new();
     for path in [rrd, mcap].into_iter().flatten() {

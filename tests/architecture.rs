@@ -9,7 +9,10 @@ const MAX_FILE_LINES: usize = 700;
 const MAX_FN_LINES: usize = 120;
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
-    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir).expect("read src").map(|e| e.expect("entry").path()).collect();
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
+        .expect("read src")
+        .map(|e| e.expect("entry").path())
+        .collect();
     entries.sort();
     for p in entries {
         if p.is_dir() {
@@ -33,7 +36,11 @@ fn is_test_file(p: &Path) -> bool {
 fn non_test_lines(text: &str) -> usize {
     let lines: Vec<&str> = text.lines().collect();
     for (i, l) in lines.iter().enumerate() {
-        if l.trim() == "#[cfg(test)]" && lines.get(i + 1).is_some_and(|n| n.trim_start().starts_with("mod tests {")) {
+        if l.trim() == "#[cfg(test)]"
+            && lines
+                .get(i + 1)
+                .is_some_and(|n| n.trim_start().starts_with("mod tests {"))
+        {
             return i;
         }
     }
@@ -52,7 +59,11 @@ fn no_source_file_is_over_700_lines_tests_apart() {
             (n > MAX_FILE_LINES).then(|| format!("{}: {n} lines", p.display()))
         })
         .collect();
-    assert!(long.is_empty(), "files over {MAX_FILE_LINES} lines:\n{}", long.join("\n"));
+    assert!(
+        long.is_empty(),
+        "files over {MAX_FILE_LINES} lines:\n{}",
+        long.join("\n")
+    );
 }
 
 /// Every `fn` whose body runs from its signature to the closing brace at the same indent.
@@ -95,7 +106,11 @@ fn no_function_is_over_120_lines() {
             }
         }
     }
-    assert!(long.is_empty(), "functions over {MAX_FN_LINES} lines:\n{}", long.join("\n"));
+    assert!(
+        long.is_empty(),
+        "functions over {MAX_FN_LINES} lines:\n{}",
+        long.join("\n")
+    );
 }
 
 /// The library module a file is: `src/a/b.rs` and `src/a/b/mod.rs` are `a::b`.
@@ -113,12 +128,20 @@ fn module_of(p: &Path) -> Option<String> {
 /// The modules a file refers to through `crate::` paths (test modules left out: they may
 /// use anything), cut to the deepest module that exists.
 fn references(text: &str, modules: &BTreeSet<String>) -> BTreeSet<String> {
-    let body = &text[..text.lines().take(non_test_lines(text)).map(|l| l.len() + 1).sum::<usize>().min(text.len())];
+    let body = &text[..text
+        .lines()
+        .take(non_test_lines(text))
+        .map(|l| l.len() + 1)
+        .sum::<usize>()
+        .min(text.len())];
     let mut out = BTreeSet::new();
     let mut rest = body;
     while let Some(at) = rest.find("crate::") {
         rest = &rest[at + "crate::".len()..];
-        let path: String = rest.chars().take_while(|c| c.is_alphanumeric() || *c == '_' || *c == ':').collect();
+        let path: String = rest
+            .chars()
+            .take_while(|c| c.is_alphanumeric() || *c == '_' || *c == ':')
+            .collect();
         let segs: Vec<&str> = path.split("::").filter(|s| !s.is_empty()).collect();
         for n in (1..=segs.len()).rev() {
             let m = segs[..n].join("::");
@@ -148,11 +171,20 @@ fn references(text: &str, modules: &BTreeSet<String>) -> BTreeSet<String> {
 fn no_import_cycle_between_modules() {
     let mut files = Vec::new();
     rust_files(&src(), &mut files);
-    let files: Vec<PathBuf> = files.into_iter().filter(|p| !is_test_file(p) && !p.ends_with("main.rs")).collect();
-    let modules: BTreeSet<String> = files.iter().filter_map(|p| module_of(p)).filter(|m| !m.is_empty()).collect();
+    let files: Vec<PathBuf> = files
+        .into_iter()
+        .filter(|p| !is_test_file(p) && !p.ends_with("main.rs"))
+        .collect();
+    let modules: BTreeSet<String> = files
+        .iter()
+        .filter_map(|p| module_of(p))
+        .filter(|m| !m.is_empty())
+        .collect();
     let mut graph: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
     for p in &files {
-        let Some(m) = module_of(p).filter(|m| !m.is_empty()) else { continue };
+        let Some(m) = module_of(p).filter(|m| !m.is_empty()) else {
+            continue;
+        };
         let text = std::fs::read_to_string(p).expect("read");
         let refs = references(&text, &modules)
             .into_iter()

@@ -27,13 +27,20 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 /// Digest of a file, or of every file below a folder (relative names included, sorted).
 fn digest(path: &Path) -> u64 {
     fn walk(root: &Path, dir: &Path, out: &mut Vec<(String, Vec<u8>)>) {
-        let mut entries: Vec<_> = std::fs::read_dir(dir).expect("read_dir").map(|e| e.expect("entry").path()).collect();
+        let mut entries: Vec<_> = std::fs::read_dir(dir)
+            .expect("read_dir")
+            .map(|e| e.expect("entry").path())
+            .collect();
         entries.sort();
         for p in entries {
             if p.is_dir() {
                 walk(root, &p, out);
             } else {
-                let rel = p.strip_prefix(root).expect("below root").to_string_lossy().replace('\\', "/");
+                let rel = p
+                    .strip_prefix(root)
+                    .expect("below root")
+                    .to_string_lossy()
+                    .replace('\\', "/");
                 out.push((rel, std::fs::read(&p).expect("read")));
             }
         }
@@ -89,8 +96,13 @@ fn run(args: &[&str]) -> String {
 fn stable_stdout(text: &str) -> String {
     text.lines()
         .filter(|l| {
-            !(l.contains(" ms") || l.contains("pairs/s") || l.starts_with("stage ") || l.starts_with("decode ")
-                || l.starts_with("segment ") || l.starts_with("control ") || l.starts_with("sink "))
+            !(l.contains(" ms")
+                || l.contains("pairs/s")
+                || l.starts_with("stage ")
+                || l.starts_with("decode ")
+                || l.starts_with("segment ")
+                || l.starts_with("control ")
+                || l.starts_with("sink "))
         })
         .collect::<Vec<_>>()
         .join("\n")
@@ -104,7 +116,12 @@ fn outputs(dir: &Path) -> BTreeMap<String, u64> {
     // process: every bundled fixture, with its MCAP log on the main one.
     for fx in ["paper", "distortion", "bad-input"] {
         let summary = p(&format!("process-{fx}.json"));
-        let mut args = vec!["process".to_string(), format!("fixtures/{fx}"), "--summary".into(), s(summary.clone())];
+        let mut args = vec![
+            "process".to_string(),
+            format!("fixtures/{fx}"),
+            "--summary".into(),
+            s(summary.clone()),
+        ];
         if fx == "paper" {
             args.extend(["--mcap".into(), s(p("process-paper-log.mcap"))]);
         }
@@ -120,8 +137,16 @@ fn outputs(dir: &Path) -> BTreeMap<String, u64> {
     d.insert("convert paper to mcap".into(), digest(&p("paper.mcap")));
     run(&["convert", &s(p("paper.mcap")), &s(p("paper-again"))]);
     d.insert("convert mcap to folder".into(), digest(&p("paper-again")));
-    run(&["process", &s(p("paper.mcap")), "--summary", &s(p("process-paper-mcap.json"))]);
-    d.insert("process paper.mcap summary".into(), digest(&p("process-paper-mcap.json")));
+    run(&[
+        "process",
+        &s(p("paper.mcap")),
+        "--summary",
+        &s(p("process-paper-mcap.json")),
+    ]);
+    d.insert(
+        "process paper.mcap summary".into(),
+        digest(&p("process-paper-mcap.json")),
+    );
 
     // evaluate: the report and its JSON.
     let ev = run(&[
@@ -139,7 +164,17 @@ fn outputs(dir: &Path) -> BTreeMap<String, u64> {
     // simulate: the point simulator with every controller.
     for c in ["mixed", "ibvs", "ibvs-literal", "pbvs-true"] {
         let summary = p(&format!("simulate-{c}.json"));
-        let stdout = run(&["simulate", "--controller", c, "--noise-px", "1", "--seed", "3", "--summary", &s(summary.clone())]);
+        let stdout = run(&[
+            "simulate",
+            "--controller",
+            c,
+            "--noise-px",
+            "1",
+            "--seed",
+            "3",
+            "--summary",
+            &s(summary.clone()),
+        ]);
         d.insert(format!("simulate {c} summary"), digest(&summary));
         d.insert(format!("simulate {c} stdout"), fnv1a(stable_stdout(&stdout).as_bytes()));
     }
@@ -169,7 +204,16 @@ fn outputs(dir: &Path) -> BTreeMap<String, u64> {
         d.insert(format!("render {scn} stdout"), fnv1a(stable_stdout(&stdout).as_bytes()));
     }
     let rec = p("render-paper.mcap");
-    run(&["simulate", "--render", "--scenario", "paper", "--seed", "2", "--record", &s(rec.clone())]);
+    run(&[
+        "simulate",
+        "--render",
+        "--scenario",
+        "paper",
+        "--seed",
+        "2",
+        "--record",
+        &s(rec.clone()),
+    ]);
     d.insert("render paper mcap recording".into(), digest(&rec));
 
     // experiments: the paper's tables (two seeds).

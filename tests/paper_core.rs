@@ -3,8 +3,8 @@
 
 use nalgebra::{Matrix3, Vector3};
 use stereoservo::calibration::CalibrationConfig;
-use stereoservo::control::{ControlConfig, ControllerKind, MixedController, Mode};
 use stereoservo::control::Controller;
+use stereoservo::control::{ControlConfig, ControllerKind, MixedController, Mode};
 use stereoservo::experiments::{DepthExperiment, depth_experiment, run_controller, table_row};
 use stereoservo::model::MarkerPixels;
 use stereoservo::sim::point::{Scenario, SimConfig};

@@ -16,7 +16,14 @@ fn run(name: &str, seed: u64, record: Option<RecordTo>) -> RenderedRun {
         record,
         ..RenderedRunOptions::default()
     };
-    run_rendered(&scn, AppConfig::default().stages(), ControllerKind::Mixed, &opts, Vec::new()).expect("rendered run")
+    run_rendered(
+        &scn,
+        AppConfig::default().stages(),
+        ControllerKind::Mixed,
+        &opts,
+        Vec::new(),
+    )
+    .expect("rendered run")
 }
 
 #[test]

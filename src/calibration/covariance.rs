@@ -128,7 +128,11 @@ pub(super) fn pixel_noise_sources(data: &WindowData, steps: &[(usize, usize)], p
 
 /// [`pixel_noise_sources`] computed from the dense derivatives: the reference for the test.
 #[cfg(test)]
-pub(super) fn pixel_noise_sources_dense(data: &WindowData, steps: &[(usize, usize)], p: &ParamVector) -> Vec<NoiseSource> {
+pub(super) fn pixel_noise_sources_dense(
+    data: &WindowData,
+    steps: &[(usize, usize)],
+    p: &ParamVector,
+) -> Vec<NoiseSource> {
     let n = data.len();
     let mut grads = vec![SMatrix::<f64, 7, 4>::zeros(); n + 1];
     let mut sens = vec![[0.0f64; 4]; n + 1];

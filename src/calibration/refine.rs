@@ -185,7 +185,12 @@ pub fn refine_eq38(
 ) -> Option<Refined> {
     let scales = column_scales(&start);
     // The prior's weight is fixed from the data's residual at the start.
-    let at_start = Problem { data, steps, prior: None }.normal_equations(&start);
+    let at_start = Problem {
+        data,
+        steps,
+        prior: None,
+    }
+    .normal_equations(&start);
     let noise0 = (at_start.rss / at_start.rows.max(1) as f64).sqrt().max(1e-6);
     let problem = Problem {
         data,

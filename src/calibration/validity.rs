@@ -145,7 +145,12 @@ impl CalibrationEstimate {
 
     /// The estimate made of eq. (38)'s result over `data`, with its validity checked
     /// against `cfg` (the switch T_p of eq. 36).
-    pub(super) fn from_refined(data: &WindowData, refined: &Refined, cfg: &CalibrationConfig, depth_span_mm: f64) -> Self {
+    pub(super) fn from_refined(
+        data: &WindowData,
+        refined: &Refined,
+        cfg: &CalibrationConfig,
+        depth_span_mm: f64,
+    ) -> Self {
         let n = data.len();
         let p = refined.p;
         let cov = refined.covariance;

@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use super::true_r_pq;
-use crate::codec::encode_png_fast;
 use crate::calibration::CalibrationEstimate;
+use crate::codec::encode_png_fast;
 use crate::model::ParamVector;
 use crate::pipeline::{FrameOutcome, FrameSink, SinkError};
 use crate::recording::mcap::{ChannelRegistry, SchemaDef, image_topic, ros2_schema};

@@ -24,8 +24,8 @@ mod rrd_sink;
 #[cfg(test)]
 mod tests;
 
-pub use mcap_sink::{McapLogSink, STATE_SCHEMA_NAME, STATE_TOPIC};
 pub use crate::pipeline::SinkError;
+pub use mcap_sink::{McapLogSink, STATE_SCHEMA_NAME, STATE_TOPIC};
 pub use rrd_sink::{FRAME_TIMELINE, RrdImageEncoding, RrdOptions, RrdSink, TIME_TIMELINE};
 
 use crate::pipeline::FrameOutcome;

@@ -160,7 +160,8 @@ impl RrdSink {
             RrdImageEncoding::Png => rec
                 .log(
                     format!("{base}/image"),
-                    &rerun::EncodedImage::from_file_contents(encode_png_fast(img).map_err(|e| e.to_string())?).with_media_type(rerun::MediaType::PNG),
+                    &rerun::EncodedImage::from_file_contents(encode_png_fast(img).map_err(|e| e.to_string())?)
+                        .with_media_type(rerun::MediaType::PNG),
                 )
                 .map_err(rr_err)?,
             RrdImageEncoding::Raw => rec

@@ -65,7 +65,8 @@ impl Clock for RealTime {
     }
 
     fn missed_deadline(&self, seq: u64) -> bool {
-        self.due(seq.saturating_add(1)).is_some_and(|deadline| Instant::now() > deadline)
+        self.due(seq.saturating_add(1))
+            .is_some_and(|deadline| Instant::now() > deadline)
     }
 }
 

@@ -271,7 +271,11 @@ struct SinkResult {
     error: Option<NamedSinkError>,
 }
 
-fn run_sinks(mut stage: SinkStage, rx: Receiver<ControlOut>, progress: Option<&(dyn Fn(u64) + Send + Sync)>) -> SinkResult {
+fn run_sinks(
+    mut stage: SinkStage,
+    rx: Receiver<ControlOut>,
+    progress: Option<&(dyn Fn(u64) + Send + Sync)>,
+) -> SinkResult {
     let mut r = SinkResult {
         stage: SinkStage::new(Vec::new()),
         calibration: None,

@@ -146,7 +146,10 @@ mod tests {
 
     #[test]
     fn frames_reach_every_writer_and_the_summary_in_order() {
-        let mut stage = SinkStage::new(vec![Box::new(Counting { frames: 0, fail_at: None })]);
+        let mut stage = SinkStage::new(vec![Box::new(Counting {
+            frames: 0,
+            fail_at: None,
+        })]);
         assert!(stage.has_writers());
         for seq in 0..3 {
             stage.process(outcome(seq)).expect("frame");
@@ -157,7 +160,10 @@ mod tests {
 
     #[test]
     fn a_failing_writer_is_named_with_its_cause_once() {
-        let mut stage = SinkStage::new(vec![Box::new(Counting { frames: 0, fail_at: Some(1) })]);
+        let mut stage = SinkStage::new(vec![Box::new(Counting {
+            frames: 0,
+            fail_at: Some(1),
+        })]);
         stage.process(outcome(0)).expect("frame 0");
         let e = stage.process(outcome(1)).unwrap_err().to_string();
         assert_eq!(e, "counting: log.mcap: disk full");

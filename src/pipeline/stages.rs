@@ -11,8 +11,8 @@ use nalgebra::Matrix3;
 use super::FrameOutcome;
 use super::source::{Feedback, SourceImage, SourcePair};
 use crate::calibration::{CalibrationConfig, CalibrationEstimate};
-use crate::control::{ControlConfig, ControllerKind, MixedController};
 use crate::codec::{FrameIssue, Limits, decode_image};
+use crate::control::{ControlConfig, ControllerKind, MixedController};
 use crate::summary::{CalibrationSummary, FrameSummary};
 use crate::vision::{MarkerDetections, VisionConfig, detect_markers};
 
@@ -221,7 +221,11 @@ mod tests {
         let e = stage.process(&pair(grey(8, 6), grey(6, 8), None)).unwrap_err().0;
         assert!(e.contains("differ in size"), "{e}");
         let e = stage
-            .process(&pair(grey(8, 6), SourceImage::Failed("right image: missing file".into()), None))
+            .process(&pair(
+                grey(8, 6),
+                SourceImage::Failed("right image: missing file".into()),
+                None,
+            ))
             .unwrap_err();
         assert_eq!(e.0, "right image: missing file");
         let corrupt = SourceImage::Encoded(EncodedImage::Compressed {
@@ -236,7 +240,9 @@ mod tests {
     #[test]
     fn segment_stage_skips_an_empty_scene_with_a_reason() {
         let stage = SegmentStage::new(VisionConfig::default());
-        let SourceImage::Decoded(img) = grey(64, 48) else { unreachable!() };
+        let SourceImage::Decoded(img) = grey(64, 48) else {
+            unreachable!()
+        };
         let e = stage.process(&[Arc::clone(&img), img]).unwrap_err();
         assert!(!e.0.is_empty());
     }

@@ -2,7 +2,9 @@
 
 use std::path::Path;
 
-use super::{DirectoryWriter, McapWriter, RecordingError, RecordingEvent, RecordingSource, is_mcap_path, open_recording};
+use super::{
+    DirectoryWriter, McapWriter, RecordingError, RecordingEvent, RecordingSource, is_mcap_path, open_recording,
+};
 
 /// What [`convert`] did.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -70,4 +72,3 @@ pub fn convert(input: &Path, output: &Path) -> Result<ConvertReport, RecordingEr
     };
     Ok(report)
 }
-

@@ -8,8 +8,7 @@ use nalgebra::Vector3;
 
 use super::{
     CompressedFormat, EncodedFrame, EncodedImage, FrameEntry, FrameIssue, ImageRef, Limits, RawPair, RecordingError,
-    RecordingEvent,
-    RecordingMeta, Truth,
+    RecordingEvent, RecordingMeta, Truth,
 };
 use crate::rig::Side;
 

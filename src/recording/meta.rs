@@ -176,4 +176,3 @@ pub struct FrameEntry {
     /// Right image path.
     pub right: ImageRef,
 }
-

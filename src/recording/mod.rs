@@ -53,10 +53,10 @@ pub use crate::codec::{CompressedFormat, EncodedImage, FrameIssue, Limits, decod
 pub use convert::{ConvertReport, convert};
 pub use directory::{DirectoryWriter, read_frames_csv};
 pub use error::RecordingError;
-pub use meta::{FORMAT_V1, FRAME_RATE_HZ, FrameEntry, ImageRef, Markers, RecordingMeta};
-pub use writer::{EncodedFrame, FrameWriter, create_writer};
 pub use mcap::{METADATA_NAME, McapWriteOptions, McapWriter, ROBOT_TOPIC, TRUTH_ATTACHMENT};
+pub use meta::{FORMAT_V1, FRAME_RATE_HZ, FrameEntry, ImageRef, Markers, RecordingMeta};
 pub use truth::{Truth, TruthFrame, TruthRig};
+pub use writer::{EncodedFrame, FrameWriter, create_writer};
 
 /// One stereo frame as read, images still encoded.
 #[derive(Debug, Clone, PartialEq)]
@@ -210,4 +210,3 @@ fn is_mcap_path(path: &Path) -> bool {
 
 #[cfg(test)]
 mod tests;
-

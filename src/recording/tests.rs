@@ -102,9 +102,17 @@ fn a_corrupt_truth_is_noted_and_the_frames_are_still_read() {
     let rec = open_recording(tmp.path()).expect("a bad truth.json does not make the recording unreadable");
     assert!(rec.truth().is_none());
     let events: Vec<RecordingEvent> = rec.collect();
-    let RecordingEvent::Note(note) = &events[0] else { panic!("{:?}", events[0]) };
-    assert!(note.contains("truth.json") && note.contains("without ground truth"), "{note}");
-    assert_eq!(events.iter().filter(|e| matches!(e, RecordingEvent::Frame(_))).count(), 3);
+    let RecordingEvent::Note(note) = &events[0] else {
+        panic!("{:?}", events[0])
+    };
+    assert!(
+        note.contains("truth.json") && note.contains("without ground truth"),
+        "{note}"
+    );
+    assert_eq!(
+        events.iter().filter(|e| matches!(e, RecordingEvent::Frame(_))).count(),
+        3
+    );
     // The same in the MCAP form: the attachment is noted, the frames are read.
     let mcap = tmp.path().join("bad-truth.mcap");
     let mut w = McapWriter::create(&mcap, &meta()).unwrap();
@@ -117,16 +125,29 @@ fn a_corrupt_truth_is_noted_and_the_frames_are_still_read() {
     let rec = open_recording(&mcap).expect("a bad truth attachment does not make the file unreadable");
     assert!(rec.truth().is_none());
     let events: Vec<RecordingEvent> = rec.collect();
-    assert!(matches!(&events[0], RecordingEvent::Note(n) if n.contains("without ground truth")), "{:?}", events[0]);
-    assert_eq!(events.iter().filter(|e| matches!(e, RecordingEvent::Frame(_))).count(), 3);
+    assert!(
+        matches!(&events[0], RecordingEvent::Note(n) if n.contains("without ground truth")),
+        "{:?}",
+        events[0]
+    );
+    assert_eq!(
+        events.iter().filter(|e| matches!(e, RecordingEvent::Frame(_))).count(),
+        3
+    );
 }
 
 #[test]
 fn a_frame_rate_outside_its_range_is_refused() {
     for fps in ["1e-9", "0.0", "1e6", "-25"] {
-        let text = format!("{{\"format\": \"stereo-recording/1\", \"fps\": {fps}, \"image_width\": 8, \"image_height\": 6}}");
-        let e = RecordingMeta::from_json(&text, Path::new("recording.json")).expect_err(fps).to_string();
-        assert!(e.contains("recording.json") && e.contains("fps must be a number in [0.1, 1000]"), "{fps}: {e}");
+        let text =
+            format!("{{\"format\": \"stereo-recording/1\", \"fps\": {fps}, \"image_width\": 8, \"image_height\": 6}}");
+        let e = RecordingMeta::from_json(&text, Path::new("recording.json"))
+            .expect_err(fps)
+            .to_string();
+        assert!(
+            e.contains("recording.json") && e.contains("fps must be a number in [0.1, 1000]"),
+            "{fps}: {e}"
+        );
     }
     let ok = "{\"format\": \"stereo-recording/1\", \"fps\": 0.1, \"image_width\": 8, \"image_height\": 6}";
     assert!(RecordingMeta::from_json(ok, Path::new("recording.json")).is_ok());

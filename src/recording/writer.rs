@@ -60,4 +60,3 @@ pub fn create_writer(path: &Path, meta: &RecordingMeta) -> Result<Box<dyn FrameW
         Ok(Box::new(DirectoryWriter::create(path, meta)?))
     }
 }
-

@@ -12,16 +12,16 @@ use nalgebra::Vector3;
 
 use crate::config::StageConfigs;
 use crate::control::ControllerKind;
+use crate::model::StereoPxJson;
 use crate::pipeline::{
     AsFastAsPossible, Feedback, Flow, FrameSink, PipelineError, RunOptions, RunReport, Source, SourceError,
     SourceEvent, SourceImage, SourcePair, run_pipeline,
 };
 use crate::recording::{
-    CompressedFormat, EncodedFrame, EncodedImage, FRAME_RATE_HZ, FrameWriter, Limits, RecordingError,
-    RecordingMeta, Truth, TruthFrame, create_writer,
+    CompressedFormat, EncodedFrame, EncodedImage, FRAME_RATE_HZ, FrameWriter, Limits, RecordingError, RecordingMeta,
+    Truth, TruthFrame, create_writer,
 };
 use crate::rig::{Camera, StereoRig};
-use crate::model::StereoPxJson;
 use crate::sim::point::Scenario;
 use crate::sim::render::{
     ClutterConfig, ImageEncoding, LightingRamp, MarkerTruth, RenderConfig, RenderedPair, StereoRenderer,

@@ -255,7 +255,9 @@ pub fn simulate(scn: &Scenario, kind: ControllerKind, cfg: &SimConfig) -> SimRes
         converged,
         final_true_error_mm: ((target - final_q) - r_star).norm(),
         pbvs_from_step: crate::control::pbvs_from_step(
-            frames.iter().map(|f| (f.decision.mode, f.decision.command_robot_mm.is_some())),
+            frames
+                .iter()
+                .map(|f| (f.decision.mode, f.decision.command_robot_mm.is_some())),
         ),
         frames,
         true_p: scn.rig.p_vector(target.z),

@@ -177,8 +177,6 @@ fn union(parent: &mut [u32], a: u32, b: u32) {
     }
 }
 
-
-
 /// The fused pass: colour test of every pixel (division-free prefilter, the exact
 /// integer hue test only on saturated pixels), run-length segments per class and row,
 /// 8-connected labelling of the runs by union-find, moments per component from the runs.

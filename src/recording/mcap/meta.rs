@@ -78,4 +78,3 @@ pub(super) fn meta_to_map(meta: &RecordingMeta) -> BTreeMap<String, String> {
         ("markers.target".to_string(), meta.markers.target.clone()),
     ])
 }
-

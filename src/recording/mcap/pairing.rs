@@ -28,7 +28,12 @@ pub(super) struct Paired {
 /// (closest pairs first), keeps the unpaired ones as frames with an issue, sorts by stamp
 /// and gives each frame the robot reading nearest to it (each reading goes to its
 /// nearest frame; a frame that is nearest to several keeps the closest).
-pub(super) fn pair(mut lefts: Vec<ImgRec>, mut rights: Vec<ImgRec>, robots: Vec<(i64, Vector3<f64>)>, fps: f64) -> Vec<Paired> {
+pub(super) fn pair(
+    mut lefts: Vec<ImgRec>,
+    mut rights: Vec<ImgRec>,
+    robots: Vec<(i64, Vector3<f64>)>,
+    fps: f64,
+) -> Vec<Paired> {
     lefts.sort_by_key(|m| m.stamp_ns);
     rights.sort_by_key(|m| m.stamp_ns);
     let tol = (1e9 / (2.0 * fps)).round() as i64;

@@ -14,7 +14,9 @@ use super::meta::meta_from_map;
 use super::pairing::{ImgRec, pair};
 use super::{METADATA_NAME, ROBOT_TOPIC, TRUTH_ATTACHMENT};
 use crate::recording::ros2::{self, CompressedHead, CompressedImage, Image, ImageHead, PointStamped};
-use crate::recording::{CompressedFormat, EncodedImage, FrameIssue, RawPair, RecordingError, RecordingEvent, RecordingMeta, Truth};
+use crate::recording::{
+    CompressedFormat, EncodedImage, FrameIssue, RawPair, RecordingError, RecordingEvent, RecordingMeta, Truth,
+};
 use crate::rig::Side;
 
 /// One image message, decoded when its frame is about to be yielded.
@@ -397,7 +399,9 @@ impl<'a> IndexPass<'a> {
         let index = self.messages;
         self.messages += 1;
         self.last_log_ns = Some(log_time);
-        let Some(ch) = self.channels.get(&channel_id) else { return };
+        let Some(ch) = self.channels.get(&channel_id) else {
+            return;
+        };
         let Some(role) = role_of(&ch.topic) else { return };
         if !ch.encoding.eq_ignore_ascii_case("cdr") {
             if self.noted_channels.insert(channel_id) {
@@ -469,9 +473,13 @@ impl<'a> IndexPass<'a> {
                     Some(t) => format!("after {messages} messages (last logged at {:.3} s)", t as f64 / 1e9),
                     None => format!("after {messages} messages"),
                 };
-                let msg = format!("{} ({file_len} bytes): file cut or damaged {where_}: {e}", self.path.display());
+                let msg = format!(
+                    "{} ({file_len} bytes): file cut or damaged {where_}: {e}",
+                    self.path.display()
+                );
                 if self.data_end {
-                    self.notes.push(format!("{msg} (in the summary section; all messages were read)"));
+                    self.notes
+                        .push(format!("{msg} (in the summary section; all messages were read)"));
                     None
                 } else {
                     Some(msg)
