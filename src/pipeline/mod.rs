@@ -276,31 +276,30 @@ fn run_sinks(
     rx: Receiver<ControlOut>,
     progress: Option<&(dyn Fn(u64) + Send + Sync)>,
 ) -> SinkResult {
-    let mut r = SinkResult {
-        stage: SinkStage::new(Vec::new()),
-        calibration: None,
-        times_ms: Vec::new(),
-        error: None,
-    };
+    let (mut calibration, mut times_ms, mut error) = (None, Vec::new(), None);
     for out in rx.iter() {
         match out {
             ControlOut::Frame(outcome) => {
                 let t0 = Instant::now();
                 let seq = outcome.seq;
                 if let Err(e) = stage.process(*outcome) {
-                    r.error = Some(e);
+                    error = Some(e);
                     break; // closing the channel stops the stages upstream
                 }
                 if let Some(p) = progress {
                     p(seq + 1);
                 }
-                r.times_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+                times_ms.push(t0.elapsed().as_secs_f64() * 1e3);
             }
-            ControlOut::End(cal) => r.calibration = Some(cal),
+            ControlOut::End(cal) => calibration = Some(cal),
         }
     }
-    r.stage = stage;
-    r
+    SinkResult {
+        stage,
+        calibration,
+        times_ms,
+        error,
+    }
 }
 
 /// The channels between the stages, each bounded by the configured capacity.

@@ -277,17 +277,19 @@ impl RenderSource {
                 encoded: Some((l, r)),
             };
         }
-        let enc = |b: &Vec<u8>, side: &str| {
+        let enc = |bytes: Vec<u8>, side: &str| {
             SourceImage::Encoded(EncodedImage::Compressed {
                 format: CompressedFormat::Jpeg,
-                bytes: b.clone(),
+                bytes,
                 source: format!("rendered {side} frame {frame}"),
             })
         };
+        // The bytes go to the decoder; a copy is kept only when they are also recorded.
+        let encoded = self.writer.is_some().then(|| (l.clone(), r.clone()));
         PairImages {
-            left: enc(&l, "left"),
-            right: enc(&r, "right"),
-            encoded: Some((l, r)),
+            left: enc(l, "left"),
+            right: enc(r, "right"),
+            encoded,
         }
     }
 
