@@ -267,8 +267,12 @@ fn process(
     logs: Logs,
 ) -> Result<(), Failure> {
     let config = load_config(config)?;
-    let target_truth = stereoservo::recording::open_recording(recording)
-        .ok()
+    // The truth only draws the target in the logs: the recording is opened for it only
+    // when a log is asked for.
+    let wants_log = logs.rrd.is_some() || logs.mcap.is_some();
+    let target_truth = wants_log
+        .then(|| stereoservo::recording::open_recording(recording).ok())
+        .flatten()
         .and_then(|r| stereoservo::recording::RecordingSource::truth(&r).map(|t| t.target_rig_mm));
     let sinks = log_sinks(&logs, &config, target_truth)?;
     let report =

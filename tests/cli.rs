@@ -68,6 +68,26 @@ fn an_unreadable_recording_json_exits_2() {
 }
 
 #[test]
+fn an_mcap_with_no_readable_frame_exits_2_naming_the_damage() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("tiny.mcap");
+    // The magic, then a header record claiming 2^40 bytes in a 20-byte file.
+    let mut bytes = b"\x89MCAP0\r\n".to_vec();
+    bytes.push(0x01);
+    bytes.extend_from_slice(&(1u64 << 40).to_le_bytes());
+    bytes.extend_from_slice(b"abc");
+    std::fs::write(&path, &bytes).unwrap();
+    let out = bin().arg("process").arg(&path).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let line = one_line(&out.stderr);
+    assert!(
+        line.contains("tiny.mcap") && line.contains("claims 1099511627776 bytes"),
+        "{line}"
+    );
+    assert_eq!(String::from_utf8_lossy(&out.stderr).lines().count(), 1);
+}
+
+#[test]
 fn wrong_arguments_exit_2() {
     for args in [
         vec!["process"],

@@ -519,6 +519,92 @@ fn truncated_mcap_yields_what_came_before_and_says_where() {
     });
 }
 
+/// The offset of the first top-level record with `opcode` in an MCAP file.
+fn record_offset(bytes: &[u8], opcode: u8) -> usize {
+    let mut at = ::mcap::MAGIC.len();
+    while bytes[at] != opcode {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap());
+        at += 9 + len as usize;
+    }
+    at
+}
+
+/// A valid 5-frame recording, unchunked, with `tail` spliced in before its data end
+/// (and everything after the splice dropped).
+fn mcap_with_tail(dir: &Path, name: &str, tail: &[u8]) -> std::path::PathBuf {
+    let path = dir.join(name);
+    let options = McapWriteOptions {
+        chunk_size: None,
+        compression: None,
+    };
+    let mut w = McapWriter::create_with_options(&path, &meta(), options).unwrap();
+    for i in 0..5u64 {
+        write_tiny_frame(&mut w, i);
+    }
+    w.finish(None).unwrap();
+    let mut bytes = fs::read(&path).unwrap();
+    bytes.truncate(record_offset(&bytes, 0x0F));
+    bytes.extend_from_slice(tail);
+    fs::write(&path, &bytes).unwrap();
+    path
+}
+
+fn record_head(opcode: u8, len: u64) -> Vec<u8> {
+    let mut v = vec![opcode];
+    v.extend_from_slice(&len.to_le_bytes());
+    v
+}
+
+#[test]
+fn mcap_record_lengths_are_bounded_by_the_file_and_a_cap() {
+    let tmp = tempfile::tempdir().unwrap();
+    // A 20-byte file claiming a 2^40-byte header record: refused at once, no allocation.
+    let tiny = tmp.path().join("tiny.mcap");
+    let mut bytes = ::mcap::MAGIC.to_vec();
+    bytes.extend(record_head(0x01, 1 << 40));
+    bytes.extend_from_slice(b"abc");
+    fs::write(&tiny, &bytes).unwrap();
+    let e = open_recording(&tiny)
+        .err()
+        .expect("no frame at all is an error")
+        .to_string();
+    assert!(
+        e.contains("tiny.mcap") && e.contains("claims 1099511627776 bytes"),
+        "{e}"
+    );
+    assert!(!e.contains('\n'), "one line: {e}");
+
+    // After five good frames: a message claiming nearly u64::MAX bytes; a chunk holding a
+    // message record of 2^40 bytes (beyond the cap, though the chunk itself is small).
+    let mut chunk_body = Vec::new();
+    chunk_body.extend_from_slice(&0u64.to_le_bytes()); // start time
+    chunk_body.extend_from_slice(&0u64.to_le_bytes()); // end time
+    let inner = [record_head(0x05, 1 << 40), vec![0; 16]].concat();
+    chunk_body.extend_from_slice(&(inner.len() as u64).to_le_bytes()); // uncompressed size
+    chunk_body.extend_from_slice(&0u32.to_le_bytes()); // crc (none)
+    chunk_body.extend_from_slice(&0u32.to_le_bytes()); // compression ""
+    chunk_body.extend_from_slice(&(inner.len() as u64).to_le_bytes());
+    chunk_body.extend_from_slice(&inner);
+    let huge_chunked = [record_head(0x06, chunk_body.len() as u64), chunk_body].concat();
+    let near_max = [record_head(0x05, u64::MAX - 3), vec![1, 2, 3]].concat();
+    for (name, tail, says) in [
+        ("near-max.mcap", near_max, "claims"),
+        ("chunked.mcap", huge_chunked, "exceeds limit"),
+    ] {
+        let path = mcap_with_tail(tmp.path(), name, &tail);
+        let events: Vec<_> = open_recording(&path).unwrap().collect();
+        let Some(RecordingEvent::Truncated(why)) = events.last() else {
+            panic!("no truncation report: {events:?}")
+        };
+        assert!(why.contains(name) && why.to_lowercase().contains(says), "{why}");
+        let good = events
+            .iter()
+            .filter(|e| matches!(e, RecordingEvent::Frame(p) if p.left.is_ok() && p.right.is_ok()))
+            .count();
+        assert_eq!(good, 5, "the frames before the damage are all read: {why}");
+    }
+}
+
 #[test]
 fn not_a_recording_is_an_error() {
     let tmp = tempfile::tempdir().unwrap();
@@ -568,29 +654,52 @@ fn mcap_frames_come_in_stamp_order_whatever_the_log_order() {
     }
 }
 
-#[test]
-fn mcap_reading_holds_only_the_frame_being_built() {
-    let tmp = tempfile::tempdir().unwrap();
-    let path = tmp.path().join("long.mcap");
-    let mut w = McapWriter::create(&path, &meta()).unwrap();
-    for i in 0..40u64 {
-        w.write_frame_rgb(i, i as f64 * 0.04, robot(i), &tiny_image(1), &tiny_image(2))
-            .unwrap();
-    }
-    w.finish(None).unwrap();
-    let Inner::Mcap(mut frames) = open_recording(&path).unwrap().inner else {
-        panic!("not mcap")
-    };
-    let mut n = 0;
-    while let Some(ev) = frames.next() {
-        if let RecordingEvent::Frame(_) = ev {
-            n += 1;
-            assert!(
-                frames.buffered() <= 1,
-                "frame {n}: {} frames buffered",
-                frames.buffered()
-            );
+/// Writes `n` frames with all the left images first, then all the right ones (the worst
+/// order for a reader that keeps what it reads past).
+fn worst_order_mcap(path: &Path, n: u64) {
+    let mut w = McapWriter::create(path, &meta()).unwrap();
+    for side in Side::BOTH {
+        for i in 0..n {
+            w.write_raw_message(side, i as f64 * 0.04, &raw_rgb(i as u8)).unwrap();
         }
     }
-    assert_eq!(n, 40);
+    w.finish(None).unwrap();
+}
+
+#[test]
+fn mcap_reading_holds_no_image_ahead_and_never_rereads_whatever_the_order() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (name, worst) in [("in-order.mcap", false), ("worst-order.mcap", true)] {
+        let path = tmp.path().join(name);
+        if worst {
+            worst_order_mcap(&path, 40);
+        } else {
+            let mut w = McapWriter::create(&path, &meta()).unwrap();
+            for i in 0..40u64 {
+                w.write_frame_rgb(i, i as f64 * 0.04, robot(i), &tiny_image(1), &tiny_image(2))
+                    .unwrap();
+            }
+            w.finish(None).unwrap();
+        }
+        let Inner::Mcap(mut frames) = open_recording(&path).unwrap().inner else {
+            panic!("not mcap")
+        };
+        let mut n = 0;
+        while let Some(ev) = frames.next() {
+            if let RecordingEvent::Frame(p) = ev {
+                n += 1;
+                assert!(p.left.is_ok() && p.right.is_ok(), "{name} frame {n}");
+                let (held, (open, opened)) = frames.held();
+                assert_eq!(held, 0, "{name} frame {n}: images held ahead");
+                // One cursor follows the file in order; in the worst order one follows
+                // the left run and one the right run: two seeks in all, whatever the length.
+                let most = if worst { 2 } else { 1 };
+                assert!(
+                    open <= most && opened <= most,
+                    "{name} frame {n}: {open} open, {opened} opened"
+                );
+            }
+        }
+        assert_eq!(n, 40, "{name}");
+    }
 }

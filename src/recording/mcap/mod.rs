@@ -1,18 +1,23 @@
 //! The MCAP form: ROS 2 messages (CDR) on `/stereo/{left,right}/image_raw[/compressed]`
 //! and `/robot/end_effector`, and a `stereo-recording` metadata record.
 //!
-//! Reading streams the file twice. Opening reads it through once, keeping only the small
-//! records, the robot readings and each image's header stamp, and pairs left and right
-//! frames by header stamp (nearest, within half a frame period); iterating reads it again
-//! and decodes each image as it comes, yielding the frames in stamp order, numbered from
-//! 0, and holding only the images of frames not yet complete. A file cut short yields every message before the cut and
-//! then a [`RecordingEvent::Truncated`]. The truth of a synthetic recording travels as an
+//! Reading streams the file, then seeks in it. Opening reads it through once, keeping only
+//! the small records, the robot readings and each image's header stamp and location (the
+//! offset of the top-level record that holds it), and pairs left and right frames by header
+//! stamp (nearest, within half a frame period); iterating yields the frames in stamp order,
+//! numbered from 0, reading each image by seeking to its record when its frame is yielded —
+//! so memory does not grow with the file's length or depend on its message order (a few
+//! open cursors and the frame being yielded). Every record length is bounded by what is
+//! left of the file and by a cap of 64 MiB a record; a file cut or damaged yields every
+//! message before the damage and then a [`RecordingEvent::Truncated`]; one with no image
+//! message before the damage is an error. The truth of a synthetic recording travels as an
 //! MCAP attachment named `truth.json`.
 
 mod channels;
 mod meta;
 mod pairing;
 mod read;
+mod scan;
 mod write;
 
 pub(crate) use channels::{ChannelRegistry, SchemaDef, ros2_schema};

@@ -8,8 +8,8 @@ use crate::recording::FrameIssue;
 /// What the index pass keeps of an image message: where it is, its stamp, and why it
 /// cannot be used, if so — not its pixels.
 pub(super) struct ImgRec {
-    /// Its index among all the file's message records, in file order.
-    pub(super) index: usize,
+    /// Where its message is in the file.
+    pub(super) loc: super::scan::Loc,
     pub(super) stamp_ns: i64,
     pub(super) topic: String,
     pub(super) compressed: bool,

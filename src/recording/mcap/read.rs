@@ -7,11 +7,11 @@ use std::io::{Read, Seek};
 use std::path::Path;
 
 use mcap::records::Record;
-use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use nalgebra::Vector3;
 
 use super::meta::meta_from_map;
 use super::pairing::{ImgRec, pair};
+use super::scan::{Loc, MessageFetcher, Scanner};
 use super::{METADATA_NAME, ROBOT_TOPIC, TRUTH_ATTACHMENT};
 use crate::recording::ros2::{self, CompressedHead, CompressedImage, Image, ImageHead, PointStamped};
 use crate::recording::{
@@ -35,7 +35,7 @@ struct ImgMsg {
 /// One side of a frame still to be yielded.
 enum Slot {
     Issue(FrameIssue),
-    /// Its message is further on in the file.
+    /// Its message is read when the frame is yielded.
     Waiting(ImgRec),
     Ready(ImgMsg),
     Taken,
@@ -47,62 +47,14 @@ struct PlannedFrame {
     robot: Option<(u64, Vector3<f64>)>,
 }
 
-/// Size of each read from the file.
-const READ_SIZE: usize = 256 * 1024;
-
-/// Streams the records of an MCAP file (chunks flattened), reading it in pieces.
-struct Scanner {
-    file: File,
-    reader: LinearReader,
-}
-
-impl Scanner {
-    fn new(file: File) -> Self {
-        let options = LinearReaderOptions::default()
-            .with_skip_end_magic(true)
-            .with_validate_chunk_crcs(true);
-        Scanner {
-            file,
-            reader: LinearReader::new_with_options(options),
-        }
-    }
-
-    /// Hands the next record to `f`; `None` at the end of the file, `Err` when the file
-    /// is cut or damaged there.
-    fn next_with<T>(&mut self, f: impl FnOnce(Record<'_>) -> T) -> Option<Result<T, String>> {
-        loop {
-            match self.reader.next_event()? {
-                Ok(LinearReadEvent::ReadRequest(need)) => {
-                    let buf = self.reader.insert(need.max(READ_SIZE));
-                    let n = loop {
-                        match self.file.read(buf) {
-                            Ok(n) => break n,
-                            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-                            Err(e) => return Some(Err(format!("read error: {e}"))),
-                        }
-                    };
-                    self.reader.notify_read(n);
-                }
-                Ok(LinearReadEvent::Record { data, opcode }) => {
-                    return Some(mcap::parse_record(opcode, data).map(f).map_err(|e| e.to_string()));
-                }
-                Err(e) => return Some(Err(e.to_string())),
-            }
-        }
-    }
-}
-
-/// The frames of an MCAP recording: paired at open from an index pass, their images
-/// read in a second pass as they are yielded (holding only frames not yet complete).
+/// The frames of an MCAP recording: paired at open from an index pass, each image read
+/// by seeking to its record when its frame is yielded. Nothing is held for frames not yet
+/// yielded, so memory does not grow with the file, whatever the order of its messages.
 pub(crate) struct McapFrames {
     notes: std::vec::IntoIter<String>,
     frames: Vec<PlannedFrame>,
     next: usize,
-    wanted: Wanted,
-    /// The second pass; `None` before it is needed, or when it is over.
-    scanner: Option<Scanner>,
-    file: Option<File>,
-    messages_seen: usize,
+    fetcher: MessageFetcher,
     first_ns: i64,
     truncated: Option<String>,
 }
@@ -112,89 +64,51 @@ impl McapFrames {
         self.frames.len() - self.next
     }
 
-    /// Frames not yet yielded that hold an image read from the file.
+    /// Images read and not yet yielded, and the fetcher's cursors (open now, opened in all).
     #[cfg(test)]
-    pub(crate) fn buffered(&self) -> usize {
+    pub(crate) fn held(&self) -> (usize, (usize, usize)) {
         let read = |s: &Slot| matches!(s, Slot::Ready(m) if !matches!(m.content, ImgContent::Bad(_)));
-        self.frames[self.next..]
+        let held = self.frames[self.next..]
             .iter()
-            .filter(|f| f.sides.iter().any(read))
-            .count()
+            .flat_map(|f| f.sides.iter())
+            .filter(|s| read(s))
+            .count();
+        (held, self.fetcher.cursors())
     }
 
-    fn waiting(&self, i: usize) -> bool {
-        self.frames[i].sides.iter().any(|s| matches!(s, Slot::Waiting(_)))
-    }
-
-    /// Reads on until frame `i` has both its images (or the file gives out).
+    /// Reads the images of frame `i`.
     fn fill(&mut self, i: usize) {
-        while self.waiting(i) {
-            if self.scanner.is_none() {
-                let started = self.file.take().map(|mut f| f.rewind().map(|_| f));
-                match started {
-                    Some(Ok(f)) => self.scanner = Some(Scanner::new(f)),
-                    Some(Err(e)) => return self.give_up(&format!("cannot read the file again: {e}")),
-                    None => return self.give_up("the file ended before it"),
-                }
+        for side in 0..2 {
+            let slot = &mut self.frames[i].sides[side];
+            if !matches!(slot, Slot::Waiting(_)) {
+                continue;
             }
-            let Some(scanner) = self.scanner.as_mut() else { return };
-            let wanted = &self.wanted;
-            let seen = &mut self.messages_seen;
-            let got = scanner.next_with(|record| {
-                let Record::Message { data, .. } = record else {
-                    return None;
-                };
-                let index = *seen;
-                *seen += 1;
-                let &(frame, side, compressed) = wanted.get(&index)?;
-                let content = if compressed {
-                    match ros2::decode::<CompressedImage>(&data) {
-                        Ok(m) => ImgContent::Compressed {
-                            format: m.format,
-                            data: m.data.0,
-                        },
-                        Err(e) => ImgContent::Bad(e),
-                    }
+            let Slot::Waiting(rec) = std::mem::replace(slot, Slot::Taken) else {
+                continue;
+            };
+            let compressed = rec.compressed;
+            let read = self.fetcher.fetch(rec.loc, |data| {
+                if compressed {
+                    ros2::decode::<CompressedImage>(data).map(|m| ImgContent::Compressed {
+                        format: m.format,
+                        data: m.data.0,
+                    })
                 } else {
-                    match ros2::decode::<Image>(&data) {
-                        Ok(m) => ImgContent::Raw(m),
-                        Err(e) => ImgContent::Bad(e),
-                    }
-                };
-                Some((index, frame, side, content))
+                    ros2::decode::<Image>(data).map(ImgContent::Raw)
+                }
+                .unwrap_or_else(ImgContent::Bad)
             });
-            match got {
-                Some(Ok(None)) => {}
-                Some(Ok(Some((index, frame, side, content)))) => {
-                    self.wanted.remove(&index);
-                    let slot = &mut self.frames[frame].sides[side];
-                    if let Slot::Waiting(rec) = std::mem::replace(slot, Slot::Taken) {
-                        *slot = Slot::Ready(ImgMsg {
-                            stamp_ns: rec.stamp_ns,
-                            topic: rec.topic,
-                            content,
-                        });
-                    }
-                }
-                Some(Err(e)) => return self.give_up(&format!("the file reads differently now: {e}")),
-                None => return self.give_up("the file ended before it"),
-            }
-        }
-    }
-
-    /// The file no longer gives the awaited messages (changed since it was opened).
-    fn give_up(&mut self, why: &str) {
-        self.scanner = None;
-        self.wanted.clear();
-        for f in &mut self.frames[self.next..] {
-            for slot in &mut f.sides {
-                if let Slot::Waiting(rec) = slot {
-                    *slot = Slot::Issue(FrameIssue(format!(
-                        "image {} (message {}) could not be read: {why}",
-                        rec.topic, rec.index
-                    )));
-                }
-            }
+            self.frames[i].sides[side] = match read {
+                Ok(content) => Slot::Ready(ImgMsg {
+                    stamp_ns: rec.stamp_ns,
+                    topic: rec.topic,
+                    content,
+                }),
+                Err(why) => Slot::Issue(FrameIssue(format!(
+                    "image {} (message {}) could not be read: {why}",
+                    rec.topic, rec.loc.message
+                ))),
+            };
         }
     }
 }
@@ -210,10 +124,6 @@ impl Iterator for McapFrames {
             let i = self.next;
             self.fill(i);
             self.next += 1;
-            if self.next == self.frames.len() {
-                self.scanner = None;
-                self.file = None;
-            }
             let f = &mut self.frames[i];
             let t_s = (f.stamp_ns - self.first_ns) as f64 / 1e9;
             let first_ns = self.first_ns;
@@ -327,9 +237,6 @@ fn role_of(topic: &str) -> Option<Role> {
     }
 }
 
-/// Where each awaited image message goes: message index → (frame, side, compressed).
-type Wanted = HashMap<usize, (usize, usize, bool)>;
-
 /// What the index pass gathers.
 struct IndexPass<'a> {
     path: &'a Path,
@@ -364,7 +271,7 @@ impl<'a> IndexPass<'a> {
         }
     }
 
-    fn record(&mut self, record: Record<'_>) -> Result<(), RecordingError> {
+    fn record(&mut self, record: Record<'_>, loc: Loc) -> Result<(), RecordingError> {
         match record {
             Record::Schema { header, .. } => {
                 self.schemas.insert(header.id, header.name);
@@ -389,14 +296,13 @@ impl<'a> IndexPass<'a> {
                 }
             }
             Record::DataEnd(_) => self.data_end = true,
-            Record::Message { header, data } => self.message(header.channel_id, header.log_time, &data),
+            Record::Message { header, data } => self.message(header.channel_id, header.log_time, &data, loc),
             _ => {}
         }
         Ok(())
     }
 
-    fn message(&mut self, channel_id: u16, log_time: u64, data: &[u8]) {
-        let index = self.messages;
+    fn message(&mut self, channel_id: u16, log_time: u64, data: &[u8], loc: Loc) {
         self.messages += 1;
         self.last_log_ns = Some(log_time);
         let Some(ch) = self.channels.get(&channel_id) else {
@@ -434,7 +340,7 @@ impl<'a> IndexPass<'a> {
                 };
                 let topic = ch.topic.clone();
                 self.images[side as usize].push(ImgRec {
-                    index,
+                    loc,
                     stamp_ns,
                     topic,
                     compressed,
@@ -513,35 +419,27 @@ fn open_mcap_file(path: &Path) -> Result<(File, u64), RecordingError> {
     Ok((file, file_len))
 }
 
-/// The frames to yield, from the pairing, and where each awaited image message goes.
-fn plan(paired: Vec<super::pairing::Paired>) -> (Vec<PlannedFrame>, Wanted) {
-    let mut wanted = HashMap::new();
-    let frames = paired
+/// The frames to yield, from the pairing.
+fn plan(paired: Vec<super::pairing::Paired>) -> Vec<PlannedFrame> {
+    let slot = |r: Result<ImgRec, FrameIssue>| match r {
+        Err(issue) => Slot::Issue(issue),
+        Ok(rec) => match rec.bad {
+            Some(why) => Slot::Ready(ImgMsg {
+                stamp_ns: rec.stamp_ns,
+                topic: rec.topic,
+                content: ImgContent::Bad(why),
+            }),
+            None => Slot::Waiting(rec),
+        },
+    };
+    paired
         .into_iter()
-        .enumerate()
-        .map(|(i, p)| {
-            let mut slot = |side: usize, r: Result<ImgRec, FrameIssue>| match r {
-                Err(issue) => Slot::Issue(issue),
-                Ok(rec) => match rec.bad {
-                    Some(why) => Slot::Ready(ImgMsg {
-                        stamp_ns: rec.stamp_ns,
-                        topic: rec.topic,
-                        content: ImgContent::Bad(why),
-                    }),
-                    None => {
-                        wanted.insert(rec.index, (i, side, rec.compressed));
-                        Slot::Waiting(rec)
-                    }
-                },
-            };
-            PlannedFrame {
-                stamp_ns: p.stamp_ns,
-                sides: [slot(0, p.left), slot(1, p.right)],
-                robot: p.robot,
-            }
+        .map(|p| PlannedFrame {
+            stamp_ns: p.stamp_ns,
+            sides: [slot(p.left), slot(p.right)],
+            robot: p.robot,
         })
-        .collect();
-    (frames, wanted)
+        .collect()
 }
 
 /// Opens an MCAP recording: metadata, truth attachment, and the paired frames.
@@ -550,33 +448,40 @@ fn plan(paired: Vec<super::pairing::Paired>) -> (Vec<PlannedFrame>, Wanted) {
 /// records; the images are read in a second pass while iterating.
 pub(crate) fn open(path: &Path) -> Result<(RecordingMeta, Option<Truth>, McapFrames), RecordingError> {
     let (file, file_len) = open_mcap_file(path)?;
-    let mut scanner = Scanner::new(file);
+    let mut scanner = Scanner::start(file, file_len).map_err(|e| RecordingError::invalid(path, e))?;
     let mut pass = IndexPass::new(path);
     let error = loop {
-        match scanner.next_with(|record| pass.record(record)) {
+        match scanner.next_with(|record, loc| pass.record(record, loc)) {
             None => break None,
             Some(Ok(r)) => r?,
             Some(Err(e)) => break Some(e),
         }
     };
     let truncated = pass.cut(error, file_len);
+    let unreadable = |what: &str| match &truncated {
+        // The damage came before anything usable: the file is not a readable recording.
+        Some(cut) => RecordingError::invalid(
+            path,
+            format!("{what}: {}", cut.trim_start_matches(&format!("{}: ", path.display()))),
+        ),
+        None => RecordingError::invalid(path, what.to_string()),
+    };
     let meta_map = pass
         .meta_map
         .take()
-        .ok_or_else(|| RecordingError::invalid(path, format!("no \"{METADATA_NAME}\" metadata record")))?;
+        .ok_or_else(|| unreadable(&format!("no \"{METADATA_NAME}\" metadata record")))?;
     let meta = meta_from_map(&meta_map, path)?;
     let [lefts, rights] = std::mem::take(&mut pass.images);
+    if truncated.is_some() && lefts.is_empty() && rights.is_empty() {
+        return Err(unreadable("no image message before the damage"));
+    }
     let paired = pair(lefts, rights, std::mem::take(&mut pass.robots), meta.fps);
     let first_ns = paired.first().map_or(0, |f| f.stamp_ns);
-    let (frames, wanted) = plan(paired);
     let frames = McapFrames {
         notes: std::mem::take(&mut pass.notes).into_iter(),
-        frames,
+        frames: plan(paired),
         next: 0,
-        wanted,
-        scanner: None,
-        file: Some(scanner.file),
-        messages_seen: 0,
+        fetcher: MessageFetcher::new(path, file_len),
         first_ns,
         truncated,
     };

@@ -236,6 +236,25 @@ impl McapWriter {
         self.end_frame(frame, t_s, stamp, robot_mm)
     }
 
+    /// Writes one image of one side alone, as raw `sensor_msgs/Image` rgb8 stamped `t_s`,
+    /// for streams whose sides come separately: the reader pairs left and right by stamp,
+    /// whatever the order of the messages in the file.
+    pub fn write_image_rgb(&mut self, side: Side, t_s: f64, img: &RgbImage) -> Result<(), RecordingError> {
+        let raw = EncodedImage::Rgb8 {
+            width: img.width(),
+            height: img.height(),
+            pixels: img.as_raw().clone(),
+            source: String::new(),
+        };
+        if !(t_s.is_finite() && (0.0..=f64::from(i32::MAX)).contains(&t_s)) {
+            return Err(RecordingError::write(
+                &self.path,
+                format!("{} image: t_s {t_s} out of range for a ROS time", side.name()),
+            ));
+        }
+        self.write_side(side, (t_s * 1e9).round() as i64, &raw)
+    }
+
     /// Writes a single raw image message (tests: odd encodings, unpaired frames).
     #[cfg(test)]
     pub(crate) fn write_raw_message(&mut self, side: Side, t_s: f64, img: &Image) -> Result<(), RecordingError> {

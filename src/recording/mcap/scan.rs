@@ -1,0 +1,287 @@
+//! Streaming the records of an MCAP file with every length bounded: by what is left of
+//! the file, and by a fixed cap on any one record.
+//!
+//! The scanner feeds the mcap crate's sans-io reader one top-level record at a time, so it
+//! knows where each record starts and can tell, for every message it hands out (inside a
+//! chunk or not), the offset of the top-level record that holds it. That is what lets the
+//! frames be read later by seeking straight to their record, in any order, holding nothing
+//! else.
+
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom};
+
+use mcap::records::{Record, op};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+
+/// Size of each read from the file.
+const READ_SIZE: usize = 256 * 1024;
+
+/// The largest record accepted, top-level or inside a chunk (a raw 4K RGB image is 25 MB).
+/// A record claiming more is damage, not data: reading stops there.
+pub(crate) const MAX_RECORD_BYTES: usize = 64 << 20;
+
+/// Opcode and length prefix of every record.
+const RECORD_HEAD: usize = 9;
+
+/// Where a record sits in the file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Loc {
+    /// Byte offset of the top-level record (a chunk, or the message itself) that holds it.
+    pub(crate) record_offset: u64,
+    /// Index, among all message records of the file in file order, of the first message
+    /// in that top-level record.
+    pub(crate) first_message: usize,
+    /// Index of this record among all message records, when it is one (else the index the
+    /// next message will have).
+    pub(crate) message: usize,
+}
+
+/// Streams the records of an MCAP file (chunks flattened) from a top-level record on.
+pub(crate) struct Scanner {
+    file: File,
+    file_len: u64,
+    reader: LinearReader,
+    /// Offset of the next byte to feed the reader.
+    pos: u64,
+    /// The top-level record being fed: its start and end offsets.
+    record_start: u64,
+    record_end: u64,
+    /// Message records handed out so far, counting from the first message of the record
+    /// the scanner started at.
+    messages: usize,
+    first_message: usize,
+    /// The footer has been fed: nothing more is read.
+    after_footer: bool,
+}
+
+impl Scanner {
+    /// A scanner at the first record of the file (just after the magic), whose first
+    /// message is message 0.
+    pub(crate) fn start(file: File, file_len: u64) -> Result<Self, String> {
+        Self::at(file, file_len, mcap::MAGIC.len() as u64, 0)
+    }
+
+    /// A scanner at the top-level record at `offset`, whose first message has index
+    /// `first_message`.
+    pub(crate) fn at(mut file: File, file_len: u64, offset: u64, first_message: usize) -> Result<Self, String> {
+        file.seek(SeekFrom::Start(offset))
+            .map_err(|e| format!("cannot seek to byte {offset}: {e}"))?;
+        let options = LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_skip_end_magic(true)
+            .with_validate_chunk_crcs(true)
+            .with_record_length_limit(MAX_RECORD_BYTES);
+        Ok(Scanner {
+            file,
+            file_len,
+            reader: LinearReader::new_with_options(options),
+            pos: offset,
+            record_start: offset,
+            record_end: offset,
+            messages: first_message,
+            first_message,
+            after_footer: false,
+        })
+    }
+
+    /// Index the next message handed out will have.
+    pub(crate) fn next_message(&self) -> usize {
+        self.messages
+    }
+
+    /// Offset of the next byte the scanner will read.
+    pub(crate) fn position(&self) -> u64 {
+        self.pos
+    }
+
+    /// Offset of the top-level record being read.
+    pub(crate) fn record_offset(&self) -> u64 {
+        self.record_start
+    }
+
+    /// Starts the next top-level record: reads its opcode and length, checks the length
+    /// against what is left of the file, and feeds the prefix to the reader.
+    fn begin_record(&mut self) -> Result<(), String> {
+        let left = self.file_len.saturating_sub(self.pos);
+        if left < RECORD_HEAD as u64 {
+            // Not even a record prefix: feed what there is and let the reader say it is cut.
+            self.record_start = self.pos;
+            self.record_end = self.file_len.max(self.pos);
+            return Ok(());
+        }
+        let mut head = [0u8; RECORD_HEAD];
+        self.file
+            .read_exact(&mut head)
+            .map_err(|e| format!("read error at byte {}: {e}", self.pos))?;
+        let opcode = head[0];
+        let mut len_bytes = [0u8; 8];
+        len_bytes.copy_from_slice(&head[1..]);
+        let len = u64::from_le_bytes(len_bytes);
+        let body_left = left - RECORD_HEAD as u64;
+        if len > body_left {
+            return Err(format!(
+                "record (opcode 0x{opcode:02x}) at byte {} claims {len} bytes, but only {body_left} are left in the file",
+                self.pos
+            ));
+        }
+        self.record_start = self.pos;
+        self.record_end = self.pos + RECORD_HEAD as u64 + len;
+        self.first_message = self.messages;
+        self.after_footer = opcode == op::FOOTER;
+        self.reader.insert(RECORD_HEAD).copy_from_slice(&head);
+        self.reader.notify_read(RECORD_HEAD);
+        self.pos += RECORD_HEAD as u64;
+        Ok(())
+    }
+
+    /// Feeds the reader up to `need` more bytes (at least one read's worth, never past the
+    /// current top-level record); at the end of the file (or after the footer), EOF.
+    fn feed(&mut self, need: usize) -> Result<(), String> {
+        if self.pos == self.record_end {
+            if self.after_footer || self.pos >= self.file_len {
+                self.reader.notify_read(0);
+                return Ok(());
+            }
+            return self.begin_record();
+        }
+        let left = usize::try_from(self.record_end - self.pos).unwrap_or(usize::MAX);
+        let buf = self.reader.insert(need.max(READ_SIZE).min(left));
+        let n = loop {
+            match self.file.read(buf) {
+                Ok(n) => break n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(e) => return Err(format!("read error at byte {}: {e}", self.pos)),
+            }
+        };
+        self.reader.notify_read(n);
+        self.pos += n as u64;
+        if n == 0 {
+            // The file is shorter than it was: mark the record as ended.
+            self.record_end = self.pos;
+        }
+        Ok(())
+    }
+
+    /// Hands the next record to `f` with where it is; `None` at the end of the file,
+    /// `Err` when the file is cut or damaged there.
+    pub(crate) fn next_with<T>(&mut self, f: impl FnOnce(Record<'_>, Loc) -> T) -> Option<Result<T, String>> {
+        loop {
+            match self.reader.next_event()? {
+                Ok(LinearReadEvent::ReadRequest(need)) => {
+                    if let Err(e) = self.feed(need) {
+                        return Some(Err(e));
+                    }
+                }
+                Ok(LinearReadEvent::Record { data, opcode }) => {
+                    let loc = Loc {
+                        record_offset: self.record_start,
+                        first_message: self.first_message,
+                        message: self.messages,
+                    };
+                    if opcode == op::MESSAGE {
+                        self.messages += 1;
+                    }
+                    return Some(
+                        mcap::parse_record(opcode, data)
+                            .map(|r| f(r, loc))
+                            .map_err(|e| e.to_string()),
+                    );
+                }
+                Err(e) => return Some(Err(e.to_string())),
+            }
+        }
+    }
+}
+
+/// Cursors kept open at once: two follow the left and the right images when a file holds
+/// them in separate runs; a third serves a message out of place without losing either.
+const MAX_CURSORS: usize = 3;
+
+/// How far a cursor reads on (skipping what it passes) rather than seeking afresh.
+const SKIP_BYTES: u64 = 4 << 20;
+
+/// Reads single messages by location, holding nothing but a few open cursors — so memory
+/// does not depend on the length of the file or on the order of its messages.
+pub(crate) struct MessageFetcher {
+    path: std::path::PathBuf,
+    file_len: u64,
+    /// Open cursors, each with the tick it was last used at.
+    cursors: Vec<(Scanner, u64)>,
+    tick: u64,
+    /// Cursors opened so far (each one a seek).
+    opened: usize,
+}
+
+impl MessageFetcher {
+    pub(crate) fn new(path: &std::path::Path, file_len: u64) -> Self {
+        MessageFetcher {
+            path: path.to_path_buf(),
+            file_len,
+            cursors: Vec::new(),
+            tick: 0,
+            opened: 0,
+        }
+    }
+
+    /// A cursor that can reach message `at` by reading on, else a new one at its record
+    /// (replacing the least recently used when all are taken).
+    fn cursor_for(&mut self, at: Loc) -> Result<usize, String> {
+        let reaches = |s: &Scanner| {
+            s.next_message() <= at.message
+                && s.record_offset() <= at.record_offset
+                && at.record_offset <= s.position().saturating_add(SKIP_BYTES)
+        };
+        let best = self
+            .cursors
+            .iter()
+            .enumerate()
+            .filter(|(_, (s, _))| reaches(s))
+            .max_by_key(|(_, (s, _))| s.next_message())
+            .map(|(k, _)| k);
+        if let Some(k) = best {
+            return Ok(k);
+        }
+        let file = File::open(&self.path).map_err(|e| format!("cannot open the file again: {e}"))?;
+        let scanner = Scanner::at(file, self.file_len, at.record_offset, at.first_message)?;
+        self.opened += 1;
+        if self.cursors.len() < MAX_CURSORS {
+            self.cursors.push((scanner, self.tick));
+            return Ok(self.cursors.len() - 1);
+        }
+        let lru = (0..self.cursors.len()).min_by_key(|&k| self.cursors[k].1).unwrap_or(0);
+        self.cursors[lru] = (scanner, self.tick);
+        Ok(lru)
+    }
+
+    /// Cursors open now, and opened in all.
+    #[cfg(test)]
+    pub(crate) fn cursors(&self) -> (usize, usize) {
+        (self.cursors.len(), self.opened)
+    }
+
+    /// Hands the data of message `at` to `f`.
+    pub(crate) fn fetch<T>(&mut self, at: Loc, f: impl FnOnce(&[u8]) -> T) -> Result<T, String> {
+        self.tick += 1;
+        let k = self.cursor_for(at)?;
+        self.cursors[k].1 = self.tick;
+        let mut f = Some(f);
+        let outcome = loop {
+            let scanner = &mut self.cursors[k].0;
+            let got = scanner.next_with(|record, loc| match record {
+                Record::Message { data, .. } if loc.message == at.message => f.take().map(|f| f(&data)),
+                _ => None,
+            });
+            match got {
+                Some(Ok(Some(value))) => break Ok(value),
+                Some(Ok(None)) if scanner.next_message() <= at.message => {}
+                Some(Ok(None)) => break Err("the file reads differently now (changed since it was opened?)".into()),
+                Some(Err(e)) => break Err(format!("the file reads differently now: {e}")),
+                None => break Err("the file ended before it".into()),
+            }
+        };
+        if outcome.is_err() {
+            self.cursors.swap_remove(k);
+        }
+        outcome
+    }
+}
