@@ -177,6 +177,32 @@ pub fn clamp_step(u: &Vector3<f64>, max_mm: f64) -> Vector3<f64> {
     if n > max_mm && n > 0.0 { u * (max_mm / n) } else { *u }
 }
 
+/// The command the robot gets: `u_rig` turned into the robot base frame, then scaled down
+/// (direction kept) to at most `max_mm` long there — the clamp comes last, after every
+/// transform, so no rotation (even one orthonormal only to a tolerance) can lengthen what
+/// the robot is sent. Returns (rig-frame command, robot-frame command), the first scaled by
+/// the same factor so that the two describe the same move; `None` (no command) when
+/// anything is not finite.
+pub fn clamp_in_robot_frame(
+    u_rig: &Vector3<f64>,
+    robot_from_rig: &Matrix3<f64>,
+    max_mm: f64,
+) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    let u_robot = robot_from_rig * u_rig;
+    let finite = |v: &Vector3<f64>| v.iter().all(|x| x.is_finite());
+    if !(finite(u_rig) && finite(&u_robot) && max_mm.is_finite() && max_mm >= 0.0) {
+        return None;
+    }
+    let n = u_robot.norm();
+    // A few ulps under the bound, so that rounding in the scaling cannot land just over it.
+    let scale = if n > max_mm {
+        max_mm / n * (1.0 - 4.0 * f64::EPSILON)
+    } else {
+        1.0
+    };
+    Some((u_rig * scale, u_robot * scale))
+}
+
 /// Which controller drives the robot.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum ControllerKind {
@@ -497,10 +523,13 @@ impl MixedController {
             let sign = if self.commands.is_multiple_of(2) { 1.0 } else { -1.0 };
             u += side * (sign * self.cfg.ibvs_excitation_mm);
         }
-        let u = clamp_step(&u, self.cfg.max_step_mm);
+        // Clamped last, in the frame the robot moves in, after every transform.
+        let Some((u_rig, u_robot)) = clamp_in_robot_frame(&u, &self.robot_from_rig, self.cfg.max_step_mm) else {
+            return;
+        };
         decision.mode = if all_pbvs { Mode::Pbvs } else { Mode::Ibvs };
-        decision.command_rig_mm = Some(u);
-        decision.command_robot_mm = Some(self.robot_from_rig * u);
+        decision.command_rig_mm = Some(u_rig);
+        decision.command_robot_mm = Some(u_robot);
         self.commands += 1;
     }
 }
@@ -555,5 +584,153 @@ mod tests {
             &Vector3::new(10.0, 20.0, 30.0),
         );
         assert_eq!(u, Vector3::new(1.0, 20.0, 3.0));
+    }
+
+    /// splitmix64: a small seeded generator for the property test.
+    struct Rng(u64);
+
+    impl Rng {
+        fn next(&mut self) -> u64 {
+            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^ (z >> 31)
+        }
+        fn range(&mut self, lo: f64, hi: f64) -> f64 {
+            lo + (hi - lo) * (self.next() >> 11) as f64 / (1u64 << 53) as f64
+        }
+        fn chance(&mut self, p: f64) -> bool {
+            self.range(0.0, 1.0) < p
+        }
+        /// A number, sometimes NaN or infinite.
+        fn hostile(&mut self, lo: f64, hi: f64) -> f64 {
+            match self.next() % 40 {
+                0 => f64::NAN,
+                1 => f64::INFINITY,
+                2 => f64::NEG_INFINITY,
+                3 => 1e300,
+                _ => self.range(lo, hi),
+            }
+        }
+    }
+
+    /// A rotation that loads (orthonormal and of determinant 1 to 1e-3), not orthonormalised.
+    fn rotation_within_tolerance(rng: &mut Rng) -> Matrix3<f64> {
+        loop {
+            let axis = Vector3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
+            let Some(axis) = nalgebra::Unit::try_new(axis, 1e-3) else {
+                continue;
+            };
+            let r = nalgebra::Rotation3::from_axis_angle(&axis, rng.range(-3.2, 3.2)).into_inner()
+                + Matrix3::from_fn(|_, _| rng.range(-4e-4, 4e-4));
+            let meta = crate::recording::RecordingMeta {
+                rig_from_robot: r,
+                ..crate::recording::RecordingMeta::new(640, 480)
+            };
+            if meta.validate(std::path::Path::new("r")).is_ok() {
+                return r;
+            }
+        }
+    }
+
+    fn random_config(rng: &mut Rng) -> ControlConfig {
+        let mut c = ControlConfig::default();
+        c.kp1 = std::array::from_fn(|_| rng.range(0.01, 1.99));
+        c.kp2 = std::array::from_fn(|_| rng.range(0.01, 1.99));
+        c.k_prime_p2 = std::array::from_fn(|_| rng.range(0.0, 20.0));
+        c.ibvs = if rng.chance(0.5) {
+            IbvsVariant::Nominal
+        } else {
+            IbvsVariant::Literal
+        };
+        c.max_step_mm = rng.range(0.5, 200.0);
+        c.ibvs_excitation_mm = if rng.chance(0.5) { rng.range(0.0, 300.0) } else { 0.0 };
+        c.frames_per_step = 1 + (rng.next() % 3) as usize;
+        c.r_star_rig_mm = std::array::from_fn(|_| rng.range(-200.0, 200.0));
+        c.arrival_tolerance_mm = rng.range(0.01, 5.0);
+        c.arrival_tolerance_px = rng.range(0.01, 3.0);
+        c
+    }
+
+    /// Item 8 of the hardening issue: for random rotations within the load tolerance,
+    /// random valid gains and random measurements (physically consistent ones, so that
+    /// the calibration and the position-based law are reached, with NaN, infinities and
+    /// huge values thrown in), every command is finite and no longer than the clamp, in
+    /// the robot frame — or there is no command.
+    #[test]
+    fn no_command_exceeds_the_clamp_for_any_loadable_rotation_gains_or_measurements() {
+        use crate::model::{MarkerPixels, PixelUv, StereoPixels};
+        use crate::sim::point::Scenario;
+        let mut rng = Rng(0x5EED_CAFE);
+        let (mut commands, mut pbvs) = (0usize, 0usize);
+        for case in 0..60 {
+            let rig_from_robot = rotation_within_tolerance(&mut rng);
+            let cfg = random_config(&mut rng);
+            let app = crate::config::AppConfig {
+                control: cfg.clone(),
+                ..Default::default()
+            };
+            assert!(app.validate().is_ok(), "case {case}: {:?}", app.validate());
+            let kind = match rng.next() % 3 {
+                0 => ControllerKind::Ibvs,
+                _ => ControllerKind::Mixed,
+            };
+            let max = cfg.max_step_mm;
+            // The scene moves the robot with the rotation the controller is given.
+            let scn = Scenario {
+                rig_from_robot,
+                ..Scenario::paper()
+            };
+            let mut ctl = MixedController::new(kind, cfg, CalibrationConfig::default(), rig_from_robot, (640, 480));
+            let mut robot = scn.start_robot_mm;
+            let consistent = rng.chance(0.7);
+            for frame in 0..120u64 {
+                let projected = |p: &Vector3<f64>| scn.rig.project(p);
+                let obs = match (
+                    consistent,
+                    projected(&scn.target_rig_mm()),
+                    projected(&scn.rig_from_robot_point(&robot)),
+                ) {
+                    (true, Some(target), Some(end_effector)) if !rng.chance(0.05) => {
+                        MarkerPixels { target, end_effector }
+                    }
+                    _ => {
+                        let mut px = || PixelUv::new(rng.hostile(-100.0, 800.0), rng.hostile(-100.0, 600.0));
+                        let target = StereoPixels {
+                            left: px(),
+                            right: px(),
+                        };
+                        let end_effector = StereoPixels {
+                            left: px(),
+                            right: px(),
+                        };
+                        MarkerPixels { target, end_effector }
+                    }
+                };
+                let reading = if rng.chance(0.03) {
+                    Vector3::new(rng.hostile(-1e3, 1e3), rng.hostile(-1e3, 1e3), f64::NAN)
+                } else {
+                    robot
+                };
+                let d = ctl.on_frame(frame, &obs, reading);
+                if let Some(c) = d.command_robot_mm {
+                    assert!(c.iter().all(|x| x.is_finite()), "case {case} frame {frame}: {c}");
+                    assert!(
+                        c.norm() <= max,
+                        "case {case} frame {frame}: |{c}| = {} > {max}",
+                        c.norm()
+                    );
+                    commands += 1;
+                    pbvs += usize::from(d.mode == Mode::Pbvs);
+                    robot += c;
+                }
+            }
+        }
+        // The test reaches both laws: many commands, some of them position-based.
+        assert!(
+            commands > 300 && pbvs > 10,
+            "{commands} commands, {pbvs} position-based"
+        );
     }
 }

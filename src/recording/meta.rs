@@ -100,6 +100,26 @@ impl RecordingMeta {
         Ok(())
     }
 
+    /// Replaces `rig_from_robot` by the nearest rotation (the orthonormal polar factor, U Vᵀ
+    /// of its SVD) when it is orthonormal only to the load tolerance, not to rounding.
+    /// Returns the largest change of an element (0 when it was left as it is).
+    pub fn orthonormalise(&mut self) -> f64 {
+        let r = self.rig_from_robot;
+        if (r.transpose() * r - Matrix3::identity()).abs().max() <= 1e-12 {
+            return 0.0;
+        }
+        let svd = r.svd(true, true);
+        let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+            return 0.0;
+        };
+        let nearest = u * v_t;
+        if !nearest.iter().all(|x| x.is_finite()) || nearest.determinant() <= 0.0 {
+            return 0.0;
+        }
+        self.rig_from_robot = nearest;
+        (nearest - r).abs().max()
+    }
+
     /// Parses `recording.json` text; `path` names the file in errors.
     pub fn from_json(text: &str, path: &Path) -> Result<Self, RecordingError> {
         let raw: RawMetaJson = serde_json::from_str(text).map_err(|e| RecordingError::invalid(path, e.to_string()))?;

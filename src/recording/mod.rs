@@ -116,6 +116,8 @@ pub struct Recording {
     form: RecordingForm,
     meta: RecordingMeta,
     truth: Option<Truth>,
+    /// Said before the first frame (how the rotation was orthonormalised at load).
+    load_note: Option<String>,
     inner: Inner,
 }
 
@@ -140,6 +142,9 @@ impl Iterator for Recording {
     type Item = RecordingEvent;
 
     fn next(&mut self) -> Option<RecordingEvent> {
+        if let Some(note) = self.load_note.take() {
+            return Some(RecordingEvent::Note(note));
+        }
         match &mut self.inner {
             Inner::Dir(d) => d.next(),
             Inner::Mcap(m) => m.next(),
@@ -176,30 +181,35 @@ impl RecordingSource for Recording {
 /// ```
 pub fn open_recording(path: &Path) -> Result<Recording, RecordingError> {
     let md = std::fs::metadata(path).map_err(|e| RecordingError::io("cannot open", path, e))?;
-    if md.is_dir() {
+    let (form, mut meta, truth, inner) = if md.is_dir() {
         let (meta, truth, frames) = directory::open(path)?;
-        Ok(Recording {
-            path: path.to_path_buf(),
-            form: RecordingForm::Directory,
-            meta,
-            truth,
-            inner: Inner::Dir(frames),
-        })
+        (RecordingForm::Directory, meta, truth, Inner::Dir(frames))
     } else if is_mcap_path(path) {
         let (meta, truth, frames) = mcap::open(path)?;
-        Ok(Recording {
-            path: path.to_path_buf(),
-            form: RecordingForm::Mcap,
-            meta,
-            truth,
-            inner: Inner::Mcap(Box::new(frames)),
-        })
+        (RecordingForm::Mcap, meta, truth, Inner::Mcap(Box::new(frames)))
     } else {
-        Err(RecordingError::invalid(
+        return Err(RecordingError::invalid(
             path,
             "not a recording: expected a directory or a .mcap file",
-        ))
-    }
+        ));
+    };
+    // The hand-eye rotation only has to be orthonormal to 1e-3 to load; what the
+    // controller and the calibration use is the nearest rotation.
+    let moved = meta.orthonormalise();
+    let load_note = (moved > 0.0).then(|| {
+        format!(
+            "{}: rig_from_robot orthonormalised to the nearest rotation (largest element change {moved:.1e})",
+            path.display()
+        )
+    });
+    Ok(Recording {
+        path: path.to_path_buf(),
+        form,
+        meta,
+        truth,
+        load_note,
+        inner,
+    })
 }
 
 fn is_mcap_path(path: &Path) -> bool {

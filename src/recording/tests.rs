@@ -703,3 +703,29 @@ fn mcap_reading_holds_no_image_ahead_and_never_rereads_whatever_the_order() {
         assert_eq!(n, 40, "{name}");
     }
 }
+
+#[test]
+fn a_rotation_orthonormal_only_to_the_tolerance_is_orthonormalised_at_load_and_said() {
+    let tmp = tempfile::tempdir().unwrap();
+    make_dir(tmp.path(), 3);
+    let json = tmp.path().join("recording.json");
+    let mut m = RecordingMeta::from_json(&fs::read_to_string(&json).unwrap(), &json).unwrap();
+    let exact = m.rig_from_robot;
+    m.rig_from_robot[(0, 1)] += -3e-4;
+    m.rig_from_robot[(2, 2)] += 2e-4;
+    fs::write(&json, m.to_json()).unwrap();
+    let rec = open_recording(tmp.path()).unwrap();
+    let r = rec.meta().rig_from_robot;
+    assert!((r.transpose() * r - Matrix3::identity()).abs().max() < 1e-12);
+    assert!((r - exact).abs().max() < 5e-4, "the nearest rotation: {r}");
+    let first = rec.into_iter().next();
+    let Some(RecordingEvent::Note(note)) = first else {
+        panic!("no note: {first:?}")
+    };
+    assert!(note.contains("orthonormalised") && note.contains("e-4"), "{note}");
+    // An exact rotation is left bit for bit as it is, with nothing said.
+    make_dir(&tmp.path().join("exact"), 3);
+    let rec = open_recording(&tmp.path().join("exact")).unwrap();
+    assert_eq!(rec.meta().rig_from_robot, exact);
+    assert!(matches!(rec.into_iter().next(), Some(RecordingEvent::Frame(_))));
+}
