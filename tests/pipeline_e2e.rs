@@ -190,3 +190,38 @@ fn a_failing_stage_ends_the_run_with_an_error_naming_it_and_no_partial_summary()
     assert!(!msg.contains('\n'));
     // Every stage thread was joined (scoped threads): returning at all shows none hangs.
 }
+
+/// A log writer with a bug: it panics at a given frame.
+struct PanickingSink {
+    at: u64,
+}
+
+impl stereoservo::pipeline::FrameSink for PanickingSink {
+    fn name(&self) -> &str {
+        "panicking sink"
+    }
+    fn frame(&mut self, outcome: &stereoservo::pipeline::FrameOutcome) -> Result<(), SinkError> {
+        assert!(outcome.seq != self.at, "bug in the sink at frame {}", self.at);
+        Ok(())
+    }
+    fn finish(&mut self, _: &Summary) -> Result<(), SinkError> {
+        Ok(())
+    }
+}
+
+#[test]
+fn a_panicking_stage_ends_the_run_with_an_error_naming_it_not_a_short_summary() {
+    let result = process_recording(
+        &fixture("paper"),
+        AppConfig::default().stages(),
+        false,
+        vec![Box::new(PanickingSink { at: 7 })],
+        None,
+    );
+    let msg = result.expect_err("the run must fail, not end short").to_string();
+    assert!(
+        msg.contains("stage sink panicked") && msg.contains("bug in the sink at frame 7"),
+        "{msg}"
+    );
+    assert!(!msg.contains('\n'));
+}

@@ -20,6 +20,7 @@
 //! the error names the stage.
 
 mod clock;
+mod guard;
 mod report;
 mod sink;
 mod source;
@@ -41,6 +42,7 @@ use image::RgbImage;
 use nalgebra::{Matrix3, Vector3};
 
 use crate::calibration::CalibrationEstimate;
+use crate::codec::FrameIssue;
 use crate::config::{PipelineSettings, StageConfigs};
 use crate::control::{ControllerKind, Decision};
 use crate::recording::{Limits, TruthFrame};
@@ -83,10 +85,12 @@ pub enum PipelineError {
     #[error("stage sink failed: {0}")]
     Sink(#[from] NamedSinkError),
     /// A stage's thread panicked (a bug): the run is not complete.
-    #[error("stage {stage} failed: thread panicked")]
+    #[error("stage {stage} panicked ({message}): the run is incomplete")]
     Panicked {
         /// Which stage.
         stage: &'static str,
+        /// What it panicked with.
+        message: String,
     },
 }
 
@@ -134,7 +138,10 @@ struct ControlTimes {
 }
 
 fn join<T>(stage: &'static str, h: ScopedJoinHandle<'_, T>) -> Result<T, PipelineError> {
-    h.join().map_err(|_| PipelineError::Panicked { stage })
+    h.join().map_err(|payload| PipelineError::Panicked {
+        stage,
+        message: guard::panic_message(payload.as_ref()),
+    })
 }
 
 /// The source thread: pulls events and, in a closed loop, waits for the control stage's
@@ -185,11 +192,17 @@ fn run_sequencer(
     }
 }
 
-fn run_decoder(stage: &DecodeStage, rx: Receiver<(u64, SourcePair)>, tx: Sender<Decoded>) -> Vec<f64> {
+/// A decode worker: `decode` is the decode stage's work on one pair, run guarded (a panic
+/// skips that frame).
+fn run_decoder(
+    decode: impl Fn(&SourcePair) -> Result<ImagePair, FrameIssue>,
+    rx: Receiver<(u64, SourcePair)>,
+    tx: Sender<Decoded>,
+) -> Vec<f64> {
     let mut times = Vec::new();
     for (seq, pair) in rx {
         let t0 = Instant::now();
-        let images = stage.process(&pair);
+        let images = guard::guarded("decode", || decode(&pair));
         times.push(t0.elapsed().as_secs_f64() * 1e3);
         let decoded = Decoded {
             seq,
@@ -204,13 +217,18 @@ fn run_decoder(stage: &DecodeStage, rx: Receiver<(u64, SourcePair)>, tx: Sender<
     times
 }
 
-fn run_segmenter(stage: &SegmentStage, rx: Receiver<Decoded>, tx: Sender<Segmented>) -> Vec<f64> {
+/// A segmentation worker: `segment` is the stage's work on one decoded pair, run guarded.
+fn run_segmenter(
+    segment: impl Fn(&ImagePair) -> Result<MarkerDetections, FrameIssue>,
+    rx: Receiver<Decoded>,
+    tx: Sender<Segmented>,
+) -> Vec<f64> {
     let mut times = Vec::new();
     for decoded in rx {
         let t0 = Instant::now();
         let detections = match &decoded.images {
             Ok(images) => {
-                let d = stage.process(images);
+                let d = guard::guarded("segment", || segment(images));
                 times.push(t0.elapsed().as_secs_f64() * 1e3);
                 d
             }
@@ -268,7 +286,13 @@ struct SinkResult {
     stage: SinkStage,
     calibration: Option<CalibrationSummary>,
     times_ms: Vec<f64>,
-    error: Option<NamedSinkError>,
+    error: Option<SinkFailure>,
+}
+
+/// Why the sink stage stopped early.
+enum SinkFailure {
+    Error(NamedSinkError),
+    Panicked(String),
 }
 
 fn run_sinks(
@@ -282,9 +306,19 @@ fn run_sinks(
             ControlOut::Frame(outcome) => {
                 let t0 = Instant::now();
                 let seq = outcome.seq;
-                if let Err(e) = stage.process(*outcome) {
-                    error = Some(e);
-                    break; // closing the channel stops the stages upstream
+                // A sink is the caller's code: its panic ends the run, named, rather than
+                // unwinding through the pipeline's threads.
+                let done = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| stage.process(*outcome)));
+                match done {
+                    Ok(Ok(())) => {}
+                    Ok(Err(e)) => {
+                        error = Some(SinkFailure::Error(e));
+                        break; // closing the channel stops the stages upstream
+                    }
+                    Err(payload) => {
+                        error = Some(SinkFailure::Panicked(guard::panic_message(payload.as_ref())));
+                        break;
+                    }
                 }
                 if let Some(p) = progress {
                     p(seq + 1);
@@ -362,14 +396,14 @@ pub fn run_pipeline(
         let decode_h: Vec<_> = (0..settings.decode_workers.max(1))
             .map(|_| {
                 let (rx, tx, stage) = (seq_rx.clone(), dec_tx.clone(), &decode);
-                scope.spawn(move || run_decoder(stage, rx, tx))
+                scope.spawn(move || run_decoder(|pair| stage.process(pair), rx, tx))
             })
             .collect();
         drop((seq_rx, dec_tx));
         let segment_h: Vec<_> = (0..settings.segment_workers.max(1))
             .map(|_| {
                 let (rx, tx, stage) = (dec_rx.clone(), seg_tx.clone(), &segment);
-                scope.spawn(move || run_segmenter(stage, rx, tx))
+                scope.spawn(move || run_segmenter(|images| stage.process(images), rx, tx))
             })
             .collect();
         drop((dec_rx, seg_tx));
@@ -387,11 +421,16 @@ pub fn run_pipeline(
             segment_ms.extend(join("segment", h)?);
         }
         let control = join("control", control_h)?;
-        if let Some(e) = sinks.error {
-            return Err(e.into());
+        match sinks.error {
+            Some(SinkFailure::Error(e)) => return Err(e.into()),
+            Some(SinkFailure::Panicked(message)) => return Err(PipelineError::Panicked { stage: "sink", message }),
+            None => {}
         }
         source_result?;
-        let calibration = sinks.calibration.ok_or(PipelineError::Panicked { stage: "control" })?;
+        let calibration = sinks.calibration.ok_or_else(|| PipelineError::Panicked {
+            stage: "control",
+            message: "it ended without its calibration".into(),
+        })?;
         let summary = sinks.stage.finish(calibration)?;
         let wall_s = start.elapsed().as_secs_f64();
         let (mut notes, mut truncated) = (Vec::new(), None);
@@ -470,4 +509,43 @@ pub enum ProcessError {
     /// The run failed (exit code 1).
     #[error(transparent)]
     Pipeline(#[from] PipelineError),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A decode worker whose stage panics on one frame: that frame comes out with an issue
+    /// naming the stage, and every other frame still comes out (no `seq` goes missing, so
+    /// the control stage, which runs in `seq` order, never waits for it).
+    #[test]
+    fn a_worker_panic_skips_that_frame_only() {
+        let (in_tx, in_rx) = bounded::<(u64, SourcePair)>(8);
+        let (out_tx, out_rx) = bounded::<Decoded>(8);
+        for seq in 0..5u64 {
+            let pair = SourcePair {
+                frame: seq,
+                t_s: seq as f64 * 0.04,
+                robot_mm: None,
+                left: SourceImage::Failed("none".into()),
+                right: SourceImage::Failed("none".into()),
+                truth: None,
+            };
+            in_tx.send((seq, pair)).unwrap();
+        }
+        drop(in_tx);
+        let decode = |pair: &SourcePair| -> Result<ImagePair, FrameIssue> {
+            assert!(pair.frame != 2, "decoder bug on frame 2");
+            Err(FrameIssue::new("no image"))
+        };
+        run_decoder(decode, in_rx, out_tx);
+        let out: Vec<Decoded> = out_rx.iter().collect();
+        assert_eq!(out.iter().map(|d| d.seq).collect::<Vec<_>>(), vec![0, 1, 2, 3, 4]);
+        let issue = out[2].images.as_ref().err().map(|e| e.0.clone()).unwrap_or_default();
+        assert!(
+            issue.contains("decode stage") && issue.contains("decoder bug on frame 2"),
+            "{issue}"
+        );
+        assert!(out[3].images.as_ref().err().is_some_and(|e| e.0 == "no image"));
+    }
 }
