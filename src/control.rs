@@ -635,22 +635,26 @@ mod tests {
     }
 
     fn random_config(rng: &mut Rng) -> ControlConfig {
-        let mut c = ControlConfig::default();
-        c.kp1 = std::array::from_fn(|_| rng.range(0.01, 1.99));
-        c.kp2 = std::array::from_fn(|_| rng.range(0.01, 1.99));
-        c.k_prime_p2 = std::array::from_fn(|_| rng.range(0.0, 20.0));
-        c.ibvs = if rng.chance(0.5) {
-            IbvsVariant::Nominal
-        } else {
-            IbvsVariant::Literal
-        };
-        c.max_step_mm = rng.range(0.5, 200.0);
-        c.ibvs_excitation_mm = if rng.chance(0.5) { rng.range(0.0, 300.0) } else { 0.0 };
-        c.frames_per_step = 1 + (rng.next() % 3) as usize;
-        c.r_star_rig_mm = std::array::from_fn(|_| rng.range(-200.0, 200.0));
-        c.arrival_tolerance_mm = rng.range(0.01, 5.0);
-        c.arrival_tolerance_px = rng.range(0.01, 3.0);
-        c
+        let mut gain = |lo: f64, hi: f64| -> [f64; 3] { std::array::from_fn(|_| rng.range(lo, hi)) };
+        let (kp1, kp2, k_prime_p2) = (gain(0.01, 1.99), gain(0.01, 1.99), gain(0.0, 20.0));
+        let r_star_rig_mm = gain(-200.0, 200.0);
+        ControlConfig {
+            kp1,
+            kp2,
+            k_prime_p2,
+            r_star_rig_mm,
+            ibvs: if rng.chance(0.5) {
+                IbvsVariant::Nominal
+            } else {
+                IbvsVariant::Literal
+            },
+            max_step_mm: rng.range(0.5, 200.0),
+            ibvs_excitation_mm: if rng.chance(0.5) { rng.range(0.0, 300.0) } else { 0.0 },
+            frames_per_step: 1 + (rng.next() % 3) as usize,
+            arrival_tolerance_mm: rng.range(0.01, 5.0),
+            arrival_tolerance_px: rng.range(0.01, 3.0),
+            ..ControlConfig::default()
+        }
     }
 
     /// Item 8 of the hardening issue: for random rotations within the load tolerance,
