@@ -729,3 +729,12 @@ fn a_rotation_orthonormal_only_to_the_tolerance_is_orthonormalised_at_load_and_s
     assert_eq!(rec.meta().rig_from_robot, exact);
     assert!(matches!(rec.into_iter().next(), Some(RecordingEvent::Frame(_))));
 }
+
+#[test]
+fn the_mcap_index_costs_a_small_constant_per_frame() {
+    // What the index pass keeps per frame: two image locations and stamps, a robot
+    // reading. At 25 Hz, ten hours (900,000 frames) cost this many bytes × 900,000.
+    let per_frame = super::mcap::McapFrames::PLAN_BYTES_PER_FRAME;
+    eprintln!("{per_frame} bytes per frame planned");
+    assert!(per_frame <= 256, "{per_frame} bytes per frame");
+}

@@ -11,7 +11,7 @@ pub(super) struct ImgRec {
     /// Where its message is in the file.
     pub(super) loc: super::scan::Loc,
     pub(super) stamp_ns: i64,
-    pub(super) topic: String,
+    pub(super) topic: std::sync::Arc<str>,
     pub(super) compressed: bool,
     pub(super) bad: Option<String>,
 }

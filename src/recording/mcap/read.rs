@@ -28,7 +28,7 @@ enum ImgContent {
 
 struct ImgMsg {
     stamp_ns: i64,
-    topic: String,
+    topic: std::sync::Arc<str>,
     content: ImgContent,
 }
 
@@ -37,7 +37,8 @@ enum Slot {
     Issue(FrameIssue),
     /// Its message is read when the frame is yielded.
     Waiting(ImgRec),
-    Ready(ImgMsg),
+    /// Boxed: every frame of a long file has two slots, most of them `Waiting`.
+    Ready(Box<ImgMsg>),
     Taken,
 }
 
@@ -76,6 +77,11 @@ impl McapFrames {
         (held, self.fetcher.cursors())
     }
 
+    /// Bytes the plan holds per frame (the index's share of memory: it grows with the
+    /// number of frames, a constant per frame, whatever the images).
+    #[cfg(test)]
+    pub(crate) const PLAN_BYTES_PER_FRAME: usize = std::mem::size_of::<PlannedFrame>();
+
     /// Reads the images of frame `i`.
     fn fill(&mut self, i: usize) {
         for side in 0..2 {
@@ -99,11 +105,11 @@ impl McapFrames {
                 .unwrap_or_else(ImgContent::Bad)
             });
             self.frames[i].sides[side] = match read {
-                Ok(content) => Slot::Ready(ImgMsg {
+                Ok(content) => Slot::Ready(Box::new(ImgMsg {
                     stamp_ns: rec.stamp_ns,
                     topic: rec.topic,
                     content,
-                }),
+                })),
                 Err(why) => Slot::Issue(FrameIssue(format!(
                     "image {} (message {}) could not be read: {why}",
                     rec.topic, rec.loc.message
@@ -132,7 +138,7 @@ impl Iterator for McapFrames {
                 Slot::Issue(issue) => Err(issue),
                 Slot::Ready(m) => {
                     let t = (m.stamp_ns - first_ns) as f64 / 1e9;
-                    to_encoded(side, m, t)
+                    to_encoded(side, *m, t)
                 }
                 Slot::Waiting(_) | Slot::Taken => Err(FrameIssue::new("image not read")),
             };
@@ -216,7 +222,7 @@ fn to_encoded(side: Side, m: ImgMsg, t_s: f64) -> Result<EncodedImage, FrameIssu
 }
 
 struct ChannelInfo {
-    topic: String,
+    topic: std::sync::Arc<str>,
     schema: String,
     encoding: String,
 }
@@ -279,7 +285,7 @@ impl<'a> IndexPass<'a> {
             Record::Channel(c) => {
                 let schema = self.schemas.get(&c.schema_id).cloned().unwrap_or_default();
                 let info = ChannelInfo {
-                    topic: c.topic,
+                    topic: c.topic.into(),
                     schema,
                     encoding: c.message_encoding,
                 };
@@ -424,11 +430,11 @@ fn plan(paired: Vec<super::pairing::Paired>) -> Vec<PlannedFrame> {
     let slot = |r: Result<ImgRec, FrameIssue>| match r {
         Err(issue) => Slot::Issue(issue),
         Ok(rec) => match rec.bad {
-            Some(why) => Slot::Ready(ImgMsg {
+            Some(why) => Slot::Ready(Box::new(ImgMsg {
                 stamp_ns: rec.stamp_ns,
                 topic: rec.topic,
                 content: ImgContent::Bad(why),
-            }),
+            })),
             None => Slot::Waiting(rec),
         },
     };
