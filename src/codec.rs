@@ -199,15 +199,15 @@ pub fn decode_image(image: &EncodedImage, limits: &Limits) -> Result<RgbImage, F
     }
 }
 
-/// An image that could not be encoded.
+/// An image that could not be encoded. The encoder's error is part of the message, not
+/// a source.
 #[derive(Debug, thiserror::Error)]
-#[error("cannot encode {format}: {source}")]
+#[error("cannot encode {format}: {error}")]
 pub struct EncodeError {
     /// The format asked for.
     pub format: &'static str,
     /// Why.
-    #[source]
-    pub source: image::ImageError,
+    pub error: image::ImageError,
 }
 
 /// Encodes an image as PNG with the `image` crate's default compression (the recording
@@ -222,7 +222,7 @@ pub fn encode_png(image: &RgbImage) -> Result<Vec<u8>, EncodeError> {
             image.height(),
             image::ExtendedColorType::Rgb8,
         )
-        .map_err(|source| EncodeError { format: "PNG", source })?;
+        .map_err(|error| EncodeError { format: "PNG", error })?;
     Ok(out)
 }
 
@@ -239,7 +239,7 @@ pub fn encode_png_fast(image: &RgbImage) -> Result<Vec<u8>, EncodeError> {
             image.height(),
             image::ExtendedColorType::Rgb8,
         )
-        .map_err(|source| EncodeError { format: "PNG", source })?;
+        .map_err(|error| EncodeError { format: "PNG", error })?;
     Ok(out)
 }
 
@@ -254,6 +254,6 @@ pub fn encode_jpeg(image: &RgbImage, quality: u8) -> Result<Vec<u8>, EncodeError
             image.height(),
             image::ExtendedColorType::Rgb8,
         )
-        .map_err(|source| EncodeError { format: "JPEG", source })?;
+        .map_err(|error| EncodeError { format: "JPEG", error })?;
     Ok(out)
 }

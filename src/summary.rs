@@ -123,13 +123,14 @@ pub struct Summary {
 /// Errors reading or writing a summary.
 #[derive(Debug, thiserror::Error)]
 pub enum SummaryError {
-    /// The file could not be read or written.
-    #[error("{path}: {source}")]
+    /// The file could not be read or written (the I/O error is part of the message, not
+    /// a source).
+    #[error("{path}: {error}")]
     Io {
         /// The file.
         path: String,
         /// Why.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The file is not a summary.
     #[error("{path}: not a stereo-summary/1 document: {message}")]
@@ -168,17 +169,17 @@ impl Summary {
 
     /// Writes the document to `path`.
     pub fn write(&self, path: &Path) -> Result<(), SummaryError> {
-        std::fs::write(path, self.to_json()).map_err(|source| SummaryError::Io {
+        std::fs::write(path, self.to_json()).map_err(|error| SummaryError::Io {
             path: path.display().to_string(),
-            source,
+            error,
         })
     }
 
     /// Reads a summary from `path`.
     pub fn read(path: &Path) -> Result<Self, SummaryError> {
-        let text = std::fs::read_to_string(path).map_err(|source| SummaryError::Io {
+        let text = std::fs::read_to_string(path).map_err(|error| SummaryError::Io {
             path: path.display().to_string(),
-            source,
+            error,
         })?;
         let s: Summary = serde_json::from_str(&text).map_err(|e| SummaryError::Invalid {
             path: path.display().to_string(),

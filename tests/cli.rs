@@ -165,3 +165,61 @@ fn process_writes_both_logs_when_asked() {
         .unwrap();
     assert_eq!(again.status.code(), Some(2));
 }
+
+/// The segments of an error line, "error: a: b: c" → ["a", "b", "c"].
+fn causes(line: &str) -> Vec<&str> {
+    line.strip_prefix("error: ")
+        .unwrap_or_else(|| panic!("not an error line: {line}"))
+        .split(": ")
+        .collect()
+}
+
+#[test]
+fn every_failure_is_one_line_that_prints_each_cause_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let no_frames = dir.path().join("no-frames");
+    std::fs::create_dir(&no_frames).unwrap();
+    std::fs::copy(
+        Path::new(&fixture("paper")).join("recording.json"),
+        no_frames.join("recording.json"),
+    )
+    .unwrap();
+    let bad_value = dir.path().join("bad.toml");
+    std::fs::write(&bad_value, "[control]\nmax_step_mm = -1.0\n").unwrap();
+    let not_mcap = dir.path().join("x.mcap");
+    std::fs::write(&not_mcap, b"hello").unwrap();
+    let s = |p: &Path| p.display().to_string();
+    let paper = fixture("paper");
+    let cases: Vec<Vec<String>> = vec![
+        vec!["process".into(), "/nonexistent/recording".into()],
+        vec!["process".into(), s(&no_frames)],
+        vec![
+            "process".into(),
+            paper.clone(),
+            "--config".into(),
+            "/nonexistent/cfg.toml".into(),
+        ],
+        vec!["process".into(), paper.clone(), "--config".into(), s(&bad_value)],
+        vec!["process".into(), s(&not_mcap)],
+        vec!["evaluate".into(), "/nonexistent/s.json".into(), paper.clone()],
+        vec![
+            "evaluate".into(),
+            format!("{paper}/truth.json"),
+            paper.clone(),
+        ],
+    ];
+    for args in cases {
+        let out = bin().args(&args).output().unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+        assert_eq!(stderr.lines().count(), 1, "{args:?}: {stderr}");
+        let line = stderr.trim_end();
+        let segments = causes(line);
+        for (i, a) in segments.iter().enumerate() {
+            assert!(
+                !segments[i + 1..].contains(a),
+                "{args:?}: \"{a}\" printed twice in: {line}"
+            );
+        }
+    }
+}

@@ -66,10 +66,10 @@ pub const PARAM_NAMES: [&str; 7] = ["u'10", "v10", "u'20", "v20", "ku", "D'ku/Zp
 #[derive(Debug, thiserror::Error)]
 pub enum EvaluateError {
     /// The summary could not be read.
-    #[error("{0}")]
+    #[error(transparent)]
     Summary(#[from] SummaryError),
     /// The recording could not be opened.
-    #[error("{0}")]
+    #[error(transparent)]
     Recording(#[from] RecordingError),
     /// The recording has no ground truth.
     #[error("{}: no truth.json (only synthetic recordings can be evaluated)", path.display())]
@@ -78,12 +78,12 @@ pub enum EvaluateError {
         path: PathBuf,
     },
     /// A directory could not be created.
-    #[error("cannot create directory {}: {source}", path.display())]
+    #[error("cannot create directory {}: {error}", path.display())]
     CreateDir {
         /// The directory.
         path: PathBuf,
-        /// Why.
-        source: std::io::Error,
+        /// Why (part of the message, not a source).
+        error: std::io::Error,
     },
     /// A plot could not be drawn.
     #[error("{}: cannot draw plot: {message}", path.display())]
@@ -248,9 +248,9 @@ pub fn write_plots_with_goal(
     dir: &Path,
     r_star_rig_mm: Option<[f64; 3]>,
 ) -> Result<Vec<PathBuf>, EvaluateError> {
-    std::fs::create_dir_all(dir).map_err(|source| EvaluateError::CreateDir {
+    std::fs::create_dir_all(dir).map_err(|error| EvaluateError::CreateDir {
         path: dir.to_path_buf(),
-        source,
+        error,
     })?;
     plots::write_figures(summary, truth, dir, r_star_rig_mm)
 }

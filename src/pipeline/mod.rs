@@ -73,21 +73,34 @@ pub struct FrameOutcome {
     pub summary: FrameSummary,
 }
 
-/// A failed run.
+/// A failed run. The failing stage's error is part of the message, not a source (each
+/// cause is printed once).
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
     /// The source failed.
     #[error("stage source failed: {0}")]
-    Source(#[from] SourceError),
+    Source(SourceError),
     /// A log writer failed.
     #[error("stage sink failed: {0}")]
-    Sink(#[from] NamedSinkError),
+    Sink(NamedSinkError),
     /// A stage's thread panicked (a bug): the run is not complete.
     #[error("stage {stage} failed: thread panicked")]
     Panicked {
         /// Which stage.
         stage: &'static str,
     },
+}
+
+impl From<SourceError> for PipelineError {
+    fn from(e: SourceError) -> Self {
+        PipelineError::Source(e)
+    }
+}
+
+impl From<NamedSinkError> for PipelineError {
+    fn from(e: NamedSinkError) -> Self {
+        PipelineError::Sink(e)
+    }
 }
 
 /// What the run needs besides its source and its log writers.

@@ -39,15 +39,14 @@ pub trait FrameSink: Send {
     fn finish(&mut self, summary: &Summary) -> Result<(), SinkError>;
 }
 
-/// A sink that failed, named.
+/// A sink that failed, named. The sink's error is part of the message, not a source.
 #[derive(Debug, thiserror::Error)]
-#[error("{sink}: {source}")]
+#[error("{sink}: {error}")]
 pub struct NamedSinkError {
     /// The sink's name.
     pub sink: String,
     /// What went wrong.
-    #[source]
-    pub source: SinkError,
+    pub error: SinkError,
 }
 
 /// Collects the frames of the summary and feeds the log writers.
@@ -73,9 +72,9 @@ impl SinkStage {
     /// One frame, in order: to every log writer, then into the summary.
     pub fn process(&mut self, outcome: FrameOutcome) -> Result<(), NamedSinkError> {
         for s in self.sinks.iter_mut() {
-            s.frame(&outcome).map_err(|source| NamedSinkError {
+            s.frame(&outcome).map_err(|error| NamedSinkError {
                 sink: s.name().to_string(),
-                source,
+                error,
             })?;
         }
         self.frames.push(outcome.summary);
@@ -86,9 +85,9 @@ impl SinkStage {
     pub fn finish(mut self, calibration: CalibrationSummary) -> Result<Summary, NamedSinkError> {
         let summary = Summary::new(std::mem::take(&mut self.frames), calibration);
         for s in self.sinks.iter_mut() {
-            s.finish(&summary).map_err(|source| NamedSinkError {
+            s.finish(&summary).map_err(|error| NamedSinkError {
                 sink: s.name().to_string(),
-                source,
+                error,
             })?;
         }
         Ok(summary)

@@ -6,15 +6,16 @@ use std::path::{Path, PathBuf};
 /// naming the file and, where it applies, the line.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordingError {
-    /// A file could not be read, written or created.
-    #[error("{what} {}: {source}", path.display())]
+    /// A file could not be read, written or created. The I/O error is part of the
+    /// message, not a [`std::error::Error::source`] (each cause is printed once).
+    #[error("{what} {}: {error}", path.display())]
     Io {
         /// What was being done ("cannot read", …).
         what: &'static str,
         /// The file.
         path: PathBuf,
         /// The I/O error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// A file's content is not valid (bad JSON, wrong format string, bad MCAP, …).
     #[error("{}: {message}", path.display())]
@@ -45,11 +46,11 @@ pub enum RecordingError {
 }
 
 impl RecordingError {
-    pub(crate) fn io(what: &'static str, path: &Path, source: std::io::Error) -> Self {
+    pub(crate) fn io(what: &'static str, path: &Path, error: std::io::Error) -> Self {
         RecordingError::Io {
             what,
             path: path.to_path_buf(),
-            source,
+            error,
         }
     }
 
