@@ -223,3 +223,72 @@ fn every_failure_is_one_line_that_prints_each_cause_once() {
         }
     }
 }
+
+/// Copies a fixture folder (files and one level of sub-folders) to `to`.
+fn copy_fixture(name: &str, to: &Path) {
+    let from = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures").join(name);
+    for entry in std::fs::read_dir(&from).unwrap() {
+        let p = entry.unwrap().path();
+        let dest = to.join(p.file_name().unwrap());
+        if p.is_dir() {
+            std::fs::create_dir_all(&dest).unwrap();
+            for f in std::fs::read_dir(&p).unwrap() {
+                let f = f.unwrap().path();
+                std::fs::copy(&f, dest.join(f.file_name().unwrap())).unwrap();
+            }
+        } else {
+            std::fs::copy(&p, &dest).unwrap();
+        }
+    }
+}
+
+#[test]
+fn bad_rows_of_frames_csv_are_skipped_frames_and_the_run_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    std::fs::create_dir(&rec).unwrap();
+    copy_fixture("paper", &rec);
+    let csv = rec.join("frames.csv");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    // Line k + 2 holds frame k (the header is line 1).
+    let set = |lines: &mut Vec<String>, frame: usize, cell: usize, value: &str| {
+        let mut cells: Vec<String> = lines[frame + 1].split(',').map(str::to_string).collect();
+        cells[cell] = value.to_string();
+        lines[frame + 1] = cells.join(",");
+    };
+    set(&mut lines, 7, 4, "nan"); // line 9
+    set(&mut lines, 30, 1, "0.40"); // line 32, after frame 29's t_s
+    set(&mut lines, 41, 0, "40"); // line 43
+    set(&mut lines, 45, 0, "abc"); // line 47: no frame number
+    set(&mut lines, 50, 0, "45"); // line 52: 45 is free, but comes after 49
+    let t29 = lines[30].split(',').nth(1).unwrap().to_string();
+    std::fs::write(&csv, lines.join("\n") + "\n").unwrap();
+
+    let summary = dir.path().join("s.json");
+    let out = bin().arg("process").arg(&rec).arg("--summary").arg(&summary).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("frames.csv line 47: frame \"abc\" is not a whole number"),
+        "{stderr}"
+    );
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    let frames = json["frames"].as_array().unwrap();
+    assert_eq!(json["frames_total"], 119);
+    let skipped: Vec<(u64, &str)> = frames
+        .iter()
+        .filter_map(|f| Some((f["frame"].as_u64()?, f["skipped"].as_str()?)))
+        .collect();
+    assert_eq!(
+        skipped,
+        vec![
+            (7, "non-finite robot reading x_mm \"nan\" (line 9)"),
+            (30, format!("t_s 0.40 before the previous row's {t29} (line 32)").as_str()),
+            (40, "duplicate frame number 40 (line 43)"),
+            (45, "frame 45 out of order (after 49, line 52)"),
+        ]
+    );
+    assert_eq!(json["frames_used"], 115);
+    assert_eq!(json["calibration"]["valid"], true);
+}

@@ -1,5 +1,6 @@
 //! The directory form: `recording.json`, `frames.csv`, `left/`, `right/`, `truth.json`.
 
+use std::collections::HashSet;
 use std::fs::{self, File};
 use std::io::{BufWriter, Write};
 use std::path::{Component, Path, PathBuf};
@@ -7,8 +8,8 @@ use std::path::{Component, Path, PathBuf};
 use nalgebra::Vector3;
 
 use super::{
-    CompressedFormat, EncodedFrame, EncodedImage, FrameEntry, FrameIssue, ImageRef, Limits, RawPair, RecordingError,
-    RecordingEvent, RecordingMeta, Truth,
+    CompressedFormat, EncodedFrame, EncodedImage, FrameEntry, FrameIssue, FrameRow, ImageRef, Limits, RawPair,
+    RecordingError, RecordingEvent, RecordingMeta, Truth,
 };
 use crate::rig::Side;
 
@@ -45,6 +46,7 @@ pub(crate) fn open(dir: &Path) -> Result<(RecordingMeta, Option<Truth>, DirFrame
     let frames = DirFrames {
         notes: notes.into_iter(),
         root,
+        frames: rows.iter().filter(|r| !matches!(r, FrameRow::Unnumbered(_))).count(),
         rows: rows.into_iter(),
         limits: meta.limits(),
     };
@@ -60,6 +62,18 @@ fn csv_err(path: &Path, line: u64, message: impl Into<String>) -> RecordingError
 }
 
 fn from_csv_error(path: &Path, e: csv::Error) -> RecordingError {
+    if let csv::ErrorKind::UnequalLengths {
+        pos: Some(pos),
+        expected_len,
+        len,
+    } = e.kind()
+    {
+        return csv_err(
+            path,
+            pos.line(),
+            format!("a row of {len} cells, expected {expected_len} (one per header column)"),
+        );
+    }
     match e.position() {
         Some(p) => csv_err(path, p.line(), e.to_string()),
         None => match e.into_kind() {
@@ -69,9 +83,16 @@ fn from_csv_error(path: &Path, e: csv::Error) -> RecordingError {
     }
 }
 
-/// Reads and checks every row of `frames.csv`. A malformed row is an error naming its
-/// line; empty robot cells are not (that row's `robot_mm` is `None`).
-pub fn read_frames_csv(path: &Path) -> Result<Vec<FrameEntry>, RecordingError> {
+/// Reads `frames.csv`. A file that is not a list of frames at all (unreadable, a header
+/// other than the spec's, a row with the wrong number of cells) is an error naming its
+/// line. A row that reads as CSV but cannot be used is reported and skipped, never fatal
+/// (the data contract): a bad frame number is a [`FrameRow::Unnumbered`] note, and a
+/// frame number out of order or taken, a `t_s` that is not a number or goes back, or a
+/// robot cell that is not a finite number is a [`FrameRow::Skipped`] frame with the
+/// reason. Order is checked against the rows that kept their number, so one bad row does
+/// not make its successors bad. Empty robot cells are not bad (that row's `robot_mm` is
+/// `None`).
+pub fn read_frames_csv(path: &Path) -> Result<Vec<FrameRow>, RecordingError> {
     let file = File::open(path).map_err(|e| RecordingError::io("cannot read", path, e))?;
     let mut reader = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
@@ -88,72 +109,103 @@ pub fn read_frames_csv(path: &Path) -> Result<Vec<FrameEntry>, RecordingError> {
             ),
         ));
     }
-    let mut rows: Vec<FrameEntry> = Vec::new();
+    let mut order = RowOrder::default();
+    let mut rows = Vec::new();
     for record in reader.records() {
         let record = record.map_err(|e| from_csv_error(path, e))?;
         let line = record.position().map_or(0, |p| p.line());
+        rows.push(order.row(path, &record, line));
+    }
+    Ok(rows)
+}
+
+/// What the rows read so far fix: the frame numbers taken and the last usable time.
+#[derive(Default)]
+struct RowOrder {
+    taken: HashSet<u64>,
+    last_frame: Option<u64>,
+    /// The last usable row's `t_s`, and its cell as written.
+    last_t: Option<(f64, String)>,
+}
+
+impl RowOrder {
+    /// One row, checked cell by cell; the first fault found is the reason.
+    fn row(&mut self, path: &Path, record: &csv::StringRecord, line: u64) -> FrameRow {
         let cell = |i: usize| record.get(i).unwrap_or("");
-        let frame: u64 = cell(0)
-            .parse()
-            .map_err(|_| csv_err(path, line, format!("frame \"{}\" is not a whole number", cell(0))))?;
-        let t_s: f64 = cell(1)
-            .parse()
-            .ok()
-            .filter(|t: &f64| t.is_finite())
-            .ok_or_else(|| csv_err(path, line, format!("t_s \"{}\" is not a number", cell(1))))?;
-        if let Some(prev) = rows.last() {
-            if frame <= prev.frame {
-                return Err(csv_err(
-                    path,
-                    line,
-                    format!("frame number {frame} is not after {}", prev.frame),
-                ));
-            }
-            if t_s < prev.t_s {
-                return Err(csv_err(
-                    path,
-                    line,
-                    format!("t_s {t_s} is before the previous row's {}", prev.t_s),
-                ));
-            }
+        let Ok(frame) = cell(0).parse::<u64>() else {
+            return FrameRow::Unnumbered(format!(
+                "{} line {line}: frame \"{}\" is not a whole number; the row is left out",
+                path.display(),
+                cell(0)
+            ));
+        };
+        let t_text = cell(1);
+        let t_read = t_text.parse::<f64>().ok();
+        let prev_t = self.last_t.as_ref().map_or(0.0, |t| t.0);
+        let skip = |reason: String| FrameRow::Skipped {
+            frame,
+            t_s: t_read.filter(|t| t.is_finite() && *t >= prev_t).unwrap_or(prev_t),
+            reason,
+        };
+        if self.taken.contains(&frame) {
+            return skip(format!("duplicate frame number {frame} (line {line})"));
         }
+        if let Some(last) = self.last_frame.filter(|&last| frame < last) {
+            return skip(format!("frame {frame} out of order (after {last}, line {line})"));
+        }
+        self.taken.insert(frame);
+        self.last_frame = Some(frame);
+        let t_s = match t_read {
+            None => return skip(format!("t_s \"{t_text}\" is not a number (line {line})")),
+            Some(t) if !t.is_finite() => return skip(format!("t_s \"{t_text}\" is not a finite number (line {line})")),
+            Some(t) => t,
+        };
+        if let Some((prev, prev_text)) = &self.last_t
+            && t_s < *prev
+        {
+            return skip(format!("t_s {t_text} before the previous row's {prev_text} (line {line})"));
+        }
+        self.last_t = Some((t_s, t_text.to_string()));
         let mut xyz = [None; 3];
         for (k, slot) in xyz.iter_mut().enumerate() {
             let text = cell(4 + k);
-            if !text.is_empty() {
-                let v: f64 =
-                    text.parse().ok().filter(|v: &f64| v.is_finite()).ok_or_else(|| {
-                        csv_err(path, line, format!("{} \"{text}\" is not a number", CSV_HEADER[4 + k]))
-                    })?;
-                *slot = Some(v);
+            if text.is_empty() {
+                continue;
+            }
+            let axis = CSV_HEADER[4 + k].trim_start_matches("robot_");
+            match text.parse::<f64>() {
+                Ok(v) if v.is_finite() => *slot = Some(v),
+                Ok(_) => return skip(format!("non-finite robot reading {axis} \"{text}\" (line {line})")),
+                Err(_) => return skip(format!("robot reading {axis} \"{text}\" is not a number (line {line})")),
             }
         }
         let robot_mm = match xyz {
             [Some(x), Some(y), Some(z)] => Some(Vector3::new(x, y, z)),
             _ => None,
         };
-        rows.push(FrameEntry {
+        FrameRow::Frame(FrameEntry {
             frame,
             t_s,
             robot_mm,
             left: ImageRef(cell(2).to_string()),
             right: ImageRef(cell(3).to_string()),
-        });
+        })
     }
-    Ok(rows)
 }
 
 /// The frames of a directory recording; images are read when their frame is reached.
 pub(crate) struct DirFrames {
     notes: std::vec::IntoIter<String>,
     root: PathBuf,
-    rows: std::vec::IntoIter<FrameEntry>,
+    rows: std::vec::IntoIter<FrameRow>,
+    frames: usize,
     limits: Limits,
 }
 
 impl DirFrames {
+    /// The number of frames (rows with a frame number, skipped ones included).
     pub(crate) fn len(&self) -> usize {
-        self.rows.len()
+        self.frames
     }
 }
 
@@ -164,14 +216,25 @@ impl Iterator for DirFrames {
         if let Some(note) = self.notes.next() {
             return Some(RecordingEvent::Note(note));
         }
-        let row = self.rows.next()?;
-        Some(RecordingEvent::Frame(RawPair {
-            frame: row.frame,
-            t_s: row.t_s,
-            robot_mm: row.robot_mm,
-            left: load_image(&self.root, Side::Left, &row.left, &self.limits),
-            right: load_image(&self.root, Side::Right, &row.right, &self.limits),
-        }))
+        Some(match self.rows.next()? {
+            FrameRow::Frame(row) => RecordingEvent::Frame(RawPair {
+                frame: row.frame,
+                t_s: row.t_s,
+                robot_mm: row.robot_mm,
+                left: load_image(&self.root, Side::Left, &row.left, &self.limits),
+                right: load_image(&self.root, Side::Right, &row.right, &self.limits),
+            }),
+            // The row's images are not read: the reason is both sides' issue, so the
+            // frame is skipped with it.
+            FrameRow::Skipped { frame, t_s, reason } => RecordingEvent::Frame(RawPair {
+                frame,
+                t_s,
+                robot_mm: None,
+                left: Err(FrameIssue::new(reason.clone())),
+                right: Err(FrameIssue::new(reason)),
+            }),
+            FrameRow::Unnumbered(note) => RecordingEvent::Note(note),
+        })
     }
 }
 

@@ -162,6 +162,29 @@ impl fmt::Display for ImageRef {
     }
 }
 
+/// One row of `frames.csv` as read: a frame, a frame to skip, or a row with no frame
+/// number to report it under.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FrameRow {
+    /// A row that reads.
+    Frame(FrameEntry),
+    /// A row with a frame number whose other cells (or the number's place in the order)
+    /// make it unusable: the frame is reported skipped with `reason`, and reading goes on.
+    Skipped {
+        /// The row's frame number.
+        frame: u64,
+        /// The row's `t_s` when it reads and does not go back, else the previous
+        /// usable row's (0 for the first): a skipped row never moves time backwards.
+        t_s: f64,
+        /// Why, naming the cell and the line, e.g. `non-finite robot reading x_mm "nan"
+        /// (line 7)`.
+        reason: String,
+    },
+    /// A row whose frame number does not read: there is no frame to skip, so the row
+    /// becomes a note naming the file and the line.
+    Unnumbered(String),
+}
+
 /// One row of `frames.csv`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrameEntry {

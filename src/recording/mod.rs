@@ -5,18 +5,25 @@
 //! [`open_recording`] opens either form and gives a [`Recording`], an iterator of
 //! [`RecordingEvent`]s in frame order. Each frame is a [`RawPair`] of still-encoded
 //! images; [`decode_image`] decodes one (the pipeline does that in a worker stage).
-//! A bad frame (missing or unsafe file, no partner image, …) is reported in the pair as a
-//! [`FrameIssue`], never as an error; only a recording that cannot be read at all (bad
-//! `recording.json`, malformed `frames.csv`, not an MCAP file) is a [`RecordingError`].
+//! A bad frame (missing or unsafe file, no partner image, a bad row of `frames.csv`, …) is
+//! reported in the pair as a [`FrameIssue`], never as an error; only a recording that
+//! cannot be read at all (bad `recording.json`, a `frames.csv` with the wrong header or a
+//! row with the wrong number of cells, not an MCAP file) is a [`RecordingError`].
 //!
 //! Choices where the spec is silent:
 //! - `recording.json`: `image_width`/`image_height` are required; `fps` defaults to 25
 //!   and must lie in [0.1, 1000],
 //!   `rig_from_robot` to identity (it must be a rotation to 1e-3), `markers` to red
 //!   end-effector / yellow target. Unknown fields are ignored.
-//! - `frames.csv`: the header must be exactly the spec's; cells are trimmed; `t_s` must not
-//!   go back; a non-empty robot cell that is not a number is an error, an empty one makes
-//!   that frame's `robot_mm` `None`. An empty image path is a frame issue.
+//! - `frames.csv`: the header must be exactly the spec's and every row must have its seven
+//!   cells; cells are trimmed. A row that breaks the spec otherwise is one bad frame
+//!   ([`read_frames_csv`], [`FrameRow`]): a frame number out of order or already taken
+//!   (the spec's "strictly increasing"), a `t_s` that is not a finite number or goes back,
+//!   or a non-empty robot cell that is not a finite number makes the frame skipped with
+//!   the reason and its line (its images are not read); order is checked against the rows
+//!   that kept their number. A row whose frame number is not a whole number has no frame
+//!   to skip: it is a [`RecordingEvent::Note`] naming its line. An empty robot cell makes
+//!   that frame's `robot_mm` `None`; an empty image path is a frame issue.
 //! - Image size: checked in [`decode_image`] from the header (limit 8192×8192 and the
 //!   recording's size, so left and right match); directory image files over 256 MiB are
 //!   refused unread.
@@ -54,7 +61,7 @@ pub use convert::{ConvertReport, convert};
 pub use directory::{DirectoryWriter, read_frames_csv};
 pub use error::RecordingError;
 pub use mcap::{METADATA_NAME, McapWriteOptions, McapWriter, ROBOT_TOPIC, TRUTH_ATTACHMENT};
-pub use meta::{FORMAT_V1, FRAME_RATE_HZ, FrameEntry, ImageRef, Markers, RecordingMeta};
+pub use meta::{FORMAT_V1, FRAME_RATE_HZ, FrameEntry, FrameRow, ImageRef, Markers, RecordingMeta};
 pub use truth::{Truth, TruthFrame, TruthRig};
 pub use writer::{EncodedFrame, FrameWriter, create_writer};
 

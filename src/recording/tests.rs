@@ -184,7 +184,7 @@ fn corrupt_png_is_a_decode_issue() {
 }
 
 #[test]
-fn empty_robot_cells_are_none_and_bad_numbers_are_errors() {
+fn empty_robot_cells_are_none() {
     let tmp = tempfile::tempdir().unwrap();
     make_dir(tmp.path(), 2);
     write_csv(
@@ -197,33 +197,160 @@ fn empty_robot_cells_are_none_and_bad_numbers_are_errors() {
     let pairs = frames(open_recording(tmp.path()).unwrap());
     assert_eq!(pairs[0].robot_mm, None);
     assert_eq!(pairs[1].robot_mm, None);
+    assert!(pairs.iter().all(|p| p.left.is_ok() && p.right.is_ok()));
+}
 
+/// The reason each frame of a recording is skipped with, in order (None: not skipped).
+fn row_issues(dir: &Path) -> Vec<(u64, f64, Option<String>)> {
+    frames(open_recording(dir).unwrap())
+        .iter()
+        .map(|p| {
+            let reason = p.left.as_ref().err().map(|e| e.0.clone());
+            assert_eq!(reason, p.right.as_ref().err().map(|e| e.0.clone()));
+            (p.frame, p.t_s, reason)
+        })
+        .collect()
+}
+
+#[test]
+fn a_bad_robot_cell_skips_its_frame_only() {
+    let tmp = tempfile::tempdir().unwrap();
+    make_dir(tmp.path(), 4);
     write_csv(
         tmp.path(),
         &[
             "0,0.0,left/000000.png,right/000000.png,1,2,3",
             "1,0.04,left/000001.png,right/000001.png,1,x2,3",
+            "2,0.08,left/000002.png,right/000002.png,nan,2,3",
+            "3,0.12,left/000003.png,right/000003.png,1,2,-inf",
+        ],
+    );
+    let rows = row_issues(tmp.path());
+    let reasons: Vec<Option<&str>> = rows.iter().map(|r| r.2.as_deref()).collect();
+    assert_eq!(
+        reasons,
+        [
+            None,
+            Some("robot reading y_mm \"x2\" is not a number (line 3)"),
+            Some("non-finite robot reading x_mm \"nan\" (line 4)"),
+            Some("non-finite robot reading z_mm \"-inf\" (line 5)"),
+        ]
+    );
+    assert_eq!(rows.iter().map(|r| r.0).collect::<Vec<_>>(), [0, 1, 2, 3]);
+    assert_eq!(rows[2].1, 0.08, "a skipped row keeps a t_s that reads");
+}
+
+#[test]
+fn frame_numbers_out_of_order_or_taken_are_skipped_against_the_rows_that_kept_theirs() {
+    let tmp = tempfile::tempdir().unwrap();
+    make_dir(tmp.path(), 2);
+    let (l, r) = ("left/000000.png", "right/000000.png");
+    let rows: Vec<String> = [
+        "10,0.40", "12,0.48", "15,0.60", "12,0.64", "11,0.68", "16,0.64", "17,0.72",
+    ]
+    .iter()
+    .map(|ft| format!("{ft},{l},{r},1,2,3"))
+    .collect();
+    write_csv(tmp.path(), &rows.iter().map(String::as_str).collect::<Vec<_>>());
+    let rows = row_issues(tmp.path());
+    assert_eq!(
+        rows,
+        [
+            (10, 0.40, None),
+            (12, 0.48, None),
+            (15, 0.60, None),
+            (12, 0.64, Some("duplicate frame number 12 (line 5)".into())),
+            (11, 0.68, Some("frame 11 out of order (after 15, line 6)".into())),
+            (16, 0.64, None),
+            (17, 0.72, None),
+        ]
+    );
+}
+
+#[test]
+fn a_time_that_goes_back_or_does_not_read_skips_its_frame_without_moving_time_back() {
+    let tmp = tempfile::tempdir().unwrap();
+    make_dir(tmp.path(), 2);
+    let (l, r) = ("left/000000.png", "right/000000.png");
+    let rows: Vec<String> = ["0,0.44", "1,0.40", "2,abc", "3,nan", "4,0.48", "4,0.52"]
+        .iter()
+        .map(|ft| format!("{ft},{l},{r},1,2,3"))
+        .collect();
+    write_csv(tmp.path(), &rows.iter().map(String::as_str).collect::<Vec<_>>());
+    let rows = row_issues(tmp.path());
+    assert_eq!(
+        rows,
+        [
+            (0, 0.44, None),
+            (1, 0.44, Some("t_s 0.40 before the previous row's 0.44 (line 3)".into())),
+            (2, 0.44, Some("t_s \"abc\" is not a number (line 4)".into())),
+            (3, 0.44, Some("t_s \"nan\" is not a finite number (line 5)".into())),
+            (4, 0.48, None),
+            // The frames with a bad time kept their numbers: 4 is taken.
+            (4, 0.52, Some("duplicate frame number 4 (line 7)".into())),
+        ]
+    );
+}
+
+#[test]
+fn a_row_without_a_frame_number_is_a_note_naming_its_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    make_dir(tmp.path(), 3);
+    write_csv(
+        tmp.path(),
+        &[
+            "0,0.0,left/000000.png,right/000000.png,1,2,3",
+            "x1,0.04,left/000001.png,right/000001.png,1,2,3",
+            "-2,0.08,left/000002.png,right/000002.png,1,2,3",
+            "2,0.08,left/000002.png,right/000002.png,1,2,3",
+        ],
+    );
+    let rec = open_recording(tmp.path()).unwrap();
+    assert_eq!(rec.frame_count(), Some(2));
+    let events: Vec<RecordingEvent> = rec.collect();
+    let notes: Vec<&str> = events
+        .iter()
+        .filter_map(|e| match e {
+            RecordingEvent::Note(n) => Some(n.as_str()),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(notes.len(), 2);
+    assert!(
+        notes[0].ends_with("frames.csv line 3: frame \"x1\" is not a whole number; the row is left out"),
+        "{}",
+        notes[0]
+    );
+    assert!(notes[1].contains("line 4: frame \"-2\""), "{}", notes[1]);
+    let frames: Vec<u64> = events
+        .iter()
+        .filter_map(|e| match e {
+            RecordingEvent::Frame(p) => Some(p.frame),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(frames, [0, 2]);
+}
+
+#[test]
+fn a_file_that_is_not_a_frame_list_is_still_an_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    make_dir(tmp.path(), 2);
+    fs::write(tmp.path().join("frames.csv"), "frame,t,left,right\n").unwrap();
+    let e = open_recording(tmp.path()).err().unwrap().to_string();
+    assert!(e.contains("frames.csv line 1: header is"), "{e}");
+    write_csv(
+        tmp.path(),
+        &[
+            "0,0.0,left/000000.png,right/000000.png,1,2,3",
+            "1,0.04,left/000001.png,right/000001.png,1,2",
         ],
     );
     let e = open_recording(tmp.path()).err().unwrap().to_string();
     assert!(
-        e.ends_with("frames.csv line 3: robot_y_mm \"x2\" is not a number"),
+        e.ends_with("frames.csv line 3: a row of 6 cells, expected 7 (one per header column)"),
         "{e}"
     );
-
-    write_csv(
-        tmp.path(),
-        &[
-            "6,0.0,left/000000.png,right/000000.png,1,2,3",
-            "5,0.04,left/000001.png,right/000001.png,1,2,3",
-        ],
-    );
-    let e = open_recording(tmp.path()).err().unwrap().to_string();
-    assert!(e.ends_with("frames.csv line 3: frame number 5 is not after 6"), "{e}");
-
-    fs::write(tmp.path().join("frames.csv"), "frame,t,left,right\n").unwrap();
-    let e = open_recording(tmp.path()).err().unwrap().to_string();
-    assert!(e.contains("frames.csv line 1: header is"), "{e}");
 }
 
 #[test]
