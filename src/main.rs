@@ -11,7 +11,8 @@ use stereoservo::control::Controller;
 use stereoservo::experiments::{
     DepthExperiment, depth_experiment, format_depth_experiment, format_table_iii, table_iii,
 };
-use stereoservo::pipeline::{FrameSink, ProcessError, process_recording};
+use stereoservo::pipeline::{FrameSink, ProcessError, process_recording, vision_for_recording};
+use stereoservo::vision::VisionConfig;
 use stereoservo::sim::closed_loop::{RecordTo, RenderScenario, RenderedRunOptions, SCENARIO_NAMES, run_rendered};
 use stereoservo::sim::point::{Scenario, SimConfig, simulate};
 
@@ -267,15 +268,23 @@ fn process(
     logs: Logs,
 ) -> Result<(), Failure> {
     let config = load_config(config)?;
-    let target_truth = stereoservo::recording::open_recording(recording)
-        .ok()
-        .and_then(|r| stereoservo::recording::RecordingSource::truth(&r).map(|t| t.target_rig_mm));
-    let sinks = log_sinks(&logs, &config, target_truth)?;
+    let exit_code = |e: ProcessError| match e {
+        ProcessError::Recording(_) | ProcessError::Markers { .. } => usage(e.into()),
+        ProcessError::Pipeline(e) => internal(e.into()),
+    };
+    // Opened here for what the log writers need (the target's truth, the marker classes
+    // of the recording's colours); an unreadable recording is reported by the run below.
+    let opened = stereoservo::recording::open_recording(recording).ok();
+    let target_truth = opened
+        .as_ref()
+        .and_then(|r| stereoservo::recording::RecordingSource::truth(r).map(|t| t.target_rig_mm));
+    let vision = match &opened {
+        Some(r) => vision_for_recording(&config.vision, r).map_err(exit_code)?,
+        None => config.vision.clone(),
+    };
+    let sinks = log_sinks(&logs, &vision, target_truth)?;
     let report =
-        process_recording(recording, config.stages(), realtime, sinks, progress_bar(None)).map_err(|e| match e {
-            ProcessError::Recording(e) => usage(e.into()),
-            ProcessError::Pipeline(e) => internal(e.into()),
-        })?;
+        process_recording(recording, config.stages(), realtime, sinks, progress_bar(None)).map_err(exit_code)?;
     let s = &report.summary;
     for n in &report.notes {
         eprintln!("note: {n}");
@@ -348,7 +357,7 @@ fn simulate_rendered(
         record: record.map(RecordTo::from_path),
     };
     let t = scn.scene.target_rig_mm();
-    let sinks = log_sinks(&logs, &run.config, Some([t.x, t.y, t.z]))?;
+    let sinks = log_sinks(&logs, &run.config.vision, Some([t.x, t.y, t.z]))?;
     let result = run_rendered(&scn, stages, kind, &opts, sinks).map_err(|e| match e {
         // A recording that cannot be created (exists already, no permission) is the user's to fix.
         stereoservo::sim::closed_loop::ClosedLoopError::Record(e) => usage(e.into()),
@@ -458,7 +467,7 @@ fn convert(input: &Path, output: &Path) -> Result<(), Failure> {
 /// The log writers asked for on the command line.
 fn log_sinks(
     logs: &Logs,
-    config: &AppConfig,
+    vision: &VisionConfig,
     target_truth: Option<[f64; 3]>,
 ) -> Result<Vec<Box<dyn FrameSink>>, Failure> {
     let (rrd, mcap) = (logs.rrd.as_deref(), logs.mcap.as_deref());
@@ -472,7 +481,7 @@ fn log_sinks(
     }
     if let Some(path) = rrd {
         let sink =
-            stereoservo::logging::RrdSink::create(path, &config.vision, target_truth).map_err(|e| usage(e.into()))?;
+            stereoservo::logging::RrdSink::create(path, vision, target_truth).map_err(|e| usage(e.into()))?;
         sinks.push(Box::new(sink));
     }
     if let Some(path) = mcap {

@@ -292,3 +292,25 @@ fn bad_rows_of_frames_csv_are_skipped_frames_and_the_run_goes_on() {
     assert_eq!(json["frames_used"], 115);
     assert_eq!(json["calibration"]["valid"], true);
 }
+
+#[test]
+fn an_unsupported_marker_colour_exits_2_with_one_line_naming_file_key_value_and_the_choices() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    std::fs::create_dir(&rec).unwrap();
+    copy_fixture("bad-input", &rec);
+    let json = rec.join("recording.json");
+    let text = std::fs::read_to_string(&json).unwrap();
+    std::fs::write(&json, text.replace("\"yellow\"", "\"purple\"")).unwrap();
+    let out = bin().arg("process").arg(&rec).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert_eq!(
+        stderr.trim_end(),
+        format!(
+            "error: {}: markers.target \"purple\" is not a supported marker colour (supported: red, yellow, green, blue)",
+            json.display()
+        )
+    );
+}

@@ -190,3 +190,96 @@ fn a_failing_stage_ends_the_run_with_an_error_naming_it_and_no_partial_summary()
     assert!(!msg.contains('\n'));
     // Every stage thread was joined (scoped threads): returning at all shows none hangs.
 }
+
+/// Renders the paper fixture's frames again from its truth (the rendered scenario's rig,
+/// the same end-effector positions and robot readings, no noise), the target sphere in
+/// `target_rgb` and the end-effector sphere in `end_effector_rgb`, into a recording at
+/// `dir` whose `markers` name `colours` (target, end-effector).
+fn render_paper_in(dir: &Path, target_rgb: [u8; 3], end_effector_rgb: [u8; 3], colours: (&str, &str)) {
+    use nalgebra::Vector3;
+    use stereoservo::recording::{DirectoryWriter, FrameRow, RecordingSource, open_recording, read_frames_csv};
+    use stereoservo::sim::closed_loop::RenderScenario;
+    use stereoservo::sim::render::StereoRenderer;
+    let paper = fixture("paper");
+    let truth = Truth::read(&paper.join("truth.json")).unwrap();
+    let mut meta = open_recording(&paper).unwrap().meta().clone();
+    meta.markers.target = colours.0.into();
+    meta.markers.end_effector = colours.1.into();
+    let scn = RenderScenario::by_name("paper").unwrap();
+    let mut render = scn.render.clone();
+    render.noise_sigma = 0.0;
+    render.background.texture_sigma = 0.0;
+    render.target.rgb = target_rgb;
+    render.end_effector.rgb = end_effector_rgb;
+    let mut renderer = StereoRenderer::new(&scn.scene.rig, render, 0).unwrap();
+    let mut out = DirectoryWriter::create(dir, &meta).unwrap();
+    let target = Vector3::from(truth.target_rig_mm);
+    for row in read_frames_csv(&paper.join("frames.csv")).unwrap() {
+        let FrameRow::Frame(row) = row else {
+            panic!("the fixture's rows all read")
+        };
+        let tf = truth.frames.iter().find(|f| f.frame == row.frame).unwrap();
+        let pair = renderer.render_pair(target, Vector3::from(tf.end_effector_rig_mm), row.frame);
+        out.write_frame_rgb(row.frame, row.t_s, row.robot_mm, &pair.left, &pair.right)
+            .unwrap();
+    }
+    out.finish(None).unwrap();
+}
+
+#[test]
+fn a_recording_with_the_marker_colours_swapped_measures_the_same_r_pq() {
+    let dir = tempfile::tempdir().unwrap();
+    let (yellow, red) = ([230, 200, 40], [210, 35, 30]);
+    let normal = dir.path().join("normal");
+    render_paper_in(&normal, yellow, red, ("yellow", "red"));
+    let swapped = dir.path().join("swapped");
+    render_paper_in(&swapped, red, yellow, ("red", "yellow"));
+    let a = process(&normal, AppConfig::default()).summary;
+    let b = process(&swapped, AppConfig::default()).summary;
+    assert!(a.calibration.valid && b.calibration.valid);
+    let r = |s: &Summary| -> Vec<(u64, [f64; 3])> {
+        s.frames.iter().filter_map(|f| Some((f.frame, f.r_pq_rig_mm?))).collect()
+    };
+    let (ra, rb) = (r(&a), r(&b));
+    assert!(ra.len() > 20, "{} frames with r_pq", ra.len());
+    assert_eq!(
+        ra.iter().map(|x| x.0).collect::<Vec<_>>(),
+        rb.iter().map(|x| x.0).collect::<Vec<_>>()
+    );
+    let mut worst = 0.0f64;
+    for ((frame, p), (_, q)) in ra.iter().zip(&rb) {
+        let d = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+        let dot = p[0] * q[0] + p[1] * q[1] + p[2] * q[2];
+        assert!(dot > 0.0, "frame {frame}: {p:?} vs {q:?}");
+        worst = worst.max(d);
+    }
+    // Measured: 0.07 mm (the two colours shade and anti-alias a little differently).
+    assert!(worst < 0.5, "worst r_pq difference {worst} mm");
+    // The MCAP form carries the colours in its metadata record.
+    let mcap = dir.path().join("swapped.mcap");
+    convert(&swapped, &mcap).unwrap();
+    assert_eq!(process(&mcap, AppConfig::default()).summary.to_json(), b.to_json());
+}
+
+#[test]
+fn an_unsupported_marker_colour_is_refused_naming_the_file_key_and_value() {
+    use stereoservo::pipeline::ProcessError;
+    use stereoservo::recording::{McapWriter, RecordingMeta};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("purple.mcap");
+    let mut meta = RecordingMeta::new(640, 480);
+    meta.markers.target = "purple".into();
+    McapWriter::create(&path, &meta).unwrap().finish(None).unwrap();
+    let e = process_recording(&path, AppConfig::default().stages(), false, Vec::new(), None)
+        .err()
+        .expect("refused");
+    assert!(matches!(e, ProcessError::Markers { .. }), "{e}");
+    assert_eq!(
+        e.to_string(),
+        format!(
+            "{}: metadata \"stereo-recording\": markers.target \"purple\" is not a supported marker colour \
+             (supported: red, yellow, green, blue)",
+            path.display()
+        )
+    );
+}

@@ -456,7 +456,9 @@ pub fn process_recording(
     progress: Option<Box<dyn Fn(u64) + Send + Sync>>,
 ) -> Result<RunReport, ProcessError> {
     use crate::recording::RecordingSource;
+    let mut stages = stages;
     let recording = crate::recording::open_recording(path)?;
+    stages.vision = vision_for_recording(&stages.vision, &recording)?;
     let meta = recording.meta().clone();
     let clock: Box<dyn Clock> = match realtime.then(|| RealTime::new(meta.fps)).flatten() {
         Some(c) => Box::new(c),
@@ -474,12 +476,38 @@ pub fn process_recording(
     Ok(run_pipeline(&mut ReplaySource::new(recording), opts, sinks)?)
 }
 
+/// The vision configuration for `recording`: the colours its `markers` name mapped onto
+/// the marker classes ([`VisionConfig::for_marker_colours`]). An unsupported colour is a
+/// [`ProcessError::Markers`] naming where the metadata was read.
+pub fn vision_for_recording(
+    vision: &crate::vision::VisionConfig,
+    recording: &crate::recording::Recording,
+) -> Result<crate::vision::VisionConfig, ProcessError> {
+    use crate::recording::RecordingSource;
+    let markers = &recording.meta().markers;
+    vision
+        .for_marker_colours(&markers.target, &markers.end_effector)
+        .map_err(|error| ProcessError::Markers {
+            origin: recording.meta_origin(),
+            error,
+        })
+}
+
 /// Why `process` failed.
 #[derive(Debug, thiserror::Error)]
 pub enum ProcessError {
     /// The recording could not be opened (exit code 2).
     #[error(transparent)]
     Recording(#[from] crate::recording::RecordingError),
+    /// The recording names a marker colour the vision stage has no class for (exit code
+    /// 2).
+    #[error("{origin}: {error}")]
+    Markers {
+        /// Where the metadata was read (the recording.json, or the MCAP file's record).
+        origin: String,
+        /// Which key, which colour (part of the message, not a source).
+        error: crate::vision::MarkerColourError,
+    },
     /// The run failed (exit code 1).
     #[error(transparent)]
     Pipeline(#[from] PipelineError),

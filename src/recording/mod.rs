@@ -14,7 +14,10 @@
 //! - `recording.json`: `image_width`/`image_height` are required; `fps` defaults to 25
 //!   and must lie in [0.1, 1000],
 //!   `rig_from_robot` to identity (it must be a rotation to 1e-3), `markers` to red
-//!   end-effector / yellow target. Unknown fields are ignored.
+//!   end-effector / yellow target. Unknown fields are ignored. The marker colour names are
+//!   read as they are; `process` maps them onto the vision stage's colour classes
+//!   (`VisionConfig::for_marker_colours`, in the layer above) and refuses a colour
+//!   without a preset there.
 //! - `frames.csv`: the header must be exactly the spec's and every row must have its seven
 //!   cells; cells are trimmed. A row that breaks the spec otherwise is one bad frame
 //!   ([`read_frames_csv`], [`FrameRow`]): a frame number out of order or already taken
@@ -140,6 +143,15 @@ impl Recording {
     /// The default decoding limits for this recording (expects its image size).
     pub fn limits(&self) -> Limits {
         self.meta.limits()
+    }
+
+    /// Where its metadata was read, for messages: `<dir>/recording.json`, or
+    /// `<file.mcap>: metadata "stereo-recording"`.
+    pub fn meta_origin(&self) -> String {
+        match self.form {
+            RecordingForm::Directory => self.path.join("recording.json").display().to_string(),
+            RecordingForm::Mcap => format!("{}: metadata \"{METADATA_NAME}\"", self.path.display()),
+        }
     }
 }
 

@@ -1,11 +1,18 @@
-//! The colour classes of the two markers: [`ColorClass`] (an HSV test), the detector's
-//! [`VisionConfig`], the classes' integer form used per pixel, and [`classify`] /
-//! [`class_mask`], the per-pixel class labels for logging and inspection.
+//! The colour classes of the two markers: [`ColorClass`] (an HSV test) and its presets per
+//! colour name, the detector's [`VisionConfig`] and its mapping onto a recording's marker
+//! colours, the classes' integer form used per pixel, and [`classify`] / [`class_mask`],
+//! the per-pixel class labels for logging and inspection.
 
 use image::{GrayImage, RgbImage};
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
 
+use super::Marker;
 use super::prefilter::Prefilter;
+
+/// The marker colours a recording may name in its `markers` (case and surrounding spaces
+/// ignored), each with its preset class ([`ColorClass::preset`]).
+pub const MARKER_COLOURS: [&str; 4] = ["red", "yellow", "green", "blue"];
 
 /// A colour test for one marker, in HSV terms (H in degrees, S = (max − min)/max in
 /// [0, 1], V = max(R, G, B) in 0..=255), evaluated with integer arithmetic.
@@ -69,6 +76,46 @@ impl ColorClass {
         }
     }
 
+    /// A green marker: hue 90°..150°, S ≥ 0.35, V ≥ 40.
+    ///
+    /// Pure green is 120°; the range is ±30° about it, clear of yellow (≤ 72°) with the
+    /// yellow-greens of 72°..90° in neither, and of cyan (180°). Same S and V reasoning
+    /// as for [`ColorClass::red`].
+    pub fn green() -> Self {
+        Self {
+            hue_min_deg: 90.0,
+            hue_max_deg: 150.0,
+            min_saturation: 0.35,
+            min_value: 40,
+        }
+    }
+
+    /// A blue marker: hue 200°..260°, S ≥ 0.35, V ≥ 40.
+    ///
+    /// Pure blue is 240° and a typical blue paint (40, 70, 200) 229°; the range stops
+    /// short of cyan (180°) and of violet and purple (≥ 270°). Same S and V reasoning as
+    /// for [`ColorClass::red`].
+    pub fn blue() -> Self {
+        Self {
+            hue_min_deg: 200.0,
+            hue_max_deg: 260.0,
+            min_saturation: 0.35,
+            min_value: 40,
+        }
+    }
+
+    /// The preset class of a marker colour name of [`MARKER_COLOURS`] (case and
+    /// surrounding spaces ignored); `None` for any other name.
+    pub fn preset(colour: &str) -> Option<Self> {
+        match colour.trim().to_ascii_lowercase().as_str() {
+            "red" => Some(Self::red()),
+            "yellow" => Some(Self::yellow()),
+            "green" => Some(Self::green()),
+            "blue" => Some(Self::blue()),
+            _ => None,
+        }
+    }
+
     /// Whether an RGB pixel passes this colour test (the slow, readable form; the same
     /// test as the integer one used by [`classify`]).
     pub fn contains(&self, rgb: [u8; 3]) -> bool {
@@ -85,19 +132,25 @@ impl ColorClass {
     }
 }
 
-/// A `[vision.target]` or `[vision.end_effector]` table: every field optional, each
-/// missing one taken from that marker's own default class (not from another marker's).
-#[derive(Deserialize)]
+/// A `[vision.target]` or `[vision.end_effector]` table as a configuration file gives
+/// it: every field optional, each missing one taken from a base class
+/// ([`ColorClassTable::over`]).
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct ColorClassTable {
-    hue_min_deg: Option<f64>,
-    hue_max_deg: Option<f64>,
-    min_saturation: Option<f64>,
-    min_value: Option<u8>,
+pub struct ColorClassTable {
+    /// `hue_min_deg`, when given.
+    pub hue_min_deg: Option<f64>,
+    /// `hue_max_deg`, when given.
+    pub hue_max_deg: Option<f64>,
+    /// `min_saturation`, when given.
+    pub min_saturation: Option<f64>,
+    /// `min_value`, when given.
+    pub min_value: Option<u8>,
 }
 
 impl ColorClassTable {
-    fn over(self, base: ColorClass) -> ColorClass {
+    /// `base` with the fields this table gives in place of its own.
+    pub fn over(&self, base: ColorClass) -> ColorClass {
         ColorClass {
             hue_min_deg: self.hue_min_deg.unwrap_or(base.hue_min_deg),
             hue_max_deg: self.hue_max_deg.unwrap_or(base.hue_max_deg),
@@ -107,26 +160,53 @@ impl ColorClassTable {
     }
 }
 
-fn target_class<'de, D: serde::Deserializer<'de>>(d: D) -> Result<ColorClass, D::Error> {
-    Ok(ColorClassTable::deserialize(d)?.over(ColorClass::yellow()))
+/// The two marker tables of a configuration file as given (both empty when the
+/// configuration was not read from one).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct MarkerTables {
+    /// `[vision.target]`.
+    pub target: ColorClassTable,
+    /// `[vision.end_effector]`.
+    pub end_effector: ColorClassTable,
 }
 
-fn end_effector_class<'de, D: serde::Deserializer<'de>>(d: D) -> Result<ColorClass, D::Error> {
-    Ok(ColorClassTable::deserialize(d)?.over(ColorClass::red()))
+/// Why a recording's marker colours cannot be mapped onto the colour classes.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum MarkerColourError {
+    /// A colour without a preset class.
+    #[error(
+        "markers.{} \"{colour}\" is not a supported marker colour (supported: {})",
+        marker.key(),
+        MARKER_COLOURS.join(", ")
+    )]
+    Unsupported {
+        /// Which marker names it.
+        marker: Marker,
+        /// The name, as the recording gives it.
+        colour: String,
+    },
+    /// Both markers name the same colour: one class cannot tell them apart.
+    #[error("markers.target and markers.end_effector are both \"{colour}\": the two markers need different colours")]
+    Same {
+        /// The colour.
+        colour: String,
+    },
 }
 
 /// Parameters of the marker detector, loadable from a `[vision]` TOML table; every
 /// missing field takes its default, and an unknown one is refused.
+///
+/// The two marker classes are those of the paper's set-up (yellow target, red
+/// end-effector mark); [`VisionConfig::for_marker_colours`] maps them onto the colours a
+/// recording names.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(from = "VisionFile")]
 pub struct VisionConfig {
     /// Colour of the target P. Default: [`ColorClass::yellow`]; a partial table fills
     /// its missing fields from it.
-    #[serde(deserialize_with = "target_class")]
     pub target: ColorClass,
     /// Colour of the end-effector mark Q. Default: [`ColorClass::red`]; a partial table
     /// fills its missing fields from it.
-    #[serde(deserialize_with = "end_effector_class")]
     pub end_effector: ColorClass,
     /// Smallest accepted blob, pixels. Default 50 (a disc of radius 4 px; the red
     /// mark is ≥ 8 px in radius, i.e. ≥ 200 px, in the working range).
@@ -146,6 +226,10 @@ pub struct VisionConfig {
     /// Weight boundary pixels by their estimated fractional membership (soft-edge
     /// centroid). Default true; false gives the plain binary-mask centroid.
     pub soft_edges: bool,
+    /// The `[vision.target]` and `[vision.end_effector]` tables as the file gave them
+    /// (empty by default): laid over another colour's preset when a recording names one.
+    #[serde(skip)]
+    pub tables: MarkerTables,
 }
 
 impl Default for VisionConfig {
@@ -159,6 +243,98 @@ impl Default for VisionConfig {
             ambiguity_ratio: 0.5,
             border_margin_px: 2,
             soft_edges: true,
+            tables: MarkerTables::default(),
+        }
+    }
+}
+
+impl VisionConfig {
+    /// This configuration for a recording whose `markers` name `target` and
+    /// `end_effector` (names of [`MARKER_COLOURS`]).
+    ///
+    /// A marker of its default colour (yellow target, red end-effector) keeps its class
+    /// as it is. A marker of another colour takes that colour's preset, with the fields
+    /// its `[vision.target]` / `[vision.end_effector]` table gave laid over it: the
+    /// recording chooses the colour, the configuration's tweaks still apply. So a
+    /// recording with the colours swapped segments the target with the red class and the
+    /// end-effector with the yellow one. (A class set in code rather than read from a
+    /// file has no table: it stands for its marker's default colour only.)
+    pub fn for_marker_colours(&self, target: &str, end_effector: &str) -> Result<Self, MarkerColourError> {
+        let class = |marker: Marker, colour: &str, current: &ColorClass, table: &ColorClassTable| {
+            let preset = ColorClass::preset(colour).ok_or_else(|| MarkerColourError::Unsupported {
+                marker,
+                colour: colour.to_string(),
+            })?;
+            Ok(if preset == marker.default_class() {
+                current.clone()
+            } else {
+                table.over(preset)
+            })
+        };
+        let mut out = self.clone();
+        out.target = class(Marker::Target, target, &self.target, &self.tables.target)?;
+        out.end_effector = class(
+            Marker::EndEffector,
+            end_effector,
+            &self.end_effector,
+            &self.tables.end_effector,
+        )?;
+        if ColorClass::preset(target) == ColorClass::preset(end_effector) {
+            return Err(MarkerColourError::Same {
+                colour: target.to_string(),
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// The `[vision]` table as a file gives it; [`VisionConfig`] is made from it, keeping the
+/// marker tables.
+#[derive(Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct VisionFile {
+    target: ColorClassTable,
+    end_effector: ColorClassTable,
+    min_area_px: u32,
+    max_area_px: u32,
+    min_roundness: f64,
+    ambiguity_ratio: f64,
+    border_margin_px: u32,
+    soft_edges: bool,
+}
+
+impl Default for VisionFile {
+    fn default() -> Self {
+        let d = VisionConfig::default();
+        Self {
+            target: ColorClassTable::default(),
+            end_effector: ColorClassTable::default(),
+            min_area_px: d.min_area_px,
+            max_area_px: d.max_area_px,
+            min_roundness: d.min_roundness,
+            ambiguity_ratio: d.ambiguity_ratio,
+            border_margin_px: d.border_margin_px,
+            soft_edges: d.soft_edges,
+        }
+    }
+}
+
+impl From<VisionFile> for VisionConfig {
+    /// Each marker table over that marker's own default class (not another marker's).
+    fn from(f: VisionFile) -> Self {
+        Self {
+            target: f.target.over(ColorClass::yellow()),
+            end_effector: f.end_effector.over(ColorClass::red()),
+            min_area_px: f.min_area_px,
+            max_area_px: f.max_area_px,
+            min_roundness: f.min_roundness,
+            ambiguity_ratio: f.ambiguity_ratio,
+            border_margin_px: f.border_margin_px,
+            soft_edges: f.soft_edges,
+            tables: MarkerTables {
+                target: f.target,
+                end_effector: f.end_effector,
+            },
         }
     }
 }

@@ -49,7 +49,9 @@ mod select;
 #[cfg(test)]
 mod tests;
 
-pub use classes::{ColorClass, VisionConfig, class_mask, classify};
+pub use classes::{
+    ColorClass, ColorClassTable, MARKER_COLOURS, MarkerColourError, MarkerTables, VisionConfig, class_mask, classify,
+};
 #[cfg(any(test, feature = "bench-internals"))]
 pub use reference::{detect_both_reference, segment_only};
 
@@ -133,6 +135,23 @@ impl Marker {
         match self {
             Marker::Target => "target",
             Marker::EndEffector => "end-effector",
+        }
+    }
+
+    /// Its key in a recording's `markers` and in the configuration: "target" or
+    /// "end_effector".
+    pub fn key(self) -> &'static str {
+        match self {
+            Marker::Target => "target",
+            Marker::EndEffector => "end_effector",
+        }
+    }
+
+    /// The class of its colour in the paper's set-up: yellow target, red end-effector.
+    pub fn default_class(self) -> ColorClass {
+        match self {
+            Marker::Target => ColorClass::yellow(),
+            Marker::EndEffector => ColorClass::red(),
         }
     }
 }

@@ -476,9 +476,112 @@ fn config_loads_from_a_partial_toml_table() {
     assert_eq!(f.vision.end_effector.hue_max_deg, 15.0);
     assert_eq!(f.vision.end_effector.hue_min_deg, 340.0);
     assert_eq!(f.vision.target, ColorClass::yellow());
+    assert_eq!(f.vision.tables.target, ColorClassTable::default());
+    assert_eq!(f.vision.tables.end_effector.hue_max_deg, Some(15.0));
+    assert_eq!(f.vision.tables.end_effector.hue_min_deg, None);
     let s = toml::to_string(&VisionConfig::default()).unwrap();
     let back: VisionConfig = toml::from_str(&s).unwrap();
-    assert_eq!(back, VisionConfig::default());
+    // Written out, every field of the marker tables is given.
+    assert_eq!(
+        VisionConfig {
+            tables: MarkerTables::default(),
+            ..back
+        },
+        VisionConfig::default()
+    );
+}
+
+#[test]
+fn every_marker_colour_has_a_preset_and_no_two_presets_share_a_hue() {
+    for name in MARKER_COLOURS {
+        assert!(ColorClass::preset(name).is_some(), "{name}");
+    }
+    assert_eq!(ColorClass::preset(" Red "), Some(ColorClass::red()));
+    assert_eq!(ColorClass::preset("purple"), None);
+    let presets: Vec<ColorClass> = MARKER_COLOURS.iter().filter_map(|n| ColorClass::preset(n)).collect();
+    // Saturated colours of every hue (HSV with S = 0.8, V = 200), a quarter degree apart.
+    for q in 0..1440 {
+        let h = q as f64 / 4.0;
+        let (v, s) = (200.0, 0.8);
+        let c = v * s;
+        let x = c * (1.0 - ((h / 60.0) % 2.0 - 1.0).abs());
+        let (r, g, b) = match (h / 60.0) as u32 {
+            0 => (c, x, 0.0),
+            1 => (x, c, 0.0),
+            2 => (0.0, c, x),
+            3 => (0.0, x, c),
+            4 => (x, 0.0, c),
+            _ => (c, 0.0, x),
+        };
+        let m = v - c;
+        let rgb = [(r + m).round() as u8, (g + m).round() as u8, (b + m).round() as u8];
+        let n = presets.iter().filter(|p| p.contains(rgb)).count();
+        assert!(n <= 1, "hue {h}: {rgb:?} in {n} presets");
+    }
+}
+
+#[test]
+fn green_and_blue_markers_are_found_with_their_presets() {
+    const GREEN: [f64; 3] = [40.0, 170.0, 60.0];
+    const BLUE: [f64; 3] = [40.0, 70.0, 200.0];
+    let cfg = VisionConfig::default().for_marker_colours("green", "blue").unwrap();
+    assert_eq!((&cfg.target, &cfg.end_effector), (&ColorClass::green(), &ColorClass::blue()));
+    let draw = |shift: f64, seed: u64| {
+        let mut img = background(seed);
+        paint_sphere(&mut img, 210.3 + shift, 240.6, 20.0, &BLUE);
+        paint_sphere(&mut img, 420.7 + shift, 200.2, 40.0, &GREEN);
+        img
+    };
+    let d = detect_markers(&draw(0.0, 3), &draw(-30.0, 4), &cfg).unwrap();
+    let px = d.pixels();
+    assert!(px.target.left.distance(&YELLOW_AT) < 0.3, "{:?}", px.target.left);
+    assert!(px.end_effector.left.distance(&RED_AT) < 0.3, "{:?}", px.end_effector.left);
+    assert!(px.target.right.distance(&PixelUv::new(390.7, 200.2)) < 0.3);
+    assert!(px.end_effector.right.distance(&PixelUv::new(180.3, 240.6)) < 0.3);
+    // The default classes find neither.
+    assert!(detect_markers(&draw(0.0, 3), &draw(-30.0, 4), &VisionConfig::default()).is_err());
+}
+
+#[test]
+fn marker_colours_swap_the_classes_and_keep_the_tables_tweaks() {
+    let d = VisionConfig::default();
+    assert_eq!(d.for_marker_colours("yellow", "red").unwrap(), d);
+    assert_eq!(d.for_marker_colours("YELLOW", " red").unwrap(), d);
+    let swapped = d.for_marker_colours("red", "yellow").unwrap();
+    assert_eq!(
+        (&swapped.target, &swapped.end_effector),
+        (&ColorClass::red(), &ColorClass::yellow())
+    );
+    // A table's fields apply over the colour the recording names; a marker of its
+    // default colour keeps its class, set in a file or in code.
+    #[derive(Deserialize)]
+    struct File {
+        vision: VisionConfig,
+    }
+    let f: File = toml::from_str("[vision.target]
+min_saturation = 0.5
+[vision.end_effector]
+min_value = 60
+").unwrap();
+    let v = f.vision.for_marker_colours("blue", "red").unwrap();
+    assert_eq!(v.target, ColorClass { min_saturation: 0.5, ..ColorClass::blue() });
+    assert_eq!(v.end_effector, ColorClass { min_value: 60, ..ColorClass::red() });
+    assert_eq!(v.for_marker_colours("blue", "red").unwrap(), v, "idempotent");
+    let in_code = VisionConfig {
+        target: ColorClass { hue_min_deg: 45.0, ..ColorClass::yellow() },
+        ..VisionConfig::default()
+    };
+    assert_eq!(in_code.for_marker_colours("yellow", "red").unwrap(), in_code);
+
+    let e = d.for_marker_colours("purple", "red").unwrap_err().to_string();
+    assert_eq!(
+        e,
+        "markers.target \"purple\" is not a supported marker colour (supported: red, yellow, green, blue)"
+    );
+    let e = d.for_marker_colours("yellow", "").unwrap_err().to_string();
+    assert!(e.starts_with("markers.end_effector \"\" is not"), "{e}");
+    let e = d.for_marker_colours("red", "Red").unwrap_err();
+    assert!(matches!(e, MarkerColourError::Same { .. }), "{e}");
 }
 
 #[test]
