@@ -12,9 +12,9 @@ use stereoservo::experiments::{
     DepthExperiment, depth_experiment, format_depth_experiment, format_table_iii, table_iii,
 };
 use stereoservo::pipeline::{FrameSink, ProcessError, process_recording, vision_for_recording};
-use stereoservo::vision::VisionConfig;
 use stereoservo::sim::closed_loop::{RecordTo, RenderScenario, RenderedRunOptions, SCENARIO_NAMES, run_rendered};
 use stereoservo::sim::point::{Scenario, SimConfig, simulate};
+use stereoservo::vision::VisionConfig;
 
 const PROCESS_EXAMPLE: &str = "Example:\n  stereoservo process fixtures/paper --summary out/summary.json\n  stereoservo process run.mcap --config cfg.toml --realtime";
 
@@ -480,8 +480,7 @@ fn log_sinks(
         }
     }
     if let Some(path) = rrd {
-        let sink =
-            stereoservo::logging::RrdSink::create(path, vision, target_truth).map_err(|e| usage(e.into()))?;
+        let sink = stereoservo::logging::RrdSink::create(path, vision, target_truth).map_err(|e| usage(e.into()))?;
         sinks.push(Box::new(sink));
     }
     if let Some(path) = mcap {

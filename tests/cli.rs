@@ -202,11 +202,7 @@ fn every_failure_is_one_line_that_prints_each_cause_once() {
         vec!["process".into(), paper.clone(), "--config".into(), s(&bad_value)],
         vec!["process".into(), s(&not_mcap)],
         vec!["evaluate".into(), "/nonexistent/s.json".into(), paper.clone()],
-        vec![
-            "evaluate".into(),
-            format!("{paper}/truth.json"),
-            paper.clone(),
-        ],
+        vec!["evaluate".into(), format!("{paper}/truth.json"), paper.clone()],
     ];
     for args in cases {
         let out = bin().args(&args).output().unwrap();
@@ -266,7 +262,13 @@ fn bad_rows_of_frames_csv_are_skipped_frames_and_the_run_goes_on() {
     std::fs::write(&csv, lines.join("\n") + "\n").unwrap();
 
     let summary = dir.path().join("s.json");
-    let out = bin().arg("process").arg(&rec).arg("--summary").arg(&summary).output().unwrap();
+    let out = bin()
+        .arg("process")
+        .arg(&rec)
+        .arg("--summary")
+        .arg(&summary)
+        .output()
+        .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
     assert!(
@@ -284,7 +286,10 @@ fn bad_rows_of_frames_csv_are_skipped_frames_and_the_run_goes_on() {
         skipped,
         vec![
             (7, "non-finite robot reading x_mm \"nan\" (line 9)"),
-            (30, format!("t_s 0.40 before the previous row's {t29} (line 32)").as_str()),
+            (
+                30,
+                format!("t_s 0.40 before the previous row's {t29} (line 32)").as_str()
+            ),
             (40, "duplicate frame number 40 (line 43)"),
             (45, "frame 45 out of order (after 49, line 52)"),
         ]

@@ -238,7 +238,10 @@ fn a_recording_with_the_marker_colours_swapped_measures_the_same_r_pq() {
     let b = process(&swapped, AppConfig::default()).summary;
     assert!(a.calibration.valid && b.calibration.valid);
     let r = |s: &Summary| -> Vec<(u64, [f64; 3])> {
-        s.frames.iter().filter_map(|f| Some((f.frame, f.r_pq_rig_mm?))).collect()
+        s.frames
+            .iter()
+            .filter_map(|f| Some((f.frame, f.r_pq_rig_mm?)))
+            .collect()
     };
     let (ra, rb) = (r(&a), r(&b));
     assert!(ra.len() > 20, "{} frames with r_pq", ra.len());
@@ -270,9 +273,9 @@ fn an_unsupported_marker_colour_is_refused_naming_the_file_key_and_value() {
     let mut meta = RecordingMeta::new(640, 480);
     meta.markers.target = "purple".into();
     McapWriter::create(&path, &meta).unwrap().finish(None).unwrap();
-    let e = process_recording(&path, AppConfig::default().stages(), false, Vec::new(), None)
-        .err()
-        .expect("refused");
+    let Err(e) = process_recording(&path, AppConfig::default().stages(), false, Vec::new(), None) else {
+        panic!("a purple target must be refused")
+    };
     assert!(matches!(e, ProcessError::Markers { .. }), "{e}");
     assert_eq!(
         e.to_string(),

@@ -163,7 +163,9 @@ impl RowOrder {
         if let Some((prev, prev_text)) = &self.last_t
             && t_s < *prev
         {
-            return skip(format!("t_s {t_text} before the previous row's {prev_text} (line {line})"));
+            return skip(format!(
+                "t_s {t_text} before the previous row's {prev_text} (line {line})"
+            ));
         }
         self.last_t = Some((t_s, t_text.to_string()));
         let mut xyz = [None; 3];

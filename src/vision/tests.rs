@@ -525,7 +525,10 @@ fn green_and_blue_markers_are_found_with_their_presets() {
     const GREEN: [f64; 3] = [40.0, 170.0, 60.0];
     const BLUE: [f64; 3] = [40.0, 70.0, 200.0];
     let cfg = VisionConfig::default().for_marker_colours("green", "blue").unwrap();
-    assert_eq!((&cfg.target, &cfg.end_effector), (&ColorClass::green(), &ColorClass::blue()));
+    assert_eq!(
+        (&cfg.target, &cfg.end_effector),
+        (&ColorClass::green(), &ColorClass::blue())
+    );
     let draw = |shift: f64, seed: u64| {
         let mut img = background(seed);
         paint_sphere(&mut img, 210.3 + shift, 240.6, 20.0, &BLUE);
@@ -535,7 +538,11 @@ fn green_and_blue_markers_are_found_with_their_presets() {
     let d = detect_markers(&draw(0.0, 3), &draw(-30.0, 4), &cfg).unwrap();
     let px = d.pixels();
     assert!(px.target.left.distance(&YELLOW_AT) < 0.3, "{:?}", px.target.left);
-    assert!(px.end_effector.left.distance(&RED_AT) < 0.3, "{:?}", px.end_effector.left);
+    assert!(
+        px.end_effector.left.distance(&RED_AT) < 0.3,
+        "{:?}",
+        px.end_effector.left
+    );
     assert!(px.target.right.distance(&PixelUv::new(390.7, 200.2)) < 0.3);
     assert!(px.end_effector.right.distance(&PixelUv::new(180.3, 240.6)) < 0.3);
     // The default classes find neither.
@@ -558,17 +565,35 @@ fn marker_colours_swap_the_classes_and_keep_the_tables_tweaks() {
     struct File {
         vision: VisionConfig,
     }
-    let f: File = toml::from_str("[vision.target]
+    let f: File = toml::from_str(
+        "[vision.target]
 min_saturation = 0.5
 [vision.end_effector]
 min_value = 60
-").unwrap();
+",
+    )
+    .unwrap();
     let v = f.vision.for_marker_colours("blue", "red").unwrap();
-    assert_eq!(v.target, ColorClass { min_saturation: 0.5, ..ColorClass::blue() });
-    assert_eq!(v.end_effector, ColorClass { min_value: 60, ..ColorClass::red() });
+    assert_eq!(
+        v.target,
+        ColorClass {
+            min_saturation: 0.5,
+            ..ColorClass::blue()
+        }
+    );
+    assert_eq!(
+        v.end_effector,
+        ColorClass {
+            min_value: 60,
+            ..ColorClass::red()
+        }
+    );
     assert_eq!(v.for_marker_colours("blue", "red").unwrap(), v, "idempotent");
     let in_code = VisionConfig {
-        target: ColorClass { hue_min_deg: 45.0, ..ColorClass::yellow() },
+        target: ColorClass {
+            hue_min_deg: 45.0,
+            ..ColorClass::yellow()
+        },
         ..VisionConfig::default()
     };
     assert_eq!(in_code.for_marker_colours("yellow", "red").unwrap(), in_code);
