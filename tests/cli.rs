@@ -185,3 +185,157 @@ fn process_writes_both_logs_when_asked() {
         .unwrap();
     assert_eq!(again.status.code(), Some(2));
 }
+
+/// The segments of an error line, "error: a: b: c" → ["a", "b", "c"].
+fn causes(line: &str) -> Vec<&str> {
+    line.strip_prefix("error: ")
+        .unwrap_or_else(|| panic!("not an error line: {line}"))
+        .split(": ")
+        .collect()
+}
+
+#[test]
+fn every_failure_is_one_line_that_prints_each_cause_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let no_frames = dir.path().join("no-frames");
+    std::fs::create_dir(&no_frames).unwrap();
+    std::fs::copy(
+        Path::new(&fixture("paper")).join("recording.json"),
+        no_frames.join("recording.json"),
+    )
+    .unwrap();
+    let bad_value = dir.path().join("bad.toml");
+    std::fs::write(&bad_value, "[control]\nmax_step_mm = -1.0\n").unwrap();
+    let not_mcap = dir.path().join("x.mcap");
+    std::fs::write(&not_mcap, b"hello").unwrap();
+    let s = |p: &Path| p.display().to_string();
+    let paper = fixture("paper");
+    let cases: Vec<Vec<String>> = vec![
+        vec!["process".into(), "/nonexistent/recording".into()],
+        vec!["process".into(), s(&no_frames)],
+        vec![
+            "process".into(),
+            paper.clone(),
+            "--config".into(),
+            "/nonexistent/cfg.toml".into(),
+        ],
+        vec!["process".into(), paper.clone(), "--config".into(), s(&bad_value)],
+        vec!["process".into(), s(&not_mcap)],
+        vec!["evaluate".into(), "/nonexistent/s.json".into(), paper.clone()],
+        vec!["evaluate".into(), format!("{paper}/truth.json"), paper.clone()],
+    ];
+    for args in cases {
+        let out = bin().args(&args).output().unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+        assert_eq!(stderr.lines().count(), 1, "{args:?}: {stderr}");
+        let line = stderr.trim_end();
+        let segments = causes(line);
+        for (i, a) in segments.iter().enumerate() {
+            assert!(
+                !segments[i + 1..].contains(a),
+                "{args:?}: \"{a}\" printed twice in: {line}"
+            );
+        }
+    }
+}
+
+/// Copies a fixture folder (files and one level of sub-folders) to `to`.
+fn copy_fixture(name: &str, to: &Path) {
+    let from = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures").join(name);
+    for entry in std::fs::read_dir(&from).unwrap() {
+        let p = entry.unwrap().path();
+        let dest = to.join(p.file_name().unwrap());
+        if p.is_dir() {
+            std::fs::create_dir_all(&dest).unwrap();
+            for f in std::fs::read_dir(&p).unwrap() {
+                let f = f.unwrap().path();
+                std::fs::copy(&f, dest.join(f.file_name().unwrap())).unwrap();
+            }
+        } else {
+            std::fs::copy(&p, &dest).unwrap();
+        }
+    }
+}
+
+#[test]
+fn bad_rows_of_frames_csv_are_skipped_frames_and_the_run_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    std::fs::create_dir(&rec).unwrap();
+    copy_fixture("paper", &rec);
+    let csv = rec.join("frames.csv");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    // Line k + 2 holds frame k (the header is line 1).
+    let set = |lines: &mut Vec<String>, frame: usize, cell: usize, value: &str| {
+        let mut cells: Vec<String> = lines[frame + 1].split(',').map(str::to_string).collect();
+        cells[cell] = value.to_string();
+        lines[frame + 1] = cells.join(",");
+    };
+    set(&mut lines, 7, 4, "nan"); // line 9
+    set(&mut lines, 30, 1, "0.40"); // line 32, after frame 29's t_s
+    set(&mut lines, 41, 0, "40"); // line 43
+    set(&mut lines, 45, 0, "abc"); // line 47: no frame number
+    set(&mut lines, 50, 0, "45"); // line 52: 45 is free, but comes after 49
+    let t29 = lines[30].split(',').nth(1).unwrap().to_string();
+    std::fs::write(&csv, lines.join("\n") + "\n").unwrap();
+
+    let summary = dir.path().join("s.json");
+    let out = bin()
+        .arg("process")
+        .arg(&rec)
+        .arg("--summary")
+        .arg(&summary)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("frames.csv line 47: frame \"abc\" is not a whole number"),
+        "{stderr}"
+    );
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    let frames = json["frames"].as_array().unwrap();
+    assert_eq!(json["frames_total"], 119);
+    let skipped: Vec<(u64, &str)> = frames
+        .iter()
+        .filter_map(|f| Some((f["frame"].as_u64()?, f["skipped"].as_str()?)))
+        .collect();
+    assert_eq!(
+        skipped,
+        vec![
+            (7, "non-finite robot reading x_mm \"nan\" (line 9)"),
+            (
+                30,
+                format!("t_s 0.40 before the previous row's {t29} (line 32)").as_str()
+            ),
+            (40, "duplicate frame number 40 (line 43)"),
+            (45, "frame 45 out of order (after 49, line 52)"),
+        ]
+    );
+    assert_eq!(json["frames_used"], 115);
+    assert_eq!(json["calibration"]["valid"], true);
+}
+
+#[test]
+fn an_unsupported_marker_colour_exits_2_with_one_line_naming_file_key_value_and_the_choices() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    std::fs::create_dir(&rec).unwrap();
+    copy_fixture("bad-input", &rec);
+    let json = rec.join("recording.json");
+    let text = std::fs::read_to_string(&json).unwrap();
+    std::fs::write(&json, text.replace("\"yellow\"", "\"purple\"")).unwrap();
+    let out = bin().arg("process").arg(&rec).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert_eq!(
+        stderr.trim_end(),
+        format!(
+            "error: {}: markers.target \"purple\" is not a supported marker colour (supported: red, yellow, green, blue)",
+            json.display()
+        )
+    );
+}
