@@ -165,8 +165,25 @@ impl Limits {
 }
 
 /// Decodes one image to 8-bit RGB. The size is checked against `limits` from the
-/// header before any pixel is decompressed; anything wrong is a [`FrameIssue`].
+/// header before any pixel is decompressed; anything wrong is a [`FrameIssue`], on one
+/// line.
 pub fn decode_image(image: &EncodedImage, limits: &Limits) -> Result<RgbImage, FrameIssue> {
+    decode(image, limits).map_err(|FrameIssue(reason)| FrameIssue(one_line(&reason)))
+}
+
+/// `text` on one line: the decoders' messages may contain or end with line breaks.
+fn one_line(text: &str) -> String {
+    if !text.contains(['\n', '\r']) {
+        return text.to_string();
+    }
+    text.split(['\n', '\r'])
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+fn decode(image: &EncodedImage, limits: &Limits) -> Result<RgbImage, FrameIssue> {
     match image {
         EncodedImage::Rgb8 {
             width,
@@ -256,4 +273,26 @@ pub fn encode_jpeg(image: &RgbImage, quality: u8) -> Result<Vec<u8>, EncodeError
         )
         .map_err(|source| EncodeError { format: "JPEG", source })?;
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_cut_jpeg_is_a_one_line_issue() {
+        let img = RgbImage::from_pixel(16, 16, image::Rgb([200, 30, 30]));
+        let mut bytes = encode_jpeg(&img, 90).unwrap();
+        bytes.truncate(bytes.len() / 2);
+        let jpeg = EncodedImage::Compressed {
+            format: CompressedFormat::Jpeg,
+            bytes,
+            source: "left image x.jpg".into(),
+        };
+        let issue = decode_image(&jpeg, &Limits::default()).unwrap_err();
+        assert!(
+            !issue.0.contains(['\n', '\r']) && issue.0.starts_with("left image x.jpg: "),
+            "{issue:?}"
+        );
+    }
 }
