@@ -126,9 +126,10 @@ impl AppConfig {
     fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
         toml::from_str(text).map_err(|e| ConfigError::Invalid {
             path: path.display().to_string(),
+            // One line: the message quotes the offending line, which may hold a lone '\r'.
             message: e
                 .to_string()
-                .lines()
+                .split(['\n', '\r'])
                 .filter(|l| !l.trim().is_empty())
                 .collect::<Vec<_>>()
                 .join(" "),
@@ -366,6 +367,13 @@ mod tests {
                 "{toml}: {e}"
             );
         }
+    }
+
+    #[test]
+    fn a_parse_error_is_one_line_even_for_a_lone_carriage_return() {
+        let e = refused("[render.background]\r\0rgb = [110, 110, 110]\n");
+        assert!(!e.contains(['\n', '\r']), "{e:?}");
+        assert!(e.contains("c.toml"), "{e}");
     }
 
     #[test]
