@@ -219,6 +219,7 @@ pub fn simulate(scn: &Scenario, kind: ControllerKind, cfg: &SimConfig) -> SimRes
     let mut frame: u64 = 0;
     'run: while steps < cfg.max_steps {
         // The robot holds still; the controller sees `frames_per_step` frames.
+        let mut moved = false;
         for _ in 0..frames_per_step {
             let q_rig = scn.rig_from_robot_point(&robot);
             let Some((measured, truth_px)) = observe(scn, &q_rig, cfg.noise_px, &mut pixel_rng) else {
@@ -245,8 +246,15 @@ pub fn simulate(scn: &Scenario, kind: ControllerKind, cfg: &SimConfig) -> SimRes
                 let noise = Vector3::from_fn(|_, _| robot_rng.gaussian(cfg.actuation_noise_mm));
                 robot += u + noise;
                 steps += 1;
+                moved = true;
                 break;
             }
+        }
+        if !moved {
+            // A whole hold without a command: the robot stays at a station the controller
+            // has already commanded from (a step too short to leave the station
+            // tolerance), so it would wait for ever. The approach is stuck.
+            break;
         }
     }
     let final_q = scn.rig_from_robot_point(&robot);
@@ -297,6 +305,17 @@ mod tests {
         let start = s.rig_from_robot_point(&s.start_robot_mm);
         let d = (s.target_rig_mm() - start).norm();
         assert!(d > 300.0 && d < 900.0, "start {d} mm away");
+    }
+
+    #[test]
+    fn a_run_whose_steps_never_leave_the_station_ends() {
+        // Every position within the station tolerance: one command, then no new station.
+        let mut cfg = SimConfig::default();
+        cfg.calibration.station_tolerance_mm = 1e300;
+        let r = simulate(&Scenario::paper(), ControllerKind::Mixed, &cfg);
+        assert_eq!(r.steps, 1);
+        assert!(!r.converged);
+        assert_eq!(r.frames.len(), 2 * cfg.control.frames_per_step);
     }
 
     #[test]
