@@ -1,0 +1,289 @@
+//! Fuzzing on stable Rust: structure-aware mutation of valid inputs, driven by a seeded
+//! RNG, through the public API. Targets:
+//!
+//! - `recording_dir`: frames.csv, recording.json (and truth.json) of a directory recording;
+//! - `mcap`: MCAP recordings, container records and CDR payloads;
+//! - `image`: PNG and JPEG files through the decoder the pipeline uses;
+//! - `config`: the TOML configuration, and the control stage under a valid one;
+//! - `segmentation`: arbitrary pixels into the marker detection.
+//!
+//! Every case must end in a clean error (one line) or a frame skipped with its reason:
+//! never a panic, an abort, an allocation over 1 GiB ([`guard`]) or a case over 10 s.
+//! Cases run in a child process ([`driver`]), so an abort ends one case only.
+//!
+//! `cargo test --test fuzz` runs a bounded number of cases per target (fixed seeds) and
+//! replays the crash corpus `tests/fuzz_corpus/<target>/` (inputs that once failed,
+//! kept as regression tests; `tests/fuzz_corpus/pending/<target>/` holds the ones whose
+//! fix is still to come, replayed only on demand). Long runs: `tools/fuzz.sh TARGET
+//! SECONDS [SEED]` (docs/robustness.md).
+
+#[path = "fuzz/common.rs"]
+mod common;
+#[path = "fuzz/driver.rs"]
+mod driver;
+#[path = "fuzz/guard.rs"]
+mod guard;
+#[path = "fuzz/mutate.rs"]
+mod mutate;
+#[path = "fuzz/target_config.rs"]
+mod target_config;
+#[path = "fuzz/target_dir.rs"]
+mod target_dir;
+#[path = "fuzz/target_image.rs"]
+mod target_image;
+#[path = "fuzz/target_mcap.rs"]
+mod target_mcap;
+#[path = "fuzz/target_segmentation.rs"]
+mod target_segmentation;
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use common::Input;
+use driver::{Budget, Report};
+use mutate::Rng;
+
+#[global_allocator]
+static ALLOCATOR: guard::Guard = guard::Guard;
+
+/// A fuzz target: how to make a case's input, and how to run it.
+pub struct Target {
+    /// The name on the command line (`tools/fuzz.sh NAME`) and in the corpus.
+    pub name: &'static str,
+    /// A mutated valid input.
+    pub generate: fn(&mut Rng) -> Input,
+    /// Runs one input through the public API; `Err` when a check fails.
+    pub execute: fn(&Input) -> Result<(), String>,
+}
+
+pub static TARGETS: [Target; 5] = [
+    Target {
+        name: "recording_dir",
+        generate: target_dir::generate,
+        execute: target_dir::execute,
+    },
+    Target {
+        name: "mcap",
+        generate: target_mcap::generate,
+        execute: target_mcap::execute,
+    },
+    Target {
+        name: "image",
+        generate: target_image::generate,
+        execute: target_image::execute,
+    },
+    Target {
+        name: "config",
+        generate: target_config::generate,
+        execute: target_config::execute,
+    },
+    Target {
+        name: "segmentation",
+        generate: target_segmentation::generate,
+        execute: target_segmentation::execute,
+    },
+];
+
+fn target(name: &str) -> &'static Target {
+    TARGETS.iter().find(|t| t.name == name).expect("a target")
+}
+
+/// The seed of the bounded runs of `cargo test`.
+const TEST_SEED: u64 = 20_100_202;
+
+/// Failures known and being fixed elsewhere: (target, texts the failure contains). The
+/// bounded runs of `cargo test` print them without failing; long runs and the corpus
+/// replay report them as any other. Remove an entry when its fix lands (and move its
+/// inputs from `tests/fuzz_corpus/pending/` to `tests/fuzz_corpus/<target>/`).
+const KNOWN: &[(&str, &[&str])] = &[
+    // The MCAP reader (src/recording/mcap/read.rs, being rewritten) sets no record length
+    // limit on the mcap crate's reader: a huge record, string or chunk length allocates
+    // it (or panics on the arithmetic).
+    ("mcap", &["mcap::sans_io::"]),
+    ("mcap", &["mcap::read::parse_record"]),
+    // … and a zstd chunk claiming a huge uncompressed size decompresses for minutes.
+    ("mcap", &["(hang)"]),
+    // Metadata values are echoed into the error (src/recording/mcap/meta.rs).
+    ("mcap", &["several lines", "metadata \"stereo-recording\""]),
+    // frames.csv cells are echoed into the error (src/recording/directory.rs).
+    ("recording_dir", &["several lines", "frames.csv line"]),
+];
+
+/// The time bound of a case: the bounded runs' is shorter (a known hang costs less).
+const CASE_LIMIT_TEST: Duration = Duration::from_secs(5);
+const CASE_LIMIT_LONG: Duration = Duration::from_secs(10);
+
+/// Where the bounded runs of `cargo test` save failing inputs (not the source tree).
+fn scratch_failures() -> PathBuf {
+    PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("fuzz-failures")
+}
+
+fn corpus() -> PathBuf {
+    common::root().join("tests").join("fuzz_corpus")
+}
+
+fn bounded(name: &str, cases: u64) {
+    let report = driver::fuzz(
+        target(name),
+        TEST_SEED,
+        Budget::Cases(cases),
+        CASE_LIMIT_TEST,
+        &scratch_failures(),
+    );
+    report.print();
+    let known = |what: &str| {
+        KNOWN
+            .iter()
+            .any(|(t, texts)| *t == name && texts.iter().all(|x| what.contains(x)))
+    };
+    let unexpected: Vec<_> = report.failures.iter().filter(|f| !known(&f.what)).collect();
+    if unexpected.len() < report.failures.len() {
+        println!(
+            "fuzz {name}: {} known failures (being fixed elsewhere: see KNOWN)",
+            report.failures.len() - unexpected.len()
+        );
+    }
+    assert_eq!(report.cases, cases, "not every case ran");
+    assert!(
+        unexpected.is_empty(),
+        "{name}: {} failures, e.g. case {}: {} (input saved as {:?})",
+        unexpected.len(),
+        unexpected[0].case,
+        unexpected[0].what,
+        unexpected[0].saved
+    );
+}
+
+#[test]
+fn fuzz_recording_dir() {
+    bounded("recording_dir", 60);
+}
+
+#[test]
+fn fuzz_mcap() {
+    bounded("mcap", 40);
+}
+
+#[test]
+fn fuzz_image() {
+    bounded("image", 300);
+}
+
+#[test]
+fn fuzz_config() {
+    bounded("config", 80);
+}
+
+#[test]
+fn fuzz_segmentation() {
+    bounded("segmentation", 150);
+}
+
+/// The saved inputs under `dir/<target>/`, sorted.
+fn corpus_entries(dir: &Path, target: &str) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir.join(target))
+        .map(|rd| {
+            rd.filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.file_name().is_some_and(|n| !n.to_string_lossy().starts_with('.')))
+                .filter(|p| p.extension().is_none_or(|e| e != "md"))
+                .collect()
+        })
+        .unwrap_or_default();
+    files.sort();
+    files
+}
+
+#[test]
+fn crash_corpus_replays_without_failure() {
+    let mut failed = Vec::new();
+    for t in &TARGETS {
+        let files = corpus_entries(&corpus(), t.name);
+        if files.is_empty() {
+            continue;
+        }
+        let report = driver::replay(t, &files, CASE_LIMIT_LONG);
+        report.print();
+        failed.extend(
+            report
+                .failures
+                .into_iter()
+                .map(|f| format!("{}: {:?}: {}", t.name, f.saved, f.what)),
+        );
+    }
+    assert!(failed.is_empty(), "{failed:#?}");
+}
+
+/// The child process of the driver: does nothing unless `STEREOSERVO_FUZZ_JOB` is set.
+#[test]
+#[ignore = "run by the fuzz driver in a child process"]
+fn fuzz_child() {
+    if let Ok(job) = std::env::var("STEREOSERVO_FUZZ_JOB") {
+        driver::child_main(&job);
+    }
+}
+
+/// Long runs (`tools/fuzz.sh`): `STEREOSERVO_FUZZ_TARGET` (a name, `all`, or `pending`
+/// to replay the pending corpus), `STEREOSERVO_FUZZ_SECONDS` per target (default 60),
+/// `STEREOSERVO_FUZZ_SEED` (default: from the clock). Failing inputs are saved under
+/// `tests/fuzz_corpus/<target>/`.
+#[test]
+#[ignore = "long run: tools/fuzz.sh TARGET SECONDS [SEED]"]
+fn fuzz_long() {
+    let which = std::env::var("STEREOSERVO_FUZZ_TARGET").unwrap_or_else(|_| "all".into());
+    let seconds: f64 = std::env::var("STEREOSERVO_FUZZ_SECONDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(60.0);
+    let seed: u64 = std::env::var("STEREOSERVO_FUZZ_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| {
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(1, |d| d.as_secs())
+        });
+    let reports: Vec<Report> = if which == "pending" {
+        TARGETS
+            .iter()
+            .filter_map(|t| {
+                let files = corpus_entries(&corpus().join("pending"), t.name);
+                (!files.is_empty()).then(|| driver::replay(t, &files, CASE_LIMIT_LONG))
+            })
+            .collect()
+    } else {
+        TARGETS
+            .iter()
+            .filter(|t| which == "all" || which == t.name)
+            .map(|t| {
+                println!("fuzz {}: {seconds} s from seed {seed} …", t.name);
+                let r = driver::fuzz(t, seed, Budget::Seconds(seconds), CASE_LIMIT_LONG, &corpus());
+                r.print();
+                r
+            })
+            .collect()
+    };
+    assert!(!reports.is_empty() || which == "pending", "no target named {which:?}");
+    println!();
+    println!("| target | seed | seconds | cases | cases/s | failures | distinct |");
+    println!("|---|---|---|---|---|---|---|");
+    for r in &reports {
+        println!(
+            "| {} | {} | {:.0} | {} | {:.1} | {} | {} |",
+            r.target,
+            r.seed,
+            r.seconds,
+            r.cases,
+            r.cases_per_s(),
+            r.failures.len(),
+            r.by_signature().len()
+        );
+    }
+    for r in &reports {
+        r.print();
+    }
+    let failures: usize = reports.iter().map(|r| r.failures.len()).sum();
+    assert_eq!(
+        failures, 0,
+        "{failures} failing cases (inputs saved under tests/fuzz_corpus/)"
+    );
+}
