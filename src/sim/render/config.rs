@@ -235,11 +235,23 @@ pub enum RenderError {
     InvalidConfig(String),
 }
 
+/// The largest image side rendered: the decoder's limit ([`crate::codec::Limits`]), so
+/// that every rendered frame can be decoded. The renderer's tables grow with
+/// width × height (a ray and a background value per pixel and camera).
+const MAX_RENDER_SIDE: u32 = 8192;
+/// The most distractor blobs per camera.
+const MAX_CLUTTER: usize = 10_000;
+/// The most alternative positions per distractor blob.
+const MAX_CANDIDATE_POSITIONS: usize = 1_000;
+
 /// Checks the ranges of a configuration: what [`super::StereoRenderer::new`] refuses.
 pub(super) fn validate(c: &RenderConfig) -> Result<(), RenderError> {
     let bad = |m: &str| Err(RenderError::InvalidConfig(m.to_string()));
-    if c.width == 0 || c.height == 0 || c.width > 65535 || c.height > 65535 {
-        return bad("width and height must be 1..=65535");
+    if c.width == 0 || c.height == 0 || c.width > MAX_RENDER_SIDE || c.height > MAX_RENDER_SIDE {
+        return bad("width and height must be 1..=8192");
+    }
+    if c.clutter.count > MAX_CLUTTER || c.clutter.candidate_positions > MAX_CANDIDATE_POSITIONS {
+        return bad("clutter count must be at most 10000 and candidate_positions at most 1000");
     }
     if !(c.target.radius_mm > 0.0 && c.end_effector.radius_mm > 0.0) {
         return bad("sphere radii must be positive");

@@ -195,7 +195,7 @@ pub fn encode_image(image: &RgbImage, encoding: ImageEncoding) -> Vec<u8> {
         ImageEncoding::Jpeg { quality } => crate::codec::encode_jpeg(image, quality),
     };
     // In-memory encoding of an 8-bit RGB buffer whose size matches its dimensions cannot
-    // fail for the sizes `validate` admits (1..=65535, JPEG's limit).
+    // fail for the sizes `validate` admits (1..=8192, within JPEG's limit of 65535).
     result.expect("in-memory encoding of a valid RGB image")
 }
 

@@ -406,6 +406,30 @@ fn config_defaults_fill_missing_fields() {
 }
 
 #[test]
+fn sizes_and_counts_that_would_exhaust_memory_are_refused_before_building() {
+    let rig = StereoRig::paper_nominal();
+    let refused = |cfg: RenderConfig| match StereoRenderer::new(&rig, cfg, 0) {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("accepted"),
+    };
+    // 65535 × 65535 would be 100 GB of ray tables; 640 × 65535 takes minutes to build.
+    for (width, height) in [(65535, 65535), (640, 65535), (8193, 480)] {
+        let e = refused(RenderConfig {
+            width,
+            height,
+            ..RenderConfig::default()
+        });
+        assert!(e.contains("width and height"), "{e}");
+    }
+    let mut cfg = RenderConfig::default();
+    cfg.clutter.count = usize::MAX / 2;
+    assert!(refused(cfg.clone()).contains("clutter count"));
+    cfg.clutter.count = 3;
+    cfg.clutter.candidate_positions = usize::MAX;
+    assert!(refused(cfg).contains("candidate_positions"));
+}
+
+#[test]
 fn render_time_per_pair() {
     // timing only, not asserted (debug build, shared machine)
     let rig = StereoRig::paper_nominal();
