@@ -109,9 +109,17 @@ const KNOWN: &[(&str, &[&str])] = &[
     ("recording_dir", &["several lines", "frames.csv line"]),
 ];
 
-/// The time bound of a case: the bounded runs' is shorter (a known hang costs less).
+/// The time bound of a case: the bounded runs' is shorter (a known hang costs less);
+/// long runs take `STEREOSERVO_FUZZ_CASE_SECONDS` when set.
 const CASE_LIMIT_TEST: Duration = Duration::from_secs(5);
 const CASE_LIMIT_LONG: Duration = Duration::from_secs(10);
+
+fn case_limit_long() -> Duration {
+    std::env::var("STEREOSERVO_FUZZ_CASE_SECONDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .map_or(CASE_LIMIT_LONG, Duration::from_secs)
+}
 
 /// Where the bounded runs of `cargo test` save failing inputs (not the source tree).
 fn scratch_failures() -> PathBuf {
@@ -247,7 +255,7 @@ fn fuzz_long() {
             .iter()
             .filter_map(|t| {
                 let files = corpus_entries(&corpus().join("pending"), t.name);
-                (!files.is_empty()).then(|| driver::replay(t, &files, CASE_LIMIT_LONG))
+                (!files.is_empty()).then(|| driver::replay(t, &files, case_limit_long()))
             })
             .collect()
     } else {
@@ -256,7 +264,7 @@ fn fuzz_long() {
             .filter(|t| which == "all" || which == t.name)
             .map(|t| {
                 println!("fuzz {}: {seconds} s from seed {seed} …", t.name);
-                let r = driver::fuzz(t, seed, Budget::Seconds(seconds), CASE_LIMIT_LONG, &corpus());
+                let r = driver::fuzz(t, seed, Budget::Seconds(seconds), case_limit_long(), &corpus());
                 r.print();
                 r
             })

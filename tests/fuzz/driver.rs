@@ -95,12 +95,20 @@ impl Report {
     }
 }
 
-/// The failure's text with the numbers blanked, the case and seed of the guard lines
-/// left out, and the panic's or allocation's callers kept.
+/// The failure's text with the numbers and quoted texts blanked, the case and seed of
+/// the guard lines left out, and the panic's or allocation's callers kept.
 fn signature(what: &str) -> String {
     let mut s = String::new();
+    let mut quoted = false;
     for c in what.chars() {
-        if c.is_ascii_digit() {
+        if c == '"' {
+            quoted = !quoted;
+            if quoted {
+                s.push_str("\"…\"");
+            }
+        } else if quoted {
+            // Inside quotes: the value echoed, left out.
+        } else if c.is_ascii_digit() {
             if !s.ends_with('#') {
                 s.push('#');
             }
@@ -145,8 +153,10 @@ pub fn child_main(job: &str) {
                 let case = first + done;
                 say(format!("@case {case}"));
                 guard::begin_case(target.name, seed, case);
-                let input = (target.generate)(&mut Rng::for_case(seed, case));
-                let result = run_case(target, &input);
+                let result = match generate(target, seed, case) {
+                    Ok(input) => run_case(target, &input),
+                    Err(what) => Err(what),
+                };
                 if let Err(what) = result {
                     say(format!("@fail {case} {what}"));
                 }
@@ -176,6 +186,12 @@ pub fn child_main(job: &str) {
         }
         other => panic!("job {other:?}"),
     }
+}
+
+/// The input of a case; `Err` when the generator itself panicked (a harness bug).
+fn generate(target: &Target, seed: u64, case: u64) -> Result<Input, String> {
+    std::panic::catch_unwind(|| (target.generate)(&mut Rng::for_case(seed, case)))
+        .map_err(|_| format!("the generator panicked (a bug of the harness): {:?}", guard::end_case()))
 }
 
 /// Runs one case, panics caught: `Err` on a panic (even one the library caught
@@ -317,7 +333,7 @@ pub fn fuzz(target: &'static Target, seed: u64, budget: Budget, case_limit: Dura
             let n = saved_per_signature.entry(sig.clone()).or_default();
             let saved = (*n < 3)
                 .then(|| {
-                    let input = (target.generate)(&mut Rng::for_case(seed, case));
+                    let input = generate(target, seed, case).ok()?;
                     input.save(&save_dir.join(target.name), &format!("{seed}-{case}")).ok()
                 })
                 .flatten();

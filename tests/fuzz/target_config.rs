@@ -185,6 +185,12 @@ fn edge_value(rng: &mut Rng, key: &str, old: &str) -> String {
         "decode_workers" | "segment_workers" => &["1", "64"],
         "channel_capacity" => &["1", "1024"],
         "border_margin_px" => &["0", "1000", "4294967295"],
+        "width" | "height" => &["1", "2", "8192", "8193", "65535"],
+        "count" => &["1", "10000", "10001", "9223372036854775807"],
+        "candidate_positions" => &["0", "1000", "1001", "9223372036854775807"],
+        "supersample" => &["1", "16"],
+        "noise_sigma" => &["0.0", "1e300"],
+        "radius_mm" => &["1e-300", "1e300"],
         _ => &[],
     };
     if !specials.is_empty() && rng.one_in(2) {
@@ -344,7 +350,20 @@ fn control_within_clamp(cfg: &AppConfig, digest: u64) -> Result<(), String> {
     Ok(())
 }
 
+/// Makes a renderer from the `[render]` table (a clean refusal, or a renderer whose
+/// frames have the configured size). Building takes time in proportion to width ×
+/// height (legitimately: up to 8192 × 8192), so a valid table over 2^20 pixels is not
+/// built here.
 fn render_check(render: &RenderConfig) -> Result<(), String> {
+    let pixels = u64::from(render.width) * u64::from(render.height);
+    let valid = render.width <= 8192
+        && render.height <= 8192
+        && render.clutter.count <= 10_000
+        && render.clutter.candidate_positions <= 1_000;
+    if valid && pixels > 1 << 20 {
+        note("renderer too big to build here", 1);
+        return Ok(());
+    }
     match StereoRenderer::new(&StereoRig::paper_nominal(), render.clone(), 1) {
         Err(e) => {
             note("renderer refused", 1);
@@ -352,6 +371,7 @@ fn render_check(render: &RenderConfig) -> Result<(), String> {
         }
         Ok(mut r) => {
             note("renderer made", 1);
+            // Rendering grows with the pixels and the supersampling: only small ones here.
             let work = u64::from(render.width) * u64::from(render.height) * u64::from(render.supersample).pow(2);
             if work <= 200_000 {
                 let pair = r.render_pair(

@@ -141,30 +141,35 @@ fn mutate_rows_readable(rng: &mut Rng, rows: &mut [Vec<String>]) {
         return;
     }
     let r = rng.below(n);
+    let set = |row: &mut Vec<String>, c: usize, v: String| {
+        if let Some(cell) = row.get_mut(c) {
+            *cell = v;
+        }
+    };
     match rng.below(5) {
         0 => {
             let c = rng.range(4, 6);
-            rows[r][c] = rng
-                .pick(&["1e300", "-1e300", "1e-300", "0", "1e15", "-0", "1.7976931348623157e308"])
-                .to_string();
+            let v = rng.pick(&["1e300", "-1e300", "1e-300", "0", "1e15", "-0", "1.7976931348623157e308"]);
+            set(&mut rows[r], c, v.to_string());
         }
         1 => {
             let c = rng.range(2, 3);
-            rows[r][c] = rng.pick(PATHS).to_string();
+            let v = rng.pick(PATHS).to_string();
+            set(&mut rows[r], c, v);
         }
         2 => {
             let c = rng.range(4, 6);
-            rows[r][c].clear();
+            set(&mut rows[r], c, String::new());
         }
         3 => {
             for row in rows[r..].iter_mut() {
-                row[1] = "1e308".into();
+                set(row, 1, "1e308".into());
             }
         }
         _ => {
             let base: u64 = *rng.pick(&[1u64 << 40, u64::MAX - 200, 1 << 63]);
             for (k, row) in rows[r..].iter_mut().enumerate() {
-                row[0] = (base + k as u64).to_string();
+                set(row, 0, base.wrapping_add(k as u64).to_string());
             }
         }
     }
@@ -224,12 +229,15 @@ fn mutate_rows(rng: &mut Rng, header: &mut Vec<String>, rows: &mut Vec<Vec<Strin
             // Frame numbers or times out of order, huge, equal.
             let r = rng.below(n);
             let c = rng.below(2);
-            rows[r][c] = match (c, rng.below(3)) {
+            let other = rows[n - 1 - r].get(c).cloned().unwrap_or_default();
+            let v = match (c, rng.below(3)) {
                 (0, 0) => "18446744073709551615".into(),
-                (0, _) => rows[n - 1 - r][0].clone(),
                 (_, 0) => "1e308".into(),
-                _ => rows[n - 1 - r][1].clone(),
+                _ => other,
             };
+            if let Some(cell) = rows[r].get_mut(c) {
+                *cell = v;
+            }
         }
         _ => {}
     }

@@ -576,7 +576,13 @@ fn mutate_cdr(rng: &mut Rng, c: &mut Cdr) {
                 step,
                 data,
                 data_len,
-            } => match rng.below(8) {
+            } => match rng.below(9) {
+                8 => {
+                    // Every size field at its largest: the size arithmetic overflows.
+                    *height = u32::MAX - rng.below(2) as u32;
+                    *width = u32::MAX - rng.below(2) as u32;
+                    *step = u32::MAX - rng.below(2) as u32;
+                }
                 0 => *height = interesting_u32(rng),
                 1 => *width = interesting_u32(rng),
                 2 => std::mem::swap(height, width),
@@ -834,7 +840,7 @@ fn mutate_structure(rng: &mut Rng, m: &mut Mcap) {
             let mut data = r.body[split..].to_vec();
             match kind.and_then(|k| parse_cdr(&data, k)) {
                 Some(mut cdr) => {
-                    for _ in 0..rng.range(1, 2) {
+                    for _ in 0..rng.range(1, 3) {
                         mutate_cdr(rng, &mut cdr);
                     }
                     data = encode_cdr(&cdr);
