@@ -95,20 +95,20 @@ impl Report {
     }
 }
 
-/// The failure's text with the numbers and quoted texts blanked, the case and seed of
-/// the guard lines left out, and the panic's or allocation's callers kept.
+/// The failure's kind: its text up to the first quoted value, numbers blanked, with
+/// the panic's or allocation's callers (`[at …]`, `[in …]`) kept; the case and seed of
+/// the guard lines left out.
 fn signature(what: &str) -> String {
+    let head = what.split(" in target ").next().unwrap_or(what);
+    let head = head.split('"').next().unwrap_or(head);
+    let callers = ["[at ", "[in "]
+        .iter()
+        .find_map(|m| what.find(m).map(|i| &what[i..]))
+        .map(|c| c.split(']').next().unwrap_or(c).to_string() + "]")
+        .unwrap_or_default();
     let mut s = String::new();
-    let mut quoted = false;
-    for c in what.chars() {
-        if c == '"' {
-            quoted = !quoted;
-            if quoted {
-                s.push_str("\"…\"");
-            }
-        } else if quoted {
-            // Inside quotes: the value echoed, left out.
-        } else if c.is_ascii_digit() {
+    for c in head.chars().chain(" ".chars()).chain(callers.chars()) {
+        if c.is_ascii_digit() {
             if !s.ends_with('#') {
                 s.push('#');
             }
@@ -116,12 +116,7 @@ fn signature(what: &str) -> String {
             s.push(c);
         }
     }
-    if let Some(i) = s.find(" in target ") {
-        let at = s.find(" [at ").map(|j| s[j..].to_string()).unwrap_or_default();
-        s.truncate(i);
-        s.push_str(&at);
-    }
-    s.chars().take(300).collect()
+    s.trim().chars().take(300).collect()
 }
 
 /// The child's side: runs the job in `STEREOSERVO_FUZZ_JOB`, printing the protocol lines.
