@@ -172,7 +172,7 @@ pub fn decode_image(image: &EncodedImage, limits: &Limits) -> Result<RgbImage, F
 }
 
 /// `text` on one line: the decoders' messages may contain or end with line breaks.
-fn one_line(text: &str) -> String {
+pub(crate) fn one_line(text: &str) -> String {
     if !text.contains(['\n', '\r']) {
         return text.to_string();
     }

@@ -96,17 +96,7 @@ const TEST_SEED: u64 = 20_100_202;
 /// replay report them as any other. Remove an entry when its fix lands (and move its
 /// inputs from `tests/fuzz_corpus/pending/` to `tests/fuzz_corpus/<target>/`).
 const KNOWN: &[(&str, &[&str])] = &[
-    // The MCAP reader (src/recording/mcap/read.rs, being rewritten) sets no record length
-    // limit on the mcap crate's reader: a huge record, string or chunk length allocates
-    // it (or panics on the arithmetic).
-    ("mcap", &["mcap::sans_io::"]),
-    ("mcap", &["mcap::read::parse_record"]),
-    // … and a zstd chunk claiming a huge uncompressed size decompresses for minutes.
-    ("mcap", &["(hang)"]),
-    // Metadata values are echoed into the error (src/recording/mcap/meta.rs).
-    ("mcap", &["several lines", "metadata \"stereo-recording\""]),
-    // frames.csv cells are echoed into the error (src/recording/directory.rs).
-    ("recording_dir", &["several lines", "frames.csv line"]),
+    // None: every failure found so far is fixed, and its input replayed from the corpus.
 ];
 
 /// The time bound of a case: the bounded runs' is shorter (a known hang costs less);

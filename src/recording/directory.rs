@@ -103,7 +103,7 @@ pub fn read_frames_csv(path: &Path) -> Result<Vec<FrameRow>, RecordingError> {
             path,
             1,
             format!(
-                "header is \"{}\", expected \"{}\"",
+                "header is {:?}, expected {:?}",
                 header.iter().collect::<Vec<_>>().join(","),
                 CSV_HEADER.join(",")
             ),
@@ -134,7 +134,7 @@ impl RowOrder {
         let cell = |i: usize| record.get(i).unwrap_or("");
         let Ok(frame) = cell(0).parse::<u64>() else {
             return FrameRow::Unnumbered(format!(
-                "{} line {line}: frame \"{}\" is not a whole number; the row is left out",
+                "{} line {line}: frame {:?} is not a whole number; the row is left out",
                 path.display(),
                 cell(0)
             ));
@@ -156,8 +156,8 @@ impl RowOrder {
         self.taken.insert(frame);
         self.last_frame = Some(frame);
         let t_s = match t_read {
-            None => return skip(format!("t_s \"{t_text}\" is not a number (line {line})")),
-            Some(t) if !t.is_finite() => return skip(format!("t_s \"{t_text}\" is not a finite number (line {line})")),
+            None => return skip(format!("t_s {t_text:?} is not a number (line {line})")),
+            Some(t) if !t.is_finite() => return skip(format!("t_s {t_text:?} is not a finite number (line {line})")),
             Some(t) => t,
         };
         if let Some((prev, prev_text)) = &self.last_t
@@ -177,8 +177,8 @@ impl RowOrder {
             let axis = CSV_HEADER[4 + k].trim_start_matches("robot_");
             match text.parse::<f64>() {
                 Ok(v) if v.is_finite() => *slot = Some(v),
-                Ok(_) => return skip(format!("non-finite robot reading {axis} \"{text}\" (line {line})")),
-                Err(_) => return skip(format!("robot reading {axis} \"{text}\" is not a number (line {line})")),
+                Ok(_) => return skip(format!("non-finite robot reading {axis} {text:?} (line {line})")),
+                Err(_) => return skip(format!("robot reading {axis} {text:?} is not a number (line {line})")),
             }
         }
         let robot_mm = match xyz {
@@ -269,7 +269,7 @@ fn resolve(root: &Path, rel: &str) -> Result<PathBuf, String> {
 }
 
 fn load_image(root: &Path, side: Side, rel: &ImageRef, limits: &Limits) -> Result<EncodedImage, FrameIssue> {
-    let source = format!("{} image {}", side.name(), rel.0);
+    let source = format!("{} image {}", side.name(), crate::codec::one_line(&rel.0));
     let issue = |why: String| FrameIssue(format!("{source}: {why}"));
     let path = resolve(root, &rel.0).map_err(issue)?;
     let md = fs::metadata(&path).map_err(|e| issue(format!("cannot open: {e}")))?;
@@ -477,7 +477,7 @@ pub(crate) fn check_encoded(
     let format = CompressedFormat::from_extension(ext).ok_or_else(|| {
         RecordingError::write(
             out,
-            format!("{} image: extension \"{ext}\" is not png or jpg", side.name()),
+            format!("{} image: extension {ext:?} is not png or jpg", side.name()),
         )
     })?;
     if CompressedFormat::sniff(bytes) != Some(format) {

@@ -126,7 +126,7 @@ impl RecordingMeta {
         if raw.format != FORMAT_V1 {
             return Err(RecordingError::invalid(
                 path,
-                format!("format is \"{}\", expected \"{FORMAT_V1}\"", raw.format),
+                format!("format is {:?}, expected \"{FORMAT_V1}\"", raw.format),
             ));
         }
         let meta = RecordingMeta {

@@ -716,7 +716,7 @@ fn mcap_record_lengths_are_bounded_by_the_file_and_a_cap() {
     let near_max = [record_head(0x05, u64::MAX - 3), vec![1, 2, 3]].concat();
     for (name, tail, says) in [
         ("near-max.mcap", near_max, "claims"),
-        ("chunked.mcap", huge_chunked, "exceeds limit"),
+        ("chunked.mcap", huge_chunked, "claims 1099511627776 bytes"),
     ] {
         let path = mcap_with_tail(tmp.path(), name, &tail);
         let events: Vec<_> = open_recording(&path).unwrap().collect();

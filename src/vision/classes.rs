@@ -175,7 +175,7 @@ pub struct MarkerTables {
 pub enum MarkerColourError {
     /// A colour without a preset class.
     #[error(
-        "markers.{} \"{colour}\" is not a supported marker colour (supported: {})",
+        "markers.{} {colour:?} is not a supported marker colour (supported: {})",
         marker.key(),
         MARKER_COLOURS.join(", ")
     )]
@@ -186,7 +186,7 @@ pub enum MarkerColourError {
         colour: String,
     },
     /// Both markers name the same colour: one class cannot tell them apart.
-    #[error("markers.target and markers.end_effector are both \"{colour}\": the two markers need different colours")]
+    #[error("markers.target and markers.end_effector are both {colour:?}: the two markers need different colours")]
     Same {
         /// The colour.
         colour: String,

@@ -255,7 +255,7 @@ pub fn run_pipeline_on(path: &Path, stages: StageConfigs) -> Result<(), String> 
             }
             Ok(())
         }
-        Err(ProcessError::Recording(e)) => {
+        Err(e @ (ProcessError::Recording(_) | ProcessError::Markers { .. })) => {
             note("pipeline refused the recording", 1);
             one_line("process error", &e.to_string())
         }

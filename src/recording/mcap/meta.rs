@@ -15,15 +15,15 @@ pub(super) fn meta_from_map(map: &BTreeMap<String, String>, path: &Path) -> Resu
     let get = |k: &str| map.get(k).map(|s| s.trim());
     let format = get("format").ok_or_else(|| bad("no format".into()))?;
     if format != FORMAT_V1 {
-        return Err(bad(format!("format is \"{format}\", expected \"{FORMAT_V1}\"")));
+        return Err(bad(format!("format is {format:?}, expected \"{FORMAT_V1}\"")));
     }
     let fps = match get("fps") {
-        Some(s) => s.parse().map_err(|_| bad(format!("fps \"{s}\" is not a number")))?,
+        Some(s) => s.parse().map_err(|_| bad(format!("fps {s:?} is not a number")))?,
         None => FRAME_RATE_HZ,
     };
     let dim = |k: &str| -> Result<u32, RecordingError> {
         let s = get(k).ok_or_else(|| bad(format!("no {k}")))?;
-        s.parse().map_err(|_| bad(format!("{k} \"{s}\" is not a whole number")))
+        s.parse().map_err(|_| bad(format!("{k} {s:?} is not a whole number")))
     };
     let rig_from_robot = match get("rig_from_robot") {
         None | Some("") => Matrix3::identity(),
@@ -36,7 +36,7 @@ pub(super) fn meta_from_map(map: &BTreeMap<String, String>, path: &Path) -> Resu
                 .split(',')
                 .map(|x| x.trim().parse::<f64>())
                 .collect::<Result<_, _>>()
-                .map_err(|_| bad(format!("rig_from_robot \"{s}\" is not nine numbers")))?;
+                .map_err(|_| bad(format!("rig_from_robot {s:?} is not nine numbers")))?;
             if v.len() != 9 {
                 return Err(bad(format!("rig_from_robot has {} numbers, not nine", v.len())));
             }

@@ -14,6 +14,7 @@
 //! MCAP attachment named `truth.json`.
 
 mod channels;
+mod chunk;
 mod meta;
 mod pairing;
 mod read;

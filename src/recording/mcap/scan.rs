@@ -13,15 +13,14 @@ use std::io::{Read, Seek, SeekFrom};
 use mcap::records::{Record, op};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
+use super::chunk::{Chunk, RECORD_HEAD, checked_parse, needed};
+
 /// Size of each read from the file.
 const READ_SIZE: usize = 256 * 1024;
 
 /// The largest record accepted, top-level or inside a chunk (a raw 4K RGB image is 25 MB).
 /// A record claiming more is damage, not data: reading stops there.
 pub(crate) const MAX_RECORD_BYTES: usize = 64 << 20;
-
-/// Opcode and length prefix of every record.
-const RECORD_HEAD: usize = 9;
 
 /// Where a record sits in the file.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -52,6 +51,11 @@ pub(crate) struct Scanner {
     first_message: usize,
     /// The footer has been fed: nothing more is read.
     after_footer: bool,
+    /// The chunk being read, decompressed: its records come before the next top-level one.
+    chunk: Option<Chunk>,
+    /// Records seen (top-level and inside chunks): more than the file has bytes is a
+    /// decompression bomb, not data.
+    records: u64,
 }
 
 impl Scanner {
@@ -66,10 +70,11 @@ impl Scanner {
     pub(crate) fn at(mut file: File, file_len: u64, offset: u64, first_message: usize) -> Result<Self, String> {
         file.seek(SeekFrom::Start(offset))
             .map_err(|e| format!("cannot seek to byte {offset}: {e}"))?;
+        // Chunks come out whole and are decompressed here, with their sizes bounded.
         let options = LinearReaderOptions::default()
             .with_skip_start_magic(true)
             .with_skip_end_magic(true)
-            .with_validate_chunk_crcs(true)
+            .with_emit_chunks(true)
             .with_record_length_limit(MAX_RECORD_BYTES);
         Ok(Scanner {
             file,
@@ -81,6 +86,8 @@ impl Scanner {
             messages: first_message,
             first_message,
             after_footer: false,
+            chunk: None,
+            records: 0,
         })
     }
 
@@ -118,6 +125,9 @@ impl Scanner {
         len_bytes.copy_from_slice(&head[1..]);
         let len = u64::from_le_bytes(len_bytes);
         let body_left = left - RECORD_HEAD as u64;
+        if opcode == 0 {
+            return Err(format!("record with opcode 0x00 (reserved) at byte {}", self.pos));
+        }
         if len > body_left {
             return Err(format!(
                 "record (opcode 0x{opcode:02x}) at byte {} claims {len} bytes, but only {body_left} are left in the file",
@@ -162,10 +172,57 @@ impl Scanner {
         Ok(())
     }
 
-    /// Hands the next record to `f` with where it is; `None` at the end of the file,
-    /// `Err` when the file is cut or damaged there.
+    /// Counts one more record; too many for the file's size is an error.
+    fn count_record(&mut self) -> Result<(), String> {
+        self.records += 1;
+        if self.records > self.file_len {
+            return Err(format!(
+                "more records than the file has bytes ({}): a decompression bomb, not data",
+                self.file_len
+            ));
+        }
+        Ok(())
+    }
+
+    /// Where the next record is, counting it as a message when it is one.
+    fn locate(&mut self, opcode: u8) -> Loc {
+        let loc = Loc {
+            record_offset: self.record_start,
+            first_message: self.first_message,
+            message: self.messages,
+        };
+        if opcode == op::MESSAGE {
+            self.messages += 1;
+        }
+        loc
+    }
+
+    /// Hands the next record the reader needs (schemas, channels, messages, metadata,
+    /// attachments, data end) to `f` with where it is; `None` at the end of the file, `Err`
+    /// when the file is cut or damaged there.
     pub(crate) fn next_with<T>(&mut self, f: impl FnOnce(Record<'_>, Loc) -> T) -> Option<Result<T, String>> {
         loop {
+            // The records of the chunk being read come first.
+            if let Some(chunk) = self.chunk.as_mut() {
+                match chunk.next_record() {
+                    None => self.chunk = None,
+                    Some(Err(e)) => {
+                        self.chunk = None;
+                        return Some(Err(e));
+                    }
+                    Some(Ok((opcode, range))) => {
+                        if let Err(e) = self.count_record() {
+                            return Some(Err(e));
+                        }
+                        let loc = self.locate(opcode);
+                        if needed(opcode) {
+                            let data = self.chunk.as_ref().map_or(&[][..], |c| c.bytes(range));
+                            return Some(checked_parse(opcode, data).map(|r| f(r, loc)));
+                        }
+                    }
+                }
+                continue;
+            }
             match self.reader.next_event()? {
                 Ok(LinearReadEvent::ReadRequest(need)) => {
                     if let Err(e) = self.feed(need) {
@@ -173,6 +230,18 @@ impl Scanner {
                     }
                 }
                 Ok(LinearReadEvent::Record { data, opcode }) => {
+                    if opcode == op::CHUNK {
+                        match Chunk::open(data) {
+                            Ok(chunk) => self.chunk = Some(chunk),
+                            Err(e) => return Some(Err(e)),
+                        }
+                        continue;
+                    }
+                    // (`data` borrows the reader: the bookkeeping is inlined here.)
+                    self.records += 1;
+                    if self.records > self.file_len {
+                        return Some(Err("more records than the file has bytes".into()));
+                    }
                     let loc = Loc {
                         record_offset: self.record_start,
                         first_message: self.first_message,
@@ -181,11 +250,9 @@ impl Scanner {
                     if opcode == op::MESSAGE {
                         self.messages += 1;
                     }
-                    return Some(
-                        mcap::parse_record(opcode, data)
-                            .map(|r| f(r, loc))
-                            .map_err(|e| e.to_string()),
-                    );
+                    if needed(opcode) {
+                        return Some(checked_parse(opcode, data).map(|r| f(r, loc)));
+                    }
                 }
                 Err(e) => return Some(Err(e.to_string())),
             }
