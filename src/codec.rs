@@ -200,6 +200,9 @@ fn decode(image: &EncodedImage, limits: &Limits) -> Result<RgbImage, FrameIssue>
             })
         }
         EncodedImage::Compressed { format, bytes, source } => {
+            if *format == CompressedFormat::Jpeg {
+                jpeg_sampling_supported(bytes).map_err(|why| FrameIssue(format!("{source}: {why}")))?;
+            }
             let corrupt = |e: image::ImageError| FrameIssue(format!("{source}: truncated or corrupt: {e}"));
             let (w, h) = ImageReader::with_format(Cursor::new(bytes), format.image_format())
                 .into_dimensions()
@@ -214,6 +217,60 @@ fn decode(image: &EncodedImage, limits: &Limits) -> Result<RgbImage, FrameIssue>
             Ok(reader.decode().map_err(corrupt)?.into_rgb8())
         }
     }
+}
+
+/// Checks a JPEG's frame header before the decoder sees it: every component's sampling
+/// factors must divide the first (luma) component's. That covers every subsampling
+/// cameras write (4:4:4, 4:2:2, 4:2:0, 4:1:1, 4:4:0); chroma sampled more finely than
+/// luma makes the decoder's upsampler fail an assertion. A JPEG whose frame header is not
+/// found is left to the decoder to refuse.
+fn jpeg_sampling_supported(bytes: &[u8]) -> Result<(), String> {
+    let mut at = 2;
+    while at + 4 <= bytes.len() {
+        if bytes[at] != 0xFF {
+            return Ok(());
+        }
+        let marker = bytes[at + 1];
+        if marker == 0xFF {
+            at += 1; // fill byte
+            continue;
+        }
+        if marker == 0x01 || (0xD0..=0xD9).contains(&marker) {
+            at += 2;
+            continue;
+        }
+        let len = usize::from(u16::from_be_bytes([bytes[at + 2], bytes[at + 3]]));
+        let is_sof = matches!(marker, 0xC0..=0xCF) && !matches!(marker, 0xC4 | 0xC8 | 0xCC);
+        if is_sof {
+            let Some(seg) = bytes.get(at + 4..at + 2 + len) else {
+                return Ok(());
+            };
+            let n = usize::from(*seg.get(5).unwrap_or(&0));
+            let sampling: Vec<(u8, u8)> = (0..n)
+                .filter_map(|k| seg.get(7 + 3 * k).map(|s| (s >> 4, s & 15)))
+                .collect();
+            let Some(&(h0, v0)) = sampling.first() else {
+                return Ok(());
+            };
+            let divides = |a: u8, b: u8| a != 0 && b % a == 0;
+            if let Some((k, (h, v))) = sampling
+                .iter()
+                .enumerate()
+                .find(|(_, (h, v))| !(divides(*h, h0) && divides(*v, v0)))
+            {
+                return Err(format!(
+                    "JPEG component {} sampled {h}×{v} against luma {h0}×{v0}: not supported (chroma finer than luma)",
+                    k + 1
+                ));
+            }
+            return Ok(());
+        }
+        if marker == 0xDA {
+            return Ok(());
+        }
+        at += 2 + len;
+    }
+    Ok(())
 }
 
 /// An image that could not be encoded. The encoder's error is part of the message, not
@@ -278,6 +335,30 @@ pub fn encode_jpeg(image: &RgbImage, quality: u8) -> Result<Vec<u8>, EncodeError
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_jpeg_with_chroma_finer_than_luma_is_a_frame_issue_not_a_decoder_panic() {
+        let img = RgbImage::from_pixel(16, 16, image::Rgb([200, 40, 40]));
+        let good = encode_jpeg(&img, 90).expect("encodes");
+        let mut bad = good.clone();
+        // The frame header: find SOF0 and give component 2 a 2×2 sampling against luma 1×1.
+        let sof = (0..bad.len() - 1)
+            .find(|&i| bad[i] == 0xFF && bad[i + 1] == 0xC0)
+            .expect("SOF0");
+        assert_eq!(bad[sof + 4 + 7] >> 4, bad[sof + 4 + 10] >> 4, "4:4:4 as written");
+        bad[sof + 4 + 10] = 0x22;
+        let source = |bytes: Vec<u8>| EncodedImage::Compressed {
+            format: CompressedFormat::Jpeg,
+            bytes,
+            source: "left image x.jpg".into(),
+        };
+        assert!(decode_image(&source(good), &Limits::default()).is_ok());
+        let issue = decode_image(&source(bad), &Limits::default()).unwrap_err().0;
+        assert!(
+            issue.starts_with("left image x.jpg: JPEG component 2 sampled 2×2"),
+            "{issue}"
+        );
+    }
 
     #[test]
     fn a_cut_jpeg_is_a_one_line_issue() {

@@ -578,15 +578,20 @@ pub fn execute(input: &Input) -> Result<(), String> {
         });
     }
     let claimed = header_size(bytes).unwrap_or((64, 48));
-    let limits = [
-        Limits::default(),
-        Limits::for_size(claimed.0.clamp(1, 8192), claimed.1.clamp(1, 8192)),
-        Limits {
-            max_width: 32,
-            max_height: 32,
-            ..Limits::default()
-        },
-    ];
+    let small = Limits {
+        max_width: 32,
+        max_height: 32,
+        ..Limits::default()
+    };
+    let expected = Limits::for_size(claimed.0.clamp(1, 8192), claimed.1.clamp(1, 8192));
+    // An image that really is near the 8192×8192 limit is legitimate and slow to decode
+    // (tens of megapixels): decode it once, not once per limit, to keep within the time cap.
+    let huge = u64::from(claimed.0) * u64::from(claimed.1) > 16 << 20;
+    let limits = if huge {
+        vec![expected, small]
+    } else {
+        vec![Limits::default(), expected, small]
+    };
     for format in formats {
         let img = EncodedImage::Compressed {
             format,
