@@ -252,7 +252,7 @@ fn jpeg_sampling_supported(bytes: &[u8]) -> Result<(), String> {
             let Some(&(h0, v0)) = sampling.first() else {
                 return Ok(());
             };
-            let divides = |a: u8, b: u8| a != 0 && b % a == 0;
+            let divides = |a: u8, b: u8| a != 0 && b.is_multiple_of(a);
             if let Some((k, (h, v))) = sampling
                 .iter()
                 .enumerate()
