@@ -29,6 +29,7 @@ pub use recording::{Recording, RecordingMeta, open_recording};
 pub use summary::Summary;
 pub use vision::{MarkerDetections, VisionConfig, detect_markers};
 
+pub mod batch;
 pub mod calibration;
 pub mod codec;
 pub mod config;
