@@ -6,6 +6,9 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use stereoservo::batch::{
+    BatchOptions, BatchReport, Manifest, OutcomeKind, RecordingOutcome, Shard, Thresholds, run_batch,
+};
 use stereoservo::config::AppConfig;
 use stereoservo::control::Controller;
 use stereoservo::experiments::{
@@ -133,7 +136,58 @@ enum Command {
         /// Output (an .mcap path makes the MCAP form, anything else a folder).
         output: PathBuf,
     },
+    /// Process many recordings listed in a manifest, or one shard of them.
+    #[command(after_help = BATCH_HELP)]
+    Batch {
+        /// The manifest: CSV with the header name,recording,config, or JSON lines.
+        manifest: PathBuf,
+        /// Results go here: OUT/<name>/summary.json, result.json, or error.txt.
+        #[arg(long)]
+        out: PathBuf,
+        /// Take shard I of N (entries with index = I mod N); else from the environment.
+        #[arg(long)]
+        shard: Option<String>,
+        /// The number of shards, with JOB_COMPLETION_INDEX (else STEREOSERVO_SHARD_COUNT).
+        #[arg(long)]
+        shard_count: Option<usize>,
+        /// Recordings in parallel (default: the available cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Redo recordings that have a summary already.
+        #[arg(long)]
+        force: bool,
+        /// Configuration of the entries whose config column is empty.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Decode and segmentation threads of each recording's pipeline (default 1: the
+        /// parallelism is across recordings; 0 keeps each configuration's [pipeline]).
+        #[arg(long, default_value_t = 1)]
+        workers_per_recording: usize,
+    },
+    /// One table over a batch's results; with --baseline, the regressions (exit 1).
+    #[command(after_help = REPORT_HELP)]
+    Report {
+        /// The batch's output directory.
+        dir: PathBuf,
+        /// Compare with this earlier output directory.
+        #[arg(long)]
+        baseline: Option<PathBuf>,
+        /// Also write the report as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Also write the Markdown report here.
+        #[arg(long)]
+        markdown: Option<PathBuf>,
+    },
 }
+
+const BATCH_HELP: &str = "Shard: --shard I/N; else JOB_COMPLETION_INDEX with --shard-count N or STEREOSERVO_SHARD_COUNT \
+(Kubernetes Indexed Job); else SLURM_ARRAY_TASK_ID - SLURM_ARRAY_TASK_MIN of SLURM_ARRAY_TASK_COUNT (Slurm array); \
+else the whole manifest.\nExit: 0 all done, 1 some failed (see OUT/<name>/error.txt), 2 bad manifest or arguments.\n\
+Example:\n  stereoservo batch sets/regression.csv --out results/v2 --jobs 2";
+
+const REPORT_HELP: &str = "Exit: 0, or 1 when some recording regressed against --baseline, 2 on unreadable results.\n\
+Example:\n  stereoservo report results/v2 --baseline results/v1 --markdown report.md";
 
 fn parse_controller(name: &str) -> Result<Controller, String> {
     Controller::from_name(name).ok_or_else(|| {
@@ -251,6 +305,40 @@ fn run(cli: Cli) -> Result<(), Failure> {
             json,
         } => evaluate(&summary, &recording, r_star, plots.as_deref(), json.as_deref()),
         Command::Convert { input, output } => convert(&input, &output),
+        Command::Batch {
+            manifest,
+            out,
+            shard,
+            shard_count,
+            jobs,
+            force,
+            config,
+            workers_per_recording,
+        } => {
+            let shard = Shard::resolve(shard.as_deref(), shard_count, |k| std::env::var(k).ok())
+                .map_err(|e| usage(e.into()))?;
+            let pipeline = (workers_per_recording > 0).then(|| stereoservo::PipelineSettings {
+                decode_workers: workers_per_recording,
+                segment_workers: workers_per_recording,
+                ..Default::default()
+            });
+            let opts = BatchOptions {
+                out,
+                shard,
+                jobs: jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+                force,
+                config: load_config(config.as_deref())?,
+                pipeline,
+                on_done: None,
+            };
+            batch(&manifest, opts)
+        }
+        Command::Report {
+            dir,
+            baseline,
+            json,
+            markdown,
+        } => report(&dir, baseline.as_deref(), json.as_deref(), markdown.as_deref()),
     }
 }
 
@@ -443,6 +531,75 @@ fn evaluate(
         }
     }
     Ok(())
+}
+
+fn batch(manifest: &Path, mut opts: BatchOptions) -> Result<(), Failure> {
+    if opts.jobs == 0 {
+        return Err(usage(anyhow::anyhow!("--jobs must be at least 1")));
+    }
+    let manifest = Manifest::read(manifest).map_err(|e| usage(e.into()))?;
+    let total = manifest.entries.iter().filter(|e| opts.shard.takes(e.index)).count();
+    let ended = std::sync::atomic::AtomicUsize::new(0);
+    opts.on_done = Some(Box::new(move |o: &RecordingOutcome| {
+        let k = ended.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        match &o.kind {
+            OutcomeKind::Done => eprintln!("[{k}/{total}] {}: done in {:.2} s", o.name, o.wall_s),
+            OutcomeKind::Skipped => eprintln!("[{k}/{total}] {}: skipped (has a summary)", o.name),
+            OutcomeKind::Failed(e) => eprintln!("[{k}/{total}] {}: failed: {e}", o.name),
+        }
+    }));
+    let outcome = run_batch(&manifest, &opts).map_err(|e| usage(e.into()))?;
+    println!(
+        "shard {}: {} recordings, {} done, {} skipped, {} failed in {:.2} s (jobs {})",
+        outcome.shard,
+        outcome.outcomes.len(),
+        outcome.done(),
+        outcome.skipped(),
+        outcome.failed(),
+        outcome.wall_s,
+        opts.jobs
+    );
+    match outcome.exit_code() {
+        0 => Ok(()),
+        code => Err(Failure {
+            code,
+            error: anyhow::anyhow!(
+                "{} of {} recordings failed (their error.txt under {})",
+                outcome.failed(),
+                outcome.outcomes.len(),
+                opts.out.display()
+            ),
+        }),
+    }
+}
+
+fn report(dir: &Path, baseline: Option<&Path>, json: Option<&Path>, markdown: Option<&Path>) -> Result<(), Failure> {
+    let mut report = BatchReport::read(dir).map_err(|e| usage(e.into()))?;
+    if let Some(b) = baseline {
+        let base = BatchReport::read(b).map_err(|e| usage(e.into()))?;
+        report = report.with_baseline(&base, Thresholds::default());
+    }
+    let text = report.to_markdown();
+    println!("{text}");
+    let write = |path: &Path, text: &str| {
+        std::fs::write(path, text)
+            .with_context(|| format!("cannot write {}", path.display()))
+            .map_err(internal)
+    };
+    if let Some(path) = json {
+        write(path, &report.to_json())?;
+    }
+    if let Some(path) = markdown {
+        write(path, &text)?;
+    }
+    match report.regressions {
+        0 => Ok(()),
+        n => Err(internal(anyhow::anyhow!(
+            "{n} of {} recordings regressed against {}",
+            report.verdicts.as_ref().map_or(0, Vec::len),
+            baseline.map_or_else(String::new, |b| b.display().to_string())
+        ))),
+    }
 }
 
 fn convert(input: &Path, output: &Path) -> Result<(), Failure> {

@@ -25,7 +25,7 @@ mod shard;
 pub use compare::{Thresholds, Verdict, compare};
 pub use manifest::{MAX_NAME_LEN, Manifest, ManifestEntry, ManifestError, name_problem};
 pub use report::{BatchReport, ReportError, ReportRow, Status};
-pub use run::{BatchOptions, BatchOutcome, OutcomeKind, RecordingOutcome, run_batch, shard_marker};
+pub use run::{BatchError, BatchOptions, BatchOutcome, OnDone, OutcomeKind, RecordingOutcome, run_batch, shard_marker};
 pub use shard::{Shard, ShardError};
 
 use serde::{Deserialize, Serialize};

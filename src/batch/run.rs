@@ -15,6 +15,9 @@ use crate::evaluate::{EvaluateOptions, evaluate_with};
 use crate::recording::{RecordingSource, open_recording};
 use crate::summary::Summary;
 
+/// What is called as each recording ends.
+pub type OnDone = Box<dyn Fn(&RecordingOutcome) + Send + Sync>;
+
 /// How a shard runs.
 pub struct BatchOptions {
     /// The output directory: one folder per recording.
@@ -31,7 +34,7 @@ pub struct BatchOptions {
     /// channel capacity): the parallelism of a batch is across recordings.
     pub pipeline: Option<PipelineSettings>,
     /// Called (from a worker thread) as each recording ends.
-    pub on_done: Option<Box<dyn Fn(&RecordingOutcome) + Send + Sync>>,
+    pub on_done: Option<OnDone>,
 }
 
 /// How one recording ended.
