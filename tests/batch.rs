@@ -554,6 +554,16 @@ fn a_bad_recording_fails_alone_and_a_later_success_clears_its_error() {
         r.stdout
     );
 
+    // A batch summary is the `process --summary` of the same recording and config.
+    let single = dir.path().join("single.json");
+    let mut c = bin();
+    c.arg("process").arg(&good).arg("--summary").arg(&single);
+    assert_eq!(run(c, &logs, "process").code, Some(0));
+    assert_eq!(
+        std::fs::read(&single).unwrap(),
+        std::fs::read(out.join("good/summary.json")).unwrap()
+    );
+
     // The recording appears: the re-run does it, skips the other, and clears error.txt.
     std::os::unix::fs::symlink(&good, &missing).unwrap();
     let r = run(batch(), &logs, "second");
