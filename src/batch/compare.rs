@@ -173,7 +173,7 @@ fn judge(v: &mut Verdict, now: &ReportRow, base: &ReportRow, th: &Thresholds) {
 }
 
 /// The comparison section of the Markdown report.
-pub(super) fn verdicts_markdown(verdicts: &[Verdict], baseline: &str, regressions: usize) -> String {
+pub(super) fn verdicts_markdown(verdicts: &[Verdict], baseline: &str, regressions: usize, t: &Thresholds) -> String {
     let mut s = format!("\n## Against the baseline {baseline}\n\n{regressions} regressed.\n\n");
     s += "| recording | verdict | Δ frames used | max Δp/p | Δ median r_pq error (mm) | Δ time (s) | why |\n";
     s += "|---|---|---|---|---|---|---|\n";
@@ -190,7 +190,6 @@ pub(super) fn verdicts_markdown(verdicts: &[Verdict], baseline: &str, regression
             v.reasons.join("; ").replace('|', "\\|"),
         );
     }
-    let t = Thresholds::default();
     s += &format!(
         "\nRegressed: failed or missing where the baseline did not; frames used down by > {:.0} % of the total; \
          calibration valid → not valid; any p_i moved by > {:.0} %; median r_pq error up by > max({} mm, {:.0} %). \

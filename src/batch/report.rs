@@ -140,8 +140,8 @@ impl BatchReport {
               Commands: frames with a command in this run. Final true error: ‖true r_pq − r*‖ at the recording's last truth frame \
               (r* of the run's configuration), where the recorded robot ended up; a simulated run's own steps and final error \
               are in its summary's `simulation` and shown as `sim:` when present.\n";
-        if let (Some(verdicts), Some(baseline)) = (&self.verdicts, &self.baseline) {
-            s += &super::compare::verdicts_markdown(verdicts, baseline, self.regressions);
+        if let (Some(verdicts), Some(baseline), Some(t)) = (&self.verdicts, &self.baseline, &self.thresholds) {
+            s += &super::compare::verdicts_markdown(verdicts, baseline, self.regressions, t);
         }
         s
     }
