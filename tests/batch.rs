@@ -344,6 +344,12 @@ fn a_killed_shard_rerun_completes_without_redoing_finished_recordings() {
         assert_eq!(after.get(n), Some(t), "{n} was redone");
         assert!(r.stderr.contains(&format!("{n}: skipped")), "{}", r.stderr);
     }
+    for n in &names {
+        for f in std::fs::read_dir(out.join(n)).unwrap() {
+            let f = f.unwrap().file_name();
+            assert!(!f.to_string_lossy().contains(".tmp-"), "{n}: leftover {f:?}");
+        }
+    }
     let mut redone = done_names(&r.stderr);
     redone.sort();
     let mut missing: Vec<String> = names.iter().filter(|n| !before.contains_key(*n)).cloned().collect();

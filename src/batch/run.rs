@@ -231,6 +231,7 @@ fn run_entry(entry: &ManifestEntry, opts: &BatchOptions) -> RecordingOutcome {
 /// Runs one recording and writes its result, then its summary.
 fn process_entry(entry: &ManifestEntry, dir: &Path, opts: &BatchOptions) -> Result<(), String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    remove_leftovers(dir);
     let config = match &entry.config {
         Some(path) => AppConfig::read(path).map_err(|e| e.to_string())?,
         None => opts.config.clone(),
@@ -285,6 +286,18 @@ fn truth_scores(recording: &Path, summary: &Summary, r_star_rig_mm: [f64; 3]) ->
         final_true_error_mm: ev.final_error.map(|f| f.true_error_mm),
         p_max_rel_error,
     })
+}
+
+/// Removes the temporary files a killed run left in a recording's folder.
+fn remove_leftovers(dir: &Path) {
+    let Ok(listing) = std::fs::read_dir(dir) else { return };
+    for entry in listing.flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if name.starts_with('.') && name.contains(".tmp-") {
+            let _ = std::fs::remove_file(entry.path());
+        }
+    }
 }
 
 /// Writes `text` to a temporary file next to `path`, flushes it to disk, then renames it
