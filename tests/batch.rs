@@ -547,6 +547,8 @@ fn a_bad_recording_fails_alone_and_a_later_success_clears_its_error() {
     let r = run(batch(), &logs, "first");
     assert_eq!(r.code, Some(1), "{}", r.stderr);
     assert!(out.join("good/summary.json").is_file());
+    let log = std::fs::read_to_string(out.join("good/run.log")).unwrap();
+    assert!(log.contains("decode") && log.contains("pairs/s"), "{log}");
     let error = std::fs::read_to_string(out.join("bad/error.txt")).unwrap();
     assert_eq!(error.lines().count(), 1);
     assert!(error.contains("not-yet-recorded"), "{error}");

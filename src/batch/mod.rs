@@ -6,7 +6,7 @@
 //!   engine's environment;
 //! - [`run_batch`] (`run.rs`): a shard's recordings, `jobs` at a time on plain threads,
 //!   each through its own pipeline ([`crate::process_recording`]), each writing
-//!   `OUT/<name>/result.json` then `OUT/<name>/summary.json` (write to a temporary file
+//!   `OUT/<name>/run.log`, `result.json`, then `summary.json` (write to a temporary file
 //!   in the same folder, then rename), or `OUT/<name>/error.txt` when it fails;
 //! - [`BatchReport`] (`report.rs`, `compare.rs`): the table over an output directory, and
 //!   its differences with a baseline directory and their verdicts.

@@ -214,7 +214,7 @@ fn run_entry(entry: &ManifestEntry, opts: &BatchOptions) -> RecordingOutcome {
             let line = message.replace(['\n', '\r'], " ");
             // A stale summary (from a run this one was forced to redo) must not stand
             // for this failed run.
-            for stale in ["summary.json", "result.json"] {
+            for stale in ["summary.json", "result.json", "run.log"] {
                 let _ = std::fs::remove_file(dir.join(stale));
             }
             let line = match std::fs::create_dir_all(&dir)
@@ -228,7 +228,8 @@ fn run_entry(entry: &ManifestEntry, opts: &BatchOptions) -> RecordingOutcome {
     }
 }
 
-/// Runs one recording and writes its result, then its summary.
+/// Runs one recording and writes its log (stage timings, the source's notes), its
+/// result, then its summary.
 fn process_entry(entry: &ManifestEntry, dir: &Path, opts: &BatchOptions) -> Result<(), String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     remove_leftovers(dir);
@@ -256,6 +257,15 @@ fn process_entry(entry: &ManifestEntry, dir: &Path, opts: &BatchOptions) -> Resu
         let path = dir.join(name);
         write_atomic(&path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))
     };
+    let mut log = report.stage_table();
+    log += &format!("{:.1} pairs/s, {:.3} s\n", report.pairs_per_s, report.wall_s);
+    for n in &report.notes {
+        log += &format!("note: {n}\n");
+    }
+    if let Some(t) = &report.truncated {
+        log += &format!("warning: recording truncated: {t}\n");
+    }
+    write("run.log", &log)?;
     write("result.json", &json)?;
     write("summary.json", &report.summary.to_json())?;
     match std::fs::remove_file(dir.join("error.txt")) {
