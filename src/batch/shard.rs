@@ -11,7 +11,9 @@
 //!    at 1), `N = SLURM_ARRAY_TASK_COUNT`, or `--shard-count N` when given. The array must
 //!    be a contiguous range with step 1 (`--array=0-15`, `--array=1-16%4`), so that the
 //!    indices are 0..N;
-//! 4. otherwise the whole manifest (shard 0 of 1).
+//! 4. otherwise the whole manifest (shard 0 of 1), unless a count is given
+//!    (`--shard-count`, `STEREOSERVO_SHARD_COUNT`) without an index: refused, since every
+//!    process would then run everything.
 //!
 //! Every value is checked: numbers, `N ≥ 1`, `I < N`; a bad one is a [`ShardError`]
 //! (exit code 2) naming the variable.
@@ -49,6 +51,11 @@ pub enum ShardError {
         /// N.
         count: i64,
     },
+    /// A count without an index.
+    #[error(
+        "{0} is given but no shard index: JOB_COMPLETION_INDEX and SLURM_ARRAY_TASK_ID are unset (use --shard I/N outside a Job or array)"
+    )]
+    NoIndex(String),
     /// An index without a count.
     #[error(
         "JOB_COMPLETION_INDEX is set but not the shard count: give --shard-count N or STEREOSERVO_SHARD_COUNT (the Job's completions)"
@@ -126,10 +133,15 @@ impl Shard {
                 &format!("SLURM_ARRAY_TASK_ID - SLURM_ARRAY_TASK_MIN with {origin}"),
             );
         }
-        match count_flag {
-            Some(n) => Shard::new(0, n as i64, "--shard-count without an index").map(|_| Shard::ALL),
-            None => Ok(Shard::ALL),
+        // A count without an index (say, an Indexed Job's pod spec in a plain Job) would
+        // have every process run the whole manifest: refused.
+        if let Some(origin) = count_flag
+            .map(|_| "--shard-count")
+            .or_else(|| var("STEREOSERVO_SHARD_COUNT").map(|_| "STEREOSERVO_SHARD_COUNT"))
+        {
+            return Err(ShardError::NoIndex(origin.into()));
         }
+        Ok(Shard::ALL)
     }
 
     /// Whether entry `index` of the manifest is this shard's.
@@ -219,6 +231,14 @@ mod tests {
         .unwrap_err();
         assert!(e.to_string().contains("STEREOSERVO_SHARD_COUNT"), "{e}");
         assert!(Shard::resolve(None, Some(0), env_of(&[])).is_err());
+        assert_eq!(
+            Shard::resolve(None, Some(4), env_of(&[])),
+            Err(ShardError::NoIndex("--shard-count".into()))
+        );
+        assert_eq!(
+            Shard::resolve(None, None, env_of(&[("STEREOSERVO_SHARD_COUNT", "4")])),
+            Err(ShardError::NoIndex("STEREOSERVO_SHARD_COUNT".into()))
+        );
     }
 
     #[test]
