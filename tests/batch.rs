@@ -490,6 +490,13 @@ fn bad_manifests_and_shards_exit_2_with_one_line_naming_the_problem() {
             "STEREOSERVO_SHARD_COUNT",
         ),
         (
+            "countonly",
+            good.clone(),
+            vec!["--shard-count", "4"],
+            vec![],
+            "no shard index",
+        ),
+        (
             "slurm",
             good,
             vec![],
