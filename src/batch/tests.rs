@@ -136,3 +136,19 @@ fn a_missing_recording_fails_alone_with_its_error_line_and_the_shard_says_so() {
         "{json}"
     );
 }
+
+#[test]
+fn an_atomic_write_replaces_the_file_and_leaves_no_temporary_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("summary.json");
+    super::run::write_atomic(&path, "old\n").unwrap();
+    super::run::write_atomic(&path, "new\n").unwrap();
+    assert_eq!(std::fs::read_to_string(&path).unwrap(), "new\n");
+    let names: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, vec!["summary.json"]);
+    // A write into a folder that is gone fails and leaves nothing behind.
+    assert!(super::run::write_atomic(&dir.path().join("gone/summary.json"), "x").is_err());
+}
