@@ -91,8 +91,9 @@ fn run(cmd: Command, logs: &Path, tag: &str) -> Ran {
     start(cmd, logs, tag).wait(PROCESS_LIMIT)
 }
 
-/// Short rendered recordings of every scenario, made once for all tests by the CLI:
-/// `simulate --render --scenario S --max-steps 4 --record DIR` (40 frames each). The
+/// Short rendered recordings of every scenario with four seeds (the seed drives the
+/// renderer's noise: different frames), made once by the CLI:
+/// `simulate --render --scenario S --seed K --max-steps 4 --record DIR` (40 frames each). The
 /// flat-background fixture look keeps them small, except for `cluttered-jpeg`, whose
 /// clutter and JPEG frames are the point.
 fn rendered() -> &'static [(String, PathBuf)] {
@@ -100,27 +101,34 @@ fn rendered() -> &'static [(String, PathBuf)] {
     &RENDERED
         .get_or_init(|| {
             let dir = tempfile::tempdir().unwrap();
-            let started: Vec<(String, PathBuf, Started)> = ["paper", "second-rig", "distortion", "cluttered-jpeg"]
+            let scenarios = ["paper", "second-rig", "distortion", "cluttered-jpeg"];
+            let runs: Vec<(String, &str, u64)> = scenarios
                 .iter()
-                .map(|s| {
-                    let rec = dir.path().join(format!("rec-{s}"));
-                    let mut c = bin();
-                    c.args(["simulate", "--render", "--scenario", s, "--max-steps", "4", "--record"])
-                        .arg(&rec);
-                    if *s != "cluttered-jpeg" {
-                        c.arg("--config").arg(root().join("fixtures/fixture.toml"));
-                    }
-                    (s.to_string(), rec, start(c, &dir.path().join("logs"), s))
-                })
+                .flat_map(|s| (0..4u64).map(move |k| (format!("{s}-s{k}"), *s, k)))
                 .collect();
-            let recs = started
-                .into_iter()
-                .map(|(s, rec, p)| {
+            let mut recs = Vec::new();
+            // Two at a time: the machine has two cores.
+            for pair in runs.chunks(2) {
+                let started: Vec<(String, PathBuf, Started)> = pair
+                    .iter()
+                    .map(|(name, s, k)| {
+                        let rec = dir.path().join(format!("rec-{name}"));
+                        let mut c = bin();
+                        c.args(["simulate", "--render", "--scenario", s, "--seed", &k.to_string()])
+                            .args(["--max-steps", "4", "--record"])
+                            .arg(&rec);
+                        if *s != "cluttered-jpeg" {
+                            c.arg("--config").arg(root().join("fixtures/fixture.toml"));
+                        }
+                        (name.clone(), rec, start(c, &dir.path().join("logs"), name))
+                    })
+                    .collect();
+                for (name, rec, p) in started {
                     let r = p.wait(PROCESS_LIMIT);
-                    assert_eq!(r.code, Some(0), "simulate {s}: {}", r.stderr);
-                    (format!("r-{s}"), rec)
-                })
-                .collect();
+                    assert_eq!(r.code, Some(0), "simulate {name}: {}", r.stderr);
+                    recs.push((format!("r-{name}"), rec));
+                }
+            }
             (dir, recs)
         })
         .1
@@ -164,21 +172,18 @@ fn summaries(out: &Path, names: &[String]) -> BTreeMap<String, Vec<u8>> {
         .collect()
 }
 
-/// The 21 recordings of the sharding test: the 3 fixtures and the 4 rendered scenarios
-/// (7 distinct recordings), each listed 3 times under different names, all with the
-/// pre-grasp goal of the rendered runs.
+/// The 22 runs of the sharding test, all distinct: the 3 fixtures with the pre-grasp goal
+/// of the rendered runs and with the default configuration, and the 4 rendered scenarios
+/// with 4 seeds each (with the pre-grasp goal).
 fn regression_set() -> Vec<(String, PathBuf, Option<PathBuf>)> {
     let goal = Some(fixture("pre-grasp.toml"));
-    let mut distinct: Vec<(String, PathBuf)> = ["paper", "distortion", "bad-input"]
-        .iter()
-        .map(|f| (format!("fx-{f}"), fixture(f)))
-        .collect();
-    distinct.extend(rendered().iter().cloned());
     let mut set = Vec::new();
-    for k in 1..=3 {
-        for (n, r) in &distinct {
-            set.push((format!("k{k}-{n}"), r.clone(), goal.clone()));
-        }
+    for f in ["paper", "distortion", "bad-input"] {
+        set.push((format!("fx-{f}"), fixture(f), goal.clone()));
+        set.push((format!("fx-{f}-default"), fixture(f), None));
+    }
+    for (n, r) in rendered() {
+        set.push((n.clone(), r.clone(), goal.clone()));
     }
     set
 }
@@ -276,7 +281,7 @@ fn four_shard_processes_give_the_unsharded_results_each_recording_once() {
     let r = run(c, &logs, "report");
     assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
     assert!(
-        r.stdout.contains("0 regressed") && r.stdout.contains("21 recordings, 0 failed"),
+        r.stdout.contains("0 regressed") && r.stdout.contains(&format!("{} recordings, 0 failed", set.len())),
         "{}",
         r.stdout
     );
