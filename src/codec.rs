@@ -287,26 +287,26 @@ pub struct EncodeError {
 /// Encodes an image as PNG with the `image` crate's default compression (the recording
 /// writers' and the renderer's frames).
 pub fn encode_png(image: &RgbImage) -> Result<Vec<u8>, EncodeError> {
-    use image::ImageEncoder;
-    let mut out = Vec::new();
-    image::codecs::png::PngEncoder::new(&mut out)
-        .write_image(
-            image.as_raw(),
-            image.width(),
-            image.height(),
-            image::ExtendedColorType::Rgb8,
-        )
-        .map_err(|error| EncodeError { format: "PNG", error })?;
-    Ok(out)
+    use image::codecs::png::{CompressionType, FilterType};
+    png_with(image, CompressionType::default(), FilterType::default(), Vec::new())
 }
 
 /// Encodes an image as PNG with fast compression and the Sub filter (the log sinks: the
 /// log is for inspection, and encoding is most of their cost).
 pub fn encode_png_fast(image: &RgbImage) -> Result<Vec<u8>, EncodeError> {
+    use image::codecs::png::{CompressionType, FilterType};
+    let out = Vec::with_capacity(image.as_raw().len() / 4);
+    png_with(image, CompressionType::Fast, FilterType::Sub, out)
+}
+
+fn png_with(
+    image: &RgbImage,
+    compression: image::codecs::png::CompressionType,
+    filter: image::codecs::png::FilterType,
+    mut out: Vec<u8>,
+) -> Result<Vec<u8>, EncodeError> {
     use image::ImageEncoder;
-    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
-    let mut out = Vec::with_capacity(image.as_raw().len() / 4);
-    PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Sub)
+    image::codecs::png::PngEncoder::new_with_quality(&mut out, compression, filter)
         .write_image(
             image.as_raw(),
             image.width(),

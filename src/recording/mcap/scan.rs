@@ -35,6 +35,44 @@ pub(crate) struct Loc {
     pub(crate) message: usize,
 }
 
+/// Where the scanner is among the records, and how many it has seen.
+struct Tally {
+    /// The top-level record being read.
+    record_start: u64,
+    /// Message records handed out so far, counting from the first message of the record
+    /// the scanner started at.
+    messages: usize,
+    /// The index of the first message of the top-level record being read.
+    first_message: usize,
+    /// Records seen (top-level and inside chunks): more than the file has bytes is a
+    /// decompression bomb, not data.
+    records: u64,
+    file_len: u64,
+}
+
+impl Tally {
+    /// Counts one more record and says where it is (counting it as a message when it is
+    /// one); too many records for the file's size is an error.
+    fn count(&mut self, opcode: u8) -> Result<Loc, String> {
+        self.records += 1;
+        if self.records > self.file_len {
+            return Err(format!(
+                "more records than the file has bytes ({}): a decompression bomb, not data",
+                self.file_len
+            ));
+        }
+        let loc = Loc {
+            record_offset: self.record_start,
+            first_message: self.first_message,
+            message: self.messages,
+        };
+        if opcode == op::MESSAGE {
+            self.messages += 1;
+        }
+        Ok(loc)
+    }
+}
+
 /// Streams the records of an MCAP file (chunks flattened) from a top-level record on.
 pub(crate) struct Scanner {
     file: File,
@@ -42,20 +80,13 @@ pub(crate) struct Scanner {
     reader: LinearReader,
     /// Offset of the next byte to feed the reader.
     pos: u64,
-    /// The top-level record being fed: its start and end offsets.
-    record_start: u64,
+    /// The end offset of the top-level record being fed.
     record_end: u64,
-    /// Message records handed out so far, counting from the first message of the record
-    /// the scanner started at.
-    messages: usize,
-    first_message: usize,
+    tally: Tally,
     /// The footer has been fed: nothing more is read.
     after_footer: bool,
     /// The chunk being read, decompressed: its records come before the next top-level one.
     chunk: Option<Chunk>,
-    /// Records seen (top-level and inside chunks): more than the file has bytes is a
-    /// decompression bomb, not data.
-    records: u64,
 }
 
 impl Scanner {
@@ -81,19 +112,22 @@ impl Scanner {
             file_len,
             reader: LinearReader::new_with_options(options),
             pos: offset,
-            record_start: offset,
             record_end: offset,
-            messages: first_message,
-            first_message,
+            tally: Tally {
+                record_start: offset,
+                messages: first_message,
+                first_message,
+                records: 0,
+                file_len,
+            },
             after_footer: false,
             chunk: None,
-            records: 0,
         })
     }
 
     /// Index the next message handed out will have.
     pub(crate) fn next_message(&self) -> usize {
-        self.messages
+        self.tally.messages
     }
 
     /// Offset of the next byte the scanner will read.
@@ -103,7 +137,7 @@ impl Scanner {
 
     /// Offset of the top-level record being read.
     pub(crate) fn record_offset(&self) -> u64 {
-        self.record_start
+        self.tally.record_start
     }
 
     /// Starts the next top-level record: reads its opcode and length, checks the length
@@ -112,7 +146,7 @@ impl Scanner {
         let left = self.file_len.saturating_sub(self.pos);
         if left < RECORD_HEAD as u64 {
             // Not even a record prefix: feed what there is and let the reader say it is cut.
-            self.record_start = self.pos;
+            self.tally.record_start = self.pos;
             self.record_end = self.file_len.max(self.pos);
             return Ok(());
         }
@@ -134,9 +168,9 @@ impl Scanner {
                 self.pos
             ));
         }
-        self.record_start = self.pos;
+        self.tally.record_start = self.pos;
         self.record_end = self.pos + RECORD_HEAD as u64 + len;
-        self.first_message = self.messages;
+        self.tally.first_message = self.tally.messages;
         self.after_footer = opcode == op::FOOTER;
         self.reader.insert(RECORD_HEAD).copy_from_slice(&head);
         self.reader.notify_read(RECORD_HEAD);
@@ -172,31 +206,6 @@ impl Scanner {
         Ok(())
     }
 
-    /// Counts one more record; too many for the file's size is an error.
-    fn count_record(&mut self) -> Result<(), String> {
-        self.records += 1;
-        if self.records > self.file_len {
-            return Err(format!(
-                "more records than the file has bytes ({}): a decompression bomb, not data",
-                self.file_len
-            ));
-        }
-        Ok(())
-    }
-
-    /// Where the next record is, counting it as a message when it is one.
-    fn locate(&mut self, opcode: u8) -> Loc {
-        let loc = Loc {
-            record_offset: self.record_start,
-            first_message: self.first_message,
-            message: self.messages,
-        };
-        if opcode == op::MESSAGE {
-            self.messages += 1;
-        }
-        loc
-    }
-
     /// Hands the next record the reader needs (schemas, channels, messages, metadata,
     /// attachments, data end) to `f` with where it is; `None` at the end of the file, `Err`
     /// when the file is cut or damaged there.
@@ -211,10 +220,10 @@ impl Scanner {
                         return Some(Err(e));
                     }
                     Some(Ok((opcode, range))) => {
-                        if let Err(e) = self.count_record() {
-                            return Some(Err(e));
-                        }
-                        let loc = self.locate(opcode);
+                        let loc = match self.tally.count(opcode) {
+                            Ok(loc) => loc,
+                            Err(e) => return Some(Err(e)),
+                        };
                         if needed(opcode) {
                             let data = self.chunk.as_ref().map_or(&[][..], |c| c.bytes(range));
                             return Some(checked_parse(opcode, data).map(|r| f(r, loc)));
@@ -237,19 +246,10 @@ impl Scanner {
                         }
                         continue;
                     }
-                    // (`data` borrows the reader: the bookkeeping is inlined here.)
-                    self.records += 1;
-                    if self.records > self.file_len {
-                        return Some(Err("more records than the file has bytes".into()));
-                    }
-                    let loc = Loc {
-                        record_offset: self.record_start,
-                        first_message: self.first_message,
-                        message: self.messages,
+                    let loc = match self.tally.count(opcode) {
+                        Ok(loc) => loc,
+                        Err(e) => return Some(Err(e)),
                     };
-                    if opcode == op::MESSAGE {
-                        self.messages += 1;
-                    }
                     if needed(opcode) {
                         return Some(checked_parse(opcode, data).map(|r| f(r, loc)));
                     }

@@ -211,13 +211,7 @@ impl McapWriter {
         left: &RgbImage,
         right: &RgbImage,
     ) -> Result<(), RecordingError> {
-        let raw = |img: &RgbImage| EncodedImage::Rgb8 {
-            width: img.width(),
-            height: img.height(),
-            pixels: img.as_raw().clone(),
-            source: String::new(),
-        };
-        self.write_encoded(frame, t_s, robot_mm, &raw(left), &raw(right))
+        self.write_encoded(frame, t_s, robot_mm, &rgb8(left), &rgb8(right))
     }
 
     /// Writes one frame as read from another recording: compressed images as
@@ -240,19 +234,13 @@ impl McapWriter {
     /// for streams whose sides come separately: the reader pairs left and right by stamp,
     /// whatever the order of the messages in the file.
     pub fn write_image_rgb(&mut self, side: Side, t_s: f64, img: &RgbImage) -> Result<(), RecordingError> {
-        let raw = EncodedImage::Rgb8 {
-            width: img.width(),
-            height: img.height(),
-            pixels: img.as_raw().clone(),
-            source: String::new(),
-        };
         if !(t_s.is_finite() && (0.0..=f64::from(i32::MAX)).contains(&t_s)) {
             return Err(RecordingError::write(
                 &self.path,
                 format!("{} image: t_s {t_s} out of range for a ROS time", side.name()),
             ));
         }
-        self.write_side(side, (t_s * 1e9).round() as i64, &raw)
+        self.write_side(side, (t_s * 1e9).round() as i64, &rgb8(img))
     }
 
     /// Writes a single raw image message (tests: odd encodings, unpaired frames).
@@ -290,5 +278,15 @@ impl McapWriter {
             .flush()
             .map_err(|e| RecordingError::io("cannot write", &path, e))?;
         Ok(path)
+    }
+}
+
+/// A decoded image as the raw rgb8 message content.
+fn rgb8(img: &RgbImage) -> EncodedImage {
+    EncodedImage::Rgb8 {
+        width: img.width(),
+        height: img.height(),
+        pixels: img.as_raw().clone(),
+        source: String::new(),
     }
 }
