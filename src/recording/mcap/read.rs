@@ -86,11 +86,12 @@ impl McapFrames {
     fn fill(&mut self, i: usize) {
         for side in 0..2 {
             let slot = &mut self.frames[i].sides[side];
-            if !matches!(slot, Slot::Waiting(_)) {
-                continue;
-            }
-            let Slot::Waiting(rec) = std::mem::replace(slot, Slot::Taken) else {
-                continue;
+            let rec = match std::mem::replace(slot, Slot::Taken) {
+                Slot::Waiting(rec) => rec,
+                other => {
+                    *slot = other;
+                    continue;
+                }
             };
             let compressed = rec.compressed;
             let read = self.fetcher.fetch(rec.loc, |data| {
