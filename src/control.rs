@@ -10,8 +10,8 @@ use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::calibration::{
-    CalibrationConfig, CalibrationEstimate, OnlineCalibrator, RelativePositionEstimator, UsableCalibration, WindowData,
-    estimate_relative_position,
+    CalibrationConfig, CalibrationEstimate, LensDistortion, OnlineCalibrator, RelativePositionEstimator,
+    UsableCalibration, WindowData, estimate_relative_position,
 };
 use crate::model::{MarkerPixels, ParamVector, a_pq};
 
@@ -377,6 +377,7 @@ pub struct MixedController {
     commanded_at_station: bool,
     commands: usize,
     calibration: Option<CalibrationEstimate>,
+    nominal_distortion: LensDistortion,
 }
 
 impl MixedController {
@@ -389,9 +390,15 @@ impl MixedController {
         rig_from_robot: Matrix3<f64>,
         image_size_px: (u32, u32),
     ) -> Self {
+        let nominal_distortion = LensDistortion::nominal(
+            &calibration.distortion,
+            image_size_px,
+            calibration.focal_length_prior_px,
+        );
         Self {
             cfg,
             kind,
+            nominal_distortion,
             calibrator: OnlineCalibrator::new(calibration, rig_from_robot, image_size_px),
             robot_from_rig: rig_from_robot.transpose(),
             commanded_at_station: false,
@@ -413,6 +420,25 @@ impl MixedController {
     /// The current calibration estimate (valid or not), when one was made.
     pub fn calibration(&self) -> Option<&CalibrationEstimate> {
         self.calibration.as_ref()
+    }
+
+    /// The lens distortion the centroids are undistorted with before eq. (12) now: that of
+    /// the calibration in force when it is valid, else the configured nominal one.
+    pub fn distortion_in_force(&self) -> LensDistortion {
+        match self.kind {
+            ControllerKind::Mixed => self
+                .calibration
+                .as_ref()
+                .and_then(CalibrationEstimate::valid_distortion)
+                .unwrap_or(self.nominal_distortion),
+            ControllerKind::Ibvs | ControllerKind::PbvsFixed(_) => self.nominal_distortion,
+        }
+    }
+
+    /// The calibrator's window with its centroids undistorted by the distortion in force:
+    /// what eq. (30) and the image feature f_pq of eq. (32) are computed from.
+    fn undistorted_window(&self) -> WindowData {
+        self.distortion_in_force().undistort_window(&self.calibrator.window())
     }
 
     /// The parameters the position-based law may use now: the fixed ones of
@@ -449,7 +475,7 @@ impl MixedController {
         if refresh && self.kind == ControllerKind::Mixed {
             self.calibration = Some(self.calibrator.update(frame).clone());
         }
-        let data = self.calibrator.window();
+        let data = self.undistorted_window();
         let current = data.len().saturating_sub(1);
         let usable = self.usable_p();
         let estimate = usable

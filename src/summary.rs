@@ -22,6 +22,13 @@ pub struct CalibrationSummary {
     pub at_frame: Option<u64>,
     /// The latest valid p, or null.
     pub p: Option<[f64; 7]>,
+    /// The radial distortion k1 of the latest valid estimate (normalised coordinates,
+    /// shared by both cameras, about the effective principal points with f = p5), or null.
+    #[serde(default)]
+    pub k1: Option<f64>,
+    /// Its k2 (held at the configured nominal value, not estimated), or null.
+    #[serde(default)]
+    pub k2: Option<f64>,
 }
 
 impl CalibrationSummary {
@@ -32,11 +39,15 @@ impl CalibrationSummary {
                 valid: true,
                 at_frame: Some(frame),
                 p: est.p.map(|p| p.0),
+                k1: est.valid_distortion().map(|d| d.k1),
+                k2: est.valid_distortion().map(|d| d.k2),
             },
             None => Self {
                 valid: false,
                 at_frame: None,
                 p: None,
+                k1: None,
+                k2: None,
             },
         }
     }
@@ -207,6 +218,8 @@ mod tests {
                 valid: false,
                 at_frame: None,
                 p: None,
+                k1: None,
+                k2: None,
             },
         );
         s.simulation = Some(SimulationSummary {

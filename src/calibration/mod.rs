@@ -20,7 +20,8 @@
 //! [`CalibrationEstimate`] then says whether the result is valid (the switch T_p of
 //! eq. 36), and why not when it is not.
 //!
-//! Files: `config` (settings and prior), `stations` (stations, window, steps), `closed_form`
+//! Files: `config` (settings and prior), `distortion` (the lens distortion k1 and the
+//! undistortion of the centroids), `stations` (stations, window, steps), `closed_form`
 //! (stages 1–3), `residual` (eq. 23 over one step), `refine` (stage 4), `covariance` (the
 //! sandwich covariance of stage 4), `validity` (the checks), `estimate` (the stages in
 //! order), `relative_position` (eq. 30 once calibrated) and `online` (the calibrator of a
@@ -29,6 +30,7 @@
 mod closed_form;
 mod config;
 mod covariance;
+mod distortion;
 mod estimate;
 mod online;
 mod refine;
@@ -41,6 +43,7 @@ mod validity;
 
 pub use closed_form::{DisparityFit, closed_form_p6_p7, fit_disparity_model, linear_p1_p5};
 pub use config::{CalibrationConfig, ParameterPrior};
+pub use distortion::{DistortionConfig, DistortionEstimate, LensDistortion};
 pub use estimate::{calibrate, calibrate_window};
 pub use online::OnlineCalibrator;
 pub use refine::{Refined, refine_eq38};

@@ -19,6 +19,10 @@ pub struct Refined {
     pub covariance: SMatrix<f64, 7, 7>,
     /// RMS of the residual of eq. (23) over all residual rows, px.
     pub rms_residual_px: f64,
+    /// Sum of squares of the residual of eq. (23) over all rows, px².
+    pub rss_px2: f64,
+    /// Number of residual rows (5 per step).
+    pub rows: usize,
     /// Condition number of the column-scaled normal matrix JᵀJ.
     pub condition: f64,
     /// Estimated pixel noise of one frame, px (floored at the configured minimum).
@@ -206,6 +210,8 @@ pub fn refine_eq38(
         p,
         covariance,
         rms_residual_px: (ne.rss / ne.rows.max(1) as f64).sqrt(),
+        rss_px2: ne.rss,
+        rows: ne.rows,
         condition,
         pixel_noise_px: sigma2.sqrt(),
     })

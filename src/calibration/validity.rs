@@ -5,6 +5,7 @@ use nalgebra::SMatrix;
 use serde::{Deserialize, Serialize};
 
 use super::config::CalibrationConfig;
+use super::distortion::{DistortionConfig, DistortionEstimate, LensDistortion};
 use super::refine::Refined;
 use super::stations::WindowData;
 use crate::model::ParamVector;
@@ -50,6 +51,13 @@ pub enum Invalidity {
         /// Predicted relative standard deviation of p7.
         rel_sigma_p7: f64,
     },
+    /// The lens distortion k1 is out of its plausible range or too uncertain.
+    Distortion {
+        /// The estimated k1.
+        k1: f64,
+        /// Its predicted standard deviation.
+        sigma_k1: f64,
+    },
 }
 
 impl std::fmt::Display for Invalidity {
@@ -81,6 +89,12 @@ impl std::fmt::Display for Invalidity {
                     rel_sigma_p7 * 100.0
                 )
             }
+            Invalidity::Distortion { k1, sigma_k1 } => {
+                write!(
+                    f,
+                    "lens distortion k1 = {k1:.4} (sigma {sigma_k1:.4}) implausible or too uncertain"
+                )
+            }
         }
     }
 }
@@ -110,6 +124,9 @@ pub struct CalibrationEstimate {
     pub depth_span_mm: f64,
     /// Depth of the end-effector at each station of the window, mm, from the disparity fit.
     pub zq_mm: Vec<f64>,
+    /// The lens distortion p was fitted with (the centroids are undistorted by it before
+    /// eq. 12), when an estimate was made.
+    pub distortion: Option<DistortionEstimate>,
 }
 
 impl CalibrationEstimate {
@@ -140,6 +157,29 @@ impl CalibrationEstimate {
             stations,
             depth_span_mm,
             zq_mm: Vec::new(),
+            distortion: None,
+        }
+    }
+
+    /// The distortion to undistort centroids with while this estimate is in force: the
+    /// estimate's own when valid, else `None`.
+    pub fn valid_distortion(&self) -> Option<LensDistortion> {
+        self.valid_p()?;
+        self.distortion.map(|d| d.distortion)
+    }
+
+    /// Records the distortion the estimate was made with and judges it: an estimated k1
+    /// at the edge of its plausible range, or with a predicted σ above the configured
+    /// bound, makes a valid estimate invalid.
+    pub(super) fn judge_distortion(&mut self, d: DistortionEstimate, cfg: &DistortionConfig) {
+        self.distortion = Some(d);
+        let k1 = d.distortion.k1;
+        let at_edge = k1 <= cfg.k1_range[0] + 1e-9 || k1 >= cfg.k1_range[1] - 1e-9;
+        if self.invalidity.is_none() && d.estimated && (at_edge || !(d.sigma_k1 <= cfg.max_sigma_k1)) {
+            self.invalidity = Some(Invalidity::Distortion {
+                k1,
+                sigma_k1: d.sigma_k1,
+            });
         }
     }
 
@@ -169,6 +209,7 @@ impl CalibrationEstimate {
             stations: n,
             depth_span_mm,
             zq_mm,
+            distortion: None,
         }
     }
 }

@@ -177,7 +177,7 @@ pub fn true_r_pq(truth: &Truth, tf: &TruthFrame) -> [f64; 3] {
 ///     command_robot_mm: Some([1.0, 0.0, 0.0]),
 ///     skipped: None,
 /// };
-/// let calibration = CalibrationSummary { valid: true, at_frame: Some(0), p: Some(truth.p) };
+/// let calibration = CalibrationSummary { valid: true, at_frame: Some(0), p: Some(truth.p), k1: None, k2: None };
 /// let ev = evaluate(&Summary::new(vec![frame], calibration), &truth, [0.0, 0.0, 100.0]);
 /// assert_eq!(ev.frames_used, 1);
 /// assert_eq!(ev.centroids.target.max, Some(0.5));

@@ -79,6 +79,8 @@ fn summary(truth: &Truth) -> Summary {
             valid: true,
             at_frame: Some(2),
             p: Some(p),
+            k1: None,
+            k2: None,
         },
     );
     s.simulation = Some(SimulationSummary {
@@ -185,6 +187,8 @@ fn invalid_calibration_and_inferred_image_size() {
         valid: false,
         at_frame: None,
         p: None,
+        k1: None,
+        k2: None,
     };
     s.simulation = None;
     let ev = evaluate(&s, &truth, [0.0; 3]);
@@ -250,6 +254,8 @@ fn errors_are_one_line_and_name_the_file() {
             valid: false,
             at_frame: None,
             p: None,
+            k1: None,
+            k2: None,
         },
     )
     .write(&summary)
@@ -266,6 +272,8 @@ fn errors_are_one_line_and_name_the_file() {
                 valid: false,
                 at_frame: None,
                 p: None,
+                k1: None,
+                k2: None,
             },
         ),
         &truth(),

@@ -104,7 +104,7 @@ pub struct McapLogSink {
     writer: Option<mcap::Writer<BufWriter<File>>>,
     channels: ChannelRegistry,
     target_truth: Option<[f64; 3]>,
-    latest_valid: Option<ParamVector>,
+    latest_valid: Option<(ParamVector, [f64; 2])>,
     messages: usize,
 }
 
@@ -171,7 +171,8 @@ impl McapLogSink {
         if let Some(cal) = o.calibration.as_deref()
             && let Some(p) = cal.valid_p()
         {
-            self.latest_valid = Some(*p);
+            let k = cal.valid_distortion().map_or([0.0; 2], |d| [d.k1, d.k2]);
+            self.latest_valid = Some((*p, k));
         }
         self.write_images(o, &stamp)?;
         self.write_markers(o, &stamp)?;
@@ -192,8 +193,9 @@ impl McapLogSink {
                 data: Bytes(encode_png_fast(img).map_err(|e| e.to_string())?),
             };
             self.write_cdr(&image_topic(side, true), ros2::COMPRESSED_NAME, stamp.ns, &msg)?;
-            if let Some(p) = self.latest_valid {
-                let info = camera_info(side, &p, img.width(), img.height(), stamp.header(&camera_frame(side)));
+            if let Some((p, k)) = self.latest_valid {
+                let mut info = camera_info(side, &p, img.width(), img.height(), stamp.header(&camera_frame(side)));
+                info.d = plumb_bob_d(k);
                 let topic = format!("/stereo/{}/camera_info", side.name());
                 self.write_cdr(&topic, ros2::CAMERA_INFO_NAME, stamp.ns, &info)?;
             }
@@ -299,9 +301,16 @@ fn state_of(o: &FrameOutcome) -> State<'_> {
     }
 }
 
+/// The `plumb_bob` D vector [k1, k2, t1, t2, k3] of the estimated radial distortion
+/// [k1, k2] (no tangential terms, no k3). Its normalisation (fx = p5, centre (cx, cy))
+/// is the one the calibration undistorts with.
+pub(crate) fn plumb_bob_d([k1, k2]: [f64; 2]) -> Vec<f64> {
+    vec![k1, k2, 0.0, 0.0, 0.0]
+}
+
 /// `sensor_msgs/CameraInfo` of one camera from p: K = [p5 0 cx; 0 p5 cy; 0 0 1] with
-/// (cx, cy) = (p1, p2) on the left and (p3, p4) on the right; no distortion
-/// (`plumb_bob`, D = 0); R = I; P = [K | t] with t = 0 on the left and Tx = −p5·D' on
+/// (cx, cy) = (p1, p2) on the left and (p3, p4) on the right; D = 0 (`plumb_bob`; the
+/// sink puts the estimated distortion in with [`plumb_bob_d`]); R = I; P = [K | t] with t = 0 on the left and Tx = −p5·D' on
 /// the right, D' = p7/p5 the equivalent baseline in **metres** (ROS convention), i.e.
 /// Tx = −p7 / 1000.
 pub(crate) fn camera_info(side: Side, p: &ParamVector, width: u32, height: u32, header: Header) -> CameraInfo {

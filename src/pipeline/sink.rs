@@ -140,6 +140,8 @@ mod tests {
             valid: false,
             at_frame: None,
             p: None,
+            k1: None,
+            k2: None,
         }
     }
 

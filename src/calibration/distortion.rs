@@ -1,0 +1,282 @@
+//! Radial lens distortion estimated online with p: the model, the undistortion of the
+//! measured centroids, and its estimate by the profile of eq. (38)'s residual over k1.
+//!
+//! Model: in normalised coordinates x = (u − c_u)/f, the lens maps the pinhole point x to
+//! x_d = x (1 + k1 r² + k2 r⁴), r = |x| (the renderer's model, `rig::Camera`). The
+//! centroids are measured distorted; they are undistorted before the model of eq. (12).
+//!
+//! Choices:
+//! - One k1 shared by both cameras: a rig is normally two cameras of one make with one
+//!   lens type, and one shared coefficient is better conditioned than two (each camera's
+//!   k1 correlates with its own principal point and with p5). Unequal lenses leave a
+//!   residual that the validity checks see.
+//! - Centre: each camera's effective principal point (p1, p2) and (p3, p4) of the
+//!   estimate without distortion refined once with it, and f = p5. The optical centre
+//!   differs from the effective one by ku tan α (a few px for a near-parallel rig); the
+//!   error it leaves in the correction is about 3 k1 r² times that offset (well under
+//!   0.1 px at k1 = −0.15, r = 0.3 for 5 px).
+//! - k2 is held at 0 (not estimated): over the field a self-calibrating approach covers,
+//!   r⁴ and r² are nearly collinear, so k2 is poorly determined and would trade against
+//!   k1. The model and the summary carry it, so a configured nominal k2 is applied.
+//! - The estimate of k1 is the minimum of the profile F(k1) = RSS(p̂(k1)) + prior, found by
+//!   two Newton steps on a parabola through three fits; its variance is 2σ²/F''(k1) (the
+//!   curvature of −2 log L). It is kept only when it lowers the residual significantly
+//!   (the likelihood-ratio statistic ΔRSS/σ² above a χ²₁ threshold), otherwise k1 = the
+//!   nominal value and the estimate is exactly the one without distortion.
+
+use serde::{Deserialize, Serialize};
+
+use super::stations::WindowData;
+use crate::model::{MarkerPixels, ParamVector, PixelUv, StereoPixels};
+
+/// Settings of the distortion estimate (`[calibration.distortion]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DistortionConfig {
+    /// Whether k1 is estimated with p (default true).
+    pub estimate_k1: bool,
+    /// The k1 in force before any valid calibration, and the one kept when the data do
+    /// not determine it, normalised coordinates (default 0).
+    pub nominal_k1: f64,
+    /// The k2 applied throughout (not estimated), normalised coordinates (default 0).
+    pub nominal_k2: f64,
+    /// Standard deviation of the prior of k1 at its nominal value (default 0.2: a weak
+    /// prior, lenses of industrial cameras stay within |k1| ≤ 0.4).
+    pub k1_prior_sigma: f64,
+    /// Least likelihood-ratio statistic ΔRSS/σ² for k1 to be kept, counted over the
+    /// window's independent measurements (default 64, evidence at 8 σ: the residual of
+    /// eq. (12) has systematic terms of its own, the second-order effect of a toed-in
+    /// camera first, which a weaker test would take for distortion; on null runs with 1 px
+    /// noise the statistic stays below 50).
+    pub min_chi2: f64,
+    /// Largest predicted standard deviation of a kept k1 for a valid estimate (default
+    /// 0.02): a k1 the data find significant but cannot pin down leaves p uncertain in a
+    /// way the covariance at fixed k1 does not show, so the estimate waits for more
+    /// stations.
+    pub max_sigma_k1: f64,
+    /// Fewest stations in the window before k1 is estimated (default 4, the first window
+    /// that calibrates); below it k1 is the nominal value.
+    pub min_stations: usize,
+    /// Plausible range of k1 (default −0.6..0.6).
+    pub k1_range: [f64; 2],
+}
+
+impl Default for DistortionConfig {
+    fn default() -> Self {
+        Self {
+            estimate_k1: true,
+            nominal_k1: 0.0,
+            nominal_k2: 0.0,
+            k1_prior_sigma: 0.2,
+            min_chi2: 64.0,
+            max_sigma_k1: 0.02,
+            min_stations: 4,
+            k1_range: [-0.6, 0.6],
+        }
+    }
+}
+
+/// Radial distortion of both cameras (shared coefficients) with each camera's centre:
+/// what undistorts the measured centroids before eq. (12).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LensDistortion {
+    /// Distortion centres [u1, v1, u2, v2], px.
+    pub centre_px: [f64; 4],
+    /// Focal length that normalises the coordinates, px.
+    pub focal_px: f64,
+    /// Coefficient of r², normalised coordinates.
+    pub k1: f64,
+    /// Coefficient of r⁴, normalised coordinates.
+    pub k2: f64,
+}
+
+impl LensDistortion {
+    /// Distortion `k1`, `k2` about the effective principal points of `p`, normalised by p5.
+    pub fn about(p: &ParamVector, k1: f64, k2: f64) -> Self {
+        Self {
+            centre_px: [p.p1(), p.p2(), p.p3(), p.p4()],
+            focal_px: p.p5(),
+            k1,
+            k2,
+        }
+    }
+
+    /// The nominal distortion before any calibration: about the image centre, with the
+    /// nominal focal length `focal_px`.
+    pub fn nominal(cfg: &DistortionConfig, image_size_px: (u32, u32), focal_px: f64) -> Self {
+        let (u, v) = (
+            (f64::from(image_size_px.0) - 1.0) / 2.0,
+            (f64::from(image_size_px.1) - 1.0) / 2.0,
+        );
+        Self {
+            centre_px: [u, v, u, v],
+            focal_px,
+            k1: cfg.nominal_k1,
+            k2: cfg.nominal_k2,
+        }
+    }
+
+    /// Whether the mapping is the identity.
+    pub fn is_none(&self) -> bool {
+        self.k1 == 0.0 && self.k2 == 0.0
+    }
+
+    /// The same mapping with its coordinates normalised by `focal_px` instead (k1 and k2
+    /// scaled so that every pixel maps where it did).
+    pub fn renormalised(&self, focal_px: f64) -> Self {
+        let s2 = (focal_px / self.focal_px).powi(2);
+        Self {
+            focal_px,
+            k1: self.k1 * s2,
+            k2: self.k2 * s2 * s2,
+            ..*self
+        }
+    }
+
+    /// The undistorted pixel of a measured one in camera `camera` (0 left, 1 right):
+    /// inverts r_d = r (1 + k1 r² + k2 r⁴) by Newton's method. A pixel where the model
+    /// does not invert (beyond the fold of the lens model, or not finite) is returned as
+    /// measured.
+    pub fn undistort(&self, camera: usize, px: PixelUv) -> PixelUv {
+        if self.is_none() || !(self.focal_px.is_finite() && self.focal_px > 0.0) {
+            return px;
+        }
+        let (cu, cv) = (self.centre_px[2 * camera], self.centre_px[2 * camera + 1]);
+        let (xd, yd) = ((px.u - cu) / self.focal_px, (px.v - cv) / self.focal_px);
+        let rd = xd.hypot(yd);
+        if !rd.is_finite() {
+            return px;
+        }
+        if rd < 1e-12 {
+            return px;
+        }
+        let (k1, k2) = (self.k1, self.k2);
+        let mut r = rd;
+        for _ in 0..30 {
+            let r2 = r * r;
+            let g = r * (1.0 + k1 * r2 + k2 * r2 * r2) - rd;
+            let dg = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2;
+            if !(dg > 0.0 && g.is_finite()) {
+                return px;
+            }
+            let step = g / dg;
+            r -= step;
+            if step.abs() < 1e-14 {
+                break;
+            }
+        }
+        let scale = r / rd;
+        if !(scale.is_finite() && scale > 0.0) {
+            return px;
+        }
+        PixelUv::new(cu + xd * scale * self.focal_px, cv + yd * scale * self.focal_px)
+    }
+
+    /// Both cameras' pixels of one point, undistorted.
+    pub fn undistort_stereo(&self, s: &StereoPixels) -> StereoPixels {
+        StereoPixels {
+            left: self.undistort(0, s.left),
+            right: self.undistort(1, s.right),
+        }
+    }
+
+    /// One observation, undistorted.
+    pub fn undistort_markers(&self, obs: &MarkerPixels) -> MarkerPixels {
+        MarkerPixels {
+            target: self.undistort_stereo(&obs.target),
+            end_effector: self.undistort_stereo(&obs.end_effector),
+        }
+    }
+
+    /// A window's data with every observation undistorted.
+    pub fn undistort_window(&self, data: &WindowData) -> WindowData {
+        if self.is_none() {
+            return data.clone();
+        }
+        WindowData {
+            obs: data.obs.iter().map(|o| self.undistort_markers(o)).collect(),
+            ..data.clone()
+        }
+    }
+}
+
+/// What the distortion estimate found, beside the fit of p it leads to.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DistortionEstimate {
+    /// The distortion in force with the estimate.
+    pub distortion: LensDistortion,
+    /// Predicted standard deviation of k1 (infinite when not determined; 0 when k1 was
+    /// not estimated).
+    pub sigma_k1: f64,
+    /// The likelihood-ratio statistic ΔRSS/σ² of k1 against the nominal value.
+    pub chi2: f64,
+    /// Whether k1 was estimated and kept (else it is the nominal value).
+    pub estimated: bool,
+}
+
+/// Minimum of the parabola through F(k − h), F(k), F(k + h): the Newton step of the
+/// profile, and its curvature F''. `None` when the curvature is not positive.
+pub(super) fn parabola_minimum(k: f64, h: f64, f_minus: f64, f0: f64, f_plus: f64) -> Option<(f64, f64)> {
+    let curvature = (f_plus - 2.0 * f0 + f_minus) / (h * h);
+    let slope = (f_plus - f_minus) / (2.0 * h);
+    (curvature.is_finite() && curvature > 0.0 && slope.is_finite()).then(|| (k - slope / curvature, curvature))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rig::Camera;
+    use nalgebra::Vector3;
+
+    #[test]
+    fn undistortion_inverts_the_renderers_lens() {
+        let mut cam = Camera::ideal(1000.0, 318.0, 242.0);
+        cam.k1 = -0.15;
+        cam.k2 = 0.02;
+        let d = LensDistortion {
+            centre_px: [318.0, 242.0, 0.0, 0.0],
+            focal_px: 1000.0,
+            k1: -0.15,
+            k2: 0.02,
+        };
+        for p in [
+            Vector3::new(300.0, 250.0, 1000.0),
+            Vector3::new(-80.0, 20.0, 1400.0),
+            Vector3::new(1.0, -0.5, 900.0),
+        ] {
+            let measured = cam.pixel_of_camera_point(&p).unwrap();
+            let pinhole = PixelUv::new(318.0 + 1000.0 * p.x / p.z, 242.0 + 1000.0 * p.y / p.z);
+            let u = d.undistort(0, measured);
+            assert!(u.distance(&pinhole) < 1e-9, "{u:?} vs {pinhole:?}");
+            // Renormalising keeps the mapping.
+            let u2 = d.renormalised(873.0).undistort(0, measured);
+            assert!(u2.distance(&pinhole) < 1e-9);
+        }
+    }
+
+    #[test]
+    fn bad_pixels_come_back_as_measured() {
+        let d = LensDistortion {
+            centre_px: [320.0; 4],
+            focal_px: 1000.0,
+            k1: -0.5,
+            k2: 0.0,
+        };
+        for px in [
+            PixelUv::new(f64::NAN, 3.0),
+            PixelUv::new(1e300, 0.0),
+            PixelUv::new(5000.0, 5000.0),
+        ] {
+            let u = d.undistort(1, px);
+            assert!(u == px || (u.u.is_nan() && px.u.is_nan()), "{u:?}");
+        }
+    }
+
+    #[test]
+    fn parabola_finds_the_vertex() {
+        let f = |k: f64| 3.0 * (k + 0.12).powi(2) + 1.0;
+        let (k, c) = parabola_minimum(0.0, 0.02, f(-0.02), f(0.0), f(0.02)).unwrap();
+        assert!((k + 0.12).abs() < 1e-12 && (c - 6.0).abs() < 1e-9);
+        assert!(parabola_minimum(0.0, 0.02, 1.0, 2.0, 1.0).is_none());
+    }
+}

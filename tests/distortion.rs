@@ -1,0 +1,156 @@
+//! Online lens distortion: k1 estimated with p, the centroids undistorted before eq. (12)
+//! everywhere, judged over every frame of closed-loop runs of the point simulator, whose
+//! rig projects through the renderer's lens model (`rig::Camera`). Pixel noise 0.05 px,
+//! the centroid error of the rendered front end.
+
+use stereoservo::control::ControllerKind;
+use stereoservo::model::ParamVector;
+use stereoservo::rig::StereoRig;
+use stereoservo::sim::closed_loop::{PRE_GRASP_EXCITATION_MM, PRE_GRASP_R_STAR_MM, RenderScenario};
+use stereoservo::sim::point::{Scenario, SimConfig, SimResult, simulate};
+use stereoservo::stats::percentile;
+
+/// Centroid noise of the rendered front end, px.
+const NOISE_PX: f64 = 0.05;
+
+fn run(scn: &Scenario, seed: u64, estimate_k1: bool) -> SimResult {
+    let mut cfg = SimConfig {
+        noise_px: NOISE_PX,
+        seed,
+        ..SimConfig::default()
+    };
+    cfg.control.r_star_rig_mm = PRE_GRASP_R_STAR_MM;
+    cfg.control.ibvs_excitation_mm = PRE_GRASP_EXCITATION_MM;
+    cfg.calibration.distortion.estimate_k1 = estimate_k1;
+    simulate(scn, ControllerKind::Mixed, &cfg)
+}
+
+/// What a run is judged on.
+struct Figures {
+    /// The final valid estimate's k1 and its predicted standard deviation.
+    k1: f64,
+    sigma_k1: f64,
+    /// Largest relative error of p1..p7 of the final valid estimate.
+    worst_p: f64,
+    /// Median and 95th percentile of ‖r_pq error‖ over every frame with an estimate, mm.
+    median_mm: f64,
+    p95_mm: f64,
+    /// Frames with an estimate.
+    frames: usize,
+    converged: bool,
+}
+
+fn figures(scn: &Scenario, r: &SimResult) -> Figures {
+    let target = scn.target_rig_mm();
+    let errors: Vec<f64> = r
+        .frames
+        .iter()
+        .filter_map(|f| Some((f.decision.r_pq_rig_mm? - (target - f.end_effector_rig_mm)).norm()))
+        .collect();
+    let (est, _) = r.controller.calibrator().latest_valid().expect("a valid calibration");
+    let p: ParamVector = est.p.expect("p");
+    let worst_p = (0..7)
+        .map(|k| ((p.0[k] - r.true_p.0[k]) / r.true_p.0[k]).abs())
+        .fold(0.0, f64::max);
+    let d = est.distortion.expect("distortion of an estimate");
+    Figures {
+        k1: est.valid_distortion().expect("distortion of a valid estimate").k1,
+        sigma_k1: d.sigma_k1,
+        worst_p,
+        median_mm: percentile(&errors, 0.5),
+        p95_mm: percentile(&errors, 0.95),
+        frames: errors.len(),
+        converged: r.converged,
+    }
+}
+
+/// The `distortion` scenario's geometry (marks in the lower-right quadrant) on the given rig.
+fn distortion_scene(rig: StereoRig, name: &str) -> Scenario {
+    let mut scn = RenderScenario::by_name("distortion").expect("scenario").scene;
+    scn.rig = rig;
+    scn.name = name.into();
+    scn
+}
+
+fn with_k1(mut rig: StereoRig, left: f64, right: f64) -> StereoRig {
+    rig.left.k1 = left;
+    rig.right.k1 = right;
+    rig
+}
+
+/// On a parallel rig eq. (12) is exact, so the lens is the only model error: k1 within
+/// three of its predicted σ of the truth (that σ is 0.005–0.014 at 0.05 px over one
+/// approach, so 10 % of −0.15 is 1–3 σ), p within 3 %, r_pq over every frame median
+/// ≤ 3 mm, for k1 = −0.15 and for a milder barrel lens and a pincushion one (not tuned to
+/// one value); without the estimate the same runs are worse.
+#[test]
+fn k1_is_estimated_and_r_pq_holds_over_every_frame_on_a_parallel_rig() {
+    for (k1, seed) in [(-0.15, 0), (-0.15, 1), (-0.08, 2), (0.1, 3)] {
+        let scn = distortion_scene(with_k1(StereoRig::paper_nominal(), k1, k1), "parallel");
+        let f = figures(&scn, &run(&scn, seed, true));
+        let name = format!("k1 {k1} seed {seed}");
+        assert!(f.converged, "{name}");
+        assert!(
+            (f.k1 - k1).abs() <= 3.0 * f.sigma_k1 && f.sigma_k1 <= 0.02,
+            "{name}: k1 {} sigma {}",
+            f.k1,
+            f.sigma_k1
+        );
+        assert!(f.worst_p <= 0.03, "{name}: p off by {:.2} %", f.worst_p * 100.0);
+        assert!(f.median_mm <= 3.0, "{name}: median {} mm", f.median_mm);
+        if k1 == -0.15 {
+            let without = figures(&scn, &run(&scn, seed, false));
+            assert!(
+                without.median_mm > f.median_mm && without.worst_p > f.worst_p,
+                "{name}: without k1 {} mm, {:.2} %",
+                without.median_mm,
+                without.worst_p * 100.0
+            );
+        }
+    }
+}
+
+/// The `distortion` scenario itself (the paper's slightly toed-in rig, k1 = −0.15 on both
+/// cameras): p within 3 % and r_pq over every frame median ≤ 3 mm. The toe-in leaves a
+/// second-order term out of eq. (12) that a radial k1 partly takes up (about −0.015 on
+/// this rig with no lens at all), so k1 is held to 0.03 rather than 10 %.
+#[test]
+fn distortion_scenario_calibrates_within_3_percent_with_k1() {
+    let scn = RenderScenario::by_name("distortion").expect("scenario").scene;
+    for seed in 0..2 {
+        let f = figures(&scn, &run(&scn, seed, true));
+        assert!(f.converged, "seed {seed}");
+        assert!((f.k1 + 0.15).abs() <= 0.03, "seed {seed}: k1 {}", f.k1);
+        assert!(f.worst_p <= 0.03, "seed {seed}: p off by {:.2} %", f.worst_p * 100.0);
+        assert!(f.median_mm <= 3.0, "seed {seed}: median {} mm", f.median_mm);
+    }
+}
+
+/// Unequal lenses (−0.12 and −0.18): the shared k1 is a barrel one no stronger than the
+/// stronger lens, and p stays within 3 %.
+#[test]
+fn unequal_lenses_still_calibrate_within_3_percent() {
+    let scn = distortion_scene(with_k1(StereoRig::paper_nominal(), -0.12, -0.18), "unequal");
+    let f = figures(&scn, &run(&scn, 2, true));
+    assert!(f.k1 < -0.06 && f.k1 > -0.18, "k1 {}", f.k1);
+    assert!(f.worst_p <= 0.03, "p off by {:.2} %", f.worst_p * 100.0);
+    assert!(f.median_mm <= 3.0, "median {} mm", f.median_mm);
+}
+
+/// No lens: k1 stays within ±0.01 and the run is what it is without the estimate (same
+/// r_pq over every frame to 0.1 mm, same p to 0.1 %).
+#[test]
+fn no_lens_keeps_k1_near_zero_and_changes_nothing() {
+    for scn in [
+        distortion_scene(StereoRig::paper_nominal(), "parallel"),
+        Scenario::paper_parallel(),
+    ] {
+        let with = figures(&scn, &run(&scn, 5, true));
+        let without = figures(&scn, &run(&scn, 5, false));
+        assert!(with.k1.abs() <= 0.01, "{}: k1 {}", scn.name, with.k1);
+        assert_eq!(with.frames, without.frames, "{}", scn.name);
+        assert!((with.median_mm - without.median_mm).abs() <= 0.1, "{}", scn.name);
+        assert!((with.p95_mm - without.p95_mm).abs() <= 0.1, "{}", scn.name);
+        assert!((with.worst_p - without.worst_p).abs() <= 0.001, "{}", scn.name);
+    }
+}
