@@ -271,6 +271,21 @@ fn validate_calibration(c: &CalibrationConfig) -> Result<(), String> {
         .positive("principal_point_prior_sigma_px", c.principal_point_prior_sigma_px)
         .positive("focal_length_prior_px", c.focal_length_prior_px)
         .positive("focal_length_prior_sigma_px", c.focal_length_prior_sigma_px)
+        .done()?;
+    let d = &c.distortion;
+    Domain::table("calibration.distortion")
+        .range("nominal_k1", d.nominal_k1, -1.0, 1.0)
+        .range("nominal_k2", d.nominal_k2, -1.0, 1.0)
+        .non_negative("k1_prior_sigma", d.k1_prior_sigma)
+        .non_negative("min_chi2", d.min_chi2)
+        .positive("max_sigma_k1", d.max_sigma_k1)
+        .count("min_stations", d.min_stations, 3, 10_000)
+        .require(
+            "k1_range",
+            d.k1_range,
+            ordered(d.k1_range) && d.k1_range[0] <= d.nominal_k1 && d.nominal_k1 <= d.k1_range[1],
+            "[low, high] with low < high around nominal_k1",
+        )
         .done()
 }
 
