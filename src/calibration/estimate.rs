@@ -172,7 +172,7 @@ fn fit_with_distortion(
     let independence = (4.0 * (data.len() + 1) as f64 / refined.rows.max(1) as f64).min(1.0);
     let sigma_k1 = (2.0 * noise2 / (curvature * independence)).sqrt();
     let chi2 = independence * (objective(&base, dc.nominal_k1) - objective(&refined, k_hat)) / noise2;
-    if !(chi2 >= dc.min_chi2) {
+    if chi2.is_nan() || chi2 < dc.min_chi2 {
         return Ok(kept_nominal(base, base_data, sigma_k1, chi2));
     }
     // ∂p/∂k1 from the two fits either side of the last Newton step.
