@@ -6,6 +6,7 @@ use std::fmt;
 use std::io::Cursor;
 
 use image::{ImageFormat, ImageReader, RgbImage};
+use serde::{Deserialize, Serialize};
 
 /// Why one image (or one frame) cannot be used: a short human reason.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -280,8 +281,8 @@ fn jpeg_sampling_supported(bytes: &[u8]) -> Result<(), String> {
 pub struct EncodeError {
     /// The format asked for.
     pub format: &'static str,
-    /// Why.
-    pub error: image::ImageError,
+    /// Why: the encoder's message.
+    pub error: String,
 }
 
 /// Encodes an image as PNG with the `image` crate's default compression (the recording
@@ -313,22 +314,59 @@ fn png_with(
             image.height(),
             image::ExtendedColorType::Rgb8,
         )
-        .map_err(|error| EncodeError { format: "PNG", error })?;
+        .map_err(|error| EncodeError {
+            format: "PNG",
+            error: error.to_string(),
+        })?;
     Ok(out)
 }
 
-/// Encodes an image as baseline JPEG at `quality` (1–100).
+/// The chroma sampling of a written JPEG.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum ChromaSampling {
+    /// 4:4:4: Cb and Cr at full resolution (the `image` crate's encoder).
+    #[serde(rename = "4:4:4")]
+    Full,
+    /// 4:2:0: Cb and Cr at half resolution in both directions, each sample the mean of
+    /// a 2×2 block (libjpeg's `h2v2_downsample`, as cameras, OpenCV and
+    /// `image_transport` write; the `jpeg-encoder` crate).
+    #[default]
+    #[serde(rename = "4:2:0")]
+    Half,
+}
+
+/// Encodes an image as baseline JPEG at `quality` (1–100) with 4:4:4 chroma sampling.
 pub fn encode_jpeg(image: &RgbImage, quality: u8) -> Result<Vec<u8>, EncodeError> {
-    use image::ImageEncoder;
+    encode_jpeg_with(image, quality, ChromaSampling::Full)
+}
+
+/// Encodes an image as baseline JPEG at `quality` (1–100) with the given chroma sampling.
+pub fn encode_jpeg_with(image: &RgbImage, quality: u8, chroma: ChromaSampling) -> Result<Vec<u8>, EncodeError> {
     let mut out = Vec::new();
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality)
-        .write_image(
-            image.as_raw(),
-            image.width(),
-            image.height(),
-            image::ExtendedColorType::Rgb8,
-        )
-        .map_err(|error| EncodeError { format: "JPEG", error })?;
+    let fail = |error: String| EncodeError { format: "JPEG", error };
+    match chroma {
+        ChromaSampling::Full => {
+            use image::ImageEncoder;
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality)
+                .write_image(
+                    image.as_raw(),
+                    image.width(),
+                    image.height(),
+                    image::ExtendedColorType::Rgb8,
+                )
+                .map_err(|e| fail(e.to_string()))?;
+        }
+        ChromaSampling::Half => {
+            use jpeg_encoder::{ChromaSubsamplingMethod, ColorType, Encoder, SamplingFactor};
+            let side = |v: u32| u16::try_from(v).map_err(|_| fail(format!("side {v} px over JPEG's 65535")));
+            let (w, h) = (side(image.width())?, side(image.height())?);
+            let mut enc = Encoder::new(&mut out, quality.clamp(1, 100));
+            enc.set_sampling_factor(SamplingFactor::R_4_2_0);
+            enc.set_chroma_subsampling_method(ChromaSubsamplingMethod::Average);
+            enc.encode(image.as_raw(), w, h, ColorType::Rgb)
+                .map_err(|e| fail(e.to_string()))?;
+        }
+    }
     Ok(out)
 }
 

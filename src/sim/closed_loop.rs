@@ -24,7 +24,7 @@ use crate::recording::{
 use crate::rig::{Camera, StereoRig};
 use crate::sim::point::Scenario;
 use crate::sim::render::{
-    ClutterConfig, ImageEncoding, LightingRamp, MarkerTruth, RenderConfig, RenderedPair, StereoRenderer,
+    ChromaSampling, ClutterConfig, ImageEncoding, LightingRamp, MarkerTruth, RenderConfig, RenderedPair, StereoRenderer,
 };
 use crate::sim::rng::SimRng;
 use crate::summary::SimulationSummary;
@@ -133,7 +133,10 @@ impl RenderScenario {
                         spatial_amplitude: 0.2,
                         ..LightingRamp::default()
                     },
-                    encoding: ImageEncoding::Jpeg { quality: 85 },
+                    encoding: ImageEncoding::Jpeg {
+                        quality: 85,
+                        chroma: ChromaSampling::Half,
+                    },
                     ..RenderConfig::default()
                 };
                 Some(Self {

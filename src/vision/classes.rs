@@ -226,6 +226,9 @@ pub struct VisionConfig {
     /// Weight boundary pixels by their estimated fractional membership (soft-edge
     /// centroid). Default true; false gives the plain binary-mask centroid.
     pub soft_edges: bool,
+    /// How a boundary pixel's membership is unmixed (with `soft_edges`). Default
+    /// [`EdgeUnmixing::Auto`].
+    pub edge_unmixing: EdgeUnmixing,
     /// The `[vision.target]` and `[vision.end_effector]` tables as the file gave them
     /// (empty by default): laid over another colour's preset when a recording names one.
     #[serde(skip)]
@@ -243,6 +246,7 @@ impl Default for VisionConfig {
             ambiguity_ratio: 0.5,
             border_margin_px: 2,
             soft_edges: true,
+            edge_unmixing: EdgeUnmixing::Auto,
             tables: MarkerTables::default(),
         }
     }
@@ -288,6 +292,22 @@ impl VisionConfig {
     }
 }
 
+/// How the soft-edge centroid unmixes a boundary pixel into marker and background
+/// (`edge_unmixing` in `[vision]`: "auto", "rgb" or "luma").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EdgeUnmixing {
+    /// Luma where the marker's chroma looks subsampled (4:2:0 JPEG) and its luma
+    /// contrast allows, RGB elsewhere; the test is made per marker and view.
+    #[default]
+    Auto,
+    /// RGB everywhere (two colours and a free shading factor): right for full-resolution
+    /// chroma.
+    Rgb,
+    /// Luma wherever its contrast allows: for images known to have subsampled chroma.
+    Luma,
+}
+
 /// The `[vision]` table as a file gives it; [`VisionConfig`] is made from it, keeping the
 /// marker tables.
 #[derive(Deserialize)]
@@ -301,6 +321,7 @@ struct VisionFile {
     ambiguity_ratio: f64,
     border_margin_px: u32,
     soft_edges: bool,
+    edge_unmixing: EdgeUnmixing,
 }
 
 impl Default for VisionFile {
@@ -315,6 +336,7 @@ impl Default for VisionFile {
             ambiguity_ratio: d.ambiguity_ratio,
             border_margin_px: d.border_margin_px,
             soft_edges: d.soft_edges,
+            edge_unmixing: d.edge_unmixing,
         }
     }
 }
@@ -331,6 +353,7 @@ impl From<VisionFile> for VisionConfig {
             ambiguity_ratio: f.ambiguity_ratio,
             border_margin_px: f.border_margin_px,
             soft_edges: f.soft_edges,
+            edge_unmixing: f.edge_unmixing,
             tables: MarkerTables {
                 target: f.target,
                 end_effector: f.end_effector,

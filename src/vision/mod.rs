@@ -50,7 +50,8 @@ mod select;
 mod tests;
 
 pub use classes::{
-    ColorClass, ColorClassTable, MARKER_COLOURS, MarkerColourError, MarkerTables, VisionConfig, class_mask, classify,
+    ColorClass, ColorClassTable, EdgeUnmixing, MARKER_COLOURS, MarkerColourError, MarkerTables, VisionConfig,
+    class_mask, classify,
 };
 #[cfg(any(test, feature = "bench-internals"))]
 pub use reference::{detect_both_reference, segment_only};

@@ -3,13 +3,25 @@
 //! each pixel (pure inside, pure outside, or on the one-pixel band either side of the
 //! boundary), the fractional membership of the band pixels by two-colour unmixing, and
 //! the weighted (soft-edge) centroid, area, bounding box and roundness.
+//!
+//! Subsampled chroma (4:2:0 JPEG, what cameras write): Cb and Cr carry half the
+//! resolution of the luma Y, and any decoder's upsampling (zune-jpeg's centred
+//! "fancy" triangle filter, or replication) spreads the marker's chroma over a
+//! transition 3–4 px wide whose shape depends on the phase of the 2×2 chroma grid
+//! against the edge. Unmixing in RGB then moves the centroid by up to a quarter pixel,
+//! differently in the two views (a disparity bias, so a depth bias). The window tells
+//! it by itself: on band pixels where both the luma and the chroma of marker and
+//! background differ, the chroma transition is much fuzzier than the luma one
+//! ([`chroma_is_subsampled`]). Then the membership of a band pixel is unmixed on luma
+//! alone, which subsampling does not touch, wherever the luma contrast is enough;
+//! elsewhere (weak luma contrast, or full-resolution chroma) the RGB unmixing stands.
 
 use std::ops::RangeInclusive;
 
 use image::RgbImage;
 
 use super::Blob;
-use super::classes::{IntClass, VisionConfig};
+use super::classes::{EdgeUnmixing, IntClass, VisionConfig};
 use super::labelling::{CompSource, Moments, roundness_from_cov};
 use crate::model::PixelUv;
 
@@ -32,6 +44,50 @@ const BAND_IN: u8 = 2;
 /// Kind of a window pixel: inside, with no outside 8-neighbour.
 const PURE_IN: u8 = 3;
 
+/// Least luma contrast between a band pixel's marker and background colours, grey
+/// levels, for luma unmixing: the luma noise (σ ≈ 1.3 for σ = 2 per channel, plus about
+/// as much from q85 quantisation) is then at most ≈ 0.1 of the contrast per pixel.
+const MIN_LUMA_CONTRAST: f64 = 20.0;
+
+/// Least chroma contrast (‖ΔCb, ΔCr‖, levels) for a band pixel to count in the test of
+/// subsampled chroma.
+const MIN_CHROMA_CONTRAST: f64 = 20.0;
+
+/// Band pixels with both contrasts needed before the test of subsampled chroma decides.
+const MIN_TEST_PIXELS: usize = 12;
+
+/// Pure-inside pixels needed before the noise test decides.
+const MIN_INTERIOR_PIXELS: usize = 24;
+
+/// Least median luma roughness (|ΔΔY|, grey levels) for the noise test.
+const MIN_LUMA_ROUGHNESS: f64 = 0.5;
+
+/// Chroma roughness over luma roughness at or above which chroma noise is taken as
+/// independent per pixel (see [`chroma_noise_is_white`]): between the JPEG windows'
+/// ≤ 1.15 (4:2:0) and the lossless ones' ≥ 1.31 seen on the rendered markers.
+const WHITE_CHROMA_NOISE_RATIO: f64 = 1.25;
+
+/// Chroma fuzz over luma fuzz above which the chroma is taken as subsampled. On the
+/// rendered markers (seed 0, `cluttered-jpeg`) the ratio was 1.0–2.06 with PNG, 1.1–2.2
+/// with 4:4:4 q85 JPEG (the red mark's shaded rim raises it) and 2.1–3.5 with 4:2:0 q85:
+/// a 2×2 box mean upsampled by a triangle filter turns a one-pixel chroma step into
+/// ramps of 0.125–0.375 per pixel.
+const FUZZ_RATIO_SUBSAMPLED: f64 = 2.1;
+
+/// JPEG's luma Y of an RGB pixel (ITU-R BT.601 weights, as JFIF), grey levels.
+fn luma(p: [u8; 3]) -> f64 {
+    0.299 * p[0] as f64 + 0.587 * p[1] as f64 + 0.114 * p[2] as f64
+}
+
+/// JPEG's chroma (Cb, Cr) of an RGB pixel (JFIF), levels about 0.
+fn chroma(p: [u8; 3]) -> [f64; 2] {
+    let (r, g, b) = (p[0] as f64, p[1] as f64, p[2] as f64);
+    [
+        -0.168736 * r - 0.331264 * g + 0.5 * b,
+        0.5 * r - 0.418688 * g - 0.081312 * b,
+    ]
+}
+
 /// Hole filling and soft-edge centroid of one component.
 pub(super) fn refine(
     image: &RgbImage,
@@ -47,7 +103,15 @@ pub(super) fn refine(
     let px = window_pixels(image, &win);
     let strength: Vec<i32> = px.iter().map(|&p| class.strength(p)).collect();
     let kind = pixel_kinds(&win, &inside);
-    let edge = SoftEdge::new(&win, &inside, &kind, &px, &strength);
+    let mut edge = SoftEdge::new(&win, &inside, &kind, &px, &strength);
+    edge.luma_unmixing = cfg.soft_edges
+        && match cfg.edge_unmixing {
+            EdgeUnmixing::Rgb => false,
+            EdgeUnmixing::Luma => true,
+            EdgeUnmixing::Auto => {
+                !chroma_noise_is_white(&win, &kind, &edge) && chroma_is_subsampled(&win, &kind, &edge)
+            }
+        };
     measure(&win, &kind, &edge, cfg.soft_edges)
 }
 
@@ -231,6 +295,10 @@ fn pixel_kinds(win: &Window, inside: &[u8]) -> Vec<u8> {
 /// neighbourhood, taken as the marker's colour up to an unknown shading factor (hence
 /// the free β), and c_out the weakest pure-outside pixel of the same neighbourhood (the
 /// local background, or the other marker where they touch). α is clamped to [0, 1].
+///
+/// With `luma_unmixing` (subsampled chroma), α = (Y − Y_out)/(Y_in − Y_out) on luma
+/// alone where |Y_in − Y_out| ≥ [`MIN_LUMA_CONTRAST`] (β = α: the shading of the rim is
+/// taken as c_in's), the RGB model elsewhere.
 struct SoftEdge<'a> {
     win: &'a Window,
     inside: &'a [u8],
@@ -242,6 +310,8 @@ struct SoftEdge<'a> {
     in_s: Vec<i32>,
     /// Candidate strengths for c_out: of the pure-outside pixels (i32::MAX elsewhere).
     out_s: Vec<i32>,
+    /// Whether band pixels are unmixed on luma where its contrast allows.
+    luma_unmixing: bool,
 }
 
 impl<'a> SoftEdge<'a> {
@@ -265,14 +335,15 @@ impl<'a> SoftEdge<'a> {
             strength,
             in_s,
             out_s,
+            luma_unmixing: false,
         }
     }
 
-    /// α of the band pixel (x, y) by unmixing; `None` when its neighbourhood lacks a pure
-    /// pixel of either kind or the two colours are nearly parallel.
-    fn alpha(&self, x: u32, y: u32) -> Option<f64> {
+    /// The window indices of c_in and c_out for the band pixel (x, y): the first
+    /// strongest pure-inside / weakest pure-outside pixel in raster order over the
+    /// clamped 5×5; `None` when either kind is missing.
+    fn references(&self, x: u32, y: u32) -> Option<(usize, usize)> {
         let win = self.win;
-        // The first strongest / weakest in raster order over the clamped 5×5.
         let (mut best_in, mut c_in) = (i32::MIN, None);
         let (mut best_out, mut c_out) = (i32::MAX, None);
         let cols = win.cols_around(x);
@@ -294,20 +365,21 @@ impl<'a> SoftEdge<'a> {
                 }
             }
         }
-        let ci = self.px[c_in?];
-        let co = self.px[c_out?];
-        let p = self.px[win.idx(x, y)];
-        let f = |c: [u8; 3]| [c[0] as f64, c[1] as f64, c[2] as f64];
-        let (c, o, p) = (f(ci), f(co), f(p));
-        let dot = |a: &[f64; 3], b: &[f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-        let (cc, co_, oo) = (dot(&c, &c), dot(&c, &o), dot(&o, &o));
-        let det = cc * oo - co_ * co_;
-        // The two colours must not be (nearly) parallel: sin² of their angle ≥ 0.05.
-        if det.is_nan() || det <= 0.05 * cc * oo {
-            return None;
+        Some((c_in?, c_out?))
+    }
+
+    /// α of the band pixel (x, y) by unmixing; `None` when its neighbourhood lacks a pure
+    /// pixel of either kind or the two colours are nearly parallel.
+    fn alpha(&self, x: u32, y: u32) -> Option<f64> {
+        let (i_in, i_out) = self.references(x, y)?;
+        let (ci, co) = (self.px[i_in], self.px[i_out]);
+        let p = self.px[self.win.idx(x, y)];
+        if self.luma_unmixing
+            && let Some(a) = luma_alpha(ci, co, p)
+        {
+            return Some(a);
         }
-        let gamma = (cc * dot(&o, &p) - co_ * dot(&c, &p)) / det;
-        Some((1.0 - gamma).clamp(0.0, 1.0))
+        rgb_unmix(ci, co, p).map(|(_, a)| a.clamp(0.0, 1.0))
     }
 
     /// The fallback when a band pixel has no pure pixel of one kind nearby: the class
@@ -324,6 +396,108 @@ impl<'a> SoftEdge<'a> {
         }
         (sref > 0).then(|| (self.strength[win.idx(x, y)] as f64 / sref as f64).clamp(0.0, 1.0))
     }
+}
+
+/// The least-squares (β, α) of `p` ≈ β·c_in + (1 − α)·c_out in RGB, unclamped; `None`
+/// when the two colours are nearly parallel (sin² of their angle under 0.05).
+fn rgb_unmix(c_in: [u8; 3], c_out: [u8; 3], p: [u8; 3]) -> Option<(f64, f64)> {
+    let f = |c: [u8; 3]| [c[0] as f64, c[1] as f64, c[2] as f64];
+    let (c, o, p) = (f(c_in), f(c_out), f(p));
+    let dot = |a: &[f64; 3], b: &[f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let (cc, co, oo) = (dot(&c, &c), dot(&c, &o), dot(&o, &o));
+    let det = cc * oo - co * co;
+    if det.is_nan() || det <= 0.05 * cc * oo {
+        return None;
+    }
+    let beta = (oo * dot(&c, &p) - co * dot(&o, &p)) / det;
+    let gamma = (cc * dot(&o, &p) - co * dot(&c, &p)) / det;
+    Some((beta, 1.0 - gamma))
+}
+
+/// α of `p` between `c_in` and `c_out` on luma alone, clamped to [0, 1]; `None` when
+/// their luma contrast is under [`MIN_LUMA_CONTRAST`].
+fn luma_alpha(c_in: [u8; 3], c_out: [u8; 3], p: [u8; 3]) -> Option<f64> {
+    let (yi, yo) = (luma(c_in), luma(c_out));
+    ((yi - yo).abs() >= MIN_LUMA_CONTRAST).then(|| ((luma(p) - yo) / (yi - yo)).clamp(0.0, 1.0))
+}
+
+/// α of `p` between `c_in` and `c_out` on chroma alone (the projection of its (Cb, Cr)
+/// on the segment between theirs), clamped to [0, 1]; `None` when their chroma contrast
+/// is under [`MIN_CHROMA_CONTRAST`].
+fn chroma_alpha(c_in: [u8; 3], c_out: [u8; 3], p: [u8; 3]) -> Option<f64> {
+    let (ci, co, cp) = (chroma(c_in), chroma(c_out), chroma(p));
+    let d = [ci[0] - co[0], ci[1] - co[1]];
+    let dd = d[0] * d[0] + d[1] * d[1];
+    (dd >= MIN_CHROMA_CONTRAST * MIN_CHROMA_CONTRAST)
+        .then(|| (((cp[0] - co[0]) * d[0] + (cp[1] - co[1]) * d[1]) / dd).clamp(0.0, 1.0))
+}
+
+/// Whether the window's chroma has a lower resolution than its luma (4:2:0 or 4:2:2
+/// JPEG): over the band pixels (holes apart) whose marker and background differ in
+/// both luma and chroma, the fuzz Σ 4α(1 − α) of the chroma memberships exceeds
+/// [`FUZZ_RATIO_SUBSAMPLED`] times that of the luma ones. Noise raises the luma fuzz,
+/// so a noisy or low-contrast window keeps the RGB unmixing; too few such pixels
+/// (under [`MIN_TEST_PIXELS`]) say no.
+fn chroma_is_subsampled(win: &Window, kind: &[u8], edge: &SoftEdge<'_>) -> bool {
+    let (mut fuzz_y, mut fuzz_c, mut n) = (0.0f64, 0.0f64, 0usize);
+    for y in win.y0..=win.y1 {
+        for x in win.x0..=win.x1 {
+            let i = win.idx(x, y);
+            if !(kind[i] == BAND_IN || kind[i] == BAND_OUT) || edge.inside[i] == HOLE {
+                continue;
+            }
+            let Some((i_in, i_out)) = edge.references(x, y) else {
+                continue;
+            };
+            let (ci, co, p) = (edge.px[i_in], edge.px[i_out], edge.px[i]);
+            if let (Some(ay), Some(ac)) = (luma_alpha(ci, co, p), chroma_alpha(ci, co, p)) {
+                fuzz_y += 4.0 * ay * (1.0 - ay);
+                fuzz_c += 4.0 * ac * (1.0 - ac);
+                n += 1;
+            }
+        }
+    }
+    n >= MIN_TEST_PIXELS && fuzz_c > FUZZ_RATIO_SUBSAMPLED * fuzz_y
+}
+
+/// Whether the marker's interior carries sensor noise independent per pixel in chroma
+/// as in luma (a lossless image straight from a renderer or a 3-chip camera): along the
+/// rows of pure-inside component pixels, the median of the second difference's
+/// magnitude in chroma ‖ΔΔ(Cb, Cr)‖ is at least [`WHITE_CHROMA_NOISE_RATIO`] times that
+/// in luma |ΔΔY|.
+///
+/// Noise independent per pixel and channel gives a ratio near 1.65 (σ_Y ≈ 0.67σ,
+/// σ_Cb ≈ σ_Cr ≈ 0.64σ; the medians of a half-normal and of a Rayleigh law). JPEG
+/// coding smooths chroma more than luma: 0.6–1.3 on the rendered markers at q85, 4:4:4
+/// or 4:2:0. Such a window keeps the RGB unmixing whatever [`chroma_is_subsampled`]
+/// says; a window too small (under [`MIN_INTERIOR_PIXELS`]) or without luma noise (a
+/// median under [`MIN_LUMA_ROUGHNESS`]) leaves the decision to it.
+fn chroma_noise_is_white(win: &Window, kind: &[u8], edge: &SoftEdge<'_>) -> bool {
+    let interior = |i: usize| kind[i] == PURE_OUT;
+    let (mut dy, mut dc) = (Vec::new(), Vec::new());
+    for r in 0..win.wh {
+        for c in 1..win.ww.saturating_sub(1) {
+            let i = r * win.ww + c;
+            if !(interior(i - 1) && interior(i) && interior(i + 1)) {
+                continue;
+            }
+            let (a, b, d) = (edge.px[i - 1], edge.px[i], edge.px[i + 1]);
+            dy.push((luma(a) - 2.0 * luma(b) + luma(d)).abs());
+            let (ca, cb, cd) = (chroma(a), chroma(b), chroma(d));
+            dc.push((ca[0] - 2.0 * cb[0] + cd[0]).hypot(ca[1] - 2.0 * cb[1] + cd[1]));
+        }
+    }
+    if dy.len() < MIN_INTERIOR_PIXELS {
+        return false;
+    }
+    let (my, mc) = (median(&mut dy), median(&mut dc));
+    my >= MIN_LUMA_ROUGHNESS && mc >= WHITE_CHROMA_NOISE_RATIO * my
+}
+
+/// The median of a non-empty slice (reordered).
+fn median(v: &mut [f64]) -> f64 {
+    let mid = v.len() / 2;
+    *v.select_nth_unstable_by(mid, f64::total_cmp).1
 }
 
 /// The blob over the window: area, bounding box and roundness of the filled mask

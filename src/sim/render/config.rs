@@ -4,6 +4,8 @@
 
 use serde::{Deserialize, Serialize};
 
+pub use crate::codec::ChromaSampling;
+
 /// Appearance of one marker sphere. In a configuration file both fields must be given
 /// when the table is (the two markers have different defaults).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -135,10 +137,14 @@ pub enum ImageEncoding {
     /// Lossless PNG.
     #[default]
     Png,
-    /// Baseline JPEG (the `image` crate's encoder, 4:2:0 chroma subsampling).
+    /// Baseline JPEG ([`crate::codec::encode_jpeg_with`]).
     Jpeg {
         /// Quality 1–100.
         quality: u8,
+        /// Chroma sampling: `"4:2:0"` (the default: what cameras and `image_transport`
+        /// write, so the front end is tested on it) or `"4:4:4"`.
+        #[serde(default)]
+        chroma: ChromaSampling,
     },
 }
 
@@ -259,7 +265,7 @@ pub(super) fn validate(c: &RenderConfig) -> Result<(), RenderError> {
     if !(1..=16).contains(&c.supersample) {
         return bad("supersample must be 1..=16");
     }
-    if let ImageEncoding::Jpeg { quality } = c.encoding
+    if let ImageEncoding::Jpeg { quality, .. } = c.encoding
         && !(1..=100).contains(&quality)
     {
         return bad("JPEG quality must be 1..=100");

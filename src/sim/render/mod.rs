@@ -33,7 +33,8 @@ use nalgebra::Vector3;
 
 use self::config::validate;
 pub use self::config::{
-    BackgroundStyle, ClutterConfig, ImageEncoding, LightStyle, LightingRamp, RenderConfig, RenderError, SphereStyle,
+    BackgroundStyle, ChromaSampling, ClutterConfig, ImageEncoding, LightStyle, LightingRamp, RenderConfig, RenderError,
+    SphereStyle,
 };
 use self::scene::{CameraRaster, prepare_sphere};
 use self::truth::marker_truth;
@@ -192,7 +193,7 @@ impl StereoRenderer {
 pub fn encode_image(image: &RgbImage, encoding: ImageEncoding) -> Vec<u8> {
     let result = match encoding {
         ImageEncoding::Png => crate::codec::encode_png(image),
-        ImageEncoding::Jpeg { quality } => crate::codec::encode_jpeg(image, quality),
+        ImageEncoding::Jpeg { quality, chroma } => crate::codec::encode_jpeg_with(image, quality, chroma),
     };
     // In-memory encoding of an 8-bit RGB buffer whose size matches its dimensions cannot
     // fail for the sizes `validate` admits (1..=8192, within JPEG's limit of 65535).

@@ -268,7 +268,10 @@ fn same_seed_same_bytes() {
 fn jpeg_round_trip() {
     let rig = StereoRig::paper_nominal();
     let cfg = RenderConfig {
-        encoding: ImageEncoding::Jpeg { quality: 90 },
+        encoding: ImageEncoding::Jpeg {
+            quality: 90,
+            chroma: ChromaSampling::Full,
+        },
         ..busy_config()
     };
     let mut r = StereoRenderer::new(&rig, cfg, 3).unwrap();
@@ -385,7 +388,13 @@ fn config_defaults_fill_missing_fields() {
     let cfg: RenderConfig =
         toml::from_str("width = 320\nnoise_sigma = 0.5\n[encoding]\nformat = \"jpeg\"\nquality = 85\n").unwrap();
     assert_eq!((cfg.width, cfg.height), (320, 480));
-    assert_eq!(cfg.encoding, ImageEncoding::Jpeg { quality: 85 });
+    assert_eq!(
+        cfg.encoding,
+        ImageEncoding::Jpeg {
+            quality: 85,
+            chroma: ChromaSampling::Half
+        }
+    );
     assert_eq!(cfg.target, RenderConfig::default().target);
     let json = serde_json::to_string(&RenderConfig::default()).unwrap();
     assert_eq!(
