@@ -398,6 +398,48 @@ mod tests {
         );
     }
 
+    /// The SOF0 component table of a baseline JPEG: (id, sampling byte HhVv) per component.
+    fn sof0_sampling(bytes: &[u8]) -> Vec<(u8, u8)> {
+        let sof = (0..bytes.len() - 1)
+            .find(|&i| bytes[i] == 0xFF && bytes[i + 1] == 0xC0)
+            .expect("SOF0");
+        let n = bytes[sof + 9] as usize;
+        (0..n)
+            .map(|k| (bytes[sof + 10 + 3 * k], bytes[sof + 11 + 3 * k]))
+            .collect()
+    }
+
+    #[test]
+    fn the_4_2_0_encoder_writes_luma_2x2_and_chroma_1x1_and_decodes_to_the_same_size() {
+        let img = RgbImage::from_fn(37, 21, |x, y| image::Rgb([(7 * x) as u8, (11 * y) as u8, 90]));
+        let half = encode_jpeg_with(&img, 85, ChromaSampling::Half).expect("encodes");
+        let sampling: Vec<u8> = sof0_sampling(&half).iter().map(|&(_, s)| s).collect();
+        assert_eq!(sampling, vec![0x22, 0x11, 0x11], "Y 2×2, Cb and Cr 1×1");
+        let full = encode_jpeg_with(&img, 85, ChromaSampling::Full).expect("encodes");
+        assert!(
+            sof0_sampling(&full)
+                .iter()
+                .all(|&(_, s)| s == sof0_sampling(&full)[0].1)
+        );
+        let source = EncodedImage::Compressed {
+            format: CompressedFormat::Jpeg,
+            bytes: half,
+            source: "x.jpg".into(),
+        };
+        let back = decode_image(&source, &Limits::default()).expect("decodes");
+        assert_eq!(back.dimensions(), (37, 21));
+        // A flat colour survives 4:2:0 q85 within a few levels.
+        let flat = RgbImage::from_pixel(32, 32, image::Rgb([210, 35, 30]));
+        let source = EncodedImage::Compressed {
+            format: CompressedFormat::Jpeg,
+            bytes: encode_jpeg_with(&flat, 85, ChromaSampling::Half).expect("encodes"),
+            source: "flat.jpg".into(),
+        };
+        let back = decode_image(&source, &Limits::default()).expect("decodes");
+        let p = back.get_pixel(16, 16).0;
+        assert!(p.iter().zip([210u8, 35, 30]).all(|(&a, b)| a.abs_diff(b) <= 4), "{p:?}");
+    }
+
     #[test]
     fn a_cut_jpeg_is_a_one_line_issue() {
         let img = RgbImage::from_pixel(16, 16, image::Rgb([200, 30, 30]));

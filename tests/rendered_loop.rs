@@ -93,3 +93,31 @@ fn a_recorded_run_replays_to_the_same_per_frame_estimates() {
         assert_eq!(a.calibration, b.calibration);
     }
 }
+
+#[test]
+fn cluttered_4_2_0_jpeg_keeps_centroids_and_r_pq_unbiased() {
+    // `cluttered-jpeg` writes 4:2:0 q85 (2×2 chroma, what cameras write) with six
+    // distractors and a ±20 % lighting ramp. The bars: centroid error median
+    // ≤ 0.15 px for each marker, r_pq error median ≤ 2 mm over every frame with an
+    // estimate. Measured (seeds 0 and 1): centroids 0.11 / 0.10 px, r_pq 1.1–1.4 mm;
+    // the RGB unmixing gave 0.27 / 0.15 px and 1.9–2.9 mm.
+    use stereoservo::evaluate::evaluate;
+    use stereoservo::sim::render::{ChromaSampling, ImageEncoding};
+    let scn = RenderScenario::by_name("cluttered-jpeg").expect("scenario");
+    assert_eq!(
+        scn.render.encoding,
+        ImageEncoding::Jpeg {
+            quality: 85,
+            chroma: ChromaSampling::Half
+        }
+    );
+    let r = run("cluttered-jpeg", 2, None);
+    let s = &r.simulation;
+    assert!(s.converged && s.steps <= 12, "{s:?}");
+    let ev = evaluate(&r.report.summary, &r.truth, PRE_GRASP_R_STAR_MM);
+    let (p, q) = (ev.centroids.target.median, ev.centroids.end_effector.median);
+    assert!(p.is_some_and(|m| m <= 0.15), "target centroid median {p:?} px");
+    assert!(q.is_some_and(|m| m <= 0.15), "end-effector centroid median {q:?} px");
+    let rpq = ev.r_pq.norm_mm.median;
+    assert!(rpq.is_some_and(|m| m <= 2.0), "r_pq median {rpq:?} mm");
+}

@@ -813,3 +813,55 @@ fn reciprocal_hue_matches_integer_division() {
         }
     }
 }
+
+/// The centroid error (u, v) of a red and a yellow sphere at the sub-pixel offsets
+/// k/4 px (k = 0..8, both phases of the 2×2 chroma grid, along u and along v at once),
+/// radius `r`, after a round trip through the renderer's 4:2:0 q85 encoder and the
+/// pipeline's decoder.
+fn errors_420(cfg: &VisionConfig, r: f64) -> Vec<(f64, f64)> {
+    let bg = background(11);
+    let mut errs = Vec::new();
+    for (base, class) in [(RED, ColorClass::red()), (YELLOW, ColorClass::yellow())] {
+        for k in 0..8 {
+            let (cx, cy) = (301.0 + k as f64 / 4.0, 203.0 + k as f64 / 4.0);
+            let mut img = bg.clone();
+            paint_sphere(&mut img, cx, cy, r, &base);
+            let bytes = crate::codec::encode_jpeg_with(&img, 85, crate::codec::ChromaSampling::Half).expect("encodes");
+            let img = image::load_from_memory_with_format(&bytes, image::ImageFormat::Jpeg)
+                .expect("decodes")
+                .to_rgb8();
+            let b = detect_marker(&img, &class, cfg).expect("found");
+            errs.push((b.centroid.u - cx, b.centroid.v - cy));
+        }
+    }
+    errs
+}
+
+/// Under 4:2:0 the error of a centroid depends on the phase of the chroma grid against
+/// the disc, so two views of one mark disagree: a disparity bias, hence a depth bias
+/// (10 mm per px of disparity at 1 m on the paper's rig: Z²/(f·b) = 1000²/(800·120)).
+/// The bars (r_pq median 2 mm, centroid median 0.15 px) leave ≈ 0.15 px of
+/// phase-dependent error to the front end. Over radii 10–24 px the RGB unmixing's
+/// worst error is 0.39–0.46 px (the yellow ball) and its spread over the phases up to
+/// 0.28 px; the luma unmixing must keep every error under 0.2 px and each coordinate's
+/// spread (max − min over the phases) under 0.16 px (measured: worst 0.08–0.19 px,
+/// spread ≤ 0.154 px, the yellow ball along u: its shaded rim, which luma alone cannot
+/// tell from coverage).
+#[test]
+fn centroids_under_420_jpeg_do_not_depend_on_the_chroma_grid_phase() {
+    let cfg = VisionConfig::default();
+    assert_eq!(cfg.edge_unmixing, EdgeUnmixing::Auto);
+    for r in [10.3, 16.6, 24.1] {
+        let errs = errors_420(&cfg, r);
+        for (half, name) in errs.chunks(8).zip(["red", "yellow"]) {
+            let range = |f: fn(&(f64, f64)) -> f64| {
+                let v: Vec<f64> = half.iter().map(f).collect();
+                v.iter().cloned().fold(f64::MIN, f64::max) - v.iter().cloned().fold(f64::MAX, f64::min)
+            };
+            let (su, sv) = (range(|e| e.0), range(|e| e.1));
+            let worst = half.iter().map(|e| e.0.hypot(e.1)).fold(0.0, f64::max);
+            assert!(su <= 0.16 && sv <= 0.16, "{name} r {r}: spread ({su:.3}, {sv:.3}) px");
+            assert!(worst <= 0.2, "{name} r {r}: error up to {worst:.3} px");
+        }
+    }
+}
