@@ -32,7 +32,7 @@ use stereoservo::model::{MarkerPixels, estimate_r_pq_rig_mm};
 use stereoservo::recording::{CompressedFormat, EncodedImage, RecordingMeta, decode_image};
 use stereoservo::rig::StereoRig;
 use stereoservo::sim::point::Scenario;
-use stereoservo::sim::render::{ImageEncoding, RenderConfig, encode_image};
+use stereoservo::sim::render::{ChromaSampling, ImageEncoding, RenderConfig, encode_image};
 use stereoservo::sim::rng::SimRng;
 use stereoservo::vision::{VisionConfig, class_mask, detect_both_reference, detect_markers, segment_only};
 
@@ -52,7 +52,14 @@ fn decode_pair(c: &mut Criterion) {
     let mut g = c.benchmark_group("decode_pair");
     for (name, enc, format) in [
         ("png", ImageEncoding::Png, CompressedFormat::Png),
-        ("jpeg_q90", ImageEncoding::Jpeg { quality: 90 }, CompressedFormat::Jpeg),
+        (
+            "jpeg_q90",
+            ImageEncoding::Jpeg {
+                quality: 90,
+                chroma: ChromaSampling::Full,
+            },
+            CompressedFormat::Jpeg,
+        ),
     ] {
         let l = encoded(encode_image(&pair.left, enc), format);
         let rt = encoded(encode_image(&pair.right, enc), format);

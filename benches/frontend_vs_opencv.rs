@@ -24,7 +24,7 @@ use stereoservo::recording::{
     DirectoryWriter, EncodedFrame, FRAME_RATE_HZ, RecordingEvent, RecordingMeta, decode_image, open_recording,
 };
 use stereoservo::sim::point::Scenario;
-use stereoservo::sim::render::{ImageEncoding, RenderConfig};
+use stereoservo::sim::render::{ChromaSampling, ImageEncoding, RenderConfig};
 use stereoservo::vision::{Blob, MarkerError, VisionConfig, detect_both, detect_both_reference, segment_only};
 
 fn arg_value(args: &[String], name: &str) -> Option<String> {
@@ -56,7 +56,10 @@ fn min_ms<T>(k: usize, mut f: impl FnMut() -> T) -> (f64, T) {
 fn make_recording(dir: &Path, frames: usize, jpeg: Option<u8>, truth_out: Option<&Path>) -> Result<()> {
     let scn = Scenario::paper();
     let encoding = match jpeg {
-        Some(quality) => ImageEncoding::Jpeg { quality },
+        Some(quality) => ImageEncoding::Jpeg {
+            quality,
+            chroma: ChromaSampling::Full,
+        },
         None => ImageEncoding::Png,
     };
     let config = RenderConfig {
