@@ -24,7 +24,8 @@ use crate::recording::{
 use crate::rig::{Camera, StereoRig};
 use crate::sim::point::Scenario;
 use crate::sim::render::{
-    ClutterConfig, ImageEncoding, LightingRamp, MarkerTruth, RenderConfig, RenderedPair, StereoRenderer,
+    BUNDLED_PHOTOS, ClutterConfig, ImageEncoding, LightingRamp, MarkerTruth, PhotoBackground, RenderConfig,
+    RenderedPair, StereoRenderer,
 };
 use crate::sim::rng::SimRng;
 use crate::summary::SimulationSummary;
@@ -52,7 +53,7 @@ pub const PRE_GRASP_EXCITATION_MM: f64 = 40.0;
 pub const PRE_GRASP_R_STAR_MM: [f64; 3] = [0.0, 110.0, 0.0];
 
 /// The names of the rendered scenarios.
-pub const SCENARIO_NAMES: [&str; 4] = ["paper", "second-rig", "distortion", "cluttered-jpeg"];
+pub const SCENARIO_NAMES: [&str; 5] = ["paper", "second-rig", "distortion", "cluttered-jpeg", "photo"];
 
 impl RenderScenario {
     /// The scenario with its frames' look replaced by `render` when given (a
@@ -64,7 +65,9 @@ impl RenderScenario {
         self
     }
 
-    /// A scenario by name: `paper`, `second-rig`, `distortion` or `cluttered-jpeg`.
+    /// A scenario by name: `paper`, `second-rig`, `distortion`, `cluttered-jpeg`, or
+    /// `photo` (the paper's geometry over the bundled photograph `astronaut`; `photo-NAME`
+    /// for another of [`crate::sim::render::BUNDLED_PHOTOS`]).
     pub fn by_name(name: &str) -> Option<Self> {
         let paper = Scenario::paper();
         let base = |scene: Scenario| Self {
@@ -146,8 +149,35 @@ impl RenderScenario {
                     ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
                 })
             }
-            _ => None,
+            _ => Self::photo(name.strip_prefix("photo")?),
         }
+    }
+
+    /// The paper's geometry over a bundled photograph: `""` (astronaut) or `-NAME`. The
+    /// photographs hold large red, orange and yellow regions, some touching the border,
+    /// some not round, some small and round-ish; the markers' paths stay clear of them.
+    fn photo(suffix: &str) -> Option<Self> {
+        let name = match suffix {
+            "" => "astronaut",
+            s => s.strip_prefix('-')?,
+        };
+        BUNDLED_PHOTOS.iter().find(|(n, _)| *n == name)?;
+        let render = RenderConfig {
+            photo: Some(PhotoBackground {
+                image: name.into(),
+                ..PhotoBackground::default()
+            }),
+            ..RenderConfig::default()
+        };
+        Some(Self {
+            scene: Scenario {
+                name: format!("photo-{name}"),
+                ..Scenario::paper()
+            },
+            render,
+            r_star_rig_mm: PRE_GRASP_R_STAR_MM,
+            ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
+        })
     }
 }
 

@@ -46,6 +46,7 @@ mod prefilter;
 mod reference;
 mod refine;
 mod select;
+mod stereo;
 #[cfg(test)]
 mod tests;
 
@@ -56,7 +57,8 @@ pub use classes::{
 pub use reference::{detect_both_reference, segment_only};
 
 use labelling::{CompSource, segment};
-use select::select;
+use select::{candidates, select};
+pub use stereo::{MAX_NEGATIVE_DISPARITY_PX, MAX_RADIUS_RATIO, MAX_ROW_OFFSET_PX};
 
 /// One detected marker blob.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -108,11 +110,25 @@ pub enum MarkerError {
     /// The marker's blob reaches the image border (within the margin).
     #[error("clipped by the image border")]
     Clipped,
-    /// Two or more candidates of similar size.
+    /// Two or more round candidates of similar size that the stereo pairing cannot
+    /// tell apart.
     #[error("ambiguous ({candidates} candidates)")]
     Ambiguous {
         /// Number of candidates whose area is within the ambiguity ratio of the best.
         candidates: usize,
+    },
+    /// The marker's blob is not round and touches a blob of the other marker: partly
+    /// hidden by it.
+    #[error("occluded by the other marker")]
+    Occluded,
+    /// Both views hold round candidates, but no left one and right one can be the same
+    /// sphere (rows, radii or disparity disagree; see [`MAX_ROW_OFFSET_PX`]).
+    #[error("no stereo match (best candidates {row_offset_px:.0} px apart in rows, radius ratio {radius_ratio:.2})")]
+    NoStereoMatch {
+        /// |v_left − v_right| of the best candidate of each view, pixels.
+        row_offset_px: f64,
+        /// Larger over smaller radius of those two candidates.
+        radius_ratio: f64,
     },
 }
 
@@ -243,9 +259,13 @@ pub fn detect_both(image: &RgbImage, cfg: &VisionConfig) -> (Result<Blob, Marker
     )
 }
 
-/// Detects both markers in both images. On failure, the first failure in the order
-/// left target, left end-effector, right target, right end-effector, e.g. "target not
-/// found in left image" or "end-effector ambiguous (2 candidates) in right image".
+/// Detects both markers in both images: per image and class the scored candidates (round
+/// discs inside the image; regions touching the border or not round never compete),
+/// then per marker the (left, right) pair chosen jointly by stereo consistency (same
+/// row, same size, plausible disparity: see the `stereo` module). On failure, the first
+/// failure in the order target, end-effector, e.g. "target not found in left image",
+/// "end-effector occluded by the other marker in right image" or "target ambiguous (2
+/// candidates) in right image".
 ///
 /// ```
 /// use image::{Rgb, RgbImage};
@@ -271,17 +291,35 @@ pub fn detect_both(image: &RgbImage, cfg: &VisionConfig) -> (Result<Blob, Marker
 /// assert!((found.end_effector_left.centroid.v - 60.0).abs() < 0.1);
 /// ```
 pub fn detect_markers(left: &RgbImage, right: &RgbImage, cfg: &VisionConfig) -> Result<MarkerDetections, FrameSkip> {
-    let skip = |marker, side| move |reason| FrameSkip { marker, side, reason };
-    let (tl, el) = detect_both(left, cfg);
-    let tl = tl.map_err(skip(Marker::Target, Side::Left))?;
-    let el = el.map_err(skip(Marker::EndEffector, Side::Left))?;
-    let (tr, er) = detect_both(right, cfg);
-    let tr = tr.map_err(skip(Marker::Target, Side::Right))?;
-    let er = er.map_err(skip(Marker::EndEffector, Side::Right))?;
+    let [(tl, el), (tr, er)] = [left, right].map(|img| both_candidates(img, cfg));
+    let pair = |marker, l: Result<_, MarkerError>, r: Result<_, MarkerError>| {
+        let skip = |side, reason| FrameSkip { marker, side, reason };
+        let l: select::Candidates = l.map_err(|e| skip(Side::Left, e))?;
+        let r: select::Candidates = r.map_err(|e| skip(Side::Right, e))?;
+        stereo::choose_pair(&l, &r, cfg).map_err(|(side, e)| skip(side, e))
+    };
+    let (target_left, target_right) = pair(Marker::Target, tl, tr)?;
+    let (end_effector_left, end_effector_right) = pair(Marker::EndEffector, el, er)?;
     Ok(MarkerDetections {
-        target_left: tl,
-        target_right: tr,
-        end_effector_left: el,
-        end_effector_right: er,
+        target_left,
+        target_right,
+        end_effector_left,
+        end_effector_right,
     })
+}
+
+/// Type of one class's candidates in one image, or why there are none.
+type ClassCandidates = Result<select::Candidates, MarkerError>;
+
+/// The candidates of both markers in one image (one colour pass, one labelling).
+fn both_candidates(image: &RgbImage, cfg: &VisionConfig) -> (ClassCandidates, ClassCandidates) {
+    if image.width() == 0 || image.height() == 0 {
+        return (Err(MarkerError::NotFound), Err(MarkerError::NotFound));
+    }
+    let seg = segment(image, &[&cfg.target, &cfg.end_effector]);
+    let source = CompSource::Runs(&seg);
+    (
+        candidates(image, &seg.moments, source, 1, &cfg.target, cfg),
+        candidates(image, &seg.moments, source, 2, &cfg.end_effector, cfg),
+    )
 }

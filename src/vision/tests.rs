@@ -400,11 +400,17 @@ fn marker_cut_by_the_border_is_clipped() {
             "at ({cx}, {cy})"
         );
     }
-    // A clipped marker wins over a small stray blob elsewhere.
+    // A region touching the border never competes, however large: a round disc inside
+    // the image is the marker.
     let mut img = background(5);
-    paint_sphere(&mut img, 10.0, 240.0, 25.0, &RED);
-    paint_sphere(&mut img, 300.0, 240.0, 6.0, &RED);
-    assert_eq!(detect_marker(&img, &ColorClass::red(), &cfg), Err(MarkerError::Clipped));
+    paint_sphere(&mut img, 10.0, 240.0, 60.0, &RED);
+    paint_sphere(&mut img, 300.0, 240.0, 12.0, &RED);
+    let b = detect_marker(&img, &ColorClass::red(), &cfg).unwrap();
+    assert!(
+        b.centroid.distance(&PixelUv::new(300.0, 240.0)) < 0.3,
+        "{:?}",
+        b.centroid
+    );
 }
 
 #[test]
@@ -415,7 +421,12 @@ fn two_equal_balls_are_ambiguous() {
         detect_marker(&img, &ColorClass::yellow(), &cfg),
         Err(MarkerError::Ambiguous { candidates: 2 })
     );
-    let err = detect_markers(&scene(6, &[]), &img, &cfg).unwrap_err();
+    // In a pair, a second ball 100 rows away cannot be the target of the other view: the
+    // stereo pairing resolves it. On the same row, it stays ambiguous.
+    let d = detect_markers(&scene(6, &[]), &img, &cfg).unwrap();
+    assert!(d.target_right.centroid.distance(&YELLOW_AT) < 0.3);
+    let same_row = scene(6, &[(250.0, 200.2, 40.0, YELLOW)]);
+    let err = detect_markers(&scene(6, &[]), &same_row, &cfg).unwrap_err();
     assert_eq!(err.to_string(), "target ambiguous (2 candidates) in right image");
     // The red mark is unaffected.
     assert!(detect_marker(&img, &ColorClass::red(), &cfg).is_ok());
@@ -812,4 +823,117 @@ fn reciprocal_hue_matches_integer_division() {
             }
         }
     }
+}
+
+/// Fills the pixels of `img` where `inside(x, y)` with a flat colour.
+fn paint_region(img: &mut RgbImage, rgb: [u8; 3], inside: impl Fn(f64, f64) -> bool) {
+    for (x, y, p) in img.enumerate_pixels_mut() {
+        if inside(x as f64, y as f64) {
+            *p = Rgb(rgb);
+        }
+    }
+}
+
+/// A pair of views of the two markers: left as [`scene`], right shifted 60 px left
+/// (disparity 60 px), each with `extra` painted over it.
+fn pair_with(extra: impl Fn(&mut RgbImage, f64)) -> (RgbImage, RgbImage) {
+    let mut left = scene(30, &[]);
+    extra(&mut left, 0.0);
+    let mut right = background(31);
+    paint_sphere(&mut right, RED_AT.u - 60.0, RED_AT.v, 20.0, &RED);
+    paint_sphere(&mut right, YELLOW_AT.u - 60.0, YELLOW_AT.v, 40.0, &YELLOW);
+    extra(&mut right, -40.0);
+    (left, right)
+}
+
+fn assert_markers_found(left: &RgbImage, right: &RgbImage) {
+    let d = detect_markers(left, right, &VisionConfig::default()).unwrap();
+    let px = d.pixels();
+    let shifted = |p: PixelUv| PixelUv::new(p.u - 60.0, p.v);
+    assert!(px.end_effector.left.distance(&RED_AT) < 0.3, "{:?}", px.end_effector);
+    assert!(
+        px.end_effector.right.distance(&shifted(RED_AT)) < 0.3,
+        "{:?}",
+        px.end_effector
+    );
+    assert!(px.target.left.distance(&YELLOW_AT) < 0.3, "{:?}", px.target);
+    assert!(px.target.right.distance(&shifted(YELLOW_AT)) < 0.3, "{:?}", px.target);
+}
+
+#[test]
+fn a_bigger_red_region_touching_the_border_does_not_win() {
+    // An orange-red region 8 times the mark's area, cut by the left and bottom borders
+    // (a suit, a motorcycle), in both views.
+    let (left, right) = pair_with(|img, du| {
+        paint_region(img, [215, 60, 30], |x, y| (x - 40.0 - du).hypot(y - 470.0) < 160.0);
+    });
+    assert_markers_found(&left, &right);
+}
+
+#[test]
+fn a_bigger_red_region_that_is_not_a_disc_does_not_win() {
+    // A red square (round by its moments, but it overfills its circle) and a red bar,
+    // both larger than the mark, inside the image.
+    let (left, right) = pair_with(|img, du| {
+        paint_region(img, [200, 30, 25], |x, y| {
+            (460.0..530.0).contains(&(x - du)) && (330.0..400.0).contains(&y)
+        });
+        paint_region(img, [200, 30, 25], |x, y| {
+            (60.0..160.0).contains(&(x - du)) && (60.0..80.0).contains(&y)
+        });
+    });
+    assert_markers_found(&left, &right);
+}
+
+#[test]
+fn two_round_red_discs_on_the_same_row_are_ambiguous() {
+    let (left, right) = pair_with(|img, du| paint_sphere(img, 320.0 + du, RED_AT.v, 20.0, &RED));
+    let err = detect_markers(&left, &right, &VisionConfig::default()).unwrap_err();
+    assert_eq!(err.marker, Marker::EndEffector);
+    assert_eq!(err.reason, MarkerError::Ambiguous { candidates: 2 });
+    // A clearly smaller red disc is no rival.
+    let (left, right) = pair_with(|img, du| paint_sphere(img, 320.0 + du, RED_AT.v, 9.0, &RED));
+    assert_markers_found(&left, &right);
+}
+
+#[test]
+fn a_partly_hidden_mark_is_occluded() {
+    // The yellow ball in front of half of the red mark, in the left view.
+    let mut left = background(32);
+    paint_sphere(&mut left, 300.0, 240.0, 20.0, &RED);
+    paint_sphere(&mut left, 345.0, 240.0, 40.0, &YELLOW);
+    let (_, right) = pair_with(|_, _| {});
+    let err = detect_markers(&left, &right, &VisionConfig::default()).unwrap_err();
+    assert_eq!((err.marker, err.side), (Marker::EndEffector, Side::Left));
+    assert_eq!(err.reason, MarkerError::Occluded);
+    assert_eq!(
+        err.to_string(),
+        "end-effector occluded by the other marker in left image"
+    );
+}
+
+#[test]
+fn a_disc_on_the_wrong_row_of_the_other_view_is_no_match() {
+    let left = scene(33, &[]);
+    let mut right = background(34);
+    paint_sphere(&mut right, YELLOW_AT.u - 60.0, YELLOW_AT.v, 40.0, &YELLOW);
+    // 80 rows below the left view's mark: no near-parallel rig puts it there.
+    paint_sphere(&mut right, RED_AT.u - 60.0, RED_AT.v + 80.0, 20.0, &RED);
+    let err = detect_markers(&left, &right, &VisionConfig::default()).unwrap_err();
+    assert_eq!((err.marker, err.side), (Marker::EndEffector, Side::Right));
+    assert!(
+        matches!(err.reason, MarkerError::NoStereoMatch { row_offset_px, .. } if (row_offset_px - 80.0).abs() < 0.5),
+        "{err}"
+    );
+    // The same disc at the right row is matched; so it is at a row offset a rig can have.
+    let mut right = background(34);
+    paint_sphere(&mut right, YELLOW_AT.u - 60.0, YELLOW_AT.v, 40.0, &YELLOW);
+    paint_sphere(&mut right, RED_AT.u - 60.0, RED_AT.v + 20.0, 20.0, &RED);
+    assert!(detect_markers(&left, &right, &VisionConfig::default()).is_ok());
+    // A disc of twice the radius is no match either.
+    let mut right = background(34);
+    paint_sphere(&mut right, YELLOW_AT.u - 60.0, YELLOW_AT.v, 40.0, &YELLOW);
+    paint_sphere(&mut right, RED_AT.u - 60.0, RED_AT.v, 40.0, &RED);
+    let err = detect_markers(&left, &right, &VisionConfig::default()).unwrap_err();
+    assert!(matches!(err.reason, MarkerError::NoStereoMatch { .. }), "{err}");
 }

@@ -4,6 +4,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::photo::PhotoBackground;
+
 /// Appearance of one marker sphere. In a configuration file both fields must be given
 /// when the table is (the two markers have different defaults).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -179,6 +181,8 @@ pub struct RenderConfig {
     pub supersample: u32,
     /// Output encoding. Default PNG.
     pub encoding: ImageEncoding,
+    /// A photograph in place of the grey background (`[render.photo]`). Default none.
+    pub photo: Option<PhotoBackground>,
 }
 
 impl Default for RenderConfig {
@@ -201,6 +205,7 @@ impl Default for RenderConfig {
             noise_sigma: 2.0,
             supersample: 4,
             encoding: ImageEncoding::Png,
+            photo: None,
         }
     }
 }
@@ -233,6 +238,9 @@ pub enum RenderError {
     /// A configuration value is out of range.
     #[error("invalid render configuration: {0}")]
     InvalidConfig(String),
+    /// The background photograph cannot be read.
+    #[error("background photo {0}")]
+    Photo(String),
 }
 
 /// The largest image side rendered: the decoder's limit ([`crate::codec::Limits`]), so

@@ -24,6 +24,7 @@
 //! centroid and area, clipping, occlusion and the visible centroid).
 
 mod config;
+mod photo;
 mod raster;
 mod scene;
 mod truth;
@@ -35,7 +36,8 @@ use self::config::validate;
 pub use self::config::{
     BackgroundStyle, ClutterConfig, ImageEncoding, LightStyle, LightingRamp, RenderConfig, RenderError, SphereStyle,
 };
-use self::scene::{CameraRaster, prepare_sphere};
+pub use self::photo::{BUNDLED_PHOTOS, PhotoBackground};
+use self::scene::{CameraRaster, prepare_sphere, side_index};
 use self::truth::marker_truth;
 pub use self::truth::{ClutterBlob, FrameTruth, MarkerTruth, StereoMarkerTruth, Visibility};
 use crate::rig::{Side, StereoRig};
@@ -90,9 +92,15 @@ impl StereoRenderer {
     /// clutter and the noise sequence. Builds the per-pixel ray tables of both cameras.
     pub fn new(rig: &StereoRig, config: RenderConfig, seed: u64) -> Result<Self, RenderError> {
         validate(&config)?;
+        let photo = config
+            .photo
+            .as_ref()
+            .map(|p| p.load().map(|img| (img, p.depth_mm)))
+            .transpose()?;
+        let photo = photo.as_ref().map(|(img, z)| (img, *z));
         let cams = [
-            CameraRaster::build(rig, &config, seed, Side::Left),
-            CameraRaster::build(rig, &config, seed, Side::Right),
+            CameraRaster::build(rig, &config, seed, Side::Left, photo),
+            CameraRaster::build(rig, &config, seed, Side::Right, photo),
         ];
         let l = config.light.direction_to_light;
         let light = Vector3::new(l[0], l[1], l[2]);
@@ -120,6 +128,17 @@ impl StereoRenderer {
     /// The configuration.
     pub fn config(&self) -> &RenderConfig {
         &self.config
+    }
+
+    /// Camera `side`'s background as drawn behind the spheres (texture or photograph),
+    /// before the lighting ramp and the noise.
+    pub fn background(&self, side: Side) -> RgbImage {
+        let cam = &self.cams[side_index(side) as usize];
+        let (w, h) = (self.config.width, self.config.height);
+        RgbImage::from_fn(w, h, |x, y| {
+            let p = cam.background[(y * w + x) as usize];
+            image::Rgb(p.map(|c| (c + 0.5) as u8))
+        })
     }
 
     /// Renders both cameras' images of the target (centre `target_rig_mm`) and the

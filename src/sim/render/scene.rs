@@ -3,9 +3,11 @@
 //! spheres prepared for that camera (the cone they subtend, the pixel box they can
 //! touch) with the ray–sphere intersection that decides what a ray hits.
 
+use image::RgbImage;
 use nalgebra::{Matrix3, Vector3};
 
 use super::config::{RenderConfig, SphereStyle};
+use super::photo::photo_background;
 use super::raster::{ClutterSlot, background_texture, clutter_slots};
 use super::truth::{OutlineTruth, outline_truth};
 use super::{BACKGROUND_SALT, CLUTTER_SALT};
@@ -41,8 +43,15 @@ pub(super) struct CameraRaster {
 }
 
 impl CameraRaster {
-    /// The rays, background and clutter of camera `side`.
-    pub fn build(rig: &StereoRig, config: &RenderConfig, seed: u64, side: Side) -> Self {
+    /// The rays, background and clutter of camera `side`; the background is the
+    /// photograph `photo` on the plane at its depth (mm) when one is given.
+    pub fn build(
+        rig: &StereoRig,
+        config: &RenderConfig,
+        seed: u64,
+        side: Side,
+        photo: Option<(&RgbImage, f64)>,
+    ) -> Self {
         let (w, h) = (config.width as usize, config.height as usize);
         let centre_rig = rig.rig_from_camera(side, &Vector3::zeros());
         let col = |e: Vector3<f64>| rig.rig_from_camera(side, &e) - centre_rig;
@@ -66,7 +75,17 @@ impl CameraRaster {
         }
         cam.pixel_angle = largest_neighbour_angle(&cam.rays, w, h);
         let k = side_index(side);
-        cam.background = background_texture(&config.background, w, h, &mut SimRng::stream(seed ^ BACKGROUND_SALT, k));
+        cam.background = match photo {
+            Some((img, depth_mm)) => photo_background(
+                img,
+                depth_mm,
+                rig,
+                &centre_rig,
+                &cam.rays,
+                (config.width, config.height),
+            ),
+            None => background_texture(&config.background, w, h, &mut SimRng::stream(seed ^ BACKGROUND_SALT, k)),
+        };
         cam.clutter = clutter_slots(&config.clutter, w, h, &mut SimRng::stream(seed ^ CLUTTER_SALT, k));
         cam
     }
