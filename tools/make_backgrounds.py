@@ -12,7 +12,7 @@ independent evaluation).
 
 Each picture is scaled to cover 640x480 (times `zoom`), optionally mirrored, cropped at
 the stated origin (the placement keeps the markers' paths of the `photo` scenario clear
-of the picture's red and yellow regions by 16 px: found by a search over zoom, mirror
+of the picture's red and yellow regions by 22 px after the JPEG round trip: found by a search over zoom, mirror
 and origin on the marker paths of three seeds; the test checks 8 px on the render), and
 written as a JPEG of quality 90.
 
@@ -35,9 +35,9 @@ OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "fixtures",
 # name: (file in skimage/data, zoom over the cover scale, mirror left-right, crop origin
 # as a fraction of the slack (0 = left/top, 1 = right/bottom))
 PLACEMENTS = {
-    "astronaut": ("astronaut.png", 1.3, True, (0.0, 0.1)),
-    "chelsea": ("chelsea.png", 1.5, True, (0.2, 0.9)),
-    "rocket": ("rocket.jpg", 1.7, False, (0.6, 1.0)),
+    "astronaut": ("astronaut.png", 1.5, False, (0.8, 0.2)),
+    "chelsea": ("chelsea.png", 1.5, True, (0.2, 0.8)),
+    "rocket": ("rocket.jpg", 1.7, False, (0.6, 0.9)),
 }
 
 
