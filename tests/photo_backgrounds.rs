@@ -70,7 +70,8 @@ fn check_clearance(
 /// Records a failed check (every photograph is run and reported before the test fails).
 macro_rules! check {
     ($failures:ident, $cond:expr, $($fmt:tt)+) => {
-        if !$cond {
+        let ok: bool = $cond;
+        if !ok {
             $failures.push(format!($($fmt)+));
         }
     };
