@@ -448,3 +448,84 @@ fn render_time_per_pair() {
     let per = t1.elapsed() / n as u32;
     eprintln!("renderer build {build:?}, render_pair {per:?} per pair");
 }
+
+#[test]
+fn a_photo_background_lies_on_its_plane_in_both_views() {
+    use super::PhotoBackground;
+    let rig = crate::sim::point::Scenario::paper().rig;
+    let depth_mm = 3000.0;
+    let cfg = RenderConfig {
+        photo: Some(PhotoBackground {
+            image: "astronaut".into(),
+            depth_mm,
+        }),
+        ..RenderConfig::default()
+    };
+    let r = StereoRenderer::new(&rig, cfg, 1).expect("bundled photo");
+    let (l, rt) = (r.background(Side::Left), r.background(Side::Right));
+    // A plane point at X seen by camera i (yaw a_i, optical centre at ∓D/2) falls on
+    // u_i ≈ u0_i + ku ((X ± D/2)/Z − a_i), so right(u) = left(u + s) with
+    // s = ku D / Z + (u0_l − u0_r) − ku (a_l − a_r): 48 px on the paper's rig at 3 m.
+    let c = (&rig.left, &rig.right);
+    let expected = c.0.ku * rig.baseline_mm / depth_mm + (c.0.u0 - c.1.u0) - c.0.ku * (c.0.yaw_rad - c.1.yaw_rad);
+    let mad = |s: i64| {
+        let mut sum = 0.0;
+        let mut n = 0.0;
+        for y in (40..440).step_by(4) {
+            for x in (60..560).step_by(2) {
+                let (a, b) = (rt.get_pixel(x, y).0, l.get_pixel((x as i64 + s) as u32, y).0);
+                sum += (0..3).map(|k| (a[k] as f64 - b[k] as f64).abs()).sum::<f64>();
+                n += 1.0;
+            }
+        }
+        sum / n
+    };
+    let best = (0..=70).min_by(|&a, &b| mad(a).total_cmp(&mad(b))).unwrap();
+    assert!(
+        (best as f64 - expected).abs() <= 1.0,
+        "shift {best} px, expected {expected:.1}"
+    );
+    // Nearly the same picture once shifted (rows differ by the principal points' 5 px).
+    let v_shift = (c.1.v0 - c.0.v0).round() as u32;
+    let mut diff = 0.0;
+    for y in (40..440).step_by(4) {
+        for x in (60..560).step_by(2) {
+            let (a, b) = (rt.get_pixel(x, y + v_shift).0, l.get_pixel(x + best as u32, y).0);
+            diff += (0..3).map(|k| (a[k] as f64 - b[k] as f64).abs()).sum::<f64>();
+        }
+    }
+    let mean = diff / (100.0 * 250.0 * 3.0);
+    assert!(mean < 6.0, "mean |difference| {mean:.1} grey levels");
+}
+
+#[test]
+fn a_missing_or_bad_photo_is_an_error() {
+    use super::PhotoBackground;
+    let rig = crate::sim::point::Scenario::paper().rig;
+    for (image, depth_mm) in [
+        ("/nonexistent/photo.jpg", 3000.0),
+        ("chelsea", -1.0),
+        ("chelsea", f64::NAN),
+    ] {
+        let cfg = RenderConfig {
+            photo: Some(PhotoBackground {
+                image: image.into(),
+                depth_mm,
+            }),
+            ..RenderConfig::default()
+        };
+        let e = StereoRenderer::new(&rig, cfg, 1).unwrap_err();
+        assert!(matches!(e, RenderError::Photo(_)), "{e}");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.png");
+    std::fs::write(&bad, b"\x89PNG\r\n\x1a\nnot a png").unwrap();
+    let cfg = RenderConfig {
+        photo: Some(PhotoBackground {
+            image: bad.display().to_string(),
+            depth_mm: 3000.0,
+        }),
+        ..RenderConfig::default()
+    };
+    assert!(matches!(StereoRenderer::new(&rig, cfg, 1), Err(RenderError::Photo(_))));
+}
