@@ -57,7 +57,7 @@ pub use classes::{
 pub use reference::{detect_both_reference, segment_only};
 
 use labelling::{CompSource, segment};
-use select::{candidates, select};
+use select::{candidates, single};
 pub use stereo::{MAX_NEGATIVE_DISPARITY_PX, MAX_RADIUS_RATIO, MAX_ROW_OFFSET_PX};
 
 /// One detected marker blob.
@@ -243,20 +243,16 @@ pub fn detect_marker(image: &RgbImage, class: &ColorClass, cfg: &VisionConfig) -
         return Err(MarkerError::NotFound);
     }
     let seg = segment(image, &[class]);
-    select(image, &seg.moments, CompSource::Runs(&seg), 1, class, cfg)
+    single(
+        candidates(image, &seg.moments, CompSource::Runs(&seg), 1, class, cfg),
+        cfg,
+    )
 }
 
 /// Both markers in one image (one colour pass, one labelling): (target, end-effector).
 pub fn detect_both(image: &RgbImage, cfg: &VisionConfig) -> (Result<Blob, MarkerError>, Result<Blob, MarkerError>) {
-    if image.width() == 0 || image.height() == 0 {
-        return (Err(MarkerError::NotFound), Err(MarkerError::NotFound));
-    }
-    let seg = segment(image, &[&cfg.target, &cfg.end_effector]);
-    let source = CompSource::Runs(&seg);
-    (
-        select(image, &seg.moments, source, 1, &cfg.target, cfg),
-        select(image, &seg.moments, source, 2, &cfg.end_effector, cfg),
-    )
+    let (t, e) = both_candidates(image, cfg);
+    (single(t, cfg), single(e, cfg))
 }
 
 /// Detects both markers in both images: per image and class the scored candidates (round

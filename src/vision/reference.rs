@@ -9,7 +9,7 @@ use imageproc::region_labelling::{Connectivity, connected_components};
 
 use super::classes::{ColorClass, HUE_FULL, HUE_SCALE, IntClass, VisionConfig};
 use super::labelling::{CompSource, Moments, segment};
-use super::select::select;
+use super::select::{candidates, single};
 use super::{Blob, MarkerError};
 
 impl IntClass {
@@ -132,7 +132,10 @@ pub fn detect_both_reference(
     let comps = components(&labels);
     let source = CompSource::Labels(&comps.labels);
     (
-        select(image, &comps.moments, source, 1, &cfg.target, cfg),
-        select(image, &comps.moments, source, 2, &cfg.end_effector, cfg),
+        single(candidates(image, &comps.moments, source, 1, &cfg.target, cfg), cfg),
+        single(
+            candidates(image, &comps.moments, source, 2, &cfg.end_effector, cfg),
+            cfg,
+        ),
     )
 }

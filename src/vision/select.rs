@@ -78,23 +78,16 @@ pub(super) fn candidates(
     Ok(out)
 }
 
-/// The marker in one image alone: the best candidate, or [`MarkerError::Ambiguous`]
-/// when another has at least `ambiguity_ratio` of its area.
-pub(super) fn select(
-    image: &RgbImage,
-    moments: &[Moments],
-    source: CompSource<'_>,
-    class_label: u8,
-    class: &ColorClass,
-    cfg: &VisionConfig,
-) -> Result<Blob, MarkerError> {
-    let cands = candidates(image, moments, source, class_label, class, cfg)?;
-    let best = cands[0].blob;
+/// The marker in one image alone from its candidates: the best one, or
+/// [`MarkerError::Ambiguous`] when another has at least `ambiguity_ratio` of its area.
+pub(super) fn single(cands: Result<Candidates, MarkerError>, cfg: &VisionConfig) -> Result<Blob, MarkerError> {
+    let cands = cands?;
     let similar = similar_count(&cands, cfg);
-    if similar > 1 {
-        return Err(MarkerError::Ambiguous { candidates: similar });
+    match cands.first() {
+        Some(best) if similar <= 1 => Ok(best.blob),
+        Some(_) => Err(MarkerError::Ambiguous { candidates: similar }),
+        None => Err(MarkerError::NotFound),
     }
-    Ok(best)
 }
 
 /// How many candidates have at least `ambiguity_ratio` of the best one's area.
