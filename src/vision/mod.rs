@@ -15,9 +15,13 @@
 //!    accumulated per run in closed form. The components and moments are exactly those
 //!    of imageproc's labelling of the label image (the reference pipeline of the tests
 //!    and benchmarks).
-//! 4. Per class: candidates filtered by area and roundness, the best one picked by
-//!    size × roundness², the frame rejected when it is ambiguous or the blob clipped.
-//! 5. Refinement of the chosen blob only: holes (the white specular highlight) are
+//! 4. Per class: candidates filtered by area, border, roundness and the fill of their
+//!    enclosing circle (a region touching the border or not a filled disc never
+//!    competes), scored by size × roundness², the best few refined; in a stereo pair the
+//!    (left, right) blobs of each marker are then chosen jointly (same row, same size,
+//!    plausible disparity), the frame skipped when that choice is ambiguous, occluded,
+//!    clipped or has no consistent pair.
+//! 5. Refinement of each kept candidate: holes (the white specular highlight) are
 //!    filled, and the centroid is computed with fractional (soft-edge) weights on the
 //!    one-pixel band either side of the mask's boundary, so that anti-aliased edges,
 //!    shading and the colour threshold do not bias it. The weight of a band pixel is
@@ -26,7 +30,8 @@
 //!    nearby background (or the other marker where the two touch).
 //!
 //! Files: `classes` (colour classes, configuration, per-pixel labels), `prefilter` (the
-//! row kernels of step 1), `labelling` (steps 1–3), `select` (step 4), `refine` (step 5)
+//! row kernels of step 1), `labelling` (steps 1–3), `select` (step 4, one image), `stereo` (step 4, the pair), `refine`
+//! (step 5)
 //! and, for the tests and benchmarks, `reference` (the reference pipeline).
 //!
 //! Pixel-centre convention: pixel (x, y) covers [x − 0.5, x + 0.5] × [y − 0.5, y + 0.5];
