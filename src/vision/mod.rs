@@ -30,8 +30,8 @@
 //!    nearby background (or the other marker where the two touch).
 //!
 //! Files: `classes` (colour classes, configuration, per-pixel labels), `prefilter` (the
-//! row kernels of step 1), `labelling` (steps 1–3), `select` (step 4, one image), `stereo` (step 4, the pair), `refine`
-//! (step 5)
+//! row kernels of step 1), `labelling` (steps 1–3), `select` (step 4, one image),
+//! `stereo` (step 4, the pair), `refine` (step 5)
 //! and, for the tests and benchmarks, `reference` (the reference pipeline).
 //!
 //! Pixel-centre convention: pixel (x, y) covers [x − 0.5, x + 0.5] × [y − 0.5, y + 0.5];
