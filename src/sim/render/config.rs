@@ -4,6 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::photo::PhotoBackground;
 pub use crate::codec::ChromaSampling;
 
 /// Appearance of one marker sphere. In a configuration file both fields must be given
@@ -185,6 +186,8 @@ pub struct RenderConfig {
     pub supersample: u32,
     /// Output encoding. Default PNG.
     pub encoding: ImageEncoding,
+    /// A photograph in place of the grey background (`[render.photo]`). Default none.
+    pub photo: Option<PhotoBackground>,
 }
 
 impl Default for RenderConfig {
@@ -207,6 +210,7 @@ impl Default for RenderConfig {
             noise_sigma: 2.0,
             supersample: 4,
             encoding: ImageEncoding::Png,
+            photo: None,
         }
     }
 }
@@ -239,6 +243,9 @@ pub enum RenderError {
     /// A configuration value is out of range.
     #[error("invalid render configuration: {0}")]
     InvalidConfig(String),
+    /// The background photograph cannot be read.
+    #[error("background photo {0}")]
+    Photo(String),
 }
 
 /// The largest image side rendered: the decoder's limit ([`crate::codec::Limits`]), so
