@@ -271,6 +271,18 @@ fn validate_calibration(c: &CalibrationConfig) -> Result<(), String> {
         .positive("principal_point_prior_sigma_px", c.principal_point_prior_sigma_px)
         .positive("focal_length_prior_px", c.focal_length_prior_px)
         .positive("focal_length_prior_sigma_px", c.focal_length_prior_sigma_px)
+        .require(
+            "rig_change.false_alarm_per_station",
+            c.rig_change.false_alarm_per_station,
+            c.rig_change.false_alarm_per_station > 0.0 && c.rig_change.false_alarm_per_station <= 0.5,
+            "a probability in (0, 0.5]",
+        )
+        .require(
+            "rig_change.covariance_floor",
+            c.rig_change.covariance_floor,
+            c.rig_change.covariance_floor > 0.0 && c.rig_change.covariance_floor <= 1.0,
+            "a number in (0, 1]",
+        )
         .done()
 }
 

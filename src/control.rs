@@ -10,8 +10,8 @@ use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::calibration::{
-    CalibrationConfig, CalibrationEstimate, OnlineCalibrator, RelativePositionEstimator, UsableCalibration, WindowData,
-    estimate_relative_position,
+    CalibrationConfig, CalibrationEstimate, OnlineCalibrator, RelativePositionEstimator, RigChange, UsableCalibration,
+    WindowData, estimate_relative_position,
 };
 use crate::model::{MarkerPixels, ParamVector, a_pq};
 
@@ -333,6 +333,12 @@ pub struct Decision {
     pub command_robot_mm: Option<Vector3<f64>>,
     /// Whether the controller considers the target reached (no command then).
     pub arrived: bool,
+    /// The frame at which the calibration the position-based law used was estimated
+    /// (None when it used none).
+    pub calibration_frame: Option<u64>,
+    /// A change of the rig detected at this frame: the window was restarted and the
+    /// calibration dropped before this frame's decision.
+    pub rig_change: Option<RigChange>,
 }
 
 /// The mixed controller of Fig. 4 with its self-calibration module E and switch W: feed
@@ -377,6 +383,14 @@ pub struct MixedController {
     commanded_at_station: bool,
     commands: usize,
     calibration: Option<CalibrationEstimate>,
+    /// The frame at which `calibration` was estimated.
+    calibration_frame: Option<u64>,
+    /// The number of the last station tested for a change of the rig.
+    tested_station: u64,
+    /// The number of the last station complete (settled, or followed by another) when
+    /// `calibration` was estimated: only later stations are tested against it.
+    calibrated_through_station: u64,
+    rig_changes: Vec<RigChange>,
 }
 
 impl MixedController {
@@ -397,7 +411,74 @@ impl MixedController {
             commanded_at_station: false,
             commands: 0,
             calibration: None,
+            calibration_frame: None,
+            tested_station: 0,
+            calibrated_through_station: 0,
+            rig_changes: Vec::new(),
         }
+    }
+
+    /// The changes of the rig detected so far, in order.
+    pub fn rig_changes(&self) -> &[RigChange] {
+        &self.rig_changes
+    }
+
+    /// Whether the newest station has the frames a command waits for.
+    fn station_settled(&self) -> bool {
+        self.calibrator
+            .stations()
+            .last()
+            .is_some_and(|s| s.n_frames >= self.cfg.frames_per_step.max(1))
+    }
+
+    /// Tests the stations not yet tested against the valid calibration in force (the
+    /// newest once it is settled; the one before when a new one has just started), and on
+    /// a change restarts the window with this frame and drops the calibration, so that
+    /// nothing computed from it drives the robot again.
+    fn detect_rig_change(
+        &mut self,
+        frame: u64,
+        obs: &MarkerPixels,
+        robot_mm: Vector3<f64>,
+        new_station: bool,
+    ) -> Option<RigChange> {
+        if self.kind != ControllerKind::Mixed || !self.calibrator.config().rig_change.enabled {
+            return None;
+        }
+        let est = self.calibration.as_ref().filter(|e| e.is_valid())?;
+        let newest = self.calibrator.stations_started();
+        let candidates = [
+            new_station.then(|| newest.saturating_sub(1)),
+            self.station_settled().then_some(newest),
+        ];
+        let mut found = None;
+        for number in candidates.into_iter().flatten() {
+            if number <= self.tested_station || number <= self.calibrated_through_station {
+                continue;
+            }
+            self.tested_station = number;
+            if let Some(test) = self.calibrator.test_station(number, est)
+                && test.is_change()
+            {
+                found = Some(test);
+                break;
+            }
+        }
+        let test = found?;
+        let change = RigChange {
+            frame,
+            statistic: test.chi2,
+            threshold: test.threshold,
+            residual_rms_px: test.residual_rms_px,
+            stations_dropped: self.calibrator.restart(obs, robot_mm),
+            stale_calibration_frame: self.calibration_frame,
+        };
+        self.tested_station = self.calibrator.stations_started();
+        self.calibration = None;
+        self.calibration_frame = None;
+        self.commanded_at_station = false;
+        self.rig_changes.push(change);
+        Some(change)
     }
 
     /// The configuration.
@@ -436,18 +517,22 @@ impl MixedController {
         if new_station {
             self.commanded_at_station = false;
         }
-        let settled = self
-            .calibrator
-            .stations()
-            .last()
-            .is_some_and(|s| s.n_frames >= self.cfg.frames_per_step.max(1));
-        let command_now = settled && !self.commanded_at_station;
+        let rig_change = self.detect_rig_change(frame, obs, robot_mm, new_station);
+        let command_now = self.station_settled() && !self.commanded_at_station;
         // Re-estimate before a command, and when a station is complete (the robot moved)
         // so that r_pq is known even when the robot never holds still long enough for a
         // command. Once per frame at most.
         let refresh = command_now || (new_station && self.calibrator.stations().len() > 3);
         if refresh && self.kind == ControllerKind::Mixed {
-            self.calibration = Some(self.calibrator.update(frame).clone());
+            let newest = self.calibrator.stations_started();
+            self.calibrated_through_station = if self.station_settled() {
+                newest
+            } else {
+                newest.saturating_sub(1)
+            };
+            let est = self.calibrator.update(frame).clone();
+            self.calibration_frame = est.is_valid().then_some(frame);
+            self.calibration = Some(est);
         }
         let data = self.calibrator.window();
         let current = data.len().saturating_sub(1);
@@ -463,6 +548,8 @@ impl MixedController {
             command_rig_mm: None,
             command_robot_mm: None,
             arrived: false,
+            calibration_frame: usable.and(self.calibration_frame),
+            rig_change,
         };
         if !command_now {
             return decision;

@@ -5,6 +5,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+pub use crate::calibration::RigChange;
 use crate::control::{Decision, Mode};
 use crate::model::MarkerPixels;
 
@@ -115,6 +116,11 @@ pub struct Summary {
     pub calibration: CalibrationSummary,
     /// Every frame, in order.
     pub frames: Vec<FrameSummary>,
+    /// The changes of the rig detected during the run, in order (frame, test statistic,
+    /// …): at each, the stations seen before were dropped and the calibration in force
+    /// with them. Empty when the rig stayed put.
+    #[serde(default)]
+    pub rig_changes: Vec<RigChange>,
     /// Present for closed-loop simulations only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub simulation: Option<SimulationSummary>,
@@ -151,6 +157,7 @@ impl Summary {
             frames_used: frames.iter().filter(|f| f.skipped.is_none()).count(),
             calibration,
             frames,
+            rig_changes: Vec::new(),
             simulation: None,
         }
     }

@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::change::RigChangeConfig;
+
 /// Settings of the self-calibration. Every field has a documented default.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -43,6 +45,9 @@ pub struct CalibrationConfig {
     pub focal_length_prior_px: f64,
     /// Standard deviation of that prior, px (default 500; 0 turns it off).
     pub focal_length_prior_sigma_px: f64,
+    /// The test of every new station against the calibration in force, which detects a
+    /// moved rig (`[calibration.rig_change]`).
+    pub rig_change: RigChangeConfig,
 }
 
 impl Default for CalibrationConfig {
@@ -62,6 +67,7 @@ impl Default for CalibrationConfig {
             principal_point_prior_sigma_px: 40.0,
             focal_length_prior_px: 1000.0,
             focal_length_prior_sigma_px: 500.0,
+            rig_change: RigChangeConfig::default(),
         }
     }
 }

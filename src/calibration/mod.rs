@@ -20,12 +20,14 @@
 //! [`CalibrationEstimate`] then says whether the result is valid (the switch T_p of
 //! eq. 36), and why not when it is not.
 //!
-//! Files: `config` (settings and prior), `stations` (stations, window, steps), `closed_form`
+//! Files: `change` (the test of each new station against the calibration in force, which
+//! detects a moved rig), `config` (settings and prior), `stations` (stations, window, steps), `closed_form`
 //! (stages 1–3), `residual` (eq. 23 over one step), `refine` (stage 4), `covariance` (the
 //! sandwich covariance of stage 4), `validity` (the checks), `estimate` (the stages in
 //! order), `relative_position` (eq. 30 once calibrated) and `online` (the calibrator of a
 //! run).
 
+mod change;
 mod closed_form;
 mod config;
 mod covariance;
@@ -39,6 +41,7 @@ mod stations;
 mod tests;
 mod validity;
 
+pub use change::{RigChange, RigChangeConfig, StationTest, chi2_4_quantile_upper, test_step};
 pub use closed_form::{DisparityFit, closed_form_p6_p7, fit_disparity_model, linear_p1_p5};
 pub use config::{CalibrationConfig, ParameterPrior};
 pub use estimate::{calibrate, calibrate_window};

@@ -20,6 +20,9 @@ pub struct Station {
     end_effector_sum: [f64; 4],
     /// Sum of the target pixels [u1p, v1p, u2p, v2p] over the frames.
     target_sum: [f64; 4],
+    /// Sum of the squares of the eight pixel coordinates (end-effector, then target) over
+    /// the frames: the scatter of the frames about their mean measures the pixel noise.
+    square_sum: [f64; 8],
     /// How many frames were averaged.
     pub n_frames: usize,
 }
@@ -32,8 +35,21 @@ impl Station {
             q_rig_mm: rig_from_robot * robot_mm,
             end_effector_sum: obs.end_effector.as_array(),
             target_sum: obs.target.as_array(),
+            square_sum: squares(obs),
             n_frames: 1,
         }
+    }
+
+    /// The sum of squared deviations of the frames' pixel coordinates from their means,
+    /// px², over the eight coordinates, and its degrees of freedom (8 (n − 1)).
+    pub fn scatter(&self) -> (f64, usize) {
+        let n = self.n_frames as f64;
+        let sums = self.end_effector_sum.iter().chain(self.target_sum.iter());
+        let ss: f64 = sums
+            .zip(self.square_sum.iter())
+            .map(|(s, sq)| (sq - s * s / n).max(0.0))
+            .sum();
+        (ss, 8 * self.n_frames.saturating_sub(1))
     }
 
     /// Adds one more frame seen at this station.
@@ -42,6 +58,9 @@ impl Station {
         for k in 0..4 {
             self.end_effector_sum[k] += q[k];
             self.target_sum[k] += p[k];
+        }
+        for (acc, x) in self.square_sum.iter_mut().zip(squares(obs)) {
+            *acc += x;
         }
         self.n_frames += 1;
     }
@@ -63,6 +82,12 @@ impl Station {
             end_effector: self.end_effector(),
         }
     }
+}
+
+/// The squares of an observation's eight pixel coordinates (end-effector, then target).
+fn squares(obs: &MarkerPixels) -> [f64; 8] {
+    let (q, p) = (obs.end_effector.as_array(), obs.target.as_array());
+    [q[0], q[1], q[2], q[3], p[0], p[1], p[2], p[3]].map(|x| x * x)
 }
 
 /// The target pixels averaged over all frames of `stations`: the target is still (eq.

@@ -53,6 +53,7 @@ pub struct NamedSinkError {
 pub struct SinkStage {
     sinks: Vec<Box<dyn FrameSink>>,
     frames: Vec<FrameSummary>,
+    rig_changes: Vec<crate::calibration::RigChange>,
 }
 
 impl SinkStage {
@@ -61,6 +62,7 @@ impl SinkStage {
         Self {
             sinks,
             frames: Vec::new(),
+            rig_changes: Vec::new(),
         }
     }
 
@@ -77,13 +79,16 @@ impl SinkStage {
                 error,
             })?;
         }
+        self.rig_changes
+            .extend(outcome.decision.as_ref().and_then(|d| d.rig_change));
         self.frames.push(outcome.summary);
         Ok(())
     }
 
     /// The summary of the run, handed to every log writer to close its file.
     pub fn finish(mut self, calibration: CalibrationSummary) -> Result<Summary, NamedSinkError> {
-        let summary = Summary::new(std::mem::take(&mut self.frames), calibration);
+        let mut summary = Summary::new(std::mem::take(&mut self.frames), calibration);
+        summary.rig_changes = std::mem::take(&mut self.rig_changes);
         for s in self.sinks.iter_mut() {
             s.finish(&summary).map_err(|error| NamedSinkError {
                 sink: s.name().to_string(),

@@ -284,6 +284,7 @@ impl SimResult {
             .collect();
         let calibration = CalibrationSummary::latest_valid(self.controller.calibrator());
         let mut s = Summary::new(frames, calibration);
+        s.rig_changes = self.controller.rig_changes().to_vec();
         s.simulation = Some(SimulationSummary {
             steps: self.steps,
             converged: self.converged,

@@ -1,0 +1,229 @@
+//! Detecting that the rig moved (a bumped or re-mounted rig): every new station is tested
+//! against the calibration in force.
+//!
+//! The target P is still in the robot frame (eq. 14) and the hand-eye rotation is known,
+//! so over a step (a → b) eq. (23) predicts Δs_pq from the robot's motion alone. When the
+//! rig moves, P jumps in both images without any robot motion to explain it, and the
+//! steps across and after the move no longer fit eq. (23) with the old p (p6 = D'ku/Zp
+//! changes with the rig's depth, p1..p4 with a rotation). The test takes the newest step
+//! with each station's *own* target pixels (the window averages the target, which would
+//! hide the jump), its residual e of eq. (23) at the calibration in force, and the
+//! covariance C of e predicted from the fit: the pixel noise of one frame σ̂ (which the
+//! fit of eq. 38 estimates from its own residuals, so it also absorbs model error such as
+//! an unmodelled lens distortion), divided by the frames each station averaged, carried
+//! through the derivatives of e with respect to the 16 measured pixel coordinates, plus
+//! the uncertainty of p itself (J_p Σ_p J_pᵀ). The statistic χ² = eᵀ C⁻¹ e has 5 degrees of
+//! freedom when nothing changed; a change is declared when it exceeds the χ²₅ quantile of
+//! the configured false-alarm probability per tested station.
+
+use nalgebra::{SMatrix, SVector};
+use serde::{Deserialize, Serialize};
+
+use super::residual::eq23_residual;
+use super::stations::{Station, WindowData};
+use super::validity::CalibrationEstimate;
+use crate::model::{MarkerPixels, StereoPixels};
+
+/// Settings of the rig-change test. Every field has a documented default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RigChangeConfig {
+    /// Whether new stations are tested at all (default true).
+    pub enabled: bool,
+    /// Probability that one tested station is declared a change when nothing changed,
+    /// under the Gaussian noise model of the fit (default 1e-9: a threshold of χ²₅ ≈ 50.7;
+    /// the real residuals have heavier tails than the model, from segmentation bias and
+    /// model error, and the margin keeps false alarms out of every scenario while a rig
+    /// moved by a few millimetres still gives χ² in the thousands).
+    pub false_alarm_per_station: f64,
+    /// Fewest stations the calibration in force must have been estimated from for a
+    /// station to be tested against it (default 6): the fit's estimate of the pixel noise
+    /// needs residual degrees of freedom, and a fit over three stations is nearly exact.
+    pub min_stations: usize,
+    /// Relative floor of the eigenvalues of the predicted covariance C, as a fraction of
+    /// its largest (default 0.01). Row 5 of eq. (23) (dx') nearly equals row 1 − row 3,
+    /// so C is close to singular; the floor keeps model error along that direction from
+    /// being amplified.
+    pub covariance_floor: f64,
+}
+
+impl Default for RigChangeConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            false_alarm_per_station: 1e-9,
+            min_stations: 6,
+            covariance_floor: 0.01,
+        }
+    }
+}
+
+impl RigChangeConfig {
+    /// The χ²₅ threshold of `false_alarm_per_station`.
+    pub fn threshold(&self) -> f64 {
+        chi2_4_quantile_upper(self.false_alarm_per_station)
+    }
+}
+
+/// The outcome of testing one new station against the calibration in force.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StationTest {
+    /// The statistic χ² = eᵀ C⁻¹ e of the newest step (5 degrees of freedom).
+    pub chi2: f64,
+    /// The threshold it was compared with.
+    pub threshold: f64,
+    /// RMS of the step's residual of eq. (23), px.
+    pub residual_rms_px: f64,
+}
+
+impl StationTest {
+    /// Whether the test declares a change of the rig.
+    pub fn is_change(&self) -> bool {
+        self.chi2 > self.threshold
+    }
+}
+
+/// A detected change of the rig, as the summary's `rig_changes` lists it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RigChange {
+    /// The frame at which the change was detected.
+    pub frame: u64,
+    /// The test statistic χ² of the station that showed it (5 degrees of freedom).
+    pub statistic: f64,
+    /// The threshold it exceeded.
+    pub threshold: f64,
+    /// RMS of that step's residual of eq. (23) at the calibration in force, px.
+    pub residual_rms_px: f64,
+    /// Stations dropped from the window.
+    pub stations_dropped: usize,
+    /// The frame at which the calibration that was dropped had been estimated.
+    pub stale_calibration_frame: Option<u64>,
+}
+
+/// The data of one step with each station's own target pixels.
+fn step_data(a: &Station, b: &Station) -> WindowData {
+    WindowData {
+        obs: vec![a.observation(), b.observation()],
+        q_rig_mm: vec![a.q_rig_mm, b.q_rig_mm],
+        n_frames: vec![a.n_frames, b.n_frames],
+    }
+}
+
+/// The pixel coordinates of one station's observation, [Q (4), P (4)].
+fn coordinates(obs: &MarkerPixels) -> [f64; 8] {
+    let (q, p) = (obs.end_effector.as_array(), obs.target.as_array());
+    [q[0], q[1], q[2], q[3], p[0], p[1], p[2], p[3]]
+}
+
+fn with_coordinates(c: &[f64; 8]) -> MarkerPixels {
+    MarkerPixels {
+        end_effector: StereoPixels::from_array([c[0], c[1], c[2], c[3]]),
+        target: StereoPixels::from_array([c[4], c[5], c[6], c[7]]),
+    }
+}
+
+/// Tests the step (`a` → `b`) against the valid estimate `est`: `None` when `est` is not
+/// valid or the numbers are not finite.
+pub fn test_step(
+    a: &Station,
+    b: &Station,
+    est: &CalibrationEstimate,
+    scatter_noise_px: f64,
+    cfg: &RigChangeConfig,
+) -> Option<StationTest> {
+    let p = est.valid_p()?;
+    if est.stations < cfg.min_stations {
+        return None;
+    }
+    let data = step_data(a, b);
+    let (e5, jac_p5) = eq23_residual(&data, 0, 1, p);
+    let e: SVector<f64, 4> = e5.fixed_rows::<4>(0).into_owned();
+    let jac_p: SMatrix<f64, 4, 7> = jac_p5.fixed_rows::<4>(0).into_owned();
+    let sigma2 = est.pixel_noise_px.max(scatter_noise_px).powi(2);
+    let model2 = est.rms_residual_px.powi(2);
+    if !(e.iter().all(|x| x.is_finite()) && sigma2.is_finite() && sigma2 > 0.0 && model2.is_finite()) {
+        return None;
+    }
+    // Pixel noise through central differences of e (eq. 23 is smooth in the pixels).
+    let mut cov = SMatrix::<f64, 4, 4>::zeros();
+    let h = 1e-3;
+    for station in 0..2 {
+        let base = coordinates(&data.obs[station]);
+        let var = sigma2 / data.n_frames[station].max(1) as f64;
+        for k in 0..8 {
+            let shifted = |delta: f64| {
+                let mut c = base;
+                c[k] += delta;
+                let mut d = data.clone();
+                d.obs[station] = with_coordinates(&c);
+                eq23_residual(&d, 0, 1, p).0.fixed_rows::<4>(0).into_owned()
+            };
+            let g: SVector<f64, 4> = (shifted(h) - shifted(-h)) / (2.0 * h);
+            cov += var * g * g.transpose();
+        }
+    }
+    if let Some(cov_p) = est.covariance {
+        cov += jac_p * cov_p * jac_p.transpose();
+    }
+    // What the model leaves unexplained over the window's steps (lens distortion,
+    // segmentation bias), on each row.
+    cov += SMatrix::<f64, 4, 4>::identity() * model2;
+    let chi2 = floored_chi2(&cov, &e, cfg.covariance_floor)?;
+    Some(StationTest {
+        chi2,
+        threshold: cfg.threshold(),
+        residual_rms_px: (e.norm_squared() / 4.0).sqrt(),
+    })
+}
+
+/// eᵀ C⁻¹ e with the eigenvalues of C floored at `floor` times the largest.
+fn floored_chi2(cov: &SMatrix<f64, 4, 4>, e: &SVector<f64, 4>, floor: f64) -> Option<f64> {
+    let eig = cov.symmetric_eigen();
+    let largest = eig.eigenvalues.amax();
+    if !(largest.is_finite() && largest > 0.0) {
+        return None;
+    }
+    let min = largest * floor.clamp(1e-12, 1.0);
+    let proj = eig.eigenvectors.transpose() * e;
+    let chi2: f64 = (0..4).map(|k| proj[k] * proj[k] / eig.eigenvalues[k].max(min)).sum();
+    chi2.is_finite().then_some(chi2)
+}
+
+/// P(χ²₄ > x) = e^(−x/2) (1 + x/2).
+fn chi2_4_survival(x: f64) -> f64 {
+    if x <= 0.0 {
+        return 1.0;
+    }
+    (-x / 2.0).exp() * (1.0 + x / 2.0)
+}
+
+/// The x with P(χ²₄ > x) = `alpha`, by bisection (alpha clamped to [1e-15, 0.5]).
+pub fn chi2_4_quantile_upper(alpha: f64) -> f64 {
+    let alpha = if alpha.is_finite() { alpha.clamp(1e-15, 0.5) } else { 1e-9 };
+    let (mut lo, mut hi) = (0.0f64, 200.0f64);
+    for _ in 0..100 {
+        let mid = 0.5 * (lo + hi);
+        if chi2_4_survival(mid) > alpha {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn chi2_quantiles_match_tables() {
+        // Tabulated upper quantiles of χ²₅.
+        for (alpha, x) in [(0.05, 9.4877), (0.01, 13.2767), (0.001, 18.4668)] {
+            let q = chi2_4_quantile_upper(alpha);
+            assert!((q - x).abs() < 2e-3, "alpha {alpha}: {q} vs {x}");
+        }
+        // e^(−x/2)(1 + x/2) = 1e-9 at x ≈ 48.3.
+        assert!((chi2_4_survival(chi2_4_quantile_upper(1e-9)) / 1e-9 - 1.0).abs() < 1e-6);
+    }
+}
