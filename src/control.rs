@@ -387,9 +387,10 @@ pub struct MixedController {
     calibration_frame: Option<u64>,
     /// The number of the last station tested for a change of the rig.
     tested_station: u64,
-    /// The number of the last station complete (settled, or followed by another) when
-    /// `calibration` was estimated: only later stations are tested against it.
-    calibrated_through_station: u64,
+    /// The latest valid estimate, the frame it was made at and the number of the last
+    /// station complete (settled, or followed by another) then: new stations are tested
+    /// against it (only later ones), even after a later estimate turned invalid.
+    reference: Option<(CalibrationEstimate, u64, u64)>,
     rig_changes: Vec<RigChange>,
 }
 
@@ -413,7 +414,7 @@ impl MixedController {
             calibration: None,
             calibration_frame: None,
             tested_station: 0,
-            calibrated_through_station: 0,
+            reference: None,
             rig_changes: Vec::new(),
         }
     }
@@ -431,10 +432,10 @@ impl MixedController {
             .is_some_and(|s| s.n_frames >= self.cfg.frames_per_step.max(1))
     }
 
-    /// Tests the stations not yet tested against the valid calibration in force (the
-    /// newest once it is settled; the one before when a new one has just started), and on
-    /// a change restarts the window with this frame and drops the calibration, so that
-    /// nothing computed from it drives the robot again.
+    /// Tests the new stations against the latest valid calibration (the newest station on
+    /// its first frame, before any estimate includes it; once settled; and once complete
+    /// when a next one starts), and on a change restarts the window with this frame and
+    /// drops the calibration, so that nothing computed from it drives the robot again.
     fn detect_rig_change(
         &mut self,
         frame: u64,
@@ -445,18 +446,23 @@ impl MixedController {
         if self.kind != ControllerKind::Mixed || !self.calibrator.config().rig_change.enabled {
             return None;
         }
-        let est = self.calibration.as_ref().filter(|e| e.is_valid())?;
+        let (est, est_frame, through) = self.reference.as_ref()?;
         let newest = self.calibrator.stations_started();
+        let settled = self.station_settled();
+        // (station number, whether a pass marks it tested).
         let candidates = [
-            new_station.then(|| newest.saturating_sub(1)),
-            self.station_settled().then_some(newest),
+            new_station.then(|| (newest.saturating_sub(1), true)),
+            new_station.then_some((newest, false)),
+            settled.then_some((newest, true)),
         ];
         let mut found = None;
-        for number in candidates.into_iter().flatten() {
-            if number <= self.tested_station || number <= self.calibrated_through_station {
+        for (number, marks) in candidates.into_iter().flatten() {
+            if number <= *through || (marks && number <= self.tested_station) {
                 continue;
             }
-            self.tested_station = number;
+            if marks {
+                self.tested_station = number;
+            }
             if let Some(test) = self.calibrator.test_station(number, est)
                 && test.is_change()
             {
@@ -470,10 +476,15 @@ impl MixedController {
             statistic: test.chi2,
             threshold: test.threshold,
             residual_rms_px: test.residual_rms_px,
+            stations_dropped: 0,
+            stale_calibration_frame: Some(*est_frame),
+        };
+        let change = RigChange {
             stations_dropped: self.calibrator.restart(obs, robot_mm),
-            stale_calibration_frame: self.calibration_frame,
+            ..change
         };
         self.tested_station = self.calibrator.stations_started();
+        self.reference = None;
         self.calibration = None;
         self.calibration_frame = None;
         self.commanded_at_station = false;
@@ -525,13 +536,16 @@ impl MixedController {
         let refresh = command_now || (new_station && self.calibrator.stations().len() > 3);
         if refresh && self.kind == ControllerKind::Mixed {
             let newest = self.calibrator.stations_started();
-            self.calibrated_through_station = if self.station_settled() {
+            let through = if self.station_settled() {
                 newest
             } else {
                 newest.saturating_sub(1)
             };
             let est = self.calibrator.update(frame).clone();
             self.calibration_frame = est.is_valid().then_some(frame);
+            if est.is_valid() {
+                self.reference = Some((est.clone(), frame, through));
+            }
             self.calibration = Some(est);
         }
         let data = self.calibrator.window();

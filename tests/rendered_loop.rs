@@ -47,6 +47,10 @@ fn paper_scenario_converges_within_12_steps_to_2_mm_over_several_seeds() {
             r.report.summary.frames_used, r.report.summary.frames_total,
             "no frame may be lost"
         );
+        assert!(
+            r.report.summary.rig_changes.is_empty(),
+            "seed {seed}: the rig never moved"
+        );
     }
 }
 
@@ -61,6 +65,11 @@ fn the_other_scenarios_converge_too() {
         assert!(s.converged, "{name}: {s:?}");
         assert!(s.steps <= 12, "{name}: {} steps", s.steps);
         assert!(s.final_true_error_mm <= 3.0, "{name}: {} mm", s.final_true_error_mm);
+        assert!(
+            r.report.summary.rig_changes.is_empty(),
+            "{name}: the rig never moved: {:?}",
+            r.report.summary.rig_changes
+        );
     }
 }
 

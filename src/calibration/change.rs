@@ -199,7 +199,11 @@ fn chi2_4_survival(x: f64) -> f64 {
 
 /// The x with P(χ²₄ > x) = `alpha`, by bisection (alpha clamped to [1e-15, 0.5]).
 pub fn chi2_4_quantile_upper(alpha: f64) -> f64 {
-    let alpha = if alpha.is_finite() { alpha.clamp(1e-15, 0.5) } else { 1e-9 };
+    let alpha = if alpha.is_finite() {
+        alpha.clamp(1e-15, 0.5)
+    } else {
+        1e-9
+    };
     let (mut lo, mut hi) = (0.0f64, 200.0f64);
     for _ in 0..100 {
         let mid = 0.5 * (lo + hi);

@@ -166,6 +166,8 @@ pub fn true_r_pq(truth: &Truth, tf: &TruthFrame) -> [f64; 3] {
 ///     end_effector_rig_mm: [10.0, -5.0, 1000.0],
 ///     target_px: StereoPxJson { left: [300.0, 200.0], right: [250.0, 200.0] },
 ///     end_effector_px: StereoPxJson { left: [320.0, 260.0], right: [280.0, 260.0] },
+///     target_rig_mm: None,
+///     p: None,
 /// });
 /// // A run that found P 0.5 px off in camera 1 and estimated r_pq 2 mm long in Z.
 /// let frame = FrameSummary {

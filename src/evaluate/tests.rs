@@ -38,6 +38,8 @@ fn truth() -> Truth {
             end_effector_rig_mm: [10.0 + k, -5.0, 1000.0 + 100.0 * k + 50.0],
             end_effector_px: ee,
             target_px: target,
+            target_rig_mm: None,
+            p: None,
         });
     }
     t

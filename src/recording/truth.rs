@@ -137,13 +137,23 @@ pub struct TruthFrame {
     pub end_effector_px: StereoPxJson,
     /// True pixels of the target P.
     pub target_px: StereoPxJson,
+    /// True target position P of this frame, rig frame, mm, when the rig moved during the
+    /// run (else the run's `target_rig_mm`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target_rig_mm: Option<[f64; 3]>,
+    /// The true parameter vector p of this frame, when the rig moved during the run (else
+    /// the run's `p`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p: Option<[f64; 7]>,
 }
 
 impl TruthFrame {
     /// The true relative position r_pq = P − Q of this frame, rig frame, mm, given the
-    /// true target P (`Truth::target_rig_mm`).
+    /// run's true target P (`Truth::target_rig_mm`), which this frame's own target
+    /// replaces when it has one.
     pub fn r_pq_rig_mm(&self, target_rig_mm: [f64; 3]) -> [f64; 3] {
-        std::array::from_fn(|i| target_rig_mm[i] - self.end_effector_rig_mm[i])
+        let target = self.target_rig_mm.unwrap_or(target_rig_mm);
+        std::array::from_fn(|i| target[i] - self.end_effector_rig_mm[i])
     }
 }
 

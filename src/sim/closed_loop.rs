@@ -42,6 +42,32 @@ pub struct RenderScenario {
     /// The lateral excitation of the image-based initialisation, mm (see
     /// [`crate::control::ControlConfig::ibvs_excitation_mm`]).
     pub ibvs_excitation_mm: f64,
+    /// A rig moved between two approaches, if any.
+    pub bump: Option<RigBump>,
+}
+
+/// A rig moved mid-run: after the first approach arrives, the robot backs away in
+/// `retreat_steps` scripted moves (the controller's commands are not obeyed then), and
+/// with the last of them the rig moves; the loop then runs a second approach.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RigBump {
+    /// How far the robot backs away along the rig's −Z axis, mm.
+    pub retreat_mm: f64,
+    /// In how many moves.
+    pub retreat_steps: usize,
+    /// Where the rig's origin moves, in the rig frame before the move, mm.
+    pub translation_rig_mm: Vector3<f64>,
+    /// The rig's rotation, as axis × angle in the rig frame before the move, rad (zero:
+    /// the hand-eye rotation `rig_from_robot` stays true).
+    pub rotation_rig_rad: Vector3<f64>,
+}
+
+impl RigBump {
+    /// A point given in the rig frame before the move, in the rig frame after it, mm.
+    pub fn moved_rig_point(&self, x_rig_mm: &Vector3<f64>) -> Vector3<f64> {
+        let r = nalgebra::Rotation3::new(self.rotation_rig_rad);
+        r.inverse() * (x_rig_mm - self.translation_rig_mm)
+    }
 }
 
 /// The excitation the pre-grasp scenarios use, mm.
@@ -52,7 +78,7 @@ pub const PRE_GRASP_EXCITATION_MM: f64 = 40.0;
 pub const PRE_GRASP_R_STAR_MM: [f64; 3] = [0.0, 110.0, 0.0];
 
 /// The names of the rendered scenarios.
-pub const SCENARIO_NAMES: [&str; 4] = ["paper", "second-rig", "distortion", "cluttered-jpeg"];
+pub const SCENARIO_NAMES: [&str; 5] = ["paper", "second-rig", "distortion", "cluttered-jpeg", "bumped-rig"];
 
 impl RenderScenario {
     /// The scenario with its frames' look replaced by `render` when given (a
@@ -64,7 +90,10 @@ impl RenderScenario {
         self
     }
 
-    /// A scenario by name: `paper`, `second-rig`, `distortion` or `cluttered-jpeg`.
+    /// A scenario by name: `paper`, `second-rig`, `distortion`, `cluttered-jpeg` or
+    /// `bumped-rig` (the paper's scene; after the first approach the robot backs away
+    /// 300 mm and the rig moves by (30, −20, 90) mm, no rotation, before a second
+    /// approach).
     pub fn by_name(name: &str) -> Option<Self> {
         let paper = Scenario::paper();
         let base = |scene: Scenario| Self {
@@ -72,9 +101,22 @@ impl RenderScenario {
             render: RenderConfig::default(),
             r_star_rig_mm: PRE_GRASP_R_STAR_MM,
             ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
+            bump: None,
         };
         match name {
             "paper" => Some(base(paper)),
+            "bumped-rig" => Some(Self {
+                bump: Some(RigBump {
+                    retreat_mm: 300.0,
+                    retreat_steps: 3,
+                    translation_rig_mm: Vector3::new(30.0, -20.0, 90.0),
+                    rotation_rig_rad: Vector3::zeros(),
+                }),
+                ..base(Scenario {
+                    name: "bumped-rig".into(),
+                    ..paper
+                })
+            }),
             "second-rig" => {
                 let rig = StereoRig {
                     left: Camera {
@@ -144,6 +186,7 @@ impl RenderScenario {
                     render,
                     r_star_rig_mm: PRE_GRASP_R_STAR_MM,
                     ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
+                    bump: None,
                 })
             }
             _ => None,
@@ -254,6 +297,32 @@ struct RenderSource {
     converged: bool,
     truth_frames: Vec<TruthFrame>,
     render_s: f64,
+    bump: Option<BumpState>,
+}
+
+/// Where a run with a moved rig is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum BumpPhase {
+    /// The first approach, before the rig moves.
+    First,
+    /// Backing away: moves still to make, frames held at the current one.
+    Retreat { moves_left: usize, held: usize },
+    /// The rig has moved: the second approach.
+    Second,
+}
+
+/// The scripted part of a run with a moved rig.
+#[derive(Debug, Clone, Copy)]
+struct BumpState {
+    bump: RigBump,
+    phase: BumpPhase,
+}
+
+impl BumpState {
+    /// Whether the rig has moved.
+    fn moved(&self) -> bool {
+        self.phase == BumpPhase::Second
+    }
 }
 
 impl RenderSource {
@@ -293,6 +362,51 @@ impl RenderSource {
         }
     }
 
+    /// The rig-frame positions of the target and of Q now (after the move of the rig
+    /// when it has moved).
+    fn scene_now(&self) -> (Vector3<f64>, Vector3<f64>) {
+        let q_rig = self.scene.rig_from_robot_point(&self.robot);
+        match self.bump {
+            Some(b) if b.moved() => (b.bump.moved_rig_point(&self.target_rig), b.bump.moved_rig_point(&q_rig)),
+            _ => (self.target_rig, q_rig),
+        }
+    }
+
+    /// The feedback of a run with a moved rig, while it is scripted: `Some` with the flow
+    /// when the source decided the frame (first arrival, retreat), `None` to obey it.
+    fn scripted_feedback(&mut self, fb: &Feedback) -> Option<Flow> {
+        let state = self.bump.as_mut()?;
+        match state.phase {
+            BumpPhase::First if fb.arrived => {
+                state.phase = BumpPhase::Retreat {
+                    moves_left: state.bump.retreat_steps.max(1),
+                    held: 0,
+                };
+                Some(Flow::Continue)
+            }
+            BumpPhase::First | BumpPhase::Second => None,
+            BumpPhase::Retreat { moves_left, held } => {
+                let held = held + 1;
+                if held < self.frames_per_step {
+                    state.phase = BumpPhase::Retreat { moves_left, held };
+                    return Some(Flow::Continue);
+                }
+                let n = state.bump.retreat_steps.max(1) as f64;
+                let back_rig = Vector3::new(0.0, 0.0, -state.bump.retreat_mm / n);
+                self.robot += self.scene.rig_from_robot.transpose() * back_rig;
+                state.phase = if moves_left <= 1 {
+                    BumpPhase::Second
+                } else {
+                    BumpPhase::Retreat {
+                        moves_left: moves_left - 1,
+                        held: 0,
+                    }
+                };
+                Some(Flow::Continue)
+            }
+        }
+    }
+
     fn truth_frame(frame: u64, q_rig: Vector3<f64>, truth: &crate::sim::render::FrameTruth) -> TruthFrame {
         let px = |m: &MarkerTruth| m.projected_centre.map_or([f64::NAN; 2], |p| [p.u, p.v]);
         TruthFrame {
@@ -306,11 +420,14 @@ impl RenderSource {
                 left: px(&truth.target.left),
                 right: px(&truth.target.right),
             },
+            target_rig_mm: None,
+            p: None,
         }
     }
 
     fn truth(&self) -> Truth {
-        let t = self.target_rig;
+        // The run's truth is the rig as it is at the end; each frame carries its own.
+        let (t, _) = self.scene_now();
         let mut truth = Truth::from_rig(&self.scene.rig, [t.x, t.y, t.z]);
         truth.frames = self.truth_frames.clone();
         truth
@@ -323,11 +440,16 @@ impl Source for RenderSource {
             return Ok(None);
         }
         let frame = self.frame;
-        let q_rig = self.scene.rig_from_robot_point(&self.robot);
+        let (target_rig, q_rig) = self.scene_now();
         let t0 = std::time::Instant::now();
-        let pair = self.renderer.render_pair(self.target_rig, q_rig, frame);
+        let pair = self.renderer.render_pair(target_rig, q_rig, frame);
         let t_s = frame as f64 / FRAME_RATE_HZ;
-        let truth = Self::truth_frame(frame, q_rig, &pair.truth);
+        let mut truth = Self::truth_frame(frame, q_rig, &pair.truth);
+        if self.bump.is_some() {
+            // The truth of each frame names its own rig: the target and p change with the move.
+            truth.target_rig_mm = Some([target_rig.x, target_rig.y, target_rig.z]);
+            truth.p = Some(self.scene.rig.p_vector(target_rig.z).0);
+        }
         let PairImages {
             left,
             right,
@@ -366,6 +488,9 @@ impl Source for RenderSource {
         self.lost = if fb.used { 0 } else { self.lost + 1 };
         if self.lost >= 3 * self.frames_per_step {
             return Ok(Flow::Stop); // the markers have been lost for three steps' worth of frames
+        }
+        if let Some(flow) = self.scripted_feedback(fb) {
+            return Ok(flow);
         }
         if fb.arrived {
             self.converged = true;
@@ -419,7 +544,7 @@ pub fn run_rendered(
         writer,
         rng: SimRng::stream(opts.seed, 2),
         frames_per_step,
-        max_frames: ((opts.max_steps + 1) * frames_per_step * 3) as u64,
+        max_frames: ((opts.max_steps + 1 + scn.bump.map_or(0, |b| b.retreat_steps + 1)) * frames_per_step * 3) as u64,
         max_steps: opts.max_steps,
         actuation_noise_mm: opts.actuation_noise_mm,
         frame: 0,
@@ -428,6 +553,10 @@ pub fn run_rendered(
         converged: false,
         truth_frames: Vec::new(),
         render_s: 0.0,
+        bump: scn.bump.map(|bump| BumpState {
+            bump,
+            phase: BumpPhase::First,
+        }),
         scene,
     };
     let run_opts = RunOptions {
@@ -443,12 +572,12 @@ pub fn run_rendered(
         PipelineError::Source(SourceError::Recording(e)) => ClosedLoopError::Record(e),
         other => ClosedLoopError::Pipeline(other),
     })?;
-    let final_q = source.scene.rig_from_robot_point(&source.robot);
+    let (final_target, final_q) = source.scene_now();
     let r_star = Vector3::from(scn.r_star_rig_mm);
     let simulation = SimulationSummary {
         steps: source.steps,
         converged: source.converged,
-        final_true_error_mm: ((source.target_rig - final_q) - r_star).norm(),
+        final_true_error_mm: ((final_target - final_q) - r_star).norm(),
         pbvs_from_step: report.summary.pbvs_from_step(),
     };
     report.summary.simulation = Some(simulation.clone());

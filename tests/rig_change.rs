@@ -1,0 +1,159 @@
+//! A moved rig is detected and recalibrated; a rig that stays put is never declared moved.
+
+use std::sync::{Arc, Mutex};
+
+use stereoservo::config::AppConfig;
+use stereoservo::control::{ControllerKind, Mode};
+use stereoservo::pipeline::{FrameOutcome, FrameSink, SinkError, process_recording};
+use stereoservo::sim::closed_loop::{
+    PRE_GRASP_EXCITATION_MM, PRE_GRASP_R_STAR_MM, RecordTo, RenderScenario, RenderedRunOptions, run_rendered,
+};
+use stereoservo::sim::point::{Scenario, SimConfig, simulate};
+use stereoservo::summary::Summary;
+
+/// Per frame: (frame, mode, whether a command was sent, the frame of the calibration the
+/// position-based law used).
+type Decisions = Arc<Mutex<Vec<(u64, Mode, bool, Option<u64>)>>>;
+
+/// Collects the controller's decisions of a run.
+struct DecisionLog(Decisions);
+
+impl FrameSink for DecisionLog {
+    fn name(&self) -> &str {
+        "decisions"
+    }
+    fn frame(&mut self, o: &FrameOutcome) -> Result<(), SinkError> {
+        if let (Some(d), Ok(mut log)) = (o.decision.as_ref(), self.0.lock()) {
+            log.push((o.frame, d.mode, d.command_robot_mm.is_some(), d.calibration_frame));
+        }
+        Ok(())
+    }
+    fn finish(&mut self, _: &Summary) -> Result<(), SinkError> {
+        Ok(())
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// One rendered run of `bumped-rig` (first approach, retreat of 300 mm, the rig moved by
+/// (30, −20, 90) mm, second approach), recorded and replayed; every figure of the issue
+/// asserted on it. About 40 s in debug.
+#[test]
+fn a_bumped_rig_is_detected_at_once_and_recalibrated_and_the_replay_agrees() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("bumped");
+    let scn = RenderScenario::by_name("bumped-rig").expect("scenario");
+    let log: Decisions = Arc::default();
+    let opts = RenderedRunOptions {
+        seed: 3,
+        max_steps: 40,
+        record: Some(RecordTo::Directory(path.clone())),
+        ..RenderedRunOptions::default()
+    };
+    let sinks: Vec<Box<dyn FrameSink>> = vec![Box::new(DecisionLog(log.clone()))];
+    let run = run_rendered(&scn, AppConfig::default().stages(), ControllerKind::Mixed, &opts, sinks).expect("run");
+    let summary = &run.report.summary;
+    assert!(run.simulation.converged, "{:?}", run.simulation);
+
+    // The bump: the first frame whose true target differs from the first frame's.
+    let target_of = |f: &stereoservo::recording::TruthFrame| f.target_rig_mm.expect("per-frame target");
+    let first = target_of(&run.truth.frames[0]);
+    let bump_frame = run
+        .truth
+        .frames
+        .iter()
+        .find(|f| target_of(f) != first)
+        .expect("the rig moved")
+        .frame;
+    assert_eq!(summary.rig_changes.len(), 1, "{:?}", summary.rig_changes);
+    let change = summary.rig_changes[0];
+    let frames_per_step = AppConfig::default().control.frames_per_step as u64;
+    assert!(
+        change.frame >= bump_frame && change.frame < bump_frame + 3 * frames_per_step,
+        "bump at frame {bump_frame}, detected at {}",
+        change.frame
+    );
+    assert!(change.statistic > change.threshold);
+
+    // No position-based command from the calibration made before the detection; and the
+    // second approach does reach position-based control with the new one.
+    let decisions = log.lock().expect("log").clone();
+    let after: Vec<_> = decisions.iter().filter(|d| d.0 >= change.frame).collect();
+    let stale = after
+        .iter()
+        .filter(|d| d.1 == Mode::Pbvs && d.2 && d.3.is_none_or(|f| f < change.frame))
+        .count();
+    assert_eq!(stale, 0, "{after:?}");
+    assert!(
+        after.iter().any(|d| d.1 == Mode::Pbvs && d.2),
+        "no PBVS after the change"
+    );
+
+    // The final calibration is the moved rig's: p6 = D'ku/Zp within 1 %.
+    let p = summary.calibration.p.expect("a valid calibration at the end");
+    let true_p = run.truth.frames.last().and_then(|f| f.p).expect("per-frame p");
+    let p6_error = (p[5] / true_p[5] - 1.0).abs();
+    assert!(
+        p6_error <= 0.01,
+        "p6 {} against {} ({:.2} %)",
+        p[5],
+        true_p[5],
+        100.0 * p6_error
+    );
+    let first_p = run.truth.frames[0].p.expect("per-frame p");
+    assert!((true_p[5] / first_p[5] - 1.0).abs() > 0.03, "the bump changes p6");
+
+    // r_pq over the second half of the second approach, against each frame's truth.
+    let second: Vec<_> = summary.frames.iter().filter(|f| f.frame >= change.frame).collect();
+    let errors: Vec<f64> = second[second.len() / 2..]
+        .iter()
+        .map(|f| {
+            let truth = run.truth.frames.iter().find(|t| t.frame == f.frame).expect("truth");
+            let r_true = truth.r_pq_rig_mm(run.truth.target_rig_mm);
+            let r = f.r_pq_rig_mm.expect("r_pq in the second half");
+            (0..3).map(|k| (r[k] - r_true[k]).powi(2)).sum::<f64>().sqrt()
+        })
+        .collect();
+    assert!(median(errors.clone()) <= 2.0, "r_pq errors {errors:?}");
+
+    // The recording replays through `process` to the same detection and calibration.
+    let mut cfg = AppConfig::default();
+    cfg.control.r_star_rig_mm = PRE_GRASP_R_STAR_MM;
+    cfg.control.ibvs_excitation_mm = PRE_GRASP_EXCITATION_MM;
+    let replay = process_recording(&path, cfg.stages(), false, Vec::new(), None).expect("replay");
+    assert_eq!(replay.summary.rig_changes, summary.rig_changes);
+    assert_eq!(replay.summary.calibration, summary.calibration);
+}
+
+/// The point simulator's approaches (the paper's scene, Table III's noise levels, with
+/// and without actuation noise) over many seeds: the rig never moves, and no change is
+/// declared. Under a second.
+#[test]
+fn no_change_is_declared_when_the_rig_stays_put() {
+    let mut tested_runs = 0;
+    for noise_px in [0.25, 0.5, 1.0, 2.0] {
+        for actuation_noise_mm in [0.0, 1.0] {
+            for seed in 0..25 {
+                let cfg = SimConfig {
+                    noise_px,
+                    actuation_noise_mm,
+                    seed,
+                    ..SimConfig::default()
+                };
+                let r = simulate(&Scenario::paper(), ControllerKind::Mixed, &cfg);
+                let s = r.summary();
+                assert!(
+                    s.rig_changes.is_empty(),
+                    "noise {noise_px} px, actuation {actuation_noise_mm} mm, seed {seed}: {:?}",
+                    s.rig_changes
+                );
+                tested_runs += usize::from(s.calibration.valid);
+            }
+        }
+    }
+    // The test only means something when the runs calibrate (the test needs a valid p).
+    assert!(tested_runs >= 150, "{tested_runs} runs calibrated");
+}
