@@ -59,7 +59,9 @@ const STATE_SCHEMA: &str = r#"{
            "description": "the estimate of p1..p7 in force (valid or not)" },
     "residual_px": { "type": ["number", "null"], "description": "RMS residual of eq. (23), px" },
     "rel_sigma_zp": { "type": ["number", "null"], "description": "predicted relative sigma of Zp" },
-    "skipped": { "type": ["string", "null"], "description": "why the frame was not used" }
+    "skipped": { "type": ["string", "null"], "description": "why the frame was not used" },
+    "rig_change": { "type": "object", "description": "present at the frame where the rig was found moved: frame, statistic, threshold, residual_rms_px, stations_dropped, stale_calibration_frame" },
+    "warning": { "type": "string", "description": "a warning of this frame (the rig moved)" }
   },
   "required": ["frame", "t_s", "mode", "t_p", "valid", "invalidity", "p", "residual_px", "rel_sigma_zp", "skipped"]
 }
@@ -78,6 +80,10 @@ struct State<'a> {
     residual_px: Option<f64>,
     rel_sigma_zp: Option<f64>,
     skipped: Option<&'a str>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    rig_change: Option<crate::calibration::RigChange>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    warning: Option<String>,
 }
 
 fn finite(x: f64) -> Option<f64> {
@@ -296,6 +302,12 @@ fn state_of(o: &FrameOutcome) -> State<'_> {
         residual_px: cal.and_then(|c| finite(c.rms_residual_px)),
         rel_sigma_zp: cal.and_then(|c| finite(c.rel_sigma_zp)),
         skipped: o.summary.skipped.as_deref(),
+        rig_change: o.decision.as_ref().and_then(|d| d.rig_change),
+        warning: o
+            .decision
+            .as_ref()
+            .and_then(|d| d.rig_change)
+            .map(|c| format!("WARN {}", super::rig_change_message(&c))),
     }
 }
 

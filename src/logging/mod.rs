@@ -34,3 +34,12 @@ use crate::pipeline::FrameOutcome;
 pub(crate) fn true_r_pq(outcome: &FrameOutcome, target_truth: Option<[f64; 3]>) -> Option<[f64; 3]> {
     Some(outcome.truth.as_ref()?.r_pq_rig_mm(target_truth?))
 }
+
+/// The warning logged when the controller detects that the rig moved.
+pub(crate) fn rig_change_message(change: &crate::calibration::RigChange) -> String {
+    format!(
+        "frame {}: the rig moved (test statistic {:.1} > {:.1}, step residual {:.2} px): \
+         {} stations and the calibration dropped, image-based control until it recalibrates",
+        change.frame, change.statistic, change.threshold, change.residual_rms_px, change.stations_dropped
+    )
+}

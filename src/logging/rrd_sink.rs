@@ -280,6 +280,14 @@ impl RrdSink {
                 )
                 .map_err(rr_err)?;
         }
+        if let Some(change) = o.decision.as_ref().and_then(|d| d.rig_change) {
+            self.rec()?
+                .log(
+                    "/log",
+                    &rerun::TextLog::new(super::rig_change_message(&change)).with_level(rerun::TextLogLevel::WARN),
+                )
+                .map_err(rr_err)?;
+        }
         Ok(())
     }
 

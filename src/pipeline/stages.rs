@@ -160,10 +160,13 @@ impl ControlStage {
             }
             (Ok(_), Some(_)) => FrameSummary::skipped(pair.frame, "robot reading is not finite"),
         };
-        if let Some(est) = self.controller.calibration()
-            && self.calibration.as_ref().is_none_or(|c| !same_estimate(c, est))
-        {
-            self.calibration = Some(Arc::new(est.clone()));
+        match self.controller.calibration() {
+            Some(est) if self.calibration.as_ref().is_none_or(|c| !same_estimate(c, est)) => {
+                self.calibration = Some(Arc::new(est.clone()));
+            }
+            Some(_) => {}
+            // Dropped (the rig moved): nothing is in force until the next estimate.
+            None => self.calibration = None,
         }
         outcome.calibration = self.calibration.clone();
         outcome
