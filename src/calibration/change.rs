@@ -12,9 +12,13 @@
 //! fit of eq. 38 estimates from its own residuals, so it also absorbs model error such as
 //! an unmodelled lens distortion), divided by the frames each station averaged, carried
 //! through the derivatives of e with respect to the 16 measured pixel coordinates, plus
-//! the uncertainty of p itself (J_p Σ_p J_pᵀ). The statistic χ² = eᵀ C⁻¹ e has 5 degrees of
-//! freedom when nothing changed; a change is declared when it exceeds the χ²₅ quantile of
-//! the configured false-alarm probability per tested station.
+//! the uncertainty of p itself (J_p Σ_p J_pᵀ) and the fit's RMS residual on each row (what
+//! the model leaves unexplained). The pixel noise is the larger of the fit's estimate and
+//! the scatter of the frames about their station's mean over the window: a fit over a
+//! short window overfits and underestimates it. Only the four image rows (u1, v1, u2, v2)
+//! of e are tested: the fifth, dx', is the difference of the two u rows. The statistic
+//! χ² = eᵀ C⁻¹ e has 4 degrees of freedom when nothing changed; a change is declared when
+//! it exceeds the χ²₄ quantile of the configured false-alarm probability per station.
 
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
@@ -31,7 +35,7 @@ pub struct RigChangeConfig {
     /// Whether new stations are tested at all (default true).
     pub enabled: bool,
     /// Probability that one tested station is declared a change when nothing changed,
-    /// under the Gaussian noise model of the fit (default 1e-9: a threshold of χ²₅ ≈ 50.7;
+    /// under the Gaussian noise model of the fit (default 1e-9: a threshold of χ²₄ ≈ 47.9;
     /// the real residuals have heavier tails than the model, from segmentation bias and
     /// model error, and the margin keeps false alarms out of every scenario while a rig
     /// moved by a few millimetres still gives χ² in the thousands).
@@ -41,9 +45,8 @@ pub struct RigChangeConfig {
     /// needs residual degrees of freedom, and a fit over three stations is nearly exact.
     pub min_stations: usize,
     /// Relative floor of the eigenvalues of the predicted covariance C, as a fraction of
-    /// its largest (default 0.01). Row 5 of eq. (23) (dx') nearly equals row 1 − row 3,
-    /// so C is close to singular; the floor keeps model error along that direction from
-    /// being amplified.
+    /// its largest (default 0.01): the floor keeps model error along a direction the noise
+    /// hardly reaches from being amplified.
     pub covariance_floor: f64,
 }
 
@@ -59,7 +62,7 @@ impl Default for RigChangeConfig {
 }
 
 impl RigChangeConfig {
-    /// The χ²₅ threshold of `false_alarm_per_station`.
+    /// The χ²₄ threshold of `false_alarm_per_station`.
     pub fn threshold(&self) -> f64 {
         chi2_4_quantile_upper(self.false_alarm_per_station)
     }
@@ -68,11 +71,11 @@ impl RigChangeConfig {
 /// The outcome of testing one new station against the calibration in force.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StationTest {
-    /// The statistic χ² = eᵀ C⁻¹ e of the newest step (5 degrees of freedom).
+    /// The statistic χ² = eᵀ C⁻¹ e of the newest step (4 degrees of freedom).
     pub chi2: f64,
     /// The threshold it was compared with.
     pub threshold: f64,
-    /// RMS of the step's residual of eq. (23), px.
+    /// RMS of the step's residual of eq. (23) over its four image rows, px.
     pub residual_rms_px: f64,
 }
 
@@ -88,7 +91,7 @@ impl StationTest {
 pub struct RigChange {
     /// The frame at which the change was detected.
     pub frame: u64,
-    /// The test statistic χ² of the station that showed it (5 degrees of freedom).
+    /// The test statistic χ² of the station that showed it (4 degrees of freedom).
     pub statistic: f64,
     /// The threshold it exceeded.
     pub threshold: f64,
@@ -220,9 +223,70 @@ pub fn chi2_4_quantile_upper(alpha: f64) -> f64 {
 mod tests {
     use super::*;
 
+    use crate::calibration::{ParameterPrior, calibrate};
+    use crate::rig::StereoRig;
+    use nalgebra::{Matrix3, Rotation3, Vector3};
+
+    /// Stations of Q at `positions` (rig frame before any move) seeing the still target,
+    /// through the rig moved by `move_rig` (a point's rig coordinates after the move).
+    fn stations(positions: &[Vector3<f64>], move_rig: impl Fn(Vector3<f64>) -> Vector3<f64>) -> Vec<Station> {
+        let rig = StereoRig::paper_nominal();
+        let target = Vector3::new(40.0, 30.0, 1500.0);
+        positions
+            .iter()
+            .map(|q| {
+                let obs = MarkerPixels {
+                    target: rig.project(&move_rig(target)).expect("target in view"),
+                    end_effector: rig.project(&move_rig(*q)).expect("mark in view"),
+                };
+                let mut s = Station::new(*q, &Matrix3::identity(), &obs);
+                for _ in 1..10 {
+                    s.add(&obs);
+                }
+                s
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_moved_rig_fails_the_test_and_a_still_one_passes() {
+        let path: Vec<Vector3<f64>> = (0..8)
+            .map(|k| {
+                // A zig-zag approach, as the excitation of the image-based phase makes.
+                let side = if k % 2 == 0 { 30.0 } else { -30.0 };
+                Vector3::new(
+                    -150.0 + 12.0 * k as f64 + side,
+                    120.0 - 8.0 * k as f64 - side,
+                    900.0 + 50.0 * k as f64,
+                )
+            })
+            .collect();
+        let window = stations(&path[..7], |x| x);
+        let cfg = crate::calibration::CalibrationConfig::default();
+        let prior = ParameterPrior::from_config(&cfg, 640, 480);
+        let est = calibrate(&window, &cfg, prior.as_ref());
+        assert!(est.is_valid(), "{:?}", est.invalidity);
+        let test_cfg = RigChangeConfig::default();
+        let still = stations(&path[6..8], |x| x);
+        let t = test_step(&still[0], &still[1], &est, 0.0, &test_cfg).expect("a test");
+        assert!(!t.is_change(), "{t:?}");
+        // Moves far smaller than a bump: 5 mm sideways, 10 mm in depth, 2° of yaw about
+        // the rig origin (a rotation shifts P and Q alike, so s_pq sees only a little of it).
+        let moves: [Box<dyn Fn(Vector3<f64>) -> Vector3<f64>>; 3] = [
+            Box::new(|x| x - Vector3::new(5.0, 0.0, 0.0)),
+            Box::new(|x| x - Vector3::new(0.0, 0.0, 10.0)),
+            Box::new(|x| Rotation3::from_axis_angle(&Vector3::y_axis(), 2f64.to_radians()) * x),
+        ];
+        for (k, moved) in moves.iter().enumerate() {
+            let after = stations(&path[7..8], moved);
+            let t = test_step(&still[0], &after[0], &est, 0.0, &test_cfg).expect("a test");
+            assert!(t.is_change(), "move {k}: {t:?}");
+        }
+    }
+
     #[test]
     fn chi2_quantiles_match_tables() {
-        // Tabulated upper quantiles of χ²₅.
+        // Tabulated upper quantiles of χ²₄.
         for (alpha, x) in [(0.05, 9.4877), (0.01, 13.2767), (0.001, 18.4668)] {
             let q = chi2_4_quantile_upper(alpha);
             assert!((q - x).abs() < 2e-3, "alpha {alpha}: {q} vs {x}");
