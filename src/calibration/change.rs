@@ -227,6 +227,9 @@ mod tests {
     use crate::rig::StereoRig;
     use nalgebra::{Matrix3, Rotation3, Vector3};
 
+    /// A move of the rig: a point's rig coordinates before it to after it.
+    type RigMove = dyn Fn(Vector3<f64>) -> Vector3<f64>;
+
     /// Stations of Q at `positions` (rig frame before any move) seeing the still target,
     /// through the rig moved by `move_rig` (a point's rig coordinates after the move).
     fn stations(positions: &[Vector3<f64>], move_rig: impl Fn(Vector3<f64>) -> Vector3<f64>) -> Vec<Station> {
@@ -272,7 +275,7 @@ mod tests {
         assert!(!t.is_change(), "{t:?}");
         // Moves far smaller than a bump: 5 mm sideways, 10 mm in depth, 2° of yaw about
         // the rig origin (a rotation shifts P and Q alike, so s_pq sees only a little of it).
-        let moves: [Box<dyn Fn(Vector3<f64>) -> Vector3<f64>>; 3] = [
+        let moves: [Box<RigMove>; 3] = [
             Box::new(|x| x - Vector3::new(5.0, 0.0, 0.0)),
             Box::new(|x| x - Vector3::new(0.0, 0.0, 10.0)),
             Box::new(|x| Rotation3::from_axis_angle(&Vector3::y_axis(), 2f64.to_radians()) * x),
