@@ -10,7 +10,7 @@ use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::calibration::{
-    CalibrationConfig, CalibrationEstimate, LensDistortion, OnlineCalibrator, RelativePositionEstimator,
+    CalibrationConfig, CalibrationEstimate, LensDistortion, OnlineCalibrator, RelativePositionEstimator, RigChange,
     UsableCalibration, WindowData, estimate_relative_position,
 };
 use crate::model::{MarkerPixels, ParamVector, a_pq};
@@ -333,6 +333,12 @@ pub struct Decision {
     pub command_robot_mm: Option<Vector3<f64>>,
     /// Whether the controller considers the target reached (no command then).
     pub arrived: bool,
+    /// The frame at which the calibration the position-based law used was estimated
+    /// (None when it used none).
+    pub calibration_frame: Option<u64>,
+    /// A change of the rig detected at this frame: the window was restarted and the
+    /// calibration dropped before this frame's decision.
+    pub rig_change: Option<RigChange>,
 }
 
 /// The mixed controller of Fig. 4 with its self-calibration module E and switch W: feed
@@ -378,6 +384,15 @@ pub struct MixedController {
     commands: usize,
     calibration: Option<CalibrationEstimate>,
     nominal_distortion: LensDistortion,
+    /// The frame at which `calibration` was estimated.
+    calibration_frame: Option<u64>,
+    /// The number of the last station tested for a change of the rig.
+    tested_station: u64,
+    /// The latest valid estimate, the frame it was made at and the number of the last
+    /// station complete (settled, or followed by another) then: new stations are tested
+    /// against it (only later ones), even after a later estimate turned invalid.
+    reference: Option<(CalibrationEstimate, u64, u64)>,
+    rig_changes: Vec<RigChange>,
 }
 
 impl MixedController {
@@ -404,7 +419,84 @@ impl MixedController {
             commanded_at_station: false,
             commands: 0,
             calibration: None,
+            calibration_frame: None,
+            tested_station: 0,
+            reference: None,
+            rig_changes: Vec::new(),
         }
+    }
+
+    /// The changes of the rig detected so far, in order.
+    pub fn rig_changes(&self) -> &[RigChange] {
+        &self.rig_changes
+    }
+
+    /// Whether the newest station has the frames a command waits for.
+    fn station_settled(&self) -> bool {
+        self.calibrator
+            .stations()
+            .last()
+            .is_some_and(|s| s.n_frames >= self.cfg.frames_per_step.max(1))
+    }
+
+    /// Tests the new stations against the latest valid calibration (the newest station on
+    /// its first frame, before any estimate includes it; once settled; and once complete
+    /// when a next one starts), and on a change restarts the window with this frame and
+    /// drops the calibration, so that nothing computed from it drives the robot again.
+    fn detect_rig_change(
+        &mut self,
+        frame: u64,
+        obs: &MarkerPixels,
+        robot_mm: Vector3<f64>,
+        new_station: bool,
+    ) -> Option<RigChange> {
+        if self.kind != ControllerKind::Mixed || !self.calibrator.config().rig_change.enabled {
+            return None;
+        }
+        let (est, est_frame, through) = self.reference.as_ref()?;
+        let newest = self.calibrator.stations_started();
+        let settled = self.station_settled();
+        // (station number, whether a pass marks it tested).
+        let candidates = [
+            new_station.then(|| (newest.saturating_sub(1), true)),
+            new_station.then_some((newest, false)),
+            settled.then_some((newest, true)),
+        ];
+        let mut found = None;
+        for (number, marks) in candidates.into_iter().flatten() {
+            if number <= *through || (marks && number <= self.tested_station) {
+                continue;
+            }
+            if marks {
+                self.tested_station = number;
+            }
+            if let Some(test) = self.calibrator.test_station(number, est)
+                && test.is_change()
+            {
+                found = Some(test);
+                break;
+            }
+        }
+        let test = found?;
+        let change = RigChange {
+            frame,
+            statistic: test.chi2,
+            threshold: test.threshold,
+            residual_rms_px: test.residual_rms_px,
+            stations_dropped: 0,
+            stale_calibration_frame: Some(*est_frame),
+        };
+        let change = RigChange {
+            stations_dropped: self.calibrator.restart(obs, robot_mm),
+            ..change
+        };
+        self.tested_station = self.calibrator.stations_started();
+        self.reference = None;
+        self.calibration = None;
+        self.calibration_frame = None;
+        self.commanded_at_station = false;
+        self.rig_changes.push(change);
+        Some(change)
     }
 
     /// The configuration.
@@ -462,18 +554,25 @@ impl MixedController {
         if new_station {
             self.commanded_at_station = false;
         }
-        let settled = self
-            .calibrator
-            .stations()
-            .last()
-            .is_some_and(|s| s.n_frames >= self.cfg.frames_per_step.max(1));
-        let command_now = settled && !self.commanded_at_station;
+        let rig_change = self.detect_rig_change(frame, obs, robot_mm, new_station);
+        let command_now = self.station_settled() && !self.commanded_at_station;
         // Re-estimate before a command, and when a station is complete (the robot moved)
         // so that r_pq is known even when the robot never holds still long enough for a
         // command. Once per frame at most.
         let refresh = command_now || (new_station && self.calibrator.stations().len() > 3);
         if refresh && self.kind == ControllerKind::Mixed {
-            self.calibration = Some(self.calibrator.update(frame).clone());
+            let newest = self.calibrator.stations_started();
+            let through = if self.station_settled() {
+                newest
+            } else {
+                newest.saturating_sub(1)
+            };
+            let est = self.calibrator.update(frame).clone();
+            self.calibration_frame = est.is_valid().then_some(frame);
+            if est.is_valid() {
+                self.reference = Some((est.clone(), frame, through));
+            }
+            self.calibration = Some(est);
         }
         let data = self.undistorted_window();
         let current = data.len().saturating_sub(1);
@@ -489,6 +588,8 @@ impl MixedController {
             command_rig_mm: None,
             command_robot_mm: None,
             arrived: false,
+            calibration_frame: usable.and(self.calibration_frame),
+            rig_change,
         };
         if !command_now {
             return decision;

@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::change::RigChangeConfig;
 use super::distortion::DistortionConfig;
 
 /// Settings of the self-calibration. Every field has a documented default.
@@ -47,6 +48,9 @@ pub struct CalibrationConfig {
     pub focal_length_prior_sigma_px: f64,
     /// The lens distortion estimated with p (`[calibration.distortion]`).
     pub distortion: DistortionConfig,
+    /// The test of every new station against the calibration in force, which detects a
+    /// moved rig (`[calibration.rig_change]`).
+    pub rig_change: RigChangeConfig,
 }
 
 impl Default for CalibrationConfig {
@@ -67,6 +71,7 @@ impl Default for CalibrationConfig {
             focal_length_prior_px: 1000.0,
             focal_length_prior_sigma_px: 500.0,
             distortion: DistortionConfig::default(),
+            rig_change: RigChangeConfig::default(),
         }
     }
 }
