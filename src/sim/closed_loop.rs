@@ -229,6 +229,7 @@ impl RenderScenario {
             render,
             r_star_rig_mm: PRE_GRASP_R_STAR_MM,
             ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
+            bump: None,
         })
     }
 }
