@@ -68,6 +68,37 @@ impl Camera {
     }
 }
 
+/// Inverts the radial model r_d = r (1 + k1 r² + k2 r⁴) of [`Camera::distortion_factor`]
+/// in normalised coordinates: the undistorted radius r of a distorted radius `rd` > 0, by
+/// Newton's method (a handful of steps for realistic coefficients). `None` beyond the
+/// fold of the model (where it stops being monotonic) or for a radius that is not finite.
+pub fn undistorted_radius(k1: f64, k2: f64, rd: f64) -> Option<f64> {
+    if !rd.is_finite() {
+        return None;
+    }
+    let mut r = rd;
+    for _ in 0..30 {
+        let r2 = r * r;
+        let g = r * (1.0 + k1 * r2 + k2 * r2 * r2) - rd;
+        let dg = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2;
+        if !(dg > 1e-9 && g.is_finite()) {
+            return None;
+        }
+        let step = g / dg;
+        r -= step;
+        if !(r > 0.0) {
+            return None;
+        }
+        if step.abs() <= 1e-15 * r {
+            break;
+        }
+    }
+    let r2 = r * r;
+    let residual = r * (1.0 + k1 * r2 + k2 * r2 * r2) - rd;
+    let slope = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2;
+    (residual.abs() <= 1e-12 * (1.0 + rd) && slope > 0.0).then_some(r)
+}
+
 /// Which camera of the rig.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

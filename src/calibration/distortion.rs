@@ -28,6 +28,7 @@ use serde::{Deserialize, Serialize};
 
 use super::stations::WindowData;
 use crate::model::{MarkerPixels, ParamVector, PixelUv, StereoPixels};
+use crate::rig::undistorted_radius;
 
 /// Settings of the distortion estimate (`[calibration.distortion]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -134,7 +135,7 @@ impl LensDistortion {
     }
 
     /// The undistorted pixel of a measured one in camera `camera` (0 left, 1 right):
-    /// inverts r_d = r (1 + k1 r² + k2 r⁴) by Newton's method. A pixel where the model
+    /// inverts r_d = r (1 + k1 r² + k2 r⁴) ([`undistorted_radius`]). A pixel where the model
     /// does not invert (beyond the fold of the lens model, or not finite) is returned as
     /// measured.
     pub fn undistort(&self, camera: usize, px: PixelUv) -> PixelUv {
@@ -144,27 +145,12 @@ impl LensDistortion {
         let (cu, cv) = (self.centre_px[2 * camera], self.centre_px[2 * camera + 1]);
         let (xd, yd) = ((px.u - cu) / self.focal_px, (px.v - cv) / self.focal_px);
         let rd = xd.hypot(yd);
-        if !rd.is_finite() {
-            return px;
-        }
         if rd < 1e-12 {
             return px;
         }
-        let (k1, k2) = (self.k1, self.k2);
-        let mut r = rd;
-        for _ in 0..30 {
-            let r2 = r * r;
-            let g = r * (1.0 + k1 * r2 + k2 * r2 * r2) - rd;
-            let dg = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2;
-            if !(dg > 0.0 && g.is_finite()) {
-                return px;
-            }
-            let step = g / dg;
-            r -= step;
-            if step.abs() < 1e-14 {
-                break;
-            }
-        }
+        let Some(r) = undistorted_radius(self.k1, self.k2, rd) else {
+            return px;
+        };
         let scale = r / rd;
         if !(scale.is_finite() && scale > 0.0) {
             return px;

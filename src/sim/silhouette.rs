@@ -13,12 +13,11 @@ use std::f64::consts::TAU;
 use nalgebra::Vector3;
 
 use crate::model::PixelUv;
-use crate::rig::{Camera, Side, StereoRig};
+use crate::rig::{Camera, Side, StereoRig, undistorted_radius};
 
 /// Inverts the radial model of [`Camera::pixel_of_camera_point`] in normalised
 /// coordinates: given distorted (xd, yd) = (x, y)·(1 + k1 r² + k2 r⁴), returns (x, y).
-/// Newton's method on the radius, which converges in a handful of steps for realistic
-/// coefficients. `None` beyond the fold of the model (where it stops being monotonic).
+/// `None` beyond the fold of the model ([`undistorted_radius`]).
 pub fn undistort_normalised(cam: &Camera, xd: f64, yd: f64) -> Option<(f64, f64)> {
     if cam.k1 == 0.0 && cam.k2 == 0.0 {
         return Some((xd, yd));
@@ -27,30 +26,7 @@ pub fn undistort_normalised(cam: &Camera, xd: f64, yd: f64) -> Option<(f64, f64)
     if rd < 1e-300 {
         return Some((xd, yd));
     }
-    let (k1, k2) = (cam.k1, cam.k2);
-    let mut r = rd;
-    for _ in 0..30 {
-        let r2 = r * r;
-        let g = r * (1.0 + k1 * r2 + k2 * r2 * r2) - rd;
-        let dg = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2;
-        if dg <= 1e-9 {
-            return None;
-        }
-        let step = g / dg;
-        r -= step;
-        if r <= 0.0 {
-            return None;
-        }
-        if step.abs() <= 1e-15 * r {
-            break;
-        }
-    }
-    let r2 = r * r;
-    let residual = r * (1.0 + k1 * r2 + k2 * r2 * r2) - rd;
-    let slope = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2;
-    if residual.abs() > 1e-12 * (1.0 + rd) || slope <= 0.0 {
-        return None;
-    }
+    let r = undistorted_radius(cam.k1, cam.k2, rd)?;
     let s = r / rd;
     Some((xd * s, yd * s))
 }
