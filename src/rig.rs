@@ -81,12 +81,12 @@ pub fn undistorted_radius(k1: f64, k2: f64, rd: f64) -> Option<f64> {
         let r2 = r * r;
         let g = r * (1.0 + k1 * r2 + k2 * r2 * r2) - rd;
         let dg = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2;
-        if !(dg > 1e-9 && g.is_finite()) {
+        if dg <= 1e-9 || !g.is_finite() {
             return None;
         }
         let step = g / dg;
         r -= step;
-        if !(r > 0.0) {
+        if r <= 0.0 || r.is_nan() {
             return None;
         }
         if step.abs() <= 1e-15 * r {
