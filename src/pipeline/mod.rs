@@ -9,10 +9,12 @@
 //! - *source*: reads a recording (or renders frames, in a closed-loop simulation) and
 //!   numbers the pairs in order (`seq`);
 //! - *decode*: PNG/JPEG/raw → RGB, in parallel;
-//! - *segment*: marker segmentation and sub-pixel centroids ([`crate::vision`]), in
-//!   parallel;
-//! - *control*: re-orders by `seq`, then runs the self-calibration and the mixed controller,
-//!   which own the state (sequential, hence deterministic whatever the thread timing);
+//! - *segment*: marker segmentation, every scored candidate of each marker with its
+//!   sub-pixel centroid ([`crate::vision::FrameCandidates`]), in parallel and stateless;
+//! - *control*: re-orders by `seq`, then chooses the markers among the candidates with
+//!   the temporal and size rules ([`crate::vision::MarkerTracker`]) and runs the
+//!   self-calibration and the mixed controller, which own the state (sequential, hence
+//!   deterministic whatever the thread timing);
 //! - *sink*: builds the summary and feeds the log writers ([`FrameSink`]).
 //!
 //! A bad frame is skipped with a reason and the run goes on; a stage that fails ends the
@@ -47,7 +49,7 @@ use crate::config::{PipelineSettings, StageConfigs};
 use crate::control::{ControllerKind, Decision};
 use crate::recording::{Limits, TruthFrame};
 use crate::summary::{CalibrationSummary, FrameSummary};
-use crate::vision::MarkerDetections;
+use crate::vision::{FrameCandidates, MarkerDetections};
 
 /// Everything known about one frame after the control stage: what the summary and the
 /// logs are made of.
@@ -134,7 +136,7 @@ struct Decoded {
 
 struct Segmented {
     decoded: Decoded,
-    detections: Result<MarkerDetections, crate::codec::FrameIssue>,
+    candidates: Result<FrameCandidates, crate::codec::FrameIssue>,
 }
 
 enum ControlOut {
@@ -232,14 +234,14 @@ fn run_decoder(
 
 /// A segmentation worker: `segment` is the stage's work on one decoded pair, run guarded.
 fn run_segmenter(
-    segment: impl Fn(&ImagePair) -> Result<MarkerDetections, FrameIssue>,
+    segment: impl Fn(&ImagePair) -> Result<FrameCandidates, FrameIssue>,
     rx: Receiver<Decoded>,
     tx: Sender<Segmented>,
 ) -> Vec<f64> {
     let mut times = Vec::new();
     for decoded in rx {
         let t0 = Instant::now();
-        let detections = match &decoded.images {
+        let candidates = match &decoded.images {
             Ok(images) => {
                 let d = guard::guarded("segment", || segment(images));
                 times.push(t0.elapsed().as_secs_f64() * 1e3);
@@ -247,7 +249,7 @@ fn run_segmenter(
             }
             Err(e) => Err(e.clone()),
         };
-        if tx.send(Segmented { decoded, detections }).is_err() {
+        if tx.send(Segmented { decoded, candidates }).is_err() {
             break;
         }
     }
@@ -267,13 +269,13 @@ fn run_control(
     let mut t = ControlTimes::default();
     'frames: for item in rx {
         pending.insert(item.decoded.seq, item);
-        while let Some(Segmented { decoded, detections }) = pending.remove(&next) {
+        while let Some(Segmented { decoded, candidates }) = pending.remove(&next) {
             let t0 = Instant::now();
             let outcome = stage.process(ControlInput {
                 seq: decoded.seq,
                 pair: decoded.pair,
                 images: decoded.images,
-                detections,
+                candidates,
             });
             t.times_ms.push(t0.elapsed().as_secs_f64() * 1e3);
             t.latencies_ms.push(decoded.decoded_at.elapsed().as_secs_f64() * 1e3);
@@ -400,6 +402,7 @@ pub fn run_pipeline(
         rig_from_robot: opts.rig_from_robot,
         image_size_px: opts.image_size_px,
         keep_images: sink_stage.has_writers(),
+        vision: opts.stages.vision.clone(),
     });
     let clock: &dyn Clock = opts.clock.as_ref();
 

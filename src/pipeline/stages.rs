@@ -1,7 +1,8 @@
 //! The pipeline's processing stages, each a struct built from its own configuration with
 //! one `process` method, testable alone: [`DecodeStage`] (encoded images → RGB),
-//! [`SegmentStage`] (RGB pair → marker detections) and [`ControlStage`] (detections and
-//! the robot reading → the self-calibration and the mixed controller's decision).
+//! [`SegmentStage`] (RGB pair → every scored marker candidate, stateless) and
+//! [`ControlStage`] (candidates and the robot reading → the markers chosen with the
+//! temporal and size rules, the self-calibration and the mixed controller's decision).
 
 use std::sync::Arc;
 
@@ -13,8 +14,9 @@ use super::source::{Feedback, SourceImage, SourcePair};
 use crate::calibration::{CalibrationConfig, CalibrationEstimate};
 use crate::codec::{FrameIssue, Limits, decode_image};
 use crate::control::{ControlConfig, ControllerKind, MixedController};
+use crate::model::PixelUv;
 use crate::summary::{CalibrationSummary, FrameSummary};
-use crate::vision::{MarkerDetections, VisionConfig, detect_markers};
+use crate::vision::{FrameCandidates, MarkerTracker, MotionModel, TrackInput, VisionConfig};
 
 /// A decoded stereo pair (left, right).
 pub type ImagePair = [Arc<RgbImage>; 2];
@@ -55,7 +57,8 @@ impl DecodeStage {
     }
 }
 
-/// Finds the two markers in both images ([`crate::vision::detect_markers`]).
+/// Finds every candidate of the two markers in both images ([`FrameCandidates::of`]);
+/// the choice among them is the control stage's, in frame order.
 #[derive(Debug, Clone)]
 pub struct SegmentStage {
     vision: VisionConfig,
@@ -67,10 +70,10 @@ impl SegmentStage {
         Self { vision }
     }
 
-    /// The four blobs, or why the frame is skipped.
-    pub fn process(&self, images: &ImagePair) -> Result<MarkerDetections, FrameIssue> {
+    /// The candidates of both markers in both images.
+    pub fn process(&self, images: &ImagePair) -> Result<FrameCandidates, FrameIssue> {
         let [l, r] = images;
-        detect_markers(l, r, &self.vision).map_err(|e| FrameIssue(e.to_string()))
+        Ok(FrameCandidates::of(l, r, &self.vision))
     }
 }
 
@@ -89,10 +92,12 @@ pub struct ControlStageConfig {
     pub image_size_px: (u32, u32),
     /// Whether the decoded images travel on in the outcome (only a log writer uses them).
     pub keep_images: bool,
+    /// The vision settings the candidates were found with (ambiguity ratio).
+    pub vision: VisionConfig,
 }
 
-/// One frame as it reaches the control stage: the pair, its images and its detections
-/// (or why each is missing).
+/// One frame as it reaches the control stage: the pair, its images and its marker
+/// candidates (or why each is missing).
 pub struct ControlInput {
     /// Position in the run, from 0.
     pub seq: u64,
@@ -100,21 +105,32 @@ pub struct ControlInput {
     pub pair: SourcePair,
     /// The decoded images.
     pub images: Result<ImagePair, FrameIssue>,
-    /// The markers found.
-    pub detections: Result<MarkerDetections, FrameIssue>,
+    /// The candidates of the markers.
+    pub candidates: Result<FrameCandidates, FrameIssue>,
 }
 
-/// The stateful part of the run, in frame order: self-calibration and the mixed
-/// controller (Fig. 4 of the paper), one frame at a time.
+/// The stateful part of the run, in frame order: the choice of the markers among the
+/// candidates ([`MarkerTracker`]), self-calibration and the mixed controller (Fig. 4 of
+/// the paper), one frame at a time.
 pub struct ControlStage {
     controller: MixedController,
     calibration: Option<Arc<CalibrationEstimate>>,
     keep_images: bool,
+    tracker: MarkerTracker,
+    vision: VisionConfig,
+    rig_from_robot: Matrix3<f64>,
+    nominal: MotionModel,
 }
 
 impl ControlStage {
     /// A controller in its initial state.
     pub fn new(cfg: ControlStageConfig) -> Self {
+        let (w, h) = cfg.image_size_px;
+        let nominal = MotionModel::Nominal {
+            ku_px: cfg.control.nominal.ku_px,
+            depth_mm: cfg.control.nominal.target_depth_mm,
+            centre_px: PixelUv::new(0.5 * (w as f64 - 1.0), 0.5 * (h as f64 - 1.0)),
+        };
         Self {
             controller: MixedController::new(
                 cfg.controller,
@@ -125,7 +141,36 @@ impl ControlStage {
             ),
             calibration: None,
             keep_images: cfg.keep_images,
+            tracker: MarkerTracker::new(),
+            vision: cfg.vision,
+            rig_from_robot: cfg.rig_from_robot,
+            nominal,
         }
+    }
+
+    /// The markers of the frame `seq` chosen among `candidates` with the rules learnt so
+    /// far: the prediction mapped through the valid calibration in force, else the
+    /// nominal rig.
+    fn choose(
+        &mut self,
+        seq: u64,
+        robot_mm: Option<nalgebra::Vector3<f64>>,
+        candidates: &Result<FrameCandidates, FrameIssue>,
+    ) -> Result<crate::vision::MarkerDetections, FrameIssue> {
+        let cands = candidates.as_ref().map_err(Clone::clone)?;
+        let motion = match self.calibration.as_ref().and_then(|c| c.valid_p()) {
+            Some(p) => MotionModel::Calibrated(*p),
+            None => self.nominal,
+        };
+        let input = TrackInput {
+            seq,
+            robot_mm: robot_mm.filter(|r| r.iter().all(|x| x.is_finite())),
+            rig_from_robot: self.rig_from_robot,
+            motion,
+        };
+        self.tracker
+            .choose(cands, &input, &self.vision)
+            .map_err(|e| FrameIssue(e.to_string()))
     }
 
     /// The frame's outcome: its decision when it is usable, else its skip reason.
@@ -134,8 +179,9 @@ impl ControlStage {
             seq,
             pair,
             images,
-            detections,
+            candidates,
         } = input;
+        let detections = self.choose(seq, pair.robot_mm, &candidates);
         let mut outcome = FrameOutcome {
             seq,
             frame: pair.frame,
@@ -165,8 +211,13 @@ impl ControlStage {
                 self.calibration = Some(Arc::new(est.clone()));
             }
             Some(_) => {}
-            // Dropped (the rig moved): nothing is in force until the next estimate.
-            None => self.calibration = None,
+            // Dropped (the rig moved): nothing is in force until the next estimate, and the
+            // markers' tracks and sizes are forgotten.
+            None => {
+                if self.calibration.take().is_some() {
+                    self.tracker.forget();
+                }
+            }
         }
         outcome.calibration = self.calibration.clone();
         outcome
@@ -246,8 +297,9 @@ mod tests {
         let SourceImage::Decoded(img) = grey(64, 48) else {
             unreachable!()
         };
-        let e = stage.process(&[Arc::clone(&img), img]).unwrap_err();
-        assert!(!e.0.is_empty());
+        let cands = stage.process(&[Arc::clone(&img), img]).unwrap();
+        let e = cands.choose_whole_image(&VisionConfig::default()).unwrap_err();
+        assert!(!e.to_string().is_empty());
     }
 
     #[test]
@@ -259,12 +311,13 @@ mod tests {
             rig_from_robot: Matrix3::identity(),
             image_size_px: (640, 480),
             keep_images: false,
+            vision: VisionConfig::default(),
         });
         let out = stage.process(ControlInput {
             seq: 0,
             pair: pair(grey(8, 6), grey(8, 6), None),
             images: Err(FrameIssue::new("left image: missing file")),
-            detections: Err(FrameIssue::new("left image: missing file")),
+            candidates: Err(FrameIssue::new("left image: missing file")),
         });
         assert_eq!(out.summary.skipped.as_deref(), Some("left image: missing file"));
         assert!(out.images.is_none() && out.decision.is_none());

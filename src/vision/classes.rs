@@ -122,6 +122,22 @@ impl ColorClass {
         IntClass::new(self).test(rgb)
     }
 
+    /// The name of the colour at the centre of the hue range, for skip reasons
+    /// ("ambiguous: 2 round red candidates"): red (hue ≥ 330° or < 15°), orange (< 42°),
+    /// yellow (< 80°), green (< 165°), cyan (< 195°), blue (< 265°), else magenta. The
+    /// four presets are named by their own names.
+    pub fn colour_name(&self) -> &'static str {
+        match self.hue_center_deg() {
+            h if !(15.0..330.0).contains(&h) => "red",
+            h if h < 42.0 => "orange",
+            h if h < 80.0 => "yellow",
+            h if h < 165.0 => "green",
+            h if h < 195.0 => "cyan",
+            h if h < 265.0 => "blue",
+            _ => "magenta",
+        }
+    }
+
     /// The centre of the hue range, degrees in [0, 360).
     pub fn hue_center_deg(&self) -> f64 {
         let (lo, mut hi) = (self.hue_min_deg, self.hue_max_deg);

@@ -29,9 +29,17 @@
 //!    the nearby marker colour (free scale β, so shading does not matter) and the
 //!    nearby background (or the other marker where the two touch).
 //!
+//! 6. In a sequence (the pipeline's control stage, in frame order), the pair is chosen
+//!    with two more rules learnt from the accepted frames: each marker is searched first
+//!    in a region of interest around its prediction (P still, Q moved by the robot's
+//!    reported motion), and, once the rig is calibrated, a pair whose radius disagrees
+//!    with its disparity is refused ([`MarkerTracker`]). Segmentation stays stateless
+//!    (it returns every scored candidate, [`FrameCandidates`]), so the result does not
+//!    depend on the number of workers.
+//!
 //! Files: `classes` (colour classes, configuration, per-pixel labels), `prefilter` (the
 //! row kernels of step 1), `labelling` (steps 1–3), `select` (step 4, one image),
-//! `stereo` (step 4, the pair), `refine` (step 5)
+//! `stereo` (step 4, the pair), `refine` (step 5), `track` (step 6)
 //! and, for the tests and benchmarks, `reference` (the reference pipeline).
 //!
 //! Pixel-centre convention: pixel (x, y) covers [x − 0.5, x + 0.5] × [y − 0.5, y + 0.5];
@@ -54,6 +62,7 @@ mod select;
 mod stereo;
 #[cfg(test)]
 mod tests;
+mod track;
 
 pub use classes::{
     ColorClass, ColorClassTable, EdgeUnmixing, MARKER_COLOURS, MarkerColourError, MarkerTables, VisionConfig,
@@ -64,7 +73,9 @@ pub use reference::{detect_both_reference, segment_only};
 
 use labelling::{CompSource, segment};
 use select::{candidates, single};
-pub use stereo::{MAX_NEGATIVE_DISPARITY_PX, MAX_RADIUS_RATIO, MAX_ROW_OFFSET_PX};
+use stereo::PairRules;
+pub use stereo::{MAX_NEGATIVE_DISPARITY_PX, MAX_RADIUS_RATIO, MAX_ROW_OFFSET_PX, MAX_SIZE_RATIO};
+pub use track::{FrameCandidates, MarkerTracker, MotionModel, TrackInput};
 
 /// One detected marker blob.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -116,12 +127,24 @@ pub enum MarkerError {
     /// The marker's blob reaches the image border (within the margin).
     #[error("clipped by the image border")]
     Clipped,
-    /// Two or more round candidates of similar size that the stereo pairing cannot
-    /// tell apart.
-    #[error("ambiguous ({candidates} candidates)")]
+    /// Two or more round candidates of similar size that neither the stereo pairing nor
+    /// the prediction from the previous frames can tell apart.
+    #[error("ambiguous: {candidates} round {colour} candidates")]
     Ambiguous {
         /// Number of candidates whose area is within the ambiguity ratio of the best.
         candidates: usize,
+        /// The name of the class's colour ([`ColorClass::colour_name`]).
+        colour: &'static str,
+    },
+    /// Every stereo-consistent pair has a radius that disagrees with the depth its own
+    /// disparity implies, given the sphere's size learnt from the accepted frames (see
+    /// the `track` module).
+    #[error("wrong size for its disparity (radius {radius_px:.1} px, expected {expected_radius_px:.1} px)")]
+    WrongSize {
+        /// Mean radius of the best such pair's two blobs, pixels.
+        radius_px: f64,
+        /// The radius the size model expects at that pair's disparity, pixels.
+        expected_radius_px: f64,
     },
     /// The marker's blob is not round and touches a blob of the other marker: partly
     /// hidden by it.
@@ -251,6 +274,7 @@ pub fn detect_marker(image: &RgbImage, class: &ColorClass, cfg: &VisionConfig) -
     let seg = segment(image, &[class]);
     single(
         candidates(image, &seg.moments, CompSource::Runs(&seg), 1, class, cfg),
+        class,
         cfg,
     )
 }
@@ -258,7 +282,7 @@ pub fn detect_marker(image: &RgbImage, class: &ColorClass, cfg: &VisionConfig) -
 /// Both markers in one image (one colour pass, one labelling): (target, end-effector).
 pub fn detect_both(image: &RgbImage, cfg: &VisionConfig) -> (Result<Blob, MarkerError>, Result<Blob, MarkerError>) {
     let (t, e) = both_candidates(image, cfg);
-    (single(t, cfg), single(e, cfg))
+    (single(t, &cfg.target, cfg), single(e, &cfg.end_effector, cfg))
 }
 
 /// Detects both markers in both images: per image and class the scored candidates (round
@@ -266,8 +290,9 @@ pub fn detect_both(image: &RgbImage, cfg: &VisionConfig) -> (Result<Blob, Marker
 /// then per marker the (left, right) pair chosen jointly by stereo consistency (same
 /// row, same size, plausible disparity: see the `stereo` module). On failure, the first
 /// failure in the order target, end-effector, e.g. "target not found in left image",
-/// "end-effector occluded by the other marker in right image" or "target ambiguous (2
-/// candidates) in right image".
+/// "end-effector occluded by the other marker in right image" or "target ambiguous: 2
+/// round yellow candidates in right image". This is the whole-image rule alone, without
+/// history: [`MarkerTracker`] adds the temporal and size rules of a sequence.
 ///
 /// ```
 /// use image::{Rgb, RgbImage};
@@ -293,21 +318,7 @@ pub fn detect_both(image: &RgbImage, cfg: &VisionConfig) -> (Result<Blob, Marker
 /// assert!((found.end_effector_left.centroid.v - 60.0).abs() < 0.1);
 /// ```
 pub fn detect_markers(left: &RgbImage, right: &RgbImage, cfg: &VisionConfig) -> Result<MarkerDetections, FrameSkip> {
-    let [(tl, el), (tr, er)] = [left, right].map(|img| both_candidates(img, cfg));
-    let pair = |marker, l: Result<_, MarkerError>, r: Result<_, MarkerError>| {
-        let skip = |side, reason| FrameSkip { marker, side, reason };
-        let l: select::Candidates = l.map_err(|e| skip(Side::Left, e))?;
-        let r: select::Candidates = r.map_err(|e| skip(Side::Right, e))?;
-        stereo::choose_pair(&l, &r, cfg).map_err(|(side, e)| skip(side, e))
-    };
-    let (target_left, target_right) = pair(Marker::Target, tl, tr)?;
-    let (end_effector_left, end_effector_right) = pair(Marker::EndEffector, el, er)?;
-    Ok(MarkerDetections {
-        target_left,
-        target_right,
-        end_effector_left,
-        end_effector_right,
-    })
+    FrameCandidates::of(left, right, cfg).choose(cfg, &[PairRules::default(); 2])
 }
 
 /// Type of one class's candidates in one image, or why there are none.

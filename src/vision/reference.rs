@@ -132,9 +132,14 @@ pub fn detect_both_reference(
     let comps = components(&labels);
     let source = CompSource::Labels(&comps.labels);
     (
-        single(candidates(image, &comps.moments, source, 1, &cfg.target, cfg), cfg),
+        single(
+            candidates(image, &comps.moments, source, 1, &cfg.target, cfg),
+            &cfg.target,
+            cfg,
+        ),
         single(
             candidates(image, &comps.moments, source, 2, &cfg.end_effector, cfg),
+            &cfg.end_effector,
             cfg,
         ),
     )

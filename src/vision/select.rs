@@ -78,14 +78,21 @@ pub(super) fn candidates(
     Ok(out)
 }
 
-/// The marker in one image alone from its candidates: the best one, or
-/// [`MarkerError::Ambiguous`] when another has at least `ambiguity_ratio` of its area.
-pub(super) fn single(cands: Result<Candidates, MarkerError>, cfg: &VisionConfig) -> Result<Blob, MarkerError> {
+/// The marker in one image alone from its candidates (of colour `class`): the best one,
+/// or [`MarkerError::Ambiguous`] when another has at least `ambiguity_ratio` of its area.
+pub(super) fn single(
+    cands: Result<Candidates, MarkerError>,
+    class: &ColorClass,
+    cfg: &VisionConfig,
+) -> Result<Blob, MarkerError> {
     let cands = cands?;
     let similar = similar_count(&cands, cfg);
     match cands.first() {
         Some(best) if similar <= 1 => Ok(best.blob),
-        Some(_) => Err(MarkerError::Ambiguous { candidates: similar }),
+        Some(_) => Err(MarkerError::Ambiguous {
+            candidates: similar,
+            colour: class.colour_name(),
+        }),
         None => Err(MarkerError::NotFound),
     }
 }

@@ -11,6 +11,8 @@ use crate::sim::rng::SimRng;
 use image::Rgb;
 use image::codecs::jpeg::JpegEncoder;
 
+mod track;
+
 const W: u32 = 640;
 const H: u32 = 480;
 
@@ -419,7 +421,10 @@ fn two_equal_balls_are_ambiguous() {
     let img = scene(6, &[(150.0, 100.0, 40.0, YELLOW)]);
     assert_eq!(
         detect_marker(&img, &ColorClass::yellow(), &cfg),
-        Err(MarkerError::Ambiguous { candidates: 2 })
+        Err(MarkerError::Ambiguous {
+            candidates: 2,
+            colour: "yellow"
+        })
     );
     // In a pair, a second ball 100 rows away cannot be the target of the other view: the
     // stereo pairing resolves it. On the same row, it stays ambiguous.
@@ -427,7 +432,10 @@ fn two_equal_balls_are_ambiguous() {
     assert!(d.target_right.centroid.distance(&YELLOW_AT) < 0.3);
     let same_row = scene(6, &[(250.0, 200.2, 40.0, YELLOW)]);
     let err = detect_markers(&scene(6, &[]), &same_row, &cfg).unwrap_err();
-    assert_eq!(err.to_string(), "target ambiguous (2 candidates) in right image");
+    assert_eq!(
+        err.to_string(),
+        "target ambiguous: 2 round yellow candidates in right image"
+    );
     // The red mark is unaffected.
     assert!(detect_marker(&img, &ColorClass::red(), &cfg).is_ok());
     // A clearly smaller second ball is not ambiguous, but lowers the confidence.
@@ -942,7 +950,13 @@ fn two_round_red_discs_on_the_same_row_are_ambiguous() {
     let (left, right) = pair_with(|img, du| paint_sphere(img, 320.0 + du, RED_AT.v, 20.0, &RED));
     let err = detect_markers(&left, &right, &VisionConfig::default()).unwrap_err();
     assert_eq!(err.marker, Marker::EndEffector);
-    assert_eq!(err.reason, MarkerError::Ambiguous { candidates: 2 });
+    assert_eq!(
+        err.reason,
+        MarkerError::Ambiguous {
+            candidates: 2,
+            colour: "red"
+        }
+    );
     // A clearly smaller red disc is no rival.
     let (left, right) = pair_with(|img, du| paint_sphere(img, 320.0 + du, RED_AT.v, 9.0, &RED));
     assert_markers_found(&left, &right);

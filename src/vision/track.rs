@@ -1,0 +1,297 @@
+//! The choice of the markers in a sequence of frames: the whole-image rules of one frame
+//! ([`FrameCandidates::choose`]) with two more rules learnt from the accepted frames.
+//!
+//! - **Time.** The target P is still and the end-effector mark Q moves by the robot's
+//!   reported motion. Each is predicted in both views from its last accepted position:
+//!   P where it was, Q moved by the robot's displacement since then (robot base frame,
+//!   mm), turned into the rig frame by `rig_from_robot` and mapped to pixels through the
+//!   image Jacobian of a point (eq. 12): that of the calibration in force when it is
+//!   valid, else that of the nominal rig of the image-based law. The pair is searched in
+//!   a region of interest around the prediction first (radius
+//!   [`ROI_BASE_PX`] + the marker's radius + [`ROI_SHIFT_SHARE`] of the predicted
+//!   shift, and the radius within the stereo ratio of the last one); when no pair lies
+//!   there, the prediction has failed and the whole-image rules decide, as without
+//!   history (an ambiguous frame stays ambiguous): the prediction only ever narrows the
+//!   choice among candidates that pass every whole-image test.
+//! - **Size.** The sphere's radius in mm is not known to the program. Once the rig is
+//!   calibrated, a sphere's image radius r = ku R / Z and its disparity d' = (u1 − p1) −
+//!   (u2 − p3) = D'ku / Z give r / d' = R / D', a constant of the sphere: it is learnt
+//!   online as the median over the last [`SIZE_WINDOW`] accepted frames (from
+//!   [`SIZE_MIN_SAMPLES`] on), and a pair whose radius disagrees with its own disparity
+//!   by more than [`super::MAX_SIZE_RATIO`] is refused. Before the calibration the prior
+//!   is the broad one of the whole-image rules (area limits, the two views' radius
+//!   ratio).
+//!
+//! Both rules live in [`MarkerTracker`], which the pipeline runs in frame order (the
+//! control stage), so the choice does not depend on the number of segmentation workers.
+//! A rig change (the calibration dropped) forgets both.
+
+use std::collections::VecDeque;
+
+use image::RgbImage;
+use nalgebra::{Matrix3, Vector3};
+
+use super::stereo::{PairRules, Roi, SizeRule, blob_radius_px, choose_pair, pair_radius_px};
+use super::{ClassCandidates, FrameSkip, Marker, MarkerDetections, VisionConfig, both_candidates};
+use crate::model::{ParamVector, PixelUv};
+use crate::rig::Side;
+
+/// Search radius of a region of interest beyond the marker's radius, pixels: the
+/// centroid's jitter between frames is a fraction of a pixel, a wrong prediction of a
+/// still marker none; the margin takes a few pixels of unmodelled motion.
+pub const ROI_BASE_PX: f64 = 8.0;
+/// Share of the predicted shift of Q added to the search radius: the nominal rig's
+/// Jacobian (before the calibration) may be off by tens of percent.
+pub const ROI_SHIFT_SHARE: f64 = 0.5;
+/// A marker lost for more frames than this is searched in the whole image again.
+pub const MAX_TRACK_AGE_FRAMES: u64 = 30;
+/// The size rule uses the last this many accepted frames.
+pub const SIZE_WINDOW: usize = 31;
+/// The size rule applies from this many samples on.
+pub const SIZE_MIN_SAMPLES: usize = 5;
+
+/// Every scored candidate of both markers in both views of one frame pair: what the
+/// (stateless, parallel) segmentation hands the sequential choice.
+#[derive(Debug, Clone)]
+pub struct FrameCandidates {
+    /// Target candidates (left, right), or why there are none.
+    target: [ClassCandidates; 2],
+    /// End-effector candidates (left, right), or why there are none.
+    end_effector: [ClassCandidates; 2],
+    /// Colour names of the two classes (target, end-effector), for the skip reasons.
+    colours: [&'static str; 2],
+}
+
+impl FrameCandidates {
+    /// The candidates of both markers in `left` and `right` (one colour pass and one
+    /// labelling per image).
+    pub fn of(left: &RgbImage, right: &RgbImage, cfg: &VisionConfig) -> Self {
+        let [(tl, el), (tr, er)] = [left, right].map(|img| both_candidates(img, cfg));
+        Self {
+            target: [tl, tr],
+            end_effector: [el, er],
+            colours: [cfg.target.colour_name(), cfg.end_effector.colour_name()],
+        }
+    }
+
+    /// The four blobs chosen by the whole-image rules alone (no history): the same as
+    /// [`super::detect_markers`].
+    pub fn choose_whole_image(&self, cfg: &VisionConfig) -> Result<MarkerDetections, FrameSkip> {
+        self.choose(cfg, &[PairRules::default(); 2])
+    }
+
+    /// The four blobs chosen with `rules` (target, end-effector), or the first failure in
+    /// the order target, end-effector.
+    pub(super) fn choose(&self, cfg: &VisionConfig, rules: &[PairRules; 2]) -> Result<MarkerDetections, FrameSkip> {
+        let pair = |marker, [l, r]: &[ClassCandidates; 2], colour, rules: &PairRules| {
+            let skip = |side, reason| FrameSkip { marker, side, reason };
+            let l = l.as_ref().map_err(|e| skip(Side::Left, e.clone()))?;
+            let r = r.as_ref().map_err(|e| skip(Side::Right, e.clone()))?;
+            choose_pair(l, r, colour, rules, cfg).map_err(|(side, e)| skip(side, e))
+        };
+        let (target_left, target_right) = pair(Marker::Target, &self.target, self.colours[0], &rules[0])?;
+        let (end_effector_left, end_effector_right) =
+            pair(Marker::EndEffector, &self.end_effector, self.colours[1], &rules[1])?;
+        Ok(MarkerDetections {
+            target_left,
+            target_right,
+            end_effector_left,
+            end_effector_right,
+        })
+    }
+}
+
+/// How a displacement of Q in the rig frame moves its pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum MotionModel {
+    /// The calibration in force (valid p): ku = p5, principal points (p1, p2), (p3, p4),
+    /// depth D'ku / d' = p7 / d' from Q's own disparity d' = (u1 − p1) − (u2 − p3).
+    Calibrated(ParamVector),
+    /// A rough rig before the calibration: focal length ku0, every point at depth Zp0,
+    /// both principal points at the image centre.
+    Nominal {
+        /// Focal length, pixels.
+        ku_px: f64,
+        /// Depth, mm.
+        depth_mm: f64,
+        /// Principal point of both cameras, pixels.
+        centre_px: PixelUv,
+    },
+}
+
+impl MotionModel {
+    /// The shift of a point seen at `px` (left, right) when it moves by `d_rig_mm` in the
+    /// rig frame: u − u0 = ku X / Z gives du = (ku dX − (u − u0) dZ) / Z, and the same for
+    /// v. `None` when the depth is not known (no positive disparity).
+    pub fn shift_px(&self, px: [PixelUv; 2], d_rig_mm: &Vector3<f64>) -> Option<[PixelUv; 2]> {
+        let (ku, centres, inv_z) = match *self {
+            MotionModel::Calibrated(p) => {
+                let d = (px[0].u - p.p1()) - (px[1].u - p.p3());
+                let inv_z = d / p.p7();
+                let centres = [PixelUv::new(p.p1(), p.p2()), PixelUv::new(p.p3(), p.p4())];
+                (p.p5(), centres, inv_z)
+            }
+            MotionModel::Nominal {
+                ku_px,
+                depth_mm,
+                centre_px,
+            } => (ku_px, [centre_px; 2], 1.0 / depth_mm),
+        };
+        if !(inv_z.is_finite() && inv_z > 0.0 && ku.is_finite()) {
+            return None;
+        }
+        let shift = |k: usize| {
+            let (c, p) = (centres[k], px[k]);
+            PixelUv::new(
+                inv_z * (ku * d_rig_mm.x - (p.u - c.u) * d_rig_mm.z),
+                inv_z * (ku * d_rig_mm.y - (p.v - c.v) * d_rig_mm.z),
+            )
+        };
+        let out = [shift(0), shift(1)];
+        out.iter().all(|s| s.u.is_finite() && s.v.is_finite()).then_some(out)
+    }
+}
+
+/// What the tracker is told about the frame being chosen.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackInput {
+    /// Position of the frame in the run, from 0.
+    pub seq: u64,
+    /// The robot's reading at this frame, robot base frame, mm, when there is one.
+    pub robot_mm: Option<Vector3<f64>>,
+    /// Hand-eye rotation (robot base → rig).
+    pub rig_from_robot: Matrix3<f64>,
+    /// How Q's displacement maps to pixels now.
+    pub motion: MotionModel,
+}
+
+impl TrackInput {
+    /// The valid p, when the motion model is the calibration.
+    fn calibrated_p(&self) -> Option<&ParamVector> {
+        match &self.motion {
+            MotionModel::Calibrated(p) => Some(p),
+            MotionModel::Nominal { .. } => None,
+        }
+    }
+}
+
+/// One marker's last accepted position.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Track {
+    seq: u64,
+    px: [PixelUv; 2],
+    radius_px: [f64; 2],
+    robot_mm: Option<Vector3<f64>>,
+}
+
+/// The temporal and size rules of a sequence of frames (see the module documentation).
+#[derive(Debug, Clone, Default)]
+pub struct MarkerTracker {
+    /// Last accepted position of (target, end-effector).
+    tracks: [Option<Track>; 2],
+    /// The last r / d' of (target, end-effector), oldest first.
+    sizes: [VecDeque<f64>; 2],
+}
+
+impl MarkerTracker {
+    /// A tracker without history.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The four blobs of the frame `cands` with the rules learnt so far, or why the frame
+    /// is skipped; an accepted frame teaches the rules.
+    pub fn choose(
+        &mut self,
+        cands: &FrameCandidates,
+        input: &TrackInput,
+        cfg: &VisionConfig,
+    ) -> Result<MarkerDetections, FrameSkip> {
+        let rules = [0, 1].map(|k| PairRules {
+            roi: self.roi(k, input),
+            size: self.size_rule(k, input),
+        });
+        let det = cands.choose(cfg, &rules)?;
+        self.accept(&det, input);
+        Ok(det)
+    }
+
+    /// Forgets every track and size sample (the rig moved: positions and p changed).
+    pub fn forget(&mut self) {
+        *self = Self::default();
+    }
+
+    /// Whether the size rule of marker `marker` is known (enough samples).
+    pub fn size_known(&self, marker: Marker) -> bool {
+        self.sizes[index(marker)].len() >= SIZE_MIN_SAMPLES
+    }
+
+    fn size_rule(&self, k: usize, input: &TrackInput) -> Option<SizeRule> {
+        let p = input.calibrated_p()?;
+        let samples = &self.sizes[k];
+        if samples.len() < SIZE_MIN_SAMPLES {
+            return None;
+        }
+        let mut v: Vec<f64> = samples.iter().copied().collect();
+        v.sort_by(f64::total_cmp);
+        Some(SizeRule {
+            radius_per_disparity: v[v.len() / 2],
+            p1_px: p.p1(),
+            p3_px: p.p3(),
+        })
+    }
+
+    /// The region of interest of marker `k` (0 target, 1 end-effector) in this frame.
+    fn roi(&self, k: usize, input: &TrackInput) -> Option<[Roi; 2]> {
+        let t = self.tracks[k].as_ref()?;
+        if input.seq.saturating_sub(t.seq) > MAX_TRACK_AGE_FRAMES {
+            return None;
+        }
+        let shift = if k == 0 {
+            // P is still.
+            [PixelUv::new(0.0, 0.0); 2]
+        } else {
+            let d_robot = input.robot_mm? - t.robot_mm?;
+            let d_rig = input.rig_from_robot * d_robot;
+            input.motion.shift_px(t.px, &d_rig)?
+        };
+        Some([0, 1].map(|s| {
+            let d = shift[s];
+            Roi {
+                centre: PixelUv::new(t.px[s].u + d.u, t.px[s].v + d.v),
+                radius_px: ROI_BASE_PX + t.radius_px[s] + ROI_SHIFT_SHARE * d.u.hypot(d.v),
+                blob_radius_px: t.radius_px[s],
+            }
+        }))
+    }
+
+    fn accept(&mut self, det: &MarkerDetections, input: &TrackInput) {
+        for marker in Marker::BOTH {
+            let k = index(marker);
+            let (l, r) = (det.blob(marker, Side::Left), det.blob(marker, Side::Right));
+            self.tracks[k] = Some(Track {
+                seq: input.seq,
+                px: [l.centroid, r.centroid],
+                radius_px: [blob_radius_px(l), blob_radius_px(r)],
+                robot_mm: input.robot_mm,
+            });
+            if let Some(p) = input.calibrated_p() {
+                let d = (l.centroid.u - p.p1()) - (r.centroid.u - p.p3());
+                if d > 1.0 {
+                    let samples = &mut self.sizes[k];
+                    samples.push_back(pair_radius_px(l, r) / d);
+                    while samples.len() > SIZE_WINDOW {
+                        samples.pop_front();
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn index(marker: Marker) -> usize {
+    match marker {
+        Marker::Target => 0,
+        Marker::EndEffector => 1,
+    }
+}

@@ -1,0 +1,227 @@
+//! The temporal rules end to end: the bundled rendered approach (`fixtures/paper`, made
+//! by `stereoservo simulate --render --record`, see `fixtures/fixture.toml`) with a second
+//! round red disc composited into every frame from [`FIRST_DISTRACTED_FRAME`] on: a twin
+//! of the end-effector mark (its radius and its disparity in that frame, so neither the
+//! stereo nor the size rule can tell them apart) held still elsewhere in view. The
+//! whole-image rules alone call every such frame ambiguous; with the prediction from the
+//! previous frames (P still, Q moved by the robot's reported motion) every good frame is
+//! kept, with the very pixels of the recording without the distractor.
+
+use std::path::{Path, PathBuf};
+
+use image::{Rgb, RgbImage};
+use stereoservo::config::AppConfig;
+use stereoservo::evaluate::evaluate;
+use stereoservo::model::PixelUv;
+use stereoservo::pipeline::{RunReport, process_recording};
+use stereoservo::recording::Truth;
+use stereoservo::vision::{MarkerDetections, VisionConfig, detect_markers};
+
+/// The distractor is put in view from this frame on (the tracker has seen the markers
+/// alone before: without any history two identical discs are ambiguous by any rule).
+const FIRST_DISTRACTED_FRAME: u64 = 5;
+/// Its colour: a red that passes the red class (hue 0°, S 0.85).
+const DISTRACTOR_RGB: [u8; 3] = [200, 30, 30];
+/// A blob other than the mark lies at least this far from it; the mark's own centroid
+/// is well within it.
+const WRONG_BLOB_PX: f64 = 2.0;
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures").join(name)
+}
+
+fn process(path: &Path, workers: usize) -> RunReport {
+    let mut cfg = AppConfig::default();
+    cfg.pipeline.decode_workers = workers;
+    cfg.pipeline.segment_workers = workers;
+    cfg.pipeline.channel_capacity = workers.max(2) * 2;
+    process_recording(path, cfg.stages(), false, Vec::new(), None).expect("process")
+}
+
+/// Paints a flat disc of radius `r` centred at (cx, cy) (pixel-centre convention), its
+/// rim anti-aliased by 4×4 supersampling.
+fn paint_disc(img: &mut RgbImage, cx: f64, cy: f64, r: f64, rgb: [u8; 3]) {
+    let (w, h) = img.dimensions();
+    let x0 = (cx - r - 2.0).floor().max(0.0) as u32;
+    let y0 = (cy - r - 2.0).floor().max(0.0) as u32;
+    let x1 = ((cx + r + 2.0).ceil() as u32).min(w - 1);
+    let y1 = ((cy + r + 2.0).ceil() as u32).min(h - 1);
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let mut inside = 0;
+            for j in 0..4 {
+                for i in 0..4 {
+                    let sx = x as f64 - 0.375 + 0.25 * i as f64;
+                    let sy = y as f64 - 0.375 + 0.25 * j as f64;
+                    inside += usize::from((sx - cx).hypot(sy - cy) <= r);
+                }
+            }
+            if inside > 0 {
+                let a = inside as f64 / 16.0;
+                let bg = img.get_pixel(x, y).0;
+                let px = std::array::from_fn(|c| (a * rgb[c] as f64 + (1.0 - a) * bg[c] as f64).round() as u8);
+                img.put_pixel(x, y, Rgb(px));
+            }
+        }
+    }
+}
+
+/// The left-view centre of the distractor: of a grid of places whose disc stays 20 px
+/// inside both views on every frame, the one farthest from the mark's path (and at
+/// least 60 px clear of the target), in the recording's truth.
+fn place_distractor(truth: &Truth, clean: &[(RgbImage, RgbImage, MarkerDetections)], size: (u32, u32)) -> PixelUv {
+    let (w, h) = (size.0 as f64, size.1 as f64);
+    let r_max = clean
+        .iter()
+        .map(|(_, _, d)| (d.end_effector_left.area_px as f64 / std::f64::consts::PI).sqrt())
+        .fold(0.0, f64::max);
+    let disparities: Vec<f64> = clean
+        .iter()
+        .map(|(_, _, d)| d.end_effector_left.centroid.u - d.end_effector_right.centroid.u)
+        .collect();
+    let (d_min, d_max) = disparities
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), &d| (a.min(d), b.max(d)));
+    let margin = r_max + 20.0;
+    let mut best: Option<(f64, PixelUv)> = None;
+    for gy in 0..=((h - 2.0 * margin) / 10.0) as usize {
+        for gx in 0..=((w - 2.0 * margin) / 10.0) as usize {
+            let c = PixelUv::new(margin + 10.0 * gx as f64, margin + 10.0 * gy as f64);
+            // the right view's disc is the left one shifted by the mark's disparity
+            if c.u - d_max < margin || c.u - d_min > w - margin {
+                continue;
+            }
+            let mut clear = f64::MAX;
+            let mut target_clear = f64::MAX;
+            for f in &truth.frames {
+                let [u, v] = f.end_effector_px.left;
+                clear = clear.min(c.distance(&PixelUv::new(u, v)));
+                let [u, v] = f.target_px.left;
+                target_clear = target_clear.min(c.distance(&PixelUv::new(u, v)));
+            }
+            if target_clear >= 60.0 + 2.0 * r_max && best.is_none_or(|(b, _)| clear > b) {
+                best = Some((clear, c));
+            }
+        }
+    }
+    best.expect("a place for the distractor").1
+}
+
+/// Copies the recording `src` to `dst` with the mark's twin painted into the frames from
+/// [`FIRST_DISTRACTED_FRAME`] on (left at `at`, right shifted by the mark's disparity
+/// and row offset of that frame, each view with the mark's radius in it). Returns the
+/// number of frames changed.
+fn composite(src: &Path, dst: &Path, at: PixelUv, clean: &[(RgbImage, RgbImage, MarkerDetections)]) -> usize {
+    std::fs::create_dir_all(dst.join("left")).unwrap();
+    std::fs::create_dir_all(dst.join("right")).unwrap();
+    for name in ["recording.json", "frames.csv", "truth.json"] {
+        std::fs::copy(src.join(name), dst.join(name)).unwrap();
+    }
+    let csv = std::fs::read_to_string(src.join("frames.csv")).unwrap();
+    let mut changed = 0;
+    for (k, line) in csv.lines().skip(1).enumerate() {
+        let cells: Vec<&str> = line.split(',').collect();
+        let frame: u64 = cells[0].parse().unwrap();
+        let (left_path, right_path) = (cells[2], cells[3]);
+        let (mut left, mut right, d) = clean[k].clone();
+        if frame >= FIRST_DISTRACTED_FRAME {
+            let radius = |b: &stereoservo::vision::Blob| (b.area_px as f64 / std::f64::consts::PI).sqrt();
+            let (ql, qr) = (d.end_effector_left.centroid, d.end_effector_right.centroid);
+            paint_disc(&mut left, at.u, at.v, radius(&d.end_effector_left), DISTRACTOR_RGB);
+            paint_disc(
+                &mut right,
+                at.u - (ql.u - qr.u),
+                at.v + (qr.v - ql.v),
+                radius(&d.end_effector_right),
+                DISTRACTOR_RGB,
+            );
+            changed += 1;
+        }
+        left.save(dst.join(left_path)).unwrap();
+        right.save(dst.join(right_path)).unwrap();
+    }
+    changed
+}
+
+#[test]
+fn a_twin_of_the_mark_in_view_is_told_apart_by_the_prediction_and_every_good_frame_is_kept() {
+    let src = fixture("paper");
+    let truth = Truth::read(&src.join("truth.json")).unwrap();
+    let vision = VisionConfig::default();
+    let csv = std::fs::read_to_string(src.join("frames.csv")).unwrap();
+    let clean: Vec<(RgbImage, RgbImage, MarkerDetections)> = csv
+        .lines()
+        .skip(1)
+        .map(|line| {
+            let cells: Vec<&str> = line.split(',').collect();
+            let l = image::open(src.join(cells[2])).unwrap().to_rgb8();
+            let r = image::open(src.join(cells[3])).unwrap().to_rgb8();
+            let d = detect_markers(&l, &r, &vision).expect("the clean recording's markers");
+            (l, r, d)
+        })
+        .collect();
+    let at = place_distractor(&truth, &clean, clean[0].0.dimensions());
+    let dir = tempfile::tempdir().unwrap();
+    let distracted = dir.path().join("distracted");
+    let changed = composite(&src, &distracted, at, &clean);
+    assert!(changed >= 100, "{changed} frames with the distractor");
+
+    // The whole-image rules alone: every distracted frame is ambiguous.
+    let mut ambiguous = 0;
+    for line in std::fs::read_to_string(distracted.join("frames.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+    {
+        let cells: Vec<&str> = line.split(',').collect();
+        if cells[0].parse::<u64>().unwrap() < FIRST_DISTRACTED_FRAME {
+            continue;
+        }
+        let l = image::open(distracted.join(cells[2])).unwrap().to_rgb8();
+        let r = image::open(distracted.join(cells[3])).unwrap().to_rgb8();
+        match detect_markers(&l, &r, &vision) {
+            Err(e) if e.to_string().contains("ambiguous: 2 round red candidates") => ambiguous += 1,
+            other => panic!("frame {}: the whole-image rules gave {other:?}", cells[0]),
+        }
+    }
+    assert_eq!(ambiguous, changed);
+
+    // The pipeline, which predicts: every frame used, with the clean run's pixels.
+    let clean_run = process(&src, 2).summary;
+    let run = process(&distracted, 1).summary;
+    assert_eq!(clean_run.frames_used, clean_run.frames_total);
+    assert_eq!(run.frames_total, clean_run.frames_total);
+    let skipped: Vec<String> = run
+        .frames
+        .iter()
+        .filter_map(|f| f.skipped.as_ref().map(|s| format!("frame {}: {s}", f.frame)))
+        .collect();
+    assert!(skipped.is_empty(), "{skipped:?}");
+    for (f, g) in run.frames.iter().zip(&clean_run.frames) {
+        assert_eq!(f.end_effector_px, g.end_effector_px, "frame {}", f.frame);
+        assert_eq!(f.target_px, g.target_px, "frame {}", f.frame);
+    }
+    let e = evaluate(&run, &truth, [0.0; 3]);
+    let q = &e.centroids.end_effector;
+    eprintln!(
+        "twin of the mark at ({:.0}, {:.0}): whole-image ambiguous {ambiguous}/{changed}; tracked: frames \
+         {}/{} used, centroid Q median {:?} max {:?}, P median {:?}, r_pq median {:?} p95 {:?} mm, calibration valid {}",
+        at.u,
+        at.v,
+        e.frames_used,
+        e.frames_total,
+        q.median,
+        q.max,
+        e.centroids.target.median,
+        e.r_pq.norm_mm.median,
+        e.r_pq.norm_mm.p95,
+        run.calibration.valid
+    );
+    assert!(q.max.is_some_and(|m| m <= WRONG_BLOB_PX), "{q:?}");
+    assert!(run.calibration.valid);
+    assert!(e.r_pq.norm_mm.median.is_some_and(|m| m <= 2.0), "{:?}", e.r_pq.norm_mm);
+
+    // Deterministic whatever the number of workers.
+    let many = process(&distracted, 4).summary;
+    assert_eq!(run.to_json(), many.to_json());
+}
