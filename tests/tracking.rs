@@ -66,9 +66,18 @@ fn paint_disc(img: &mut RgbImage, cx: f64, cy: f64, r: f64, rgb: [u8; 3]) {
     }
 }
 
+/// The distractor's least distance from the mark's path in the left view, px: the mark
+/// moves up to ≈ 90 px per robot step in this recording, and the region of interest
+/// reaches 8 px + its radius (≈ 15 px) + half the predicted shift (≤ 45 px) around a
+/// prediction that may be a third off the true shift (≈ 30 px, the nominal rig's depth
+/// before calibration): ≈ 100 px. The test places it just beyond that, the hardest
+/// place the rules are designed for.
+const CLEARANCE_PX: f64 = 110.0;
+
 /// The left-view centre of the distractor: of a grid of places whose disc stays 20 px
-/// inside both views on every frame, the one farthest from the mark's path (and at
-/// least 60 px clear of the target), in the recording's truth.
+/// inside both views on every frame and at least 60 px clear of the target, the one
+/// nearest to the mark's path while at least [`CLEARANCE_PX`] from it, in the
+/// recording's truth.
 fn place_distractor(truth: &Truth, clean: &[(RgbImage, RgbImage, MarkerDetections)], size: (u32, u32)) -> PixelUv {
     let (w, h) = (size.0 as f64, size.1 as f64);
     let r_max = clean
@@ -99,7 +108,7 @@ fn place_distractor(truth: &Truth, clean: &[(RgbImage, RgbImage, MarkerDetection
                 let [u, v] = f.target_px.left;
                 target_clear = target_clear.min(c.distance(&PixelUv::new(u, v)));
             }
-            if target_clear >= 60.0 + 2.0 * r_max && best.is_none_or(|(b, _)| clear > b) {
+            if target_clear >= 60.0 + 2.0 * r_max && clear >= CLEARANCE_PX && best.is_none_or(|(b, _)| clear < b) {
                 best = Some((clear, c));
             }
         }
