@@ -78,12 +78,13 @@ const CLEARANCE_PX: f64 = 110.0;
 /// inside both views on every frame and at least 60 px clear of the target, the one
 /// nearest to the mark's path while at least [`CLEARANCE_PX`] from it, in the
 /// recording's truth.
-fn place_distractor(truth: &Truth, clean: &[(RgbImage, RgbImage, MarkerDetections)], size: (u32, u32)) -> PixelUv {
+fn place_distractor(truth: &Truth, clean: &[Clean], size: (u32, u32), scale: f64) -> PixelUv {
     let (w, h) = (size.0 as f64, size.1 as f64);
     let r_max = clean
         .iter()
         .map(|(_, _, d)| (d.end_effector_left.area_px as f64 / std::f64::consts::PI).sqrt())
-        .fold(0.0, f64::max);
+        .fold(0.0, f64::max)
+        * scale;
     let disparities: Vec<f64> = clean
         .iter()
         .map(|(_, _, d)| d.end_effector_left.centroid.u - d.end_effector_right.centroid.u)
@@ -118,9 +119,9 @@ fn place_distractor(truth: &Truth, clean: &[(RgbImage, RgbImage, MarkerDetection
 
 /// Copies the recording `src` to `dst` with the mark's twin painted into the frames from
 /// [`FIRST_DISTRACTED_FRAME`] on (left at `at`, right shifted by the mark's disparity
-/// and row offset of that frame, each view with the mark's radius in it). Returns the
-/// number of frames changed.
-fn composite(src: &Path, dst: &Path, at: PixelUv, clean: &[(RgbImage, RgbImage, MarkerDetections)]) -> usize {
+/// and row offset of that frame, each view with `scale` × the mark's radius in it).
+/// Returns the number of frames changed.
+fn composite(src: &Path, dst: &Path, at: PixelUv, clean: &[Clean], scale: f64) -> usize {
     std::fs::create_dir_all(dst.join("left")).unwrap();
     std::fs::create_dir_all(dst.join("right")).unwrap();
     for name in ["recording.json", "frames.csv", "truth.json"] {
@@ -134,7 +135,7 @@ fn composite(src: &Path, dst: &Path, at: PixelUv, clean: &[(RgbImage, RgbImage, 
         let (left_path, right_path) = (cells[2], cells[3]);
         let (mut left, mut right, d) = clean[k].clone();
         if frame >= FIRST_DISTRACTED_FRAME {
-            let radius = |b: &stereoservo::vision::Blob| (b.area_px as f64 / std::f64::consts::PI).sqrt();
+            let radius = |b: &stereoservo::vision::Blob| scale * (b.area_px as f64 / std::f64::consts::PI).sqrt();
             let (ql, qr) = (d.end_effector_left.centroid, d.end_effector_right.centroid);
             paint_disc(&mut left, at.u, at.v, radius(&d.end_effector_left), DISTRACTOR_RGB);
             paint_disc(
@@ -152,52 +153,54 @@ fn composite(src: &Path, dst: &Path, at: PixelUv, clean: &[(RgbImage, RgbImage, 
     changed
 }
 
-#[test]
-fn a_twin_of_the_mark_in_view_is_told_apart_by_the_prediction_and_every_good_frame_is_kept() {
-    let src = fixture("paper");
+/// One pair of the recording without the distractor and its markers.
+type Clean = (RgbImage, RgbImage, MarkerDetections);
+
+/// The bundled recording's truth and frames, each with the markers found in it.
+fn clean_frames(src: &Path) -> (Truth, Vec<Clean>) {
     let truth = Truth::read(&src.join("truth.json")).unwrap();
     let vision = VisionConfig::default();
     let csv = std::fs::read_to_string(src.join("frames.csv")).unwrap();
-    let clean: Vec<(RgbImage, RgbImage, MarkerDetections)> = csv
+    let clean = csv
         .lines()
         .skip(1)
-        .map(|line| {
+        .enumerate()
+        .map(|(k, line)| {
             let cells: Vec<&str> = line.split(',').collect();
+            assert_eq!(cells[0], k.to_string(), "frames numbered from 0 in line order");
             let l = image::open(src.join(cells[2])).unwrap().to_rgb8();
             let r = image::open(src.join(cells[3])).unwrap().to_rgb8();
             let d = detect_markers(&l, &r, &vision).expect("the clean recording's markers");
             (l, r, d)
         })
         .collect();
-    let at = place_distractor(&truth, &clean, clean[0].0.dimensions());
-    let dir = tempfile::tempdir().unwrap();
-    let distracted = dir.path().join("distracted");
-    let changed = composite(&src, &distracted, at, &clean);
-    assert!(changed >= 100, "{changed} frames with the distractor");
+    (truth, clean)
+}
 
-    // The whole-image rules alone: every distracted frame is ambiguous.
-    let mut ambiguous = 0;
-    for line in std::fs::read_to_string(distracted.join("frames.csv"))
-        .unwrap()
-        .lines()
+/// What the whole-image rules alone make of each distracted frame of `dir`.
+fn whole_image(dir: &Path) -> Vec<(u64, Result<MarkerDetections, stereoservo::vision::FrameSkip>)> {
+    let vision = VisionConfig::default();
+    let csv = std::fs::read_to_string(dir.join("frames.csv")).unwrap();
+    csv.lines()
         .skip(1)
-    {
-        let cells: Vec<&str> = line.split(',').collect();
-        if cells[0].parse::<u64>().unwrap() < FIRST_DISTRACTED_FRAME {
-            continue;
-        }
-        let l = image::open(distracted.join(cells[2])).unwrap().to_rgb8();
-        let r = image::open(distracted.join(cells[3])).unwrap().to_rgb8();
-        match detect_markers(&l, &r, &vision) {
-            Err(e) if e.to_string().contains("ambiguous: 2 round red candidates") => ambiguous += 1,
-            other => panic!("frame {}: the whole-image rules gave {other:?}", cells[0]),
-        }
-    }
-    assert_eq!(ambiguous, changed);
+        .filter_map(|line| {
+            let cells: Vec<&str> = line.split(',').collect();
+            let frame = cells[0].parse::<u64>().unwrap();
+            (frame >= FIRST_DISTRACTED_FRAME).then(|| {
+                let l = image::open(dir.join(cells[2])).unwrap().to_rgb8();
+                let r = image::open(dir.join(cells[3])).unwrap().to_rgb8();
+                (frame, detect_markers(&l, &r, &vision))
+            })
+        })
+        .collect()
+}
 
-    // The pipeline, which predicts: every frame used, with the clean run's pixels.
-    let clean_run = process(&src, 2).summary;
-    let run = process(&distracted, 1).summary;
+/// Processes the distracted recording `dir` and checks that every frame is used with the
+/// pixels of the clean run and that the result does not depend on the workers; prints
+/// and returns the evaluation's line.
+fn check_tracked(dir: &Path, src: &Path, truth: &Truth) -> String {
+    let clean_run = process(src, 2).summary;
+    let run = process(dir, 1).summary;
     assert_eq!(clean_run.frames_used, clean_run.frames_total);
     assert_eq!(run.frames_total, clean_run.frames_total);
     let skipped: Vec<String> = run
@@ -210,27 +213,78 @@ fn a_twin_of_the_mark_in_view_is_told_apart_by_the_prediction_and_every_good_fra
         assert_eq!(f.end_effector_px, g.end_effector_px, "frame {}", f.frame);
         assert_eq!(f.target_px, g.target_px, "frame {}", f.frame);
     }
-    let e = evaluate(&run, &truth, [0.0; 3]);
+    let e = evaluate(&run, truth, [0.0; 3]);
     let q = &e.centroids.end_effector;
-    eprintln!(
-        "twin of the mark at ({:.0}, {:.0}): whole-image ambiguous {ambiguous}/{changed}; tracked: frames \
-         {}/{} used, centroid Q median {:?} max {:?}, P median {:?}, r_pq median {:?} p95 {:?} mm, calibration valid {}",
-        at.u,
-        at.v,
-        e.frames_used,
-        e.frames_total,
-        q.median,
-        q.max,
-        e.centroids.target.median,
-        e.r_pq.norm_mm.median,
-        e.r_pq.norm_mm.p95,
-        run.calibration.valid
-    );
     assert!(q.max.is_some_and(|m| m <= WRONG_BLOB_PX), "{q:?}");
     assert!(run.calibration.valid);
     assert!(e.r_pq.norm_mm.median.is_some_and(|m| m <= 2.0), "{:?}", e.r_pq.norm_mm);
-
     // Deterministic whatever the number of workers.
-    let many = process(&distracted, 4).summary;
+    let many = process(dir, 4).summary;
     assert_eq!(run.to_json(), many.to_json());
+    format!(
+        "tracked: frames {}/{} used, centroid Q median {:.3} max {:.3} px, P median {:.3} px, r_pq median {:.2} p95 {:.2} mm",
+        e.frames_used,
+        e.frames_total,
+        q.median.unwrap_or(f64::NAN),
+        q.max.unwrap_or(f64::NAN),
+        e.centroids.target.median.unwrap_or(f64::NAN),
+        e.r_pq.norm_mm.median.unwrap_or(f64::NAN),
+        e.r_pq.norm_mm.p95.unwrap_or(f64::NAN),
+    )
+}
+
+#[test]
+fn a_twin_of_the_mark_in_view_is_told_apart_by_the_prediction_and_every_good_frame_is_kept() {
+    let src = fixture("paper");
+    let (truth, clean) = clean_frames(&src);
+    let at = place_distractor(&truth, &clean, clean[0].0.dimensions(), 1.0);
+    let dir = tempfile::tempdir().unwrap();
+    let distracted = dir.path().join("distracted");
+    let changed = composite(&src, &distracted, at, &clean, 1.0);
+    assert!(changed >= 100, "{changed} frames with the distractor");
+    // The whole-image rules alone: every distracted frame is ambiguous.
+    for (frame, got) in whole_image(&distracted) {
+        match got {
+            Err(e) if e.to_string() == "end-effector ambiguous: 2 round red candidates in left image" => {}
+            other => panic!("frame {frame}: the whole-image rules gave {other:?}"),
+        }
+    }
+    let line = check_tracked(&distracted, &src, &truth);
+    eprintln!(
+        "twin at ({:.0}, {:.0}): whole-image ambiguous {changed}/{changed}; {line}",
+        at.u, at.v
+    );
+}
+
+#[test]
+fn a_larger_red_ball_in_view_does_not_take_the_marks_place() {
+    // Twice the mark's radius at its disparity: by area it wins the whole-image choice on
+    // every frame (the mark has a quarter of its area, no rival), a wrong blob; the
+    // region of interest (radius within 1.35× of the last) and, once calibrated, the size
+    // rule keep the mark.
+    let src = fixture("paper");
+    let (truth, clean) = clean_frames(&src);
+    let at = place_distractor(&truth, &clean, clean[0].0.dimensions(), 2.0);
+    let dir = tempfile::tempdir().unwrap();
+    let distracted = dir.path().join("distracted");
+    let changed = composite(&src, &distracted, at, &clean, 2.0);
+    let mut wrong = 0;
+    for (frame, got) in whole_image(&distracted) {
+        // the recording's frames are numbered from 0 in line order
+        let k = frame as usize;
+        let d = got.unwrap_or_else(|e| panic!("frame {frame}: {e}"));
+        if d.end_effector_left
+            .centroid
+            .distance(&clean[k].2.end_effector_left.centroid)
+            > WRONG_BLOB_PX
+        {
+            wrong += 1;
+        }
+    }
+    assert_eq!(wrong, changed, "frames where the whole-image rules take the large ball");
+    let line = check_tracked(&distracted, &src, &truth);
+    eprintln!(
+        "2x ball at ({:.0}, {:.0}): whole-image wrong blob {wrong}/{changed}; {line}",
+        at.u, at.v
+    );
 }
