@@ -14,6 +14,7 @@ use stereoservo::control::Controller;
 use stereoservo::experiments::{
     DepthExperiment, depth_experiment, format_depth_experiment, format_table_iii, table_iii,
 };
+use stereoservo::logging::{RrdOptions, recording_name_of};
 use stereoservo::pipeline::{FrameSink, ProcessError, process_recording, vision_for_recording};
 use stereoservo::sim::closed_loop::{RecordTo, RenderScenario, RenderedRunOptions, SCENARIO_NAMES, run_rendered};
 use stereoservo::sim::point::{Scenario, SimConfig, simulate};
@@ -374,7 +375,8 @@ fn process(
         Some(r) => vision_for_recording(&config.vision, r).map_err(exit_code)?,
         None => config.vision.clone(),
     };
-    let sinks = log_sinks(&logs, &vision, target_truth)?;
+    let rrd = RrdOptions::for_recording(recording, config.control.nominal);
+    let sinks = log_sinks(&logs, &vision, target_truth, rrd)?;
     let report =
         process_recording(recording, config.stages(), realtime, sinks, progress_bar(None)).map_err(exit_code)?;
     let s = &report.summary;
@@ -449,7 +451,10 @@ fn simulate_rendered(
         record: record.map(RecordTo::from_path),
     };
     let t = scn.scene.target_rig_mm();
-    let sinks = log_sinks(&logs, &run.config.vision, Some([t.x, t.y, t.z]))?;
+    // Named as the recording it writes, so that its log groups with those of `process`.
+    let name = record.map_or_else(|| format!("simulate {scenario} seed {}", run.seed), recording_name_of);
+    let rrd = RrdOptions::named(name, stages.control.nominal);
+    let sinks = log_sinks(&logs, &run.config.vision, Some([t.x, t.y, t.z]), rrd)?;
     let result = run_rendered(&scn, stages, kind, &opts, sinks).map_err(|e| match e {
         // A recording that cannot be created (exists already, no permission) is the user's to fix.
         stereoservo::sim::closed_loop::ClosedLoopError::Record(e) => usage(e.into()),
@@ -630,6 +635,7 @@ fn log_sinks(
     logs: &Logs,
     vision: &VisionConfig,
     target_truth: Option<[f64; 3]>,
+    rrd_options: RrdOptions,
 ) -> Result<Vec<Box<dyn FrameSink>>, Failure> {
     let (rrd, mcap) = (logs.rrd.as_deref(), logs.mcap.as_deref());
     let mut sinks: Vec<Box<dyn FrameSink>> = Vec::new();
@@ -641,7 +647,8 @@ fn log_sinks(
         }
     }
     if let Some(path) = rrd {
-        let sink = stereoservo::logging::RrdSink::create(path, vision, target_truth).map_err(|e| usage(e.into()))?;
+        let sink = stereoservo::logging::RrdSink::create_with_options(path, vision, target_truth, rrd_options)
+            .map_err(|e| usage(e.into()))?;
         sinks.push(Box::new(sink));
     }
     if let Some(path) = mcap {

@@ -19,6 +19,7 @@
 //!   "true P − Q" is the truth target minus the truth end-effector of the frame.
 
 mod mcap_sink;
+mod rrd_rig;
 mod rrd_sink;
 
 #[cfg(test)]
@@ -26,7 +27,8 @@ mod tests;
 
 pub use crate::pipeline::SinkError;
 pub use mcap_sink::{McapLogSink, STATE_SCHEMA_NAME, STATE_TOPIC};
-pub use rrd_sink::{FRAME_TIMELINE, RrdImageEncoding, RrdOptions, RrdSink, TIME_TIMELINE};
+pub use rrd_rig::{recording_id_of, recording_name_of};
+pub use rrd_sink::{FRAME_TIMELINE, IMAGE_PLANE_DISTANCE_MM, RrdImageEncoding, RrdOptions, RrdSink, TIME_TIMELINE};
 
 use crate::pipeline::FrameOutcome;
 

@@ -5,9 +5,11 @@ use std::path::{Path, PathBuf};
 use image::RgbImage;
 use rerun::RecordingStream;
 
+use super::rrd_rig::{DrawnRig, recording_id_of, recording_name_of};
 use super::true_r_pq;
 use crate::codec::encode_png_fast;
-use crate::control::Mode;
+use crate::control::{Mode, NominalRig};
+use crate::model::ParamVector;
 use crate::pipeline::{FrameOutcome, FrameSink, SinkError};
 use crate::rig::Side;
 use crate::summary::Summary;
@@ -18,7 +20,11 @@ pub const FRAME_TIMELINE: &str = "frame";
 /// The duration timeline: seconds since the start (`t_s`).
 pub const TIME_TIMELINE: &str = "time";
 
-/// Class ids of the segmentation masks (and their annotation context at `/camera`).
+/// Distance of the drawn image plane from each camera's centre, mm (the size of the
+/// frusta in the 3-D view; it has no bearing on the projection).
+pub const IMAGE_PLANE_DISTANCE_MM: f32 = 250.0;
+
+/// Class ids of the segmentation masks (and their annotation context at `/rig`).
 const TARGET_CLASS: u16 = 1;
 const END_EFFECTOR_CLASS: u16 = 2;
 
@@ -36,7 +42,7 @@ pub enum RrdImageEncoding {
 }
 
 /// Options of the [`RrdSink`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RrdOptions {
     /// Log the images and masks of every `image_every`-th frame (by position in the run);
     /// 1 (the default) logs every frame, 0 logs none. Everything else is logged every
@@ -44,6 +50,31 @@ pub struct RrdOptions {
     pub image_every: usize,
     /// How images are stored.
     pub image_encoding: RrdImageEncoding,
+    /// The recording's name (the file name of its path, [`RrdOptions::for_recording`]):
+    /// the recording id is [`recording_id_of`] this name, the same for every run of the
+    /// recording, and the viewer shows the name. `None` (the default): a random id.
+    pub recording_name: Option<String>,
+    /// The cameras drawn before the first valid calibration (default: the default
+    /// `[control.nominal]`, ku0 = 1000 px, D0 = 150 mm), principal points at the image
+    /// centre.
+    pub nominal_rig: NominalRig,
+}
+
+impl RrdOptions {
+    /// The default options for the recording at `path` (named by its file name, see
+    /// [`recording_name_of`]) with the nominal rig of its configuration.
+    pub fn for_recording(path: &Path, nominal_rig: NominalRig) -> Self {
+        Self::named(recording_name_of(path), nominal_rig)
+    }
+
+    /// The default options for a recording named `name`, with a nominal rig.
+    pub fn named(name: impl Into<String>, nominal_rig: NominalRig) -> Self {
+        RrdOptions {
+            recording_name: Some(name.into()),
+            nominal_rig,
+            ..Default::default()
+        }
+    }
 }
 
 impl Default for RrdOptions {
@@ -51,6 +82,8 @@ impl Default for RrdOptions {
         RrdOptions {
             image_every: 1,
             image_encoding: RrdImageEncoding::Png,
+            recording_name: None,
+            nominal_rig: NominalRig::default(),
         }
     }
 }
@@ -63,12 +96,22 @@ impl Default for RrdOptions {
 /// (0, 0) centred at (0, 0)) to Rerun's (pixel (0, 0) covering [0, 1)²), so that points
 /// and boxes sit on the pixels they describe.
 ///
-/// In 3-D (rig frame, mm, X right, Y down, Z forward), the estimate is drawn as two
-/// points: when the true target P is known, the estimated P is put at the true P and
-/// the estimated Q at P − r̂_pq, so the gap between `/rig/estimate/q` and `/rig/truth/q`
-/// is the error of r̂_pq; without the truth, the estimated P is put on the Z axis at the
-/// calibrated depth Zp = p7/p6 (at the origin before any valid calibration) and Q at
-/// P − r̂_pq. The command (rig frame) is an arrow from the estimated Q.
+/// In 3-D (rig frame `/rig`, mm, X right, Y down, Z forward), each camera is a
+/// `Pinhole` (ku = kv = p5, principal points (p1, p2) and (p3, p4)) at
+/// `/rig/{left,right}/image` under a `Transform3D` at `/rig/{left,right}` putting it at
+/// X = ∓D/2 (D = p7/p5), from the latest valid calibration, or the nominal rig
+/// ([`RrdOptions::nominal_rig`]) before one; they are logged again whenever that changes.
+/// The images, centroids, boxes and masks are under the pinholes, so the 2-D and 3-D
+/// views line up.
+///
+/// The estimate is drawn as two points: when the true target P is known, the estimated
+/// P is put at the true P and the estimated Q at P − r̂_pq, so the gap between
+/// `/rig/estimate/q` and `/rig/truth/q` is the error of r̂_pq; without the truth, the
+/// estimated P is put on the Z axis at the calibrated depth Zp = p7/p6 (at the origin
+/// before any valid calibration) and Q at P − r̂_pq. The marks as the drawn cameras see
+/// them are `/rig/measured/{p,q}` (triangulated from the centroids). Every command (rig
+/// frame) is an arrow: from the estimated Q when there is one, else from the measured Q,
+/// else from the point of the Z axis at the target depth (calibrated or nominal).
 pub struct RrdSink {
     path: PathBuf,
     rec: Option<RecordingStream>,
@@ -76,6 +119,14 @@ pub struct RrdSink {
     target_truth: Option<[f64; 3]>,
     options: RrdOptions,
     zp_mm: Option<f64>,
+    /// The latest valid p seen.
+    latest_valid_p: Option<ParamVector>,
+    /// The first frame with a valid calibration in force.
+    first_valid_frame: Option<u64>,
+    /// The size of the images, once a frame had them.
+    image_size_px: Option<[u32; 2]>,
+    /// The cameras as last logged.
+    drawn: Option<DrawnRig>,
 }
 
 fn rr_err(e: impl std::fmt::Display) -> String {
@@ -103,10 +154,15 @@ impl RrdSink {
         if path.exists() {
             return Err(SinkError::write(path, "cannot create: the file exists"));
         }
-        let rec = rerun::RecordingStreamBuilder::new("stereoservo")
-            .send_properties(false)
-            .save(path)
-            .map_err(|e| SinkError::write(path, e))?;
+        let mut builder = rerun::RecordingStreamBuilder::new("stereoservo").send_properties(false);
+        if let Some(name) = &options.recording_name {
+            // The name goes in the recording's properties (the viewer shows it).
+            builder = builder
+                .recording_id(recording_id_of(name))
+                .recording_name(name.as_str())
+                .send_properties(true);
+        }
+        let rec = builder.save(path).map_err(|e| SinkError::write(path, e))?;
         let sink = RrdSink {
             path: path.to_path_buf(),
             rec: Some(rec),
@@ -114,6 +170,10 @@ impl RrdSink {
             target_truth,
             options,
             zp_mm: None,
+            latest_valid_p: None,
+            first_valid_frame: None,
+            image_size_px: None,
+            drawn: None,
         };
         sink.log_static().map_err(|e| SinkError::write(path, e))?;
         Ok(sink)
@@ -128,7 +188,7 @@ impl RrdSink {
     fn log_static(&self) -> Result<(), String> {
         let rec = self.rec()?;
         rec.log_static(
-            "/camera",
+            "/rig",
             &rerun::AnnotationContext::new([
                 (TARGET_CLASS, "target P", rerun::Rgba32::from_rgb(255, 220, 0)),
                 (
@@ -155,18 +215,18 @@ impl RrdSink {
 
     fn log_images(&self, side: Side, img: &RgbImage) -> Result<(), String> {
         let rec = self.rec()?;
-        let base = format!("/camera/{}", side.name());
+        let base = format!("/rig/{}/image", side.name());
         match self.options.image_encoding {
             RrdImageEncoding::Png => rec
                 .log(
-                    format!("{base}/image"),
+                    base.as_str(),
                     &rerun::EncodedImage::from_file_contents(encode_png_fast(img).map_err(|e| e.to_string())?)
                         .with_media_type(rerun::MediaType::PNG),
                 )
                 .map_err(rr_err)?,
             RrdImageEncoding::Raw => rec
                 .log(
-                    format!("{base}/image"),
+                    base.as_str(),
                     &rerun::Image::from_rgb24(img.as_raw().clone(), [img.width(), img.height()]),
                 )
                 .map_err(rr_err)?,
@@ -197,7 +257,7 @@ impl RrdSink {
 
     fn log_blob(&self, side: Side, name: &str, label: &str, class: u16, blob: &Blob) -> Result<(), String> {
         let rec = self.rec()?;
-        let base = format!("/camera/{}/markers/{name}", side.name());
+        let base = format!("/rig/{}/image/markers/{name}", side.name());
         let c = [(blob.centroid.u + 0.5) as f32, (blob.centroid.v + 0.5) as f32];
         rec.log(
             base.as_str(),
@@ -231,13 +291,65 @@ impl RrdSink {
         self.rec()?.log(path, &rerun::Scalars::single(value)).map_err(rr_err)
     }
 
-    fn frame_inner(&mut self, o: &FrameOutcome) -> Result<(), String> {
+    /// What the sink keeps across frames: the latest valid calibration, the first frame
+    /// with one, the image size.
+    fn note_frame(&mut self, o: &FrameOutcome) {
         if let Some(p) = o.calibration.as_deref().and_then(|c| c.valid_p()) {
             self.zp_mm = Some(p.target_depth_mm()).filter(|z| z.is_finite());
+            self.latest_valid_p = Some(*p);
+            self.first_valid_frame.get_or_insert(o.frame);
         }
+        if let Some([left, _]) = &o.images {
+            self.image_size_px = Some([left.width(), left.height()]);
+        }
+    }
+
+    /// The cameras (transform and pinhole of each), when they differ from those last
+    /// logged; nothing before the image size is known.
+    fn log_cameras(&mut self) -> Result<(), String> {
+        let Some(size) = self.image_size_px else {
+            return Ok(());
+        };
+        let rig = self
+            .latest_valid_p
+            .and_then(|p| DrawnRig::calibrated(&p, size))
+            .unwrap_or_else(|| DrawnRig::nominal(&self.options.nominal_rig, size));
+        if self.drawn == Some(rig) {
+            return Ok(());
+        }
+        let rec = self.rec()?;
+        let colour = if rig.calibrated {
+            rerun::Color::from_rgb(80, 220, 120)
+        } else {
+            rerun::Color::from_rgb(160, 160, 160)
+        };
+        let focal = rig.focal_px as f32;
+        for (side, [cu, cv]) in Side::BOTH.into_iter().zip(rig.principal_px) {
+            rec.log(
+                format!("/rig/{}", side.name()),
+                &rerun::Transform3D::from_translation([rig.camera_x_mm(side) as f32, 0.0, 0.0]),
+            )
+            .map_err(rr_err)?;
+            rec.log(
+                format!("/rig/{}/image", side.name()),
+                &rerun::Pinhole::from_focal_length_and_resolution([focal, focal], [size[0] as f32, size[1] as f32])
+                    .with_principal_point([(cu + 0.5) as f32, (cv + 0.5) as f32])
+                    .with_camera_xyz(rerun::components::ViewCoordinates::RDF)
+                    .with_image_plane_distance(IMAGE_PLANE_DISTANCE_MM)
+                    .with_color(colour),
+            )
+            .map_err(rr_err)?;
+        }
+        self.drawn = Some(rig);
+        Ok(())
+    }
+
+    fn frame_inner(&mut self, o: &FrameOutcome) -> Result<(), String> {
+        self.note_frame(o);
         let rec = self.rec()?;
         rec.set_time_sequence(FRAME_TIMELINE, i64::try_from(o.frame).unwrap_or(i64::MAX));
         rec.set_duration_secs(TIME_TIMELINE, o.t_s);
+        self.log_cameras()?;
 
         // Images and masks.
         let every = self.options.image_every;
@@ -291,55 +403,75 @@ impl RrdSink {
         Ok(())
     }
 
-    /// The rig in 3-D: the true Q, the estimated P and Q, the command, the r_pq error.
+    /// The rig in 3-D: the true Q, the measured and estimated P and Q, the command, the
+    /// r_pq error.
     fn log_rig(&self, o: &FrameOutcome) -> Result<(), String> {
         let rec = self.rec()?;
         if let Some(truth) = &o.truth {
-            rec.log(
+            log_point(
+                rec,
                 "/rig/truth/q",
-                &rerun::Points3D::new([to_f32(truth.end_effector_rig_mm)])
-                    .with_labels(["Q (truth)"])
-                    .with_colors([rerun::Color::from_rgb(255, 40, 40)])
-                    .with_radii([4.0]),
-            )
-            .map_err(rr_err)?;
+                truth.end_effector_rig_mm,
+                "Q (truth)".into(),
+                [255, 40, 40],
+                4.0,
+            )?;
+        }
+        // The marks as the drawn cameras see them.
+        let measured = |left: &Blob, right: &Blob| {
+            let px = |b: &Blob| [b.centroid.u, b.centroid.v];
+            self.drawn.and_then(|rig| rig.triangulate(px(left), px(right)))
+        };
+        let mut q_measured = None;
+        if let Some(d) = &o.detections {
+            if let Some(p) = measured(&d.target_left, &d.target_right) {
+                log_point(rec, "/rig/measured/p", p, "P (measured)".into(), [200, 200, 120], 2.5)?;
+            }
+            q_measured = measured(&d.end_effector_left, &d.end_effector_right);
+            if let Some(q) = q_measured {
+                log_point(rec, "/rig/measured/q", q, "Q (measured)".into(), [200, 120, 120], 2.5)?;
+            }
         }
         let decision = o.decision.as_ref();
+        let mut q_estimated = None;
         if let Some(r) = decision.and_then(|d| d.r_pq_rig_mm) {
             let p_est = match self.target_truth {
                 Some(t) => t,
                 None => [0.0, 0.0, self.zp_mm.unwrap_or(0.0)],
             };
             let q_est = [p_est[0] - r.x, p_est[1] - r.y, p_est[2] - r.z];
-            rec.log(
+            q_estimated = Some(q_est);
+            log_point(
+                rec,
                 "/rig/estimate/p",
-                &rerun::Points3D::new([to_f32(p_est)])
-                    .with_labels(["P (estimate)"])
-                    .with_colors([rerun::Color::from_rgb(200, 200, 255)])
-                    .with_radii([3.0]),
-            )
-            .map_err(rr_err)?;
-            rec.log(
-                "/rig/estimate/q",
-                &rerun::Points3D::new([to_f32(q_est)])
-                    .with_labels([format!("Q (estimate), r_pq = ({:.1}, {:.1}, {:.1}) mm", r.x, r.y, r.z)])
-                    .with_colors([rerun::Color::from_rgb(120, 160, 255)])
-                    .with_radii([3.0]),
-            )
-            .map_err(rr_err)?;
-            if let Some(u) = decision.and_then(|d| d.command_rig_mm) {
-                rec.log(
-                    "/rig/command",
-                    &rerun::Arrows3D::from_vectors([[u.x as f32, u.y as f32, u.z as f32]])
-                        .with_origins([to_f32(q_est)])
-                        .with_labels([format!("command ({:.2}, {:.2}, {:.2}) mm", u.x, u.y, u.z)]),
-                )
-                .map_err(rr_err)?;
-            }
+                p_est,
+                "P (estimate)".into(),
+                [200, 200, 255],
+                3.0,
+            )?;
+            let label = format!("Q (estimate), r_pq = ({:.1}, {:.1}, {:.1}) mm", r.x, r.y, r.z);
+            log_point(rec, "/rig/estimate/q", q_est, label, [120, 160, 255], 3.0)?;
             if let Some(true_r) = true_r_pq(o, self.target_truth) {
                 let e = [r.x - true_r[0], r.y - true_r[1], r.z - true_r[2]];
                 self.scalar("/rig/r_pq_error_mm", (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt())?;
             }
+        }
+        if let Some(u) = decision.and_then(|d| d.command_rig_mm) {
+            // Every command is drawn: from the estimated Q, else the measured Q, else the
+            // Z axis at the target depth.
+            let zp = self.zp_mm.unwrap_or(self.options.nominal_rig.target_depth_mm);
+            let (origin, from) = match (q_estimated, q_measured) {
+                (Some(q), _) => (q, "estimated Q"),
+                (None, Some(q)) => (q, "measured Q"),
+                (None, None) => ([0.0, 0.0, zp], "the Z axis at the target depth"),
+            };
+            rec.log(
+                "/rig/command",
+                &rerun::Arrows3D::from_vectors([[u.x as f32, u.y as f32, u.z as f32]])
+                    .with_origins([to_f32(origin)])
+                    .with_labels([format!("command ({:.2}, {:.2}, {:.2}) mm from {from}", u.x, u.y, u.z)]),
+            )
+            .map_err(rr_err)?;
         }
         Ok(())
     }
@@ -391,6 +523,25 @@ fn to_f32(v: [f64; 3]) -> [f32; 3] {
     [v[0] as f32, v[1] as f32, v[2] as f32]
 }
 
+/// One labelled point of the rig, mm.
+fn log_point(
+    rec: &RecordingStream,
+    path: &str,
+    x_mm: [f64; 3],
+    label: String,
+    rgb: [u8; 3],
+    radius_mm: f32,
+) -> Result<(), String> {
+    rec.log(
+        path,
+        &rerun::Points3D::new([to_f32(x_mm)])
+            .with_labels([label])
+            .with_colors([rerun::Color::from_rgb(rgb[0], rgb[1], rgb[2])])
+            .with_radii([radius_mm]),
+    )
+    .map_err(rr_err)
+}
+
 impl FrameSink for RrdSink {
     fn name(&self) -> &str {
         "rerun log"
@@ -410,14 +561,18 @@ impl RrdSink {
     fn finish_inner(&mut self, summary: &Summary) -> Result<(), String> {
         let rec = self.rec()?;
         rec.reset_time();
-        let text = format!(
-            "run finished: {} frames, {} used; calibration {}",
-            summary.frames_total,
-            summary.frames_used,
-            match (&summary.calibration.p, summary.calibration.at_frame) {
-                (Some(p), Some(f)) => format!("valid from frame {f}: p = {p:?}"),
-                _ => "never valid".to_string(),
+        let calibration = match (&summary.calibration.p, summary.calibration.at_frame) {
+            (Some(p), Some(at)) => {
+                let first = self
+                    .first_valid_frame
+                    .map_or_else(String::new, |f| format!("first valid at frame {f}; "));
+                format!("{first}latest valid estimate made at frame {at}: p = {p:?}")
             }
+            _ => "never valid".to_string(),
+        };
+        let text = format!(
+            "run finished: {} frames, {} used; calibration {calibration}",
+            summary.frames_total, summary.frames_used
         );
         rec.log_static("/summary", &rerun::TextDocument::new(text))
             .map_err(rr_err)?;

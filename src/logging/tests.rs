@@ -54,7 +54,15 @@ fn run(steps: usize) -> Run {
     let mcap = dir.path().join("log.mcap");
     let rrd = dir.path().join("log.rrd");
     let sinks: Vec<Box<dyn FrameSink>> = vec![
-        Box::new(RrdSink::create(&rrd, &cfg.vision, Some(target)).unwrap()),
+        Box::new(
+            RrdSink::create_with_options(
+                &rrd,
+                &cfg.vision,
+                Some(target),
+                RrdOptions::for_recording(&rec, cfg.control.nominal),
+            )
+            .unwrap(),
+        ),
         Box::new(McapLogSink::create(&mcap, Some(target)).unwrap()),
     ];
     let report = process_recording(&rec, cfg.stages(), false, sinks, None).unwrap();
@@ -77,7 +85,7 @@ fn both_sinks_log_a_run_that_reads_back() {
     let with_images = n - 1;
     let used = summary.frames_used;
     check_mcap(&r.mcap, n, with_images, used, &reason, summary.calibration.p);
-    check_rrd(&r.rrd, n, with_images, used, &reason);
+    check_rrd(&r.rrd, summary, with_images, &reason);
 }
 
 fn check_mcap(path: &Path, frames: usize, with_images: usize, used: usize, reason: &str, p: Option<[f64; 7]>) {
@@ -184,50 +192,123 @@ fn check_mcap(path: &Path, frames: usize, with_images: usize, used: usize, reaso
     }
 }
 
-/// Rows per entity path of an `.rrd` file, decoded with `re_log_encoding`, and the texts
-/// logged at `/log`.
-fn read_rrd(path: &Path) -> (BTreeMap<String, usize>, Vec<String>, BTreeSet<String>) {
-    use rerun::log::{Chunk, LogMsg};
-    let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
-    let mut rows: BTreeMap<String, usize> = BTreeMap::new();
-    let mut texts = Vec::new();
-    let mut timelines = BTreeSet::new();
-    for msg in re_log_encoding::DecoderApp::decode_lazy(file) {
-        let LogMsg::ArrowMsg(_, arrow) = msg.unwrap() else {
-            continue;
-        };
-        let chunk = Chunk::from_arrow_msg(&arrow).unwrap();
-        let entity = chunk.entity_path().to_string();
-        *rows.entry(entity.clone()).or_default() += chunk.num_rows();
-        for t in chunk.timelines().keys() {
-            timelines.insert(t.to_string());
-        }
-        if entity == "/log" {
-            let id = rerun::TextLog::descriptor_text().component;
-            for batch in chunk.iter_component::<rerun::components::Text>(id) {
-                texts.extend(batch.iter().map(|t| t.as_str().to_string()));
-            }
-        }
-    }
-    (rows, texts, timelines)
+/// What the tests read back from an `.rrd` file (decoded with `re_log_encoding`).
+#[derive(Default)]
+struct RrdContent {
+    /// Rows per entity path.
+    rows: BTreeMap<String, usize>,
+    /// Non-empty cells per (entity path, component), e.g. ("/rig/left/image", "Pinhole:resolution").
+    cells: BTreeMap<(String, String), usize>,
+    /// The texts logged at `/log`.
+    texts: Vec<String>,
+    /// The `/summary` document.
+    summary: Vec<String>,
+    timelines: BTreeSet<String>,
+    /// The recording ids of the data messages.
+    recording_ids: BTreeSet<String>,
+    /// Per camera entity, the pinhole projections (column-major 3×3) in log order.
+    pinholes: BTreeMap<String, Vec<[f32; 9]>>,
+    /// Per camera entity, the translations in log order.
+    translations: BTreeMap<String, Vec<[f32; 3]>>,
+    /// (frame, value) of `/calibration/valid`.
+    valid: Vec<(i64, f64)>,
 }
 
-fn check_rrd(path: &Path, frames: usize, with_images: usize, used: usize, reason: &str) {
-    let (rows, texts, timelines) = read_rrd(path);
-    eprintln!("rrd rows: {rows:?}\n/log: {texts:?}");
-    for t in [FRAME_TIMELINE, TIME_TIMELINE] {
-        assert!(timelines.contains(t), "timeline {t} missing: {timelines:?}");
+fn read_rrd(path: &Path) -> RrdContent {
+    use rerun::external::arrow::array::Array as _;
+    use rerun::log::{Chunk, LogMsg};
+    let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
+    let mut c = RrdContent::default();
+    for msg in re_log_encoding::DecoderApp::decode_lazy(file) {
+        let LogMsg::ArrowMsg(store, arrow) = msg.unwrap() else {
+            continue;
+        };
+        c.recording_ids.insert(store.recording_id().to_string());
+        let chunk = Chunk::from_arrow_msg(&arrow).unwrap();
+        let entity = chunk.entity_path().to_string();
+        *c.rows.entry(entity.clone()).or_default() += chunk.num_rows();
+        for t in chunk.timelines().keys() {
+            c.timelines.insert(t.to_string());
+        }
+        for column in chunk.components().0.values() {
+            let key = (entity.clone(), column.descriptor.component.to_string());
+            *c.cells.entry(key).or_default() += column.list_array.len() - column.list_array.null_count();
+        }
+        let texts = |id| -> Vec<String> {
+            chunk
+                .iter_component::<rerun::components::Text>(id)
+                .flat_map(|batch| batch.iter().map(|t| t.as_str().to_string()).collect::<Vec<_>>())
+                .collect()
+        };
+        match entity.as_str() {
+            "/log" => c.texts.extend(texts(rerun::TextLog::descriptor_text().component)),
+            "/summary" => c
+                .summary
+                .extend(texts(rerun::TextDocument::descriptor_text().component)),
+            "/calibration/valid" => {
+                let id = rerun::Scalars::descriptor_scalars().component;
+                let frames = chunk.iter_component_indices(FRAME_TIMELINE.into(), id);
+                let values = chunk.iter_component::<rerun::components::Scalar>(id);
+                for ((t, _), v) in frames.zip(values) {
+                    c.valid.push((t.as_i64(), v[0].0.0));
+                }
+            }
+            _ => {}
+        }
+        let pinhole = rerun::Pinhole::descriptor_image_from_camera().component;
+        for batch in chunk.iter_component::<rerun::components::PinholeProjection>(pinhole) {
+            let e = c.pinholes.entry(entity.clone()).or_default();
+            e.extend(batch.iter().map(|m| m.0.0));
+        }
+        let translation = rerun::Transform3D::descriptor_translation().component;
+        for batch in chunk.iter_component::<rerun::components::Translation3D>(translation) {
+            let e = c.translations.entry(entity.clone()).or_default();
+            e.extend(batch.iter().map(|v| v.0.0));
+        }
     }
+    c
+}
+
+/// Frames whose decision carries a command (the summary's `command_robot_mm`).
+fn frames_with_command(summary: &crate::summary::Summary) -> usize {
+    summary.frames.iter().filter(|f| f.command_robot_mm.is_some()).count()
+}
+
+fn check_rrd(path: &Path, summary: &crate::summary::Summary, with_images: usize, reason: &str) {
+    let (frames, used) = (summary.frames_total, summary.frames_used);
+    let c = read_rrd(path);
+    eprintln!("rrd rows: {:?}\n/log: {:?}\n/summary: {:?}", c.rows, c.texts, c.summary);
+    for t in [FRAME_TIMELINE, TIME_TIMELINE] {
+        assert!(c.timelines.contains(t), "timeline {t} missing: {:?}", c.timelines);
+    }
+    let cells = |entity: &str, component: &str| {
+        c.cells
+            .get(&(entity.to_string(), component.to_string()))
+            .copied()
+            .unwrap_or(0)
+    };
     for side in ["left", "right"] {
-        let image = format!("/camera/{side}/image");
-        assert_eq!(rows.get(&image), Some(&with_images), "{image}: {rows:?}");
+        // The image and the pinhole on the same entity, under the camera's transform.
+        let image = format!("/rig/{side}/image");
+        assert_eq!(
+            cells(&image, "EncodedImage:blob"),
+            with_images,
+            "{image}: {:?}",
+            c.cells
+        );
+        assert!(cells(&image, "Pinhole:image_from_camera") >= 1, "{image}: no pinhole");
+        assert!(cells(&image, "Pinhole:resolution") >= 1, "{image}: no resolution");
+        assert!(
+            cells(&format!("/rig/{side}"), "Transform3D:translation") >= 1,
+            "{side}: no transform"
+        );
         for m in ["target", "end_effector"] {
-            let mask = format!("/camera/{side}/markers/{m}/mask");
-            assert_eq!(rows.get(&mask), Some(&with_images), "{mask}");
-            let pt = format!("/camera/{side}/markers/{m}");
-            assert_eq!(rows.get(&pt), Some(&used), "{pt}");
-            let bx = format!("/camera/{side}/markers/{m}/box");
-            assert_eq!(rows.get(&bx), Some(&used), "{bx}");
+            let mask = format!("{image}/markers/{m}/mask");
+            assert_eq!(cells(&mask, "SegmentationImage:buffer"), with_images, "{mask}");
+            let pt = format!("{image}/markers/{m}");
+            assert_eq!(cells(&pt, "Points2D:positions"), used, "{pt}");
+            let bx = format!("{image}/markers/{m}/box");
+            assert_eq!(cells(&bx, "Boxes2D:half_sizes"), used, "{bx}");
         }
     }
     for e in [
@@ -235,6 +316,8 @@ fn check_rrd(path: &Path, frames: usize, with_images: usize, used: usize, reason
         "/rig/truth/p",
         "/rig/estimate/q",
         "/rig/estimate/p",
+        "/rig/measured/q",
+        "/rig/measured/p",
         "/rig/command",
         "/calibration/p1",
         "/calibration/p7",
@@ -244,16 +327,114 @@ fn check_rrd(path: &Path, frames: usize, with_images: usize, used: usize, reason
         "/control/t_p/x",
         "/control/t_p/y",
         "/control/t_p/z",
-        "/camera",
+        "/rig",
         "/summary",
     ] {
-        assert!(rows.contains_key(e), "{e} missing: {:?}", rows.keys());
+        assert!(c.rows.contains_key(e), "{e} missing: {:?}", c.rows.keys());
     }
-    assert_eq!(rows["/control/mode"], frames);
-    assert_eq!(rows["/rig/truth/q"], frames);
-    assert_eq!(rows["/control/t_p/x"], used);
-    assert_eq!(texts.len(), 1, "{texts:?}");
-    assert!(texts[0].contains(reason), "{} vs {reason}", texts[0]);
+    assert!(
+        !c.rows.keys().any(|e| e.starts_with("/camera")),
+        "old paths: {:?}",
+        c.rows.keys()
+    );
+    assert_eq!(c.rows["/control/mode"], frames);
+    assert_eq!(c.rows["/rig/truth/q"], frames);
+    assert_eq!(c.rows["/control/t_p/x"], used);
+    // Every command is drawn, also those issued before the calibration.
+    let commands = frames_with_command(summary);
+    assert!(commands > 0);
+    assert_eq!(cells("/rig/command", "Arrows3D:vectors"), commands);
+    assert_eq!(cells("/rig/command", "Arrows3D:origins"), commands);
+    assert_eq!(c.texts.len(), 1, "{:?}", c.texts);
+    assert!(c.texts[0].contains(reason), "{} vs {reason}", c.texts[0]);
+    check_rrd_cameras(&c, summary);
+}
+
+/// The cameras: nominal first, then the calibration of the summary; the summary text
+/// names the first frame at which a valid calibration was in force.
+fn check_rrd_cameras(c: &RrdContent, summary: &crate::summary::Summary) {
+    let p = summary.calibration.p.expect("the run calibrated");
+    let nominal = crate::control::NominalRig::default();
+    // f32 storage: a relative error of a few 1e-7.
+    let close = |a: f32, b: f64| (f64::from(a) - b).abs() <= 1e-6 * b.abs().max(1.0);
+    for (side, (cu, cv), x) in [
+        ("left", (p[0], p[1]), -p[6] / p[4] / 2.0),
+        ("right", (p[2], p[3]), p[6] / p[4] / 2.0),
+    ] {
+        let pinholes = &c.pinholes[&format!("/rig/{side}/image")];
+        let translations = &c.translations[&format!("/rig/{side}")];
+        assert_eq!(pinholes.len(), translations.len(), "{side}: logged together");
+        assert!(pinholes.len() >= 2, "{side}: nominal, then calibrated: {pinholes:?}");
+        // First the nominal rig: ku0, the image centre (+0.5 px, Rerun's convention), −D0/2.
+        let first = pinholes[0];
+        assert!(
+            close(first[0], nominal.ku_px) && close(first[4], nominal.ku_px),
+            "{first:?}"
+        );
+        assert!(close(first[6], 320.0) && close(first[7], 240.0), "{first:?}");
+        let sign = if side == "left" { -1.0 } else { 1.0 };
+        assert!(close(translations[0][0], sign * nominal.baseline_mm / 2.0));
+        // Last the summary's calibration.
+        let last = pinholes[pinholes.len() - 1];
+        assert!(close(last[0], p[4]) && close(last[4], p[4]), "{last:?} vs {p:?}");
+        assert!(
+            close(last[6], cu + 0.5) && close(last[7], cv + 0.5),
+            "{last:?} vs {p:?}"
+        );
+        let t = translations[translations.len() - 1];
+        assert!(close(t[0], x) && t[1] == 0.0 && t[2] == 0.0, "{t:?} vs {x}");
+    }
+    let first_valid = c.valid.iter().find(|(_, v)| *v == 1.0).map(|(f, _)| *f).expect("valid");
+    let at = summary.calibration.at_frame.expect("at_frame");
+    let text = c.summary.join("\n");
+    assert!(text.contains(&format!("first valid at frame {first_valid};")), "{text}");
+    assert!(
+        text.contains(&format!("latest valid estimate made at frame {at}")),
+        "{text}"
+    );
+    assert_eq!(c.recording_ids.len(), 1, "{:?}", c.recording_ids);
+    assert!(
+        c.recording_ids.contains(&recording_id_of("rec")),
+        "{:?}",
+        c.recording_ids
+    );
+}
+
+#[test]
+fn rrd_recording_id_follows_the_recording_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = AppConfig::default();
+    let summary = crate::summary::Summary::new(
+        vec![],
+        crate::summary::CalibrationSummary {
+            valid: false,
+            at_frame: None,
+            p: None,
+            k1: None,
+            k2: None,
+        },
+    );
+    let write = |file: &str, options: RrdOptions| {
+        let path = dir.path().join(file);
+        let mut sink = RrdSink::create_with_options(&path, &cfg.vision, None, options).unwrap();
+        sink.finish(&summary).unwrap();
+        read_rrd(&path).recording_ids
+    };
+    let nominal = crate::control::NominalRig::default();
+    let a1 = write(
+        "a1.rrd",
+        RrdOptions::for_recording(Path::new("runs/one/approach"), nominal),
+    );
+    let a2 = write("a2.rrd", RrdOptions::named("approach", nominal));
+    let b = write("b.rrd", RrdOptions::named("other", nominal));
+    assert_eq!(a1.len(), 1, "{a1:?}");
+    assert_eq!(a1, a2, "same recording name, same id");
+    assert_ne!(a1, b);
+    assert!(a1.contains(&recording_id_of("approach")));
+    // Without a name, each sink gets its own random id.
+    let r1 = write("r1.rrd", RrdOptions::default());
+    let r2 = write("r2.rrd", RrdOptions::default());
+    assert_ne!(r1, r2);
 }
 
 #[test]
