@@ -90,7 +90,8 @@ def main() -> int:
         points = sum(has(f"{image}/markers/{m}", "Points2D:positions") for m in ("target", "end_effector"))
         if not points:
             failures.append(f"{image}/markers: no centroids under the pinhole")
-        print(f"{side}: transform, pinhole, {images} images, {points} centroids under {image}")
+        print(f"{side}: {has(cam, 'Transform3D:translation')} transforms at {cam}, "
+              f"{has(image, 'Pinhole:image_from_camera')} pinholes, {images} images and {points} centroids under {image}")
 
     if args.summary:
         with open(args.summary, encoding="utf-8") as f:
