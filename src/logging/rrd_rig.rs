@@ -104,7 +104,8 @@ impl DrawnRig {
         let [cul, cvl] = self.principal(Side::Left);
         let [cur, cvr] = self.principal(Side::Right);
         let disparity_px = (left_px[0] - cul) - (right_px[0] - cur);
-        if !(disparity_px > 0.0) {
+        // Also refuses a NaN disparity.
+        if disparity_px.is_nan() || disparity_px <= 0.0 {
             return None;
         }
         let z = self.focal_px * self.baseline_mm / disparity_px;
