@@ -14,6 +14,7 @@ use stereoservo::control::Controller;
 use stereoservo::experiments::{
     DepthExperiment, depth_experiment, format_depth_experiment, format_table_iii, table_iii,
 };
+use stereoservo::logging::{McapLogOptions, McapLogSink};
 use stereoservo::pipeline::{FrameSink, ProcessError, process_recording, vision_for_recording};
 use stereoservo::sim::closed_loop::{RecordTo, RenderScenario, RenderedRunOptions, SCENARIO_NAMES, run_rendered};
 use stereoservo::sim::point::{Scenario, SimConfig, simulate};
@@ -374,7 +375,8 @@ fn process(
         Some(r) => vision_for_recording(&config.vision, r).map_err(exit_code)?,
         None => config.vision.clone(),
     };
-    let sinks = log_sinks(&logs, &vision, target_truth)?;
+    let meta = opened.as_ref().map(stereoservo::recording::RecordingSource::meta);
+    let sinks = log_sinks(&logs, &vision, McapLogOptions::for_recording(meta, target_truth))?;
     let report =
         process_recording(recording, config.stages(), realtime, sinks, progress_bar(None)).map_err(exit_code)?;
     let s = &report.summary;
@@ -449,7 +451,11 @@ fn simulate_rendered(
         record: record.map(RecordTo::from_path),
     };
     let t = scn.scene.target_rig_mm();
-    let sinks = log_sinks(&logs, &run.config.vision, Some([t.x, t.y, t.z]))?;
+    let mcap = McapLogOptions {
+        rig_from_robot: scn.scene.rig_from_robot,
+        ..McapLogOptions::for_recording(None, Some([t.x, t.y, t.z]))
+    };
+    let sinks = log_sinks(&logs, &run.config.vision, mcap)?;
     let result = run_rendered(&scn, stages, kind, &opts, sinks).map_err(|e| match e {
         // A recording that cannot be created (exists already, no permission) is the user's to fix.
         stereoservo::sim::closed_loop::ClosedLoopError::Record(e) => usage(e.into()),
@@ -626,11 +632,8 @@ fn convert(input: &Path, output: &Path) -> Result<(), Failure> {
 }
 
 /// The log writers asked for on the command line.
-fn log_sinks(
-    logs: &Logs,
-    vision: &VisionConfig,
-    target_truth: Option<[f64; 3]>,
-) -> Result<Vec<Box<dyn FrameSink>>, Failure> {
+fn log_sinks(logs: &Logs, vision: &VisionConfig, mcap_log: McapLogOptions) -> Result<Vec<Box<dyn FrameSink>>, Failure> {
+    let target_truth = mcap_log.target_truth;
     let (rrd, mcap) = (logs.rrd.as_deref(), logs.mcap.as_deref());
     let mut sinks: Vec<Box<dyn FrameSink>> = Vec::new();
     for path in [rrd, mcap].into_iter().flatten() {
@@ -645,7 +648,7 @@ fn log_sinks(
         sinks.push(Box::new(sink));
     }
     if let Some(path) = mcap {
-        let sink = stereoservo::logging::McapLogSink::create(path, target_truth).map_err(|e| usage(e.into()))?;
+        let sink = McapLogSink::create_with_options(path, mcap_log).map_err(|e| usage(e.into()))?;
         sinks.push(Box::new(sink));
     }
     Ok(sinks)

@@ -6,119 +6,79 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+use super::mcap_msgs::{
+    self, McapLogOptions, RIG_FRAME, ROBOT_FRAME, annotations, camera_frame, camera_info, plumb_bob_d, state_of,
+};
 use super::true_r_pq;
-use crate::calibration::CalibrationEstimate;
 use crate::codec::encode_png_fast;
 use crate::model::ParamVector;
 use crate::pipeline::{FrameOutcome, FrameSink, SinkError};
-use crate::recording::mcap::{ChannelRegistry, SchemaDef, image_topic, ros2_schema};
+use crate::recording::mcap::{ChannelRegistry, TF_STATIC_TOPIC, image_topic, ros2_schema};
 use crate::recording::ros2::{
-    self, Bytes, CameraInfo, CompressedImage, Header, Point, PointStamped, RegionOfInterest, Time, Vector3,
-    Vector3Stamped,
+    self, Bytes, CompressedImage, Header, Point, PointStamped, StringMsg, Time, Vector3, Vector3Stamped,
 };
 use crate::rig::Side;
 use crate::summary::Summary;
-use crate::vision::Blob;
 
-/// Topic of the per-frame state (JSON).
+/// Topic of the per-frame state: `std_msgs/msg/String` holding a JSON object.
 pub const STATE_TOPIC: &str = "/stereoservo/state";
-/// Schema name of the per-frame state (JSON schema).
-pub const STATE_SCHEMA_NAME: &str = "stereoservo/State";
+/// Schema name of the per-frame state.
+pub const STATE_SCHEMA_NAME: &str = ros2::STRING_NAME;
+/// Topic of the run's summary line (`std_msgs/msg/String`, once, at the end).
+pub const SUMMARY_TOPIC: &str = "/stereoservo/summary";
 
-const RIG_FRAME: &str = "stereo_rig";
-const ROBOT_FRAME: &str = "robot_base";
+/// The camera frames are republished on `/tf_static` when the calibrated baseline moves
+/// by more than this from the one last published, m.
+const TF_BASELINE_STEP_M: f64 = 1e-3;
 
-/// The definition of a schema of the log: the JSON state's, or a ROS 2 message's.
-fn schema_def(name: &'static str) -> Option<SchemaDef> {
-    if name == STATE_SCHEMA_NAME {
-        Some(SchemaDef {
-            encoding: "jsonschema",
-            message_encoding: "json",
-            text: STATE_SCHEMA.to_string(),
-        })
-    } else {
-        ros2_schema(name)
-    }
-}
-
-/// The JSON schema of [`STATE_TOPIC`].
-const STATE_SCHEMA: &str = r#"{
-  "$schema": "https://json-schema.org/draft/2020-12/schema",
-  "title": "stereoservo/State",
-  "description": "Calibration state and controller mode of one frame",
-  "type": "object",
-  "properties": {
-    "frame": { "type": "integer", "description": "frame number" },
-    "t_s": { "type": "number", "description": "seconds since the start" },
-    "mode": { "type": "string", "enum": ["ibvs", "pbvs", "none"] },
-    "t_p": { "type": ["array", "null"], "items": { "type": "boolean" }, "minItems": 3, "maxItems": 3,
-             "description": "per axis (x, y, z): true = position-based" },
-    "valid": { "type": "boolean", "description": "the calibration in force is valid" },
-    "invalidity": { "type": ["string", "null"], "description": "why the calibration is not valid" },
-    "p": { "type": ["array", "null"], "items": { "type": "number" }, "minItems": 7, "maxItems": 7,
-           "description": "the estimate of p1..p7 in force (valid or not)" },
-    "residual_px": { "type": ["number", "null"], "description": "RMS residual of eq. (23), px" },
-    "rel_sigma_zp": { "type": ["number", "null"], "description": "predicted relative sigma of Zp" },
-    "skipped": { "type": ["string", "null"], "description": "why the frame was not used" },
-    "rig_change": { "type": "object", "description": "present at the frame where the rig was found moved: frame, statistic, threshold, residual_rms_px, stations_dropped, stale_calibration_frame" },
-    "warning": { "type": "string", "description": "a warning of this frame (the rig moved)" }
-  },
-  "required": ["frame", "t_s", "mode", "t_p", "valid", "invalidity", "p", "residual_px", "rel_sigma_zp", "skipped"]
-}
-"#;
-
-/// One message of [`STATE_TOPIC`].
-#[derive(Debug, Serialize)]
-struct State<'a> {
-    frame: u64,
-    t_s: f64,
-    mode: &'static str,
-    t_p: Option<[bool; 3]>,
-    valid: bool,
-    invalidity: Option<String>,
-    p: Option<[f64; 7]>,
-    residual_px: Option<f64>,
-    rel_sigma_zp: Option<f64>,
-    skipped: Option<&'a str>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    rig_change: Option<crate::calibration::RigChange>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    warning: Option<String>,
-}
-
-fn finite(x: f64) -> Option<f64> {
-    x.is_finite().then_some(x)
-}
-
-/// Writes the intermediates of a run as ROS 2 messages (CDR, schemas `ros2msg`) and a
-/// JSON state channel to an MCAP file, streaming (chunks of 1 MiB, so memory stays
-/// bounded whatever the length of the run). Log and publish time = header stamp =
-/// the frame's `t_s`.
+/// Writes the intermediates of a run as ROS 2 messages in an MCAP file by the ROS 2
+/// profile (schemas `ros2msg`, messages `cdr`, `offered_qos_profiles` on every channel),
+/// streaming (chunks of 1 MiB, so memory stays bounded whatever the length of the run).
+/// Log time = publish time = header stamp = t0 + round(`t_s`·1e9) ns, t0 from
+/// [`McapLogOptions::t0_unix_ns`] (the source's own time).
 ///
 /// Topics (see `docs/logging.md`):
+/// - `/tf_static` — `tf2_msgs/TFMessage`: `robot_base → stereo_rig → stereo_{left,right}`;
 /// - `/stereo/{left,right}/image_raw/compressed` — `sensor_msgs/CompressedImage`, PNG;
-/// - `/stereo/{left,right}/camera_info` — `sensor_msgs/CameraInfo` from the latest valid
-///   calibration, once there is one;
-/// - `/markers/{left,right}/{target,end_effector}` — `geometry_msgs/PointStamped`, the
-///   blob centroid in **pixels**: x = u, y = v, z = 0;
+/// - `/stereo/{left,right}/camera_info` — `sensor_msgs/CameraInfo` of the unrectified
+///   images from the latest valid calibration, once there is one;
+/// - `/stereo/{left,right}/annotations` — `foxglove_msgs/ImageAnnotations`: the marker
+///   blobs (circles, points, labels) in the image's pixels;
 /// - `/rig/estimate/r_pq`, `/rig/truth/r_pq` — `geometry_msgs/PointStamped`, metres,
 ///   frame `stereo_rig`;
 /// - `/control/command` — `geometry_msgs/Vector3Stamped`, metres, frame `robot_base`;
-/// - [`STATE_TOPIC`] — JSON (schema encoding `jsonschema`).
+/// - [`STATE_TOPIC`], [`SUMMARY_TOPIC`] — `std_msgs/String` (JSON; a text line).
 pub struct McapLogSink {
     path: PathBuf,
     writer: Option<mcap::Writer<BufWriter<File>>>,
     channels: ChannelRegistry,
-    target_truth: Option<[f64; 3]>,
+    options: McapLogOptions,
     latest_valid: Option<(ParamVector, [f64; 2])>,
+    /// The first frame with a valid calibration in force.
+    first_valid_frame: Option<u64>,
+    /// The stamp of the first frame (of every `/tf_static` header).
+    first_stamp: Option<Time>,
+    /// The baseline last published on `/tf_static`, m.
+    tf_baseline_m: Option<f64>,
+    /// The stamp of the last frame, ns.
+    last_ns: u64,
     messages: usize,
 }
 
 impl McapLogSink {
-    /// Creates the file (refusing one that exists). `target_truth` is the true target
-    /// position P in the rig frame, mm (`Truth::target_rig_mm`), when known: with it and
-    /// the per-frame truth, `/rig/truth/r_pq` is written.
+    /// Creates the file (refusing one that exists), with the default options but the
+    /// true target (see [`McapLogOptions`]; stamps from the fixed epoch).
     pub fn create(path: &Path, target_truth: Option<[f64; 3]>) -> Result<Self, SinkError> {
+        let options = McapLogOptions {
+            target_truth,
+            ..Default::default()
+        };
+        Self::create_with_options(path, options)
+    }
+
+    /// Creates the file (refusing one that exists) for a recording described by
+    /// `options` (its t0, hand-eye rotation and true target).
+    pub fn create_with_options(path: &Path, options: McapLogOptions) -> Result<Self, SinkError> {
         let file = File::create_new(path).map_err(|e| SinkError::write(path, format!("cannot create: {e}")))?;
         let writer = mcap::WriteOptions::new()
             .profile("ros2")
@@ -131,8 +91,12 @@ impl McapLogSink {
             path: path.to_path_buf(),
             writer: Some(writer),
             channels: ChannelRegistry::default(),
-            target_truth,
+            options,
             latest_valid: None,
+            first_valid_frame: None,
+            first_stamp: None,
+            tf_baseline_m: None,
+            last_ns: 0,
             messages: 0,
         })
     }
@@ -142,51 +106,72 @@ impl McapLogSink {
         self.messages
     }
 
-    fn write(&mut self, topic: &str, schema: &'static str, stamp_ns: u64, data: &[u8]) -> Result<(), String> {
+    fn write_cdr<T: Serialize>(&mut self, topic: &str, schema: &'static str, stamp_ns: u64, msg: &T) -> Result<(), String> {
+        let data = ros2::encode(msg)?;
         let writer = self
             .writer
             .as_mut()
             .ok_or_else(|| "writer already finished".to_string())?;
         self.channels
-            .write(writer, topic, schema, schema_def, stamp_ns, data)
+            .write(writer, topic, schema, ros2_schema, stamp_ns, &data)
             .map_err(|e| e.to_string())?;
         self.messages += 1;
         Ok(())
     }
 
-    fn write_cdr<T: Serialize>(
-        &mut self,
-        topic: &str,
-        schema: &'static str,
-        stamp_ns: u64,
-        msg: &T,
-    ) -> Result<(), String> {
-        let data = ros2::encode(msg)?;
-        self.write(topic, schema, stamp_ns, &data)
+    /// The stamp of `t_s`: t0 + round(t_s·1e9) ns, when it is a ROS time.
+    fn stamp_of(&self, frame: u64, t_s: f64) -> Result<Stamp, String> {
+        let ns = self.options.t0_unix_ns as f64 + (t_s * 1e9).round();
+        let time = (t_s.is_finite() && (0.0..=f64::from(i32::MAX) * 1e9).contains(&ns))
+            .then(|| self.options.t0_unix_ns.saturating_add((t_s * 1e9).round() as i64))
+            .and_then(|ns| Time::from_ns(ns).map(|time| (ns, time)));
+        let (ns, time) = time.ok_or_else(|| format!("frame {frame}: t_s {t_s} out of range for a ROS time"))?;
+        Ok(Stamp { ns: ns as u64, time })
     }
 
     fn frame_inner(&mut self, o: &FrameOutcome) -> Result<(), String> {
-        let ns = (o.t_s * 1e9).round();
-        if !(0.0..=f64::from(i32::MAX) * 1e9).contains(&ns) {
-            return Err(format!("frame {}: t_s {} out of range for a ROS time", o.frame, o.t_s));
-        }
-        let stamp = Stamp {
-            ns: ns as u64,
-            time: Time::from_ns(ns as i64).unwrap_or_default(),
-        };
+        let stamp = self.stamp_of(o.frame, o.t_s)?;
+        self.last_ns = stamp.ns;
         if let Some(cal) = o.calibration.as_deref()
             && let Some(p) = cal.valid_p()
         {
             let k = cal.valid_distortion().map_or([0.0; 2], |d| [d.k1, d.k2]);
             self.latest_valid = Some((*p, k));
+            self.first_valid_frame.get_or_insert(o.frame);
         }
+        self.write_tf(&stamp)?;
         self.write_images(o, &stamp)?;
         self.write_markers(o, &stamp)?;
         self.write_rig(o, &stamp)?;
         // State, every frame.
-        let state = state_of(o);
-        let json = serde_json::to_vec(&state).map_err(|e| e.to_string())?;
-        self.write(STATE_TOPIC, STATE_SCHEMA_NAME, stamp.ns, &json)
+        let data = serde_json::to_string(&state_of(o)).map_err(|e| e.to_string())?;
+        self.write_cdr(STATE_TOPIC, STATE_SCHEMA_NAME, stamp.ns, &StringMsg { data })
+    }
+
+    /// `/tf_static`: the whole tree at the first frame (camera frames at the rig origin
+    /// until a calibration is valid), then the camera frames again whenever the
+    /// calibrated baseline moves by more than [`TF_BASELINE_STEP_M`]; every header
+    /// stamped with the first frame's time.
+    fn write_tf(&mut self, stamp: &Stamp) -> Result<(), String> {
+        let baseline = self.latest_valid.map(|(p, _)| mcap_msgs::baseline_m(&p));
+        let first = *self.first_stamp.get_or_insert(stamp.time);
+        let mut transforms = Vec::new();
+        if self.tf_baseline_m.is_none() {
+            transforms.push(mcap_msgs::tf_rig(first, &self.options.rig_from_robot));
+        }
+        let moved = match (self.tf_baseline_m, baseline) {
+            (None, _) => true,
+            (Some(old), Some(new)) => (new - old).abs() > TF_BASELINE_STEP_M,
+            (Some(_), None) => false,
+        };
+        if moved {
+            let d = baseline.unwrap_or(0.0);
+            transforms.extend(mcap_msgs::tf_cameras(first, d));
+            self.tf_baseline_m = Some(d);
+            let msg = mcap_msgs::tf_message(transforms);
+            self.write_cdr(TF_STATIC_TOPIC, ros2::TF_MESSAGE_NAME, stamp.ns, &msg)?;
+        }
+        Ok(())
     }
 
     /// Images, and the camera models of the latest valid calibration.
@@ -200,8 +185,8 @@ impl McapLogSink {
             };
             self.write_cdr(&image_topic(side, true), ros2::COMPRESSED_NAME, stamp.ns, &msg)?;
             if let Some((p, k)) = self.latest_valid {
-                let mut info = camera_info(side, &p, img.width(), img.height(), stamp.header(&camera_frame(side)));
-                info.d = plumb_bob_d(k);
+                let header = stamp.header(&camera_frame(side));
+                let info = camera_info(side, &p, plumb_bob_d(k), img.width(), img.height(), header);
                 let topic = format!("/stereo/{}/camera_info", side.name());
                 self.write_cdr(&topic, ros2::CAMERA_INFO_NAME, stamp.ns, &info)?;
             }
@@ -209,26 +194,16 @@ impl McapLogSink {
         Ok(())
     }
 
-    /// Marker centroids, pixels.
+    /// The marker blobs as image annotations of each camera.
     fn write_markers(&mut self, o: &FrameOutcome, stamp: &Stamp) -> Result<(), String> {
         let Some(d) = &o.detections else { return Ok(()) };
-        let blobs: [(Side, &str, &Blob); 4] = [
-            (Side::Left, "target", &d.target_left),
-            (Side::Left, "end_effector", &d.end_effector_left),
-            (Side::Right, "target", &d.target_right),
-            (Side::Right, "end_effector", &d.end_effector_right),
-        ];
-        for (side, name, blob) in blobs {
-            let msg = PointStamped {
-                header: stamp.header(&camera_frame(side)),
-                point: Point {
-                    x: blob.centroid.u,
-                    y: blob.centroid.v,
-                    z: 0.0,
-                },
-            };
-            let topic = format!("/markers/{}/{name}", side.name());
-            self.write_cdr(&topic, ros2::POINT_STAMPED_NAME, stamp.ns, &msg)?;
+        for (side, target, end_effector) in [
+            (Side::Left, &d.target_left, &d.end_effector_left),
+            (Side::Right, &d.target_right, &d.end_effector_right),
+        ] {
+            let msg = annotations(stamp.time, target, end_effector);
+            let topic = annotations_topic(side);
+            self.write_cdr(&topic, ros2::IMAGE_ANNOTATIONS_NAME, stamp.ns, &msg)?;
         }
         Ok(())
     }
@@ -247,7 +222,7 @@ impl McapLogSink {
             };
             self.write_cdr("/rig/estimate/r_pq", ros2::POINT_STAMPED_NAME, stamp.ns, &msg)?;
         }
-        if let Some(r) = true_r_pq(o, self.target_truth) {
+        if let Some(r) = true_r_pq(o, self.options.target_truth) {
             let msg = PointStamped {
                 header: stamp.header(RIG_FRAME),
                 point: point_m(r),
@@ -267,6 +242,28 @@ impl McapLogSink {
         }
         Ok(())
     }
+
+    /// The summary line: frames, used frames, commands, and the calibration (from which
+    /// frame one was valid, and the frame of the latest valid estimate).
+    fn summary_text(&self, summary: &Summary) -> String {
+        let commands = summary.frames.iter().filter(|f| f.command_robot_mm.is_some()).count();
+        let calibration = match (self.first_valid_frame, summary.calibration.at_frame) {
+            (Some(first), Some(latest)) => {
+                format!("calibration valid from frame {first} (latest valid estimate at frame {latest})")
+            }
+            (Some(first), None) => format!("calibration valid from frame {first}"),
+            _ => "calibration never valid".to_string(),
+        };
+        format!(
+            "{} frames, {} used, {commands} commands; {calibration}",
+            summary.frames_total, summary.frames_used
+        )
+    }
+}
+
+/// The image-annotation topic of camera `side`: `/stereo/{left,right}/annotations`.
+pub fn annotations_topic(side: Side) -> String {
+    format!("/stereo/{}/annotations", side.name())
 }
 
 /// A frame's stamp: nanoseconds for the MCAP log time, and the ROS time of the headers.
@@ -284,68 +281,6 @@ impl Stamp {
     }
 }
 
-fn camera_frame(side: Side) -> String {
-    format!("stereo_{}", side.name())
-}
-
-fn state_of(o: &FrameOutcome) -> State<'_> {
-    let cal: Option<&CalibrationEstimate> = o.calibration.as_deref();
-    State {
-        frame: o.frame,
-        t_s: o.t_s,
-        mode: o.summary.mode.name(),
-        t_p: o.decision.as_ref().map(|d| d.t_p),
-        valid: cal.is_some_and(|c| c.is_valid()),
-        invalidity: match cal {
-            None => Some("no calibration attempted yet".into()),
-            Some(c) => c.invalidity.as_ref().map(|i| i.to_string()),
-        },
-        p: cal.and_then(|c| c.p).map(|p| p.0),
-        residual_px: cal.and_then(|c| finite(c.rms_residual_px)),
-        rel_sigma_zp: cal.and_then(|c| finite(c.rel_sigma_zp)),
-        skipped: o.summary.skipped.as_deref(),
-        rig_change: o.decision.as_ref().and_then(|d| d.rig_change),
-        warning: o
-            .decision
-            .as_ref()
-            .and_then(|d| d.rig_change)
-            .map(|c| format!("WARN {}", super::rig_change_message(&c))),
-    }
-}
-
-/// The `plumb_bob` D vector [k1, k2, t1, t2, k3] of the estimated radial distortion
-/// [k1, k2] (no tangential terms, no k3). Its normalisation (fx = p5, centre (cx, cy))
-/// is the one the calibration undistorts with.
-pub(crate) fn plumb_bob_d([k1, k2]: [f64; 2]) -> Vec<f64> {
-    vec![k1, k2, 0.0, 0.0, 0.0]
-}
-
-/// `sensor_msgs/CameraInfo` of one camera from p: K = [p5 0 cx; 0 p5 cy; 0 0 1] with
-/// (cx, cy) = (p1, p2) on the left and (p3, p4) on the right; D = 0 (`plumb_bob`; the
-/// sink puts the estimated distortion in with [`plumb_bob_d`]); R = I; P = [K | t] with t = 0 on the left and Tx = −p5·D' on
-/// the right, D' = p7/p5 the equivalent baseline in **metres** (ROS convention), i.e.
-/// Tx = −p7 / 1000.
-pub(crate) fn camera_info(side: Side, p: &ParamVector, width: u32, height: u32, header: Header) -> CameraInfo {
-    let f = p.p5();
-    let (cx, cy, tx) = match side {
-        Side::Left => (p.p1(), p.p2(), 0.0),
-        Side::Right => (p.p3(), p.p4(), -p.p7() / 1000.0),
-    };
-    CameraInfo {
-        header,
-        height,
-        width,
-        distortion_model: "plumb_bob".into(),
-        d: vec![0.0; 5],
-        k: [f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0],
-        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p: [f, 0.0, cx, tx, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-        binning_x: 0,
-        binning_y: 0,
-        roi: RegionOfInterest::default(),
-    }
-}
-
 impl FrameSink for McapLogSink {
     fn name(&self) -> &str {
         "mcap log"
@@ -359,12 +294,22 @@ impl FrameSink for McapLogSink {
     fn finish(&mut self, summary: &Summary) -> Result<(), SinkError> {
         let path = self.path.clone();
         let fail = |e: &dyn std::fmt::Display| SinkError::write(&path, e);
+        let text = StringMsg {
+            data: self.summary_text(summary),
+        };
+        let at = if self.first_stamp.is_some() {
+            self.last_ns
+        } else {
+            self.options.t0_unix_ns.max(0) as u64
+        };
+        self.write_cdr(SUMMARY_TOPIC, ros2::STRING_NAME, at, &text)
+            .map_err(|e| fail(&e))?;
         let mut writer = self.writer.take().ok_or_else(|| fail(&"writer already finished"))?;
         let json = summary.to_json();
         writer
             .attach(&mcap::Attachment {
-                log_time: 0,
-                create_time: 0,
+                log_time: at,
+                create_time: at,
                 name: "summary.json".into(),
                 media_type: "application/json".into(),
                 data: std::borrow::Cow::Borrowed(json.as_bytes()),

@@ -4,20 +4,22 @@
 //!
 //! - [`RrdSink`]: a Rerun recording (`.rrd`) written with the `rerun` SDK, for the Rerun
 //!   viewer (no viewer is started);
-//! - [`McapLogSink`]: ROS 2 messages (CDR) and a JSON state channel in an MCAP file, for
-//!   Foxglove, `ros2 bag` and the like.
+//! - [`McapLogSink`]: ROS 2 messages (CDR) in an MCAP file by the ROS 2 profile, for
+//!   Foxglove, `ros2 bag`, rosbags and the like.
 //!
 //! Both implement [`crate::pipeline::FrameSink`]; hand them to
 //! [`crate::pipeline::process_recording`] or a closed-loop simulation. The entity paths
 //! and topics are listed in `docs/logging.md`.
 //!
 //! Conventions common to both:
-//! - the frame's stamp is the recording's `t_s` (seconds since the start of the run);
+//! - the frame's time is the recording's `t_s` (seconds since the start of the run); the
+//!   MCAP log stamps it t0 + `t_s` with t0 the source's wall-clock time of `t_s = 0`;
 //! - rig positions (P, Q, r_pq) are in the rig frame, commands in the rig frame (Rerun)
 //!   or the robot base frame (MCAP), as the summary has them;
 //! - "estimated P − Q" is the controller's r_pq estimate (`Decision::r_pq_rig_mm`); the
 //!   "true P − Q" is the truth target minus the truth end-effector of the frame.
 
+mod mcap_msgs;
 mod mcap_sink;
 mod rrd_sink;
 
@@ -25,7 +27,8 @@ mod rrd_sink;
 mod tests;
 
 pub use crate::pipeline::SinkError;
-pub use mcap_sink::{McapLogSink, STATE_SCHEMA_NAME, STATE_TOPIC};
+pub use mcap_msgs::{McapLogOptions, RIG_FRAME, ROBOT_FRAME, camera_frame};
+pub use mcap_sink::{McapLogSink, STATE_SCHEMA_NAME, STATE_TOPIC, SUMMARY_TOPIC, annotations_topic};
 pub use rrd_sink::{FRAME_TIMELINE, RrdImageEncoding, RrdOptions, RrdSink, TIME_TIMELINE};
 
 use crate::pipeline::FrameOutcome;

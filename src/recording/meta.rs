@@ -16,6 +16,10 @@ pub const FORMAT_V1: &str = "stereo-recording/1";
 /// simulators' frames.
 pub const FRAME_RATE_HZ: f64 = 25.0;
 
+/// The t0 of a recording whose `recording.json` gives no `t0_unix_ns`: 1,700,000,000 s
+/// after the Unix epoch (2023-11-14T22:13:20Z), in ns.
+pub const DEFAULT_T0_UNIX_NS: i64 = 1_700_000_000_000_000_000;
+
 /// The lowest frame rate a recording may declare, Hz.
 pub const MIN_FPS: f64 = 0.1;
 /// The highest frame rate a recording may declare, Hz.
@@ -54,6 +58,9 @@ pub struct RecordingMeta {
     pub rig_from_robot: Matrix3<f64>,
     /// Marker colours.
     pub markers: Markers,
+    /// Wall-clock time of `t_s = 0`, ns since the Unix epoch (`t0_unix_ns`, optional):
+    /// logs and MCAP recordings stamp frame i with `t0 + t_s·1e9` (see [`Self::t0_ns`]).
+    pub t0_unix_ns: Option<i64>,
 }
 
 impl RecordingMeta {
@@ -65,7 +72,14 @@ impl RecordingMeta {
             image_height,
             rig_from_robot: Matrix3::identity(),
             markers: Markers::default(),
+            t0_unix_ns: None,
         }
+    }
+
+    /// The wall-clock time of `t_s = 0`, ns since the Unix epoch: `t0_unix_ns`, or else
+    /// the fixed epoch [`DEFAULT_T0_UNIX_NS`] (so that no viewer shows 1970).
+    pub fn t0_ns(&self) -> i64 {
+        self.t0_unix_ns.unwrap_or(DEFAULT_T0_UNIX_NS)
     }
 
     /// The default decoding limits, expecting this recording's image size.
@@ -138,6 +152,7 @@ impl RecordingMeta {
                 .map(|m| Matrix3::from_fn(|i, j| m[i][j]))
                 .unwrap_or_else(Matrix3::identity),
             markers: raw.markers.unwrap_or_default(),
+            t0_unix_ns: raw.t0_unix_ns,
         };
         meta.validate(path)?;
         Ok(meta)
@@ -153,6 +168,7 @@ impl RecordingMeta {
             image_height: self.image_height,
             rig_from_robot: Some(std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)]))),
             markers: Some(self.markers.clone()),
+            t0_unix_ns: self.t0_unix_ns,
         };
         // Plain numbers and strings always serialise.
         serde_json::to_string_pretty(&raw).unwrap_or_default()
@@ -170,6 +186,8 @@ struct RawMetaJson {
     rig_from_robot: Option<[[f64; 3]; 3]>,
     #[serde(default)]
     markers: Option<Markers>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    t0_unix_ns: Option<i64>,
 }
 
 /// An image path as written in `frames.csv`, relative to the recording directory.

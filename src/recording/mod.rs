@@ -64,7 +64,7 @@ pub use convert::{ConvertReport, convert};
 pub use directory::{DirectoryWriter, read_frames_csv};
 pub use error::RecordingError;
 pub use mcap::{METADATA_NAME, McapWriteOptions, McapWriter, ROBOT_TOPIC, TRUTH_ATTACHMENT};
-pub use meta::{FORMAT_V1, FRAME_RATE_HZ, FrameEntry, FrameRow, ImageRef, Markers, RecordingMeta};
+pub use meta::{DEFAULT_T0_UNIX_NS, FORMAT_V1, FRAME_RATE_HZ, FrameEntry, FrameRow, ImageRef, Markers, RecordingMeta};
 pub use truth::{Truth, TruthFrame, TruthRig};
 pub use writer::{EncodedFrame, FrameWriter, create_writer};
 

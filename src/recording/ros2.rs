@@ -189,6 +189,106 @@ pub(crate) struct CameraInfo {
     pub roi: RegionOfInterest,
 }
 
+/// `std_msgs/msg/String`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct StringMsg {
+    pub data: String,
+}
+
+/// `geometry_msgs/msg/Quaternion` (x, y, z, w).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct Quaternion {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub w: f64,
+}
+
+/// `geometry_msgs/msg/Transform`: the pose of the child frame in the parent frame,
+/// metres.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct Transform {
+    pub translation: Vector3,
+    pub rotation: Quaternion,
+}
+
+/// `geometry_msgs/msg/TransformStamped`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct TransformStamped {
+    pub header: Header,
+    pub child_frame_id: String,
+    pub transform: Transform,
+}
+
+/// `tf2_msgs/msg/TFMessage`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct TfMessage {
+    pub transforms: Vec<TransformStamped>,
+}
+
+/// `foxglove_msgs/msg/Point2`: image coordinates, pixels, origin at the top-left corner
+/// of the top-left pixel.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct Point2 {
+    pub x: f64,
+    pub y: f64,
+}
+
+/// `foxglove_msgs/msg/Color` (RGBA in [0, 1]).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct Color {
+    pub r: f64,
+    pub g: f64,
+    pub b: f64,
+    pub a: f64,
+}
+
+/// `foxglove_msgs/msg/CircleAnnotation`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct CircleAnnotation {
+    pub timestamp: Time,
+    pub position: Point2,
+    pub diameter: f64,
+    pub thickness: f64,
+    pub fill_color: Color,
+    pub outline_color: Color,
+}
+
+/// `PointsAnnotation.type` POINTS.
+pub(crate) const POINTS_ANNOTATION_POINTS: u8 = 1;
+
+/// `foxglove_msgs/msg/PointsAnnotation`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct PointsAnnotation {
+    pub timestamp: Time,
+    #[serde(rename = "type")]
+    pub kind: u8,
+    pub points: Vec<Point2>,
+    pub outline_color: Color,
+    pub outline_colors: Vec<Color>,
+    pub fill_color: Color,
+    pub thickness: f64,
+}
+
+/// `foxglove_msgs/msg/TextAnnotation`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct TextAnnotation {
+    pub timestamp: Time,
+    pub position: Point2,
+    pub text: String,
+    pub font_size: f64,
+    pub text_color: Color,
+    pub background_color: Color,
+}
+
+/// `foxglove_msgs/msg/ImageAnnotations`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct ImageAnnotations {
+    pub circles: Vec<CircleAnnotation>,
+    pub points: Vec<PointsAnnotation>,
+    pub texts: Vec<TextAnnotation>,
+}
+
 /// Schema names and their `ros2msg` definitions (with dependencies, as ROS 2 bags
 /// store them).
 pub(crate) const IMAGE_NAME: &str = "sensor_msgs/msg/Image";
@@ -196,6 +296,9 @@ pub(crate) const COMPRESSED_NAME: &str = "sensor_msgs/msg/CompressedImage";
 pub(crate) const POINT_STAMPED_NAME: &str = "geometry_msgs/msg/PointStamped";
 pub(crate) const VECTOR3_STAMPED_NAME: &str = "geometry_msgs/msg/Vector3Stamped";
 pub(crate) const CAMERA_INFO_NAME: &str = "sensor_msgs/msg/CameraInfo";
+pub(crate) const STRING_NAME: &str = "std_msgs/msg/String";
+pub(crate) const TF_MESSAGE_NAME: &str = "tf2_msgs/msg/TFMessage";
+pub(crate) const IMAGE_ANNOTATIONS_NAME: &str = "foxglove_msgs/msg/ImageAnnotations";
 
 const SEP: &str = "================================================================================\n";
 const HEADER_DEF: &str = "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n";
@@ -229,6 +332,24 @@ pub(crate) fn camera_info_definition() -> String {
     )
 }
 
+pub(crate) fn tf_message_definition() -> String {
+    format!(
+        "geometry_msgs/TransformStamped[] transforms\n{SEP}MSG: geometry_msgs/TransformStamped\nstd_msgs/Header header\nstring child_frame_id\ngeometry_msgs/Transform transform\n{SEP}{HEADER_DEF}{SEP}{TIME_DEF}{SEP}MSG: geometry_msgs/Transform\ngeometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation\n{SEP}MSG: geometry_msgs/Vector3\nfloat64 x\nfloat64 y\nfloat64 z\n{SEP}MSG: geometry_msgs/Quaternion\nfloat64 x\nfloat64 y\nfloat64 z\nfloat64 w\n"
+    )
+}
+
+pub(crate) fn image_annotations_definition() -> String {
+    const POINT2: &str = "MSG: foxglove_msgs/Point2\nfloat64 x\nfloat64 y\n";
+    const COLOR: &str = "MSG: foxglove_msgs/Color\nfloat64 r\nfloat64 g\nfloat64 b\nfloat64 a\n";
+    format!(
+        "foxglove_msgs/CircleAnnotation[] circles\nfoxglove_msgs/PointsAnnotation[] points\nfoxglove_msgs/TextAnnotation[] texts\n\
+         {SEP}MSG: foxglove_msgs/CircleAnnotation\nbuiltin_interfaces/Time timestamp\nfoxglove_msgs/Point2 position\nfloat64 diameter\nfloat64 thickness\nfoxglove_msgs/Color fill_color\nfoxglove_msgs/Color outline_color\n\
+         {SEP}{TIME_DEF}{SEP}{POINT2}{SEP}{COLOR}\
+         {SEP}MSG: foxglove_msgs/PointsAnnotation\nbuiltin_interfaces/Time timestamp\nuint8 UNKNOWN=0\nuint8 POINTS=1\nuint8 LINE_LOOP=2\nuint8 LINE_STRIP=3\nuint8 LINE_LIST=4\nuint8 type\nfoxglove_msgs/Point2[] points\nfoxglove_msgs/Color outline_color\nfoxglove_msgs/Color[] outline_colors\nfoxglove_msgs/Color fill_color\nfloat64 thickness\n\
+         {SEP}MSG: foxglove_msgs/TextAnnotation\nbuiltin_interfaces/Time timestamp\nfoxglove_msgs/Point2 position\nstring text\nfloat64 font_size\nfoxglove_msgs/Color text_color\nfoxglove_msgs/Color background_color\n"
+    )
+}
+
 /// The `ros2msg` definition of a schema name known here.
 pub(crate) fn definition(name: &str) -> Option<String> {
     Some(match name {
@@ -237,6 +358,9 @@ pub(crate) fn definition(name: &str) -> Option<String> {
         POINT_STAMPED_NAME => point_stamped_definition(),
         VECTOR3_STAMPED_NAME => vector3_stamped_definition(),
         CAMERA_INFO_NAME => camera_info_definition(),
+        STRING_NAME => "string data\n".to_string(),
+        TF_MESSAGE_NAME => tf_message_definition(),
+        IMAGE_ANNOTATIONS_NAME => image_annotations_definition(),
         _ => return None,
     })
 }

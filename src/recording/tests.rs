@@ -486,7 +486,13 @@ fn mcap_round_trip_keeps_frames_robot_pixels_and_truth() {
 
     let rec = open_recording(&mcap).unwrap();
     assert_eq!(rec.form(), RecordingForm::Mcap);
-    assert_eq!(rec.meta(), &meta());
+    // The folder had no t0: the MCAP is stamped from the fixed epoch, and its reader
+    // takes t0 from the first frame's stamp.
+    let stamped = RecordingMeta {
+        t0_unix_ns: Some(super::DEFAULT_T0_UNIX_NS),
+        ..meta()
+    };
+    assert_eq!(rec.meta(), &stamped);
     assert_eq!(rec.truth(), Some(&truth));
     assert_eq!(rec.frame_count(), Some(5));
     let events: Vec<_> = rec.collect();
@@ -497,7 +503,11 @@ fn mcap_round_trip_keeps_frames_robot_pixels_and_truth() {
     assert_eq!(rep.frames_written, 5);
     let a = open_recording(&dir).unwrap();
     let b = open_recording(&back).unwrap();
-    assert_eq!(b.meta(), a.meta());
+    assert_eq!(b.meta(), &stamped, "the folder from an MCAP keeps its t0");
+    assert_eq!(a.meta(), &meta());
+    let json = fs::read_to_string(back.join("recording.json")).unwrap();
+    assert!(json.contains("\"t0_unix_ns\": 1700000000000000000"), "{json}");
+    assert!(!fs::read_to_string(dir.join("recording.json")).unwrap().contains("t0_unix_ns"));
     assert_eq!(b.truth(), Some(&truth));
     let limits = a.limits();
     let (fa, fb) = (frames(a), frames(b));
@@ -514,6 +524,54 @@ fn mcap_round_trip_keeps_frames_robot_pixels_and_truth() {
     }
     // Refuses to overwrite.
     assert!(convert(&dir, &mcap).is_err());
+}
+
+#[test]
+fn mcap_recordings_follow_the_ros2_profile_and_stamp_from_t0() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t0 = 1_765_000_000_123_456_789_i64;
+    let meta = RecordingMeta {
+        t0_unix_ns: Some(t0),
+        ..meta()
+    };
+    let path = tmp.path().join("t0.mcap");
+    let mut w = McapWriter::create(&path, &meta).unwrap();
+    for i in 0..3 {
+        let img = tiny_image(i as u8);
+        w.write_frame_rgb(i, 0.04 * i as f64, robot(i), &img, &img).unwrap();
+    }
+    w.finish(None).unwrap();
+    let bytes = fs::read(&path).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    assert_eq!(summary.channels.len(), 3);
+    for ch in summary.channels.values() {
+        let schema = ch.schema.as_ref().unwrap();
+        assert_eq!((schema.encoding.as_str(), ch.message_encoding.as_str()), ("ros2msg", "cdr"));
+        let qos = &ch.metadata[super::mcap::QOS_KEY];
+        assert!(qos.contains("reliability: reliable") && qos.contains("durability: volatile"), "{qos}");
+    }
+    let mut stamps = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let head: ros2::PointStamped = match m.channel.topic.as_str() {
+            super::mcap::ROBOT_TOPIC => ros2::decode(&m.data).unwrap(),
+            _ => {
+                let img: ros2::Image = ros2::decode(&m.data).unwrap();
+                ros2::PointStamped { header: img.header, ..Default::default() }
+            }
+        };
+        assert_eq!(head.header.stamp.ns(), m.log_time as i64);
+        stamps.push(m.log_time as i64);
+    }
+    // t0 + round(t_s·1e9), t_s = 0, 0.04, 0.08 s.
+    for i in 0..3 {
+        assert!(stamps.contains(&(t0 + 40_000_000 * i)), "{stamps:?}");
+    }
+    let rec = open_recording(&path).unwrap();
+    assert_eq!(rec.meta().t0_unix_ns, Some(t0));
+    let t: Vec<f64> = frames(rec).iter().map(|f| f.t_s).collect();
+    assert_eq!(t.len(), 3);
+    assert!(t.iter().zip([0.0, 0.04, 0.08]).all(|(a, b)| (a - b).abs() < 1e-9), "{t:?}");
 }
 
 #[test]

@@ -8,9 +8,9 @@ use mcap::records::MessageHeader;
 
 /// A schema as an MCAP file declares it.
 pub(crate) struct SchemaDef {
-    /// Schema encoding (`ros2msg`, `jsonschema`).
+    /// Schema encoding (`ros2msg`).
     pub encoding: &'static str,
-    /// Message encoding of its channels (`cdr`, `json`).
+    /// Message encoding of its channels (`cdr`).
     pub message_encoding: &'static str,
     /// The definition text.
     pub text: String,
@@ -57,7 +57,8 @@ impl ChannelRegistry {
                 id
             }
         };
-        let id = writer.add_channel(schema_id, topic, def.message_encoding, &BTreeMap::new())?;
+        let metadata = BTreeMap::from([(QOS_KEY.to_string(), offered_qos_profiles(topic))]);
+        let id = writer.add_channel(schema_id, topic, def.message_encoding, &metadata)?;
         self.channels.insert(topic.to_string(), id);
         Ok(id)
     }
@@ -83,6 +84,31 @@ impl ChannelRegistry {
         writer.write_to_known_channel(&header, data)?;
         Ok(())
     }
+}
+
+/// The channel metadata key of the QoS profiles a ROS 2 publisher offered (required by
+/// the MCAP ros2 profile).
+pub(crate) const QOS_KEY: &str = "offered_qos_profiles";
+
+/// The topic whose QoS is latched (`transient_local`, depth 1), as tf2 publishes it.
+pub(crate) const TF_STATIC_TOPIC: &str = "/tf_static";
+
+/// The `offered_qos_profiles` of a channel, the YAML rosbag2 (Jazzy) writes: one
+/// profile, reliable, keep-last, automatic liveliness, durations unset (0 = infinite);
+/// depth 10 and `volatile` on every topic but [`TF_STATIC_TOPIC`], which is depth 1 and
+/// `transient_local` as a latched `tf2_ros::StaticTransformBroadcaster` offers it.
+pub(crate) fn offered_qos_profiles(topic: &str) -> String {
+    let (depth, durability) = if topic == TF_STATIC_TOPIC {
+        (1, "transient_local")
+    } else {
+        (10, "volatile")
+    };
+    let zero = "\n    sec: 0\n    nsec: 0";
+    format!(
+        "- history: keep_last\n  depth: {depth}\n  reliability: reliable\n  durability: {durability}\n  \
+         deadline:{zero}\n  lifespan:{zero}\n  liveliness: automatic\n  liveliness_lease_duration:{zero}\n  \
+         avoid_ros_namespace_conventions: false"
+    )
 }
 
 /// The definition of a ROS 2 message type, as the ros2 profile declares it.

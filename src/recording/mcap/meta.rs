@@ -59,6 +59,8 @@ pub(super) fn meta_from_map(map: &BTreeMap<String, String>, path: &Path) -> Resu
         image_height: dim("image_height")?,
         rig_from_robot,
         markers,
+        // The MCAP form carries its own stamps: the reader sets t0 from the first frame's.
+        t0_unix_ns: None,
     };
     meta.validate(path)?;
     Ok(meta)

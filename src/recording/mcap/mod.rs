@@ -21,7 +21,7 @@ mod read;
 mod scan;
 mod write;
 
-pub(crate) use channels::{ChannelRegistry, SchemaDef, ros2_schema};
+pub(crate) use channels::{ChannelRegistry, QOS_KEY, SchemaDef, TF_STATIC_TOPIC, offered_qos_profiles, ros2_schema};
 pub(crate) use read::{McapFrames, open};
 pub use write::{McapWriteOptions, McapWriter};
 

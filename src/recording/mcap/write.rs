@@ -35,15 +35,19 @@ impl Default for McapWriteOptions {
     }
 }
 
-/// Writes a recording in the MCAP form, frame by frame: schemas `ros2msg`, messages
-/// `cdr`, log and publish time = header stamp. The metadata record is written first, so
-/// a file cut short still has it.
+/// Writes a recording in the MCAP form by the ROS 2 profile, frame by frame: schemas
+/// `ros2msg`, messages `cdr`, `offered_qos_profiles` on every channel, log and publish
+/// time = header stamp = t0 + `t_s`·1e9 ns, t0 the recording's `t0_unix_ns` or else the
+/// fixed epoch ([`RecordingMeta::t0_ns`]). The metadata record is written first, so a
+/// file cut short still has it.
 pub struct McapWriter {
     path: PathBuf,
     writer: Option<mcap::Writer<BufWriter<File>>>,
     channels: ChannelRegistry,
     last: Option<(u64, f64)>,
     frames: usize,
+    /// Stamp of `t_s = 0`, ns since the Unix epoch.
+    t0_ns: i64,
 }
 
 fn mcap_err(path: &Path, e: mcap::McapError) -> RecordingError {
@@ -82,6 +86,7 @@ impl McapWriter {
             channels: ChannelRegistry::default(),
             last: None,
             frames: 0,
+            t0_ns: meta.t0_ns(),
         })
     }
 
@@ -121,14 +126,15 @@ impl McapWriter {
 
     fn begin_frame(&mut self, frame: u64, t_s: f64) -> Result<i64, RecordingError> {
         check_order(&self.path, self.last, frame, t_s)?;
-        let ns = (t_s * 1e9).round();
-        if ns > f64::from(i32::MAX) * 1e9 {
-            return Err(RecordingError::write(
-                &self.path,
-                format!("frame {frame}: t_s {t_s} out of range for a ROS time"),
-            ));
-        }
-        Ok(ns as i64)
+        self.stamp_ns(t_s)
+            .ok_or_else(|| RecordingError::write(&self.path, format!("frame {frame}: t_s {t_s} out of range for a ROS time")))
+    }
+
+    /// The stamp of `t_s`: t0 + round(t_s·1e9) ns, when it is a ROS time (0 to 2^31 s).
+    fn stamp_ns(&self, t_s: f64) -> Option<i64> {
+        let ns = self.t0_ns as f64 + (t_s * 1e9).round();
+        (t_s.is_finite() && (0.0..=f64::from(i32::MAX) * 1e9).contains(&ns))
+            .then(|| self.t0_ns.saturating_add((t_s * 1e9).round() as i64))
     }
 
     fn end_frame(
@@ -234,19 +240,19 @@ impl McapWriter {
     /// for streams whose sides come separately: the reader pairs left and right by stamp,
     /// whatever the order of the messages in the file.
     pub fn write_image_rgb(&mut self, side: Side, t_s: f64, img: &RgbImage) -> Result<(), RecordingError> {
-        if !(t_s.is_finite() && (0.0..=f64::from(i32::MAX)).contains(&t_s)) {
-            return Err(RecordingError::write(
+        let stamp = self.stamp_ns(t_s).ok_or_else(|| {
+            RecordingError::write(
                 &self.path,
                 format!("{} image: t_s {t_s} out of range for a ROS time", side.name()),
-            ));
-        }
-        self.write_side(side, (t_s * 1e9).round() as i64, &rgb8(img))
+            )
+        })?;
+        self.write_side(side, stamp, &rgb8(img))
     }
 
     /// Writes a single raw image message (tests: odd encodings, unpaired frames).
     #[cfg(test)]
     pub(crate) fn write_raw_message(&mut self, side: Side, t_s: f64, img: &Image) -> Result<(), RecordingError> {
-        let stamp = (t_s * 1e9).round() as i64;
+        let stamp = self.t0_ns + (t_s * 1e9).round() as i64;
         let mut img = img.clone();
         img.header = Self::header(Some(side), stamp);
         let data = ros2::encode(&img).map_err(|e| RecordingError::write(&self.path, e))?;
