@@ -145,9 +145,6 @@ fn check_mcap(path: &Path, s: &crate::summary::Summary, reason: &str) {
             SUMMARY_TOPIC => summary_text = Some(ros2::decode::<StringMsg>(&m.data).unwrap().data),
             "/tf_static" => {
                 let msg: TfMessage = ros2::decode(&m.data).unwrap();
-                for t in &msg.transforms {
-                    frame_ids.insert(t.header.frame_id.clone());
-                }
                 tf.push(msg);
             }
             t if t.ends_with("camera_info") => {
@@ -192,6 +189,9 @@ fn check_mcap(path: &Path, s: &crate::summary::Summary, reason: &str) {
         }
     }
     eprintln!("mcap messages: {counts:?}");
+    for m in &tf {
+        frame_ids.extend(m.transforms.iter().map(|t| t.header.frame_id.clone()));
+    }
     let expect_schema = |topic: &str, name: &str| {
         let schema = schema_of.get(topic).unwrap_or_else(|| panic!("no channel {topic}"));
         assert_eq!(schema, name, "{topic}");

@@ -21,7 +21,9 @@ mod read;
 mod scan;
 mod write;
 
-pub(crate) use channels::{ChannelRegistry, QOS_KEY, SchemaDef, TF_STATIC_TOPIC, offered_qos_profiles, ros2_schema};
+#[cfg(test)]
+pub(crate) use channels::QOS_KEY;
+pub(crate) use channels::{ChannelRegistry, TF_STATIC_TOPIC, ros2_schema};
 pub(crate) use read::{McapFrames, open};
 pub use write::{McapWriteOptions, McapWriter};
 
