@@ -10,9 +10,8 @@ use crate::model::ParamVector;
 use crate::pipeline::FrameOutcome;
 use crate::recording::RecordingMeta;
 use crate::recording::ros2::{
-    CameraInfo, CircleAnnotation, Color, Header, ImageAnnotations, POINTS_ANNOTATION_POINTS, Point2,
-    PointsAnnotation, Quaternion, RegionOfInterest, TextAnnotation, TfMessage, Time, Transform, TransformStamped,
-    Vector3,
+    CameraInfo, CircleAnnotation, Color, Header, ImageAnnotations, POINTS_ANNOTATION_POINTS, Point2, PointsAnnotation,
+    Quaternion, RegionOfInterest, TextAnnotation, TfMessage, Time, Transform, TransformStamped, Vector3,
 };
 use crate::rig::Side;
 use crate::vision::Blob;
@@ -132,7 +131,14 @@ pub(crate) fn plumb_bob_d([k1, k2]: [f64; 2]) -> Vec<f64> {
 /// (p3, p4) on the right; `plumb_bob` D = `d` (see [`plumb_bob_d`]); R = I; P = [K | 0]
 /// on both cameras (no rectified pair is claimed: the baseline is in the transform
 /// tree, [`tf_cameras`]).
-pub(crate) fn camera_info(side: Side, p: &ParamVector, d: Vec<f64>, width: u32, height: u32, header: Header) -> CameraInfo {
+pub(crate) fn camera_info(
+    side: Side,
+    p: &ParamVector,
+    d: Vec<f64>,
+    width: u32,
+    height: u32,
+    header: Header,
+) -> CameraInfo {
     let f = p.p5();
     let (cx, cy) = match side {
         Side::Left => (p.p1(), p.p2()),
@@ -158,7 +164,13 @@ pub(crate) fn baseline_m(p: &ParamVector) -> f64 {
     p.p7() / p.p5() / 1000.0
 }
 
-fn transform(stamp: Time, parent: &str, child: String, translation: [f64; 3], rotation: Quaternion) -> TransformStamped {
+fn transform(
+    stamp: Time,
+    parent: &str,
+    child: String,
+    translation: [f64; 3],
+    rotation: Quaternion,
+) -> TransformStamped {
     TransformStamped {
         header: Header {
             stamp,
@@ -253,7 +265,10 @@ pub(super) fn blob_radius_px(blob: &Blob) -> f64 {
 /// each centroid (target yellow, end-effector red), both centroids as a POINTS
 /// annotation, and each marker's name beside it; all stamped with the image's stamp.
 pub(super) fn annotations(stamp: Time, target: &Blob, end_effector: &Blob) -> ImageAnnotations {
-    let markers = [("target", target, TARGET_COLOUR), ("end_effector", end_effector, END_EFFECTOR_COLOUR)];
+    let markers = [
+        ("target", target, TARGET_COLOUR),
+        ("end_effector", end_effector, END_EFFECTOR_COLOUR),
+    ];
     let circles = markers
         .iter()
         .map(|(_, blob, colour)| CircleAnnotation {
@@ -308,7 +323,10 @@ mod tests {
         let v_robot = nalgebra::Vector3::new(0.3, -0.2, 0.5);
         assert!((rot * (r * v_robot) - v_robot).norm() < 1e-12);
         assert_eq!(t.transform.translation, Vector3::default());
-        assert_eq!((t.header.frame_id.as_str(), t.child_frame_id.as_str()), (ROBOT_FRAME, RIG_FRAME));
+        assert_eq!(
+            (t.header.frame_id.as_str(), t.child_frame_id.as_str()),
+            (ROBOT_FRAME, RIG_FRAME)
+        );
     }
 
     fn blob(u: f64, v: f64, area_px: u32) -> Blob {
@@ -326,7 +344,10 @@ mod tests {
 
     #[test]
     fn annotations_circle_each_blob_at_its_centre_with_its_radius() {
-        let stamp = Time { sec: 1_700_000_000, nanosec: 5 };
+        let stamp = Time {
+            sec: 1_700_000_000,
+            nanosec: 5,
+        };
         // A disc of radius 10 px has an area of 100π ≈ 314 px.
         let a = annotations(stamp, &blob(100.0, 50.0, 314), &blob(200.0, 80.0, 50));
         assert_eq!(a.circles.len(), 2);
@@ -335,7 +356,10 @@ mod tests {
         // Foxglove's origin is the top-left corner of pixel (0, 0), the crate's its centre.
         assert_eq!((c.position.x, c.position.y), (100.5, 50.5));
         assert_eq!(c.timestamp, stamp);
-        assert_eq!(a.points[0].points, vec![Point2 { x: 100.5, y: 50.5 }, Point2 { x: 200.5, y: 80.5 }]);
+        assert_eq!(
+            a.points[0].points,
+            vec![Point2 { x: 100.5, y: 50.5 }, Point2 { x: 200.5, y: 80.5 }]
+        );
         assert_eq!(a.points[0].kind, POINTS_ANNOTATION_POINTS);
         assert_eq!(a.texts[1].text, "end_effector");
         let bytes = crate::recording::ros2::encode(&a).unwrap();

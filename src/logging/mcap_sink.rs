@@ -106,7 +106,13 @@ impl McapLogSink {
         self.messages
     }
 
-    fn write_cdr<T: Serialize>(&mut self, topic: &str, schema: &'static str, stamp_ns: u64, msg: &T) -> Result<(), String> {
+    fn write_cdr<T: Serialize>(
+        &mut self,
+        topic: &str,
+        schema: &'static str,
+        stamp_ns: u64,
+        msg: &T,
+    ) -> Result<(), String> {
         let data = ros2::encode(msg)?;
         let writer = self
             .writer

@@ -112,9 +112,20 @@ fn check_mcap(path: &Path, s: &crate::summary::Summary, reason: &str) {
         let schema = ch.schema.as_ref().expect("schema");
         assert_eq!(schema.encoding, "ros2msg", "{}", ch.topic);
         assert_eq!(ch.message_encoding, "cdr", "{}", ch.topic);
-        let qos = ch.metadata.get("offered_qos_profiles").unwrap_or_else(|| panic!("{}: no QoS", ch.topic));
-        let durability = if ch.topic == "/tf_static" { "transient_local" } else { "volatile" };
-        assert!(qos.contains(&format!("durability: {durability}")), "{}: {qos}", ch.topic);
+        let qos = ch
+            .metadata
+            .get("offered_qos_profiles")
+            .unwrap_or_else(|| panic!("{}: no QoS", ch.topic));
+        let durability = if ch.topic == "/tf_static" {
+            "transient_local"
+        } else {
+            "volatile"
+        };
+        assert!(
+            qos.contains(&format!("durability: {durability}")),
+            "{}: {qos}",
+            ch.topic
+        );
         schema_of.insert(ch.topic.clone(), schema.name.clone());
     }
     let mut counts: BTreeMap<String, usize> = BTreeMap::new();
@@ -129,7 +140,10 @@ fn check_mcap(path: &Path, s: &crate::summary::Summary, reason: &str) {
     };
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
-        assert!(m.log_time >= crate::recording::DEFAULT_T0_UNIX_NS as u64, "stamped before the epoch");
+        assert!(
+            m.log_time >= crate::recording::DEFAULT_T0_UNIX_NS as u64,
+            "stamped before the epoch"
+        );
         assert_eq!(m.log_time, m.publish_time);
         let topic = m.channel.topic.clone();
         *counts.entry(topic.clone()).or_default() += 1;
@@ -216,23 +230,41 @@ fn check_mcap(path: &Path, s: &crate::summary::Summary, reason: &str) {
     assert_eq!(counts["/control/command"], commands, "every command issued");
     // The transform tree: first message at the first frame, every frame id in it.
     expect_schema("/tf_static", ros2::TF_MESSAGE_NAME);
-    let children: BTreeSet<String> = tf.iter().flat_map(|m| m.transforms.iter().map(|t| t.child_frame_id.clone())).collect();
+    let children: BTreeSet<String> = tf
+        .iter()
+        .flat_map(|m| m.transforms.iter().map(|t| t.child_frame_id.clone()))
+        .collect();
     let first_stamp = T0_NS + (states[0]["t_s"].as_f64().unwrap() * 1e9).round() as i64;
     for m in &tf {
         assert!(m.transforms.iter().all(|t| t.header.stamp.ns() == first_stamp));
     }
     for id in &frame_ids {
-        assert!(id == "robot_base" || children.contains(id), "frame {id} not in /tf_static {children:?}");
+        assert!(
+            id == "robot_base" || children.contains(id),
+            "frame {id} not in /tf_static {children:?}"
+        );
     }
     let first = &tf[0].transforms;
-    assert_eq!((first[0].header.frame_id.as_str(), first[0].child_frame_id.as_str()), ("robot_base", "stereo_rig"));
+    assert_eq!(
+        (first[0].header.frame_id.as_str(), first[0].child_frame_id.as_str()),
+        ("robot_base", "stereo_rig")
+    );
     // The skipped frame's reason is in the state channel.
     let skipped: Vec<_> = states.iter().filter(|s| !s["skipped"].is_null()).collect();
     assert_eq!(skipped.len(), 1);
     assert_eq!(skipped[0]["skipped"], reason);
     assert_eq!(skipped[0]["mode"], "none");
     for st in &states {
-        for key in ["frame", "mode", "t_p", "valid", "invalidity", "p", "residual_px", "rel_sigma_zp"] {
+        for key in [
+            "frame",
+            "mode",
+            "t_p",
+            "valid",
+            "invalidity",
+            "p",
+            "residual_px",
+            "rel_sigma_zp",
+        ] {
             assert!(st.get(key).is_some(), "{key} missing in {st}");
         }
     }
@@ -244,7 +276,10 @@ fn check_mcap(path: &Path, s: &crate::summary::Summary, reason: &str) {
     expect_schema("/stereo/left/camera_info", ros2::CAMERA_INFO_NAME);
     let first_valid = states.iter().find(|st| st["valid"] == true).expect("a valid frame");
     let text = summary_text.expect("summary line");
-    assert!(text.contains(&format!("calibration valid from frame {}", first_valid["frame"])), "{text}");
+    assert!(
+        text.contains(&format!("calibration valid from frame {}", first_valid["frame"])),
+        "{text}"
+    );
     assert!(text.contains(&format!("{commands} commands")), "{text}");
     let l = &last_info["/stereo/left/camera_info"];
     assert_eq!(l.k, [p[4], 0.0, p[0], 0.0, p[4], p[1], 0.0, 0.0, 1.0]);
@@ -254,11 +289,23 @@ fn check_mcap(path: &Path, s: &crate::summary::Summary, reason: &str) {
     assert!(l.width > 0 && l.height > 0);
     let r = &last_info["/stereo/right/camera_info"];
     assert_eq!(r.k, [p[4], 0.0, p[2], 0.0, p[4], p[3], 0.0, 0.0, 1.0]);
-    assert_eq!(r.p, [p[4], 0.0, p[2], 0.0, 0.0, p[4], p[3], 0.0, 0.0, 0.0, 1.0, 0.0], "P = [K|0]");
-    let right = tf.iter().rev().flat_map(|m| &m.transforms).find(|t| t.child_frame_id == "stereo_right").unwrap();
+    assert_eq!(
+        r.p,
+        [p[4], 0.0, p[2], 0.0, 0.0, p[4], p[3], 0.0, 0.0, 0.0, 1.0, 0.0],
+        "P = [K|0]"
+    );
+    let right = tf
+        .iter()
+        .rev()
+        .flat_map(|m| &m.transforms)
+        .find(|t| t.child_frame_id == "stereo_right")
+        .unwrap();
     let half_baseline_m = p[6] / p[4] / 2000.0;
     // Republished when it moves by more than 1 mm: within 0.5 mm of half the final one.
-    assert!((right.transform.translation.x - half_baseline_m).abs() <= 0.5e-3 + 1e-12, "{right:?}");
+    assert!(
+        (right.transform.translation.x - half_baseline_m).abs() <= 0.5e-3 + 1e-12,
+        "{right:?}"
+    );
 }
 
 /// Rows per entity path of an `.rrd` file, decoded with `re_log_encoding`, and the texts
@@ -344,12 +391,21 @@ fn camera_info_is_unrectified_and_the_baseline_in_the_tree() {
     let r = mcap_msgs::camera_info(crate::rig::Side::Right, &p, d, 640, 480, Default::default());
     assert_eq!(r.k[2], 330.0);
     // Unrectified images: P = [K | 0] on both; the baseline D' = p7/p5 = 150 mm is in the tree.
-    assert_eq!(r.p, [1000.0, 0.0, 330.0, 0.0, 0.0, 1000.0, 241.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
+    assert_eq!(
+        r.p,
+        [1000.0, 0.0, 330.0, 0.0, 0.0, 1000.0, 241.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+    );
     assert_eq!(r.r, [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
     assert!((mcap_msgs::baseline_m(&p) - 0.15).abs() < 1e-12);
     let [tl, tr] = mcap_msgs::tf_cameras(Default::default(), 0.15);
-    assert_eq!((tl.transform.translation.x, tr.transform.translation.x), (-0.075, 0.075));
-    assert_eq!((tl.header.frame_id.as_str(), tr.child_frame_id.as_str()), ("stereo_rig", "stereo_right"));
+    assert_eq!(
+        (tl.transform.translation.x, tr.transform.translation.x),
+        (-0.075, 0.075)
+    );
+    assert_eq!(
+        (tl.header.frame_id.as_str(), tr.child_frame_id.as_str()),
+        ("stereo_rig", "stereo_right")
+    );
     let bytes = ros2::encode(&r).unwrap();
     assert_eq!(ros2::decode::<CameraInfo>(&bytes).unwrap(), r);
 }

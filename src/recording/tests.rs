@@ -507,7 +507,11 @@ fn mcap_round_trip_keeps_frames_robot_pixels_and_truth() {
     assert_eq!(a.meta(), &meta());
     let json = fs::read_to_string(back.join("recording.json")).unwrap();
     assert!(json.contains("\"t0_unix_ns\": 1700000000000000000"), "{json}");
-    assert!(!fs::read_to_string(dir.join("recording.json")).unwrap().contains("t0_unix_ns"));
+    assert!(
+        !fs::read_to_string(dir.join("recording.json"))
+            .unwrap()
+            .contains("t0_unix_ns")
+    );
     assert_eq!(b.truth(), Some(&truth));
     let limits = a.limits();
     let (fa, fb) = (frames(a), frames(b));
@@ -542,22 +546,31 @@ fn mcap_recordings_follow_the_ros2_profile_and_stamp_from_t0() {
     }
     w.finish(None).unwrap();
     let bytes = fs::read(&path).unwrap();
-    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let summary = ::mcap::Summary::read(&bytes).unwrap().unwrap();
     assert_eq!(summary.channels.len(), 3);
     for ch in summary.channels.values() {
         let schema = ch.schema.as_ref().unwrap();
-        assert_eq!((schema.encoding.as_str(), ch.message_encoding.as_str()), ("ros2msg", "cdr"));
+        assert_eq!(
+            (schema.encoding.as_str(), ch.message_encoding.as_str()),
+            ("ros2msg", "cdr")
+        );
         let qos = &ch.metadata[super::mcap::QOS_KEY];
-        assert!(qos.contains("reliability: reliable") && qos.contains("durability: volatile"), "{qos}");
+        assert!(
+            qos.contains("reliability: reliable") && qos.contains("durability: volatile"),
+            "{qos}"
+        );
     }
     let mut stamps = Vec::new();
-    for m in mcap::MessageStream::new(&bytes).unwrap() {
+    for m in ::mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
         let head: ros2::PointStamped = match m.channel.topic.as_str() {
             super::mcap::ROBOT_TOPIC => ros2::decode(&m.data).unwrap(),
             _ => {
                 let img: ros2::Image = ros2::decode(&m.data).unwrap();
-                ros2::PointStamped { header: img.header, ..Default::default() }
+                ros2::PointStamped {
+                    header: img.header,
+                    ..Default::default()
+                }
             }
         };
         assert_eq!(head.header.stamp.ns(), m.log_time as i64);
@@ -571,7 +584,10 @@ fn mcap_recordings_follow_the_ros2_profile_and_stamp_from_t0() {
     assert_eq!(rec.meta().t0_unix_ns, Some(t0));
     let t: Vec<f64> = frames(rec).iter().map(|f| f.t_s).collect();
     assert_eq!(t.len(), 3);
-    assert!(t.iter().zip([0.0, 0.04, 0.08]).all(|(a, b)| (a - b).abs() < 1e-9), "{t:?}");
+    assert!(
+        t.iter().zip([0.0, 0.04, 0.08]).all(|(a, b)| (a - b).abs() < 1e-9),
+        "{t:?}"
+    );
 }
 
 #[test]

@@ -484,7 +484,10 @@ pub(crate) fn open(path: &Path) -> Result<(RecordingMeta, Option<Truth>, McapFra
     }
     let paired = pair(lefts, rights, std::mem::take(&mut pass.robots), meta.fps);
     let first_ns = paired.first().map_or(0, |f| f.stamp_ns);
-    let meta = RecordingMeta { t0_unix_ns: paired.first().map(|f| f.stamp_ns), ..meta };
+    let meta = RecordingMeta {
+        t0_unix_ns: paired.first().map(|f| f.stamp_ns),
+        ..meta
+    };
     let frames = McapFrames {
         notes: std::mem::take(&mut pass.notes).into_iter(),
         frames: plan(paired),

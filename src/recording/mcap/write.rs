@@ -126,8 +126,12 @@ impl McapWriter {
 
     fn begin_frame(&mut self, frame: u64, t_s: f64) -> Result<i64, RecordingError> {
         check_order(&self.path, self.last, frame, t_s)?;
-        self.stamp_ns(t_s)
-            .ok_or_else(|| RecordingError::write(&self.path, format!("frame {frame}: t_s {t_s} out of range for a ROS time")))
+        self.stamp_ns(t_s).ok_or_else(|| {
+            RecordingError::write(
+                &self.path,
+                format!("frame {frame}: t_s {t_s} out of range for a ROS time"),
+            )
+        })
     }
 
     /// The stamp of `t_s`: t0 + round(t_s·1e9) ns, when it is a ROS time (0 to 2^31 s).
