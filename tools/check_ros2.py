@@ -268,6 +268,11 @@ def build_and_check(bin_path: Path, work: Path, steps: int) -> None:
     # Logs: on a folder, and on an MCAP recording.
     run([b, "process", "fixtures/paper", "--mcap", w("paper-log.mcap"), "--summary", w("paper-summary.json")])
     check_log("process fixtures/paper --mcap", work / "paper-log.mcap", work / "paper-summary.json", EPOCH_NS, None)
+    # A distorted rig: the CameraInfo's D carries the estimated k1.
+    run([b, "process", "fixtures/distortion", "--mcap", w("dist-log.mcap"), "--summary", w("dist-summary.json")])
+    check_log("process fixtures/distortion --mcap", work / "dist-log.mcap", work / "dist-summary.json", EPOCH_NS, None)
+    k1 = json.loads((work / "dist-summary.json").read_text())["calibration"].get("k1")
+    check("process fixtures/distortion: k1 estimated (so D is not zero)", bool(k1), str(k1))
     run([b, "process", w("sim.mcap"), "--mcap", w("sim-log.mcap"), "--summary", w("sim-summary.json")])
     check_log("process sim.mcap --mcap", work / "sim-log.mcap", work / "sim-summary.json", min(sim_stamps, default=EPOCH_NS), sim_stamps)
 
