@@ -3,7 +3,7 @@
 
 The recordings (`convert` of a folder to .mcap, `simulate --render --record x.mcap`) and
 the logs (`process ... --mcap log.mcap --summary s.json`, on a folder and on an MCAP
-recording) are each read with rosbags' `AnyReader` and with mcap-ros2-support's decoder;
+recording, and `simulate --render --mcap`) are each read with rosbags' `AnyReader` and with mcap-ros2-support's decoder;
 every message of every channel is decoded by both. Then the files are checked against
 the MCAP ros2 profile (schema `ros2msg`, messages `cdr`, `offered_qos_profiles` on every
 channel), their stamps (the source's: t0 + t_s, never before the spec's fixed epoch),
@@ -258,9 +258,12 @@ def build_and_check(bin_path: Path, work: Path, steps: int) -> None:
     # Recordings.
     run([b, "convert", "fixtures/paper", w("paper.mcap")])
     check_recording("convert fixtures/paper", work / "paper.mcap", folder_stamps(ROOT / "fixtures/paper"))
-    run([b, "simulate", "--render", "--max-steps", str(steps), "--record", w("sim.mcap")])
+    run([b, "simulate", "--render", "--max-steps", str(steps), "--record", w("sim.mcap"),
+         "--mcap", w("sim-run-log.mcap"), "--summary", w("sim-run-summary.json")])
     sim_stamps = check_recording("simulate --record sim.mcap", work / "sim.mcap", None)
     check("simulate --record sim.mcap: starts at the fixed epoch", min(sim_stamps, default=0) == EPOCH_NS)
+    # The closed loop's own log, stamped as its recording.
+    check_log("simulate --render --mcap", work / "sim-run-log.mcap", work / "sim-run-summary.json", EPOCH_NS, sim_stamps)
     # A folder from an MCAP keeps the MCAP's t0.
     run([b, "convert", w("sim.mcap"), w("sim-folder")])
     meta = json.loads((work / "sim-folder/recording.json").read_text())
