@@ -96,9 +96,8 @@ fn both_sinks_log_a_run_that_reads_back() {
 /// The t0 the test recording's `recording.json` is given (ns since the Unix epoch).
 const T0_NS: i64 = 1_765_432_100_987_654_321;
 
-/// Every message of an MCAP log, checked against the ROS 2 profile and the run's summary.
-fn check_mcap(path: &Path, s: &crate::summary::Summary, reason: &str) {
-    let bytes = std::fs::read(path).unwrap();
+/// The schema name of every channel, each checked against the ROS 2 profile.
+fn channel_schemas(bytes: &[u8]) -> BTreeMap<String, String> {
     let header_profile = mcap::read::LinearReader::new(&bytes)
         .unwrap()
         .find_map(|r| match r.unwrap() {
@@ -106,7 +105,7 @@ fn check_mcap(path: &Path, s: &crate::summary::Summary, reason: &str) {
             _ => None,
         });
     assert_eq!(header_profile.as_deref(), Some("ros2"));
-    let summary = mcap::Summary::read(&bytes).unwrap().expect("summary section");
+    let summary = mcap::Summary::read(bytes).unwrap().expect("summary section");
     let mut schema_of: BTreeMap<String, String> = BTreeMap::new();
     for ch in summary.channels.values() {
         let schema = ch.schema.as_ref().expect("schema");
@@ -128,6 +127,23 @@ fn check_mcap(path: &Path, s: &crate::summary::Summary, reason: &str) {
         );
         schema_of.insert(ch.topic.clone(), schema.name.clone());
     }
+    schema_of
+}
+
+/// What an MCAP log holds, every message decoded and checked on its own.
+struct McapLog {
+    schema_of: BTreeMap<String, String>,
+    counts: BTreeMap<String, usize>,
+    last_info: BTreeMap<String, CameraInfo>,
+    states: Vec<serde_json::Value>,
+    tf: Vec<TfMessage>,
+    summary_text: Option<String>,
+    frame_ids: BTreeSet<String>,
+}
+
+fn read_mcap_log(path: &Path) -> McapLog {
+    let bytes = std::fs::read(path).unwrap();
+    let schema_of = channel_schemas(&bytes);
     let mut counts: BTreeMap<String, usize> = BTreeMap::new();
     let mut last_info: BTreeMap<String, CameraInfo> = BTreeMap::new();
     let mut states = Vec::new();
@@ -206,6 +222,28 @@ fn check_mcap(path: &Path, s: &crate::summary::Summary, reason: &str) {
     for m in &tf {
         frame_ids.extend(m.transforms.iter().map(|t| t.header.frame_id.clone()));
     }
+    McapLog {
+        schema_of,
+        counts,
+        last_info,
+        states,
+        tf,
+        summary_text,
+        frame_ids,
+    }
+}
+
+/// Every message of an MCAP log, checked against the ROS 2 profile and the run's summary.
+fn check_mcap(path: &Path, s: &crate::summary::Summary, reason: &str) {
+    let log = read_mcap_log(path);
+    let McapLog {
+        schema_of,
+        counts,
+        states,
+        tf,
+        frame_ids,
+        ..
+    } = &log;
     let expect_schema = |topic: &str, name: &str| {
         let schema = schema_of.get(topic).unwrap_or_else(|| panic!("no channel {topic}"));
         assert_eq!(schema, name, "{topic}");
@@ -235,16 +273,17 @@ fn check_mcap(path: &Path, s: &crate::summary::Summary, reason: &str) {
         .flat_map(|m| m.transforms.iter().map(|t| t.child_frame_id.clone()))
         .collect();
     let first_stamp = T0_NS + (states[0]["t_s"].as_f64().unwrap() * 1e9).round() as i64;
-    for m in &tf {
+    for m in tf {
         assert!(m.transforms.iter().all(|t| t.header.stamp.ns() == first_stamp));
     }
-    for id in &frame_ids {
+    for id in frame_ids {
         assert!(
             id == "robot_base" || children.contains(id),
             "frame {id} not in /tf_static {children:?}"
         );
     }
     let first = &tf[0].transforms;
+    assert!(first.len() == 3, "the whole tree at the first frame");
     assert_eq!(
         (first[0].header.frame_id.as_str(), first[0].child_frame_id.as_str()),
         ("robot_base", "stereo_rig")
@@ -254,7 +293,7 @@ fn check_mcap(path: &Path, s: &crate::summary::Summary, reason: &str) {
     assert_eq!(skipped.len(), 1);
     assert_eq!(skipped[0]["skipped"], reason);
     assert_eq!(skipped[0]["mode"], "none");
-    for st in &states {
+    for st in states {
         for key in [
             "frame",
             "mode",
@@ -268,33 +307,38 @@ fn check_mcap(path: &Path, s: &crate::summary::Summary, reason: &str) {
             assert!(st.get(key).is_some(), "{key} missing in {st}");
         }
     }
-    // The camera models carry the calibration of the summary, unrectified; the
-    // baseline is in the tree.
+    check_camera_models(&log, s, commands);
+}
+
+/// The camera models carry the calibration of the summary, unrectified; the baseline is
+/// in the tree; the summary line names the first valid frame.
+fn check_camera_models(log: &McapLog, s: &crate::summary::Summary, commands: usize) {
     let Some(p) = s.calibration.p else {
         panic!("the run never calibrated: the test needs more steps")
     };
-    expect_schema("/stereo/left/camera_info", ros2::CAMERA_INFO_NAME);
-    let first_valid = states.iter().find(|st| st["valid"] == true).expect("a valid frame");
-    let text = summary_text.expect("summary line");
+    assert_eq!(log.schema_of["/stereo/left/camera_info"], ros2::CAMERA_INFO_NAME);
+    let first_valid = log.states.iter().find(|st| st["valid"] == true).expect("a valid frame");
+    let text = log.summary_text.as_deref().expect("summary line");
     assert!(
         text.contains(&format!("calibration valid from frame {}", first_valid["frame"])),
         "{text}"
     );
     assert!(text.contains(&format!("{commands} commands")), "{text}");
-    let l = &last_info["/stereo/left/camera_info"];
+    let l = &log.last_info["/stereo/left/camera_info"];
     assert_eq!(l.k, [p[4], 0.0, p[0], 0.0, p[4], p[1], 0.0, 0.0, 1.0]);
     assert_eq!(l.distortion_model, "plumb_bob");
     let k = [s.calibration.k1.unwrap_or(0.0), s.calibration.k2.unwrap_or(0.0)];
     assert_eq!(l.d, vec![k[0], k[1], 0.0, 0.0, 0.0]);
     assert!(l.width > 0 && l.height > 0);
-    let r = &last_info["/stereo/right/camera_info"];
+    let r = &log.last_info["/stereo/right/camera_info"];
     assert_eq!(r.k, [p[4], 0.0, p[2], 0.0, p[4], p[3], 0.0, 0.0, 1.0]);
     assert_eq!(
         r.p,
         [p[4], 0.0, p[2], 0.0, 0.0, p[4], p[3], 0.0, 0.0, 0.0, 1.0, 0.0],
         "P = [K|0]"
     );
-    let right = tf
+    let right = log
+        .tf
         .iter()
         .rev()
         .flat_map(|m| &m.transforms)
