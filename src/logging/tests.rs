@@ -98,7 +98,7 @@ const T0_NS: i64 = 1_765_432_100_987_654_321;
 
 /// The schema name of every channel, each checked against the ROS 2 profile.
 fn channel_schemas(bytes: &[u8]) -> BTreeMap<String, String> {
-    let header_profile = mcap::read::LinearReader::new(&bytes)
+    let header_profile = mcap::read::LinearReader::new(bytes)
         .unwrap()
         .find_map(|r| match r.unwrap() {
             mcap::records::Record::Header(h) => Some(h.profile),
