@@ -14,7 +14,7 @@ use stereoservo::control::Controller;
 use stereoservo::experiments::{
     DepthExperiment, depth_experiment, format_depth_experiment, format_table_iii, table_iii,
 };
-use stereoservo::logging::{RrdOptions, recording_name_of};
+use stereoservo::logging::{McapLogOptions, McapLogSink, RrdOptions, recording_name_of};
 use stereoservo::pipeline::{FrameSink, ProcessError, process_recording, vision_for_recording};
 use stereoservo::sim::closed_loop::{RecordTo, RenderScenario, RenderedRunOptions, SCENARIO_NAMES, run_rendered};
 use stereoservo::sim::point::{Scenario, SimConfig, simulate};
@@ -376,7 +376,8 @@ fn process(
         None => config.vision.clone(),
     };
     let rrd = RrdOptions::for_recording(recording, config.control.nominal);
-    let sinks = log_sinks(&logs, &vision, target_truth, rrd)?;
+    let meta = opened.as_ref().map(stereoservo::recording::RecordingSource::meta);
+    let sinks = log_sinks(&logs, &vision, McapLogOptions::for_recording(meta, target_truth), rrd)?;
     let report =
         process_recording(recording, config.stages(), realtime, sinks, progress_bar(None)).map_err(exit_code)?;
     let s = &report.summary;
@@ -454,7 +455,11 @@ fn simulate_rendered(
     // Named as the recording it writes, so that its log groups with those of `process`.
     let name = record.map_or_else(|| format!("simulate {scenario} seed {}", run.seed), recording_name_of);
     let rrd = RrdOptions::named(name, stages.control.nominal);
-    let sinks = log_sinks(&logs, &run.config.vision, Some([t.x, t.y, t.z]), rrd)?;
+    let mcap = McapLogOptions {
+        rig_from_robot: scn.scene.rig_from_robot,
+        ..McapLogOptions::for_recording(None, Some([t.x, t.y, t.z]))
+    };
+    let sinks = log_sinks(&logs, &run.config.vision, mcap, rrd)?;
     let result = run_rendered(&scn, stages, kind, &opts, sinks).map_err(|e| match e {
         // A recording that cannot be created (exists already, no permission) is the user's to fix.
         stereoservo::sim::closed_loop::ClosedLoopError::Record(e) => usage(e.into()),
@@ -634,17 +639,15 @@ fn convert(input: &Path, output: &Path) -> Result<(), Failure> {
 fn log_sinks(
     logs: &Logs,
     vision: &VisionConfig,
-    target_truth: Option<[f64; 3]>,
+    mcap_log: McapLogOptions,
     rrd_options: RrdOptions,
 ) -> Result<Vec<Box<dyn FrameSink>>, Failure> {
-    let (rrd, mcap) = (logs.rrd.as_deref(), logs.mcap.as_deref());
+    let (rrd, mcap, target_truth) = (logs.rrd.as_deref(), logs.mcap.as_deref(), mcap_log.target_truth);
     let mut sinks: Vec<Box<dyn FrameSink>> = Vec::new();
-    for path in [rrd, mcap].into_iter().flatten() {
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)
-                .with_context(|| format!("cannot create {}", dir.display()))
-                .map_err(usage)?;
-        }
+    let dirs = [rrd, mcap].into_iter().flatten().filter_map(Path::parent);
+    for dir in dirs.filter(|d| !d.as_os_str().is_empty()) {
+        let made = std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()));
+        made.map_err(usage)?;
     }
     if let Some(path) = rrd {
         let sink = stereoservo::logging::RrdSink::create_with_options(path, vision, target_truth, rrd_options)
@@ -652,7 +655,7 @@ fn log_sinks(
         sinks.push(Box::new(sink));
     }
     if let Some(path) = mcap {
-        let sink = stereoservo::logging::McapLogSink::create(path, target_truth).map_err(|e| usage(e.into()))?;
+        let sink = McapLogSink::create_with_options(path, mcap_log).map_err(|e| usage(e.into()))?;
         sinks.push(Box::new(sink));
     }
     Ok(sinks)
