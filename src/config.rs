@@ -7,6 +7,8 @@
 //! [control]         # gains, IBVS variant, clamp, arrival (control::ControlConfig)
 //! [pipeline]        # worker threads, channel capacity (config::PipelineSettings)
 //! [render]          # look of rendered frames, simulate --render only (sim::render::RenderConfig)
+//! [recording]       # topics, rig_from_robot, colours of a ROS 2 bag without the project's
+//!                   # metadata (recording::RecordingOptions; `process` flags override it)
 //! ```
 
 use std::path::Path;
@@ -15,6 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::calibration::CalibrationConfig;
 use crate::control::ControlConfig;
+use crate::recording::RecordingOptions;
 use crate::sim::render::RenderConfig;
 use crate::vision::VisionConfig;
 
@@ -33,6 +36,10 @@ pub struct AppConfig {
     /// How rendered frames look (`simulate --render`); when absent, the scenario's own.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub render: Option<RenderConfig>,
+    /// How to read a ROS 2 bag without the project's metadata (topics, hand-eye rotation,
+    /// marker colours); unused for a recording with its own.
+    #[serde(skip_serializing_if = "RecordingOptions::is_empty")]
+    pub recording: RecordingOptions,
 }
 
 /// Threads and channels of the pipeline.
@@ -69,6 +76,8 @@ pub struct StageConfigs {
     pub control: ControlConfig,
     /// Threads and channels.
     pub pipeline: PipelineSettings,
+    /// How the recording is opened when it is a ROS 2 bag without the project's metadata.
+    pub recording: RecordingOptions,
 }
 
 /// A configuration file that could not be used.
@@ -100,6 +109,7 @@ impl AppConfig {
             calibration: self.calibration.clone(),
             control: self.control.clone(),
             pipeline: self.pipeline.clone(),
+            recording: self.recording.clone(),
         }
     }
 
@@ -195,6 +205,7 @@ impl AppConfig {
         validate_control(&self.control)?;
         validate_calibration(&self.calibration)?;
         validate_vision(&self.vision)?;
+        self.recording.validate()?;
         let p = &self.pipeline;
         Domain::table("pipeline")
             .count("decode_workers", p.decode_workers, 1, 64)

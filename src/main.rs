@@ -1,5 +1,7 @@
 //! The `stereoservo` command line. All logic lives in the library.
 
+mod process_args;
+
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -19,7 +21,7 @@ use stereoservo::sim::closed_loop::{RecordTo, RenderScenario, RenderedRunOptions
 use stereoservo::sim::point::{Scenario, SimConfig, simulate};
 use stereoservo::vision::VisionConfig;
 
-const PROCESS_EXAMPLE: &str = "Example:\n  stereoservo process fixtures/paper --summary out/summary.json\n  stereoservo process run.mcap --config cfg.toml --realtime";
+const PROCESS_EXAMPLE: &str = "Example:\n  stereoservo process fixtures/paper --summary out/summary.json\n  stereoservo process run.mcap --config cfg.toml --realtime\n  stereoservo process fixtures/ros2-bag --rig-from-robot 0,-1,0,0,0,-1,1,0,0";
 
 #[derive(Parser)]
 #[command(
@@ -34,27 +36,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Process a recorded approach run (a recording folder or an .mcap file).
+    /// Process a recorded approach run (a recording folder, an .mcap file or a rosbag2 folder).
     #[command(after_help = PROCESS_EXAMPLE)]
-    Process {
-        /// The recording: a folder (recording.json, frames.csv, left/, right/) or an .mcap file.
-        recording: PathBuf,
-        /// Write the summary JSON here.
-        #[arg(long)]
-        summary: Option<PathBuf>,
-        /// Configuration file (TOML: [vision], [calibration], [control], [pipeline]).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Replay at the recording's frame rate instead of as fast as possible.
-        #[arg(long)]
-        realtime: bool,
-        /// Save every intermediate as a Rerun recording (.rrd) here.
-        #[arg(long)]
-        rrd: Option<PathBuf>,
-        /// Save every intermediate as ROS 2 messages in an MCAP file here.
-        #[arg(long)]
-        mcap: Option<PathBuf>,
-    },
+    Process(process_args::ProcessArgs),
     /// Run one closed-loop approach in simulation.
     #[command(
         after_help = "Examples:\n  stereoservo simulate --controller mixed --noise-px 1.0 --seed 7\n  stereoservo simulate --render --scenario distortion --record out/run"
@@ -243,20 +227,7 @@ fn write_summary(summary: &stereoservo::summary::Summary, path: Option<&Path>) -
 
 fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
-        Command::Process {
-            recording,
-            summary,
-            config,
-            realtime,
-            rrd,
-            mcap,
-        } => process(
-            &recording,
-            summary.as_deref(),
-            config.as_deref(),
-            realtime,
-            Logs { rrd, mcap },
-        ),
+        Command::Process(args) => process(args),
         Command::Simulate {
             controller,
             noise_px,
@@ -348,14 +319,18 @@ struct Logs {
     mcap: Option<PathBuf>,
 }
 
-fn process(
-    recording: &Path,
-    summary: Option<&Path>,
-    config: Option<&Path>,
-    realtime: bool,
-    logs: Logs,
-) -> Result<(), Failure> {
-    let config = load_config(config)?;
+fn process(args: process_args::ProcessArgs) -> Result<(), Failure> {
+    let config = load_config(args.config.as_deref())?;
+    let (recording, summary, realtime) = (args.recording.as_path(), args.summary.as_deref(), args.realtime);
+    let logs = Logs {
+        rrd: args.rrd.clone(),
+        mcap: args.mcap.clone(),
+    };
+    // The command line over the [recording] table, field by field.
+    let bag = config.recording.overridden_by(&args.bag.options());
+    bag.validate().map_err(|e| usage(anyhow::anyhow!(e)))?;
+    let mut stages = config.stages();
+    stages.recording = bag.clone();
     let exit_code = |e: ProcessError| match e {
         ProcessError::Recording(_) | ProcessError::Markers { .. } => usage(e.into()),
         ProcessError::Pipeline(e) => internal(e.into()),
@@ -365,7 +340,7 @@ fn process(
     // unreadable recording is reported by the run below.
     let wants_log = logs.rrd.is_some() || logs.mcap.is_some();
     let opened = wants_log
-        .then(|| stereoservo::recording::open_recording(recording).ok())
+        .then(|| stereoservo::recording::open_recording_with(recording, &bag).ok())
         .flatten();
     let target_truth = opened
         .as_ref()
@@ -375,8 +350,7 @@ fn process(
         None => config.vision.clone(),
     };
     let sinks = log_sinks(&logs, &vision, target_truth)?;
-    let report =
-        process_recording(recording, config.stages(), realtime, sinks, progress_bar(None)).map_err(exit_code)?;
+    let report = process_recording(recording, stages, realtime, sinks, progress_bar(None)).map_err(exit_code)?;
     let s = &report.summary;
     for n in &report.notes {
         eprintln!("note: {n}");

@@ -496,7 +496,7 @@ pub fn process_recording(
 ) -> Result<RunReport, ProcessError> {
     use crate::recording::RecordingSource;
     let mut stages = stages;
-    let recording = crate::recording::open_recording(path)?;
+    let recording = crate::recording::open_recording_with(path, &stages.recording)?;
     stages.vision = vision_for_recording(&stages.vision, &recording)?;
     let meta = recording.meta().clone();
     let clock: Box<dyn Clock> = match realtime.then(|| RealTime::new(meta.fps)).flatten() {

@@ -54,6 +54,9 @@ pub struct RecordingMeta {
     pub rig_from_robot: Matrix3<f64>,
     /// Marker colours.
     pub markers: Markers,
+    /// Wall-clock time of t_s = 0, ns since the Unix epoch, when known (an MCAP recording:
+    /// the stamp of its first paired frame; `t0_unix_ns` in recording.json, optional).
+    pub t0_unix_ns: Option<i64>,
 }
 
 impl RecordingMeta {
@@ -65,6 +68,7 @@ impl RecordingMeta {
             image_height,
             rig_from_robot: Matrix3::identity(),
             markers: Markers::default(),
+            t0_unix_ns: None,
         }
     }
 
@@ -138,6 +142,7 @@ impl RecordingMeta {
                 .map(|m| Matrix3::from_fn(|i, j| m[i][j]))
                 .unwrap_or_else(Matrix3::identity),
             markers: raw.markers.unwrap_or_default(),
+            t0_unix_ns: raw.t0_unix_ns,
         };
         meta.validate(path)?;
         Ok(meta)
@@ -153,6 +158,7 @@ impl RecordingMeta {
             image_height: self.image_height,
             rig_from_robot: Some(std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)]))),
             markers: Some(self.markers.clone()),
+            t0_unix_ns: self.t0_unix_ns,
         };
         // Plain numbers and strings always serialise.
         serde_json::to_string_pretty(&raw).unwrap_or_default()
@@ -170,6 +176,8 @@ struct RawMetaJson {
     rig_from_robot: Option<[[f64; 3]; 3]>,
     #[serde(default)]
     markers: Option<Markers>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    t0_unix_ns: Option<i64>,
 }
 
 /// An image path as written in `frames.csv`, relative to the recording directory.

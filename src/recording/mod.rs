@@ -51,6 +51,7 @@ mod directory;
 mod error;
 pub(crate) mod mcap;
 mod meta;
+mod options;
 pub(crate) mod ros2;
 mod truth;
 mod writer;
@@ -65,6 +66,7 @@ pub use directory::{DirectoryWriter, read_frames_csv};
 pub use error::RecordingError;
 pub use mcap::{METADATA_NAME, McapWriteOptions, McapWriter, ROBOT_TOPIC, TRUTH_ATTACHMENT};
 pub use meta::{FORMAT_V1, FRAME_RATE_HZ, FrameEntry, FrameRow, ImageRef, Markers, RecordingMeta};
+pub use options::RecordingOptions;
 pub use truth::{Truth, TruthFrame, TruthRig};
 pub use writer::{EncodedFrame, FrameWriter, create_writer};
 
@@ -101,8 +103,13 @@ pub enum RecordingEvent {
 pub enum RecordingForm {
     /// A directory with recording.json and frames.csv.
     Directory,
-    /// One MCAP file.
+    /// One MCAP file with the project's `stereo-recording` metadata record (or a rosbag2
+    /// folder of such files).
     Mcap,
+    /// An ordinary ROS 2 bag — an `.mcap` file or a rosbag2 folder (`metadata.yaml` and
+    /// its MCAP files) — without that record: topics, hand-eye rotation and marker
+    /// colours from the [`RecordingOptions`], image size and frame rate from the messages.
+    Bag,
 }
 
 /// A source of stereo frames the pipeline iterates.
@@ -126,8 +133,9 @@ pub struct Recording {
     form: RecordingForm,
     meta: RecordingMeta,
     truth: Option<Truth>,
-    /// Said before the first frame (how the rotation was orthonormalised at load).
-    load_note: Option<String>,
+    /// Said before the first frame (how the rotation was orthonormalised at load, options
+    /// not used), in order.
+    load_notes: std::vec::IntoIter<String>,
     inner: Inner,
 }
 
@@ -147,12 +155,16 @@ impl Recording {
         self.meta.limits()
     }
 
-    /// Where its metadata was read, for messages: `<dir>/recording.json`, or
-    /// `<file.mcap>: metadata "stereo-recording"`.
+    /// Where its metadata was read, for messages: `<dir>/recording.json`,
+    /// `<file.mcap>: metadata "stereo-recording"`, or for a bag the options.
     pub fn meta_origin(&self) -> String {
         match self.form {
             RecordingForm::Directory => self.path.join("recording.json").display().to_string(),
             RecordingForm::Mcap => format!("{}: metadata \"{METADATA_NAME}\"", self.path.display()),
+            RecordingForm::Bag => format!(
+                "{} (a ROS 2 bag: --target-colour / --end-effector-colour or [recording])",
+                self.path.display()
+            ),
         }
     }
 }
@@ -161,7 +173,7 @@ impl Iterator for Recording {
     type Item = RecordingEvent;
 
     fn next(&mut self) -> Option<RecordingEvent> {
-        if let Some(note) = self.load_note.take() {
+        if let Some(note) = self.load_notes.next() {
             return Some(RecordingEvent::Note(note));
         }
         match &mut self.inner {
@@ -188,7 +200,10 @@ impl RecordingSource for Recording {
     }
 }
 
-/// Opens a recording: a directory is the directory form, a `.mcap` file the MCAP form.
+/// Opens a recording: a directory with `recording.json` is the directory form, a
+/// directory with `metadata.yaml` a rosbag2 bag, a `.mcap` file the MCAP form (or, without
+/// the project's metadata record, a ROS 2 bag read with the default options: topics
+/// picked by name and type). [`open_recording_with`] gives the options.
 ///
 /// ```
 /// use stereoservo::recording::{RecordingEvent, RecordingSource, open_recording};
@@ -199,34 +214,58 @@ impl RecordingSource for Recording {
 /// assert!(frames > 0);
 /// ```
 pub fn open_recording(path: &Path) -> Result<Recording, RecordingError> {
+    open_recording_with(path, &RecordingOptions::default())
+}
+
+/// Opens a recording as [`open_recording`] does; a ROS 2 bag without the project's
+/// metadata is read with `opts` (topics, hand-eye rotation, marker colours). A recording
+/// with its own metadata keeps it: `opts` are not used, and a note says so when any is
+/// set.
+pub fn open_recording_with(path: &Path, opts: &RecordingOptions) -> Result<Recording, RecordingError> {
     let md = std::fs::metadata(path).map_err(|e| RecordingError::io("cannot open", path, e))?;
-    let (form, mut meta, truth, inner) = if md.is_dir() {
+    let is_dir_form = md.is_dir() && (path.join("recording.json").exists() || !mcap::is_bag_dir(path));
+    let (form, mut meta, truth, inner) = if is_dir_form {
+        if !path.join("recording.json").exists() {
+            return Err(RecordingError::invalid(
+                path,
+                "not a recording: no recording.json (the folder form) and no metadata.yaml (a ROS 2 bag)",
+            ));
+        }
         let (meta, truth, frames) = directory::open(path)?;
         (RecordingForm::Directory, meta, truth, Inner::Dir(frames))
-    } else if is_mcap_path(path) {
-        let (meta, truth, frames) = mcap::open(path)?;
-        (RecordingForm::Mcap, meta, truth, Inner::Mcap(Box::new(frames)))
+    } else if md.is_dir() || is_mcap_path(path) {
+        let (meta, truth, frames, own_meta) = mcap::open(path, opts)?;
+        let form = if own_meta { RecordingForm::Mcap } else { RecordingForm::Bag };
+        (form, meta, truth, Inner::Mcap(Box::new(frames)))
     } else {
         return Err(RecordingError::invalid(
             path,
             "not a recording: expected a directory or a .mcap file",
         ));
     };
+    let mut load_notes = Vec::new();
+    if form != RecordingForm::Bag && !opts.is_empty() {
+        load_notes.push(format!(
+            "{}: the recording has its own metadata; --{} (or [recording]) not used",
+            path.display(),
+            opts.set_names().join(", --")
+        ));
+    }
     // The hand-eye rotation only has to be orthonormal to 1e-3 to load; what the
     // controller and the calibration use is the nearest rotation.
     let moved = meta.orthonormalise();
-    let load_note = (moved > 0.0).then(|| {
-        format!(
+    if moved > 0.0 {
+        load_notes.push(format!(
             "{}: rig_from_robot orthonormalised to the nearest rotation (largest element change {moved:.1e})",
             path.display()
-        )
-    });
+        ));
+    }
     Ok(Recording {
         path: path.to_path_buf(),
         form,
         meta,
         truth,
-        load_note,
+        load_notes: load_notes.into_iter(),
         inner,
     })
 }

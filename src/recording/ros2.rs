@@ -148,6 +148,54 @@ pub(crate) struct PointStamped {
     pub point: Point,
 }
 
+/// `geometry_msgs/msg/Quaternion`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize)]
+#[allow(dead_code)]
+pub(crate) struct Quaternion {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub w: f64,
+}
+
+/// `geometry_msgs/msg/Pose`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize)]
+#[allow(dead_code)]
+pub(crate) struct Pose {
+    pub position: Point,
+    pub orientation: Quaternion,
+}
+
+/// `geometry_msgs/msg/PoseStamped` (only its position is used).
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+pub(crate) struct PoseStamped {
+    pub header: Header,
+    pub pose: Pose,
+}
+
+/// `geometry_msgs/msg/Transform`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize)]
+#[allow(dead_code)]
+pub(crate) struct Transform {
+    pub translation: Vector3,
+    pub rotation: Quaternion,
+}
+
+/// `geometry_msgs/msg/TransformStamped`: the pose of `child_frame_id` in
+/// `header.frame_id` (only its translation is used).
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+pub(crate) struct TransformStamped {
+    pub header: Header,
+    pub child_frame_id: String,
+    pub transform: Transform,
+}
+
+/// `tf2_msgs/msg/TFMessage` (`/tf`).
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+pub(crate) struct TfMessage {
+    pub transforms: Vec<TransformStamped>,
+}
+
 /// `geometry_msgs/msg/Vector3`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub(crate) struct Vector3 {

@@ -59,6 +59,7 @@ pub(super) fn meta_from_map(map: &BTreeMap<String, String>, path: &Path) -> Resu
         image_height: dim("image_height")?,
         rig_from_robot,
         markers,
+        t0_unix_ns: None,
     };
     meta.validate(path)?;
     Ok(meta)

@@ -13,15 +13,19 @@
 //! message before the damage is an error. The truth of a synthetic recording travels as an
 //! MCAP attachment named `truth.json`.
 
+mod bag;
 mod channels;
 mod chunk;
+mod index;
 mod meta;
 mod pairing;
 mod read;
 mod scan;
+mod select;
 mod write;
 
 pub(crate) use channels::{ChannelRegistry, SchemaDef, ros2_schema};
+pub(crate) use bag::is_bag_dir;
 pub(crate) use read::{McapFrames, open};
 pub use write::{McapWriteOptions, McapWriter};
 

@@ -1,19 +1,20 @@
 //! Reading the MCAP form: an index pass at open (stamps, robot readings, small records),
 //! then the images read in a second pass as the frames are yielded.
 
-use std::collections::{HashMap, HashSet};
 use std::fs::File;
 use std::io::{Read, Seek};
 use std::path::Path;
 
-use mcap::records::Record;
 use nalgebra::Vector3;
 
+use super::METADATA_NAME;
+use super::index::IndexPass;
 use super::meta::meta_from_map;
 use super::pairing::{ImgRec, pair};
-use super::scan::{Loc, MessageFetcher, Scanner};
-use super::{METADATA_NAME, ROBOT_TOPIC, TRUTH_ATTACHMENT};
-use crate::recording::ros2::{self, CompressedHead, CompressedImage, Image, ImageHead, PointStamped};
+use super::scan::{MessageFetcher, Scanner};
+use super::select;
+use crate::recording::options::RecordingOptions;
+use crate::recording::ros2::{self, CompressedImage, Image};
 use crate::recording::{
     CompressedFormat, EncodedImage, FrameIssue, RawPair, RecordingError, RecordingEvent, RecordingMeta, Truth,
 };
@@ -222,191 +223,6 @@ fn to_encoded(side: Side, m: ImgMsg, t_s: f64) -> Result<EncodedImage, FrameIssu
     }
 }
 
-struct ChannelInfo {
-    topic: std::sync::Arc<str>,
-    schema: String,
-    encoding: String,
-}
-
-#[derive(Clone, Copy, PartialEq)]
-enum Role {
-    Image(Side),
-    Robot,
-}
-
-fn role_of(topic: &str) -> Option<Role> {
-    match topic {
-        ROBOT_TOPIC => Some(Role::Robot),
-        _ => Side::BOTH
-            .into_iter()
-            .find(|&side| topic == super::image_topic(side, false) || topic == super::image_topic(side, true))
-            .map(Role::Image),
-    }
-}
-
-/// What the index pass gathers.
-struct IndexPass<'a> {
-    path: &'a Path,
-    schemas: HashMap<u16, String>,
-    channels: HashMap<u16, ChannelInfo>,
-    meta_map: Option<std::collections::BTreeMap<String, String>>,
-    truth: Option<Truth>,
-    images: [Vec<ImgRec>; 2],
-    robots: Vec<(i64, Vector3<f64>)>,
-    notes: Vec<String>,
-    noted_channels: HashSet<u16>,
-    messages: usize,
-    last_log_ns: Option<u64>,
-    data_end: bool,
-}
-
-impl<'a> IndexPass<'a> {
-    fn new(path: &'a Path) -> Self {
-        Self {
-            path,
-            schemas: HashMap::new(),
-            channels: HashMap::new(),
-            meta_map: None,
-            truth: None,
-            images: [Vec::new(), Vec::new()],
-            robots: Vec::new(),
-            notes: Vec::new(),
-            noted_channels: HashSet::new(),
-            messages: 0,
-            last_log_ns: None,
-            data_end: false,
-        }
-    }
-
-    fn record(&mut self, record: Record<'_>, loc: Loc) -> Result<(), RecordingError> {
-        match record {
-            Record::Schema { header, .. } => {
-                self.schemas.insert(header.id, header.name);
-            }
-            Record::Channel(c) => {
-                let schema = self.schemas.get(&c.schema_id).cloned().unwrap_or_default();
-                let info = ChannelInfo {
-                    topic: c.topic.into(),
-                    schema,
-                    encoding: c.message_encoding,
-                };
-                self.channels.insert(c.id, info);
-            }
-            Record::Metadata(m) if m.name == METADATA_NAME => self.meta_map = Some(m.metadata),
-            Record::Attachment { header, data, .. } if header.name == TRUTH_ATTACHMENT => {
-                // The estimator never needs the truth: one that does not read is reported
-                // and the recording is processed without it.
-                let text = String::from_utf8_lossy(&data);
-                match Truth::from_json(&text, &self.path.join(TRUTH_ATTACHMENT)) {
-                    Ok(t) => self.truth = Some(t),
-                    Err(e) => self.notes.push(format!("{e}; processed without ground truth")),
-                }
-            }
-            Record::DataEnd(_) => self.data_end = true,
-            Record::Message { header, data } => self.message(header.channel_id, header.log_time, &data, loc),
-            _ => {}
-        }
-        Ok(())
-    }
-
-    fn message(&mut self, channel_id: u16, log_time: u64, data: &[u8], loc: Loc) {
-        self.messages += 1;
-        self.last_log_ns = Some(log_time);
-        let Some(ch) = self.channels.get(&channel_id) else {
-            return;
-        };
-        let Some(role) = role_of(&ch.topic) else { return };
-        if !ch.encoding.eq_ignore_ascii_case("cdr") {
-            if self.noted_channels.insert(channel_id) {
-                self.notes.push(format!(
-                    "{}: topic {} has message encoding \"{}\", not cdr; its messages are left out",
-                    self.path.display(),
-                    ch.topic,
-                    ch.encoding
-                ));
-            }
-            return;
-        }
-        let log_ns = i64::try_from(log_time).unwrap_or(i64::MAX);
-        match role {
-            Role::Robot => self.robot(data, log_ns),
-            Role::Image(side) => {
-                let compressed = if ch.schema.is_empty() {
-                    ch.topic.ends_with("/compressed")
-                } else {
-                    ch.schema.contains("CompressedImage")
-                };
-                let head = if compressed {
-                    ros2::decode::<CompressedHead>(data).map(|m| m.header)
-                } else {
-                    ros2::decode::<ImageHead>(data).map(|m| m.header)
-                };
-                let (stamp_ns, bad) = match head {
-                    Ok(h) => (h.stamp.ns(), None),
-                    Err(e) => (log_ns, Some(e)),
-                };
-                let topic = ch.topic.clone();
-                self.images[side as usize].push(ImgRec {
-                    loc,
-                    stamp_ns,
-                    topic,
-                    compressed,
-                    bad,
-                });
-            }
-        }
-    }
-
-    fn robot(&mut self, data: &[u8], log_ns: i64) {
-        match ros2::decode::<PointStamped>(data) {
-            Ok(p) => {
-                let v = Vector3::new(p.point.x, p.point.y, p.point.z) * 1000.0;
-                if v.iter().all(|x| x.is_finite()) {
-                    self.robots.push((p.header.stamp.ns(), v));
-                } else {
-                    self.notes.push(format!(
-                        "{ROBOT_TOPIC} at stamp {:.3} s: position is not finite, left out",
-                        p.header.stamp.ns() as f64 / 1e9
-                    ));
-                }
-            }
-            Err(e) => self.notes.push(format!(
-                "{ROBOT_TOPIC} message logged at {:.3} s: {e}; left out",
-                log_ns as f64 / 1e9
-            )),
-        }
-    }
-
-    /// Where the file was cut, if it was, given the read error that stopped the pass.
-    fn cut(&mut self, error: Option<String>, file_len: u64) -> Option<String> {
-        let messages = self.messages;
-        match error {
-            Some(e) => {
-                let where_ = match self.last_log_ns {
-                    Some(t) => format!("after {messages} messages (last logged at {:.3} s)", t as f64 / 1e9),
-                    None => format!("after {messages} messages"),
-                };
-                let msg = format!(
-                    "{} ({file_len} bytes): file cut or damaged {where_}: {e}",
-                    self.path.display()
-                );
-                if self.data_end {
-                    self.notes
-                        .push(format!("{msg} (in the summary section; all messages were read)"));
-                    None
-                } else {
-                    Some(msg)
-                }
-            }
-            None if !self.data_end => Some(format!(
-                "{}: file ends without its data-end record after {messages} messages (cut short?)",
-                self.path.display()
-            )),
-            None => None,
-        }
-    }
-}
-
 /// Opens the file and checks that it starts with the MCAP magic.
 fn open_mcap_file(path: &Path) -> Result<(File, u64), RecordingError> {
     let mut file = File::open(path).map_err(|e| RecordingError::io("cannot read", path, e))?;
@@ -449,22 +265,50 @@ fn plan(paired: Vec<super::pairing::Paired>) -> Vec<PlannedFrame> {
         .collect()
 }
 
-/// Opens an MCAP recording: metadata, truth attachment, and the paired frames.
+/// Opens an MCAP recording — one `.mcap` file, or the files of a rosbag2 folder in the
+/// order its `metadata.yaml` lists them — with its metadata, truth attachment and the
+/// paired frames. A recording with the `stereo-recording` metadata record is read as the
+/// project wrote it; one without it is an ordinary ROS 2 bag, read with `opts`
+/// ([`super::select`]). The bool says which (true: its own metadata).
 ///
-/// Reads the file once through, keeping only stamps, robot readings and the small
+/// Reads the files once through, keeping only stamps, robot readings and the small
 /// records; the images are read in a second pass while iterating.
-pub(crate) fn open(path: &Path) -> Result<(RecordingMeta, Option<Truth>, McapFrames), RecordingError> {
-    let (file, file_len) = open_mcap_file(path)?;
-    let mut scanner = Scanner::start(file, file_len).map_err(|e| RecordingError::invalid(path, e))?;
-    let mut pass = IndexPass::new(path);
-    let error = loop {
-        match scanner.next_with(|record, loc| pass.record(record, loc)) {
-            None => break None,
-            Some(Ok(r)) => r?,
-            Some(Err(e)) => break Some(e),
-        }
+pub(crate) fn open(
+    path: &Path,
+    opts: &RecordingOptions,
+) -> Result<(RecordingMeta, Option<Truth>, McapFrames, bool), RecordingError> {
+    let files = if path.is_dir() {
+        super::bag::bag_files(path)?
+    } else {
+        vec![path.to_path_buf()]
     };
-    let truncated = pass.cut(error, file_len);
+    let tf_pair = opts.tf_parent.clone().zip(opts.tf_child.clone());
+    let mut pass = IndexPass::new(path, tf_pair);
+    let mut lens = Vec::with_capacity(files.len());
+    let mut truncated = None;
+    for (k, file_path) in files.iter().enumerate() {
+        let (file, file_len) = open_mcap_file(file_path)?;
+        lens.push((file_path.clone(), file_len));
+        let index = u32::try_from(k).map_err(|_| RecordingError::invalid(path, "more than 2³² files"))?;
+        let mut scanner =
+            Scanner::start(file, file_len, index).map_err(|e| RecordingError::invalid(file_path, e))?;
+        pass.start_file(file_path, index);
+        let error = loop {
+            match scanner.next_with(|record, loc| pass.record(record, loc)) {
+                None => break None,
+                Some(Ok(r)) => r?,
+                Some(Err(e)) => break Some(e),
+            }
+        };
+        match pass.cut(error, file_len) {
+            // A file of a bag cut before the last: its messages before the cut and the
+            // later files are read; the cut is said in a note.
+            Some(cut) if k + 1 < files.len() => pass
+                .notes
+                .push((None, format!("{cut}; the bag's later files are read on"))),
+            cut => truncated = cut,
+        }
+    }
     let unreadable = |what: &str| match &truncated {
         // The damage came before anything usable: the file is not a readable recording.
         Some(cut) => RecordingError::invalid(
@@ -473,24 +317,68 @@ pub(crate) fn open(path: &Path) -> Result<(RecordingMeta, Option<Truth>, McapFra
         ),
         None => RecordingError::invalid(path, what.to_string()),
     };
-    let meta_map = pass
-        .meta_map
-        .take()
-        .ok_or_else(|| unreadable(&format!("no \"{METADATA_NAME}\" metadata record")))?;
-    let meta = meta_from_map(&meta_map, path)?;
-    let [lefts, rights] = std::mem::take(&mut pass.images);
+    let own_meta = pass.meta_map.is_some();
+    let chosen = match &pass.meta_map {
+        Some(_) => select::project_topics(&pass.topics),
+        None => select::bag_topics(&pass.topics, opts)
+            .map_err(|e| unreadable(&format!("no \"{METADATA_NAME}\" metadata record, read as a ROS 2 bag: {e}")))?,
+    };
+    let take_images = |pass: &mut IndexPass<'_>, ks: &[usize]| {
+        let mut all: Vec<ImgRec> = ks
+            .iter()
+            .flat_map(|&k| std::mem::take(&mut pass.topics[k].images))
+            .collect();
+        // In the order they were read (two topics of one side merge as one).
+        all.sort_by_key(|r| (r.loc.file, r.loc.message));
+        all
+    };
+    let mut lefts = take_images(&mut pass, &chosen.left);
+    let rights = take_images(&mut pass, &chosen.right);
     if truncated.is_some() && lefts.is_empty() && rights.is_empty() {
         return Err(unreadable("no image message before the damage"));
     }
-    let paired = pair(lefts, rights, std::mem::take(&mut pass.robots), meta.fps);
+    let robots = chosen
+        .robot
+        .map(|k| std::mem::take(&mut pass.topics[k].poses))
+        .unwrap_or_default();
+    let mut fetcher = MessageFetcher::new(lens);
+    let mut notes: Vec<String> = Vec::new();
+    let meta = match &pass.meta_map {
+        Some(map) => meta_from_map(map, path)?,
+        None => {
+            lefts.sort_by_key(|m| m.stamp_ns);
+            let (fps, median_ns) = select::fps_from_stamps(&lefts);
+            let firsts: Vec<&ImgRec> = lefts.iter().chain(rights.iter()).collect();
+            let size = select::image_size(&mut fetcher, &firsts).map_err(|e| unreadable(&e))?;
+            let meta = select::bag_meta(size, fps, opts);
+            meta.validate(path).map_err(|e| unreadable(&format!("read as a ROS 2 bag: {e}")))?;
+            notes.push(format!(
+                "{}: {}",
+                path.display(),
+                select::describe(&pass.topics, &chosen, &meta, median_ns)
+            ));
+            meta
+        }
+    };
+    notes.extend(
+        std::mem::take(&mut pass.notes)
+            .into_iter()
+            .filter(|(topic, _)| topic.is_none_or(|k| chosen.uses(k)))
+            .map(|(_, text)| text),
+    );
+    let paired = pair(lefts, rights, robots, meta.fps);
     let first_ns = paired.first().map_or(0, |f| f.stamp_ns);
+    let meta = RecordingMeta {
+        t0_unix_ns: paired.first().map(|f| f.stamp_ns),
+        ..meta
+    };
     let frames = McapFrames {
-        notes: std::mem::take(&mut pass.notes).into_iter(),
+        notes: notes.into_iter(),
         frames: plan(paired),
         next: 0,
-        fetcher: MessageFetcher::new(path, file_len),
+        fetcher,
         first_ns,
         truncated,
     };
-    Ok((meta, pass.truth, frames))
+    Ok((meta, pass.truth, frames, own_meta))
 }

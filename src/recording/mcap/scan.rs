@@ -25,6 +25,8 @@ pub(crate) const MAX_RECORD_BYTES: usize = 64 << 20;
 /// Where a record sits in the file.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) struct Loc {
+    /// Which file of the recording (a rosbag2 folder has several, in order), from 0.
+    pub(crate) file: u32,
     /// Byte offset of the top-level record (a chunk, or the message itself) that holds it.
     pub(crate) record_offset: u64,
     /// Index, among all message records of the file in file order, of the first message
@@ -48,6 +50,8 @@ struct Tally {
     /// decompression bomb, not data.
     records: u64,
     file_len: u64,
+    /// Which file of the recording this is.
+    file: u32,
 }
 
 impl Tally {
@@ -62,6 +66,7 @@ impl Tally {
             ));
         }
         let loc = Loc {
+            file: self.file,
             record_offset: self.record_start,
             first_message: self.first_message,
             message: self.messages,
@@ -90,15 +95,21 @@ pub(crate) struct Scanner {
 }
 
 impl Scanner {
-    /// A scanner at the first record of the file (just after the magic), whose first
-    /// message is message 0.
-    pub(crate) fn start(file: File, file_len: u64) -> Result<Self, String> {
-        Self::at(file, file_len, mcap::MAGIC.len() as u64, 0)
+    /// A scanner at the first record of file number `file_index` of the recording (just
+    /// after the magic), whose first message is message 0.
+    pub(crate) fn start(file: File, file_len: u64, file_index: u32) -> Result<Self, String> {
+        Self::at(file, file_len, file_index, mcap::MAGIC.len() as u64, 0)
     }
 
-    /// A scanner at the top-level record at `offset`, whose first message has index
-    /// `first_message`.
-    pub(crate) fn at(mut file: File, file_len: u64, offset: u64, first_message: usize) -> Result<Self, String> {
+    /// A scanner at the top-level record at `offset` of file number `file_index`, whose
+    /// first message has index `first_message`.
+    pub(crate) fn at(
+        mut file: File,
+        file_len: u64,
+        file_index: u32,
+        offset: u64,
+        first_message: usize,
+    ) -> Result<Self, String> {
         file.seek(SeekFrom::Start(offset))
             .map_err(|e| format!("cannot seek to byte {offset}: {e}"))?;
         // Chunks come out whole and are decompressed here, with their sizes bounded.
@@ -119,10 +130,16 @@ impl Scanner {
                 first_message,
                 records: 0,
                 file_len,
+                file: file_index,
             },
             after_footer: false,
             chunk: None,
         })
+    }
+
+    /// Which file of the recording it reads.
+    pub(crate) fn file_index(&self) -> u32 {
+        self.tally.file
     }
 
     /// Index the next message handed out will have.
@@ -267,11 +284,12 @@ const MAX_CURSORS: usize = 3;
 /// How far a cursor reads on (skipping what it passes) rather than seeking afresh.
 const SKIP_BYTES: u64 = 4 << 20;
 
-/// Reads single messages by location, holding nothing but a few open cursors — so memory
-/// does not depend on the length of the file or on the order of its messages.
+/// Reads single messages by location, holding nothing but a few open cursors (in all,
+/// whatever the number of files) — so memory does not depend on the length of the
+/// recording or on the order of its messages.
 pub(crate) struct MessageFetcher {
-    path: std::path::PathBuf,
-    file_len: u64,
+    /// The recording's files and their lengths, in order.
+    files: Vec<(std::path::PathBuf, u64)>,
     /// Open cursors, each with the tick it was last used at.
     cursors: Vec<(Scanner, u64)>,
     tick: u64,
@@ -280,10 +298,10 @@ pub(crate) struct MessageFetcher {
 }
 
 impl MessageFetcher {
-    pub(crate) fn new(path: &std::path::Path, file_len: u64) -> Self {
+    /// A fetcher over the recording's files (each with its length when opened), in order.
+    pub(crate) fn new(files: Vec<(std::path::PathBuf, u64)>) -> Self {
         MessageFetcher {
-            path: path.to_path_buf(),
-            file_len,
+            files,
             cursors: Vec::new(),
             tick: 0,
             opened: 0,
@@ -294,7 +312,8 @@ impl MessageFetcher {
     /// (replacing the least recently used when all are taken).
     fn cursor_for(&mut self, at: Loc) -> Result<usize, String> {
         let reaches = |s: &Scanner| {
-            s.next_message() <= at.message
+            s.file_index() == at.file
+                && s.next_message() <= at.message
                 && s.record_offset() <= at.record_offset
                 && at.record_offset <= s.position().saturating_add(SKIP_BYTES)
         };
@@ -308,8 +327,12 @@ impl MessageFetcher {
         if let Some(k) = best {
             return Ok(k);
         }
-        let file = File::open(&self.path).map_err(|e| format!("cannot open the file again: {e}"))?;
-        let scanner = Scanner::at(file, self.file_len, at.record_offset, at.first_message)?;
+        let (path, file_len) = self
+            .files
+            .get(at.file as usize)
+            .ok_or_else(|| format!("no file number {} in the recording", at.file))?;
+        let file = File::open(path).map_err(|e| format!("cannot open {} again: {e}", path.display()))?;
+        let scanner = Scanner::at(file, *file_len, at.file, at.record_offset, at.first_message)?;
         self.opened += 1;
         if self.cursors.len() < MAX_CURSORS {
             self.cursors.push((scanner, self.tick));

@@ -1,0 +1,176 @@
+//! How to read a recording that does not describe itself: an ordinary ROS 2 bag (an
+//! `.mcap` file or a rosbag2 folder) without the project's `stereo-recording` metadata
+//! record. The `[recording]` table of the configuration, and `process`'s `--left-topic`,
+//! `--right-topic`, `--robot-topic`, `--tf-parent`, `--tf-child`, `--rig-from-robot`,
+//! `--target-colour` and `--end-effector-colour` (the command line overrides the table,
+//! field by field).
+//!
+//! A recording with its own metadata (`recording.json`, or the `stereo-recording` record)
+//! keeps it: these options are not used for it, and saying any of them is reported in a
+//! note.
+
+use nalgebra::Matrix3;
+use serde::{Deserialize, Serialize};
+
+/// The `[recording]` table: topics, hand-eye rotation and marker colours of a bag without
+/// the project's metadata. Every field is optional.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RecordingOptions {
+    /// Topic of the left images (`sensor_msgs/msg/Image` or `CompressedImage`); default:
+    /// the only image topic whose name contains `left`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub left_topic: Option<String>,
+    /// Topic of the right images; default: the only image topic whose name contains
+    /// `right`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub right_topic: Option<String>,
+    /// Topic of the end-effector position (`geometry_msgs/msg/PointStamped`,
+    /// `PoseStamped`, `TransformStamped`, or `tf2_msgs/msg/TFMessage` with `tf_parent` and
+    /// `tf_child`), metres; default: the only such topic.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub robot_topic: Option<String>,
+    /// The parent frame of the robot pose on a `/tf` topic (e.g. `base_link`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tf_parent: Option<String>,
+    /// The child frame of the robot pose on a `/tf` topic (e.g. `tool0`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tf_child: Option<String>,
+    /// Hand-eye rotation v_rig = R · v_robot, row-major (r11, r12, …, r33); default
+    /// identity. Must be a rotation to 1e-3.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rig_from_robot: Option<[f64; 9]>,
+    /// Colour of the target P (default yellow).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub target_colour: Option<String>,
+    /// Colour of the end-effector mark Q (default red).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub end_effector_colour: Option<String>,
+}
+
+impl RecordingOptions {
+    /// No option set.
+    pub fn is_empty(&self) -> bool {
+        *self == RecordingOptions::default()
+    }
+
+    /// These options with every field `over` sets replaced by `over`'s (the command line
+    /// over the configuration table).
+    pub fn overridden_by(&self, over: &RecordingOptions) -> RecordingOptions {
+        let pick = |a: &Option<String>, b: &Option<String>| b.clone().or_else(|| a.clone());
+        RecordingOptions {
+            left_topic: pick(&self.left_topic, &over.left_topic),
+            right_topic: pick(&self.right_topic, &over.right_topic),
+            robot_topic: pick(&self.robot_topic, &over.robot_topic),
+            tf_parent: pick(&self.tf_parent, &over.tf_parent),
+            tf_child: pick(&self.tf_child, &over.tf_child),
+            rig_from_robot: over.rig_from_robot.or(self.rig_from_robot),
+            target_colour: pick(&self.target_colour, &over.target_colour),
+            end_effector_colour: pick(&self.end_effector_colour, &over.end_effector_colour),
+        }
+    }
+
+    /// The hand-eye rotation, when given.
+    pub fn rig_from_robot_matrix(&self) -> Option<Matrix3<f64>> {
+        self.rig_from_robot.map(|v| Matrix3::from_row_slice(&v))
+    }
+
+    /// The names of the options set, as the command line spells them (for the note that a
+    /// recording with its own metadata does not use them).
+    pub fn set_names(&self) -> Vec<&'static str> {
+        let mut out = Vec::new();
+        let mut add = |set: bool, name| {
+            if set {
+                out.push(name);
+            }
+        };
+        add(self.left_topic.is_some(), "left-topic");
+        add(self.right_topic.is_some(), "right-topic");
+        add(self.robot_topic.is_some(), "robot-topic");
+        add(self.tf_parent.is_some(), "tf-parent");
+        add(self.tf_child.is_some(), "tf-child");
+        add(self.rig_from_robot.is_some(), "rig-from-robot");
+        add(self.target_colour.is_some(), "target-colour");
+        add(self.end_effector_colour.is_some(), "end-effector-colour");
+        out
+    }
+
+    /// Checks the values: a hand-eye rotation of nine finite numbers that is a rotation
+    /// (orthonormal, determinant +1, to 1e-3); `tf_parent` and `tf_child` given together;
+    /// no empty topic or frame name. The message names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        if let Some(r) = self.rig_from_robot_matrix() {
+            let ortho = (r.transpose() * r - Matrix3::identity()).abs().max();
+            if !r.iter().all(|x| x.is_finite()) || ortho > 1e-3 || (r.determinant() - 1.0).abs() > 1e-3 {
+                return Err(format!(
+                    "[recording] rig_from_robot (--rig-from-robot) = {:?}: must be a rotation matrix, row-major (orthonormal, determinant +1, to 1e-3)",
+                    self.rig_from_robot.unwrap_or_default()
+                ));
+            }
+        }
+        if self.tf_parent.is_some() != self.tf_child.is_some() {
+            return Err("[recording] tf_parent and tf_child (--tf-parent, --tf-child): give both or neither".into());
+        }
+        let names = [
+            ("left_topic", &self.left_topic),
+            ("right_topic", &self.right_topic),
+            ("robot_topic", &self.robot_topic),
+            ("tf_parent", &self.tf_parent),
+            ("tf_child", &self.tf_child),
+            ("target_colour", &self.target_colour),
+            ("end_effector_colour", &self.end_effector_colour),
+        ];
+        for (key, value) in names {
+            if value.as_deref().is_some_and(|v| v.trim().is_empty()) {
+                return Err(format!("[recording] {key} (--{}) = \"\": must not be empty", key.replace('_', "-")));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_command_line_overrides_the_table_field_by_field() {
+        let table = RecordingOptions {
+            left_topic: Some("/a/left".into()),
+            right_topic: Some("/a/right".into()),
+            rig_from_robot: Some([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]),
+            ..Default::default()
+        };
+        let cli = RecordingOptions {
+            left_topic: Some("/b/left".into()),
+            target_colour: Some("green".into()),
+            ..Default::default()
+        };
+        let o = table.overridden_by(&cli);
+        assert_eq!(o.left_topic.as_deref(), Some("/b/left"));
+        assert_eq!(o.right_topic.as_deref(), Some("/a/right"));
+        assert_eq!(o.target_colour.as_deref(), Some("green"));
+        assert_eq!(o.rig_from_robot, table.rig_from_robot);
+        assert_eq!(o.set_names(), ["left-topic", "right-topic", "rig-from-robot", "target-colour"]);
+    }
+
+    #[test]
+    fn a_matrix_that_is_not_a_rotation_and_half_a_tf_pair_are_refused() {
+        let bad = RecordingOptions {
+            rig_from_robot: Some([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0]),
+            ..Default::default()
+        };
+        assert!(bad.validate().unwrap_err().contains("rig_from_robot"));
+        let half = RecordingOptions {
+            tf_parent: Some("base_link".into()),
+            ..Default::default()
+        };
+        assert!(half.validate().unwrap_err().contains("tf_child"));
+        let rot = RecordingOptions {
+            rig_from_robot: Some([0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0]),
+            ..Default::default()
+        };
+        assert_eq!(rot.validate(), Ok(()));
+        assert!(RecordingOptions::default().is_empty());
+    }
+}
