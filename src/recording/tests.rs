@@ -865,3 +865,32 @@ fn the_mcap_index_costs_a_small_constant_per_frame() {
     eprintln!("{per_frame} bytes per frame planned");
     assert!(per_frame <= 256, "{per_frame} bytes per frame");
 }
+
+#[test]
+fn a_bag_over_two_files_holds_no_image_ahead_and_keeps_few_cursors() {
+    // fixtures/ros2-bag-tf: 6 frames over two MCAP files, frame 3 straddling them.
+    let bag = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/ros2-bag-tf");
+    let opts = RecordingOptions {
+        tf_parent: Some("base_link".into()),
+        tf_child: Some("tool0".into()),
+        ..Default::default()
+    };
+    let rec = open_recording_with(&bag, &opts).unwrap();
+    assert_eq!(rec.form(), RecordingForm::Bag);
+    let Inner::Mcap(mut frames) = rec.inner else {
+        panic!("not mcap")
+    };
+    let mut n = 0;
+    while let Some(ev) = frames.next() {
+        if let RecordingEvent::Frame(p) = ev {
+            n += 1;
+            assert!(p.left.is_ok() && p.right.is_ok(), "frame {n}");
+            let (held, (open, opened)) = frames.held();
+            assert_eq!(held, 0, "frame {n}: images held ahead");
+            // One cursor per file followed in order, and the one that read the first
+            // image's size at open: never more than the fetcher's three.
+            assert!(open <= 3 && opened <= 3, "frame {n}: {open} open, {opened} opened");
+        }
+    }
+    assert_eq!(n, 6);
+}
