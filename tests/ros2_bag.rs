@@ -6,7 +6,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use stereoservo::recording::{Limits, RecordingEvent, RecordingOptions, RecordingSource, decode_image, open_recording_with};
+use stereoservo::recording::{
+    Limits, RecordingEvent, RecordingOptions, RecordingSource, decode_image, open_recording_with,
+};
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_stereoservo"))
@@ -102,16 +104,16 @@ fn a_rosbags_bag_processes_to_the_same_summary_as_its_frames_in_folder_form() {
     // topics are passed over): the same summary.
     let (picked, stderr) = process(&fixture("ros2-bag"), &["--rig-from-robot", PAPER_RIG], tmp.path());
     assert!(
-        stderr.contains("left /cam/left/image_raw/compressed, right /cam/right/image_raw/compressed, robot /arm/tool_pose"),
+        stderr.contains(
+            "left /cam/left/image_raw/compressed, right /cam/right/image_raw/compressed, robot /arm/tool_pose"
+        ),
         "{stderr}"
     );
     assert_eq!(frames(&picked), frames(&got));
 
     // The same from the config's [recording] table, the command line overriding it.
     let cfg = tmp.path().join("bag.toml");
-    let table = format!(
-        "[recording]\nleft_topic = \"/cam/left/camera_info\"\nrig_from_robot = [{PAPER_RIG}]\n"
-    );
+    let table = format!("[recording]\nleft_topic = \"/cam/left/camera_info\"\nrig_from_robot = [{PAPER_RIG}]\n");
     std::fs::write(&cfg, table).unwrap();
     let cfg_arg = cfg.display().to_string();
     let (from_table, _) = process(
@@ -225,12 +227,18 @@ fn an_ambiguous_or_incomplete_bag_is_refused_in_one_line_listing_the_candidates(
     );
     // A topic that is not there, or not an image, is refused naming the image topics.
     let e = refused(&two_lefts, &["--left-topic", "/arm/pose"]);
-    assert!(e.contains("--left-topic /arm/pose: is geometry_msgs/msg/PoseStamped, not an image"), "{e}");
+    assert!(
+        e.contains("--left-topic /arm/pose: is geometry_msgs/msg/PoseStamped, not an image"),
+        "{e}"
+    );
     let e = refused(&two_lefts, &["--left-topic", "/nope"]);
     assert!(e.contains("no such topic") && e.contains("/b/left/image_raw"), "{e}");
 
     let no_robot = tmp.path().join("no-robot.mcap");
-    bag_with(&no_robot, &[("/left", img), ("/right", img), ("/tf", "tf2_msgs/msg/TFMessage")]);
+    bag_with(
+        &no_robot,
+        &[("/left", img), ("/right", img), ("/tf", "tf2_msgs/msg/TFMessage")],
+    );
     let e = refused(&no_robot, &[]);
     assert!(
         e.contains("no robot pose topic") && e.contains("--tf-parent and --tf-child for /tf"),
@@ -239,12 +247,25 @@ fn an_ambiguous_or_incomplete_bag_is_refused_in_one_line_listing_the_candidates(
     let two_robots = tmp.path().join("two-robots.mcap");
     bag_with(
         &two_robots,
-        &[("/left", img), ("/right", img), ("/p1", pose), ("/p2", "geometry_msgs/msg/PointStamped")],
+        &[
+            ("/left", img),
+            ("/right", img),
+            ("/p1", pose),
+            ("/p2", "geometry_msgs/msg/PointStamped"),
+        ],
     );
     let e = refused(&two_robots, &[]);
-    assert!(e.contains("2 robot pose topics (/p1, /p2)") && e.contains("--robot-topic"), "{e}");
+    assert!(
+        e.contains("2 robot pose topics (/p1, /p2)") && e.contains("--robot-topic"),
+        "{e}"
+    );
     // Half a tf pair is refused by the argument parser (exit 2 too).
-    let out = bin().arg("process").arg(&two_robots).args(["--tf-parent", "base_link"]).output().unwrap();
+    let out = bin()
+        .arg("process")
+        .arg(&two_robots)
+        .args(["--tf-parent", "base_link"])
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
 
@@ -290,8 +311,14 @@ fn a_bag_split_over_two_files_with_raw_images_and_tf_reads_as_one() {
         }
     }
     // Without the tf frames, /tf is no robot topic; with a pair it has not, refused.
-    let e = open_recording_with(&bag, &RecordingOptions::default()).err().unwrap().to_string();
-    assert!(e.contains("no robot pose topic") && e.contains("/tf, /tf_static"), "{e}");
+    let e = open_recording_with(&bag, &RecordingOptions::default())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("no robot pose topic") && e.contains("/tf, /tf_static"),
+        "{e}"
+    );
     let other = RecordingOptions {
         tf_parent: Some("base_link".into()),
         tf_child: Some("elbow".into()),
@@ -314,5 +341,8 @@ fn a_bag_folder_whose_file_list_leaves_it_is_refused() {
     )
     .unwrap();
     let e = refused(&bag, &[]);
-    assert!(e.contains("metadata.yaml") && e.contains("leaves the bag folder"), "{e}");
+    assert!(
+        e.contains("metadata.yaml") && e.contains("leaves the bag folder"),
+        "{e}"
+    );
 }

@@ -54,8 +54,8 @@ pub struct RecordingMeta {
     pub rig_from_robot: Matrix3<f64>,
     /// Marker colours.
     pub markers: Markers,
-    /// Wall-clock time of t_s = 0, ns since the Unix epoch, when known (an MCAP recording:
-    /// the stamp of its first paired frame; `t0_unix_ns` in recording.json, optional).
+    /// Wall-clock time of t_s = 0, ns since the Unix epoch, when known (a ROS 2 bag: the
+    /// stamp of its first paired frame; `t0_unix_ns` in recording.json, optional).
     pub t0_unix_ns: Option<i64>,
 }
 

@@ -235,7 +235,11 @@ pub fn open_recording_with(path: &Path, opts: &RecordingOptions) -> Result<Recor
         (RecordingForm::Directory, meta, truth, Inner::Dir(frames))
     } else if md.is_dir() || is_mcap_path(path) {
         let (meta, truth, frames, own_meta) = mcap::open(path, opts)?;
-        let form = if own_meta { RecordingForm::Mcap } else { RecordingForm::Bag };
+        let form = if own_meta {
+            RecordingForm::Mcap
+        } else {
+            RecordingForm::Bag
+        };
         (form, meta, truth, Inner::Mcap(Box::new(frames)))
     } else {
         return Err(RecordingError::invalid(

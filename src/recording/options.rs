@@ -122,7 +122,10 @@ impl RecordingOptions {
         ];
         for (key, value) in names {
             if value.as_deref().is_some_and(|v| v.trim().is_empty()) {
-                return Err(format!("[recording] {key} (--{}) = \"\": must not be empty", key.replace('_', "-")));
+                return Err(format!(
+                    "[recording] {key} (--{}) = \"\": must not be empty",
+                    key.replace('_', "-")
+                ));
             }
         }
         Ok(())
@@ -151,7 +154,10 @@ mod tests {
         assert_eq!(o.right_topic.as_deref(), Some("/a/right"));
         assert_eq!(o.target_colour.as_deref(), Some("green"));
         assert_eq!(o.rig_from_robot, table.rig_from_robot);
-        assert_eq!(o.set_names(), ["left-topic", "right-topic", "rig-from-robot", "target-colour"]);
+        assert_eq!(
+            o.set_names(),
+            ["left-topic", "right-topic", "rig-from-robot", "target-colour"]
+        );
     }
 
     #[test]

@@ -45,10 +45,16 @@ pub(crate) fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, RecordingError> {
             format!("storage_identifier is {storage:?}: only mcap bags are read (convert with `ros2 bag convert`)"),
         ));
     }
-    if let Some(mode) = info.compression_mode.as_deref().filter(|m| m.eq_ignore_ascii_case("file")) {
+    if let Some(mode) = info
+        .compression_mode
+        .as_deref()
+        .filter(|m| m.eq_ignore_ascii_case("file"))
+    {
         return Err(RecordingError::invalid(
             &meta_path,
-            format!("compression_mode is {mode:?}: compressed bag files are not read (decompress with `ros2 bag convert`)"),
+            format!(
+                "compression_mode is {mode:?}: compressed bag files are not read (decompress with `ros2 bag convert`)"
+            ),
         ));
     }
     if info.files.is_empty() {
@@ -64,13 +70,13 @@ pub(crate) fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, RecordingError> {
 /// `rel` resolved inside the (canonical) folder `root`, or why not.
 fn inside(root: &Path, dir: &Path, rel: &str, meta_path: &Path) -> Result<PathBuf, RecordingError> {
     let p = Path::new(rel);
-    let refuse = |why: &str| {
-        RecordingError::invalid(
-            meta_path,
-            format!("relative_file_paths entry {rel:?} {why}: refused"),
-        )
-    };
-    if rel.is_empty() || !p.components().all(|c| matches!(c, Component::Normal(_) | Component::CurDir)) {
+    let refuse =
+        |why: &str| RecordingError::invalid(meta_path, format!("relative_file_paths entry {rel:?} {why}: refused"));
+    if rel.is_empty()
+        || !p
+            .components()
+            .all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
+    {
         return Err(refuse("leaves the bag folder"));
     }
     // rosbag2 writes the paths either bare or prefixed by the folder's own name.
@@ -189,7 +195,8 @@ mod tests {
         assert_eq!(info.files, ["b_0.mcap", "b_1.mcap"]);
         assert_eq!(info.storage.as_deref(), Some("mcap"));
         assert_eq!(info.compression_mode.as_deref(), Some(""));
-        let flow = "rosbag2_bagfile_information:\n  relative_file_paths: [a.mcap, \"b.mcap\"]\n  storage_identifier: mcap\n";
+        let flow =
+            "rosbag2_bagfile_information:\n  relative_file_paths: [a.mcap, \"b.mcap\"]\n  storage_identifier: mcap\n";
         assert_eq!(parse_metadata(flow).unwrap().files, ["a.mcap", "b.mcap"]);
         // ros2 bag's own indentation: the list items indented under the key.
         let ros2 = "rosbag2_bagfile_information:\n  version: 5\n  storage_identifier: mcap\n  relative_file_paths:\n    - rosbag2_2024_0.mcap\n  duration:\n    nanoseconds: 1\n";

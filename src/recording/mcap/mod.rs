@@ -24,8 +24,8 @@ mod scan;
 mod select;
 mod write;
 
-pub(crate) use channels::{ChannelRegistry, SchemaDef, ros2_schema};
 pub(crate) use bag::is_bag_dir;
+pub(crate) use channels::{ChannelRegistry, SchemaDef, ros2_schema};
 pub(crate) use read::{McapFrames, open};
 pub use write::{McapWriteOptions, McapWriter};
 

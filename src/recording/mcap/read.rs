@@ -290,8 +290,7 @@ pub(crate) fn open(
         let (file, file_len) = open_mcap_file(file_path)?;
         lens.push((file_path.clone(), file_len));
         let index = u32::try_from(k).map_err(|_| RecordingError::invalid(path, "more than 2³² files"))?;
-        let mut scanner =
-            Scanner::start(file, file_len, index).map_err(|e| RecordingError::invalid(file_path, e))?;
+        let mut scanner = Scanner::start(file, file_len, index).map_err(|e| RecordingError::invalid(file_path, e))?;
         pass.start_file(file_path, index);
         let error = loop {
             match scanner.next_with(|record, loc| pass.record(record, loc)) {
@@ -320,8 +319,11 @@ pub(crate) fn open(
     let own_meta = pass.meta_map.is_some();
     let chosen = match &pass.meta_map {
         Some(_) => select::project_topics(&pass.topics),
-        None => select::bag_topics(&pass.topics, opts)
-            .map_err(|e| unreadable(&format!("no \"{METADATA_NAME}\" metadata record, read as a ROS 2 bag: {e}")))?,
+        None => select::bag_topics(&pass.topics, opts).map_err(|e| {
+            unreadable(&format!(
+                "no \"{METADATA_NAME}\" metadata record, read as a ROS 2 bag: {e}"
+            ))
+        })?,
     };
     let take_images = |pass: &mut IndexPass<'_>, ks: &[usize]| {
         let mut all: Vec<ImgRec> = ks
@@ -351,7 +353,8 @@ pub(crate) fn open(
             let firsts: Vec<&ImgRec> = lefts.iter().chain(rights.iter()).collect();
             let size = select::image_size(&mut fetcher, &firsts).map_err(|e| unreadable(&e))?;
             let meta = select::bag_meta(size, fps, opts);
-            meta.validate(path).map_err(|e| unreadable(&format!("read as a ROS 2 bag: {e}")))?;
+            meta.validate(path)
+                .map_err(|e| unreadable(&format!("read as a ROS 2 bag: {e}")))?;
             notes.push(format!(
                 "{}: {}",
                 path.display(),
@@ -368,8 +371,11 @@ pub(crate) fn open(
     );
     let paired = pair(lefts, rights, robots, meta.fps);
     let first_ns = paired.first().map_or(0, |f| f.stamp_ns);
+    // A bag's stamps are wall-clock time: the first frame's is t_s = 0. The project's own
+    // files are stamped with t_s from 0 (no wall clock), so they keep `None` (and a
+    // converted folder's recording.json stays as it was).
     let meta = RecordingMeta {
-        t0_unix_ns: paired.first().map(|f| f.stamp_ns),
+        t0_unix_ns: if own_meta { meta.t0_unix_ns } else { paired.first().map(|f| f.stamp_ns) },
         ..meta
     };
     let frames = McapFrames {

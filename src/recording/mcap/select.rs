@@ -74,17 +74,30 @@ fn list(topics: &[TopicData], ks: &[usize]) -> String {
 }
 
 /// The topic `name` if it is of an acceptable kind, or why not.
-fn named(topics: &[TopicData], name: &str, flag: &str, ok: impl Fn(&TopicData) -> bool, what: &str) -> Result<usize, String> {
+fn named(
+    topics: &[TopicData],
+    name: &str,
+    flag: &str,
+    ok: impl Fn(&TopicData) -> bool,
+    what: &str,
+) -> Result<usize, String> {
     let found = topics.iter().position(|t| *t.name == *name);
     match found {
         Some(k) if ok(&topics[k]) => Ok(k),
         Some(k) => Err(format!(
             "--{flag} {name}: is {}, not {what}",
-            if topics[k].schema.is_empty() { "without a schema".to_string() } else { topics[k].schema.clone() }
+            if topics[k].schema.is_empty() {
+                "without a schema".to_string()
+            } else {
+                topics[k].schema.clone()
+            }
         )),
         None => {
             let all: Vec<usize> = (0..topics.len()).filter(|&k| ok(&topics[k])).collect();
-            Err(format!("--{flag} {name}: no such topic ({what} topics: {})", list(topics, &all)))
+            Err(format!(
+                "--{flag} {name}: no such topic ({what} topics: {})",
+                list(topics, &all)
+            ))
         }
     }
 }
@@ -94,7 +107,13 @@ fn named(topics: &[TopicData], name: &str, flag: &str, ok: impl Fn(&TopicData) -
 fn image_side(topics: &[TopicData], side: Side, given: Option<&str>) -> Result<usize, String> {
     let flag = format!("{}-topic", side.name());
     if let Some(name) = given {
-        return named(topics, name, &flag, is_image, "an image (sensor_msgs/msg/Image or CompressedImage)");
+        return named(
+            topics,
+            name,
+            &flag,
+            is_image,
+            "an image (sensor_msgs/msg/Image or CompressedImage)",
+        );
     }
     let images: Vec<usize> = (0..topics.len())
         .filter(|&k| is_image(&topics[k]) && topics[k].messages > 0)
@@ -270,7 +289,11 @@ pub(super) fn describe(topics: &[TopicData], chosen: &Chosen, meta: &RecordingMe
         |k| format!("{} ({}, m → mm)", topics[k].name, topics[k].schema),
     );
     let rate = match median_ns {
-        Some(ns) => format!("{} Hz from the left stamps (median interval {:.3} ms)", meta.fps, ns as f64 / 1e6),
+        Some(ns) => format!(
+            "{} Hz from the left stamps (median interval {:.3} ms)",
+            meta.fps,
+            ns as f64 / 1e6
+        ),
         None => format!("{} Hz (the default: fewer than two left stamps)", meta.fps),
     };
     format!(
