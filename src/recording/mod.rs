@@ -223,14 +223,10 @@ pub fn open_recording(path: &Path) -> Result<Recording, RecordingError> {
 /// set.
 pub fn open_recording_with(path: &Path, opts: &RecordingOptions) -> Result<Recording, RecordingError> {
     let md = std::fs::metadata(path).map_err(|e| RecordingError::io("cannot open", path, e))?;
+    // A folder without recording.json nor metadata.yaml is the directory form, to be
+    // refused naming the recording.json it lacks.
     let is_dir_form = md.is_dir() && (path.join("recording.json").exists() || !mcap::is_bag_dir(path));
     let (form, mut meta, truth, inner) = if is_dir_form {
-        if !path.join("recording.json").exists() {
-            return Err(RecordingError::invalid(
-                path,
-                "not a recording: no recording.json (the folder form) and no metadata.yaml (a ROS 2 bag)",
-            ));
-        }
         let (meta, truth, frames) = directory::open(path)?;
         (RecordingForm::Directory, meta, truth, Inner::Dir(frames))
     } else if md.is_dir() || is_mcap_path(path) {
