@@ -375,7 +375,11 @@ pub(crate) fn open(
     // files are stamped with t_s from 0 (no wall clock), so they keep `None` (and a
     // converted folder's recording.json stays as it was).
     let meta = RecordingMeta {
-        t0_unix_ns: if own_meta { meta.t0_unix_ns } else { paired.first().map(|f| f.stamp_ns) },
+        t0_unix_ns: if own_meta {
+            meta.t0_unix_ns
+        } else {
+            paired.first().map(|f| f.stamp_ns)
+        },
         ..meta
     };
     let frames = McapFrames {
