@@ -148,6 +148,21 @@ pub(crate) struct PointStamped {
     pub point: Point,
 }
 
+/// `geometry_msgs/msg/Pose`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize)]
+#[allow(dead_code)]
+pub(crate) struct Pose {
+    pub position: Point,
+    pub orientation: Quaternion,
+}
+
+/// `geometry_msgs/msg/PoseStamped` (only its position is used).
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+pub(crate) struct PoseStamped {
+    pub header: Header,
+    pub pose: Pose,
+}
+
 /// `geometry_msgs/msg/Vector3`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub(crate) struct Vector3 {
@@ -212,7 +227,8 @@ pub(crate) struct Transform {
     pub rotation: Quaternion,
 }
 
-/// `geometry_msgs/msg/TransformStamped`.
+/// `geometry_msgs/msg/TransformStamped`: the pose of `child_frame_id` in
+/// `header.frame_id` (as a robot pose, only its translation is used).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub(crate) struct TransformStamped {
     pub header: Header,
@@ -220,7 +236,7 @@ pub(crate) struct TransformStamped {
     pub transform: Transform,
 }
 
-/// `tf2_msgs/msg/TFMessage`.
+/// `tf2_msgs/msg/TFMessage` (`/tf`, `/tf_static`).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub(crate) struct TfMessage {
     pub transforms: Vec<TransformStamped>,

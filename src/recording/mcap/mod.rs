@@ -13,14 +13,18 @@
 //! message before the damage is an error. The truth of a synthetic recording travels as an
 //! MCAP attachment named `truth.json`.
 
+mod bag;
 mod channels;
 mod chunk;
+mod index;
 mod meta;
 mod pairing;
 mod read;
 mod scan;
+mod select;
 mod write;
 
+pub(crate) use bag::is_bag_dir;
 #[cfg(test)]
 pub(crate) use channels::QOS_KEY;
 pub(crate) use channels::{ChannelRegistry, TF_STATIC_TOPIC, ros2_schema};
