@@ -157,12 +157,22 @@ impl Window {
 
     /// Rows of the 5×5 neighbourhood of row y, clamped to the window.
     fn rows_around(&self, y: u32) -> RangeInclusive<u32> {
-        y.saturating_sub(2).max(self.y0)..=(y + 2).min(self.y1)
+        self.rows_within(y, 2)
     }
 
     /// Columns of the 5×5 neighbourhood of column x, clamped to the window.
     fn cols_around(&self, x: u32) -> RangeInclusive<u32> {
-        x.saturating_sub(2).max(self.x0)..=(x + 2).min(self.x1)
+        self.cols_within(x, 2)
+    }
+
+    /// Rows within `r` of row y, clamped to the window.
+    fn rows_within(&self, y: u32, r: u32) -> RangeInclusive<u32> {
+        y.saturating_sub(r).max(self.y0)..=(y + r).min(self.y1)
+    }
+
+    /// Columns within `r` of column x, clamped to the window.
+    fn cols_within(&self, x: u32, r: u32) -> RangeInclusive<u32> {
+        x.saturating_sub(r).max(self.x0)..=(x + r).min(self.x1)
     }
 }
 
@@ -293,8 +303,15 @@ fn pixel_kinds(win: &Window, inside: &[u8]) -> Vec<u8> {
 /// A band pixel is modelled as β·c_in + (1 − α)·c_out (least squares in RGB), with c_in
 /// the strongest (by class strength) pure-inside component pixel of its 5×5
 /// neighbourhood, taken as the marker's colour up to an unknown shading factor (hence
-/// the free β), and c_out the weakest pure-outside pixel of the same neighbourhood (the
-/// local background, or the other marker where they touch). α is clamped to [0, 1].
+/// the free β), and c_out the per-channel median of the pure-outside pixels of the same
+/// neighbourhood (the local background, or the other marker where they touch; the
+/// median, not an extreme pixel, so that a textured background such as fur or wood is
+/// not biased towards its least marker-like pixel). Where the 5×5 lacks either kind (a
+/// jagged rim) the 9×9 is searched. α is read from the part of the pixel orthogonal to
+/// c_in, so the rim's darker shading is not taken for background, whenever c_out has
+/// enough of it ([`MIN_ORTHOGONAL_CONTRAST`]); otherwise α is the projection on the
+/// segment from c_out to the nearest inside pixel ([`rgb_project`]). α is clamped to
+/// [0, 1]. Only where neither model applies does the class strength's ratio stand in.
 ///
 /// With `luma_unmixing` (subsampled chroma), α = (Y − Y_out)/(Y_in − Y_out) on luma
 /// alone where |Y_in − Y_out| ≥ [`MIN_LUMA_CONTRAST`] (β = α: the shading of the rim is
@@ -339,47 +356,80 @@ impl<'a> SoftEdge<'a> {
         }
     }
 
-    /// The window indices of c_in and c_out for the band pixel (x, y): the first
-    /// strongest pure-inside / weakest pure-outside pixel in raster order over the
-    /// clamped 5×5; `None` when either kind is missing.
-    fn references(&self, x: u32, y: u32) -> Option<(usize, usize)> {
+    /// The reference colours of the band pixel (x, y) over the clamped 5×5, or the 9×9
+    /// where the 5×5 lacks a pure pixel of either kind (a jagged rim): c_in, the first
+    /// strongest pure-inside component pixel in raster order; the nearest such pixel; and
+    /// c_out, the per-channel median of the pure-outside pixels (the local background,
+    /// robust to a textured one). `None` when either kind is missing from the 9×9.
+    fn references(&self, x: u32, y: u32) -> Option<References> {
+        self.references_within(x, y, 2)
+            .or_else(|| self.references_within(x, y, REFERENCE_REACH_PX))
+    }
+
+    /// [`Self::references`] over the pixels within `r` of (x, y).
+    fn references_within(&self, x: u32, y: u32, r: u32) -> Option<References> {
         let win = self.win;
         let (mut best_in, mut c_in) = (i32::MIN, None);
-        let (mut best_out, mut c_out) = (i32::MAX, None);
-        let cols = win.cols_around(x);
+        let (mut near_d2, mut near) = (u32::MAX, None);
+        let mut outs: Vec<[u8; 3]> = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
+        let cols = win.cols_within(x, r);
         let (xa, xb) = ((*cols.start() - win.x0) as usize, (*cols.end() - win.x0) as usize);
-        for yy in win.rows_around(y) {
+        for yy in win.rows_within(y, r) {
             let r0 = (yy - win.y0) as usize * win.ww;
             for (k, (&si, &so)) in self.in_s[r0 + xa..=r0 + xb]
                 .iter()
                 .zip(&self.out_s[r0 + xa..=r0 + xb])
                 .enumerate()
             {
-                if si > best_in {
-                    best_in = si;
-                    c_in = Some(r0 + xa + k);
+                let i = r0 + xa + k;
+                if si != i32::MIN {
+                    if si > best_in {
+                        best_in = si;
+                        c_in = Some(i);
+                    }
+                    let (dx, dy) = ((xa + k) as u32 + win.x0, yy);
+                    let d2 = dx.abs_diff(x).pow(2) + dy.abs_diff(y).pow(2);
+                    if d2 < near_d2 {
+                        near_d2 = d2;
+                        near = Some(i);
+                    }
                 }
-                if so < best_out {
-                    best_out = so;
-                    c_out = Some(r0 + xa + k);
+                if so != i32::MAX {
+                    outs.push(self.px[i]);
                 }
             }
         }
-        Some((c_in?, c_out?))
+        if outs.is_empty() {
+            return None;
+        }
+        let n = outs.len();
+        let c_out: [u8; 3] = std::array::from_fn(|ch| {
+            let mut v: Vec<u8> = outs.iter().map(|p| p[ch]).collect();
+            // the lower median for an even count (an integer colour)
+            *v.select_nth_unstable((n - 1) / 2).1
+        });
+        Some(References {
+            c_in: self.px[c_in?],
+            c_near: self.px[near?],
+            c_out,
+        })
     }
 
     /// α of the band pixel (x, y) by unmixing; `None` when its neighbourhood lacks a pure
-    /// pixel of either kind or the two colours are nearly parallel.
+    /// pixel of either kind or the colours do not separate (see [`rgb_unmix`],
+    /// [`rgb_project`]).
     fn alpha(&self, x: u32, y: u32) -> Option<f64> {
-        let (i_in, i_out) = self.references(x, y)?;
-        let (ci, co) = (self.px[i_in], self.px[i_out]);
+        let refs = self.references(x, y)?;
         let p = self.px[self.win.idx(x, y)];
         if self.luma_unmixing
-            && let Some(a) = luma_alpha(ci, co, p)
+            && let Some(a) = luma_alpha(refs.c_in, refs.c_out, p)
         {
             return Some(a);
         }
-        rgb_unmix(ci, co, p).map(|(_, a)| a.clamp(0.0, 1.0))
+        rgb_unmix(refs.c_in, refs.c_out, p)
+            .map(|(_, a)| a)
+            .or_else(|| rgb_project(refs.c_near, refs.c_out, p))
+            .map(|a| a.clamp(0.0, 1.0))
     }
 
     /// The fallback when a band pixel has no pure pixel of one kind nearby: the class
@@ -398,20 +448,63 @@ impl<'a> SoftEdge<'a> {
     }
 }
 
+/// The reference colours of one band pixel (see [`SoftEdge::references`]).
+#[derive(Debug, Clone, Copy)]
+struct References {
+    /// The strongest pure-inside component pixel: the marker's colour up to shading.
+    c_in: [u8; 3],
+    /// The nearest pure-inside component pixel: the marker's colour with the shading
+    /// nearest the rim.
+    c_near: [u8; 3],
+    /// The per-channel median of the pure-outside pixels: the local background.
+    c_out: [u8; 3],
+}
+
+/// Reach of the wider search for reference pixels, pixels (a 9×9 neighbourhood).
+const REFERENCE_REACH_PX: u32 = 4;
+
+/// Least part of the background colour orthogonal to the marker's, ‖c_out⊥‖ (levels),
+/// for the unmixing with a free shading [`rgb_unmix`]: α is then read from that part
+/// alone, with a noise of about σ/‖c_out⊥‖ per pixel (≈ 0.13 for σ = 2 levels), which the
+/// hundred-odd band pixels of a rim average down to well under 0.02 px of centroid. A
+/// relative test (the angle between the colours) would refuse a bright background of a
+/// hue near the marker's (orange fur beside a yellow ball), where the free shading is
+/// still well determined, and fall back to a model that takes the rim's shading for
+/// membership.
+const MIN_ORTHOGONAL_CONTRAST: f64 = 16.0;
+
 /// The least-squares (β, α) of `p` ≈ β·c_in + (1 − α)·c_out in RGB, unclamped; `None`
-/// when the two colours are nearly parallel (sin² of their angle under 0.05).
+/// when the part of c_out orthogonal to c_in is under [`MIN_ORTHOGONAL_CONTRAST`].
 fn rgb_unmix(c_in: [u8; 3], c_out: [u8; 3], p: [u8; 3]) -> Option<(f64, f64)> {
     let f = |c: [u8; 3]| [c[0] as f64, c[1] as f64, c[2] as f64];
     let (c, o, p) = (f(c_in), f(c_out), f(p));
     let dot = |a: &[f64; 3], b: &[f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
     let (cc, co, oo) = (dot(&c, &c), dot(&c, &o), dot(&o, &o));
     let det = cc * oo - co * co;
-    if det.is_nan() || det <= 0.05 * cc * oo {
+    // ‖c_out⊥‖² = oo − co²/cc = det/cc
+    if det.is_nan() || cc <= 0.0 || det < MIN_ORTHOGONAL_CONTRAST * MIN_ORTHOGONAL_CONTRAST * cc {
         return None;
     }
     let beta = (oo * dot(&c, &p) - co * dot(&o, &p)) / det;
     let gamma = (cc * dot(&o, &p) - co * dot(&c, &p)) / det;
     Some((beta, 1.0 - gamma))
+}
+
+/// Least RGB distance (levels) between a band pixel's marker and background colours for
+/// the fixed-shading unmixing [`rgb_project`]: with σ ≈ 2 levels of noise per channel, α
+/// is then good to about 0.1 per pixel.
+const MIN_RGB_CONTRAST: f64 = 30.0;
+
+/// α of `p` on the segment from `c_out` to `c_in` in RGB (the unmixing with the shading
+/// β held at 1; called with the nearest inside pixel as c_in, whose shading is nearest
+/// the rim's), unclamped: what is left when the background has too little colour
+/// orthogonal to the marker's for [`rgb_unmix`] (a dark or nearly grey-scaled copy of
+/// it); `None` when their distance is under [`MIN_RGB_CONTRAST`].
+fn rgb_project(c_in: [u8; 3], c_out: [u8; 3], p: [u8; 3]) -> Option<f64> {
+    let d: [f64; 3] = std::array::from_fn(|k| c_in[k] as f64 - c_out[k] as f64);
+    let e: [f64; 3] = std::array::from_fn(|k| p[k] as f64 - c_out[k] as f64);
+    let dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+    (dd >= MIN_RGB_CONTRAST * MIN_RGB_CONTRAST).then(|| (e[0] * d[0] + e[1] * d[1] + e[2] * d[2]) / dd)
 }
 
 /// α of `p` between `c_in` and `c_out` on luma alone, clamped to [0, 1]; `None` when
@@ -446,10 +539,13 @@ fn chroma_is_subsampled(win: &Window, kind: &[u8], edge: &SoftEdge<'_>) -> bool 
             if !(kind[i] == BAND_IN || kind[i] == BAND_OUT) || edge.inside[i] == HOLE {
                 continue;
             }
-            let Some((i_in, i_out)) = edge.references(x, y) else {
+            let Some(References {
+                c_in: ci, c_out: co, ..
+            }) = edge.references(x, y)
+            else {
                 continue;
             };
-            let (ci, co, p) = (edge.px[i_in], edge.px[i_out], edge.px[i]);
+            let p = edge.px[i];
             if let (Some(ay), Some(ac)) = (luma_alpha(ci, co, p), chroma_alpha(ci, co, p)) {
                 fuzz_y += 4.0 * ay * (1.0 - ay);
                 fuzz_c += 4.0 * ac * (1.0 - ac);
