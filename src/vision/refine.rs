@@ -315,7 +315,11 @@ fn pixel_kinds(win: &Window, inside: &[u8]) -> Vec<u8> {
 ///
 /// With `luma_unmixing` (subsampled chroma), α = (Y − Y_out)/(Y_in − Y_out) on luma
 /// alone where |Y_in − Y_out| ≥ [`MIN_LUMA_CONTRAST`] (β = α: the shading of the rim is
-/// taken as c_in's), the RGB model elsewhere.
+/// taken as c_in's), the RGB model elsewhere. There Y_out is the luma of the weakest
+/// pure-outside pixel, not of the median: the marker's chroma, spread 3–4 px by the
+/// upsampling, reaches the pure-outside pixels next to the band, and the least
+/// marker-like of them is the least touched (on the synthetic spheres of the 4:2:0 test
+/// the median's phase spread is 0.166 px against 0.154 px).
 struct SoftEdge<'a> {
     win: &'a Window,
     inside: &'a [u8],
@@ -371,6 +375,7 @@ impl<'a> SoftEdge<'a> {
         let win = self.win;
         let (mut best_in, mut c_in) = (i32::MIN, None);
         let (mut near_d2, mut near) = (u32::MAX, None);
+        let (mut worst_out, mut weak) = (i32::MAX, None);
         let mut outs: Vec<[u8; 3]> = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
         let cols = win.cols_within(x, r);
         let (xa, xb) = ((*cols.start() - win.x0) as usize, (*cols.end() - win.x0) as usize);
@@ -396,6 +401,10 @@ impl<'a> SoftEdge<'a> {
                 }
                 if so != i32::MAX {
                     outs.push(self.px[i]);
+                    if so < worst_out {
+                        worst_out = so;
+                        weak = Some(i);
+                    }
                 }
             }
         }
@@ -412,6 +421,7 @@ impl<'a> SoftEdge<'a> {
             c_in: self.px[c_in?],
             c_near: self.px[near?],
             c_out,
+            c_weak: self.px[weak?],
         })
     }
 
@@ -422,7 +432,7 @@ impl<'a> SoftEdge<'a> {
         let refs = self.references(x, y)?;
         let p = self.px[self.win.idx(x, y)];
         if self.luma_unmixing
-            && let Some(a) = luma_alpha(refs.c_in, refs.c_out, p)
+            && let Some(a) = luma_alpha(refs.c_in, refs.c_weak, p)
         {
             return Some(a);
         }
@@ -458,6 +468,8 @@ struct References {
     c_near: [u8; 3],
     /// The per-channel median of the pure-outside pixels: the local background.
     c_out: [u8; 3],
+    /// The first weakest (by class strength) pure-outside pixel.
+    c_weak: [u8; 3],
 }
 
 /// Reach of the wider search for reference pixels, pixels (a 9×9 neighbourhood).
