@@ -81,16 +81,23 @@ macro_rules! check {
 /// marker's own centroid is within a pixel even on the worst frame.
 const WRONG_BLOB_PX: f64 = 2.0;
 
+/// The accuracy bars on real-photograph backgrounds: centroid error median,
+/// px; worst relative error of p1..p7; r_pq error median over every frame, mm.
+const CENTROID_MEDIAN_PX: f64 = 0.2;
+const P_RELATIVE: f64 = 0.01;
+const R_PQ_MEDIAN_MM: f64 = 2.0;
+
 #[test]
 fn photo_backgrounds_with_same_hue_distractors() {
-    // What this asserts is the detector's part: on every frame the markers are found, and
-    // they are the markers (no good frame skipped, no frame with a centroid more than
-    // WRONG_BLOB_PX off), the calibration becomes valid and the loop converges. The
-    // issue's accuracy bars (centroid median ≤ 0.2 px, p within 1 %, r_pq median ≤ 2 mm)
-    // are printed and not all reached (seed 0): astronaut P 0.025 / Q 0.019 px, p1–p4 off
-    // by 2.3–3.3 %, r_pq 1.9 mm; chelsea P 0.33 px (the soft-edge colour model against
-    // orange fur next to the yellow ball) / Q 0.06 px, p within 0.5 %, r_pq 8.1 mm. The
-    // bundled `rocket` is left out: its placement leaves a lamp within 8 px of the path.
+    // On every frame the markers are found, and they are the markers (no good frame
+    // skipped, no frame with a centroid more than WRONG_BLOB_PX off), the calibration
+    // becomes valid and the loop converges; and the accuracy bars hold: centroid
+    // median ≤ 0.2 px, p within 1 %, r_pq median ≤ 2 mm. Measured (seed 0): astronaut P
+    // 0.025 / Q 0.017 px, p within 0.91 % (p7; p1..p4 0.6–0.9 %, as on the plain paper
+    // scene's 0.5–0.8 %: the straight approach leaves the principal points weakly
+    // determined), r_pq 0.58 mm; chelsea P 0.031 / Q 0.054 px, p within 0.98 % (p2),
+    // r_pq 0.95 mm. The bundled `rocket` is left out: its placement leaves a lamp within
+    // 8 px of the path.
     let mut failures: Vec<String> = Vec::new();
     for name in ["astronaut", "chelsea"] {
         let seed = 0;
@@ -163,6 +170,20 @@ fn photo_backgrounds_with_same_hue_distractors() {
             );
         }
         check!(failures, e.calibration_valid, "{name}: calibration not valid");
+        for (m, st) in [("P", &c.target), ("Q", &c.end_effector)] {
+            let median = st.median.unwrap_or(f64::INFINITY);
+            check!(
+                failures,
+                median <= CENTROID_MEDIAN_PX,
+                "{name}: centroid error median of {m} {median} px"
+            );
+        }
+        for p in e.params.iter().flatten() {
+            let rel = p.relative_error.map_or(f64::INFINITY, f64::abs);
+            check!(failures, rel <= P_RELATIVE, "{name}: {} off by {:.2} %", p.param, 100.0 * rel);
+        }
+        let r_pq = e.r_pq.norm_mm.median.unwrap_or(f64::INFINITY);
+        check!(failures, r_pq <= R_PQ_MEDIAN_MM, "{name}: r_pq error median {r_pq} mm");
         check!(failures, run.simulation.converged, "{name}: {:?}", run.simulation);
     }
     assert!(failures.is_empty(), "{failures:#?}");
