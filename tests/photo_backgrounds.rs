@@ -180,7 +180,13 @@ fn photo_backgrounds_with_same_hue_distractors() {
         }
         for p in e.params.iter().flatten() {
             let rel = p.relative_error.map_or(f64::INFINITY, f64::abs);
-            check!(failures, rel <= P_RELATIVE, "{name}: {} off by {:.2} %", p.param, 100.0 * rel);
+            check!(
+                failures,
+                rel <= P_RELATIVE,
+                "{name}: {} off by {:.2} %",
+                p.param,
+                100.0 * rel
+            );
         }
         let r_pq = e.r_pq.norm_mm.median.unwrap_or(f64::INFINITY);
         check!(failures, r_pq <= R_PQ_MEDIAN_MM, "{name}: r_pq error median {r_pq} mm");

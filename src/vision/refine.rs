@@ -551,9 +551,10 @@ fn chroma_is_subsampled(win: &Window, kind: &[u8], edge: &SoftEdge<'_>) -> bool 
             if !(kind[i] == BAND_IN || kind[i] == BAND_OUT) || edge.inside[i] == HOLE {
                 continue;
             }
+            // the 5×5 and the weakest outside pixel, as the luma unmixing it decides for
             let Some(References {
-                c_in: ci, c_out: co, ..
-            }) = edge.references(x, y)
+                c_in: ci, c_weak: co, ..
+            }) = edge.references_within(x, y, 2)
             else {
                 continue;
             };
