@@ -989,3 +989,53 @@ fn a_disc_on_the_wrong_row_of_the_other_view_is_no_match() {
     let err = detect_markers(&left, &right, &VisionConfig::default()).unwrap_err();
     assert!(matches!(err.reason, MarkerError::NoStereoMatch { .. }), "{err}");
 }
+
+/// A background of fur: an orange-peach of a hue near the yellow class's (≈ 30°, as the
+/// chelsea photograph beside the ball), with a texture of ±18 levels per pixel over a
+/// slow gradient, and σ 2 noise per channel.
+fn fur_background(seed: u64) -> RgbImage {
+    let mut rng = SimRng::new(seed);
+    let mut img = RgbImage::new(W, H);
+    for y in 0..H {
+        for x in 0..W {
+            let slow = 25.0 * ((x as f64 * 0.03).sin() + (y as f64 * 0.021).cos());
+            let grain = rng.gaussian(9.0).clamp(-18.0, 18.0);
+            let base = [185.0, 125.0, 60.0];
+            let mut p = [0u8; 3];
+            for (k, c) in p.iter_mut().enumerate() {
+                let v = base[k] * (1.0 + (slow + grain) / 200.0) + rng.gaussian(2.0);
+                *c = v.round().clamp(0.0, 255.0) as u8;
+            }
+            img.put_pixel(x, y, Rgb(p));
+        }
+    }
+    img
+}
+
+/// The yellow ball on orange fur: the soft-edge unmixing must neither take the ball's
+/// dark rim for background (the free-shading model refused because the two hues are
+/// close, with a class-strength fallback that reads orange as yellow) nor pick the
+/// least yellow hair as a band pixel's background. The bar on real photographs
+/// is a centroid error median of 0.2 px; over 8 sub-pixel phases each error stays under it
+/// (measured: worst 0.017 px; the former unmixing was 0.21 px off at the second phase
+/// here, and 0.33 px on the chelsea photograph).
+#[test]
+fn yellow_ball_on_orange_fur_keeps_its_centroid() {
+    let cfg = VisionConfig::default();
+    let mut worst = 0.0f64;
+    for k in 0..8 {
+        let (cx, cy) = (320.0 + k as f64 / 8.0, 240.0 + k as f64 * 3.0 / 8.0);
+        let mut img = fur_background(40 + k);
+        paint_sphere(&mut img, cx, cy, 23.0, &YELLOW);
+        let b = detect_marker(&img, &ColorClass::yellow(), &cfg).expect("found");
+        let e = (b.centroid.u - cx).hypot(b.centroid.v - cy);
+        worst = worst.max(e);
+        assert!(
+            e <= 0.2,
+            "phase {k}: centroid ({:.3}, {:.3}) off by {e:.3} px",
+            b.centroid.u,
+            b.centroid.v
+        );
+    }
+    eprintln!("yellow on fur: worst error {worst:.3} px");
+}
