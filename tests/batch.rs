@@ -367,7 +367,11 @@ fn report_against_a_baseline_flags_a_degraded_config_and_passes_the_same_one() {
     let dir = tempfile::tempdir().unwrap();
     let logs = dir.path().join("logs");
     // The end-effector mark's minimum value raised from 40 to 210: the shaded mark is
-    // lost on 80 of fixtures/paper's 120 frames (and p moves by ≈ 2 % on bad-input).
+    // lost on 80 of fixtures/paper's 120 frames, and on bad-input only the mark's lit cap
+    // is segmented, so its calibration at the last station is off (p moved by ≈ 2 % with
+    // the former soft-edge unmixing) or, with the unmixing of issue 10, not valid at all
+    // ("the motion so far could not calibrate the rig", as on paper's 40 frames): either
+    // is a regression.
     let degraded = dir.path().join("degraded.toml");
     let goal = std::fs::read_to_string(fixture("pre-grasp.toml")).unwrap();
     std::fs::write(&degraded, goal + "\n[vision.end_effector]\nmin_value = 210\n").unwrap();
@@ -426,7 +430,11 @@ fn report_against_a_baseline_flags_a_degraded_config_and_passes_the_same_one() {
         "{}",
         reasons("paper")
     );
-    assert!(reasons("bad-input").contains("p moved"), "{}", reasons("bad-input"));
+    let bad_input = reasons("bad-input");
+    assert!(
+        bad_input.contains("p moved") || bad_input.contains("calibration valid → not valid"),
+        "{bad_input}"
+    );
     let row = json["rows"]
         .as_array()
         .unwrap()
@@ -434,7 +442,11 @@ fn report_against_a_baseline_flags_a_degraded_config_and_passes_the_same_one() {
         .find(|r| r["name"] == "paper")
         .unwrap();
     assert_eq!(row["frames_used"], 40);
-    assert!(row["truth"]["r_pq_error_median_mm"].is_number(), "{row}");
+    // The row carries the truth metrics; with 4 stations of the lit cap alone the
+    // calibration, hence an r_pq median, may or may not come (it did with the former
+    // soft-edge unmixing, 0.66 mm; it does not with that of issue 10).
+    assert!(row["truth"]["r_pq_frames"].is_number(), "{row}");
+    assert!(row["truth"]["final_true_error_mm"].is_number(), "{row}");
 }
 
 fn one_line_error(r: &Ran) -> String {
