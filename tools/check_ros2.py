@@ -247,6 +247,35 @@ def check_log(label: str, path: Path, summary_path: Path, t0_ns: int, source_sta
 # ---------------------------------------------------------------------------------------
 
 
+def check_rerun_import(label: str, log: Path, summary_path: Path, out: Path) -> None:
+    """`rerun mcap convert` of a log (rerun-sdk 0.36.3): the images, the cameras and the tf
+    tree come through as Rerun archetypes; the annotations as reflected messages, since
+    that importer has no archetype for any 2-D annotation message (its ROS 2 parsers are
+    images, CameraInfo, PointCloud2, PoseStamped, TFMessage, String, Log and sensor
+    scalars)."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    from check_rrd import component_cells  # noqa: PLC0415 (needs rerun-sdk only here)
+
+    run(["rerun", "mcap", "convert", str(log), "-o", str(out)])
+    _, cells, _, _ = component_cells(str(out))
+    frames = json.loads(summary_path.read_text())["frames"]
+    calibrated = sum(1 for f in frames if f.get("r_pq_rig_mm") is not None)
+    with open(log, "rb") as f:
+        logged: dict[str, int] = {}
+        for _, channel, _ in make_reader(f).iter_messages():
+            logged[channel.topic] = logged.get(channel.topic, 0) + 1
+    for side in ("left", "right"):
+        images = logged.get(f"/stereo/{side}/image_raw/compressed", 0)
+        n = cells.get((f"/stereo/{side}/image_raw/compressed", "EncodedImage:blob"), 0)
+        check(f"{label}: {side} images imported as EncodedImage", n == images, f"{n} of {images}")
+        n = cells.get((f"/stereo/{side}/camera_info", "Pinhole:image_from_camera"), 0)
+        check(f"{label}: {side} CameraInfo imported as Pinhole", n >= calibrated > 0, f"{n}, {calibrated} calibrated frames")
+        n = cells.get((f"/stereo/{side}/annotations", "foxglove_msgs.msg.ImageAnnotations:message"), 0)
+        check(f"{label}: {side} annotations imported (by reflection)", n == images, f"{n} of {images}")
+    n = cells.get(("/tf_static", "Transform3D:translation"), 0)
+    check(f"{label}: /tf_static imported as Transform3D", n >= 3, f"{n} transforms")
+
+
 def run(cmd: list[str]) -> None:
     print("+ " + " ".join(cmd), flush=True)
     subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
@@ -271,6 +300,8 @@ def build_and_check(bin_path: Path, work: Path, steps: int) -> None:
     # Logs: on a folder, and on an MCAP recording.
     run([b, "process", "fixtures/paper", "--mcap", w("paper-log.mcap"), "--summary", w("paper-summary.json")])
     check_log("process fixtures/paper --mcap", work / "paper-log.mcap", work / "paper-summary.json", EPOCH_NS, None)
+    check_rerun_import("rerun mcap convert paper-log.mcap", work / "paper-log.mcap", work / "paper-summary.json",
+                       work / "paper-log-converted.rrd")
     # A distorted rig: the CameraInfo's D carries the estimated k1.
     run([b, "process", "fixtures/distortion", "--mcap", w("dist-log.mcap"), "--summary", w("dist-summary.json")])
     check_log("process fixtures/distortion --mcap", work / "dist-log.mcap", work / "dist-summary.json", EPOCH_NS, None)
@@ -278,6 +309,8 @@ def build_and_check(bin_path: Path, work: Path, steps: int) -> None:
     check("process fixtures/distortion: k1 estimated (so D is not zero)", bool(k1), str(k1))
     run([b, "process", w("sim.mcap"), "--mcap", w("sim-log.mcap"), "--summary", w("sim-summary.json")])
     check_log("process sim.mcap --mcap", work / "sim-log.mcap", work / "sim-summary.json", min(sim_stamps, default=EPOCH_NS), sim_stamps)
+    check_rerun_import("rerun mcap convert sim-log.mcap", work / "sim-log.mcap", work / "sim-summary.json",
+                       work / "sim-log-converted.rrd")
 
 
 def main() -> int:

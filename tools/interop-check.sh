@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# The check with independent readers (CI runs it after the tests): every MCAP the project
+# writes read by rosbags and mcap-ros2-support, the logs imported by `rerun mcap convert`,
+# and every .rrd verified by the Rerun CLI and SDK of the same version.
+# Needs: pip install -r tools/requirements-interop.txt
+# Exit: 0 all checks passed, else the first failing check's code.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+cargo build --quiet --bin stereoservo
+python3 tools/check_ros2.py --bin target/debug/stereoservo
+tools/check_rrd.sh
