@@ -123,6 +123,11 @@ impl ParamVector {
     pub fn p7(&self) -> f64 {
         self.0[6]
     }
+    /// Equivalent baseline D' = p7 / p5, mm (the distance between the cameras' optical
+    /// centres of the model of eq. 12).
+    pub fn baseline_mm(&self) -> f64 {
+        self.p7() / self.p5()
+    }
     /// Target depth Zp = p7 / p6, mm (from eq. 22).
     pub fn target_depth_mm(&self) -> f64 {
         self.p7() / self.p6()

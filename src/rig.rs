@@ -120,6 +120,15 @@ impl Side {
             Side::Right => "right",
         }
     }
+
+    /// X of this camera's optical centre in the rig frame (origin midway between the
+    /// cameras, X from left to right), for a baseline D in any unit: −D/2 or +D/2.
+    pub fn x_in_rig(self, baseline: f64) -> f64 {
+        match self {
+            Side::Left => -baseline / 2.0,
+            Side::Right => baseline / 2.0,
+        }
+    }
 }
 
 /// The stereo rig: two cameras and the baseline D between their optical centres.

@@ -161,7 +161,7 @@ pub(crate) fn camera_info(
 
 /// The equivalent baseline D' = p7 / p5 of p, metres.
 pub(crate) fn baseline_m(p: &ParamVector) -> f64 {
-    p.p7() / p.p5() / 1000.0
+    p.baseline_mm() / 1000.0
 }
 
 fn transform(
@@ -215,10 +215,7 @@ pub(super) fn tf_rig(stamp: Time, rig_from_robot: &Matrix3<f64>) -> TransformSta
 /// p3), translation ∓`baseline_m`/2 along X.
 pub(super) fn tf_cameras(stamp: Time, baseline_m: f64) -> [TransformStamped; 2] {
     Side::BOTH.map(|side| {
-        let x = match side {
-            Side::Left => -baseline_m / 2.0,
-            Side::Right => baseline_m / 2.0,
-        };
+        let x = side.x_in_rig(baseline_m);
         transform(stamp, RIG_FRAME, camera_frame(side), [x, 0.0, 0.0], IDENTITY)
     })
 }

@@ -60,7 +60,7 @@ impl DrawnRig {
         Some(DrawnRig {
             focal_px: ku,
             principal_px: [[p.p1(), p.p2()], [p.p3(), p.p4()]],
-            baseline_mm: p.p7() / ku,
+            baseline_mm: p.baseline_mm(),
             image_size_px,
             calibrated: true,
         })
@@ -68,10 +68,7 @@ impl DrawnRig {
 
     /// X of the camera's optical centre in the rig frame, mm: −D/2 (left), +D/2 (right).
     pub(crate) fn camera_x_mm(&self, side: Side) -> f64 {
-        match side {
-            Side::Left => -self.baseline_mm / 2.0,
-            Side::Right => self.baseline_mm / 2.0,
-        }
+        side.x_in_rig(self.baseline_mm)
     }
 
     fn principal(&self, side: Side) -> [f64; 2] {

@@ -103,9 +103,7 @@ impl RecordingMeta {
                 "image_width and image_height must be positive",
             ));
         }
-        let r = &self.rig_from_robot;
-        let ortho = (r.transpose() * r - Matrix3::identity()).abs().max();
-        if !r.iter().all(|x| x.is_finite()) || ortho > 1e-3 || (r.determinant() - 1.0).abs() > 1e-3 {
+        if !is_rotation(&self.rig_from_robot) {
             return Err(RecordingError::invalid(
                 path,
                 "rig_from_robot is not a rotation matrix (orthonormal, determinant +1)",
@@ -188,6 +186,13 @@ struct RawMetaJson {
     markers: Option<Markers>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     t0_unix_ns: Option<i64>,
+}
+
+/// Whether `r` is a rotation to the load tolerance: finite, orthonormal and of
+/// determinant +1, each to 1e-3 (then [`RecordingMeta::orthonormalise`] makes it exact).
+pub(crate) fn is_rotation(r: &Matrix3<f64>) -> bool {
+    let ortho = (r.transpose() * r - Matrix3::identity()).abs().max();
+    r.iter().all(|x| x.is_finite()) && ortho <= 1e-3 && (r.determinant() - 1.0).abs() <= 1e-3
 }
 
 /// An image path as written in `frames.csv`, relative to the recording directory.

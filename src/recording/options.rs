@@ -100,8 +100,7 @@ impl RecordingOptions {
     /// no empty topic or frame name. The message names the key.
     pub fn validate(&self) -> Result<(), String> {
         if let Some(r) = self.rig_from_robot_matrix() {
-            let ortho = (r.transpose() * r - Matrix3::identity()).abs().max();
-            if !r.iter().all(|x| x.is_finite()) || ortho > 1e-3 || (r.determinant() - 1.0).abs() > 1e-3 {
+            if !super::meta::is_rotation(&r) {
                 return Err(format!(
                     "[recording] rig_from_robot (--rig-from-robot) = {:?}: must be a rotation matrix, row-major (orthonormal, determinant +1, to 1e-3)",
                     self.rig_from_robot.unwrap_or_default()
