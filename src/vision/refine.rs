@@ -412,8 +412,11 @@ impl<'a> SoftEdge<'a> {
             return None;
         }
         let n = outs.len();
+        // One buffer for the three channels' medians (this runs per band pixel).
+        let mut v: Vec<u8> = Vec::with_capacity(n);
         let c_out: [u8; 3] = std::array::from_fn(|ch| {
-            let mut v: Vec<u8> = outs.iter().map(|p| p[ch]).collect();
+            v.clear();
+            v.extend(outs.iter().map(|p| p[ch]));
             // the lower median for an even count (an integer colour)
             *v.select_nth_unstable((n - 1) / 2).1
         });
