@@ -99,13 +99,13 @@ impl RecordingOptions {
     /// (orthonormal, determinant +1, to 1e-3); `tf_parent` and `tf_child` given together;
     /// no empty topic or frame name. The message names the key.
     pub fn validate(&self) -> Result<(), String> {
-        if let Some(r) = self.rig_from_robot_matrix() {
-            if !super::meta::is_rotation(&r) {
-                return Err(format!(
-                    "[recording] rig_from_robot (--rig-from-robot) = {:?}: must be a rotation matrix, row-major (orthonormal, determinant +1, to 1e-3)",
-                    self.rig_from_robot.unwrap_or_default()
-                ));
-            }
+        if let Some(r) = self.rig_from_robot_matrix()
+            && !super::meta::is_rotation(&r)
+        {
+            return Err(format!(
+                "[recording] rig_from_robot (--rig-from-robot) = {:?}: must be a rotation matrix, row-major (orthonormal, determinant +1, to 1e-3)",
+                self.rig_from_robot.unwrap_or_default()
+            ));
         }
         if self.tf_parent.is_some() != self.tf_child.is_some() {
             return Err("[recording] tf_parent and tf_child (--tf-parent, --tf-child): give both or neither".into());
