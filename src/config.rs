@@ -40,6 +40,75 @@ pub struct AppConfig {
     /// marker colours); unused for a recording with its own.
     #[serde(skip_serializing_if = "RecordingOptions::is_empty")]
     pub recording: RecordingOptions,
+    /// Safety of the live pipeline (`stereoservo run`): watchdog, lost source, workspace
+    /// box and step clamp in the robot frame.
+    #[serde(skip_serializing_if = "LiveConfig::is_default")]
+    pub live: LiveConfig,
+}
+
+/// Safety limits of the live pipeline (`stereoservo run`, `[live]`); the command line's
+/// `--watchdog-ms` and `--lost-after` override the first two.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LiveConfig {
+    /// A hold is published when no frame has come for this long, ms (default 200).
+    pub watchdog_ms: f64,
+    /// Once frames have come, the run ends when none has come for this long, s (default 2).
+    pub lost_after_s: f64,
+    /// The longest step a published target may ask for, robot base frame, mm (default
+    /// 100, the controller's clamp).
+    pub max_step_mm: f64,
+    /// The workspace box's lower corner, robot base frame, mm (default: unbounded).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub workspace_min_robot_mm: Option<[f64; 3]>,
+    /// The workspace box's upper corner, robot base frame, mm (default: unbounded).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub workspace_max_robot_mm: Option<[f64; 3]>,
+}
+
+impl Default for LiveConfig {
+    fn default() -> Self {
+        Self {
+            watchdog_ms: 200.0,
+            lost_after_s: 2.0,
+            max_step_mm: 100.0,
+            workspace_min_robot_mm: None,
+            workspace_max_robot_mm: None,
+        }
+    }
+}
+
+impl LiveConfig {
+    /// Whether every field has its default (the table is then not written out).
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// Checks the values: positive times and clamp, a box with min ≤ max on every axis.
+    pub fn validate(&self) -> Result<(), String> {
+        let mut d = Domain::table("live");
+        d.positive("watchdog_ms", self.watchdog_ms)
+            .positive("lost_after_s", self.lost_after_s)
+            .positive("max_step_mm", self.max_step_mm);
+        let corners = [
+            ("workspace_min_robot_mm", self.workspace_min_robot_mm),
+            ("workspace_max_robot_mm", self.workspace_max_robot_mm),
+        ];
+        for (key, corner) in corners {
+            if let Some(c) = corner {
+                d.require(key, c, c.iter().all(|v| v.is_finite()), "three finite numbers");
+            }
+        }
+        if let (Some(lo), Some(hi)) = (self.workspace_min_robot_mm, self.workspace_max_robot_mm) {
+            d.require(
+                "workspace_max_robot_mm",
+                hi,
+                lo.iter().zip(&hi).all(|(l, h)| l <= h),
+                "at least workspace_min_robot_mm on every axis",
+            );
+        }
+        d.done()
+    }
 }
 
 /// Threads and channels of the pipeline.
@@ -206,6 +275,7 @@ impl AppConfig {
         validate_calibration(&self.calibration)?;
         validate_vision(&self.vision)?;
         self.recording.validate()?;
+        self.live.validate()?;
         let p = &self.pipeline;
         Domain::table("pipeline")
             .count("decode_workers", p.decode_workers, 1, 64)

@@ -36,6 +36,8 @@ pub mod config;
 pub mod control;
 pub mod evaluate;
 pub mod experiments;
+#[cfg(feature = "live")]
+pub mod live;
 pub mod logging;
 pub mod model;
 pub mod pipeline;

@@ -1,5 +1,7 @@
 //! The `stereoservo` command line. All logic lives in the library.
 
+#[cfg(feature = "live")]
+mod live_args;
 mod process_args;
 
 use std::io::IsTerminal;
@@ -149,6 +151,14 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         workers_per_recording: usize,
     },
+    /// The live pipeline over Zenoh: frames and the robot's pose in, commands out (docs/live.md).
+    #[cfg(feature = "live")]
+    #[command(after_help = "Exit: 0 arrived, 3 ended otherwise (lost source, --max-seconds, a signal), 2 bad arguments.\nExample:\n  stereoservo run --zenoh-listen tcp/127.0.0.1:7447 --rig-from-robot 0,-1,0,0,0,-1,1,0,0 --summary out/live.json")]
+    Run(Box<live_args::RunArgs>),
+    /// The rendered simulator as a robot and a stereo rig on Zenoh (the other side of `run`).
+    #[cfg(feature = "live")]
+    #[command(after_help = "Example:\n  stereoservo plant --zenoh-connect tcp/127.0.0.1:7447 --scenario paper --report out/plant.json")]
+    Plant(Box<live_args::PlantArgs>),
     /// One table over a batch's results; with --baseline, the regressions (exit 1).
     #[command(after_help = REPORT_HELP)]
     Report {
@@ -311,6 +321,10 @@ fn run(cli: Cli) -> Result<(), Failure> {
             json,
             markdown,
         } => report(&dir, baseline.as_deref(), json.as_deref(), markdown.as_deref()),
+        #[cfg(feature = "live")]
+        Command::Run(args) => live_args::run(*args),
+        #[cfg(feature = "live")]
+        Command::Plant(args) => live_args::plant(*args),
     }
 }
 

@@ -83,7 +83,7 @@ impl BagArgs {
 }
 
 /// Nine finite numbers separated by commas.
-fn parse_rotation(text: &str) -> Result<[f64; 9], String> {
+pub(crate) fn parse_rotation(text: &str) -> Result<[f64; 9], String> {
     let values: Vec<f64> = text
         .split(',')
         .map(|s| s.trim().parse::<f64>().ok().filter(|v| v.is_finite()))

@@ -135,6 +135,46 @@ pub struct Summary {
     /// Present for closed-loop simulations only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub simulation: Option<SimulationSummary>,
+    /// Present for live runs (`stereoservo run`) only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub live: Option<LiveSummary>,
+}
+
+/// Frame stamp → command published, ms (wall clock against the frame's header stamp).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LatencyMs {
+    /// Median (null without a decision).
+    pub p50: Option<f64>,
+    /// 99th percentile (null without a decision).
+    pub p99: Option<f64>,
+}
+
+/// What a live run measured and how it ended (the summary's `live` object).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LiveSummary {
+    /// Frame stamp (header, set from the publisher's wall clock) → the decision's
+    /// messages published (this process's wall clock), over every decision.
+    pub latency_ms: LatencyMs,
+    /// Images dropped because no image of the other side matched within half a frame.
+    pub pairs_dropped: u64,
+    /// Pairs dropped, oldest first, because frames came faster than they were processed.
+    pub frames_dropped: u64,
+    /// Holds published by the watchdog (no frame for `watchdog_ms`).
+    pub watchdog_holds: u64,
+    /// Every hold published (frames without a command, the watchdog's, the final one).
+    pub holds: u64,
+    /// Non-zero commands published.
+    pub commands: u64,
+    /// Frames whose robot reading was missing or not within half a frame of the frame.
+    pub stale_readings: u64,
+    /// Messages that could not be read (bad CDR, unknown image format), each skipped.
+    pub bad_messages: u64,
+    /// Steps the workspace box or the step clamp shortened.
+    pub clamped: u64,
+    /// Why the run ended: `arrived`, `lost source`, `max seconds`, `signal`.
+    pub ended: String,
+    /// Seconds from the start to the end of the run (wall clock).
+    pub wall_s: f64,
 }
 
 /// Errors reading or writing a summary.
@@ -170,6 +210,7 @@ impl Summary {
             frames,
             rig_changes: Vec::new(),
             simulation: None,
+            live: None,
         }
     }
 

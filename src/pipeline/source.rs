@@ -66,6 +66,12 @@ pub struct Feedback {
     pub arrived: bool,
     /// Whether the frame was used (both markers found, a robot reading).
     pub used: bool,
+    /// The frame's mode (`none` when it issued no command).
+    pub mode: crate::control::Mode,
+    /// Whether the calibration in force at this frame is valid.
+    pub calibration_valid: bool,
+    /// Why the frame was skipped, when it was.
+    pub skipped: Option<String>,
 }
 
 /// Whether a closed-loop source goes on after a [`Feedback`].

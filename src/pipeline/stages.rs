@@ -237,6 +237,9 @@ pub fn feedback_of(outcome: &FrameOutcome) -> Feedback {
         command_robot_mm: d.and_then(|d| d.command_robot_mm),
         arrived: d.is_some_and(|d| d.arrived),
         used: d.is_some(),
+        mode: outcome.summary.mode,
+        calibration_valid: outcome.calibration.as_ref().is_some_and(|c| c.is_valid()),
+        skipped: outcome.summary.skipped.clone(),
     }
 }
 

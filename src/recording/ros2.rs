@@ -149,7 +149,7 @@ pub(crate) struct PointStamped {
 }
 
 /// `geometry_msgs/msg/Pose`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[allow(dead_code)]
 pub(crate) struct Pose {
     pub position: Point,
@@ -157,7 +157,7 @@ pub(crate) struct Pose {
 }
 
 /// `geometry_msgs/msg/PoseStamped` (only its position is used).
-#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub(crate) struct PoseStamped {
     pub header: Header,
     pub pose: Pose,

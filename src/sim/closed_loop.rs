@@ -307,6 +307,43 @@ pub enum ClosedLoopError {
     Pipeline(#[from] PipelineError),
 }
 
+/// The simulated arm: where its end-effector is, robot base frame, and the Gaussian
+/// actuation noise added to every move (seeded; the live plant uses it too).
+#[derive(Debug, Clone)]
+pub struct SimArm {
+    /// The end-effector's position, robot base frame, mm.
+    pub robot_mm: Vector3<f64>,
+    /// Standard deviation of the noise per axis per move, mm.
+    pub actuation_noise_mm: f64,
+    rng: SimRng,
+}
+
+impl SimArm {
+    /// An arm at `start_robot_mm` whose noise is drawn from the stream of `seed`.
+    pub fn new(start_robot_mm: Vector3<f64>, seed: u64, actuation_noise_mm: f64) -> Self {
+        Self {
+            robot_mm: start_robot_mm,
+            actuation_noise_mm,
+            rng: SimRng::stream(seed, 2),
+        }
+    }
+
+    /// Moves by `u_robot_mm` plus the actuation noise.
+    pub fn execute(&mut self, u_robot_mm: &Vector3<f64>) {
+        let noise = self.actuation_noise_mm;
+        self.robot_mm += u_robot_mm + Vector3::from_fn(|_, _| self.rng.gaussian(noise));
+    }
+}
+
+impl RenderScenario {
+    /// The true error of the approach with the end-effector at `robot_mm` (the rig not
+    /// moved): |(P − Q) − r*|, mm, as `simulate --render` reports it.
+    pub fn true_error_mm(&self, robot_mm: &Vector3<f64>) -> f64 {
+        let q_rig = self.scene.rig_from_robot_point(robot_mm);
+        ((self.scene.target_rig_mm() - q_rig) - Vector3::from(self.r_star_rig_mm)).norm()
+    }
+}
+
 /// A rendered pair as the pipeline takes it, with the encoded bytes when they are needed.
 struct PairImages {
     left: SourceImage,
@@ -324,14 +361,12 @@ struct RenderSource {
     renderer: StereoRenderer,
     encoding: ImageEncoding,
     writer: Option<Box<dyn FrameWriter>>,
-    rng: SimRng,
     frames_per_step: usize,
     max_frames: u64,
     max_steps: usize,
-    actuation_noise_mm: f64,
     // State of the run.
     frame: u64,
-    robot: Vector3<f64>,
+    arm: SimArm,
     steps: usize,
     lost: usize,
     converged: bool,
@@ -405,7 +440,7 @@ impl RenderSource {
     /// The rig-frame positions of the target and of Q now (after the move of the rig
     /// when it has moved).
     fn scene_now(&self) -> (Vector3<f64>, Vector3<f64>) {
-        let q_rig = self.scene.rig_from_robot_point(&self.robot);
+        let q_rig = self.scene.rig_from_robot_point(&self.arm.robot_mm);
         match self.bump {
             Some(b) if b.moved() => (b.bump.moved_rig_point(&self.target_rig), b.bump.moved_rig_point(&q_rig)),
             _ => (self.target_rig, q_rig),
@@ -433,7 +468,7 @@ impl RenderSource {
                 }
                 let n = state.bump.retreat_steps.max(1) as f64;
                 let back_rig = Vector3::new(0.0, 0.0, -state.bump.retreat_mm / n);
-                self.robot += self.scene.rig_from_robot.transpose() * back_rig;
+                self.arm.robot_mm += self.scene.rig_from_robot.transpose() * back_rig;
                 state.phase = if moves_left <= 1 {
                     BumpPhase::Second
                 } else {
@@ -502,7 +537,7 @@ impl Source for RenderSource {
             w.write_encoded_frame(&EncodedFrame {
                 frame,
                 t_s,
-                robot_mm: Some(self.robot),
+                robot_mm: Some(self.arm.robot_mm),
                 left: l,
                 left_ext: ext,
                 right: r,
@@ -513,7 +548,7 @@ impl Source for RenderSource {
         Ok(Some(SourceEvent::Pair(SourcePair {
             frame,
             t_s,
-            robot_mm: Some(self.robot),
+            robot_mm: Some(self.arm.robot_mm),
             left,
             right,
             truth: Some(truth),
@@ -537,8 +572,7 @@ impl Source for RenderSource {
             return Ok(Flow::Stop);
         }
         if let Some(u) = fb.command_robot_mm {
-            let noise = self.actuation_noise_mm;
-            self.robot += u + Vector3::from_fn(|_, _| self.rng.gaussian(noise));
+            self.arm.execute(&u);
             self.steps += 1;
             if self.steps >= self.max_steps {
                 return Ok(Flow::Stop);
@@ -578,15 +612,13 @@ pub fn run_rendered(
     let frames_per_step = stages.control.frames_per_step.max(1);
     let mut source = RenderSource {
         target_rig: scene.target_rig_mm(),
-        robot: scene.start_robot_mm,
+        arm: SimArm::new(scene.start_robot_mm, opts.seed, opts.actuation_noise_mm),
         renderer,
         encoding: scn.render.encoding,
         writer,
-        rng: SimRng::stream(opts.seed, 2),
         frames_per_step,
         max_frames: ((opts.max_steps + 1 + scn.bump.map_or(0, |b| b.retreat_steps + 1)) * frames_per_step * 3) as u64,
         max_steps: opts.max_steps,
-        actuation_noise_mm: opts.actuation_noise_mm,
         frame: 0,
         steps: 0,
         lost: 0,

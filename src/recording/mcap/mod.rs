@@ -28,6 +28,8 @@ pub(crate) use bag::is_bag_dir;
 #[cfg(test)]
 pub(crate) use channels::QOS_KEY;
 pub(crate) use channels::{ChannelRegistry, TF_STATIC_TOPIC, ros2_schema};
+#[cfg(feature = "live")]
+pub(crate) use read::decode_image_message;
 pub(crate) use read::{McapFrames, open};
 pub use write::{McapWriteOptions, McapWriter};
 

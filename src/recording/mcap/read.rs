@@ -156,6 +156,38 @@ impl Iterator for McapFrames {
     }
 }
 
+/// Decodes one CDR image message as it arrives from a live feed (`sensor_msgs/msg/Image`
+/// or, `compressed`, `CompressedImage`): its header stamp (ns) and the image the pipeline
+/// gets, the same conversion as for a stored message; a bad message is a [`FrameIssue`]
+/// naming `side` and `topic`.
+#[cfg(feature = "live")]
+pub(crate) fn decode_image_message(
+    side: Side,
+    topic: &str,
+    compressed: bool,
+    data: &[u8],
+) -> Result<(i64, EncodedImage), FrameIssue> {
+    let read = if compressed {
+        ros2::decode::<CompressedImage>(data).map(|m| {
+            let stamp_ns = m.header.stamp.ns();
+            (stamp_ns, ImgContent::Compressed {
+                format: m.format,
+                data: m.data.0,
+            })
+        })
+    } else {
+        ros2::decode::<Image>(data).map(|m| (m.header.stamp.ns(), ImgContent::Raw(m)))
+    };
+    let (stamp_ns, content) =
+        read.map_err(|why| FrameIssue(format!("{} image {topic}: {why}", side.name())))?;
+    let msg = ImgMsg {
+        stamp_ns,
+        topic: topic.into(),
+        content,
+    };
+    Ok((stamp_ns, to_encoded(side, msg, stamp_ns as f64 / 1e9)?))
+}
+
 /// Turns a stored message into the image the pipeline gets (bgr8 swapped, rows packed).
 fn to_encoded(side: Side, m: ImgMsg, t_s: f64) -> Result<EncodedImage, FrameIssue> {
     let source = format!("{} image {} at t = {t_s:.3} s", side.name(), m.topic);

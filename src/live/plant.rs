@@ -1,0 +1,369 @@
+//! `stereoservo plant`: the rendered simulator as a robot and a rig on the middleware.
+//!
+//! Every tick (`--fps`, real time) it renders the stereo pair from the arm's position
+//! ([`crate::sim::render::StereoRenderer`], the scenario of `simulate --render`),
+//! publishes the pose, then the left and the right image, all stamped with the wall clock
+//! at the tick; between ticks it reads the controller's messages. A target is executed at
+//! the next tick (one `step`: the move clamped to `max_step_mm`, plus the actuation noise
+//! of [`SimArm`]) when its increment is non-zero and it was computed from a frame rendered
+//! after the last move (an older one is stale and ignored); otherwise the arm holds still.
+//! It ends on a status with `arrived: true`, on `--max-seconds`, or on a signal.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use nalgebra::Vector3;
+use serde::Serialize;
+use zenoh::Wait;
+
+use crate::live::messages::{
+    INCREMENT_KEY, RobotMsgType, RobotReading, STATUS_KEY, TARGET_KEY, decode_increment, decode_status, decode_target,
+    encode_compressed_image, encode_raw_image, encode_robot, is_compressed_key, wall_clock_ns,
+};
+use crate::live::run::LiveKeys;
+use crate::live::transport::{TransportError, ZenohOptions};
+use crate::logging::camera_frame;
+use crate::rig::Side;
+use crate::sim::closed_loop::{RenderScenario, SimArm};
+use crate::sim::render::{ImageEncoding, StereoRenderer};
+
+/// What `plant` needs.
+pub struct PlantOptions {
+    /// The session.
+    pub zenoh: ZenohOptions,
+    /// Where to publish the frames and the pose.
+    pub keys: LiveKeys,
+    /// The scenario (as `simulate --render --scenario`).
+    pub scenario: RenderScenario,
+    /// Its name, for the report.
+    pub scenario_name: String,
+    /// Seed of the renderer and the actuation noise.
+    pub seed: u64,
+    /// Frames per second, real time.
+    pub fps: f64,
+    /// Actuation noise per axis per step, mm.
+    pub actuation_noise_mm: f64,
+    /// The longest move one target may cause, mm.
+    pub max_step_mm: f64,
+    /// The longest run, s.
+    pub max_seconds: Option<f64>,
+    /// Frames `[from, from + count)` are rendered without the end-effector's mark.
+    pub hide_mark: Option<(u64, u64)>,
+    /// Set by SIGINT / SIGTERM.
+    pub stop: Arc<AtomicBool>,
+}
+
+/// The plant's truth report (`--report plant.json`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlantReport {
+    /// The scenario.
+    pub scenario: String,
+    /// The seed.
+    pub seed: u64,
+    /// Targets executed (moves made).
+    pub steps: usize,
+    /// |(P − Q) − r*| at the end, mm (truth).
+    pub final_true_error_mm: f64,
+    /// Whether the controller reported arrival.
+    pub arrived: bool,
+    /// Target messages received.
+    pub commands_received: u64,
+    /// Statuses with mode `hold` received.
+    pub holds: u64,
+    /// Targets ignored because they were computed from a frame older than the last move.
+    pub stale_commands_ignored: u64,
+    /// Frames published.
+    pub frames_published: u64,
+    /// Frames rendered without the end-effector's mark.
+    pub frames_hidden: u64,
+    /// Why it ended: `arrived`, `max seconds`, `signal`.
+    pub ended: String,
+    /// Wall time, s.
+    pub wall_s: f64,
+}
+
+/// Why the plant could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum PlantError {
+    /// The session.
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// The renderer refused the scenario's look.
+    #[error("renderer: {0}")]
+    Render(String),
+    /// Zenoh failed.
+    #[error("{what}: {why}")]
+    Zenoh {
+        /// What was being done.
+        what: String,
+        /// Why.
+        why: String,
+    },
+}
+
+fn zerr(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> PlantError {
+    let what = what.into();
+    move |e| PlantError::Zenoh { what, why: e.to_string() }
+}
+
+/// What the subscribers collected between two ticks.
+#[derive(Default)]
+struct Incoming {
+    increments: Vec<(i64, Vector3<f64>)>,
+    targets: Vec<(i64, Vector3<f64>)>,
+    holds: u64,
+    arrived: bool,
+    targets_received: u64,
+}
+
+type Sub = zenoh::pubsub::Subscriber<()>;
+
+fn subscribe(
+    session: &zenoh::Session,
+    key: &'static str,
+    incoming: &Arc<Mutex<Incoming>>,
+    on: fn(&mut Incoming, &[u8]),
+) -> Result<Sub, PlantError> {
+    let inc = incoming.clone();
+    session
+        .declare_subscriber(key)
+        .callback(move |sample| {
+            let mut g = inc.lock().unwrap_or_else(|p| p.into_inner());
+            on(&mut g, &sample.payload().to_bytes());
+        })
+        .wait()
+        .map_err(zerr(format!("cannot subscribe to {key}")))
+}
+
+fn on_increment(i: &mut Incoming, b: &[u8]) {
+    if let Ok(v) = decode_increment(b) {
+        i.increments.push(v);
+    }
+}
+
+fn on_target(i: &mut Incoming, b: &[u8]) {
+    if let Ok(v) = decode_target(b) {
+        i.targets.push(v);
+        i.targets_received += 1;
+    }
+}
+
+fn on_status(i: &mut Incoming, b: &[u8]) {
+    if let Ok(s) = decode_status(b) {
+        i.holds += u64::from(s.mode == "hold");
+        i.arrived |= s.arrived;
+    }
+}
+
+/// The arm and what it has done.
+struct Robot {
+    arm: SimArm,
+    max_step_mm: f64,
+    steps: usize,
+    stale: u64,
+    /// The stamp of the first frame rendered after the last move (a target computed from
+    /// an earlier frame is stale).
+    fresh_from_ns: i64,
+    moved: bool,
+}
+
+impl Robot {
+    /// Executes the targets received since the last tick, in order.
+    fn execute(&mut self, incoming: &mut Incoming) {
+        let increments = std::mem::take(&mut incoming.increments);
+        for (stamp, target) in std::mem::take(&mut incoming.targets) {
+            let zero = increments
+                .iter()
+                .rev()
+                .find(|(s, _)| *s == stamp)
+                .is_none_or(|(_, u)| *u == Vector3::zeros());
+            if zero {
+                continue; // a hold: stay still
+            }
+            if stamp < self.fresh_from_ns {
+                self.stale += 1;
+                continue;
+            }
+            let mut step = target - self.arm.robot_mm;
+            let norm = step.norm();
+            if !norm.is_finite() {
+                continue;
+            }
+            if norm > self.max_step_mm {
+                step *= self.max_step_mm / norm;
+            }
+            self.arm.execute(&step);
+            self.steps += 1;
+            self.moved = true;
+        }
+    }
+}
+
+struct Outputs {
+    pose: zenoh::pubsub::Publisher<'static>,
+    left: zenoh::pubsub::Publisher<'static>,
+    right: zenoh::pubsub::Publisher<'static>,
+}
+
+fn declare(session: &zenoh::Session, key: &str) -> Result<zenoh::pubsub::Publisher<'static>, PlantError> {
+    session
+        .declare_publisher(key.to_string())
+        .wait()
+        .map_err(zerr(format!("cannot publish on {key}")))
+}
+
+/// One image's message: compressed (in the scenario's encoding) or raw, by the key.
+fn image_message(
+    renderer: &StereoRenderer,
+    encoding: ImageEncoding,
+    key: &str,
+    side: Side,
+    stamp_ns: i64,
+    img: &image::RgbImage,
+) -> Result<Vec<u8>, PlantError> {
+    let frame_id = camera_frame(side);
+    let r = if is_compressed_key(key) {
+        let format = match encoding {
+            ImageEncoding::Png => "png",
+            ImageEncoding::Jpeg { .. } => "jpeg",
+        };
+        encode_compressed_image(stamp_ns, &frame_id, format, renderer.encode(img))
+    } else {
+        encode_raw_image(stamp_ns, &frame_id, img)
+    };
+    r.map_err(|e| PlantError::Zenoh {
+        what: "encoding an image".into(),
+        why: e.to_string(),
+    })
+}
+
+/// Runs the plant until the controller reports arrival, `max_seconds` or a signal.
+pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
+    let started = Instant::now();
+    let scn = &opts.scenario;
+    let mut renderer = StereoRenderer::new(&scn.scene.rig, scn.render.clone(), opts.seed)
+        .map_err(|e| PlantError::Render(e.to_string()))?;
+    let session = opts.zenoh.open()?;
+    let out = Outputs {
+        pose: declare(&session, &opts.keys.robot)?,
+        left: declare(&session, &opts.keys.left)?,
+        right: declare(&session, &opts.keys.right)?,
+    };
+    let incoming = Arc::new(Mutex::new(Incoming::default()));
+    let subs = [
+        subscribe(&session, INCREMENT_KEY, &incoming, on_increment)?,
+        subscribe(&session, TARGET_KEY, &incoming, on_target)?,
+        subscribe(&session, STATUS_KEY, &incoming, on_status)?,
+    ];
+    let mut robot = Robot {
+        arm: SimArm::new(scn.scene.start_robot_mm, opts.seed, opts.actuation_noise_mm),
+        max_step_mm: opts.max_step_mm,
+        steps: 0,
+        stale: 0,
+        fresh_from_ns: i64::MIN,
+        moved: false,
+    };
+    let period = Duration::from_secs_f64(1.0 / opts.fps.max(1e-3));
+    let max = opts.max_seconds.map(Duration::from_secs_f64);
+    let (mut frame, mut hidden) = (0u64, 0u64);
+    let target_rig = scn.scene.target_rig_mm();
+    let ended = loop {
+        {
+            let mut g = incoming.lock().unwrap_or_else(|p| p.into_inner());
+            if g.arrived {
+                break "arrived";
+            }
+            robot.execute(&mut g);
+        }
+        if opts.stop.load(Ordering::Relaxed) {
+            break "signal";
+        }
+        if max.is_some_and(|m| started.elapsed() >= m) {
+            break "max seconds";
+        }
+        let stamp_ns = wall_clock_ns();
+        if std::mem::take(&mut robot.moved) {
+            robot.fresh_from_ns = stamp_ns;
+        }
+        let hide = opts.hide_mark.is_some_and(|(from, n)| frame >= from && frame < from + n);
+        let q_rig = match hide {
+            // Far behind the cameras: not in either image.
+            true => Vector3::new(0.0, 0.0, -1.0e5),
+            false => scn.scene.rig_from_robot_point(&robot.arm.robot_mm),
+        };
+        hidden += u64::from(hide);
+        let pair = renderer.render_pair(target_rig, q_rig, frame);
+        let reading = RobotReading {
+            stamp_ns,
+            position_robot_mm: robot.arm.robot_mm,
+        };
+        let pose = encode_robot(opts.keys.robot_type, &reading).map_err(|e| PlantError::Zenoh {
+            what: "encoding the pose".into(),
+            why: e.to_string(),
+        })?;
+        let enc = scn.render.encoding;
+        let left = image_message(&renderer, enc, &opts.keys.left, Side::Left, stamp_ns, &pair.left)?;
+        let right = image_message(&renderer, enc, &opts.keys.right, Side::Right, stamp_ns, &pair.right)?;
+        out.pose.put(pose).wait().map_err(zerr("publishing the pose"))?;
+        out.left.put(left).wait().map_err(zerr("publishing the left image"))?;
+        out.right.put(right).wait().map_err(zerr("publishing the right image"))?;
+        frame += 1;
+        // The next tick on the real-time grid (a late tick is not made up for).
+        let next = started + period * u32::try_from(frame).unwrap_or(u32::MAX);
+        if let Some(wait) = next.checked_duration_since(Instant::now()) {
+            std::thread::sleep(wait);
+        }
+    };
+    drop(subs);
+    let _ = session.close().wait();
+    let g = incoming.lock().unwrap_or_else(|p| p.into_inner());
+    Ok(PlantReport {
+        scenario: opts.scenario_name.clone(),
+        seed: opts.seed,
+        steps: robot.steps,
+        final_true_error_mm: scn.true_error_mm(&robot.arm.robot_mm),
+        arrived: g.arrived,
+        commands_received: g.targets_received,
+        holds: g.holds,
+        stale_commands_ignored: robot.stale,
+        frames_published: frame,
+        frames_hidden: hidden,
+        ended: ended.to_string(),
+        wall_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn robot() -> Robot {
+        Robot {
+            arm: SimArm::new(Vector3::zeros(), 0, 0.0),
+            max_step_mm: 10.0,
+            steps: 0,
+            stale: 0,
+            fresh_from_ns: 100,
+            moved: false,
+        }
+    }
+
+    #[test]
+    fn the_plant_moves_on_fresh_non_zero_targets_only_and_clamps_them() {
+        let mut r = robot();
+        let mut i = Incoming {
+            increments: vec![(100, Vector3::zeros()), (50, Vector3::x()), (200, Vector3::new(30.0, 40.0, 0.0))],
+            targets: vec![
+                (100, Vector3::new(5.0, 0.0, 0.0)),   // a hold: zero increment
+                (50, Vector3::new(1.0, 0.0, 0.0)),    // stale: before the last move's frame
+                (200, Vector3::new(30.0, 40.0, 0.0)), // clamped to 10 mm
+            ],
+            ..Incoming::default()
+        };
+        r.execute(&mut i);
+        assert_eq!((r.steps, r.stale), (1, 1));
+        assert!((r.arm.robot_mm - Vector3::new(6.0, 8.0, 0.0)).norm() < 1e-12);
+        assert!(r.moved && i.targets.is_empty());
+    }
+}

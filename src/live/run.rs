@@ -1,0 +1,221 @@
+//! `stereoservo run`: the live pipeline wired up — the session, the subscribers feeding
+//! the [`Inbox`], the watchdog, the pipeline with the [`LiveSource`], the final hold.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use nalgebra::Matrix3;
+use zenoh::Wait;
+
+use crate::codec::decode_image;
+use crate::config::{LiveConfig, StageConfigs};
+use crate::control::ControllerKind;
+use crate::live::messages::{RobotMsgType, decode_image, decode_robot};
+use crate::live::publisher::{CommandPublisher, FrameClock, PublishError, run_watchdog};
+use crate::live::safety::SafetyLimits;
+use crate::live::source::{EndReason, Inbox, LivePair, LiveSource, StopRules};
+use crate::live::transport::{TransportError, ZenohOptions};
+use crate::pipeline::{AsFastAsPossible, FrameSink, PipelineError, RunOptions, RunReport, run_pipeline};
+use crate::recording::Limits;
+use crate::rig::Side;
+use crate::summary::{LatencyMs, LiveSummary};
+
+/// The keys a run subscribes to.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LiveKeys {
+    /// Left images.
+    pub left: String,
+    /// Right images.
+    pub right: String,
+    /// Robot pose.
+    pub robot: String,
+    /// The pose's message type.
+    pub robot_type: RobotMsgType,
+}
+
+/// Everything `run` needs.
+pub struct LiveRunOptions {
+    /// The session.
+    pub zenoh: ZenohOptions,
+    /// What to subscribe to.
+    pub keys: LiveKeys,
+    /// Frame rate, Hz: pairing and reading freshness within half a frame.
+    pub fps: f64,
+    /// Hand-eye rotation.
+    pub rig_from_robot: Matrix3<f64>,
+    /// The stages (vision already set for the marker colours).
+    pub stages: StageConfigs,
+    /// Safety limits and times (`--watchdog-ms`, `--lost-after` already applied).
+    pub live: LiveConfig,
+    /// The longest run, s.
+    pub max_seconds: Option<f64>,
+    /// Set by SIGINT / SIGTERM.
+    pub stop: Arc<AtomicBool>,
+}
+
+/// A finished live run.
+pub struct LiveRun {
+    /// The pipeline's report; its summary carries the `live` object.
+    pub report: RunReport,
+    /// Why it ended.
+    pub ended: EndReason,
+}
+
+/// Why a live run could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum LiveError {
+    /// The session (exit 2 for a bad configuration).
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// A subscriber could not be declared.
+    #[error("cannot subscribe to {key}: {why}")]
+    Subscribe {
+        /// Which key.
+        key: String,
+        /// Why.
+        why: String,
+    },
+    /// Publishing failed.
+    #[error(transparent)]
+    Publish(#[from] PublishError),
+    /// The pipeline failed.
+    #[error(transparent)]
+    Pipeline(#[from] PipelineError),
+}
+
+type Subscriber = zenoh::pubsub::Subscriber<()>;
+
+fn subscribe(
+    session: &zenoh::Session,
+    key: &str,
+    on_bytes: impl Fn(&[u8]) + Send + Sync + 'static,
+) -> Result<Subscriber, LiveError> {
+    session
+        .declare_subscriber(key.to_string())
+        .callback(move |sample| on_bytes(&sample.payload().to_bytes()))
+        .wait()
+        .map_err(|e| LiveError::Subscribe {
+            key: key.to_string(),
+            why: e.to_string(),
+        })
+}
+
+fn subscribers(session: &zenoh::Session, keys: &LiveKeys, inbox: &Arc<Inbox>) -> Result<Vec<Subscriber>, LiveError> {
+    let mut subs = Vec::new();
+    for (side, key) in [(Side::Left, &keys.left), (Side::Right, &keys.right)] {
+        let (inbox, k) = (inbox.clone(), key.clone());
+        subs.push(subscribe(session, key, move |bytes| match decode_image(side, &k, bytes) {
+            Ok((stamp_ns, image)) => inbox.push_image(side, stamp_ns, image),
+            Err(issue) => inbox.bad_message(issue.to_string()),
+        })?);
+    }
+    let (inbox, k, kind) = (inbox.clone(), keys.robot.clone(), keys.robot_type);
+    subs.push(subscribe(session, &keys.robot, move |bytes| match decode_robot(kind, bytes) {
+        Ok(reading) => inbox.push_reading(reading),
+        Err(why) => inbox.bad_message(format!("robot pose on {k}: {why}")),
+    })?);
+    Ok(subs)
+}
+
+/// The image size of the first pair (decoded once), or 640×480 when it does not decode
+/// (its frames are then skipped by the decode stage with the reason).
+fn image_size(first: Option<&LivePair>) -> (u32, u32) {
+    first
+        .and_then(|p| decode_image(&p.left, &Limits::default()).ok())
+        .map_or((640, 480), |img| img.dimensions())
+}
+
+/// Runs the live pipeline until arrival, a lost source, `max_seconds` or a signal; in
+/// every case publishes a final hold and returns the summary with its `live` object.
+pub fn run_live(opts: LiveRunOptions, sinks: Vec<Box<dyn FrameSink>>) -> Result<LiveRun, LiveError> {
+    let started = Instant::now();
+    let session = opts.zenoh.open()?;
+    let publisher = Arc::new(Mutex::new(CommandPublisher::declare(&session)?));
+    let clock = Arc::new(FrameClock::default());
+    let half_frame_ns = (0.5e9 / opts.fps.max(1e-3)).round() as i64;
+    let inbox = Arc::new(Inbox::new(half_frame_ns, clock.clone()));
+    let subs = subscribers(&session, &opts.keys, &inbox)?;
+    let rules = StopRules {
+        stop: opts.stop.clone(),
+        started,
+        max_duration: opts.max_seconds.map(Duration::from_secs_f64),
+        lost_after: Duration::from_secs_f64(opts.live.lost_after_s),
+    };
+    let watchdog_stop = Arc::new(AtomicBool::new(false));
+    let watchdog = {
+        let (p, c, s) = (publisher.clone(), clock.clone(), watchdog_stop.clone());
+        let period = Duration::from_secs_f64(opts.live.watchdog_ms / 1e3);
+        std::thread::spawn(move || run_watchdog(&p, &c, period, &s))
+    };
+    let (first, early_end) = match LiveSource::wait_first(&inbox, &rules) {
+        Ok(p) => (Some(p), None),
+        Err(why) => (None, Some(why)),
+    };
+    let size = image_size(first.as_ref());
+    let limits = SafetyLimits::from_config(&opts.live);
+    let mut source = LiveSource::new(inbox.clone(), publisher.clone(), limits, rules, first);
+    source.ended = early_end;
+    let run_opts = RunOptions {
+        stages: opts.stages,
+        controller: ControllerKind::Mixed,
+        rig_from_robot: opts.rig_from_robot,
+        image_size_px: size,
+        limits: Limits::default(),
+        clock: Box::new(AsFastAsPossible),
+        progress: None,
+    };
+    let result = if early_end.is_some() {
+        // Nothing came: an empty source makes the (empty) summary.
+        run_pipeline(&mut crate::live::run::Empty, run_opts, sinks)
+    } else {
+        run_pipeline(&mut source, run_opts, sinks)
+    };
+    watchdog_stop.store(true, Ordering::Relaxed);
+    let watchdog_result = watchdog.join();
+    let ended = source.ended.unwrap_or(EndReason::LostSource);
+    let final_hold = {
+        let mut p = publisher.lock().unwrap_or_else(|e| e.into_inner());
+        let hold = p.hold_now(&format!("run ended: {}", ended.name()));
+        p.publish(&hold)
+    };
+    drop(subs);
+    // Closing flushes what was published (the final hold) before the process ends.
+    let _ = session.close().wait();
+    let mut report = result?;
+    final_hold?;
+    if let Ok(r) = watchdog_result {
+        r?;
+    }
+    let p = publisher.lock().unwrap_or_else(|e| e.into_inner());
+    let counts = inbox.counts();
+    if let Some(bad) = &counts.last_bad {
+        report.notes.push(format!("{} messages could not be read, the last: {bad}", counts.bad_messages));
+    }
+    report.summary.live = Some(LiveSummary {
+        latency_ms: LatencyMs {
+            p50: Some(crate::stats::percentile(&p.latencies_ms, 0.5)).filter(|v| v.is_finite()),
+            p99: Some(crate::stats::percentile(&p.latencies_ms, 0.99)).filter(|v| v.is_finite()),
+        },
+        pairs_dropped: counts.pairs_dropped,
+        frames_dropped: counts.frames_dropped,
+        watchdog_holds: p.watchdog_holds,
+        holds: p.holds,
+        commands: p.commands,
+        stale_readings: source.stale_readings,
+        bad_messages: counts.bad_messages,
+        clamped: source.clamped,
+        ended: ended.name().to_string(),
+        wall_s: started.elapsed().as_secs_f64(),
+    });
+    Ok(LiveRun { report, ended })
+}
+
+/// A source with nothing in it (a run that never saw a frame).
+struct Empty;
+
+impl crate::pipeline::Source for Empty {
+    fn next_event(&mut self) -> Result<Option<crate::pipeline::SourceEvent>, crate::pipeline::SourceError> {
+        Ok(None)
+    }
+}

@@ -1,0 +1,267 @@
+//! End to end over Zenoh: `stereoservo plant` (the rendered simulator as the robot) and
+//! `stereoservo run` as two processes on 127.0.0.1, a free port each time. Every wait is
+//! bounded (a hang guard, not a timing assertion) and every child is killed in `Drop`.
+#![cfg(feature = "live")]
+
+use std::net::TcpListener;
+use std::path::Path;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+const BIN: &str = env!("CARGO_BIN_EXE_stereoservo");
+/// The paper scenario's hand-eye rotation (eq. 39), as the plant's scenes have it.
+const RIG_FROM_ROBOT: &str = "0,-1,0,0,0,-1,1,0,0";
+/// No test process may outlive this (a hang guard only).
+const HANG_GUARD: Duration = Duration::from_secs(120);
+
+/// A child process killed when dropped (also when a test fails).
+struct Guard {
+    child: Option<Child>,
+    name: &'static str,
+}
+
+impl Guard {
+    fn spawn(name: &'static str, args: &[String]) -> Guard {
+        let child = Command::new(BIN)
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
+        Guard {
+            child: Some(child),
+            name,
+        }
+    }
+
+    /// Waits at most `bound` for the exit; the exit status and the output.
+    fn wait(&mut self, bound: Duration) -> (ExitStatus, String) {
+        let start = Instant::now();
+        let child = self.child.as_mut().expect("running");
+        loop {
+            if let Some(status) = child.try_wait().expect("try_wait") {
+                let out = self.child.take().expect("child").wait_with_output().expect("output");
+                let text = format!(
+                    "{} stdout:\n{}\n{} stderr:\n{}",
+                    self.name,
+                    String::from_utf8_lossy(&out.stdout),
+                    self.name,
+                    String::from_utf8_lossy(&out.stderr)
+                );
+                return (status, text);
+            }
+            assert!(start.elapsed() < bound, "{} did not end within {bound:?}", self.name);
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn kill(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// A free TCP port on 127.0.0.1 (bound, read, released).
+fn free_port() -> u16 {
+    let l = TcpListener::bind("127.0.0.1:0").expect("bind 127.0.0.1:0");
+    l.local_addr().expect("addr").port()
+}
+
+fn s(v: &[&str]) -> Vec<String> {
+    v.iter().map(|x| x.to_string()).collect()
+}
+
+fn fixture(name: &str) -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures").join(name).display().to_string()
+}
+
+fn read_json(p: &Path) -> Value {
+    let text = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+/// `run` listening on `port`, with the rendered scenarios' goal (fixtures/pre-grasp.toml).
+fn run_args(port: u16, summary: &Path, extra: &[&str]) -> Vec<String> {
+    let mut a = s(&["run", "--zenoh-listen"]);
+    a.push(format!("tcp/127.0.0.1:{port}"));
+    a.extend(s(&["--rig-from-robot", RIG_FROM_ROBOT, "--config"]));
+    a.push(fixture("pre-grasp.toml"));
+    a.push("--summary".into());
+    a.push(summary.display().to_string());
+    a.extend(s(extra));
+    a
+}
+
+fn plant_args(port: u16, scenario: &str, seed: u64, report: &Path, extra: &[&str]) -> Vec<String> {
+    let mut a = s(&["plant", "--zenoh-connect"]);
+    a.push(format!("tcp/127.0.0.1:{port}"));
+    a.extend(s(&["--scenario", scenario, "--seed"]));
+    a.push(seed.to_string());
+    a.push("--report".into());
+    a.push(report.display().to_string());
+    a.extend(s(extra));
+    a
+}
+
+struct Outcome {
+    run_status: ExitStatus,
+    plant_status: ExitStatus,
+    summary: Value,
+    report: Value,
+    log: String,
+}
+
+/// One approach: `run` first, then the plant; both must end by themselves.
+fn approach(dir: &Path, scenario: &str, seed: u64, plant_extra: &[&str]) -> Outcome {
+    let port = free_port();
+    let (summary, report) = (
+        dir.join(format!("{scenario}-{seed}-summary.json")),
+        dir.join(format!("{scenario}-{seed}-plant.json")),
+    );
+    let mut run = Guard::spawn("run", &run_args(port, &summary, &["--max-seconds", "90"]));
+    let mut plant = Guard::spawn(
+        "plant",
+        &plant_args(port, scenario, seed, &report, &[&["--max-seconds", "90"], plant_extra].concat()),
+    );
+    let (run_status, run_log) = run.wait(HANG_GUARD);
+    let (plant_status, plant_log) = plant.wait(Duration::from_secs(10));
+    let log = format!("{run_log}\n{plant_log}");
+    Outcome {
+        run_status,
+        plant_status,
+        summary: read_json(&summary),
+        report: read_json(&report),
+        log,
+    }
+}
+
+/// The target: ≤ 12 steps and ≤ 2 mm final true error (plant's truth).
+fn assert_converged(o: &Outcome, what: &str) {
+    assert_eq!(o.run_status.code(), Some(0), "{what}: run exit\n{}", o.log);
+    assert_eq!(o.plant_status.code(), Some(0), "{what}: plant exit\n{}", o.log);
+    let steps = o.report["steps"].as_u64().expect("steps");
+    let err = o.report["final_true_error_mm"].as_f64().expect("error");
+    assert!(steps >= 1 && steps <= 12, "{what}: {steps} steps\n{}", o.log);
+    assert!(err <= 2.0, "{what}: final true error {err} mm\n{}", o.log);
+    assert_eq!(o.summary["format"], "stereo-summary/1");
+    assert_eq!(o.summary["live"]["ended"], "arrived");
+    assert!(o.summary["live"]["latency_ms"]["p99"].as_f64().is_some(), "{}", o.summary["live"]);
+    // Every published command reached the plant, and the plant counted each step it made.
+    assert!(o.report["commands_received"].as_u64().unwrap() >= steps);
+}
+
+fn seeds(scenario: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    // Two approaches at a time (two processes each, on two cores).
+    for pair in [[0u64, 1], [2, 3], [4, 5]] {
+        let handles: Vec<_> = pair
+            .iter()
+            .copied()
+            .filter(|s| *s < 5)
+            .map(|seed| {
+                let (d, sc) = (dir.path().to_path_buf(), scenario.to_string());
+                std::thread::spawn(move || (seed, approach(&d, &sc, seed, &[])))
+            })
+            .collect();
+        for h in handles {
+            let (seed, o) = h.join().expect("approach thread");
+            assert_converged(&o, &format!("{scenario} seed {seed}"));
+        }
+    }
+}
+
+#[test]
+fn paper_converges_over_zenoh_for_five_seeds() {
+    seeds("paper");
+}
+
+#[test]
+fn cluttered_jpeg_converges_over_zenoh_for_five_seeds() {
+    seeds("cluttered-jpeg");
+}
+
+#[test]
+fn a_hidden_mark_makes_holds_then_the_approach_resumes_and_arrives() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = approach(dir.path(), "paper", 0, &["--hide-mark", "40:10"]);
+    assert_converged(&o, "hidden mark");
+    assert_eq!(o.report["frames_hidden"], 10);
+    let frames = o.summary["frames"].as_array().unwrap();
+    let lost = frames
+        .iter()
+        .filter(|f| f["skipped"].as_str().is_some_and(|r| !r.is_empty()))
+        .count();
+    assert!(lost >= 10, "{lost} frames skipped\n{}", o.log);
+}
+
+#[test]
+fn killing_the_plant_makes_a_watchdog_hold_and_ends_with_exit_3() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let (summary, report) = (dir.path().join("summary.json"), dir.path().join("plant.json"));
+    let mut run = Guard::spawn("run", &run_args(port, &summary, &["--max-seconds", "60", "--lost-after", "1"]));
+    let mut plant = Guard::spawn("plant", &plant_args(port, "paper", 0, &report, &["--max-seconds", "60"]));
+    // Wait for the first frames to reach `run` (its MCAP-free summary is written only at
+    // the end, so give the plant a few seconds of frames).
+    std::thread::sleep(Duration::from_secs(3));
+    plant.kill();
+    let killed_at = Instant::now();
+    let (status, log) = run.wait(HANG_GUARD);
+    let took = killed_at.elapsed();
+    assert_eq!(status.code(), Some(3), "{log}");
+    let live = &read_json(&summary)["live"];
+    assert!(live["watchdog_holds"].as_u64().unwrap() >= 1, "{live}");
+    assert_eq!(live["ended"], "lost source", "{live}");
+    // --lost-after 1 + 1 s, with a generous margin for a loaded machine (hang guard).
+    assert!(took < Duration::from_secs(10), "run took {took:?} to end after the plant was killed");
+}
+
+#[test]
+fn run_started_before_the_plant_waits_then_works_and_max_seconds_without_plant_ends_with_3() {
+    let dir = tempfile::tempdir().unwrap();
+    // No plant at all: the bounded wait ends with exit 3 and a summary.
+    let port = free_port();
+    let summary = dir.path().join("alone.json");
+    let mut run = Guard::spawn("run", &run_args(port, &summary, &["--max-seconds", "1"]));
+    let (status, log) = run.wait(HANG_GUARD);
+    assert_eq!(status.code(), Some(3), "{log}");
+    let alone = read_json(&summary);
+    assert_eq!(alone["frames_total"], 0);
+    assert_eq!(alone["live"]["ended"], "max seconds");
+    // `run` first, the plant 2 s later: the run waits, then the approach arrives.
+    let port = free_port();
+    let (summary, report) = (dir.path().join("late.json"), dir.path().join("late-plant.json"));
+    let mut run = Guard::spawn("run", &run_args(port, &summary, &["--max-seconds", "90"]));
+    std::thread::sleep(Duration::from_secs(2));
+    let mut plant = Guard::spawn("plant", &plant_args(port, "paper", 1, &report, &["--max-seconds", "90"]));
+    let (status, log) = run.wait(HANG_GUARD);
+    let (plant_status, plant_log) = plant.wait(Duration::from_secs(10));
+    assert_eq!(status.code(), Some(0), "{log}\n{plant_log}");
+    assert_eq!(plant_status.code(), Some(0), "{plant_log}");
+    assert_eq!(read_json(&report)["arrived"], true);
+}
+
+#[test]
+fn bad_live_arguments_exit_2_with_one_line() {
+    let out = Command::new(BIN)
+        .args(["run", "--zenoh-listen", "127.0.0.1:7447", "--max-seconds", "1"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("127.0.0.1:7447") && err.lines().count() == 1, "{err}");
+    let out = Command::new(BIN).args(["plant", "--scenario", "nowhere"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("nowhere"));
+}
+
