@@ -265,3 +265,130 @@ fn bad_live_arguments_exit_2_with_one_line() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("nowhere"));
 }
 
+
+/// The contract the Python peer (tools/live_peer.py) checks, from Rust: `fixtures/paper`
+/// published frame by frame (pose, left, right, each stamped at the frame), waiting for
+/// that frame's status before the next; the per-frame commands of `run` equal those of
+/// `process` on the recording, and each decision comes as increment, target, status.
+#[test]
+fn a_peer_publishing_fixtures_paper_gets_the_commands_of_process() {
+    use stereoservo::live::messages as m;
+    use stereoservo::recording::{EncodedImage, RecordingEvent};
+    use zenoh::Wait;
+
+    let dir = tempfile::tempdir().unwrap();
+    let paper = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/paper");
+    let expected = stereoservo::process_recording(
+        &paper,
+        stereoservo::AppConfig::default().stages(),
+        false,
+        Vec::new(),
+        None,
+    )
+    .unwrap()
+    .summary;
+    let port = free_port();
+    let summary = dir.path().join("peer.json");
+    let mut args = s(&["run", "--zenoh-listen"]);
+    args.push(format!("tcp/127.0.0.1:{port}"));
+    args.extend(s(&["--rig-from-robot", RIG_FROM_ROBOT, "--lost-after", "1", "--max-seconds", "100"]));
+    args.extend(["--summary".to_string(), summary.display().to_string()]);
+    let mut run = Guard::spawn("run", &args);
+
+    let session = stereoservo::live::ZenohOptions {
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        ..Default::default()
+    }
+    .open()
+    .unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<(&'static str, Vec<u8>)>();
+    let mut subs = Vec::new();
+    for key in [m::INCREMENT_KEY, m::TARGET_KEY, m::STATUS_KEY] {
+        let tx = tx.clone();
+        let sub = session
+            .declare_subscriber(key)
+            .callback(move |sample| {
+                let _ = tx.send((key, sample.payload().to_bytes().to_vec()));
+            })
+            .wait()
+            .unwrap();
+        subs.push(sub);
+    }
+    let publisher = |key: &'static str| session.declare_publisher(key).wait().unwrap();
+    let (pose_pub, left_pub, right_pub) = (publisher(m::ROBOT_KEY), publisher(m::LEFT_KEY), publisher(m::RIGHT_KEY));
+    let start = Instant::now();
+    for p in [&pose_pub, &left_pub, &right_pub] {
+        while !p.matching_status().wait().unwrap().matching() {
+            assert!(start.elapsed() < Duration::from_secs(30), "run never subscribed");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    let base_ns = m::wall_clock_ns();
+    let bytes = |img: EncodedImage| match img {
+        EncodedImage::Compressed { bytes, .. } => bytes,
+        EncodedImage::Rgb8 { .. } => panic!("fixtures/paper holds PNG files"),
+    };
+    let mut increments = std::collections::BTreeMap::new();
+    let mut arrived = false;
+    for ev in stereoservo::open_recording(&paper).unwrap() {
+        let RecordingEvent::Frame(raw) = ev else { continue };
+        let stamp_ns = base_ns + (raw.t_s * 1e9).round() as i64;
+        let reading = m::RobotReading {
+            stamp_ns,
+            position_robot_mm: raw.robot_mm.unwrap(),
+        };
+        pose_pub.put(m::encode_robot(m::RobotMsgType::Pose, &reading).unwrap()).wait().unwrap();
+        let left = m::encode_compressed_image(stamp_ns, "left", "png", bytes(raw.left.unwrap())).unwrap();
+        let right = m::encode_compressed_image(stamp_ns, "right", "png", bytes(raw.right.unwrap())).unwrap();
+        left_pub.put(left).wait().unwrap();
+        right_pub.put(right).wait().unwrap();
+        // This frame's three messages, in order (a watchdog hold may come between frames).
+        let mut seen = Vec::new();
+        loop {
+            let (key, data) = rx.recv_timeout(Duration::from_secs(20)).expect("a decision for the frame");
+            let stamp = match key {
+                m::INCREMENT_KEY => m::decode_increment(&data).unwrap().0,
+                m::TARGET_KEY => m::decode_target(&data).unwrap().0,
+                _ => m::decode_status(&data).unwrap().stamp_ns,
+            };
+            if stamp != stamp_ns {
+                continue;
+            }
+            if key == m::INCREMENT_KEY {
+                increments.insert(raw.frame, m::decode_increment(&data).unwrap().1);
+            }
+            seen.push(key);
+            if key == m::STATUS_KEY {
+                let status = m::decode_status(&data).unwrap();
+                assert_eq!(status.frame, Some(raw.frame));
+                arrived = status.arrived;
+                break;
+            }
+        }
+        assert_eq!(seen, [m::INCREMENT_KEY, m::TARGET_KEY, m::STATUS_KEY], "frame {}", raw.frame);
+        if arrived {
+            break; // run ends here, as process's controller arrives here
+        }
+    }
+    let (status, log) = run.wait(HANG_GUARD);
+    // Exit 0 on arrival; else the source is lost after the last frame.
+    assert_eq!(status.code(), Some(if arrived { 0 } else { 3 }), "{log}");
+    let live: stereoservo::summary::Summary = serde_json::from_value(read_json(&summary)).unwrap();
+    let n = if arrived { live.frames.len() } else { expected.frames.len() };
+    assert_eq!(live.frames.len(), n, "{log}");
+    assert!(n > 0 && n <= expected.frames.len());
+    // Positions travel in metres: mm → m → mm rounds in the last bits only.
+    let tol_mm = 1e-9;
+    for (a, b) in live.frames.iter().zip(&expected.frames) {
+        assert_eq!(a.skipped, b.skipped, "frame {}", b.frame);
+        match (a.command_robot_mm, b.command_robot_mm) {
+            (Some(x), Some(y)) => {
+                assert!(x.iter().zip(&y).all(|(p, q)| (p - q).abs() <= tol_mm), "frame {}: {x:?} vs {y:?}", b.frame);
+                let u = increments[&b.frame];
+                // The published increment (metres on the wire) is the command.
+                assert!((0..3).all(|k| (u[k] - y[k]).abs() <= 1e-6), "frame {}: {u:?} vs {y:?}", b.frame);
+            }
+            (x, y) => assert_eq!(x.is_some(), y.is_some(), "frame {}: {x:?} vs {y:?}", b.frame),
+        }
+    }
+}

@@ -18,7 +18,7 @@ use serde::Serialize;
 use zenoh::Wait;
 
 use crate::live::messages::{
-    INCREMENT_KEY, RobotMsgType, RobotReading, STATUS_KEY, TARGET_KEY, decode_increment, decode_status, decode_target,
+    INCREMENT_KEY, RobotReading, STATUS_KEY, TARGET_KEY, decode_increment, decode_status, decode_target,
     encode_compressed_image, encode_raw_image, encode_robot, is_compressed_key, wall_clock_ns,
 };
 use crate::live::run::LiveKeys;
@@ -213,29 +213,37 @@ fn declare(session: &zenoh::Session, key: &str) -> Result<zenoh::pubsub::Publish
         .map_err(zerr(format!("cannot publish on {key}")))
 }
 
-/// One image's message: compressed (in the scenario's encoding) or raw, by the key.
-fn image_message(
-    renderer: &StereoRenderer,
-    encoding: ImageEncoding,
-    key: &str,
-    side: Side,
-    stamp_ns: i64,
-    img: &image::RgbImage,
-) -> Result<Vec<u8>, PlantError> {
-    let frame_id = camera_frame(side);
-    let r = if is_compressed_key(key) {
+/// One image ready to be stamped: PNG/JPEG bytes (a `/compressed` key) or the pixels.
+enum ReadyImage {
+    Compressed(&'static str, Vec<u8>),
+    Raw(image::RgbImage),
+}
+
+impl ReadyImage {
+    /// Encodes `img` as the key asks (the scenario's PNG or JPEG for a compressed key).
+    fn new(renderer: &StereoRenderer, encoding: ImageEncoding, key: &str, img: image::RgbImage) -> Self {
+        if !is_compressed_key(key) {
+            return ReadyImage::Raw(img);
+        }
         let format = match encoding {
             ImageEncoding::Png => "png",
             ImageEncoding::Jpeg { .. } => "jpeg",
         };
-        encode_compressed_image(stamp_ns, &frame_id, format, renderer.encode(img))
-    } else {
-        encode_raw_image(stamp_ns, &frame_id, img)
-    };
-    r.map_err(|e| PlantError::Zenoh {
-        what: "encoding an image".into(),
-        why: e.to_string(),
-    })
+        ReadyImage::Compressed(format, renderer.encode(&img))
+    }
+
+    /// The CDR message stamped `stamp_ns`.
+    fn message(self, side: Side, stamp_ns: i64) -> Result<Vec<u8>, PlantError> {
+        let frame_id = camera_frame(side);
+        let r = match self {
+            ReadyImage::Compressed(format, bytes) => encode_compressed_image(stamp_ns, &frame_id, format, bytes),
+            ReadyImage::Raw(img) => encode_raw_image(stamp_ns, &frame_id, &img),
+        };
+        r.map_err(|e| PlantError::Zenoh {
+            what: "encoding an image".into(),
+            why: e.to_string(),
+        })
+    }
 }
 
 /// Runs the plant until the controller reports arrival, `max_seconds` or a signal.
@@ -282,10 +290,6 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
         if max.is_some_and(|m| started.elapsed() >= m) {
             break "max seconds";
         }
-        let stamp_ns = wall_clock_ns();
-        if std::mem::take(&mut robot.moved) {
-            robot.fresh_from_ns = stamp_ns;
-        }
         let hide = opts.hide_mark.is_some_and(|(from, n)| frame >= from && frame < from + n);
         let q_rig = match hide {
             // Far behind the cameras: not in either image.
@@ -294,6 +298,15 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
         };
         hidden += u64::from(hide);
         let pair = renderer.render_pair(target_rig, q_rig, frame);
+        let enc = scn.render.encoding;
+        let left = ReadyImage::new(&renderer, enc, &opts.keys.left, pair.left);
+        let right = ReadyImage::new(&renderer, enc, &opts.keys.right, pair.right);
+        // Stamped when ready to publish, as a camera driver stamps at capture: rendering
+        // and encoding are the camera's time, not the pipeline's.
+        let stamp_ns = wall_clock_ns();
+        if std::mem::take(&mut robot.moved) {
+            robot.fresh_from_ns = stamp_ns;
+        }
         let reading = RobotReading {
             stamp_ns,
             position_robot_mm: robot.arm.robot_mm,
@@ -302,9 +315,7 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
             what: "encoding the pose".into(),
             why: e.to_string(),
         })?;
-        let enc = scn.render.encoding;
-        let left = image_message(&renderer, enc, &opts.keys.left, Side::Left, stamp_ns, &pair.left)?;
-        let right = image_message(&renderer, enc, &opts.keys.right, Side::Right, stamp_ns, &pair.right)?;
+        let (left, right) = (left.message(Side::Left, stamp_ns)?, right.message(Side::Right, stamp_ns)?);
         out.pose.put(pose).wait().map_err(zerr("publishing the pose"))?;
         out.left.put(left).wait().map_err(zerr("publishing the left image"))?;
         out.right.put(right).wait().map_err(zerr("publishing the right image"))?;

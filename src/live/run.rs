@@ -8,7 +8,6 @@ use std::time::{Duration, Instant};
 use nalgebra::Matrix3;
 use zenoh::Wait;
 
-use crate::codec::decode_image;
 use crate::config::{LiveConfig, StageConfigs};
 use crate::control::ControllerKind;
 use crate::live::messages::{RobotMsgType, decode_image, decode_robot};
@@ -122,7 +121,7 @@ fn subscribers(session: &zenoh::Session, keys: &LiveKeys, inbox: &Arc<Inbox>) ->
 /// (its frames are then skipped by the decode stage with the reason).
 fn image_size(first: Option<&LivePair>) -> (u32, u32) {
     first
-        .and_then(|p| decode_image(&p.left, &Limits::default()).ok())
+        .and_then(|p| crate::codec::decode_image(&p.left, &Limits::default()).ok())
         .map_or((640, 480), |img| img.dimensions())
 }
 
