@@ -163,8 +163,14 @@ pub(crate) struct PlantArgs {
 }
 
 fn parse_range(s: &str) -> Result<(u64, u64), String> {
-    let (a, b) = s.split_once(':').ok_or_else(|| format!("{s:?}: expected FROM:COUNT, e.g. 60:10"))?;
-    let num = |t: &str| t.trim().parse::<u64>().map_err(|_| format!("{t:?} in {s:?} is not a whole number"));
+    let (a, b) = s
+        .split_once(':')
+        .ok_or_else(|| format!("{s:?}: expected FROM:COUNT, e.g. 60:10"))?;
+    let num = |t: &str| {
+        t.trim()
+            .parse::<u64>()
+            .map_err(|_| format!("{t:?} in {s:?} is not a whole number"))
+    };
     Ok((num(a)?, num(b)?))
 }
 
@@ -220,7 +226,9 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         .vision
         .for_marker_colours(&target, &ee)
         .map_err(|e| usage(anyhow::anyhow!("marker colours: {e}")))?;
-    let rig_from_robot = recording.rig_from_robot_matrix().unwrap_or_else(nalgebra::Matrix3::identity);
+    let rig_from_robot = recording
+        .rig_from_robot_matrix()
+        .unwrap_or_else(nalgebra::Matrix3::identity);
     let mut live = config.live.clone();
     live.lost_after_s = args.lost_after.unwrap_or(live.lost_after_s);
     live.watchdog_ms = args.watchdog_ms.unwrap_or(live.watchdog_ms);
@@ -281,7 +289,9 @@ fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), Failure>
             .with_context(|| format!("cannot create {}", dir.display()))
             .map_err(internal)?;
     }
-    let text = serde_json::to_string_pretty(value).context("cannot serialise the report").map_err(internal)?;
+    let text = serde_json::to_string_pretty(value)
+        .context("cannot serialise the report")
+        .map_err(internal)?;
     std::fs::write(path, text + "\n")
         .with_context(|| format!("cannot write {}", path.display()))
         .map_err(internal)
@@ -304,7 +314,11 @@ pub(crate) fn plant(args: PlantArgs) -> Result<(), Failure> {
         .filter(|s| s.bump.is_none())
         .ok_or_else(|| {
             let names: Vec<&str> = SCENARIO_NAMES.iter().copied().filter(|n| *n != "bumped-rig").collect();
-            usage(anyhow::anyhow!("unknown scenario {:?}: one of {}", args.scenario, names.join(", ")))
+            usage(anyhow::anyhow!(
+                "unknown scenario {:?}: one of {}",
+                args.scenario,
+                names.join(", ")
+            ))
         })?
         .with_render(config.render.clone());
     let opts = PlantOptions {

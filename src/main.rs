@@ -153,11 +153,15 @@ enum Command {
     },
     /// The live pipeline over Zenoh: frames and the robot's pose in, commands out (docs/live.md).
     #[cfg(feature = "live")]
-    #[command(after_help = "Exit: 0 arrived, 3 ended otherwise (lost source, --max-seconds, a signal), 2 bad arguments.\nExample:\n  stereoservo run --zenoh-listen tcp/127.0.0.1:7447 --rig-from-robot 0,-1,0,0,0,-1,1,0,0 --summary out/live.json")]
+    #[command(
+        after_help = "Exit: 0 arrived, 3 ended otherwise (lost source, --max-seconds, a signal), 2 bad arguments.\nExample:\n  stereoservo run --zenoh-listen tcp/127.0.0.1:7447 --rig-from-robot 0,-1,0,0,0,-1,1,0,0 --summary out/live.json"
+    )]
     Run(Box<live_args::RunArgs>),
     /// The rendered simulator as a robot and a stereo rig on Zenoh (the other side of `run`).
     #[cfg(feature = "live")]
-    #[command(after_help = "Example:\n  stereoservo plant --zenoh-connect tcp/127.0.0.1:7447 --scenario paper --report out/plant.json")]
+    #[command(
+        after_help = "Example:\n  stereoservo plant --zenoh-connect tcp/127.0.0.1:7447 --scenario paper --report out/plant.json"
+    )]
     Plant(Box<live_args::PlantArgs>),
     /// One table over a batch's results; with --baseline, the regressions (exit 1).
     #[command(after_help = REPORT_HELP)]

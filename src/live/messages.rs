@@ -178,7 +178,10 @@ pub fn encode_target(stamp_ns: i64, target_robot_mm: &Vector3<f64>) -> Result<Ve
 /// Decodes a target (m → mm): its stamp and position.
 pub fn decode_target(data: &[u8]) -> Result<(i64, Vector3<f64>), String> {
     let m = ros2::decode::<PointStamped>(data)?;
-    Ok((m.header.stamp.ns(), Vector3::new(m.point.x, m.point.y, m.point.z) * 1000.0))
+    Ok((
+        m.header.stamp.ns(),
+        Vector3::new(m.point.x, m.point.y, m.point.z) * 1000.0,
+    ))
 }
 
 /// Encodes the increment, robot base frame (mm → m).
@@ -194,7 +197,10 @@ pub fn encode_increment(stamp_ns: i64, increment_robot_mm: &Vector3<f64>) -> Res
 /// Decodes an increment (m → mm): its stamp and vector.
 pub fn decode_increment(data: &[u8]) -> Result<(i64, Vector3<f64>), String> {
     let m = ros2::decode::<Vector3Stamped>(data)?;
-    Ok((m.header.stamp.ns(), Vector3::new(m.vector.x, m.vector.y, m.vector.z) * 1000.0))
+    Ok((
+        m.header.stamp.ns(),
+        Vector3::new(m.vector.x, m.vector.y, m.vector.z) * 1000.0,
+    ))
 }
 
 /// The status published with every decision (the data of a `std_msgs/msg/String`, one

@@ -104,7 +104,10 @@ pub enum PlantError {
 
 fn zerr(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> PlantError {
     let what = what.into();
-    move |e| PlantError::Zenoh { what, why: e.to_string() }
+    move |e| PlantError::Zenoh {
+        what,
+        why: e.to_string(),
+    }
 }
 
 /// What the subscribers collected between two ticks.
@@ -290,7 +293,9 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
         if max.is_some_and(|m| started.elapsed() >= m) {
             break "max seconds";
         }
-        let hide = opts.hide_mark.is_some_and(|(from, n)| frame >= from && frame < from + n);
+        let hide = opts
+            .hide_mark
+            .is_some_and(|(from, n)| frame >= from && frame < from + n);
         let q_rig = match hide {
             // Far behind the cameras: not in either image.
             true => Vector3::new(0.0, 0.0, -1.0e5),
@@ -315,10 +320,16 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
             what: "encoding the pose".into(),
             why: e.to_string(),
         })?;
-        let (left, right) = (left.message(Side::Left, stamp_ns)?, right.message(Side::Right, stamp_ns)?);
+        let (left, right) = (
+            left.message(Side::Left, stamp_ns)?,
+            right.message(Side::Right, stamp_ns)?,
+        );
         out.pose.put(pose).wait().map_err(zerr("publishing the pose"))?;
         out.left.put(left).wait().map_err(zerr("publishing the left image"))?;
-        out.right.put(right).wait().map_err(zerr("publishing the right image"))?;
+        out.right
+            .put(right)
+            .wait()
+            .map_err(zerr("publishing the right image"))?;
         frame += 1;
         // The next tick on the real-time grid (a late tick is not made up for).
         let next = started + period * u32::try_from(frame).unwrap_or(u32::MAX);
@@ -364,7 +375,11 @@ mod tests {
     fn the_plant_moves_on_fresh_non_zero_targets_only_and_clamps_them() {
         let mut r = robot();
         let mut i = Incoming {
-            increments: vec![(100, Vector3::zeros()), (50, Vector3::x()), (200, Vector3::new(30.0, 40.0, 0.0))],
+            increments: vec![
+                (100, Vector3::zeros()),
+                (50, Vector3::x()),
+                (200, Vector3::new(30.0, 40.0, 0.0)),
+            ],
             targets: vec![
                 (100, Vector3::new(5.0, 0.0, 0.0)),   // a hold: zero increment
                 (50, Vector3::new(1.0, 0.0, 0.0)),    // stale: before the last move's frame

@@ -60,7 +60,10 @@ fn declare(session: &zenoh::Session, key: &'static str) -> Result<zenoh::pubsub:
         .declare_publisher(key)
         .congestion_control(CongestionControl::Block)
         .wait()
-        .map_err(|e| PublishError { key, why: e.to_string() })
+        .map_err(|e| PublishError {
+            key,
+            why: e.to_string(),
+        })
 }
 
 impl CommandPublisher {
@@ -80,16 +83,26 @@ impl CommandPublisher {
     }
 
     fn put(p: &zenoh::pubsub::Publisher<'static>, key: &'static str, bytes: Vec<u8>) -> Result<(), PublishError> {
-        p.put(bytes).wait().map_err(|e| PublishError { key, why: e.to_string() })
+        p.put(bytes).wait().map_err(|e| PublishError {
+            key,
+            why: e.to_string(),
+        })
     }
 
     /// Publishes one decision: increment, target, status, each stamped `status.stamp_ns`.
     pub fn publish(&mut self, d: &Published) -> Result<(), PublishError> {
         let stamp = d.status.stamp_ns;
         let enc = |key: &'static str, r: Result<Vec<u8>, crate::live::messages::EncodeError>| {
-            r.map_err(|e| PublishError { key, why: e.to_string() })
+            r.map_err(|e| PublishError {
+                key,
+                why: e.to_string(),
+            })
         };
-        Self::put(&self.increment, INCREMENT_KEY, enc(INCREMENT_KEY, encode_increment(stamp, &d.increment_robot_mm))?)?;
+        Self::put(
+            &self.increment,
+            INCREMENT_KEY,
+            enc(INCREMENT_KEY, encode_increment(stamp, &d.increment_robot_mm))?,
+        )?;
         if let Some(t) = &d.target_robot_mm {
             Self::put(&self.target, TARGET_KEY, enc(TARGET_KEY, encode_target(stamp, t))?)?;
         }

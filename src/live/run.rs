@@ -104,15 +104,19 @@ fn subscribers(session: &zenoh::Session, keys: &LiveKeys, inbox: &Arc<Inbox>) ->
     let mut subs = Vec::new();
     for (side, key) in [(Side::Left, &keys.left), (Side::Right, &keys.right)] {
         let (inbox, k) = (inbox.clone(), key.clone());
-        subs.push(subscribe(session, key, move |bytes| match decode_image(side, &k, bytes) {
-            Ok((stamp_ns, image)) => inbox.push_image(side, stamp_ns, image),
-            Err(issue) => inbox.bad_message(issue.to_string()),
+        subs.push(subscribe(session, key, move |bytes| {
+            match decode_image(side, &k, bytes) {
+                Ok((stamp_ns, image)) => inbox.push_image(side, stamp_ns, image),
+                Err(issue) => inbox.bad_message(issue.to_string()),
+            }
         })?);
     }
     let (inbox, k, kind) = (inbox.clone(), keys.robot.clone(), keys.robot_type);
-    subs.push(subscribe(session, &keys.robot, move |bytes| match decode_robot(kind, bytes) {
-        Ok(reading) => inbox.push_reading(reading),
-        Err(why) => inbox.bad_message(format!("robot pose on {k}: {why}")),
+    subs.push(subscribe(session, &keys.robot, move |bytes| {
+        match decode_robot(kind, bytes) {
+            Ok(reading) => inbox.push_reading(reading),
+            Err(why) => inbox.bad_message(format!("robot pose on {k}: {why}")),
+        }
     })?);
     Ok(subs)
 }
@@ -189,7 +193,10 @@ pub fn run_live(opts: LiveRunOptions, sinks: Vec<Box<dyn FrameSink>>) -> Result<
     let p = publisher.lock().unwrap_or_else(|e| e.into_inner());
     let counts = inbox.counts();
     if let Some(bad) = &counts.last_bad {
-        report.notes.push(format!("{} messages could not be read, the last: {bad}", counts.bad_messages));
+        report.notes.push(format!(
+            "{} messages could not be read, the last: {bad}",
+            counts.bad_messages
+        ));
     }
     report.summary.live = Some(LiveSummary {
         latency_ms: LatencyMs {

@@ -125,7 +125,10 @@ mod tests {
         };
         let readings = [r(0), r(30_000_000), r(41_000_000)];
         let tol = 20_000_000;
-        assert_eq!(fresh_reading(&readings, 40_000_000, tol).map(|r| r.stamp_ns), Some(41_000_000));
+        assert_eq!(
+            fresh_reading(&readings, 40_000_000, tol).map(|r| r.stamp_ns),
+            Some(41_000_000)
+        );
         assert_eq!(fresh_reading(&readings, 100_000_000, tol), None);
         assert_eq!(fresh_reading(&readings, 0, tol).map(|r| r.stamp_ns), Some(0));
     }

@@ -423,7 +423,10 @@ impl Source for LiveSource {
             return Ok(Flow::Continue);
         };
         let d = self.decision(&f, fb);
-        let mut p = self.publisher.lock().map_err(|_| SourceError::Failed("publisher lock poisoned".into()))?;
+        let mut p = self
+            .publisher
+            .lock()
+            .map_err(|_| SourceError::Failed("publisher lock poisoned".into()))?;
         if let Some(r) = f.reading.or_else(|| self.inbox.latest_reading()) {
             p.last_robot_mm = Some(r.position_robot_mm);
         }
@@ -501,7 +504,10 @@ mod tests {
             max_duration: Some(Duration::from_millis(30)),
             lost_after: Duration::from_secs(2),
         };
-        assert_eq!(LiveSource::wait_first(&inbox, &rules).err(), Some(EndReason::MaxSeconds));
+        assert_eq!(
+            LiveSource::wait_first(&inbox, &rules).err(),
+            Some(EndReason::MaxSeconds)
+        );
         rules.stop.store(true, Ordering::Relaxed);
         assert_eq!(LiveSource::wait_first(&inbox, &rules).err(), Some(EndReason::Signal));
     }

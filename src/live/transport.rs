@@ -45,7 +45,9 @@ impl ZenohOptions {
             None => zenoh::Config::default(),
         };
         for e in self.listen.iter().chain(&self.connect) {
-            if e.split_once('/').is_none_or(|(proto, addr)| proto.is_empty() || addr.is_empty()) {
+            if e.split_once('/')
+                .is_none_or(|(proto, addr)| proto.is_empty() || addr.is_empty())
+            {
                 return Err(TransportError::Config(format!(
                     "endpoint {e:?}: expected PROTOCOL/ADDRESS:PORT, e.g. tcp/127.0.0.1:7447"
                 )));
@@ -74,7 +76,9 @@ impl ZenohOptions {
     /// Opens the session.
     pub fn open(&self) -> Result<zenoh::Session, TransportError> {
         let config = self.config()?;
-        zenoh::open(config).wait().map_err(|e| TransportError::Open(e.to_string()))
+        zenoh::open(config)
+            .wait()
+            .map_err(|e| TransportError::Open(e.to_string()))
     }
 }
 

@@ -170,16 +170,18 @@ pub(crate) fn decode_image_message(
     let read = if compressed {
         ros2::decode::<CompressedImage>(data).map(|m| {
             let stamp_ns = m.header.stamp.ns();
-            (stamp_ns, ImgContent::Compressed {
-                format: m.format,
-                data: m.data.0,
-            })
+            (
+                stamp_ns,
+                ImgContent::Compressed {
+                    format: m.format,
+                    data: m.data.0,
+                },
+            )
         })
     } else {
         ros2::decode::<Image>(data).map(|m| (m.header.stamp.ns(), ImgContent::Raw(m)))
     };
-    let (stamp_ns, content) =
-        read.map_err(|why| FrameIssue(format!("{} image {topic}: {why}", side.name())))?;
+    let (stamp_ns, content) = read.map_err(|why| FrameIssue(format!("{} image {topic}: {why}", side.name())))?;
     let msg = ImgMsg {
         stamp_ns,
         topic: topic.into(),
