@@ -172,7 +172,7 @@ fn assert_converged_within(o: &Outcome, what: &str, max_error_mm: f64) {
     assert_eq!(o.plant_status.code(), Some(0), "{what}: plant exit\n{}", o.log);
     let steps = o.report["steps"].as_u64().expect("steps");
     let err = o.report["final_true_error_mm"].as_f64().expect("error");
-    assert!(steps >= 1 && steps <= 12, "{what}: {steps} steps\n{}", o.log);
+    assert!((1..=12).contains(&steps), "{what}: {steps} steps\n{}", o.log);
     eprintln!(
         "{what}: {steps} steps, final true error {err:.3} mm, latency p50 {} ms p99 {} ms",
         o.summary["live"]["latency_ms"]["p50"], o.summary["live"]["latency_ms"]["p99"]

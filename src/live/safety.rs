@@ -35,7 +35,7 @@ impl SafetyLimits {
         let mut inc = *increment_robot_mm;
         let norm = inc.norm();
         let mut clamped = false;
-        if !(norm <= self.max_step_mm) {
+        if norm.is_nan() || norm > self.max_step_mm {
             inc = if norm.is_finite() && norm > 0.0 {
                 inc * (self.max_step_mm / norm)
             } else {
