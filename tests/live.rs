@@ -303,6 +303,45 @@ fn run_started_before_the_plant_waits_then_works_and_max_seconds_without_plant_e
 }
 
 #[test]
+fn sigterm_ends_the_run_with_a_final_hold_exit_3_and_a_summary() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let summary = dir.path().join("term.json");
+    let mut run = Guard::spawn("run", &run_args(port, &summary, &["--max-seconds", "60"]));
+    // Listen to the run's status as a peer: the final hold must come.
+    let session = stereoservo::live::ZenohOptions {
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        ..Default::default()
+    }
+    .open()
+    .unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<Vec<u8>>();
+    let _sub = {
+        use zenoh::Wait;
+        session
+            .declare_subscriber(stereoservo::live::messages::STATUS_KEY)
+            .callback(move |sample| {
+                let _ = tx.send(sample.payload().to_bytes().to_vec());
+            })
+            .wait()
+            .unwrap()
+    };
+    std::thread::sleep(Duration::from_secs(2));
+    let pid = run.child.as_ref().expect("running").id().to_string();
+    let killed = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+    assert!(killed.success());
+    let (status, log) = run.wait(HANG_GUARD);
+    assert_eq!(status.code(), Some(3), "{log}");
+    let live = &read_json(&summary)["live"];
+    assert_eq!(live["ended"], "signal", "{live}");
+    let hold = rx.recv_timeout(Duration::from_secs(5)).expect("the final hold");
+    let hold = stereoservo::live::messages::decode_status(&hold).unwrap();
+    assert_eq!((hold.mode.as_str(), hold.moving, hold.frame), ("hold", false, None));
+    assert!(hold.reason.unwrap_or_default().contains("signal"));
+}
+
+#[test]
 fn bad_live_arguments_exit_2_with_one_line() {
     let _serial = serial();
     let out = Command::new(BIN)
