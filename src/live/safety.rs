@@ -112,6 +112,24 @@ mod tests {
     }
 
     #[test]
+    fn a_live_table_out_of_its_domain_is_named_and_its_box_is_used() {
+        let path = std::path::Path::new("cfg.toml");
+        let bad = crate::AppConfig::from_toml("[live]\nwatchdog_ms = -1.0\n", path);
+        let err = bad.map(|_| ()).unwrap_err().to_string();
+        assert!(err.contains("cfg.toml") && err.contains("[live] watchdog_ms"), "{err}");
+        let upside_down =
+            "[live]\nworkspace_min_robot_mm = [0.0, 0.0, 10.0]\nworkspace_max_robot_mm = [1.0, 1.0, 5.0]\n";
+        let err = crate::AppConfig::from_toml(upside_down, path)
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("workspace_max_robot_mm"), "{err}");
+        let ok = "[live]\nmax_step_mm = 10.0\nworkspace_min_robot_mm = [-100.0, -100.0, 0.0]\nworkspace_max_robot_mm = [100.0, 100.0, 200.0]\n";
+        let cfg = crate::AppConfig::from_toml(ok, path).unwrap();
+        assert_eq!(SafetyLimits::from_config(&cfg.live), limits());
+    }
+
+    #[test]
     fn a_non_finite_increment_becomes_a_hold() {
         let s = limits().limit(&Vector3::new(1.0, 1.0, 1.0), &Vector3::new(f64::NAN, 0.0, 0.0));
         assert!(s.clamped && s.increment_robot_mm == Vector3::zeros());
