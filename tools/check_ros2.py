@@ -316,7 +316,7 @@ def build_and_check(bin_path: Path, work: Path, steps: int) -> None:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--bin", type=Path, help="the stereoservo binary (default: built by cargo test --no-run, debug)")
+    ap.add_argument("--bin", type=Path, help="the stereoservo binary (default: built by cargo test --all-features --no-run, debug)")
     ap.add_argument("--work", type=Path, help="where to write the files (default: a temporary folder)")
     ap.add_argument("--steps", type=int, default=3, help="commands of the simulated run (default 3)")
     ap.add_argument("--log", nargs=3, metavar=("LOG", "SUMMARY", "T0_NS"), action="append", default=[],
@@ -331,7 +331,7 @@ def main() -> int:
     else:
         bin_path = args.bin
         if bin_path is None:
-            run(["cargo", "test", "--no-run"])
+            run(["cargo", "test", "--all-features", "--no-run"])
             bin_path = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target")) / "debug/stereoservo"
         if args.work is not None:
             args.work.mkdir(parents=True, exist_ok=True)

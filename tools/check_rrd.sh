@@ -29,11 +29,12 @@ fi
 rm -f "$out"/paper.rrd "$out"/paper.json "$out"/render.rrd "$out"/render.json
 
 # The debug binary: the one given in STEREOSERVO_BIN, else built once as the test command
-# builds it (`cargo test --no-run`: the same feature resolution, so nothing is rebuilt).
+# builds it (`cargo test --all-features --no-run`: the same feature resolution, so nothing
+# is rebuilt).
 if [ -n "${STEREOSERVO_BIN:-}" ]; then
     bin=$STEREOSERVO_BIN
 else
-    cargo test --quiet --no-run || { echo "check_rrd: cargo build failed" >&2; exit 2; }
+    cargo test --quiet --all-features --no-run || { echo "check_rrd: cargo build failed" >&2; exit 2; }
     bin="${CARGO_TARGET_DIR:-target}/debug/stereoservo"
 fi
 [ -x "$bin" ] || { echo "check_rrd: no binary at $bin" >&2; exit 2; }

@@ -6,9 +6,10 @@
 # Exit: 0 all checks passed, else the first failing check's code.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-# The debug binary as the test command builds it (`cargo test`'s feature resolution, which
-# takes in the dev-dependencies: a plain `cargo build` would rebuild part of rerun's tree).
-cargo test --quiet --no-run
+# The debug binary as the test command builds it (`cargo test --all-features`: its feature
+# resolution takes in the dev-dependencies and the live feature, so after the tests nothing
+# is rebuilt; a plain `cargo build` would rebuild part of rerun's tree).
+cargo test --quiet --all-features --no-run
 bin="${CARGO_TARGET_DIR:-target}/debug/stereoservo"
 python3 tools/check_ros2.py --bin "$bin"
 STEREOSERVO_BIN="$bin" tools/check_rrd.sh
