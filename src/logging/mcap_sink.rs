@@ -44,6 +44,7 @@ const TF_BASELINE_STEP_M: f64 = 1e-3;
 ///   images from the latest valid calibration, once there is one;
 /// - `/stereo/{left,right}/annotations` — `foxglove_msgs/ImageAnnotations`: the marker
 ///   blobs (circles, points, labels) in the image's pixels;
+/// - `/robot/end_effector` — `geometry_msgs/PointStamped`, metres, the frame's robot reading;
 /// - `/rig/estimate/r_pq`, `/rig/truth/r_pq` — `geometry_msgs/PointStamped`, metres,
 ///   frame `stereo_rig`;
 /// - `/control/command` — `geometry_msgs/Vector3Stamped`, metres, frame `robot_base`;
@@ -221,6 +222,14 @@ impl McapLogSink {
             y: v[1] / 1000.0,
             z: v[2] / 1000.0,
         };
+        // The robot's reading, as a recording has it: the log replays with `process`.
+        if let Some(r) = o.robot_mm {
+            let msg = PointStamped {
+                header: stamp.header(ROBOT_FRAME),
+                point: point_m([r.x, r.y, r.z]),
+            };
+            self.write_cdr(crate::recording::ROBOT_TOPIC, ros2::POINT_STAMPED_NAME, stamp.ns, &msg)?;
+        }
         if let Some(r) = o.decision.as_ref().and_then(|d| d.r_pq_rig_mm) {
             let msg = PointStamped {
                 header: stamp.header(RIG_FRAME),
