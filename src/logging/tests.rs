@@ -214,6 +214,14 @@ fn read_mcap_log(path: &Path) -> McapLog {
                 let n = (v.vector.x.powi(2) + v.vector.y.powi(2) + v.vector.z.powi(2)).sqrt();
                 assert!(n <= 0.1 + 1e-9, "command of {n} m");
             }
+            "/robot/end_effector" => {
+                let pt: PointStamped = ros2::decode(&m.data).unwrap();
+                check_header(&pt.header, m.log_time);
+                assert_eq!(pt.header.frame_id, "robot_base");
+                // Metres: the arm reaches a metre or so from its base.
+                let n = (pt.point.x.powi(2) + pt.point.y.powi(2) + pt.point.z.powi(2)).sqrt();
+                assert!(n < 5.0, "robot reading {n} m from the base");
+            }
             t if t.starts_with("/rig/") => {
                 let pt: PointStamped = ros2::decode(&m.data).unwrap();
                 check_header(&pt.header, m.log_time);
