@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The check with independent readers (CI runs it after the tests): every MCAP the project
 # writes read by rosbags and mcap-ros2-support, the logs imported by `rerun mcap convert`,
-# and every .rrd verified by the Rerun CLI and SDK of the same version.
+# every .rrd verified by the Rerun CLI and SDK of the same version, and a live Zenoh peer
+# with no stereoservo code against `run` (tools/live_peer.py).
 # Needs: pip install -r tools/requirements-interop.txt
 # Exit: 0 all checks passed, else the first failing check's code.
 set -euo pipefail
@@ -13,3 +14,7 @@ cargo test --quiet --all-features --no-run
 bin="${CARGO_TARGET_DIR:-target}/debug/stereoservo"
 python3 tools/check_ros2.py --bin "$bin"
 STEREOSERVO_BIN="$bin" tools/check_rrd.sh
+# A live peer with no stereoservo code (eclipse-zenoh + rosbags' CDR): plays fixtures/paper
+# into `run` over Zenoh on 127.0.0.1 and checks the commands against `process`'s.
+work="$(mktemp -d)"; trap 'rm -rf "$work"' EXIT
+python3 tools/live_peer.py --bin "$bin" --work "$work"
