@@ -121,6 +121,14 @@ impl Side {
         }
     }
 
+    /// The index of this camera in a left-first pair (`[left, right]`): 0 or 1.
+    pub fn index(self) -> usize {
+        match self {
+            Side::Left => 0,
+            Side::Right => 1,
+        }
+    }
+
     /// X of this camera's optical centre in the rig frame (origin midway between the
     /// cameras, X from left to right), for a baseline D in any unit: −D/2 or +D/2.
     pub fn x_in_rig(self, baseline: f64) -> f64 {

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import math
 import os
@@ -236,6 +237,7 @@ def check_log(label: str, path: Path, summary_path: Path, t0_ns: int, source_sta
     check(f"{label}: two circles per annotation", all(c == 2 for c in circles))
     images = len(msgs.get("/stereo/left/image_raw/compressed", []))
     check(f"{label}: images", summary["frames_used"] <= images <= summary["frames_total"], f"{images} of {summary['frames_total']} frames")
+    check_drawn_marks(label, msgs, detected)
     per_frame: dict[int, int] = {}
     for t, _ in msgs.get("/control/command", []):
         per_frame[frame_at.get(t, -1)] = per_frame.get(frame_at.get(t, -1), 0) + 1
@@ -248,12 +250,42 @@ def check_log(label: str, path: Path, summary_path: Path, t0_ns: int, source_sta
 # ---------------------------------------------------------------------------------------
 
 
+def check_drawn_marks(label: str, msgs: dict, detected: int) -> None:
+    """`/stereo/{side}/annotated/compressed`: one frame per annotation, each the raw frame of
+    the same stamp with the marks drawn in, and nothing drawn away from them: every changed
+    pixel lies within a few pixels of that frame's annotation circles (a sample of frames
+    over the run; PNGs read with Pillow, which rerun-sdk brings)."""
+    import numpy as np  # noqa: PLC0415
+    from PIL import Image  # noqa: PLC0415
+
+    def rgb(m) -> np.ndarray:
+        return np.asarray(Image.open(io.BytesIO(bytes(m.data))).convert("RGB"))
+
+    for side in ("left", "right"):
+        drawn = {stamp_ns(m.header.stamp): m for _, m in msgs.get(f"/stereo/{side}/annotated/compressed", [])}
+        raw = {stamp_ns(m.header.stamp): m for _, m in msgs.get(f"/stereo/{side}/image_raw/compressed", [])}
+        ann = {stamp_ns(m.circles[0].timestamp): m for _, m in msgs.get(f"/stereo/{side}/annotations", []) if m.circles}
+        check(f"{label}: {side} annotated frames = frames with markers", len(drawn) == detected and set(drawn) <= set(raw) and set(drawn) <= set(ann),
+              f"{len(drawn)} vs {detected}")
+        bad = []
+        for ns in sorted(drawn)[:: max(1, len(drawn) // 8)]:
+            if ns not in raw or ns not in ann:
+                continue
+            ys, xs = np.nonzero(np.any(rgb(drawn[ns]) != rgb(raw[ns]), axis=2))
+            near = np.zeros(len(xs), dtype=bool)
+            for c in ann[ns].circles:  # Foxglove's coordinates: pixel centres at +0.5
+                near |= np.hypot(xs - (c.position.x - 0.5), ys - (c.position.y - 0.5)) <= c.diameter / 2 + 5.0
+            if len(xs) == 0 or not near.all():
+                bad.append(f"stamp {ns}: {len(xs)} changed pixels, {int((~near).sum())} away from the marks")
+        check(f"{label}: {side} marks drawn at the annotation circles only", not bad, "; ".join(bad[:2]))
+
+
 def check_rerun_import(label: str, log: Path, summary_path: Path, out: Path) -> None:
     """`rerun mcap convert` of a log (rerun-sdk 0.36.3): the images, the cameras and the tf
     tree come through as Rerun archetypes; the annotations as reflected messages, since
     that importer has no archetype for any 2-D annotation message (its ROS 2 parsers are
     images, CameraInfo, PointCloud2, PoseStamped, TFMessage, String, Log and sensor
-    scalars)."""
+    scalars), so the frames with the marks drawn in come as images of their own."""
     sys.path.insert(0, str(ROOT / "tools"))
     from check_rrd import component_cells  # noqa: PLC0415 (needs rerun-sdk only here)
 
@@ -273,6 +305,9 @@ def check_rerun_import(label: str, log: Path, summary_path: Path, out: Path) -> 
         check(f"{label}: {side} CameraInfo imported as Pinhole", n >= calibrated > 0, f"{n}, {calibrated} calibrated frames")
         n = cells.get((f"/stereo/{side}/annotations", "foxglove_msgs.msg.ImageAnnotations:message"), 0)
         check(f"{label}: {side} annotations imported (by reflection)", n == images, f"{n} of {images}")
+        drawn = logged.get(f"/stereo/{side}/annotated/compressed", 0)
+        n = cells.get((f"/stereo/{side}/annotated/compressed", "EncodedImage:blob"), 0)
+        check(f"{label}: {side} frames with the marks drawn imported as EncodedImage", n == drawn > 0, f"{n} of {drawn}")
     n = cells.get(("/tf_static", "Transform3D:translation"), 0)
     check(f"{label}: /tf_static imported as Transform3D", n >= 3, f"{n} transforms")
 

@@ -307,7 +307,7 @@ pub(super) fn annotations(stamp: Time, target: &Blob, end_effector: &Blob) -> Im
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::model::PixelUv;
 
@@ -326,7 +326,7 @@ mod tests {
         );
     }
 
-    fn blob(u: f64, v: f64, area_px: u32) -> Blob {
+    pub(in crate::logging) fn blob(u: f64, v: f64, area_px: u32) -> Blob {
         Blob {
             centroid: PixelUv { u, v },
             area_px,

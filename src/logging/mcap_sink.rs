@@ -44,6 +44,9 @@ const TF_BASELINE_STEP_M: f64 = 1e-3;
 ///   images from the latest valid calibration, once there is one;
 /// - `/stereo/{left,right}/annotations` — `foxglove_msgs/ImageAnnotations`: the marker
 ///   blobs (circles, points, labels) in the image's pixels;
+/// - `/stereo/{left,right}/annotated/compressed` — `sensor_msgs/CompressedImage`, PNG: the
+///   frame with the same marks drawn in (a ring and a cross), for viewers that import no
+///   2-D annotation message (`rerun mcap convert`);
 /// - `/robot/end_effector` — `geometry_msgs/PointStamped`, metres, the frame's robot reading;
 /// - `/rig/estimate/r_pq`, `/rig/truth/r_pq` — `geometry_msgs/PointStamped`, metres,
 ///   frame `stereo_rig`;
@@ -211,6 +214,17 @@ impl McapLogSink {
             let msg = annotations(stamp.time, target, end_effector);
             let topic = annotations_topic(side);
             self.write_cdr(&topic, ros2::IMAGE_ANNOTATIONS_NAME, stamp.ns, &msg)?;
+            // The same marks drawn into the frame, for viewers without 2-D annotations.
+            if let Some(images) = &o.images {
+                let img = &images[side.index()];
+                let drawn = super::overlay::annotated(img, target, end_effector);
+                let msg = CompressedImage {
+                    header: stamp.header(&camera_frame(side)),
+                    format: "png".into(),
+                    data: Bytes(encode_png_fast(&drawn).map_err(|e| e.to_string())?),
+                };
+                self.write_cdr(&annotated_topic(side), ros2::COMPRESSED_NAME, stamp.ns, &msg)?;
+            }
         }
         Ok(())
     }
@@ -274,6 +288,12 @@ impl McapLogSink {
             summary.frames_total, summary.frames_used
         )
     }
+}
+
+/// The topic of camera `side`'s frames with the marks drawn in:
+/// `/stereo/{left,right}/annotated/compressed` (`sensor_msgs/CompressedImage`, PNG).
+pub fn annotated_topic(side: Side) -> String {
+    format!("/stereo/{}/annotated/compressed", side.name())
 }
 
 /// The image-annotation topic of camera `side`: `/stereo/{left,right}/annotations`.

@@ -21,6 +21,7 @@
 
 mod mcap_msgs;
 mod mcap_sink;
+mod overlay;
 mod rrd_rig;
 mod rrd_sink;
 
