@@ -60,6 +60,20 @@ pub struct DistortionConfig {
     pub min_stations: usize,
     /// Plausible range of k1 (default −0.6..0.6).
     pub k1_range: [f64; 2],
+    /// Whether each camera's toe-in (the tangent of its yaw) is estimated with p and k1
+    /// (default true): the exact projection of a yawed camera instead of eq. (12)'s
+    /// first-order one, whose second-order term a radial k1 would otherwise take up.
+    pub estimate_toe: bool,
+    /// Standard deviation of the prior of each toe-in tangent at 0 (default 0.05, about
+    /// 3°: a weak prior, a rig is built near-parallel).
+    pub toe_prior_sigma: f64,
+    /// Least likelihood-ratio statistic ΔRSS/σ² for the two toe-in tangents to be kept,
+    /// counted like `min_chi2` (default 9.2, the χ²₂ quantile at 1 %: every rig has some
+    /// toe-in, so the test only keeps a fit the data do not support at all from adding
+    /// two parameters' variance).
+    pub toe_min_chi2: f64,
+    /// Largest plausible |tan α| of a camera's yaw (default 0.2).
+    pub toe_max_tan: f64,
 }
 
 impl Default for DistortionConfig {
@@ -69,10 +83,14 @@ impl Default for DistortionConfig {
             nominal_k1: 0.0,
             nominal_k2: 0.0,
             k1_prior_sigma: 0.2,
-            min_chi2: 64.0,
+            min_chi2: 9.0,
             max_sigma_k1: 0.02,
             min_stations: 4,
             k1_range: [-0.6, 0.6],
+            estimate_toe: true,
+            toe_prior_sigma: 0.02,
+            toe_min_chi2: 16.0,
+            toe_max_tan: 0.2,
         }
     }
 }
@@ -89,6 +107,10 @@ pub struct LensDistortion {
     pub k1: f64,
     /// Coefficient of r⁴, normalised coordinates.
     pub k2: f64,
+    /// Toe-in of each camera [camera 1, camera 2]: tan α of its yaw about the rig's Y
+    /// axis (positive towards +X, as `rig::Camera::yaw_rad`); 0 for a parallel rig.
+    #[serde(default)]
+    pub toe_tan: [f64; 2],
 }
 
 impl LensDistortion {
@@ -99,7 +121,13 @@ impl LensDistortion {
             focal_px: p.p5(),
             k1,
             k2,
+            toe_tan: [0.0; 2],
         }
+    }
+
+    /// The same distortion with the cameras' toe-in tangents `toe_tan`.
+    pub fn with_toe(self, toe_tan: [f64; 2]) -> Self {
+        Self { toe_tan, ..self }
     }
 
     /// The nominal distortion before any calibration: about the image centre, with the
@@ -114,16 +142,19 @@ impl LensDistortion {
             focal_px,
             k1: cfg.nominal_k1,
             k2: cfg.nominal_k2,
+            toe_tan: [0.0; 2],
         }
     }
 
     /// Whether the mapping is the identity.
     pub fn is_none(&self) -> bool {
-        self.k1 == 0.0 && self.k2 == 0.0
+        self.k1 == 0.0 && self.k2 == 0.0 && self.toe_tan == [0.0; 2]
     }
 
     /// The same mapping with its coordinates normalised by `focal_px` instead (k1 and k2
-    /// scaled so that every pixel maps where it did).
+    /// scaled so that every pixel maps where it did; with toe-in the optical centre, at
+    /// f tan α from the effective principal point, moves by tan α times the change of f,
+    /// a negligible shift of the radial correction's centre).
     pub fn renormalised(&self, focal_px: f64) -> Self {
         let s2 = (focal_px / self.focal_px).powi(2);
         Self {
@@ -134,28 +165,47 @@ impl LensDistortion {
         }
     }
 
-    /// The undistorted pixel of a measured one in camera `camera` (0 left, 1 right):
-    /// inverts r_d = r (1 + k1 r² + k2 r⁴) ([`undistorted_radius`]). A pixel where the model
-    /// does not invert (beyond the fold of the lens model, or not finite) is returned as
-    /// measured.
+    /// The pinhole pixel of a parallel rig of a measured one in camera `camera` (0 left, 1
+    /// right): about the optical centre (c_u + f tan α, c_v), the radial model r_d = r (1 +
+    /// k1 r² + k2 r⁴) inverted ([`undistorted_radius`]), then the camera's yaw undone
+    /// exactly: ξ = (x + t)/(1 − x t), η = y √(1 + t²)/(1 − x t) (t = tan α; the
+    /// normalised coordinates of the rig-aligned camera at the same centre), mapped back
+    /// as c + f (ξ, η). With c the effective principal point u'₀ = u₀ − ku tan α, that is
+    /// the pixel eq. (12) describes to first order. A pixel where the model does not
+    /// invert (beyond the fold of the lens model, 90° off the axis, or not finite) is
+    /// returned as measured.
     pub fn undistort(&self, camera: usize, px: PixelUv) -> PixelUv {
-        if self.is_none() || !(self.focal_px.is_finite() && self.focal_px > 0.0) {
+        let f = self.focal_px;
+        if self.is_none() || !(f.is_finite() && f > 0.0) {
             return px;
         }
+        let t = self.toe_tan[camera];
         let (cu, cv) = (self.centre_px[2 * camera], self.centre_px[2 * camera + 1]);
-        let (xd, yd) = ((px.u - cu) / self.focal_px, (px.v - cv) / self.focal_px);
-        let rd = xd.hypot(yd);
-        if rd < 1e-12 {
-            return px;
-        }
-        let Some(r) = undistorted_radius(self.k1, self.k2, rd) else {
+        let (xd, yd) = ((px.u - cu) / f - t, (px.v - cv) / f);
+        let Some((x, y)) = self.radial_undistorted(xd, yd) else {
             return px;
         };
-        let scale = r / rd;
-        if !(scale.is_finite() && scale > 0.0) {
+        let den = 1.0 - x * t;
+        if !(den > 1e-3) {
             return px;
         }
-        PixelUv::new(cu + xd * scale * self.focal_px, cv + yd * scale * self.focal_px)
+        let (xi, eta) = ((x + t) / den, y * (1.0 + t * t).sqrt() / den);
+        let out = PixelUv::new(cu + xi * f, cv + eta * f);
+        if out.u.is_finite() && out.v.is_finite() { out } else { px }
+    }
+
+    /// The radial model inverted at distorted normalised coordinates (x_d, y_d).
+    fn radial_undistorted(&self, xd: f64, yd: f64) -> Option<(f64, f64)> {
+        if self.k1 == 0.0 && self.k2 == 0.0 {
+            return Some((xd, yd));
+        }
+        let rd = xd.hypot(yd);
+        if rd < 1e-12 {
+            return Some((xd, yd));
+        }
+        let r = undistorted_radius(self.k1, self.k2, rd)?;
+        let scale = r / rd;
+        (scale.is_finite() && scale > 0.0).then_some((xd * scale, yd * scale))
     }
 
     /// Both cameras' pixels of one point, undistorted.
@@ -198,14 +248,10 @@ pub struct DistortionEstimate {
     pub chi2: f64,
     /// Whether k1 was estimated and kept (else it is the nominal value).
     pub estimated: bool,
-}
-
-/// Minimum of the parabola through F(k − h), F(k), F(k + h): the Newton step of the
-/// profile, and its curvature F''. `None` when the curvature is not positive.
-pub(super) fn parabola_minimum(k: f64, h: f64, f_minus: f64, f0: f64, f_plus: f64) -> Option<(f64, f64)> {
-    let curvature = (f_plus - 2.0 * f0 + f_minus) / (h * h);
-    let slope = (f_plus - f_minus) / (2.0 * h);
-    (curvature.is_finite() && curvature > 0.0 && slope.is_finite()).then(|| (k - slope / curvature, curvature))
+    /// The likelihood-ratio statistic of the two toe-in tangents against a parallel rig.
+    pub toe_chi2: f64,
+    /// Whether the toe-in tangents were estimated and kept (else they are 0).
+    pub toe_estimated: bool,
 }
 
 #[cfg(test)]
@@ -256,13 +302,5 @@ mod tests {
             let u = d.undistort(1, px);
             assert!(u == px || (u.u.is_nan() && px.u.is_nan()), "{u:?}");
         }
-    }
-
-    #[test]
-    fn parabola_finds_the_vertex() {
-        let f = |k: f64| 3.0 * (k + 0.12).powi(2) + 1.0;
-        let (k, c) = parabola_minimum(0.0, 0.02, f(-0.02), f(0.0), f(0.02)).unwrap();
-        assert!((k + 0.12).abs() < 1e-12 && (c - 6.0).abs() < 1e-9);
-        assert!(parabola_minimum(0.0, 0.02, 1.0, 2.0, 1.0).is_none());
     }
 }

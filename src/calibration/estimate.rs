@@ -5,7 +5,8 @@
 
 use super::closed_form::{closed_form_p6_p7, fit_disparity_model, linear_p1_p5};
 use super::config::{CalibrationConfig, ParameterPrior};
-use super::distortion::{DistortionEstimate, LensDistortion, parabola_minimum};
+use super::distortion::DistortionEstimate;
+use super::nuisance::{K1, Profile, ProfileFit, TOE};
 use super::refine::{Refined, refine_eq38};
 use super::stations::{Station, WindowData, key_stations};
 use super::validity::{CalibrationEstimate, Invalidity};
@@ -87,15 +88,13 @@ struct DistortedFit {
     distortion: DistortionEstimate,
 }
 
-/// Step of k1 between the three fits of a parabola of the profile.
-const PROFILE_STEP_K1: f64 = 0.02;
-
-/// Eq. (38) with the lens distortion: p fitted on the centroids undistorted by `k1`,
-/// and k1 at the minimum of the profile F(k1) = RSS(p̂(k1)) + σ² ((k1 − k1_nominal)/σ_k1)²
-/// (see `distortion`): two Newton steps, each on a parabola through three fits, the
-/// second about the principal points the first one found. The k1 found is kept when its
-/// likelihood-ratio statistic against the nominal k1 passes the configured χ² threshold;
-/// then the covariance of p also carries the uncertainty of k1 (∂p/∂k1 σ²(k1) ∂p/∂k1ᵀ).
+/// Eq. (38) with the nuisance parameters θ = (k1, t1, t2) profiled out (`nuisance`): p
+/// fitted on the centroids corrected by θ. First the toe-in tangents alone (k1 at its
+/// nominal value), kept when their likelihood-ratio statistic against a parallel rig
+/// passes `toe_min_chi2`; then k1 jointly with the kept toe-in, kept when its statistic
+/// against the fit that already has the toe-in passes `min_chi2`, so that k1 is only
+/// what distortion explains and toe-in does not. The covariance of p then also carries
+/// the uncertainty of the kept components (∂p/∂θ Σ_θ ∂p/∂θᵀ).
 fn fit_with_distortion(
     data: &WindowData,
     cfg: &CalibrationConfig,
@@ -103,95 +102,106 @@ fn fit_with_distortion(
     span: f64,
 ) -> Result<DistortedFit, Invalidity> {
     let dc = &cfg.distortion;
-    let fit_at = |d: &LensDistortion| -> Result<(Refined, WindowData), Invalidity> {
-        let undistorted = d.undistort_window(data);
-        Ok((refine_window(&undistorted, cfg, prior, span)?, undistorted))
-    };
+    let refine = |d: &WindowData| refine_window(d, cfg, prior, span);
     let raw = refine_window(data, cfg, prior, span)?;
-    let nominal = LensDistortion::about(&raw.p, dc.nominal_k1, dc.nominal_k2);
-    let (base, base_data) = if nominal.is_none() {
-        (raw, data.clone())
-    } else {
-        fit_at(&nominal)?
-    };
-    let kept_nominal = |refined: Refined, data: WindowData, sigma_k1: f64, chi2: f64| DistortedFit {
-        refined,
+    let weight_px2 = (raw.rss_px2 / raw.rows.max(1) as f64).max(cfg.min_noise_px.powi(2));
+    let toe_range = [-dc.toe_max_tan, dc.toe_max_tan];
+    let profile = Profile {
         data,
-        distortion: DistortionEstimate {
-            distortion: nominal,
-            sigma_k1,
-            chi2,
-            estimated: false,
-        },
+        refine: &refine,
+        prior_mean: [dc.nominal_k1, 0.0],
+        prior_sigma: [dc.k1_prior_sigma, dc.toe_prior_sigma],
+        weight_px2,
+        range: [dc.k1_range, toe_range],
+        k2: dc.nominal_k2,
     };
-    if !dc.estimate_k1 || data.len() < dc.min_stations {
-        return Ok(kept_nominal(base, base_data, 0.0, 0.0));
-    }
-    let weight = (base.rss_px2 / base.rows.max(1) as f64).max(cfg.min_noise_px.powi(2));
-    let prior_k1 = |k: f64| {
-        if dc.k1_prior_sigma > 0.0 {
-            weight * ((k - dc.nominal_k1) / dc.k1_prior_sigma).powi(2)
-        } else {
-            0.0
-        }
-    };
-    let objective = |r: &Refined, k: f64| r.rss_px2 + prior_k1(k);
-    let h = PROFILE_STEP_K1;
-    // One Newton step of the profile about k, with the centre and focal length of `about`.
-    let newton = |about: &ParamVector, k: f64, at_k: Option<&Refined>| -> Option<(f64, f64, [ParamVector; 2])> {
-        let fit = |kk: f64| fit_at(&LensDistortion::about(about, kk, dc.nominal_k2)).ok();
-        let f0 = match at_k {
-            Some(r) => objective(r, k),
-            None => objective(&fit(k)?.0, k),
-        };
-        let (minus, plus) = (fit(k - h)?.0, fit(k + h)?.0);
-        let (k_new, curvature) = parabola_minimum(k, h, objective(&minus, k - h), f0, objective(&plus, k + h))?;
-        Some((
-            k_new.clamp(dc.k1_range[0], dc.k1_range[1]),
-            curvature,
-            [minus.p, plus.p],
-        ))
-    };
-    let Some((k_first, _, _)) = newton(&base.p, dc.nominal_k1, Some(&base)) else {
-        return Ok(kept_nominal(base, base_data, f64::INFINITY, 0.0));
-    };
-    let Ok((first, _)) = fit_at(&LensDistortion::about(&base.p, k_first, dc.nominal_k2)) else {
-        return Ok(kept_nominal(base, base_data, f64::INFINITY, 0.0));
-    };
-    let Some((k_hat, curvature, [p_minus, p_plus])) = newton(&first.p, k_first, None) else {
-        return Ok(kept_nominal(base, base_data, f64::INFINITY, 0.0));
-    };
-    let distortion = LensDistortion::about(&first.p, k_hat, dc.nominal_k2);
-    let Ok((mut refined, undistorted)) = fit_at(&distortion) else {
-        return Ok(kept_nominal(base, base_data, f64::INFINITY, 0.0));
-    };
-    let noise2 = (refined.rss_px2 / refined.rows.max(1) as f64).max(cfg.min_noise_px.powi(2));
+    let base = profile.fit([dc.nominal_k1, 0.0], &raw.p, &[])?;
+    let enough = data.len() >= dc.min_stations;
     // The rows of eq. (23) over overlapping steps share stations: the window holds 4
     // measured coordinates per station (and the target's 4), fewer than its rows, so the
     // plain statistics overstate the evidence by rows / measurements.
-    let independence = (4.0 * (data.len() + 1) as f64 / refined.rows.max(1) as f64).min(1.0);
-    let sigma_k1 = (2.0 * noise2 / (curvature * independence)).sqrt();
-    let chi2 = independence * (objective(&base, dc.nominal_k1) - objective(&refined, k_hat)) / noise2;
-    if chi2.is_nan() || chi2 < dc.min_chi2 {
-        return Ok(kept_nominal(base, base_data, sigma_k1, chi2));
+    let independence = (4.0 * (data.len() + 1) as f64 / base.refined.rows.max(1) as f64).min(1.0);
+    let noise2 = |f: &ProfileFit| (f.refined.rss_px2 / f.refined.rows.max(1) as f64).max(cfg.min_noise_px.powi(2));
+    // The candidate models: none, toe-in, k1, both (each when enabled and its fit works).
+    let toe = (enough && dc.estimate_toe).then(|| profile.minimise(&base, &[TOE])).flatten();
+    let k1 = (enough && dc.estimate_k1).then(|| profile.minimise(&base, &[K1])).flatten();
+    let both = match (&toe, &k1) {
+        (Some(t), Some(k)) => {
+            let start = if t.objective <= k.objective { t } else { k };
+            profile.minimise(start, &[K1, TOE])
+        }
+        _ => None,
+    };
+    // Penalised likelihood on the common scale of the fullest model's noise: each kept
+    // component must lower F by its threshold (for nested pairs, the likelihood-ratio
+    // test of that component), and of two models that explain the data alike the one
+    // that explains more wins — so k1 is kept only where distortion explains what
+    // toe-in does not, and toe-in where it explains what k1 does not.
+    let fullest = both.as_ref().or(k1.as_ref()).or(toe.as_ref()).unwrap_or(&base);
+    let scale = independence / noise2(fullest);
+    let score = |f: &ProfileFit| {
+        let penalty = |k: usize| if k == K1 { dc.min_chi2 } else { dc.toe_min_chi2 };
+        scale * f.objective + f.free.iter().map(|&k| penalty(k)).sum::<f64>()
+    };
+    let toe_chi2 = toe.as_ref().map_or(0.0, |t| scale * (base.objective - t.objective));
+    let against = if toe.as_ref().is_some_and(|t| score(t) < score(&base)) { &toe } else { &None };
+    let reference = against.as_ref().unwrap_or(&base);
+    let with_k1 = if toe.is_some() && against.is_some() { &both } else { &k1 };
+    let k1_chi2 = with_k1.as_ref().map_or(0.0, |f| scale * (reference.objective - f.objective));
+    let sigma_k1 = match with_k1.as_ref().or(k1.as_ref()) {
+        Some(f) => marginal_sigma(f, K1, noise2(f) / independence).unwrap_or(f64::INFINITY),
+        None if enough && dc.estimate_k1 => f64::INFINITY,
+        None => 0.0,
+    };
+    let chosen = [Some(base.clone()), toe, k1, both]
+        .into_iter()
+        .flatten()
+        .min_by(|a, b| score(a).total_cmp(&score(b)))
+        .unwrap_or(base);
+    if std::env::var("ACC_DEBUG").is_ok() {
+        eprintln!("chosen {:?} {:?} k1chi2 {k1_chi2} toechi2 {toe_chi2}", chosen.free, chosen.theta);
     }
-    // ∂p/∂k1 from the two fits either side of the last Newton step.
-    let dp_dk: [f64; 7] = std::array::from_fn(|i| (p_plus.0[i] - p_minus.0[i]) / (2.0 * h));
-    for r in 0..7 {
-        for c in 0..7 {
-            refined.covariance[(r, c)] += dp_dk[r] * dp_dk[c] * sigma_k1 * sigma_k1;
+    let toe_kept = chosen.free.contains(&TOE);
+    let k1_kept = chosen.free.contains(&K1);
+    let scale = noise2(&chosen) / independence;
+    let mut refined = chosen.refined;
+    if let Some(inverse) = &chosen.normal_inverse {
+        let cov_theta = inverse * scale;
+        for (i, di) in chosen.dp_dtheta.iter().enumerate() {
+            for (j, dj) in chosen.dp_dtheta.iter().enumerate() {
+                for r in 0..7 {
+                    for c in 0..7 {
+                        refined.covariance[(r, c)] += di[r] * dj[c] * cov_theta[(i, j)];
+                    }
+                }
+            }
         }
     }
+    let distortion = if chosen.free.is_empty() {
+        chosen.distortion
+    } else {
+        chosen.distortion.renormalised(refined.p.p5())
+    };
     Ok(DistortedFit {
         distortion: DistortionEstimate {
-            distortion: distortion.renormalised(refined.p.p5()),
+            distortion,
             sigma_k1,
-            chi2,
-            estimated: true,
+            chi2: k1_chi2,
+            estimated: k1_kept,
+            toe_chi2,
+            toe_estimated: toe_kept,
         },
         refined,
-        data: undistorted,
+        data: chosen.data,
     })
+}
+
+/// The marginal standard deviation of θ_k of a minimised profile, its normal matrix's
+/// inverse scaled by `scale` (σ² over the independence correction).
+fn marginal_sigma(fit: &ProfileFit, k: usize, scale: f64) -> Option<f64> {
+    let col = fit.free.iter().position(|&f| f == k)?;
+    let var = fit.normal_inverse.as_ref()?[(col, col)] * scale;
+    (var >= 0.0).then(|| var.sqrt())
 }
 
 /// The stage that failed, as an [`Invalidity::NoSolution`].

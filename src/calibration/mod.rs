@@ -33,6 +33,7 @@ mod closed_form;
 mod config;
 mod covariance;
 mod distortion;
+mod nuisance;
 mod estimate;
 mod online;
 mod refine;

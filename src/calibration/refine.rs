@@ -27,6 +27,9 @@ pub struct Refined {
     pub condition: f64,
     /// Estimated pixel noise of one frame, px (floored at the configured minimum).
     pub pixel_noise_px: f64,
+    /// The residual rows of eq. (23) at p, px, step after step (5 per step): what the
+    /// profile of the nuisance parameters (`nuisance`) differentiates.
+    pub residuals_px: Vec<f64>,
 }
 
 /// The column scales of eq. (38)'s unknowns at p: |p_k|, at least 1.
@@ -206,6 +209,10 @@ pub fn refine_eq38(
     let condition = condition_number(&scaled);
     let inv_scaled = scaled.try_inverse()?;
     let (covariance, sigma2) = sandwich_covariance(&problem, &p, &ne, &scales, &inv_scaled, min_noise_px);
+    let residuals_px = steps
+        .iter()
+        .flat_map(|&(a, b)| eq23_residual(data, a, b, &p).0.iter().copied().collect::<Vec<_>>())
+        .collect();
     Some(Refined {
         p,
         covariance,
@@ -214,5 +221,6 @@ pub fn refine_eq38(
         rows: ne.rows,
         condition,
         pixel_noise_px: sigma2.sqrt(),
+        residuals_px,
     })
 }
