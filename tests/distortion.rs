@@ -154,3 +154,30 @@ fn no_lens_keeps_k1_near_zero_and_changes_nothing() {
         assert!((with.worst_p - without.worst_p).abs() <= 0.001, "{}", scn.name);
     }
 }
+
+/// A toed-in rig without a lens (`second-rig`: yaws ±20 mrad, ku 820 px, D 120 mm): the
+/// second-order term of the yaw, which eq. (12) leaves out, is taken up by the toe-in τ
+/// (tan α1 = τ, tan α2 = −τ), not by k1. k1 stays within ±0.01, τ within 20 % of
+/// tan 0.02 (its σ over one approach at 0.05 px is ≈ 0.001), p within 1 % (what is left
+/// is kv ≠ ku, 0.25 %, which eq. 12 does not model, and noise) and r_pq over every frame
+/// median ≤ 2 mm, over three seeds; without the toe-in the same runs took k1 ≈ −0.1 and
+/// p was up to 1.9 % off.
+#[test]
+fn toed_in_rig_without_a_lens_keeps_k1_near_zero() {
+    let scn = RenderScenario::by_name("second-rig").expect("scenario").scene;
+    for seed in 0..3 {
+        let r = run(&scn, seed, true);
+        let f = figures(&scn, &r);
+        let (est, _) = r.controller.calibrator().latest_valid().expect("a valid calibration");
+        let toe = est.valid_distortion().expect("distortion").toe_tan;
+        let expected = scn.rig.left.yaw_rad.tan();
+        assert!(f.converged, "seed {seed}");
+        assert!(f.k1.abs() <= 0.01, "seed {seed}: k1 {}", f.k1);
+        assert!(
+            (toe[0] - expected).abs() <= 0.2 * expected && (toe[1] + expected).abs() <= 0.2 * expected,
+            "seed {seed}: toe {toe:?}"
+        );
+        assert!(f.worst_p <= 0.01, "seed {seed}: p off by {:.2} %", f.worst_p * 100.0);
+        assert!(f.median_mm <= 2.0, "seed {seed}: median {} mm", f.median_mm);
+    }
+}

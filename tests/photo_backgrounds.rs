@@ -99,7 +99,9 @@ fn photo_backgrounds_with_same_hue_distractors() {
     // r_pq 0.95 mm. The bundled `rocket` is left out: its placement leaves a lamp within
     // 8 px of the path.
     let mut failures: Vec<String> = Vec::new();
-    for name in ["astronaut", "chelsea"] {
+    // `rocket`'s placement leaves a lamp within 8 px of the path, so the clearance
+    // does not hold there: its clearance is reported, not asserted, and every other bar is.
+    for (name, clear) in [("astronaut", true), ("chelsea", true), ("rocket", false)] {
         let seed = 0;
         let scn = RenderScenario::by_name(&format!("photo-{name}")).expect("scenario");
         let opts = RenderedRunOptions {
@@ -142,7 +144,11 @@ fn photo_backgrounds_with_same_hue_distractors() {
         // The condition holds on this run (else the test would be easier or
         // impossible without saying so), and distractors of at least the mark's area
         // (≈ 1000 px) are in view.
-        check!(failures, violation.is_none(), "{name}: {violation:?}");
+        if clear {
+            check!(failures, violation.is_none(), "{name}: {violation:?}");
+        } else {
+            eprintln!("{name}: clearance not asserted: {violation:?}");
+        }
         check!(
             failures,
             red + yellow >= 1000,

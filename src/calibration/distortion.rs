@@ -191,7 +191,11 @@ impl LensDistortion {
         }
         let (xi, eta) = ((x + t) / den, y * (1.0 + t * t).sqrt() / den);
         let out = PixelUv::new(cu + xi * f, cv + eta * f);
-        if out.u.is_finite() && out.v.is_finite() { out } else { px }
+        if out.u.is_finite() && out.v.is_finite() {
+            out
+        } else {
+            px
+        }
     }
 
     /// The radial model inverted at distorted normalised coordinates (x_d, y_d).

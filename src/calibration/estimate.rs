@@ -123,8 +123,12 @@ fn fit_with_distortion(
     let independence = (4.0 * (data.len() + 1) as f64 / base.refined.rows.max(1) as f64).min(1.0);
     let noise2 = |f: &ProfileFit| (f.refined.rss_px2 / f.refined.rows.max(1) as f64).max(cfg.min_noise_px.powi(2));
     // The candidate models: none, toe-in, k1, both (each when enabled and its fit works).
-    let toe = (enough && dc.estimate_toe).then(|| profile.minimise(&base, &[TOE])).flatten();
-    let k1 = (enough && dc.estimate_k1).then(|| profile.minimise(&base, &[K1])).flatten();
+    let toe = (enough && dc.estimate_toe)
+        .then(|| profile.minimise(&base, &[TOE]))
+        .flatten();
+    let k1 = (enough && dc.estimate_k1)
+        .then(|| profile.minimise(&base, &[K1]))
+        .flatten();
     let both = match (&toe, &k1) {
         (Some(t), Some(k)) => {
             let start = if t.objective <= k.objective { t } else { k };
@@ -144,10 +148,16 @@ fn fit_with_distortion(
         scale * f.objective + f.free.iter().map(|&k| penalty(k)).sum::<f64>()
     };
     let toe_chi2 = toe.as_ref().map_or(0.0, |t| scale * (base.objective - t.objective));
-    let against = if toe.as_ref().is_some_and(|t| score(t) < score(&base)) { &toe } else { &None };
+    let against = if toe.as_ref().is_some_and(|t| score(t) < score(&base)) {
+        &toe
+    } else {
+        &None
+    };
     let reference = against.as_ref().unwrap_or(&base);
     let with_k1 = if toe.is_some() && against.is_some() { &both } else { &k1 };
-    let k1_chi2 = with_k1.as_ref().map_or(0.0, |f| scale * (reference.objective - f.objective));
+    let k1_chi2 = with_k1
+        .as_ref()
+        .map_or(0.0, |f| scale * (reference.objective - f.objective));
     let sigma_k1 = match with_k1.as_ref().or(k1.as_ref()) {
         Some(f) => marginal_sigma(f, K1, noise2(f) / independence).unwrap_or(f64::INFINITY),
         None if enough && dc.estimate_k1 => f64::INFINITY,
@@ -158,9 +168,6 @@ fn fit_with_distortion(
         .flatten()
         .min_by(|a, b| score(a).total_cmp(&score(b)))
         .unwrap_or(base);
-    if std::env::var("ACC_DEBUG").is_ok() {
-        eprintln!("chosen {:?} {:?} k1chi2 {k1_chi2} toechi2 {toe_chi2}", chosen.free, chosen.theta);
-    }
     let toe_kept = chosen.free.contains(&TOE);
     let k1_kept = chosen.free.contains(&K1);
     let scale = noise2(&chosen) / independence;

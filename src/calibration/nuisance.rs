@@ -147,9 +147,6 @@ impl Profile<'_> {
                     theta[k] = (theta[k] + fraction * step[col]).clamp(self.range[k][0], self.range[k][1]);
                 }
                 if let Ok(next) = self.fit(theta, &about, free) {
-                    if std::env::var("ACC_DEBUG").is_ok() {
-                        eprintln!("gn free {free:?} from {:?} F {} to {theta:?} F {}", current.theta, current.objective, next.objective);
-                    }
                     if next.objective <= current.objective {
                         accepted = Some(next);
                         break;
