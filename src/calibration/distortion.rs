@@ -44,11 +44,13 @@ pub struct DistortionConfig {
     /// Standard deviation of the prior of k1 at its nominal value (default 0.2: a weak
     /// prior, lenses of industrial cameras stay within |k1| ≤ 0.4).
     pub k1_prior_sigma: f64,
-    /// Least likelihood-ratio statistic ΔRSS/σ² for k1 to be kept, counted over the
-    /// window's independent measurements (default 64, evidence at 8 σ: the residual of
-    /// eq. (12) has systematic terms of its own, the second-order effect of a toed-in
-    /// camera first, which a weaker test would take for distortion; on null runs with 1 px
-    /// noise the statistic stays below 50).
+    /// Penalty of k1 in the choice of the nuisance model (`nuisance`), in units of
+    /// ΔRSS/σ² counted over the window's independent measurements (default 16, the χ²₁
+    /// quantile at 6e-5, 4 σ): for nested models the least likelihood-ratio statistic for
+    /// k1 to be kept. 4 more than `toe_min_chi2`: where k1 and the toe-in explain the data
+    /// alike, the toe-in is kept, since k1 is exported (the summary, CameraInfo D) as the
+    /// lens's model and a false one misleads every other user of the camera, while τ only
+    /// corrects the centroids here.
     pub min_chi2: f64,
     /// Largest predicted standard deviation of a kept k1 for a valid estimate (default
     /// 0.02): a k1 the data find significant but cannot pin down leaves p uncertain in a
@@ -60,20 +62,21 @@ pub struct DistortionConfig {
     pub min_stations: usize,
     /// Plausible range of k1 (default −0.6..0.6).
     pub k1_range: [f64; 2],
-    /// Whether each camera's toe-in (the tangent of its yaw) is estimated with p and k1
+    /// Whether the rig's toe-in τ (tan α1 = τ, tan α2 = −τ) is estimated with p and k1
     /// (default true): the exact projection of a yawed camera instead of eq. (12)'s
     /// first-order one, whose second-order term a radial k1 would otherwise take up.
     pub estimate_toe: bool,
-    /// Standard deviation of the prior of each toe-in tangent at 0 (default 0.05, about
-    /// 3°: a weak prior, a rig is built near-parallel).
+    /// Standard deviation of the prior of τ at 0 (default 0.02, a vergence of ±2.3° at 1 σ:
+    /// a rig is built near-parallel).
     pub toe_prior_sigma: f64,
-    /// Least likelihood-ratio statistic ΔRSS/σ² for the two toe-in tangents to be kept,
-    /// counted like `min_chi2` (default 9.2, the χ²₂ quantile at 1 %: every rig has some
-    /// toe-in, so the test only keeps a fit the data do not support at all from adding
-    /// two parameters' variance).
+    /// Penalty of τ in the choice of the nuisance model, like `min_chi2` (default 12, the
+    /// χ²₁ quantile at 5e-4).
     pub toe_min_chi2: f64,
-    /// Largest plausible |tan α| of a camera's yaw (default 0.2).
-    pub toe_max_tan: f64,
+    /// Plausible range of τ (default −0.005..0.2): a rig's cameras converge or are
+    /// parallel, a toe-out beyond a build tolerance of 5 mrad is not plausible. The bound
+    /// matters: over one quadrant the second-order term of a toe-out looks like that of a
+    /// pincushion lens (k1 > 0), as a toe-in's looks like a barrel lens's.
+    pub toe_range: [f64; 2],
 }
 
 impl Default for DistortionConfig {
@@ -83,14 +86,14 @@ impl Default for DistortionConfig {
             nominal_k1: 0.0,
             nominal_k2: 0.0,
             k1_prior_sigma: 0.2,
-            min_chi2: 9.0,
+            min_chi2: 16.0,
             max_sigma_k1: 0.02,
             min_stations: 4,
             k1_range: [-0.6, 0.6],
             estimate_toe: true,
             toe_prior_sigma: 0.02,
-            toe_min_chi2: 16.0,
-            toe_max_tan: 0.2,
+            toe_min_chi2: 12.0,
+            toe_range: [-0.005, 0.2],
         }
     }
 }

@@ -105,14 +105,13 @@ fn fit_with_distortion(
     let refine = |d: &WindowData| refine_window(d, cfg, prior, span);
     let raw = refine_window(data, cfg, prior, span)?;
     let weight_px2 = (raw.rss_px2 / raw.rows.max(1) as f64).max(cfg.min_noise_px.powi(2));
-    let toe_range = [-dc.toe_max_tan, dc.toe_max_tan];
     let profile = Profile {
         data,
         refine: &refine,
         prior_mean: [dc.nominal_k1, 0.0],
         prior_sigma: [dc.k1_prior_sigma, dc.toe_prior_sigma],
         weight_px2,
-        range: [dc.k1_range, toe_range],
+        range: [dc.k1_range, dc.toe_range],
         k2: dc.nominal_k2,
     };
     let base = profile.fit([dc.nominal_k1, 0.0], &raw.p, &[])?;
@@ -163,11 +162,11 @@ fn fit_with_distortion(
         None if enough && dc.estimate_k1 => f64::INFINITY,
         None => 0.0,
     };
-    let chosen = [Some(base.clone()), toe, k1, both]
+    let chosen = [Some(base.clone()), toe.clone(), k1.clone(), both.clone()]
         .into_iter()
         .flatten()
         .min_by(|a, b| score(a).total_cmp(&score(b)))
-        .unwrap_or(base);
+        .unwrap_or_else(|| base.clone());
     let toe_kept = chosen.free.contains(&TOE);
     let k1_kept = chosen.free.contains(&K1);
     let scale = noise2(&chosen) / independence;
