@@ -189,7 +189,7 @@ impl LensDistortion {
             return px;
         };
         let den = 1.0 - x * t;
-        if !(den > 1e-3) {
+        if den.is_nan() || den <= 1e-3 {
             return px;
         }
         let (xi, eta) = ((x + t) / den, y * (1.0 + t * t).sqrt() / den);
@@ -277,6 +277,7 @@ mod tests {
             focal_px: 1000.0,
             k1: -0.15,
             k2: 0.02,
+            toe_tan: [0.0; 2],
         };
         for p in [
             Vector3::new(300.0, 250.0, 1000.0),
@@ -300,6 +301,7 @@ mod tests {
             focal_px: 1000.0,
             k1: -0.5,
             k2: 0.0,
+            toe_tan: [0.0; 2],
         };
         for px in [
             PixelUv::new(f64::NAN, 3.0),
@@ -309,5 +311,39 @@ mod tests {
             let u = d.undistort(1, px);
             assert!(u == px || (u.u.is_nan() && px.u.is_nan()), "{u:?}");
         }
+    }
+
+    /// A yawed camera with a lens: the correction gives the pixel of the rig-aligned
+    /// pinhole camera at the same centre with principal point u′₀ = u₀ − ku tan α (what
+    /// eq. 12 models), for either camera and either sign of the yaw.
+    #[test]
+    fn the_toe_in_correction_gives_the_rig_aligned_pinhole_pixel() {
+        use crate::rig::{Side, StereoRig};
+        let mut rig = StereoRig::paper_nominal();
+        rig.left.yaw_rad = 0.02;
+        rig.right.yaw_rad = -0.02;
+        for cam in [&mut rig.left, &mut rig.right] {
+            cam.k1 = -0.15;
+        }
+        let p = rig.p_vector(1500.0);
+        let d = LensDistortion::about(&p, -0.15, 0.0).with_toe([0.02f64.tan(), -(0.02f64.tan())]);
+        let mut needed = 0.0f64;
+        for q in [Vector3::new(-150.0, 120.0, 1000.0), Vector3::new(200.0, -90.0, 1400.0)] {
+            for (i, side) in Side::BOTH.into_iter().enumerate() {
+                let measured = rig.project_side(side, &q).unwrap();
+                let x = side.x_in_rig(rig.baseline_mm);
+                let ideal = PixelUv::new(
+                    p.0[2 * i] + 1000.0 * (q.x - x) / q.z,
+                    p.0[2 * i + 1] + 1000.0 * q.y / q.z,
+                );
+                let corrected = d.undistort(i, measured);
+                assert!(
+                    corrected.distance(&ideal) < 1e-9,
+                    "{side:?}: {corrected:?} vs {ideal:?}"
+                );
+                needed = needed.max(measured.distance(&ideal));
+            }
+        }
+        assert!(needed > 0.3, "the cases must need the correction: {needed} px");
     }
 }

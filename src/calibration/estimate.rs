@@ -3,6 +3,8 @@
 //! distortion k1 profiled over them (`distortion`), each failure reported as an
 //! [`Invalidity`].
 
+use nalgebra::SVector;
+
 use super::closed_form::{closed_form_p6_p7, fit_disparity_model, linear_p1_p5};
 use super::config::{CalibrationConfig, ParameterPrior};
 use super::distortion::DistortionEstimate;
@@ -162,24 +164,34 @@ fn fit_with_distortion(
         None if enough && dc.estimate_k1 => f64::INFINITY,
         None => 0.0,
     };
+    // A model is a candidate only when each of its components is also significant by
+    // its own σ (Wald, |θ_k − μ_k|/σ_k at least √penalty): where the window's noise makes
+    // the profile far from quadratic (1 px, one approach) the likelihood ratio alone
+    // passes a component the data cannot pin down several times in a hundred.
+    let significant = |f: &ProfileFit| {
+        f.free.iter().all(|&k| {
+            let penalty = if k == K1 { dc.min_chi2 } else { dc.toe_min_chi2 };
+            let mean = if k == K1 { dc.nominal_k1 } else { 0.0 };
+            marginal_sigma(f, k, noise2(f) / independence)
+                .is_some_and(|s| (f.theta[k] - mean).abs() >= penalty.sqrt() * s)
+        })
+    };
     let chosen = [Some(base.clone()), toe.clone(), k1.clone(), both.clone()]
         .into_iter()
         .flatten()
+        .filter(|f| f.free.is_empty() || significant(f))
         .min_by(|a, b| score(a).total_cmp(&score(b)))
         .unwrap_or_else(|| base.clone());
     let toe_kept = chosen.free.contains(&TOE);
     let k1_kept = chosen.free.contains(&K1);
-    let scale = noise2(&chosen) / independence;
+    let theta_scale = noise2(&chosen) / independence;
     let mut refined = chosen.refined;
     if let Some(inverse) = &chosen.normal_inverse {
-        let cov_theta = inverse * scale;
+        let cov_theta = inverse * theta_scale;
         for (i, di) in chosen.dp_dtheta.iter().enumerate() {
             for (j, dj) in chosen.dp_dtheta.iter().enumerate() {
-                for r in 0..7 {
-                    for c in 0..7 {
-                        refined.covariance[(r, c)] += di[r] * dj[c] * cov_theta[(i, j)];
-                    }
-                }
+                let (di, dj) = (SVector::<f64, 7>::from(*di), SVector::<f64, 7>::from(*dj));
+                refined.covariance += di * dj.transpose() * cov_theta[(i, j)];
             }
         }
     }

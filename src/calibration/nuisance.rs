@@ -146,11 +146,11 @@ impl Profile<'_> {
                 for (col, &k) in free.iter().enumerate() {
                     theta[k] = (theta[k] + fraction * step[col]).clamp(self.range[k][0], self.range[k][1]);
                 }
-                if let Ok(next) = self.fit(theta, &about, free) {
-                    if next.objective <= current.objective {
-                        accepted = Some(next);
-                        break;
-                    }
+                if let Ok(next) = self.fit(theta, &about, free)
+                    && next.objective <= current.objective
+                {
+                    accepted = Some(next);
+                    break;
                 }
                 fraction *= 0.5;
             }
