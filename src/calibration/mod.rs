@@ -21,8 +21,9 @@
 //! eq. 36), and why not when it is not.
 //!
 //! Files: `change` (the test of each new station against the calibration in force, which
-//! detects a moved rig), `config` (settings and prior), `distortion` (the lens distortion k1
-//! and the undistortion of the centroids), `stations` (stations, window, steps), `closed_form`
+//! detects a moved rig), `config` (settings and prior), `distortion` (the lens distortion k1,
+//! the rig's toe-in and the correction of the centroids), `nuisance` (k1 and the toe-in
+//! profiled out of eq. 38), `stations` (stations, window, steps), `closed_form`
 //! (stages 1–3), `residual` (eq. 23 over one step), `refine` (stage 4), `covariance` (the
 //! sandwich covariance of stage 4), `validity` (the checks), `estimate` (the stages in
 //! order), `relative_position` (eq. 30 once calibrated) and `online` (the calibrator of a
