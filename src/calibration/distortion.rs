@@ -91,7 +91,7 @@ impl Default for DistortionConfig {
             min_stations: 4,
             k1_range: [-0.6, 0.6],
             estimate_toe: true,
-            toe_prior_sigma: 0.01,
+            toe_prior_sigma: 0.02,
             toe_min_chi2: 12.0,
             toe_range: [-0.005, 0.2],
         }

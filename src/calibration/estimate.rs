@@ -148,36 +148,14 @@ fn fit_with_distortion(
         let penalty = |k: usize| if k == K1 { dc.min_chi2 } else { dc.toe_min_chi2 };
         scale * f.objective + f.free.iter().map(|&k| penalty(k)).sum::<f64>()
     };
-    // A component is significant in a fit when it stands out by its own σ (Wald,
-    // |θ_k − μ_k|/σ_k at least √penalty).
-    let wald = |f: &ProfileFit, k: usize| {
-        let penalty = if k == K1 { dc.min_chi2 } else { dc.toe_min_chi2 };
-        let mean = if k == K1 { dc.nominal_k1 } else { 0.0 };
-        marginal_sigma(f, k, noise2(f) / independence).is_some_and(|s| (f.theta[k] - mean).abs() >= penalty.sqrt() * s)
-    };
-    // The joint fit decides first, since over one approach a toe-in alone can mimic a
-    // lens (a large τ's second-order term) and a lens alone a toe-in. Where k1 is
-    // significant in it, the lens is there even allowing for a toe-in, and the joint
-    // model is kept whole: dropping a small τ would leave its second-order term and the
-    // shift of the lens's centre by f tan α to k1 (on the paper's rig, 3.5 mrad, k1 off by
-    // 20 %), and its uncertainty is carried into p's covariance. Where only τ is, the
-    // models with k1 are no candidates (backward elimination). Where neither is (the two
-    // confounded), the penalised likelihood below decides.
-    let joint_lens = both.as_ref().is_some_and(|f| wald(f, K1));
-    let dropped = both.as_ref().and_then(|f| (!wald(f, K1) && wald(f, TOE)).then_some(K1));
-    let admissible = |f: &ProfileFit| dropped.is_none_or(|d| !f.free.contains(&d));
     let toe_chi2 = toe.as_ref().map_or(0.0, |t| scale * (base.objective - t.objective));
-    let against = if toe.as_ref().is_some_and(|t| admissible(t) && score(t) < score(&base)) {
+    let against = if toe.as_ref().is_some_and(|t| score(t) < score(&base)) {
         &toe
     } else {
         &None
     };
-    let reference = if joint_lens { toe.as_ref() } else { against.as_ref() }.unwrap_or(&base);
-    let with_k1 = if joint_lens || (toe.is_some() && against.is_some()) {
-        &both
-    } else {
-        &k1
-    };
+    let reference = against.as_ref().unwrap_or(&base);
+    let with_k1 = if toe.is_some() && against.is_some() { &both } else { &k1 };
     let k1_chi2 = with_k1
         .as_ref()
         .map_or(0.0, |f| scale * (reference.objective - f.objective));
@@ -190,16 +168,20 @@ fn fit_with_distortion(
     // its own σ (Wald, |θ_k − μ_k|/σ_k at least √penalty): where the window's noise makes
     // the profile far from quadratic (1 px, one approach) the likelihood ratio alone
     // passes a component the data cannot pin down several times in a hundred.
-    let significant = |f: &ProfileFit| f.free.iter().all(|&k| wald(f, k));
-    let chosen = match (&both, joint_lens) {
-        (Some(f), true) => f.clone(),
-        _ => [Some(base.clone()), toe.clone(), k1.clone(), both.clone()]
-            .into_iter()
-            .flatten()
-            .filter(|f| admissible(f) && (f.free.is_empty() || significant(f)))
-            .min_by(|a, b| score(a).total_cmp(&score(b)))
-            .unwrap_or_else(|| base.clone()),
+    let significant = |f: &ProfileFit| {
+        f.free.iter().all(|&k| {
+            let penalty = if k == K1 { dc.min_chi2 } else { dc.toe_min_chi2 };
+            let mean = if k == K1 { dc.nominal_k1 } else { 0.0 };
+            marginal_sigma(f, k, noise2(f) / independence)
+                .is_some_and(|s| (f.theta[k] - mean).abs() >= penalty.sqrt() * s)
+        })
     };
+    let chosen = [Some(base.clone()), toe.clone(), k1.clone(), both.clone()]
+        .into_iter()
+        .flatten()
+        .filter(|f| f.free.is_empty() || significant(f))
+        .min_by(|a, b| score(a).total_cmp(&score(b)))
+        .unwrap_or_else(|| base.clone());
     let toe_kept = chosen.free.contains(&TOE);
     let k1_kept = chosen.free.contains(&K1);
     let theta_scale = noise2(&chosen) / independence;
