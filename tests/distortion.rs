@@ -82,20 +82,40 @@ fn with_k1(mut rig: StereoRig, left: f64, right: f64) -> StereoRig {
 /// three of its predicted σ of the truth (that σ is 0.005–0.014 at 0.05 px over one
 /// approach, so 10 % of −0.15 is 1–3 σ), p within 3 %, r_pq over every frame median
 /// ≤ 3 mm, for k1 = −0.15 and for a milder barrel lens and a pincushion one (not tuned to
-/// one value); without the estimate the same runs are worse.
+/// one value); without the estimate the same runs are worse. The milder lens (−0.08) is
+/// near what one approach in one quadrant tells from a toe-in: in seeds 1 and 2 of four a
+/// toe-in τ ≈ 0.014–0.02 explains the windows as well, and the tie goes to the toe-in (see
+/// `DistortionConfig::min_chi2`), so there k1 is nominal and τ is kept instead; p and
+/// r_pq hold either way.
 #[test]
 fn k1_is_estimated_and_r_pq_holds_over_every_frame_on_a_parallel_rig() {
-    for (k1, seed) in [(-0.15, 0), (-0.15, 1), (-0.08, 2), (0.1, 3)] {
+    for (k1, seed) in [(-0.15, 0), (-0.15, 1), (-0.08, 0), (-0.08, 2), (0.1, 3)] {
         let scn = distortion_scene(with_k1(StereoRig::paper_nominal(), k1, k1), "parallel");
-        let f = figures(&scn, &run(&scn, seed, true));
+        let r = run(&scn, seed, true);
+        let f = figures(&scn, &r);
         let name = format!("k1 {k1} seed {seed}");
         assert!(f.converged, "{name}");
-        assert!(
-            (f.k1 - k1).abs() <= 3.0 * f.sigma_k1 && f.sigma_k1 <= 0.02,
-            "{name}: k1 {} sigma {}",
-            f.k1,
-            f.sigma_k1
-        );
+        let d = r
+            .controller
+            .calibrator()
+            .latest_valid()
+            .expect("valid")
+            .0
+            .distortion
+            .expect("distortion");
+        if k1 == -0.08 && !d.estimated {
+            assert!(
+                d.toe_estimated && d.distortion.toe_tan[0] > 0.0,
+                "{name}: neither k1 nor τ: {d:?}"
+            );
+        } else {
+            assert!(
+                (f.k1 - k1).abs() <= 3.0 * f.sigma_k1 && f.sigma_k1 <= 0.02,
+                "{name}: k1 {} sigma {}",
+                f.k1,
+                f.sigma_k1
+            );
+        }
         assert!(f.worst_p <= 0.03, "{name}: p off by {:.2} %", f.worst_p * 100.0);
         assert!(f.median_mm <= 3.0, "{name}: median {} mm", f.median_mm);
         if k1 == -0.15 {
@@ -152,5 +172,32 @@ fn no_lens_keeps_k1_near_zero_and_changes_nothing() {
         assert!((with.median_mm - without.median_mm).abs() <= 0.1, "{}", scn.name);
         assert!((with.p95_mm - without.p95_mm).abs() <= 0.1, "{}", scn.name);
         assert!((with.worst_p - without.worst_p).abs() <= 0.001, "{}", scn.name);
+    }
+}
+
+/// A toed-in rig without a lens (`second-rig`: yaws ±20 mrad, ku 820 px, D 120 mm): the
+/// second-order term of the yaw, which eq. (12) leaves out, is taken up by the toe-in τ
+/// (tan α1 = τ, tan α2 = −τ), not by k1. k1 stays within ±0.01, τ within 20 % of
+/// tan 0.02 (its σ over one approach at 0.05 px is ≈ 0.001), p within 1 % (what is left
+/// is kv ≠ ku, 0.25 %, which eq. 12 does not model, and noise) and r_pq over every frame
+/// median ≤ 2 mm, over three seeds; without the toe-in the same runs took k1 ≈ −0.1 and
+/// p was up to 1.9 % off.
+#[test]
+fn toed_in_rig_without_a_lens_keeps_k1_near_zero() {
+    let scn = RenderScenario::by_name("second-rig").expect("scenario").scene;
+    for seed in 0..3 {
+        let r = run(&scn, seed, true);
+        let f = figures(&scn, &r);
+        let (est, _) = r.controller.calibrator().latest_valid().expect("a valid calibration");
+        let toe = est.valid_distortion().expect("distortion").toe_tan;
+        let expected = scn.rig.left.yaw_rad.tan();
+        assert!(f.converged, "seed {seed}");
+        assert!(f.k1.abs() <= 0.01, "seed {seed}: k1 {}", f.k1);
+        assert!(
+            (toe[0] - expected).abs() <= 0.2 * expected && (toe[1] + expected).abs() <= 0.2 * expected,
+            "seed {seed}: toe {toe:?}"
+        );
+        assert!(f.worst_p <= 0.01, "seed {seed}: p off by {:.2} %", f.worst_p * 100.0);
+        assert!(f.median_mm <= 2.0, "seed {seed}: median {} mm", f.median_mm);
     }
 }

@@ -44,11 +44,13 @@ pub struct DistortionConfig {
     /// Standard deviation of the prior of k1 at its nominal value (default 0.2: a weak
     /// prior, lenses of industrial cameras stay within |k1| ≤ 0.4).
     pub k1_prior_sigma: f64,
-    /// Least likelihood-ratio statistic ΔRSS/σ² for k1 to be kept, counted over the
-    /// window's independent measurements (default 64, evidence at 8 σ: the residual of
-    /// eq. (12) has systematic terms of its own, the second-order effect of a toed-in
-    /// camera first, which a weaker test would take for distortion; on null runs with 1 px
-    /// noise the statistic stays below 50).
+    /// Penalty of k1 in the choice of the nuisance model (`nuisance`), in units of
+    /// ΔRSS/σ² counted over the window's independent measurements (default 16, the χ²₁
+    /// quantile at 6e-5, 4 σ): for nested models the least likelihood-ratio statistic for
+    /// k1 to be kept. 4 more than `toe_min_chi2`: where k1 and the toe-in explain the data
+    /// alike, the toe-in is kept, since k1 is exported (the summary, CameraInfo D) as the
+    /// lens's model and a false one misleads every other user of the camera, while τ only
+    /// corrects the centroids here.
     pub min_chi2: f64,
     /// Largest predicted standard deviation of a kept k1 for a valid estimate (default
     /// 0.02): a k1 the data find significant but cannot pin down leaves p uncertain in a
@@ -60,6 +62,21 @@ pub struct DistortionConfig {
     pub min_stations: usize,
     /// Plausible range of k1 (default −0.6..0.6).
     pub k1_range: [f64; 2],
+    /// Whether the rig's toe-in τ (tan α1 = τ, tan α2 = −τ) is estimated with p and k1
+    /// (default true): the exact projection of a yawed camera instead of eq. (12)'s
+    /// first-order one, whose second-order term a radial k1 would otherwise take up.
+    pub estimate_toe: bool,
+    /// Standard deviation of the prior of τ at 0 (default 0.02, a vergence of ±2.3° at 1 σ:
+    /// a rig is built near-parallel).
+    pub toe_prior_sigma: f64,
+    /// Penalty of τ in the choice of the nuisance model, like `min_chi2` (default 12, the
+    /// χ²₁ quantile at 5e-4).
+    pub toe_min_chi2: f64,
+    /// Plausible range of τ (default −0.005..0.2): a rig's cameras converge or are
+    /// parallel, a toe-out beyond a build tolerance of 5 mrad is not plausible. The bound
+    /// matters: over one quadrant the second-order term of a toe-out looks like that of a
+    /// pincushion lens (k1 > 0), as a toe-in's looks like a barrel lens's.
+    pub toe_range: [f64; 2],
 }
 
 impl Default for DistortionConfig {
@@ -69,10 +86,14 @@ impl Default for DistortionConfig {
             nominal_k1: 0.0,
             nominal_k2: 0.0,
             k1_prior_sigma: 0.2,
-            min_chi2: 64.0,
+            min_chi2: 16.0,
             max_sigma_k1: 0.02,
             min_stations: 4,
             k1_range: [-0.6, 0.6],
+            estimate_toe: true,
+            toe_prior_sigma: 0.02,
+            toe_min_chi2: 12.0,
+            toe_range: [-0.005, 0.2],
         }
     }
 }
@@ -89,6 +110,10 @@ pub struct LensDistortion {
     pub k1: f64,
     /// Coefficient of r⁴, normalised coordinates.
     pub k2: f64,
+    /// Toe-in of each camera [camera 1, camera 2]: tan α of its yaw about the rig's Y
+    /// axis (positive towards +X, as `rig::Camera::yaw_rad`); 0 for a parallel rig.
+    #[serde(default)]
+    pub toe_tan: [f64; 2],
 }
 
 impl LensDistortion {
@@ -99,7 +124,13 @@ impl LensDistortion {
             focal_px: p.p5(),
             k1,
             k2,
+            toe_tan: [0.0; 2],
         }
+    }
+
+    /// The same distortion with the cameras' toe-in tangents `toe_tan`.
+    pub fn with_toe(self, toe_tan: [f64; 2]) -> Self {
+        Self { toe_tan, ..self }
     }
 
     /// The nominal distortion before any calibration: about the image centre, with the
@@ -114,16 +145,19 @@ impl LensDistortion {
             focal_px,
             k1: cfg.nominal_k1,
             k2: cfg.nominal_k2,
+            toe_tan: [0.0; 2],
         }
     }
 
     /// Whether the mapping is the identity.
     pub fn is_none(&self) -> bool {
-        self.k1 == 0.0 && self.k2 == 0.0
+        self.k1 == 0.0 && self.k2 == 0.0 && self.toe_tan == [0.0; 2]
     }
 
     /// The same mapping with its coordinates normalised by `focal_px` instead (k1 and k2
-    /// scaled so that every pixel maps where it did).
+    /// scaled so that every pixel maps where it did; with toe-in the optical centre, at
+    /// f tan α from the effective principal point, moves by tan α times the change of f,
+    /// a negligible shift of the radial correction's centre).
     pub fn renormalised(&self, focal_px: f64) -> Self {
         let s2 = (focal_px / self.focal_px).powi(2);
         Self {
@@ -134,28 +168,51 @@ impl LensDistortion {
         }
     }
 
-    /// The undistorted pixel of a measured one in camera `camera` (0 left, 1 right):
-    /// inverts r_d = r (1 + k1 r² + k2 r⁴) ([`undistorted_radius`]). A pixel where the model
-    /// does not invert (beyond the fold of the lens model, or not finite) is returned as
-    /// measured.
+    /// The pinhole pixel of a parallel rig of a measured one in camera `camera` (0 left, 1
+    /// right): about the optical centre (c_u + f tan α, c_v), the radial model r_d = r (1 +
+    /// k1 r² + k2 r⁴) inverted ([`undistorted_radius`]), then the camera's yaw undone
+    /// exactly: ξ = (x + t)/(1 − x t), η = y √(1 + t²)/(1 − x t) (t = tan α; the
+    /// normalised coordinates of the rig-aligned camera at the same centre), mapped back
+    /// as c + f (ξ, η). With c the effective principal point u'₀ = u₀ − ku tan α, that is
+    /// the pixel eq. (12) describes to first order. A pixel where the model does not
+    /// invert (beyond the fold of the lens model, 90° off the axis, or not finite) is
+    /// returned as measured.
     pub fn undistort(&self, camera: usize, px: PixelUv) -> PixelUv {
-        if self.is_none() || !(self.focal_px.is_finite() && self.focal_px > 0.0) {
+        let f = self.focal_px;
+        if self.is_none() || !(f.is_finite() && f > 0.0) {
             return px;
         }
+        let t = self.toe_tan[camera];
         let (cu, cv) = (self.centre_px[2 * camera], self.centre_px[2 * camera + 1]);
-        let (xd, yd) = ((px.u - cu) / self.focal_px, (px.v - cv) / self.focal_px);
-        let rd = xd.hypot(yd);
-        if rd < 1e-12 {
-            return px;
-        }
-        let Some(r) = undistorted_radius(self.k1, self.k2, rd) else {
+        let (xd, yd) = ((px.u - cu) / f - t, (px.v - cv) / f);
+        let Some((x, y)) = self.radial_undistorted(xd, yd) else {
             return px;
         };
-        let scale = r / rd;
-        if !(scale.is_finite() && scale > 0.0) {
+        let den = 1.0 - x * t;
+        if den.is_nan() || den <= 1e-3 {
             return px;
         }
-        PixelUv::new(cu + xd * scale * self.focal_px, cv + yd * scale * self.focal_px)
+        let (xi, eta) = ((x + t) / den, y * (1.0 + t * t).sqrt() / den);
+        let out = PixelUv::new(cu + xi * f, cv + eta * f);
+        if out.u.is_finite() && out.v.is_finite() {
+            out
+        } else {
+            px
+        }
+    }
+
+    /// The radial model inverted at distorted normalised coordinates (x_d, y_d).
+    fn radial_undistorted(&self, xd: f64, yd: f64) -> Option<(f64, f64)> {
+        if self.k1 == 0.0 && self.k2 == 0.0 {
+            return Some((xd, yd));
+        }
+        let rd = xd.hypot(yd);
+        if rd < 1e-12 {
+            return Some((xd, yd));
+        }
+        let r = undistorted_radius(self.k1, self.k2, rd)?;
+        let scale = r / rd;
+        (scale.is_finite() && scale > 0.0).then_some((xd * scale, yd * scale))
     }
 
     /// Both cameras' pixels of one point, undistorted.
@@ -198,14 +255,10 @@ pub struct DistortionEstimate {
     pub chi2: f64,
     /// Whether k1 was estimated and kept (else it is the nominal value).
     pub estimated: bool,
-}
-
-/// Minimum of the parabola through F(k − h), F(k), F(k + h): the Newton step of the
-/// profile, and its curvature F''. `None` when the curvature is not positive.
-pub(super) fn parabola_minimum(k: f64, h: f64, f_minus: f64, f0: f64, f_plus: f64) -> Option<(f64, f64)> {
-    let curvature = (f_plus - 2.0 * f0 + f_minus) / (h * h);
-    let slope = (f_plus - f_minus) / (2.0 * h);
-    (curvature.is_finite() && curvature > 0.0 && slope.is_finite()).then(|| (k - slope / curvature, curvature))
+    /// The likelihood-ratio statistic of the two toe-in tangents against a parallel rig.
+    pub toe_chi2: f64,
+    /// Whether the toe-in tangents were estimated and kept (else they are 0).
+    pub toe_estimated: bool,
 }
 
 #[cfg(test)]
@@ -224,6 +277,7 @@ mod tests {
             focal_px: 1000.0,
             k1: -0.15,
             k2: 0.02,
+            toe_tan: [0.0; 2],
         };
         for p in [
             Vector3::new(300.0, 250.0, 1000.0),
@@ -247,6 +301,7 @@ mod tests {
             focal_px: 1000.0,
             k1: -0.5,
             k2: 0.0,
+            toe_tan: [0.0; 2],
         };
         for px in [
             PixelUv::new(f64::NAN, 3.0),
@@ -258,11 +313,37 @@ mod tests {
         }
     }
 
+    /// A yawed camera with a lens: the correction gives the pixel of the rig-aligned
+    /// pinhole camera at the same centre with principal point u′₀ = u₀ − ku tan α (what
+    /// eq. 12 models), for either camera and either sign of the yaw.
     #[test]
-    fn parabola_finds_the_vertex() {
-        let f = |k: f64| 3.0 * (k + 0.12).powi(2) + 1.0;
-        let (k, c) = parabola_minimum(0.0, 0.02, f(-0.02), f(0.0), f(0.02)).unwrap();
-        assert!((k + 0.12).abs() < 1e-12 && (c - 6.0).abs() < 1e-9);
-        assert!(parabola_minimum(0.0, 0.02, 1.0, 2.0, 1.0).is_none());
+    fn the_toe_in_correction_gives_the_rig_aligned_pinhole_pixel() {
+        use crate::rig::{Side, StereoRig};
+        let mut rig = StereoRig::paper_nominal();
+        rig.left.yaw_rad = 0.02;
+        rig.right.yaw_rad = -0.02;
+        for cam in [&mut rig.left, &mut rig.right] {
+            cam.k1 = -0.15;
+        }
+        let p = rig.p_vector(1500.0);
+        let d = LensDistortion::about(&p, -0.15, 0.0).with_toe([0.02f64.tan(), -(0.02f64.tan())]);
+        let mut needed = 0.0f64;
+        for q in [Vector3::new(-150.0, 120.0, 1000.0), Vector3::new(200.0, -90.0, 1400.0)] {
+            for (i, side) in Side::BOTH.into_iter().enumerate() {
+                let measured = rig.project_side(side, &q).unwrap();
+                let x = side.x_in_rig(rig.baseline_mm);
+                let ideal = PixelUv::new(
+                    p.0[2 * i] + 1000.0 * (q.x - x) / q.z,
+                    p.0[2 * i + 1] + 1000.0 * q.y / q.z,
+                );
+                let corrected = d.undistort(i, measured);
+                assert!(
+                    corrected.distance(&ideal) < 1e-9,
+                    "{side:?}: {corrected:?} vs {ideal:?}"
+                );
+                needed = needed.max(measured.distance(&ideal));
+            }
+        }
+        assert!(needed > 0.3, "the cases must need the correction: {needed} px");
     }
 }
