@@ -4,7 +4,9 @@
 //! A JSON5 configuration file (`--zenoh-config`) is read first; then the flags override
 //! it: `mode` is `peer` unless the file says otherwise, multicast scouting is off (the
 //! file cannot turn it on: tests and CI must stay on loopback), and `--zenoh-listen` /
-//! `--zenoh-connect` replace the file's endpoints when given.
+//! `--zenoh-connect` replace the file's endpoints when given. Without a file, a process
+//! listens only where `--zenoh-listen` says (none: it only connects), never on Zenoh's
+//! default of every interface.
 
 use std::path::PathBuf;
 
@@ -62,7 +64,9 @@ impl ZenohOptions {
             set("mode", "\"peer\"".into())?;
         }
         set("scouting/multicast/enabled", "false".into())?;
-        if !self.listen.is_empty() {
+        if !self.listen.is_empty() || self.config_file.is_none() {
+            // Without a file, no listen flag means no listener: Zenoh's peer default would
+            // listen on every interface (`tcp/[::]:0`).
             set("listen/endpoints", json_list(&self.listen))?;
         }
         if !self.connect.is_empty() {
@@ -108,6 +112,19 @@ mod tests {
         assert!(connect.contains("tcp/127.0.0.1:9"), "{connect}");
         assert_eq!(config.get_json("scouting/multicast/enabled").unwrap(), "false");
         assert_eq!(config.get_json("mode").unwrap(), "\"peer\"");
+    }
+
+    #[test]
+    fn connecting_only_listens_nowhere_not_on_every_interface() {
+        let opts = ZenohOptions {
+            connect: vec!["tcp/127.0.0.1:9".into()],
+            ..ZenohOptions::default()
+        };
+        let listen = opts.config().unwrap().get_json("listen/endpoints").unwrap();
+        assert!(
+            !listen.contains("::") && !listen.contains("0.0.0.0") && !listen.contains("tcp/"),
+            "{listen}"
+        );
     }
 
     #[test]
