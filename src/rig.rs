@@ -121,7 +121,8 @@ impl Side {
         }
     }
 
-    /// The index of this camera in a left-first pair (`[left, right]`): 0 or 1.
+    /// The index of this camera in a left-first pair (`[left, right]`) and in per-camera
+    /// random streams: 0 for camera 1, 1 for camera 2.
     pub fn index(self) -> usize {
         match self {
             Side::Left => 0,

@@ -96,10 +96,7 @@ impl Inbox {
 
     /// An image of `side` stamped `stamp_ns` arrived.
     pub fn push_image(&self, side: Side, stamp_ns: i64, image: EncodedImage) {
-        let (me, other) = match side {
-            Side::Left => (0, 1),
-            Side::Right => (1, 0),
-        };
+        let (me, other) = (side.index(), 1 - side.index());
         let tol = self.tolerance_ns;
         let mut s = self.lock();
         // Images of the other side too old to match this one, or any later one.

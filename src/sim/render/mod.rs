@@ -38,7 +38,7 @@ pub use self::config::{
     SphereStyle,
 };
 pub use self::photo::{BUNDLED_PHOTOS, PhotoBackground};
-use self::scene::{CameraRaster, prepare_sphere, side_index};
+use self::scene::{CameraRaster, prepare_sphere};
 use self::truth::marker_truth;
 pub use self::truth::{ClutterBlob, FrameTruth, MarkerTruth, StereoMarkerTruth, Visibility};
 use crate::rig::{Side, StereoRig};
@@ -134,7 +134,7 @@ impl StereoRenderer {
     /// Camera `side`'s background as drawn behind the spheres (texture or photograph),
     /// before the lighting ramp and the noise.
     pub fn background(&self, side: Side) -> RgbImage {
-        let cam = &self.cams[side_index(side) as usize];
+        let cam = &self.cams[side.index()];
         let (w, h) = (self.config.width, self.config.height);
         RgbImage::from_fn(w, h, |x, y| {
             let p = cam.background[(y * w + x) as usize];

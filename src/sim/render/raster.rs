@@ -7,7 +7,7 @@ use image::RgbImage;
 use nalgebra::Vector3;
 
 use super::config::{BackgroundStyle, ClutterConfig, LightStyle};
-use super::scene::{CameraRaster, PixelBox, SphereFrame, hit, side_index};
+use super::scene::{CameraRaster, PixelBox, SphereFrame, hit};
 use super::truth::{ClutterBlob, Coverage};
 use super::{NOISE_SALT, StereoRenderer};
 use crate::model::PixelUv;
@@ -214,7 +214,10 @@ impl StereoRenderer {
         let (w, h) = (self.config.width, self.config.height);
         let gain = RampGain::new(&self.config.ramp, w, h, frame_index);
         let sigma = self.config.noise_sigma as f32;
-        let mut rng = SimRng::stream(self.seed ^ NOISE_SALT, frame_index.wrapping_mul(2) + side_index(side));
+        let mut rng = SimRng::stream(
+            self.seed ^ NOISE_SALT,
+            frame_index.wrapping_mul(2) + side.index() as u64,
+        );
         let mut img = RgbImage::new(w, h);
         let raw: &mut [u8] = &mut img;
         let w = w as usize;

@@ -15,14 +15,6 @@ use crate::rig::{Side, StereoRig};
 use crate::sim::rng::SimRng;
 use crate::sim::silhouette::undistort_normalised;
 
-/// Index of camera `side` in per-camera random streams: 0 for camera 1, 1 for camera 2.
-pub(super) fn side_index(side: Side) -> u64 {
-    match side {
-        Side::Left => 0,
-        Side::Right => 1,
-    }
-}
-
 /// Per-camera precomputed state.
 #[derive(Debug, Clone)]
 pub(super) struct CameraRaster {
@@ -74,7 +66,7 @@ impl CameraRaster {
             }
         }
         cam.pixel_angle = largest_neighbour_angle(&cam.rays, w, h);
-        let k = side_index(side);
+        let k = side.index() as u64;
         cam.background = match photo {
             Some((img, depth_mm)) => photo_background(
                 img,
