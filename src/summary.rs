@@ -157,7 +157,8 @@ pub struct LiveSummary {
     pub latency_ms: LatencyMs,
     /// Images dropped because no image of the other side matched within half a frame.
     pub pairs_dropped: u64,
-    /// Pairs dropped, oldest first, because frames came faster than they were processed.
+    /// Pairs dropped, oldest first, because frames came faster than they were processed
+    /// (and image messages dropped, oldest first, before they were read).
     pub frames_dropped: u64,
     /// Holds published by the watchdog (no frame for `watchdog_ms`).
     pub watchdog_holds: u64,

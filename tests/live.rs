@@ -442,8 +442,8 @@ fn a_peer_publishing_fixtures_paper_gets_the_commands_of_process() {
             .put(m::encode_robot(m::RobotMsgType::Pose, &reading).unwrap())
             .wait()
             .unwrap();
-        let left = m::encode_compressed_image(stamp_ns, "left", "png", bytes(raw.left.unwrap())).unwrap();
-        let right = m::encode_compressed_image(stamp_ns, "right", "png", bytes(raw.right.unwrap())).unwrap();
+        let left = m::encode_compressed_image(stamp_ns, "left", "png", &bytes(raw.left.unwrap())).unwrap();
+        let right = m::encode_compressed_image(stamp_ns, "right", "png", &bytes(raw.right.unwrap())).unwrap();
         left_pub.put(left).wait().unwrap();
         right_pub.put(right).wait().unwrap();
         // This frame's three messages, in order (a watchdog hold may come between frames).

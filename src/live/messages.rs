@@ -141,14 +141,19 @@ pub fn encode_compressed_image(
     stamp_ns: i64,
     frame_id: &str,
     format: &str,
-    bytes: Vec<u8>,
+    bytes: &[u8],
 ) -> Result<Vec<u8>, EncodeError> {
     let msg = ros2::CompressedImage {
         header: header(stamp_ns, frame_id),
         format: format.to_string(),
-        data: ros2::Bytes(bytes),
+        data: ros2::Bytes(Vec::new()),
     };
-    encode("CompressedImage", &msg)
+    encode_image("CompressedImage", &msg, bytes)
+}
+
+/// An image message whose `data` (empty in `msg`) is `data`, copied once.
+fn encode_image<T: Serialize>(what: &'static str, msg: &T, data: &[u8]) -> Result<Vec<u8>, EncodeError> {
+    ros2::encode_with_trailing_bytes(msg, data).map_err(|why| EncodeError { what, why })
 }
 
 /// Encodes RGB pixels as `sensor_msgs/msg/Image` (rgb8, rows packed).
@@ -160,9 +165,9 @@ pub fn encode_raw_image(stamp_ns: i64, frame_id: &str, image: &image::RgbImage) 
         encoding: "rgb8".into(),
         is_bigendian: 0,
         step: image.width() * 3,
-        data: ros2::Bytes(image.as_raw().clone()),
+        data: ros2::Bytes(Vec::new()),
     };
-    encode("Image", &msg)
+    encode_image("Image", &msg, image.as_raw())
 }
 
 /// Encodes the target: the next end-effector position, robot base frame (mm → m).

@@ -2,8 +2,10 @@
 //!
 //! Every tick (`--fps`, real time) it renders the stereo pair from the arm's position
 //! ([`crate::sim::render::StereoRenderer`], the scenario of `simulate --render`),
-//! publishes the pose, then the left and the right image, all stamped with the wall clock
-//! at the tick; between ticks it reads the controller's messages. A target is executed at
+//! publishes the pose, then the left and the right image at once (two threads, as two
+//! camera drivers), all stamped with the wall clock when the pair is ready to publish;
+//! the grid starts with the first frame and a late tick moves it (no burst of catch-up
+//! frames). Between ticks it reads the controller's messages. A target is executed at
 //! the next tick (one `step`: the move clamped to `max_step_mm`, plus the actuation noise
 //! of [`SimArm`]) when its increment is non-zero and it was computed from a frame rendered
 //! after the last move (an older one is stale and ignored); otherwise the arm holds still.
@@ -212,6 +214,7 @@ struct Outputs {
 fn declare(session: &zenoh::Session, key: &str) -> Result<zenoh::pubsub::Publisher<'static>, PlantError> {
     session
         .declare_publisher(key.to_string())
+        .congestion_control(zenoh::qos::CongestionControl::Block)
         .wait()
         .map_err(zerr(format!("cannot publish on {key}")))
 }
@@ -239,7 +242,7 @@ impl ReadyImage {
     fn message(self, side: Side, stamp_ns: i64) -> Result<Vec<u8>, PlantError> {
         let frame_id = camera_frame(side);
         let r = match self {
-            ReadyImage::Compressed(format, bytes) => encode_compressed_image(stamp_ns, &frame_id, format, bytes),
+            ReadyImage::Compressed(format, bytes) => encode_compressed_image(stamp_ns, &frame_id, format, &bytes),
             ReadyImage::Raw(img) => encode_raw_image(stamp_ns, &frame_id, &img),
         };
         r.map_err(|e| PlantError::Zenoh {
@@ -279,6 +282,9 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
     let max = opts.max_seconds.map(Duration::from_secs_f64);
     let (mut frame, mut hidden) = (0u64, 0u64);
     let target_rig = scn.scene.target_rig_mm();
+    // The real-time grid starts with the first frame, once the session is up (not when
+    // the process started: that would publish the first frames in a burst).
+    let mut tick = Instant::now();
     let ended = loop {
         {
             let mut g = incoming.lock().unwrap_or_else(|p| p.into_inner());
@@ -320,21 +326,32 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
             what: "encoding the pose".into(),
             why: e.to_string(),
         })?;
-        let (left, right) = (
-            left.message(Side::Left, stamp_ns)?,
-            right.message(Side::Right, stamp_ns)?,
-        );
         out.pose.put(pose).wait().map_err(zerr("publishing the pose"))?;
-        out.left.put(left).wait().map_err(zerr("publishing the left image"))?;
-        out.right
-            .put(right)
-            .wait()
-            .map_err(zerr("publishing the right image"))?;
+        // The two cameras publish at once, as two drivers would (each encodes its own
+        // message): the pair is complete at the subscriber sooner.
+        let publish = |img: ReadyImage, side: Side, p: &zenoh::pubsub::Publisher<'static>| {
+            let msg = img.message(side, stamp_ns)?;
+            p.put(msg)
+                .wait()
+                .map_err(zerr(format!("publishing the {} image", side.name())))
+        };
+        let (l, r) = std::thread::scope(|s| {
+            let r = s.spawn(|| publish(right, Side::Right, &out.right));
+            let l = publish(left, Side::Left, &out.left);
+            (l, r.join())
+        });
+        l?;
+        r.map_err(|_| PlantError::Zenoh {
+            what: "publishing the right image".into(),
+            why: "the publishing thread panicked".into(),
+        })??;
         frame += 1;
-        // The next tick on the real-time grid (a late tick is not made up for).
-        let next = started + period * u32::try_from(frame).unwrap_or(u32::MAX);
-        if let Some(wait) = next.checked_duration_since(Instant::now()) {
-            std::thread::sleep(wait);
+        // The next tick on the real-time grid; a late tick moves the grid (it is not made
+        // up for with a burst of frames).
+        tick += period;
+        match tick.checked_duration_since(Instant::now()) {
+            Some(wait) => std::thread::sleep(wait),
+            None => tick = Instant::now(),
         }
     };
     drop(subs);

@@ -13,7 +13,7 @@ use crate::control::ControllerKind;
 use crate::live::messages::{RobotMsgType, decode_image, decode_robot};
 use crate::live::publisher::{CommandPublisher, FrameClock, PublishError, run_watchdog};
 use crate::live::safety::SafetyLimits;
-use crate::live::source::{EndReason, Inbox, LivePair, LiveSource, StopRules};
+use crate::live::source::{EndReason, Inbox, LivePair, LiveSource, POLL, StopRules};
 use crate::live::transport::{TransportError, ZenohOptions};
 use crate::pipeline::{AsFastAsPossible, FrameSink, PipelineError, RunOptions, RunReport, run_pipeline};
 use crate::recording::Limits;
@@ -85,14 +85,18 @@ pub enum LiveError {
 
 type Subscriber = zenoh::pubsub::Subscriber<()>;
 
+/// Image messages that may wait for their reader, per side; a newer one pushes the
+/// oldest out (counted with the frames dropped by back-pressure).
+const IMAGE_QUEUE: usize = 2;
+
 fn subscribe(
     session: &zenoh::Session,
     key: &str,
-    on_bytes: impl Fn(&[u8]) + Send + Sync + 'static,
+    on_sample: impl Fn(zenoh::sample::Sample) + Send + Sync + 'static,
 ) -> Result<Subscriber, LiveError> {
     session
         .declare_subscriber(key.to_string())
-        .callback(move |sample| on_bytes(&sample.payload().to_bytes()))
+        .callback(on_sample)
         .wait()
         .map_err(|e| LiveError::Subscribe {
             key: key.to_string(),
@@ -100,33 +104,102 @@ fn subscribe(
         })
 }
 
-fn subscribers(session: &zenoh::Session, keys: &LiveKeys, inbox: &Arc<Inbox>) -> Result<Vec<Subscriber>, LiveError> {
-    let mut subs = Vec::new();
-    for (side, key) in [(Side::Left, &keys.left), (Side::Right, &keys.right)] {
-        let (inbox, k) = (inbox.clone(), key.clone());
-        subs.push(subscribe(session, key, move |bytes| {
-            match decode_image(side, &k, bytes) {
-                Ok((stamp_ns, image)) => inbox.push_image(side, stamp_ns, image),
-                Err(issue) => inbox.bad_message(issue.to_string()),
+/// The subscribers and the two image readers behind them.
+struct Subscribers {
+    subs: Vec<Subscriber>,
+    readers: Vec<std::thread::JoinHandle<()>>,
+    stop: Arc<AtomicBool>,
+}
+
+impl Subscribers {
+    /// Undeclares the subscribers and ends the readers (each within one [`POLL`]).
+    fn close(self) {
+        drop(self.subs);
+        self.stop.store(true, Ordering::Relaxed);
+        for r in self.readers {
+            let _ = r.join();
+        }
+    }
+}
+
+/// One side's reader: takes the image messages off Zenoh's receiving thread (which only
+/// hands each payload over) and decodes their CDR into the inbox, so the two sides are
+/// read at once and the transport is free for the next fragments.
+fn image_reader(
+    side: Side,
+    key: String,
+    rx: crossbeam_channel::Receiver<zenoh::bytes::ZBytes>,
+    inbox: Arc<Inbox>,
+    stop: Arc<AtomicBool>,
+) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        loop {
+            match rx.recv_timeout(POLL) {
+                Ok(payload) => match decode_image(side, &key, &payload.to_bytes()) {
+                    Ok((stamp_ns, image)) => inbox.push_image(side, stamp_ns, image),
+                    Err(issue) => inbox.bad_message(issue.to_string()),
+                },
+                Err(crossbeam_channel::RecvTimeoutError::Timeout) if !stop.load(Ordering::Relaxed) => {}
+                Err(_) => break,
             }
-        })?);
+        }
+    })
+}
+
+fn subscribers(session: &zenoh::Session, keys: &LiveKeys, inbox: &Arc<Inbox>) -> Result<Subscribers, LiveError> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut out = Subscribers {
+        subs: Vec::new(),
+        readers: Vec::new(),
+        stop: stop.clone(),
+    };
+    for (side, key) in [(Side::Left, &keys.left), (Side::Right, &keys.right)] {
+        let (tx, rx) = crossbeam_channel::bounded::<zenoh::bytes::ZBytes>(IMAGE_QUEUE);
+        out.readers
+            .push(image_reader(side, key.clone(), rx.clone(), inbox.clone(), stop.clone()));
+        let inbox = inbox.clone();
+        let sub = subscribe(session, key, move |sample| {
+            let mut payload = sample.payload().clone();
+            // Full: the oldest waiting message goes, as for pairs (latency cannot grow).
+            while let Err(crossbeam_channel::TrySendError::Full(back)) = tx.try_send(payload) {
+                payload = back;
+                if rx.try_recv().is_ok() {
+                    inbox.image_dropped();
+                }
+            }
+        });
+        match sub {
+            Ok(sub) => out.subs.push(sub),
+            Err(e) => {
+                out.close();
+                return Err(e);
+            }
+        }
     }
     let (inbox, k, kind) = (inbox.clone(), keys.robot.clone(), keys.robot_type);
-    subs.push(subscribe(session, &keys.robot, move |bytes| {
-        match decode_robot(kind, bytes) {
+    let sub = subscribe(session, &keys.robot, move |sample| {
+        match decode_robot(kind, &sample.payload().to_bytes()) {
             Ok(reading) => inbox.push_reading(reading),
             Err(why) => inbox.bad_message(format!("robot pose on {k}: {why}")),
         }
-    })?);
-    Ok(subs)
+    });
+    match sub {
+        Ok(sub) => out.subs.push(sub),
+        Err(e) => {
+            out.close();
+            return Err(e);
+        }
+    }
+    Ok(out)
 }
 
-/// The image size of the first pair (decoded once), or 640×480 when it does not decode
-/// (its frames are then skipped by the decode stage with the reason).
+/// The image size of the first pair, from its header (no pixels decoded: this is on the
+/// first frame's path), or 640×480 when it cannot be read (its frames are then skipped by
+/// the decode stage with the reason).
 fn image_size(first: Option<&LivePair>) -> (u32, u32) {
     first
-        .and_then(|p| crate::codec::decode_image(&p.left, &Limits::default()).ok())
-        .map_or((640, 480), |img| img.dimensions())
+        .and_then(|p| crate::codec::image_dimensions(&p.left).ok())
+        .unwrap_or((640, 480))
 }
 
 /// Runs the live pipeline until arrival, a lost source, `max_seconds` or a signal; in
@@ -182,7 +255,7 @@ pub fn run_live(opts: LiveRunOptions, sinks: Vec<Box<dyn FrameSink>>) -> Result<
         let hold = p.hold_now(&format!("run ended: {}", ended.name()));
         p.publish(&hold)
     };
-    drop(subs);
+    subs.close();
     // Closing flushes what was published (the final hold) before the process ends.
     let _ = session.close().wait();
     let mut report = result?;
@@ -192,6 +265,10 @@ pub fn run_live(opts: LiveRunOptions, sinks: Vec<Box<dyn FrameSink>>) -> Result<
     }
     let p = publisher.lock().unwrap_or_else(|e| e.into_inner());
     let counts = inbox.counts();
+    // The transport's share of the path: frame stamp → both images here, out of their CDR.
+    report
+        .stages
+        .insert(0, crate::pipeline::StageStats::of("receive", &counts.received_ms));
     if let Some(bad) = &counts.last_bad {
         report.notes.push(format!(
             "{} messages could not be read, the last: {bad}",

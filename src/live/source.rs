@@ -53,6 +53,8 @@ struct InboxState {
     frames_dropped: u64,
     bad_messages: u64,
     last_bad: Option<String>,
+    /// Frame stamp → the pair formed here (both images received and decoded from CDR), ms.
+    received_ms: Vec<f64>,
 }
 
 /// What the subscribers fill and the source empties.
@@ -74,6 +76,8 @@ pub struct InboxCounts {
     pub bad_messages: u64,
     /// The last of them, why.
     pub last_bad: Option<String>,
+    /// Frame stamp → pair received (the transport's share of the latency), ms.
+    pub received_ms: Vec<f64>,
 }
 
 impl Inbox {
@@ -119,6 +123,7 @@ impl Inbox {
             Side::Left => (stamp_ns, image, other_image),
             Side::Right => (other_stamp, other_image, image),
         };
+        s.received_ms.push((wall_clock_ns() - left_stamp) as f64 / 1e6);
         s.pairs.push_back(LivePair {
             stamp_ns: left_stamp,
             left,
@@ -142,6 +147,12 @@ impl Inbox {
         }
         drop(s);
         self.changed.notify_all();
+    }
+
+    /// An image message was dropped before it was read: its side's queue was full
+    /// (back-pressure, counted with the frames dropped).
+    pub fn image_dropped(&self) {
+        self.lock().frames_dropped += 1;
     }
 
     /// A message could not be read (it is skipped).
@@ -186,6 +197,7 @@ impl Inbox {
             frames_dropped: s.frames_dropped,
             bad_messages: s.bad_messages,
             last_bad: s.last_bad.clone(),
+            received_ms: s.received_ms.clone(),
         }
     }
 }

@@ -32,7 +32,9 @@ pub use clock::{AsFastAsPossible, Clock, RealTime};
 pub use report::{RunReport, StageStats};
 pub use sink::{FrameSink, NamedSinkError, SinkError, SinkStage};
 pub use source::{Feedback, Flow, ReplaySource, Source, SourceError, SourceEvent, SourceImage, SourcePair};
-pub use stages::{ControlInput, ControlStage, ControlStageConfig, DecodeStage, ImagePair, SegmentStage, feedback_of};
+pub use stages::{
+    ControlInput, ControlStage, ControlStageConfig, DecodeStage, ImagePair, SegmentStage, both_sides, feedback_of,
+};
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -392,8 +394,10 @@ pub fn run_pipeline(
     };
     let (note_tx, note_rx) = crossbeam_channel::unbounded::<SourceEvent>();
     let start = Instant::now();
-    let decode = DecodeStage::new(opts.limits);
-    let segment = SegmentStage::new(opts.stages.vision.clone());
+    // A closed loop has one pair in flight: its two images go to two threads.
+    let split = source.closed_loop();
+    let decode = DecodeStage::new(opts.limits).on_two_threads(split);
+    let segment = SegmentStage::new(opts.stages.vision.clone()).on_two_threads(split);
     let sink_stage = SinkStage::new(sinks);
     let control = ControlStage::new(ControlStageConfig {
         controller: opts.controller,

@@ -21,16 +21,51 @@ use crate::vision::{FrameCandidates, MarkerTracker, MotionModel, TrackInput, Vis
 /// A decoded stereo pair (left, right).
 pub type ImagePair = [Arc<RgbImage>; 2];
 
+/// `f` of the left and of the right item; with `on_two_threads` the right one runs on a
+/// scoped second thread while the calling thread does the left (a panic in either reaches
+/// the caller, as it would on one thread). For a closed-loop source, which has one pair in
+/// flight, this halves a stage's latency on two cores; a throughput run keeps one thread
+/// per pair and its workers busy on other pairs.
+pub fn both_sides<I: Sync + ?Sized, T: Send>(
+    on_two_threads: bool,
+    [left, right]: [&I; 2],
+    f: impl Fn(&I) -> T + Sync,
+) -> [T; 2] {
+    if !on_two_threads {
+        return [f(left), f(right)];
+    }
+    std::thread::scope(|s| {
+        let right = s.spawn(|| f(right));
+        let left = f(left);
+        match right.join() {
+            Ok(right) => [left, right],
+            Err(payload) => std::panic::resume_unwind(payload),
+        }
+    })
+}
+
 /// Decodes both images of a pair, checking their size before decoding.
 #[derive(Debug, Clone)]
 pub struct DecodeStage {
     limits: Limits,
+    on_two_threads: bool,
 }
 
 impl DecodeStage {
     /// A decoder that refuses images beyond `limits`.
     pub fn new(limits: Limits) -> Self {
-        Self { limits }
+        Self {
+            limits,
+            on_two_threads: false,
+        }
+    }
+
+    /// The same decoder, decoding the right image on a second thread (see [`both_sides`]).
+    pub fn on_two_threads(self, yes: bool) -> Self {
+        Self {
+            on_two_threads: yes,
+            ..self
+        }
     }
 
     fn one(&self, img: &SourceImage) -> Result<Arc<RgbImage>, FrameIssue> {
@@ -43,8 +78,7 @@ impl DecodeStage {
 
     /// Both images, or why the pair cannot be used (the skip reason).
     pub fn process(&self, pair: &SourcePair) -> Result<ImagePair, FrameIssue> {
-        let left = self.one(&pair.left);
-        let right = self.one(&pair.right);
+        let [left, right] = both_sides(self.on_two_threads, [&pair.left, &pair.right], |img| self.one(img));
         match (left, right) {
             (Ok(l), Ok(r)) if l.dimensions() == r.dimensions() => Ok([l, r]),
             (Ok(l), Ok(r)) => Err(FrameIssue(format!(
@@ -62,18 +96,31 @@ impl DecodeStage {
 #[derive(Debug, Clone)]
 pub struct SegmentStage {
     vision: VisionConfig,
+    on_two_threads: bool,
 }
 
 impl SegmentStage {
     /// A segmenter with the colour classes and blob limits of `vision`.
     pub fn new(vision: VisionConfig) -> Self {
-        Self { vision }
+        Self {
+            vision,
+            on_two_threads: false,
+        }
+    }
+
+    /// The same segmenter, searching the right image on a second thread (see
+    /// [`both_sides`]).
+    pub fn on_two_threads(self, yes: bool) -> Self {
+        Self {
+            on_two_threads: yes,
+            ..self
+        }
     }
 
     /// The candidates of both markers in both images.
     pub fn process(&self, images: &ImagePair) -> Result<FrameCandidates, FrameIssue> {
         let [l, r] = images;
-        Ok(FrameCandidates::of(l, r, &self.vision))
+        Ok(FrameCandidates::of_sides(l, r, &self.vision, self.on_two_threads))
     }
 }
 
@@ -255,6 +302,20 @@ mod tests {
     use super::*;
     use crate::recording::{CompressedFormat, EncodedImage};
     use nalgebra::Vector3;
+
+    #[test]
+    fn both_sides_on_two_threads_gives_the_same_results_in_order_and_passes_a_panic_on() {
+        let f = |x: &u64| (0..=*x).sum::<u64>();
+        assert_eq!(both_sides(true, [&10, &1000], f), both_sides(false, [&10, &1000], f));
+        assert_eq!(both_sides(true, [&3, &4], f), [6, 10]);
+        let caught = std::panic::catch_unwind(|| {
+            both_sides(true, [&1u64, &2], |x: &u64| {
+                assert!(*x != 2, "right side fails");
+                *x
+            })
+        });
+        assert!(caught.is_err());
+    }
 
     fn pair(left: SourceImage, right: SourceImage, robot: Option<Vector3<f64>>) -> SourcePair {
         SourcePair {

@@ -390,6 +390,24 @@ pub(crate) fn encode<T: Serialize>(msg: &T) -> Result<Vec<u8>, String> {
     Ok(out)
 }
 
+/// Encodes `msg`, whose last field is a byte sequence left empty, followed by `data` as
+/// that sequence: the same bytes as [`encode`] with `data` in the field, written into one
+/// buffer of the final size (an image's pixels are copied once, not three times).
+pub(crate) fn encode_with_trailing_bytes<T: Serialize>(msg: &T, data: &[u8]) -> Result<Vec<u8>, String> {
+    let body = re_cdr::to_vec::<T, re_cdr::LittleEndian>(msg).map_err(|e| e.to_string())?;
+    // The empty sequence is the body's last 4 bytes: its length, 0.
+    let Some(prefix) = body.len().checked_sub(4).filter(|&n| body[n..] == [0; 4]) else {
+        return Err("the message does not end with an empty byte sequence".into());
+    };
+    let len = u32::try_from(data.len()).map_err(|_| format!("{} bytes do not fit a CDR sequence", data.len()))?;
+    let mut out = Vec::with_capacity(4 + body.len() + data.len());
+    out.extend_from_slice(&[0x00, 0x01, 0x00, 0x00]);
+    out.extend_from_slice(&body[..prefix]);
+    out.extend_from_slice(&len.to_le_bytes());
+    out.extend_from_slice(data);
+    Ok(out)
+}
+
 /// Decodes CDR with its encapsulation header (CDR_BE or CDR_LE; byte order from it).
 pub(crate) fn decode<T: for<'de> Deserialize<'de>>(data: &[u8]) -> Result<T, String> {
     if data.len() < 4 {
@@ -407,6 +425,47 @@ pub(crate) fn decode<T: for<'de> Deserialize<'de>>(data: &[u8]) -> Result<T, Str
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn trailing_bytes_encode_as_the_field_would() {
+        let header = Header {
+            stamp: Time { sec: 3, nanosec: 7 },
+            frame_id: "left_camera_optical".into(),
+        };
+        let pixels: Vec<u8> = (0..=255u8).cycle().take(6 * 5 * 3 + 1).collect();
+        let full = Image {
+            header: header.clone(),
+            height: 5,
+            width: 6,
+            encoding: "rgb8".into(),
+            is_bigendian: 0,
+            step: 18,
+            data: Bytes(pixels.clone()),
+        };
+        let empty = Image {
+            data: Bytes(Vec::new()),
+            ..full.clone()
+        };
+        assert_eq!(
+            encode_with_trailing_bytes(&empty, &pixels).unwrap(),
+            encode(&full).unwrap()
+        );
+        let jpeg = CompressedImage {
+            header,
+            format: "jpeg".into(),
+            data: Bytes(vec![9; 13]),
+        };
+        let hollow = CompressedImage {
+            data: Bytes(Vec::new()),
+            ..jpeg.clone()
+        };
+        assert_eq!(
+            encode_with_trailing_bytes(&hollow, &[9; 13]).unwrap(),
+            encode(&jpeg).unwrap()
+        );
+        // A message that does not end with an empty sequence is refused, not mangled.
+        assert!(encode_with_trailing_bytes(&full, &pixels).is_err());
+    }
 
     #[test]
     fn point_stamped_round_trips_and_has_ros_layout() {

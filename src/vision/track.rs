@@ -66,7 +66,15 @@ impl FrameCandidates {
     /// The candidates of both markers in `left` and `right` (one colour pass and one
     /// labelling per image).
     pub fn of(left: &RgbImage, right: &RgbImage, cfg: &VisionConfig) -> Self {
-        let [(tl, el), (tr, er)] = [left, right].map(|img| both_candidates(img, cfg));
+        Self::of_sides(left, right, cfg, false)
+    }
+
+    /// As [`Self::of`]; with `on_two_threads` the right image is searched on a second
+    /// thread while this one searches the left (the same candidates, sooner: a live run
+    /// has one pair in flight and a core to spare).
+    pub fn of_sides(left: &RgbImage, right: &RgbImage, cfg: &VisionConfig, on_two_threads: bool) -> Self {
+        let [(tl, el), (tr, er)] =
+            crate::pipeline::both_sides(on_two_threads, [left, right], |img| both_candidates(img, cfg));
         Self {
             target: [tl, tr],
             end_effector: [el, er],
