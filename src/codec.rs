@@ -165,18 +165,6 @@ impl Limits {
     }
 }
 
-/// The image's width and height from its header alone (no pixels decoded), px.
-pub fn image_dimensions(image: &EncodedImage) -> Result<(u32, u32), FrameIssue> {
-    match image {
-        EncodedImage::Rgb8 { width, height, .. } => Ok((*width, *height)),
-        EncodedImage::Compressed { format, bytes, source } => {
-            ImageReader::with_format(Cursor::new(bytes), format.image_format())
-                .into_dimensions()
-                .map_err(|e| FrameIssue(one_line(&format!("{source}: truncated or corrupt: {e}"))))
-        }
-    }
-}
-
 /// Decodes one image to 8-bit RGB. The size is checked against `limits` from the
 /// header before any pixel is decompressed; anything wrong is a [`FrameIssue`], on one
 /// line.

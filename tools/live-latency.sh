@@ -1,12 +1,15 @@
 #!/usr/bin/env bash
 # Frame stamp -> command published, p50/p99, at 25 Hz on loopback: `stereoservo plant`
-# (paper scenario) and `stereoservo run` as two processes, one approach per seed; prints
+# (the paper scenario unless SCENARIO says) and `stereoservo run` as two processes, one
+# approach per seed; prints
 # the load average and each run's `live:` line, then the p50/p99 over every decision of
 # every run (from the summaries' per-run figures: the max p99 and the median p50).
-# Usage: tools/live-latency.sh [BINARY] [SEEDS] [IMAGES]   (BINARY built with --features live;
+# Usage: tools/live-latency.sh [BINARY] [SEEDS] [IMAGES] [SCENARIO]   (BINARY built with --features live;
 # default target/release/stereoservo, SEEDS default "0 1 2", IMAGES `compressed` (PNG, the
 # default: stereo/*/image_raw/compressed) or `raw` (sensor_msgs/Image rgb8 on
-# stereo/*/image_raw, what camera drivers publish: no decoding on the path))
+# stereo/*/image_raw, what camera drivers publish: no decoding on the path); SCENARIO as
+# `plant --scenario`, default paper (PNG frames when compressed; `cluttered-jpeg` sends
+# 4:2:0 JPEG q85, what image_transport's compressed plugin sends))
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=${1:-target/release/stereoservo}
@@ -16,7 +19,8 @@ case "${3:-compressed}" in
   raw) topics=(--left-topic stereo/left/image_raw --right-topic stereo/right/image_raw) ;;
   *) echo "live-latency: IMAGES is compressed or raw, not $3" >&2; exit 2 ;;
 esac
-echo "images: ${3:-compressed}"
+scenario=${4:-paper}
+echo "images: ${3:-compressed}, scenario: $scenario"
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
@@ -25,7 +29,7 @@ for seed in $seeds; do
   "$bin" run "${topics[@]}" --zenoh-listen "tcp/127.0.0.1:$port" --rig-from-robot 0,-1,0,0,0,-1,1,0,0 \
     --config fixtures/pre-grasp.toml --summary "$out/run-$seed.json" --max-seconds 60 >"$out/run-$seed.txt" 2>&1 &
   run_pid=$!
-  timeout 70 "$bin" plant "${topics[@]}" --zenoh-connect "tcp/127.0.0.1:$port" --scenario paper --seed "$seed" \
+  timeout 70 "$bin" plant "${topics[@]}" --zenoh-connect "tcp/127.0.0.1:$port" --scenario "$scenario" --seed "$seed" \
     --max-seconds 60 --report "$out/plant-$seed.json" >/dev/null 2>&1 || true
   wait "$run_pid" || true
   grep '^live:' "$out/run-$seed.txt" | sed "s/^/seed $seed: /"

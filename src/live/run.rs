@@ -13,7 +13,7 @@ use crate::control::ControllerKind;
 use crate::live::messages::{RobotMsgType, decode_image, decode_robot};
 use crate::live::publisher::{CommandPublisher, FrameClock, PublishError, run_watchdog};
 use crate::live::safety::SafetyLimits;
-use crate::live::source::{EndReason, Inbox, LivePair, LiveSource, POLL, StopRules};
+use crate::live::source::{EndReason, Inbox, LiveSource, POLL, StopRules};
 use crate::live::transport::{TransportError, ZenohOptions};
 use crate::pipeline::{AsFastAsPossible, FrameSink, PipelineError, RunOptions, RunReport, run_pipeline};
 use crate::recording::Limits;
@@ -193,15 +193,6 @@ fn subscribers(session: &zenoh::Session, keys: &LiveKeys, inbox: &Arc<Inbox>) ->
     Ok(out)
 }
 
-/// The image size of the first pair, from its header (no pixels decoded: this is on the
-/// first frame's path), or 640×480 when it cannot be read (its frames are then skipped by
-/// the decode stage with the reason).
-fn image_size(first: Option<&LivePair>) -> (u32, u32) {
-    first
-        .and_then(|p| crate::codec::image_dimensions(&p.left).ok())
-        .unwrap_or((640, 480))
-}
-
 /// Runs the live pipeline until arrival, a lost source, `max_seconds` or a signal; in
 /// every case publishes a final hold and returns the summary with its `live` object.
 pub fn run_live(opts: LiveRunOptions, sinks: Vec<Box<dyn FrameSink>>) -> Result<LiveRun, LiveError> {
@@ -224,29 +215,20 @@ pub fn run_live(opts: LiveRunOptions, sinks: Vec<Box<dyn FrameSink>>) -> Result<
         let period = Duration::from_secs_f64(opts.live.watchdog_ms / 1e3);
         std::thread::spawn(move || run_watchdog(&p, &c, period, &s))
     };
-    let (first, early_end) = match LiveSource::wait_first(&inbox, &rules) {
-        Ok(p) => (Some(p), None),
-        Err(why) => (None, Some(why)),
-    };
-    let size = image_size(first.as_ref());
+    // The pipeline starts before the first frame (its threads are up when it comes): the
+    // image size is provisional until the first pair is decoded.
     let limits = SafetyLimits::from_config(&opts.live);
-    let mut source = LiveSource::new(inbox.clone(), publisher.clone(), limits, rules, first);
-    source.ended = early_end;
+    let mut source = LiveSource::new(inbox.clone(), publisher.clone(), limits, rules);
     let run_opts = RunOptions {
         stages: opts.stages,
         controller: ControllerKind::Mixed,
         rig_from_robot: opts.rig_from_robot,
-        image_size_px: size,
+        image_size_px: (640, 480),
         limits: Limits::default(),
         clock: Box::new(AsFastAsPossible),
         progress: None,
     };
-    let result = if early_end.is_some() {
-        // Nothing came: an empty source makes the (empty) summary.
-        run_pipeline(&mut crate::live::run::Empty, run_opts, sinks)
-    } else {
-        run_pipeline(&mut source, run_opts, sinks)
-    };
+    let result = run_pipeline(&mut source, run_opts, sinks);
     watchdog_stop.store(true, Ordering::Relaxed);
     let watchdog_result = watchdog.join();
     let ended = source.ended.unwrap_or(EndReason::LostSource);
@@ -292,13 +274,4 @@ pub fn run_live(opts: LiveRunOptions, sinks: Vec<Box<dyn FrameSink>>) -> Result<
         wall_s: started.elapsed().as_secs_f64(),
     });
     Ok(LiveRun { report, ended })
-}
-
-/// A source with nothing in it (a run that never saw a frame).
-struct Empty;
-
-impl crate::pipeline::Source for Empty {
-    fn next_event(&mut self) -> Result<Option<crate::pipeline::SourceEvent>, crate::pipeline::SourceError> {
-        Ok(None)
-    }
 }

@@ -269,7 +269,6 @@ pub struct LiveSource {
     publisher: SharedPublisher,
     limits: SafetyLimits,
     rules: StopRules,
-    first: Option<LivePair>,
     first_stamp_ns: Option<i64>,
     next_frame: u64,
     last_frame_at: Option<Instant>,
@@ -283,21 +282,13 @@ pub struct LiveSource {
 }
 
 impl LiveSource {
-    /// A source over `inbox`, publishing with `publisher`; `first` is a pair already taken
-    /// from the inbox (to learn the image size), handed out first.
-    pub fn new(
-        inbox: Arc<Inbox>,
-        publisher: SharedPublisher,
-        limits: SafetyLimits,
-        rules: StopRules,
-        first: Option<LivePair>,
-    ) -> Self {
+    /// A source over `inbox`, publishing with `publisher`.
+    pub fn new(inbox: Arc<Inbox>, publisher: SharedPublisher, limits: SafetyLimits, rules: StopRules) -> Self {
         Self {
             inbox,
             publisher,
             limits,
             rules,
-            first,
             first_stamp_ns: None,
             next_frame: 0,
             last_frame_at: None,
@@ -308,10 +299,11 @@ impl LiveSource {
         }
     }
 
-    /// Waits (bounded by the stop rules) for the first pair.
-    pub fn wait_first(inbox: &Inbox, rules: &StopRules) -> Result<LivePair, EndReason> {
+    /// Waits, bounded by the stop rules, for the next pair (`last_frame_at`: when the
+    /// last one came, `None` before the first).
+    pub fn wait_pair(inbox: &Inbox, rules: &StopRules, last_frame_at: Option<Instant>) -> Result<LivePair, EndReason> {
         loop {
-            if let Some(why) = rules.check(None) {
+            if let Some(why) = rules.check(last_frame_at) {
                 return Err(why);
             }
             if let Some(p) = inbox.next_pair(POLL) {
@@ -409,18 +401,17 @@ impl LiveSource {
 
 impl Source for LiveSource {
     fn next_event(&mut self) -> Result<Option<SourceEvent>, SourceError> {
-        if let Some(p) = self.first.take() {
-            return Ok(Some(self.pair_event(p)));
-        }
-        loop {
-            if let Some(why) = self.rules.check(self.last_frame_at) {
+        match Self::wait_pair(&self.inbox, &self.rules, self.last_frame_at) {
+            Ok(p) => Ok(Some(self.pair_event(p))),
+            Err(why) => {
                 self.ended = Some(why);
-                return Ok(None);
-            }
-            if let Some(p) = self.inbox.next_pair(POLL) {
-                return Ok(Some(self.pair_event(p)));
+                Ok(None)
             }
         }
+    }
+
+    fn image_size_provisional(&self) -> bool {
+        true
     }
 
     fn closed_loop(&self) -> bool {
@@ -514,10 +505,13 @@ mod tests {
             lost_after: Duration::from_secs(2),
         };
         assert_eq!(
-            LiveSource::wait_first(&inbox, &rules).err(),
+            LiveSource::wait_pair(&inbox, &rules, None).err(),
             Some(EndReason::MaxSeconds)
         );
         rules.stop.store(true, Ordering::Relaxed);
-        assert_eq!(LiveSource::wait_first(&inbox, &rules).err(), Some(EndReason::Signal));
+        assert_eq!(
+            LiveSource::wait_pair(&inbox, &rules, None).err(),
+            Some(EndReason::Signal)
+        );
     }
 }

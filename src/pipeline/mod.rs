@@ -405,6 +405,7 @@ pub fn run_pipeline(
         calibration: opts.stages.calibration.clone(),
         rig_from_robot: opts.rig_from_robot,
         image_size_px: opts.image_size_px,
+        size_from_first_images: source.image_size_provisional(),
         keep_images: sink_stage.has_writers(),
         vision: opts.stages.vision.clone(),
     });

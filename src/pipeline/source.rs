@@ -105,6 +105,13 @@ pub trait Source: Send {
         false
     }
 
+    /// Whether the run's `image_size_px` is only provisional, the first decoded pair's
+    /// size to be taken instead (a live source, started before any frame has come).
+    /// Default: no, the size is known.
+    fn image_size_provisional(&self) -> bool {
+        false
+    }
+
     /// A closed loop's feedback for the pair just sent. Default: go on.
     fn feedback(&mut self, _feedback: &Feedback) -> Result<Flow, SourceError> {
         Ok(Flow::Continue)

@@ -137,6 +137,9 @@ pub struct ControlStageConfig {
     pub rig_from_robot: Matrix3<f64>,
     /// Image size (width, height), px.
     pub image_size_px: (u32, u32),
+    /// Whether `image_size_px` is provisional: the stage is rebuilt for the first
+    /// decoded pair's size when it differs (a live run started before its first frame).
+    pub size_from_first_images: bool,
     /// Whether the decoded images travel on in the outcome (only a log writer uses them).
     pub keep_images: bool,
     /// The vision settings the candidates were found with (ambiguity ratio).
@@ -167,11 +170,15 @@ pub struct ControlStage {
     vision: VisionConfig,
     rig_from_robot: Matrix3<f64>,
     nominal: MotionModel,
+    /// The configuration to rebuild from at the first decoded pair, when the size given
+    /// was provisional (taken at that pair).
+    provisional: Option<ControlStageConfig>,
 }
 
 impl ControlStage {
     /// A controller in its initial state.
     pub fn new(cfg: ControlStageConfig) -> Self {
+        let provisional = cfg.size_from_first_images.then(|| cfg.clone());
         let (w, h) = cfg.image_size_px;
         let nominal = MotionModel::Nominal {
             ku_px: cfg.control.nominal.ku_px,
@@ -192,6 +199,21 @@ impl ControlStage {
             vision: cfg.vision,
             rig_from_robot: cfg.rig_from_robot,
             nominal,
+            provisional,
+        }
+    }
+
+    /// At the first decoded pair of a run whose size was provisional: rebuilt for the
+    /// pair's size if it differs (nothing has been learnt yet).
+    fn settle_size(&mut self, images: &Result<ImagePair, FrameIssue>) {
+        let Ok([left, _]) = images else { return };
+        let Some(cfg) = self.provisional.take() else { return };
+        if left.dimensions() != cfg.image_size_px {
+            *self = Self::new(ControlStageConfig {
+                image_size_px: left.dimensions(),
+                size_from_first_images: false,
+                ..cfg
+            });
         }
     }
 
@@ -228,6 +250,7 @@ impl ControlStage {
             images,
             candidates,
         } = input;
+        self.settle_size(&images);
         let detections = self.choose(seq, pair.robot_mm, &candidates);
         let mut outcome = FrameOutcome {
             seq,
@@ -367,6 +390,40 @@ mod tests {
     }
 
     #[test]
+    fn a_provisional_size_is_replaced_by_the_first_decoded_pair_s() {
+        let cfg = |provisional| ControlStageConfig {
+            controller: ControllerKind::Mixed,
+            control: ControlConfig::default(),
+            calibration: CalibrationConfig::default(),
+            rig_from_robot: Matrix3::identity(),
+            image_size_px: (640, 480),
+            size_from_first_images: provisional,
+            keep_images: false,
+            vision: VisionConfig::default(),
+        };
+        let centre = |st: &ControlStage| match st.nominal {
+            MotionModel::Nominal { centre_px, .. } => (centre_px.u, centre_px.v),
+            MotionModel::Calibrated(_) => panic!("no calibration yet"),
+        };
+        let small = || Arc::new(RgbImage::new(320, 240));
+        let mut stage = ControlStage::new(cfg(true));
+        // A pair that did not decode settles nothing; the first decoded one does, once.
+        stage.settle_size(&Err(FrameIssue::new("left image: corrupt")));
+        assert_eq!(centre(&stage), (319.5, 239.5));
+        stage.settle_size(&Ok([small(), small()]));
+        assert_eq!(centre(&stage), (159.5, 119.5));
+        stage.settle_size(&Ok([
+            Arc::new(RgbImage::new(640, 480)),
+            Arc::new(RgbImage::new(640, 480)),
+        ]));
+        assert_eq!(centre(&stage), (159.5, 119.5));
+        // A known size is kept whatever the images.
+        let mut known = ControlStage::new(cfg(false));
+        known.settle_size(&Ok([small(), small()]));
+        assert_eq!(centre(&known), (319.5, 239.5));
+    }
+
+    #[test]
     fn control_stage_skips_frames_without_a_usable_robot_reading() {
         let mut stage = ControlStage::new(ControlStageConfig {
             controller: ControllerKind::Mixed,
@@ -374,6 +431,7 @@ mod tests {
             calibration: CalibrationConfig::default(),
             rig_from_robot: Matrix3::identity(),
             image_size_px: (640, 480),
+            size_from_first_images: false,
             keep_images: false,
             vision: VisionConfig::default(),
         });
