@@ -169,9 +169,10 @@ impl McapWriter {
                 let msg = CompressedImage {
                     header,
                     format: format.ros_format().into(),
-                    data: Bytes(bytes.clone()),
+                    data: Bytes(Vec::new()),
                 };
-                (image_topic(side, true), ros2::COMPRESSED_NAME, ros2::encode(&msg))
+                let data = ros2::encode_with_trailing_bytes(&msg, bytes);
+                (image_topic(side, true), ros2::COMPRESSED_NAME, data)
             }
             EncodedImage::Rgb8 {
                 width, height, pixels, ..
@@ -183,9 +184,10 @@ impl McapWriter {
                     encoding: "rgb8".into(),
                     is_bigendian: 0,
                     step: width * 3,
-                    data: Bytes(pixels.clone()),
+                    data: Bytes(Vec::new()),
                 };
-                (image_topic(side, false), ros2::IMAGE_NAME, ros2::encode(&msg))
+                let data = ros2::encode_with_trailing_bytes(&msg, pixels);
+                (image_topic(side, false), ros2::IMAGE_NAME, data)
             }
         };
         let data = data.map_err(|e| RecordingError::write(&self.path, e))?;
