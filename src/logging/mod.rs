@@ -22,6 +22,7 @@
 mod mcap_msgs;
 mod mcap_sink;
 mod overlay;
+mod rerun_api;
 mod rrd_rig;
 mod rrd_sink;
 

@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use image::RgbImage;
+use super::rerun_api as rerun;
 use rerun::RecordingStream;
 
 use super::rrd_rig::{DrawnRig, recording_id_of, recording_name_of};

@@ -4,6 +4,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
+use super::rerun_api as rerun;
 use super::*;
 use crate::config::AppConfig;
 use crate::control::ControllerKind;
