@@ -2,8 +2,8 @@
 
 use std::path::{Path, PathBuf};
 
-use image::RgbImage;
 use super::rerun_api as rerun;
+use image::RgbImage;
 use rerun::RecordingStream;
 
 use super::rrd_rig::{DrawnRig, recording_id_of, recording_name_of};
