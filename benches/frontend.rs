@@ -2,7 +2,7 @@
 //! in-process baseline so that figures can be reported as ratios:
 //!
 //! - `decode_pair`: our `decode_image` of a PNG and a JPEG pair vs the plain
-//!   `image::load_from_memory(..).to_rgb8()`;
+//!   `image::load_from_memory(..).into_rgb8()` (the conversion the product makes: a move);
 //! - `segment_pair`: `detect_markers` on a decoded pair vs the reference pipeline
 //!   (label image + imageproc `connected_components`), a naive per-pixel float HSV
 //!   conversion and threshold of the same pair, and imageproc's `connected_components`
@@ -75,8 +75,8 @@ fn decode_pair(c: &mut Criterion) {
         };
         g.bench_function(format!("baseline_image_load_from_memory/{name}"), |b| {
             b.iter(|| {
-                let a = image::load_from_memory(black_box(lb)).expect("decodes").to_rgb8();
-                let b2 = image::load_from_memory(black_box(rb)).expect("decodes").to_rgb8();
+                let a = image::load_from_memory(black_box(lb)).expect("decodes").into_rgb8();
+                let b2 = image::load_from_memory(black_box(rb)).expect("decodes").into_rgb8();
                 (a, b2)
             })
         });
