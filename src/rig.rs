@@ -68,6 +68,21 @@ impl Camera {
     }
 }
 
+/// Inverts the radial model in normalised coordinates: given distorted
+/// (xd, yd) = (x, y)·(1 + k1 r² + k2 r⁴), returns (x, y). `None` beyond the fold of the
+/// model ([`undistorted_radius`]).
+pub fn undistort_radial(k1: f64, k2: f64, xd: f64, yd: f64) -> Option<(f64, f64)> {
+    if k1 == 0.0 && k2 == 0.0 {
+        return Some((xd, yd));
+    }
+    let rd = xd.hypot(yd);
+    if rd < 1e-300 {
+        return Some((xd, yd));
+    }
+    let scale = undistorted_radius(k1, k2, rd)? / rd;
+    (scale.is_finite() && scale > 0.0).then_some((xd * scale, yd * scale))
+}
+
 /// Inverts the radial model r_d = r (1 + k1 r² + k2 r⁴) of [`Camera::distortion_factor`]
 /// in normalised coordinates: the undistorted radius r of a distorted radius `rd` > 0, by
 /// Newton's method (a handful of steps for realistic coefficients). `None` beyond the

@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 
 use super::stations::WindowData;
 use crate::model::{MarkerPixels, ParamVector, PixelUv, StereoPixels};
-use crate::rig::undistorted_radius;
+use crate::rig::undistort_radial;
 
 /// Settings of the distortion estimate (`[calibration.distortion]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -170,7 +170,7 @@ impl LensDistortion {
 
     /// The pinhole pixel of a parallel rig of a measured one in camera `camera` (0 left, 1
     /// right): about the optical centre (c_u + f tan α, c_v), the radial model r_d = r (1 +
-    /// k1 r² + k2 r⁴) inverted ([`undistorted_radius`]), then the camera's yaw undone
+    /// k1 r² + k2 r⁴) inverted ([`undistort_radial`]), then the camera's yaw undone
     /// exactly: ξ = (x + t)/(1 − x t), η = y √(1 + t²)/(1 − x t) (t = tan α; the
     /// normalised coordinates of the rig-aligned camera at the same centre), mapped back
     /// as c + f (ξ, η). With c the effective principal point u'₀ = u₀ − ku tan α, that is
@@ -185,7 +185,7 @@ impl LensDistortion {
         let t = self.toe_tan[camera];
         let (cu, cv) = (self.centre_px[2 * camera], self.centre_px[2 * camera + 1]);
         let (xd, yd) = ((px.u - cu) / f - t, (px.v - cv) / f);
-        let Some((x, y)) = self.radial_undistorted(xd, yd) else {
+        let Some((x, y)) = undistort_radial(self.k1, self.k2, xd, yd) else {
             return px;
         };
         let den = 1.0 - x * t;
@@ -199,20 +199,6 @@ impl LensDistortion {
         } else {
             px
         }
-    }
-
-    /// The radial model inverted at distorted normalised coordinates (x_d, y_d).
-    fn radial_undistorted(&self, xd: f64, yd: f64) -> Option<(f64, f64)> {
-        if self.k1 == 0.0 && self.k2 == 0.0 {
-            return Some((xd, yd));
-        }
-        let rd = xd.hypot(yd);
-        if rd < 1e-12 {
-            return Some((xd, yd));
-        }
-        let r = undistorted_radius(self.k1, self.k2, rd)?;
-        let scale = r / rd;
-        (scale.is_finite() && scale > 0.0).then_some((xd * scale, yd * scale))
     }
 
     /// Both cameras' pixels of one point, undistorted.

@@ -13,22 +13,12 @@ use std::f64::consts::TAU;
 use nalgebra::Vector3;
 
 use crate::model::PixelUv;
-use crate::rig::{Camera, Side, StereoRig, undistorted_radius};
+use crate::rig::{Camera, Side, StereoRig};
 
 /// Inverts the radial model of [`Camera::pixel_of_camera_point`] in normalised
-/// coordinates: given distorted (xd, yd) = (x, y)·(1 + k1 r² + k2 r⁴), returns (x, y).
-/// `None` beyond the fold of the model ([`undistorted_radius`]).
+/// coordinates ([`crate::rig::undistort_radial`] with the camera's k1, k2).
 pub fn undistort_normalised(cam: &Camera, xd: f64, yd: f64) -> Option<(f64, f64)> {
-    if cam.k1 == 0.0 && cam.k2 == 0.0 {
-        return Some((xd, yd));
-    }
-    let rd = xd.hypot(yd);
-    if rd < 1e-300 {
-        return Some((xd, yd));
-    }
-    let r = undistorted_radius(cam.k1, cam.k2, rd)?;
-    let s = r / rd;
-    Some((xd * s, yd * s))
+    crate::rig::undistort_radial(cam.k1, cam.k2, xd, yd)
 }
 
 /// The outline of the silhouette of a sphere (rig-frame centre, radius, mm) in camera
