@@ -164,10 +164,6 @@ fn approach(dir: &Path, scenario: &str, seed: u64, plant_extra: &[&str]) -> Outc
 
 /// The target: ≤ 12 steps and ≤ 2 mm final true error (plant's truth).
 fn assert_converged(o: &Outcome, what: &str) {
-    assert_converged_within(o, what, 2.0);
-}
-
-fn assert_converged_within(o: &Outcome, what: &str, max_error_mm: f64) {
     assert_eq!(o.run_status.code(), Some(0), "{what}: run exit\n{}", o.log);
     assert_eq!(o.plant_status.code(), Some(0), "{what}: plant exit\n{}", o.log);
     let steps = o.report["steps"].as_u64().expect("steps");
@@ -177,7 +173,7 @@ fn assert_converged_within(o: &Outcome, what: &str, max_error_mm: f64) {
         "{what}: {steps} steps, final true error {err:.3} mm, latency p50 {} ms p99 {} ms",
         o.summary["live"]["latency_ms"]["p50"], o.summary["live"]["latency_ms"]["p99"]
     );
-    assert!(err <= max_error_mm, "{what}: final true error {err} mm\n{}", o.log);
+    assert!(err <= 2.0, "{what}: final true error {err} mm\n{}", o.log);
     assert_eq!(o.summary["format"], "stereo-summary/1");
     assert_eq!(o.summary["live"]["ended"], "arrived");
     assert!(
@@ -189,7 +185,7 @@ fn assert_converged_within(o: &Outcome, what: &str, max_error_mm: f64) {
     assert!(o.report["commands_received"].as_u64().unwrap() >= steps);
 }
 
-fn seeds(scenario: &str, max_error_mm: f64) {
+fn seeds(scenario: &str) {
     let dir = tempfile::tempdir().unwrap();
     // Two approaches at a time (two processes each, on two cores).
     for pair in [[0u64, 1], [2, 3], [4, 5]] {
@@ -204,7 +200,7 @@ fn seeds(scenario: &str, max_error_mm: f64) {
             .collect();
         for h in handles {
             let (seed, o) = h.join().expect("approach thread");
-            assert_converged_within(&o, &format!("{scenario} seed {seed}"), max_error_mm);
+            assert_converged(&o, &format!("{scenario} seed {seed}"));
         }
     }
 }
@@ -212,18 +208,17 @@ fn seeds(scenario: &str, max_error_mm: f64) {
 #[test]
 fn paper_converges_over_zenoh_for_five_seeds() {
     let _serial = serial();
-    seeds("paper", 2.0);
+    seeds("paper");
 }
 
 #[test]
 fn cluttered_jpeg_converges_over_zenoh_for_five_seeds() {
     let _serial = serial();
-    // Not the 2 mm: the controller does not reach it on this scenario in process
-    // either (`simulate --render --scenario cluttered-jpeg`: 2.24 / 2.57 mm for seeds 0 / 1).
-    // Arrival is declared when the *estimated* error is under 2 mm (`arrival_tolerance_mm`);
-    // on 4:2:0 JPEG frames the estimate r_pq is off by about 1 mm (README, 4:2:0 section:
-    // medians 0.96–1.42 mm), so the true error is bounded by 2 + 1 mm.
-    seeds("cluttered-jpeg", 3.0);
+    // The 2 mm. In process (`simulate --render --scenario cluttered-jpeg`, seeds
+    // 0–9) the final true error is 0.8–1.7 mm in 12 steps: arrival is at an estimated 1 mm
+    // (fixtures/pre-grasp.toml), and on 4:2:0 JPEG frames the estimate's own error at
+    // arrival is under 1 mm.
+    seeds("cluttered-jpeg");
 }
 
 #[test]

@@ -5,8 +5,7 @@ use stereoservo::config::AppConfig;
 use stereoservo::control::ControllerKind;
 use stereoservo::pipeline::process_recording;
 use stereoservo::sim::closed_loop::{
-    PRE_GRASP_EXCITATION_MM, PRE_GRASP_R_STAR_MM, RecordTo, RenderScenario, RenderedRun, RenderedRunOptions,
-    run_rendered,
+    PRE_GRASP_R_STAR_MM, RecordTo, RenderScenario, RenderedRun, RenderedRunOptions, run_rendered,
 };
 
 fn run(name: &str, seed: u64, record: Option<RecordTo>) -> RenderedRun {
@@ -56,15 +55,16 @@ fn paper_scenario_converges_within_12_steps_to_2_mm_over_several_seeds() {
 
 #[test]
 fn the_other_scenarios_converge_too() {
-    // Measured (seed 0): second-rig 11 steps / 1.5 mm, distortion 11 / 1.4 mm,
-    // cluttered-jpeg 11 / 2.2 mm. The bound here is the step bar and 3 mm: the
-    // distortion biases p by several percent and JPEG adds 0.1 px of centroid error.
+    // The bars: ≤ 12 steps, ≤ 2 mm. Measured (seed 0): second-rig 12 steps /
+    // 1.0 mm, distortion 12 / 1.3 mm, cluttered-jpeg 12 / 1.2 mm (seeds 0–9: at most 1.2,
+    // 1.5 and 1.7 mm). Arrival is at an estimated 1 mm (PRE_GRASP_ARRIVAL_TOLERANCE_MM), so
+    // the estimate's own error at arrival (≤ 0.7 mm here) has to stay under 1 mm.
     for name in ["second-rig", "distortion", "cluttered-jpeg"] {
         let r = run(name, 0, None);
         let s = &r.simulation;
         assert!(s.converged, "{name}: {s:?}");
         assert!(s.steps <= 12, "{name}: {} steps", s.steps);
-        assert!(s.final_true_error_mm <= 3.0, "{name}: {} mm", s.final_true_error_mm);
+        assert!(s.final_true_error_mm <= 2.0, "{name}: {} mm", s.final_true_error_mm);
         assert!(
             r.report.summary.rig_changes.is_empty(),
             "{name}: the rig never moved: {:?}",
@@ -84,10 +84,12 @@ fn a_recorded_run_replays_to_the_same_per_frame_estimates() {
             RecordTo::Directory(p) | RecordTo::Mcap(p) => p.clone(),
         };
         let live = run("paper", 5, Some(target));
-        // The replay runs with the loop's goal: r* and the excitation of the pre-grasp scenarios.
+        // The replay runs with the loop's goal: r*, the arrival tolerance and the excitation
+        // of the pre-grasp scenarios.
         let mut cfg = AppConfig::default();
-        cfg.control.r_star_rig_mm = PRE_GRASP_R_STAR_MM;
-        cfg.control.ibvs_excitation_mm = PRE_GRASP_EXCITATION_MM;
+        RenderScenario::by_name("paper")
+            .expect("scenario")
+            .set_goal(&mut cfg.control);
         let replay = process_recording(&path, cfg.stages(), false, Vec::new(), None).expect("replay");
         let (a, b) = (&live.report.summary, &replay.summary);
         assert_eq!(a.frames.len(), b.frames.len(), "{}", path.display());
@@ -129,4 +131,18 @@ fn cluttered_4_2_0_jpeg_keeps_centroids_and_r_pq_unbiased() {
     assert!(q.is_some_and(|m| m <= 0.15), "end-effector centroid median {q:?} px");
     let rpq = ev.r_pq.norm_mm.median;
     assert!(rpq.is_some_and(|m| m <= 2.0), "r_pq median {rpq:?} mm");
+}
+
+#[test]
+fn fixtures_pre_grasp_toml_is_the_rendered_scenarios_goal() {
+    // A live run or a replay with fixtures/pre-grasp.toml decides as the rendered loop does.
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/pre-grasp.toml");
+    let from_file = AppConfig::read(&path).expect("fixtures/pre-grasp.toml");
+    for name in stereoservo::sim::closed_loop::SCENARIO_NAMES {
+        let mut cfg = AppConfig::default();
+        RenderScenario::by_name(name)
+            .expect("scenario")
+            .set_goal(&mut cfg.control);
+        assert_eq!(cfg.control, from_file.control, "{name}");
+    }
 }

@@ -43,6 +43,9 @@ pub struct RenderScenario {
     /// The lateral excitation of the image-based initialisation, mm (see
     /// [`crate::control::ControlConfig::ibvs_excitation_mm`]).
     pub ibvs_excitation_mm: f64,
+    /// Arrival when the estimated ‖r_pq − r*‖ is below this, mm (see
+    /// [`crate::control::ControlConfig::arrival_tolerance_mm`]).
+    pub arrival_tolerance_mm: f64,
     /// A rig moved between two approaches, if any.
     pub bump: Option<RigBump>,
 }
@@ -74,6 +77,14 @@ impl RigBump {
 /// The excitation the pre-grasp scenarios use, mm.
 pub const PRE_GRASP_EXCITATION_MM: f64 = 40.0;
 
+/// The arrival tolerance of the pre-grasp scenarios, mm: half the 2 mm of true error they
+/// must reach. Arrival is judged on the estimate of r_pq, and the estimate's own error at
+/// arrival is 0.3–0.7 mm on the rendered scenes (up to 1.2 mm over 4:2:0 JPEG before its
+/// rim-shading correction); with the paper's gain Kp1 = 0.5 the last step leaves an
+/// estimated error anywhere up to the tolerance, so a 2 mm tolerance ended at 2.1–2.6 mm
+/// true on `photo-chelsea` and `cluttered-jpeg`. It costs one step (11 → 12).
+pub const PRE_GRASP_ARRIVAL_TOLERANCE_MM: f64 = 1.0;
+
 /// The pre-grasp goal of the rendered scenarios: the mark 110 mm above the ball's centre
 /// (Y down), so that the two spheres never overlap in either image.
 pub const PRE_GRASP_R_STAR_MM: [f64; 3] = [0.0, 110.0, 0.0];
@@ -98,6 +109,14 @@ impl RenderScenario {
         self
     }
 
+    /// Sets the scenario's goal in `control`: r*, the arrival tolerance and the IBVS
+    /// excitation (what `fixtures/pre-grasp.toml` sets for a replay or a live run).
+    pub fn set_goal(&self, control: &mut crate::control::ControlConfig) {
+        control.r_star_rig_mm = self.r_star_rig_mm;
+        control.ibvs_excitation_mm = self.ibvs_excitation_mm;
+        control.arrival_tolerance_mm = self.arrival_tolerance_mm;
+    }
+
     /// A scenario by name: `paper`, `second-rig`, `distortion`, `cluttered-jpeg`,
     /// `photo` (the paper's geometry over the bundled photograph `astronaut`; `photo-NAME`
     /// for another of [`crate::sim::render::BUNDLED_PHOTOS`]) or `bumped-rig` (the paper's
@@ -110,6 +129,7 @@ impl RenderScenario {
             render: RenderConfig::default(),
             r_star_rig_mm: PRE_GRASP_R_STAR_MM,
             ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
+            arrival_tolerance_mm: PRE_GRASP_ARRIVAL_TOLERANCE_MM,
             bump: None,
         };
         match name {
@@ -198,6 +218,7 @@ impl RenderScenario {
                     render,
                     r_star_rig_mm: PRE_GRASP_R_STAR_MM,
                     ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
+                    arrival_tolerance_mm: PRE_GRASP_ARRIVAL_TOLERANCE_MM,
                     bump: None,
                 })
             }
@@ -229,6 +250,7 @@ impl RenderScenario {
             render,
             r_star_rig_mm: PRE_GRASP_R_STAR_MM,
             ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
+            arrival_tolerance_mm: PRE_GRASP_ARRIVAL_TOLERANCE_MM,
             bump: None,
         })
     }
@@ -590,7 +612,8 @@ impl Source for RenderSource {
 }
 
 /// Runs one rendered closed-loop approach with the stage configurations `stages` (the
-/// scenario sets the goal r* and the IBVS excitation of `stages.control`).
+/// scenario sets the goal r*, the arrival tolerance and the IBVS excitation of
+/// `stages.control`).
 pub fn run_rendered(
     scn: &RenderScenario,
     mut stages: StageConfigs,
@@ -598,8 +621,7 @@ pub fn run_rendered(
     opts: &RenderedRunOptions,
     sinks: Vec<Box<dyn FrameSink>>,
 ) -> Result<RenderedRun, ClosedLoopError> {
-    stages.control.r_star_rig_mm = scn.r_star_rig_mm;
-    stages.control.ibvs_excitation_mm = scn.ibvs_excitation_mm;
+    scn.set_goal(&mut stages.control);
     let scene = scn.scene.clone();
     let renderer = StereoRenderer::new(&scene.rig, scn.render.clone(), opts.seed)
         .map_err(|e| ClosedLoopError::Render(e.to_string()))?;

@@ -314,12 +314,16 @@ fn pixel_kinds(win: &Window, inside: &[u8]) -> Vec<u8> {
 /// [0, 1]. Only where neither model applies does the class strength's ratio stand in.
 ///
 /// With `luma_unmixing` (subsampled chroma), α = (Y − Y_out)/(Y_in − Y_out) on luma
-/// alone where |Y_in − Y_out| ≥ [`MIN_LUMA_CONTRAST`] (β = α: the shading of the rim is
-/// taken as c_in's), the RGB model elsewhere. There Y_out is the luma of the weakest
-/// pure-outside pixel, not of the median: the marker's chroma, spread 3–4 px by the
-/// upsampling, reaches the pure-outside pixels next to the band, and the least
-/// marker-like of them is the least touched (on the synthetic spheres of the 4:2:0 test
-/// the median's phase spread is 0.166 px against 0.154 px).
+/// alone where |Y_in − Y_out| ≥ [`MIN_LUMA_CONTRAST`], the RGB model elsewhere. Luma
+/// alone cannot tell the rim's shading from coverage (β = α), so Y_in is the luma of
+/// the *nearest* pure-inside pixel, whose shading is the rim's nearest, as in
+/// [`rgb_project`]; the strongest pixel (the lit side's) took the shaded side of the
+/// rim for background and pulled the centroid towards the light: on `cluttered-jpeg`
+/// the static ball's disparity bias was 0.106 px (1.5 mm of depth at 1.5 m), now
+/// 0.083 px, and the vertical bias 0.05–0.08 px, now under 0.03 px. Y_out is the luma
+/// of the weakest pure-outside pixel, not of the median: the marker's chroma, spread
+/// 3–4 px by the upsampling, reaches the pure-outside pixels next to the band, and the
+/// least marker-like of them is the least touched.
 struct SoftEdge<'a> {
     win: &'a Window,
     inside: &'a [u8],
@@ -435,7 +439,7 @@ impl<'a> SoftEdge<'a> {
         let refs = self.references(x, y)?;
         let p = self.px[self.win.idx(x, y)];
         if self.luma_unmixing
-            && let Some(a) = luma_alpha(refs.c_in, refs.c_weak, p)
+            && let Some(a) = luma_alpha(refs.c_near, refs.c_weak, p)
         {
             return Some(a);
         }
