@@ -110,8 +110,8 @@ fn cluttered_4_2_0_jpeg_keeps_centroids_and_r_pq_unbiased() {
     // `cluttered-jpeg` writes 4:2:0 q85 (2×2 chroma, what cameras write) with six
     // distractors and a ±20 % lighting ramp. The bars: centroid error median
     // ≤ 0.15 px for each marker, r_pq error median ≤ 2 mm over every frame with an
-    // estimate. Measured (seeds 0 and 1): centroids 0.11 / 0.10 px, r_pq 1.1–1.4 mm;
-    // the RGB unmixing gave 0.27 / 0.15 px and 1.9–2.9 mm.
+    // estimate. Measured (seeds 0–4): centroid medians P 0.042–0.051 px, Q 0.080–0.107 px,
+    // r_pq 0.4–1.2 mm; the RGB unmixing gave 0.27 / 0.15 px and 1.9–2.9 mm.
     use stereoservo::evaluate::evaluate;
     use stereoservo::sim::render::{ChromaSampling, ImageEncoding};
     let scn = RenderScenario::by_name("cluttered-jpeg").expect("scenario");
