@@ -234,6 +234,14 @@ fn calibration(c: &mut Criterion) {
     g.bench_function("ours_calibrate_30_stations", |b| {
         b.iter(|| calibrate(black_box(&st), &cfg, prior.as_ref()))
     });
+    // The same without the nuisance models of the lens and the toe-in (issue 10): the
+    // paper's eqs. (28)–(29), (38) and the validity test alone.
+    let mut paper_only = cfg.clone();
+    paper_only.distortion.estimate_k1 = false;
+    paper_only.distortion.estimate_toe = false;
+    g.bench_function("ours_calibrate_30_stations_without_k1_and_toe_in", |b| {
+        b.iter(|| calibrate(black_box(&st), &paper_only, prior.as_ref()))
+    });
     g.bench_function("baseline_linear_p1_p5_only", |b| {
         b.iter(|| linear_p1_p5(black_box(&data), &steps, p.p6(), p.p7(), Some((&PRIOR, 0.1))))
     });
