@@ -1,6 +1,8 @@
 //! Criterion benchmarks of the front end and of the estimators, each group with an
 //! in-process baseline so that figures can be reported as ratios:
 //!
+//! - `decoders`: our `decode_image` of a textured PNG and a 4:2:0 q85 JPEG pair vs
+//!   `zune-png` and `zune-jpeg` called directly (each checked bit-exact first);
 //! - `decode_pair`: our `decode_image` of a PNG and a JPEG pair vs the plain
 //!   `image::load_from_memory(..).into_rgb8()` (the conversion the product makes: a move);
 //! - `segment_pair`: `detect_markers` on a decoded pair vs the reference pipeline
@@ -42,6 +44,59 @@ fn encoded(bytes: Vec<u8>, format: CompressedFormat) -> EncodedImage {
         bytes,
         source: "bench".into(),
     }
+}
+
+/// The decoders side by side on the same textured, noisy frames (issue 14): the product's
+/// `decode_image` (`png` and `zune-jpeg` through `image`), `zune-png`, and `zune-jpeg`
+/// called directly. Each other decoder's output is checked bit-exact against ours first,
+/// so a faster one that decodes differently would be found out here.
+fn decoders(c: &mut Criterion) {
+    use zune_core::bytestream::ZCursor;
+    use zune_core::colorspace::ColorSpace;
+    use zune_core::options::DecoderOptions;
+    let scn = Scenario::paper();
+    let mut r = common::renderer(&scn, RenderConfig::default());
+    let pair = common::paper_pair(&mut r, &scn, 10, 60);
+    let limits = RecordingMeta::new(640, 480).limits();
+    let mut g = c.benchmark_group("decoders");
+    let jpeg = |chroma| ImageEncoding::Jpeg { quality: 85, chroma };
+    for (name, enc, format) in [
+        ("png", ImageEncoding::Png, CompressedFormat::Png),
+        ("jpeg_q85_420", jpeg(ChromaSampling::Half), CompressedFormat::Jpeg),
+    ] {
+        let bytes = [encode_image(&pair.left, enc), encode_image(&pair.right, enc)];
+        let images = bytes.clone().map(|b| encoded(b, format));
+        let ours = |e: &EncodedImage| decode_image(e, &limits).expect("decodes").into_raw();
+        let rgb = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::RGB);
+        let other = |b: &[u8]| -> Vec<u8> {
+            match format {
+                CompressedFormat::Png => zune_png::PngDecoder::new(ZCursor::new(b))
+                    .decode_raw()
+                    .expect("zune-png decodes"),
+                CompressedFormat::Jpeg => zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(b), rgb)
+                    .decode()
+                    .expect("zune-jpeg decodes"),
+            }
+        };
+        for (b, e) in bytes.iter().zip(&images) {
+            assert!(
+                other(b) == ours(e),
+                "{name}: the other decoder's pixels differ from ours"
+            );
+        }
+        g.bench_function(format!("ours_decode_image/{name}"), |bn| {
+            bn.iter(|| (ours(black_box(&images[0])), ours(black_box(&images[1]))))
+        });
+        let other_name = if format == CompressedFormat::Png {
+            "zune_png"
+        } else {
+            "zune_jpeg_direct"
+        };
+        g.bench_function(format!("{other_name}/{name}"), |bn| {
+            bn.iter(|| (other(black_box(&bytes[0])), other(black_box(&bytes[1]))))
+        });
+    }
+    g.finish();
 }
 
 fn decode_pair(c: &mut Criterion) {
@@ -272,5 +327,5 @@ fn calibration(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, decode_pair, segment_pair, calibration);
+criterion_group!(benches, decoders, decode_pair, segment_pair, calibration);
 criterion_main!(benches);
