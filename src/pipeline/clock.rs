@@ -12,6 +12,12 @@ pub trait Clock: Send + Sync {
     fn wait_until_due(&self, seq: u64);
     /// Whether a decision for pair `seq` made now is later than its deadline.
     fn missed_deadline(&self, seq: u64) -> bool;
+    /// Whether pairs come paced (one in flight at a time, as from a camera), so that a
+    /// stage does better to split a pair's two images over two threads than to keep its
+    /// workers on different pairs. False unless the clock says otherwise.
+    fn paced(&self) -> bool {
+        false
+    }
 }
 
 /// No pacing: every pair is due at once and no deadline is ever missed.
@@ -68,6 +74,10 @@ impl Clock for RealTime {
         self.due(seq.saturating_add(1))
             .is_some_and(|deadline| Instant::now() > deadline)
     }
+
+    fn paced(&self) -> bool {
+        true
+    }
 }
 
 #[cfg(test)]
@@ -83,6 +93,7 @@ mod tests {
             assert!(!c.missed_deadline(seq));
         }
         assert!(t0.elapsed() < Duration::from_secs(1));
+        assert!(!c.paced());
     }
 
     #[test]
@@ -96,5 +107,6 @@ mod tests {
         assert!(t0.elapsed() >= Duration::from_millis(19));
         assert!(c.missed_deadline(0), "pair 0's deadline (5 ms) has passed");
         assert!(!c.missed_deadline(1_000), "pair 1000 is due in 5 s");
+        assert!(c.paced());
     }
 }

@@ -394,8 +394,9 @@ pub fn run_pipeline(
     };
     let (note_tx, note_rx) = crossbeam_channel::unbounded::<SourceEvent>();
     let start = Instant::now();
-    // A closed loop has one pair in flight: its two images go to two threads.
-    let split = source.closed_loop();
+    // A closed loop, or a recording paced at its frame rate, has one pair in flight: its
+    // two images go to two threads.
+    let split = source.closed_loop() || opts.clock.paced();
     let decode = DecodeStage::new(opts.limits).on_two_threads(split);
     let segment = SegmentStage::new(opts.stages.vision.clone()).on_two_threads(split);
     let sink_stage = SinkStage::new(sinks);
