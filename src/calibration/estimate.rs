@@ -9,7 +9,7 @@ use super::closed_form::{closed_form_p6_p7, fit_disparity_model, linear_p1_p5};
 use super::config::{CalibrationConfig, ParameterPrior};
 use super::distortion::DistortionEstimate;
 use super::nuisance::{K1, Profile, ProfileFit, TOE};
-use super::refine::{Refined, refine_eq38};
+use super::refine::{Refined, refine_eq38_from};
 use super::stations::{Station, WindowData, key_stations};
 use super::validity::{CalibrationEstimate, Invalidity};
 use crate::model::ParamVector;
@@ -104,8 +104,8 @@ fn fit_with_distortion(
     span: f64,
 ) -> Result<DistortedFit, Invalidity> {
     let dc = &cfg.distortion;
-    let refine = |d: &WindowData| refine_window(d, cfg, prior, span);
-    let raw = refine_window(data, cfg, prior, span)?;
+    let refine = |d: &WindowData, warm: Option<&ParamVector>| refine_window(d, cfg, prior, span, warm);
+    let raw = refine_window(data, cfg, prior, span, None)?;
     let weight_px2 = (raw.rss_px2 / raw.rows.max(1) as f64).max(cfg.min_noise_px.powi(2));
     let profile = Profile {
         data,
@@ -227,12 +227,14 @@ fn no_solution(stage: &str) -> Invalidity {
     Invalidity::NoSolution { stage: stage.into() }
 }
 
-/// The four stages over a window whose end-effector spans `span` mm in depth.
+/// The four stages over a window whose end-effector spans `span` mm in depth, the
+/// refinement started from `warm` when given (see [`refine_eq38_from`]).
 fn refine_window(
     data: &WindowData,
     cfg: &CalibrationConfig,
     prior: Option<&ParameterPrior>,
     span: f64,
+    warm: Option<&ParamVector>,
 ) -> Result<Refined, Invalidity> {
     let n = data.len();
     if n < 3 {
@@ -256,6 +258,6 @@ fn refine_window(
         .ok_or_else(|| no_solution("the least squares of eq. (29)"))?;
     let start = ParamVector([p15[0], p15[1], p15[2], p15[3], p15[4], fit.p6, fit.p7]);
     // Stage 4: eq. (38).
-    refine_eq38(data, &steps, start, cfg.refine_iterations, cfg.min_noise_px, prior)
+    refine_eq38_from(data, &steps, start, warm.copied(), cfg.refine_iterations, cfg.min_noise_px, prior)
         .ok_or_else(|| no_solution("the refinement of eq. (38)"))
 }

@@ -60,8 +60,8 @@ pub(super) struct ProfileFit {
 pub(super) struct Profile<'a> {
     /// The measured window.
     pub(super) data: &'a WindowData,
-    /// Stages 1–4 on corrected data.
-    pub(super) refine: &'a dyn Fn(&WindowData) -> Result<Refined, Invalidity>,
+    /// Stages 1–4 on corrected data, the refinement started from the given p.
+    pub(super) refine: &'a dyn Fn(&WindowData, Option<&ParamVector>) -> Result<Refined, Invalidity>,
     /// Prior means and standard deviations of θ (a σ ≤ 0 means no prior).
     pub(super) prior_mean: [f64; N],
     pub(super) prior_sigma: [f64; N],
@@ -87,7 +87,7 @@ impl Profile<'_> {
     pub(super) fn fit(&self, theta: [f64; N], about: &ParamVector, free: &[usize]) -> Result<ProfileFit, Invalidity> {
         let distortion = LensDistortion::about(about, theta[K1], self.k2).with_toe([theta[TOE], -theta[TOE]]);
         let data = distortion.undistort_window(self.data);
-        let refined = (self.refine)(&data)?;
+        let refined = (self.refine)(&data, Some(about))?;
         let objective = refined.rss_px2 + self.prior_term(&theta, free);
         Ok(ProfileFit {
             theta,

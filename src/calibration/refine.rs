@@ -190,6 +190,23 @@ pub fn refine_eq38(
     min_noise_px: f64,
     prior: Option<&ParameterPrior>,
 ) -> Option<Refined> {
+    refine_eq38_from(data, steps, start, None, iterations, min_noise_px, prior)
+}
+
+/// [`refine_eq38`] with the iteration started from `warm` instead of `start` when given:
+/// the same problem (the prior's weight and the columns' scales are still fixed at
+/// `start`, the linear estimate), so the same minimum, reached in fewer iterations from
+/// a nearby solution (the profile of the nuisance parameters refits the window many
+/// times with corrections that move the centroids by a fraction of a pixel).
+pub(super) fn refine_eq38_from(
+    data: &WindowData,
+    steps: &[(usize, usize)],
+    start: ParamVector,
+    warm: Option<ParamVector>,
+    iterations: usize,
+    min_noise_px: f64,
+    prior: Option<&ParameterPrior>,
+) -> Option<Refined> {
     let scales = column_scales(&start);
     // The prior's weight is fixed from the data's residual at the start.
     let at_start = Problem {
@@ -204,7 +221,11 @@ pub fn refine_eq38(
         steps,
         prior: prior.map(|pr| (pr, noise0)),
     };
-    let (p, ne) = problem.levenberg_marquardt(start, &scales, iterations);
+    let from = match warm {
+        Some(w) if iterations > 0 && w.is_physical() => w,
+        _ => start,
+    };
+    let (p, ne) = problem.levenberg_marquardt(from, &scales, iterations);
     let scaled = scale_symmetric(&ne.jtj, &scales);
     let condition = condition_number(&scaled);
     let inv_scaled = scaled.try_inverse()?;
