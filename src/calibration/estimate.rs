@@ -9,7 +9,7 @@ use super::closed_form::{closed_form_p6_p7, fit_disparity_model, linear_p1_p5};
 use super::config::{CalibrationConfig, ParameterPrior};
 use super::distortion::DistortionEstimate;
 use super::nuisance::{K1, Profile, ProfileFit, TOE};
-use super::refine::{Refined, refine_eq38_from};
+use super::refine::{RefineRun, Refined, refine_eq38_from};
 use super::stations::{Station, WindowData, key_stations};
 use super::validity::{CalibrationEstimate, Invalidity};
 use crate::model::ParamVector;
@@ -104,8 +104,15 @@ fn fit_with_distortion(
     span: f64,
 ) -> Result<DistortedFit, Invalidity> {
     let dc = &cfg.distortion;
-    let refine = |d: &WindowData, warm: Option<&ParamVector>| refine_window(d, cfg, prior, span, warm);
-    let raw = refine_window(data, cfg, prior, span, None)?;
+    // The profile's fits are lean (no covariance); the chosen one is refitted in full.
+    let refine = |d: &WindowData, warm: Option<&ParamVector>| {
+        let run = RefineRun {
+            warm: warm.copied(),
+            lean: true,
+        };
+        refine_window(d, cfg, prior, span, run)
+    };
+    let raw = refine(data, None)?;
     let weight_px2 = (raw.rss_px2 / raw.rows.max(1) as f64).max(cfg.min_noise_px.powi(2));
     let profile = Profile {
         data,
@@ -184,17 +191,7 @@ fn fit_with_distortion(
         .unwrap_or_else(|| base.clone());
     let toe_kept = chosen.free.contains(&TOE);
     let k1_kept = chosen.free.contains(&K1);
-    let theta_scale = noise2(&chosen) / independence;
-    let mut refined = chosen.refined;
-    if let Some(inverse) = &chosen.normal_inverse {
-        let cov_theta = inverse * theta_scale;
-        for (i, di) in chosen.dp_dtheta.iter().enumerate() {
-            for (j, dj) in chosen.dp_dtheta.iter().enumerate() {
-                let (di, dj) = (SVector::<f64, 7>::from(*di), SVector::<f64, 7>::from(*dj));
-                refined.covariance += di * dj.transpose() * cov_theta[(i, j)];
-            }
-        }
-    }
+    let refined = refit_in_full(&chosen, noise2(&chosen) / independence, cfg, prior, span)?;
     let distortion = if chosen.free.is_empty() {
         chosen.distortion
     } else {
@@ -214,6 +211,33 @@ fn fit_with_distortion(
     })
 }
 
+/// The chosen fit of the profile refitted in full (its trial fits are lean), with the
+/// uncertainty of its free components of θ added to p's covariance (∂p/∂θ Σ_θ ∂p/∂θᵀ,
+/// Σ_θ its normal matrix's inverse times `theta_scale`).
+fn refit_in_full(
+    chosen: &ProfileFit,
+    theta_scale: f64,
+    cfg: &CalibrationConfig,
+    prior: Option<&ParameterPrior>,
+    span: f64,
+) -> Result<Refined, Invalidity> {
+    let full = RefineRun {
+        warm: Some(chosen.refined.p),
+        lean: false,
+    };
+    let mut refined = refine_window(&chosen.data, cfg, prior, span, full)?;
+    if let Some(inverse) = &chosen.normal_inverse {
+        let cov_theta = inverse * theta_scale;
+        for (i, di) in chosen.dp_dtheta.iter().enumerate() {
+            for (j, dj) in chosen.dp_dtheta.iter().enumerate() {
+                let (di, dj) = (SVector::<f64, 7>::from(*di), SVector::<f64, 7>::from(*dj));
+                refined.covariance += di * dj.transpose() * cov_theta[(i, j)];
+            }
+        }
+    }
+    Ok(refined)
+}
+
 /// The marginal standard deviation of θ_k of a minimised profile, its normal matrix's
 /// inverse scaled by `scale` (σ² over the independence correction).
 fn marginal_sigma(fit: &ProfileFit, k: usize, scale: f64) -> Option<f64> {
@@ -228,13 +252,13 @@ fn no_solution(stage: &str) -> Invalidity {
 }
 
 /// The four stages over a window whose end-effector spans `span` mm in depth, the
-/// refinement started from `warm` when given (see [`refine_eq38_from`]).
+/// refinement run as `run` says (see [`RefineRun`]).
 fn refine_window(
     data: &WindowData,
     cfg: &CalibrationConfig,
     prior: Option<&ParameterPrior>,
     span: f64,
-    warm: Option<&ParamVector>,
+    run: RefineRun,
 ) -> Result<Refined, Invalidity> {
     let n = data.len();
     if n < 3 {
@@ -258,6 +282,6 @@ fn refine_window(
         .ok_or_else(|| no_solution("the least squares of eq. (29)"))?;
     let start = ParamVector([p15[0], p15[1], p15[2], p15[3], p15[4], fit.p6, fit.p7]);
     // Stage 4: eq. (38).
-    refine_eq38_from(data, &steps, start, warm.copied(), cfg.refine_iterations, cfg.min_noise_px, prior)
+    refine_eq38_from(data, &steps, start, run, cfg.refine_iterations, cfg.min_noise_px, prior)
         .ok_or_else(|| no_solution("the refinement of eq. (38)"))
 }

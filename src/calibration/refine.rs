@@ -190,19 +190,38 @@ pub fn refine_eq38(
     min_noise_px: f64,
     prior: Option<&ParameterPrior>,
 ) -> Option<Refined> {
-    refine_eq38_from(data, steps, start, None, iterations, min_noise_px, prior)
+    refine_eq38_from(
+        data,
+        steps,
+        start,
+        RefineRun::default(),
+        iterations,
+        min_noise_px,
+        prior,
+    )
 }
 
-/// [`refine_eq38`] with the iteration started from `warm` instead of `start` when given:
-/// the same problem (the prior's weight and the columns' scales are still fixed at
-/// `start`, the linear estimate), so the same minimum, reached in fewer iterations from
-/// a nearby solution (the profile of the nuisance parameters refits the window many
-/// times with corrections that move the centroids by a fraction of a pixel).
+/// How [`refine_eq38_from`] runs beside the problem itself.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct RefineRun {
+    /// Where the iteration starts, when not at the linear estimate: the same problem
+    /// (the prior's weight and the columns' scales are still fixed at the linear
+    /// estimate), so the same minimum, reached in fewer iterations from a nearby
+    /// solution (the profile of the nuisance parameters refits the window many times with
+    /// corrections that move the centroids by a fraction of a pixel).
+    pub(super) warm: Option<ParamVector>,
+    /// Whether the fit's covariance, condition number and pixel noise are left out (NaN):
+    /// for the profile's trial fits, which only need p and the residuals. The chosen fit
+    /// is refitted in full.
+    pub(super) lean: bool,
+}
+
+/// [`refine_eq38`] as `run` says.
 pub(super) fn refine_eq38_from(
     data: &WindowData,
     steps: &[(usize, usize)],
     start: ParamVector,
-    warm: Option<ParamVector>,
+    run: RefineRun,
     iterations: usize,
     min_noise_px: f64,
     prior: Option<&ParameterPrior>,
@@ -221,19 +240,23 @@ pub(super) fn refine_eq38_from(
         steps,
         prior: prior.map(|pr| (pr, noise0)),
     };
-    let from = match warm {
+    let from = match run.warm {
         Some(w) if iterations > 0 && w.is_physical() => w,
         _ => start,
     };
     let (p, ne) = problem.levenberg_marquardt(from, &scales, iterations);
     let scaled = scale_symmetric(&ne.jtj, &scales);
-    let condition = condition_number(&scaled);
     let inv_scaled = scaled.try_inverse()?;
-    let (covariance, sigma2) = sandwich_covariance(&problem, &p, &ne, &scales, &inv_scaled, min_noise_px);
-    let residuals_px = steps
-        .iter()
-        .flat_map(|&(a, b)| eq23_residual(data, a, b, &p).0.iter().copied().collect::<Vec<_>>())
-        .collect();
+    let (condition, covariance, sigma2) = if run.lean {
+        (f64::NAN, SMatrix::<f64, 7, 7>::from_element(f64::NAN), f64::NAN)
+    } else {
+        let (covariance, sigma2) = sandwich_covariance(&problem, &p, &ne, &scales, &inv_scaled, min_noise_px);
+        (condition_number(&scaled), covariance, sigma2)
+    };
+    let mut residuals_px = Vec::with_capacity(5 * steps.len());
+    for &(a, b) in steps {
+        residuals_px.extend(eq23_residual(data, a, b, &p).0.iter());
+    }
     Some(Refined {
         p,
         covariance,
