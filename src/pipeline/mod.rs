@@ -24,12 +24,14 @@
 mod clock;
 mod guard;
 mod report;
+mod side_worker;
 mod sink;
 mod source;
 mod stages;
 
 pub use clock::{AsFastAsPossible, Clock, RealTime};
 pub use report::{RunReport, StageStats};
+pub use side_worker::{Pending, SideWorker};
 pub use sink::{FrameSink, NamedSinkError, SinkError, SinkStage};
 pub use source::{Feedback, Flow, ReplaySource, Source, SourceError, SourceEvent, SourceImage, SourcePair};
 pub use stages::{
@@ -395,10 +397,13 @@ pub fn run_pipeline(
     let (note_tx, note_rx) = crossbeam_channel::unbounded::<SourceEvent>();
     let start = Instant::now();
     // A closed loop, or a recording paced at its frame rate, has one pair in flight: its
-    // two images go to two threads.
-    let split = source.closed_loop() || opts.clock.paced();
-    let decode = DecodeStage::new(opts.limits).on_two_threads(split);
-    let segment = SegmentStage::new(opts.stages.vision.clone()).on_two_threads(split);
+    // two images are decoded on two threads (1–3 ms an image). The segmentation's halves
+    // are ~0.5 ms: split only where the pairs come back to back (a simulator's closed
+    // loop). With a frame period of idle time between pairs, waking a second thread costs
+    // this machine more than it saves (docs/benchmarks.md, "Decision latency").
+    let paced = source.paced() || opts.clock.paced();
+    let decode = DecodeStage::new(opts.limits).on_two_threads(source.closed_loop() || paced);
+    let segment = SegmentStage::new(opts.stages.vision.clone()).on_two_threads(source.closed_loop() && !paced);
     let sink_stage = SinkStage::new(sinks);
     let control = ControlStage::new(ControlStageConfig {
         controller: opts.controller,

@@ -10,13 +10,14 @@ use image::RgbImage;
 use nalgebra::Matrix3;
 
 use super::FrameOutcome;
+use super::side_worker::SideWorker;
 use super::source::{Feedback, SourceImage, SourcePair};
 use crate::calibration::{CalibrationConfig, CalibrationEstimate};
 use crate::codec::{FrameIssue, Limits, decode_image};
 use crate::control::{ControlConfig, ControllerKind, MixedController};
 use crate::model::PixelUv;
 use crate::summary::{CalibrationSummary, FrameSummary};
-use crate::vision::{FrameCandidates, MarkerTracker, MotionModel, TrackInput, VisionConfig};
+use crate::vision::{FrameCandidates, ImageCandidates, MarkerTracker, MotionModel, TrackInput, VisionConfig};
 
 /// A decoded stereo pair (left, right).
 pub type ImagePair = [Arc<RgbImage>; 2];
@@ -95,24 +96,32 @@ impl DecodeStage {
 /// the choice among them is the control stage's, in frame order.
 #[derive(Debug, Clone)]
 pub struct SegmentStage {
-    vision: VisionConfig,
-    on_two_threads: bool,
+    vision: Arc<VisionConfig>,
+    /// The persistent thread the right image is searched on, when the stage has one pair
+    /// in flight (see [`SegmentStage::on_two_threads`]).
+    side: Option<Arc<SideWorker>>,
 }
 
 impl SegmentStage {
     /// A segmenter with the colour classes and blob limits of `vision`.
     pub fn new(vision: VisionConfig) -> Self {
         Self {
-            vision,
-            on_two_threads: false,
+            vision: Arc::new(vision),
+            side: None,
         }
     }
 
-    /// The same segmenter, searching the right image on a second thread (see
-    /// [`both_sides`]).
+    /// The same segmenter, searching the right image on a persistent second thread while
+    /// the calling one searches the left (the same candidates, sooner: for a closed loop
+    /// or a paced recording, which have one pair in flight and a core to spare). When no
+    /// thread can be started it stays on one.
     pub fn on_two_threads(self, yes: bool) -> Self {
         Self {
-            on_two_threads: yes,
+            side: if yes {
+                SideWorker::start("segment-right").map(Arc::new)
+            } else {
+                None
+            },
             ..self
         }
     }
@@ -120,7 +129,16 @@ impl SegmentStage {
     /// The candidates of both markers in both images.
     pub fn process(&self, images: &ImagePair) -> Result<FrameCandidates, FrameIssue> {
         let [l, r] = images;
-        Ok(FrameCandidates::of_sides(l, r, &self.vision, self.on_two_threads))
+        let right = self.side.as_ref().map(|side| {
+            let (image, vision) = (Arc::clone(r), Arc::clone(&self.vision));
+            side.submit(move || ImageCandidates::of(&image, &vision))
+        });
+        let left = ImageCandidates::of(l, &self.vision);
+        let right = match right {
+            Some(pending) => pending.wait(),
+            None => ImageCandidates::of(r, &self.vision),
+        };
+        Ok(FrameCandidates::from_sides(left, right, &self.vision))
     }
 }
 

@@ -75,7 +75,7 @@ use labelling::{CompSource, segment};
 use select::{candidates, single};
 use stereo::PairRules;
 pub use stereo::{MAX_NEGATIVE_DISPARITY_PX, MAX_RADIUS_RATIO, MAX_ROW_OFFSET_PX, MAX_SIZE_RATIO};
-pub use track::{FrameCandidates, MarkerTracker, MotionModel, TrackInput};
+pub use track::{FrameCandidates, ImageCandidates, MarkerTracker, MotionModel, TrackInput};
 
 /// One detected marker blob.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

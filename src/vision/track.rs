@@ -62,22 +62,34 @@ pub struct FrameCandidates {
     colours: [&'static str; 2],
 }
 
+/// Every scored candidate of both markers in one image: half of a [`FrameCandidates`],
+/// which a stage may find on another thread ([`FrameCandidates::from_sides`]).
+#[derive(Debug, Clone)]
+pub struct ImageCandidates {
+    target: ClassCandidates,
+    end_effector: ClassCandidates,
+}
+
+impl ImageCandidates {
+    /// The candidates of both markers in `image` (one colour pass and one labelling).
+    pub fn of(image: &RgbImage, cfg: &VisionConfig) -> Self {
+        let (target, end_effector) = both_candidates(image, cfg);
+        Self { target, end_effector }
+    }
+}
+
 impl FrameCandidates {
     /// The candidates of both markers in `left` and `right` (one colour pass and one
     /// labelling per image).
     pub fn of(left: &RgbImage, right: &RgbImage, cfg: &VisionConfig) -> Self {
-        Self::of_sides(left, right, cfg, false)
+        Self::from_sides(ImageCandidates::of(left, cfg), ImageCandidates::of(right, cfg), cfg)
     }
 
-    /// As [`Self::of`]; with `on_two_threads` the right image is searched on a second
-    /// thread while this one searches the left (the same candidates, sooner: a live run
-    /// has one pair in flight and a core to spare).
-    pub fn of_sides(left: &RgbImage, right: &RgbImage, cfg: &VisionConfig, on_two_threads: bool) -> Self {
-        let [(tl, el), (tr, er)] =
-            crate::pipeline::both_sides(on_two_threads, [left, right], |img| both_candidates(img, cfg));
+    /// The frame's candidates from those of its two images, found with `cfg`.
+    pub fn from_sides(left: ImageCandidates, right: ImageCandidates, cfg: &VisionConfig) -> Self {
         Self {
-            target: [tl, tr],
-            end_effector: [el, er],
+            target: [left.target, right.target],
+            end_effector: [left.end_effector, right.end_effector],
             colours: [cfg.target.colour_name(), cfg.end_effector.colour_name()],
         }
     }
