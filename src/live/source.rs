@@ -418,10 +418,6 @@ impl Source for LiveSource {
         true
     }
 
-    fn paced(&self) -> bool {
-        true
-    }
-
     fn feedback(&mut self, fb: &Feedback) -> Result<Flow, SourceError> {
         let Some(f) = self.in_flight.take() else {
             return Ok(Flow::Continue);

@@ -398,10 +398,11 @@ pub fn run_pipeline(
     let start = Instant::now();
     // A closed loop, or a recording paced at its frame rate, has one pair in flight: its
     // two images are decoded on two threads (1–3 ms an image). The segmentation's halves
-    // are ~0.5 ms: split only where the pairs come back to back (a simulator's closed
-    // loop). With a frame period of idle time between pairs, waking a second thread costs
-    // this machine more than it saves (docs/benchmarks.md, "Decision latency").
-    let paced = source.paced() || opts.clock.paced();
+    // are ~0.5 ms: they are split for a closed loop (the simulators; live, where the
+    // plant's process keeps the cores awake), not for a recording paced by the clock,
+    // where a second thread idle for a frame period costs this machine more to wake than
+    // it saves (docs/benchmarks.md, "Decision latency, fourth round").
+    let paced = opts.clock.paced();
     let decode = DecodeStage::new(opts.limits).on_two_threads(source.closed_loop() || paced);
     let segment = SegmentStage::new(opts.stages.vision.clone()).on_two_threads(source.closed_loop() && !paced);
     let sink_stage = SinkStage::new(sinks);

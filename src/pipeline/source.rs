@@ -105,13 +105,6 @@ pub trait Source: Send {
         false
     }
 
-    /// Whether pairs come at the pace of a camera (a live source), with the stages idle
-    /// between them. Default: no (a recording read as fast as possible, or a simulator
-    /// that renders the next pair as soon as the last decision is made).
-    fn paced(&self) -> bool {
-        false
-    }
-
     /// Whether the run's `image_size_px` is only provisional, the first decoded pair's
     /// size to be taken instead (a live source, started before any frame has come).
     /// Default: no, the size is known.
