@@ -174,16 +174,20 @@ struct Robot {
 }
 
 impl Robot {
-    /// Executes the targets received since the last tick, in order.
+    /// Executes the targets received since the last tick, in order. A target and its
+    /// increment are two messages: one whose partner has not come yet (the pair straddles
+    /// a tick, as under load) waits for the next tick instead of being taken for a hold
+    /// and lost, which would leave the controller waiting for a move that never comes.
     fn execute(&mut self, incoming: &mut Incoming) {
         let increments = std::mem::take(&mut incoming.increments);
-        for (stamp, target) in std::mem::take(&mut incoming.targets) {
-            let zero = increments
-                .iter()
-                .rev()
-                .find(|(s, _)| *s == stamp)
-                .is_none_or(|(_, u)| *u == Vector3::zeros());
-            if zero {
+        let targets = std::mem::take(&mut incoming.targets);
+        let increment_of = |stamp: i64| increments.iter().rev().find(|(s, _)| *s == stamp).map(|(_, u)| *u);
+        for &(stamp, target) in &targets {
+            let Some(increment) = increment_of(stamp) else {
+                incoming.targets.push((stamp, target));
+                continue;
+            };
+            if increment == Vector3::zeros() {
                 continue; // a hold: stay still
             }
             if stamp < self.fresh_from_ns {
@@ -202,8 +206,22 @@ impl Robot {
             self.steps += 1;
             self.moved = true;
         }
+        // Increments whose target has not come yet wait too; the waiting lists stay short
+        // (a partner lost for good must not make them grow).
+        incoming.increments.extend(
+            increments
+                .into_iter()
+                .filter(|(s, _)| !targets.iter().any(|(t, _)| t == s)),
+        );
+        for list in [&mut incoming.targets, &mut incoming.increments] {
+            let excess = list.len().saturating_sub(MAX_WAITING);
+            list.drain(..excess);
+        }
     }
 }
+
+/// Most targets (and increments) kept waiting for their partner message.
+const MAX_WAITING: usize = 16;
 
 struct Outputs {
     pose: zenoh::pubsub::Publisher<'static>,
@@ -407,6 +425,36 @@ mod tests {
         r.execute(&mut i);
         assert_eq!((r.steps, r.stale), (1, 1));
         assert!((r.arm.robot_mm - Vector3::new(6.0, 8.0, 0.0)).norm() < 1e-12);
-        assert!(r.moved && i.targets.is_empty());
+        assert!(r.moved && i.targets.is_empty() && i.increments.is_empty());
+    }
+
+    #[test]
+    fn a_target_whose_increment_comes_a_tick_later_is_executed_then_not_lost() {
+        let mut r = robot();
+        let mut i = Incoming {
+            targets: vec![(300, Vector3::new(3.0, 0.0, 0.0))],
+            ..Incoming::default()
+        };
+        r.execute(&mut i);
+        assert_eq!(r.steps, 0, "not yet: its increment has not come");
+        assert_eq!(i.targets.len(), 1);
+        i.increments.push((300, Vector3::new(3.0, 0.0, 0.0)));
+        r.execute(&mut i);
+        assert_eq!(r.steps, 1);
+        assert!((r.arm.robot_mm - Vector3::new(3.0, 0.0, 0.0)).norm() < 1e-12);
+        // The other order: the increment first.
+        i.increments.push((400, Vector3::new(0.0, 2.0, 0.0)));
+        r.execute(&mut i);
+        assert_eq!((r.steps, i.increments.len()), (1, 1));
+        i.targets.push((400, Vector3::new(3.0, 2.0, 0.0)));
+        r.execute(&mut i);
+        assert_eq!(r.steps, 2);
+        assert!(i.targets.is_empty() && i.increments.is_empty());
+        // A partner that never comes does not make the waiting lists grow.
+        for k in 0..100 {
+            i.increments.push((1000 + k, Vector3::zeros()));
+            r.execute(&mut i);
+        }
+        assert!(i.increments.len() <= MAX_WAITING);
     }
 }
