@@ -120,10 +120,8 @@ fn decode_only_two_threads(path: &Path) -> usize {
                 sc.spawn(move || {
                     let mut decoded = 0;
                     for f in part {
-                        for side in [&f.left, &f.right] {
-                            if let Ok(img) = side {
-                                decoded += decode_image(img, limits).is_ok() as usize;
-                            }
+                        for img in [&f.left, &f.right].into_iter().flatten() {
+                            decoded += decode_image(img, limits).is_ok() as usize;
                         }
                     }
                     decoded

@@ -56,12 +56,16 @@ pub(super) struct ProfileFit {
     pub(super) dp_dtheta: Vec<[f64; 7]>,
 }
 
+/// Stages 1–4 of the estimate on a corrected window, the refinement started from the
+/// given p (the neighbouring fit's).
+pub(super) type RefineFn<'a> = dyn Fn(&WindowData, Option<&ParamVector>) -> Result<Refined, Invalidity> + 'a;
+
 /// The profile over one window: the data, how p is fitted, θ's priors and bounds.
 pub(super) struct Profile<'a> {
     /// The measured window.
     pub(super) data: &'a WindowData,
     /// Stages 1–4 on corrected data, the refinement started from the given p.
-    pub(super) refine: &'a dyn Fn(&WindowData, Option<&ParamVector>) -> Result<Refined, Invalidity>,
+    pub(super) refine: &'a RefineFn<'a>,
     /// Prior means and standard deviations of θ (a σ ≤ 0 means no prior).
     pub(super) prior_mean: [f64; N],
     pub(super) prior_sigma: [f64; N],
