@@ -12,9 +12,10 @@ pub trait Clock: Send + Sync {
     fn wait_until_due(&self, seq: u64);
     /// Whether a decision for pair `seq` made now is later than its deadline.
     fn missed_deadline(&self, seq: u64) -> bool;
-    /// Whether pairs come paced (one in flight at a time, as from a camera), so that a
-    /// stage does better to split a pair's two images over two threads than to keep its
-    /// workers on different pairs. False unless the clock says otherwise.
+    /// Whether pairs come paced, one in flight at a time with idle time between them (as
+    /// from a camera): the pipeline then decodes a pair's two images on two threads
+    /// rather than keeping its workers on different pairs. False unless the clock says
+    /// otherwise.
     fn paced(&self) -> bool {
         false
     }

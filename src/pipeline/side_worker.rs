@@ -1,5 +1,5 @@
-//! A persistent second thread for the right image of a pair: what a stage that has one
-//! pair in flight (a closed loop, a paced recording) runs the second half of its work on.
+//! A persistent second thread for the right image of a pair: what the segment stage of a
+//! closed loop (one pair in flight, the next one soon) runs the second half of its work on.
 //!
 //! A thread started per pair (`std::thread::scope`) costs more than it saves on a
 //! segmentation of ~0.5 ms an image (measured: a pair took 1.15–1.29 ms on two such

@@ -112,9 +112,9 @@ impl SegmentStage {
     }
 
     /// The same segmenter, searching the right image on a persistent second thread while
-    /// the calling one searches the left (the same candidates, sooner: for a closed loop
-    /// or a paced recording, which have one pair in flight and a core to spare). When no
-    /// thread can be started it stays on one.
+    /// the calling one searches the left (the same candidates, sooner: for a closed loop,
+    /// which has one pair in flight and a core to spare). When no thread can be started it
+    /// stays on one.
     pub fn on_two_threads(self, yes: bool) -> Self {
         Self {
             side: if yes {
