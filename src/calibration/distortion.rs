@@ -57,6 +57,12 @@ pub struct DistortionConfig {
     /// way the covariance at fixed k1 does not show, so the estimate waits for more
     /// stations.
     pub max_sigma_k1: f64,
+    /// Largest predicted standard deviation of a kept k1 relative to |k1 − nominal_k1|
+    /// (default 0.2, a k1 known to 20 % at 1 σ, 5 σ from the nominal value): a strong lens
+    /// seen over a few stations near one image corner is pinned down relatively well
+    /// while its absolute σ stays above `max_sigma_k1`, and p's covariance (profiled over
+    /// k1 and τ) then says how well p is known. A k1 passes when either bound holds.
+    pub max_relative_sigma_k1: f64,
     /// Fewest stations in the window before k1 is estimated (default 4, the first window
     /// that calibrates); below it k1 is the nominal value.
     pub min_stations: usize,
@@ -88,6 +94,7 @@ impl Default for DistortionConfig {
             k1_prior_sigma: 0.2,
             min_chi2: 16.0,
             max_sigma_k1: 0.02,
+            max_relative_sigma_k1: 0.2,
             min_stations: 4,
             k1_range: [-0.6, 0.6],
             estimate_toe: true,

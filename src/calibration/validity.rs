@@ -175,8 +175,8 @@ impl CalibrationEstimate {
         self.distortion = Some(d);
         let k1 = d.distortion.k1;
         let at_edge = k1 <= cfg.k1_range[0] + 1e-9 || k1 >= cfg.k1_range[1] - 1e-9;
-        if self.invalidity.is_none() && d.estimated && (at_edge || d.sigma_k1.is_nan() || d.sigma_k1 > cfg.max_sigma_k1)
-        {
+        let bound = cfg.max_sigma_k1.max(cfg.max_relative_sigma_k1 * (k1 - cfg.nominal_k1).abs());
+        if self.invalidity.is_none() && d.estimated && (at_edge || d.sigma_k1.is_nan() || d.sigma_k1 > bound) {
             self.invalidity = Some(Invalidity::Distortion {
                 k1,
                 sigma_k1: d.sigma_k1,

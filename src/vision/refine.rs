@@ -72,7 +72,7 @@ const WHITE_CHROMA_NOISE_RATIO: f64 = 1.25;
 /// with 4:4:4 q85 JPEG (the red mark's shaded rim raises it) and 2.1–3.5 with 4:2:0 q85:
 /// a 2×2 box mean upsampled by a triangle filter turns a one-pixel chroma step into
 /// ramps of 0.125–0.375 per pixel.
-const FUZZ_RATIO_SUBSAMPLED: f64 = 2.1;
+const FUZZ_RATIO_SUBSAMPLED: f64 = 1.75;
 
 /// JPEG's luma Y of an RGB pixel (ITU-R BT.601 weights, as JFIF), grey levels.
 fn luma(p: [u8; 3]) -> f64 {
@@ -560,7 +560,7 @@ fn chroma_is_subsampled(win: &Window, kind: &[u8], edge: &SoftEdge<'_>) -> bool 
             }
             // the 5×5 and the weakest outside pixel, as the luma unmixing it decides for
             let Some(References {
-                c_in: ci, c_weak: co, ..
+                c_near: ci, c_weak: co, ..
             }) = edge.references_within(x, y, 2)
             else {
                 continue;
