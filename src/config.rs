@@ -372,7 +372,6 @@ fn validate_calibration(c: &CalibrationConfig) -> Result<(), String> {
         .non_negative("k1_prior_sigma", d.k1_prior_sigma)
         .non_negative("min_chi2", d.min_chi2)
         .positive("max_sigma_k1", d.max_sigma_k1)
-        .positive("max_relative_sigma_k1", d.max_relative_sigma_k1)
         .count("min_stations", d.min_stations, 3, 10_000)
         .require(
             "k1_range",

@@ -52,6 +52,37 @@ fn bundled_recording_calibrates_to_within_one_percent_and_measures_r_pq_to_2_mm(
     assert_eq!(s.frames_used, s.frames_total);
 }
 
+/// The bundled lens recording (`fixtures/distortion`: k1 = −0.15, noise-free frames, the
+/// marks in one quadrant, the pre-grasp configuration), every frame evaluated against its
+/// truth: the bars, k1 within 10 %, p within 3 %, r_pq median ≤ 3 mm and p95 ≤
+/// 8 mm, and the estimate in force over most of the run (before, k1 was refused as too
+/// uncertain at the floored noise and the toe-in took it up, or the centroids of the
+/// shaded red mark were unmixed on luma as if its chroma were subsampled).
+#[test]
+fn bundled_lens_recording_estimates_k1_within_10_percent_and_r_pq_over_every_frame() {
+    let rec = fixture("distortion");
+    let cfg = AppConfig::read(&fixture("pre-grasp.toml")).expect("config");
+    let s = process(&rec, cfg).summary;
+    let truth = Truth::read(&rec.join("truth.json")).unwrap();
+    let true_k1 = truth.rig.k1.expect("k1 in truth");
+    let k1 = s.calibration.k1.expect("k1 reported");
+    assert!((k1 - true_k1).abs() <= 0.1 * true_k1.abs(), "k1 {k1} vs {true_k1}");
+    let e = stereoservo::evaluate::evaluate(&s, &truth, [0.0; 3]);
+    for p in e.params.iter().flatten() {
+        let rel = p.relative_error.unwrap_or(f64::INFINITY).abs();
+        assert!(rel <= 0.03, "{} off by {:.2} %", p.param, rel * 100.0);
+    }
+    let n = &e.r_pq.norm_mm;
+    assert!(
+        n.count * 2 > s.frames_total,
+        "r_pq on {} of {} frames",
+        n.count,
+        s.frames_total
+    );
+    assert!(n.median.is_some_and(|m| m <= 3.0), "r_pq median {:?} mm", n.median);
+    assert!(n.p95.is_some_and(|m| m <= 8.0), "r_pq p95 {:?} mm", n.p95);
+}
+
 #[test]
 fn summary_is_byte_identical_whatever_the_threads() {
     let rec = fixture("bad-input");

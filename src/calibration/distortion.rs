@@ -55,14 +55,15 @@ pub struct DistortionConfig {
     /// Largest predicted standard deviation of a kept k1 for a valid estimate (default
     /// 0.02): a k1 the data find significant but cannot pin down leaves p uncertain in a
     /// way the covariance at fixed k1 does not show, so the estimate waits for more
-    /// stations.
+    /// stations. σ is taken at the floored noise (`min_noise_px`), or, for a k1 at least
+    /// √`min_chi2` (4) of that σ from `nominal_k1`, at the window's own scatter
+    /// ([`DistortionEstimate::sigma_k1_at_scatter`]): on noise-free frames the floor is
+    /// 2–3 times the scatter, and judged at the floor alone the bundled
+    /// `fixtures/distortion` (k1 −0.154, 7 of its σ from 0; σ 0.021–0.024 at the floor,
+    /// about 0.01 at its 0.008–0.009 px) was refused at every window and the toe-in took
+    /// the lens up. The significance keeps a weak k1 that the scatter alone would pass
+    /// (−0.05 at 2.3 σ on `cluttered-jpeg`, no lens) waiting, as before.
     pub max_sigma_k1: f64,
-    /// Largest predicted standard deviation of a kept k1 relative to |k1 − nominal_k1|
-    /// (default 0.2, a k1 known to 20 % at 1 σ, 5 σ from the nominal value): a strong lens
-    /// seen over a few stations near one image corner is pinned down relatively well
-    /// while its absolute σ stays above `max_sigma_k1`, and p's covariance (profiled over
-    /// k1 and τ) then says how well p is known. A k1 passes when either bound holds.
-    pub max_relative_sigma_k1: f64,
     /// Fewest stations in the window before k1 is estimated (default 4, the first window
     /// that calibrates); below it k1 is the nominal value.
     pub min_stations: usize,
@@ -94,7 +95,6 @@ impl Default for DistortionConfig {
             k1_prior_sigma: 0.2,
             min_chi2: 16.0,
             max_sigma_k1: 0.02,
-            max_relative_sigma_k1: 0.2,
             min_stations: 4,
             k1_range: [-0.6, 0.6],
             estimate_toe: true,
@@ -244,6 +244,9 @@ pub struct DistortionEstimate {
     /// Predicted standard deviation of k1 (infinite when not determined; 0 when k1 was
     /// not estimated).
     pub sigma_k1: f64,
+    /// The same at the window's own scatter of eq. (23)'s residual, without the floor
+    /// `min_noise_px` (see [`DistortionConfig::max_sigma_k1`]).
+    pub sigma_k1_at_scatter: f64,
     /// The likelihood-ratio statistic ΔRSS/σ² of k1 against the nominal value.
     pub chi2: f64,
     /// Whether k1 was estimated and kept (else it is the nominal value).

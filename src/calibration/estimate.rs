@@ -166,11 +166,15 @@ fn fit_with_distortion(
     let k1_chi2 = with_k1
         .as_ref()
         .map_or(0.0, |f| scale * (reference.objective - f.objective));
-    let sigma_k1 = match with_k1.as_ref().or(k1.as_ref()) {
-        Some(f) => marginal_sigma(f, K1, noise2(f) / independence).unwrap_or(f64::INFINITY),
-        None if enough && dc.estimate_k1 => f64::INFINITY,
-        None => 0.0,
-    };
+    // σ(k1) at the floored noise (reported) and at the window's own scatter (judged by
+    // `max_sigma_k1`; see `DistortionEstimate::sigma_k1_at_scatter`).
+    let scatter2 = |f: &ProfileFit| f.refined.rss_px2 / f.refined.rows.max(1) as f64;
+    let [sigma_k1, sigma_k1_at_scatter] =
+        [&noise2 as &dyn Fn(&ProfileFit) -> f64, &scatter2].map(|n2| match with_k1.as_ref().or(k1.as_ref()) {
+            Some(f) => marginal_sigma(f, K1, n2(f) / independence).unwrap_or(f64::INFINITY),
+            None if enough && dc.estimate_k1 => f64::INFINITY,
+            None => 0.0,
+        });
     // A model is a candidate only when each of its components is also significant by
     // its own σ (Wald, |θ_k − μ_k|/σ_k at least √penalty): where the window's noise makes
     // the profile far from quadratic (1 px, one approach) the likelihood ratio alone
@@ -201,6 +205,7 @@ fn fit_with_distortion(
         distortion: DistortionEstimate {
             distortion,
             sigma_k1,
+            sigma_k1_at_scatter,
             chi2: k1_chi2,
             estimated: k1_kept,
             toe_chi2,

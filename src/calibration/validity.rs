@@ -170,13 +170,18 @@ impl CalibrationEstimate {
 
     /// Records the distortion the estimate was made with and judges it: an estimated k1
     /// at the edge of its plausible range, or with a predicted σ above the configured
-    /// bound, makes a valid estimate invalid.
+    /// bound (see [`DistortionConfig::max_sigma_k1`]), makes a valid estimate invalid.
     pub(super) fn judge_distortion(&mut self, d: DistortionEstimate, cfg: &DistortionConfig) {
         self.distortion = Some(d);
         let k1 = d.distortion.k1;
         let at_edge = k1 <= cfg.k1_range[0] + 1e-9 || k1 >= cfg.k1_range[1] - 1e-9;
-        let bound = cfg.max_sigma_k1.max(cfg.max_relative_sigma_k1 * (k1 - cfg.nominal_k1).abs());
-        if self.invalidity.is_none() && d.estimated && (at_edge || d.sigma_k1.is_nan() || d.sigma_k1 > bound) {
+        // Precise enough: σ ≤ the bound at the floored noise, or, on frames cleaner than
+        // the floor, at their own scatter, for a k1 that stands √min_chi2 of its floored
+        // σ from nominal (NaN fails both).
+        let bound = cfg.max_sigma_k1;
+        let significant = (k1 - cfg.nominal_k1).abs() >= cfg.min_chi2.sqrt() * d.sigma_k1;
+        let precise = d.sigma_k1_at_scatter <= bound && (d.sigma_k1 <= bound || significant);
+        if self.invalidity.is_none() && d.estimated && (at_edge || !precise) {
             self.invalidity = Some(Invalidity::Distortion {
                 k1,
                 sigma_k1: d.sigma_k1,

@@ -67,10 +67,13 @@ const MIN_LUMA_ROUGHNESS: f64 = 0.5;
 /// ≤ 1.15 (4:2:0) and the lossless ones' ≥ 1.31 seen on the rendered markers.
 const WHITE_CHROMA_NOISE_RATIO: f64 = 1.25;
 
-/// Chroma fuzz over luma fuzz above which the chroma is taken as subsampled. On the
-/// rendered markers (seed 0, `cluttered-jpeg`) the ratio was 1.0–2.06 with PNG, 1.1–2.2
-/// with 4:4:4 q85 JPEG (the red mark's shaded rim raises it) and 2.1–3.5 with 4:2:0 q85:
-/// a 2×2 box mean upsampled by a triangle filter turns a one-pixel chroma step into
+/// Chroma fuzz over luma fuzz above which the chroma is taken as subsampled. With the
+/// memberships measured against the nearest pure-inside pixel (the rim's own shading,
+/// see [`chroma_is_subsampled`]) the ratio was, over every window of a run (seed 0 of
+/// the rendered scenarios, the bundled fixtures): 0.9–1.5 on the noise-free PNG fixtures,
+/// 0.8–1.6 on `photo-chelsea` (PNG), 1.0–1.9 with 4:4:4 q85 JPEG (7 of 428 windows above
+/// the threshold), and 1.7–3.2 with 4:2:0 at q60, q85 and q95 (1 of 1332 windows under
+/// it): a 2×2 box mean upsampled by a triangle filter turns a one-pixel chroma step into
 /// ramps of 0.125–0.375 per pixel.
 const FUZZ_RATIO_SUBSAMPLED: f64 = 1.75;
 
@@ -550,6 +553,13 @@ fn chroma_alpha(c_in: [u8; 3], c_out: [u8; 3], p: [u8; 3]) -> Option<f64> {
 /// [`FUZZ_RATIO_SUBSAMPLED`] times that of the luma ones. Noise raises the luma fuzz,
 /// so a noisy or low-contrast window keeps the RGB unmixing; too few such pixels
 /// (under [`MIN_TEST_PIXELS`]) say no.
+///
+/// Both memberships are taken against the nearest pure-inside pixel, as the luma
+/// unmixing does: against the strongest (the lit side's), the shaded rim of a red mark
+/// on grey, whose chroma falls with its brightness while its luma, under the grey's,
+/// clamps at full membership, looked subsampled on noise-free lossless frames (ratio up
+/// to 2.3 on `fixtures/distortion`), and unmixing it on luma moved the centroid by
+/// 0.05–0.07 px.
 fn chroma_is_subsampled(win: &Window, kind: &[u8], edge: &SoftEdge<'_>) -> bool {
     let (mut fuzz_y, mut fuzz_c, mut n) = (0.0f64, 0.0f64, 0usize);
     for y in win.y0..=win.y1 {

@@ -896,6 +896,37 @@ fn centroids_under_420_jpeg_do_not_depend_on_the_chroma_grid_phase() {
     }
 }
 
+/// A noise-free lossless frame (a flat grey background, as a renderer writes with its
+/// noise off) is not taken for subsampled chroma: the shaded rim of the red mark lowers
+/// its chroma (Cr scales with brightness) while its luma, already under the grey's,
+/// passes the inside colour's and clamps, so the fuzz ratio measured against the lit
+/// side's colour reached 2.3 on `fixtures/distortion` (threshold then 2.1) and the luma
+/// unmixing moved the left centroid by 0.05–0.07 px at 4 of its 12 stations. Measured
+/// against the nearest inside pixel (the rim's own shading) the ratio is 0.9–1.5 on the
+/// noise-free fixtures and 1.9–3.1 on rendered 4:2:0 q85. Here, on every station of that
+/// fixture, both views, both marks, the automatic choice must give exactly the RGB
+/// unmixing's centroid.
+#[test]
+fn noise_free_lossless_frames_keep_the_rgb_unmixing() {
+    let rgb = VisionConfig {
+        edge_unmixing: EdgeUnmixing::Rgb,
+        ..VisionConfig::default()
+    };
+    let auto = VisionConfig::default();
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/distortion");
+    for frame in (9..120).step_by(10) {
+        for side in ["left", "right"] {
+            let path = dir.join(side).join(format!("{frame:06}.png"));
+            let img = image::open(&path).expect("fixture frame").to_rgb8();
+            for class in [ColorClass::red(), ColorClass::yellow()] {
+                let a = detect_marker(&img, &class, &auto).expect("found");
+                let b = detect_marker(&img, &class, &rgb).expect("found");
+                assert_eq!(a.centroid, b.centroid, "{}: auto unmixed on luma", path.display());
+            }
+        }
+    }
+}
+
 /// Fills the pixels of `img` where `inside(x, y)` with a flat colour.
 fn paint_region(img: &mut RgbImage, rgb: [u8; 3], inside: impl Fn(f64, f64) -> bool) {
     for (x, y, p) in img.enumerate_pixels_mut() {
