@@ -339,13 +339,12 @@ def build_and_check(bin_path: Path, work: Path, steps: int) -> None:
     check_rerun_import("rerun mcap convert paper-log.mcap", work / "paper-log.mcap", work / "paper-summary.json",
                        work / "paper-log-converted.rrd")
     # A distorted rig (k1 = -0.15, marks away from the centre): the CameraInfo's D carries
-    # the estimated k1. (fixtures/distortion's one approach cannot tell its lens from its
-    # toe-in, and reports the toe-in: README, "Lens distortion".)
-    run([b, "simulate", "--render", "--scenario", "distortion", "--seed", "3", "--config", "fixtures/pre-grasp.toml",
+    # the estimated k1, on the bundled recording (README, "Lens distortion").
+    run([b, "process", "fixtures/distortion", "--config", "fixtures/pre-grasp.toml",
          "--mcap", w("dist-log.mcap"), "--summary", w("dist-summary.json")])
-    check_log("simulate --render --scenario distortion --mcap", work / "dist-log.mcap", work / "dist-summary.json", EPOCH_NS, None)
+    check_log("process fixtures/distortion --mcap", work / "dist-log.mcap", work / "dist-summary.json", EPOCH_NS, None)
     k1 = json.loads((work / "dist-summary.json").read_text())["calibration"].get("k1")
-    check("rendered distortion: k1 estimated (so D is not zero)", bool(k1), str(k1))
+    check("fixtures/distortion: k1 estimated (so D is not zero)", bool(k1), str(k1))
     run([b, "process", w("sim.mcap"), "--mcap", w("sim-log.mcap"), "--summary", w("sim-summary.json")])
     check_log("process sim.mcap --mcap", work / "sim-log.mcap", work / "sim-summary.json", min(sim_stamps, default=EPOCH_NS), sim_stamps)
     check_rerun_import("rerun mcap convert sim-log.mcap", work / "sim-log.mcap", work / "sim-summary.json",
