@@ -107,6 +107,9 @@ pub(super) fn refine(
     let strength: Vec<i32> = px.iter().map(|&p| class.strength(p)).collect();
     let kind = pixel_kinds(&win, &inside);
     let mut edge = SoftEdge::new(&win, &inside, &kind, &px, &strength);
+    if cfg.soft_edges {
+        edge.cache_references(&kind);
+    }
     edge.luma_unmixing = cfg.soft_edges
         && match cfg.edge_unmixing {
             EdgeUnmixing::Rgb => false,
@@ -340,6 +343,10 @@ struct SoftEdge<'a> {
     out_s: Vec<i32>,
     /// Whether band pixels are unmixed on luma where its contrast allows.
     luma_unmixing: bool,
+    /// The references over the 5×5 of every band pixel (holes apart), by window index,
+    /// once [`Self::cache_references`] has run: the test of subsampled chroma and the
+    /// unmixing both read them, and each costs three medians.
+    near: Option<Vec<Option<References>>>,
 }
 
 impl<'a> SoftEdge<'a> {
@@ -364,6 +371,30 @@ impl<'a> SoftEdge<'a> {
             in_s,
             out_s,
             luma_unmixing: false,
+            near: None,
+        }
+    }
+
+    /// Computes the 5×5 references of every band pixel that is not a hole, once.
+    fn cache_references(&mut self, kind: &[u8]) {
+        let win = self.win;
+        let mut near = vec![None; win.len()];
+        for y in win.y0..=win.y1 {
+            for x in win.x0..=win.x1 {
+                let i = win.idx(x, y);
+                if (kind[i] == BAND_IN || kind[i] == BAND_OUT) && self.inside[i] != HOLE {
+                    near[i] = self.references_within(x, y, 2);
+                }
+            }
+        }
+        self.near = Some(near);
+    }
+
+    /// The references of (x, y) over its clamped 5×5, from the cache when it is filled.
+    fn references_5x5(&self, x: u32, y: u32) -> Option<References> {
+        match &self.near {
+            Some(near) => near[self.win.idx(x, y)],
+            None => self.references_within(x, y, 2),
         }
     }
 
@@ -373,7 +404,7 @@ impl<'a> SoftEdge<'a> {
     /// c_out, the per-channel median of the pure-outside pixels (the local background,
     /// robust to a textured one). `None` when either kind is missing from the 9×9.
     fn references(&self, x: u32, y: u32) -> Option<References> {
-        self.references_within(x, y, 2)
+        self.references_5x5(x, y)
             .or_else(|| self.references_within(x, y, REFERENCE_REACH_PX))
     }
 
@@ -571,7 +602,7 @@ fn chroma_is_subsampled(win: &Window, kind: &[u8], edge: &SoftEdge<'_>) -> bool 
             // the 5×5 and the weakest outside pixel, as the luma unmixing it decides for
             let Some(References {
                 c_near: ci, c_weak: co, ..
-            }) = edge.references_within(x, y, 2)
+            }) = edge.references_5x5(x, y)
             else {
                 continue;
             };
