@@ -414,7 +414,9 @@ impl<'a> SoftEdge<'a> {
         let (mut best_in, mut c_in) = (i32::MIN, None);
         let (mut near_d2, mut near) = (u32::MAX, None);
         let (mut worst_out, mut weak) = (i32::MAX, None);
-        let mut outs: Vec<[u8; 3]> = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
+        // On the stack: this runs per band pixel (r ≤ REFERENCE_REACH_PX, 81 pixels at most).
+        let mut outs = [[0u8; 3]; OUTS_CAPACITY];
+        let mut n = 0usize;
         let cols = win.cols_within(x, r);
         let (xa, xb) = ((*cols.start() - win.x0) as usize, (*cols.end() - win.x0) as usize);
         for yy in win.rows_within(y, r) {
@@ -437,8 +439,9 @@ impl<'a> SoftEdge<'a> {
                         near = Some(i);
                     }
                 }
-                if so != i32::MAX {
-                    outs.push(self.px[i]);
+                if so != i32::MAX && n < OUTS_CAPACITY {
+                    outs[n] = self.px[i];
+                    n += 1;
                     if so < worst_out {
                         worst_out = so;
                         weak = Some(i);
@@ -446,17 +449,16 @@ impl<'a> SoftEdge<'a> {
                 }
             }
         }
-        if outs.is_empty() {
+        if n == 0 {
             return None;
         }
-        let n = outs.len();
-        // One buffer for the three channels' medians (this runs per band pixel).
-        let mut v: Vec<u8> = Vec::with_capacity(n);
+        let mut v = [0u8; OUTS_CAPACITY];
         let c_out: [u8; 3] = std::array::from_fn(|ch| {
-            v.clear();
-            v.extend(outs.iter().map(|p| p[ch]));
+            for (d, p) in v.iter_mut().zip(&outs[..n]) {
+                *d = p[ch];
+            }
             // the lower median for an even count (an integer colour)
-            *v.select_nth_unstable((n - 1) / 2).1
+            *v[..n].select_nth_unstable((n - 1) / 2).1
         });
         Some(References {
             c_in: self.px[c_in?],
@@ -515,6 +517,9 @@ struct References {
 
 /// Reach of the wider search for reference pixels, pixels (a 9×9 neighbourhood).
 const REFERENCE_REACH_PX: u32 = 4;
+
+/// Pixels of the widest neighbourhood searched for references, (2·reach + 1)².
+const OUTS_CAPACITY: usize = ((2 * REFERENCE_REACH_PX + 1) * (2 * REFERENCE_REACH_PX + 1)) as usize;
 
 /// Least part of the background colour orthogonal to the marker's, ‖c_out⊥‖ (levels),
 /// for the unmixing with a free shading [`rgb_unmix`]: α is then read from that part
