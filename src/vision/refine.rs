@@ -636,23 +636,39 @@ fn chroma_is_subsampled(win: &Window, kind: &[u8], edge: &SoftEdge<'_>) -> bool 
 /// median under [`MIN_LUMA_ROUGHNESS`]) leaves the decision to it.
 fn chroma_noise_is_white(win: &Window, kind: &[u8], edge: &SoftEdge<'_>) -> bool {
     let interior = |i: usize| kind[i] == PURE_OUT;
-    let (mut dy, mut dc) = (Vec::new(), Vec::new());
+    // Luma and chroma of each pixel that can enter a triple, once (each enters up to 3).
+    let ycc: Vec<[f64; 3]> = (0..win.len())
+        .map(|i| {
+            if interior(i) {
+                let p = edge.px[i];
+                let c = chroma(p);
+                [luma(p), c[0], c[1]]
+            } else {
+                [0.0; 3]
+            }
+        })
+        .collect();
+    let (mut dy, mut dc) = (Vec::with_capacity(win.len()), Vec::with_capacity(win.len()));
     for r in 0..win.wh {
         for c in 1..win.ww.saturating_sub(1) {
             let i = r * win.ww + c;
             if !(interior(i - 1) && interior(i) && interior(i + 1)) {
                 continue;
             }
-            let (a, b, d) = (edge.px[i - 1], edge.px[i], edge.px[i + 1]);
-            dy.push((luma(a) - 2.0 * luma(b) + luma(d)).abs());
-            let (ca, cb, cd) = (chroma(a), chroma(b), chroma(d));
-            dc.push((ca[0] - 2.0 * cb[0] + cd[0]).hypot(ca[1] - 2.0 * cb[1] + cd[1]));
+            let (a, b, d) = (ycc[i - 1], ycc[i], ycc[i + 1]);
+            dy.push((a[0] - 2.0 * b[0] + d[0]).abs());
+            dc.push([a[1] - 2.0 * b[1] + d[1], a[2] - 2.0 * b[2] + d[2]]);
         }
     }
     if dy.len() < MIN_INTERIOR_PIXELS {
         return false;
     }
-    let (my, mc) = (median(&mut dy), median(&mut dc));
+    // The median of ‖ΔΔ(Cb, Cr)‖ chosen on the squared norm (the same order), its norm
+    // taken once.
+    let mid = dc.len() / 2;
+    let sq = |v: &[f64; 2]| v[0] * v[0] + v[1] * v[1];
+    let m = *dc.select_nth_unstable_by(mid, |a, b| sq(a).total_cmp(&sq(b))).1;
+    let (my, mc) = (median(&mut dy), m[0].hypot(m[1]));
     my >= MIN_LUMA_ROUGHNESS && mc >= WHITE_CHROMA_NOISE_RATIO * my
 }
 
