@@ -622,11 +622,13 @@ fn chroma_is_subsampled(win: &Window, kind: &[u8], edge: &SoftEdge<'_>) -> bool 
     n >= MIN_TEST_PIXELS && fuzz_c > FUZZ_RATIO_SUBSAMPLED * fuzz_y
 }
 
-/// Whether the marker's interior carries sensor noise independent per pixel in chroma
-/// as in luma (a lossless image straight from a renderer or a 3-chip camera): along the
-/// rows of pure-inside component pixels, the median of the second difference's
-/// magnitude in chroma ‖ΔΔ(Cb, Cr)‖ is at least [`WHITE_CHROMA_NOISE_RATIO`] times that
-/// in luma |ΔΔY|.
+/// Whether the window carries sensor noise independent per pixel in chroma as in luma
+/// (a lossless image straight from a renderer or a 3-chip camera): along the rows of
+/// the window's pure-outside pixels (the background around the marker, three in a row),
+/// the median of the second difference's magnitude in chroma ‖ΔΔ(Cb, Cr)‖ is at least
+/// [`WHITE_CHROMA_NOISE_RATIO`] times that in luma |ΔΔY|. (Until 2026-12-21 this said
+/// the marker's pure-inside pixels; the code has always read the background's, and the
+/// thresholds were measured so.)
 ///
 /// Noise independent per pixel and channel gives a ratio near 1.65 (σ_Y ≈ 0.67σ,
 /// σ_Cb ≈ σ_Cr ≈ 0.64σ; the medians of a half-normal and of a Rayleigh law). JPEG
