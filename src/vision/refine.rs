@@ -659,18 +659,15 @@ fn chroma_noise_is_white(win: &Window, kind: &[u8], edge: &SoftEdge<'_>) -> bool
             }
             let (a, b, d) = (ycc[i - 1], ycc[i], ycc[i + 1]);
             dy.push((a[0] - 2.0 * b[0] + d[0]).abs());
-            dc.push([a[1] - 2.0 * b[1] + d[1], a[2] - 2.0 * b[2] + d[2]]);
+            let (cb, cr) = (a[1] - 2.0 * b[1] + d[1], a[2] - 2.0 * b[2] + d[2]);
+            dc.push(cb * cb + cr * cr);
         }
     }
     if dy.len() < MIN_INTERIOR_PIXELS {
         return false;
     }
-    // The median of ‖ΔΔ(Cb, Cr)‖ chosen on the squared norm (the same order), its norm
-    // taken once.
-    let mid = dc.len() / 2;
-    let sq = |v: &[f64; 2]| v[0] * v[0] + v[1] * v[1];
-    let m = *dc.select_nth_unstable_by(mid, |a, b| sq(a).total_cmp(&sq(b))).1;
-    let (my, mc) = (median(&mut dy), m[0].hypot(m[1]));
+    // The median of ‖ΔΔ(Cb, Cr)‖ is the root of the median squared norm (same order).
+    let (my, mc) = (median(&mut dy), median(&mut dc).sqrt());
     my >= MIN_LUMA_ROUGHNESS && mc >= WHITE_CHROMA_NOISE_RATIO * my
 }
 
