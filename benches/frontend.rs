@@ -199,14 +199,7 @@ fn segment_pair(c: &mut Criterion) {
     });
     // The same pair as a camera writes it (4:2:0 q85 JPEG, decoded as the pipeline does):
     // there the test of subsampled chroma runs on every blob.
-    let jpeg = |img: &image::RgbImage| {
-        let bytes = stereoservo::codec::encode_jpeg_with(img, 85, stereoservo::codec::ChromaSampling::Half)
-            .expect("encodes");
-        image::load_from_memory_with_format(&bytes, image::ImageFormat::Jpeg)
-            .expect("decodes")
-            .to_rgb8()
-    };
-    let (jl, jr) = (jpeg(&pair.left), jpeg(&pair.right));
+    let (jl, jr) = (common::jpeg420_q85(&pair.left), common::jpeg420_q85(&pair.right));
     detect_markers(&jl, &jr, &cfg).expect("markers in the JPEG frame");
     g.bench_function("ours_detect_markers_jpeg420_q85", |b| {
         b.iter(|| detect_markers(black_box(&jl), black_box(&jr), &cfg))

@@ -185,13 +185,7 @@ fn stages() {
     );
     // The same pair as cameras write it: 4:2:0 q85 JPEG, where the test of subsampled
     // chroma runs on every blob.
-    let jpeg = |img: &image::RgbImage| {
-        let bytes = stereoservo::codec::encode_jpeg_with(img, 85, ChromaSampling::Half).expect("encodes");
-        image::load_from_memory_with_format(&bytes, image::ImageFormat::Jpeg)
-            .expect("decodes")
-            .to_rgb8()
-    };
-    let (jl, jr) = (jpeg(&pair.left), jpeg(&pair.right));
+    let (jl, jr) = (common::jpeg420_q85(&pair.left), common::jpeg420_q85(&pair.right));
     let (jfull, _) = min_ms(n, || (detect_both(&jl, &cfg), detect_both(&jr, &cfg)));
     let (jpass, _) = min_ms(n, || (segment_only(&jl, &cfg), segment_only(&jr, &cfg)));
     println!(

@@ -33,3 +33,12 @@ pub fn paper_pair(r: &mut StereoRenderer, scn: &Scenario, frame: usize, frames: 
         frame as u64,
     )
 }
+
+/// `img` as cameras write it: encoded as 4:2:0 q85 JPEG and decoded as the pipeline does.
+pub fn jpeg420_q85(img: &image::RgbImage) -> image::RgbImage {
+    let bytes =
+        stereoservo::codec::encode_jpeg_with(img, 85, stereoservo::codec::ChromaSampling::Half).expect("encodes");
+    image::load_from_memory_with_format(&bytes, image::ImageFormat::Jpeg)
+        .expect("decodes")
+        .to_rgb8()
+}
