@@ -25,6 +25,9 @@ use super::classes::{EdgeUnmixing, IntClass, VisionConfig};
 use super::labelling::{CompSource, Moments, roundness_from_cov};
 use crate::model::PixelUv;
 
+mod chroma;
+use chroma::{chroma_is_subsampled, chroma_noise_is_white, luma_alpha};
+
 /// Margin of the working window around the component's bounding box, pixels.
 const PAD: u32 = 3;
 
@@ -43,53 +46,6 @@ const BAND_OUT: u8 = 1;
 const BAND_IN: u8 = 2;
 /// Kind of a window pixel: inside, with no outside 8-neighbour.
 const PURE_IN: u8 = 3;
-
-/// Least luma contrast between a band pixel's marker and background colours, grey
-/// levels, for luma unmixing: the luma noise (σ ≈ 1.3 for σ = 2 per channel, plus about
-/// as much from q85 quantisation) is then at most ≈ 0.1 of the contrast per pixel.
-const MIN_LUMA_CONTRAST: f64 = 20.0;
-
-/// Least chroma contrast (‖ΔCb, ΔCr‖, levels) for a band pixel to count in the test of
-/// subsampled chroma.
-const MIN_CHROMA_CONTRAST: f64 = 20.0;
-
-/// Band pixels with both contrasts needed before the test of subsampled chroma decides.
-const MIN_TEST_PIXELS: usize = 12;
-
-/// Pure-inside pixels needed before the noise test decides.
-const MIN_INTERIOR_PIXELS: usize = 24;
-
-/// Least median luma roughness (|ΔΔY|, grey levels) for the noise test.
-const MIN_LUMA_ROUGHNESS: f64 = 0.5;
-
-/// Chroma roughness over luma roughness at or above which chroma noise is taken as
-/// independent per pixel (see [`chroma_noise_is_white`]): between the JPEG windows'
-/// ≤ 1.15 (4:2:0) and the lossless ones' ≥ 1.31 seen on the rendered markers.
-const WHITE_CHROMA_NOISE_RATIO: f64 = 1.25;
-
-/// Chroma fuzz over luma fuzz above which the chroma is taken as subsampled. With the
-/// memberships measured against the nearest pure-inside pixel (the rim's own shading,
-/// see [`chroma_is_subsampled`]) the ratio was, over every window of a run (seed 0 of
-/// the rendered scenarios, the bundled fixtures): 0.9–1.5 on the noise-free PNG fixtures,
-/// 0.8–1.6 on `photo-chelsea` (PNG), 1.0–1.9 with 4:4:4 q85 JPEG (7 of 428 windows above
-/// the threshold), and 1.7–3.2 with 4:2:0 at q60, q85 and q95 (1 of 1332 windows under
-/// it): a 2×2 box mean upsampled by a triangle filter turns a one-pixel chroma step into
-/// ramps of 0.125–0.375 per pixel.
-const FUZZ_RATIO_SUBSAMPLED: f64 = 1.75;
-
-/// JPEG's luma Y of an RGB pixel (ITU-R BT.601 weights, as JFIF), grey levels.
-fn luma(p: [u8; 3]) -> f64 {
-    0.299 * p[0] as f64 + 0.587 * p[1] as f64 + 0.114 * p[2] as f64
-}
-
-/// JPEG's chroma (Cb, Cr) of an RGB pixel (JFIF), levels about 0.
-fn chroma(p: [u8; 3]) -> [f64; 2] {
-    let (r, g, b) = (p[0] as f64, p[1] as f64, p[2] as f64);
-    [
-        -0.168736 * r - 0.331264 * g + 0.5 * b,
-        0.5 * r - 0.418688 * g - 0.081312 * b,
-    ]
-}
 
 /// Hole filling and soft-edge centroid of one component.
 pub(super) fn refine(
@@ -320,7 +276,7 @@ fn pixel_kinds(win: &Window, inside: &[u8]) -> Vec<u8> {
 /// [0, 1]. Only where neither model applies does the class strength's ratio stand in.
 ///
 /// With `luma_unmixing` (subsampled chroma), α = (Y − Y_out)/(Y_in − Y_out) on luma
-/// alone where |Y_in − Y_out| ≥ [`MIN_LUMA_CONTRAST`], the RGB model elsewhere. Luma
+/// alone where |Y_in − Y_out| ≥ [`chroma::MIN_LUMA_CONTRAST`], the RGB model elsewhere. Luma
 /// alone cannot tell the rim's shading from coverage (β = α), so Y_in is the luma of
 /// the *nearest* pure-inside pixel, whose shading is the rim's nearest, as in
 /// [`rgb_project`]; the strongest pixel (the lit side's) took the shaded side of the
@@ -563,118 +519,6 @@ fn rgb_project(c_in: [u8; 3], c_out: [u8; 3], p: [u8; 3]) -> Option<f64> {
     let e: [f64; 3] = std::array::from_fn(|k| p[k] as f64 - c_out[k] as f64);
     let dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
     (dd >= MIN_RGB_CONTRAST * MIN_RGB_CONTRAST).then(|| (e[0] * d[0] + e[1] * d[1] + e[2] * d[2]) / dd)
-}
-
-/// α of `p` between `c_in` and `c_out` on luma alone, clamped to [0, 1]; `None` when
-/// their luma contrast is under [`MIN_LUMA_CONTRAST`].
-fn luma_alpha(c_in: [u8; 3], c_out: [u8; 3], p: [u8; 3]) -> Option<f64> {
-    let (yi, yo) = (luma(c_in), luma(c_out));
-    ((yi - yo).abs() >= MIN_LUMA_CONTRAST).then(|| ((luma(p) - yo) / (yi - yo)).clamp(0.0, 1.0))
-}
-
-/// α of `p` between `c_in` and `c_out` on chroma alone (the projection of its (Cb, Cr)
-/// on the segment between theirs), clamped to [0, 1]; `None` when their chroma contrast
-/// is under [`MIN_CHROMA_CONTRAST`].
-fn chroma_alpha(c_in: [u8; 3], c_out: [u8; 3], p: [u8; 3]) -> Option<f64> {
-    let (ci, co, cp) = (chroma(c_in), chroma(c_out), chroma(p));
-    let d = [ci[0] - co[0], ci[1] - co[1]];
-    let dd = d[0] * d[0] + d[1] * d[1];
-    (dd >= MIN_CHROMA_CONTRAST * MIN_CHROMA_CONTRAST)
-        .then(|| (((cp[0] - co[0]) * d[0] + (cp[1] - co[1]) * d[1]) / dd).clamp(0.0, 1.0))
-}
-
-/// Whether the window's chroma has a lower resolution than its luma (4:2:0 or 4:2:2
-/// JPEG): over the band pixels (holes apart) whose marker and background differ in
-/// both luma and chroma, the fuzz Σ 4α(1 − α) of the chroma memberships exceeds
-/// [`FUZZ_RATIO_SUBSAMPLED`] times that of the luma ones. Noise raises the luma fuzz,
-/// so a noisy or low-contrast window keeps the RGB unmixing; too few such pixels
-/// (under [`MIN_TEST_PIXELS`]) say no.
-///
-/// Both memberships are taken against the nearest pure-inside pixel, as the luma
-/// unmixing does: against the strongest (the lit side's), the shaded rim of a red mark
-/// on grey, whose chroma falls with its brightness while its luma, under the grey's,
-/// clamps at full membership, looked subsampled on noise-free lossless frames (ratio up
-/// to 2.3 on `fixtures/distortion`), and unmixing it on luma moved the centroid by
-/// 0.05–0.07 px.
-fn chroma_is_subsampled(win: &Window, kind: &[u8], edge: &SoftEdge<'_>) -> bool {
-    let (mut fuzz_y, mut fuzz_c, mut n) = (0.0f64, 0.0f64, 0usize);
-    for y in win.y0..=win.y1 {
-        for x in win.x0..=win.x1 {
-            let i = win.idx(x, y);
-            if !(kind[i] == BAND_IN || kind[i] == BAND_OUT) || edge.inside[i] == HOLE {
-                continue;
-            }
-            // the 5×5 and the weakest outside pixel, as the luma unmixing it decides for
-            let Some(References {
-                c_near: ci, c_weak: co, ..
-            }) = edge.references_5x5(x, y)
-            else {
-                continue;
-            };
-            let p = edge.px[i];
-            if let (Some(ay), Some(ac)) = (luma_alpha(ci, co, p), chroma_alpha(ci, co, p)) {
-                fuzz_y += 4.0 * ay * (1.0 - ay);
-                fuzz_c += 4.0 * ac * (1.0 - ac);
-                n += 1;
-            }
-        }
-    }
-    n >= MIN_TEST_PIXELS && fuzz_c > FUZZ_RATIO_SUBSAMPLED * fuzz_y
-}
-
-/// Whether the window carries sensor noise independent per pixel in chroma as in luma
-/// (a lossless image straight from a renderer or a 3-chip camera): along the rows of
-/// the window's pure-outside pixels (the background around the marker, three in a row),
-/// the median of the second difference's magnitude in chroma ‖ΔΔ(Cb, Cr)‖ is at least
-/// [`WHITE_CHROMA_NOISE_RATIO`] times that in luma |ΔΔY|. (Until 2026-12-21 this said
-/// the marker's pure-inside pixels; the code has always read the background's, and the
-/// thresholds were measured so.)
-///
-/// Noise independent per pixel and channel gives a ratio near 1.65 (σ_Y ≈ 0.67σ,
-/// σ_Cb ≈ σ_Cr ≈ 0.64σ; the medians of a half-normal and of a Rayleigh law). JPEG
-/// coding smooths chroma more than luma: 0.6–1.3 on the rendered markers at q85, 4:4:4
-/// or 4:2:0. Such a window keeps the RGB unmixing whatever [`chroma_is_subsampled`]
-/// says; a window too small (under [`MIN_INTERIOR_PIXELS`]) or without luma noise (a
-/// median under [`MIN_LUMA_ROUGHNESS`]) leaves the decision to it.
-fn chroma_noise_is_white(win: &Window, kind: &[u8], edge: &SoftEdge<'_>) -> bool {
-    let interior = |i: usize| kind[i] == PURE_OUT;
-    // Luma and chroma of each pixel that can enter a triple, once (each enters up to 3).
-    let ycc: Vec<[f64; 3]> = (0..win.len())
-        .map(|i| {
-            if interior(i) {
-                let p = edge.px[i];
-                let c = chroma(p);
-                [luma(p), c[0], c[1]]
-            } else {
-                [0.0; 3]
-            }
-        })
-        .collect();
-    let (mut dy, mut dc) = (Vec::with_capacity(win.len()), Vec::with_capacity(win.len()));
-    for r in 0..win.wh {
-        for c in 1..win.ww.saturating_sub(1) {
-            let i = r * win.ww + c;
-            if !(interior(i - 1) && interior(i) && interior(i + 1)) {
-                continue;
-            }
-            let (a, b, d) = (ycc[i - 1], ycc[i], ycc[i + 1]);
-            dy.push((a[0] - 2.0 * b[0] + d[0]).abs());
-            let (cb, cr) = (a[1] - 2.0 * b[1] + d[1], a[2] - 2.0 * b[2] + d[2]);
-            dc.push(cb * cb + cr * cr);
-        }
-    }
-    if dy.len() < MIN_INTERIOR_PIXELS {
-        return false;
-    }
-    // The median of ‖ΔΔ(Cb, Cr)‖ is the root of the median squared norm (same order).
-    let (my, mc) = (median(&mut dy), median(&mut dc).sqrt());
-    my >= MIN_LUMA_ROUGHNESS && mc >= WHITE_CHROMA_NOISE_RATIO * my
-}
-
-/// The median of a non-empty slice (reordered).
-fn median(v: &mut [f64]) -> f64 {
-    let mid = v.len() / 2;
-    *v.select_nth_unstable_by(mid, f64::total_cmp).1
 }
 
 /// The blob over the window: area, bounding box and roundness of the filled mask
