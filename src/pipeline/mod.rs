@@ -531,7 +531,7 @@ pub fn process_recording(
 }
 
 /// The vision configuration for `recording`: the colours its `markers` name mapped onto
-/// the marker classes ([`VisionConfig::for_marker_colours`]). An unsupported colour is a
+/// the marker classes ([`crate::vision::VisionConfig::for_marker_colours`]). An unsupported colour is a
 /// [`ProcessError::Markers`] naming where the metadata was read.
 pub fn vision_for_recording(
     vision: &crate::vision::VisionConfig,

@@ -31,7 +31,7 @@
 //!   recording's size, so left and right match); directory image files over 256 MiB are
 //!   refused unread.
 //! - MCAP reading streams the file: an index pass at open pairs the frames by stamp, and
-//!   the images are read as the frames are yielded ([`mcap`]'s module doc). Frames
+//!   the images are read as the frames are yielded (the `mcap` module's doc). Frames
 //!   are numbered by index in stamp order, so frame numbers with gaps and a first `t_s` ≠ 0
 //!   are not kept through directory → MCAP → directory. An unpaired image becomes a frame
 //!   with the other side's issue. Messages whose CDR does not decode keep their frame (at

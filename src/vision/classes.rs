@@ -230,7 +230,7 @@ pub struct VisionConfig {
     /// Largest accepted blob, pixels. Default 40 000 (radius 113 px; the yellow ball is
     /// ≤ 60 px in radius, ≈ 11 300 px).
     pub max_area_px: u32,
-    /// Smallest accepted roundness (see [`Blob::roundness`]). Default 0.7: a disc
+    /// Smallest accepted roundness (see [`crate::vision::Blob::roundness`]). Default 0.7: a disc
     /// scores ≈ 1, a digitised or JPEG-compressed one ≥ 0.9, a half disc 0.5.
     pub min_roundness: f64,
     /// The frame is ambiguous when the second-largest candidate of a class has at least
