@@ -205,7 +205,10 @@ fn decision_latency(paced: bool) {
         }
     }
     let decode = DecodeStage::new(limits);
-    let decoded: Vec<_> = pairs.iter().map(|p| decode.process(p).expect("decoded pair")).collect();
+    let decoded: Vec<_> = pairs
+        .iter_mut()
+        .map(|p| decode.process(p).expect("decoded pair"))
+        .collect();
     let stages = AppConfig::default().stages();
     let variants = [
         ("segment on one thread", Split::No),

@@ -172,6 +172,31 @@ pub fn decode_image(image: &EncodedImage, limits: &Limits) -> Result<RgbImage, F
     decode(image, limits).map_err(|FrameIssue(reason)| FrameIssue(one_line(&reason)))
 }
 
+/// [`decode_image`] of an image the caller gives up: raw pixels become the image without
+/// a copy (a raw `sensor_msgs/Image` pair is 1.8 MB), compressed ones are decoded.
+pub fn decode_image_owned(image: EncodedImage, limits: &Limits) -> Result<RgbImage, FrameIssue> {
+    match image {
+        EncodedImage::Rgb8 {
+            width,
+            height,
+            pixels,
+            source,
+        } => {
+            limits.check(&source, width, height)?;
+            let len = pixels.len();
+            RgbImage::from_raw(width, height, pixels).ok_or_else(|| rgb8_does_not_fill(&source, len, width, height))
+        }
+        compressed => decode_image(&compressed, limits),
+    }
+}
+
+/// The issue of raw pixels that do not fill their image.
+fn rgb8_does_not_fill(source: &str, len: usize, width: u32, height: u32) -> FrameIssue {
+    FrameIssue(format!(
+        "{source}: {len} bytes of pixels do not fill {width}×{height} rgb8"
+    ))
+}
+
 /// `text` on one line: the decoders' messages may contain or end with line breaks.
 pub(crate) fn one_line(text: &str) -> String {
     if !text.contains(['\n', '\r']) {
@@ -193,12 +218,8 @@ fn decode(image: &EncodedImage, limits: &Limits) -> Result<RgbImage, FrameIssue>
             source,
         } => {
             limits.check(source, *width, *height)?;
-            RgbImage::from_raw(*width, *height, pixels.clone()).ok_or_else(|| {
-                FrameIssue(format!(
-                    "{source}: {} bytes of pixels do not fill {width}×{height} rgb8",
-                    pixels.len()
-                ))
-            })
+            RgbImage::from_raw(*width, *height, pixels.clone())
+                .ok_or_else(|| rgb8_does_not_fill(source, pixels.len(), *width, *height))
         }
         EncodedImage::Compressed { format, bytes, source } => {
             if *format == CompressedFormat::Jpeg {

@@ -214,14 +214,14 @@ fn run_sequencer(
 /// A decode worker: `decode` is the decode stage's work on one pair, run guarded (a panic
 /// skips that frame).
 fn run_decoder(
-    decode: impl Fn(&SourcePair) -> Result<ImagePair, FrameIssue>,
+    decode: impl Fn(&mut SourcePair) -> Result<ImagePair, FrameIssue>,
     rx: Receiver<(u64, SourcePair)>,
     tx: Sender<Decoded>,
 ) -> Vec<f64> {
     let mut times = Vec::new();
-    for (seq, pair) in rx {
+    for (seq, mut pair) in rx {
         let t0 = Instant::now();
-        let images = guard::guarded("decode", || decode(&pair));
+        let images = guard::guarded("decode", || decode(&mut pair));
         times.push(t0.elapsed().as_secs_f64() * 1e3);
         let decoded = Decoded {
             seq,
@@ -590,7 +590,7 @@ mod tests {
             in_tx.send((seq, pair)).unwrap();
         }
         drop(in_tx);
-        let decode = |pair: &SourcePair| -> Result<ImagePair, FrameIssue> {
+        let decode = |pair: &mut SourcePair| -> Result<ImagePair, FrameIssue> {
             assert!(pair.frame != 2, "decoder bug on frame 2");
             Err(FrameIssue::new("no image"))
         };

@@ -13,7 +13,7 @@ use super::FrameOutcome;
 use super::side_worker::SideWorker;
 use super::source::{Feedback, SourceImage, SourcePair};
 use crate::calibration::{CalibrationConfig, CalibrationEstimate};
-use crate::codec::{FrameIssue, Limits, decode_image};
+use crate::codec::{FrameIssue, Limits, decode_image_owned};
 use crate::control::{ControlConfig, ControllerKind, MixedController};
 use crate::model::PixelUv;
 use crate::summary::{CalibrationSummary, FrameSummary};
@@ -27,11 +27,7 @@ pub type ImagePair = [Arc<RgbImage>; 2];
 /// the caller, as it would on one thread). For a closed-loop source, which has one pair in
 /// flight, this halves a stage's latency on two cores; a throughput run keeps one thread
 /// per pair and its workers busy on other pairs.
-pub fn both_sides<I: Sync + ?Sized, T: Send>(
-    on_two_threads: bool,
-    [left, right]: [&I; 2],
-    f: impl Fn(&I) -> T + Sync,
-) -> [T; 2] {
+pub fn both_sides<I: Send, T: Send>(on_two_threads: bool, [left, right]: [I; 2], f: impl Fn(I) -> T + Sync) -> [T; 2] {
     if !on_two_threads {
         return [f(left), f(right)];
     }
@@ -69,17 +65,21 @@ impl DecodeStage {
         }
     }
 
-    fn one(&self, img: &SourceImage) -> Result<Arc<RgbImage>, FrameIssue> {
+    fn one(&self, img: SourceImage) -> Result<Arc<RgbImage>, FrameIssue> {
         match img {
-            SourceImage::Decoded(i) => Ok(Arc::clone(i)),
-            SourceImage::Failed(reason) => Err(FrameIssue::new(reason.clone())),
-            SourceImage::Encoded(e) => decode_image(e, &self.limits).map(Arc::new),
+            SourceImage::Decoded(i) => Ok(i),
+            SourceImage::Failed(reason) => Err(FrameIssue::new(reason)),
+            SourceImage::Encoded(e) => decode_image_owned(e, &self.limits).map(Arc::new),
         }
     }
 
-    /// Both images, or why the pair cannot be used (the skip reason).
-    pub fn process(&self, pair: &SourcePair) -> Result<ImagePair, FrameIssue> {
-        let [left, right] = both_sides(self.on_two_threads, [&pair.left, &pair.right], |img| self.one(img));
+    /// Both images, or why the pair cannot be used (the skip reason). The pair gives its
+    /// images up (raw pixels move into the decoded image, not copied); they are left
+    /// [`SourceImage::Failed`] with an empty reason.
+    pub fn process(&self, pair: &mut SourcePair) -> Result<ImagePair, FrameIssue> {
+        let take = |img: &mut SourceImage| std::mem::replace(img, SourceImage::Failed(String::new()));
+        let images = [take(&mut pair.left), take(&mut pair.right)];
+        let [left, right] = both_sides(self.on_two_threads, images, |img| self.one(img));
         match (left, right) {
             (Ok(l), Ok(r)) if l.dimensions() == r.dimensions() => Ok([l, r]),
             (Ok(l), Ok(r)) => Err(FrameIssue(format!(
@@ -376,11 +376,11 @@ mod tests {
     #[test]
     fn decode_stage_reports_the_failing_side_and_size_mismatches() {
         let stage = DecodeStage::new(Limits::default());
-        assert!(stage.process(&pair(grey(8, 6), grey(8, 6), None)).is_ok());
-        let e = stage.process(&pair(grey(8, 6), grey(6, 8), None)).unwrap_err().0;
+        assert!(stage.process(&mut pair(grey(8, 6), grey(8, 6), None)).is_ok());
+        let e = stage.process(&mut pair(grey(8, 6), grey(6, 8), None)).unwrap_err().0;
         assert!(e.contains("differ in size"), "{e}");
         let e = stage
-            .process(&pair(
+            .process(&mut pair(
                 grey(8, 6),
                 SourceImage::Failed("right image: missing file".into()),
                 None,
@@ -392,8 +392,27 @@ mod tests {
             bytes: vec![0x89, b'P', b'N', b'G', 0, 0],
             source: "left image a.png".into(),
         });
-        let e = stage.process(&pair(corrupt, grey(8, 6), None)).unwrap_err().0;
+        let e = stage.process(&mut pair(corrupt, grey(8, 6), None)).unwrap_err().0;
         assert!(e.contains("a.png"), "{e}");
+        // Raw pixels move into the decoded image: the same allocation, not a copy.
+        let pixels = vec![7u8; 8 * 6 * 3];
+        let at = pixels.as_ptr();
+        let raw = |pixels| {
+            SourceImage::Encoded(EncodedImage::Rgb8 {
+                width: 8,
+                height: 6,
+                pixels,
+                source: "left image".into(),
+            })
+        };
+        let mut p = pair(raw(pixels), grey(8, 6), None);
+        let [l, _] = stage.process(&mut p).expect("decodes");
+        assert_eq!(l.as_raw().as_ptr(), at);
+        let e = stage
+            .process(&mut pair(raw(vec![0; 10]), grey(8, 6), None))
+            .unwrap_err()
+            .0;
+        assert_eq!(e, "left image: 10 bytes of pixels do not fill 8×6 rgb8");
     }
 
     #[test]
