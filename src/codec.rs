@@ -181,20 +181,28 @@ pub fn decode_image_owned(image: EncodedImage, limits: &Limits) -> Result<RgbIma
             height,
             pixels,
             source,
-        } => {
-            limits.check(&source, width, height)?;
-            let len = pixels.len();
-            RgbImage::from_raw(width, height, pixels).ok_or_else(|| rgb8_does_not_fill(&source, len, width, height))
-        }
+        } => raw_rgb8(&source, width, height, limits, || pixels),
         compressed => decode_image(&compressed, limits),
     }
 }
 
-/// The issue of raw pixels that do not fill their image.
-fn rgb8_does_not_fill(source: &str, len: usize, width: u32, height: u32) -> FrameIssue {
-    FrameIssue(format!(
-        "{source}: {len} bytes of pixels do not fill {width}×{height} rgb8"
-    ))
+/// Raw pixels as an image: the size checked against `limits` before `pixels` gives them
+/// (a copy, or the caller's own buffer), then their length against the size.
+fn raw_rgb8(
+    source: &str,
+    width: u32,
+    height: u32,
+    limits: &Limits,
+    pixels: impl FnOnce() -> Vec<u8>,
+) -> Result<RgbImage, FrameIssue> {
+    limits.check(source, width, height)?;
+    let pixels = pixels();
+    let len = pixels.len();
+    RgbImage::from_raw(width, height, pixels).ok_or_else(|| {
+        FrameIssue(one_line(&format!(
+            "{source}: {len} bytes of pixels do not fill {width}×{height} rgb8"
+        )))
+    })
 }
 
 /// `text` on one line: the decoders' messages may contain or end with line breaks.
@@ -216,11 +224,7 @@ fn decode(image: &EncodedImage, limits: &Limits) -> Result<RgbImage, FrameIssue>
             height,
             pixels,
             source,
-        } => {
-            limits.check(source, *width, *height)?;
-            RgbImage::from_raw(*width, *height, pixels.clone())
-                .ok_or_else(|| rgb8_does_not_fill(source, pixels.len(), *width, *height))
-        }
+        } => raw_rgb8(source, *width, *height, limits, || pixels.clone()),
         EncodedImage::Compressed { format, bytes, source } => {
             if *format == CompressedFormat::Jpeg {
                 jpeg_sampling_supported(bytes).map_err(|why| FrameIssue(format!("{source}: {why}")))?;

@@ -129,7 +129,9 @@ fn fit_with_distortion(
     // measured coordinates per station (and the target's 4), fewer than its rows, so the
     // plain statistics overstate the evidence by rows / measurements.
     let independence = (4.0 * (data.len() + 1) as f64 / base.refined.rows.max(1) as f64).min(1.0);
-    let noise2 = |f: &ProfileFit| (f.refined.rss_px2 / f.refined.rows.max(1) as f64).max(cfg.min_noise_px.powi(2));
+    // The window's own scatter of eq. (23), and the noise: that scatter, floored.
+    let scatter2 = |f: &ProfileFit| f.refined.rss_px2 / f.refined.rows.max(1) as f64;
+    let noise2 = |f: &ProfileFit| scatter2(f).max(cfg.min_noise_px.powi(2));
     // The candidate models: none, toe-in, k1, both (each when enabled and its fit works).
     let toe = (enough && dc.estimate_toe)
         .then(|| profile.minimise(&base, &[TOE]))
@@ -168,13 +170,12 @@ fn fit_with_distortion(
         .map_or(0.0, |f| scale * (reference.objective - f.objective));
     // σ(k1) at the floored noise (reported) and at the window's own scatter (judged by
     // `max_sigma_k1`; see `DistortionEstimate::sigma_k1_at_scatter`).
-    let scatter2 = |f: &ProfileFit| f.refined.rss_px2 / f.refined.rows.max(1) as f64;
-    let [sigma_k1, sigma_k1_at_scatter] =
-        [&noise2 as &dyn Fn(&ProfileFit) -> f64, &scatter2].map(|n2| match with_k1.as_ref().or(k1.as_ref()) {
-            Some(f) => marginal_sigma(f, K1, n2(f) / independence).unwrap_or(f64::INFINITY),
-            None if enough && dc.estimate_k1 => f64::INFINITY,
-            None => 0.0,
-        });
+    let sigma_at = |f: &ProfileFit, n2: f64| marginal_sigma(f, K1, n2 / independence).unwrap_or(f64::INFINITY);
+    let (sigma_k1, sigma_k1_at_scatter) = match with_k1.as_ref().or(k1.as_ref()) {
+        Some(f) => (sigma_at(f, noise2(f)), sigma_at(f, scatter2(f))),
+        None if enough && dc.estimate_k1 => (f64::INFINITY, f64::INFINITY),
+        None => (0.0, 0.0),
+    };
     // A model is a candidate only when each of its components is also significant by
     // its own σ (Wald, |θ_k − μ_k|/σ_k at least √penalty): where the window's noise makes
     // the profile far from quadratic (1 px, one approach) the likelihood ratio alone
