@@ -109,16 +109,54 @@ pub(crate) fn checked_parse(opcode: u8, data: &[u8]) -> Result<Record<'_>, Strin
     mcap::parse_record(opcode, data).map_err(|e| format!("{name}: {e}"))
 }
 
-/// A chunk's records, decompressed.
+/// A chunk's records, decompressed: in place in the chunk's body when it is not
+/// compressed (no copy), else in a buffer of their own.
 pub(crate) struct Chunk {
     data: Vec<u8>,
+    /// Where the records are in `data`.
+    records: Range<usize>,
+    /// Offset in `data` of the next record.
     at: usize,
 }
 
 impl Chunk {
-    /// Decompresses a chunk record's body: its uncompressed size at most
+    /// Opens a chunk record's body, taken whole: its uncompressed size at most
     /// [`MAX_RECORD_BYTES`], the output exactly that size, its CRC (when set) matching.
-    pub(crate) fn open(body: &[u8]) -> Result<Self, String> {
+    /// A compressed chunk hands its body back (`Err` and `Ok` alike) for the next read
+    /// to reuse; an uncompressed one keeps it, and gives it back from [`Chunk::into_buffer`].
+    pub(crate) fn open(body: Vec<u8>) -> (Result<Self, String>, Option<Vec<u8>>) {
+        match Self::layout(&body) {
+            Err(e) => (Err(e), Some(body)),
+            Ok((compression, records, size, crc)) => {
+                let (opened, spare) = match compression.as_str() {
+                    "" => (
+                        Ok(Chunk {
+                            at: records.start,
+                            data: body,
+                            records,
+                        }),
+                        None,
+                    ),
+                    other => {
+                        let decompressed = decompress(other, &body[records], size);
+                        (
+                            decompressed.map(|data| Chunk {
+                                records: 0..data.len(),
+                                data,
+                                at: 0,
+                            }),
+                            Some(body),
+                        )
+                    }
+                };
+                (opened.and_then(|c| c.checked(size, crc)), spare)
+            }
+        }
+    }
+
+    /// The compression, the records' range in `body`, and the uncompressed size and CRC
+    /// the chunk claims.
+    fn layout(body: &[u8]) -> Result<(String, Range<usize>, usize, u32), String> {
         let what = "chunk";
         let mut w = Walk::new(body);
         w.take(16, what)?; // message start and end times
@@ -126,44 +164,42 @@ impl Chunk {
         let crc = w.u32(what)?;
         let compression = String::from_utf8_lossy(w.prefixed32(what)?).into_owned();
         let records_len = w.u64(what)?;
-        let records = w.take(records_len, what)?;
+        let from = w.at;
+        w.take(records_len, what)?;
         let size = usize::try_from(size)
             .ok()
             .filter(|&n| n <= MAX_RECORD_BYTES)
             .ok_or_else(|| format!("chunk claims {size} uncompressed bytes, over the {MAX_RECORD_BYTES}-byte limit"))?;
-        let data = match compression.as_str() {
-            "" => records.to_vec(),
-            "zstd" => {
-                zstd::bulk::decompress(records, size).map_err(|e| format!("zstd chunk does not decompress: {e}"))?
-            }
-            "lz4" => {
-                let mut out = Vec::with_capacity(size);
-                lz4::Decoder::new(records)
-                    .and_then(|d| d.take(size as u64 + 1).read_to_end(&mut out))
-                    .map_err(|e| format!("lz4 chunk does not decompress: {e}"))?;
-                out
-            }
-            other => return Err(format!("chunk compression {other:?} not supported (zstd, lz4 or none)")),
-        };
-        if data.len() != size {
+        Ok((compression, from..w.at, size, crc))
+    }
+
+    /// The chunk, once its records are checked against the size and CRC it claims.
+    fn checked(self, size: usize, crc: u32) -> Result<Self, String> {
+        let records = &self.data[self.records.clone()];
+        if records.len() != size {
             return Err(format!(
                 "chunk holds {} bytes of records, not the {size} it claims",
-                data.len()
+                records.len()
             ));
         }
-        if crc != 0 && crc32fast::hash(&data) != crc {
+        if crc != 0 && crc32fast::hash(records) != crc {
             return Err("chunk CRC does not match its records".into());
         }
-        Ok(Chunk { data, at: 0 })
+        Ok(self)
+    }
+
+    /// The chunk's buffer, for the next chunk's read to reuse.
+    pub(crate) fn into_buffer(self) -> Vec<u8> {
+        self.data
     }
 
     /// The opcode and byte range of the next record; `None` at the end of the chunk.
     pub(crate) fn next_record(&mut self) -> Option<Result<(u8, Range<usize>), String>> {
-        let left = self.data.len() - self.at;
+        let left = self.records.end - self.at;
         if left == 0 {
             return None;
         }
-        let head = match self.data.get(self.at..self.at + RECORD_HEAD) {
+        let head = match self.data[..self.records.end].get(self.at..self.at + RECORD_HEAD) {
             Some(h) => h,
             None => return Some(Err(format!("chunk ends inside a record's prefix ({left} bytes left)"))),
         };
@@ -188,5 +224,20 @@ impl Chunk {
     /// The bytes of a record returned by [`Chunk::next_record`].
     pub(crate) fn bytes(&self, range: Range<usize>) -> &[u8] {
         &self.data[range]
+    }
+}
+
+/// Decompresses a chunk's records (zstd or lz4) to at most `size` bytes.
+fn decompress(compression: &str, records: &[u8], size: usize) -> Result<Vec<u8>, String> {
+    match compression {
+        "zstd" => zstd::bulk::decompress(records, size).map_err(|e| format!("zstd chunk does not decompress: {e}")),
+        "lz4" => {
+            let mut out = Vec::with_capacity(size);
+            lz4::Decoder::new(records)
+                .and_then(|d| d.take(size as u64 + 1).read_to_end(&mut out))
+                .map_err(|e| format!("lz4 chunk does not decompress: {e}"))?;
+            Ok(out)
+        }
+        other => Err(format!("chunk compression {other:?} not supported (zstd, lz4 or none)")),
     }
 }

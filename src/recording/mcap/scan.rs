@@ -10,6 +10,7 @@
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom};
 
+use mcap::McapError;
 use mcap::records::{Record, op};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
@@ -92,6 +93,9 @@ pub(crate) struct Scanner {
     after_footer: bool,
     /// The chunk being read, decompressed: its records come before the next top-level one.
     chunk: Option<Chunk>,
+    /// The last chunk's buffer, which the next chunk is read into (no fresh pages, no
+    /// zeroing: a raw image chunk is megabytes).
+    spare: Vec<u8>,
 }
 
 impl Scanner {
@@ -134,6 +138,7 @@ impl Scanner {
             },
             after_footer: false,
             chunk: None,
+            spare: Vec::new(),
         })
     }
 
@@ -189,9 +194,44 @@ impl Scanner {
         self.record_end = self.pos + RECORD_HEAD as u64 + len;
         self.tally.first_message = self.tally.messages;
         self.after_footer = opcode == op::FOOTER;
+        if opcode == op::CHUNK {
+            return self.read_chunk(len);
+        }
         self.reader.insert(RECORD_HEAD).copy_from_slice(&head);
         self.reader.notify_read(RECORD_HEAD);
         self.pos += RECORD_HEAD as u64;
+        Ok(())
+    }
+
+    /// Reads the body of the chunk record whose prefix was just read (`len` bytes, checked
+    /// against the file) straight into the spare buffer, past the record reader (which
+    /// would copy it into its own buffer, zeroed first, and then out again), and opens it.
+    fn read_chunk(&mut self, len: u64) -> Result<(), String> {
+        let at = self.pos;
+        let n = usize::try_from(len)
+            .ok()
+            .filter(|&n| n <= MAX_RECORD_BYTES)
+            .ok_or_else(|| McapError::RecordTooLarge { opcode: op::CHUNK, len }.to_string())?;
+        let mut body = std::mem::take(&mut self.spare);
+        body.clear();
+        body.reserve_exact(n);
+        let read = (&mut self.file).take(len).read_to_end(&mut body);
+        self.pos = self.record_end;
+        match read {
+            Err(e) => return Err(format!("read error in the chunk at byte {at}: {e}")),
+            Ok(got) if got < n => {
+                return Err(format!(
+                    "the file ends inside the chunk at byte {at}: {}",
+                    McapError::UnexpectedEof
+                ));
+            }
+            Ok(_) => {}
+        }
+        let (opened, spare) = Chunk::open(body);
+        if let Some(spare) = spare {
+            self.spare = spare;
+        }
+        self.chunk = Some(opened?);
         Ok(())
     }
 
@@ -223,6 +263,13 @@ impl Scanner {
         Ok(())
     }
 
+    /// Ends the chunk being read, keeping its buffer for the next one.
+    fn finish_chunk(&mut self) {
+        if let Some(chunk) = self.chunk.take() {
+            self.spare = chunk.into_buffer();
+        }
+    }
+
     /// Hands the next record the reader needs (schemas, channels, messages, metadata,
     /// attachments, data end) to `f` with where it is; `None` at the end of the file, `Err`
     /// when the file is cut or damaged there.
@@ -231,9 +278,9 @@ impl Scanner {
             // The records of the chunk being read come first.
             if let Some(chunk) = self.chunk.as_mut() {
                 match chunk.next_record() {
-                    None => self.chunk = None,
+                    None => self.finish_chunk(),
                     Some(Err(e)) => {
-                        self.chunk = None;
+                        self.finish_chunk();
                         return Some(Err(e));
                     }
                     Some(Ok((opcode, range))) => {
@@ -255,14 +302,8 @@ impl Scanner {
                         return Some(Err(e));
                     }
                 }
+                // Chunks never reach the reader (see `read_chunk`).
                 Ok(LinearReadEvent::Record { data, opcode }) => {
-                    if opcode == op::CHUNK {
-                        match Chunk::open(data) {
-                            Ok(chunk) => self.chunk = Some(chunk),
-                            Err(e) => return Some(Err(e)),
-                        }
-                        continue;
-                    }
                     let loc = match self.tally.count(opcode) {
                         Ok(loc) => loc,
                         Err(e) => return Some(Err(e)),
