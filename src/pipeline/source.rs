@@ -11,7 +11,9 @@ use std::sync::Arc;
 use image::RgbImage;
 use nalgebra::Vector3;
 
-use crate::recording::{EncodedImage, Recording, RecordingError, RecordingEvent, RecordingSource, TruthFrame};
+use crate::recording::{
+    BufferPool, EncodedImage, Recording, RecordingError, RecordingEvent, RecordingSource, TruthFrame,
+};
 
 /// One image of a pair as the source hands it over.
 #[derive(Debug, Clone)]
@@ -117,6 +119,12 @@ pub trait Source: Send {
         Ok(Flow::Continue)
     }
 
+    /// Where the pipeline gives the images' buffers back once a frame is done with (and
+    /// no log writer keeps them), for the source to fill again. Default: none.
+    fn buffer_pool(&self) -> Option<Arc<BufferPool>> {
+        None
+    }
+
     /// Called once when the source will be asked for nothing more (a recording being
     /// written is finished here). Default: nothing to do.
     fn finish(&mut self) -> Result<(), SourceError> {
@@ -158,5 +166,9 @@ impl Source for ReplaySource {
             RecordingEvent::Note(n) => SourceEvent::Note(n),
             RecordingEvent::Truncated(t) => SourceEvent::Truncated(t),
         }))
+    }
+
+    fn buffer_pool(&self) -> Option<Arc<BufferPool>> {
+        self.recording.buffer_pool()
     }
 }

@@ -16,6 +16,7 @@ use crate::calibration::{CalibrationConfig, CalibrationEstimate};
 use crate::codec::{FrameIssue, Limits, decode_image_owned};
 use crate::control::{ControlConfig, ControllerKind, MixedController};
 use crate::model::PixelUv;
+use crate::recording::BufferPool;
 use crate::summary::{CalibrationSummary, FrameSummary};
 use crate::vision::{FrameCandidates, ImageCandidates, MarkerTracker, MotionModel, TrackInput, VisionConfig};
 
@@ -191,6 +192,8 @@ pub struct ControlStage {
     /// The configuration to rebuild from at the first decoded pair, when the size given
     /// was provisional (taken at that pair).
     provisional: Option<ControlStageConfig>,
+    /// Where the images' buffers go when no log writer keeps them.
+    recycle: Option<Arc<BufferPool>>,
 }
 
 impl ControlStage {
@@ -218,7 +221,31 @@ impl ControlStage {
             rig_from_robot: cfg.rig_from_robot,
             nominal,
             provisional,
+            recycle: None,
         }
+    }
+
+    /// Gives each frame's image buffers back to `pool` once the frame is decided, when no
+    /// log writer keeps the images (and nothing else holds them).
+    pub fn recycling_into(mut self, pool: Option<Arc<BufferPool>>) -> Self {
+        self.recycle = pool;
+        self
+    }
+
+    /// The images of a decided frame: kept for the log writers, else their buffers given
+    /// back to the pool (when there is one).
+    fn release(&self, images: Result<ImagePair, FrameIssue>) -> Option<ImagePair> {
+        if self.keep_images {
+            return images.ok();
+        }
+        if let (Some(pool), Ok(images)) = (&self.recycle, images) {
+            for image in images {
+                if let Ok(image) = Arc::try_unwrap(image) {
+                    pool.give(image.into_raw());
+                }
+            }
+        }
+        None
     }
 
     /// At the first decoded pair of a run whose size was provisional: rebuilt for the
@@ -227,11 +254,13 @@ impl ControlStage {
         let Ok([left, _]) = images else { return };
         let Some(cfg) = self.provisional.take() else { return };
         if left.dimensions() != cfg.image_size_px {
+            let recycle = self.recycle.take();
             *self = Self::new(ControlStageConfig {
                 image_size_px: left.dimensions(),
                 size_from_first_images: false,
                 ..cfg
-            });
+            })
+            .recycling_into(recycle);
         }
     }
 
@@ -275,7 +304,7 @@ impl ControlStage {
             frame: pair.frame,
             t_s: pair.t_s,
             robot_mm: pair.robot_mm,
-            images: if self.keep_images { images.ok() } else { None },
+            images: self.release(images),
             detections: detections.as_ref().ok().copied(),
             decision: None,
             calibration: None,
@@ -458,6 +487,40 @@ mod tests {
         let mut known = ControlStage::new(cfg(false));
         known.settle_size(&Ok([small(), small()]));
         assert_eq!(centre(&known), (319.5, 239.5));
+    }
+
+    #[test]
+    fn a_decided_frame_gives_its_buffers_back_unless_a_writer_keeps_them_or_another_holds_one() {
+        let cfg = |keep_images| ControlStageConfig {
+            controller: ControllerKind::Mixed,
+            control: ControlConfig::default(),
+            calibration: CalibrationConfig::default(),
+            rig_from_robot: Matrix3::identity(),
+            image_size_px: (64, 48),
+            size_from_first_images: true,
+            keep_images,
+            vision: VisionConfig::default(),
+        };
+        let image = || Arc::new(RgbImage::new(64, 48));
+        let pool = BufferPool::new();
+        // settled to the first pair's size on the way: the pool is kept through the rebuild
+        let mut stage = ControlStage::new(cfg(false)).recycling_into(Some(Arc::clone(&pool)));
+        stage.settle_size(&Ok([Arc::new(RgbImage::new(32, 24)), image()]));
+        let (left, right) = (image(), image());
+        let ptrs = [left.as_raw().as_ptr(), right.as_raw().as_ptr()];
+        assert!(stage.release(Ok([left, right])).is_none());
+        assert_eq!(pool.held(), (2, 2 * 64 * 48 * 3));
+        let back = pool.take(10);
+        assert!(ptrs.contains(&back.as_ptr()), "an image's own allocation comes back");
+        pool.give(back);
+        // an image still held elsewhere (a sink, a worker) is left to its holder
+        let held = image();
+        assert!(stage.release(Ok([Arc::clone(&held), image()])).is_none());
+        assert_eq!(pool.held().0, 3, "only the image nothing else holds");
+        // a log writer keeps the images: nothing is given back
+        let keeping = ControlStage::new(cfg(true)).recycling_into(Some(Arc::clone(&pool)));
+        assert!(keeping.release(Ok([image(), image()])).is_some());
+        assert_eq!(pool.held().0, 3);
     }
 
     #[test]

@@ -52,6 +52,7 @@ mod error;
 pub(crate) mod mcap;
 mod meta;
 mod options;
+mod pool;
 pub(crate) mod ros2;
 mod truth;
 mod writer;
@@ -67,6 +68,7 @@ pub use error::RecordingError;
 pub use mcap::{METADATA_NAME, McapWriteOptions, McapWriter, ROBOT_TOPIC, TRUTH_ATTACHMENT};
 pub use meta::{DEFAULT_T0_UNIX_NS, FORMAT_V1, FRAME_RATE_HZ, FrameEntry, FrameRow, ImageRef, Markers, RecordingMeta};
 pub use options::RecordingOptions;
+pub use pool::{BufferPool, MAX_POOLED_BUFFERS, MAX_POOLED_BYTES};
 pub use truth::{Truth, TruthFrame, TruthRig};
 pub use writer::{EncodedFrame, FrameWriter, create_writer};
 
@@ -165,6 +167,16 @@ impl Recording {
                 "{} (a ROS 2 bag: --target-colour / --end-effector-colour or [recording])",
                 self.path.display()
             ),
+        }
+    }
+
+    /// Where the images' buffers go back once a frame is done with, for the reader to
+    /// fill again ([`BufferPool`]): the MCAP forms' raw images are read into them. `None`
+    /// for the directory form, whose files are decoded into fresh images.
+    pub fn buffer_pool(&self) -> Option<std::sync::Arc<BufferPool>> {
+        match &self.inner {
+            Inner::Dir(_) => None,
+            Inner::Mcap(m) => Some(m.buffer_pool()),
         }
     }
 }

@@ -66,6 +66,26 @@ impl<'de> Deserialize<'de> for Bytes {
     }
 }
 
+/// A `uint8[]` borrowed from the message, to be copied where the caller wants it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub(crate) struct BorrowedBytes<'a>(pub &'a [u8]);
+
+impl<'de: 'a, 'a> Deserialize<'de> for BorrowedBytes<'a> {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = &'de [u8];
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a borrowed byte sequence")
+            }
+            fn visit_borrowed_bytes<E: serde::de::Error>(self, v: &'de [u8]) -> Result<&'de [u8], E> {
+                Ok(v)
+            }
+        }
+        d.deserialize_bytes(V).map(BorrowedBytes)
+    }
+}
+
 /// A `uint8[]` read over without copying it (the index pass wants everything but the
 /// pixels; CDR has to be walked through, so the block is borrowed and dropped).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -111,6 +131,38 @@ pub(crate) struct CompressedHead {
     pub header: Header,
     pub format: String,
     pub data: Skipped,
+}
+
+/// [`Image`] with its pixels still in the message: decodes (and fails) exactly as
+/// `Image` does, and [`ImageView::into_image`] copies the pixels into a buffer of the
+/// caller's (a reused one: see `recording::pool`).
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+pub(crate) struct ImageView<'a> {
+    pub header: Header,
+    pub height: u32,
+    pub width: u32,
+    pub encoding: String,
+    pub is_bigendian: u8,
+    pub step: u32,
+    #[serde(borrow)]
+    pub data: BorrowedBytes<'a>,
+}
+
+impl ImageView<'_> {
+    /// The message as an [`Image`], its pixels copied into `buf` (emptied first).
+    pub(crate) fn into_image(self, mut buf: Vec<u8>) -> Image {
+        buf.clear();
+        buf.extend_from_slice(self.data.0);
+        Image {
+            header: self.header,
+            height: self.height,
+            width: self.width,
+            encoding: self.encoding,
+            is_bigendian: self.is_bigendian,
+            step: self.step,
+            data: Bytes(buf),
+        }
+    }
 }
 
 /// `sensor_msgs/msg/Image`.
@@ -409,7 +461,7 @@ pub(crate) fn encode_with_trailing_bytes<T: Serialize>(msg: &T, data: &[u8]) -> 
 }
 
 /// Decodes CDR with its encapsulation header (CDR_BE or CDR_LE; byte order from it).
-pub(crate) fn decode<T: for<'de> Deserialize<'de>>(data: &[u8]) -> Result<T, String> {
+pub(crate) fn decode<'de, T: Deserialize<'de>>(data: &'de [u8]) -> Result<T, String> {
     if data.len() < 4 {
         return Err("message shorter than the CDR header".into());
     }

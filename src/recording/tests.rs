@@ -637,6 +637,58 @@ fn mcap_raw_images_rgb8_and_bgr8() {
     assert_eq!(pairs[1].robot_mm, None);
 }
 
+#[test]
+fn raw_images_are_read_into_the_buffers_given_back() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("raw.mcap");
+    let mut w = McapWriter::create(&path, &meta()).unwrap();
+    for i in 0..3u8 {
+        w.write_frame_rgb(
+            u64::from(i),
+            0.04 * f64::from(i),
+            robot(u64::from(i)),
+            &tiny_image(i),
+            &tiny_image(10 + i),
+        )
+        .unwrap();
+    }
+    w.finish(None).unwrap();
+    let mut rec = open_recording(&path).unwrap();
+    let pool = rec.buffer_pool().expect("an MCAP recording has a pool");
+    let mut next_pair = || loop {
+        match rec.next() {
+            Some(RecordingEvent::Frame(f)) => break f,
+            Some(_) => continue,
+            None => panic!("fewer frames than written"),
+        }
+    };
+    let pixels = |img: Result<EncodedImage, FrameIssue>| match img.unwrap() {
+        EncodedImage::Rgb8 { pixels, .. } => pixels,
+        other => panic!("not raw: {other:?}"),
+    };
+    let first = next_pair();
+    let (left, right) = (pixels(first.left), pixels(first.right));
+    let ptrs = [left.as_ptr(), right.as_ptr()];
+    pool.give(left);
+    pool.give(right);
+    let second = next_pair();
+    let (left, right) = (pixels(second.left), pixels(second.right));
+    assert!(
+        ptrs.contains(&left.as_ptr()) && ptrs.contains(&right.as_ptr()),
+        "both buffers reused"
+    );
+    assert_eq!(left, tiny_image(1).into_raw(), "and filled with the frame's own pixels");
+    assert_eq!(right, tiny_image(11).into_raw());
+    // nothing given back: fresh buffers, the same pixels
+    let third = next_pair();
+    assert_eq!(pixels(third.left), tiny_image(2).into_raw());
+    assert_eq!(pool.held().0, 0);
+    // the directory form reads files into fresh images
+    let dir = tmp.path().join("dir");
+    crate::recording::convert(&path, &dir).unwrap();
+    assert!(open_recording(&dir).unwrap().buffer_pool().is_none());
+}
+
 /// Frame `i` of two tiny PNGs at 25 Hz, with the robot reading of [`robot`].
 fn write_tiny_frame(w: &mut McapWriter, i: u64) {
     w.write_frame(&EncodedFrame {
@@ -718,6 +770,79 @@ fn truncated_mcap_yields_what_came_before_and_says_where() {
         chunk_size: Some(200),
         compression: None,
     });
+}
+
+/// The offsets of every top-level chunk record of an MCAP file, walked by length prefix.
+fn chunk_offsets(bytes: &[u8]) -> Vec<usize> {
+    let mut at = 8;
+    let mut out = Vec::new();
+    while at + 9 <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        if bytes[at] == ::mcap::records::op::CHUNK {
+            out.push(at);
+        }
+        at += 9 + len;
+    }
+    out
+}
+
+#[test]
+fn a_damaged_chunk_is_said_where_it_is_whichever_thread_read_it() {
+    // The index pass reads every other chunk on a helper thread: damage in one it reads
+    // (the fourth, odd from 0) and in the next, which the pass reads itself, is reported
+    // the same way, after the messages of the chunks before it.
+    for compression in [None, Some(::mcap::Compression::Zstd)] {
+        let mut seen = Vec::new();
+        for damaged in [3usize, 4] {
+            let tmp = tempfile::tempdir().unwrap();
+            let path = tmp.path().join("damaged.mcap");
+            let options = McapWriteOptions {
+                chunk_size: Some(600),
+                compression,
+            };
+            let mut w = McapWriter::create_with_options(&path, &meta(), options).unwrap();
+            for i in 0..8u64 {
+                write_tiny_frame(&mut w, i);
+            }
+            w.finish(None).unwrap();
+            let mut bytes = fs::read(&path).unwrap();
+            let chunks = chunk_offsets(&bytes);
+            assert!(chunks.len() > 5, "{} chunks", chunks.len());
+            let at = chunks[damaged];
+            let end = at + 9 + u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+            bytes[end - 1] ^= 0x5a; // the last byte of its records
+            fs::write(&path, &bytes).unwrap();
+            let events: Vec<_> = open_recording(&path).unwrap().collect();
+            let Some(RecordingEvent::Truncated(why)) = events.last() else {
+                panic!("no damage report: {events:?}")
+            };
+            assert!(
+                why.contains("chunk CRC does not match") || why.contains("does not decompress"),
+                "{why}"
+            );
+            let after: usize = why
+                .split("after ")
+                .nth(1)
+                .and_then(|t| t.split(' ').next())
+                .and_then(|n| n.parse().ok())
+                .unwrap_or_else(|| panic!("no message count: {why}"));
+            let complete = frames_of(&events).filter(|p| p.left.is_ok() && p.right.is_ok()).count();
+            seen.push((after, complete));
+        }
+        let [(after3, frames3), (after4, frames4)] = seen[..] else {
+            unreachable!()
+        };
+        assert!(0 < after3 && after3 < after4, "messages before the damage: {seen:?}");
+        assert!(0 < frames3 && frames3 <= frames4, "complete frames: {seen:?}");
+    }
+}
+
+/// The frames among a recording's events.
+fn frames_of(events: &[RecordingEvent]) -> impl Iterator<Item = &RawPair> {
+    events.iter().filter_map(|e| match e {
+        RecordingEvent::Frame(p) => Some(p),
+        _ => None,
+    })
 }
 
 /// The offset of the first top-level record with `opcode` in an MCAP file.

@@ -241,3 +241,37 @@ fn decompress(compression: &str, records: &[u8], size: usize) -> Result<Vec<u8>,
         other => Err(format!("chunk compression {other:?} not supported (zstd, lz4 or none)")),
     }
 }
+
+/// Reads the body of the chunk record at `record_at` (`len` bytes, the rest of `reader`'s
+/// record) into `buf`, without zeroing it first, and opens it ([`Chunk::open`], with the
+/// buffer to reuse when the chunk does not keep it).
+pub(crate) fn read_chunk(
+    reader: impl Read,
+    record_at: u64,
+    len: u64,
+    mut buf: Vec<u8>,
+) -> (Result<Chunk, String>, Option<Vec<u8>>) {
+    let n = match usize::try_from(len).ok().filter(|&n| n <= MAX_RECORD_BYTES) {
+        Some(n) => n,
+        None => {
+            let e = mcap::McapError::RecordTooLarge { opcode: op::CHUNK, len };
+            return (Err(e.to_string()), Some(buf));
+        }
+    };
+    buf.clear();
+    buf.reserve_exact(n);
+    match reader.take(len).read_to_end(&mut buf) {
+        Err(e) => (
+            Err(format!("read error in the chunk at byte {record_at}: {e}")),
+            Some(buf),
+        ),
+        Ok(got) if got < n => {
+            let e = mcap::McapError::UnexpectedEof;
+            (
+                Err(format!("the file ends inside the chunk at byte {record_at}: {e}")),
+                Some(buf),
+            )
+        }
+        Ok(_) => Chunk::open(buf),
+    }
+}

@@ -19,6 +19,7 @@ mod chunk;
 mod index;
 mod meta;
 mod pairing;
+mod prefetch;
 mod read;
 mod scan;
 mod select;

@@ -4,6 +4,7 @@
 use std::fs::File;
 use std::io::{Read, Seek};
 use std::path::Path;
+use std::sync::Arc;
 
 use nalgebra::Vector3;
 
@@ -11,12 +12,14 @@ use super::METADATA_NAME;
 use super::index::IndexPass;
 use super::meta::meta_from_map;
 use super::pairing::{ImgRec, pair};
+use super::prefetch::Prefetch;
 use super::scan::{MessageFetcher, Scanner};
 use super::select;
 use crate::recording::options::RecordingOptions;
-use crate::recording::ros2::{self, CompressedImage, Image};
+use crate::recording::ros2::{self, CompressedImage, Image, ImageView};
 use crate::recording::{
-    CompressedFormat, EncodedImage, FrameIssue, RawPair, RecordingError, RecordingEvent, RecordingMeta, Truth,
+    BufferPool, CompressedFormat, EncodedImage, FrameIssue, RawPair, RecordingError, RecordingEvent, RecordingMeta,
+    Truth,
 };
 use crate::rig::Side;
 
@@ -59,9 +62,16 @@ pub(crate) struct McapFrames {
     fetcher: MessageFetcher,
     first_ns: i64,
     truncated: Option<String>,
+    /// The buffers raw images are read into.
+    pool: Arc<BufferPool>,
 }
 
 impl McapFrames {
+    /// The buffers raw images are read into, for the pipeline to give back.
+    pub(crate) fn buffer_pool(&self) -> Arc<BufferPool> {
+        Arc::clone(&self.pool)
+    }
+
     pub(crate) fn len(&self) -> usize {
         self.frames.len() - self.next
     }
@@ -95,6 +105,7 @@ impl McapFrames {
                 }
             };
             let compressed = rec.compressed;
+            let pool = &self.pool;
             let read = self.fetcher.fetch(rec.loc, |data| {
                 if compressed {
                     ros2::decode::<CompressedImage>(data).map(|m| ImgContent::Compressed {
@@ -102,7 +113,10 @@ impl McapFrames {
                         data: m.data.0,
                     })
                 } else {
-                    ros2::decode::<Image>(data).map(ImgContent::Raw)
+                    ros2::decode::<ImageView>(data).map(|m| {
+                        let buf = pool.take(m.data.0.len());
+                        ImgContent::Raw(m.into_image(buf))
+                    })
                 }
                 .unwrap_or_else(ImgContent::Bad)
             });
@@ -154,6 +168,34 @@ impl Iterator for McapFrames {
         }
         self.truncated.take().map(RecordingEvent::Truncated)
     }
+}
+
+/// The index pass over file number `index` of the recording: `Ok(Some(why))` when it is
+/// cut or damaged there (everything before is in `pass`).
+fn index_file<'a>(
+    pass: &mut IndexPass<'a>,
+    file_path: &'a Path,
+    file: File,
+    file_len: u64,
+    index: u32,
+) -> Result<Option<String>, RecordingError> {
+    let scanner = Scanner::start(file, file_len, index).map_err(|e| RecordingError::invalid(file_path, e))?;
+    pass.start_file(file_path, index);
+    std::thread::scope(|scope| {
+        // Every other chunk read ahead on a second thread (see `prefetch`); without it
+        // (the file could not be opened again), the pass reads them all itself.
+        let mut scanner = match Prefetch::spawn(scope, file_path, file_len, mcap::MAGIC.len() as u64) {
+            Ok(prefetch) => scanner.with_prefetch(prefetch),
+            Err(_) => scanner,
+        };
+        loop {
+            match scanner.next_with(|record, loc| pass.record(record, loc)) {
+                None => break Ok(None),
+                Some(Ok(r)) => r?,
+                Some(Err(e)) => break Ok(Some(e)),
+            }
+        }
+    })
 }
 
 /// Decodes one CDR image message as it arrives from a live feed (`sensor_msgs/msg/Image`
@@ -324,15 +366,7 @@ pub(crate) fn open(
         let (file, file_len) = open_mcap_file(file_path)?;
         lens.push((file_path.clone(), file_len));
         let index = u32::try_from(k).map_err(|_| RecordingError::invalid(path, "more than 2³² files"))?;
-        let mut scanner = Scanner::start(file, file_len, index).map_err(|e| RecordingError::invalid(file_path, e))?;
-        pass.start_file(file_path, index);
-        let error = loop {
-            match scanner.next_with(|record, loc| pass.record(record, loc)) {
-                None => break None,
-                Some(Ok(r)) => r?,
-                Some(Err(e)) => break Some(e),
-            }
-        };
+        let error = index_file(&mut pass, file_path, file, file_len, index)?;
         match pass.cut(error, file_len) {
             // A file of a bag cut before the last: its messages before the cut and the
             // later files are read; the cut is said in a note.
@@ -418,6 +452,7 @@ pub(crate) fn open(
         fetcher,
         first_ns,
         truncated,
+        pool: BufferPool::new(),
     };
     Ok((meta, pass.truth, frames, own_meta))
 }

@@ -10,11 +10,11 @@
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom};
 
-use mcap::McapError;
 use mcap::records::{Record, op};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
-use super::chunk::{Chunk, RECORD_HEAD, checked_parse, needed};
+use super::chunk::{Chunk, RECORD_HEAD, checked_parse, needed, read_chunk};
+use super::prefetch::Prefetch;
 
 /// Size of each read from the file.
 const READ_SIZE: usize = 256 * 1024;
@@ -96,6 +96,10 @@ pub(crate) struct Scanner {
     /// The last chunk's buffer, which the next chunk is read into (no fresh pages, no
     /// zeroing: a raw image chunk is megabytes).
     spare: Vec<u8>,
+    /// Chunks met so far (their ordinal picks who reads them).
+    chunks_seen: u64,
+    /// The helper that reads the odd chunks ahead, if any.
+    prefetch: Option<Prefetch>,
 }
 
 impl Scanner {
@@ -139,6 +143,8 @@ impl Scanner {
             after_footer: false,
             chunk: None,
             spare: Vec::new(),
+            chunks_seen: 0,
+            prefetch: None,
         })
     }
 
@@ -205,29 +211,30 @@ impl Scanner {
 
     /// Reads the body of the chunk record whose prefix was just read (`len` bytes, checked
     /// against the file) straight into the spare buffer, past the record reader (which
-    /// would copy it into its own buffer, zeroed first, and then out again), and opens it.
+    /// would copy it into its own buffer, zeroed first, and then out again), and opens it;
+    /// every other chunk comes from the prefetching helper instead, when there is one.
     fn read_chunk(&mut self, len: u64) -> Result<(), String> {
-        let at = self.pos;
-        let n = usize::try_from(len)
-            .ok()
-            .filter(|&n| n <= MAX_RECORD_BYTES)
-            .ok_or_else(|| McapError::RecordTooLarge { opcode: op::CHUNK, len }.to_string())?;
-        let mut body = std::mem::take(&mut self.spare);
-        body.clear();
-        body.reserve_exact(n);
-        let read = (&mut self.file).take(len).read_to_end(&mut body);
+        let at = self.tally.record_start;
         self.pos = self.record_end;
-        match read {
-            Err(e) => return Err(format!("read error in the chunk at byte {at}: {e}")),
-            Ok(got) if got < n => {
-                return Err(format!(
-                    "the file ends inside the chunk at byte {at}: {}",
-                    McapError::UnexpectedEof
-                ));
+        let ordinal = self.chunks_seen;
+        self.chunks_seen += 1;
+        if !ordinal.is_multiple_of(2)
+            && let Some(prefetch) = &self.prefetch
+        {
+            match prefetch.next() {
+                Some((offset, chunk)) if offset == at => {
+                    self.file
+                        .seek(SeekFrom::Start(self.record_end))
+                        .map_err(|e| format!("cannot seek to byte {}: {e}", self.record_end))?;
+                    self.chunk = Some(chunk?);
+                    return Ok(());
+                }
+                // The helper stopped or walked elsewhere (the file changed?): read on alone.
+                _ => self.prefetch = None,
             }
-            Ok(_) => {}
         }
-        let (opened, spare) = Chunk::open(body);
+        let body = std::mem::take(&mut self.spare);
+        let (opened, spare) = read_chunk(&mut self.file, at, len, body);
         if let Some(spare) = spare {
             self.spare = spare;
         }
@@ -265,9 +272,20 @@ impl Scanner {
 
     /// Ends the chunk being read, keeping its buffer for the next one.
     fn finish_chunk(&mut self) {
-        if let Some(chunk) = self.chunk.take() {
-            self.spare = chunk.into_buffer();
+        let Some(chunk) = self.chunk.take() else { return };
+        let buf = chunk.into_buffer();
+        // The helper's chunks go back to it, the scanner's own to its spare.
+        match &self.prefetch {
+            Some(prefetch) if self.chunks_seen.is_multiple_of(2) => prefetch.give(buf),
+            _ => self.spare = buf,
         }
+    }
+
+    /// Lets `prefetch` read every other chunk ahead (the index pass, from the start of
+    /// the file).
+    pub(crate) fn with_prefetch(mut self, prefetch: Prefetch) -> Self {
+        self.prefetch = Some(prefetch);
+        self
     }
 
     /// Hands the next record the reader needs (schemas, channels, messages, metadata,
