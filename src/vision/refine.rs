@@ -408,14 +408,8 @@ impl<'a> SoftEdge<'a> {
         if n == 0 {
             return None;
         }
-        let mut v = [0u8; OUTS_CAPACITY];
-        let c_out: [u8; 3] = std::array::from_fn(|ch| {
-            for (d, p) in v.iter_mut().zip(&outs[..n]) {
-                *d = p[ch];
-            }
-            // the lower median for an even count (an integer colour)
-            *v[..n].select_nth_unstable((n - 1) / 2).1
-        });
+        // the lower median for an even count (an integer colour)
+        let c_out = kth_smallest_rgb(&outs[..n], (n - 1) / 2);
         Some(References {
             c_in: self.px[c_in?],
             c_near: self.px[near?],
@@ -476,6 +470,41 @@ const REFERENCE_REACH_PX: u32 = 4;
 
 /// Pixels of the widest neighbourhood searched for references, (2·reach + 1)².
 const OUTS_CAPACITY: usize = ((2 * REFERENCE_REACH_PX + 1) * (2 * REFERENCE_REACH_PX + 1)) as usize;
+
+/// Per channel, the `k`-th smallest (from 0) of the colours `px` (at most
+/// [`OUTS_CAPACITY`], fewer than 256): what `select_nth_unstable(k)` gives on each
+/// channel's values, found by counting instead of moving them — the values per high
+/// nibble, then, in the nibble holding rank `k`, per low nibble.
+fn kth_smallest_rgb(px: &[[u8; 3]], k: usize) -> [u8; 3] {
+    let mut high = [[0u8; 16]; 3];
+    for p in px {
+        for (counts, &x) in high.iter_mut().zip(p) {
+            counts[usize::from(x >> 4)] += 1;
+        }
+    }
+    std::array::from_fn(|ch| {
+        let (nibble, below) = rank_in(&high[ch], k);
+        let mut low = [0u8; 16];
+        for p in px {
+            let x = p[ch];
+            low[usize::from(x & 15)] += u8::from(usize::from(x >> 4) == nibble);
+        }
+        let (l, _) = rank_in(&low, k - below);
+        (nibble << 4 | l) as u8
+    })
+}
+
+/// The bin of `counts` holding rank `k` (from 0), and the count below that bin.
+fn rank_in(counts: &[u8; 16], k: usize) -> (usize, usize) {
+    let mut below = 0;
+    for (bin, &c) in counts.iter().enumerate() {
+        if below + usize::from(c) > k {
+            return (bin, below);
+        }
+        below += usize::from(c);
+    }
+    (15, below)
+}
 
 /// Least part of the background colour orthogonal to the marker's, ‖c_out⊥‖ (levels),
 /// for the unmixing with a free shading [`rgb_unmix`]: α is then read from that part
@@ -585,5 +614,36 @@ fn measure(win: &Window, kind: &[u8], edge: &SoftEdge<'_>, soft_edges: bool) -> 
         max_y: by1,
         roundness: roundness_from_cov(n, cxx, cyy, cxy),
         confidence: 0.0,
+    }
+}
+
+#[cfg(test)]
+mod median_tests {
+    use super::{OUTS_CAPACITY, kth_smallest_rgb};
+
+    #[test]
+    fn counted_ranks_match_select_nth_on_every_count_and_rank() {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for trial in 0..3000 {
+            let n = 1 + trial % OUTS_CAPACITY;
+            // narrow spreads give ties (at either end of the range), wide ones spread out
+            let (base, spread) = [(0u64, 2u64), (254, 2), (120, 16), (0, 256)][trial % 4];
+            let px: Vec<[u8; 3]> = (0..n)
+                .map(|_| std::array::from_fn(|_| ((base + next() % spread) % 256) as u8))
+                .collect();
+            for k in [0, (n - 1) / 2, n - 1] {
+                let want: [u8; 3] = std::array::from_fn(|ch| {
+                    let mut v: Vec<u8> = px.iter().map(|p| p[ch]).collect();
+                    *v.select_nth_unstable(k).1
+                });
+                assert_eq!(kth_smallest_rgb(&px, k), want, "n {n}, k {k}");
+            }
+        }
     }
 }
