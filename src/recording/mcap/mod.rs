@@ -1,7 +1,8 @@
 //! The MCAP form: ROS 2 messages (CDR) on `/stereo/{left,right}/image_raw[/compressed]`
 //! and `/robot/end_effector`, and a `stereo-recording` metadata record.
 //!
-//! Reading streams the file, then seeks in it. Opening reads it through once, keeping only
+//! Reading streams the file, then seeks in it. Opening reads it through once (every other
+//! chunk read and checked ahead on a helper thread: `prefetch`), keeping only
 //! the small records, the robot readings and each image's header stamp and location (the
 //! offset of the top-level record that holds it), and pairs left and right frames by header
 //! stamp (nearest, within half a frame period); iterating yields the frames in stamp order,
