@@ -1,5 +1,5 @@
 //! The live messages: key expressions and their ROS 2 types, encoded and decoded with the
-//! project's CDR code ([`crate::recording::ros2`], 4-byte encapsulation header, CDR_LE).
+//! project's CDR code (`recording::ros2`, 4-byte encapsulation header, CDR_LE).
 //!
 //! A key expression is the ROS 2 topic without its leading slash (how
 //! zenoh-bridge-ros2dds maps topics). Positions on the wire are in metres, robot base frame;
