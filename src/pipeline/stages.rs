@@ -455,18 +455,23 @@ mod tests {
         assert!(!e.to_string().is_empty());
     }
 
-    #[test]
-    fn a_provisional_size_is_replaced_by_the_first_decoded_pair_s() {
-        let cfg = |provisional| ControlStageConfig {
+    /// The default control stage for images of `image_size_px`.
+    fn stage_config(image_size_px: (u32, u32), size_from_first_images: bool, keep_images: bool) -> ControlStageConfig {
+        ControlStageConfig {
             controller: ControllerKind::Mixed,
             control: ControlConfig::default(),
             calibration: CalibrationConfig::default(),
             rig_from_robot: Matrix3::identity(),
-            image_size_px: (640, 480),
-            size_from_first_images: provisional,
-            keep_images: false,
+            image_size_px,
+            size_from_first_images,
+            keep_images,
             vision: VisionConfig::default(),
-        };
+        }
+    }
+
+    #[test]
+    fn a_provisional_size_is_replaced_by_the_first_decoded_pair_s() {
+        let cfg = |provisional| stage_config((640, 480), provisional, false);
         let centre = |st: &ControlStage| match st.nominal {
             MotionModel::Nominal { centre_px, .. } => (centre_px.u, centre_px.v),
             MotionModel::Calibrated(_) => panic!("no calibration yet"),
@@ -491,16 +496,7 @@ mod tests {
 
     #[test]
     fn a_decided_frame_gives_its_buffers_back_unless_a_writer_keeps_them_or_another_holds_one() {
-        let cfg = |keep_images| ControlStageConfig {
-            controller: ControllerKind::Mixed,
-            control: ControlConfig::default(),
-            calibration: CalibrationConfig::default(),
-            rig_from_robot: Matrix3::identity(),
-            image_size_px: (64, 48),
-            size_from_first_images: true,
-            keep_images,
-            vision: VisionConfig::default(),
-        };
+        let cfg = |keep_images| stage_config((64, 48), true, keep_images);
         let image = || Arc::new(RgbImage::new(64, 48));
         let pool = BufferPool::new();
         // settled to the first pair's size on the way: the pool is kept through the rebuild
@@ -525,16 +521,7 @@ mod tests {
 
     #[test]
     fn control_stage_skips_frames_without_a_usable_robot_reading() {
-        let mut stage = ControlStage::new(ControlStageConfig {
-            controller: ControllerKind::Mixed,
-            control: ControlConfig::default(),
-            calibration: CalibrationConfig::default(),
-            rig_from_robot: Matrix3::identity(),
-            image_size_px: (640, 480),
-            size_from_first_images: false,
-            keep_images: false,
-            vision: VisionConfig::default(),
-        });
+        let mut stage = ControlStage::new(stage_config((640, 480), false, false));
         let out = stage.process(ControlInput {
             seq: 0,
             pair: pair(grey(8, 6), grey(8, 6), None),

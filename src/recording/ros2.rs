@@ -66,7 +66,8 @@ impl<'de> Deserialize<'de> for Bytes {
     }
 }
 
-/// A `uint8[]` borrowed from the message, to be copied where the caller wants it.
+/// A `uint8[]` borrowed from the message, never copied by the decoding: the index pass
+/// reads over it, a raw image copies it where it wants ([`ImageView::into_image`]).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub(crate) struct BorrowedBytes<'a>(pub &'a [u8]);
 
@@ -86,56 +87,21 @@ impl<'de: 'a, 'a> Deserialize<'de> for BorrowedBytes<'a> {
     }
 }
 
-/// A `uint8[]` read over without copying it (the index pass wants everything but the
-/// pixels; CDR has to be walked through, so the block is borrowed and dropped).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub(crate) struct Skipped;
-
-impl<'de> Deserialize<'de> for Skipped {
-    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        struct V;
-        impl<'de> serde::de::Visitor<'de> for V {
-            type Value = Skipped;
-            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-                f.write_str("a byte sequence")
-            }
-            fn visit_bytes<E: serde::de::Error>(self, _: &[u8]) -> Result<Skipped, E> {
-                Ok(Skipped)
-            }
-            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Skipped, A::Error> {
-                while seq.next_element::<serde::de::IgnoredAny>()?.is_some() {}
-                Ok(Skipped)
-            }
-        }
-        d.deserialize_bytes(V)
-    }
-}
-
-/// [`Image`] without its pixels: decodes (and fails) exactly as `Image` does.
+/// [`CompressedImage`] with its data borrowed, not copied: decodes (and fails) exactly as
+/// it does.
 #[derive(Debug, Clone, PartialEq, Default, Deserialize)]
 #[allow(dead_code)]
-pub(crate) struct ImageHead {
-    pub header: Header,
-    pub height: u32,
-    pub width: u32,
-    pub encoding: String,
-    pub is_bigendian: u8,
-    pub step: u32,
-    pub data: Skipped,
-}
-
-/// [`CompressedImage`] without its data: decodes (and fails) exactly as it does.
-#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
-#[allow(dead_code)]
-pub(crate) struct CompressedHead {
+pub(crate) struct CompressedHead<'a> {
     pub header: Header,
     pub format: String,
-    pub data: Skipped,
+    #[serde(borrow)]
+    pub data: BorrowedBytes<'a>,
 }
 
-/// [`Image`] with its pixels still in the message: decodes (and fails) exactly as
-/// `Image` does, and [`ImageView::into_image`] copies the pixels into a buffer of the
-/// caller's (a reused one: see `recording::pool`).
+/// [`Image`] with its pixels still in the message (borrowed, not copied): decodes (and
+/// fails) exactly as `Image` does. The index pass reads its header and size;
+/// [`ImageView::into_image`] copies the pixels into a buffer of the caller's (a reused
+/// one: see `recording::pool`).
 #[derive(Debug, Clone, PartialEq, Default, Deserialize)]
 pub(crate) struct ImageView<'a> {
     pub header: Header,

@@ -13,7 +13,7 @@ use nalgebra::Vector3;
 use super::pairing::ImgRec;
 use super::scan::Loc;
 use super::{METADATA_NAME, ROBOT_TOPIC, TRUTH_ATTACHMENT};
-use crate::recording::ros2::{self, CompressedHead, ImageHead, PointStamped, PoseStamped, TfMessage, TransformStamped};
+use crate::recording::ros2::{self, CompressedHead, ImageView, PointStamped, PoseStamped, TfMessage, TransformStamped};
 use crate::recording::{RecordingError, Truth};
 use crate::rig::Side;
 
@@ -226,7 +226,7 @@ impl<'a> IndexPass<'a> {
                 let head = if compressed {
                     ros2::decode::<CompressedHead>(data).map(|m| m.header)
                 } else {
-                    ros2::decode::<ImageHead>(data).map(|m| m.header)
+                    ros2::decode::<ImageView>(data).map(|m| m.header)
                 };
                 let (stamp_ns, bad) = match head {
                     Ok(h) => (h.stamp.ns(), None),

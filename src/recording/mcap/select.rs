@@ -23,7 +23,7 @@ use super::pairing::ImgRec;
 use super::scan::MessageFetcher;
 use super::{ROBOT_TOPIC, image_topic};
 use crate::recording::options::RecordingOptions;
-use crate::recording::ros2::{self, CompressedImage, ImageHead};
+use crate::recording::ros2::{self, CompressedImage, ImageView};
 use crate::recording::{FRAME_RATE_HZ, Markers, RecordingMeta};
 use crate::rig::Side;
 
@@ -254,7 +254,7 @@ pub(super) fn image_size(fetcher: &mut MessageFetcher, recs: &[&ImgRec]) -> Resu
                         .into_dimensions()
                         .map_err(|e| format!("compressed image header: {e}"))
                 } else {
-                    ros2::decode::<ImageHead>(data).map(|m| (m.width, m.height))
+                    ros2::decode::<ImageView>(data).map(|m| (m.width, m.height))
                 }
             })
             .and_then(|r| r);
