@@ -6,6 +6,7 @@
 //!
 //! cargo bench --bench mcap_memory            (1,000 pairs of 640×480 rgb8, ~1.8 GB each file)
 //! STEREOSERVO_BENCH_PAIRS=200 cargo bench --bench mcap_memory
+//! STEREOSERVO_BENCH_PAIRS=100 STEREOSERVO_BENCH_SIZE=1920x1080 cargo bench --bench mcap_memory
 //!
 //! Linux only (reads VmHWM from /proc/self/status and resets it through clear_refs).
 
@@ -21,8 +22,16 @@ use stereoservo::rig::Side;
 /// Peak RSS allowed while reading, whatever the length and the order (issue 11/14).
 const BOUND_MB: f64 = 150.0;
 
-const WIDTH: u32 = 640;
-const HEIGHT: u32 = 480;
+/// The image size: `STEREOSERVO_BENCH_SIZE=WxH`, 640×480 by default.
+fn size() -> (u32, u32) {
+    std::env::var("STEREOSERVO_BENCH_SIZE")
+        .ok()
+        .and_then(|v| {
+            let (w, h) = v.split_once('x')?;
+            Some((w.parse().ok()?, h.parse().ok()?))
+        })
+        .unwrap_or((640, 480))
+}
 
 /// A memory figure of /proc/self/status (`VmHWM`, `VmRSS`), MB.
 fn status_mb(key: &str) -> f64 {
@@ -50,26 +59,28 @@ fn reset_peak() {
 }
 
 /// A textured frame, different for every index and side.
-fn image(i: u32, side: u32) -> RgbImage {
-    RgbImage::from_fn(WIDTH, HEIGHT, |x, y| {
+fn image((w, h): (u32, u32), i: u32, side: u32) -> RgbImage {
+    RgbImage::from_fn(w, h, |x, y| {
         let v = (x.wrapping_mul(7) ^ y.wrapping_mul(13) ^ i.wrapping_mul(31) ^ side) as u8;
         Rgb([v, v.wrapping_add(40), v.wrapping_add(80)])
     })
 }
 
 fn write(path: &Path, pairs: u32, worst: bool) {
-    let meta = RecordingMeta::new(WIDTH, HEIGHT);
+    let wh = size();
+    let meta = RecordingMeta::new(wh.0, wh.1);
     let mut w = McapWriter::create(path, &meta).expect("create");
     let t = |i: u32| f64::from(i) / 25.0;
     if worst {
         for side in Side::BOTH {
             for i in 0..pairs {
-                w.write_image_rgb(side, t(i), &image(i, side as u32)).expect("write");
+                w.write_image_rgb(side, t(i), &image(wh, i, side as u32))
+                    .expect("write");
             }
         }
     } else {
         for i in 0..pairs {
-            w.write_frame_rgb(u64::from(i), t(i), None, &image(i, 0), &image(i, 1))
+            w.write_frame_rgb(u64::from(i), t(i), None, &image(wh, i, 0), &image(wh, i, 1))
                 .expect("write");
         }
     }
@@ -91,7 +102,9 @@ fn main() {
     let dir = tempfile::tempdir().expect("tempdir");
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     println!(
-        "mcap_memory: {pairs} pairs of {WIDTH}×{HEIGHT} rgb8, load average {}",
+        "mcap_memory: {pairs} pairs of {}×{} rgb8, load average {}",
+        size().0,
+        size().1,
         load.trim()
     );
     let mut failed = false;

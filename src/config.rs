@@ -119,8 +119,13 @@ pub struct PipelineSettings {
     pub decode_workers: usize,
     /// Segmentation worker threads (default 2).
     pub segment_workers: usize,
-    /// Capacity of each channel, in pairs (default 8): bounds the memory in flight.
+    /// Capacity of each channel, in pairs (default 8).
     pub channel_capacity: usize,
+    /// The decoded images in flight through the pipeline at once, MB (default 64): a pair
+    /// is read only when its decoded size fits, or when none is in flight
+    /// ([`crate::pipeline::InFlight`]). With the channels' bound, it bounds the memory
+    /// whatever the image size.
+    pub in_flight_mb: usize,
 }
 
 impl Default for PipelineSettings {
@@ -129,6 +134,7 @@ impl Default for PipelineSettings {
             decode_workers: 2,
             segment_workers: 2,
             channel_capacity: 8,
+            in_flight_mb: 64,
         }
     }
 }
@@ -281,6 +287,7 @@ impl AppConfig {
             .count("decode_workers", p.decode_workers, 1, 64)
             .count("segment_workers", p.segment_workers, 1, 64)
             .count("channel_capacity", p.channel_capacity, 1, 1024)
+            .count("in_flight_mb", p.in_flight_mb, 1, 1 << 20)
             .done()
     }
 }
@@ -463,6 +470,7 @@ mod tests {
                 "[calibration] zp_range_mm",
             ),
             ("[pipeline]\ndecode_workers = 0\n", "[pipeline] decode_workers"),
+            ("[pipeline]\nin_flight_mb = 0\n", "[pipeline] in_flight_mb"),
             ("[vision]\nmin_roundness = 1.5\n", "[vision] min_roundness"),
             (
                 "[vision.target]\nmin_saturation = nan\n",

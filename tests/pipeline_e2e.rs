@@ -101,6 +101,31 @@ fn summary_is_byte_identical_whatever_the_threads() {
     assert_eq!(b, c);
 }
 
+/// The in-flight budget bounds the decoded images in flight (one pair at a time when a
+/// pair is larger than the budget), and what the run computes does not depend on it.
+#[test]
+fn the_images_in_flight_stay_within_their_budget_and_the_summary_does_not_change() {
+    let rec = fixture("paper"); // 640×480
+    let pair_mb = (2 * 3 * 640 * 480) as f64 / f64::from(1 << 20); // 1.76 MB
+    let free = process(&rec, AppConfig::default());
+    let mut tight = AppConfig::default();
+    tight.pipeline.in_flight_mb = 1;
+    let one_at_a_time = process(&rec, tight);
+    assert_eq!(one_at_a_time.summary.to_json(), free.summary.to_json());
+    assert!(
+        (one_at_a_time.in_flight_peak_mb - pair_mb).abs() < 1e-9,
+        "one pair in flight at a time: peak {} MB",
+        one_at_a_time.in_flight_peak_mb
+    );
+    // The default (64 MB) lets the source read ahead while a pair is decided, within its
+    // budget and the channels' capacity.
+    assert!(
+        free.in_flight_peak_mb > pair_mb && free.in_flight_peak_mb <= 64.0,
+        "default: peak {} MB",
+        free.in_flight_peak_mb
+    );
+}
+
 #[test]
 fn both_forms_of_a_recording_give_the_same_summary() {
     let dir = tempfile::tempdir().unwrap();

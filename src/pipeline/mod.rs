@@ -17,12 +17,17 @@
 //!   deterministic whatever the thread timing);
 //! - *sink*: builds the summary and feeds the log writers ([`FrameSink`]).
 //!
+//! Memory: the channels bound the pairs in flight by count, and the source reads a pair
+//! only when its decoded images fit in the in-flight budget (`[pipeline] in_flight_mb`,
+//! [`InFlight`]) with those of the pairs already in flight.
+//!
 //! A bad frame is skipped with a reason and the run goes on; a stage that fails ends the
 //! run: every other stage sees its channel close and stops, all threads are joined, and
 //! the error names the stage.
 
 mod clock;
 mod guard;
+mod in_flight;
 mod report;
 mod side_worker;
 mod sink;
@@ -30,6 +35,7 @@ mod source;
 mod stages;
 
 pub use clock::{AsFastAsPossible, Clock, RealTime};
+pub use in_flight::{InFlight, Ticket};
 pub use report::{RunReport, StageStats};
 pub use side_worker::{Pending, SideWorker};
 pub use sink::{FrameSink, NamedSinkError, SinkError, SinkStage};
@@ -131,11 +137,19 @@ pub struct RunOptions {
     pub progress: Option<Box<dyn Fn(u64) + Send + Sync>>,
 }
 
+/// What the source thread hands the sequencer: a pair with its share of the in-flight
+/// budget, or a note.
+enum FromSource {
+    Pair(SourcePair, Ticket),
+    Other(SourceEvent),
+}
+
 struct Decoded {
     seq: u64,
     pair: SourcePair,
     images: Result<ImagePair, crate::codec::FrameIssue>,
     decoded_at: Instant,
+    ticket: Ticket,
 }
 
 struct Segmented {
@@ -144,7 +158,8 @@ struct Segmented {
 }
 
 enum ControlOut {
-    Frame(Box<FrameOutcome>),
+    /// A decided frame, with its ticket while the outcome still holds the images.
+    Frame(Box<FrameOutcome>, Option<Ticket>),
     End(CalibrationSummary),
 }
 
@@ -163,16 +178,23 @@ fn join<T>(stage: &'static str, h: ScopedJoinHandle<'_, T>) -> Result<T, Pipelin
     })
 }
 
-/// The source thread: pulls events and, in a closed loop, waits for the control stage's
-/// feedback after each pair.
+/// The source thread: takes a pair's ticket of the in-flight budget before each read,
+/// pulls events and, in a closed loop, waits for the control stage's feedback after each
+/// pair.
 fn run_source(
     source: &mut dyn Source,
-    tx: Sender<SourceEvent>,
+    tx: Sender<FromSource>,
     feedback: Option<Receiver<Feedback>>,
+    budget: &Arc<InFlight>,
 ) -> Result<(), SourceError> {
-    while let Some(ev) = source.next_event()? {
-        let is_pair = matches!(ev, SourceEvent::Pair(_));
-        if tx.send(ev).is_err() {
+    loop {
+        let ticket = budget.admit();
+        let Some(ev) = source.next_event()? else { break };
+        let (is_pair, item) = match ev {
+            SourceEvent::Pair(pair) => (true, FromSource::Pair(pair, ticket)),
+            other => (false, FromSource::Other(other)),
+        };
+        if tx.send(item).is_err() {
             break; // downstream stopped
         }
         if let (true, Some(fb_rx)) = (is_pair, &feedback) {
@@ -189,22 +211,22 @@ fn run_source(
 /// The sequencer: numbers the pairs in source order (`seq`) as the clock makes them due,
 /// and passes notes aside.
 fn run_sequencer(
-    rx: Receiver<SourceEvent>,
-    tx: Sender<(u64, SourcePair)>,
+    rx: Receiver<FromSource>,
+    tx: Sender<(u64, SourcePair, Ticket)>,
     notes: Sender<SourceEvent>,
     clock: &dyn Clock,
 ) {
     let mut seq = 0u64;
-    for ev in rx {
-        match ev {
-            SourceEvent::Pair(pair) => {
+    for item in rx {
+        match item {
+            FromSource::Pair(pair, ticket) => {
                 clock.wait_until_due(seq);
-                if tx.send((seq, pair)).is_err() {
+                if tx.send((seq, pair, ticket)).is_err() {
                     break;
                 }
                 seq += 1;
             }
-            other => {
+            FromSource::Other(other) => {
                 let _ = notes.send(other);
             }
         }
@@ -212,22 +234,24 @@ fn run_sequencer(
 }
 
 /// A decode worker: `decode` is the decode stage's work on one pair, run guarded (a panic
-/// skips that frame).
+/// skips that frame). The pair's ticket is settled at the bytes its images hold.
 fn run_decoder(
     decode: impl Fn(&mut SourcePair) -> Result<ImagePair, FrameIssue>,
-    rx: Receiver<(u64, SourcePair)>,
+    rx: Receiver<(u64, SourcePair, Ticket)>,
     tx: Sender<Decoded>,
 ) -> Vec<f64> {
     let mut times = Vec::new();
-    for (seq, mut pair) in rx {
+    for (seq, mut pair, mut ticket) in rx {
         let t0 = Instant::now();
         let images = guard::guarded("decode", || decode(&mut pair));
         times.push(t0.elapsed().as_secs_f64() * 1e3);
+        ticket.settle(images.as_ref().map_or(0, |[l, r]| l.as_raw().len() + r.as_raw().len()));
         let decoded = Decoded {
             seq,
             pair,
             images,
             decoded_at: Instant::now(),
+            ticket,
         };
         if tx.send(decoded).is_err() {
             break;
@@ -275,6 +299,7 @@ fn run_control(
         pending.insert(item.decoded.seq, item);
         while let Some(Segmented { decoded, candidates }) = pending.remove(&next) {
             let t0 = Instant::now();
+            let ticket = decoded.ticket;
             let outcome = stage.process(ControlInput {
                 seq: decoded.seq,
                 pair: decoded.pair,
@@ -290,7 +315,10 @@ fn run_control(
                 // An error means the closed-loop source has finished.
                 let _ = fb.send(feedback_of(&outcome));
             }
-            if tx.send(ControlOut::Frame(Box::new(outcome))).is_err() {
+            // Without a log writer the images were let go (or given back to the source's
+            // pool) here: so is the ticket.
+            let ticket = outcome.images.is_some().then_some(ticket);
+            if tx.send(ControlOut::Frame(Box::new(outcome), ticket)).is_err() {
                 break 'frames;
             }
             next += 1;
@@ -322,7 +350,7 @@ fn run_sinks(
     let (mut calibration, mut times_ms, mut error) = (None, Vec::new(), None);
     for out in rx.iter() {
         match out {
-            ControlOut::Frame(outcome) => {
+            ControlOut::Frame(outcome, _ticket) => {
                 let t0 = Instant::now();
                 let seq = outcome.seq;
                 // A sink is the caller's code: its panic ends the run, named, rather than
@@ -382,8 +410,12 @@ pub fn run_pipeline(
 ) -> Result<RunReport, PipelineError> {
     let settings = opts.stages.pipeline.clone();
     let ch = Channels::new(&settings);
-    let (src_tx, src_rx) = ch.make::<SourceEvent>();
-    let (seq_tx, seq_rx) = ch.make::<(u64, SourcePair)>();
+    let (src_tx, src_rx) = ch.make::<FromSource>();
+    let (seq_tx, seq_rx) = ch.make::<(u64, SourcePair, Ticket)>();
+    let budget = InFlight::new(
+        settings.in_flight_mb.saturating_mul(1 << 20),
+        InFlight::pair_bytes(opts.image_size_px),
+    );
     let (dec_tx, dec_rx) = ch.make::<Decoded>();
     let (seg_tx, seg_rx) = ch.make::<Segmented>();
     let (ctl_tx, ctl_rx) = ch.make::<ControlOut>();
@@ -420,7 +452,7 @@ pub fn run_pipeline(
     let clock: &dyn Clock = opts.clock.as_ref();
 
     std::thread::scope(|scope| {
-        let source_h = scope.spawn(move || run_source(source, src_tx, fb_rx));
+        let source_h = scope.spawn(|| run_source(source, src_tx, fb_rx, &budget));
         let sequencer_h = scope.spawn(move || run_sequencer(src_rx, seq_tx, note_tx, clock));
         let decode_h: Vec<_> = (0..settings.decode_workers.max(1))
             .map(|_| {
@@ -482,6 +514,7 @@ pub fn run_pipeline(
             pairs_per_s: summary.frames_total as f64 / wall_s.max(1e-9),
             latency_ms: (crate::stats::percentile(lat, 0.5), crate::stats::percentile(lat, 0.99)),
             missed_deadlines: control.missed_deadlines,
+            in_flight_peak_mb: budget.peak_bytes() as f64 / f64::from(1 << 20),
             notes,
             truncated,
             summary,
@@ -577,7 +610,8 @@ mod tests {
     /// the control stage, which runs in `seq` order, never waits for it).
     #[test]
     fn a_worker_panic_skips_that_frame_only() {
-        let (in_tx, in_rx) = bounded::<(u64, SourcePair)>(8);
+        let (in_tx, in_rx) = bounded::<(u64, SourcePair, Ticket)>(8);
+        let budget = InFlight::new(usize::MAX, 0);
         let (out_tx, out_rx) = bounded::<Decoded>(8);
         for seq in 0..5u64 {
             let pair = SourcePair {
@@ -588,7 +622,7 @@ mod tests {
                 right: SourceImage::Failed("none".into()),
                 truth: None,
             };
-            in_tx.send((seq, pair)).unwrap();
+            in_tx.send((seq, pair, budget.admit())).unwrap();
         }
         drop(in_tx);
         let decode = |pair: &mut SourcePair| -> Result<ImagePair, FrameIssue> {

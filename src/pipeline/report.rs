@@ -45,6 +45,9 @@ pub struct RunReport {
     pub latency_ms: (f64, f64),
     /// Frames whose decision came later than their real-time deadline (with `realtime`).
     pub missed_deadlines: usize,
+    /// The most image bytes in flight at once, MB (bounded by `[pipeline] in_flight_mb`,
+    /// or one pair when a pair is larger).
+    pub in_flight_peak_mb: f64,
     /// Notes from the source.
     pub notes: Vec<String>,
     /// Where the recording was cut, if it was.
@@ -62,8 +65,14 @@ impl RunReport {
             );
         }
         s += &format!(
-            "{} pairs in {:.2} s: {:.1} pairs/s; decoded pair to decision p50 {:.3} ms, p99 {:.3} ms",
-            self.summary.frames_total, self.wall_s, self.pairs_per_s, self.latency_ms.0, self.latency_ms.1
+            "{} pairs in {:.2} s: {:.1} pairs/s; decoded pair to decision p50 {:.3} ms, p99 {:.3} ms; \
+             images in flight ≤ {:.1} MB",
+            self.summary.frames_total,
+            self.wall_s,
+            self.pairs_per_s,
+            self.latency_ms.0,
+            self.latency_ms.1,
+            self.in_flight_peak_mb
         );
         s
     }
