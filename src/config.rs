@@ -122,9 +122,9 @@ pub struct PipelineSettings {
     /// Capacity of each channel, in pairs (default 8).
     pub channel_capacity: usize,
     /// The decoded images in flight through the pipeline at once, MB (default 64): a pair
-    /// is read only when its decoded size fits, or when none is in flight
-    /// ([`crate::pipeline::InFlight`]). With the channels' bound, it bounds the memory
-    /// whatever the image size.
+    /// is read only when its decoded size fits, or when none is in flight (the pipeline's
+    /// in-flight tickets). With the channels' bound, it bounds the memory whatever the
+    /// image size.
     pub in_flight_mb: usize,
 }
 
