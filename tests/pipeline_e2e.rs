@@ -247,6 +247,31 @@ fn a_failing_stage_ends_the_run_with_an_error_naming_it_and_no_partial_summary()
     // Every stage thread was joined (scoped threads): returning at all shows none hangs.
 }
 
+/// The same with one pair in flight at a time: the source waits for each pair's ticket,
+/// so the run ends only if the failed frame's ticket is given back as the sink stage
+/// stops (or the budget is closed).
+#[test]
+fn a_failing_log_writer_ends_the_run_even_when_the_budget_is_held() {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut cfg = AppConfig::default();
+        cfg.pipeline.in_flight_mb = 1;
+        let result = process_recording(
+            &fixture("paper"),
+            cfg.stages(),
+            false,
+            vec![Box::new(FailingSink { at: 5 })],
+            None,
+        );
+        let _ = tx.send(result.err().map(|e| e.to_string()));
+    });
+    // A bounded wait: a hang fails the test instead of stalling the suite.
+    let msg = rx
+        .recv_timeout(std::time::Duration::from_secs(120))
+        .expect("the run ended");
+    assert!(msg.is_some_and(|m| m.contains("disk full")));
+}
+
 /// A log writer with a bug: it panics at a given frame.
 struct PanickingSink {
     at: u64,

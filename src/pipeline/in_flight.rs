@@ -10,7 +10,10 @@
 //! back when the pair's images are let go: at the control stage, or after the log writers
 //! when they keep the images. One pair is always let in, however large, so a run never
 //! stalls; tickets are taken in frame order, so the control stage's re-ordering always
-//! gets the pair it waits for.
+//! gets the pair it waits for. When the control stage or the sink stage ends (at the end
+//! of the run, on a log writer's error, on a bug), a [`Closer`] stops all waiting: the
+//! tickets still out may sit in a channel nobody reads, and the stages upstream must run
+//! on to see their channels close.
 
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 
@@ -30,6 +33,20 @@ struct State {
     peak: usize,
     /// What the next pair is expected to hold: the last pair's decoded size.
     per_pair: usize,
+    /// Nobody waits any more (see [`Closer`]).
+    closed: bool,
+}
+
+/// Closes the budget when dropped: held by a stage whose end may leave tickets where
+/// they are never given back.
+#[derive(Debug)]
+pub struct Closer(Arc<InFlight>);
+
+impl Drop for Closer {
+    fn drop(&mut self) {
+        self.0.lock().closed = true;
+        self.0.freed.notify_all();
+    }
 }
 
 /// One pair's share of the budget, given back when dropped.
@@ -48,6 +65,7 @@ impl InFlight {
                 used: 0,
                 peak: 0,
                 per_pair: first_pair_bytes,
+                closed: false,
             }),
             freed: Condvar::new(),
         })
@@ -61,7 +79,7 @@ impl InFlight {
     /// Waits until a pair of the expected size fits (or nothing is out), and takes it.
     pub fn admit(self: &Arc<Self>) -> Ticket {
         let mut s = self.lock();
-        while s.used > 0 && s.used.saturating_add(s.per_pair) > self.cap_bytes {
+        while !s.closed && s.used > 0 && s.used.saturating_add(s.per_pair) > self.cap_bytes {
             s = self.freed.wait(s).unwrap_or_else(PoisonError::into_inner);
         }
         let bytes = s.per_pair;
@@ -71,6 +89,12 @@ impl InFlight {
             bytes,
             budget: Arc::clone(self),
         }
+    }
+
+    /// A guard that closes the budget when it is dropped: from then on, [`Self::admit`]
+    /// does not wait.
+    pub fn closer(self: &Arc<Self>) -> Closer {
+        Closer(Arc::clone(self))
     }
 
     /// The largest number of bytes out at once over the run.
@@ -140,6 +164,29 @@ mod tests {
         assert_eq!(budget.peak_bytes(), 200);
         drop((b, c));
         assert_eq!(budget.lock().used, 0);
+    }
+
+    #[test]
+    fn once_closed_nobody_waits() {
+        let budget = InFlight::new(100, 100);
+        let held = budget.admit();
+        let waiter = {
+            let budget = Arc::clone(&budget);
+            std::thread::spawn(move || budget.admit())
+        };
+        std::thread::sleep(Duration::from_millis(50));
+        drop(budget.closer());
+        let (tx, rx) = crossbeam_channel::bounded(1);
+        std::thread::spawn(move || {
+            let _ = tx.send(waiter.join().is_ok());
+        });
+        assert_eq!(
+            rx.recv_timeout(Duration::from_secs(10)),
+            Ok(true),
+            "the waiter is let go"
+        );
+        let _later = budget.admit(); // and the next one does not wait either
+        drop(held);
     }
 
     #[test]

@@ -35,7 +35,7 @@ mod source;
 mod stages;
 
 pub use clock::{AsFastAsPossible, Clock, RealTime};
-pub use in_flight::{InFlight, Ticket};
+pub use in_flight::{Closer, InFlight, Ticket};
 pub use report::{RunReport, StageStats};
 pub use side_worker::{Pending, SideWorker};
 pub use sink::{FrameSink, NamedSinkError, SinkError, SinkStage};
@@ -284,8 +284,10 @@ fn run_segmenter(
     times
 }
 
-/// The control thread: re-orders by `seq`, then runs the stateful stage in order.
+/// The control thread: re-orders by `seq`, then runs the stateful stage in order. It
+/// holds `_closer` so that its end, however it comes, lets the source go on.
 fn run_control(
+    _closer: Closer,
     mut stage: ControlStage,
     rx: Receiver<Segmented>,
     tx: Sender<ControlOut>,
@@ -468,8 +470,12 @@ pub fn run_pipeline(
             })
             .collect();
         drop((dec_rx, seg_tx));
-        let control_h = scope.spawn(move || run_control(control, seg_rx, ctl_tx, fb_tx, clock));
-        let sinks = run_sinks(sink_stage, ctl_rx, opts.progress.as_deref());
+        let closer = budget.closer();
+        let control_h = scope.spawn(move || run_control(closer, control, seg_rx, ctl_tx, fb_tx, clock));
+        let sinks = {
+            let _closer = budget.closer(); // a failed log writer ends the run: nobody waits
+            run_sinks(sink_stage, ctl_rx, opts.progress.as_deref())
+        };
 
         let source_result = join("source", source_h)?;
         join("sequencer", sequencer_h)?;
