@@ -344,7 +344,10 @@ enum SinkFailure {
     Panicked(String),
 }
 
+/// The sink stage: holds `_closer` so that its end (a failed log writer ends the run)
+/// lets the source go on.
 fn run_sinks(
+    _closer: Closer,
     mut stage: SinkStage,
     rx: Receiver<ControlOut>,
     progress: Option<&(dyn Fn(u64) + Send + Sync)>,
@@ -472,10 +475,7 @@ pub fn run_pipeline(
         drop((dec_rx, seg_tx));
         let closer = budget.closer();
         let control_h = scope.spawn(move || run_control(closer, control, seg_rx, ctl_tx, fb_tx, clock));
-        let sinks = {
-            let _closer = budget.closer(); // a failed log writer ends the run: nobody waits
-            run_sinks(sink_stage, ctl_rx, opts.progress.as_deref())
-        };
+        let sinks = run_sinks(budget.closer(), sink_stage, ctl_rx, opts.progress.as_deref());
 
         let source_result = join("source", source_h)?;
         join("sequencer", sequencer_h)?;
