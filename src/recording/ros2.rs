@@ -131,6 +131,36 @@ impl ImageView<'_> {
     }
 }
 
+/// The fields of an [`Image`] before its pixels, and the pixels' length: decodes as
+/// [`ImageView`] does up to there ([`decode_prefix`] says where the pixels start). Raw
+/// images are read with it straight from the file into their buffer.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+pub(crate) struct ImagePrefix {
+    pub header: Header,
+    pub height: u32,
+    pub width: u32,
+    pub encoding: String,
+    pub is_bigendian: u8,
+    pub step: u32,
+    /// The length of the byte sequence `data`.
+    pub data_len: u32,
+}
+
+impl ImagePrefix {
+    /// The message as an [`Image`] with `data` as its pixels.
+    pub(crate) fn into_image(self, data: Vec<u8>) -> Image {
+        Image {
+            header: self.header,
+            height: self.height,
+            width: self.width,
+            encoding: self.encoding,
+            is_bigendian: self.is_bigendian,
+            step: self.step,
+            data: Bytes(data),
+        }
+    }
+}
+
 /// `sensor_msgs/msg/Image`.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub(crate) struct Image {
@@ -428,6 +458,11 @@ pub(crate) fn encode_with_trailing_bytes<T: Serialize>(msg: &T, data: &[u8]) -> 
 
 /// Decodes CDR with its encapsulation header (CDR_BE or CDR_LE; byte order from it).
 pub(crate) fn decode<'de, T: Deserialize<'de>>(data: &'de [u8]) -> Result<T, String> {
+    decode_prefix(data).map(|(v, _)| v)
+}
+
+/// [`decode`], and the offset in `data` of the first byte after the value.
+pub(crate) fn decode_prefix<'de, T: Deserialize<'de>>(data: &'de [u8]) -> Result<(T, usize), String> {
     if data.len() < 4 {
         return Err("message shorter than the CDR header".into());
     }
@@ -437,12 +472,49 @@ pub(crate) fn decode<'de, T: Deserialize<'de>>(data: &'de [u8]) -> Result<T, Str
         (0x00, 0x01) => re_cdr::from_bytes::<T, re_cdr::LittleEndian>(body),
         (a, b) => return Err(format!("unsupported CDR encapsulation {a:#04x} {b:#04x}")),
     };
-    decoded.map(|(v, _)| v).map_err(|e| format!("bad CDR: {e}"))
+    decoded
+        .map(|(v, used)| (v, 4 + used))
+        .map_err(|e| format!("bad CDR: {e}"))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The prefix decode finds the pixels where the whole message's decode finds them,
+    /// for frame ids and encodings of every length modulo the CDR alignment, in both byte
+    /// orders; a head longer than what was read is an error, not a guess.
+    #[test]
+    fn an_image_prefix_says_where_the_pixels_start_as_the_whole_message_does() {
+        for id_len in 0..9 {
+            for encoding in ["mono8", "rgb8", "bgr8", "16UC1", "rgba8x"] {
+                let image = Image {
+                    header: Header {
+                        stamp: Time { sec: 5, nanosec: 9 },
+                        frame_id: "f".repeat(id_len),
+                    },
+                    height: 2,
+                    width: 3,
+                    encoding: encoding.into(),
+                    is_bigendian: 0,
+                    step: 9,
+                    data: Bytes((0..18u8).collect()),
+                };
+                let le = encode(&image).unwrap();
+                let mut be = vec![0x00, 0x00, 0x00, 0x00];
+                be.extend(re_cdr::to_vec::<Image, re_cdr::BigEndian>(&image).unwrap());
+                for msg in [le, be] {
+                    let view = decode::<ImageView>(&msg).unwrap();
+                    let at = view.data.0.as_ptr() as usize - msg.as_ptr() as usize;
+                    let (prefix, from) = decode_prefix::<ImagePrefix>(&msg[..at]).unwrap();
+                    assert_eq!(from, at, "frame id of {id_len}, {encoding}");
+                    assert_eq!(prefix.data_len as usize, view.data.0.len());
+                    assert_eq!(prefix.into_image(view.data.0.to_vec()), image);
+                    assert!(decode_prefix::<ImagePrefix>(&msg[..at - 1]).is_err(), "a cut head");
+                }
+            }
+        }
+    }
 
     #[test]
     fn trailing_bytes_encode_as_the_field_would() {

@@ -992,6 +992,71 @@ fn worst_order_mcap(path: &Path, n: u64) {
     w.finish(None).unwrap();
 }
 
+/// Raw images in uncompressed chunks are read straight from the file into their buffers
+/// (no cursor scans the chunks), with the pixels written; a file cut after it was opened
+/// gives the frames past the cut an issue each, read the ordinary way, and no panic.
+#[test]
+fn raw_images_are_read_straight_from_the_file_and_a_file_cut_since_is_said() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("raw.mcap");
+    let mut w = McapWriter::create(&path, &meta()).unwrap();
+    for i in 0..6u8 {
+        w.write_frame_rgb(
+            u64::from(i),
+            0.04 * f64::from(i),
+            robot(u64::from(i)),
+            &tiny_image(i),
+            &tiny_image(20 + i),
+        )
+        .unwrap();
+    }
+    w.finish(None).unwrap();
+    let pixels = |img: Result<EncodedImage, FrameIssue>| match img {
+        Ok(EncodedImage::Rgb8 { pixels, .. }) => Ok(pixels),
+        Ok(other) => panic!("not raw: {other:?}"),
+        Err(e) => Err(e.0),
+    };
+    let frames_of = |path: &Path| {
+        let Inner::Mcap(frames) = open_recording(path).unwrap().inner else {
+            panic!("not mcap")
+        };
+        frames
+    };
+    let mut frames = frames_of(&path);
+    let mut n = 0u8;
+    while let Some(ev) = frames.next() {
+        if let RecordingEvent::Frame(p) = ev {
+            assert_eq!(pixels(p.left), Ok(tiny_image(n).into_raw()), "frame {n}");
+            assert_eq!(pixels(p.right), Ok(tiny_image(20 + n).into_raw()), "frame {n}");
+            n += 1;
+        }
+    }
+    assert_eq!(n, 6);
+    assert_eq!(frames.held().1, (0, 0), "no cursor was needed");
+
+    let mut frames = frames_of(&path);
+    let len = fs::metadata(&path).unwrap().len();
+    fs::OpenOptions::new()
+        .write(true)
+        .open(&path)
+        .unwrap()
+        .set_len(len / 2)
+        .unwrap();
+    let (mut good, mut said) = (0, 0);
+    while let Some(ev) = frames.next() {
+        if let RecordingEvent::Frame(p) = ev {
+            match pixels(p.left) {
+                Ok(_) => good += 1,
+                Err(e) => {
+                    assert!(e.contains("could not be read"), "{e}");
+                    said += 1;
+                }
+            }
+        }
+    }
+    assert!(good >= 1 && said >= 1 && good + said == 6, "{good} read, {said} said");
+}
+
 #[test]
 fn mcap_reading_holds_no_image_ahead_and_never_rereads_whatever_the_order() {
     let tmp = tempfile::tempdir().unwrap();

@@ -117,6 +117,9 @@ pub(crate) struct Chunk {
     records: Range<usize>,
     /// Offset in `data` of the next record.
     at: usize,
+    /// The file offset of `data[0]`, when the records are the file's bytes (not
+    /// compressed).
+    file_at: Option<u64>,
 }
 
 impl Chunk {
@@ -124,7 +127,8 @@ impl Chunk {
     /// [`MAX_RECORD_BYTES`], the output exactly that size, its CRC (when set) matching.
     /// A compressed chunk hands its body back (`Err` and `Ok` alike) for the next read
     /// to reuse; an uncompressed one keeps it, and gives it back from [`Chunk::into_buffer`].
-    pub(crate) fn open(body: Vec<u8>) -> (Result<Self, String>, Option<Vec<u8>>) {
+    /// `body_at` is the body's offset in the file.
+    pub(crate) fn open(body: Vec<u8>, body_at: u64) -> (Result<Self, String>, Option<Vec<u8>>) {
         match Self::layout(&body) {
             Err(e) => (Err(e), Some(body)),
             Ok((compression, records, size, crc)) => {
@@ -134,6 +138,7 @@ impl Chunk {
                             at: records.start,
                             data: body,
                             records,
+                            file_at: Some(body_at),
                         }),
                         None,
                     ),
@@ -144,6 +149,7 @@ impl Chunk {
                                 records: 0..data.len(),
                                 data,
                                 at: 0,
+                                file_at: None,
                             }),
                             Some(body),
                         )
@@ -225,6 +231,14 @@ impl Chunk {
     pub(crate) fn bytes(&self, range: Range<usize>) -> &[u8] {
         &self.data[range]
     }
+
+    /// Where `bytes` (a part of this chunk's records) are in the file, when the chunk is
+    /// not compressed.
+    pub(crate) fn file_offset(&self, bytes: &[u8]) -> Option<u64> {
+        let from = (bytes.as_ptr() as usize).checked_sub(self.data.as_ptr() as usize)?;
+        let offset = self.file_at? + u64::try_from(from).ok()?;
+        (from + bytes.len() <= self.data.len()).then_some(offset)
+    }
 }
 
 /// Decompresses a chunk's records (zstd or lz4) to at most `size` bytes.
@@ -272,6 +286,6 @@ pub(crate) fn read_chunk(
                 Some(buf),
             )
         }
-        Ok(_) => Chunk::open(buf),
+        Ok(_) => Chunk::open(buf, record_at + RECORD_HEAD as u64),
     }
 }

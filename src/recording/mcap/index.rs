@@ -239,6 +239,7 @@ impl<'a> IndexPass<'a> {
                     topic,
                     compressed,
                     bad,
+                    data_len: u32::try_from(data.len()).unwrap_or(0),
                 });
             }
             TopicKind::Pose(pose) => self.pose(k, pose, data, log_ns),

@@ -14,6 +14,8 @@ pub(super) struct ImgRec {
     pub(super) topic: std::sync::Arc<str>,
     pub(super) compressed: bool,
     pub(super) bad: Option<String>,
+    /// The length of its message's data (0 when over `u32`).
+    pub(super) data_len: u32,
 }
 
 /// A left–right pairing decided at open.

@@ -106,20 +106,27 @@ impl McapFrames {
             };
             let compressed = rec.compressed;
             let pool = &self.pool;
-            let read = self.fetcher.fetch(rec.loc, |data| {
-                if compressed {
-                    ros2::decode::<CompressedImage>(data).map(|m| ImgContent::Compressed {
-                        format: m.format,
-                        data: m.data.0,
-                    })
-                } else {
-                    ros2::decode::<ImageView>(data).map(|m| {
-                        let buf = pool.take(m.data.0.len());
-                        ImgContent::Raw(m.into_image(buf))
-                    })
-                }
-                .unwrap_or_else(ImgContent::Bad)
-            });
+            let direct = match (compressed, rec.loc.data_at, rec.data_len) {
+                (false, Some(at), len @ 1..) => self.fetcher.read_image_at(rec.loc.file, at.get(), len, pool).ok(),
+                _ => None,
+            };
+            let read = match direct {
+                Some(image) => Ok(ImgContent::Raw(image)),
+                None => self.fetcher.fetch(rec.loc, |data| {
+                    if compressed {
+                        ros2::decode::<CompressedImage>(data).map(|m| ImgContent::Compressed {
+                            format: m.format,
+                            data: m.data.0,
+                        })
+                    } else {
+                        ros2::decode::<ImageView>(data).map(|m| {
+                            let buf = pool.take(m.data.0.len());
+                            ImgContent::Raw(m.into_image(buf))
+                        })
+                    }
+                    .unwrap_or_else(ImgContent::Bad)
+                }),
+            };
             self.frames[i].sides[side] = match read {
                 Ok(content) => Slot::Ready(Box::new(ImgMsg {
                     stamp_ns: rec.stamp_ns,

@@ -36,6 +36,9 @@ pub(crate) struct Loc {
     /// Index of this record among all message records, when it is one (else the index the
     /// next message will have).
     pub(crate) message: usize,
+    /// Where a message's data is in the file, when it is in an uncompressed chunk: what
+    /// lets a raw image be read straight into its buffer ([`MessageFetcher::read_image_at`]).
+    pub(crate) data_at: Option<std::num::NonZeroU64>,
 }
 
 /// Where the scanner is among the records, and how many it has seen.
@@ -71,6 +74,7 @@ impl Tally {
             record_offset: self.record_start,
             first_message: self.first_message,
             message: self.messages,
+            data_at: None,
         };
         if opcode == op::MESSAGE {
             self.messages += 1;
@@ -307,8 +311,15 @@ impl Scanner {
                             Err(e) => return Some(Err(e)),
                         };
                         if needed(opcode) {
-                            let data = self.chunk.as_ref().map_or(&[][..], |c| c.bytes(range));
-                            return Some(checked_parse(opcode, data).map(|r| f(r, loc)));
+                            let Some(chunk) = self.chunk.as_ref() else { continue };
+                            return Some(checked_parse(opcode, chunk.bytes(range)).map(|r| {
+                                let data_at = match &r {
+                                    Record::Message { data, .. } => chunk.file_offset(data),
+                                    _ => None,
+                                };
+                                let data_at = data_at.and_then(std::num::NonZeroU64::new);
+                                f(r, Loc { data_at, ..loc })
+                            }));
                         }
                     }
                 }
@@ -354,7 +365,13 @@ pub(crate) struct MessageFetcher {
     tick: u64,
     /// Cursors opened so far (each one a seek).
     opened: usize,
+    /// The file raw images were last read from directly, open.
+    direct: Option<(u32, File)>,
 }
+
+/// Bytes read for the head of a raw image message (its fields before the pixels): more
+/// than any ordinary frame id and encoding take. A longer head is read the ordinary way.
+const IMAGE_HEAD_BYTES: usize = 512;
 
 impl MessageFetcher {
     /// A fetcher over the recording's files (each with its length when opened), in order.
@@ -364,6 +381,7 @@ impl MessageFetcher {
             cursors: Vec::new(),
             tick: 0,
             opened: 0,
+            direct: None,
         }
     }
 
@@ -406,6 +424,53 @@ impl MessageFetcher {
     #[cfg(test)]
     pub(crate) fn cursors(&self) -> (usize, usize) {
         (self.cursors.len(), self.opened)
+    }
+
+    /// Reads the raw image whose message data the index pass saw at byte `at` of file
+    /// `file` (`len` bytes, in an uncompressed chunk) straight into a buffer of `pool`: its
+    /// head is read and decoded as the index pass decoded it, then its pixels with one read,
+    /// with no chunk buffer between. The chunk's CRC was checked by the index pass and is
+    /// not checked again. Any surprise is an `Err`, and the caller reads the message the
+    /// ordinary way ([`Self::fetch`]), which says what is wrong.
+    pub(crate) fn read_image_at(
+        &mut self,
+        file: u32,
+        at: u64,
+        len: u32,
+        pool: &crate::recording::BufferPool,
+    ) -> Result<crate::recording::ros2::Image, String> {
+        let (path, file_len) = self
+            .files
+            .get(file as usize)
+            .ok_or_else(|| format!("no file number {file} in the recording"))?;
+        if at.saturating_add(u64::from(len)) > *file_len {
+            return Err("past the end of the file as opened".into());
+        }
+        if !matches!(&self.direct, Some((open, _)) if *open == file) {
+            let f = File::open(path).map_err(|e| format!("cannot open {} again: {e}", path.display()))?;
+            self.direct = Some((file, f));
+        }
+        let Some((_, f)) = self.direct.as_mut() else {
+            return Err("no file open".into());
+        };
+        let mut head = [0u8; IMAGE_HEAD_BYTES];
+        let head = &mut head[..(len as usize).min(IMAGE_HEAD_BYTES)];
+        f.seek(SeekFrom::Start(at)).map_err(|e| e.to_string())?;
+        f.read_exact(head).map_err(|e| e.to_string())?;
+        let (prefix, pixels_from) = crate::recording::ros2::decode_prefix::<crate::recording::ros2::ImagePrefix>(head)?;
+        let pixels = prefix.data_len as usize;
+        if pixels_from + pixels > len as usize {
+            return Err("its pixels run past the message".into());
+        }
+        let mut buf = pool.take(pixels);
+        buf.clear();
+        f.seek(SeekFrom::Start(at + pixels_from as u64))
+            .map_err(|e| e.to_string())?;
+        let got = f.take(pixels as u64).read_to_end(&mut buf).map_err(|e| e.to_string())?;
+        if got != pixels {
+            return Err("the file is shorter than it was".into());
+        }
+        Ok(prefix.into_image(buf))
     }
 
     /// Hands the data of message `at` to `f`.
