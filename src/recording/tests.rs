@@ -1024,7 +1024,7 @@ fn raw_images_are_read_straight_from_the_file_and_a_file_cut_since_is_said() {
     };
     let mut frames = frames_of(&path);
     let mut n = 0u8;
-    while let Some(ev) = frames.next() {
+    for ev in frames.by_ref() {
         if let RecordingEvent::Frame(p) = ev {
             assert_eq!(pixels(p.left), Ok(tiny_image(n).into_raw()), "frame {n}");
             assert_eq!(pixels(p.right), Ok(tiny_image(20 + n).into_raw()), "frame {n}");
@@ -1034,7 +1034,7 @@ fn raw_images_are_read_straight_from_the_file_and_a_file_cut_since_is_said() {
     assert_eq!(n, 6);
     assert_eq!(frames.held().1, (0, 0), "no cursor was needed");
 
-    let mut frames = frames_of(&path);
+    let frames = frames_of(&path);
     let len = fs::metadata(&path).unwrap().len();
     fs::OpenOptions::new()
         .write(true)
@@ -1043,7 +1043,7 @@ fn raw_images_are_read_straight_from_the_file_and_a_file_cut_since_is_said() {
         .set_len(len / 2)
         .unwrap();
     let (mut good, mut said) = (0, 0);
-    while let Some(ev) = frames.next() {
+    for ev in frames {
         if let RecordingEvent::Frame(p) = ev {
             match pixels(p.left) {
                 Ok(_) => good += 1,
