@@ -19,7 +19,7 @@
 //!
 //! Memory: the channels bound the pairs in flight by count, and the source reads a pair
 //! only when its decoded images fit in the in-flight budget (`[pipeline] in_flight_mb`,
-//! [`InFlight`]) with those of the pairs already in flight.
+//! `in_flight.rs`) with those of the pairs already in flight.
 //!
 //! A bad frame is skipped with a reason and the run goes on; a stage that fails ends the
 //! run: every other stage sees its channel close and stops, all threads are joined, and
@@ -35,7 +35,7 @@ mod source;
 mod stages;
 
 pub use clock::{AsFastAsPossible, Clock, RealTime};
-pub use in_flight::{Closer, InFlight, Ticket};
+use in_flight::{Closer, InFlight, Ticket};
 pub use report::{RunReport, StageStats};
 pub use side_worker::{Pending, SideWorker};
 pub use sink::{FrameSink, NamedSinkError, SinkError, SinkStage};

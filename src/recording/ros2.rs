@@ -99,9 +99,8 @@ pub(crate) struct CompressedHead<'a> {
 }
 
 /// [`Image`] with its pixels still in the message (borrowed, not copied): decodes (and
-/// fails) exactly as `Image` does. The index pass reads its header and size;
-/// [`ImageView::into_image`] copies the pixels into a buffer of the caller's (a reused
-/// one: see `recording::pool`).
+/// fails) exactly as `Image` does. The index pass reads its header and size; the fetch
+/// reads the image with [`ImagePrefix`].
 #[derive(Debug, Clone, PartialEq, Default, Deserialize)]
 pub(crate) struct ImageView<'a> {
     pub header: Header,
@@ -114,26 +113,10 @@ pub(crate) struct ImageView<'a> {
     pub data: BorrowedBytes<'a>,
 }
 
-impl ImageView<'_> {
-    /// The message as an [`Image`], its pixels copied into `buf` (emptied first).
-    pub(crate) fn into_image(self, mut buf: Vec<u8>) -> Image {
-        buf.clear();
-        buf.extend_from_slice(self.data.0);
-        Image {
-            header: self.header,
-            height: self.height,
-            width: self.width,
-            encoding: self.encoding,
-            is_bigendian: self.is_bigendian,
-            step: self.step,
-            data: Bytes(buf),
-        }
-    }
-}
-
 /// The fields of an [`Image`] before its pixels, and the pixels' length: decodes as
-/// [`ImageView`] does up to there ([`decode_prefix`] says where the pixels start). Raw
-/// images are read with it straight from the file into their buffer.
+/// [`ImageView`] does up to there. A raw image is read with it into a buffer of the
+/// caller's (a reused one: see `recording::pool`), from the message or straight from the
+/// file.
 #[derive(Debug, Clone, PartialEq, Default, Deserialize)]
 pub(crate) struct ImagePrefix {
     pub header: Header,
@@ -147,6 +130,14 @@ pub(crate) struct ImagePrefix {
 }
 
 impl ImagePrefix {
+    /// The head of the raw image message `data` (or of its first bytes), and where its
+    /// pixels are in the message (not checked against `data`'s length).
+    pub(crate) fn decode(data: &[u8]) -> Result<(Self, std::ops::Range<usize>), String> {
+        let (head, from) = decode_prefix::<Self>(data)?;
+        let to = from + head.data_len as usize;
+        Ok((head, from..to))
+    }
+
     /// The message as an [`Image`] with `data` as its pixels.
     pub(crate) fn into_image(self, data: Vec<u8>) -> Image {
         Image {
@@ -506,11 +497,11 @@ mod tests {
                 for msg in [le, be] {
                     let view = decode::<ImageView>(&msg).unwrap();
                     let at = view.data.0.as_ptr() as usize - msg.as_ptr() as usize;
-                    let (prefix, from) = decode_prefix::<ImagePrefix>(&msg[..at]).unwrap();
-                    assert_eq!(from, at, "frame id of {id_len}, {encoding}");
+                    let (prefix, pixels) = ImagePrefix::decode(&msg[..at]).unwrap();
+                    assert_eq!(pixels, at..msg.len(), "frame id of {id_len}, {encoding}");
                     assert_eq!(prefix.data_len as usize, view.data.0.len());
                     assert_eq!(prefix.into_image(view.data.0.to_vec()), image);
-                    assert!(decode_prefix::<ImagePrefix>(&msg[..at - 1]).is_err(), "a cut head");
+                    assert!(ImagePrefix::decode(&msg[..at - 1]).is_err(), "a cut head");
                 }
             }
         }

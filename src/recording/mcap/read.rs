@@ -16,7 +16,7 @@ use super::prefetch::Prefetch;
 use super::scan::{MessageFetcher, Scanner};
 use super::select;
 use crate::recording::options::RecordingOptions;
-use crate::recording::ros2::{self, CompressedImage, Image, ImageView};
+use crate::recording::ros2::{self, CompressedImage, Image, ImagePrefix};
 use crate::recording::{
     BufferPool, CompressedFormat, EncodedImage, FrameIssue, RawPair, RecordingError, RecordingEvent, RecordingMeta,
     Truth,
@@ -119,9 +119,11 @@ impl McapFrames {
                             data: m.data.0,
                         })
                     } else {
-                        ros2::decode::<ImageView>(data).map(|m| {
-                            let buf = pool.take(m.data.0.len());
-                            ImgContent::Raw(m.into_image(buf))
+                        ImagePrefix::decode(data).and_then(|(head, pixels)| {
+                            let pixels = data.get(pixels).ok_or("its pixels run past the message")?;
+                            let mut buf = pool.take(pixels.len());
+                            buf.extend_from_slice(pixels);
+                            Ok(ImgContent::Raw(head.into_image(buf)))
                         })
                     }
                     .unwrap_or_else(ImgContent::Bad)

@@ -457,17 +457,18 @@ impl MessageFetcher {
         let head = &mut head[..(len as usize).min(IMAGE_HEAD_BYTES)];
         f.seek(SeekFrom::Start(at)).map_err(|e| e.to_string())?;
         f.read_exact(head).map_err(|e| e.to_string())?;
-        let (prefix, pixels_from) = crate::recording::ros2::decode_prefix::<crate::recording::ros2::ImagePrefix>(head)?;
-        let pixels = prefix.data_len as usize;
-        if pixels_from + pixels > len as usize {
+        let (prefix, pixels) = crate::recording::ros2::ImagePrefix::decode(head)?;
+        if pixels.end > len as usize {
             return Err("its pixels run past the message".into());
         }
-        let mut buf = pool.take(pixels);
-        buf.clear();
-        f.seek(SeekFrom::Start(at + pixels_from as u64))
+        let mut buf = pool.take(pixels.len());
+        f.seek(SeekFrom::Start(at + pixels.start as u64))
             .map_err(|e| e.to_string())?;
-        let got = f.take(pixels as u64).read_to_end(&mut buf).map_err(|e| e.to_string())?;
-        if got != pixels {
+        let got = f
+            .take(pixels.len() as u64)
+            .read_to_end(&mut buf)
+            .map_err(|e| e.to_string())?;
+        if got != pixels.len() {
             return Err("the file is shorter than it was".into());
         }
         Ok(prefix.into_image(buf))
