@@ -3,85 +3,21 @@
 //! bounded (a hang guard, not a timing assertion) and every child is killed in `Drop`.
 #![cfg(feature = "live")]
 
-use std::net::TcpListener;
 use std::path::Path;
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Command, ExitStatus};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-const BIN: &str = env!("CARGO_BIN_EXE_stereoservo");
-/// The paper scenario's hand-eye rotation (eq. 39), as the plant's scenes have it.
-const RIG_FROM_ROBOT: &str = "0,-1,0,0,0,-1,1,0,0";
-/// No test process may outlive this (a hang guard only).
-const HANG_GUARD: Duration = Duration::from_secs(120);
+#[path = "support/live.rs"]
+mod support;
+use support::{BIN, Guard, HANG_GUARD, RIG_FROM_ROBOT, free_port, publish_lockstep};
 
 /// The tests run one at a time (each starts real-time processes; the machine has 2 cores).
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|p| p.into_inner())
-}
-
-/// A child process killed when dropped (also when a test fails).
-struct Guard {
-    child: Option<Child>,
-    name: &'static str,
-}
-
-impl Guard {
-    fn spawn(name: &'static str, args: &[String]) -> Guard {
-        let child = Command::new(BIN)
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
-        Guard {
-            child: Some(child),
-            name,
-        }
-    }
-
-    /// Waits at most `bound` for the exit; the exit status and the output.
-    fn wait(&mut self, bound: Duration) -> (ExitStatus, String) {
-        let start = Instant::now();
-        let child = self.child.as_mut().expect("running");
-        loop {
-            if let Some(status) = child.try_wait().expect("try_wait") {
-                let out = self.child.take().expect("child").wait_with_output().expect("output");
-                let text = format!(
-                    "{} stdout:\n{}\n{} stderr:\n{}",
-                    self.name,
-                    String::from_utf8_lossy(&out.stdout),
-                    self.name,
-                    String::from_utf8_lossy(&out.stderr)
-                );
-                return (status, text);
-            }
-            assert!(start.elapsed() < bound, "{} did not end within {bound:?}", self.name);
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    fn kill(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        self.kill();
-    }
-}
-
-/// A free TCP port on 127.0.0.1 (bound, read, released).
-fn free_port() -> u16 {
-    let l = TcpListener::bind("127.0.0.1:0").expect("bind 127.0.0.1:0");
-    l.local_addr().expect("addr").port()
 }
 
 fn s(v: &[&str]) -> Vec<String> {
@@ -323,7 +259,7 @@ fn sigterm_ends_the_run_with_a_final_hold_exit_3_and_a_summary() {
             .unwrap()
     };
     std::thread::sleep(Duration::from_secs(2));
-    let pid = run.child.as_ref().expect("running").id().to_string();
+    let pid = run.pid().to_string();
     let killed = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
     assert!(killed.success());
     let (status, log) = run.wait(HANG_GUARD);
@@ -361,10 +297,6 @@ fn bad_live_arguments_exit_2_with_one_line() {
 #[test]
 fn a_peer_publishing_fixtures_paper_gets_the_commands_of_process() {
     let _serial = serial();
-    use stereoservo::live::messages as m;
-    use stereoservo::recording::{EncodedImage, RecordingEvent};
-    use zenoh::Wait;
-
     let dir = tempfile::tempdir().unwrap();
     let paper = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/paper");
     let expected = stereoservo::process_recording(
@@ -391,102 +323,18 @@ fn a_peer_publishing_fixtures_paper_gets_the_commands_of_process() {
     args.extend(["--summary".to_string(), summary.display().to_string()]);
     let mut run = Guard::spawn("run", &args);
 
-    let session = stereoservo::live::ZenohOptions {
-        connect: vec![format!("tcp/127.0.0.1:{port}")],
-        ..Default::default()
-    }
-    .open()
-    .unwrap();
-    let (tx, rx) = std::sync::mpsc::channel::<(&'static str, Vec<u8>)>();
-    let mut subs = Vec::new();
-    for key in [m::INCREMENT_KEY, m::TARGET_KEY, m::STATUS_KEY] {
-        let tx = tx.clone();
-        let sub = session
-            .declare_subscriber(key)
-            .callback(move |sample| {
-                let _ = tx.send((key, sample.payload().to_bytes().to_vec()));
-            })
-            .wait()
-            .unwrap();
-        subs.push(sub);
-    }
-    let publisher = |key: &'static str| session.declare_publisher(key).wait().unwrap();
-    let (pose_pub, left_pub, right_pub) = (publisher(m::ROBOT_KEY), publisher(m::LEFT_KEY), publisher(m::RIGHT_KEY));
-    let start = Instant::now();
-    for p in [&pose_pub, &left_pub, &right_pub] {
-        while !p.matching_status().wait().unwrap().matching() {
-            assert!(start.elapsed() < Duration::from_secs(30), "run never subscribed");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-    let base_ns = m::wall_clock_ns();
-    let bytes = |img: EncodedImage| match img {
-        EncodedImage::Compressed { bytes, .. } => bytes,
-        EncodedImage::Rgb8 { .. } => panic!("fixtures/paper holds PNG files"),
-    };
-    let mut increments = std::collections::BTreeMap::new();
-    let mut arrived = false;
-    for ev in stereoservo::open_recording(&paper).unwrap() {
-        let RecordingEvent::Frame(raw) = ev else { continue };
-        let stamp_ns = base_ns + (raw.t_s * 1e9).round() as i64;
-        let reading = m::RobotReading {
-            stamp_ns,
-            position_robot_mm: raw.robot_mm.unwrap(),
-        };
-        pose_pub
-            .put(m::encode_robot(m::RobotMsgType::Pose, &reading).unwrap())
-            .wait()
-            .unwrap();
-        let left = m::encode_compressed_image(stamp_ns, "left", "png", &bytes(raw.left.unwrap())).unwrap();
-        let right = m::encode_compressed_image(stamp_ns, "right", "png", &bytes(raw.right.unwrap())).unwrap();
-        left_pub.put(left).wait().unwrap();
-        right_pub.put(right).wait().unwrap();
-        // This frame's three messages, in order (a watchdog hold may come between frames).
-        let mut seen = Vec::new();
-        loop {
-            let (key, data) = rx
-                .recv_timeout(Duration::from_secs(20))
-                .expect("a decision for the frame");
-            let stamp = match key {
-                m::INCREMENT_KEY => m::decode_increment(&data).unwrap().0,
-                m::TARGET_KEY => m::decode_target(&data).unwrap().0,
-                _ => m::decode_status(&data).unwrap().stamp_ns,
-            };
-            if stamp != stamp_ns {
-                continue;
-            }
-            if key == m::INCREMENT_KEY {
-                increments.insert(raw.frame, m::decode_increment(&data).unwrap().1);
-            }
-            seen.push(key);
-            if key == m::STATUS_KEY {
-                let status = m::decode_status(&data).unwrap();
-                assert_eq!(status.frame, Some(raw.frame));
-                arrived = status.arrived;
-                break;
-            }
-        }
-        assert_eq!(
-            seen,
-            [m::INCREMENT_KEY, m::TARGET_KEY, m::STATUS_KEY],
-            "frame {}",
-            raw.frame
-        );
-        if arrived {
-            break; // run ends here, as process's controller arrives here
-        }
-    }
+    let peer = publish_lockstep(port, &paper);
     let (status, log) = run.wait(HANG_GUARD);
     // Exit 0 on arrival; else the source is lost after the last frame.
-    assert_eq!(status.code(), Some(if arrived { 0 } else { 3 }), "{log}");
+    assert_eq!(status.code(), Some(if peer.arrived { 0 } else { 3 }), "{log}");
     let live: stereoservo::summary::Summary = serde_json::from_value(read_json(&summary)).unwrap();
-    let n = if arrived {
-        live.frames.len()
-    } else {
-        expected.frames.len()
-    };
-    assert_eq!(live.frames.len(), n, "{log}");
-    assert!(n > 0 && n <= expected.frames.len());
+    // One summary frame per frame published, no more, no fewer: up to the arrival, else
+    // every frame of the recording.
+    assert!(peer.published > 0);
+    if !peer.arrived {
+        assert_eq!(peer.published, expected.frames.len(), "{log}");
+    }
+    assert_eq!(live.frames.len(), peer.published, "{log}");
     // Positions travel in metres: mm → m → mm rounds in the last bits only.
     let tol_mm = 1e-9;
     for (a, b) in live.frames.iter().zip(&expected.frames) {
@@ -498,7 +346,7 @@ fn a_peer_publishing_fixtures_paper_gets_the_commands_of_process() {
                     "frame {}: {x:?} vs {y:?}",
                     b.frame
                 );
-                let u = increments[&b.frame];
+                let u = peer.increments[&b.frame];
                 // The published increment (metres on the wire) is the command.
                 assert!(
                     (0..3).all(|k| (u[k] - y[k]).abs() <= 1e-6),
