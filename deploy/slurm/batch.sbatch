@@ -24,15 +24,17 @@ BASELINE=${3:-}
 
 if [ -z "${SLURM_ARRAY_TASK_ID:-}" ]; then
     # On the login node: submit the array, then the report depending on it.
+    # (--parsable prints "id" or "id;cluster".)
     array_id=$(sbatch --parsable "$0" "$MANIFEST" "$OUT" "$BASELINE")
+    array_id=${array_id%%;*}
     report_args=("$OUT" --json "$OUT/report.json" --markdown "$OUT/report.md")
     if [ -n "$BASELINE" ]; then
         report_args+=(--baseline "$BASELINE")
     fi
-    sbatch --parsable --dependency="afterany:${array_id}" --job-name=stereoservo-report \
+    report_id=$(sbatch --parsable --dependency="afterany:${array_id}" --job-name=stereoservo-report \
         --cpus-per-task=1 --time=00:30:00 --output=stereoservo-report-%j.out \
-        --wrap="stereoservo report $(printf '%q ' "${report_args[@]}")"
-    echo "submitted array ${array_id} and its report"
+        --wrap="stereoservo report $(printf '%q ' "${report_args[@]}")")
+    echo "submitted array ${array_id} and report ${report_id%%;*}"
     exit 0
 fi
 
