@@ -46,8 +46,10 @@ if ! [ -x "$sbin/slurmctld" ] || ! [ -x "$sbin/slurmd" ] || ! [ -x "$sbin/munged
     || ! command -v sbatch >/dev/null; then
     say "installing slurm-wlm and munge (apt-get)"
     export DEBIAN_FRONTEND=noninteractive
-    if ! apt-get install -y -qq --no-install-recommends slurm-wlm munge >/dev/null; then
-        apt-get update -qq && apt-get install -y -qq --no-install-recommends slurm-wlm munge >/dev/null
+    install=(apt-get install -y -q --no-install-recommends slurm-wlm munge)
+    if ! apt_out="$("${install[@]}" 2>&1)"; then # the package lists may be missing or stale
+        apt_out="$(apt-get update -q 2>&1 && "${install[@]}" 2>&1)" \
+            || { echo "$apt_out" >&2; die 2 "apt-get could not install slurm-wlm and munge"; }
     fi
 fi
 slurm_version="$("$sbin/slurmctld" -V)"
@@ -65,13 +67,8 @@ stop_pid() { # PID NAME: TERM, up to 10 s to go, then KILL
     wait "$pid" 2>/dev/null || true
 }
 leftovers() { # the pids with their cwd or an open file in $work, this shell's aside
-    local p l
-    for p in /proc/[0-9]*; do
-        [ "${p#/proc/}" = $$ ] || [ "${p#/proc/}" = "$BASHPID" ] && continue
-        for l in "$p/cwd" "$p"/fd/*; do
-            case "$(readlink "$l" 2>/dev/null)" in "$work" | "$work"/*) echo "${p#/proc/}"; break;; esac
-        done
-    done
+    find /proc/[0-9]*/cwd /proc/[0-9]*/fd/ -maxdepth 1 \( -lname "$work" -o -lname "$work/*" \) \
+        2>/dev/null | cut -d/ -f3 | sort -un | grep -vxE "$$|$BASHPID" || true
 }
 cleanup() {
     local rc=$? f
