@@ -3,10 +3,10 @@
 # (Debian's slurm-wlm and munge, installed with apt-get when missing; munged, slurmctld and
 # slurmd with their configuration, state, spool and logs in a temporary folder, ports
 # bound on 127.0.0.1 only), then deploy/slurm/batch.sbatch submitted as the README says,
-#   bash deploy/slurm/batch.sbatch MANIFEST OUT BASELINE
-# on a manifest of 7 recordings (the bundled fixtures paper, distortion, bad-input,
-# ros2-bag, ros2-bag-tf and two recordings rendered by `simulate --render --record`, one a
-# folder, one an .mcap): the array of 4 shards, then the report job after it. Waits (at
+#   bash deploy/slurm/batch.sbatch regression.csv results baseline
+# from a folder with a manifest of 7 recordings (the bundled fixtures paper, distortion,
+# bad-input, ros2-bag, ros2-bag-tf and two recordings rendered by `simulate --render
+# --record`, a folder and an .mcap): the array of 4 shards, then the report job. Waits (at
 # most SLURM_CHECK_TIMEOUT s, 900 unless set) for the report and checks it: 7 recordings,
 # 0 failed, 0 regressed against a baseline of 2 of them run here with `batch`, and the
 # report job ended with exit code 0. Prints how long each part took. Everything it started
@@ -97,7 +97,7 @@ cleanup() {
         kill -KILL $left 2>/dev/null || true
     fi
     if [ "$rc" != 0 ] && [ -d "$work" ]; then
-        for f in "$work"/submit/*.out "$work"/log/*.log; do
+        for f in "$work"/site/*.out "$work"/log/*.log; do
             [ -f "$f" ] && { echo "--- ${f#"$work"/} (last lines)"; tail -n 15 "$f"; }
         done >&2
     fi
@@ -119,7 +119,7 @@ for x in s: x.bind(("127.0.0.1", 0))
 print(*(x.getsockname()[1] for x in s))')
 
 # munged: a fresh key, its socket in the folder (the key's folder only root can read).
-mkdir -p "$work/munge-key" "$work/munge" "$work/state" "$work/spool" "$work/log" "$work/submit"
+mkdir -p "$work/munge-key" "$work/munge" "$work/state" "$work/spool" "$work/log"
 chmod 700 "$work/munge-key" "$work/state" "$work/spool"
 head -c 1024 /dev/urandom > "$work/munge-key/munge.key"
 chmod 400 "$work/munge-key/munge.key"
@@ -196,35 +196,36 @@ else
 fi
 t_node=$SECONDS
 
-# The manifest: 5 bundled fixtures, 2 rendered recordings (a folder and an .mcap). The
-# rendered ones replayed with the goal they were rendered with (fixtures/pre-grasp.toml),
-# bad-input with the defaults (an empty config cell); the ROS 2 bags have no project
-# metadata: their rig and robot frames come from the manifest's config column.
-rec="$work/recordings"; mkdir -p "$rec"
-"$bin" simulate --render --scenario paper --seed 1 --record "$rec/rendered-paper" >/dev/null
-"$bin" simulate --render --scenario second-rig --seed 2 --record "$rec/rendered-second-rig.mcap" >/dev/null
-printf '[recording]\nrig_from_robot = [0,-1,0, 0,0,-1, 1,0,0]\n' > "$rec/ros2-bag.toml"
-printf '[recording]\ntf_parent = "base_link"\ntf_child = "tool0"\n' > "$rec/ros2-bag-tf.toml"
-manifest="$work/regression.csv"
-cat > "$manifest" <<EOF
+# The manifest: 5 bundled fixtures, 2 rendered recordings (a folder and an .mcap), in a
+# folder as a user has it on a login node (deploy/ and fixtures/ linked from the checkout).
+# The rendered ones are replayed with the goal they were rendered with
+# (fixtures/pre-grasp.toml), bad-input with the defaults (an empty config cell); the ROS 2
+# bags have no project metadata: their rig and robot frames come from the config column.
+site="$work/site"; mkdir -p "$site/recordings"
+ln -s "$repo/deploy" "$site/deploy"; ln -s "$repo/fixtures" "$site/fixtures"
+"$bin" simulate --render --scenario paper --seed 1 --record "$site/recordings/rendered-paper" >/dev/null
+"$bin" simulate --render --scenario second-rig --seed 2 --record "$site/recordings/rendered-second-rig.mcap" >/dev/null
+printf '[recording]\nrig_from_robot = [0,-1,0, 0,0,-1, 1,0,0]\n' > "$site/recordings/ros2-bag.toml"
+printf '[recording]\ntf_parent = "base_link"\ntf_child = "tool0"\n' > "$site/recordings/ros2-bag-tf.toml"
+cat > "$site/regression.csv" <<'EOF'
 name,recording,config
-paper,$repo/fixtures/paper,$repo/fixtures/pre-grasp.toml
-distortion,$repo/fixtures/distortion,$repo/fixtures/pre-grasp.toml
-bad-input,$repo/fixtures/bad-input,
-ros2-bag,$repo/fixtures/ros2-bag,recordings/ros2-bag.toml
-ros2-bag-tf,$repo/fixtures/ros2-bag-tf,recordings/ros2-bag-tf.toml
-rendered-paper,recordings/rendered-paper,$repo/fixtures/pre-grasp.toml
-rendered-second-rig,recordings/rendered-second-rig.mcap,$repo/fixtures/pre-grasp.toml
+paper,fixtures/paper,fixtures/pre-grasp.toml
+distortion,fixtures/distortion,fixtures/pre-grasp.toml
+bad-input,fixtures/bad-input,
+ros2-bag,fixtures/ros2-bag,recordings/ros2-bag.toml
+ros2-bag-tf,fixtures/ros2-bag-tf,recordings/ros2-bag-tf.toml
+rendered-paper,recordings/rendered-paper,fixtures/pre-grasp.toml
+rendered-second-rig,recordings/rendered-second-rig.mcap,fixtures/pre-grasp.toml
 EOF
 # The baseline: 2 of them, run here by `batch` itself.
-{ head -n 1 "$manifest"; grep -E '^(bad-input|ros2-bag-tf),' "$manifest"; } > "$work/baseline.csv"
-"$bin" batch "$work/baseline.csv" --out "$work/baseline" --jobs 2 >/dev/null
+grep -E '^(name|bad-input|ros2-bag-tf),' "$site/regression.csv" > "$site/baseline.csv"
+"$bin" batch "$site/baseline.csv" --out "$site/baseline" --jobs 2 >/dev/null
 t_manifest=$SECONDS
 
-# Submitted as the README says, from the submit folder (where the jobs' .out files go).
+# Submitted as the README says, from that folder (the jobs run there: relative paths and
+# their .out files), with `stereoservo` on the PATH the jobs get.
 mkdir -p "$work/bin"; ln -s "$bin" "$work/bin/stereoservo"
-submitted="$(cd "$work/submit" && PATH="$work/bin:$PATH" \
-    bash "$repo/deploy/slurm/batch.sbatch" "$manifest" "$work/results" "$work/baseline")"
+submitted="$(cd "$site" && PATH="$work/bin:$PATH" bash deploy/slurm/batch.sbatch regression.csv results baseline)"
 echo "$submitted"
 read -r array_id report_id < <(sed -n 's/^submitted array \([0-9]*\) and report \([0-9]*\)$/\1 \2/p' <<<"$submitted")
 [ -n "${report_id:-}" ] || die 1 "batch.sbatch did not say which jobs it submitted"
@@ -253,9 +254,12 @@ while read -r id st ec; do
 done < <(for j in $(squeue --noheader --states=all --array --jobs="$array_id,$report_id" --format=%i); do
     scontrol show job "$j" | tr ' ' '\n' | awk -F= -v id="$j" '
         $1 == "JobState" { st = $2 } $1 == "ExitCode" { ec = $2 } END { print id, st, ec }'; done)
-python3 - "$work/results/report.json" <<'PY' || fail=1
+python3 - "$site/results/report.json" <<'PY' || fail=1
 import json, sys
-r = json.load(open(sys.argv[1]))
+try:
+    r = json.load(open(sys.argv[1]))
+except (OSError, ValueError) as e:
+    sys.exit(f"slurm-check: no report: {e}")
 rows = r["rows"]
 failed = [x["name"] for x in rows if x["status"] != "ok"]
 verdicts = {}
@@ -268,7 +272,7 @@ if failed:
     print(f"slurm-check: failed: {', '.join(failed)}")
 sys.exit(0 if ok else 1)
 PY
-[ -s "$work/results/report.md" ] || { say "no report.md"; fail=1; }
+[ -s "$site/results/report.md" ] || { say "no report.md"; fail=1; }
 t_end=$SECONDS
 say "took $(( t_end - t_start )) s: binary and install $(( t_installed - t_start )) s, node $(( t_node - t_installed )) s, manifest and baseline $(( t_manifest - t_node )) s, jobs $(( t_jobs - t_manifest )) s"
 [ "$fail" = 0 ] || die 1 "the Slurm example did not run as documented"
