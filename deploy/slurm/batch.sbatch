@@ -8,7 +8,9 @@
 # each task takes shard SLURM_ARRAY_TASK_ID - SLURM_ARRAY_TASK_MIN of
 # SLURM_ARRAY_TASK_COUNT (stereoservo reads them itself); keep --array a contiguous
 # range with step 1 (a `%N` limit on running tasks is fine). A re-submitted or requeued
-# task redoes only the recordings without a summary.json.
+# task redoes only the recordings without a summary.json. Each task asks for 2 CPUs and
+# 2 GB: the nodes need RealMemory >= 2048 in slurm.conf (1 MB unless set), else sbatch
+# refuses the array ("Memory specification can not be satisfied").
 #SBATCH --job-name=stereoservo-batch
 #SBATCH --array=0-3
 #SBATCH --cpus-per-task=2
