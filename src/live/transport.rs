@@ -38,6 +38,40 @@ fn json_list(items: &[String]) -> String {
     serde_json::to_string(items).unwrap_or_else(|_| "[]".into())
 }
 
+/// Checks an endpoint of the command line before Zenoh sees it (Zenoh's own refusal comes
+/// only when the session opens, and names a source file of the dependency): the protocol
+/// is `tcp`, the only transport built in; the address is `HOST:PORT` with a port in
+/// 0–65535 (`[v6]:PORT` for IPv6); Zenoh's `?metadata` and `#config` suffixes are let through.
+fn check_endpoint(endpoint: &str) -> Result<(), String> {
+    let (proto, rest) = endpoint
+        .split_once('/')
+        .ok_or_else(|| "no protocol".to_string())?;
+    if proto != "tcp" {
+        return Err(format!("protocol {proto:?} is not built in (only tcp)"));
+    }
+    let address = rest.split(['?', '#']).next().unwrap_or_default();
+    let (host, port) = address
+        .rsplit_once(':')
+        .ok_or_else(|| format!("address {address:?} has no port"))?;
+    if host.is_empty() || host == "[]" {
+        return Err(format!("address {address:?} has no host"));
+    }
+    if port.parse::<u16>().is_err() {
+        return Err(format!("port {port:?} is not a number in 0–65535"));
+    }
+    Ok(())
+}
+
+/// A Zenoh error as one line without the source location Zenoh appends (` at
+/// /…/src/lib.rs:62.`), which names a file of the dependency, not of the user's.
+fn zenoh_message(error: &dyn std::fmt::Display) -> String {
+    let text = error.to_string().replace(['\n', '\r'], " ");
+    match text.rfind(" at /").or_else(|| text.rfind(" at ")) {
+        Some(k) if text[k..].contains(".rs:") => text[..k].trim_end().to_string(),
+        _ => text,
+    }
+}
+
 impl ZenohOptions {
     /// The Zenoh configuration: the file, then the flags.
     pub fn config(&self) -> Result<zenoh::Config, TransportError> {
@@ -46,13 +80,14 @@ impl ZenohOptions {
                 .map_err(|e| TransportError::Config(format!("--zenoh-config {}: {e}", p.display())))?,
             None => zenoh::Config::default(),
         };
-        for e in self.listen.iter().chain(&self.connect) {
-            if e.split_once('/')
-                .is_none_or(|(proto, addr)| proto.is_empty() || addr.is_empty())
-            {
-                return Err(TransportError::Config(format!(
-                    "endpoint {e:?}: expected PROTOCOL/ADDRESS:PORT, e.g. tcp/127.0.0.1:7447"
-                )));
+        let flags = [("--zenoh-listen", &self.listen), ("--zenoh-connect", &self.connect)];
+        for (flag, endpoints) in flags {
+            for e in endpoints {
+                check_endpoint(e).map_err(|why| {
+                    TransportError::Config(format!(
+                        "{flag} {e:?}: {why}; expected tcp/ADDRESS:PORT, e.g. tcp/127.0.0.1:7447"
+                    ))
+                })?;
             }
         }
         let mut set = |key: &str, value: String| {
@@ -82,7 +117,7 @@ impl ZenohOptions {
         let config = self.config()?;
         zenoh::open(config)
             .wait()
-            .map_err(|e| TransportError::Open(e.to_string()))
+            .map_err(|e| TransportError::Open(zenoh_message(&e)))
     }
 }
 
@@ -98,6 +133,37 @@ mod tests {
         };
         let err = opts.config().map(|_| ()).unwrap_err().to_string();
         assert!(err.contains("127.0.0.1:7447") && err.contains("tcp/"), "{err}");
+    }
+
+    #[test]
+    fn a_port_that_is_not_a_number_is_refused_naming_the_flag() {
+        // Before: accepted here, then refused by zenoh::open with exit 1 and a path of
+        // zenoh-link-commons.
+        for (listen, connect, flag) in [
+            (vec!["tcp/127.0.0.1:notaport".to_string()], vec![], "--zenoh-listen"),
+            (vec![], vec!["tcp/127.0.0.1:70000".to_string()], "--zenoh-connect"),
+            (vec![], vec!["udp/127.0.0.1:7447".to_string()], "--zenoh-connect"),
+            (vec!["tcp/127.0.0.1".to_string()], vec![], "--zenoh-listen"),
+        ] {
+            let opts = ZenohOptions {
+                listen: listen.clone(),
+                connect: connect.clone(),
+                config_file: None,
+            };
+            let err = opts.config().map(|_| ()).unwrap_err().to_string();
+            let value = listen.iter().chain(&connect).next().unwrap();
+            assert!(err.starts_with(flag) && err.contains(value.as_str()), "{err}");
+        }
+        for ok in ["tcp/127.0.0.1:0", "tcp/[::1]:7447", "tcp/localhost:7447?rel=1", "tcp/host:1#iface=lo"] {
+            assert_eq!(check_endpoint(ok), Ok(()), "{ok}");
+        }
+    }
+
+    #[test]
+    fn zenoh_errors_lose_the_source_location_of_the_dependency() {
+        let raw = "invalid port value at /root/.cargo/registry/src/x/zenoh-link-commons-1.10.2/src/lib.rs:62.";
+        assert_eq!(zenoh_message(&raw), "invalid port value");
+        assert_eq!(zenoh_message(&"address in use"), "address in use");
     }
 
     #[test]
