@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use crate::calibration::CalibrationConfig;
 use crate::control::ControlConfig;
 use crate::recording::RecordingOptions;
-use crate::sim::render::RenderConfig;
+use crate::sim::render::{BUNDLED_PHOTOS, PhotoBackground, RenderConfig};
 use crate::vision::VisionConfig;
 
 /// The whole configuration.
@@ -275,8 +275,12 @@ impl AppConfig {
     /// Checks every value of the stages' tables against its domain: a NaN, infinite or
     /// negative step clamp, a gain that makes the proportional laws diverge, a window
     /// that cannot calibrate, zero workers, … The error names the table, the key, the
-    /// value and what is allowed. (`[render]` is checked when a renderer is made.)
+    /// value and what is allowed. (`[render]` is checked when a renderer is made, but for
+    /// `[render.photo]`, whose image must name a bundled photograph or a file.)
     pub fn validate(&self) -> Result<(), String> {
+        if let Some(photo) = self.render.as_ref().and_then(|r| r.photo.as_ref()) {
+            validate_photo(photo)?;
+        }
         validate_control(&self.control)?;
         validate_calibration(&self.calibration)?;
         validate_vision(&self.vision)?;
@@ -290,6 +294,21 @@ impl AppConfig {
             .count("in_flight_mb", p.in_flight_mb, 1, 1 << 20)
             .done()
     }
+}
+
+fn validate_photo(photo: &PhotoBackground) -> Result<(), String> {
+    let names: Vec<&str> = BUNDLED_PHOTOS.iter().map(|(n, _)| *n).collect();
+    // Relative paths are taken from the working directory, as the renderer reads them.
+    let found = names.contains(&photo.image.as_str()) || Path::new(&photo.image).is_file();
+    Domain::table("render.photo")
+        .require(
+            "image",
+            &photo.image,
+            found,
+            &format!("a bundled photograph ({}) or the path of a PNG or JPEG file", names.join(", ")),
+        )
+        .positive("depth_mm", photo.depth_mm)
+        .done()
 }
 
 fn validate_control(c: &ControlConfig) -> Result<(), String> {
@@ -482,6 +501,21 @@ mod tests {
                 e.contains("c.toml") && e.contains(key) && e.contains("must be"),
                 "{toml}: {e}"
             );
+        }
+    }
+
+    #[test]
+    fn a_photo_that_is_neither_bundled_nor_a_file_is_refused_listing_the_bundled_ones() {
+        // Before: accepted here, then refused by the renderer (exit 1, no valid names).
+        let e = refused("[render.photo]\nimage = \"chelseaa\"\n");
+        assert!(e.contains("c.toml") && e.contains("[render.photo] image = \"chelseaa\""), "{e}");
+        for (name, _) in BUNDLED_PHOTOS {
+            assert!(e.contains(name), "{name} not listed: {e}");
+        }
+        assert!(refused("[render.photo]\ndepth_mm = -1.0\n").contains("[render.photo] depth_mm"));
+        for ok in ["rocket", "fixtures/backgrounds/rocket.jpg"] {
+            let toml = format!("[render.photo]\nimage = {ok:?}\n");
+            assert!(AppConfig::from_toml(&toml, Path::new("c.toml")).is_ok(), "{ok}");
         }
     }
 

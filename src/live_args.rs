@@ -11,7 +11,7 @@ use stereoservo::live::source::EndReason;
 use stereoservo::live::{LiveError, LiveKeys, LiveRunOptions, PlantOptions, ZenohOptions, run_live, run_plant};
 use stereoservo::logging::{McapLogOptions, RrdOptions};
 use stereoservo::recording::RecordingOptions;
-use stereoservo::sim::closed_loop::{RenderScenario, SCENARIO_NAMES};
+use stereoservo::sim::closed_loop::{RenderScenario, accepted_scenario_names};
 
 use crate::{Failure, Logs, internal, load_config, log_sinks, usage, write_summary};
 
@@ -133,7 +133,7 @@ pub(crate) struct PlantArgs {
     zenoh: ZenohArgs,
     #[command(flatten)]
     topics: TopicArgs,
-    /// Rendered scenario: paper, second-rig, distortion, cluttered-jpeg, photo (photo-chelsea, photo-rocket).
+    /// Rendered scenario: paper, second-rig, distortion, cluttered-jpeg, photo (photo-astronaut, photo-chelsea, photo-rocket).
     #[arg(long, default_value = "paper")]
     scenario: String,
     /// Seed of the renderer and the actuation noise.
@@ -313,9 +313,13 @@ pub(crate) fn plant(args: PlantArgs) -> Result<(), Failure> {
     let scenario = RenderScenario::by_name(&args.scenario)
         .filter(|s| s.bump.is_none())
         .ok_or_else(|| {
-            let names: Vec<&str> = SCENARIO_NAMES.iter().copied().filter(|n| *n != "bumped-rig").collect();
+            // The plant cannot move the rig: every scenario but the bumped one.
+            let names: Vec<String> = accepted_scenario_names()
+                .into_iter()
+                .filter(|n| RenderScenario::by_name(n).is_some_and(|s| s.bump.is_none()))
+                .collect();
             usage(anyhow::anyhow!(
-                "unknown scenario {:?}: one of {}",
+                "--scenario {:?}: unknown scenario for the plant; one of {}",
                 args.scenario,
                 names.join(", ")
             ))

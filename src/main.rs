@@ -65,7 +65,7 @@ enum Command {
         /// Render every frame and run it through the real vision pipeline.
         #[arg(long)]
         render: bool,
-        /// Rendered scenario: paper, second-rig, distortion, cluttered-jpeg, photo (photo-chelsea, photo-rocket), bumped-rig.
+        /// Rendered scenario: paper, second-rig, distortion, cluttered-jpeg, photo (photo-astronaut, photo-chelsea, photo-rocket), bumped-rig.
         #[arg(long, default_value = "paper", requires = "render")]
         scenario: String,
         /// Record the rendered run as a recording (folder, or .mcap file).
@@ -428,8 +428,8 @@ fn simulate_rendered(
 ) -> Result<(), Failure> {
     let Some(scn) = RenderScenario::by_name(scenario) else {
         return Err(usage(anyhow::anyhow!(
-            "unknown scenario {scenario:?}: one of {}",
-            SCENARIO_NAMES.join(", ")
+            "--scenario {scenario:?}: unknown scenario; one of {}",
+            stereoservo::sim::closed_loop::accepted_scenario_names().join(", ")
         )));
     };
     let scn = scn.with_render(run.config.render.clone());
@@ -455,6 +455,8 @@ fn simulate_rendered(
     let result = run_rendered(&scn, stages, kind, &opts, sinks).map_err(|e| match e {
         // A recording that cannot be created (exists already, no permission) is the user's to fix.
         stereoservo::sim::closed_loop::ClosedLoopError::Record(e) => usage(e.into()),
+        // So is a render configuration that cannot be used (a photograph that does not decode).
+        e @ stereoservo::sim::closed_loop::ClosedLoopError::Render(_) => usage(e.into()),
         other => internal(other.into()),
     })?;
     println!("{}", result.report.stage_table());

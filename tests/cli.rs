@@ -339,3 +339,52 @@ fn an_unsupported_marker_colour_exits_2_with_one_line_naming_file_key_value_and_
         )
     );
 }
+
+/// Before: the error listed `photo` but not the `photo-NAME` it also accepts.
+#[test]
+fn an_unknown_scenario_lists_every_accepted_name() {
+    let out = bin()
+        .args(["simulate", "--render", "--scenario", "nowhere"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let line = one_line(&out.stderr);
+    assert_eq!(String::from_utf8_lossy(&out.stderr).lines().count(), 1, "{line}");
+    assert!(line.contains("--scenario") && line.contains("nowhere"), "{line}");
+    let listed: Vec<&str> = line.rsplit_once("one of ").map_or("", |(_, l)| l).split(", ").collect();
+    let accepted = stereoservo::sim::closed_loop::accepted_scenario_names();
+    assert_eq!(listed, accepted, "{line}");
+    for name in ["photo-astronaut", "photo-chelsea", "photo-rocket", "bumped-rig"] {
+        assert!(accepted.iter().any(|a| a == name), "{name}");
+    }
+    for name in &accepted {
+        assert!(
+            stereoservo::sim::closed_loop::RenderScenario::by_name(name).is_some(),
+            "{name} listed but not accepted"
+        );
+    }
+}
+
+/// Before: exit 1, "renderer: background photo chelseaa: No such file or directory", no
+/// valid names.
+#[test]
+fn a_bad_render_photo_exits_2_with_one_line_listing_the_bundled_photographs() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("photo.toml");
+    std::fs::write(&config, "[render.photo]\nimage = \"chelseaa\"\n").unwrap();
+    let out = bin()
+        .args(["simulate", "--render", "--config"])
+        .arg(&config)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let line = one_line(&out.stderr);
+    assert_eq!(String::from_utf8_lossy(&out.stderr).lines().count(), 1, "{line}");
+    assert!(
+        line.contains("photo.toml") && line.contains("[render.photo] image") && line.contains("chelseaa"),
+        "{line}"
+    );
+    for (name, _) in stereoservo::sim::render::BUNDLED_PHOTOS {
+        assert!(line.contains(name), "{name} not listed: {line}");
+    }
+}

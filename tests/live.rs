@@ -354,6 +354,40 @@ fn bad_live_arguments_exit_2_with_one_line() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("nowhere"));
 }
 
+/// Before: `tcp/127.0.0.1:notaport` passed the flag check, and zenoh::open refused it with
+/// exit 1 and a source path of zenoh-link-commons; `plant --scenario` listed `photo` but
+/// not the `photo-NAME` it also accepts.
+#[test]
+fn a_bad_endpoint_or_scenario_exits_2_with_one_line_naming_flag_value_and_choices() {
+    let _serial = serial();
+    for flag in ["--zenoh-listen", "--zenoh-connect"] {
+        let out = Command::new(BIN)
+            .args(["run", flag, "tcp/127.0.0.1:notaport", "--max-seconds", "1"])
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{flag}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(err.lines().count(), 1, "{err}");
+        assert!(err.contains(flag) && err.contains("tcp/127.0.0.1:notaport"), "{err}");
+        assert!(!err.contains(".rs:") && !err.contains(".cargo"), "{err}");
+    }
+    let out = Command::new(BIN)
+        .args(["plant", "--scenario", "nowhere"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.lines().count(), 1, "{err}");
+    let listed = err.rsplit_once("one of ").map_or("", |(_, l)| l.trim());
+    let listed: Vec<&str> = listed.split(", ").collect();
+    // Every name the plant accepts, and only those (it cannot move the rig: no bumped-rig).
+    for name in stereoservo::sim::closed_loop::accepted_scenario_names() {
+        let accepted = stereoservo::sim::closed_loop::RenderScenario::by_name(&name).is_some_and(|s| s.bump.is_none());
+        assert_eq!(listed.contains(&name.as_str()), accepted, "{name} in {err}");
+    }
+    assert!(listed.contains(&"photo-rocket"), "{err}");
+}
+
 /// The contract the Python peer (tools/live_peer.py) checks, from Rust: `fixtures/paper`
 /// published frame by frame (pose, left, right, each stamped at the frame), waiting for
 /// that frame's status before the next; the per-frame commands of `run` equal those of
