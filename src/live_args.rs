@@ -11,7 +11,8 @@ use stereoservo::live::source::EndReason;
 use stereoservo::live::{LiveError, LiveKeys, LiveRunOptions, PlantOptions, ZenohOptions, run_live, run_plant};
 use stereoservo::logging::{McapLogOptions, RrdOptions};
 use stereoservo::recording::RecordingOptions;
-use stereoservo::sim::closed_loop::{RenderScenario, accepted_scenario_names};
+use stereoservo::sim::accepted_scenario_names;
+use stereoservo::sim::closed_loop::RenderScenario;
 
 use crate::{Failure, Logs, internal, load_config, log_sinks, usage, write_summary};
 

@@ -429,7 +429,7 @@ fn simulate_rendered(
     let Some(scn) = RenderScenario::by_name(scenario) else {
         return Err(usage(anyhow::anyhow!(
             "--scenario {scenario:?}: unknown scenario; one of {}",
-            stereoservo::sim::closed_loop::accepted_scenario_names().join(", ")
+            stereoservo::sim::accepted_scenario_names().join(", ")
         )));
     };
     let scn = scn.with_render(run.config.render.clone());

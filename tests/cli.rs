@@ -352,7 +352,7 @@ fn an_unknown_scenario_lists_every_accepted_name() {
     assert_eq!(String::from_utf8_lossy(&out.stderr).lines().count(), 1, "{line}");
     assert!(line.contains("--scenario") && line.contains("nowhere"), "{line}");
     let listed: Vec<&str> = line.rsplit_once("one of ").map_or("", |(_, l)| l).split(", ").collect();
-    let accepted = stereoservo::sim::closed_loop::accepted_scenario_names();
+    let accepted = stereoservo::sim::accepted_scenario_names();
     assert_eq!(listed, accepted, "{line}");
     for name in ["photo-astronaut", "photo-chelsea", "photo-rocket", "bumped-rig"] {
         assert!(accepted.iter().any(|a| a == name), "{name}");
@@ -387,4 +387,33 @@ fn a_bad_render_photo_exits_2_with_one_line_listing_the_bundled_photographs() {
     for (name, _) in stereoservo::sim::render::BUNDLED_PHOTOS {
         assert!(line.contains(name), "{name} not listed: {line}");
     }
+}
+
+/// Before: a plain bag without --rig-from-robot ended "calibration: not valid" with no
+/// word on what was missing. Given the rotation, nothing is added (and stdout is as before).
+#[test]
+fn a_plain_bag_without_its_rotation_says_the_rotation_is_missing() {
+    let out = bin().args(["process", &fixture("ros2-bag")]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stdout.contains("calibration: not valid"), "{stdout}");
+    let hint: Vec<&str> = stderr.lines().filter(|l| l.contains("--rig-from-robot")).collect();
+    assert_eq!(hint.len(), 1, "{stderr}");
+    assert!(
+        hint[0].starts_with("note: ") && hint[0].contains("hand-eye rotation") && hint[0].contains("identity"),
+        "{stderr}"
+    );
+    let out = bin()
+        .args([
+            "process",
+            &fixture("ros2-bag"),
+            "--rig-from-robot",
+            "0,-1,0,0,0,-1,1,0,0",
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stdout).contains("calibration: valid"));
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("hand-eye rotation"));
 }

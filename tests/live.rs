@@ -381,7 +381,7 @@ fn a_bad_endpoint_or_scenario_exits_2_with_one_line_naming_flag_value_and_choice
     let listed = err.rsplit_once("one of ").map_or("", |(_, l)| l.trim());
     let listed: Vec<&str> = listed.split(", ").collect();
     // Every name the plant accepts, and only those (it cannot move the rig: no bumped-rig).
-    for name in stereoservo::sim::closed_loop::accepted_scenario_names() {
+    for name in stereoservo::sim::accepted_scenario_names() {
         let accepted = stereoservo::sim::closed_loop::RenderScenario::by_name(&name).is_some_and(|s| s.bump.is_none());
         assert_eq!(listed.contains(&name.as_str()), accepted, "{name} in {err}");
     }

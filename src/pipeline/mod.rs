@@ -553,6 +553,9 @@ pub fn process_recording(
     let mut stages = stages;
     let recording = crate::recording::open_recording_with(path, &stages.recording)?;
     stages.vision = vision_for_recording(&stages.vision, &recording)?;
+    // A plain bag carries no hand-eye rotation: without one given it is the identity.
+    let rotation_not_given =
+        recording.form() == crate::recording::RecordingForm::Bag && stages.recording.rig_from_robot.is_none();
     let meta = recording.meta().clone();
     let clock: Box<dyn Clock> = match realtime.then(|| RealTime::new(meta.fps)).flatten() {
         Some(c) => Box::new(c),
@@ -567,7 +570,24 @@ pub fn process_recording(
         clock,
         progress,
     };
-    Ok(run_pipeline(&mut ReplaySource::new(recording), opts, sinks)?)
+    let mut report = run_pipeline(&mut ReplaySource::new(recording), opts, sinks)?;
+    if rotation_not_given && !report.summary.calibration.valid {
+        report.notes.push(missing_rotation_hint(path));
+    }
+    Ok(report)
+}
+
+/// What a plain bag's run lacks when it ends without a valid calibration and no hand-eye
+/// rotation was given: the calibration solves eqs. (24)–(27) for the end-effector's
+/// moves in the rig frame, R·(robot moves), so with R = identity (the default) a rig that
+/// is turned against the robot's base gives stations no p fits.
+fn missing_rotation_hint(path: &std::path::Path) -> String {
+    format!(
+        "{}: the calibration is not valid, and the bag carries no hand-eye rotation: it was read as the identity. \
+         Give the rotation v_rig = R · v_robot with --rig-from-robot (nine numbers, row-major, e.g. \
+         0,-1,0,0,0,-1,1,0,0) or [recording] rig_from_robot",
+        path.display()
+    )
 }
 
 /// The vision configuration for `recording`: the colours its `markers` name mapped onto

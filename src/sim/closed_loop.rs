@@ -99,20 +99,6 @@ pub const SCENARIO_NAMES: [&str; 6] = [
     "bumped-rig",
 ];
 
-/// Every name [`RenderScenario::by_name`] accepts, in the order of [`SCENARIO_NAMES`] with
-/// each bundled photograph's `photo-NAME` after `photo`: what an error about an unknown
-/// scenario lists.
-pub fn accepted_scenario_names() -> Vec<String> {
-    let mut names = Vec::new();
-    for n in SCENARIO_NAMES {
-        names.push(n.to_string());
-        if n == "photo" {
-            names.extend(BUNDLED_PHOTOS.iter().map(|(p, _)| format!("photo-{p}")));
-        }
-    }
-    names
-}
-
 impl RenderScenario {
     /// The scenario with its frames' look replaced by `render` when given (a
     /// configuration's `[render]` table).
