@@ -305,7 +305,10 @@ fn validate_photo(photo: &PhotoBackground) -> Result<(), String> {
             "image",
             &photo.image,
             found,
-            &format!("a bundled photograph ({}) or the path of a PNG or JPEG file", names.join(", ")),
+            &format!(
+                "a bundled photograph ({}) or the path of a PNG or JPEG file",
+                names.join(", ")
+            ),
         )
         .positive("depth_mm", photo.depth_mm)
         .done()
@@ -508,7 +511,10 @@ mod tests {
     fn a_photo_that_is_neither_bundled_nor_a_file_is_refused_listing_the_bundled_ones() {
         // Before: accepted here, then refused by the renderer (exit 1, no valid names).
         let e = refused("[render.photo]\nimage = \"chelseaa\"\n");
-        assert!(e.contains("c.toml") && e.contains("[render.photo] image = \"chelseaa\""), "{e}");
+        assert!(
+            e.contains("c.toml") && e.contains("[render.photo] image = \"chelseaa\""),
+            "{e}"
+        );
         for (name, _) in BUNDLED_PHOTOS {
             assert!(e.contains(name), "{name} not listed: {e}");
         }

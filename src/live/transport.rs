@@ -43,9 +43,7 @@ fn json_list(items: &[String]) -> String {
 /// is `tcp`, the only transport built in; the address is `HOST:PORT` with a port in
 /// 0–65535 (`[v6]:PORT` for IPv6); Zenoh's `?metadata` and `#config` suffixes are let through.
 fn check_endpoint(endpoint: &str) -> Result<(), String> {
-    let (proto, rest) = endpoint
-        .split_once('/')
-        .ok_or_else(|| "no protocol".to_string())?;
+    let (proto, rest) = endpoint.split_once('/').ok_or_else(|| "no protocol".to_string())?;
     if proto != "tcp" {
         return Err(format!("protocol {proto:?} is not built in (only tcp)"));
     }
@@ -154,7 +152,12 @@ mod tests {
             let value = listen.iter().chain(&connect).next().unwrap();
             assert!(err.starts_with(flag) && err.contains(value.as_str()), "{err}");
         }
-        for ok in ["tcp/127.0.0.1:0", "tcp/[::1]:7447", "tcp/localhost:7447?rel=1", "tcp/host:1#iface=lo"] {
+        for ok in [
+            "tcp/127.0.0.1:0",
+            "tcp/[::1]:7447",
+            "tcp/localhost:7447?rel=1",
+            "tcp/host:1#iface=lo",
+        ] {
             assert_eq!(check_endpoint(ok), Ok(()), "{ok}");
         }
     }
