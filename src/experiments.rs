@@ -55,9 +55,21 @@ pub fn table_row(
     noise_px: f64,
     seeds: std::ops::Range<u64>,
 ) -> TableRow {
+    table_row_ticking(controller, scn, base, noise_px, seeds, &|| {})
+}
+
+/// [`table_row`], calling `tick` after each run.
+fn table_row_ticking(
+    controller: Controller,
+    scn: &Scenario,
+    base: &SimConfig,
+    noise_px: f64,
+    seeds: std::ops::Range<u64>,
+    tick: &dyn Fn(),
+) -> TableRow {
     let results: Vec<SimResult> = seeds
         .map(|seed| {
-            run_controller(
+            let r = run_controller(
                 controller,
                 scn,
                 &SimConfig {
@@ -65,7 +77,9 @@ pub fn table_row(
                     seed,
                     ..base.clone()
                 },
-            )
+            );
+            tick();
+            r
         })
         .collect();
     let steps: Vec<f64> = results.iter().map(|r| r.steps as f64).collect();
@@ -89,10 +103,22 @@ pub fn table_row(
 
 /// Table III over the noise levels `noises` and `seeds` seeds.
 pub fn table_iii(scn: &Scenario, base: &SimConfig, noises: &[f64], seeds: u64) -> Vec<TableRow> {
+    table_iii_with_progress(scn, base, noises, seeds, &|| {})
+}
+
+/// [`table_iii`], calling `tick` after each simulated run: `noises.len()` ×
+/// [`Controller::TABLE_III`]`.len()` × `seeds` times in all.
+pub fn table_iii_with_progress(
+    scn: &Scenario,
+    base: &SimConfig,
+    noises: &[f64],
+    seeds: u64,
+    tick: &dyn Fn(),
+) -> Vec<TableRow> {
     let mut rows = Vec::new();
     for &noise in noises {
         for c in Controller::TABLE_III {
-            rows.push(table_row(c, scn, base, noise, 0..seeds));
+            rows.push(table_row_ticking(c, scn, base, noise, 0..seeds, tick));
         }
     }
     rows
@@ -172,12 +198,24 @@ pub struct DepthRow {
 /// Runs the depth experiment over `seeds` seeds: at each seed the mark visits every depth,
 /// the rig is self-calibrated from all positions, and dZ is estimated at each.
 pub fn depth_experiment(exp: &DepthExperiment, cfg: &CalibrationConfig, seeds: u64) -> Vec<DepthRow> {
+    depth_experiment_with_progress(exp, cfg, seeds, &|| {})
+}
+
+/// [`depth_experiment`], calling `tick` after each seed (`seeds` times in all).
+pub fn depth_experiment_with_progress(
+    exp: &DepthExperiment,
+    cfg: &CalibrationConfig,
+    seeds: u64,
+    tick: &dyn Fn(),
+) -> Vec<DepthRow> {
     let n = exp.depths_mm.len();
     let mut err_single = vec![Vec::new(); n];
     let mut err_window = vec![Vec::new(); n];
     let id = Matrix3::identity();
     let prior = ParameterPrior::from_config(cfg, 640, 480);
     for seed in 0..seeds {
+        // A seed's work ends at any of the `continue`s below: its tick comes first.
+        tick();
         let mut rng = SimRng::stream(seed, 11);
         let Some(target_px) = exp.rig.project(&exp.target_rig_mm) else {
             continue;
@@ -278,6 +316,29 @@ mod tests {
         assert!((r.eq37_mm_per_px - 32.93).abs() < 0.01);
         assert!((r.disparity_mm_per_px - 11.27).abs() < 0.01);
     }
+
+    /// The progress of `experiments` (its bar on stderr) counts every run, and the rows
+    /// are those of the functions without progress. Before: no way to tell progress (80 s
+    /// without a sign at --seeds 20).
+    #[test]
+    fn progress_ticks_once_per_run_and_leaves_the_rows_alone() {
+        let ticks = std::cell::Cell::new(0usize);
+        let tick = || ticks.set(ticks.get() + 1);
+        let (scn, base, noises, seeds) = (Scenario::paper(), SimConfig::default(), [0.0, 1.0], 2);
+        let rows = table_iii_with_progress(&scn, &base, &noises, seeds, &tick);
+        assert_eq!(ticks.get(), noises.len() * Controller::TABLE_III.len() * seeds as usize);
+        let plain = table_iii(&scn, &base, &noises, seeds);
+        assert_eq!(format_table_iii(&rows), format_table_iii(&plain));
+        ticks.set(0);
+        let exp = DepthExperiment {
+            depths_mm: vec![600.0, 1000.0, 1300.0, 1800.0],
+            ..Default::default()
+        };
+        let cfg = CalibrationConfig::default();
+        let rows = depth_experiment_with_progress(&exp, &cfg, 3, &tick);
+        assert_eq!(ticks.get(), 3);
+        assert_eq!(rows, depth_experiment(&exp, &cfg, 3));
+    }
 }
 
 /// One row of the rendered-loop table: a scenario over several seeds.
@@ -308,6 +369,16 @@ pub fn rendered_table(
     scenarios: &[&str],
     seeds: u64,
 ) -> Result<Vec<RenderedRow>, crate::sim::closed_loop::ClosedLoopError> {
+    rendered_table_with_progress(scenarios, seeds, &|| {})
+}
+
+/// [`rendered_table`], calling `tick` after each run (`scenarios.len()` × `seeds` times
+/// for known scenarios).
+pub fn rendered_table_with_progress(
+    scenarios: &[&str],
+    seeds: u64,
+    tick: &dyn Fn(),
+) -> Result<Vec<RenderedRow>, crate::sim::closed_loop::ClosedLoopError> {
     use crate::sim::closed_loop::{RenderScenario, RenderedRunOptions, run_rendered};
     let mut rows = Vec::new();
     for &name in scenarios {
@@ -327,6 +398,7 @@ pub fn rendered_table(
                 &opts,
                 Vec::new(),
             )?);
+            tick();
         }
         let steps: Vec<f64> = runs.iter().map(|r| r.simulation.steps as f64).collect();
         let errs: Vec<f64> = runs.iter().map(|r| r.simulation.final_true_error_mm).collect();

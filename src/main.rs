@@ -3,6 +3,7 @@
 #[cfg(feature = "live")]
 mod live_args;
 mod process_args;
+mod study_args;
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -15,12 +16,9 @@ use stereoservo::batch::{
 };
 use stereoservo::config::AppConfig;
 use stereoservo::control::Controller;
-use stereoservo::experiments::{
-    DepthExperiment, depth_experiment, format_depth_experiment, format_table_iii, table_iii,
-};
 use stereoservo::logging::{McapLogOptions, McapLogSink, RrdOptions, recording_name_of};
 use stereoservo::pipeline::{FrameSink, ProcessError, process_recording, vision_for_recording};
-use stereoservo::sim::closed_loop::{RecordTo, RenderScenario, RenderedRunOptions, SCENARIO_NAMES, run_rendered};
+use stereoservo::sim::closed_loop::{RecordTo, RenderScenario, RenderedRunOptions, run_rendered};
 use stereoservo::sim::point::{Scenario, SimConfig, simulate};
 use stereoservo::vision::VisionConfig;
 
@@ -85,34 +83,10 @@ enum Command {
         mcap: Option<PathBuf>,
     },
     /// Reproduce the paper's experiments (Table III, section VI-A) in simulation.
-    Experiments {
-        /// Seeds per configuration.
-        #[arg(long, default_value_t = 20)]
-        seeds: u64,
-        /// Also run the rendered closed loop on every scenario, with this many seeds each.
-        #[arg(long)]
-        rendered_seeds: Option<u64>,
-    },
+    Experiments(study_args::ExperimentsArgs),
     /// Score a summary against a synthetic recording's truth.json.
-    #[command(
-        after_help = "Example:\n  stereoservo evaluate out/summary.json fixtures/paper --r-star 0,110,0 --plots out/plots"
-    )]
-    Evaluate {
-        /// The summary JSON written by `process --summary` or `simulate --summary`.
-        summary: PathBuf,
-        /// The recording it was made from (must hold truth.json).
-        recording: PathBuf,
-        /// The desired relative position r*, rig frame, mm, as X,Y,Z (the rendered
-        /// scenarios use 0,110,0).
-        #[arg(long, value_parser = parse_vec3, default_value = "0,0,0")]
-        r_star: [f64; 3],
-        /// Write figures in the manner of the paper (Fig. 6, Fig. 8) as PNGs here.
-        #[arg(long)]
-        plots: Option<PathBuf>,
-        /// Also write the evaluation as JSON here.
-        #[arg(long)]
-        json: Option<PathBuf>,
-    },
+    #[command(after_help = study_args::EVALUATE_EXAMPLES)]
+    Evaluate(study_args::EvaluateArgs),
     /// Convert a recording between the folder and the MCAP form.
     #[command(
         after_help = "Examples:\n  stereoservo convert fixtures/paper out/paper.mcap\n  stereoservo convert out/paper.mcap out/paper-again"
@@ -216,14 +190,19 @@ fn load_config(path: Option<&Path>) -> Result<AppConfig, Failure> {
     }
 }
 
-fn progress_bar(total: Option<usize>) -> Option<Box<dyn Fn(u64) + Send + Sync>> {
+/// A progress bar on stderr (a spinner without a total), only when stderr is a terminal.
+fn progress_handle(total: Option<usize>) -> Option<indicatif::ProgressBar> {
     if !std::io::stderr().is_terminal() {
         return None;
     }
-    let bar = match total {
+    Some(match total {
         Some(n) => indicatif::ProgressBar::new(n as u64),
         None => indicatif::ProgressBar::new_spinner(),
-    };
+    })
+}
+
+fn progress_bar(total: Option<usize>) -> Option<Box<dyn Fn(u64) + Send + Sync>> {
+    let bar = progress_handle(total)?;
     Some(Box::new(move |done| bar.set_position(done)))
 }
 
@@ -282,14 +261,8 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 simulate_points(run, summary.as_deref())
             }
         }
-        Command::Experiments { seeds, rendered_seeds } => experiments(seeds, rendered_seeds),
-        Command::Evaluate {
-            summary,
-            recording,
-            r_star,
-            plots,
-            json,
-        } => evaluate(&summary, &recording, r_star, plots.as_deref(), json.as_deref()),
+        Command::Experiments(args) => study_args::experiments(&args),
+        Command::Evaluate(args) => study_args::evaluate(&args),
         Command::Convert { input, output } => convert(&input, &output),
         Command::Batch {
             manifest,
@@ -488,53 +461,6 @@ fn simulate_points(run: SimRun, summary: Option<&Path>) -> Result<(), Failure> {
         print_sim(sim);
     }
     write_summary(&s, summary)
-}
-
-fn experiments(seeds: u64, rendered_seeds: Option<u64>) -> Result<(), Failure> {
-    if seeds == 0 {
-        return Err(usage(anyhow::anyhow!("--seeds must be at least 1")));
-    }
-    let scn = Scenario::paper();
-    println!("## Table III (simulated, paper setup, {seeds} seeds per row)\n");
-    println!(
-        "{}",
-        format_table_iii(&table_iii(&scn, &SimConfig::default(), &[0.0, 0.5, 1.0], seeds))
-    );
-    println!("## Depth experiment of section VI-A (sigma = 0.5 px, 10 frames per position, {seeds} seeds)\n");
-    let rows = depth_experiment(&DepthExperiment::default(), &AppConfig::default().calibration, seeds);
-    println!("{}", format_depth_experiment(&rows));
-    if let Some(n) = rendered_seeds.filter(|&n| n > 0) {
-        println!("## Rendered closed loop (mixed controller, pre-grasp goal r* = (0, 110, 0) mm, {n} seeds)\n");
-        let rows = stereoservo::experiments::rendered_table(&SCENARIO_NAMES, n).map_err(|e| internal(e.into()))?;
-        println!("{}", stereoservo::experiments::format_rendered_table(&rows));
-    }
-    Ok(())
-}
-
-fn evaluate(
-    summary: &Path,
-    recording: &Path,
-    r_star: [f64; 3],
-    plots: Option<&Path>,
-    json: Option<&Path>,
-) -> Result<(), Failure> {
-    let (ev, summary, truth) =
-        stereoservo::evaluate::evaluate_files(summary, recording, r_star).map_err(|e| usage(e.into()))?;
-    println!("{}", ev.to_markdown());
-    if let Some(path) = json {
-        let text = serde_json::to_string_pretty(&ev).map_err(|e| internal(e.into()))?;
-        std::fs::write(path, text + "\n")
-            .with_context(|| format!("cannot write {}", path.display()))
-            .map_err(internal)?;
-    }
-    if let Some(dir) = plots {
-        let files = stereoservo::evaluate::write_plots_with_goal(&summary, &truth, dir, Some(r_star))
-            .map_err(|e| internal(e.into()))?;
-        for f in files {
-            eprintln!("figure written to {}", f.display());
-        }
-    }
-    Ok(())
 }
 
 fn batch(manifest: &Path, mut opts: BatchOptions) -> Result<(), Failure> {

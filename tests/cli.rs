@@ -417,3 +417,105 @@ fn a_plain_bag_without_its_rotation_says_the_rotation_is_missing() {
     assert!(String::from_utf8_lossy(&out.stdout).contains("calibration: valid"));
     assert!(!String::from_utf8_lossy(&out.stderr).contains("hand-eye rotation"));
 }
+
+/// Runs `process RECORDING [--config pre-grasp] --summary DIR/NAME.json`; returns the summary.
+fn summary_of(recording: &str, pre_grasp: bool, dir: &Path, name: &str) -> std::path::PathBuf {
+    let summary = dir.join(format!("{name}.json"));
+    let mut cmd = bin();
+    cmd.args(["process", &fixture(recording), "--summary"]).arg(&summary);
+    if pre_grasp {
+        cmd.args(["--config", &fixture("pre-grasp.toml")]);
+    }
+    let out = cmd.output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    summary
+}
+
+/// `evaluate --json` of `args`; returns the final true error, mm, and stderr.
+fn final_true_error(args: &[&str], dir: &Path) -> (f64, String) {
+    let json = dir.join("ev.json");
+    let out = bin()
+        .arg("evaluate")
+        .args(args)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "{stderr}");
+    let ev: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    (ev["final_error"]["true_error_mm"].as_f64().unwrap(), stderr)
+}
+
+/// Before: `evaluate` took r* = 0 unless told, so the README's distortion example
+/// (`process fixtures/distortion --config fixtures/pre-grasp.toml`) reported a final true
+/// error of 110.97 mm, the goal's own 110 mm and more; there was no way to give the run's
+/// config.
+#[test]
+fn evaluate_takes_the_goal_from_the_config_the_run_used() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = summary_of("distortion", true, dir.path(), "distortion");
+    let (s, rec, cfg) = (s.to_str().unwrap(), fixture("distortion"), fixture("pre-grasp.toml"));
+    // The fixture is a rendered pre-grasp approach, which ends within 2 mm of r* (the bar
+    // every rendered approach is held to, README): scored against its goal it must be.
+    let (e, stderr) = final_true_error(&[s, &rec, "--config", &cfg], dir.path());
+    assert!(e <= 2.0, "final true error {e} mm against the config's r*");
+    assert!(!stderr.contains("note: r*"), "{stderr}");
+    // --r-star overrides the config; without either, r* = 0, and stderr says so. r* = 0 is
+    // 110 mm from the goal, so the error is at least 110 − 2 mm (triangle inequality).
+    let (e0, _) = final_true_error(&[s, &rec, "--config", &cfg, "--r-star", "0,0,0"], dir.path());
+    let (e_default, stderr) = final_true_error(&[s, &rec], dir.path());
+    assert!(e0 >= 108.0 && e_default == e0, "{e0} {e_default}");
+    assert!(
+        stderr.contains("note: r* = 0,0,0") && stderr.contains("--config"),
+        "{stderr}"
+    );
+}
+
+/// Before: a summary of fixtures/paper was scored against fixtures/distortion (both 120
+/// frames of 640×480) as if it were its own, and the arguments swapped gave only
+/// "fixtures/paper: Is a directory (os error 21)".
+#[test]
+fn evaluate_refuses_a_summary_of_another_recording_and_says_which_argument_is_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let paper = summary_of("paper", false, dir.path(), "paper");
+    let refused = |args: &[&str]| {
+        let out = bin().arg("evaluate").args(args).output().unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert_eq!(err.lines().count(), 1, "{err}");
+        err
+    };
+    let p = paper.to_str().unwrap();
+    // Its own recording is scored.
+    assert!(
+        bin()
+            .args(["evaluate", p, &fixture("paper")])
+            .output()
+            .unwrap()
+            .status
+            .success()
+    );
+    let err = refused(&[p, &fixture("distortion")]);
+    assert!(err.contains("is not a summary of") && err.contains("target"), "{err}");
+    // The same summary cut to 60 frames: its count is not the recording's 120.
+    let mut cut: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&paper).unwrap()).unwrap();
+    cut["frames"].as_array_mut().unwrap().truncate(60);
+    cut["frames_total"] = 60.into();
+    let cut_path = dir.path().join("cut.json");
+    std::fs::write(&cut_path, serde_json::to_string(&cut).unwrap()).unwrap();
+    let err = refused(&[cut_path.to_str().unwrap(), &fixture("paper")]);
+    assert!(err.contains("60 frames") && err.contains("120"), "{err}");
+    // Swapped: each message names the wrong argument and what it should be.
+    let err = refused(&[&fixture("paper"), p]);
+    assert!(
+        err.contains("SUMMARY") && err.contains("fixtures/paper") && err.contains("swapped"),
+        "{err}"
+    );
+    assert!(!err.contains("os error"), "{err}");
+    let err = refused(&[p, p]);
+    assert!(
+        err.contains("RECORDING") && err.contains("summary JSON") && err.contains("swapped"),
+        "{err}"
+    );
+}

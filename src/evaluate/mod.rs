@@ -36,6 +36,7 @@
 //!   estimate. They are drawn by plotters with the bundled DejaVu Sans (pure Rust
 //!   `ab_glyph`, no system fonts) into a buffer and encoded by the `image` crate.
 
+mod identity;
 mod plots;
 mod report;
 mod scoring;
@@ -71,6 +72,37 @@ pub enum EvaluateError {
     /// The recording could not be opened.
     #[error(transparent)]
     Recording(#[from] RecordingError),
+    /// The first argument is a directory or a recording: a recording given where the
+    /// summary goes.
+    #[error(
+        "SUMMARY {} is {what}, not a summary JSON: the arguments are SUMMARY then RECORDING (swapped?)",
+        path.display()
+    )]
+    SummaryIsRecording {
+        /// The argument.
+        path: PathBuf,
+        /// "a directory" or "a recording".
+        what: &'static str,
+    },
+    /// The second argument is a summary: a summary given where the recording goes.
+    #[error(
+        "RECORDING {} is a summary JSON, not a recording (a directory or .mcap): the arguments are SUMMARY then RECORDING (swapped?)",
+        path.display()
+    )]
+    RecordingIsSummary {
+        /// The argument.
+        path: PathBuf,
+    },
+    /// The summary was made from another recording.
+    #[error("{} is not a summary of {}: {why}", summary.display(), recording.display())]
+    OtherRecording {
+        /// The summary.
+        summary: PathBuf,
+        /// The recording.
+        recording: PathBuf,
+        /// What does not match (one line).
+        why: String,
+    },
     /// The recording has no ground truth.
     #[error("{}: no truth.json (only synthetic recordings can be evaluated)", path.display())]
     NoTruth {
@@ -217,14 +249,34 @@ pub fn evaluate_with(summary: &Summary, truth: &Truth, r_star_rig_mm: [f64; 3], 
 
 /// Reads `summary_path` and the truth of the recording at `recording_path` (a directory
 /// or .mcap) and evaluates, with the recording's image size. Also returns the truth, for
-/// [`write_plots`].
+/// [`write_plots`]. The arguments the wrong way round, and a summary of another recording
+/// (its number of frames, its frame numbers or its target's pixels do not match the
+/// recording's), are refused.
 pub fn evaluate_files(
     summary_path: &Path,
     recording_path: &Path,
     r_star_rig_mm: [f64; 3],
 ) -> Result<(Evaluation, Summary, Truth), EvaluateError> {
-    let summary = Summary::read(summary_path)?;
-    let rec = open_recording(recording_path)?;
+    let not_a_summary = |what| EvaluateError::SummaryIsRecording {
+        path: summary_path.to_path_buf(),
+        what,
+    };
+    if summary_path.is_dir() {
+        return Err(not_a_summary("a directory"));
+    }
+    let summary = Summary::read(summary_path).map_err(|e| match e {
+        SummaryError::Invalid { .. } if open_recording(summary_path).is_ok() => not_a_summary("a recording"),
+        e => e.into(),
+    })?;
+    let rec = open_recording(recording_path).map_err(|e| {
+        if recording_path.is_file() && Summary::read(recording_path).is_ok() {
+            EvaluateError::RecordingIsSummary {
+                path: recording_path.to_path_buf(),
+            }
+        } else {
+            e.into()
+        }
+    })?;
     let meta = rec.meta();
     let opts = EvaluateOptions {
         image_size_px: Some([meta.image_width, meta.image_height]),
@@ -232,6 +284,7 @@ pub fn evaluate_files(
     let truth = rec.truth().cloned().ok_or_else(|| EvaluateError::NoTruth {
         path: recording_path.to_path_buf(),
     })?;
+    identity::check_same_recording(&summary, &truth, rec.frame_count(), summary_path, recording_path)?;
     let ev = evaluate_with(&summary, &truth, r_star_rig_mm, &opts);
     Ok((ev, summary, truth))
 }
