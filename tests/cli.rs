@@ -519,3 +519,32 @@ fn evaluate_refuses_a_summary_of_another_recording_and_says_which_argument_is_wr
         "{err}"
     );
 }
+
+/// Before: `experiments` showed nothing on a terminal while it ran (80 s at --seeds 20).
+/// Run under a pseudo-terminal (`script`, util-linux/bsdutils): its stderr shows the bar,
+/// out of 3 noise levels × 4 controllers + 1 depth seed = 13 runs at --seeds 1, and
+/// stdout (redirected to a file) is what it is without a terminal.
+#[test]
+fn experiments_shows_progress_on_a_terminal_and_leaves_stdout_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let on_tty = dir.path().join("tty-stdout.txt");
+    let cmd = format!(
+        "'{}' experiments --seeds 1 > '{}'",
+        env!("CARGO_BIN_EXE_stereoservo"),
+        on_tty.display()
+    );
+    let out = Command::new("script")
+        .args(["-qec", &cmd, "/dev/null"])
+        .output()
+        .expect("script (util-linux) runs the command under a pseudo-terminal");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let terminal = String::from_utf8_lossy(&out.stdout);
+    // Which counts are drawn depends on the bar's refresh rate; the total is in each.
+    assert!(
+        terminal.contains("/13"),
+        "no progress bar on the terminal: {terminal:?}"
+    );
+    let plain = bin().args(["experiments", "--seeds", "1"]).output().unwrap();
+    assert!(plain.status.success() && plain.stderr.is_empty());
+    assert_eq!(std::fs::read(&on_tty).unwrap(), plain.stdout);
+}
