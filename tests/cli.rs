@@ -339,3 +339,212 @@ fn an_unsupported_marker_colour_exits_2_with_one_line_naming_file_key_value_and_
         )
     );
 }
+
+/// Before: the error listed `photo` but not the `photo-NAME` it also accepts.
+#[test]
+fn an_unknown_scenario_lists_every_accepted_name() {
+    let out = bin()
+        .args(["simulate", "--render", "--scenario", "nowhere"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let line = one_line(&out.stderr);
+    assert_eq!(String::from_utf8_lossy(&out.stderr).lines().count(), 1, "{line}");
+    assert!(line.contains("--scenario") && line.contains("nowhere"), "{line}");
+    let listed: Vec<&str> = line.rsplit_once("one of ").map_or("", |(_, l)| l).split(", ").collect();
+    let accepted = stereoservo::sim::accepted_scenario_names();
+    assert_eq!(listed, accepted, "{line}");
+    for name in ["photo-astronaut", "photo-chelsea", "photo-rocket", "bumped-rig"] {
+        assert!(accepted.iter().any(|a| a == name), "{name}");
+    }
+    for name in &accepted {
+        assert!(
+            stereoservo::sim::closed_loop::RenderScenario::by_name(name).is_some(),
+            "{name} listed but not accepted"
+        );
+    }
+}
+
+/// Before: exit 1, "renderer: background photo chelseaa: No such file or directory", no
+/// valid names.
+#[test]
+fn a_bad_render_photo_exits_2_with_one_line_listing_the_bundled_photographs() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("photo.toml");
+    std::fs::write(&config, "[render.photo]\nimage = \"chelseaa\"\n").unwrap();
+    let out = bin()
+        .args(["simulate", "--render", "--config"])
+        .arg(&config)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let line = one_line(&out.stderr);
+    assert_eq!(String::from_utf8_lossy(&out.stderr).lines().count(), 1, "{line}");
+    assert!(
+        line.contains("photo.toml") && line.contains("[render.photo] image") && line.contains("chelseaa"),
+        "{line}"
+    );
+    for (name, _) in stereoservo::sim::render::BUNDLED_PHOTOS {
+        assert!(line.contains(name), "{name} not listed: {line}");
+    }
+}
+
+/// Before: a plain bag without --rig-from-robot ended "calibration: not valid" with no
+/// word on what was missing. Given the rotation, nothing is added (and stdout is as before).
+#[test]
+fn a_plain_bag_without_its_rotation_says_the_rotation_is_missing() {
+    let out = bin().args(["process", &fixture("ros2-bag")]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stdout.contains("calibration: not valid"), "{stdout}");
+    let hint: Vec<&str> = stderr.lines().filter(|l| l.contains("--rig-from-robot")).collect();
+    assert_eq!(hint.len(), 1, "{stderr}");
+    assert!(
+        hint[0].starts_with("note: ") && hint[0].contains("hand-eye rotation") && hint[0].contains("identity"),
+        "{stderr}"
+    );
+    let out = bin()
+        .args([
+            "process",
+            &fixture("ros2-bag"),
+            "--rig-from-robot",
+            "0,-1,0,0,0,-1,1,0,0",
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stdout).contains("calibration: valid"));
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("hand-eye rotation"));
+}
+
+/// Runs `process RECORDING [--config pre-grasp] --summary DIR/NAME.json`; returns the summary.
+fn summary_of(recording: &str, pre_grasp: bool, dir: &Path, name: &str) -> std::path::PathBuf {
+    let summary = dir.join(format!("{name}.json"));
+    let mut cmd = bin();
+    cmd.args(["process", &fixture(recording), "--summary"]).arg(&summary);
+    if pre_grasp {
+        cmd.args(["--config", &fixture("pre-grasp.toml")]);
+    }
+    let out = cmd.output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    summary
+}
+
+/// `evaluate --json` of `args`; returns the final true error, mm, and stderr.
+fn final_true_error(args: &[&str], dir: &Path) -> (f64, String) {
+    let json = dir.join("ev.json");
+    let out = bin()
+        .arg("evaluate")
+        .args(args)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "{stderr}");
+    let ev: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    (ev["final_error"]["true_error_mm"].as_f64().unwrap(), stderr)
+}
+
+/// Before: `evaluate` took r* = 0 unless told, so the README's distortion example
+/// (`process fixtures/distortion --config fixtures/pre-grasp.toml`) reported a final true
+/// error of 110.97 mm, the goal's own 110 mm and more; there was no way to give the run's
+/// config.
+#[test]
+fn evaluate_takes_the_goal_from_the_config_the_run_used() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = summary_of("distortion", true, dir.path(), "distortion");
+    let (s, rec, cfg) = (s.to_str().unwrap(), fixture("distortion"), fixture("pre-grasp.toml"));
+    // The fixture is a rendered pre-grasp approach, which ends within 2 mm of r* (the bar
+    // every rendered approach is held to, README): scored against its goal it must be.
+    let (e, stderr) = final_true_error(&[s, &rec, "--config", &cfg], dir.path());
+    assert!(e <= 2.0, "final true error {e} mm against the config's r*");
+    assert!(!stderr.contains("note: r*"), "{stderr}");
+    // --r-star overrides the config; without either, r* = 0, and stderr says so. r* = 0 is
+    // 110 mm from the goal, so the error is at least 110 − 2 mm (triangle inequality).
+    let (e0, _) = final_true_error(&[s, &rec, "--config", &cfg, "--r-star", "0,0,0"], dir.path());
+    let (e_default, stderr) = final_true_error(&[s, &rec], dir.path());
+    assert!(e0 >= 108.0 && e_default == e0, "{e0} {e_default}");
+    assert!(
+        stderr.contains("note: r* = 0,0,0") && stderr.contains("--config"),
+        "{stderr}"
+    );
+}
+
+/// Before: a summary of fixtures/paper was scored against fixtures/distortion (both 120
+/// frames of 640×480) as if it were its own, and the arguments swapped gave only
+/// "fixtures/paper: Is a directory (os error 21)".
+#[test]
+fn evaluate_refuses_a_summary_of_another_recording_and_says_which_argument_is_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let paper = summary_of("paper", false, dir.path(), "paper");
+    let refused = |args: &[&str]| {
+        let out = bin().arg("evaluate").args(args).output().unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert_eq!(err.lines().count(), 1, "{err}");
+        err
+    };
+    let p = paper.to_str().unwrap();
+    // Its own recording is scored.
+    assert!(
+        bin()
+            .args(["evaluate", p, &fixture("paper")])
+            .output()
+            .unwrap()
+            .status
+            .success()
+    );
+    let err = refused(&[p, &fixture("distortion")]);
+    assert!(err.contains("is not a summary of") && err.contains("target"), "{err}");
+    // The same summary cut to 60 frames: its count is not the recording's 120.
+    let mut cut: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&paper).unwrap()).unwrap();
+    cut["frames"].as_array_mut().unwrap().truncate(60);
+    cut["frames_total"] = 60.into();
+    let cut_path = dir.path().join("cut.json");
+    std::fs::write(&cut_path, serde_json::to_string(&cut).unwrap()).unwrap();
+    let err = refused(&[cut_path.to_str().unwrap(), &fixture("paper")]);
+    assert!(err.contains("60 frames") && err.contains("120"), "{err}");
+    // Swapped: each message names the wrong argument and what it should be.
+    let err = refused(&[&fixture("paper"), p]);
+    assert!(
+        err.contains("SUMMARY") && err.contains("fixtures/paper") && err.contains("swapped"),
+        "{err}"
+    );
+    assert!(!err.contains("os error"), "{err}");
+    let err = refused(&[p, p]);
+    assert!(
+        err.contains("RECORDING") && err.contains("summary JSON") && err.contains("swapped"),
+        "{err}"
+    );
+}
+
+/// Before: `experiments` showed nothing on a terminal while it ran (80 s at --seeds 20).
+/// Run under a pseudo-terminal (`script`, util-linux/bsdutils): its stderr shows the bar,
+/// out of 3 noise levels × 4 controllers + 1 depth seed = 13 runs at --seeds 1, and
+/// stdout (redirected to a file) is what it is without a terminal.
+#[test]
+fn experiments_shows_progress_on_a_terminal_and_leaves_stdout_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let on_tty = dir.path().join("tty-stdout.txt");
+    let cmd = format!(
+        "'{}' experiments --seeds 1 > '{}'",
+        env!("CARGO_BIN_EXE_stereoservo"),
+        on_tty.display()
+    );
+    let out = Command::new("script")
+        .args(["-qec", &cmd, "/dev/null"])
+        .output()
+        .expect("script (util-linux) runs the command under a pseudo-terminal");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let terminal = String::from_utf8_lossy(&out.stdout);
+    // Which counts are drawn depends on the bar's refresh rate; the total is in each.
+    assert!(
+        terminal.contains("/13"),
+        "no progress bar on the terminal: {terminal:?}"
+    );
+    let plain = bin().args(["experiments", "--seeds", "1"]).output().unwrap();
+    assert!(plain.status.success() && plain.stderr.is_empty());
+    assert_eq!(std::fs::read(&on_tty).unwrap(), plain.stdout);
+}
