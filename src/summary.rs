@@ -1,4 +1,4 @@
-//! The summary JSON of a run (`stereo-summary/1`, shared/spec/recording-format.md): what
+//! The summary JSON of a run (`stereo-summary/1`, docs/recording-format.md): what
 //! `process` and `simulate` write with `--summary FILE`, and what `evaluate` reads.
 
 use std::path::Path;
