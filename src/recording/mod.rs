@@ -1,5 +1,5 @@
 //! Stereo recordings: reading and writing the two forms of the data contract
-//! `spec/recording-format.md` (a directory of PNG/JPEG frames with `frames.csv`, or one
+//! `docs/recording-format.md` (a directory of PNG/JPEG frames with `frames.csv`, or one
 //! MCAP file of ROS 2 messages), and converting one into the other.
 //!
 //! [`open_recording`] opens either form and gives a [`Recording`], an iterator of
