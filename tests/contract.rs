@@ -1399,16 +1399,30 @@ fn the_live_examples_are_what_a_run_writes_and_what_the_text_says() {
         "the example's steps against the text's {steps}"
     );
     // "`paper` 1.02–1.08 mm": the example's final error is one of those runs'.
-    let range = tests
+    let measured = tests
+        .split_once("steps each")
+        .map(|(_, rest)| rest)
+        .expect("the measured runs");
+    let range = measured
         .split("`paper` ")
         .nth(1)
         .and_then(|r| r.split(" mm").next())
         .expect("paper's range");
     let (lo, hi) = range.split_once('–').expect("a range A–B");
     let (lo, hi): (f64, f64) = (lo.parse().unwrap(), hi.parse().unwrap());
+    // Compared at the text's precision (its bounds' decimals): a live run's final error
+    // moves in the third decimal from run to run, with the frames its timing lets through.
+    let decimals = range.split(['–', '.']).nth(1).map_or(0, str::len) as i32;
+    let scale = 10f64.powi(decimals);
     let err = report["final_true_error_mm"].as_f64().unwrap();
+    let rounded = (err * scale).round() / scale;
     assert!(
-        (lo..=hi).contains(&err),
+        (lo..=hi).contains(&rounded),
         "final error {err} outside the text's {lo}–{hi} mm"
+    );
+    // The plant cannot have received more holds than `run` published.
+    assert!(
+        report["holds"].as_u64() <= example["holds"].as_u64(),
+        "plant holds ≤ run's holds"
     );
 }
