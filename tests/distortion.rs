@@ -145,7 +145,12 @@ fn k1_is_estimated_and_r_pq_holds_over_every_frame_on_a_parallel_rig() {
                     "{name}: neither k1 nor τ: {d:?}"
                 );
             } else if k1 == -0.08 {
-                assert!((f.k1 - k1).abs() <= 3.0 * f.sigma_k1, "{name}: k1 {} sigma {}", f.k1, f.sigma_k1);
+                assert!(
+                    (f.k1 - k1).abs() <= 3.0 * f.sigma_k1,
+                    "{name}: k1 {} sigma {}",
+                    f.k1,
+                    f.sigma_k1
+                );
             } else {
                 assert!(d.estimated, "{name}: k1 not kept: {d:?}");
                 estimates.push((f.k1, f.sigma_k1));
@@ -255,4 +260,3 @@ fn toed_in_rig_without_a_lens_keeps_k1_near_zero() {
         assert!(f.median_mm <= 2.0, "seed {seed}: median {} mm", f.median_mm);
     }
 }
-

@@ -1,0 +1,388 @@
+//! Every claim of steps and millimetres of the README's "Results", held on at least five
+//! seeds: Table III and the depth experiment (point simulator, the tables' own 20 seeds,
+//! to the printed digit), and the rendered closed loop of every scenario on seeds 0–4
+//! (the rendered table, photo backgrounds, lens distortion, 4:2:0 JPEG, the bumped rig).
+//!
+//! Where the README states a figure over 10 seeds (its rendered table: steps, median and
+//! maximum of the final true error), seeds 0–4 are a subset: every run must take the
+//! stated steps and end at most at the stated maximum (to its rounding, 0.005 mm); the
+//! issues' bars (≤ 12 steps per approach, ≤ 2 mm) are asserted beside them. Where it
+//! states a range over seeds 0–4 (distortion, 4:2:0), each seed must lie in it (to its
+//! rounding). One test per scenario, so the harness runs them two at a time; about
+//! 2½ minutes in debug on two cores.
+
+use stereoservo::calibration::CalibrationConfig;
+use stereoservo::config::AppConfig;
+use stereoservo::control::ControllerKind;
+use stereoservo::evaluate::{Evaluation, evaluate};
+use stereoservo::experiments::{
+    DepthExperiment, depth_experiment, format_depth_experiment, format_table_iii, table_iii,
+};
+use stereoservo::sim::closed_loop::{RenderScenario, RenderedRun, RenderedRunOptions, run_rendered};
+use stereoservo::sim::point::{Scenario, SimConfig};
+
+const README: &str = include_str!("../README.md");
+
+/// Seeds of the rendered runs.
+const SEEDS: std::ops::Range<u64> = 0..5;
+
+/// Half a unit of the README's last printed digit of millimetres (two decimals).
+const ROUNDING_MM: f64 = 0.005;
+
+/// The issues' bars for a rendered pre-grasp approach.
+const MAX_STEPS_PER_APPROACH: usize = 12;
+const MAX_FINAL_ERROR_MM: f64 = 2.0;
+
+/// The rows of `table` (Markdown, header and rule first) that the README does not carry
+/// verbatim.
+fn rows_not_in_readme(table: &str) -> Vec<String> {
+    table
+        .lines()
+        .skip(2)
+        .filter(|row| !README.lines().any(|l| l == *row))
+        .map(str::to_string)
+        .collect()
+}
+
+/// Table III as the README prints it: `experiments --seeds 20`, the paper's scene, noise
+/// 0, 0.5 and 1 px; every row (converged, steps median and max, final error median and
+/// p90, PBVS from step) to the printed digit.
+#[test]
+fn table_iii_is_what_the_readme_prints() {
+    let rows = table_iii(&Scenario::paper(), &SimConfig::default(), &[0.0, 0.5, 1.0], 20);
+    let table = format_table_iii(&rows);
+    eprintln!("{table}");
+    let moved = rows_not_in_readme(&table);
+    assert!(
+        moved.is_empty(),
+        "Table III rows the README does not print:\n{}",
+        moved.join("\n")
+    );
+}
+
+/// The depth experiment of section VI-A as the README prints it (20 seeds, 0.5 px, 10
+/// frames per position), every row to the printed digit; and the prose's claim beside
+/// it: "5–7 mm RMS at 0.5 px", far below the paper's < 30 mm.
+#[test]
+fn depth_experiment_is_what_the_readme_prints() {
+    let rows = depth_experiment(&DepthExperiment::default(), &CalibrationConfig::default(), 20);
+    let table = format_depth_experiment(&rows);
+    eprintln!("{table}");
+    let moved = rows_not_in_readme(&table);
+    assert!(
+        moved.is_empty(),
+        "depth rows the README does not print:\n{}",
+        moved.join("\n")
+    );
+    for r in &rows {
+        assert!(
+            (4.5..7.0).contains(&r.rms_error_single_mm),
+            "Zq {}: {} mm RMS",
+            r.zq_mm,
+            r.rms_error_single_mm
+        );
+    }
+}
+
+/// One rendered run of scenario `name` with the mixed controller, the scenario's goal.
+fn run(name: &str, seed: u64) -> RenderedRun {
+    let scn = RenderScenario::by_name(name).expect("scenario");
+    let opts = RenderedRunOptions {
+        seed,
+        ..RenderedRunOptions::default()
+    };
+    run_rendered(
+        &scn,
+        AppConfig::default().stages(),
+        ControllerKind::Mixed,
+        &opts,
+        Vec::new(),
+    )
+    .expect("rendered run")
+}
+
+/// The README's rendered table: steps of every run, and the median and maximum of the
+/// final true error over seeds 0–9, mm.
+struct RenderedClaim {
+    steps: usize,
+    median_mm: f64,
+    max_mm: f64,
+}
+
+fn rendered_claim(name: &str) -> RenderedClaim {
+    let (steps, median_mm, max_mm) = match name {
+        "paper" => (12, 1.05, 1.08),
+        "second-rig" => (12, 1.07, 1.17),
+        "distortion" => (12, 1.28, 1.40),
+        "cluttered-jpeg" => (12, 1.32, 1.84),
+        "photo" => (12, 1.01, 1.04),
+        "photo-chelsea" => (12, 1.43, 1.46),
+        "photo-rocket" => (12, 1.14, 1.17),
+        "bumped-rig" => (21, 1.48, 1.52),
+        _ => panic!("no README row for {name}"),
+    };
+    RenderedClaim {
+        steps,
+        median_mm,
+        max_mm,
+    }
+}
+
+/// Runs `name` on every seed and checks the rendered table's claims and the issue's bars
+/// on each; returns the runs with their evaluation against truth (every frame).
+fn rendered_scenario(name: &str) -> Vec<(RenderedRun, Evaluation)> {
+    let claim = rendered_claim(name);
+    let scn = RenderScenario::by_name(name).expect("scenario");
+    let mut runs = Vec::new();
+    for seed in SEEDS {
+        let r = run(name, seed);
+        let s = &r.simulation;
+        let ev = evaluate(&r.report.summary, &r.truth, scn.r_star_rig_mm);
+        eprintln!(
+            "{name} seed {seed}: {} steps, final {:.3} mm, PBVS from {:?}, frames {}/{}, r_pq median {:?} p95 {:?}, \
+             centroid median P {:?} Q {:?}, k1 {:?}, worst p {:?}, rig changes {}",
+            s.steps,
+            s.final_true_error_mm,
+            s.pbvs_from_step,
+            r.report.summary.frames_used,
+            r.report.summary.frames_total,
+            ev.r_pq.norm_mm.median,
+            ev.r_pq.norm_mm.p95,
+            ev.centroids.target.median,
+            ev.centroids.end_effector.median,
+            r.report.summary.calibration.k1,
+            worst_p(&ev),
+            r.report.summary.rig_changes.len()
+        );
+        assert!(s.converged, "{name} seed {seed}: {s:?}");
+        assert_eq!(
+            s.steps, claim.steps,
+            "{name} seed {seed}: steps (README: {})",
+            claim.steps
+        );
+        assert!(
+            s.final_true_error_mm <= MAX_FINAL_ERROR_MM,
+            "{name} seed {seed}: final {} mm over the 2 mm bar",
+            s.final_true_error_mm
+        );
+        assert!(
+            s.final_true_error_mm <= claim.max_mm + ROUNDING_MM,
+            "{name} seed {seed}: final {} mm over the README's maximum {} mm",
+            s.final_true_error_mm,
+            claim.max_mm
+        );
+        assert_eq!(
+            r.report.summary.frames_used, r.report.summary.frames_total,
+            "{name} seed {seed}: no frame may be lost"
+        );
+        runs.push((r, ev));
+    }
+    // The median of 5 seeds of 10 cannot be bounded by the median of the 10; it is
+    // printed beside the README's for a reader.
+    let mut finals: Vec<f64> = runs.iter().map(|(r, _)| r.simulation.final_true_error_mm).collect();
+    finals.sort_by(f64::total_cmp);
+    eprintln!(
+        "{name}: final error median over seeds 0–4 {:.3} mm (README over 0–9: {})",
+        finals[finals.len() / 2],
+        claim.median_mm
+    );
+    runs
+}
+
+/// Largest relative error of p1..p7 of the final calibration against truth.
+fn worst_p(ev: &Evaluation) -> Option<f64> {
+    ev.params.as_ref().map(|ps| {
+        ps.iter()
+            .filter_map(|p| p.relative_error)
+            .map(f64::abs)
+            .fold(0.0, f64::max)
+    })
+}
+
+/// A single approach: within the issue's 12 steps, no rig change declared (the README's
+/// "0 of 35 runs" false detections), PBVS from step 3 once the rig is calibrated.
+fn single_approach(name: &str, pbvs_from: usize) -> Vec<(RenderedRun, Evaluation)> {
+    let runs = rendered_scenario(name);
+    for (seed, (r, _)) in SEEDS.zip(&runs) {
+        assert!(r.simulation.steps <= MAX_STEPS_PER_APPROACH, "{name} seed {seed}");
+        assert!(
+            r.report.summary.rig_changes.is_empty(),
+            "{name} seed {seed}: the rig never moved: {:?}",
+            r.report.summary.rig_changes
+        );
+        assert_eq!(
+            r.simulation.pbvs_from_step,
+            Some(pbvs_from),
+            "{name} seed {seed}: PBVS from"
+        );
+    }
+    runs
+}
+
+#[test]
+fn rendered_paper() {
+    single_approach("paper", 3);
+}
+
+#[test]
+fn rendered_second_rig() {
+    single_approach("second-rig", 3);
+}
+
+/// The README's lens-distortion section, rendered `distortion` seeds 0–4: k1
+/// −0.156…−0.158 (within the issue's 10 % of −0.15, every seed), r_pq median
+/// 0.63–0.79 mm and p95 0.68–1.11 mm over every frame (the README said 0.68–0.95 until
+/// this test: seed 0's p95 is 1.11 mm, `evaluate` says so too).
+#[test]
+fn rendered_distortion() {
+    for (seed, (r, ev)) in SEEDS.zip(single_approach("distortion", 3)) {
+        let k1 = r.report.summary.calibration.k1.expect("k1 in the summary");
+        assert!(
+            (k1 + 0.15).abs() <= 0.015,
+            "seed {seed}: k1 {k1} not within 10 % of −0.15"
+        );
+        assert!(
+            (-0.1585..=-0.1555).contains(&k1),
+            "seed {seed}: k1 {k1} (README −0.156…−0.158)"
+        );
+        let (median, p95) = (
+            ev.r_pq.norm_mm.median.expect("r_pq"),
+            ev.r_pq.norm_mm.p95.expect("r_pq"),
+        );
+        assert!(
+            (0.63 - ROUNDING_MM..=0.79 + ROUNDING_MM).contains(&median),
+            "seed {seed}: r_pq median {median} mm (README 0.63–0.79)"
+        );
+        assert!(
+            (0.68 - ROUNDING_MM..=1.11 + ROUNDING_MM).contains(&p95),
+            "seed {seed}: r_pq p95 {p95} mm (README 0.68–1.11)"
+        );
+    }
+}
+
+/// The README's 4:2:0 section, `cluttered-jpeg` seeds 0–4: r_pq median 0.69 / 1.25 /
+/// 0.54 / 0.41 / 1.00 mm over every frame, under the issue's 2 mm; centroid medians
+/// under the issue's 0.15 px (README: P 0.042–0.050 px, Q 0.079–0.107 px).
+#[test]
+fn rendered_cluttered_jpeg() {
+    use stereoservo::sim::render::{ChromaSampling, ImageEncoding};
+    assert_eq!(
+        RenderScenario::by_name("cluttered-jpeg")
+            .expect("scenario")
+            .render
+            .encoding,
+        ImageEncoding::Jpeg {
+            quality: 85,
+            chroma: ChromaSampling::Half
+        },
+        "cluttered-jpeg writes 4:2:0 q85, what cameras write"
+    );
+    let readme_rpq = [0.69, 1.25, 0.54, 0.41, 1.00];
+    for ((seed, (_, ev)), claimed) in SEEDS.zip(single_approach("cluttered-jpeg", 3)).zip(readme_rpq) {
+        let rpq = ev.r_pq.norm_mm.median.expect("r_pq");
+        assert!(rpq <= 2.0, "seed {seed}: r_pq median {rpq} mm");
+        assert!(
+            (rpq - claimed).abs() <= ROUNDING_MM,
+            "seed {seed}: r_pq median {rpq} mm (README {claimed})"
+        );
+        let (p, q) = (
+            ev.centroids.target.median.expect("P"),
+            ev.centroids.end_effector.median.expect("Q"),
+        );
+        assert!(p <= 0.15 && q <= 0.15, "seed {seed}: centroid medians P {p} Q {q} px");
+        assert!(
+            (0.042 - 0.0005..=0.050 + 0.0005).contains(&p) && (0.079 - 0.0005..=0.107 + 0.0005).contains(&q),
+            "seed {seed}: centroid medians P {p} Q {q} px (README P 0.042–0.050, Q 0.079–0.107)"
+        );
+    }
+}
+
+/// Photo backgrounds: the issue's bars of the photo section (centroid median ≤ 0.2 px, p
+/// within 1 %, r_pq median ≤ 2 mm) on seeds 0–4, beside the rendered table's claims;
+/// `tests/photo_backgrounds.rs` checks seed 0 frame by frame (clearance, skips).
+fn photo(name: &str, pbvs_from: usize) {
+    for (seed, (_, ev)) in SEEDS.zip(single_approach(name, pbvs_from)) {
+        let (p, q) = (
+            ev.centroids.target.median.expect("P"),
+            ev.centroids.end_effector.median.expect("Q"),
+        );
+        assert!(
+            p <= 0.2 && q <= 0.2,
+            "{name} seed {seed}: centroid medians P {p} Q {q} px"
+        );
+        let wp = worst_p(&ev).expect("a calibration");
+        assert!(wp <= 0.01, "{name} seed {seed}: p off by {:.2} %", 100.0 * wp);
+        let rpq = ev.r_pq.norm_mm.median.expect("r_pq");
+        assert!(rpq <= 2.0, "{name} seed {seed}: r_pq median {rpq} mm");
+    }
+}
+
+#[test]
+fn rendered_photo_astronaut() {
+    photo("photo", 4);
+}
+
+#[test]
+fn rendered_photo_chelsea() {
+    photo("photo-chelsea", 3);
+}
+
+#[test]
+fn rendered_photo_rocket() {
+    photo("photo-rocket", 3);
+}
+
+/// The bumped rig, seeds 0–4: both approaches and the retreat in the README's 21 steps,
+/// ending within 2 mm; one change declared, within three stations of the bump; p6 of
+/// the final calibration within 1 % of the moved rig's; r_pq median ≤ 2 mm over the
+/// second half of the second approach (the README's table, which measured seeds 0 and
+/// 3; `tests/rig_change.rs` adds the replay and the stale-calibration check on seed 3).
+#[test]
+fn rendered_bumped_rig() {
+    let frames_per_step = AppConfig::default().control.frames_per_step as u64;
+    for (seed, (r, _)) in SEEDS.zip(rendered_scenario("bumped-rig")) {
+        let summary = &r.report.summary;
+        let target_of = |f: &stereoservo::recording::TruthFrame| f.target_rig_mm.expect("per-frame target");
+        let first = target_of(&r.truth.frames[0]);
+        let bump = r
+            .truth
+            .frames
+            .iter()
+            .find(|f| target_of(f) != first)
+            .expect("the rig moved")
+            .frame;
+        assert_eq!(summary.rig_changes.len(), 1, "seed {seed}: {:?}", summary.rig_changes);
+        let change = summary.rig_changes[0].frame;
+        assert!(
+            change >= bump && change < bump + 3 * frames_per_step,
+            "seed {seed}: bump at frame {bump}, detected at {change}"
+        );
+        // The second approach: commands from the detection on, one per station.
+        let second_steps = summary.frames.iter().filter(|f| f.frame >= change).count() as u64 / frames_per_step;
+        assert!(
+            second_steps as usize <= MAX_STEPS_PER_APPROACH,
+            "seed {seed}: second approach {second_steps} steps"
+        );
+        let p = summary.calibration.p.expect("a valid calibration at the end");
+        let true_p = r.truth.frames.last().and_then(|f| f.p).expect("per-frame p");
+        let p6 = (p[5] / true_p[5] - 1.0).abs();
+        assert!(p6 <= 0.01, "seed {seed}: p6 off by {:.2} %", 100.0 * p6);
+        let second: Vec<_> = summary.frames.iter().filter(|f| f.frame >= change).collect();
+        let mut errors: Vec<f64> = second[second.len() / 2..]
+            .iter()
+            .map(|f| {
+                let truth = r.truth.frames.iter().find(|t| t.frame == f.frame).expect("truth");
+                let r_true = truth.r_pq_rig_mm(r.truth.target_rig_mm);
+                let est = f.r_pq_rig_mm.expect("r_pq in the second half");
+                (0..3).map(|k| (est[k] - r_true[k]).powi(2)).sum::<f64>().sqrt()
+            })
+            .collect();
+        errors.sort_by(f64::total_cmp);
+        let median = errors[errors.len() / 2];
+        eprintln!(
+            "bumped-rig seed {seed}: bump {bump} detected {change}, second approach {second_steps} steps, p6 {:.2} %, r_pq median {median:.2} mm",
+            100.0 * p6
+        );
+        assert!(median <= 2.0, "seed {seed}: r_pq median {median} mm");
+    }
+}
