@@ -856,26 +856,63 @@ fn errors_420(cfg: &VisionConfig, r: f64) -> Vec<(f64, f64)> {
     errs
 }
 
+/// The phase spread a centroid may show under 4:2:0 q85, from the physics of the luma
+/// unmixing (the bound of [`centroids_under_420_jpeg_do_not_depend_on_the_chroma_grid_phase`]).
+///
+/// Under the luma unmixing a band pixel's membership is α = (Y − Y_out)/(Y_in − Y_out) on
+/// full-resolution luma, which chroma subsampling does not touch, so what is left to
+/// depend on the disc's position is luma noise:
+/// - σ_Y: the background's noise (σ 2 common, σ 1 per channel: √(2² + 0.447) = 2.1
+///   levels of luma) and about as much from q85 quantisation (`MIN_LUMA_CONTRAST`'s
+///   figure): σ_Y = 2.1·√2 ≈ 3 levels;
+/// - σ_α = σ_Y / ΔY per band pixel, ΔY the least luma contrast between the rim and the
+///   background;
+/// - the centroid: the band is two rings (inside and outside the mask) of 2πr pixels at
+///   radius r, each pixel's α error moving the centroid by δα·(x − c)/(πr²), so
+///   σ_c = σ_α·√(Σ(x − c)²)/(πr²) = σ_α·√(2πr³)/(πr²) = σ_α·√(2/(πr));
+/// - the spread is the range of 8 such errors (one per phase): its 99th percentile is
+///   5.0 σ for 8 independent normal values (4.97 by simulation; neighbouring phases share
+///   the background, which only narrows it).
+/// So the bound is 5.0·(σ_Y/ΔY)·√(2/(πr)). The red mark's luma (77 at full shade, 65 on
+/// the lit rim, 27 on the dark one) stays under the background's (110 ± 6) all round:
+/// ΔY ≥ 104 − 65 = 39, bound 0.095 / 0.075 / 0.062 px at r = 10.3 / 16.6 / 24.1. The
+/// yellow one's (190 at full shade, 160 lit, 66 dark) crosses the background's on two
+/// arcs, where luma is used down to `MIN_LUMA_CONTRAST` = 20 levels: ΔY ≥ 20, bound 0.185
+/// / 0.145 / 0.121 px.
+fn phase_spread_bound_px(r: f64, least_luma_contrast: f64) -> f64 {
+    let sigma_y = 2.1 * std::f64::consts::SQRT_2;
+    5.0 * (sigma_y / least_luma_contrast) * (2.0 / (std::f64::consts::PI * r)).sqrt()
+}
+
+/// Least luma contrast between the rim and the background of `errors_420`'s marks (see
+/// [`phase_spread_bound_px`]): red, yellow.
+const LEAST_LUMA_CONTRAST: [f64; 2] = [39.0, 20.0];
+
 /// Under 4:2:0 the error of a centroid depends on the phase of the chroma grid against
 /// the disc, so two views of one mark disagree: a disparity bias, hence a depth bias
 /// (10 mm per px of disparity at 1 m on the paper's rig: Z²/(f·b) = 1000²/(800·120)).
 /// Two views of one mark fall on two phases; the disparity error along u is the
 /// difference of their errors. The issue's bars (r_pq median 2 mm, centroid median
 /// 0.15 px) ask that a typical pair of views differ by well under 0.15 px: the median
-/// over the 28 pairs of the 8 phases must stay under 0.1 px (measured: ≤ 0.07 px), the
-/// worst pair (the spread, max − min over the phases) under 0.2 px (measured ≤ 0.18 px,
-/// the yellow ball along u at r = 24 px; 0.154 px when the rim's shading was taken
-/// from the strongest inside pixel, whose larger common bias (worst error 0.17 px
-/// instead of 0.13) moved the rendered ball's disparity by 0.106 px instead of 0.083)
-/// and every error under 0.2 px. Over radii 10–24 px the RGB unmixing's worst error is
-/// 0.39–0.46 px (the yellow ball) and its spread up to 0.28 px.
+/// over the 28 pairs of the 8 phases must stay under 0.1 px (measured: ≤ 0.07 px), and
+/// every error under 0.2 px. The worst pair (the spread, max − min over the phases) is
+/// held to [`phase_spread_bound_px`], derived from the luma noise, for the red mark
+/// (measured 0.070 / 0.042 / 0.028 px against 0.095 / 0.075 / 0.062). The yellow one falls short of its derived
+/// bound at r ≥ 16.6 (u: 0.153 px against 0.145, 0.180 against 0.121; a spread that
+/// grows with r is not noise, which shrinks as 1/√r): that is a defect of the front end,
+/// not of the bound, asserted by the ignored
+/// [`yellow_centroid_under_420_jpeg_is_within_its_noise_bound`]; here the yellow spread
+/// is only kept from growing past the former 0.2 px (measured 0.074–0.180; 0.154 when
+/// the rim's shading was taken from the strongest inside pixel). Over radii 10–24 px
+/// the RGB unmixing's worst error is 0.39–0.46 px (the yellow ball) and its spread up
+/// to 0.28 px.
 #[test]
 fn centroids_under_420_jpeg_do_not_depend_on_the_chroma_grid_phase() {
     let cfg = VisionConfig::default();
     assert_eq!(cfg.edge_unmixing, EdgeUnmixing::Auto);
     for r in [10.3, 16.6, 24.1] {
         let errs = errors_420(&cfg, r);
-        for (half, name) in errs.chunks(8).zip(["red", "yellow"]) {
+        for ((half, name), dy) in errs.chunks(8).zip(["red", "yellow"]).zip(LEAST_LUMA_CONTRAST) {
             for (coord, f) in [("u", (|e: &(f64, f64)| e.0) as fn(&(f64, f64)) -> f64), ("v", |e| e.1)] {
                 let v: Vec<f64> = half.iter().map(f).collect();
                 let mut pairs: Vec<f64> = (0..v.len())
@@ -888,10 +925,44 @@ fn centroids_under_420_jpeg_do_not_depend_on_the_chroma_grid_phase() {
                     median <= 0.1,
                     "{name} r {r}: median pair difference along {coord} {median:.3} px"
                 );
-                assert!(spread <= 0.2, "{name} r {r}: spread along {coord} {spread:.3} px");
+                let bound = if name == "red" {
+                    phase_spread_bound_px(r, dy)
+                } else {
+                    0.2
+                };
+                assert!(
+                    spread <= bound,
+                    "{name} r {r}: spread along {coord} {spread:.3} px over {bound:.3}"
+                );
             }
             let worst = half.iter().map(|e| e.0.hypot(e.1)).fold(0.0, f64::max);
             assert!(worst <= 0.2, "{name} r {r}: error up to {worst:.3} px");
+        }
+    }
+}
+
+/// The yellow mark's phase spread under 4:2:0 q85 within [`phase_spread_bound_px`] (ΔY
+/// ≥ 20). Fails today: along u 0.153 px at r = 16.6 (bound 0.145) and 0.180 px at
+/// r = 24.1 (bound 0.121), the errors falling steadily from +0.10 to −0.08 px over the
+/// 8 phases; not the arcs where the yellow's luma crosses the background's (using luma
+/// there down to 2 levels of contrast left the r = 24.1 spread at 0.178 px) nor the
+/// choice of Y_out (the pure-outside median instead of the weakest pixel: 0.187 px).
+/// Ignored until the front end is fixed (issue 30).
+#[test]
+#[ignore = "the yellow mark's 4:2:0 spread exceeds its derived bound at r >= 16.6 (issue 30)"]
+fn yellow_centroid_under_420_jpeg_is_within_its_noise_bound() {
+    let cfg = VisionConfig::default();
+    for r in [10.3, 16.6, 24.1] {
+        let errs = errors_420(&cfg, r);
+        let bound = phase_spread_bound_px(r, LEAST_LUMA_CONTRAST[1]);
+        for coord in 0..2 {
+            let v: Vec<f64> = errs[8..].iter().map(|e| if coord == 0 { e.0 } else { e.1 }).collect();
+            let spread = v.iter().copied().fold(f64::MIN, f64::max) - v.iter().copied().fold(f64::MAX, f64::min);
+            assert!(
+                spread <= bound,
+                "yellow r {r}: spread along {} {spread:.3} px over {bound:.3}",
+                ["u", "v"][coord]
+            );
         }
     }
 }
