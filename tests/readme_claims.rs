@@ -13,10 +13,10 @@
 
 use stereoservo::calibration::CalibrationConfig;
 use stereoservo::config::AppConfig;
-use stereoservo::control::ControllerKind;
+use stereoservo::control::{Controller, ControllerKind};
 use stereoservo::evaluate::{Evaluation, evaluate};
 use stereoservo::experiments::{
-    DepthExperiment, depth_experiment, format_depth_experiment, format_table_iii, table_iii,
+    DepthExperiment, depth_experiment, format_depth_experiment, format_table_iii, run_controller, table_iii,
 };
 use stereoservo::sim::closed_loop::{RenderScenario, RenderedRun, RenderedRunOptions, run_rendered};
 use stereoservo::sim::point::{Scenario, SimConfig};
@@ -58,6 +58,30 @@ fn table_iii_is_what_the_readme_prints() {
         "Table III rows the README does not print:\n{}",
         moved.join("\n")
     );
+}
+
+/// The README's note under Table III: at 0.5 px, "seeds 0 and 17 stop after 9 steps
+/// instead of 10 / 11, … with final errors 2.7 → 4.4 and 1.0 → 3.7 mm" (the mixed
+/// controller with the toe-in estimate).
+#[test]
+fn table_iii_note_on_seeds_0_and_17() {
+    for (seed, steps, final_mm) in [(0, 9, 4.4), (17, 9, 3.7)] {
+        let r = run_controller(
+            Controller::Mixed,
+            &Scenario::paper(),
+            &SimConfig {
+                noise_px: 0.5,
+                seed,
+                ..SimConfig::default()
+            },
+        );
+        assert_eq!(r.steps, steps, "seed {seed}: steps");
+        assert!(
+            (r.final_true_error_mm - final_mm).abs() <= 0.05,
+            "seed {seed}: final {} mm (README {final_mm})",
+            r.final_true_error_mm
+        );
+    }
 }
 
 /// The depth experiment of section VI-A as the README prints it (20 seeds, 0.5 px, 10
@@ -384,5 +408,19 @@ fn rendered_bumped_rig() {
             100.0 * p6
         );
         assert!(median <= 2.0, "seed {seed}: r_pq median {median} mm");
+        // What the README measured on seeds 0 and 3: detected at the bump's own frame,
+        // p6 0.19 % / 0.35 %, r_pq median 0.63 / 0.70 mm.
+        assert_eq!(change, bump, "seed {seed}: the README says the bump's own frame");
+        if let Some((p6_readme, median_readme)) = match seed {
+            0 => Some((0.19, 0.63)),
+            3 => Some((0.35, 0.70)),
+            _ => None,
+        } {
+            assert!(
+                (100.0 * p6 - p6_readme).abs() <= 0.005 && (median - median_readme).abs() <= ROUNDING_MM,
+                "seed {seed}: p6 {:.3} %, r_pq median {median:.3} mm (README {p6_readme} %, {median_readme} mm)",
+                100.0 * p6
+            );
+        }
     }
 }

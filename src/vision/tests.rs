@@ -945,8 +945,13 @@ fn centroids_under_420_jpeg_do_not_depend_on_the_chroma_grid_phase() {
 /// ≥ 20). Fails today: along u 0.153 px at r = 16.6 (bound 0.145) and 0.180 px at
 /// r = 24.1 (bound 0.121), the errors falling steadily from +0.10 to −0.08 px over the
 /// 8 phases; not the arcs where the yellow's luma crosses the background's (using luma
-/// there down to 2 levels of contrast left the r = 24.1 spread at 0.178 px) nor the
-/// choice of Y_out (the pure-outside median instead of the weakest pixel: 0.187 px).
+/// there down to 2 levels of contrast left the r = 24.1 spread at 0.178 px), nor the
+/// choice of Y_out (the pure-outside median instead of the weakest pixel: 0.187 px), nor
+/// clamped RGB (no rim pixel of these frames has a channel at 0 or 255). It follows the
+/// mark's chroma: the same ball with blue 70 instead of 30 (luma 2 % higher, Cb −70
+/// instead of −90) spreads 0.084 / 0.089 px at r = 16.6 / 24.1; so the chroma still
+/// reaches the luma unmixing, through the mask (which pixels are pure inside, hence the
+/// rim's reference Y_in) or the choice of the weakest outside pixel.
 /// Ignored until the front end is fixed (issue 30).
 #[test]
 #[ignore = "the yellow mark's 4:2:0 spread exceeds its derived bound at r >= 16.6 (issue 30)"]
