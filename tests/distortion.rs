@@ -93,6 +93,7 @@ fn with_k1(mut rig: StereoRig, left: f64, right: f64) -> StereoRig {
 /// - over seeds 0–4, the RMS error within the issue's 10 % of |k1| (the estimator's
 ///   accuracy, 1σ, as the issue asked): measured 5.6 % at −0.15 (the worst seed, 2, at
 ///   −0.132), 4.1 % at +0.1, 7.8 % on the `distortion` scene.
+///
 /// The README's former "k1 within 0.01 in every seed" was true of the three runs the
 /// test made then, not of seeds 0–4 (−0.15, seed 2: 0.018 off); it now states these.
 fn k1_within_what_one_approach_tells(name: &str, truth: f64, estimates: &[(f64, f64)]) {

@@ -873,6 +873,7 @@ fn errors_420(cfg: &VisionConfig, r: f64) -> Vec<(f64, f64)> {
 /// - the spread is the range of 8 such errors (one per phase): its 99th percentile is
 ///   5.0 σ for 8 independent normal values (4.97 by simulation; neighbouring phases share
 ///   the background, which only narrows it).
+///
 /// So the bound is 5.0·(σ_Y/ΔY)·√(2/(πr)). The red mark's luma (77 at full shade, 65 on
 /// the lit rim, 27 on the dark one) stays under the background's (110 ± 6) all round:
 /// ΔY ≥ 104 − 65 = 39, bound 0.095 / 0.075 / 0.062 px at r = 10.3 / 16.6 / 24.1. The
