@@ -952,7 +952,10 @@ fn centroids_under_420_jpeg_do_not_depend_on_the_chroma_grid_phase() {
 /// mark's chroma: the same ball with blue 70 instead of 30 (luma 2 % higher, Cb −70
 /// instead of −90) spreads 0.084 / 0.089 px at r = 16.6 / 24.1; so the chroma still
 /// reaches the luma unmixing, through the mask (which pixels are pure inside, hence the
-/// rim's reference Y_in) or the choice of the weakest outside pixel.
+/// rim's reference Y_in) or the choice of the weakest outside pixel. Taking Y_in one ring
+/// deeper (the nearest pure-inside pixel whose 3×3 is all pure inside) brought the
+/// yellow spreads to 0.150 / 0.120 / 0.120 px, within the bound, but its common error
+/// to +0.18 px and the red spreads up by half: not adopted.
 /// Ignored until the front end is fixed (issue 30).
 #[test]
 #[ignore = "the yellow mark's 4:2:0 spread exceeds its derived bound at r >= 16.6 (issue 30)"]
