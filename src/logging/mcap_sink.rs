@@ -21,7 +21,7 @@ use crate::rig::Side;
 use crate::summary::Summary;
 
 /// Topic of the per-frame state: `std_msgs/msg/String` holding a JSON object.
-pub const STATE_TOPIC: &str = "/stereoservo/state";
+pub const STATE_TOPIC: &str = crate::recording::mcap::LOG_STATE_TOPIC;
 /// Schema name of the per-frame state.
 pub const STATE_SCHEMA_NAME: &str = ros2::STRING_NAME;
 /// Topic of the run's summary line (`std_msgs/msg/String`, once, at the end).

@@ -43,6 +43,10 @@ pub const METADATA_NAME: &str = "stereo-recording";
 pub const TRUTH_ATTACHMENT: &str = "truth.json";
 /// Topic of the robot's end-effector position.
 pub const ROBOT_TOPIC: &str = "/robot/end_effector";
+/// Topic of the per-frame state in the project's own MCAP logs (`logging::McapLogSink`,
+/// one message a frame): a bag that has it, and no `stereo-recording` record, is read as
+/// such a log (its raw images and its robot readings are picked).
+pub const LOG_STATE_TOPIC: &str = "/stereoservo/state";
 
 /// The image topic of camera `side`: `/stereo/{left,right}/image_raw[/compressed]`.
 pub(crate) fn image_topic(side: Side, compressed: bool) -> String {

@@ -11,6 +11,12 @@
 //!   the only `PointStamped`, `PoseStamped` or `TransformStamped` topic with messages — or,
 //!   with `tf_parent` and `tf_child`, the only `tf2_msgs/msg/TFMessage` topic that has
 //!   that transform. None or several is an error listing the candidates.
+//! - A bag with the topic [`LOG_STATE_TOPIC`] is one of the project's own MCAP logs
+//!   (`process --mcap`, `run --mcap`): it has two image topics a side, the raw frames on
+//!   `/stereo/{left,right}/image_raw/compressed` and the same frames with the marks drawn
+//!   in on `/stereo/{left,right}/annotated/compressed`, and three `PointStamped` topics.
+//!   Without a name, its raw images and its robot readings ([`ROBOT_TOPIC`]) are taken, and
+//!   the note says so; a name given still wins.
 //! - The frame rate is 10⁹ / the median of the positive differences of the sorted left
 //!   stamps (ns), rounded to 0.001 Hz (a dropped frame or jitter does not move it); with
 //!   fewer than two left stamps it is the default 25 Hz.
@@ -21,7 +27,7 @@
 use super::index::{PoseKind, TopicData, TopicKind};
 use super::pairing::ImgRec;
 use super::scan::MessageFetcher;
-use super::{ROBOT_TOPIC, image_topic};
+use super::{LOG_STATE_TOPIC, ROBOT_TOPIC, image_topic};
 use crate::recording::options::RecordingOptions;
 use crate::recording::ros2::{self, CompressedImage, ImageView};
 use crate::recording::{FRAME_RATE_HZ, Markers, RecordingMeta};
@@ -35,6 +41,8 @@ pub(super) struct Chosen {
     pub(super) right: Vec<usize>,
     /// The robot pose topic.
     pub(super) robot: Option<usize>,
+    /// Whether the bag was read as one of the project's own logs ([`is_project_log`]).
+    pub(super) project_log: bool,
 }
 
 impl Chosen {
@@ -56,7 +64,21 @@ pub(super) fn project_topics(topics: &[TopicData]) -> Chosen {
         left: side(Side::Left),
         right: side(Side::Right),
         robot: named(&[ROBOT_TOPIC.to_string()]).first().copied(),
+        project_log: false,
     }
+}
+
+/// Whether a bag without the `stereo-recording` record is one of the project's own MCAP
+/// logs: it has the per-frame state topic only they write.
+fn is_project_log(topics: &[TopicData]) -> bool {
+    topics.iter().any(|t| *t.name == *LOG_STATE_TOPIC)
+}
+
+/// The topic named `name` if it is one `ok` accepts and it has messages.
+fn present(topics: &[TopicData], name: &str, ok: impl Fn(&TopicData) -> bool) -> Option<usize> {
+    topics
+        .iter()
+        .position(|t| *t.name == *name && ok(t) && t.messages > 0)
 }
 
 fn is_image(t: &TopicData) -> bool {
@@ -104,7 +126,7 @@ fn named(
 
 /// The image topic of `side`: named, or the only one with messages whose name has the
 /// side's name.
-fn image_side(topics: &[TopicData], side: Side, given: Option<&str>) -> Result<usize, String> {
+fn image_side(topics: &[TopicData], side: Side, given: Option<&str>, log: bool) -> Result<usize, String> {
     let flag = format!("{}-topic", side.name());
     if let Some(name) = given {
         return named(
@@ -114,6 +136,10 @@ fn image_side(topics: &[TopicData], side: Side, given: Option<&str>) -> Result<u
             is_image,
             "an image (sensor_msgs/msg/Image or CompressedImage)",
         );
+    }
+    // A log of the project's own: its raw frames, not the annotated ones.
+    if let Some(k) = log.then(|| present(topics, &image_topic(side, true), is_image)).flatten() {
+        return Ok(k);
     }
     let images: Vec<usize> = (0..topics.len())
         .filter(|&k| is_image(&topics[k]) && topics[k].messages > 0)
@@ -140,7 +166,7 @@ fn image_side(topics: &[TopicData], side: Side, given: Option<&str>) -> Result<u
 }
 
 /// The robot pose topic: named, or the only one.
-fn robot_topic(topics: &[TopicData], opts: &RecordingOptions) -> Result<usize, String> {
+fn robot_topic(topics: &[TopicData], opts: &RecordingOptions, log: bool) -> Result<usize, String> {
     let is_pose = |t: &TopicData| matches!(t.kind, Some(TopicKind::Pose(_)));
     let is_tf = |t: &TopicData| t.kind == Some(TopicKind::Pose(PoseKind::Tf));
     let tf = opts.tf_parent.as_deref().zip(opts.tf_child.as_deref());
@@ -175,6 +201,10 @@ fn robot_topic(topics: &[TopicData], opts: &RecordingOptions) -> Result<usize, S
             )),
         };
     }
+    // A log of the project's own: the frames' robot readings, not the estimate or the truth.
+    if let Some(k) = log.then(|| present(topics, ROBOT_TOPIC, is_pose)).flatten() {
+        return Ok(k);
+    }
     let poses: Vec<usize> = (0..topics.len())
         .filter(|&k| is_pose(&topics[k]) && !is_tf(&topics[k]) && topics[k].messages > 0)
         .collect();
@@ -201,19 +231,21 @@ fn robot_topic(topics: &[TopicData], opts: &RecordingOptions) -> Result<usize, S
 
 /// The topics of a bag without the project's metadata, from the options or picked.
 pub(super) fn bag_topics(topics: &[TopicData], opts: &RecordingOptions) -> Result<Chosen, String> {
-    let left = image_side(topics, Side::Left, opts.left_topic.as_deref())?;
-    let right = image_side(topics, Side::Right, opts.right_topic.as_deref())?;
+    let log = is_project_log(topics);
+    let left = image_side(topics, Side::Left, opts.left_topic.as_deref(), log)?;
+    let right = image_side(topics, Side::Right, opts.right_topic.as_deref(), log)?;
     if left == right {
         return Err(format!(
             "the left and the right images are the same topic {}",
             topics[left].name
         ));
     }
-    let robot = robot_topic(topics, opts)?;
+    let robot = robot_topic(topics, opts, log)?;
     Ok(Chosen {
         left: vec![left],
         right: vec![right],
         robot: Some(robot),
+        project_log: log,
     })
 }
 
@@ -296,9 +328,21 @@ pub(super) fn describe(topics: &[TopicData], chosen: &Chosen, meta: &RecordingMe
         ),
         None => format!("{} Hz (the default: fewer than two left stamps)", meta.fps),
     };
+    let form = if chosen.project_log {
+        let rotation = if meta.rig_from_robot == nalgebra::Matrix3::identity() {
+            "; rig_from_robot identity: give the run's --rig-from-robot, the log's /tf_static is not read"
+        } else {
+            ""
+        };
+        format!(
+            "read as a stereoservo MCAP log (it has {LOG_STATE_TOPIC}; no \"{}\" metadata; unless named, its raw images and its robot readings are taken, not the annotated images, the estimate or the truth{rotation})",
+            super::METADATA_NAME
+        )
+    } else {
+        format!("read as a ROS 2 bag (no \"{}\" metadata)", super::METADATA_NAME)
+    };
     format!(
-        "read as a ROS 2 bag (no \"{}\" metadata): left {}, right {}, robot {robot}; {}×{} from the first left image; {rate}",
-        super::METADATA_NAME,
+        "{form}: left {}, right {}, robot {robot}; {}×{} from the first left image; {rate}",
         list(topics, &chosen.left),
         list(topics, &chosen.right),
         meta.image_width,
