@@ -1,5 +1,6 @@
 //! A log written by `process --mcap` replays through `process` as written in docs/live.md
-//! and docs/logging.md: without topic flags, on its raw images and its robot readings.
+//! and docs/logging.md: without flags, on its raw images, its robot readings and the run's
+//! hand-eye rotation from its `/tf_static`.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -40,7 +41,7 @@ fn commands(summary: &Path) -> Vec<(String, String)> {
 }
 
 #[test]
-fn a_process_log_replays_without_topic_flags_with_the_same_commands() {
+fn a_process_log_replays_without_flags_with_the_same_commands() {
     let dir = tempfile::tempdir().unwrap();
     let (log, first, replay) = (
         dir.path().join("run-log.mcap"),
@@ -61,11 +62,11 @@ fn a_process_log_replays_without_topic_flags_with_the_same_commands() {
     ]);
     // Before: exit 2, "2 image topics have "left" in their names (…image_raw/compressed,
     // …annotated/compressed): choose one with --left-topic".
+    // Without --rig-from-robot (before: identity, so every command came out in the wrong
+    // axes) the rotation is the run's, from the log's /tf_static.
     let out = run(&[
         "process".as_ref(),
         log.as_os_str(),
-        "--rig-from-robot".as_ref(),
-        PAPER_RIG_FROM_ROBOT.as_ref(),
         "--config".as_ref(),
         config.as_os_str(),
         "--summary".as_ref(),
@@ -74,6 +75,7 @@ fn a_process_log_replays_without_topic_flags_with_the_same_commands() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
         stderr.contains("read as a stereoservo MCAP log")
+            && stderr.contains(&format!("rig_from_robot {PAPER_RIG_FROM_ROBOT} from its /tf_static"))
             && stderr.contains("left /stereo/left/image_raw/compressed, right /stereo/right/image_raw/compressed, robot /robot/end_effector"),
         "the note says what was chosen: {stderr}"
     );
@@ -82,18 +84,19 @@ fn a_process_log_replays_without_topic_flags_with_the_same_commands() {
     assert!(a.iter().any(|(c, _)| c != "null"), "the run issued commands");
     assert_eq!(a, b, "per-frame commands and skip reasons of the run and of its log's replay");
 
-    // A topic named still wins over the log's raw images.
+    // A topic or a rotation given still wins over the log's own.
     let out = run(&[
         "process".as_ref(),
         log.as_os_str(),
         "--left-topic".as_ref(),
         "/stereo/left/annotated/compressed".as_ref(),
         "--rig-from-robot".as_ref(),
-        PAPER_RIG_FROM_ROBOT.as_ref(),
+        "1,0,0,0,1,0,0,0,1".as_ref(),
     ]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
-        stderr.contains("left /stereo/left/annotated/compressed, right /stereo/right/image_raw/compressed"),
+        stderr.contains("left /stereo/left/annotated/compressed, right /stereo/right/image_raw/compressed")
+            && !stderr.contains("from its /tf_static"),
         "{stderr}"
     );
 }

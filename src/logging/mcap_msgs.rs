@@ -17,10 +17,10 @@ use crate::rig::Side;
 use crate::vision::Blob;
 
 /// Frame id of the robot base (root of the log's transform tree).
-pub const ROBOT_FRAME: &str = "robot_base";
+pub const ROBOT_FRAME: &str = crate::recording::mcap::LOG_ROBOT_FRAME;
 /// Frame id of the stereo rig (the paper's XYZ: origin midway between the optical
 /// centres, X right, Y down, Z forward).
-pub const RIG_FRAME: &str = "stereo_rig";
+pub const RIG_FRAME: &str = crate::recording::mcap::LOG_RIG_FRAME;
 
 /// Frame id of camera `side`: `stereo_left` / `stereo_right` (optical frame: X right,
 /// Y down, Z forward, the rig's axes).

@@ -8,11 +8,11 @@ use std::path::Path;
 use std::sync::Arc;
 
 use mcap::records::Record;
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use super::pairing::ImgRec;
 use super::scan::Loc;
-use super::{METADATA_NAME, ROBOT_TOPIC, TRUTH_ATTACHMENT};
+use super::{LOG_RIG_FRAME, LOG_ROBOT_FRAME, METADATA_NAME, ROBOT_TOPIC, TF_STATIC_TOPIC, TRUTH_ATTACHMENT};
 use crate::recording::ros2::{self, CompressedHead, ImageView, PointStamped, PoseStamped, TfMessage, TransformStamped};
 use crate::recording::{RecordingError, Truth};
 use crate::rig::Side;
@@ -109,6 +109,9 @@ pub(crate) struct IndexPass<'a> {
     by_name: HashMap<Arc<str>, usize>,
     pub(crate) meta_map: Option<BTreeMap<String, String>>,
     pub(crate) truth: Option<Truth>,
+    /// rig_from_robot from the first `/tf_static` transform `robot_base → stereo_rig` (the
+    /// project's own logs write it: robot_from_rig = rig_from_robotᵀ).
+    pub(crate) log_rig_from_robot: Option<Matrix3<f64>>,
     /// Notes in the order they arose, with the topic they are about (kept only when that
     /// topic is used).
     pub(crate) notes: Vec<(Option<usize>, String)>,
@@ -131,6 +134,7 @@ impl<'a> IndexPass<'a> {
             by_name: HashMap::new(),
             meta_map: None,
             truth: None,
+            log_rig_from_robot: None,
             notes: Vec::new(),
             messages: 0,
             last_log_ns: None,
@@ -257,6 +261,9 @@ impl<'a> IndexPass<'a> {
             }),
             PoseKind::Transform => ros2::decode::<TransformStamped>(data).map(|m| vec![translation(&m)]),
             PoseKind::Tf => {
+                if self.log_rig_from_robot.is_none() && *self.topics[k].name == *TF_STATIC_TOPIC {
+                    self.log_rig_from_robot = log_rig_from_robot(data);
+                }
                 let Some((parent, child)) = &self.tf_pair else {
                     return; // no pair asked for: the tf topic is not read
                 };
@@ -325,6 +332,32 @@ impl<'a> IndexPass<'a> {
 /// A tf frame name without the leading `/` of ROS 1 names.
 fn frame_name(name: &str) -> &str {
     name.trim().trim_start_matches('/')
+}
+
+/// rig_from_robot from a `/tf_static` message with `robot_base → stereo_rig`, if it has
+/// one with a finite, non-zero rotation.
+fn log_rig_from_robot(data: &[u8]) -> Option<Matrix3<f64>> {
+    let m = ros2::decode::<TfMessage>(data).ok()?;
+    let t = m
+        .transforms
+        .iter()
+        .find(|t| frame_name(&t.header.frame_id) == LOG_ROBOT_FRAME && frame_name(&t.child_frame_id) == LOG_RIG_FRAME)?;
+    let q = t.transform.rotation;
+    let q = nalgebra::Quaternion::new(q.w, q.x, q.y, q.z);
+    if !q.coords.iter().all(|c| c.is_finite()) || q.norm() < 0.5 {
+        return None;
+    }
+    let robot_from_rig = UnitQuaternion::from_quaternion(q).to_rotation_matrix();
+    // The quaternion holds the rotation to f64 rounding (a few 1e-16: the permutation of
+    // fixtures/paper comes back with entries of 6.7e-16 instead of 0). An entry within 1e-9
+    // of 0 or ±1 is taken as exact, so that an axis-aligned rotation (the fixtures', the
+    // docs', most rigs') is the run's to the bit and the replay repeats its commands exactly;
+    // 1e-9 is far above that rounding and far below the 1e-3 to which a rotation is checked.
+    const SNAP: f64 = 1e-9;
+    Some(robot_from_rig.matrix().transpose().map(|v| {
+        let r = v.round();
+        if (v - r).abs() < SNAP { r + 0.0 } else { v }
+    }))
 }
 
 fn translation(m: &TransformStamped) -> (i64, [f64; 3]) {

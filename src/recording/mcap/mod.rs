@@ -47,6 +47,11 @@ pub const ROBOT_TOPIC: &str = "/robot/end_effector";
 /// one message a frame): a bag that has it, and no `stereo-recording` record, is read as
 /// such a log (its raw images and its robot readings are picked).
 pub const LOG_STATE_TOPIC: &str = "/stereoservo/state";
+/// Frame id of the robot base in the logs' `/tf_static` (root of their transform tree).
+pub const LOG_ROBOT_FRAME: &str = "robot_base";
+/// Frame id of the stereo rig in the logs' `/tf_static`: `robot_base → stereo_rig` has the
+/// rotation robot_from_rig = rig_from_robotᵀ of the run.
+pub const LOG_RIG_FRAME: &str = "stereo_rig";
 
 /// The image topic of camera `side`: `/stereo/{left,right}/image_raw[/compressed]`.
 pub(crate) fn image_topic(side: Side, compressed: bool) -> String {

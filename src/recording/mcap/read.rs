@@ -429,13 +429,17 @@ pub(crate) fn open(
             let (fps, median_ns) = select::fps_from_stamps(&lefts);
             let firsts: Vec<&ImgRec> = lefts.iter().chain(rights.iter()).collect();
             let size = select::image_size(&mut fetcher, &firsts).map_err(|e| unreadable(&e))?;
-            let meta = select::bag_meta(size, fps, opts);
+            // A log of the project's own carries the run's rotation in its /tf_static.
+            let log_rotation = (chosen.project_log && opts.rig_from_robot.is_none())
+                .then_some(pass.log_rig_from_robot)
+                .flatten();
+            let meta = select::bag_meta(size, fps, opts, log_rotation);
             meta.validate(path)
                 .map_err(|e| unreadable(&format!("read as a ROS 2 bag: {e}")))?;
             notes.push(format!(
                 "{}: {}",
                 path.display(),
-                select::describe(&pass.topics, &chosen, &meta, median_ns)
+                select::describe(&pass.topics, &chosen, &meta, median_ns, log_rotation.is_some())
             ));
             meta
         }

@@ -16,7 +16,8 @@
 //!   `/stereo/{left,right}/image_raw/compressed` and the same frames with the marks drawn
 //!   in on `/stereo/{left,right}/annotated/compressed`, and three `PointStamped` topics.
 //!   Without a name, its raw images and its robot readings ([`ROBOT_TOPIC`]) are taken, and
-//!   the note says so; a name given still wins.
+//!   without a rotation given, the run's rig_from_robot from its `/tf_static`
+//!   (`robot_base → stereo_rig`); the note says so; a name or a rotation given still wins.
 //! - The frame rate is 10⁹ / the median of the positive differences of the sorted left
 //!   stamps (ns), rounded to 0.001 Hz (a dropped frame or jitter does not move it); with
 //!   fewer than two left stamps it is the default 25 Hz.
@@ -299,11 +300,17 @@ pub(super) fn image_size(fetcher: &mut MessageFetcher, recs: &[&ImgRec]) -> Resu
     Err(format!("cannot tell the image size from the first images ({why})"))
 }
 
-/// The metadata of a bag without the project's record.
-pub(super) fn bag_meta(size: (u32, u32), fps: f64, opts: &RecordingOptions) -> RecordingMeta {
+/// The metadata of a bag without the project's record (`log_rotation`: rig_from_robot
+/// read from one of the project's own logs, used when the options give none).
+pub(super) fn bag_meta(
+    size: (u32, u32),
+    fps: f64,
+    opts: &RecordingOptions,
+    log_rotation: Option<nalgebra::Matrix3<f64>>,
+) -> RecordingMeta {
     let mut meta = RecordingMeta::new(size.0, size.1);
     meta.fps = fps;
-    if let Some(r) = opts.rig_from_robot_matrix() {
+    if let Some(r) = opts.rig_from_robot_matrix().or(log_rotation) {
         meta.rig_from_robot = r;
     }
     let defaults = Markers::default();
@@ -314,8 +321,23 @@ pub(super) fn bag_meta(size: (u32, u32), fps: f64, opts: &RecordingOptions) -> R
     meta
 }
 
+/// A 3×3 matrix as the command line takes it: nine numbers, row-major.
+fn row_major(m: &nalgebra::Matrix3<f64>) -> String {
+    let v: Vec<String> = (0..3)
+        .flat_map(|r| (0..3).map(move |c| (r, c)))
+        .map(|(r, c)| format!("{}", m[(r, c)]))
+        .collect();
+    v.join(",")
+}
+
 /// What the reader made of a bag, for the note said before its frames.
-pub(super) fn describe(topics: &[TopicData], chosen: &Chosen, meta: &RecordingMeta, median_ns: Option<i64>) -> String {
+pub(super) fn describe(
+    topics: &[TopicData],
+    chosen: &Chosen,
+    meta: &RecordingMeta,
+    median_ns: Option<i64>,
+    log_rotation: bool,
+) -> String {
     let robot = chosen.robot.map_or_else(
         || "none".to_string(),
         |k| format!("{} ({}, m → mm)", topics[k].name, topics[k].schema),
@@ -329,10 +351,10 @@ pub(super) fn describe(topics: &[TopicData], chosen: &Chosen, meta: &RecordingMe
         None => format!("{} Hz (the default: fewer than two left stamps)", meta.fps),
     };
     let form = if chosen.project_log {
-        let rotation = if meta.rig_from_robot == nalgebra::Matrix3::identity() {
-            "; rig_from_robot identity: give the run's --rig-from-robot, the log's /tf_static is not read"
+        let rotation = if log_rotation {
+            format!("; rig_from_robot {} from its /tf_static", row_major(&meta.rig_from_robot))
         } else {
-            ""
+            String::new()
         };
         format!(
             "read as a stereoservo MCAP log (it has {LOG_STATE_TOPIC}; no \"{}\" metadata; unless named, its raw images and its robot readings are taken, not the annotated images, the estimate or the truth{rotation})",
