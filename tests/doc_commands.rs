@@ -22,6 +22,7 @@
 //!   `exit` nor `skip` fails the test, so a new block is checked or says why not);
 //! - `stdout~"text"`, `stderr~"text"`: what it prints contains the text (repeatable);
 //! - `file=PATH`: the command leaves that file (relative to the working folder);
+//!   `file~"PATH: text"`: and the file contains the text;
 //! - `same-commands=A,B`: summaries A and B have the same per-frame `command_robot_mm`
 //!   and skip reasons, byte for byte;
 //! - `background`: started, and waited for (and checked) after the block's other commands:
@@ -55,6 +56,7 @@ struct Expect {
     stdout: Vec<String>,
     stderr: Vec<String>,
     files: Vec<String>,
+    file_texts: Vec<(String, String)>,
     same_commands: Option<(String, String)>,
     background: bool,
     needs_live: bool,
@@ -301,6 +303,12 @@ fn apply(e: &mut Expect, key: &str, op: char, value: &str) -> Result<(), String>
         ("stdout", '~') => e.stdout.push(value.to_string()),
         ("stderr", '~') => e.stderr.push(value.to_string()),
         ("file", '=') => e.files.push(value.to_string()),
+        ("file", '~') => {
+            let (path, text) = value
+                .split_once(": ")
+                .ok_or_else(|| format!("file~{value:?}: \"PATH: text\""))?;
+            e.file_texts.push((path.to_string(), text.to_string()));
+        }
         ("same-commands", '=') => {
             let (a, b) = value
                 .split_once(',')
@@ -475,6 +483,13 @@ fn check(work: &Work, what: &str, e: &Expect, code: Option<i32>, stdout: &str, s
     for f in &e.files {
         if !work.root.join(f).is_file() {
             bad.push(format!("{what}: no file {f}"));
+        }
+    }
+    for (f, text) in &e.file_texts {
+        match std::fs::read_to_string(work.root.join(f)) {
+            Ok(content) if content.contains(text.as_str()) => {}
+            Ok(_) => bad.push(format!("{what}: {f} has no {text:?}")),
+            Err(err) => bad.push(format!("{what}: {f}: {err}")),
         }
     }
     if let Some((a, b)) = &e.same_commands {
