@@ -290,7 +290,8 @@ fn parse_annotation(body: &[String], b: &mut Block) {
     }
     for (k, e) in b.expect.iter().enumerate() {
         if e.run_as.is_some() && e.because.is_none() {
-            b.errors.push(format!("command {}: run-as=… without because=\"…\"", k + 1));
+            b.errors
+                .push(format!("command {}: run-as=… without because=\"…\"", k + 1));
         }
     }
 }
@@ -530,8 +531,14 @@ fn run_file(rel: &str) -> Vec<String> {
         for (k, s) in b.setup.iter().enumerate() {
             n += 1;
             let what = format!("{here} setup {}: {s}", k + 1);
-            let done = start(&work, what.clone(), &as_run(s, port), Duration::from_secs(DEFAULT_TIMEOUT_S), n)
-                .and_then(Running::finish);
+            let done = start(
+                &work,
+                what.clone(),
+                &as_run(s, port),
+                Duration::from_secs(DEFAULT_TIMEOUT_S),
+                n,
+            )
+            .and_then(Running::finish);
             match done {
                 Ok((Some(0), _, _)) => {}
                 Ok((code, out, err)) => failures.push(format!("{what}: exit {code:?}\n{}\n{}", tail(&out), tail(&err))),
@@ -658,7 +665,9 @@ fn annotations_are_required_and_parsed() {
     assert_eq!(bs[3].errors.len(), 1, "{:?}", bs[3].errors);
     let mut counts: BTreeMap<&str, usize> = BTreeMap::new();
     for b in &bs {
-        *counts.entry(if b.errors.is_empty() { "ok" } else { "bad" }).or_default() += 1;
+        *counts
+            .entry(if b.errors.is_empty() { "ok" } else { "bad" })
+            .or_default() += 1;
     }
     assert_eq!(counts, BTreeMap::from([("bad", 2), ("ok", 2)]));
 }

@@ -82,7 +82,10 @@ fn a_process_log_replays_without_flags_with_the_same_commands() {
     let (a, b) = (commands(&first), commands(&replay));
     assert_eq!(a.len(), 120, "fixtures/paper has 120 frames");
     assert!(a.iter().any(|(c, _)| c != "null"), "the run issued commands");
-    assert_eq!(a, b, "per-frame commands and skip reasons of the run and of its log's replay");
+    assert_eq!(
+        a, b,
+        "per-frame commands and skip reasons of the run and of its log's replay"
+    );
 
     // A topic or a rotation given still wins over the log's own.
     let out = run(&[

@@ -338,10 +338,9 @@ fn frame_name(name: &str) -> &str {
 /// one with a finite, non-zero rotation.
 fn log_rig_from_robot(data: &[u8]) -> Option<Matrix3<f64>> {
     let m = ros2::decode::<TfMessage>(data).ok()?;
-    let t = m
-        .transforms
-        .iter()
-        .find(|t| frame_name(&t.header.frame_id) == LOG_ROBOT_FRAME && frame_name(&t.child_frame_id) == LOG_RIG_FRAME)?;
+    let t = m.transforms.iter().find(|t| {
+        frame_name(&t.header.frame_id) == LOG_ROBOT_FRAME && frame_name(&t.child_frame_id) == LOG_RIG_FRAME
+    })?;
     let q = t.transform.rotation;
     let q = nalgebra::Quaternion::new(q.w, q.x, q.y, q.z);
     if !q.coords.iter().all(|c| c.is_finite()) || q.norm() < 0.5 {

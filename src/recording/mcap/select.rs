@@ -77,9 +77,7 @@ fn is_project_log(topics: &[TopicData]) -> bool {
 
 /// The topic named `name` if it is one `ok` accepts and it has messages.
 fn present(topics: &[TopicData], name: &str, ok: impl Fn(&TopicData) -> bool) -> Option<usize> {
-    topics
-        .iter()
-        .position(|t| *t.name == *name && ok(t) && t.messages > 0)
+    topics.iter().position(|t| *t.name == *name && ok(t) && t.messages > 0)
 }
 
 fn is_image(t: &TopicData) -> bool {
@@ -139,7 +137,10 @@ fn image_side(topics: &[TopicData], side: Side, given: Option<&str>, log: bool) 
         );
     }
     // A log of the project's own: its raw frames, not the annotated ones.
-    if let Some(k) = log.then(|| present(topics, &image_topic(side, true), is_image)).flatten() {
+    if let Some(k) = log
+        .then(|| present(topics, &image_topic(side, true), is_image))
+        .flatten()
+    {
         return Ok(k);
     }
     let images: Vec<usize> = (0..topics.len())
@@ -352,7 +353,10 @@ pub(super) fn describe(
     };
     let form = if chosen.project_log {
         let rotation = if log_rotation {
-            format!("; rig_from_robot {} from its /tf_static", row_major(&meta.rig_from_robot))
+            format!(
+                "; rig_from_robot {} from its /tf_static",
+                row_major(&meta.rig_from_robot)
+            )
         } else {
             String::new()
         };
