@@ -46,14 +46,30 @@ use mutate::Rng;
 #[global_allocator]
 static ALLOCATOR: guard::Guard = guard::Guard;
 
+/// A level a case can get to (opened, yielded frames, decoded images, ran the pipeline,
+/// …), and the least share of cases that get there, derived from the generator's rates.
+#[derive(Debug)]
+pub struct Depth {
+    /// What reaching it means, as printed.
+    pub name: &'static str,
+    /// A lower bound on the probability that a case gets this far: the probability that
+    /// its generator leaves the input unchanged, or changes it only in ways the contract
+    /// says keep this level (the derivation is beside each target's table). The bounded
+    /// runs assert at least `binomial_floor(cases, p_min)` cases reached it.
+    pub p_min: f64,
+}
+
 /// A fuzz target: how to make a case's input, and how to run it.
 pub struct Target {
     /// The name on the command line (`tools/fuzz.sh NAME`) and in the corpus.
     pub name: &'static str,
     /// A mutated valid input.
     pub generate: fn(&mut Rng) -> Input,
-    /// Runs one input through the public API; `Err` when a check fails.
+    /// Runs one input through the public API; `Err` when a check fails. It calls
+    /// `common::reach(k)` as the case gets past level `k` of `depths`.
     pub execute: fn(&Input) -> Result<(), String>,
+    /// The levels a case can reach, in order (level `k` is `depths[k - 1]`).
+    pub depths: &'static [Depth],
 }
 
 pub static TARGETS: [Target; 5] = [
@@ -61,26 +77,31 @@ pub static TARGETS: [Target; 5] = [
         name: "recording_dir",
         generate: target_dir::generate,
         execute: target_dir::execute,
+        depths: target_dir::DEPTHS,
     },
     Target {
         name: "mcap",
         generate: target_mcap::generate,
         execute: target_mcap::execute,
+        depths: target_mcap::DEPTHS,
     },
     Target {
         name: "image",
         generate: target_image::generate,
         execute: target_image::execute,
+        depths: target_image::DEPTHS,
     },
     Target {
         name: "config",
         generate: target_config::generate,
         execute: target_config::execute,
+        depths: target_config::DEPTHS,
     },
     Target {
         name: "segmentation",
         generate: target_segmentation::generate,
         execute: target_segmentation::execute,
+        depths: target_segmentation::DEPTHS,
     },
 ];
 
@@ -120,6 +141,63 @@ fn corpus() -> PathBuf {
     common::root().join("tests").join("fuzz_corpus")
 }
 
+/// The probability a correct generator is allowed to fail a depth check: a run from any
+/// other seed fails it at most once in a thousand.
+const DEPTH_ALPHA: f64 = 1e-3;
+
+/// The largest `k` with P(X < k) ≤ `alpha` for X ~ Binomial(`n`, `p`): a run of `n` cases,
+/// each reaching a level with probability at least `p`, has `k` cases there or more but
+/// with probability `alpha`.
+fn binomial_floor(n: u64, p: f64, alpha: f64) -> u64 {
+    // ln P(X = j) from j = 0 up, summed until the tail passes alpha.
+    let (ln_p, ln_q) = (p.ln(), (1.0 - p).ln());
+    let mut ln_pmf = n as f64 * ln_q;
+    let mut cdf = 0.0;
+    for j in 0..=n {
+        if j > 0 {
+            ln_pmf += ((n - j + 1) as f64).ln() - (j as f64).ln() + ln_p - ln_q;
+        }
+        cdf += ln_pmf.exp();
+        if cdf > alpha {
+            return j;
+        }
+    }
+    n
+}
+
+/// Asserts that enough of a run's cases got to each of its target's levels.
+fn assert_depths(report: &Report) {
+    for (i, level) in report.levels.iter().enumerate() {
+        let floor = binomial_floor(report.cases, level.p_min, DEPTH_ALPHA);
+        let got = report.reaching(i + 1);
+        // The run must be long enough that a generator whose cases never get there fails.
+        assert!(
+            floor >= 1,
+            "{}: {} cases are too few to check \"{}\" (p ≥ {}): raise the count",
+            report.target,
+            report.cases,
+            level.name,
+            level.p_min
+        );
+        println!(
+            "fuzz {}: depth \"{}\": {got} of {} cases ({:.0} %), at least {floor} asserted (p ≥ {:.3})",
+            report.target,
+            level.name,
+            report.cases,
+            100.0 * got as f64 / report.cases.max(1) as f64,
+            level.p_min
+        );
+        assert!(
+            got >= floor,
+            "{}: only {got} of {} cases reached \"{}\", fewer than the {floor} its generator's rates give (p ≥ {}): the generator's cases are refused too early",
+            report.target,
+            report.cases,
+            level.name,
+            level.p_min
+        );
+    }
+}
+
 fn bounded(name: &str, cases: u64) {
     let report = driver::fuzz(
         target(name),
@@ -150,31 +228,44 @@ fn bounded(name: &str, cases: u64) {
         unexpected[0].what,
         unexpected[0].saved
     );
+    assert_depths(&report);
+}
+
+#[test]
+fn binomial_floor_matches_tails_computed_by_hand() {
+    // Bin(40, 1/6): P(X = 0) = (5/6)^40 = 6.8e-4 ≤ 1e-3 < P(X ≤ 1) = 6.2e-3.
+    assert_eq!(binomial_floor(40, 1.0 / 6.0, 1e-3), 1);
+    // Bin(10, 1/2): P(X ≤ 0) = 9.8e-4 ≤ 1e-3 < P(X ≤ 1) = 1.1e-2.
+    assert_eq!(binomial_floor(10, 0.5, 1e-3), 1);
+    // Too few cases: (1 − 0.1)^10 = 0.35.
+    assert_eq!(binomial_floor(10, 0.1, 1e-3), 0);
+    // Certain: every case.
+    assert_eq!(binomial_floor(50, 1.0 - 1e-15, 1e-3), 50);
 }
 
 #[test]
 fn fuzz_recording_dir() {
-    bounded("recording_dir", 60);
+    bounded("recording_dir", 200);
 }
 
 #[test]
 fn fuzz_mcap() {
-    bounded("mcap", 40);
+    bounded("mcap", 200);
 }
 
 #[test]
 fn fuzz_image() {
-    bounded("image", 300);
+    bounded("image", 3000);
 }
 
 #[test]
 fn fuzz_config() {
-    bounded("config", 80);
+    bounded("config", 120);
 }
 
 #[test]
 fn fuzz_segmentation() {
-    bounded("segmentation", 150);
+    bounded("segmentation", 600);
 }
 
 /// The saved inputs under `dir/<target>/`, sorted.

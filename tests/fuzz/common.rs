@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use stereoservo::StageConfigs;
 use stereoservo::pipeline::{ProcessError, process_recording};
-use stereoservo::recording::{RecordingEvent, RecordingSource, decode_image, open_recording};
+use stereoservo::recording::{RecordingEvent, RecordingOptions, RecordingSource, decode_image, open_recording_with};
 
 /// Counts what the cases reached (opened, frames decoded, pipeline runs, …): the child
 /// prints them at its end, the driver adds them up.
@@ -22,6 +22,21 @@ pub fn note(what: &'static str, n: u64) {
 
 static STATS: std::sync::Mutex<std::collections::BTreeMap<&'static str, u64>> =
     std::sync::Mutex::new(std::collections::BTreeMap::new());
+
+/// The depth the running case reached: the largest level passed to [`reach`] since the
+/// driver's last [`take_depth`].
+static CASE_DEPTH: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+/// Marks that the running case got as far as `level` (1-based, the index + 1 in its
+/// target's `depths`): the driver counts, per level, the cases that reached it.
+pub fn reach(level: usize) {
+    CASE_DEPTH.fetch_max(level, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// The depth of the case that just ran, and a reset for the next.
+pub fn take_depth() -> usize {
+    CASE_DEPTH.swap(0, std::sync::atomic::Ordering::Relaxed)
+}
 
 /// The counts since the last call, as `name=n;name=n`.
 pub fn stats_line() -> String {
@@ -143,7 +158,36 @@ pub fn one_line(what: &str, text: &str) -> Result<(), String> {
 /// limits (what the pipeline's decode stage does). `Ok(None)`: it did not open (with a
 /// one-line error); `Ok(Some(n))`: `n` frames were read.
 pub fn read_through(path: &Path) -> Result<Option<usize>, String> {
-    let rec = match open_recording(path) {
+    Ok(read_through_with(path, &RecordingOptions::default())?.map(|r| r.frames))
+}
+
+/// How far reading a recording through got.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ReadThrough {
+    /// Frames yielded.
+    pub frames: usize,
+    /// Images decoded to the recording's size.
+    pub decoded: usize,
+}
+
+/// The levels of a recording read through: 1 opened, 2 yielded a frame, 3 decoded an
+/// image (the first three levels of the recording targets).
+pub fn reach_read(read: Option<ReadThrough>) {
+    if let Some(r) = read {
+        reach(1);
+        if r.frames > 0 {
+            reach(2);
+        }
+        if r.decoded > 0 {
+            reach(3);
+        }
+    }
+}
+
+/// [`read_through`] with the options of a bag without the project's metadata; also
+/// counts the images decoded.
+pub fn read_through_with(path: &Path, opts: &RecordingOptions) -> Result<Option<ReadThrough>, String> {
+    let rec = match open_recording_with(path, opts) {
         Ok(r) => r,
         Err(e) => {
             note("recording refused", 1);
@@ -158,7 +202,7 @@ pub fn read_through(path: &Path) -> Result<Option<usize>, String> {
     let limits = rec.limits();
     let (w, h) = (rec.meta().image_width, rec.meta().image_height);
     let announced = rec.frame_count();
-    let (mut frames, mut events, mut truncated) = (0usize, 0usize, false);
+    let (mut frames, mut events, mut truncated, mut decoded) = (0usize, 0usize, false, 0usize);
     for event in rec {
         events += 1;
         if truncated {
@@ -183,7 +227,10 @@ pub fn read_through(path: &Path) -> Result<Option<usize>, String> {
                             one_line("frame issue", &issue.0)?
                         }
                         Ok(img) => match decode_image(img, &limits) {
-                            Ok(rgb) if (rgb.width(), rgb.height()) == (w, h) => note("image decoded", 1),
+                            Ok(rgb) if (rgb.width(), rgb.height()) == (w, h) => {
+                                decoded += 1;
+                                note("image decoded", 1)
+                            }
                             Ok(rgb) => {
                                 return Err(format!(
                                     "decoded {}×{}, recording says {w}×{h}",
@@ -215,13 +262,13 @@ pub fn read_through(path: &Path) -> Result<Option<usize>, String> {
     {
         return Err(format!("frame_count said {n}, {frames} frames came"));
     }
-    Ok(Some(frames))
+    Ok(Some(ReadThrough { frames, decoded }))
 }
 
 /// Runs the pipeline on a recording (no log writers): a clean recording error, or a
 /// summary with one entry per frame, one-line skip reasons and every command within
-/// the clamp.
-pub fn run_pipeline_on(path: &Path, stages: StageConfigs) -> Result<(), String> {
+/// the clamp. `Ok(true)`: it ran to its summary; `Ok(false)`: it refused the recording.
+pub fn run_pipeline_on(path: &Path, stages: StageConfigs) -> Result<bool, String> {
     let max_step = stages.control.max_step_mm;
     match process_recording(path, stages, false, Vec::new(), None) {
         Ok(report) => {
@@ -253,11 +300,11 @@ pub fn run_pipeline_on(path: &Path, stages: StageConfigs) -> Result<(), String> 
             if let Some(t) = &report.truncated {
                 one_line("run truncated", t)?;
             }
-            Ok(())
+            Ok(true)
         }
         Err(e @ (ProcessError::Recording(_) | ProcessError::Markers { .. })) => {
             note("pipeline refused the recording", 1);
-            one_line("process error", &e.to_string())
+            one_line("process error", &e.to_string()).map(|()| false)
         }
         Err(e @ ProcessError::Pipeline(_)) => Err(format!("pipeline failed: {e}")),
     }

@@ -5,7 +5,9 @@
 //! and starts a new child at the next case.
 //!
 //! Child protocol, one line each on stdout: `@case N` before case N runs, `@fail N
-//! message` when it failed without killing the process, `@done N` at the end.
+//! message` when it failed without killing the process, `@depth N D` after case N (the
+//! depth it reached, `common::reach`), `@done N` at the end. A case that kills its
+//! process reports no depth: it counts as depth 0.
 
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader, Read, Write};
@@ -50,9 +52,28 @@ pub struct Report {
     pub children: usize,
     /// What the cases reached (see `common::note`).
     pub stats: std::collections::BTreeMap<String, u64>,
+    /// The target's depths (see `Target::depths`).
+    pub levels: &'static [crate::Depth],
+    /// `reached[d]`: the cases whose deepest level was `d` (0: none of them).
+    pub reached: Vec<u64>,
 }
 
 impl Report {
+    /// The cases that got at least as far as `level` (1-based).
+    pub fn reaching(&self, level: usize) -> u64 {
+        self.reached.iter().skip(level).sum()
+    }
+
+    fn add_depths(&mut self, depths: &[u64]) {
+        for &d in depths {
+            let d = (d as usize).min(self.levels.len());
+            if self.reached.len() <= d {
+                self.reached.resize(d + 1, 0);
+            }
+            self.reached[d] += 1;
+        }
+    }
+
     pub fn cases_per_s(&self) -> f64 {
         self.cases as f64 / self.seconds.max(1e-9)
     }
@@ -83,6 +104,15 @@ impl Report {
         if !self.stats.is_empty() {
             let s: Vec<String> = self.stats.iter().map(|(k, v)| format!("{k} {v}")).collect();
             println!("  reached: {}", s.join(", "));
+        }
+        if !self.levels.is_empty() {
+            let s: Vec<String> = self
+                .levels
+                .iter()
+                .enumerate()
+                .map(|(i, l)| format!("{} {}/{}", l.name, self.reaching(i + 1), self.cases))
+                .collect();
+            println!("  depth: {}", s.join(", "));
         }
         for (_, n, f) in self.by_signature() {
             let saved = f
@@ -148,6 +178,7 @@ pub fn child_main(job: &str) {
                 let case = first + done;
                 say(format!("@case {case}"));
                 guard::begin_case(target.name, seed, case);
+                crate::common::take_depth();
                 let result = match generate(target, seed, case) {
                     Ok(input) => run_case(target, &input),
                     Err(what) => Err(what),
@@ -155,6 +186,7 @@ pub fn child_main(job: &str) {
                 if let Err(what) = result {
                     say(format!("@fail {case} {what}"));
                 }
+                say(format!("@depth {case} {}", crate::common::take_depth()));
                 done += 1;
                 // After every case: an abort later loses nothing.
                 say(format!("@stats 0 {}", crate::common::stats_line()));
@@ -168,6 +200,7 @@ pub fn child_main(job: &str) {
             for (i, f) in files.iter().enumerate() {
                 say(format!("@case {i}"));
                 guard::begin_case(target.name, 0, i as u64);
+                crate::common::take_depth();
                 let result = match Input::load(Path::new(f)) {
                     Ok(input) => run_case(target, &input),
                     Err(e) => Err(format!("cannot read {f}: {e}")),
@@ -175,6 +208,7 @@ pub fn child_main(job: &str) {
                 if let Err(what) = result {
                     say(format!("@fail {i} {what}"));
                 }
+                say(format!("@depth {i} {}", crate::common::take_depth()));
             }
             say(format!("@stats 0 {}", crate::common::stats_line()));
             say(format!("@done {}", files.len()));
@@ -212,6 +246,7 @@ struct ChildRun {
     fails: Vec<(u64, String)>,
     crashed: Option<String>,
     stats: Vec<(String, u64)>,
+    depths: Vec<u64>,
 }
 
 fn spawn_child(job: &str, files: &str, case_limit: Duration) -> ChildRun {
@@ -248,6 +283,7 @@ fn spawn_child(job: &str, files: &str, case_limit: Duration) -> ChildRun {
         fails: Vec::new(),
         crashed: None,
         stats: Vec::new(),
+        depths: Vec::new(),
     };
     for line in BufReader::new(child.stdout.take().expect("piped")).lines() {
         let Ok(line) = line else { break };
@@ -258,6 +294,7 @@ fn spawn_child(job: &str, files: &str, case_limit: Duration) -> ChildRun {
             (Some("@case"), Some(n)) => run.last_case = Some(n),
             (Some("@fail"), Some(n)) => run.fails.push((n, rest.to_string())),
             (Some("@done"), Some(n)) => run.done = Some(n),
+            (Some("@depth"), Some(_)) => run.depths.extend(rest.trim().parse::<u64>().ok()),
             (Some("@stats"), _) => {
                 run.stats.extend(
                     rest.split(';')
@@ -306,6 +343,8 @@ pub fn fuzz(target: &'static Target, seed: u64, budget: Budget, case_limit: Dura
         failures: Vec::new(),
         children: 0,
         stats: Default::default(),
+        levels: target.depths,
+        reached: Vec::new(),
     };
     let mut saved_per_signature: HashMap<String, usize> = HashMap::new();
     let mut next = 0u64;
@@ -323,6 +362,7 @@ pub fn fuzz(target: &'static Target, seed: u64, budget: Budget, case_limit: Dura
         for (k, v) in &run.stats {
             *report.stats.entry(k.clone()).or_default() += v;
         }
+        report.add_depths(&run.depths);
         let mut record = |case: u64, what: String| {
             let sig = signature(&what);
             let n = saved_per_signature.entry(sig.clone()).or_default();
@@ -362,6 +402,9 @@ pub fn fuzz(target: &'static Target, seed: u64, budget: Budget, case_limit: Dura
         }
     }
     report.cases = next;
+    // The cases that killed their process: depth 0.
+    let counted: u64 = report.reached.iter().sum();
+    report.add_depths(&vec![0; next.saturating_sub(counted) as usize]);
     report.seconds = start.elapsed().as_secs_f64();
     report
 }
@@ -377,12 +420,15 @@ pub fn replay(target: &'static Target, files: &[PathBuf], case_limit: Duration) 
         failures: Vec::new(),
         children: 0,
         stats: Default::default(),
+        levels: target.depths,
+        reached: Vec::new(),
     };
     let mut first = 0usize;
     while first < files.len() {
         let list: Vec<String> = files[first..].iter().map(|p| p.display().to_string()).collect();
         let run = spawn_child(&format!("replay {}", target.name), &list.join("\n"), case_limit);
         report.children += 1;
+        report.add_depths(&run.depths);
         let mut push = |i: u64, what: String| {
             let file = files.get(first + i as usize).cloned();
             report.failures.push(Failure {
@@ -408,6 +454,8 @@ pub fn replay(target: &'static Target, files: &[PathBuf], case_limit: Duration) 
         }
     }
     report.cases = files.len() as u64;
+    let counted: u64 = report.reached.iter().sum();
+    report.add_depths(&vec![0; report.cases.saturating_sub(counted) as usize]);
     report.seconds = start.elapsed().as_secs_f64();
     report
 }

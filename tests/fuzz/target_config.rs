@@ -26,8 +26,28 @@ use stereoservo::rig::StereoRig;
 use stereoservo::sim::point::{Scenario, SimConfig, simulate};
 use stereoservo::sim::render::{RenderConfig, StereoRenderer};
 
-use crate::common::{Input, check_command, fixture, note, one_line, run_cli, run_pipeline_on, work_dir};
+use crate::Depth;
+use crate::common::{Input, check_command, fixture, note, one_line, reach, run_cli, run_pipeline_on, work_dir};
 use crate::mutate::{NUMBER_TEXTS, Rng, havoc};
+
+/// How far a case gets, and the least share of cases that get there (`Depth::p_min`).
+///
+/// The edge values of the other cases may leave their key's domain (a gain × 10, a side
+/// of 8193), so no rate fixes how many validate; the control share does: 1 in 8 cases
+/// is a base unchanged (the serialised defaults, `fixtures/fixture.toml`,
+/// `fixtures/pre-grasp.toml`), which parses and validates, and whose closed loop of the
+/// point simulator (30 steps of the paper scenario from its start, a few hundred mm from
+/// r*) issues commands: p ≥ 1/8 for both.
+pub const DEPTHS: &[Depth] = &[
+    Depth {
+        name: "parsed and validated",
+        p_min: 1.0 / 8.0,
+    },
+    Depth {
+        name: "simulated a command",
+        p_min: 1.0 / 8.0,
+    },
+];
 
 fn bases() -> &'static [String] {
     static B: OnceLock<Vec<String>> = OnceLock::new();
@@ -299,6 +319,11 @@ fn mutate_lines(rng: &mut Rng, lines: &mut Vec<String>) {
 pub fn generate(rng: &mut Rng) -> Input {
     let base = rng.pick(bases()).clone();
     let mut lines: Vec<String> = base.lines().map(str::to_string).collect();
+    if rng.one_in(8) {
+        // The control share: a base as it is (LF or CRLF line ends), which must validate
+        // and run (see DEPTHS).
+        return Input::Bytes(lines.join(if rng.one_in(2) { "\r\n" } else { "\n" }).into_bytes());
+    }
     if rng.one_in(2) {
         for _ in 0..rng.range(1, 5) {
             mutate_within_domain(rng, &mut lines);
@@ -339,6 +364,9 @@ fn control_within_clamp(cfg: &AppConfig, digest: u64) -> Result<(), String> {
     let max = cfg.control.max_step_mm;
     note("simulated frames", run.frames.len() as u64);
     note("simulated commands", run.steps as u64);
+    if run.steps > 0 {
+        reach(2);
+    }
     for f in &run.frames {
         for c in [f.decision.command_robot_mm, f.decision.command_rig_mm]
             .into_iter()
@@ -424,6 +452,7 @@ pub fn execute(input: &Input) -> Result<(), String> {
         Ok(c) => c,
     };
     note("config accepted", 1);
+    reach(1);
     cfg.validate()
         .map_err(|e| format!("from_toml gave a config that does not validate: {e}"))?;
     if let Some(r) = &cfg.render {

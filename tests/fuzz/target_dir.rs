@@ -27,8 +27,51 @@ use std::time::Duration;
 use serde_json::{Value, json};
 use stereoservo::codec::encode_jpeg;
 
-use crate::common::{Input, fixture, read_through, run_cli, run_pipeline_on, work_dir};
+use crate::Depth;
+use crate::common::{Input, fixture, reach, reach_read, read_through_with, run_cli, run_pipeline_on, work_dir};
 use crate::mutate::{NUMBER_TEXTS, Rng, havoc, interesting_f64, odd_string};
+
+/// How far a case gets, and the least share of cases that get there (`Depth::p_min`).
+///
+/// `generate` draws `focus` in 0..20. Focus 17..19 (p = 3/20) leaves `frames.csv` a window
+/// of 1, 5, 12 or 20 unchanged fixture rows and `recording.json` the fixture's; only
+/// `truth.json` is damaged, which the contract makes a note ("processed without ground
+/// truth"), not a refusal: such a case opens, yields its frames and decodes their images
+/// (fixture images, fixture size).
+/// Focus 0..7 (p = 8/20) keeps `recording.json` and mutates `frames.csv` with k = 1..4
+/// changes (uniform). A change keeps the file openable when it is a "readable" one (p =
+/// 1/2: rows stay rows of seven cells) or one of `mutate_rows`' 12 kinds that keep the
+/// cell count and the header (clear, swap, duplicate, remove, reverse, frame numbers and
+/// times: 6 of 12; a new cell value: 4 of 12, counted as not safe): p ≥ 1/2 + 1/2 · 6/12 =
+/// 3/4, so E[(3/4)^k] = (0.75 + 0.5625 + 0.4219 + 0.3164) / 4 = 0.5127. Times no byte
+/// havoc (4/5) and no BOM (19/20): 0.4 · 0.5127 · 0.8 · 0.95 = 0.1559. The contract makes
+/// every other bad row a skipped frame, not a refusal.
+/// - opened: 0.15, plus 0.1559 · 8/9 (a window of at least one row; a header alone is not
+///   counted) = 0.1386: 0.2886, taken as 0.28;
+/// - yielded a frame: focus 17..19 (0.15), plus focus 0..7 with a window of ≥ 5 rows
+///   (5 of the 9 counts; `start` ≤ 115 of the 120 rows: 115/120), whose ≤ 4 changes leave
+///   a numbered row: 0.1559 · 5/9 · 115/120 = 0.083; 0.233, taken as 0.23;
+/// - decoded an image: focus 17..19 alone, 0.15;
+/// - ran the pipeline: those, when the input's digest is even (the FNV hash taken as a
+///   fair coin) and they have ≤ 24 frames (all of them: 1 to 20): 0.075.
+pub const DEPTHS: &[Depth] = &[
+    Depth {
+        name: "opened",
+        p_min: 0.28,
+    },
+    Depth {
+        name: "yielded a frame",
+        p_min: 0.23,
+    },
+    Depth {
+        name: "decoded an image",
+        p_min: 0.15,
+    },
+    Depth {
+        name: "ran the pipeline",
+        p_min: 0.075,
+    },
+];
 
 const HEADER: [&str; 7] = [
     "frame",
@@ -451,12 +494,14 @@ pub fn execute(input: &Input) -> Result<(), String> {
         put(dir, name, input.file(name))?;
     }
     let digest = input.digest();
-    let frames = read_through(dir)?;
-    if let Some(n) = frames
-        && n <= 24
+    let read = read_through_with(dir, &Default::default())?;
+    reach_read(read);
+    if let Some(r) = read
+        && r.frames <= 24
         && digest.is_multiple_of(2)
+        && run_pipeline_on(dir, stereoservo::config::AppConfig::default().stages())?
     {
-        run_pipeline_on(dir, stereoservo::config::AppConfig::default().stages())?;
+        reach(4);
     }
     if digest % 32 == 9 {
         run_cli(["process".as_ref(), dir.as_os_str()], Duration::from_secs(8))?;

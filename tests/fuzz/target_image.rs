@@ -24,8 +24,31 @@ use std::io::Cursor;
 use image::{ExtendedColorType, ImageEncoder, Rgb, RgbImage};
 use stereoservo::codec::{CompressedFormat, EncodedImage, Limits, decode_image, encode_jpeg, encode_png};
 
-use crate::common::{Input, note, one_line, read_through, run_pipeline_on, work_dir};
+use crate::Depth;
+use crate::common::{Input, note, one_line, reach, read_through, run_pipeline_on, work_dir};
 use crate::mutate::{Rng, U16S, crc32, havoc, interesting_u32, zlib_stored};
+
+/// How far a case gets, and the least share of cases that get there (`Depth::p_min`).
+///
+/// - sniffed as PNG or JPEG: the structure mutations rewrite the signature (PNG) or SOI
+///   and a segment marker (JPEG) as they were, so only byte havoc (1 in 4) can lose it:
+///   p ≥ 3/4.
+/// - decoded: a base other than the hand-built PNG (5 of 6; its random filter bytes and
+///   palette may not decode), changed by k = 1..3 mutations (uniform) that keep it a valid
+///   file: for a PNG, IDAT split (1 of 11 kinds) or a tEXt chunk inserted (1/11 · 1/7),
+///   q = 0.1039; for a JPEG, an APP1 segment inserted (1 of 11), q = 0.0909; so E[q^k] ≥
+///   (0.0909 + 0.0083 + 0.0008) / 3 = 0.0333; no byte havoc (3/4): 5/6 · 0.0333 · 3/4 =
+///   0.0208, taken as 0.02 (decoded under the default limits: bases are at most 64×64).
+pub const DEPTHS: &[Depth] = &[
+    Depth {
+        name: "sniffed as PNG or JPEG",
+        p_min: 0.75,
+    },
+    Depth {
+        name: "decoded",
+        p_min: 0.02,
+    },
+];
 
 const PNG_SIG: &[u8] = &[0x89, b'P', b'N', b'G', b'\r', b'\n', 0x1a, b'\n'];
 
@@ -526,7 +549,8 @@ fn header_size(b: &[u8]) -> Option<(u32, u32)> {
     Some((u32::from(w), u32::from(h)))
 }
 
-fn decode_checked(img: &EncodedImage, limits: &Limits) -> Result<(), String> {
+/// `Ok(true)`: decoded; `Ok(false)`: refused with a one-line issue.
+fn decode_checked(img: &EncodedImage, limits: &Limits) -> Result<bool, String> {
     match decode_image(img, limits) {
         Ok(rgb) => {
             note("image decoded", 1);
@@ -537,11 +561,11 @@ fn decode_checked(img: &EncodedImage, limits: &Limits) -> Result<(), String> {
             if limits.expected.is_some_and(|e| e != (w, h)) {
                 return Err(format!("decoded {w}×{h}, expected {:?}", limits.expected));
             }
-            Ok(())
+            Ok(true)
         }
         Err(issue) => {
             note("image refused", 1);
-            one_line("decode issue", &issue.0)
+            one_line("decode issue", &issue.0).map(|()| false)
         }
     }
 }
@@ -567,6 +591,9 @@ pub fn execute(input: &Input) -> Result<(), String> {
     let bytes = input.bytes();
     let digest = input.digest();
     let sniffed = CompressedFormat::sniff(bytes);
+    if sniffed.is_some() {
+        reach(1);
+    }
     let mut formats = match sniffed {
         Some(f) => vec![f],
         None => vec![CompressedFormat::Png, CompressedFormat::Jpeg],
@@ -599,7 +626,9 @@ pub fn execute(input: &Input) -> Result<(), String> {
             source: "fuzz image".into(),
         };
         for l in &limits {
-            decode_checked(&img, l)?;
+            if decode_checked(&img, l)? {
+                reach(2);
+            }
         }
     }
     if bytes.len() >= 8 {

@@ -31,8 +31,36 @@ use stereoservo::codec::{encode_jpeg, encode_png};
 use stereoservo::recording::{EncodedFrame, McapWriteOptions, McapWriter, RecordingMeta, Truth};
 use stereoservo::sim::point::paper_rig_from_robot;
 
-use crate::common::{Input, fixture, read_through, run_cli, run_pipeline_on, work_dir};
+use crate::Depth;
+use crate::common::{Input, fixture, reach, reach_read, read_through_with, run_cli, run_pipeline_on, work_dir};
 use crate::mutate::{NUMBER_TEXTS, Rng, crc32, havoc, interesting_f64, interesting_u32, interesting_u64, odd_string};
+
+/// How far a case gets, and the least share of cases that get there (`Depth::p_min`).
+///
+/// [`mutate`] leaves the base file unchanged with p = 1/4 (no structure change) · 2/3
+/// (no byte havoc) = 1/6. An unchanged base is a valid recording of 30 frames of 64×48
+/// PNG, raw or JPEG images with both markers: it opens, yields its 30 frames and decodes
+/// their images. (The other cases reach these levels often too, but not by any rate
+/// the generator fixes.) The pipeline runs on an opened case whose digest is even (the
+/// FNV hash taken as a fair coin): 1/12.
+pub const DEPTHS: &[Depth] = &[
+    Depth {
+        name: "opened",
+        p_min: 1.0 / 6.0,
+    },
+    Depth {
+        name: "yielded a frame",
+        p_min: 1.0 / 6.0,
+    },
+    Depth {
+        name: "decoded an image",
+        p_min: 1.0 / 6.0,
+    },
+    Depth {
+        name: "ran the pipeline",
+        p_min: 1.0 / 12.0,
+    },
+];
 
 const MAGIC: &[u8] = &[0x89, b'M', b'C', b'A', b'P', 0x30, b'\r', b'\n'];
 const OP_FOOTER: u8 = 0x02;
@@ -947,6 +975,13 @@ fn mutate_structure(rng: &mut Rng, m: &mut Mcap) {
 
 pub fn generate(rng: &mut Rng) -> Input {
     let base = rng.pick(&bases().files).clone();
+    Input::Bytes(mutate(rng, base))
+}
+
+/// An MCAP file's bytes mutated as this target does (the other targets' MCAP files too):
+/// 3 in 4 get 1 to 3 changes of the record structure, then 1 in 3 byte havoc; the rest
+/// (1/4 · 2/3 = 1/6) is left as it was.
+pub fn mutate(rng: &mut Rng, base: Vec<u8>) -> Vec<u8> {
     let mut bytes = match parse(&base) {
         Some(mut m) if !rng.one_in(4) => {
             for _ in 0..rng.range(1, 3) {
@@ -959,16 +994,20 @@ pub fn generate(rng: &mut Rng) -> Input {
     if rng.one_in(3) {
         havoc(rng, &mut bytes, 4);
     }
-    Input::Bytes(bytes)
+    bytes
 }
 
 pub fn execute(input: &Input) -> Result<(), String> {
     let path = work_dir().join("case.mcap");
     std::fs::write(&path, input.bytes()).map_err(|e| e.to_string())?;
     let digest = input.digest();
-    let opened = read_through(&path)?;
-    if opened.is_some() && digest.is_multiple_of(2) {
-        run_pipeline_on(&path, stereoservo::config::AppConfig::default().stages())?;
+    let read = read_through_with(&path, &Default::default())?;
+    reach_read(read);
+    if read.is_some()
+        && digest.is_multiple_of(2)
+        && run_pipeline_on(&path, stereoservo::config::AppConfig::default().stages())?
+    {
+        reach(4);
     }
     if digest % 32 == 5 {
         run_cli(["process".as_ref(), path.as_os_str()], Duration::from_secs(8))?;

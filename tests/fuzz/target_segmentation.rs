@@ -17,8 +17,29 @@ use image::{Rgb, RgbImage};
 use stereoservo::config::AppConfig;
 use stereoservo::vision::{Blob, ColorClass, MarkerError, VisionConfig, detect_both, detect_markers};
 
-use crate::common::{Input, note, one_line};
+use crate::Depth;
+use crate::common::{Input, note, one_line, reach};
 use crate::mutate::{Rng, havoc};
+
+/// How far a case gets, and the least share of cases that get there (`Depth::p_min`).
+///
+/// A case is a clean scene when: it is a scene (1/2) without the distractor shape (2/3),
+/// its discs apart (the placement retries 20 times; the smallest image, 64×48, has room
+/// for the largest discs side by side only sometimes, so this is taken as 1/2 at worst),
+/// the default colour classes (3/4), no area limits drawn (2/3) nor a border margin (4/5),
+/// and no byte havoc (7/8): 1/2 · 2/3 · 1/2 · 3/4 · 2/3 · 4/5 · 7/8 = 0.0583. Both its
+/// markers are then found in the left image; in the right one too when it is the same
+/// image or its mirror (2 + 1 of the 7 modes): 0.025.
+pub const DEPTHS: &[Depth] = &[
+    Depth {
+        name: "both markers found in the left image",
+        p_min: 0.058,
+    },
+    Depth {
+        name: "markers found in both images",
+        p_min: 0.025,
+    },
+];
 
 const HEADER: usize = 29;
 const MAX_PIXELS: usize = 1 << 20;
@@ -148,7 +169,14 @@ fn scene(rng: &mut Rng) -> RgbImage {
     let ry = 4.5 + rng.unit() * 20.0;
     let rr = 4.5 + rng.unit() * 12.0;
     let yellow = place(rng, ry);
-    let red = place(rng, rr);
+    // Apart when there is room (a few tries), so that neither disc cuts the other.
+    let mut red = place(rng, rr);
+    for _ in 0..20 {
+        if (red.0 - yellow.0).hypot(red.1 - yellow.1) > ry + rr + 3.0 {
+            break;
+        }
+        red = place(rng, rr);
+    }
     let hl = rng.one_in(2);
     disc(
         &mut img,
@@ -343,6 +371,9 @@ pub fn execute(input: &Input) -> Result<(), String> {
     let (left, right, cfg) = decode(input.bytes());
     for (name, img) in [("left", &left), ("right", &right)] {
         let (t, e) = detect_both(img, &cfg);
+        if name == "left" && t.is_ok() && e.is_ok() {
+            reach(1);
+        }
         for (m, r) in [("target", t), ("end-effector", e)] {
             let what = format!("{m} in {name} image");
             match r {
@@ -358,6 +389,7 @@ pub fn execute(input: &Input) -> Result<(), String> {
             check_blob("target right", &d.target_right, &right)?;
             check_blob("end-effector right", &d.end_effector_right, &right)?;
             note("markers found in both images", 1);
+            reach(2);
             if !d.min_confidence().is_finite() {
                 return Err("min_confidence not finite".into());
             }
