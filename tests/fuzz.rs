@@ -5,7 +5,10 @@
 //! - `mcap`: MCAP recordings, container records and CDR payloads;
 //! - `image`: PNG and JPEG files through the decoder the pipeline uses;
 //! - `config`: the TOML configuration, and the control stage under a valid one;
-//! - `segmentation`: arbitrary pixels into the marker detection.
+//! - `segmentation`: arbitrary pixels into the marker detection;
+//! - `ros2_bag`: ROS 2 bag folders (`metadata.yaml`, split files, `/tf`) and their options;
+//! - `live` (feature `live`): the Zenoh payload decoders of `live::messages`;
+//! - `manifest`: batch manifests, CSV and JSON lines (and a shard of one run).
 //!
 //! Every case must end in a clean error (one line) or a frame skipped with its reason:
 //! never a panic, an abort, an allocation over 1 GiB ([`guard`]) or a case over 10 s.
@@ -25,12 +28,19 @@ mod driver;
 mod guard;
 #[path = "fuzz/mutate.rs"]
 mod mutate;
+#[path = "fuzz/target_bag.rs"]
+mod target_bag;
 #[path = "fuzz/target_config.rs"]
 mod target_config;
 #[path = "fuzz/target_dir.rs"]
 mod target_dir;
 #[path = "fuzz/target_image.rs"]
 mod target_image;
+#[cfg(feature = "live")]
+#[path = "fuzz/target_live.rs"]
+mod target_live;
+#[path = "fuzz/target_manifest.rs"]
+mod target_manifest;
 #[path = "fuzz/target_mcap.rs"]
 mod target_mcap;
 #[path = "fuzz/target_segmentation.rs"]
@@ -72,7 +82,7 @@ pub struct Target {
     pub depths: &'static [Depth],
 }
 
-pub static TARGETS: [Target; 5] = [
+pub static TARGETS: &[Target] = &[
     Target {
         name: "recording_dir",
         generate: target_dir::generate,
@@ -102,6 +112,25 @@ pub static TARGETS: [Target; 5] = [
         generate: target_segmentation::generate,
         execute: target_segmentation::execute,
         depths: target_segmentation::DEPTHS,
+    },
+    Target {
+        name: "ros2_bag",
+        generate: target_bag::generate,
+        execute: target_bag::execute,
+        depths: target_bag::DEPTHS,
+    },
+    #[cfg(feature = "live")]
+    Target {
+        name: "live",
+        generate: target_live::generate,
+        execute: target_live::execute,
+        depths: target_live::DEPTHS,
+    },
+    Target {
+        name: "manifest",
+        generate: target_manifest::generate,
+        execute: target_manifest::execute,
+        depths: target_manifest::DEPTHS,
     },
 ];
 
@@ -268,6 +297,22 @@ fn fuzz_segmentation() {
     bounded("segmentation", 600);
 }
 
+#[test]
+fn fuzz_ros2_bag() {
+    bounded("ros2_bag", 150);
+}
+
+#[cfg(feature = "live")]
+#[test]
+fn fuzz_live() {
+    bounded("live", 2000);
+}
+
+#[test]
+fn fuzz_manifest() {
+    bounded("manifest", 300);
+}
+
 /// The saved inputs under `dir/<target>/`, sorted.
 fn corpus_entries(dir: &Path, target: &str) -> Vec<PathBuf> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir.join(target))
@@ -285,7 +330,7 @@ fn corpus_entries(dir: &Path, target: &str) -> Vec<PathBuf> {
 #[test]
 fn crash_corpus_replays_without_failure() {
     let mut failed = Vec::new();
-    for t in &TARGETS {
+    for t in TARGETS {
         let files = corpus_entries(&corpus(), t.name);
         if files.is_empty() {
             continue;
@@ -353,18 +398,25 @@ fn fuzz_long() {
     };
     assert!(!reports.is_empty() || which == "pending", "no target named {which:?}");
     println!();
-    println!("| target | seed | seconds | cases | cases/s | failures | distinct |");
-    println!("|---|---|---|---|---|---|---|");
+    println!("| target | seed | seconds | cases | cases/s | failures | distinct | depth reached |");
+    println!("|---|---|---|---|---|---|---|---|");
     for r in &reports {
+        let depth: Vec<String> = r
+            .levels
+            .iter()
+            .enumerate()
+            .map(|(i, l)| format!("{} {:.0} %", l.name, 100.0 * r.reaching(i + 1) as f64 / r.cases.max(1) as f64))
+            .collect();
         println!(
-            "| {} | {} | {:.0} | {} | {:.1} | {} | {} |",
+            "| {} | {} | {:.0} | {} | {:.1} | {} | {} | {} |",
             r.target,
             r.seed,
             r.seconds,
             r.cases,
             r.cases_per_s(),
             r.failures.len(),
-            r.by_signature().len()
+            r.by_signature().len(),
+            depth.join(", ")
         );
     }
     for r in &reports {

@@ -192,17 +192,31 @@ fn parse_json_lines(text: &str, path: &Path) -> Result<Vec<RawEntry>, ManifestEr
     Ok(out)
 }
 
+/// `text` with its control characters (a lone `\r` the CSV reader ends a line at, a
+/// tab, …) escaped, so that the message quoting it stays one line.
+fn printable(text: &str) -> String {
+    text.chars()
+        .map(|c| {
+            if c.is_control() {
+                c.escape_debug().to_string()
+            } else {
+                c.to_string()
+            }
+        })
+        .collect()
+}
+
 fn parse_csv(text: &str, path: &Path) -> Result<Vec<RawEntry>, ManifestError> {
     let mut reader = csv::ReaderBuilder::new()
         .has_headers(true)
         .flexible(false)
         .from_reader(text.as_bytes());
-    let header_text = text
-        .lines()
-        .find(|l| !l.trim().is_empty())
-        .unwrap_or("")
-        .trim()
-        .to_string();
+    let header_text = printable(
+        text.lines()
+            .find(|l| !l.trim().is_empty())
+            .unwrap_or("")
+            .trim(),
+    );
     let header = reader.headers().map_err(|_| ManifestError::Header {
         path: path.display().to_string(),
         found: header_text.clone(),
@@ -257,6 +271,15 @@ mod tests {
     fn a_wrong_header_is_refused_naming_what_was_found() {
         let e = parse("name,path\nA,a\n", "m.csv").unwrap_err().to_string();
         assert!(e.contains("name,recording,config") && e.contains("name,path"), "{e}");
+    }
+
+    #[test]
+    fn a_header_with_a_lone_carriage_return_is_refused_on_one_line() {
+        // Found by the `manifest` fuzz target (tests/fuzz_corpus/manifest/): the CSV
+        // reader ends the header at the `\r`, and the message quoted it as it was.
+        let e = parse("name\r,recording,config\nA,a,\n", "m.csv").unwrap_err().to_string();
+        assert!(!e.contains(['\n', '\r']), "{e:?}");
+        assert!(e.contains("got `name\\r,recording,config`"), "{e}");
     }
 
     #[test]

@@ -326,6 +326,16 @@ where
     I: IntoIterator<Item = S>,
     S: AsRef<OsStr>,
 {
+    run_cli_allowing(args, timeout, &[]).map(|_| ())
+}
+
+/// [`run_cli`], where the exit codes `also` are fine too (with anything on stderr);
+/// returns the exit code.
+pub fn run_cli_allowing<I, S>(args: I, timeout: Duration, also: &[i32]) -> Result<i32, String>
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<OsStr>,
+{
     let mut child = Command::new(env!("CARGO_BIN_EXE_stereoservo"))
         .args(args)
         .stdin(Stdio::null())
@@ -355,12 +365,13 @@ where
     let err = reader.join().unwrap_or_default();
     note("command line runs", 1);
     match status.code() {
-        Some(0) => Ok(()),
+        Some(0) => Ok(0),
+        Some(c) if also.contains(&c) => Ok(c),
         Some(2) => {
             note("command line exit 2", 1);
             let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
             if lines.len() == 1 {
-                Ok(())
+                Ok(2)
             } else {
                 Err(format!("exit 2 with {} lines on stderr: {err:?}", lines.len()))
             }

@@ -92,6 +92,12 @@ struct Bases {
 }
 
 fn write_base(path: &Path, variant: usize) -> Vec<u8> {
+    write_frames(path, variant, 0..30)
+}
+
+/// A valid recording of `frames` (of the 30 of a base) as `variant` writes it (see
+/// `write_base`): its bytes.
+pub fn write_frames(path: &Path, variant: usize, frames: std::ops::Range<u64>) -> Vec<u8> {
     let mut meta = RecordingMeta::new(64, 48);
     meta.rig_from_robot = paper_rig_from_robot();
     let opts = match variant {
@@ -114,7 +120,7 @@ fn write_base(path: &Path, variant: usize) -> Vec<u8> {
     };
     let _ = std::fs::remove_file(path);
     let mut w = McapWriter::create_with_options(path, &meta, opts).expect("base MCAP");
-    for i in 0..30u64 {
+    for i in frames {
         let station = (i / 10) as usize;
         let robot = Vector3::new(90.0 + 10.0 * station as f64, -230.0, 640.0);
         let (l, r) = (marker_image(4.0, station), marker_image(-4.0, station));
@@ -454,7 +460,7 @@ enum Kind {
 fn kind_of(topic: &str) -> Option<Kind> {
     if topic.ends_with("/compressed") {
         Some(Kind::Compressed)
-    } else if topic.contains("image_raw") {
+    } else if topic.contains("image") {
         Some(Kind::Image)
     } else if topic.contains("robot") {
         Some(Kind::Point)
@@ -656,6 +662,110 @@ fn mutate_cdr(rng: &mut Rng, c: &mut Cdr) {
             },
             Body::Point(p) => p[rng.below(3)] = interesting_f64(rng),
         },
+    }
+}
+
+// ---- tf2_msgs/msg/TFMessage ------------------------------------------------------
+
+/// `/tf` or `/tf_static` (tf2_msgs/msg/TFMessage).
+fn is_tf_topic(topic: &str) -> bool {
+    topic == "/tf" || topic == "/tf_static" || topic.ends_with("/tf")
+}
+
+/// One `geometry_msgs/msg/TransformStamped`.
+#[derive(Clone, Debug)]
+struct TfEntry {
+    sec: u32,
+    nanosec: u32,
+    parent: Vec<u8>,
+    child: Vec<u8>,
+    parent_len: Option<u32>,
+    translation: [f64; 3],
+    rotation: [f64; 4],
+}
+
+#[derive(Clone, Debug)]
+struct Tf {
+    encap: [u8; 4],
+    count: Option<u32>,
+    entries: Vec<TfEntry>,
+}
+
+fn parse_tf(b: &[u8]) -> Option<Tf> {
+    let encap: [u8; 4] = b.get(0..4)?.try_into().ok()?;
+    let mut r = CdrReader { b, pos: 4 };
+    let n = r.u32()?;
+    let mut entries = Vec::new();
+    for _ in 0..n.min(64) {
+        let sec = r.u32()?;
+        let nanosec = r.u32()?;
+        let parent = r.string()?;
+        let child = r.string()?;
+        let translation = [r.f64()?, r.f64()?, r.f64()?];
+        let rotation = [r.f64()?, r.f64()?, r.f64()?, r.f64()?];
+        entries.push(TfEntry {
+            sec,
+            nanosec,
+            parent,
+            child,
+            parent_len: None,
+            translation,
+            rotation,
+        });
+    }
+    Some(Tf {
+        encap,
+        count: None,
+        entries,
+    })
+}
+
+fn encode_tf(tf: &Tf) -> Vec<u8> {
+    let mut w = CdrWriter(tf.encap.to_vec());
+    w.u32(tf.count.unwrap_or(tf.entries.len() as u32));
+    for e in &tf.entries {
+        w.u32(e.sec);
+        w.u32(e.nanosec);
+        w.string(&e.parent, e.parent_len);
+        w.string(&e.child, None);
+        for v in e.translation.iter().chain(&e.rotation) {
+            w.align(8);
+            w.0.extend_from_slice(&v.to_bits().to_le_bytes());
+        }
+    }
+    w.0
+}
+
+const FRAMES: &[&str] = &["base_link", "tool0", "world", "elbow", "", "tool0\n", "base_link ", "BASE_LINK"];
+
+fn mutate_tf(rng: &mut Rng, tf: &mut Tf) {
+    let n = tf.entries.len();
+    match rng.below(9) {
+        0 => tf.count = lying_len(rng, n),
+        1 if n > 0 => {
+            tf.entries.remove(rng.below(n));
+        }
+        2 if n > 0 => {
+            let e = tf.entries[rng.below(n)].clone();
+            tf.entries.insert(rng.below(n + 1), e);
+        }
+        3 => tf.encap = *rng.pick(&[[0, 0, 0, 0], [0, 2, 0, 0], [1, 1, 0, 0]]),
+        _ if n > 0 => {
+            let e = &mut tf.entries[rng.below(n)];
+            match rng.below(7) {
+                0 => e.translation[rng.below(3)] = interesting_f64(rng),
+                1 => e.rotation[rng.below(4)] = interesting_f64(rng),
+                2 => std::mem::swap(&mut e.parent, &mut e.child),
+                3 => e.parent = rng.pick(FRAMES).as_bytes().to_vec(),
+                4 => e.child = rng.pick(FRAMES).as_bytes().to_vec(),
+                5 => e.parent_len = lying_len(rng, e.parent.len() + 1),
+                _ => {
+                    e.sec = *rng.pick(&[0, 0x7fff_ffff, 0x8000_0000, u32::MAX]);
+                    e.nanosec = *rng.pick(&[0, 999_999_999, 1_000_000_000, u32::MAX]);
+                }
+            }
+        }
+        _ => {}
     }
 }
 
@@ -862,10 +972,20 @@ fn mutate_structure(rng: &mut Rng, m: &mut Mcap) {
             set_crc_mode(rng, m, at);
             let Some(r) = record_mut(m, at) else { return };
             let Some(ch) = u16_at(&r.body, 0) else { return };
-            let kind = topics.iter().find(|t| t.0 == ch).and_then(|t| kind_of(&t.1));
+            let topic = topics.iter().find(|t| t.0 == ch).map(|t| t.1.clone()).unwrap_or_default();
+            let kind = kind_of(&topic);
             let split = 22.min(r.body.len());
             let head = r.body[..split].to_vec();
             let mut data = r.body[split..].to_vec();
+            if is_tf_topic(&topic)
+                && let Some(mut tf) = parse_tf(&data)
+            {
+                for _ in 0..rng.range(1, 3) {
+                    mutate_tf(rng, &mut tf);
+                }
+                r.body = [head, encode_tf(&tf)].concat();
+                return;
+            }
             match kind.and_then(|k| parse_cdr(&data, k)) {
                 Some(mut cdr) => {
                     for _ in 0..rng.range(1, 3) {

@@ -244,7 +244,8 @@ pub(crate) fn decode_image_message(
 /// Turns a stored message into the image the pipeline gets (bgr8 swapped, rows packed).
 fn to_encoded(side: Side, m: ImgMsg, t_s: f64) -> Result<EncodedImage, FrameIssue> {
     let source = format!("{} image {} at t = {t_s:.3} s", side.name(), m.topic);
-    let issue = |why: String| FrameIssue(format!("{source}: {why}"));
+    // The message's own strings (format, encoding) are echoed: one line whatever they hold.
+    let issue = |why: String| FrameIssue(crate::codec::one_line(&format!("{source}: {why}")));
     match m.content {
         ImgContent::Bad(why) => Err(issue(why)),
         ImgContent::Compressed { format, data } => {
@@ -464,4 +465,37 @@ pub(crate) fn open(
         pool: BufferPool::new(),
     };
     Ok((meta, pass.truth, frames, own_meta))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::recording::ros2::{Bytes, Header};
+
+    #[test]
+    fn a_format_or_encoding_with_line_breaks_is_a_one_line_issue() {
+        // Found by the `live` fuzz target (tests/fuzz_corpus/live/): the format string
+        // of a CompressedImage was echoed as it was, line breaks and all.
+        let compressed = ros2::encode(&CompressedImage {
+            header: Header::default(),
+            format: "\n      rgb8".into(),
+            data: Bytes(vec![1, 2, 3]),
+        })
+        .unwrap();
+        let raw = ros2::encode(&Image {
+            header: Header::default(),
+            height: 1,
+            width: 1,
+            encoding: "a\nb\r\nc".into(),
+            is_bigendian: 0,
+            step: 3,
+            data: Bytes(vec![0; 3]),
+        })
+        .unwrap();
+        for (data, compressed) in [(compressed, true), (raw, false)] {
+            let issue = decode_image_message(Side::Left, "k", compressed, &data).err().unwrap().0;
+            assert!(!issue.contains(['\n', '\r']), "{issue:?}");
+            assert!(issue.contains("not supported"), "{issue}");
+        }
+    }
 }
