@@ -73,7 +73,9 @@ impl InFlight {
 
     /// The bytes two decoded images of `(width, height)` hold.
     pub fn pair_bytes((width, height): (u32, u32)) -> usize {
-        2 * 3 * width as usize * height as usize
+        // Saturating: a bag's size comes from its first image's header, which may claim
+        // u32::MAX × u32::MAX (that pair then runs alone, and its images are refused).
+        (width as usize).saturating_mul(height as usize).saturating_mul(6)
     }
 
     /// Waits until a pair of the expected size fits (or nothing is out), and takes it.
@@ -136,6 +138,15 @@ impl Drop for Ticket {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn the_pair_size_of_a_huge_claimed_image_saturates() {
+        // Found by the `ros2_bag` fuzz target (tests/fuzz_corpus/ros2_bag/777-1818/): a
+        // raw image whose header claims a huge size made this multiplication overflow
+        // (a panic in the pipeline).
+        assert_eq!(super::InFlight::pair_bytes((u32::MAX, u32::MAX)), usize::MAX);
+        assert_eq!(super::InFlight::pair_bytes((640, 480)), 2 * 3 * 640 * 480);
+    }
+
     use super::*;
     use std::time::Duration;
 

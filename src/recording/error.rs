@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 pub enum RecordingError {
     /// A file could not be read, written or created. The I/O error is part of the
     /// message, not a [`std::error::Error::source`] (each cause is printed once).
-    #[error("{what} {}: {error}", path.display())]
+    #[error("{what} {}: {error}", shown(path))]
     Io {
         /// What was being done ("cannot read", …).
         what: &'static str,
@@ -18,7 +18,7 @@ pub enum RecordingError {
         error: std::io::Error,
     },
     /// A file's content is not valid (bad JSON, wrong format string, bad MCAP, …).
-    #[error("{}: {message}", path.display())]
+    #[error("{}: {message}", shown(path))]
     Invalid {
         /// The file.
         path: PathBuf,
@@ -26,7 +26,7 @@ pub enum RecordingError {
         message: String,
     },
     /// A line of `frames.csv` is malformed.
-    #[error("{} line {line}: {message}", path.display())]
+    #[error("{} line {line}: {message}", shown(path))]
     Csv {
         /// The file.
         path: PathBuf,
@@ -36,13 +36,32 @@ pub enum RecordingError {
         message: String,
     },
     /// A writer was used wrongly (frame numbers not increasing, unknown extension, …).
-    #[error("{}: {message}", path.display())]
+    #[error("{}: {message}", shown(path))]
     Write {
         /// The output.
         path: PathBuf,
         /// What is wrong.
         message: String,
     },
+}
+
+/// A path as the messages show it: its control characters (a line break, a CR in a file
+/// name from `metadata.yaml`, …) escaped, so that the message stays one line; any other
+/// path exactly as `Path::display` shows it.
+fn shown(path: &Path) -> String {
+    let text = path.display().to_string();
+    if !text.chars().any(char::is_control) {
+        return text;
+    }
+    text.chars()
+        .map(|c| {
+            if c.is_control() {
+                c.escape_debug().to_string()
+            } else {
+                c.to_string()
+            }
+        })
+        .collect()
 }
 
 impl RecordingError {
@@ -66,5 +85,27 @@ impl RecordingError {
             path: path.to_path_buf(),
             message: message.into(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_path_with_line_breaks_is_shown_on_one_line() {
+        // Found by the `ros2_bag` fuzz target (tests/fuzz_corpus/ros2_bag/777-2955/): a
+        // `relative_file_paths` entry holding a CR gave "cannot open …" on two lines.
+        let e = RecordingError::io(
+            "cannot open",
+            Path::new("bag/a\rb\nc.mcap"),
+            std::io::Error::from(std::io::ErrorKind::NotFound),
+        );
+        let text = e.to_string();
+        assert!(!text.contains(['\n', '\r']), "{text:?}");
+        assert!(text.starts_with("cannot open bag/a\\rb\\nc.mcap: "), "{text}");
+        // Any other path exactly as before.
+        let plain = RecordingError::invalid(Path::new("/data/rec é/frames.csv"), "bad");
+        assert_eq!(plain.to_string(), "/data/rec é/frames.csv: bad");
     }
 }

@@ -145,9 +145,10 @@ fn status_json(rng: &mut Rng) -> String {
 }
 
 fn mutate_status_json(rng: &mut Rng, json: &str) -> String {
-    // A text changed by an earlier mutation may not be JSON any more: cut it then.
-    let Ok(mut v) = serde_json::from_str::<serde_json::Value>(json) else {
-        return json[..json.floor_char_boundary(rng.below(json.len() + 1))].to_string();
+    // A text changed by an earlier mutation may not be a JSON object any more: cut it then.
+    let mut v = match serde_json::from_str::<serde_json::Value>(json) {
+        Ok(v) if v.is_object() => v,
+        _ => return json[..json.floor_char_boundary(rng.below(json.len() + 1))].to_string(),
     };
     let keys = ["frame", "stamp_ns", "mode", "calibration_valid", "arrived", "moving", "reason"];
     let key = *rng.pick(&keys);
