@@ -192,26 +192,13 @@ fn parse_json_lines(text: &str, path: &Path) -> Result<Vec<RawEntry>, ManifestEr
     Ok(out)
 }
 
-/// `text` with its control characters (a lone `\r` the CSV reader ends a line at, a
-/// tab, …) escaped, so that the message quoting it stays one line.
-fn printable(text: &str) -> String {
-    text.chars()
-        .map(|c| {
-            if c.is_control() {
-                c.escape_debug().to_string()
-            } else {
-                c.to_string()
-            }
-        })
-        .collect()
-}
-
 fn parse_csv(text: &str, path: &Path) -> Result<Vec<RawEntry>, ManifestError> {
     let mut reader = csv::ReaderBuilder::new()
         .has_headers(true)
         .flexible(false)
         .from_reader(text.as_bytes());
-    let header_text = printable(
+    // Its control characters escaped (a lone `\r`, where the CSV reader ends the header).
+    let header_text = crate::recording::printable(
         text.lines()
             .find(|l| !l.trim().is_empty())
             .unwrap_or("")

@@ -18,7 +18,7 @@ pub enum RecordingError {
         error: std::io::Error,
     },
     /// A file's content is not valid (bad JSON, wrong format string, bad MCAP, …).
-    #[error("{}: {message}", shown(path))]
+    #[error("{}: {}", shown(path), printable(message))]
     Invalid {
         /// The file.
         path: PathBuf,
@@ -26,7 +26,7 @@ pub enum RecordingError {
         message: String,
     },
     /// A line of `frames.csv` is malformed.
-    #[error("{} line {line}: {message}", shown(path))]
+    #[error("{} line {line}: {}", shown(path), printable(message))]
     Csv {
         /// The file.
         path: PathBuf,
@@ -49,9 +49,15 @@ pub enum RecordingError {
 /// name from `metadata.yaml`, …) escaped, so that the message stays one line; any other
 /// path exactly as `Path::display` shows it.
 fn shown(path: &Path) -> String {
-    let text = path.display().to_string();
+    printable(&path.display().to_string())
+}
+
+/// `text` with its control characters (line breaks, CRs, tabs, …) escaped as `\n`, `\r`,
+/// …, so that a message quoting what a file holds (a topic name, a path, a header) stays
+/// one line; any other text exactly as it was.
+pub(crate) fn printable(text: &str) -> String {
     if !text.chars().any(char::is_control) {
-        return text;
+        return text.to_string();
     }
     text.chars()
         .map(|c| {
@@ -104,6 +110,9 @@ mod tests {
         let text = e.to_string();
         assert!(!text.contains(['\n', '\r']), "{text:?}");
         assert!(text.starts_with("cannot open bag/a\\rb\\nc.mcap: "), "{text}");
+        // A message quoting a file's text (here topic names), too.
+        let topics = RecordingError::invalid(Path::new("bag"), "2 robot pose topics (a\nb\r\nc, /robot): choose one");
+        assert_eq!(topics.to_string(), "bag: 2 robot pose topics (a\\nb\\r\\nc, /robot): choose one");
         // Any other path exactly as before.
         let plain = RecordingError::invalid(Path::new("/data/rec é/frames.csv"), "bad");
         assert_eq!(plain.to_string(), "/data/rec é/frames.csv: bad");

@@ -65,6 +65,7 @@ pub use crate::codec::{CompressedFormat, EncodedImage, FrameIssue, Limits, decod
 pub use convert::{ConvertReport, convert};
 pub use directory::{DirectoryWriter, read_frames_csv};
 pub use error::RecordingError;
+pub(crate) use error::printable;
 pub use mcap::{METADATA_NAME, McapWriteOptions, McapWriter, ROBOT_TOPIC, TRUTH_ATTACHMENT};
 pub use meta::{DEFAULT_T0_UNIX_NS, FORMAT_V1, FRAME_RATE_HZ, FrameEntry, FrameRow, ImageRef, Markers, RecordingMeta};
 pub use options::RecordingOptions;
@@ -186,11 +187,17 @@ impl Iterator for Recording {
 
     fn next(&mut self) -> Option<RecordingEvent> {
         if let Some(note) = self.load_notes.next() {
-            return Some(RecordingEvent::Note(note));
+            return Some(RecordingEvent::Note(printable(&note)));
         }
-        match &mut self.inner {
+        let event = match &mut self.inner {
             Inner::Dir(d) => d.next(),
             Inner::Mcap(m) => m.next(),
+        };
+        // Notes and cuts may quote what the file holds (topic names, paths): one line.
+        match event? {
+            RecordingEvent::Note(n) => Some(RecordingEvent::Note(printable(&n))),
+            RecordingEvent::Truncated(t) => Some(RecordingEvent::Truncated(printable(&t))),
+            frame => Some(frame),
         }
     }
 }
