@@ -317,8 +317,9 @@ fn options_text(rng: &mut Rng, base: &str) -> String {
 fn parse_options(text: &str) -> Result<RecordingOptions, String> {
     let mut o = RecordingOptions::default();
     for line in text.lines().filter(|l| !l.trim().is_empty()) {
-        let (k, v) = line.split_once('=').ok_or("an options line without =")?;
-        let v = Some(v.trim().to_string());
+        let (k, value) = line.split_once('=').ok_or("an options line without =")?;
+        let value = value.trim();
+        let v = Some(value.to_string());
         match k.trim() {
             "left_topic" => o.left_topic = v,
             "right_topic" => o.right_topic = v,
@@ -327,8 +328,7 @@ fn parse_options(text: &str) -> Result<RecordingOptions, String> {
             "tf_child" => o.tf_child = v,
             "target_colour" => o.target_colour = v,
             "rig_from_robot" => {
-                let n: Vec<f64> = v
-                    .unwrap_or_default()
+                let n: Vec<f64> = value
                     .split(',')
                     .map(|x| x.trim().parse::<f64>().map_err(|e| e.to_string()))
                     .collect::<Result<_, _>>()?;
