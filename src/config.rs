@@ -386,6 +386,8 @@ fn validate_calibration(c: &CalibrationConfig) -> Result<(), String> {
             ordered(d.k1_range) && d.k1_range[0] <= d.nominal_k1 && d.nominal_k1 <= d.k1_range[1],
             "[low, high] with low < high around nominal_k1",
         )
+        // The profile fit clamps the toe-in to this range (f64::clamp panics on low > high).
+        .require("toe_range", d.toe_range, ordered(d.toe_range), "[low, high] with low < high")
         .done()
 }
 
@@ -490,6 +492,17 @@ mod tests {
         let e = refused("[render.background]\r\0rgb = [110, 110, 110]\n");
         assert!(!e.contains(['\n', '\r']), "{e:?}");
         assert!(e.contains("c.toml"), "{e}");
+    }
+
+    #[test]
+    fn a_toe_range_whose_low_end_is_above_its_high_end_is_refused() {
+        // Found by the config fuzz target (tests/fuzz_corpus/config/99-14.bin): accepted,
+        // then the calibration's profile fit panicked in f64::clamp (min > max).
+        let e = refused("[calibration.distortion]\ntoe_range = [-0.005, -0.8]\n");
+        assert!(e.contains("toe_range"), "{e}");
+        for bad in ["[0.2, 0.2]", "[nan, 0.2]"] {
+            assert!(refused(&format!("[calibration.distortion]\ntoe_range = {bad}\n")).contains("toe_range"));
+        }
     }
 
     #[test]

@@ -37,18 +37,19 @@ use crate::mutate::{Rng, havoc, odd_string};
 
 /// How far a case gets, and the least share of cases that get there (`Depth::p_min`).
 ///
-/// 1 in 4 cases is a base unchanged (valid entries, see the module's text) and no byte
-/// havoc (4/5): p = 1/5 that it reads. Its entry 0 names `rec.mcap`, a valid recording,
-/// with no config or a valid one, so when the case's digest is a multiple of 4 (the FNV
-/// hash taken as a fair four-sided die) the batch processes it: 1/20.
+/// 1 in 4 cases is the control share: a base unchanged (valid entries, see the module's
+/// text; no havoc, its file named for its format), which reads: p ≥ 1/4. Its entry 0
+/// names `rec.mcap`, a valid recording, with no config or a valid one, so when the case's
+/// digest is a multiple of 4 (the FNV hash taken as a fair four-sided die) the batch
+/// processes it: 1/16.
 pub const DEPTHS: &[Depth] = &[
     Depth {
         name: "read",
-        p_min: 0.2,
+        p_min: 0.25,
     },
     Depth {
         name: "processed a recording",
-        p_min: 0.05,
+        p_min: 1.0 / 16.0,
     },
 ];
 
