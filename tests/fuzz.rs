@@ -5,7 +5,10 @@
 //! - `mcap`: MCAP recordings, container records and CDR payloads;
 //! - `image`: PNG and JPEG files through the decoder the pipeline uses;
 //! - `config`: the TOML configuration, and the control stage under a valid one;
-//! - `segmentation`: arbitrary pixels into the marker detection.
+//! - `segmentation`: arbitrary pixels into the marker detection;
+//! - `ros2_bag`: ROS 2 bag folders (`metadata.yaml`, split files, `/tf`) and their options;
+//! - `live` (feature `live`): the Zenoh payload decoders of `live::messages`;
+//! - `manifest`: batch manifests, CSV and JSON lines (and a shard of one run).
 //!
 //! Every case must end in a clean error (one line) or a frame skipped with its reason:
 //! never a panic, an abort, an allocation over 1 GiB ([`guard`]) or a case over 10 s.
@@ -25,12 +28,19 @@ mod driver;
 mod guard;
 #[path = "fuzz/mutate.rs"]
 mod mutate;
+#[path = "fuzz/target_bag.rs"]
+mod target_bag;
 #[path = "fuzz/target_config.rs"]
 mod target_config;
 #[path = "fuzz/target_dir.rs"]
 mod target_dir;
 #[path = "fuzz/target_image.rs"]
 mod target_image;
+#[cfg(feature = "live")]
+#[path = "fuzz/target_live.rs"]
+mod target_live;
+#[path = "fuzz/target_manifest.rs"]
+mod target_manifest;
 #[path = "fuzz/target_mcap.rs"]
 mod target_mcap;
 #[path = "fuzz/target_segmentation.rs"]
@@ -46,41 +56,81 @@ use mutate::Rng;
 #[global_allocator]
 static ALLOCATOR: guard::Guard = guard::Guard;
 
+/// A level a case can get to (opened, yielded frames, decoded images, ran the pipeline,
+/// …), and the least share of cases that get there, derived from the generator's rates.
+#[derive(Debug)]
+pub struct Depth {
+    /// What reaching it means, as printed.
+    pub name: &'static str,
+    /// A lower bound on the probability that a case gets this far: the probability that
+    /// its generator leaves the input unchanged, or changes it only in ways the contract
+    /// says keep this level (the derivation is beside each target's table). The bounded
+    /// runs assert at least `binomial_floor(cases, p_min)` cases reached it.
+    pub p_min: f64,
+}
+
 /// A fuzz target: how to make a case's input, and how to run it.
 pub struct Target {
     /// The name on the command line (`tools/fuzz.sh NAME`) and in the corpus.
     pub name: &'static str,
     /// A mutated valid input.
     pub generate: fn(&mut Rng) -> Input,
-    /// Runs one input through the public API; `Err` when a check fails.
+    /// Runs one input through the public API; `Err` when a check fails. It calls
+    /// `common::reach(k)` as the case gets past level `k` of `depths`.
     pub execute: fn(&Input) -> Result<(), String>,
+    /// The levels a case can reach, in order (level `k` is `depths[k - 1]`).
+    pub depths: &'static [Depth],
 }
 
-pub static TARGETS: [Target; 5] = [
+pub static TARGETS: &[Target] = &[
     Target {
         name: "recording_dir",
         generate: target_dir::generate,
         execute: target_dir::execute,
+        depths: target_dir::DEPTHS,
     },
     Target {
         name: "mcap",
         generate: target_mcap::generate,
         execute: target_mcap::execute,
+        depths: target_mcap::DEPTHS,
     },
     Target {
         name: "image",
         generate: target_image::generate,
         execute: target_image::execute,
+        depths: target_image::DEPTHS,
     },
     Target {
         name: "config",
         generate: target_config::generate,
         execute: target_config::execute,
+        depths: target_config::DEPTHS,
     },
     Target {
         name: "segmentation",
         generate: target_segmentation::generate,
         execute: target_segmentation::execute,
+        depths: target_segmentation::DEPTHS,
+    },
+    Target {
+        name: "ros2_bag",
+        generate: target_bag::generate,
+        execute: target_bag::execute,
+        depths: target_bag::DEPTHS,
+    },
+    #[cfg(feature = "live")]
+    Target {
+        name: "live",
+        generate: target_live::generate,
+        execute: target_live::execute,
+        depths: target_live::DEPTHS,
+    },
+    Target {
+        name: "manifest",
+        generate: target_manifest::generate,
+        execute: target_manifest::execute,
+        depths: target_manifest::DEPTHS,
     },
 ];
 
@@ -120,6 +170,63 @@ fn corpus() -> PathBuf {
     common::root().join("tests").join("fuzz_corpus")
 }
 
+/// The probability a correct generator is allowed to fail a depth check: a run from any
+/// other seed fails it at most once in a thousand.
+const DEPTH_ALPHA: f64 = 1e-3;
+
+/// The largest `k` with P(X < k) ≤ `alpha` for X ~ Binomial(`n`, `p`): a run of `n` cases,
+/// each reaching a level with probability at least `p`, has `k` cases there or more but
+/// with probability `alpha`.
+fn binomial_floor(n: u64, p: f64, alpha: f64) -> u64 {
+    // ln P(X = j) from j = 0 up, summed until the tail passes alpha.
+    let (ln_p, ln_q) = (p.ln(), (1.0 - p).ln());
+    let mut ln_pmf = n as f64 * ln_q;
+    let mut cdf = 0.0;
+    for j in 0..=n {
+        if j > 0 {
+            ln_pmf += ((n - j + 1) as f64).ln() - (j as f64).ln() + ln_p - ln_q;
+        }
+        cdf += ln_pmf.exp();
+        if cdf > alpha {
+            return j;
+        }
+    }
+    n
+}
+
+/// Asserts that enough of a run's cases got to each of its target's levels.
+fn assert_depths(report: &Report) {
+    for (i, level) in report.levels.iter().enumerate() {
+        let floor = binomial_floor(report.cases, level.p_min, DEPTH_ALPHA);
+        let got = report.reaching(i + 1);
+        // The run must be long enough that a generator whose cases never get there fails.
+        assert!(
+            floor >= 1,
+            "{}: {} cases are too few to check \"{}\" (p ≥ {}): raise the count",
+            report.target,
+            report.cases,
+            level.name,
+            level.p_min
+        );
+        println!(
+            "fuzz {}: depth \"{}\": {got} of {} cases ({:.0} %), at least {floor} asserted (p ≥ {:.3})",
+            report.target,
+            level.name,
+            report.cases,
+            100.0 * got as f64 / report.cases.max(1) as f64,
+            level.p_min
+        );
+        assert!(
+            got >= floor,
+            "{}: only {got} of {} cases reached \"{}\", fewer than the {floor} its generator's rates give (p ≥ {}): the generator's cases are refused too early",
+            report.target,
+            report.cases,
+            level.name,
+            level.p_min
+        );
+    }
+}
+
 fn bounded(name: &str, cases: u64) {
     let report = driver::fuzz(
         target(name),
@@ -150,31 +257,60 @@ fn bounded(name: &str, cases: u64) {
         unexpected[0].what,
         unexpected[0].saved
     );
+    assert_depths(&report);
+}
+
+#[test]
+fn binomial_floor_matches_tails_computed_by_hand() {
+    // Bin(40, 1/6): P(X = 0) = (5/6)^40 = 6.8e-4 ≤ 1e-3 < P(X ≤ 1) = 6.2e-3.
+    assert_eq!(binomial_floor(40, 1.0 / 6.0, 1e-3), 1);
+    // Bin(10, 1/2): P(X ≤ 0) = 9.8e-4 ≤ 1e-3 < P(X ≤ 1) = 1.1e-2.
+    assert_eq!(binomial_floor(10, 0.5, 1e-3), 1);
+    // Too few cases: (1 − 0.1)^10 = 0.35.
+    assert_eq!(binomial_floor(10, 0.1, 1e-3), 0);
+    // Certain: every case.
+    assert_eq!(binomial_floor(50, 1.0 - 1e-15, 1e-3), 50);
 }
 
 #[test]
 fn fuzz_recording_dir() {
-    bounded("recording_dir", 60);
+    bounded("recording_dir", 200);
 }
 
 #[test]
 fn fuzz_mcap() {
-    bounded("mcap", 40);
+    bounded("mcap", 200);
 }
 
 #[test]
 fn fuzz_image() {
-    bounded("image", 300);
+    bounded("image", 3000);
 }
 
 #[test]
 fn fuzz_config() {
-    bounded("config", 80);
+    bounded("config", 120);
 }
 
 #[test]
 fn fuzz_segmentation() {
-    bounded("segmentation", 150);
+    bounded("segmentation", 600);
+}
+
+#[test]
+fn fuzz_ros2_bag() {
+    bounded("ros2_bag", 150);
+}
+
+#[cfg(feature = "live")]
+#[test]
+fn fuzz_live() {
+    bounded("live", 2000);
+}
+
+#[test]
+fn fuzz_manifest() {
+    bounded("manifest", 300);
 }
 
 /// The saved inputs under `dir/<target>/`, sorted.
@@ -194,7 +330,7 @@ fn corpus_entries(dir: &Path, target: &str) -> Vec<PathBuf> {
 #[test]
 fn crash_corpus_replays_without_failure() {
     let mut failed = Vec::new();
-    for t in &TARGETS {
+    for t in TARGETS {
         let files = corpus_entries(&corpus(), t.name);
         if files.is_empty() {
             continue;
@@ -262,18 +398,25 @@ fn fuzz_long() {
     };
     assert!(!reports.is_empty() || which == "pending", "no target named {which:?}");
     println!();
-    println!("| target | seed | seconds | cases | cases/s | failures | distinct |");
-    println!("|---|---|---|---|---|---|---|");
+    println!("| target | seed | seconds | cases | cases/s | failures | distinct | depth reached |");
+    println!("|---|---|---|---|---|---|---|---|");
     for r in &reports {
+        let depth: Vec<String> = r
+            .levels
+            .iter()
+            .enumerate()
+            .map(|(i, l)| format!("{} {:.0} %", l.name, 100.0 * r.reaching(i + 1) as f64 / r.cases.max(1) as f64))
+            .collect();
         println!(
-            "| {} | {} | {:.0} | {} | {:.1} | {} | {} |",
+            "| {} | {} | {:.0} | {} | {:.1} | {} | {} | {} |",
             r.target,
             r.seed,
             r.seconds,
             r.cases,
             r.cases_per_s(),
             r.failures.len(),
-            r.by_signature().len()
+            r.by_signature().len(),
+            depth.join(", ")
         );
     }
     for r in &reports {

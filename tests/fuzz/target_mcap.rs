@@ -31,8 +31,36 @@ use stereoservo::codec::{encode_jpeg, encode_png};
 use stereoservo::recording::{EncodedFrame, McapWriteOptions, McapWriter, RecordingMeta, Truth};
 use stereoservo::sim::point::paper_rig_from_robot;
 
-use crate::common::{Input, fixture, read_through, run_cli, run_pipeline_on, work_dir};
+use crate::Depth;
+use crate::common::{Input, fixture, reach, reach_read, read_through_with, run_cli, run_pipeline_on, work_dir};
 use crate::mutate::{NUMBER_TEXTS, Rng, crc32, havoc, interesting_f64, interesting_u32, interesting_u64, odd_string};
+
+/// How far a case gets, and the least share of cases that get there (`Depth::p_min`).
+///
+/// [`mutate`] leaves the base file unchanged with p = 1/4 (no structure change) · 2/3
+/// (no byte havoc) = 1/6. An unchanged base is a valid recording of 30 frames of 64×48
+/// PNG, raw or JPEG images with both markers: it opens, yields its 30 frames and decodes
+/// their images. (The other cases reach these levels often too, but not by any rate
+/// the generator fixes.) The pipeline runs on an opened case whose digest is even (the
+/// FNV hash taken as a fair coin): 1/12.
+pub const DEPTHS: &[Depth] = &[
+    Depth {
+        name: "opened",
+        p_min: 1.0 / 6.0,
+    },
+    Depth {
+        name: "yielded a frame",
+        p_min: 1.0 / 6.0,
+    },
+    Depth {
+        name: "decoded an image",
+        p_min: 1.0 / 6.0,
+    },
+    Depth {
+        name: "ran the pipeline",
+        p_min: 1.0 / 12.0,
+    },
+];
 
 const MAGIC: &[u8] = &[0x89, b'M', b'C', b'A', b'P', 0x30, b'\r', b'\n'];
 const OP_FOOTER: u8 = 0x02;
@@ -64,6 +92,12 @@ struct Bases {
 }
 
 fn write_base(path: &Path, variant: usize) -> Vec<u8> {
+    write_frames(path, variant, 0..30)
+}
+
+/// A valid recording of `frames` (of the 30 of a base) as `variant` writes it (see
+/// `write_base`): its bytes.
+pub fn write_frames(path: &Path, variant: usize, frames: std::ops::Range<u64>) -> Vec<u8> {
     let mut meta = RecordingMeta::new(64, 48);
     meta.rig_from_robot = paper_rig_from_robot();
     let opts = match variant {
@@ -86,7 +120,7 @@ fn write_base(path: &Path, variant: usize) -> Vec<u8> {
     };
     let _ = std::fs::remove_file(path);
     let mut w = McapWriter::create_with_options(path, &meta, opts).expect("base MCAP");
-    for i in 0..30u64 {
+    for i in frames {
         let station = (i / 10) as usize;
         let robot = Vector3::new(90.0 + 10.0 * station as f64, -230.0, 640.0);
         let (l, r) = (marker_image(4.0, station), marker_image(-4.0, station));
@@ -426,7 +460,7 @@ enum Kind {
 fn kind_of(topic: &str) -> Option<Kind> {
     if topic.ends_with("/compressed") {
         Some(Kind::Compressed)
-    } else if topic.contains("image_raw") {
+    } else if topic.contains("image") {
         Some(Kind::Image)
     } else if topic.contains("robot") {
         Some(Kind::Point)
@@ -628,6 +662,110 @@ fn mutate_cdr(rng: &mut Rng, c: &mut Cdr) {
             },
             Body::Point(p) => p[rng.below(3)] = interesting_f64(rng),
         },
+    }
+}
+
+// ---- tf2_msgs/msg/TFMessage ------------------------------------------------------
+
+/// `/tf` or `/tf_static` (tf2_msgs/msg/TFMessage).
+fn is_tf_topic(topic: &str) -> bool {
+    topic == "/tf" || topic == "/tf_static" || topic.ends_with("/tf")
+}
+
+/// One `geometry_msgs/msg/TransformStamped`.
+#[derive(Clone, Debug)]
+struct TfEntry {
+    sec: u32,
+    nanosec: u32,
+    parent: Vec<u8>,
+    child: Vec<u8>,
+    parent_len: Option<u32>,
+    translation: [f64; 3],
+    rotation: [f64; 4],
+}
+
+#[derive(Clone, Debug)]
+struct Tf {
+    encap: [u8; 4],
+    count: Option<u32>,
+    entries: Vec<TfEntry>,
+}
+
+fn parse_tf(b: &[u8]) -> Option<Tf> {
+    let encap: [u8; 4] = b.get(0..4)?.try_into().ok()?;
+    let mut r = CdrReader { b, pos: 4 };
+    let n = r.u32()?;
+    let mut entries = Vec::new();
+    for _ in 0..n.min(64) {
+        let sec = r.u32()?;
+        let nanosec = r.u32()?;
+        let parent = r.string()?;
+        let child = r.string()?;
+        let translation = [r.f64()?, r.f64()?, r.f64()?];
+        let rotation = [r.f64()?, r.f64()?, r.f64()?, r.f64()?];
+        entries.push(TfEntry {
+            sec,
+            nanosec,
+            parent,
+            child,
+            parent_len: None,
+            translation,
+            rotation,
+        });
+    }
+    Some(Tf {
+        encap,
+        count: None,
+        entries,
+    })
+}
+
+fn encode_tf(tf: &Tf) -> Vec<u8> {
+    let mut w = CdrWriter(tf.encap.to_vec());
+    w.u32(tf.count.unwrap_or(tf.entries.len() as u32));
+    for e in &tf.entries {
+        w.u32(e.sec);
+        w.u32(e.nanosec);
+        w.string(&e.parent, e.parent_len);
+        w.string(&e.child, None);
+        for v in e.translation.iter().chain(&e.rotation) {
+            w.align(8);
+            w.0.extend_from_slice(&v.to_bits().to_le_bytes());
+        }
+    }
+    w.0
+}
+
+const FRAMES: &[&str] = &["base_link", "tool0", "world", "elbow", "", "tool0\n", "base_link ", "BASE_LINK"];
+
+fn mutate_tf(rng: &mut Rng, tf: &mut Tf) {
+    let n = tf.entries.len();
+    match rng.below(9) {
+        0 => tf.count = lying_len(rng, n),
+        1 if n > 0 => {
+            tf.entries.remove(rng.below(n));
+        }
+        2 if n > 0 => {
+            let e = tf.entries[rng.below(n)].clone();
+            tf.entries.insert(rng.below(n + 1), e);
+        }
+        3 => tf.encap = *rng.pick(&[[0, 0, 0, 0], [0, 2, 0, 0], [1, 1, 0, 0]]),
+        _ if n > 0 => {
+            let e = &mut tf.entries[rng.below(n)];
+            match rng.below(7) {
+                0 => e.translation[rng.below(3)] = interesting_f64(rng),
+                1 => e.rotation[rng.below(4)] = interesting_f64(rng),
+                2 => std::mem::swap(&mut e.parent, &mut e.child),
+                3 => e.parent = rng.pick(FRAMES).as_bytes().to_vec(),
+                4 => e.child = rng.pick(FRAMES).as_bytes().to_vec(),
+                5 => e.parent_len = lying_len(rng, e.parent.len() + 1),
+                _ => {
+                    e.sec = *rng.pick(&[0, 0x7fff_ffff, 0x8000_0000, u32::MAX]);
+                    e.nanosec = *rng.pick(&[0, 999_999_999, 1_000_000_000, u32::MAX]);
+                }
+            }
+        }
+        _ => {}
     }
 }
 
@@ -834,10 +972,20 @@ fn mutate_structure(rng: &mut Rng, m: &mut Mcap) {
             set_crc_mode(rng, m, at);
             let Some(r) = record_mut(m, at) else { return };
             let Some(ch) = u16_at(&r.body, 0) else { return };
-            let kind = topics.iter().find(|t| t.0 == ch).and_then(|t| kind_of(&t.1));
+            let topic = topics.iter().find(|t| t.0 == ch).map(|t| t.1.clone()).unwrap_or_default();
+            let kind = kind_of(&topic);
             let split = 22.min(r.body.len());
             let head = r.body[..split].to_vec();
             let mut data = r.body[split..].to_vec();
+            if is_tf_topic(&topic)
+                && let Some(mut tf) = parse_tf(&data)
+            {
+                for _ in 0..rng.range(1, 3) {
+                    mutate_tf(rng, &mut tf);
+                }
+                r.body = [head, encode_tf(&tf)].concat();
+                return;
+            }
             match kind.and_then(|k| parse_cdr(&data, k)) {
                 Some(mut cdr) => {
                     for _ in 0..rng.range(1, 3) {
@@ -947,6 +1095,13 @@ fn mutate_structure(rng: &mut Rng, m: &mut Mcap) {
 
 pub fn generate(rng: &mut Rng) -> Input {
     let base = rng.pick(&bases().files).clone();
+    Input::Bytes(mutate(rng, base))
+}
+
+/// An MCAP file's bytes mutated as this target does (the other targets' MCAP files too):
+/// 3 in 4 get 1 to 3 changes of the record structure, then 1 in 3 byte havoc; the rest
+/// (1/4 · 2/3 = 1/6) is left as it was.
+pub fn mutate(rng: &mut Rng, base: Vec<u8>) -> Vec<u8> {
     let mut bytes = match parse(&base) {
         Some(mut m) if !rng.one_in(4) => {
             for _ in 0..rng.range(1, 3) {
@@ -959,16 +1114,20 @@ pub fn generate(rng: &mut Rng) -> Input {
     if rng.one_in(3) {
         havoc(rng, &mut bytes, 4);
     }
-    Input::Bytes(bytes)
+    bytes
 }
 
 pub fn execute(input: &Input) -> Result<(), String> {
     let path = work_dir().join("case.mcap");
     std::fs::write(&path, input.bytes()).map_err(|e| e.to_string())?;
     let digest = input.digest();
-    let opened = read_through(&path)?;
-    if opened.is_some() && digest.is_multiple_of(2) {
-        run_pipeline_on(&path, stereoservo::config::AppConfig::default().stages())?;
+    let read = read_through_with(&path, &Default::default())?;
+    reach_read(read);
+    if read.is_some()
+        && digest.is_multiple_of(2)
+        && run_pipeline_on(&path, stereoservo::config::AppConfig::default().stages())?
+    {
+        reach(4);
     }
     if digest % 32 == 5 {
         run_cli(["process".as_ref(), path.as_os_str()], Duration::from_secs(8))?;
