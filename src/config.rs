@@ -409,7 +409,12 @@ fn validate_calibration(c: &CalibrationConfig) -> Result<(), String> {
             "[low, high] with low < high around nominal_k1",
         )
         // The profile fit clamps the toe-in to this range (f64::clamp panics on low > high).
-        .require("toe_range", d.toe_range, ordered(d.toe_range), "[low, high] with low < high")
+        .require(
+            "toe_range",
+            d.toe_range,
+            ordered(d.toe_range),
+            "[low, high] with low < high",
+        )
         .done()
 }
 

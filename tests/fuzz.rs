@@ -405,7 +405,13 @@ fn fuzz_long() {
             .levels
             .iter()
             .enumerate()
-            .map(|(i, l)| format!("{} {:.0} %", l.name, 100.0 * r.reaching(i + 1) as f64 / r.cases.max(1) as f64))
+            .map(|(i, l)| {
+                format!(
+                    "{} {:.0} %",
+                    l.name,
+                    100.0 * r.reaching(i + 1) as f64 / r.cases.max(1) as f64
+                )
+            })
             .collect();
         println!(
             "| {} | {} | {:.0} | {} | {:.1} | {} | {} | {} |",

@@ -54,7 +54,11 @@ fn only_bless_1_outside_ci_blesses() {
     assert_eq!(bless_requested(None, None), Ok(false));
     for v in ["0", "", "true", "yes", "11", " 1"] {
         assert_eq!(bless_requested(Some(v), None), Ok(false), "STEREOSERVO_BLESS={v:?}");
-        assert_eq!(bless_requested(Some(v), Some("true")), Ok(false), "STEREOSERVO_BLESS={v:?} CI");
+        assert_eq!(
+            bless_requested(Some(v), Some("true")),
+            Ok(false),
+            "STEREOSERVO_BLESS={v:?} CI"
+        );
     }
     assert_eq!(bless_requested(Some("1"), None), Ok(true));
     for ci in ["true", "1", ""] {
@@ -118,8 +122,7 @@ fn stable_json(path: &Path, paths: &[(&Path, &str)]) -> u64 {
     for (p, name) in paths {
         text = text.replace(&*p.to_string_lossy(), name);
     }
-    let mut v: serde_json::Value =
-        serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     fn strip(v: &mut serde_json::Value) {
         match v {
             serde_json::Value::Object(m) => {
@@ -255,10 +258,16 @@ fn outputs(dir: &Path) -> BTreeMap<String, u64> {
     // process: the ordinary ROS 2 bags (topics picked; the robot pose from /tf).
     for (fx, extra) in [
         ("ros2-bag", ["--rig-from-robot", "0,-1,0,0,0,-1,1,0,0"].as_slice()),
-        ("ros2-bag-tf", ["--tf-parent", "base_link", "--tf-child", "tool0"].as_slice()),
+        (
+            "ros2-bag-tf",
+            ["--tf-parent", "base_link", "--tf-child", "tool0"].as_slice(),
+        ),
     ] {
         let summary = p(&format!("process-{fx}.json"));
-        let mut args = vec!["process", &format!("fixtures/{fx}")].into_iter().map(String::from).collect::<Vec<_>>();
+        let mut args = vec!["process", &format!("fixtures/{fx}")]
+            .into_iter()
+            .map(String::from)
+            .collect::<Vec<_>>();
         args.extend(extra.iter().map(|a| a.to_string()));
         args.extend(["--summary".into(), s(summary.clone())]);
         let argv: Vec<&str> = args.iter().map(String::as_str).collect();
@@ -315,7 +324,14 @@ fn outputs(dir: &Path) -> BTreeMap<String, u64> {
     }
 
     // simulate --render: every scenario, recorded (folder and MCAP) with its log.
-    for scn in ["paper", "second-rig", "distortion", "cluttered-jpeg", "photo", "bumped-rig"] {
+    for scn in [
+        "paper",
+        "second-rig",
+        "distortion",
+        "cluttered-jpeg",
+        "photo",
+        "bumped-rig",
+    ] {
         let rec = p(&format!("render-{scn}"));
         let summary = p(&format!("render-{scn}.json"));
         let log = p(&format!("render-{scn}-log.mcap"));
@@ -369,7 +385,10 @@ fn outputs(dir: &Path) -> BTreeMap<String, u64> {
     for name in ["paper", "bag", "distortion", "cluttered-jpeg", "bumped-rig"] {
         let rec = p("batch").join(name);
         d.insert(format!("batch {name} summary"), digest(&rec.join("summary.json")));
-        d.insert(format!("batch {name} result"), stable_json(&rec.join("result.json"), &placeholders));
+        d.insert(
+            format!("batch {name} result"),
+            stable_json(&rec.join("result.json"), &placeholders),
+        );
     }
     run(&[
         "report",
@@ -379,7 +398,10 @@ fn outputs(dir: &Path) -> BTreeMap<String, u64> {
         "--json",
         &s(p("report.json")),
     ]);
-    d.insert("batch report json".into(), stable_json(&p("report.json"), &placeholders));
+    d.insert(
+        "batch report json".into(),
+        stable_json(&p("report.json"), &placeholders),
+    );
 
     // experiments: the paper's tables (two seeds).
     let ex = run(&["experiments", "--seeds", "2"]);
@@ -438,7 +460,13 @@ fn a_live_replay_is_byte_identical_to_the_kept_digests() {
     let stable = dir.join("live-paper-stable.json");
     std::fs::write(&stable, v.to_string()).expect("write");
     let mut d = BTreeMap::new();
-    d.insert("live paper summary".to_string(), stable_json(&stable, &[(repo, "$REPO")]));
-    d.insert("live paper frames published".to_string(), fnv1a(peer.published.to_string().as_bytes()));
+    d.insert(
+        "live paper summary".to_string(),
+        stable_json(&stable, &[(repo, "$REPO")]),
+    );
+    d.insert(
+        "live paper frames published".to_string(),
+        fnv1a(peer.published.to_string().as_bytes()),
+    );
     check_digests(DIGESTS_LIVE, &d);
 }

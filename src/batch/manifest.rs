@@ -198,12 +198,7 @@ fn parse_csv(text: &str, path: &Path) -> Result<Vec<RawEntry>, ManifestError> {
         .flexible(false)
         .from_reader(text.as_bytes());
     // Its control characters escaped (a lone `\r`, where the CSV reader ends the header).
-    let header_text = crate::recording::printable(
-        text.lines()
-            .find(|l| !l.trim().is_empty())
-            .unwrap_or("")
-            .trim(),
-    );
+    let header_text = crate::recording::printable(text.lines().find(|l| !l.trim().is_empty()).unwrap_or("").trim());
     let header = reader.headers().map_err(|_| ManifestError::Header {
         path: path.display().to_string(),
         found: header_text.clone(),
@@ -264,7 +259,9 @@ mod tests {
     fn a_header_with_a_lone_carriage_return_is_refused_on_one_line() {
         // Found by the `manifest` fuzz target (tests/fuzz_corpus/manifest/): the CSV
         // reader ends the header at the `\r`, and the message quoted it as it was.
-        let e = parse("name\r,recording,config\nA,a,\n", "m.csv").unwrap_err().to_string();
+        let e = parse("name\r,recording,config\nA,a,\n", "m.csv")
+            .unwrap_err()
+            .to_string();
         assert!(!e.contains(['\n', '\r']), "{e:?}");
         assert!(e.contains("got `name\\r,recording,config`"), "{e}");
     }

@@ -112,7 +112,10 @@ mod tests {
         assert!(text.starts_with("cannot open bag/a\\rb\\nc.mcap: "), "{text}");
         // A message quoting a file's text (here topic names), too.
         let topics = RecordingError::invalid(Path::new("bag"), "2 robot pose topics (a\nb\r\nc, /robot): choose one");
-        assert_eq!(topics.to_string(), "bag: 2 robot pose topics (a\\nb\\r\\nc, /robot): choose one");
+        assert_eq!(
+            topics.to_string(),
+            "bag: 2 robot pose topics (a\\nb\\r\\nc, /robot): choose one"
+        );
         // Any other path exactly as before.
         let plain = RecordingError::invalid(Path::new("/data/rec é/frames.csv"), "bad");
         assert_eq!(plain.to_string(), "/data/rec é/frames.csv: bad");

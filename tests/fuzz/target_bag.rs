@@ -38,7 +38,9 @@ use std::time::Duration;
 use stereoservo::recording::RecordingOptions;
 
 use crate::Depth;
-use crate::common::{Input, fixture, note, one_line, reach, reach_read, read_through_with, run_cli, run_pipeline_on, work_dir};
+use crate::common::{
+    Input, fixture, note, one_line, reach, reach_read, read_through_with, run_cli, run_pipeline_on, work_dir,
+};
 use crate::mutate::{Rng, havoc, odd_string};
 
 /// How far a case gets, and the least share of cases that get there (`Depth::p_min`).
@@ -214,7 +216,10 @@ fn mutate_meta(rng: &mut Rng, lines: &mut Vec<String>, files: &[String]) {
                     1 => format!("[{}", names.join(", ")),
                     2 => names.first().cloned().unwrap_or_default(),
                     3 => "[]".into(),
-                    _ => format!("[{}]", names.iter().map(|s| format!("\"{s}\"")).collect::<Vec<_>>().join(",")),
+                    _ => format!(
+                        "[{}]",
+                        names.iter().map(|s| format!("\"{s}\"")).collect::<Vec<_>>().join(",")
+                    ),
                 };
                 lines[k] = format!("{}relative_file_paths: {value}", " ".repeat(indent));
             }
@@ -234,7 +239,12 @@ fn mutate_meta(rng: &mut Rng, lines: &mut Vec<String>, files: &[String]) {
         7 => {
             if let Some(k) = find(lines, "rosbag2_bagfile_information:") {
                 lines[k] = rng
-                    .pick(&[" rosbag2_bagfile_information:", "rosbag2_bagfile_info:", "rosbag2_bagfile_information: {}", ""])
+                    .pick(&[
+                        " rosbag2_bagfile_information:",
+                        "rosbag2_bagfile_info:",
+                        "rosbag2_bagfile_information: {}",
+                        "",
+                    ])
                     .to_string();
             }
         }
@@ -308,7 +318,10 @@ fn options_text(rng: &mut Rng, base: &str) -> String {
             ]);
             lines.push(format!("rig_from_robot = {m}"));
         }
-        6 => lines.push(format!("target_colour = {}", rng.pick(&["yellow", "green", "", "purple"]))),
+        6 => lines.push(format!(
+            "target_colour = {}",
+            rng.pick(&["yellow", "green", "", "purple"])
+        )),
         _ => {}
     }
     lines.join("\n") + "\n"

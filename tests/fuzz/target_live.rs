@@ -27,8 +27,7 @@ use image::{Rgb, RgbImage};
 use nalgebra::Vector3;
 use stereoservo::codec::{Limits, decode_image as decode_pixels, encode_jpeg, encode_png};
 use stereoservo::live::messages::{
-    self, LEFT_KEY, RobotMsgType, RobotReading, Status, decode_increment, decode_robot, decode_status,
-    decode_target,
+    self, LEFT_KEY, RobotMsgType, RobotReading, Status, decode_increment, decode_robot, decode_status, decode_target,
 };
 use stereoservo::rig::Side;
 
@@ -91,7 +90,8 @@ impl W {
             }
             F::Str(s, len) => {
                 self.align(4);
-                self.0.extend_from_slice(&len.unwrap_or(s.len() as u32 + 1).to_le_bytes());
+                self.0
+                    .extend_from_slice(&len.unwrap_or(s.len() as u32 + 1).to_le_bytes());
                 self.0.extend_from_slice(s);
                 self.0.push(0);
             }
@@ -150,7 +150,15 @@ fn mutate_status_json(rng: &mut Rng, json: &str) -> String {
         Ok(v) if v.is_object() => v,
         _ => return json[..json.floor_char_boundary(rng.below(json.len() + 1))].to_string(),
     };
-    let keys = ["frame", "stamp_ns", "mode", "calibration_valid", "arrived", "moving", "reason"];
+    let keys = [
+        "frame",
+        "stamp_ns",
+        "mode",
+        "calibration_valid",
+        "arrived",
+        "moving",
+        "reason",
+    ];
     let key = *rng.pick(&keys);
     match rng.below(8) {
         0 => {
@@ -195,7 +203,11 @@ fn base(rng: &mut Rng, kind: u8) -> (Vec<F>, Vec<u8>) {
     let mut fields = header(sec, nanosec, if kind >= 4 || kind <= 1 { "robot_base" } else { "left" });
     let bytes = match kind {
         0 | 1 => {
-            let kind = if kind == 0 { RobotMsgType::Pose } else { RobotMsgType::Point };
+            let kind = if kind == 0 {
+                RobotMsgType::Pose
+            } else {
+                RobotMsgType::Point
+            };
             fields.extend([F::F64(m.x), F::F64(m.y), F::F64(m.z)]);
             if kind == RobotMsgType::Pose {
                 fields.extend([F::F64(0.0), F::F64(0.0), F::F64(0.0), F::F64(1.0)]);
@@ -272,7 +284,12 @@ fn mutate_field(rng: &mut Rng, f: &mut F) {
             0 => *len = lying_len(rng, s.len() + 1),
             1 => *s = odd_string(rng).into_bytes(),
             2 => *s = vec![0xff, 0xfe, b'a'],
-            3 => *s = rng.pick(&["bgr8", "mono8", "rgb16", "rgba8", "", "png\n", "jpeg\r\nx", "tiff"]).as_bytes().to_vec(),
+            3 => {
+                *s = rng
+                    .pick(&["bgr8", "mono8", "rgb16", "rgba8", "", "png\n", "jpeg\r\nx", "tiff"])
+                    .as_bytes()
+                    .to_vec()
+            }
             4 => s.push(0),
             _ => *s = vec![b'x'; 65536],
         },
@@ -312,7 +329,14 @@ pub fn generate(rng: &mut Rng) -> Input {
                 }
             }
             6 => {
-                encap = *rng.pick(&[[0u8, 0, 0, 0], [0, 2, 0, 0], [0, 3, 0, 0], [0, 7, 0, 0], [1, 1, 0, 0], [0, 1, 0, 3]]);
+                encap = *rng.pick(&[
+                    [0u8, 0, 0, 0],
+                    [0, 2, 0, 0],
+                    [0, 3, 0, 0],
+                    [0, 7, 0, 0],
+                    [1, 1, 0, 0],
+                    [0, 1, 0, 3],
+                ]);
                 if rng.one_in(4) {
                     encap = [rng.byte(), rng.byte(), rng.byte(), rng.byte()];
                 }
@@ -361,7 +385,11 @@ fn decode(kind: u8, payload: &[u8], own: bool) -> Result<bool, String> {
     let err = |what: &str, e: String| one_line(what, &e).map(|()| false);
     match kind {
         0 | 1 => {
-            let k = if kind == 0 { RobotMsgType::Pose } else { RobotMsgType::Point };
+            let k = if kind == 0 {
+                RobotMsgType::Pose
+            } else {
+                RobotMsgType::Point
+            };
             match decode_robot(k, payload) {
                 Ok(r) if r.position_robot_mm.iter().all(|v| v.is_finite()) => Ok(true),
                 Ok(r) => Err(format!("a robot reading not finite: {r:?}")),

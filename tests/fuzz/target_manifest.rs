@@ -58,8 +58,8 @@ const GOOD_RECORDINGS: &[&str] = &["rec.mcap", "./rec.mcap", "sub/../rec.mcap"];
 const GOOD_CONFIGS: &[&str] = &["", "", "cfg.toml"];
 
 const BAD_NAMES: &[&str] = &[
-    "", " ", ".", "..", ".hidden", "a/b", "a\\b", "sp ace", "a,b", "a\"b", "a\0b", "a\nb", "a\rb", "é", "😀",
-    "CON", "+", "-", "_", "a\tb", "../x",
+    "", " ", ".", "..", ".hidden", "a/b", "a\\b", "sp ace", "a,b", "a\"b", "a\0b", "a\nb", "a\rb", "é", "😀", "CON",
+    "+", "-", "_", "a\tb", "../x",
 ];
 
 const BAD_RECORDINGS: &[&str] = &[
@@ -226,7 +226,11 @@ fn odd_json(rng: &mut Rng) -> Value {
 }
 
 fn json_lines(rng: &mut Rng, entries: &[Entry]) -> Vec<String> {
-    entries.iter().map(|e| json_value(e).to_string()).map(|l| if rng.one_in(8) { format!("  {l}  ") } else { l }).collect()
+    entries
+        .iter()
+        .map(|e| json_value(e).to_string())
+        .map(|l| if rng.one_in(8) { format!("  {l}  ") } else { l })
+        .collect()
 }
 
 fn mutate_json(rng: &mut Rng, lines: &mut Vec<String>, entries: &[Entry]) {
@@ -285,7 +289,11 @@ pub fn generate(rng: &mut Rng) -> Input {
     };
     let control = rng.one_in(4);
     let lines = if control {
-        if json { json_lines(rng, &entries) } else { csv_lines(rng, &entries) }
+        if json {
+            json_lines(rng, &entries)
+        } else {
+            csv_lines(rng, &entries)
+        }
     } else {
         for _ in 0..rng.range(0, 2) {
             mutate_entries(rng, &mut entries);
@@ -368,7 +376,9 @@ pub fn execute(input: &Input) -> Result<(), String> {
     };
     let dir = folder();
     // Only a plain file name: a saved case is replayed from its own folder.
-    let name = Path::new(name).file_name().map_or("m.csv".into(), |n| n.to_string_lossy().into_owned());
+    let name = Path::new(name)
+        .file_name()
+        .map_or("m.csv".into(), |n| n.to_string_lossy().into_owned());
     let path = dir.join(&name);
     std::fs::write(&path, bytes).map_err(|e| format!("write {}: {e}", path.display()))?;
     let digest = input.digest();
@@ -405,7 +415,9 @@ pub fn execute(input: &Input) -> Result<(), String> {
         let allowed: &[i32] = if read.is_ok() { &[1] } else { &[] };
         let code = run_cli_allowing(args, Duration::from_secs(10), allowed)?;
         if read.is_err() && code != 2 {
-            return Err(format!("stereoservo batch on a manifest that does not read: exit {code}"));
+            return Err(format!(
+                "stereoservo batch on a manifest that does not read: exit {code}"
+            ));
         }
     }
     result
@@ -432,7 +444,11 @@ fn run_entry_0(m: &Manifest, dir: &Path) -> Result<(), String> {
         }
         Ok(outcome) => {
             if outcome.outcomes.len() != 1 {
-                return Err(format!("shard 0/{} ran {} entries", m.entries.len(), outcome.outcomes.len()));
+                return Err(format!(
+                    "shard 0/{} ran {} entries",
+                    m.entries.len(),
+                    outcome.outcomes.len()
+                ));
             }
             for o in &outcome.outcomes {
                 match &o.kind {

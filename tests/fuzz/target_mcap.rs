@@ -736,7 +736,16 @@ fn encode_tf(tf: &Tf) -> Vec<u8> {
     w.0
 }
 
-const FRAMES: &[&str] = &["base_link", "tool0", "world", "elbow", "", "tool0\n", "base_link ", "BASE_LINK"];
+const FRAMES: &[&str] = &[
+    "base_link",
+    "tool0",
+    "world",
+    "elbow",
+    "",
+    "tool0\n",
+    "base_link ",
+    "BASE_LINK",
+];
 
 fn mutate_tf(rng: &mut Rng, tf: &mut Tf) {
     let n = tf.entries.len();
@@ -972,7 +981,11 @@ fn mutate_structure(rng: &mut Rng, m: &mut Mcap) {
             set_crc_mode(rng, m, at);
             let Some(r) = record_mut(m, at) else { return };
             let Some(ch) = u16_at(&r.body, 0) else { return };
-            let topic = topics.iter().find(|t| t.0 == ch).map(|t| t.1.clone()).unwrap_or_default();
+            let topic = topics
+                .iter()
+                .find(|t| t.0 == ch)
+                .map(|t| t.1.clone())
+                .unwrap_or_default();
             let kind = kind_of(&topic);
             let split = 22.min(r.body.len());
             let head = r.body[..split].to_vec();

@@ -497,7 +497,10 @@ mod tests {
         })
         .unwrap();
         for (data, compressed) in [(compressed, true), (raw, false)] {
-            let issue = decode_image_message(Side::Left, "k", compressed, &data).err().unwrap().0;
+            let issue = decode_image_message(Side::Left, "k", compressed, &data)
+                .err()
+                .unwrap()
+                .0;
             assert!(!issue.contains(['\n', '\r']), "{issue:?}");
             assert!(issue.contains("not supported"), "{issue}");
         }
