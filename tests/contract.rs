@@ -15,7 +15,7 @@
 //! - docs/live.md's example JSON: what a run writes, consistent with the text around it.
 //!
 //! The doc is parsed, not copied here: a field added to the doc is checked without a change
-//! to this file, and fails until the program writes it (or it is listed, with its issue,
+//! to this file, and fails until the program writes it (or it is listed, with what it will carry,
 //! in `NOT_YET_WRITTEN`).
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -603,22 +603,22 @@ fn document_paths(v: &Value, prefix: &str, out: &mut BTreeSet<String>) {
 // ---------------------------------------------------------------------------------------
 // The summary.
 
-/// Optional fields the doc lists that the program does not write yet, with the issue that
-/// asks for them. A field written without being taken off this list fails the test, so
+/// Optional fields the doc lists that the program does not write yet, with what they
+/// will carry. A field written without being taken off this list fails the test, so
 /// the list cannot outlive what it says.
 const NOT_YET_WRITTEN: [(&str, &str); 7] = [
+    ("calibration.rig_from_robot", "the hand-eye rotation calibrated online"),
     (
-        "calibration.rig_from_robot",
-        "issue 27: the hand-eye rotation calibrated online",
+        "calibration.rig_from_robot_estimated",
+        "whether the rotation was estimated",
     ),
-    ("calibration.rig_from_robot_estimated", "issue 27"),
-    ("calibration.kv_over_ku", "issue 27: non-square pixels"),
-    ("frames[].r_pq_robot_mm", "issue 27"),
-    ("calibration.robot_lag_s", "issue 28: late robot readings"),
-    ("frames[].moving", "issue 28: frames taken while the robot moves"),
+    ("calibration.kv_over_ku", "non-square pixels"),
+    ("frames[].r_pq_robot_mm", "r_pq turned into the robot frame"),
+    ("calibration.robot_lag_s", "late robot readings"),
+    ("frames[].moving", "frames taken while the robot moves"),
     (
         "frames[].end_effector_provisional",
-        "issue 29: the end-effector is what moves with the robot",
+        "the end-effector chosen before motion tells same-hue candidates apart",
     ),
 ];
 
@@ -715,7 +715,7 @@ fn summaries_have_every_field_the_contract_lists_with_its_type() {
     for path in fields.keys() {
         if !seen.contains(path) && !NOT_YET_WRITTEN.iter().any(|(p, _)| p == path) {
             problems.push(format!(
-                "`{path}` is in the contract but no summary writes it: write it, or list it in NOT_YET_WRITTEN with its issue"
+                "`{path}` is in the contract but no summary writes it: write it, or list it in NOT_YET_WRITTEN with what it will carry"
             ));
         }
     }

@@ -86,12 +86,12 @@ fn with_k1(mut rig: StereoRig, left: f64, right: f64) -> StereoRig {
 /// the approach, and a toe-in τ (which the fit frees beside k1) has nearly the same
 /// signature there. The Gauss–Newton covariance of eq. (38) at the windows' own scatter
 /// (the Cramér–Rao bound of the fit with k1 and τ free) puts σ_k1 at 0.009–0.018 on these
-/// runs, so the issue's 10 % of −0.15 (0.015) is about one σ: no estimator reads every
+/// runs, so a 10 % bar on −0.15 (0.015) is about one σ: no estimator reads every
 /// seed within it (for σ = 0.012 one seed in five would be outside). What the physics
 /// allows, and what is held:
 /// - every seed within three of its own predicted σ (a 3σ event is 0.3 % per seed);
-/// - over seeds 0–4, the RMS error within the issue's 10 % of |k1| (the estimator's
-///   accuracy, 1σ, as the issue asked): measured 5.6 % at −0.15 (the worst seed, 2, at
+/// - over seeds 0–4, the RMS error within 10 % of |k1| (the estimator's
+///   accuracy, 1σ, the bar asked of it): measured 5.6 % at −0.15 (the worst seed, 2, at
 ///   −0.132), 4.1 % at +0.1, 7.8 % on the `distortion` scene.
 ///
 /// The README's former "k1 within 0.01 in every seed" was true of the three runs the

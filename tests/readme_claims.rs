@@ -6,19 +6,19 @@
 //! Where the README states a figure over 10 seeds (its rendered table: steps, median and
 //! maximum of the final true error), seeds 0–4 are a subset: every run must take the
 //! stated steps and end at most at the stated maximum (to its rounding, 0.005 mm); the
-//! issues' bars (≤ 12 steps per approach, ≤ 2 mm) are asserted beside them. Where it
+//! bars (≤ 12 steps per approach, ≤ 2 mm) are asserted beside them. Where it
 //! states a range over seeds 0–4 (distortion, 4:2:0), each seed must lie in it (to its
 //! rounding). One test per scenario, so the harness runs them two at a time; about
 //! 2½ minutes in debug on two cores.
 
 use stereoservo::calibration::CalibrationConfig;
 use stereoservo::config::AppConfig;
-use stereoservo::control::{Controller, ControllerKind};
+use stereoservo::control::Controller;
 use stereoservo::evaluate::{Evaluation, evaluate};
 use stereoservo::experiments::{
     DepthExperiment, depth_experiment, format_depth_experiment, format_table_iii, run_controller, table_iii,
 };
-use stereoservo::sim::closed_loop::{RenderScenario, RenderedRun, RenderedRunOptions, run_rendered};
+use stereoservo::sim::closed_loop::{RenderScenario, RenderedRun};
 use stereoservo::sim::point::{Scenario, SimConfig};
 
 const README: &str = include_str!("../README.md");
@@ -29,7 +29,7 @@ const SEEDS: std::ops::Range<u64> = 0..5;
 /// Half a unit of the README's last printed digit of millimetres (two decimals).
 const ROUNDING_MM: f64 = 0.005;
 
-/// The issues' bars for a rendered pre-grasp approach.
+/// The bars for a rendered pre-grasp approach.
 const MAX_STEPS_PER_APPROACH: usize = 12;
 const MAX_FINAL_ERROR_MM: f64 = 2.0;
 
@@ -108,22 +108,8 @@ fn depth_experiment_is_what_the_readme_prints() {
     }
 }
 
-/// One rendered run of scenario `name` with the mixed controller, the scenario's goal.
-fn run(name: &str, seed: u64) -> RenderedRun {
-    let scn = RenderScenario::by_name(name).expect("scenario");
-    let opts = RenderedRunOptions {
-        seed,
-        ..RenderedRunOptions::default()
-    };
-    run_rendered(
-        &scn,
-        AppConfig::default().stages(),
-        ControllerKind::Mixed,
-        &opts,
-        Vec::new(),
-    )
-    .expect("rendered run")
-}
+#[path = "support/rendered.rs"]
+mod support;
 
 /// The README's rendered table: steps of every run, and the median and maximum of the
 /// final true error over seeds 0–9, mm.
@@ -152,14 +138,14 @@ fn rendered_claim(name: &str) -> RenderedClaim {
     }
 }
 
-/// Runs `name` on every seed and checks the rendered table's claims and the bars
+/// Runs `name` on every seed and checks the rendered table's claims and the README's bars
 /// on each; returns the runs with their evaluation against truth (every frame).
 fn rendered_scenario(name: &str) -> Vec<(RenderedRun, Evaluation)> {
     let claim = rendered_claim(name);
     let scn = RenderScenario::by_name(name).expect("scenario");
     let mut runs = Vec::new();
     for seed in SEEDS {
-        let r = run(name, seed);
+        let r = support::run_mixed(name, seed, None);
         let s = &r.simulation;
         let ev = evaluate(&r.report.summary, &r.truth, scn.r_star_rig_mm);
         eprintln!(
@@ -223,7 +209,7 @@ fn worst_p(ev: &Evaluation) -> Option<f64> {
     })
 }
 
-/// A single approach: within the 12 steps, no rig change declared (the README's
+/// A single approach: within the 12-step bar, no rig change declared (the README's
 /// "0 of 35 runs" false detections), PBVS from step 3 once the rig is calibrated.
 fn single_approach(name: &str, pbvs_from: usize) -> Vec<(RenderedRun, Evaluation)> {
     let runs = rendered_scenario(name);
@@ -254,7 +240,7 @@ fn rendered_second_rig() {
 }
 
 /// The README's lens-distortion section, rendered `distortion` seeds 0–4: k1
-/// −0.156…−0.158 (within the 10 % of −0.15, every seed), r_pq median
+/// −0.156…−0.158 (within 10 % of −0.15, every seed), r_pq median
 /// 0.63–0.79 mm and p95 0.68–1.11 mm over every frame (the README said 0.68–0.95 until
 /// this test: seed 0's p95 is 1.11 mm, `evaluate` says so too).
 #[test]
@@ -285,8 +271,8 @@ fn rendered_distortion() {
 }
 
 /// The README's 4:2:0 section, `cluttered-jpeg` seeds 0–4: r_pq median 0.69 / 1.25 /
-/// 0.54 / 0.41 / 1.00 mm over every frame, under the 2 mm; centroid medians
-/// under the 0.15 px (README: P 0.042–0.050 px, Q 0.079–0.107 px).
+/// 0.54 / 0.41 / 1.00 mm over every frame, under the 2 mm bar; centroid medians
+/// under the 0.15 px bar (README: P 0.042–0.050 px, Q 0.079–0.107 px).
 #[test]
 fn rendered_cluttered_jpeg() {
     use stereoservo::sim::render::{ChromaSampling, ImageEncoding};
@@ -321,7 +307,7 @@ fn rendered_cluttered_jpeg() {
     }
 }
 
-/// Photo backgrounds: the bars of the photo section (centroid median ≤ 0.2 px, p
+/// Photo backgrounds: the README's bars of the photo section (centroid median ≤ 0.2 px, p
 /// within 1 %, r_pq median ≤ 2 mm) on seeds 0–4, beside the rendered table's claims;
 /// `tests/photo_backgrounds.rs` checks seed 0 frame by frame (clearance, skips).
 fn photo(name: &str, pbvs_from: usize) {
@@ -366,15 +352,7 @@ fn rendered_bumped_rig() {
     let frames_per_step = AppConfig::default().control.frames_per_step as u64;
     for (seed, (r, _)) in SEEDS.zip(rendered_scenario("bumped-rig")) {
         let summary = &r.report.summary;
-        let target_of = |f: &stereoservo::recording::TruthFrame| f.target_rig_mm.expect("per-frame target");
-        let first = target_of(&r.truth.frames[0]);
-        let bump = r
-            .truth
-            .frames
-            .iter()
-            .find(|f| target_of(f) != first)
-            .expect("the rig moved")
-            .frame;
+        let bump = support::bump_frame(&r.truth);
         assert_eq!(summary.rig_changes.len(), 1, "seed {seed}: {:?}", summary.rig_changes);
         let change = summary.rig_changes[0].frame;
         assert!(

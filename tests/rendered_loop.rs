@@ -2,26 +2,12 @@
 //! vision front end, self-calibration and mixed control; recorded runs replay exactly.
 
 use stereoservo::config::AppConfig;
-use stereoservo::control::ControllerKind;
 use stereoservo::pipeline::process_recording;
-use stereoservo::sim::closed_loop::{RecordTo, RenderScenario, RenderedRun, RenderedRunOptions, run_rendered};
+use stereoservo::sim::closed_loop::{RecordTo, RenderScenario};
 
-fn run(name: &str, seed: u64, record: Option<RecordTo>) -> RenderedRun {
-    let scn = RenderScenario::by_name(name).expect("scenario");
-    let opts = RenderedRunOptions {
-        seed,
-        record,
-        ..RenderedRunOptions::default()
-    };
-    run_rendered(
-        &scn,
-        AppConfig::default().stages(),
-        ControllerKind::Mixed,
-        &opts,
-        Vec::new(),
-    )
-    .expect("rendered run")
-}
+#[path = "support/rendered.rs"]
+mod support;
+use support::run_mixed as run;
 
 // The convergence claims (≤ 12 steps, ≤ 2 mm, PBVS from step 3, no frame lost, no rig
 // change) of every scenario, and the 4:2:0 bars of `cluttered-jpeg`, are held on seeds 0–4

@@ -3,6 +3,9 @@
 use std::sync::{Arc, Mutex};
 
 use stereoservo::config::AppConfig;
+
+#[path = "support/rendered.rs"]
+mod support;
 use stereoservo::control::{ControllerKind, Mode};
 use stereoservo::pipeline::{FrameOutcome, FrameSink, SinkError, process_recording};
 use stereoservo::sim::closed_loop::{
@@ -59,15 +62,7 @@ fn a_bumped_rig_is_detected_at_once_and_recalibrated_and_the_replay_agrees() {
     assert!(run.simulation.converged, "{:?}", run.simulation);
 
     // The bump: the first frame whose true target differs from the first frame's.
-    let target_of = |f: &stereoservo::recording::TruthFrame| f.target_rig_mm.expect("per-frame target");
-    let first = target_of(&run.truth.frames[0]);
-    let bump_frame = run
-        .truth
-        .frames
-        .iter()
-        .find(|f| target_of(f) != first)
-        .expect("the rig moved")
-        .frame;
+    let bump_frame = support::bump_frame(&run.truth);
     assert_eq!(summary.rig_changes.len(), 1, "{:?}", summary.rig_changes);
     let change = summary.rig_changes[0];
     let frames_per_step = AppConfig::default().control.frames_per_step as u64;

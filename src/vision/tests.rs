@@ -893,7 +893,7 @@ const LEAST_LUMA_CONTRAST: [f64; 2] = [39.0, 20.0];
 /// the disc, so two views of one mark disagree: a disparity bias, hence a depth bias
 /// (10 mm per px of disparity at 1 m on the paper's rig: Z²/(f·b) = 1000²/(800·120)).
 /// Two views of one mark fall on two phases; the disparity error along u is the
-/// difference of their errors. The issue's bars (r_pq median 2 mm, centroid median
+/// difference of their errors. The bars (r_pq median 2 mm, centroid median
 /// 0.15 px) ask that a typical pair of views differ by well under 0.15 px: the median
 /// over the 28 pairs of the 8 phases must stay under 0.1 px (measured: ≤ 0.07 px), and
 /// every error under 0.2 px. The worst pair (the spread, max − min over the phases) is
@@ -956,9 +956,9 @@ fn centroids_under_420_jpeg_do_not_depend_on_the_chroma_grid_phase() {
 /// deeper (the nearest pure-inside pixel whose 3×3 is all pure inside) brought the
 /// yellow spreads to 0.150 / 0.120 / 0.120 px, within the bound, but its common error
 /// to +0.18 px and the red spreads up by half: not adopted.
-/// Ignored until the front end is fixed (issue 30).
+/// Ignored until the front end decides membership on that arc independently of the mask.
 #[test]
-#[ignore = "the yellow mark's 4:2:0 spread exceeds its derived bound at r >= 16.6 (issue 30)"]
+#[ignore = "the yellow mark's 4:2:0 spread exceeds its derived bound at r >= 16.6: the mask follows subsampled chroma where the rim luma meets the background's"]
 fn yellow_centroid_under_420_jpeg_is_within_its_noise_bound() {
     let cfg = VisionConfig::default();
     for r in [10.3, 16.6, 24.1] {
