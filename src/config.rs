@@ -382,6 +382,26 @@ fn validate_calibration(c: &CalibrationConfig) -> Result<(), String> {
         .positive("focal_length_prior_px", c.focal_length_prior_px)
         .positive("focal_length_prior_sigma_px", c.focal_length_prior_sigma_px)
         .require(
+            "hand_eye_prior_deg",
+            c.hand_eye_prior_deg,
+            c.hand_eye_prior_deg.is_finite() && c.hand_eye_prior_deg > 0.0,
+            "a number of degrees > 0",
+        )
+        .require(
+            "kv_over_ku",
+            c.kv_over_ku.unwrap_or(1.0),
+            c.kv_over_ku.is_none_or(|a| a.is_finite() && a > 0.0),
+            "a ratio > 0",
+        )
+        .require(
+            "kv_over_ku_prior_sigma",
+            c.kv_over_ku_prior_sigma,
+            c.kv_over_ku_prior_sigma.is_finite() && c.kv_over_ku_prior_sigma > 0.0,
+            "a number > 0",
+        )
+        .positive("max_goal_sigma_mm", c.max_goal_sigma_mm)
+        .positive("max_direction_sigma_deg", c.max_direction_sigma_deg)
+        .require(
             "rig_change.false_alarm_per_station",
             c.rig_change.false_alarm_per_station,
             c.rig_change.false_alarm_per_station > 0.0 && c.rig_change.false_alarm_per_station <= 0.5,
@@ -529,6 +549,28 @@ mod tests {
         for ok in ["rocket", "fixtures/backgrounds/rocket.jpg"] {
             let toml = format!("[render.photo]\nimage = {ok:?}\n");
             assert!(AppConfig::from_toml(&toml, Path::new("c.toml")).is_ok(), "{ok}");
+        }
+    }
+
+    #[test]
+    fn a_hand_eye_prior_or_pixel_aspect_out_of_range_is_refused_by_key() {
+        for (toml, key) in [
+            ("[calibration]\nhand_eye_prior_deg = nan\n", "hand_eye_prior_deg"),
+            ("[calibration]\nhand_eye_prior_deg = 0.0\n", "hand_eye_prior_deg"),
+            ("[calibration]\nhand_eye_prior_deg = -3.0\n", "hand_eye_prior_deg"),
+            ("[calibration]\nkv_over_ku = 0.0\n", "kv_over_ku"),
+            ("[calibration]\nkv_over_ku = -1.09\n", "kv_over_ku"),
+            ("[calibration]\nkv_over_ku = nan\n", "kv_over_ku"),
+            ("[calibration]\nhand_eye = \"guess\"\n", "hand_eye"),
+        ] {
+            let e = refused(toml);
+            assert!(e.contains("c.toml") && e.contains(key), "{toml}: {e}");
+        }
+        for ok in [
+            "[calibration]\nkv_over_ku = 1.0925925925925926\nhand_eye = \"fixed\"\n",
+            "[calibration]\nhand_eye = \"estimate\"\nhand_eye_prior_deg = 3.0\n",
+        ] {
+            assert!(AppConfig::from_toml(ok, Path::new("c.toml")).is_ok(), "{ok}");
         }
     }
 

@@ -46,6 +46,27 @@ pub struct CalibrationConfig {
     pub focal_length_prior_px: f64,
     /// Standard deviation of that prior, px (default 500; 0 turns it off).
     pub focal_length_prior_sigma_px: f64,
+    /// Whether the hand-eye rotation `rig_from_robot` is refined with p (`"estimate"`,
+    /// the default) or held as stated (`"fixed"`). Estimated, the stated rotation is the
+    /// initial value and the mean of a prior of `hand_eye_prior_deg`.
+    pub hand_eye: HandEyeMode,
+    /// Standard deviation of the prior on the hand-eye rotation about the stated one, per
+    /// axis, degrees (default 10: a rig placed by hand, with a protractor).
+    pub hand_eye_prior_deg: f64,
+    /// The ratio of the vertical to the horizontal focal length in pixels, kv/ku, when it
+    /// is known (1 for square pixels, 59/54 for PAL frames digitised to CCIR 601); held
+    /// fixed then. Absent (the default): estimated with p from 1, under a prior of
+    /// `kv_over_ku_prior_sigma`.
+    pub kv_over_ku: Option<f64>,
+    /// Standard deviation of the prior on kv/ku about 1 when it is estimated (default 0.1).
+    pub kv_over_ku_prior_sigma: f64,
+    /// Largest predicted standard deviation of the goal r* turned into the robot frame by
+    /// the estimated rotation, mm (default 0.5): where the rotation's uncertainty matters
+    /// (see `validity`).
+    pub max_goal_sigma_mm: f64,
+    /// Largest predicted standard deviation of the direction of a command, degrees
+    /// (default 5): the rotation's uncertainty on the directions the robot is sent.
+    pub max_direction_sigma_deg: f64,
     /// The lens distortion estimated with p (`[calibration.distortion]`).
     pub distortion: DistortionConfig,
     /// The test of every new station against the calibration in force, which detects a
@@ -70,10 +91,28 @@ impl Default for CalibrationConfig {
             principal_point_prior_sigma_px: 40.0,
             focal_length_prior_px: 1000.0,
             focal_length_prior_sigma_px: 500.0,
+            hand_eye: HandEyeMode::Estimate,
+            hand_eye_prior_deg: 10.0,
+            kv_over_ku: None,
+            kv_over_ku_prior_sigma: 0.1,
+            max_goal_sigma_mm: 0.5,
+            max_direction_sigma_deg: 5.0,
             distortion: DistortionConfig::default(),
             rig_change: RigChangeConfig::default(),
         }
     }
+}
+
+/// Whether the hand-eye rotation is estimated with p or held as stated
+/// ([`CalibrationConfig::hand_eye`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HandEyeMode {
+    /// Refined with p, the stated rotation its initial value and prior mean.
+    #[default]
+    Estimate,
+    /// Held as stated.
+    Fixed,
 }
 
 /// The weak prior on p1..p5 (see [`CalibrationConfig::principal_point_prior_sigma_px`]

@@ -47,7 +47,7 @@ mod validity;
 
 pub use change::{RigChange, RigChangeConfig, StationTest, chi2_4_quantile_upper, test_step};
 pub use closed_form::{DisparityFit, closed_form_p6_p7, fit_disparity_model, linear_p1_p5};
-pub use config::{CalibrationConfig, ParameterPrior};
+pub use config::{CalibrationConfig, HandEyeMode, ParameterPrior};
 pub use distortion::{DistortionConfig, DistortionEstimate, LensDistortion};
 pub use estimate::{calibrate, calibrate_window};
 pub use online::OnlineCalibrator;
