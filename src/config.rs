@@ -389,8 +389,8 @@ fn validate_calibration(c: &CalibrationConfig) -> Result<(), String> {
         )
         .require(
             "kv_over_ku",
-            c.kv_over_ku.unwrap_or(1.0),
-            c.kv_over_ku.is_none_or(|a| a.is_finite() && a > 0.0),
+            c.kv_over_ku,
+            c.kv_over_ku.is_finite() && c.kv_over_ku > 0.0,
             "a ratio > 0",
         )
         .require(

@@ -90,6 +90,10 @@ pub struct ControlConfig {
     /// `calibration.principal_point_prior_sigma_px`); a zig-zag of a few centimetres makes
     /// them observable.
     pub ibvs_excitation_mm: f64,
+    /// Length of each exploratory move made while the hand-eye rotation is not known at
+    /// all (`rig_from_robot` "unknown"), mm (default 30): one along each robot axis before
+    /// any larger step, from which the rotation is found (`calibration::rotation_from_motions`).
+    pub exploratory_move_mm: f64,
 }
 
 impl Default for ControlConfig {
@@ -109,6 +113,7 @@ impl Default for ControlConfig {
             frames_per_step: 10,
             r_star_rig_mm: [0.0; 3],
             ibvs_excitation_mm: 0.0,
+            exploratory_move_mm: 30.0,
         }
     }
 }
@@ -325,6 +330,9 @@ pub struct Decision {
     pub t_p: [bool; 3],
     /// Estimated r_pq, rig frame, mm (None before a valid calibration).
     pub r_pq_rig_mm: Option<Vector3<f64>>,
+    /// The same r_pq in the robot base frame, turned by the rotation in use (r_robot =
+    /// Rᵀ r_rig): what the commands are made of.
+    pub r_pq_robot_mm: Option<Vector3<f64>>,
     /// Predicted standard deviation of r_pq, mm.
     pub r_pq_sigma_mm: Option<Vector3<f64>>,
     /// The command, rig frame, mm, after clamping.
@@ -355,7 +363,7 @@ pub struct Decision {
 ///     ControllerKind::Mixed,
 ///     ControlConfig::default(),
 ///     CalibrationConfig::default(),
-///     scn.rig_from_robot,
+///     Some(scn.rig_from_robot),
 ///     scn.image_size_px,
 /// );
 /// let robot_mm = scn.start_robot_mm;
@@ -379,8 +387,9 @@ pub struct MixedController {
     cfg: ControlConfig,
     kind: ControllerKind,
     calibrator: OnlineCalibrator,
-    robot_from_rig: Matrix3<f64>,
     commanded_at_station: bool,
+    /// Exploratory moves made so far (while the rotation was unknown).
+    explored: usize,
     commands: usize,
     calibration: Option<CalibrationEstimate>,
     nominal_distortion: LensDistortion,
@@ -396,13 +405,15 @@ pub struct MixedController {
 }
 
 impl MixedController {
-    /// A controller of `kind` for a rig whose hand-eye rotation is `rig_from_robot` and
-    /// whose images are `image_size_px` = (width, height).
+    /// A controller of `kind` for a rig whose hand-eye rotation is stated as
+    /// `rig_from_robot` (`None`: unknown; the controller then first makes exploratory moves,
+    /// [`ControlConfig::exploratory_move_mm`] along each robot axis, and finds it from
+    /// them) and whose images are `image_size_px` = (width, height).
     pub fn new(
         kind: ControllerKind,
         cfg: ControlConfig,
         calibration: CalibrationConfig,
-        rig_from_robot: Matrix3<f64>,
+        rig_from_robot: Option<Matrix3<f64>>,
         image_size_px: (u32, u32),
     ) -> Self {
         let nominal_distortion = LensDistortion::nominal(
@@ -410,13 +421,15 @@ impl MixedController {
             image_size_px,
             calibration.focal_length_prior_px,
         );
+        let mut calibrator = OnlineCalibrator::new(calibration, rig_from_robot, image_size_px);
+        calibrator.set_goal(Vector3::from(cfg.r_star_rig_mm));
         Self {
             cfg,
             kind,
             nominal_distortion,
-            calibrator: OnlineCalibrator::new(calibration, rig_from_robot, image_size_px),
-            robot_from_rig: rig_from_robot.transpose(),
+            calibrator,
             commanded_at_station: false,
+            explored: 0,
             commands: 0,
             calibration: None,
             calibration_frame: None,
@@ -527,10 +540,26 @@ impl MixedController {
         }
     }
 
-    /// The calibrator's window with its centroids undistorted by the distortion in force:
+    /// The hand-eye rotation in force: the valid calibration's (estimated or stated),
+    /// else the stated one (or the one found from the first motions); `None` while it is
+    /// not known at all.
+    pub fn rotation_in_force(&self) -> Option<Matrix3<f64>> {
+        match (self.kind, self.calibration.as_ref()) {
+            (ControllerKind::Mixed, Some(est)) if est.is_valid() => Some(est.frame().rig_from_robot),
+            _ => self.calibrator.prior_rotation(),
+        }
+    }
+
+    /// The calibrator's window in the frame of the calibration in force (its rotation and
+    /// kv/ku, when valid), with its centroids undistorted by the distortion in force:
     /// what eq. (30) and the image feature f_pq of eq. (32) are computed from.
     fn undistorted_window(&self) -> WindowData {
-        self.distortion_in_force().undistort_window(&self.calibrator.window())
+        let raw = self.calibrator.window();
+        let framed = match (self.kind, self.calibration.as_ref()) {
+            (ControllerKind::Mixed, Some(est)) if est.is_valid() => est.frame().window(&raw),
+            _ => raw,
+        };
+        self.distortion_in_force().undistort_window(&framed)
     }
 
     /// The parameters the position-based law may use now: the fixed ones of
@@ -580,10 +609,12 @@ impl MixedController {
         let estimate = usable
             .as_ref()
             .and_then(|u| estimate_relative_position(&data, current, self.cfg.estimator, u));
+        let robot_from_rig = self.rotation_in_force().map(|r| r.transpose());
         let mut decision = Decision {
             mode: Mode::None,
             t_p: [false; 3],
             r_pq_rig_mm: estimate.map(|e| e.r_pq_rig_mm),
+            r_pq_robot_mm: estimate.zip(robot_from_rig).map(|(e, r)| r * e.r_pq_rig_mm),
             r_pq_sigma_mm: estimate.map(|e| e.sigma_rig_mm),
             command_rig_mm: None,
             command_robot_mm: None,
@@ -595,8 +626,33 @@ impl MixedController {
             return decision;
         }
         self.commanded_at_station = true;
-        self.decide(&data, current, usable.map(|u| u.p), estimate, &mut decision);
+        match robot_from_rig {
+            Some(r) => self.decide(&data, current, usable.map(|u| u.p), estimate, &r, &mut decision),
+            None => self.explore(&mut decision),
+        }
         decision
+    }
+
+    /// An exploratory move while the hand-eye rotation is not known at all: the next of
+    /// ±[`ControlConfig::exploratory_move_mm`] along the robot's x, y and z axes in turn,
+    /// clamped as every command; image-based (it uses no calibration).
+    fn explore(&mut self, decision: &mut Decision) {
+        let axis = self.explored % 3;
+        // Out along each axis, then back along each in the next round.
+        let sign = if (self.explored / 3).is_multiple_of(2) {
+            1.0
+        } else {
+            -1.0
+        };
+        let mut u_robot = Vector3::zeros();
+        u_robot[axis] = sign * self.cfg.exploratory_move_mm;
+        let Some((_, u_robot)) = clamp_in_robot_frame(&u_robot, &Matrix3::identity(), self.cfg.max_step_mm) else {
+            return;
+        };
+        decision.mode = Mode::Ibvs;
+        decision.command_robot_mm = Some(u_robot);
+        self.explored += 1;
+        self.commands += 1;
     }
 
     fn decide(
@@ -605,6 +661,7 @@ impl MixedController {
         current: usize,
         p: Option<ParamVector>,
         estimate: Option<crate::calibration::RelativePosition>,
+        robot_from_rig: &Matrix3<f64>,
         decision: &mut Decision,
     ) {
         let r_star = Vector3::from(self.cfg.r_star_rig_mm);
@@ -651,7 +708,7 @@ impl MixedController {
             u += side * (sign * self.cfg.ibvs_excitation_mm);
         }
         // Clamped last, in the frame the robot moves in, after every transform.
-        let Some((u_rig, u_robot)) = clamp_in_robot_frame(&u, &self.robot_from_rig, self.cfg.max_step_mm) else {
+        let Some((u_rig, u_robot)) = clamp_in_robot_frame(&u, robot_from_rig, self.cfg.max_step_mm) else {
             return;
         };
         decision.mode = if all_pbvs { Mode::Pbvs } else { Mode::Ibvs };
@@ -813,7 +870,13 @@ mod tests {
                 rig_from_robot,
                 ..Scenario::paper()
             };
-            let mut ctl = MixedController::new(kind, cfg, CalibrationConfig::default(), rig_from_robot, (640, 480));
+            let mut ctl = MixedController::new(
+                kind,
+                cfg,
+                CalibrationConfig::default(),
+                Some(rig_from_robot),
+                (640, 480),
+            );
             let mut robot = scn.start_robot_mm;
             let consistent = rng.chance(0.7);
             for frame in 0..120u64 {

@@ -15,7 +15,7 @@ pub const SUMMARY_FORMAT: &str = "stereo-summary/1";
 pub use crate::model::StereoPxJson;
 
 /// The calibration part of a summary.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct CalibrationSummary {
     /// Whether a valid estimate was made during the run.
     pub valid: bool,
@@ -30,25 +30,44 @@ pub struct CalibrationSummary {
     /// Its k2 (held at the configured nominal value, not estimated), or null.
     #[serde(default)]
     pub k2: Option<f64>,
+    /// The hand-eye rotation the latest valid estimate is made with (row-major 3x3,
+    /// v_rig = R v_robot), whether stated or estimated; absent without a valid estimate.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rig_from_robot: Option<[[f64; 3]; 3]>,
+    /// Whether that rotation was estimated (else held as stated).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rig_from_robot_estimated: Option<bool>,
+    /// kv/ku of the latest valid estimate (1 for square pixels).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kv_over_ku: Option<f64>,
 }
 
 impl CalibrationSummary {
     /// The latest valid estimate of a calibrator, or `valid: false` when there was none.
     pub fn latest_valid(calibrator: &crate::calibration::OnlineCalibrator) -> Self {
         match calibrator.latest_valid() {
-            Some((est, frame)) => Self {
-                valid: true,
-                at_frame: Some(frame),
-                p: est.p.map(|p| p.0),
-                k1: est.valid_distortion().map(|d| d.k1),
-                k2: est.valid_distortion().map(|d| d.k2),
-            },
+            Some((est, frame)) => {
+                let r = est.frame().rig_from_robot;
+                Self {
+                    valid: true,
+                    at_frame: Some(frame),
+                    p: est.reported_p().map(|p| p.0),
+                    k1: est.valid_distortion().map(|d| d.k1),
+                    k2: est.valid_distortion().map(|d| d.k2),
+                    rig_from_robot: Some(std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)]))),
+                    rig_from_robot_estimated: Some(est.hand_eye.rotation_estimated),
+                    kv_over_ku: Some(est.frame().kv_over_ku),
+                }
+            }
             None => Self {
                 valid: false,
                 at_frame: None,
                 p: None,
                 k1: None,
                 k2: None,
+                rig_from_robot: None,
+                rig_from_robot_estimated: None,
+                kv_over_ku: None,
             },
         }
     }
@@ -67,6 +86,10 @@ pub struct FrameSummary {
     pub end_effector_px: Option<StereoPxJson>,
     /// Estimated target minus end-effector, rig frame, mm; null before calibration.
     pub r_pq_rig_mm: Option<[f64; 3]>,
+    /// The same r_pq in the robot base frame, turned by the rotation in use (r_robot =
+    /// Rᵀ r_rig); absent where r_pq_rig_mm is null.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub r_pq_robot_mm: Option<[f64; 3]>,
     /// The incremental move issued this frame, robot base frame, mm.
     pub command_robot_mm: Option<[f64; 3]>,
     /// Why the frame was not used, or null.
@@ -82,6 +105,7 @@ impl FrameSummary {
             target_px: None,
             end_effector_px: None,
             r_pq_rig_mm: None,
+            r_pq_robot_mm: None,
             command_robot_mm: None,
             skipped: Some(reason.into()),
         }
@@ -95,6 +119,7 @@ impl FrameSummary {
             target_px: Some(obs.target.into()),
             end_effector_px: Some(obs.end_effector.into()),
             r_pq_rig_mm: decision.r_pq_rig_mm.map(|r| [r.x, r.y, r.z]),
+            r_pq_robot_mm: decision.r_pq_robot_mm.map(|r| [r.x, r.y, r.z]),
             command_robot_mm: decision.command_robot_mm.map(|u| [u.x, u.y, u.z]),
             skipped: None,
         }
@@ -269,6 +294,7 @@ mod tests {
                 p: None,
                 k1: None,
                 k2: None,
+                ..Default::default()
             },
         );
         s.simulation = Some(SimulationSummary {

@@ -606,14 +606,7 @@ fn document_paths(v: &Value, prefix: &str, out: &mut BTreeSet<String>) {
 /// Optional fields the doc lists that the program does not write yet, with what they
 /// will carry. A field written without being taken off this list fails the test, so
 /// the list cannot outlive what it says.
-const NOT_YET_WRITTEN: [(&str, &str); 7] = [
-    ("calibration.rig_from_robot", "the hand-eye rotation calibrated online"),
-    (
-        "calibration.rig_from_robot_estimated",
-        "whether the rotation was estimated",
-    ),
-    ("calibration.kv_over_ku", "non-square pixels"),
-    ("frames[].r_pq_robot_mm", "r_pq turned into the robot frame"),
+const NOT_YET_WRITTEN: [(&str, &str); 3] = [
     ("calibration.robot_lag_s", "late robot readings"),
     ("frames[].moving", "frames taken while the robot moves"),
     (

@@ -108,7 +108,10 @@ fn step_data(a: &Station, b: &Station) -> WindowData {
     WindowData {
         obs: vec![a.observation(), b.observation()],
         q_rig_mm: vec![a.q_rig_mm, b.q_rig_mm],
+        robot_mm: vec![a.robot_mm, b.robot_mm],
         n_frames: vec![a.n_frames, b.n_frames],
+        rig_from_robot: a.rig_from_robot,
+        kv_over_ku: 1.0,
     }
 }
 
@@ -140,7 +143,7 @@ pub fn test_step(
     }
     // The centroids as the estimate's model of eq. (12) sees them: undistorted by the
     // lens distortion estimated with p.
-    let data = step_data(a, b);
+    let data = est.frame().window(&step_data(a, b));
     let data = match est.valid_distortion() {
         Some(d) => d.undistort_window(&data),
         None => data,

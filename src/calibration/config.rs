@@ -46,18 +46,23 @@ pub struct CalibrationConfig {
     pub focal_length_prior_px: f64,
     /// Standard deviation of that prior, px (default 500; 0 turns it off).
     pub focal_length_prior_sigma_px: f64,
-    /// Whether the hand-eye rotation `rig_from_robot` is refined with p (`"estimate"`,
-    /// the default) or held as stated (`"fixed"`). Estimated, the stated rotation is the
-    /// initial value and the mean of a prior of `hand_eye_prior_deg`.
+    /// Whether the hand-eye rotation `rig_from_robot` is refined with p (`"estimate"`) or
+    /// held as stated (`"fixed"`, the default for now: on an ordinary approach the
+    /// rotations about the rig's X and Y axes are only weakly observable, a few degrees at
+    /// 0.1 px, see `hand_eye`). Estimated, the stated rotation is the initial value and the
+    /// mean of a prior of `hand_eye_prior_deg`. A rotation found from the first motions
+    /// (none stated) is always estimated.
     pub hand_eye: HandEyeMode,
     /// Standard deviation of the prior on the hand-eye rotation about the stated one, per
     /// axis, degrees (default 10: a rig placed by hand, with a protractor).
     pub hand_eye_prior_deg: f64,
-    /// The ratio of the vertical to the horizontal focal length in pixels, kv/ku, when it
-    /// is known (1 for square pixels, 59/54 for PAL frames digitised to CCIR 601); held
-    /// fixed then. Absent (the default): estimated with p from 1, under a prior of
-    /// `kv_over_ku_prior_sigma`.
-    pub kv_over_ku: Option<f64>,
+    /// The ratio of the vertical to the horizontal focal length in pixels, kv/ku (default 1:
+    /// square pixels; 59/54 for PAL frames digitised to CCIR 601): held, or the initial
+    /// value when `estimate_kv_over_ku` is set.
+    pub kv_over_ku: f64,
+    /// Whether kv/ku is estimated with p, from `kv_over_ku` under a prior of
+    /// `kv_over_ku_prior_sigma` about 1 (default false).
+    pub estimate_kv_over_ku: bool,
     /// Standard deviation of the prior on kv/ku about 1 when it is estimated (default 0.1).
     pub kv_over_ku_prior_sigma: f64,
     /// Largest predicted standard deviation of the goal r* turned into the robot frame by
@@ -91,9 +96,10 @@ impl Default for CalibrationConfig {
             principal_point_prior_sigma_px: 40.0,
             focal_length_prior_px: 1000.0,
             focal_length_prior_sigma_px: 500.0,
-            hand_eye: HandEyeMode::Estimate,
+            hand_eye: HandEyeMode::Fixed,
             hand_eye_prior_deg: 10.0,
-            kv_over_ku: None,
+            kv_over_ku: 1.0,
+            estimate_kv_over_ku: false,
             kv_over_ku_prior_sigma: 0.1,
             max_goal_sigma_mm: 0.5,
             max_direction_sigma_deg: 5.0,

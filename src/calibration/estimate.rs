@@ -8,6 +8,7 @@ use nalgebra::SVector;
 use super::closed_form::{closed_form_p6_p7, fit_disparity_model, linear_p1_p5};
 use super::config::{CalibrationConfig, ParameterPrior};
 use super::distortion::DistortionEstimate;
+use super::hand_eye::{HandEyeEstimate, ModelFrame, fit_hand_eye, free_components};
 use super::nuisance::{K1, Profile, ProfileFit, TOE};
 use super::refine::{RefineRun, Refined, refine_eq38_from};
 use super::stations::{Station, WindowData, key_stations};
@@ -70,14 +71,64 @@ pub fn calibrate_window(
             (lo.min(q.z), hi.max(q.z))
         });
     let span = if n > 0 { zmax - zmin } else { 0.0 };
-    match fit_with_distortion(data, cfg, prior, span) {
-        Ok(fit) => {
+    match fit_in_frame(data, cfg, prior, span) {
+        Ok((fit, hand_eye)) => {
             let mut est = CalibrationEstimate::from_refined(&fit.data, &fit.refined, cfg, span);
+            est.hand_eye = hand_eye;
             est.judge_distortion(fit.distortion, &cfg.distortion);
+            est.judge_hand_eye(cfg, &nalgebra::Vector3::zeros());
             est
         }
-        Err(invalidity) => CalibrationEstimate::invalid(invalidity, n, span),
+        Err(invalidity) => {
+            let mut est = CalibrationEstimate::invalid(invalidity, n, span);
+            est.hand_eye = HandEyeEstimate::held(ModelFrame::of_window(data));
+            est
+        }
     }
+}
+
+/// [`fit_with_distortion`] in the frame of the hand-eye rotation and kv/ku (`hand_eye`):
+/// those profiled out first, on the window as measured, then the lens distortion on the
+/// window in the frame found; p's covariance also carries their uncertainty
+/// (∂p/∂θ Σ_θ ∂p/∂θᵀ). With both held, the window's own frame.
+fn fit_in_frame(
+    data: &WindowData,
+    cfg: &CalibrationConfig,
+    prior: Option<&ParameterPrior>,
+    span: f64,
+) -> Result<(DistortedFit, HandEyeEstimate), Invalidity> {
+    let free = free_components(cfg);
+    if free.is_empty() {
+        let frame = ModelFrame {
+            kv_over_ku: cfg.kv_over_ku,
+            ..ModelFrame::of_window(data)
+        };
+        let data = frame.window(data);
+        let prior = prior.map(|pr| frame.prior(pr));
+        let fit = fit_with_distortion(&data, cfg, prior.as_ref(), span)?;
+        return Ok((fit, HandEyeEstimate::held(frame)));
+    }
+    let lean = |d: &WindowData, pr: Option<&ParameterPrior>, warm: Option<&ParamVector>| {
+        let run = RefineRun {
+            warm: warm.copied(),
+            lean: true,
+        };
+        refine_window(d, cfg, pr, span, run)
+    };
+    let first = lean(data, prior, None)?;
+    let weight_px2 = (first.rss_px2 / first.rows.max(1) as f64).max(cfg.min_noise_px.powi(2));
+    let independence = (4.0 * (data.len() + 1) as f64 / first.rows.max(1) as f64).min(1.0);
+    let he = fit_hand_eye(data, cfg, prior, &lean, weight_px2, independence)?;
+    let mut fit = fit_with_distortion(&he.data, cfg, he.prior.as_ref(), span)?;
+    if let Some(cov) = &he.covariance {
+        for &i in &he.free {
+            for &j in &he.free {
+                let (di, dj) = (he.dp_dtheta.column(i), he.dp_dtheta.column(j));
+                fit.refined.covariance += di * dj.transpose() * cov[(i, j)];
+            }
+        }
+    }
+    Ok((fit, he.estimate))
 }
 
 /// A fit of p on the window undistorted by one distortion.

@@ -35,6 +35,7 @@ mod config;
 mod covariance;
 mod distortion;
 mod estimate;
+mod hand_eye;
 mod nuisance;
 mod online;
 mod refine;
@@ -50,6 +51,7 @@ pub use closed_form::{DisparityFit, closed_form_p6_p7, fit_disparity_model, line
 pub use config::{CalibrationConfig, HandEyeMode, ParameterPrior};
 pub use distortion::{DistortionConfig, DistortionEstimate, LensDistortion};
 pub use estimate::{calibrate, calibrate_window};
+pub use hand_eye::{HandEyeEstimate, ModelFrame};
 pub use online::OnlineCalibrator;
 pub use refine::{Refined, refine_eq38};
 pub use relative_position::{

@@ -16,6 +16,9 @@ pub struct Station {
     /// equals the rig-frame position of Q up to a constant offset, which cancels in every
     /// step.
     pub q_rig_mm: Vector3<f64>,
+    /// The hand-eye rotation `q_rig_mm` was turned with (the stated one, or the one found
+    /// from the first motions when none was stated).
+    pub rig_from_robot: Matrix3<f64>,
     /// Sum of the end-effector pixels [u1q, v1q, u2q, v2q] over the frames.
     end_effector_sum: [f64; 4],
     /// Sum of the target pixels [u1p, v1p, u2p, v2p] over the frames.
@@ -33,6 +36,7 @@ impl Station {
         Self {
             robot_mm,
             q_rig_mm: rig_from_robot * robot_mm,
+            rig_from_robot: *rig_from_robot,
             end_effector_sum: obs.end_effector.as_array(),
             target_sum: obs.target.as_array(),
             square_sum: squares(obs),
@@ -50,6 +54,16 @@ impl Station {
             .map(|(s, sq)| (sq - s * s / n).max(0.0))
             .sum();
         (ss, 8 * self.n_frames.saturating_sub(1))
+    }
+
+    /// The station with its position turned into the rig frame by `rig_from_robot`
+    /// instead.
+    pub fn turned(&self, rig_from_robot: &Matrix3<f64>) -> Self {
+        Self {
+            q_rig_mm: rig_from_robot * self.robot_mm,
+            rig_from_robot: *rig_from_robot,
+            ..self.clone()
+        }
     }
 
     /// Adds one more frame seen at this station.
@@ -107,14 +121,25 @@ pub fn mean_target(stations: &[Station]) -> StereoPixels {
 /// The stations of a window, reduced to what the estimate needs: mean pixels (with the
 /// target averaged over the window), the rig-frame position of Q up to a constant, and a
 /// weight (the number of frames averaged).
+///
+/// The window is expressed in a [`ModelFrame`](super::ModelFrame): its `q_rig_mm` are the
+/// robot readings turned by `rig_from_robot`, and its v pixel coordinates are divided by
+/// `kv_over_ku` (square pixels: eq. 12's one focal length then holds for u and v). A window
+/// made from stations has the stations' rotation and the pixels as measured (kv/ku = 1).
 #[derive(Debug, Clone)]
 pub struct WindowData {
     /// Mean observation per station, the target averaged over the whole window.
     pub obs: Vec<MarkerPixels>,
-    /// `rig_from_robot * robot` per station, mm.
+    /// `rig_from_robot * robot_mm` per station, mm.
     pub q_rig_mm: Vec<Vector3<f64>>,
+    /// The robot's reported end-effector position per station, robot base frame, mm.
+    pub robot_mm: Vec<Vector3<f64>>,
     /// Frames averaged per station.
     pub n_frames: Vec<usize>,
+    /// The hand-eye rotation `q_rig_mm` is turned with.
+    pub rig_from_robot: Matrix3<f64>,
+    /// What the v coordinates of `obs` are divided by (1: as measured).
+    pub kv_over_ku: f64,
 }
 
 impl WindowData {
@@ -130,7 +155,10 @@ impl WindowData {
                 })
                 .collect(),
             q_rig_mm: stations.iter().map(|s| s.q_rig_mm).collect(),
+            robot_mm: stations.iter().map(|s| s.robot_mm).collect(),
             n_frames: stations.iter().map(|s| s.n_frames).collect(),
+            rig_from_robot: stations.first().map_or_else(Matrix3::identity, |s| s.rig_from_robot),
+            kv_over_ku: 1.0,
         }
     }
 

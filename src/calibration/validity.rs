@@ -1,11 +1,12 @@
 //! Whether an estimate may be used: [`Invalidity`], the reasons it may not, and
 //! [`CalibrationEstimate`], the estimate with its checks (the switch T_p of eq. 36).
 
-use nalgebra::SMatrix;
+use nalgebra::{Matrix3, SMatrix, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::config::CalibrationConfig;
 use super::distortion::{DistortionConfig, DistortionEstimate, LensDistortion};
+use super::hand_eye::{HandEyeEstimate, ModelFrame};
 use super::refine::Refined;
 use super::stations::WindowData;
 use crate::model::ParamVector;
@@ -51,6 +52,20 @@ pub enum Invalidity {
         /// Predicted relative standard deviation of p7.
         rel_sigma_p7: f64,
     },
+    /// The hand-eye rotation is too uncertain where it matters: on the goal r* read in the
+    /// robot frame, or on the directions of the commands.
+    RotationUncertain {
+        /// Predicted standard deviation of r* turned into the robot frame, mm.
+        goal_sigma_mm: f64,
+        /// Predicted standard deviation of a command's direction, degrees.
+        direction_sigma_deg: f64,
+    },
+    /// The hand-eye rotation is not known yet and the robot has not yet made the moves
+    /// it is found from.
+    RotationUnknown {
+        /// Independent moves seen so far.
+        moves: usize,
+    },
     /// The lens distortion k1 is out of its plausible range or too uncertain.
     Distortion {
         /// The estimated k1.
@@ -89,6 +104,18 @@ impl std::fmt::Display for Invalidity {
                     rel_sigma_p7 * 100.0
                 )
             }
+            Invalidity::RotationUncertain {
+                goal_sigma_mm,
+                direction_sigma_deg,
+            } => write!(
+                f,
+                "hand-eye rotation too uncertain: sigma of the goal in the robot frame {goal_sigma_mm:.2} mm, \
+                 of a command's direction {direction_sigma_deg:.1} deg"
+            ),
+            Invalidity::RotationUnknown { moves } => write!(
+                f,
+                "hand-eye rotation not known yet: {moves} independent robot moves seen, 3 needed to find it"
+            ),
             Invalidity::Distortion { k1, sigma_k1 } => {
                 write!(
                     f,
@@ -127,6 +154,10 @@ pub struct CalibrationEstimate {
     /// The lens distortion p was fitted with (the centroids are undistorted by it before
     /// eq. 12), when an estimate was made.
     pub distortion: Option<DistortionEstimate>,
+    /// The hand-eye rotation and kv/ku the estimate is made with (its frame: p's v
+    /// entries are in that frame's pixels, see [`ModelFrame`]), and what was estimated of
+    /// them.
+    pub hand_eye: HandEyeEstimate,
 }
 
 impl CalibrationEstimate {
@@ -144,7 +175,7 @@ impl CalibrationEstimate {
         }
     }
 
-    pub(super) fn invalid(invalidity: Invalidity, stations: usize, depth_span_mm: f64) -> Self {
+    pub(crate) fn invalid(invalidity: Invalidity, stations: usize, depth_span_mm: f64) -> Self {
         Self {
             p: None,
             covariance: None,
@@ -158,6 +189,40 @@ impl CalibrationEstimate {
             depth_span_mm,
             zq_mm: Vec::new(),
             distortion: None,
+            hand_eye: HandEyeEstimate::held(ModelFrame {
+                rig_from_robot: Matrix3::identity(),
+                kv_over_ku: 1.0,
+            }),
+        }
+    }
+
+    /// The frame the estimate is made in: its rotation and kv/ku.
+    pub fn frame(&self) -> ModelFrame {
+        self.hand_eye.frame
+    }
+
+    /// p with its entries as the paper means them, in measured pixels (the estimate's p
+    /// has the v entries of its frame's pixels, see [`ModelFrame::reported_p`]).
+    pub fn reported_p(&self) -> Option<ParamVector> {
+        self.p.map(|p| self.frame().reported_p(&p))
+    }
+
+    /// Judges the estimated rotation where it matters: σ of the goal `goal_rig_mm` (r*)
+    /// read in the robot frame against [`CalibrationConfig::max_goal_sigma_mm`], and σ of
+    /// a command's direction against [`CalibrationConfig::max_direction_sigma_deg`]; a
+    /// valid estimate that fails either becomes invalid.
+    pub fn judge_hand_eye(&mut self, cfg: &CalibrationConfig, goal_rig_mm: &Vector3<f64>) {
+        if self.invalidity.is_some() || !self.hand_eye.rotation_estimated {
+            return;
+        }
+        let goal_sigma_mm = self.hand_eye.sigma_turned_mm(goal_rig_mm);
+        let direction_sigma_deg = self.hand_eye.sigma_direction_deg();
+        let ok = goal_sigma_mm <= cfg.max_goal_sigma_mm && direction_sigma_deg <= cfg.max_direction_sigma_deg;
+        if !ok || !goal_sigma_mm.is_finite() || !direction_sigma_deg.is_finite() {
+            self.invalidity = Some(Invalidity::RotationUncertain {
+                goal_sigma_mm,
+                direction_sigma_deg,
+            });
         }
     }
 
@@ -216,6 +281,7 @@ impl CalibrationEstimate {
             depth_span_mm,
             zq_mm,
             distortion: None,
+            hand_eye: HandEyeEstimate::held(ModelFrame::of_window(data)),
         }
     }
 }

@@ -208,10 +208,11 @@ pub fn true_r_pq(truth: &Truth, tf: &TruthFrame) -> [f64; 3] {
 ///     target_px: Some(StereoPxJson { left: [300.5, 200.0], right: [250.0, 200.0] }),
 ///     end_effector_px: Some(StereoPxJson { left: [320.0, 260.0], right: [280.0, 260.0] }),
 ///     r_pq_rig_mm: Some([30.0, 35.0, 902.0]),
+///     r_pq_robot_mm: None,
 ///     command_robot_mm: Some([1.0, 0.0, 0.0]),
 ///     skipped: None,
 /// };
-/// let calibration = CalibrationSummary { valid: true, at_frame: Some(0), p: Some(truth.p), k1: None, k2: None };
+/// let calibration = CalibrationSummary { valid: true, at_frame: Some(0), p: Some(truth.p), k1: None, k2: None, ..Default::default() };
 /// let ev = evaluate(&Summary::new(vec![frame], calibration), &truth, [0.0, 0.0, 100.0]);
 /// assert_eq!(ev.frames_used, 1);
 /// assert_eq!(ev.centroids.target.max, Some(0.5));

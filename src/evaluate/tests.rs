@@ -69,6 +69,7 @@ fn summary(truth: &Truth) -> Summary {
             target_px: Some(shifted(&tf.target_px)),
             end_effector_px: Some(shifted(&tf.end_effector_px)),
             r_pq_rig_mm: Some(std::array::from_fn(|k| r[k] + R_ERR[k])),
+            r_pq_robot_mm: None,
             command_robot_mm: (i < 9).then_some([1.0, 0.0, 0.0]),
             skipped: None,
         });
@@ -83,6 +84,7 @@ fn summary(truth: &Truth) -> Summary {
             p: Some(p),
             k1: None,
             k2: None,
+            ..Default::default()
         },
     );
     s.simulation = Some(SimulationSummary {
@@ -191,6 +193,7 @@ fn invalid_calibration_and_inferred_image_size() {
         p: None,
         k1: None,
         k2: None,
+        ..Default::default()
     };
     s.simulation = None;
     let ev = evaluate(&s, &truth, [0.0; 3]);
@@ -258,6 +261,7 @@ fn errors_are_one_line_and_name_the_file() {
             p: None,
             k1: None,
             k2: None,
+            ..Default::default()
         },
     )
     .write(&summary)
@@ -276,6 +280,7 @@ fn errors_are_one_line_and_name_the_file() {
                 p: None,
                 k1: None,
                 k2: None,
+                ..Default::default()
             },
         ),
         &truth(),

@@ -588,6 +588,7 @@ fn rrd_recording_id_follows_the_recording_name() {
             p: None,
             k1: None,
             k2: None,
+            ..Default::default()
         },
     );
     let write = |file: &str, options: RrdOptions| {

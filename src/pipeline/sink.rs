@@ -147,6 +147,7 @@ mod tests {
             p: None,
             k1: None,
             k2: None,
+            ..Default::default()
         }
     }
 

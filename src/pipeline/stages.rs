@@ -211,7 +211,7 @@ impl ControlStage {
                 cfg.controller,
                 cfg.control,
                 cfg.calibration,
-                cfg.rig_from_robot,
+                Some(cfg.rig_from_robot),
                 cfg.image_size_px,
             ),
             calibration: None,

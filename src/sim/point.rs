@@ -200,13 +200,24 @@ fn observe(scn: &Scenario, q_rig: &Vector3<f64>, noise: f64, rng: &mut SimRng) -
 
 /// Runs one closed-loop approach of `scn` with the controller `kind`.
 pub fn simulate(scn: &Scenario, kind: ControllerKind, cfg: &SimConfig) -> SimResult {
+    simulate_stated(scn, kind, cfg, Some(scn.rig_from_robot))
+}
+
+/// [`simulate`] with the controller told `stated` as the hand-eye rotation (`None`:
+/// unknown) while the scene moves with its true one.
+pub fn simulate_stated(
+    scn: &Scenario,
+    kind: ControllerKind,
+    cfg: &SimConfig,
+    stated: Option<Matrix3<f64>>,
+) -> SimResult {
     let mut pixel_rng = SimRng::stream(cfg.seed, 1);
     let mut robot_rng = SimRng::stream(cfg.seed, 2);
     let mut controller = MixedController::new(
         kind,
         cfg.control.clone(),
         cfg.calibration.clone(),
-        scn.rig_from_robot,
+        stated,
         scn.image_size_px,
     );
     let r_star = Vector3::from(cfg.control.r_star_rig_mm);
@@ -298,6 +309,47 @@ impl SimResult {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn with_no_rotation_known_the_loop_explores_first_then_converges() {
+        // Three exploratory moves of 30 mm along the robot's axes, the rotation from them
+        // (within ≈ 3°, `calibration::rotation_from_motions`), then the mixed law with the
+        // rotation refined: the issue's ≤ 16 steps (exploration included) and ≤ 2 mm.
+        let scn = Scenario::paper();
+        for seed in 0..10 {
+            let mut cfg = SimConfig {
+                noise_px: 0.1,
+                seed,
+                ..SimConfig::default()
+            };
+            // Arrival is judged on the estimate, whose own error at arrival is up to ≈ 1 mm
+            // here: a 2 mm tolerance would end anywhere up to ≈ 3 mm true, as the rendered
+            // pre-grasp scenarios found (`PRE_GRASP_ARRIVAL_TOLERANCE_MM`).
+            cfg.control.arrival_tolerance_mm = 1.0;
+            let r = simulate_stated(&scn, ControllerKind::Mixed, &cfg, None);
+            let commands: Vec<Vector3<f64>> = r.frames.iter().filter_map(|f| f.decision.command_robot_mm).collect();
+            for (k, u) in commands.iter().take(3).enumerate() {
+                let mut e = Vector3::zeros();
+                e[k] = 30.0;
+                assert!((u - e).norm() < 1e-9, "seed {seed}: exploratory move {k} was {u:?}");
+            }
+            let found = r.controller.rotation_in_force().expect("rotation found");
+            let off = nalgebra::Rotation3::from_matrix_unchecked(found * scn.rig_from_robot.transpose()).angle();
+            eprintln!(
+                "seed {seed}: steps {} converged {} error {:.2} mm rotation off {:.2}°",
+                r.steps,
+                r.converged,
+                r.final_true_error_mm,
+                off.to_degrees()
+            );
+            assert!(
+                r.converged && r.steps <= 16 && r.final_true_error_mm <= 2.0,
+                "seed {seed}: {} steps, {:.2} mm",
+                r.steps,
+                r.final_true_error_mm
+            );
+        }
+    }
 
     #[test]
     fn paper_scenario_has_the_target_where_the_paper_says() {

@@ -1,0 +1,717 @@
+//! The hand-eye rotation and the pixel aspect as unknowns of eq. (38).
+//!
+//! The paper takes the hand-eye rotation `rig_from_robot` as known (eq. 39) and its
+//! measurement model (12) has one focal length for u and v. A rig placed by hand is a few
+//! degrees off the rotation its user states, and a PAL frame grabber digitises pixels 59:54
+//! wide (kv/ku = 59/54). Both are estimated here with p, from the robot's own motion:
+//!
+//! - **The frame of the model** ([`ModelFrame`]): the window's robot readings are turned
+//!   into the rig frame by R = exp([ω]×) R₀ (R₀ the stated rotation, ω a rotation vector in
+//!   the rig frame), and its v coordinates are divided by a = kv/ku, so that eq. (12)'s one
+//!   focal length p5 = ku holds for both (the principal points' v entries of p are then
+//!   v0/a; [`ModelFrame::reported_p`] gives them back as measured).
+//! - **The fit** ([`fit_hand_eye`]): θ = (ω, a) is profiled out of the whole estimate of p,
+//!   as the lens distortion is (`nuisance`), but with the analytic derivatives of eq. (23):
+//!   for a trial θ, p̂(θ) is fitted on the window in θ's frame; Gauss–Newton on θ uses the
+//!   variable-projection normal matrix A = J_θᵀJ_θ − J_θᵀJ_p (J_pᵀJ_p)⁻¹ J_pᵀJ_θ plus the
+//!   priors (ω about the stated rotation with `hand_eye_prior_deg` per axis, a about 1
+//!   with `kv_over_ku_prior_sigma`). σ² A⁻¹ is θ's covariance with p profiled out, and
+//!   ∂p̂/∂θ = −(J_pᵀJ_p)⁻¹ J_pᵀJ_θ carries it into p's.
+//! - **Observability.** On an approach mostly in depth, a rotation about the rig's
+//!   vertical axis trades against the principal points' u entries (a lateral offset of
+//!   the path looks like a shifted principal point); the estimate's frame is then turned
+//!   about that axis, consistently for the pixels and the robot's motions, so the loop's
+//!   commands stay consistent; what it moves is the goal r* read in the robot frame. The
+//!   validity test judges the rotation there (`validity`: σ of r* turned, and σ of a
+//!   command's direction), not angle by angle.
+
+use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, Vector3};
+
+use super::config::{CalibrationConfig, HandEyeMode, ParameterPrior};
+use super::refine::Refined;
+use super::residual::eq23_residual;
+use super::stations::WindowData;
+use super::validity::Invalidity;
+use crate::model::{MarkerPixels, ParamVector, StereoPixels};
+
+/// The frame an estimate of p is made in: the hand-eye rotation that turns the robot's
+/// readings into the rig frame, and the pixel aspect kv/ku the v coordinates are divided by.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ModelFrame {
+    /// The hand-eye rotation, v_rig = R v_robot.
+    pub rig_from_robot: Matrix3<f64>,
+    /// kv/ku: the vertical over the horizontal focal length in pixels (1: square pixels).
+    pub kv_over_ku: f64,
+}
+
+impl ModelFrame {
+    /// The frame of a window as made from stations: their rotation, square pixels.
+    pub fn of_window(data: &WindowData) -> Self {
+        Self {
+            rig_from_robot: data.rig_from_robot,
+            kv_over_ku: data.kv_over_ku,
+        }
+    }
+
+    /// Marker pixels as measured, in this frame's pixels (v divided by kv/ku).
+    pub fn markers(&self, obs: &MarkerPixels) -> MarkerPixels {
+        scaled_markers(obs, 1.0 / self.kv_over_ku)
+    }
+
+    /// `data` (in any frame) expressed in this one: its readings turned by this rotation,
+    /// its v coordinates divided by this kv/ku instead of the window's.
+    pub fn window(&self, data: &WindowData) -> WindowData {
+        let same_rotation = self.rig_from_robot == data.rig_from_robot;
+        let scale = data.kv_over_ku / self.kv_over_ku;
+        if same_rotation && scale == 1.0 {
+            return data.clone();
+        }
+        WindowData {
+            obs: if scale == 1.0 {
+                data.obs.clone()
+            } else {
+                data.obs.iter().map(|o| scaled_markers(o, scale)).collect()
+            },
+            q_rig_mm: if same_rotation {
+                data.q_rig_mm.clone()
+            } else {
+                data.robot_mm.iter().map(|r| self.rig_from_robot * r).collect()
+            },
+            robot_mm: data.robot_mm.clone(),
+            n_frames: data.n_frames.clone(),
+            rig_from_robot: self.rig_from_robot,
+            kv_over_ku: self.kv_over_ku,
+        }
+    }
+
+    /// p of this frame's model (principal points' v entries divided by kv/ku) with its
+    /// entries as the paper means them: p2 = v10, p4 = v20 in measured pixels.
+    pub fn reported_p(&self, p: &ParamVector) -> ParamVector {
+        let mut out = *p;
+        out.0[1] *= self.kv_over_ku;
+        out.0[3] *= self.kv_over_ku;
+        out
+    }
+
+    /// The prior on p1..p5 of measured pixels, in this frame's pixels.
+    pub fn prior(&self, prior: &ParameterPrior) -> ParameterPrior {
+        let mut out = *prior;
+        for k in [1, 3] {
+            out.mean[k] /= self.kv_over_ku;
+            out.sigma[k] /= self.kv_over_ku;
+        }
+        out
+    }
+}
+
+/// `obs` with its v coordinates multiplied by `scale`.
+fn scaled_markers(obs: &MarkerPixels, scale: f64) -> MarkerPixels {
+    let s = |px: &StereoPixels| {
+        let [u1, v1, u2, v2] = px.as_array();
+        StereoPixels::from_array([u1, v1 * scale, u2, v2 * scale])
+    };
+    MarkerPixels {
+        target: s(&obs.target),
+        end_effector: s(&obs.end_effector),
+    }
+}
+
+/// What the estimate found of the hand-eye rotation and the pixel aspect.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HandEyeEstimate {
+    /// The frame the estimate of p is made in (the rotation and kv/ku in use).
+    pub frame: ModelFrame,
+    /// Whether the rotation was estimated (else held as stated).
+    pub rotation_estimated: bool,
+    /// Whether kv/ku was estimated (else held at the configured value).
+    pub aspect_estimated: bool,
+    /// The rotation vector from the stated rotation to the one in use, rig frame, rad.
+    pub rotation_from_stated_rad: Vector3<f64>,
+    /// Covariance of the rotation in use about its estimate (a rotation vector in the rig
+    /// frame), rad²; zero when it is held.
+    pub rotation_covariance: Matrix3<f64>,
+    /// Predicted standard deviation of kv/ku (0 when held).
+    pub sigma_kv_over_ku: f64,
+}
+
+impl HandEyeEstimate {
+    /// The estimate of a frame held as it is.
+    pub fn held(frame: ModelFrame) -> Self {
+        Self {
+            frame,
+            rotation_estimated: false,
+            aspect_estimated: false,
+            rotation_from_stated_rad: Vector3::zeros(),
+            rotation_covariance: Matrix3::zeros(),
+            sigma_kv_over_ku: 0.0,
+        }
+    }
+
+    /// Predicted standard deviation of `x_rig_mm` read in the robot frame through the
+    /// rotation in use (σ of ω × x, the root of the trace of its covariance), mm.
+    pub fn sigma_turned_mm(&self, x_rig_mm: &Vector3<f64>) -> f64 {
+        let k = x_rig_mm.cross_matrix();
+        (k * self.rotation_covariance * k.transpose()).trace().max(0.0).sqrt()
+    }
+
+    /// Predicted standard deviation of the direction of a move through the rotation in
+    /// use, degrees: its largest angular σ about any axis.
+    pub fn sigma_direction_deg(&self) -> f64 {
+        let largest = self.rotation_covariance.symmetric_eigenvalues().max();
+        largest.max(0.0).sqrt().to_degrees()
+    }
+}
+
+/// Index of the first rotation component in θ, and of kv/ku.
+const OMEGA: usize = 0;
+const ASPECT: usize = 3;
+
+/// Most Gauss–Newton iterations of the hand-eye fit.
+const MAX_ITERATIONS: usize = 8;
+
+/// p fitted on a window in a given frame, warm-started from the given p, with the prior
+/// on p1..p5 in that frame's pixels.
+pub(super) type FrameRefine<'a> =
+    dyn Fn(&WindowData, Option<&ParameterPrior>, Option<&ParamVector>) -> Result<Refined, Invalidity> + 'a;
+
+/// The result of [`fit_hand_eye`].
+pub(super) struct HandEyeFit {
+    /// The window in the frame found.
+    pub(super) data: WindowData,
+    /// The prior on p1..p5 in that frame's pixels.
+    pub(super) prior: Option<ParameterPrior>,
+    /// The estimate of θ.
+    pub(super) estimate: HandEyeEstimate,
+    /// Covariance of the free components of θ (rad², and kv/ku²), in `free`'s order, and
+    /// ∂p/∂θ of each.
+    pub(super) free: Vec<usize>,
+    pub(super) covariance: Option<SMatrix<f64, 4, 4>>,
+    pub(super) dp_dtheta: SMatrix<f64, 7, 4>,
+}
+
+/// The derivatives of eq. (23)'s residual for the step (a → b) at p with respect to
+/// θ = (δω, a): δω a rotation of the window's robot motions about the rig's axes (Δr →
+/// Δr + δω × Δr), a the kv/ku the v coordinates are divided by (at the window's own).
+pub(super) fn eq23_theta_jacobian(data: &WindowData, a: usize, b: usize, p: &ParamVector) -> SMatrix<f64, 5, 4> {
+    let dr = data.delta_r(a, b);
+    let ds = data.obs[b].s_pq() - data.obs[a].s_pq();
+    let c = (p.p6() - data.dx(b)) / p.p7();
+    let qa = data.obs[a].end_effector.as_array();
+    let aspect = data.kv_over_ku;
+    // ∂Δr/∂δω = −[Δr]×.
+    let d_dr_d_omega = -dr.cross_matrix();
+    let mut jac = SMatrix::<f64, 5, 4>::zeros();
+    for row in 0..5 {
+        // ∂e_row/∂Δr.
+        let de_ddr = if row < 4 {
+            let lateral = if row % 2 == 0 { Vector3::x() } else { Vector3::y() };
+            -c * (lateral * p.p5() - Vector3::z() * (qa[row] - p.0[row]))
+        } else {
+            Vector3::z() * (c * (p.p6() - data.dx(a)))
+        };
+        let d_omega = de_ddr.transpose() * d_dr_d_omega;
+        for k in 0..3 {
+            jac[(row, OMEGA + k)] = d_omega[k];
+        }
+        if row == 1 || row == 3 {
+            // v' = v/a: Δs'_v and q'_{a,v} scale with 1/a; p's v entries are held.
+            jac[(row, ASPECT)] = -ds[row] / aspect - c * qa[row] * dr.z / aspect;
+        }
+    }
+    jac
+}
+
+/// θ's free components under `cfg`: the rotation unless held, kv/ku when estimated.
+pub(super) fn free_components(cfg: &CalibrationConfig) -> Vec<usize> {
+    let mut free = Vec::new();
+    if cfg.hand_eye == HandEyeMode::Estimate {
+        free.extend([OMEGA, OMEGA + 1, OMEGA + 2]);
+    }
+    if cfg.estimate_kv_over_ku {
+        free.push(ASPECT);
+    }
+    free
+}
+
+/// The frame of θ = (ω, a) about the stated rotation `stated`.
+fn frame_of(stated: &Matrix3<f64>, theta: &SVector<f64, 4>) -> ModelFrame {
+    let omega = Vector3::new(theta[0], theta[1], theta[2]);
+    ModelFrame {
+        rig_from_robot: Rotation3::new(omega).into_inner() * stated,
+        kv_over_ku: theta[ASPECT],
+    }
+}
+
+/// One trial of the fit: θ, its window, prior and refined p, and the objective F(θ) =
+/// RSS + σ² Σ ((θ_k − μ_k)/σ_k)².
+struct Trial {
+    theta: SVector<f64, 4>,
+    data: WindowData,
+    prior: Option<ParameterPrior>,
+    refined: Refined,
+    objective: f64,
+}
+
+/// The hand-eye rotation and kv/ku profiled out of eq. (38) over the measured window
+/// `raw` (its stations' rotation is the stated one), starting at the configured kv/ku (or
+/// 1): see the module's documentation. `weight_px2` is the noise level the priors are
+/// weighed against, `independence` the correction of the statistics for the steps'
+/// shared stations (`estimate`).
+pub(super) fn fit_hand_eye(
+    raw: &WindowData,
+    cfg: &CalibrationConfig,
+    prior: Option<&ParameterPrior>,
+    refine: &FrameRefine<'_>,
+    weight_px2: f64,
+    independence: f64,
+) -> Result<HandEyeFit, Invalidity> {
+    let stated = raw.rig_from_robot;
+    let free = free_components(cfg);
+    let mu = SVector::<f64, 4>::new(0.0, 0.0, 0.0, 1.0);
+    let sigma = {
+        let r = cfg.hand_eye_prior_deg.to_radians();
+        SVector::<f64, 4>::new(r, r, r, cfg.kv_over_ku_prior_sigma)
+    };
+    let prior_term = |theta: &SVector<f64, 4>| -> f64 {
+        free.iter()
+            .map(|&k| weight_px2 * ((theta[k] - mu[k]) / sigma[k]).powi(2))
+            .sum()
+    };
+    let trial = |theta: SVector<f64, 4>, warm: Option<&ParamVector>| -> Result<Trial, Invalidity> {
+        let frame = frame_of(&stated, &theta);
+        let data = frame.window(raw);
+        let prior = prior.map(|pr| frame.prior(pr));
+        let refined = refine(&data, prior.as_ref(), warm)?;
+        let objective = refined.rss_px2 + prior_term(&theta);
+        Ok(Trial {
+            theta,
+            data,
+            prior,
+            refined,
+            objective,
+        })
+    };
+    let start = SVector::<f64, 4>::new(0.0, 0.0, 0.0, cfg.kv_over_ku);
+    let mut current = trial(start, None)?;
+    let mut normal: Option<(SMatrix<f64, 4, 4>, SMatrix<f64, 7, 4>)> = None;
+    for iteration in 0..=MAX_ITERATIONS {
+        let (a, g, dp) = variable_projection(&current, &free, prior, weight_px2, &mu, &sigma)?;
+        normal = Some((a, dp));
+        if free.is_empty() || iteration == MAX_ITERATIONS {
+            break;
+        }
+        let Some(inverse) = a.try_inverse() else { break };
+        let step = -(inverse * g);
+        let small = step.fixed_rows::<3>(OMEGA).amax() < 1e-6 && step[ASPECT].abs() < 1e-7;
+        let mut accepted = None;
+        let mut fraction = 1.0;
+        for _ in 0..4 {
+            let theta = current.theta + step * fraction;
+            if theta[ASPECT] > 0.2
+                && theta[ASPECT] < 5.0
+                && let Ok(next) = trial(theta, Some(&current.refined.p))
+                && next.objective <= current.objective
+            {
+                accepted = Some(next);
+                break;
+            }
+            fraction *= 0.5;
+        }
+        let Some(next) = accepted else { break };
+        current = next;
+        if small {
+            break;
+        }
+    }
+    let (a, dp_full) = normal.ok_or_else(|| Invalidity::NoSolution {
+        stage: "the hand-eye fit".into(),
+    })?;
+    // Covariance of the free components: σ² A⁻¹ over the independence correction.
+    let noise2 = (current.refined.rss_px2 / current.refined.rows.max(1) as f64).max(cfg.min_noise_px.powi(2));
+    let covariance = a.try_inverse().map(|inv| inv * (noise2 / independence.max(1e-12)));
+    let mut rotation_covariance = Matrix3::zeros();
+    let mut sigma_aspect = 0.0;
+    if let Some(cov) = &covariance {
+        for &i in &free {
+            for &j in &free {
+                if i < 3 && j < 3 {
+                    rotation_covariance[(i, j)] = cov[(i, j)];
+                }
+            }
+        }
+        if free.contains(&ASPECT) {
+            sigma_aspect = cov[(ASPECT, ASPECT)].max(0.0).sqrt();
+        }
+    }
+    let frame = frame_of(&stated, &current.theta);
+    Ok(HandEyeFit {
+        estimate: HandEyeEstimate {
+            frame,
+            rotation_estimated: free.contains(&OMEGA),
+            aspect_estimated: free.contains(&ASPECT),
+            rotation_from_stated_rad: current.theta.fixed_rows::<3>(OMEGA).into_owned(),
+            rotation_covariance,
+            sigma_kv_over_ku: sigma_aspect,
+        },
+        data: current.data,
+        prior: current.prior,
+        free,
+        covariance,
+        dp_dtheta: dp_full,
+    })
+}
+
+/// The variable-projection normal equations of θ at a trial: A (4×4, held components an
+/// identity block), the gradient g of F (zero on held components) and ∂p̂/∂θ (7×4).
+fn variable_projection(
+    t: &Trial,
+    free: &[usize],
+    prior: Option<&ParameterPrior>,
+    weight_px2: f64,
+    mu: &SVector<f64, 4>,
+    sigma: &SVector<f64, 4>,
+) -> Result<(SMatrix<f64, 4, 4>, SVector<f64, 4>, SMatrix<f64, 7, 4>), Invalidity> {
+    let data = &t.data;
+    let p = &t.refined.p;
+    let keys = super::stations::key_stations(data).ok_or(Invalidity::TooFewStations { stations: data.len() })?;
+    let steps = data.steps(&keys);
+    let mut h_p = SMatrix::<f64, 7, 7>::zeros();
+    let mut c = SMatrix::<f64, 7, 4>::zeros();
+    let mut d = SMatrix::<f64, 4, 4>::zeros();
+    let mut g = SVector::<f64, 4>::zeros();
+    for &(a, b) in &steps {
+        let (e, jp) = eq23_residual(data, a, b, p);
+        let jt = eq23_theta_jacobian(data, a, b, p);
+        h_p += jp.transpose() * jp;
+        c += jp.transpose() * jt;
+        d += jt.transpose() * jt;
+        g += jt.transpose() * e;
+    }
+    if let Some(pr) = prior.map(|pr| ModelFrame::of_window(data).prior(pr)) {
+        for (k, w2) in pr.weights2(weight_px2.sqrt()).into_iter().enumerate() {
+            h_p[(k, k)] += w2;
+        }
+    }
+    let h_inv = h_p.try_inverse().ok_or_else(|| Invalidity::NoSolution {
+        stage: "the hand-eye fit".into(),
+    })?;
+    let dp = -(h_inv * c);
+    let mut a = d - c.transpose() * h_inv * c;
+    for k in 0..4 {
+        if free.contains(&k) {
+            let w = weight_px2 / sigma[k].powi(2);
+            a[(k, k)] += w;
+            g[k] += w * (t.theta[k] - mu[k]);
+        }
+    }
+    // Held components: an identity block and no gradient, so that they do not move.
+    for k in 0..4 {
+        if !free.contains(&k) {
+            for j in 0..4 {
+                a[(k, j)] = 0.0;
+                a[(j, k)] = 0.0;
+            }
+            a[(k, k)] = 1.0;
+            g[k] = 0.0;
+        }
+    }
+    let mut dp_free = dp;
+    for k in 0..4 {
+        if !free.contains(&k) {
+            dp_free.set_column(k, &SVector::<f64, 7>::zeros());
+        }
+    }
+    Ok((a, g, dp_free))
+}
+
+/// Least robot move that counts for the closed form of the rotation, mm.
+const MIN_MOVE_MM: f64 = 5.0;
+
+/// The closed form of the hand-eye rotation from the first motions, when none is known:
+/// each move between consecutive stations gives the robot's reported direction and, from
+/// the end-effector's pixels, its direction in the rig frame through a nominal model (the
+/// image centre `centre_px` as principal point, `focal_px` as focal length, the disparity
+/// u1 − u2 for the depth up to the baseline's scale, which a direction does not need).
+/// The rotation that best turns the one set of directions into the other is Kabsch's
+/// (Procrustes): R = V diag(1, 1, det(V Uᵀ)) Uᵀ for Σ a_i b_iᵀ = U S Vᵀ. Err with the
+/// number of moves seen while fewer than three moves in at least two directions exist.
+pub fn rotation_from_motions(
+    stations: &[super::Station],
+    centre_px: (f64, f64),
+    focal_px: f64,
+) -> Result<Matrix3<f64>, usize> {
+    let rough = |s: &super::Station| -> Option<Vector3<f64>> {
+        let [u1, v1, u2, v2] = s.end_effector().as_array();
+        let d = u1 - u2;
+        if !(d > 1e-6 && focal_px > 0.0) {
+            return None;
+        }
+        let z = focal_px / d;
+        let (u, v) = (0.5 * (u1 + u2), 0.5 * (v1 + v2));
+        Some(Vector3::new((u - centre_px.0) / d, (v - centre_px.1) / d, z))
+    };
+    let mut h = Matrix3::<f64>::zeros();
+    let mut spread = Matrix3::<f64>::zeros();
+    let mut moves = 0usize;
+    for pair in stations.windows(2) {
+        let robot = pair[1].robot_mm - pair[0].robot_mm;
+        let (Some(qa), Some(qb)) = (rough(&pair[0]), rough(&pair[1])) else {
+            continue;
+        };
+        if robot.norm() < MIN_MOVE_MM {
+            continue;
+        }
+        let (a, Some(b)) = (robot.normalize(), (qb - qa).try_normalize(1e-12)) else {
+            continue;
+        };
+        h += a * b.transpose();
+        spread += a * a.transpose();
+        moves += 1;
+    }
+    let eig = spread.symmetric_eigenvalues();
+    let mut sorted = [eig[0], eig[1], eig[2]];
+    sorted.sort_by(f64::total_cmp);
+    // Two directions at least 25° apart give a second eigenvalue of ≥ sin²(25°)/2 ≈ 0.09
+    // of the moves' count.
+    if moves < 3 || sorted[1] < 0.05 * moves as f64 {
+        return Err(moves);
+    }
+    let svd = h.svd(true, true);
+    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+        return Err(moves);
+    };
+    let v = v_t.transpose();
+    let d = (v * u.transpose()).determinant().signum();
+    let r = v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
+    if r.iter().all(|x| x.is_finite()) {
+        Ok(r)
+    } else {
+        Err(moves)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{Matrix3, Rotation3, Vector3};
+
+    use super::super::{CalibrationConfig, HandEyeMode, ParameterPrior, Station, WindowData, calibrate};
+    use super::*;
+    use crate::model::MarkerPixels;
+    use crate::rig::{Camera, StereoRig};
+    use crate::sim::rng::SimRng;
+
+    /// The paper's rig (section VI-B) and a second one with other intrinsics and baseline.
+    fn rigs() -> [StereoRig; 2] {
+        let cam = |ku: f64, kv: f64, u0: f64, v0: f64, yaw: f64| Camera {
+            ku,
+            kv,
+            u0,
+            v0,
+            yaw_rad: yaw,
+            k1: 0.0,
+            k2: 0.0,
+        };
+        [
+            StereoRig {
+                left: cam(1000.0, 1000.0, 322.0, 238.0, 0.0),
+                right: cam(1000.0, 1000.0, 317.0, 243.0, 0.0),
+                baseline_mm: 150.0,
+            },
+            StereoRig {
+                left: cam(820.0, 818.0, 331.0, 228.0, 0.0),
+                right: cam(820.0, 818.0, 309.0, 251.0, 0.0),
+                baseline_mm: 120.0,
+            },
+        ]
+    }
+
+    /// Eq. (39)'s rotation.
+    fn eq39() -> Matrix3<f64> {
+        Matrix3::new(0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0)
+    }
+
+    /// An approach from the rig's (−150, 120, 1000) towards the target's pre-grasp point,
+    /// zig-zagging ±40 mm sideways as the image-based start does: rig-frame positions of Q.
+    fn approach(target: &Vector3<f64>) -> Vec<Vector3<f64>> {
+        let goal = target + Vector3::new(0.0, -110.0, 0.0);
+        let mut q = Vector3::new(-150.0, 120.0, 1000.0);
+        let mut out = vec![q];
+        for k in 0..14 {
+            let side = Vector3::new(1.0, 0.0, -0.3).normalize() * if k % 2 == 0 { 40.0 } else { -40.0 };
+            q += (goal - q) * 0.35 + side * 0.5;
+            out.push(q);
+        }
+        out
+    }
+
+    /// Stations of `path` (rig frame, the true rig and rotation `truth`), read by a robot
+    /// whose readings the calibration turns with `stated`, with pixel noise `noise`.
+    fn stations(
+        rig: &StereoRig,
+        truth: &Matrix3<f64>,
+        stated: &Matrix3<f64>,
+        path: &[Vector3<f64>],
+        target: &Vector3<f64>,
+        noise: f64,
+        seed: u64,
+    ) -> Vec<Station> {
+        let mut rng = SimRng::new(seed);
+        path.iter()
+            .map(|q| {
+                let mut o = MarkerPixels {
+                    target: rig.project(target).expect("target in view"),
+                    end_effector: rig.project(q).expect("mark in view"),
+                };
+                for sp in [&mut o.target, &mut o.end_effector] {
+                    for px in [&mut sp.left, &mut sp.right] {
+                        px.u += rng.gaussian(noise);
+                        px.v += rng.gaussian(noise);
+                    }
+                }
+                Station::new(truth.transpose() * q, stated, &o)
+            })
+            .collect()
+    }
+
+    fn prior() -> Option<ParameterPrior> {
+        ParameterPrior::from_config(&CalibrationConfig::default(), 640, 480)
+    }
+
+    /// The angle of a rotation matrix, degrees.
+    fn angle_deg(r: &Matrix3<f64>) -> f64 {
+        Rotation3::from_matrix_unchecked(*r).angle().to_degrees()
+    }
+
+    #[test]
+    fn theta_derivatives_of_eq23_match_finite_differences() {
+        let rig = rigs()[0];
+        let target = Vector3::new(40.0, 30.0, 1500.0);
+        let path = approach(&target);
+        let st = stations(&rig, &eq39(), &eq39(), &path, &target, 0.0, 0);
+        let frame = ModelFrame {
+            rig_from_robot: eq39(),
+            kv_over_ku: 1.07,
+        };
+        let data = frame.window(&WindowData::from_stations(&st));
+        let p = rig.p_vector(1500.0);
+        for (a, b) in [(0, 1), (2, 7), (5, 3)] {
+            let jac = eq23_theta_jacobian(&data, a, b, &p);
+            for k in 0..4 {
+                let h = if k < 3 { 1e-6 } else { 1e-7 };
+                let at = |delta: f64| {
+                    let mut theta = SVector::<f64, 4>::new(0.0, 0.0, 0.0, frame.kv_over_ku);
+                    theta[k] += delta;
+                    let moved = frame_of(&eq39(), &theta).window(&data);
+                    eq23_residual(&moved, a, b, &p).0
+                };
+                let fd = (at(h) - at(-h)) / (2.0 * h);
+                for row in 0..5 {
+                    let scale = fd[row].abs().max(1.0);
+                    assert!(
+                        (jac[(row, k)] - fd[row]).abs() <= 1e-4 * scale,
+                        "step ({a},{b}) row {row} col {k}: {} vs {}",
+                        jac[(row, k)],
+                        fd[row]
+                    );
+                }
+            }
+        }
+    }
+
+    /// The robot-frame r_pq error at the last station of an approach, mm, with the
+    /// rotation held as stated or estimated, and the rotation's error, degrees.
+    fn approach_errors(rig: &StereoRig, truth: &Matrix3<f64>, mode: HandEyeMode, noise: f64) -> (bool, f64, f64) {
+        let target = Vector3::new(40.0, 30.0, 1500.0);
+        let path = approach(&target);
+        let st = stations(rig, truth, &eq39(), &path, &target, noise, 1);
+        let cfg = CalibrationConfig {
+            hand_eye: mode,
+            ..CalibrationConfig::default()
+        };
+        let est = calibrate(&st, &cfg, prior().as_ref());
+        let Some(p) = est.p else {
+            return (false, f64::INFINITY, f64::INFINITY);
+        };
+        let frame = est.frame();
+        let data = frame.window(&WindowData::from_stations(&st));
+        let last = data.len() - 1;
+        let r_rig = crate::model::estimate_r_pq_rig_mm(&p, &data.obs[last]).expect("r_pq");
+        let r_robot = frame.rig_from_robot.transpose() * r_rig;
+        let r_true = truth.transpose() * (target - path[last]);
+        let rotation_error = angle_deg(&(frame.rig_from_robot * truth.transpose()));
+        (est.is_valid(), (r_robot - r_true).norm(), rotation_error)
+    }
+
+    fn turned(axis: Vector3<f64>, deg: f64) -> Matrix3<f64> {
+        Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), deg.to_radians()).into_inner() * eq39()
+    }
+
+    #[test]
+    fn a_rotation_about_the_optical_axis_is_found_to_a_degree_on_both_rigs() {
+        // About Z the rotation mixes the u and v motions, which no principal point can
+        // explain: observable on any approach. At 0.1 px over 15 stations its σ is ≈ 0.5°
+        // (the fit's own prediction, `sigma_direction_deg`), so 1° (the issue's bar) is 2σ.
+        for rig in rigs() {
+            for deg in [6.0, -10.0] {
+                let truth = turned(Vector3::z(), deg);
+                for noise in [0.0, 0.1] {
+                    let (valid, _, rot) = approach_errors(&rig, &truth, HandEyeMode::Estimate, noise);
+                    assert!(valid && rot <= 1.0, "{deg}° about Z at {noise} px: {rot:.2}° off");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn estimating_the_rotation_keeps_robot_frame_r_pq_within_the_issues_bound_where_holding_it_does_not() {
+        // Held, a rotation 6° off about X or Z puts ≈ 110 mm × sin 6° ≈ 11 mm into r_pq read
+        // in the robot frame near the goal (r* = 110 mm along Y); estimated, the error is
+        // what the pixel noise leaves: within the issue's p95 of 5 mm. About Y (the rig's
+        // vertical axis) the rotation trades with the principal points' u entries and r*
+        // along Y does not turn: both stay small.
+        for rig in rigs() {
+            for (axis, deg) in [
+                (Vector3::x(), 6.0),
+                (Vector3::y(), 6.0),
+                (Vector3::z(), 6.0),
+                (Vector3::new(1.0, 0.0, 1.0), 10.0),
+                (Vector3::new(1.0, 1.0, 0.0), 10.0),
+            ] {
+                let truth = turned(axis, deg);
+                let (valid, estimated, _) = approach_errors(&rig, &truth, HandEyeMode::Estimate, 0.1);
+                assert!(valid && estimated <= 5.0, "{deg}° about {axis:?}: {estimated:.2} mm");
+                if axis.x.abs() > 0.5 || axis.z.abs() > 0.5 {
+                    let (_, held, _) = approach_errors(&rig, &truth, HandEyeMode::Fixed, 0.1);
+                    assert!(held >= 10.0, "held {deg}° about {axis:?}: only {held:.2} mm");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn three_exploratory_moves_give_the_rotation_to_a_few_degrees() {
+        // The closed form reads each move's direction through the nominal model (the image
+        // centre, f = 1000 px, a disparity without offset): a principal point d px off the
+        // centre tilts a move of depth Δz by ≈ d/f (2.5 px here: 0.15°); the cameras' u0
+        // differing by 5 px adds 5 px to a disparity of ≈ 150 px, which scales depth
+        // against the lateral axes by ≈ 3 % and turns a diagonal move by up to ≈ 1.7°; 0.1 px
+        // of noise on a 30 px move adds ≈ 0.3°. So 3°, which the refinement's prior (20°
+        // for a found rotation) then covers many times.
+        let rig = rigs()[0];
+        let target = Vector3::new(40.0, 30.0, 1500.0);
+        for truth in [eq39(), turned(Vector3::new(1.0, 2.0, 0.5), 8.0)] {
+            let start = Vector3::new(-150.0, 120.0, 1000.0);
+            let mut path = vec![start];
+            for axis in 0..3 {
+                let mut m = Vector3::zeros();
+                m[axis] = 30.0;
+                path.push(path[axis] + truth * m);
+            }
+            let st = stations(&rig, &truth, &Matrix3::identity(), &path, &target, 0.1, 3);
+            let r = rotation_from_motions(&st, (319.5, 239.5), 1000.0).expect("three moves");
+            let err = angle_deg(&(r * truth.transpose()));
+            assert!(err <= 3.0, "{err:.2}°");
+            assert_eq!(rotation_from_motions(&st[..3], (319.5, 239.5), 1000.0), Err(2));
+        }
+    }
+}
