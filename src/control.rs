@@ -701,9 +701,20 @@ impl MixedController {
         }
         let mut u = mixed_u(t_p, &u1, &u2);
         if self.kind == ControllerKind::Mixed && estimate.is_none() && self.cfg.ibvs_excitation_mm > 0.0 {
-            // Perpendicular to the command, in the plane that contains the rig's Y axis.
+            // Perpendicular to the command, in the plane that contains the rig's Y axis. While
+            // the hand-eye rotation is estimated, every other pair of steps goes the other
+            // way perpendicular to the command (vertical on an approach in depth): the
+            // rotation about the rig's X axis trades with the principal points' v entries
+            // as the one about Y with the u entries, and only lateral motion on both axes
+            // tells them apart (`calibration::hand_eye`).
             let dir = u.try_normalize(1e-9).unwrap_or_else(Vector3::z);
-            let side = dir.cross(&Vector3::y()).try_normalize(1e-6).unwrap_or_else(Vector3::x);
+            let horizontal = dir.cross(&Vector3::y()).try_normalize(1e-6).unwrap_or_else(Vector3::x);
+            let estimating = self.calibrator.config().hand_eye == crate::calibration::HandEyeMode::Estimate;
+            let side = if estimating && (self.commands / 2) % 2 == 1 {
+                dir.cross(&horizontal).try_normalize(1e-6).unwrap_or_else(Vector3::y)
+            } else {
+                horizontal
+            };
             let sign = if self.commands.is_multiple_of(2) { 1.0 } else { -1.0 };
             u += side * (sign * self.cfg.ibvs_excitation_mm);
         }
