@@ -349,6 +349,25 @@ pub struct Decision {
     pub rig_change: Option<RigChange>,
 }
 
+impl Decision {
+    /// The decision of a frame without both marks on which the controller moves back by
+    /// its last move ([`MixedController::on_lost`]): image-based, `command_robot_mm`.
+    pub fn moving_back(command_robot_mm: Vector3<f64>) -> Self {
+        Self {
+            mode: Mode::Ibvs,
+            t_p: [false; 3],
+            r_pq_rig_mm: None,
+            r_pq_robot_mm: None,
+            r_pq_sigma_mm: None,
+            command_rig_mm: None,
+            command_robot_mm: Some(command_robot_mm),
+            arrived: false,
+            calibration_frame: None,
+            rig_change: None,
+        }
+    }
+}
+
 /// The mixed controller of Fig. 4 with its self-calibration module E and switch W: feed
 /// it one frame at a time.
 ///
@@ -390,6 +409,13 @@ pub struct MixedController {
     commanded_at_station: bool,
     /// Exploratory moves made so far (while the rotation was unknown).
     explored: usize,
+    /// The last command (robot frame, mm) while no frame of the station it leads to has
+    /// shown both marks: what a move back undoes.
+    unseen_move: Option<Vector3<f64>>,
+    /// Frames in a row without both marks since that command.
+    lost_frames: usize,
+    /// Moves back in a row: each halves the next command.
+    moves_back: i32,
     commands: usize,
     calibration: Option<CalibrationEstimate>,
     nominal_distortion: LensDistortion,
@@ -430,6 +456,9 @@ impl MixedController {
             calibrator,
             commanded_at_station: false,
             explored: 0,
+            unseen_move: None,
+            lost_frames: 0,
+            moves_back: 0,
             commands: 0,
             calibration: None,
             calibration_frame: None,
@@ -583,6 +612,11 @@ impl MixedController {
         if new_station {
             self.commanded_at_station = false;
         }
+        self.lost_frames = 0;
+        if self.unseen_move.take().is_some() && new_station {
+            // The move led where both marks are seen: commands go full length again.
+            self.moves_back = 0;
+        }
         let rig_change = self.detect_rig_change(frame, obs, robot_mm, new_station);
         let command_now = self.station_settled() && !self.commanded_at_station;
         // Re-estimate before a command, and when a station is complete (the robot moved)
@@ -633,6 +667,25 @@ impl MixedController {
         decision
     }
 
+    /// A frame on which the marks were not both found, with a robot reading: after the
+    /// robot has held still for [`ControlConfig::frames_per_step`] such frames since a
+    /// command whose station never showed both marks, the command that moves back by that
+    /// move (already clamped, as every command), once; the next command is then halved.
+    /// `None` otherwise (hold).
+    pub fn on_lost(&mut self) -> Option<Vector3<f64>> {
+        let last = self.unseen_move?;
+        self.lost_frames += 1;
+        if self.lost_frames < self.cfg.frames_per_step.max(1) {
+            return None;
+        }
+        self.unseen_move = None;
+        self.lost_frames = 0;
+        self.moves_back += 1;
+        self.commanded_at_station = false;
+        self.commands += 1;
+        Some(-last)
+    }
+
     /// An exploratory move while the hand-eye rotation is not known at all: the next of
     /// ±[`ControlConfig::exploratory_move_mm`] along the robot's x, y and z axes in turn,
     /// clamped as every command; image-based (it uses no calibration).
@@ -651,6 +704,7 @@ impl MixedController {
         };
         decision.mode = Mode::Ibvs;
         decision.command_robot_mm = Some(u_robot);
+        self.unseen_move = Some(u_robot);
         self.explored += 1;
         self.commands += 1;
     }
@@ -718,6 +772,8 @@ impl MixedController {
             let sign = if self.commands.is_multiple_of(2) { 1.0 } else { -1.0 };
             u += side * (sign * self.cfg.ibvs_excitation_mm);
         }
+        // Halved after each move back in a row (the last one carried a mark out of view).
+        u *= 0.5f64.powi(self.moves_back.min(16));
         // Clamped last, in the frame the robot moves in, after every transform.
         let Some((u_rig, u_robot)) = clamp_in_robot_frame(&u, robot_from_rig, self.cfg.max_step_mm) else {
             return;
@@ -725,6 +781,7 @@ impl MixedController {
         decision.mode = if all_pbvs { Mode::Pbvs } else { Mode::Ibvs };
         decision.command_rig_mm = Some(u_rig);
         decision.command_robot_mm = Some(u_robot);
+        self.unseen_move = Some(u_robot);
         self.commands += 1;
     }
 }
@@ -732,6 +789,49 @@ impl MixedController {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_move_that_loses_the_marks_is_undone_once_and_the_next_is_halved() {
+        use crate::sim::point::Scenario;
+        let scn = Scenario::paper();
+        // No clamp in the way of comparing the two lengths.
+        let cfg = ControlConfig {
+            frames_per_step: 3,
+            max_step_mm: 1000.0,
+            ..ControlConfig::default()
+        };
+        let mut ctl = MixedController::new(
+            ControllerKind::Mixed,
+            cfg,
+            CalibrationConfig::default(),
+            Some(scn.rig_from_robot),
+            scn.image_size_px,
+        );
+        let robot = scn.start_robot_mm;
+        let seen = |ctl: &mut MixedController, frame: u64| {
+            let obs = MarkerPixels {
+                target: scn.rig.project(&scn.target_rig_mm()).expect("target in view"),
+                end_effector: scn
+                    .rig
+                    .project(&scn.rig_from_robot_point(&robot))
+                    .expect("mark in view"),
+            };
+            ctl.on_frame(frame, &obs, robot).command_robot_mm
+        };
+        assert_eq!(ctl.on_lost(), None, "nothing to undo before a command");
+        let first = (0..3).find_map(|f| seen(&mut ctl, f)).expect("a command once settled");
+        // The robot went; the marks are lost there: hold for frames_per_step − 1 frames,
+        // then move back by exactly that move, once.
+        assert_eq!((ctl.on_lost(), ctl.on_lost()), (None, None));
+        assert_eq!(ctl.on_lost(), Some(-first));
+        assert!((0..10).all(|_| ctl.on_lost().is_none()), "moved back twice");
+        // Back at the station: the next command is the same law at half the length.
+        let second = (10..13).find_map(|f| seen(&mut ctl, f)).expect("a command again");
+        assert!(
+            (second.norm() - 0.5 * first.norm()).abs() <= 0.1 * first.norm(),
+            "{second:?} after {first:?}"
+        );
+    }
 
     #[test]
     fn clamp_keeps_direction_and_bounds_length() {

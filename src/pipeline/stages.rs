@@ -312,7 +312,23 @@ impl ControlStage {
             summary: FrameSummary::skipped(pair.frame, ""),
         };
         outcome.summary = match (&detections, pair.robot_mm) {
-            (Err(reason), _) => FrameSummary::skipped(pair.frame, reason.0.clone()),
+            (Err(reason), robot) => {
+                let back = robot
+                    .filter(|r| r.iter().all(|x| x.is_finite()))
+                    .and_then(|_| self.controller.on_lost());
+                match back {
+                    // The last move carried a mark out of view: move back by it.
+                    Some(u) => {
+                        let mut s =
+                            FrameSummary::skipped(pair.frame, format!("{}; moving back by the last move", reason.0));
+                        s.mode = crate::control::Mode::Ibvs;
+                        s.command_robot_mm = Some([u.x, u.y, u.z]);
+                        outcome.decision = Some(crate::control::Decision::moving_back(u));
+                        s
+                    }
+                    None => FrameSummary::skipped(pair.frame, reason.0.clone()),
+                }
+            }
             (Ok(_), None) => FrameSummary::skipped(pair.frame, "no robot reading"),
             (Ok(det), Some(robot)) if robot.iter().all(|x| x.is_finite()) => {
                 let obs = det.pixels();
@@ -353,7 +369,7 @@ pub fn feedback_of(outcome: &FrameOutcome) -> Feedback {
         seq: outcome.seq,
         command_robot_mm: d.and_then(|d| d.command_robot_mm),
         arrived: d.is_some_and(|d| d.arrived),
-        used: d.is_some(),
+        used: outcome.summary.skipped.is_none(),
         mode: outcome.summary.mode,
         calibration_valid: outcome.calibration.as_ref().is_some_and(|c| c.is_valid()),
         skipped: outcome.summary.skipped.clone(),
