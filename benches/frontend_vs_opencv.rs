@@ -69,7 +69,7 @@ fn make_recording(dir: &Path, frames: usize, jpeg: Option<u8>, truth_out: Option
     let mut r = common::renderer(&scn, config);
     std::fs::create_dir_all(dir)?;
     let mut meta = RecordingMeta::new(640, 480);
-    meta.rig_from_robot = scn.rig_from_robot;
+    meta.rig_from_robot = scn.stated_rig_from_robot;
     let mut w = DirectoryWriter::create(dir, &meta)?;
     let ext = encoding.extension();
     let mut truth = Vec::new();

@@ -355,7 +355,7 @@ pub struct Decision {
 ///     ControllerKind::Mixed,
 ///     ControlConfig::default(),
 ///     CalibrationConfig::default(),
-///     scn.rig_from_robot,
+///     scn.stated_rig_from_robot,
 ///     scn.image_size_px,
 /// );
 /// let robot_mm = scn.start_robot_mm;
@@ -396,15 +396,16 @@ pub struct MixedController {
 }
 
 impl MixedController {
-    /// A controller of `kind` for a rig whose hand-eye rotation is `rig_from_robot` and
-    /// whose images are `image_size_px` = (width, height).
+    /// A controller of `kind` for a rig whose stated hand-eye rotation is `rig_from_robot`
+    /// (`None`: unknown) and whose images are `image_size_px` = (width, height).
     pub fn new(
         kind: ControllerKind,
         cfg: ControlConfig,
         calibration: CalibrationConfig,
-        rig_from_robot: Matrix3<f64>,
+        rig_from_robot: Option<Matrix3<f64>>,
         image_size_px: (u32, u32),
     ) -> Self {
+        let rig_from_robot = rig_from_robot.unwrap_or_else(Matrix3::identity);
         let nominal_distortion = LensDistortion::nominal(
             &calibration.distortion,
             image_size_px,
@@ -752,7 +753,7 @@ mod tests {
             let r = nalgebra::Rotation3::from_axis_angle(&axis, rng.range(-3.2, 3.2)).into_inner()
                 + Matrix3::from_fn(|_, _| rng.range(-4e-4, 4e-4));
             let meta = crate::recording::RecordingMeta {
-                rig_from_robot: r,
+                rig_from_robot: Some(r),
                 ..crate::recording::RecordingMeta::new(640, 480)
             };
             if meta.validate(std::path::Path::new("r")).is_ok() {
@@ -813,7 +814,7 @@ mod tests {
                 rig_from_robot,
                 ..Scenario::paper()
             };
-            let mut ctl = MixedController::new(kind, cfg, CalibrationConfig::default(), rig_from_robot, (640, 480));
+            let mut ctl = MixedController::new(kind, cfg, CalibrationConfig::default(), Some(rig_from_robot), (640, 480));
             let mut robot = scn.start_robot_mm;
             let consistent = rng.chance(0.7);
             for frame in 0..120u64 {

@@ -10,7 +10,7 @@ use stereoservo::live::messages::{self, RobotMsgType};
 use stereoservo::live::source::EndReason;
 use stereoservo::live::{LiveError, LiveKeys, LiveRunOptions, PlantOptions, ZenohOptions, run_live, run_plant};
 use stereoservo::logging::{McapLogOptions, RrdOptions};
-use stereoservo::recording::RecordingOptions;
+use stereoservo::recording::{RecordingOptions, StatedRigFromRobot};
 use stereoservo::sim::accepted_scenario_names;
 use stereoservo::sim::closed_loop::RenderScenario;
 
@@ -92,9 +92,10 @@ pub(crate) struct RunArgs {
     zenoh: ZenohArgs,
     #[command(flatten)]
     topics: TopicArgs,
-    /// Hand-eye rotation v_rig = R · v_robot, nine numbers row-major [default: identity].
+    /// Hand-eye rotation v_rig = R · v_robot, nine numbers row-major, or "unknown" (found
+    /// from the robot's motion) [default: identity].
     #[arg(long, value_parser = crate::process_args::parse_rotation, allow_hyphen_values = true)]
-    rig_from_robot: Option<[f64; 9]>,
+    rig_from_robot: Option<StatedRigFromRobot>,
     /// Colour of the target P [default: yellow].
     #[arg(long)]
     target_colour: Option<String>,
@@ -227,9 +228,7 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         .vision
         .for_marker_colours(&target, &ee)
         .map_err(|e| usage(anyhow::anyhow!("marker colours: {e}")))?;
-    let rig_from_robot = recording
-        .rig_from_robot_matrix()
-        .unwrap_or_else(nalgebra::Matrix3::identity);
+    let rig_from_robot = recording.rig_from_robot_or(Some(nalgebra::Matrix3::identity()));
     let mut live = config.live.clone();
     live.lost_after_s = args.lost_after.unwrap_or(live.lost_after_s);
     live.watchdog_ms = args.watchdog_ms.unwrap_or(live.watchdog_ms);

@@ -421,7 +421,7 @@ fn simulate_rendered(
     let name = record.map_or_else(|| format!("simulate {scenario} seed {}", run.seed), recording_name_of);
     let rrd = RrdOptions::named(name, stages.control.nominal);
     let mcap = McapLogOptions {
-        rig_from_robot: scn.scene.rig_from_robot,
+        rig_from_robot: scn.scene.stated_rig_from_robot,
         ..McapLogOptions::for_recording(None, Some([t.x, t.y, t.z]))
     };
     let sinks = log_sinks(&logs, &run.config.vision, mcap, rrd)?;

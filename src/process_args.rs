@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use stereoservo::recording::RecordingOptions;
+use stereoservo::recording::{RecordingOptions, StatedRigFromRobot};
 
 /// `process`'s arguments.
 #[derive(clap::Args)]
@@ -54,10 +54,10 @@ pub(crate) struct BagArgs {
     /// Child frame of the robot pose on /tf (e.g. tool0).
     #[arg(long, requires = "tf_parent")]
     pub(crate) tf_child: Option<String>,
-    /// Hand-eye rotation v_rig = R · v_robot, nine numbers row-major: r11,r12,...,r33
-    /// [default: identity].
+    /// Hand-eye rotation v_rig = R · v_robot, nine numbers row-major: r11,r12,...,r33, or
+    /// "unknown" (found from the robot's motion) [default: identity].
     #[arg(long, value_parser = parse_rotation, allow_hyphen_values = true)]
-    pub(crate) rig_from_robot: Option<[f64; 9]>,
+    pub(crate) rig_from_robot: Option<StatedRigFromRobot>,
     /// Colour of the target P [default: yellow].
     #[arg(long)]
     pub(crate) target_colour: Option<String>,
@@ -82,14 +82,7 @@ impl BagArgs {
     }
 }
 
-/// Nine finite numbers separated by commas.
-pub(crate) fn parse_rotation(text: &str) -> Result<[f64; 9], String> {
-    let values: Vec<f64> = text
-        .split(',')
-        .map(|s| s.trim().parse::<f64>().ok().filter(|v| v.is_finite()))
-        .collect::<Option<_>>()
-        .ok_or_else(|| format!("{text:?}: expected nine finite numbers separated by commas"))?;
-    values
-        .try_into()
-        .map_err(|v: Vec<f64>| format!("{text:?}: {} numbers, expected nine (r11,r12,...,r33)", v.len()))
+/// `unknown`, or nine finite numbers separated by commas that make a rotation (to 1e-3).
+pub(crate) fn parse_rotation(text: &str) -> Result<StatedRigFromRobot, String> {
+    StatedRigFromRobot::parse(text)
 }

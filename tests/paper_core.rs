@@ -117,7 +117,7 @@ fn pure_lateral_motion_never_calibrates_and_never_moves_by_pbvs() {
         ControllerKind::Mixed,
         ControlConfig::default(),
         CalibrationConfig::default(),
-        Matrix3::identity(),
+        Some(Matrix3::identity()),
         (640, 480),
     );
     let target = Vector3::new(40.0, 30.0, 1500.0);

@@ -41,8 +41,8 @@ pub struct LiveRunOptions {
     pub keys: LiveKeys,
     /// Frame rate, Hz: pairing and reading freshness within half a frame.
     pub fps: f64,
-    /// Hand-eye rotation.
-    pub rig_from_robot: Matrix3<f64>,
+    /// The stated hand-eye rotation; `None` when it is unknown.
+    pub rig_from_robot: Option<Matrix3<f64>>,
     /// The stages (vision already set for the marker colours).
     pub stages: StageConfigs,
     /// Safety limits and times (`--watchdog-ms`, `--lost-after` already applied).

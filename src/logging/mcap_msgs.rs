@@ -37,8 +37,9 @@ pub struct McapLogOptions {
     /// Stamp of `t_s = 0`, ns since the Unix epoch ([`RecordingMeta::t0_ns`]): frame i
     /// is stamped `t0 + round(t_s·1e9)`.
     pub t0_unix_ns: i64,
-    /// Hand-eye rotation, v_rig = R · v_robot: the rotation of `robot_base → stereo_rig`.
-    pub rig_from_robot: Matrix3<f64>,
+    /// The stated hand-eye rotation, v_rig = R · v_robot: the rotation of `robot_base →
+    /// stereo_rig`; `None` when it is unknown (no such transform is written).
+    pub rig_from_robot: Option<Matrix3<f64>>,
 }
 
 impl Default for McapLogOptions {
@@ -47,7 +48,7 @@ impl Default for McapLogOptions {
         McapLogOptions {
             target_truth: None,
             t0_unix_ns: crate::recording::DEFAULT_T0_UNIX_NS,
-            rig_from_robot: Matrix3::identity(),
+            rig_from_robot: Some(Matrix3::identity()),
         }
     }
 }

@@ -166,8 +166,10 @@ impl McapLogSink {
         let baseline = self.latest_valid.map(|(p, _)| mcap_msgs::baseline_m(&p));
         let first = *self.first_stamp.get_or_insert(stamp.time);
         let mut transforms = Vec::new();
-        if self.tf_baseline_m.is_none() {
-            transforms.push(mcap_msgs::tf_rig(first, &self.options.rig_from_robot));
+        if self.tf_baseline_m.is_none()
+            && let Some(r) = &self.options.rig_from_robot
+        {
+            transforms.push(mcap_msgs::tf_rig(first, r));
         }
         let moved = match (self.tf_baseline_m, baseline) {
             (None, _) => true,

@@ -125,8 +125,8 @@ pub struct RunOptions {
     pub stages: StageConfigs,
     /// Which controller.
     pub controller: ControllerKind,
-    /// Hand-eye rotation of the recording.
-    pub rig_from_robot: Matrix3<f64>,
+    /// The stated hand-eye rotation of the recording; `None` when it is unknown.
+    pub rig_from_robot: Option<Matrix3<f64>>,
     /// Image size (width, height).
     pub image_size_px: (u32, u32),
     /// Decode limits (size checks before decoding).

@@ -152,8 +152,8 @@ pub struct ControlStageConfig {
     pub control: ControlConfig,
     /// Self-calibration.
     pub calibration: CalibrationConfig,
-    /// Hand-eye rotation of the recording.
-    pub rig_from_robot: Matrix3<f64>,
+    /// The stated hand-eye rotation of the recording; `None` when it is unknown.
+    pub rig_from_robot: Option<Matrix3<f64>>,
     /// Image size (width, height), px.
     pub image_size_px: (u32, u32),
     /// Whether `image_size_px` is provisional: the stage is rebuilt for the first
@@ -187,6 +187,9 @@ pub struct ControlStage {
     keep_images: bool,
     tracker: MarkerTracker,
     vision: VisionConfig,
+    /// The rotation the tracker predicts Q's image motion with: the stated one, the
+    /// identity when it is unknown (a wrong prediction only costs the region of interest:
+    /// the whole-image rules decide then).
     rig_from_robot: Matrix3<f64>,
     nominal: MotionModel,
     /// The configuration to rebuild from at the first decoded pair, when the size given
@@ -218,7 +221,7 @@ impl ControlStage {
             keep_images: cfg.keep_images,
             tracker: MarkerTracker::new(),
             vision: cfg.vision,
-            rig_from_robot: cfg.rig_from_robot,
+            rig_from_robot: cfg.rig_from_robot.unwrap_or_else(Matrix3::identity),
             nominal,
             provisional,
             recycle: None,
@@ -461,7 +464,7 @@ mod tests {
             controller: ControllerKind::Mixed,
             control: ControlConfig::default(),
             calibration: CalibrationConfig::default(),
-            rig_from_robot: Matrix3::identity(),
+            rig_from_robot: Some(Matrix3::identity()),
             image_size_px,
             size_from_first_images,
             keep_images,

@@ -54,8 +54,9 @@ pub struct RecordingMeta {
     pub image_width: u32,
     /// Image height, pixels; every frame must have it.
     pub image_height: u32,
-    /// Hand-eye rotation: v_rig = R · v_robot (identity when absent).
-    pub rig_from_robot: Matrix3<f64>,
+    /// The stated hand-eye rotation: v_rig = R · v_robot (identity when `recording.json`
+    /// has none); `None` when the recording says `"unknown"`: no rotation is known.
+    pub rig_from_robot: Option<Matrix3<f64>>,
     /// Marker colours.
     pub markers: Markers,
     /// Wall-clock time of `t_s = 0`, ns since the Unix epoch (`t0_unix_ns`, optional):
@@ -70,7 +71,7 @@ impl RecordingMeta {
             fps: FRAME_RATE_HZ,
             image_width,
             image_height,
-            rig_from_robot: Matrix3::identity(),
+            rig_from_robot: Some(Matrix3::identity()),
             markers: Markers::default(),
             t0_unix_ns: None,
         }
@@ -88,7 +89,7 @@ impl RecordingMeta {
     }
 
     /// Checks the values: fps in [0.1, 1000] (the timing arithmetic of pairing and real-time
-    /// replay stays in range), non-zero size, `rig_from_robot` a
+    /// replay stays in range), non-zero size, `rig_from_robot` (when stated) a
     /// rotation (orthonormal with determinant +1, to 1e-3). `path` names the source.
     pub fn validate(&self, path: &Path) -> Result<(), RecordingError> {
         if !(MIN_FPS..=MAX_FPS).contains(&self.fps) {
@@ -103,7 +104,7 @@ impl RecordingMeta {
                 "image_width and image_height must be positive",
             ));
         }
-        if !is_rotation(&self.rig_from_robot) {
+        if self.rig_from_robot.is_some_and(|r| !is_rotation(&r)) {
             return Err(RecordingError::invalid(
                 path,
                 "rig_from_robot is not a rotation matrix (orthonormal, determinant +1)",
@@ -114,9 +115,12 @@ impl RecordingMeta {
 
     /// Replaces `rig_from_robot` by the nearest rotation (the orthonormal polar factor, U Vᵀ
     /// of its SVD) when it is orthonormal only to the load tolerance, not to rounding.
-    /// Returns the largest change of an element (0 when it was left as it is).
+    /// Returns the largest change of an element (0 when it was left as it is, or when no
+    /// rotation is stated).
     pub fn orthonormalise(&mut self) -> f64 {
-        let r = self.rig_from_robot;
+        let Some(r) = self.rig_from_robot else {
+            return 0.0;
+        };
         if (r.transpose() * r - Matrix3::identity()).abs().max() <= 1e-12 {
             return 0.0;
         }
@@ -128,7 +132,7 @@ impl RecordingMeta {
         if !nearest.iter().all(|x| x.is_finite()) || nearest.determinant() <= 0.0 {
             return 0.0;
         }
-        self.rig_from_robot = nearest;
+        self.rig_from_robot = Some(nearest);
         (nearest - r).abs().max()
     }
 
@@ -145,10 +149,11 @@ impl RecordingMeta {
             fps: raw.fps.unwrap_or(FRAME_RATE_HZ),
             image_width: raw.image_width,
             image_height: raw.image_height,
-            rig_from_robot: raw
-                .rig_from_robot
-                .map(|m| Matrix3::from_fn(|i, j| m[i][j]))
-                .unwrap_or_else(Matrix3::identity),
+            rig_from_robot: match raw.rig_from_robot {
+                None => Some(Matrix3::identity()),
+                Some(RawRigFromRobot::Rotation(m)) => Some(Matrix3::from_fn(|i, j| m[i][j])),
+                Some(RawRigFromRobot::Unknown) => None,
+            },
             markers: raw.markers.unwrap_or_default(),
             t0_unix_ns: raw.t0_unix_ns,
         };
@@ -158,13 +163,15 @@ impl RecordingMeta {
 
     /// The `recording.json` text.
     pub fn to_json(&self) -> String {
-        let r = &self.rig_from_robot;
         let raw = RawMetaJson {
             format: FORMAT_V1.into(),
             fps: Some(self.fps),
             image_width: self.image_width,
             image_height: self.image_height,
-            rig_from_robot: Some(std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)]))),
+            rig_from_robot: Some(match &self.rig_from_robot {
+                Some(r) => RawRigFromRobot::Rotation(std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)]))),
+                None => RawRigFromRobot::Unknown,
+            }),
             markers: Some(self.markers.clone()),
             t0_unix_ns: self.t0_unix_ns,
         };
@@ -181,11 +188,53 @@ struct RawMetaJson {
     image_width: u32,
     image_height: u32,
     #[serde(default)]
-    rig_from_robot: Option<[[f64; 3]; 3]>,
+    rig_from_robot: Option<RawRigFromRobot>,
     #[serde(default)]
     markers: Option<Markers>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     t0_unix_ns: Option<i64>,
+}
+
+/// The word of `recording.json` (and of `--rig-from-robot`, `[recording] rig_from_robot`
+/// and the MCAP metadata) that says no hand-eye rotation is known.
+pub const UNKNOWN_ROTATION: &str = "unknown";
+
+/// `rig_from_robot` of `recording.json`: a row-major 3×3 array, or `"unknown"`.
+enum RawRigFromRobot {
+    Rotation([[f64; 3]; 3]),
+    Unknown,
+}
+
+impl Serialize for RawRigFromRobot {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            RawRigFromRobot::Rotation(m) => m.serialize(s),
+            RawRigFromRobot::Unknown => s.serialize_str(UNKNOWN_ROTATION),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for RawRigFromRobot {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Either {
+            Rotation([[f64; 3]; 3]),
+            Word(String),
+        }
+        let bad = || {
+            serde::de::Error::custom(format!(
+                "rig_from_robot: expected a 3x3 array of numbers (row-major) or \"{UNKNOWN_ROTATION}\""
+            ))
+        };
+        match Either::deserialize(d).map_err(|_| bad())? {
+            Either::Rotation(m) => Ok(RawRigFromRobot::Rotation(m)),
+            Either::Word(w) if w == UNKNOWN_ROTATION => Ok(RawRigFromRobot::Unknown),
+            Either::Word(w) => Err(serde::de::Error::custom(format!(
+                "rig_from_robot: {w:?} is neither a 3x3 array of numbers (row-major) nor \"{UNKNOWN_ROTATION}\""
+            ))),
+        }
+    }
 }
 
 /// Whether `r` is a rotation to the load tolerance: finite, orthonormal and of

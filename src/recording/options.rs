@@ -12,6 +12,117 @@
 use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
 
+use super::meta::{UNKNOWN_ROTATION, is_rotation};
+
+/// The hand-eye rotation as `--rig-from-robot` and `[recording] rig_from_robot` state it:
+/// nine numbers, row-major, or `"unknown"` (no rotation is known: it is found from the
+/// robot's motion).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StatedRigFromRobot {
+    /// v_rig = R · v_robot, row-major (r11, r12, …, r33).
+    Rotation([f64; 9]),
+    /// `"unknown"`.
+    Unknown,
+}
+
+impl StatedRigFromRobot {
+    /// The matrix, `None` when unknown.
+    pub fn matrix(&self) -> Option<Matrix3<f64>> {
+        match self {
+            StatedRigFromRobot::Rotation(v) => Some(Matrix3::from_row_slice(v)),
+            StatedRigFromRobot::Unknown => None,
+        }
+    }
+
+    /// `--rig-from-robot`'s value: `unknown`, or nine finite numbers separated by commas
+    /// that make a rotation (orthonormal, determinant +1, to 1e-3).
+    pub fn parse(text: &str) -> Result<Self, String> {
+        if text.trim() == UNKNOWN_ROTATION {
+            return Ok(StatedRigFromRobot::Unknown);
+        }
+        let values: Vec<f64> = text
+            .split(',')
+            .map(|s| s.trim().parse::<f64>().ok().filter(|v| v.is_finite()))
+            .collect::<Option<_>>()
+            .ok_or_else(|| {
+                format!("{text:?}: expected nine finite numbers separated by commas (r11,r12,...,r33) or {UNKNOWN_ROTATION}")
+            })?;
+        let v: [f64; 9] = values
+            .try_into()
+            .map_err(|v: Vec<f64>| format!("{text:?}: {} numbers, expected nine (r11,r12,...,r33)", v.len()))?;
+        let stated = StatedRigFromRobot::Rotation(v);
+        match stated.is_rotation() {
+            true => Ok(stated),
+            false => Err(format!(
+                "{text:?}: not a rotation matrix, row-major (orthonormal, determinant +1, to 1e-3)"
+            )),
+        }
+    }
+
+    /// Whether it is unknown or a rotation to the load tolerance (orthonormal, determinant
+    /// +1, to 1e-3).
+    pub fn is_rotation(&self) -> bool {
+        self.matrix().is_none_or(|r| is_rotation(&r))
+    }
+}
+
+impl std::fmt::Display for StatedRigFromRobot {
+    /// As the command line takes it: nine numbers separated by commas, or `unknown`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StatedRigFromRobot::Rotation(v) => {
+                let s: Vec<String> = v.iter().map(|x| x.to_string()).collect();
+                f.write_str(&s.join(","))
+            }
+            StatedRigFromRobot::Unknown => f.write_str(UNKNOWN_ROTATION),
+        }
+    }
+}
+
+impl Serialize for StatedRigFromRobot {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            StatedRigFromRobot::Rotation(v) => v.serialize(s),
+            StatedRigFromRobot::Unknown => s.serialize_str(UNKNOWN_ROTATION),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for StatedRigFromRobot {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl<'de> serde::de::Visitor<'de> for Visitor {
+            type Value = StatedRigFromRobot;
+
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                write!(f, "nine numbers, row-major, or \"{UNKNOWN_ROTATION}\"")
+            }
+
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Self::Value, E> {
+                match v == UNKNOWN_ROTATION {
+                    true => Ok(StatedRigFromRobot::Unknown),
+                    false => Err(E::invalid_value(serde::de::Unexpected::Str(v), &self)),
+                }
+            }
+
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
+                let mut v = Vec::with_capacity(9);
+                while let Some(x) = seq.next_element::<f64>()? {
+                    if v.len() == 9 {
+                        return Err(serde::de::Error::invalid_length(10, &self));
+                    }
+                    v.push(x);
+                }
+                let n = v.len();
+                v.try_into()
+                    .map(StatedRigFromRobot::Rotation)
+                    .map_err(|_| serde::de::Error::invalid_length(n, &self))
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
+}
+
 /// The `[recording]` table: topics, hand-eye rotation and marker colours of a bag without
 /// the project's metadata. Every field is optional.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -36,10 +147,10 @@ pub struct RecordingOptions {
     /// The child frame of the robot pose on a `/tf` topic (e.g. `tool0`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub tf_child: Option<String>,
-    /// Hand-eye rotation v_rig = R · v_robot, row-major (r11, r12, …, r33); default
-    /// identity. Must be a rotation to 1e-3.
+    /// Hand-eye rotation v_rig = R · v_robot, row-major (r11, r12, …, r33), or
+    /// `"unknown"`; default identity. Must be a rotation to 1e-3.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub rig_from_robot: Option<[f64; 9]>,
+    pub rig_from_robot: Option<StatedRigFromRobot>,
     /// Colour of the target P (default yellow).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub target_colour: Option<String>,
@@ -70,9 +181,19 @@ impl RecordingOptions {
         }
     }
 
-    /// The hand-eye rotation, when given.
+    /// The hand-eye rotation, when a matrix is given (not when none is, nor when it is
+    /// `"unknown"`).
     pub fn rig_from_robot_matrix(&self) -> Option<Matrix3<f64>> {
-        self.rig_from_robot.map(|v| Matrix3::from_row_slice(&v))
+        self.rig_from_robot.and_then(|r| r.matrix())
+    }
+
+    /// The stated rotation as the pipeline takes it, `default` when none is given:
+    /// `Some(R)` for a matrix, `None` for `"unknown"`.
+    pub fn rig_from_robot_or(&self, default: Option<Matrix3<f64>>) -> Option<Matrix3<f64>> {
+        match self.rig_from_robot {
+            Some(r) => r.matrix(),
+            None => default,
+        }
     }
 
     /// The names of the options set, as the command line spells them (for the note that a
@@ -99,12 +220,11 @@ impl RecordingOptions {
     /// (orthonormal, determinant +1, to 1e-3); `tf_parent` and `tf_child` given together;
     /// no empty topic or frame name. The message names the key.
     pub fn validate(&self) -> Result<(), String> {
-        if let Some(r) = self.rig_from_robot_matrix()
-            && !super::meta::is_rotation(&r)
+        if let Some(r) = self.rig_from_robot
+            && !r.is_rotation()
         {
             return Err(format!(
-                "[recording] rig_from_robot (--rig-from-robot) = {:?}: must be a rotation matrix, row-major (orthonormal, determinant +1, to 1e-3)",
-                self.rig_from_robot.unwrap_or_default()
+                "[recording] rig_from_robot = [{r}]: must be a rotation matrix, row-major (orthonormal, determinant +1, to 1e-3), or \"{UNKNOWN_ROTATION}\""
             ));
         }
         if self.tf_parent.is_some() != self.tf_child.is_some() {
@@ -140,7 +260,7 @@ mod tests {
         let table = RecordingOptions {
             left_topic: Some("/a/left".into()),
             right_topic: Some("/a/right".into()),
-            rig_from_robot: Some([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]),
+            rig_from_robot: Some(StatedRigFromRobot::Rotation([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])),
             ..Default::default()
         };
         let cli = RecordingOptions {
@@ -162,7 +282,7 @@ mod tests {
     #[test]
     fn a_matrix_that_is_not_a_rotation_and_half_a_tf_pair_are_refused() {
         let bad = RecordingOptions {
-            rig_from_robot: Some([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0]),
+            rig_from_robot: Some(StatedRigFromRobot::Rotation([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0])),
             ..Default::default()
         };
         assert!(bad.validate().unwrap_err().contains("rig_from_robot"));
@@ -172,7 +292,7 @@ mod tests {
         };
         assert!(half.validate().unwrap_err().contains("tf_child"));
         let rot = RecordingOptions {
-            rig_from_robot: Some([0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0]),
+            rig_from_robot: Some(StatedRigFromRobot::Rotation([0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0])),
             ..Default::default()
         };
         assert_eq!(rot.validate(), Ok(()));

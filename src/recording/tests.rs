@@ -25,7 +25,7 @@ pub(super) fn robot(i: u64) -> Option<Vector3<f64>> {
 
 pub(super) fn meta() -> RecordingMeta {
     let mut m = RecordingMeta::new(W, H);
-    m.rig_from_robot = Matrix3::new(0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0);
+    m.rig_from_robot = Some(Matrix3::new(0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0));
     m
 }
 
@@ -1101,12 +1101,14 @@ fn a_rotation_orthonormal_only_to_the_tolerance_is_orthonormalised_at_load_and_s
     make_dir(tmp.path(), 3);
     let json = tmp.path().join("recording.json");
     let mut m = RecordingMeta::from_json(&fs::read_to_string(&json).unwrap(), &json).unwrap();
-    let exact = m.rig_from_robot;
-    m.rig_from_robot[(0, 1)] += -3e-4;
-    m.rig_from_robot[(2, 2)] += 2e-4;
+    let exact = m.rig_from_robot.unwrap();
+    let mut off = exact;
+    off[(0, 1)] += -3e-4;
+    off[(2, 2)] += 2e-4;
+    m.rig_from_robot = Some(off);
     fs::write(&json, m.to_json()).unwrap();
     let rec = open_recording(tmp.path()).unwrap();
-    let r = rec.meta().rig_from_robot;
+    let r = rec.meta().rig_from_robot.unwrap();
     assert!((r.transpose() * r - Matrix3::identity()).abs().max() < 1e-12);
     assert!((r - exact).abs().max() < 5e-4, "the nearest rotation: {r}");
     let first = rec.into_iter().next();
@@ -1117,7 +1119,7 @@ fn a_rotation_orthonormal_only_to_the_tolerance_is_orthonormalised_at_load_and_s
     // An exact rotation is left bit for bit as it is, with nothing said.
     make_dir(&tmp.path().join("exact"), 3);
     let rec = open_recording(&tmp.path().join("exact")).unwrap();
-    assert_eq!(rec.meta().rig_from_robot, exact);
+    assert_eq!(rec.meta().rig_from_robot, Some(exact));
     assert!(matches!(rec.into_iter().next(), Some(RecordingEvent::Frame(_))));
 }
 
@@ -1157,4 +1159,65 @@ fn a_bag_over_two_files_holds_no_image_ahead_and_keeps_few_cursors() {
         }
     }
     assert_eq!(n, 6);
+}
+
+/// `"rig_from_robot": "unknown"` (the spec's word for no known rotation): before, a
+/// string there made recording.json unreadable. Both forms now read it as no rotation
+/// and write it back as the word; any other word is refused naming the field.
+#[test]
+fn an_unknown_rotation_reads_and_writes_in_both_forms() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut m = meta();
+    m.rig_from_robot = None;
+    let text = m.to_json();
+    assert!(text.contains("\"rig_from_robot\": \"unknown\""), "{text}");
+    let back = RecordingMeta::from_json(&text, Path::new("recording.json")).unwrap();
+    assert_eq!(back, m);
+    assert_eq!(back.clone().orthonormalise(), 0.0);
+    let bad = RecordingMeta::from_json(&text.replace("\"unknown\"", "\"unkown\""), Path::new("recording.json"));
+    let e = bad.unwrap_err().to_string();
+    assert!(e.contains("recording.json") && e.contains("rig_from_robot") && e.contains("\"unkown\""), "{e}");
+    assert_eq!(e.lines().count(), 1, "{e}");
+    // Absent is still the identity.
+    let absent = RecordingMeta::from_json(
+        r#"{"format":"stereo-recording/1","image_width":8,"image_height":6}"#,
+        Path::new("recording.json"),
+    )
+    .unwrap();
+    assert_eq!(absent.rig_from_robot, Some(Matrix3::identity()));
+    // The directory form, then the MCAP form.
+    let dir = tmp.path().join("dir");
+    let mut w = DirectoryWriter::create(&dir, &m).unwrap();
+    for i in 0..2u64 {
+        w.write_frame(&EncodedFrame {
+            frame: i,
+            t_s: i as f64 * 0.04,
+            robot_mm: robot(i),
+            left: &tiny_png(1),
+            left_ext: "png",
+            right: &tiny_png(2),
+            right_ext: "png",
+        })
+        .unwrap();
+    }
+    w.finish(None).unwrap();
+    assert_eq!(open_recording(&dir).unwrap().meta().rig_from_robot, None);
+    let mcap = tmp.path().join("unknown.mcap");
+    let mut w = McapWriter::create(&mcap, &m).unwrap();
+    for i in 0..2u64 {
+        write_tiny_frame(&mut w, i);
+    }
+    w.finish(None).unwrap();
+    let rec = open_recording(&mcap).unwrap();
+    assert_eq!(rec.meta().rig_from_robot, None);
+    assert_eq!(frames(rec).len(), 2);
+}
+
+/// A stated matrix must still be a rotation (to 1e-3) where "unknown" is allowed too:
+/// recording.json and the MCAP record refuse a reflection, naming the file.
+#[test]
+fn a_stated_matrix_that_is_not_a_rotation_is_refused_beside_unknown() {
+    let reflection = r#"{"format":"stereo-recording/1","image_width":8,"image_height":6,"rig_from_robot":[[1,0,0],[0,1,0],[0,0,-1]]}"#;
+    let e = RecordingMeta::from_json(reflection, Path::new("x/recording.json")).unwrap_err().to_string();
+    assert!(e.contains("x/recording.json") && e.contains("not a rotation"), "{e}");
 }

@@ -345,7 +345,8 @@ fn parse_options(text: &str) -> Result<RecordingOptions, String> {
                     .split(',')
                     .map(|x| x.trim().parse::<f64>().map_err(|e| e.to_string()))
                     .collect::<Result<_, _>>()?;
-                o.rig_from_robot = Some(n.try_into().map_err(|_| "nine numbers")?);
+                let n: [f64; 9] = n.try_into().map_err(|_| "nine numbers")?;
+                o.rig_from_robot = Some(stereoservo::recording::StatedRigFromRobot::Rotation(n));
             }
             other => return Err(format!("unknown option {other}")),
         }
@@ -437,10 +438,7 @@ fn flags(o: &RecordingOptions) -> Vec<String> {
     add("tf-child", &o.tf_child);
     add("target-colour", &o.target_colour);
     if let Some(m) = o.rig_from_robot {
-        v.push(format!(
-            "--rig-from-robot={}",
-            m.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",")
-        ));
+        v.push(format!("--rig-from-robot={m}"));
     }
     v
 }

@@ -99,7 +99,7 @@ fn write_base(path: &Path, variant: usize) -> Vec<u8> {
 /// `write_base`): its bytes.
 pub fn write_frames(path: &Path, variant: usize, frames: std::ops::Range<u64>) -> Vec<u8> {
     let mut meta = RecordingMeta::new(64, 48);
-    meta.rig_from_robot = paper_rig_from_robot();
+    meta.rig_from_robot = Some(paper_rig_from_robot());
     let opts = match variant {
         0 => McapWriteOptions {
             chunk_size: Some(4096),

@@ -7,7 +7,7 @@ use std::path::Path;
 use nalgebra::Matrix3;
 
 use super::METADATA_NAME;
-use crate::recording::{FORMAT_V1, FRAME_RATE_HZ, Markers, RecordingError, RecordingMeta};
+use crate::recording::{FORMAT_V1, FRAME_RATE_HZ, Markers, RecordingError, RecordingMeta, UNKNOWN_ROTATION};
 
 /// The metadata of a recording from its metadata record; `path` names the file.
 pub(super) fn meta_from_map(map: &BTreeMap<String, String>, path: &Path) -> Result<RecordingMeta, RecordingError> {
@@ -26,10 +26,11 @@ pub(super) fn meta_from_map(map: &BTreeMap<String, String>, path: &Path) -> Resu
         s.parse().map_err(|_| bad(format!("{k} {s:?} is not a whole number")))
     };
     let rig_from_robot = match get("rig_from_robot") {
-        None | Some("") => Matrix3::identity(),
+        None | Some("") => Some(Matrix3::identity()),
+        Some(UNKNOWN_ROTATION) => None,
         Some(s) if s.starts_with('[') => {
             let m: [[f64; 3]; 3] = serde_json::from_str(s).map_err(|e| bad(format!("rig_from_robot: {e}")))?;
-            Matrix3::from_fn(|i, j| m[i][j])
+            Some(Matrix3::from_fn(|i, j| m[i][j]))
         }
         Some(s) => {
             let v: Vec<f64> = s
@@ -40,7 +41,7 @@ pub(super) fn meta_from_map(map: &BTreeMap<String, String>, path: &Path) -> Resu
             if v.len() != 9 {
                 return Err(bad(format!("rig_from_robot has {} numbers, not nine", v.len())));
             }
-            Matrix3::from_row_slice(&v)
+            Some(Matrix3::from_row_slice(&v))
         }
     };
     let mut markers = match get("markers") {
@@ -68,14 +69,16 @@ pub(super) fn meta_from_map(map: &BTreeMap<String, String>, path: &Path) -> Resu
 
 /// The metadata record of a recording.
 pub(super) fn meta_to_map(meta: &RecordingMeta) -> BTreeMap<String, String> {
-    let r = &meta.rig_from_robot;
-    let rig: Vec<String> = (0..9).map(|k| r[(k / 3, k % 3)].to_string()).collect();
+    let rig = match &meta.rig_from_robot {
+        Some(r) => (0..9).map(|k| r[(k / 3, k % 3)].to_string()).collect::<Vec<_>>().join(","),
+        None => UNKNOWN_ROTATION.to_string(),
+    };
     BTreeMap::from([
         ("format".to_string(), FORMAT_V1.to_string()),
         ("fps".to_string(), meta.fps.to_string()),
         ("image_width".to_string(), meta.image_width.to_string()),
         ("image_height".to_string(), meta.image_height.to_string()),
-        ("rig_from_robot".to_string(), rig.join(",")),
+        ("rig_from_robot".to_string(), rig),
         ("markers.end_effector".to_string(), meta.markers.end_effector.clone()),
         ("markers.target".to_string(), meta.markers.target.clone()),
     ])

@@ -311,9 +311,8 @@ pub(super) fn bag_meta(
 ) -> RecordingMeta {
     let mut meta = RecordingMeta::new(size.0, size.1);
     meta.fps = fps;
-    if let Some(r) = opts.rig_from_robot_matrix().or(log_rotation) {
-        meta.rig_from_robot = r;
-    }
+    // Given (a matrix or "unknown"), else the log's own, else the identity.
+    meta.rig_from_robot = opts.rig_from_robot_or(log_rotation.or(meta.rig_from_robot));
     let defaults = Markers::default();
     meta.markers = Markers {
         end_effector: opts.end_effector_colour.clone().unwrap_or(defaults.end_effector),
@@ -352,13 +351,9 @@ pub(super) fn describe(
         None => format!("{} Hz (the default: fewer than two left stamps)", meta.fps),
     };
     let form = if chosen.project_log {
-        let rotation = if log_rotation {
-            format!(
-                "; rig_from_robot {} from its /tf_static",
-                row_major(&meta.rig_from_robot)
-            )
-        } else {
-            String::new()
+        let rotation = match (log_rotation, &meta.rig_from_robot) {
+            (true, Some(r)) => format!("; rig_from_robot {} from its /tf_static", row_major(r)),
+            _ => String::new(),
         };
         format!(
             "read as a stereoservo MCAP log (it has {LOG_STATE_TOPIC}; no \"{}\" metadata; unless named, its raw images and its robot readings are taken, not the annotated images, the estimate or the truth{rotation})",
