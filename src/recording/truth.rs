@@ -166,6 +166,11 @@ pub struct Truth {
     pub target_rig_mm: [f64; 3],
     /// The true parameter vector p.
     pub p: [f64; 7],
+    /// The true hand-eye rotation (row-major 3x3, v_rig = R · v_robot), when known: an
+    /// optional field beside the spec's, written by the simulators (the stated
+    /// `rig_from_robot` of recording.json may be off it, or "unknown").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rig_from_robot: Option<[[f64; 3]; 3]>,
     /// Per-frame truth.
     #[serde(default)]
     pub frames: Vec<TruthFrame>,
@@ -188,6 +193,7 @@ impl Truth {
             rig: TruthRig::from_stereo_rig(rig),
             target_rig_mm,
             p: rig.p_vector(target_rig_mm[2]).0,
+            rig_from_robot: None,
             frames: Vec::new(),
         }
     }
@@ -204,6 +210,11 @@ impl Truth {
     pub fn read(path: &Path) -> Result<Self, RecordingError> {
         let text = std::fs::read_to_string(path).map_err(|e| RecordingError::io("cannot read", path, e))?;
         Self::from_json(&text, path)
+    }
+
+    /// The true hand-eye rotation as a matrix, when known.
+    pub fn rig_from_robot_matrix(&self) -> Option<nalgebra::Matrix3<f64>> {
+        self.rig_from_robot.map(|m| nalgebra::Matrix3::from_fn(|i, j| m[i][j]))
     }
 
     /// Pretty JSON text.

@@ -90,13 +90,19 @@ pub const PRE_GRASP_ARRIVAL_TOLERANCE_MM: f64 = 1.0;
 pub const PRE_GRASP_R_STAR_MM: [f64; 3] = [0.0, 110.0, 0.0];
 
 /// The names of the rendered scenarios.
-pub const SCENARIO_NAMES: [&str; 6] = [
+pub const SCENARIO_NAMES: [&str; 11] = [
     "paper",
     "second-rig",
     "distortion",
     "cluttered-jpeg",
     "photo",
     "bumped-rig",
+    // Any rig: a hand-eye rotation stated off the truth or not at all, non-square pixels.
+    "rough-hand-eye",
+    "rough-hand-eye-10",
+    "rough-hand-eye-x",
+    "unknown-hand-eye",
+    "pal",
 ];
 
 impl RenderScenario {
@@ -222,8 +228,91 @@ impl RenderScenario {
                     bump: None,
                 })
             }
+            "rough-hand-eye" | "rough-hand-eye-10" | "rough-hand-eye-x" | "unknown-hand-eye" | "pal" => {
+                Self::any_rig(name)
+            }
             _ => Self::photo(name.strip_prefix("photo")?),
         }
+    }
+
+    /// The scenarios of a rig the user knows little of:
+    /// - `rough-hand-eye`: the paper's rig; recording.json states eq. (39)'s rotation,
+    ///   the true one is turned 6° further about the rig's Y axis (a rig set up by hand);
+    /// - `rough-hand-eye-10`: the second rig (`second-rig`'s), 10° about the tilted axis
+    ///   (1, 0, 1)/√2 of the rig;
+    /// - `rough-hand-eye-x`: the second rig, 6° about the rig's X axis;
+    /// - `unknown-hand-eye`: the paper's rig and rotation, stated `"unknown"`;
+    /// - `pal`: a CCIR 601 frame grabber's 720×576 frames, pixels 59:54 wide (ku/kv =
+    ///   54/59: kv = 1000 px, ku = 1000·54/59 ≈ 915.3 px), the principal points near
+    ///   the new centre, and the chroma low-passed along rows (σ = 1.6 px).
+    ///
+    /// The target and the start stay where the paper's scene has them in the rig frame
+    /// (both in view); only their robot-frame coordinates follow the true rotation.
+    fn any_rig(name: &str) -> Option<Self> {
+        let paper = Self::by_name("paper")?;
+        let stated = crate::sim::point::paper_rig_from_robot();
+        let turned = |scene: Scenario, axis: Vector3<f64>, deg: f64| {
+            let delta = nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), deg.to_radians());
+            let truth = delta.into_inner() * stated;
+            let t = scene.robot_origin_rig_mm;
+            let (target_rig, start_rig) = (scene.target_rig_mm(), scene.rig_from_robot_point(&scene.start_robot_mm));
+            Scenario {
+                name: name.into(),
+                rig_from_robot: truth,
+                stated_rig_from_robot: Some(stated),
+                target_robot_mm: truth.transpose() * (target_rig - t),
+                start_robot_mm: truth.transpose() * (start_rig - t),
+                ..scene
+            }
+        };
+        let second_rig = Self::by_name("second-rig")?.scene;
+        let scene = match name {
+            "rough-hand-eye" => turned(paper.scene.clone(), Vector3::y(), 6.0),
+            "rough-hand-eye-10" => turned(second_rig, Vector3::new(1.0, 0.0, 1.0), 10.0),
+            "rough-hand-eye-x" => turned(second_rig, Vector3::x(), 6.0),
+            "unknown-hand-eye" => Scenario {
+                name: name.into(),
+                stated_rig_from_robot: None,
+                ..paper.scene.clone()
+            },
+            "pal" => {
+                let (kv, ku) = (1000.0, 1000.0 * 54.0 / 59.0);
+                let camera = |u0: f64, v0: f64, yaw_rad: f64| Camera {
+                    ku,
+                    kv,
+                    u0,
+                    v0,
+                    yaw_rad,
+                    k1: 0.0,
+                    k2: 0.0,
+                };
+                // The paper's offsets from the centre (322 − 320, 238 − 240, …) about
+                // 720×576's (360, 288).
+                let rig = StereoRig {
+                    left: camera(362.0, 286.0, 0.004),
+                    right: camera(357.0, 291.0, -0.003),
+                    baseline_mm: 150.0,
+                };
+                let render = RenderConfig {
+                    width: 720,
+                    height: 576,
+                    chroma_row_sigma_px: 1.6,
+                    ..RenderConfig::default()
+                };
+                return Some(Self {
+                    scene: Scenario {
+                        name: name.into(),
+                        rig,
+                        image_size_px: (720, 576),
+                        ..paper.scene.clone()
+                    },
+                    render,
+                    ..paper
+                });
+            }
+            _ => return None,
+        };
+        Some(Self { scene, ..paper })
     }
 
     /// The paper's geometry over a bundled photograph: `""` (astronaut) or `-NAME`. The
@@ -526,6 +615,14 @@ impl RenderSource {
         // The run's truth is the rig as it is at the end; each frame carries its own.
         let (t, _) = self.scene_now();
         let mut truth = Truth::from_rig(&self.scene.rig, [t.x, t.y, t.z]);
+        // A rig turned by its move sees the robot's axes turned back by it.
+        let r = match self.bump {
+            Some(b) if b.moved() => {
+                nalgebra::Rotation3::new(b.bump.rotation_rig_rad).inverse().into_inner() * self.scene.rig_from_robot
+            }
+            _ => self.scene.rig_from_robot,
+        };
+        truth.rig_from_robot = Some(std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)])));
         truth.frames = self.truth_frames.clone();
         truth
     }
@@ -626,7 +723,7 @@ pub fn run_rendered(
     let renderer = StereoRenderer::new(&scene.rig, scn.render.clone(), opts.seed)
         .map_err(|e| ClosedLoopError::Render(e.to_string()))?;
     let mut meta = RecordingMeta::new(scn.render.width, scn.render.height);
-    meta.rig_from_robot = scene.rig_from_robot;
+    meta.rig_from_robot = scene.stated_rig_from_robot;
     let writer = match &opts.record {
         None => None,
         Some(RecordTo::Directory(p) | RecordTo::Mcap(p)) => Some(create_writer(p, &meta)?),
@@ -656,7 +753,7 @@ pub fn run_rendered(
     let run_opts = RunOptions {
         stages,
         controller,
-        rig_from_robot: scn.scene.rig_from_robot,
+        rig_from_robot: scn.scene.stated_rig_from_robot,
         image_size_px: (scn.render.width, scn.render.height),
         limits: Limits::default(),
         clock: Box::new(AsFastAsPossible),
@@ -684,4 +781,216 @@ pub fn run_rendered(
         }),
         render_pairs_per_s: source.truth_frames.len() as f64 / source.render_s.max(1e-9),
     })
+}
+
+#[cfg(test)]
+mod any_rig_tests {
+    use nalgebra::{Matrix3, Rotation3};
+
+    use super::*;
+    use crate::model::PixelUv;
+
+    fn angle_deg(m: &Matrix3<f64>) -> f64 {
+        crate::evaluate::rotation_angle_deg(m)
+    }
+
+    /// Before: none of these names existed. Each states what its doc says: the angle
+    /// and axis between the stated and the true rotation, the rig, and for `pal` the
+    /// size, the pixel aspect and the chroma low-pass.
+    #[test]
+    fn the_any_rig_scenarios_state_what_they_say() {
+        let paper = RenderScenario::by_name("paper").unwrap();
+        let second = RenderScenario::by_name("second-rig").unwrap();
+        let eq39 = crate::sim::point::paper_rig_from_robot();
+        for (name, deg, axis, rig) in [
+            ("rough-hand-eye", 6.0, Vector3::y(), &paper.scene.rig),
+            ("rough-hand-eye-10", 10.0, Vector3::new(1.0, 0.0, 1.0).normalize(), &second.scene.rig),
+            ("rough-hand-eye-x", 6.0, Vector3::x(), &second.scene.rig),
+        ] {
+            let s = RenderScenario::by_name(name).unwrap().scene;
+            assert_eq!(s.stated_rig_from_robot, Some(eq39), "{name}");
+            assert_eq!(&s.rig, rig, "{name}");
+            // truth = Δ · stated, Δ a rotation about `axis` of the rig frame.
+            let delta = s.rig_from_robot * eq39.transpose();
+            assert!((angle_deg(&delta) - deg).abs() < 1e-9, "{name}: {}", angle_deg(&delta));
+            let (got_axis, _) = Rotation3::from_matrix(&delta).axis_angle().unwrap();
+            assert!((got_axis.into_inner() - axis).norm() < 1e-9, "{name}: {got_axis:?}");
+            // The target stays where the paper's scene has it in the rig frame.
+            assert!((s.target_rig_mm() - paper.scene.target_rig_mm()).norm() < 1e-9, "{name}");
+        }
+        let unknown = RenderScenario::by_name("unknown-hand-eye").unwrap();
+        assert_eq!(unknown.scene.stated_rig_from_robot, None);
+        assert_eq!(unknown.scene.rig_from_robot, eq39);
+        let pal = RenderScenario::by_name("pal").unwrap();
+        assert_eq!((pal.render.width, pal.render.height), (720, 576));
+        assert_eq!(pal.scene.image_size_px, (720, 576));
+        assert_eq!(pal.render.chroma_row_sigma_px, 1.6);
+        for cam in [pal.scene.rig.left, pal.scene.rig.right] {
+            assert!((cam.ku / cam.kv - 54.0 / 59.0).abs() < 1e-12);
+        }
+        // Every other scenario is told the truth.
+        for name in &SCENARIO_NAMES[..6] {
+            let s = RenderScenario::by_name(name).unwrap().scene;
+            assert_eq!(s.stated_rig_from_robot, Some(s.rig_from_robot), "{name}");
+        }
+    }
+
+    /// The start and the goal of each new scenario are in view of both cameras, with
+    /// the marks' image radius of margin.
+    #[test]
+    fn the_any_rig_scenarios_start_and_end_in_view() {
+        for name in ["rough-hand-eye", "rough-hand-eye-10", "rough-hand-eye-x", "unknown-hand-eye", "pal"] {
+            let scn = RenderScenario::by_name(name).unwrap();
+            let s = &scn.scene;
+            let start = s.rig_from_robot_point(&s.start_robot_mm);
+            let goal = s.target_rig_mm() - Vector3::from(scn.r_star_rig_mm);
+            let (w, h) = (s.image_size_px.0 as f64, s.image_size_px.1 as f64);
+            for (what, p, radius_mm) in [
+                ("target", s.target_rig_mm(), scn.render.target.radius_mm),
+                ("start", start, scn.render.end_effector.radius_mm),
+                ("goal", goal, scn.render.end_effector.radius_mm),
+            ] {
+                let px = s.rig.project(&p).unwrap_or_else(|| panic!("{name}: {what} behind a camera"));
+                let margin = s.rig.left.ku * radius_mm / p.z + 2.0;
+                for q in [px.left, px.right] {
+                    let inside = |q: PixelUv| q.u > margin && q.v > margin && q.u < w - margin && q.v < h - margin;
+                    assert!(inside(q), "{name}: {what} at {q:?} in {w}×{h}");
+                }
+            }
+        }
+    }
+
+    /// A rendered run records what the scenario states (eq. 39's rotation, or
+    /// "unknown") in recording.json, and the true rotation in truth.json; reading the
+    /// recording back gives both.
+    #[test]
+    fn recordings_state_the_stated_rotation_and_their_truth_the_true_one() {
+        let tmp = tempfile::tempdir().unwrap();
+        for name in ["unknown-hand-eye", "rough-hand-eye"] {
+            let scn = RenderScenario::by_name(name).unwrap();
+            let dir = tmp.path().join(name);
+            let opts = RenderedRunOptions {
+                max_steps: 1,
+                record: Some(RecordTo::Directory(dir.clone())),
+                ..RenderedRunOptions::default()
+            };
+            let run = run_rendered(
+                &scn,
+                crate::config::AppConfig::default().stages(),
+                ControllerKind::Mixed,
+                &opts,
+                Vec::new(),
+            )
+            .unwrap();
+            let json = std::fs::read_to_string(dir.join("recording.json")).unwrap();
+            let rec = crate::recording::open_recording(&dir).unwrap();
+            use crate::recording::RecordingSource;
+            assert_eq!(rec.meta().rig_from_robot, scn.scene.stated_rig_from_robot, "{name}");
+            assert_eq!(json.contains("\"unknown\""), name == "unknown-hand-eye", "{json}");
+            let truth = rec.truth().unwrap();
+            assert_eq!(truth.rig_from_robot_matrix(), Some(scn.scene.rig_from_robot), "{name}");
+            assert_eq!(run.truth.rig_from_robot, truth.rig_from_robot);
+        }
+    }
+
+    /// The whole front end at PAL's 720×576, with non-square pixels and the chroma
+    /// low-passed along rows: a short rendered run through the real pipeline (decode,
+    /// segmentation, control stage, an MCAP log) uses every frame, and both marks'
+    /// centroids are within the bar the other rendered scenarios are held to (median
+    /// ≤ 0.2 px against the true projected centres). The row low-pass of the chroma is
+    /// symmetric, so it widens the colour edge without moving a round mark's centroid;
+    /// the luma edge, which the soft-edge centroid weighs, keeps its detail.
+    #[test]
+    fn pal_frames_go_through_the_front_end_with_good_centroids() {
+        let tmp = tempfile::tempdir().unwrap();
+        let scn = RenderScenario::by_name("pal").unwrap();
+        let log = tmp.path().join("pal.mcap");
+        let sink = crate::logging::McapLogSink::create_with_options(
+            &log,
+            crate::logging::McapLogOptions {
+                rig_from_robot: scn.scene.stated_rig_from_robot,
+                ..crate::logging::McapLogOptions::default()
+            },
+        )
+        .unwrap();
+        let opts = RenderedRunOptions {
+            max_steps: 3,
+            record: Some(RecordTo::Directory(tmp.path().join("rec"))),
+            ..RenderedRunOptions::default()
+        };
+        let run = run_rendered(
+            &scn,
+            crate::config::AppConfig::default().stages(),
+            ControllerKind::Mixed,
+            &opts,
+            vec![Box::new(sink)],
+        )
+        .unwrap();
+        let s = &run.report.summary;
+        assert!(s.frames_total >= 10, "{} frames", s.frames_total);
+        assert_eq!(s.frames_used, s.frames_total, "skipped: {:?}", s.frames.iter().find(|f| f.skipped.is_some()));
+        let ev = crate::evaluate::evaluate_with(
+            s,
+            &run.truth,
+            scn.r_star_rig_mm,
+            &crate::evaluate::EvaluateOptions {
+                image_size_px: Some([720, 576]),
+            },
+        );
+        let (p, q) = (&ev.centroids.target, &ev.centroids.end_effector);
+        eprintln!(
+            "pal: {} frames, centroid P median {:?} max {:?}, Q median {:?} max {:?}",
+            s.frames_total, p.median, p.max, q.median, q.max
+        );
+        for (m, st) in [("P", p), ("Q", q)] {
+            assert!(st.median.is_some_and(|x| x <= 0.2), "{m}: {st:?}");
+        }
+        assert!(std::fs::metadata(&log).unwrap().len() > 0);
+        use crate::recording::RecordingSource;
+        let rec = crate::recording::open_recording(&tmp.path().join("rec")).unwrap();
+        assert_eq!((rec.meta().image_width, rec.meta().image_height), (720, 576));
+    }
+
+    /// The chroma low-pass keeps each pixel's luma, spreads a chroma step over ±3σ along
+    /// the row, and leaves a uniform row as it is; 0 (the default) renders what it did.
+    #[test]
+    fn the_chroma_row_low_pass_keeps_luma_and_spreads_chroma() {
+        let rig = RenderScenario::by_name("paper").unwrap().scene.rig;
+        let plain = RenderConfig {
+            noise_sigma: 0.0,
+            ..RenderConfig::default()
+        };
+        let blurred = RenderConfig {
+            chroma_row_sigma_px: 1.6,
+            ..plain.clone()
+        };
+        let target = Vector3::new(40.0, 30.0, 1500.0);
+        let q = Vector3::new(-150.0, 120.0, 1000.0);
+        let a = StereoRenderer::new(&rig, plain, 3).unwrap().render_pair(target, q, 0);
+        let b = StereoRenderer::new(&rig, blurred, 3).unwrap().render_pair(target, q, 0);
+        let luma = |p: &image::Rgb<u8>| 0.299 * p[0] as f64 + 0.587 * p[1] as f64 + 0.114 * p[2] as f64;
+        let chroma = |p: &image::Rgb<u8>| 0.5 * p[0] as f64 - 0.418688 * p[1] as f64 - 0.081312 * p[2] as f64;
+        let (mut luma_worst, mut changed) = (0.0f64, 0usize);
+        for (pa, pb) in a.left.pixels().zip(b.left.pixels()) {
+            changed += usize::from(pa != pb);
+            // The 8-bit rounding of three channels moves each image's luma by at most ½
+            // level (the weights sum to 1): 1 between the two. A channel clamped at 0 or
+            // 255 (the specular highlight) may move it more.
+            if pa.0.iter().chain(pb.0.iter()).any(|&c| c == 0 || c == 255) {
+                continue;
+            }
+            luma_worst = luma_worst.max((luma(pa) - luma(pb)).abs());
+        }
+        assert!(luma_worst <= 1.0 + 1e-9, "luma moved by {luma_worst}");
+        assert!(changed > 100, "only {changed} pixels changed");
+        // Across the target's left edge along its centre row, Cr goes from the
+        // background's to the ball's over more columns once blurred.
+        let row = a.truth.target.left.projected_centre.unwrap().v.round() as u32;
+        let spread = |img: &image::RgbImage| {
+            let v: Vec<f64> = (0..img.width()).map(|x| chroma(img.get_pixel(x, row))).collect();
+            let (lo, hi) = (v.iter().cloned().fold(f64::MAX, f64::min), v.iter().cloned().fold(f64::MIN, f64::max));
+            v.iter().filter(|&&c| c > lo + 0.1 * (hi - lo) && c < lo + 0.9 * (hi - lo)).count()
+        };
+        assert!(spread(&b.left) > spread(&a.left), "{} vs {}", spread(&b.left), spread(&a.left));
+    }
 }

@@ -27,8 +27,12 @@ pub struct Scenario {
     pub rig: StereoRig,
     /// Image size (width, height), px.
     pub image_size_px: (u32, u32),
-    /// Hand-eye rotation, v_rig = R v_robot.
+    /// The true hand-eye rotation, v_rig = R v_robot.
     pub rig_from_robot: Matrix3<f64>,
+    /// The hand-eye rotation the recording and the controller are told (what a user
+    /// measured: a few degrees off the truth on a rig placed by hand), `None` when none
+    /// is known (`"rig_from_robot": "unknown"`). The truth itself on the paper's scenes.
+    pub stated_rig_from_robot: Option<Matrix3<f64>>,
     /// The robot base origin in the rig frame, mm: p_rig = R p_robot + t.
     pub robot_origin_rig_mm: Vector3<f64>,
     /// The target P, robot base frame, mm.
@@ -74,6 +78,7 @@ impl Scenario {
             rig,
             image_size_px: (640, 480),
             rig_from_robot: r,
+            stated_rig_from_robot: Some(r),
             robot_origin_rig_mm: t,
             target_robot_mm: target_robot,
             start_robot_mm: r.transpose() * (start_rig - t),
@@ -206,7 +211,7 @@ pub fn simulate(scn: &Scenario, kind: ControllerKind, cfg: &SimConfig) -> SimRes
         kind,
         cfg.control.clone(),
         cfg.calibration.clone(),
-        scn.rig_from_robot,
+        scn.stated_rig_from_robot,
         scn.image_size_px,
     );
     let r_star = Vector3::from(cfg.control.r_star_rig_mm);

@@ -188,6 +188,16 @@ pub struct RenderConfig {
     pub encoding: ImageEncoding,
     /// A photograph in place of the grey background (`[render.photo]`). Default none.
     pub photo: Option<PhotoBackground>,
+    /// σ of a Gaussian low-pass of the chroma (Cb, Cr of BT.601) along each row, pixels:
+    /// a composite (PAL) signal's chroma bandwidth, what a frame grabber's 4:2:2 leaves
+    /// of it (≈ 1.6). The luma keeps its detail; the sensor noise is filtered with it.
+    /// Default 0 (off).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub chroma_row_sigma_px: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl Default for RenderConfig {
@@ -211,6 +221,7 @@ impl Default for RenderConfig {
             supersample: 4,
             encoding: ImageEncoding::Png,
             photo: None,
+            chroma_row_sigma_px: 0.0,
         }
     }
 }
@@ -252,6 +263,8 @@ pub enum RenderError {
 /// that every rendered frame can be decoded. The renderer's tables grow with
 /// width × height (a ray and a background value per pixel and camera).
 const MAX_RENDER_SIDE: u32 = 8192;
+/// The widest chroma low-pass, px (σ; its kernel spans ±3σ).
+const MAX_CHROMA_ROW_SIGMA_PX: f64 = 64.0;
 /// The most distractor blobs per camera.
 const MAX_CLUTTER: usize = 10_000;
 /// The most alternative positions per distractor blob.
@@ -279,6 +292,9 @@ pub(super) fn validate(c: &RenderConfig) -> Result<(), RenderError> {
     }
     if !(c.noise_sigma >= 0.0 && c.noise_sigma.is_finite()) {
         return bad("noise_sigma must be finite and non-negative");
+    }
+    if !(0.0..=MAX_CHROMA_ROW_SIGMA_PX).contains(&c.chroma_row_sigma_px) {
+        return bad("chroma_row_sigma_px must be a number in [0, 64]");
     }
     if c.clutter.count > 0
         && (c.clutter.palette.is_empty()

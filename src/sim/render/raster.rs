@@ -221,6 +221,29 @@ impl StereoRenderer {
         let mut img = RgbImage::new(w, h);
         let raw: &mut [u8] = &mut img;
         let w = w as usize;
+        if self.config.chroma_row_sigma_px > 0.0 {
+            let low_pass = ChromaRowLowPass::new(self.config.chroma_row_sigma_px);
+            let mut row = vec![[0.0f32; 3]; w];
+            for (y, (out_row, in_row)) in raw.chunks_exact_mut(3 * w).zip(self.buffer.chunks_exact(w)).enumerate() {
+                let row_gain = gain.row(y);
+                for (x, (o, px)) in row.iter_mut().zip(in_row).enumerate() {
+                    let g = gain.at(row_gain, x);
+                    for (o, &p) in o.iter_mut().zip(px) {
+                        *o = p * g;
+                        if sigma > 0.0 {
+                            *o += sigma * irwin_hall_normal(&mut rng);
+                        }
+                    }
+                }
+                low_pass.apply(&mut row);
+                for (o, px) in out_row.chunks_exact_mut(3).zip(&row) {
+                    for (o, &val) in o.iter_mut().zip(px) {
+                        *o = (val + 0.5) as u8;
+                    }
+                }
+            }
+            return img;
+        }
         for (y, (out_row, in_row)) in raw.chunks_exact_mut(3 * w).zip(self.buffer.chunks_exact(w)).enumerate() {
             let row_gain = gain.row(y);
             for (x, (o, px)) in out_row.chunks_exact_mut(3).zip(in_row).enumerate() {
@@ -236,6 +259,53 @@ impl StereoRenderer {
             }
         }
         img
+    }
+}
+
+/// A Gaussian low-pass of the chroma along a row: each pixel's RGB split into BT.601
+/// luma and chroma (Y, Cb, Cr, full range as JPEG's), Cb and Cr convolved with a
+/// normalised Gaussian of σ px over ±⌈3σ⌉ (taps beyond the row's ends left out and
+/// the rest renormalised), Y kept, and the three turned back into RGB.
+struct ChromaRowLowPass {
+    taps: Vec<f32>,
+}
+
+impl ChromaRowLowPass {
+    fn new(sigma_px: f64) -> Self {
+        let radius = (3.0 * sigma_px).ceil() as i64;
+        let taps = (-radius..=radius)
+            .map(|k| (-0.5 * (k as f64 / sigma_px).powi(2)).exp() as f32)
+            .collect();
+        Self { taps }
+    }
+
+    fn apply(&self, row: &mut [[f32; 3]]) {
+        let ycc: Vec<[f32; 3]> = row
+            .iter()
+            .map(|&[r, g, b]| {
+                [
+                    0.299 * r + 0.587 * g + 0.114 * b,
+                    -0.168_736 * r - 0.331_264 * g + 0.5 * b,
+                    0.5 * r - 0.418_688 * g - 0.081_312 * b,
+                ]
+            })
+            .collect();
+        let radius = (self.taps.len() / 2) as i64;
+        let n = row.len() as i64;
+        for (x, out) in row.iter_mut().enumerate() {
+            let (mut cb, mut cr, mut wsum) = (0.0f32, 0.0f32, 0.0f32);
+            for (k, &w) in self.taps.iter().enumerate() {
+                let xs = x as i64 + k as i64 - radius;
+                if (0..n).contains(&xs) {
+                    let c = &ycc[xs as usize];
+                    cb += w * c[1];
+                    cr += w * c[2];
+                    wsum += w;
+                }
+            }
+            let (y, cb, cr) = (ycc[x][0], cb / wsum, cr / wsum);
+            *out = [y + 1.402 * cr, y - 0.344_136 * cb - 0.714_136 * cr, y + 1.772 * cb];
+        }
     }
 }
 
