@@ -30,6 +30,17 @@ pub struct CalibrationSummary {
     /// Its k2 (held at the configured nominal value, not estimated), or null.
     #[serde(default)]
     pub k2: Option<f64>,
+    /// The hand-eye rotation in use (row-major 3x3, v_rig = R · v_robot), whether given
+    /// or estimated (optional: where the calibration estimates it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rig_from_robot: Option<[[f64; 3]; 3]>,
+    /// Whether `rig_from_robot` was estimated (optional).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rig_from_robot_estimated: Option<bool>,
+    /// Vertical over horizontal focal length in pixels, kv/ku; 1 for square pixels
+    /// (optional: where the calibration estimates it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kv_over_ku: Option<f64>,
 }
 
 impl CalibrationSummary {
@@ -42,6 +53,9 @@ impl CalibrationSummary {
                 p: est.p.map(|p| p.0),
                 k1: est.valid_distortion().map(|d| d.k1),
                 k2: est.valid_distortion().map(|d| d.k2),
+                rig_from_robot: None,
+                rig_from_robot_estimated: None,
+                kv_over_ku: None,
             },
             None => Self {
                 valid: false,
@@ -49,6 +63,9 @@ impl CalibrationSummary {
                 p: None,
                 k1: None,
                 k2: None,
+                rig_from_robot: None,
+                rig_from_robot_estimated: None,
+                kv_over_ku: None,
             },
         }
     }
@@ -67,6 +84,10 @@ pub struct FrameSummary {
     pub end_effector_px: Option<StereoPxJson>,
     /// Estimated target minus end-effector, rig frame, mm; null before calibration.
     pub r_pq_rig_mm: Option<[f64; 3]>,
+    /// The same r_pq in the robot base frame, turned by the rotation in use (r_robot =
+    /// Rᵀ r_rig), mm (optional).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub r_pq_robot_mm: Option<[f64; 3]>,
     /// The incremental move issued this frame, robot base frame, mm.
     pub command_robot_mm: Option<[f64; 3]>,
     /// Why the frame was not used, or null.
@@ -82,6 +103,7 @@ impl FrameSummary {
             target_px: None,
             end_effector_px: None,
             r_pq_rig_mm: None,
+            r_pq_robot_mm: None,
             command_robot_mm: None,
             skipped: Some(reason.into()),
         }
@@ -95,6 +117,7 @@ impl FrameSummary {
             target_px: Some(obs.target.into()),
             end_effector_px: Some(obs.end_effector.into()),
             r_pq_rig_mm: decision.r_pq_rig_mm.map(|r| [r.x, r.y, r.z]),
+            r_pq_robot_mm: None,
             command_robot_mm: decision.command_robot_mm.map(|u| [u.x, u.y, u.z]),
             skipped: None,
         }
@@ -269,6 +292,9 @@ mod tests {
                 p: None,
                 k1: None,
                 k2: None,
+                rig_from_robot: None,
+                rig_from_robot_estimated: None,
+                kv_over_ku: None,
             },
         );
         s.simulation = Some(SimulationSummary {

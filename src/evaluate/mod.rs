@@ -47,9 +47,12 @@ use serde::Serialize;
 
 pub use self::plots::{DEPTH_ERROR_PLOT_SIZE, DEPTH_PLOT_SIZE, TRAJECTORY_PLOT_SIZE};
 pub use self::scoring::{
-    AxisError, CentroidErrors, DepthBin, FinalError, ParamError, PbvsReport, RpqErrors, SkipReport, SkippedFrame, Stats,
+    AxisError, CentroidErrors, DepthBin, FinalError, ParamError, PbvsReport, RpqErrors, RpqRobotErrors, SkipReport,
+    SkippedFrame, Stats, rotation_angle_deg,
 };
-use self::scoring::{FrameScores, final_error, image_size, param_errors, pbvs_report, truth_index};
+use self::scoring::{
+    FrameScores, final_error, image_size, param_errors, pbvs_report, r_pq_robot_errors, rotation_error_deg, truth_index,
+};
 use crate::recording::{RecordingError, RecordingSource, Truth, TruthFrame, open_recording};
 use crate::summary::{Summary, SummaryError};
 
@@ -174,6 +177,16 @@ pub struct Evaluation {
     pub pbvs: PbvsReport,
     /// Distance to the goal at the end.
     pub final_error: Option<FinalError>,
+    /// The angle of R_est · R_trueᵀ, degrees: how far the summary's hand-eye rotation
+    /// (`calibration.rig_from_robot`) is from the truth's (`truth.json`'s
+    /// `rig_from_robot`). Only when both have one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rig_from_robot_error_deg: Option<f64>,
+    /// Errors of the robot-frame r_pq (`frames[].r_pq_robot_mm`) against the true r_pq
+    /// turned by the TRUE rotation (r_robot = Rᵀ r_rig), mm. Only when the summary has
+    /// them and the truth has the rotation.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub r_pq_robot: Option<RpqRobotErrors>,
 }
 
 /// True r_pq = P − Q of a truth frame, mm.
@@ -208,10 +221,20 @@ pub fn true_r_pq(truth: &Truth, tf: &TruthFrame) -> [f64; 3] {
 ///     target_px: Some(StereoPxJson { left: [300.5, 200.0], right: [250.0, 200.0] }),
 ///     end_effector_px: Some(StereoPxJson { left: [320.0, 260.0], right: [280.0, 260.0] }),
 ///     r_pq_rig_mm: Some([30.0, 35.0, 902.0]),
+///     r_pq_robot_mm: None,
 ///     command_robot_mm: Some([1.0, 0.0, 0.0]),
 ///     skipped: None,
 /// };
-/// let calibration = CalibrationSummary { valid: true, at_frame: Some(0), p: Some(truth.p), k1: None, k2: None };
+/// let calibration = CalibrationSummary {
+///     valid: true,
+///     at_frame: Some(0),
+///     p: Some(truth.p),
+///     k1: None,
+///     k2: None,
+///     rig_from_robot: None,
+///     rig_from_robot_estimated: None,
+///     kv_over_ku: None,
+/// };
 /// let ev = evaluate(&Summary::new(vec![frame], calibration), &truth, [0.0, 0.0, 100.0]);
 /// assert_eq!(ev.frames_used, 1);
 /// assert_eq!(ev.centroids.target.max, Some(0.5));
@@ -243,6 +266,8 @@ pub fn evaluate_with(summary: &Summary, truth: &Truth, r_star_rig_mm: [f64; 3], 
         r_pq: scores.r_pq(),
         pbvs: pbvs_report(summary),
         final_error: final_error(summary, truth, &by_frame, r_star_rig_mm),
+        rig_from_robot_error_deg: rotation_error_deg(summary, truth),
+        r_pq_robot: r_pq_robot_errors(summary, truth, &by_frame),
         skips: scores.into_skips(),
     }
 }

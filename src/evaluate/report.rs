@@ -48,6 +48,7 @@ impl Evaluation {
         self.write_calibration(&mut md);
         self.write_centroids(&mut md);
         write_r_pq(&mut md, &self.r_pq);
+        self.write_hand_eye(&mut md);
         write_skips(&mut md, &self.skips);
         self.write_control(&mut md);
         md
@@ -100,6 +101,28 @@ impl Evaluation {
             );
         }
         md.push('\n');
+    }
+
+    /// The hand-eye rotation's error and the robot-frame r_pq errors, when there are
+    /// any (nothing is written otherwise).
+    fn write_hand_eye(&self, md: &mut String) {
+        if self.rig_from_robot_error_deg.is_none() && self.r_pq_robot.is_none() {
+            return;
+        }
+        let _ = writeln!(md, "## Hand-eye rotation and r_pq in the robot frame
+");
+        if let Some(deg) = self.rig_from_robot_error_deg {
+            let _ = writeln!(md, "Rotation error (angle of R_est · R_trueᵀ): {deg:.3}°.\n");
+        }
+        if let Some(r) = &self.r_pq_robot {
+            md.push_str("r_pq error, robot frame, against the true r_pq turned by the true rotation (mm):\n\n");
+            md.push_str("| quantity | n | median | p95 | max |\n|---|---|---|---|---|\n");
+            md.push_str(&stats_row("‖error‖", &r.norm_mm, 2));
+            for a in &r.axes {
+                md.push_str(&stats_row(&format!("|error {}|", a.axis), &a.absolute, 2));
+            }
+            md.push('\n');
+        }
     }
 
     fn write_centroids(&self, md: &mut String) {

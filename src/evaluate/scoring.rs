@@ -5,7 +5,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 
-use nalgebra::{Vector2, Vector3};
+use nalgebra::{Matrix3, Vector2, Vector3};
 use serde::Serialize;
 
 use super::{BORDER_MARGIN_PX, DEPTH_BIN_MM, EvaluateOptions, PARAM_NAMES, true_r_pq};
@@ -216,6 +216,72 @@ pub(super) fn image_size(opts: &EvaluateOptions, truth: &Truth) -> ([u32; 2], bo
             ([w, h], false)
         }
     }
+}
+
+/// The errors of the robot-frame r_pq, mm.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RpqRobotErrors {
+    /// ‖error‖.
+    pub norm_mm: Stats,
+    /// Per robot axis (X, Y, Z): the signed and absolute error.
+    pub axes: Vec<AxisError>,
+}
+
+/// The angle of a rotation matrix `m`, degrees, in [0, 180]: atan2 of the sine (half
+/// the norm of the skew part) over the cosine ((trace − 1)/2), accurate near 0 and π,
+/// where acos of the trace alone loses digits.
+pub fn rotation_angle_deg(m: &Matrix3<f64>) -> f64 {
+    let skew = Vector3::new(m[(2, 1)] - m[(1, 2)], m[(0, 2)] - m[(2, 0)], m[(1, 0)] - m[(0, 1)]);
+    (0.5 * skew.norm()).atan2(0.5 * (m.trace() - 1.0)).to_degrees()
+}
+
+/// The angle of R_est · R_trueᵀ, degrees, when the summary and the truth both have the
+/// hand-eye rotation.
+pub(super) fn rotation_error_deg(summary: &Summary, truth: &Truth) -> Option<f64> {
+    let est = summary.calibration.rig_from_robot?;
+    let r_true = truth.rig_from_robot_matrix()?;
+    let r_est = Matrix3::from_fn(|i, j| est[i][j]);
+    Some(rotation_angle_deg(&(r_est * r_true.transpose())))
+}
+
+/// The robot-frame r_pq errors of the used frames that have `r_pq_robot_mm` and a truth
+/// frame, the truth turned by the true rotation: r_robot = Rᵀ r_rig. `None` without the
+/// true rotation or without a single such frame.
+pub(super) fn r_pq_robot_errors(
+    summary: &Summary,
+    truth: &Truth,
+    by_frame: &HashMap<u64, &TruthFrame>,
+) -> Option<RpqRobotErrors> {
+    let robot_from_rig = truth.rig_from_robot_matrix()?.transpose();
+    let mut norm = Vec::new();
+    let mut axes: [Vec<f64>; 3] = Default::default();
+    for f in summary.frames.iter().filter(|f| f.skipped.is_none()) {
+        let (Some(est), Some(tf)) = (f.r_pq_robot_mm, by_frame.get(&f.frame)) else {
+            continue;
+        };
+        let r_true = robot_from_rig * Vector3::from(true_r_pq(truth, tf));
+        let e = Vector3::from(est) - r_true;
+        norm.push(e.norm());
+        for (axis, v) in axes.iter_mut().zip(e.iter()) {
+            axis.push(*v);
+        }
+    }
+    if norm.is_empty() {
+        return None;
+    }
+    let axes = ["X", "Y", "Z"]
+        .iter()
+        .zip(&axes)
+        .map(|(name, v)| AxisError {
+            axis: name.to_string(),
+            signed: Stats::of(v),
+            absolute: Stats::of(&v.iter().map(|x| x.abs()).collect::<Vec<_>>()),
+        })
+        .collect();
+    Some(RpqRobotErrors {
+        norm_mm: Stats::of(&norm),
+        axes,
+    })
 }
 
 /// The error of each of p1..p7 when the summary's calibration is valid.

@@ -69,6 +69,7 @@ fn summary(truth: &Truth) -> Summary {
             target_px: Some(shifted(&tf.target_px)),
             end_effector_px: Some(shifted(&tf.end_effector_px)),
             r_pq_rig_mm: Some(std::array::from_fn(|k| r[k] + R_ERR[k])),
+            r_pq_robot_mm: None,
             command_robot_mm: (i < 9).then_some([1.0, 0.0, 0.0]),
             skipped: None,
         });
@@ -83,6 +84,9 @@ fn summary(truth: &Truth) -> Summary {
             p: Some(p),
             k1: None,
             k2: None,
+            rig_from_robot: None,
+            rig_from_robot_estimated: None,
+            kv_over_ku: None,
         },
     );
     s.simulation = Some(SimulationSummary {
@@ -191,6 +195,9 @@ fn invalid_calibration_and_inferred_image_size() {
         p: None,
         k1: None,
         k2: None,
+        rig_from_robot: None,
+        rig_from_robot_estimated: None,
+        kv_over_ku: None,
     };
     s.simulation = None;
     let ev = evaluate(&s, &truth, [0.0; 3]);
@@ -258,6 +265,9 @@ fn errors_are_one_line_and_name_the_file() {
             p: None,
             k1: None,
             k2: None,
+            rig_from_robot: None,
+            rig_from_robot_estimated: None,
+            kv_over_ku: None,
         },
     )
     .write(&summary)
@@ -276,6 +286,9 @@ fn errors_are_one_line_and_name_the_file() {
                 p: None,
                 k1: None,
                 k2: None,
+                rig_from_robot: None,
+                rig_from_robot_estimated: None,
+                kv_over_ku: None,
             },
         ),
         &truth(),
@@ -287,4 +300,80 @@ fn errors_are_one_line_and_name_the_file() {
         e.starts_with("cannot create directory") && e.contains("summary.json"),
         "{e}"
     );
+}
+
+/// The hand-eye part: before, `evaluate` had no word on the rotation or on r_pq in the
+/// robot frame. A summary whose rotation is 2.5° off the truth's (about an oblique
+/// axis) and whose robot-frame r_pq is the true one turned by the TRUE rotation plus a
+/// known robot-frame error gets exactly those back; the rig-frame figures are untouched.
+#[test]
+fn reports_the_rotation_error_and_the_robot_frame_r_pq_errors() {
+    use nalgebra::{Rotation3, Unit};
+    let mut truth = truth();
+    let r_true = crate::sim::point::paper_rig_from_robot();
+    truth.rig_from_robot = Some(std::array::from_fn(|i| std::array::from_fn(|j| r_true[(i, j)])));
+    let mut s = summary(&truth);
+    let off = Rotation3::from_axis_angle(&Unit::new_normalize(Vector3::new(1.0, -2.0, 0.5)), 2.5f64.to_radians());
+    let r_est = off.into_inner() * r_true;
+    s.calibration.rig_from_robot = Some(std::array::from_fn(|i| std::array::from_fn(|j| r_est[(i, j)])));
+    s.calibration.rig_from_robot_estimated = Some(true);
+    // Robot-frame error (1, −2, 2): norm 3 mm, on every used frame with truth.
+    let robot_err = Vector3::new(1.0, -2.0, 2.0);
+    for f in s.frames.iter_mut().filter(|f| f.skipped.is_none()) {
+        if let Some(tf) = truth.frames.iter().find(|t| t.frame == f.frame) {
+            let r = r_true.transpose() * Vector3::from(true_r_pq(&truth, tf)) + robot_err;
+            f.r_pq_robot_mm = Some([r.x, r.y, r.z]);
+        }
+    }
+    let ev = evaluate(&s, &truth, [0.0, 0.0, 100.0]);
+    assert!(close(ev.rig_from_robot_error_deg, 2.5), "{:?}", ev.rig_from_robot_error_deg);
+    let r = ev.r_pq_robot.as_ref().expect("robot-frame errors");
+    // Frames 0,1,2,3,5,6,9 are used and have truth (as for the rig-frame r_pq).
+    assert_eq!(r.norm_mm.count, 7);
+    assert!(close(r.norm_mm.median, 3.0) && close(r.norm_mm.p95, 3.0) && close(r.norm_mm.max, 3.0));
+    for (a, want) in r.axes.iter().zip(robot_err.iter()) {
+        assert!(close(a.signed.mean, *want), "{a:?}");
+    }
+    assert!(close(ev.r_pq.norm_mm.median, 5.0));
+    let md = ev.to_markdown();
+    assert!(md.contains("Rotation error (angle of R_est · R_trueᵀ): 2.500°"), "{md}");
+    assert!(md.contains("| ‖error‖ | 7 | 3.00 | 3.00 | 3.00 |"), "{md}");
+    let json = serde_json::to_value(&ev).unwrap();
+    assert!((json["rig_from_robot_error_deg"].as_f64().unwrap() - 2.5).abs() < 1e-9);
+    assert_eq!(json["r_pq_robot"]["norm_mm"]["count"], 7);
+}
+
+/// Without the true rotation, or without the summary's, nothing of it is reported: the
+/// JSON and the Markdown are what they were.
+#[test]
+fn without_a_rotation_on_either_side_nothing_is_added() {
+    let mut truth = truth();
+    let mut s = summary(&truth);
+    let plain = evaluate(&s, &truth, [0.0, 0.0, 100.0]);
+    for f in s.frames.iter_mut() {
+        f.r_pq_robot_mm = f.r_pq_rig_mm;
+    }
+    s.calibration.rig_from_robot = Some([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
+    // The summary has both, the truth neither.
+    let ev = evaluate(&s, &truth, [0.0, 0.0, 100.0]);
+    assert_eq!(ev, plain);
+    let json = serde_json::to_string(&ev).unwrap();
+    assert!(!json.contains("rig_from_robot_error_deg") && !json.contains("r_pq_robot"), "{json}");
+    assert_eq!(ev.to_markdown(), plain.to_markdown());
+    // The truth has it, the summary neither.
+    truth.rig_from_robot = Some([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
+    let bare = summary(&truth);
+    let ev = evaluate(&bare, &truth, [0.0, 0.0, 100.0]);
+    assert_eq!((ev.rig_from_robot_error_deg, ev.r_pq_robot.is_none()), (None, true));
+}
+
+#[test]
+fn the_rotation_angle_is_accurate_near_0_and_180_degrees() {
+    use nalgebra::{Rotation3, Unit};
+    let axis = Unit::new_normalize(Vector3::new(0.3, 1.0, -0.2));
+    for deg in [0.0, 1e-6, 0.5, 6.0, 90.0, 179.9, 180.0] {
+        let m = Rotation3::from_axis_angle(&axis, f64::to_radians(deg)).into_inner();
+        let got = rotation_angle_deg(&m);
+        assert!((got - deg).abs() < 1e-9, "{deg}: {got}");
+    }
 }

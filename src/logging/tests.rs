@@ -588,6 +588,9 @@ fn rrd_recording_id_follows_the_recording_name() {
             p: None,
             k1: None,
             k2: None,
+            rig_from_robot: None,
+            rig_from_robot_estimated: None,
+            kv_over_ku: None,
         },
     );
     let write = |file: &str, options: RrdOptions| {

@@ -147,6 +147,9 @@ mod tests {
             p: None,
             k1: None,
             k2: None,
+            rig_from_robot: None,
+            rig_from_robot_estimated: None,
+            kv_over_ku: None,
         }
     }
 
