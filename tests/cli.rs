@@ -548,3 +548,70 @@ fn experiments_shows_progress_on_a_terminal_and_leaves_stdout_alone() {
     assert!(plain.status.success() && plain.stderr.is_empty());
     assert_eq!(std::fs::read(&on_tty).unwrap(), plain.stdout);
 }
+
+/// A reflection (det −1) and a matrix orthonormal to only 1e-2 given on the command
+/// line: exit 2, the first line naming the flag, the value and what a rotation must be.
+/// Before: `process` reported "[recording] rig_from_robot (--rig-from-robot)", not
+/// saying which of the two was wrong; `run` did the same.
+#[test]
+fn a_command_line_rotation_that_is_not_one_exits_2_naming_the_flag() {
+    let mut commands = vec![vec!["process".to_string(), fixture("ros2-bag")]];
+    if cfg!(feature = "live") {
+        commands.push(vec!["run".to_string(), "--max-seconds".to_string(), "1".to_string()]);
+    }
+    for base in commands {
+        for bad in ["1,0,0,0,1,0,0,0,-1", "1.01,0,0,0,1,0,0,0,1"] {
+            let out = bin().args(&base).arg(format!("--rig-from-robot={bad}")).output().unwrap();
+            assert_eq!(out.status.code(), Some(2), "{base:?} {bad}");
+            let line = one_line(&out.stderr);
+            assert!(
+                line.contains("--rig-from-robot") && line.contains(bad) && line.contains("not a rotation"),
+                "{base:?}: {line}"
+            );
+            assert!(!line.contains("[recording]"), "{line}");
+        }
+    }
+}
+
+/// The same matrix in a configuration's `[recording]` table: exit 2, one line naming the
+/// file and the key. Before: the line said "(--rig-from-robot)" although no flag was given.
+#[test]
+fn a_recording_table_rotation_that_is_not_one_exits_2_naming_the_file_and_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("bag.toml");
+    for (value, says) in [
+        ("[1,0,0, 0,1,0, 0,0,-1]", "must be a rotation"),
+        ("\"unkown\"", "unkown"),
+        ("[1,0,0, 0,1,0, 0,0]", "rig_from_robot"),
+    ] {
+        std::fs::write(&config, format!("[recording]\nrig_from_robot = {value}\n")).unwrap();
+        let out = bin()
+            .args(["process", &fixture("ros2-bag"), "--config"])
+            .arg(&config)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{value}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(err.lines().count(), 1, "{err}");
+        assert!(err.contains("bag.toml") && err.contains("rig_from_robot") && err.contains(says), "{value}: {err}");
+        assert!(!err.contains("--rig-from-robot"), "{err}");
+    }
+}
+
+/// "unknown" is a value of both: `--rig-from-robot unknown` and `[recording]
+/// rig_from_robot = "unknown"` run (the plain bag then carries no rotation, and the
+/// note about the identity is not given: the user said it is unknown). Before: exit 2.
+#[test]
+fn an_unknown_rotation_is_taken_on_the_command_line_and_in_the_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("unknown.toml");
+    std::fs::write(&config, "[recording]\nrig_from_robot = \"unknown\"\n").unwrap();
+    let flag = ["--rig-from-robot", "unknown"];
+    let table = ["--config", config.to_str().unwrap()];
+    for extra in [flag, table] {
+        let out = bin().args(["process", &fixture("ros2-bag")]).args(extra).output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{extra:?}: {stderr}");
+        assert!(!stderr.contains("read as the identity"), "{stderr}");
+    }
+}
