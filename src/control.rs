@@ -814,7 +814,13 @@ mod tests {
                 rig_from_robot,
                 ..Scenario::paper()
             };
-            let mut ctl = MixedController::new(kind, cfg, CalibrationConfig::default(), Some(rig_from_robot), (640, 480));
+            let mut ctl = MixedController::new(
+                kind,
+                cfg,
+                CalibrationConfig::default(),
+                Some(rig_from_robot),
+                (640, 480),
+            );
             let mut robot = scn.start_robot_mm;
             let consistent = rng.chance(0.7);
             for frame in 0..120u64 {

@@ -561,7 +561,11 @@ fn a_command_line_rotation_that_is_not_one_exits_2_naming_the_flag() {
     }
     for base in commands {
         for bad in ["1,0,0,0,1,0,0,0,-1", "1.01,0,0,0,1,0,0,0,1"] {
-            let out = bin().args(&base).arg(format!("--rig-from-robot={bad}")).output().unwrap();
+            let out = bin()
+                .args(&base)
+                .arg(format!("--rig-from-robot={bad}"))
+                .output()
+                .unwrap();
             assert_eq!(out.status.code(), Some(2), "{base:?} {bad}");
             let line = one_line(&out.stderr);
             assert!(
@@ -593,7 +597,10 @@ fn a_recording_table_rotation_that_is_not_one_exits_2_naming_the_file_and_key() 
         assert_eq!(out.status.code(), Some(2), "{value}");
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(err.lines().count(), 1, "{err}");
-        assert!(err.contains("bag.toml") && err.contains("rig_from_robot") && err.contains(says), "{value}: {err}");
+        assert!(
+            err.contains("bag.toml") && err.contains("rig_from_robot") && err.contains(says),
+            "{value}: {err}"
+        );
         assert!(!err.contains("--rig-from-robot"), "{err}");
     }
 }
@@ -609,7 +616,11 @@ fn an_unknown_rotation_is_taken_on_the_command_line_and_in_the_table() {
     let flag = ["--rig-from-robot", "unknown"];
     let table = ["--config", config.to_str().unwrap()];
     for extra in [flag, table] {
-        let out = bin().args(["process", &fixture("ros2-bag")]).args(extra).output().unwrap();
+        let out = bin()
+            .args(["process", &fixture("ros2-bag")])
+            .args(extra)
+            .output()
+            .unwrap();
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(out.status.success(), "{extra:?}: {stderr}");
         assert!(!stderr.contains("read as the identity"), "{stderr}");

@@ -109,8 +109,7 @@ impl Evaluation {
         if self.rig_from_robot_error_deg.is_none() && self.r_pq_robot.is_none() {
             return;
         }
-        let _ = writeln!(md, "## Hand-eye rotation and r_pq in the robot frame
-");
+        let _ = writeln!(md, "## Hand-eye rotation and r_pq in the robot frame\n");
         if let Some(deg) = self.rig_from_robot_error_deg {
             let _ = writeln!(md, "Rotation error (angle of R_est · R_trueᵀ): {deg:.3}°.\n");
         }

@@ -326,7 +326,11 @@ fn reports_the_rotation_error_and_the_robot_frame_r_pq_errors() {
         }
     }
     let ev = evaluate(&s, &truth, [0.0, 0.0, 100.0]);
-    assert!(close(ev.rig_from_robot_error_deg, 2.5), "{:?}", ev.rig_from_robot_error_deg);
+    assert!(
+        close(ev.rig_from_robot_error_deg, 2.5),
+        "{:?}",
+        ev.rig_from_robot_error_deg
+    );
     let r = ev.r_pq_robot.as_ref().expect("robot-frame errors");
     // Frames 0,1,2,3,5,6,9 are used and have truth (as for the rig-frame r_pq).
     assert_eq!(r.norm_mm.count, 7);
@@ -358,7 +362,10 @@ fn without_a_rotation_on_either_side_nothing_is_added() {
     let ev = evaluate(&s, &truth, [0.0, 0.0, 100.0]);
     assert_eq!(ev, plain);
     let json = serde_json::to_string(&ev).unwrap();
-    assert!(!json.contains("rig_from_robot_error_deg") && !json.contains("r_pq_robot"), "{json}");
+    assert!(
+        !json.contains("rig_from_robot_error_deg") && !json.contains("r_pq_robot"),
+        "{json}"
+    );
     assert_eq!(ev.to_markdown(), plain.to_markdown());
     // The truth has it, the summary neither.
     truth.rig_from_robot = Some([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);

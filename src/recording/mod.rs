@@ -68,7 +68,8 @@ pub use error::RecordingError;
 pub(crate) use error::printable;
 pub use mcap::{METADATA_NAME, McapWriteOptions, McapWriter, ROBOT_TOPIC, TRUTH_ATTACHMENT};
 pub use meta::{
-    DEFAULT_T0_UNIX_NS, FORMAT_V1, FRAME_RATE_HZ, FrameEntry, FrameRow, ImageRef, Markers, RecordingMeta, UNKNOWN_ROTATION,
+    DEFAULT_T0_UNIX_NS, FORMAT_V1, FRAME_RATE_HZ, FrameEntry, FrameRow, ImageRef, Markers, RecordingMeta,
+    UNKNOWN_ROTATION,
 };
 pub use options::{RecordingOptions, StatedRigFromRobot};
 pub use pool::{BufferPool, MAX_POOLED_BUFFERS, MAX_POOLED_BYTES};

@@ -45,7 +45,9 @@ impl StatedRigFromRobot {
             .map(|s| s.trim().parse::<f64>().ok().filter(|v| v.is_finite()))
             .collect::<Option<_>>()
             .ok_or_else(|| {
-                format!("{text:?}: expected nine finite numbers separated by commas (r11,r12,...,r33) or {UNKNOWN_ROTATION}")
+                format!(
+                    "{text:?}: expected nine finite numbers separated by commas (r11,r12,...,r33) or {UNKNOWN_ROTATION}"
+                )
             })?;
         let v: [f64; 9] = values
             .try_into()
@@ -260,7 +262,9 @@ mod tests {
         let table = RecordingOptions {
             left_topic: Some("/a/left".into()),
             right_topic: Some("/a/right".into()),
-            rig_from_robot: Some(StatedRigFromRobot::Rotation([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])),
+            rig_from_robot: Some(StatedRigFromRobot::Rotation([
+                1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0,
+            ])),
             ..Default::default()
         };
         let cli = RecordingOptions {
@@ -282,7 +286,9 @@ mod tests {
     #[test]
     fn a_matrix_that_is_not_a_rotation_and_half_a_tf_pair_are_refused() {
         let bad = RecordingOptions {
-            rig_from_robot: Some(StatedRigFromRobot::Rotation([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0])),
+            rig_from_robot: Some(StatedRigFromRobot::Rotation([
+                1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0,
+            ])),
             ..Default::default()
         };
         assert!(bad.validate().unwrap_err().contains("rig_from_robot"));
@@ -292,10 +298,71 @@ mod tests {
         };
         assert!(half.validate().unwrap_err().contains("tf_child"));
         let rot = RecordingOptions {
-            rig_from_robot: Some(StatedRigFromRobot::Rotation([0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0])),
+            rig_from_robot: Some(StatedRigFromRobot::Rotation([
+                0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0,
+            ])),
             ..Default::default()
         };
         assert_eq!(rot.validate(), Ok(()));
         assert!(RecordingOptions::default().is_empty());
+    }
+
+    /// `unknown` beside the nine numbers, on the command line and in the table; a stated
+    /// matrix must be a rotation to 1e-3 in both (the flag's check at parse time, the
+    /// table's in `validate`). Before: "unknown" did not parse in either.
+    #[test]
+    fn unknown_or_a_rotation_on_the_command_line_and_in_the_table() {
+        use StatedRigFromRobot::{Rotation, Unknown};
+        assert_eq!(StatedRigFromRobot::parse("unknown"), Ok(Unknown));
+        let eq39 = [0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0];
+        assert_eq!(StatedRigFromRobot::parse("0,-1,0, 0,0,-1, 1,0,0"), Ok(Rotation(eq39)));
+        // Orthonormal to 1e-3 (RᵀR − I: 1.0004² − 1 = 8e-4) loads, to be orthonormalised at
+        // load; 1.01 (2e-2) does not.
+        assert!(StatedRigFromRobot::parse("1.0004,0,0,0,1,0,0,0,1").is_ok());
+        for bad in [
+            "1.01,0,0,0,1,0,0,0,1",
+            "1,0,0,0,1,0,0,0,-1",
+            "1,0,0",
+            "unknwon",
+            "nan,0,0,0,1,0,0,0,1",
+        ] {
+            let e = StatedRigFromRobot::parse(bad).unwrap_err();
+            assert!(e.contains(bad) && !e.contains('\n'), "{bad}: {e}");
+        }
+        assert_eq!(Rotation(eq39).to_string(), "0,-1,0,0,0,-1,1,0,0");
+        assert_eq!(
+            StatedRigFromRobot::parse(&Rotation(eq39).to_string()),
+            Ok(Rotation(eq39))
+        );
+        let table = |text: &str| toml::from_str::<RecordingOptions>(text);
+        let unknown = table("rig_from_robot = \"unknown\"").unwrap();
+        assert_eq!(unknown.rig_from_robot, Some(Unknown));
+        assert_eq!(unknown.validate(), Ok(()));
+        assert_eq!(unknown.rig_from_robot_matrix(), None);
+        assert_eq!(unknown.rig_from_robot_or(Some(Matrix3::identity())), None);
+        assert_eq!(
+            RecordingOptions::default().rig_from_robot_or(Some(Matrix3::identity())),
+            Some(Matrix3::identity())
+        );
+        let given = table("rig_from_robot = [0,-1,0, 0,0,-1, 1,0,0]").unwrap();
+        assert_eq!(given.rig_from_robot, Some(Rotation(eq39)));
+        let reflection = table("rig_from_robot = [1,0,0, 0,1,0, 0,0,-1]").unwrap();
+        let e = reflection.validate().unwrap_err();
+        assert!(
+            e.starts_with("[recording] rig_from_robot = [1,0,0,0,1,0,0,0,-1]: must be a rotation"),
+            "{e}"
+        );
+        for bad in [
+            "rig_from_robot = \"unkown\"",
+            "rig_from_robot = [1,0,0]",
+            "rig_from_robot = [1,0,0,0,1,0,0,0,1,0]",
+        ] {
+            assert!(table(bad).is_err(), "{bad}");
+        }
+        // And back: the table serialises as it was given.
+        assert_eq!(
+            toml::to_string(&unknown).unwrap().trim(),
+            "rig_from_robot = \"unknown\""
+        );
     }
 }

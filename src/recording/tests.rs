@@ -1176,7 +1176,10 @@ fn an_unknown_rotation_reads_and_writes_in_both_forms() {
     assert_eq!(back.clone().orthonormalise(), 0.0);
     let bad = RecordingMeta::from_json(&text.replace("\"unknown\"", "\"unkown\""), Path::new("recording.json"));
     let e = bad.unwrap_err().to_string();
-    assert!(e.contains("recording.json") && e.contains("rig_from_robot") && e.contains("\"unkown\""), "{e}");
+    assert!(
+        e.contains("recording.json") && e.contains("rig_from_robot") && e.contains("\"unkown\""),
+        "{e}"
+    );
     assert_eq!(e.lines().count(), 1, "{e}");
     // Absent is still the identity.
     let absent = RecordingMeta::from_json(
@@ -1218,6 +1221,8 @@ fn an_unknown_rotation_reads_and_writes_in_both_forms() {
 #[test]
 fn a_stated_matrix_that_is_not_a_rotation_is_refused_beside_unknown() {
     let reflection = r#"{"format":"stereo-recording/1","image_width":8,"image_height":6,"rig_from_robot":[[1,0,0],[0,1,0],[0,0,-1]]}"#;
-    let e = RecordingMeta::from_json(reflection, Path::new("x/recording.json")).unwrap_err().to_string();
+    let e = RecordingMeta::from_json(reflection, Path::new("x/recording.json"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("x/recording.json") && e.contains("not a rotation"), "{e}");
 }

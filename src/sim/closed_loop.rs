@@ -804,7 +804,12 @@ mod any_rig_tests {
         let eq39 = crate::sim::point::paper_rig_from_robot();
         for (name, deg, axis, rig) in [
             ("rough-hand-eye", 6.0, Vector3::y(), &paper.scene.rig),
-            ("rough-hand-eye-10", 10.0, Vector3::new(1.0, 0.0, 1.0).normalize(), &second.scene.rig),
+            (
+                "rough-hand-eye-10",
+                10.0,
+                Vector3::new(1.0, 0.0, 1.0).normalize(),
+                &second.scene.rig,
+            ),
             ("rough-hand-eye-x", 6.0, Vector3::x(), &second.scene.rig),
         ] {
             let s = RenderScenario::by_name(name).unwrap().scene;
@@ -816,7 +821,10 @@ mod any_rig_tests {
             let (got_axis, _) = Rotation3::from_matrix(&delta).axis_angle().unwrap();
             assert!((got_axis.into_inner() - axis).norm() < 1e-9, "{name}: {got_axis:?}");
             // The target stays where the paper's scene has it in the rig frame.
-            assert!((s.target_rig_mm() - paper.scene.target_rig_mm()).norm() < 1e-9, "{name}");
+            assert!(
+                (s.target_rig_mm() - paper.scene.target_rig_mm()).norm() < 1e-9,
+                "{name}"
+            );
         }
         let unknown = RenderScenario::by_name("unknown-hand-eye").unwrap();
         assert_eq!(unknown.scene.stated_rig_from_robot, None);
@@ -839,7 +847,13 @@ mod any_rig_tests {
     /// the marks' image radius of margin.
     #[test]
     fn the_any_rig_scenarios_start_and_end_in_view() {
-        for name in ["rough-hand-eye", "rough-hand-eye-10", "rough-hand-eye-x", "unknown-hand-eye", "pal"] {
+        for name in [
+            "rough-hand-eye",
+            "rough-hand-eye-10",
+            "rough-hand-eye-x",
+            "unknown-hand-eye",
+            "pal",
+        ] {
             let scn = RenderScenario::by_name(name).unwrap();
             let s = &scn.scene;
             let start = s.rig_from_robot_point(&s.start_robot_mm);
@@ -850,7 +864,10 @@ mod any_rig_tests {
                 ("start", start, scn.render.end_effector.radius_mm),
                 ("goal", goal, scn.render.end_effector.radius_mm),
             ] {
-                let px = s.rig.project(&p).unwrap_or_else(|| panic!("{name}: {what} behind a camera"));
+                let px = s
+                    .rig
+                    .project(&p)
+                    .unwrap_or_else(|| panic!("{name}: {what} behind a camera"));
                 let margin = s.rig.left.ku * radius_mm / p.z + 2.0;
                 for q in [px.left, px.right] {
                     let inside = |q: PixelUv| q.u > margin && q.v > margin && q.u < w - margin && q.v < h - margin;
@@ -928,7 +945,12 @@ mod any_rig_tests {
         .unwrap();
         let s = &run.report.summary;
         assert!(s.frames_total >= 10, "{} frames", s.frames_total);
-        assert_eq!(s.frames_used, s.frames_total, "skipped: {:?}", s.frames.iter().find(|f| f.skipped.is_some()));
+        assert_eq!(
+            s.frames_used,
+            s.frames_total,
+            "skipped: {:?}",
+            s.frames.iter().find(|f| f.skipped.is_some())
+        );
         let ev = crate::evaluate::evaluate_with(
             s,
             &run.truth,
@@ -988,9 +1010,19 @@ mod any_rig_tests {
         let row = a.truth.target.left.projected_centre.unwrap().v.round() as u32;
         let spread = |img: &image::RgbImage| {
             let v: Vec<f64> = (0..img.width()).map(|x| chroma(img.get_pixel(x, row))).collect();
-            let (lo, hi) = (v.iter().cloned().fold(f64::MAX, f64::min), v.iter().cloned().fold(f64::MIN, f64::max));
-            v.iter().filter(|&&c| c > lo + 0.1 * (hi - lo) && c < lo + 0.9 * (hi - lo)).count()
+            let (lo, hi) = (
+                v.iter().cloned().fold(f64::MAX, f64::min),
+                v.iter().cloned().fold(f64::MIN, f64::max),
+            );
+            v.iter()
+                .filter(|&&c| c > lo + 0.1 * (hi - lo) && c < lo + 0.9 * (hi - lo))
+                .count()
         };
-        assert!(spread(&b.left) > spread(&a.left), "{} vs {}", spread(&b.left), spread(&a.left));
+        assert!(
+            spread(&b.left) > spread(&a.left),
+            "{} vs {}",
+            spread(&b.left),
+            spread(&a.left)
+        );
     }
 }

@@ -70,7 +70,10 @@ pub(super) fn meta_from_map(map: &BTreeMap<String, String>, path: &Path) -> Resu
 /// The metadata record of a recording.
 pub(super) fn meta_to_map(meta: &RecordingMeta) -> BTreeMap<String, String> {
     let rig = match &meta.rig_from_robot {
-        Some(r) => (0..9).map(|k| r[(k / 3, k % 3)].to_string()).collect::<Vec<_>>().join(","),
+        Some(r) => (0..9)
+            .map(|k| r[(k / 3, k % 3)].to_string())
+            .collect::<Vec<_>>()
+            .join(","),
         None => UNKNOWN_ROTATION.to_string(),
     };
     BTreeMap::from([
