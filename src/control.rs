@@ -920,7 +920,7 @@ mod tests {
             let r = nalgebra::Rotation3::from_axis_angle(&axis, rng.range(-3.2, 3.2)).into_inner()
                 + Matrix3::from_fn(|_, _| rng.range(-4e-4, 4e-4));
             let meta = crate::recording::RecordingMeta {
-                rig_from_robot: r,
+                rig_from_robot: Some(r),
                 ..crate::recording::RecordingMeta::new(640, 480)
             };
             if meta.validate(std::path::Path::new("r")).is_ok() {

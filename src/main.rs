@@ -63,7 +63,7 @@ enum Command {
         /// Render every frame and run it through the real vision pipeline.
         #[arg(long)]
         render: bool,
-        /// Rendered scenario: paper, second-rig, distortion, cluttered-jpeg, photo (photo-astronaut, photo-chelsea, photo-rocket), bumped-rig.
+        /// Rendered scenario: paper, second-rig, distortion, cluttered-jpeg, photo (photo-astronaut, photo-chelsea, photo-rocket), bumped-rig, rough-hand-eye, rough-hand-eye-10, rough-hand-eye-x, unknown-hand-eye, pal.
         #[arg(long, default_value = "paper", requires = "render")]
         scenario: String,
         /// Record the rendered run as a recording (folder, or .mcap file).
@@ -421,7 +421,7 @@ fn simulate_rendered(
     let name = record.map_or_else(|| format!("simulate {scenario} seed {}", run.seed), recording_name_of);
     let rrd = RrdOptions::named(name, stages.control.nominal);
     let mcap = McapLogOptions {
-        rig_from_robot: scn.scene.rig_from_robot,
+        rig_from_robot: scn.scene.stated_rig_from_robot,
         ..McapLogOptions::for_recording(None, Some([t.x, t.y, t.z]))
     };
     let sinks = log_sinks(&logs, &run.config.vision, mcap, rrd)?;

@@ -47,9 +47,12 @@ use serde::Serialize;
 
 pub use self::plots::{DEPTH_ERROR_PLOT_SIZE, DEPTH_PLOT_SIZE, TRAJECTORY_PLOT_SIZE};
 pub use self::scoring::{
-    AxisError, CentroidErrors, DepthBin, FinalError, ParamError, PbvsReport, RpqErrors, SkipReport, SkippedFrame, Stats,
+    AxisError, CentroidErrors, DepthBin, FinalError, ParamError, PbvsReport, RpqErrors, RpqRobotErrors, SkipReport,
+    SkippedFrame, Stats, rotation_angle_deg,
 };
-use self::scoring::{FrameScores, final_error, image_size, param_errors, pbvs_report, truth_index};
+use self::scoring::{
+    FrameScores, final_error, image_size, param_errors, pbvs_report, r_pq_robot_errors, rotation_error_deg, truth_index,
+};
 use crate::recording::{RecordingError, RecordingSource, Truth, TruthFrame, open_recording};
 use crate::summary::{Summary, SummaryError};
 
@@ -174,6 +177,16 @@ pub struct Evaluation {
     pub pbvs: PbvsReport,
     /// Distance to the goal at the end.
     pub final_error: Option<FinalError>,
+    /// The angle of R_est · R_trueᵀ, degrees: how far the summary's hand-eye rotation
+    /// (`calibration.rig_from_robot`) is from the truth's (`truth.json`'s
+    /// `rig_from_robot`). Only when both have one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rig_from_robot_error_deg: Option<f64>,
+    /// Errors of the robot-frame r_pq (`frames[].r_pq_robot_mm`) against the true r_pq
+    /// turned by the TRUE rotation (r_robot = Rᵀ r_rig), mm. Only when the summary has
+    /// them and the truth has the rotation.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub r_pq_robot: Option<RpqRobotErrors>,
 }
 
 /// True r_pq = P − Q of a truth frame, mm.
@@ -244,6 +257,8 @@ pub fn evaluate_with(summary: &Summary, truth: &Truth, r_star_rig_mm: [f64; 3], 
         r_pq: scores.r_pq(),
         pbvs: pbvs_report(summary),
         final_error: final_error(summary, truth, &by_frame, r_star_rig_mm),
+        rig_from_robot_error_deg: rotation_error_deg(summary, truth),
+        r_pq_robot: r_pq_robot_errors(summary, truth, &by_frame),
         skips: scores.into_skips(),
     }
 }

@@ -27,8 +27,12 @@ pub struct Scenario {
     pub rig: StereoRig,
     /// Image size (width, height), px.
     pub image_size_px: (u32, u32),
-    /// Hand-eye rotation, v_rig = R v_robot.
+    /// The true hand-eye rotation, v_rig = R v_robot.
     pub rig_from_robot: Matrix3<f64>,
+    /// The hand-eye rotation the recording and the controller are told (what a user
+    /// measured: a few degrees off the truth on a rig placed by hand), `None` when none
+    /// is known (`"rig_from_robot": "unknown"`). The truth itself on the paper's scenes.
+    pub stated_rig_from_robot: Option<Matrix3<f64>>,
     /// The robot base origin in the rig frame, mm: p_rig = R p_robot + t.
     pub robot_origin_rig_mm: Vector3<f64>,
     /// The target P, robot base frame, mm.
@@ -74,6 +78,7 @@ impl Scenario {
             rig,
             image_size_px: (640, 480),
             rig_from_robot: r,
+            stated_rig_from_robot: Some(r),
             robot_origin_rig_mm: t,
             target_robot_mm: target_robot,
             start_robot_mm: r.transpose() * (start_rig - t),
@@ -200,11 +205,12 @@ fn observe(scn: &Scenario, q_rig: &Vector3<f64>, noise: f64, rng: &mut SimRng) -
 
 /// Runs one closed-loop approach of `scn` with the controller `kind`.
 pub fn simulate(scn: &Scenario, kind: ControllerKind, cfg: &SimConfig) -> SimResult {
-    simulate_stated(scn, kind, cfg, Some(scn.rig_from_robot))
+    simulate_stated(scn, kind, cfg, scn.stated_rig_from_robot)
 }
 
 /// [`simulate`] with the controller told `stated` as the hand-eye rotation (`None`:
-/// unknown) while the scene moves with its true one.
+/// unknown) instead of the scene's `stated_rig_from_robot`, while the scene moves with its
+/// true one.
 pub fn simulate_stated(
     scn: &Scenario,
     kind: ControllerKind,
