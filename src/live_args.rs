@@ -93,7 +93,7 @@ pub(crate) struct RunArgs {
     #[command(flatten)]
     topics: TopicArgs,
     /// Hand-eye rotation v_rig = R · v_robot, nine numbers row-major, or "unknown" (found
-    /// from the robot's motion) [default: identity].
+    /// from the robot's motion) [default: `[recording] rig_from_robot`, else unknown].
     #[arg(long, value_parser = crate::process_args::parse_rotation, allow_hyphen_values = true)]
     rig_from_robot: Option<StatedRigFromRobot>,
     /// Colour of the target P [default: yellow].
@@ -228,7 +228,9 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         .vision
         .for_marker_colours(&target, &ee)
         .map_err(|e| usage(anyhow::anyhow!("marker colours: {e}")))?;
-    let rig_from_robot = recording.rig_from_robot_or(Some(nalgebra::Matrix3::identity()));
+    // A live run has no recording.json: a rotation nobody stated is unknown (found from
+    // the robot's first motions), not the identity.
+    let rig_from_robot = recording.rig_from_robot_or(None);
     let mut live = config.live.clone();
     live.lost_after_s = args.lost_after.unwrap_or(live.lost_after_s);
     live.watchdog_ms = args.watchdog_ms.unwrap_or(live.watchdog_ms);

@@ -39,9 +39,17 @@ fn read_json(p: &Path) -> Value {
 
 /// `run` listening on `port`, with the rendered scenarios' goal (fixtures/pre-grasp.toml).
 fn run_args(port: u16, summary: &Path, extra: &[&str]) -> Vec<String> {
+    run_args_rotation(port, summary, extra, Some(RIG_FROM_ROBOT))
+}
+
+/// [`run_args`] with `--rig-from-robot` as given (`None`: not given at all).
+fn run_args_rotation(port: u16, summary: &Path, extra: &[&str], rotation: Option<&str>) -> Vec<String> {
     let mut a = s(&["run", "--zenoh-listen"]);
     a.push(format!("tcp/127.0.0.1:{port}"));
-    a.extend(s(&["--rig-from-robot", RIG_FROM_ROBOT, "--config"]));
+    if let Some(r) = rotation {
+        a.extend(s(&["--rig-from-robot", r]));
+    }
+    a.push("--config".into());
     a.push(fixture("pre-grasp.toml"));
     a.push("--summary".into());
     a.push(summary.display().to_string());
@@ -70,12 +78,20 @@ struct Outcome {
 
 /// One approach: `run` first, then the plant; both must end by themselves.
 fn approach(dir: &Path, scenario: &str, seed: u64, plant_extra: &[&str]) -> Outcome {
+    approach_rotation(dir, scenario, seed, plant_extra, Some(RIG_FROM_ROBOT))
+}
+
+/// [`approach`] with `run` told `rotation` (`None`: no `--rig-from-robot`).
+fn approach_rotation(dir: &Path, scenario: &str, seed: u64, plant_extra: &[&str], rotation: Option<&str>) -> Outcome {
     let port = free_port();
     let (summary, report) = (
         dir.join(format!("{scenario}-{seed}-summary.json")),
         dir.join(format!("{scenario}-{seed}-plant.json")),
     );
-    let mut run = Guard::spawn("run", &run_args(port, &summary, &["--max-seconds", "90"]));
+    let mut run = Guard::spawn(
+        "run",
+        &run_args_rotation(port, &summary, &["--max-seconds", "90"], rotation),
+    );
     let mut plant = Guard::spawn(
         "plant",
         &plant_args(
@@ -145,6 +161,25 @@ fn seeds(scenario: &str) {
 fn paper_converges_over_zenoh_for_five_seeds() {
     let _serial = serial();
     seeds("paper");
+}
+
+#[test]
+fn paper_converges_over_zenoh_with_no_rotation_given() {
+    // No --rig-from-robot: the rotation is unknown, found from three exploratory moves of
+    // 30 mm and refined; the bar for it is 16 steps with the exploration.
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let o = approach_rotation(dir.path(), "paper", 0, &[], None);
+    assert_eq!(o.run_status.code(), Some(0), "run exit\n{}", o.log);
+    let steps = o.report["steps"].as_u64().expect("steps");
+    let err = o.report["final_true_error_mm"].as_f64().expect("error");
+    eprintln!("paper, no rotation given: {steps} steps, final true error {err:.3} mm");
+    assert!(
+        (4..=16).contains(&steps) && err <= 2.0,
+        "{steps} steps, {err} mm\n{}",
+        o.log
+    );
+    assert_eq!(o.summary["live"]["ended"], "arrived");
 }
 
 #[test]
