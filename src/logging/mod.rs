@@ -23,6 +23,7 @@ mod mcap_msgs;
 mod mcap_sink;
 mod overlay;
 mod rerun_api;
+mod rrd_layout;
 mod rrd_rig;
 mod rrd_sink;
 

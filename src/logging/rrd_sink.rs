@@ -6,6 +6,10 @@ use super::rerun_api as rerun;
 use image::RgbImage;
 use rerun::RecordingStream;
 
+use super::rrd_layout::{
+    COMMAND_RGB, ESTIMATE_P_RGB, ESTIMATE_Q_RGB, LEGEND_3D, MASK_ALPHA, MEASURED_P_RGB, MEASURED_Q_RGB, TRUTH_P_RGB,
+    TRUTH_Q_RGB, default_blueprint,
+};
 use super::rrd_rig::{DrawnRig, recording_id_of, recording_name_of};
 use super::true_r_pq;
 use crate::codec::encode_png_fast;
@@ -25,7 +29,9 @@ pub const TIME_TIMELINE: &str = "time";
 /// frusta in the 3-D view; it has no bearing on the projection).
 pub const IMAGE_PLANE_DISTANCE_MM: f32 = 250.0;
 
-/// Class ids of the segmentation masks (and their annotation context at `/rig`).
+/// Class ids of the segmentation masks (and their annotation context at `/rig`); class 0
+/// (no mark) is transparent.
+const BACKGROUND_CLASS: u16 = 0;
 const TARGET_CLASS: u16 = 1;
 const END_EFFECTOR_CLASS: u16 = 2;
 
@@ -155,7 +161,10 @@ impl RrdSink {
         if path.exists() {
             return Err(SinkError::write(path, "cannot create: the file exists"));
         }
-        let mut builder = rerun::RecordingStreamBuilder::new("stereoservo").send_properties(false);
+        // The default layout goes into the file ahead of the data (`rrd_layout`).
+        let mut builder = rerun::RecordingStreamBuilder::new("stereoservo")
+            .send_properties(false)
+            .with_blueprint(default_blueprint(target_truth.is_some()));
         if let Some(name) = &options.recording_name {
             // The name goes in the recording's properties (the viewer shows it).
             builder = builder
@@ -191,12 +200,13 @@ impl RrdSink {
         rec.log_static(
             "/rig",
             &rerun::AnnotationContext::new([
-                (TARGET_CLASS, "target P", rerun::Rgba32::from_rgb(255, 220, 0)),
                 (
-                    END_EFFECTOR_CLASS,
-                    "end-effector Q",
-                    rerun::Rgba32::from_rgb(255, 40, 40),
+                    BACKGROUND_CLASS,
+                    "no mark",
+                    rerun::Rgba32::from_unmultiplied_rgba(0, 0, 0, 0),
                 ),
+                (TARGET_CLASS, "target P", rgba(TRUTH_P_RGB, MASK_ALPHA)),
+                (END_EFFECTOR_CLASS, "end-effector Q", rgba(TRUTH_Q_RGB, MASK_ALPHA)),
             ]),
         )
         .map_err(rr_err)?;
@@ -205,12 +215,14 @@ impl RrdSink {
             rec.log_static(
                 "/rig/truth/p",
                 &rerun::Points3D::new([to_f32(t)])
-                    .with_labels(["P (truth)"])
-                    .with_colors([rerun::Color::from_rgb(255, 220, 0)])
+                    .with_labels(["P"])
+                    .with_colors([color(TRUTH_P_RGB)])
                     .with_radii([4.0]),
             )
             .map_err(rr_err)?;
         }
+        rec.log_static("/legend", &rerun::TextDocument::from_markdown(LEGEND_3D))
+            .map_err(rr_err)?;
         Ok(())
     }
 
@@ -249,25 +261,39 @@ impl RrdSink {
                     ids,
                     rerun::datatypes::ImageFormat::segmentation([w, h], rerun::datatypes::ChannelDatatype::U8),
                 )
-                .with_opacity(0.5),
+                // The classes' own alpha (MASK_ALPHA, 0 for no mark) sets how much shows.
+                .with_opacity(1.0),
             )
             .map_err(rr_err)?;
         }
         Ok(())
     }
 
+    /// A mark in one image: the centroid labelled with the mark's letter only, its numbers
+    /// (pixel position in the crate's convention, area, roundness, confidence) as
+    /// components of the same entity (the viewer lists them on hover and selection; the
+    /// `/frame` text has them too), and the bounding box, unlabelled.
     fn log_blob(&self, side: Side, name: &str, label: &str, class: u16, blob: &Blob) -> Result<(), String> {
         let rec = self.rec()?;
         let base = format!("/rig/{}/image/markers/{name}", side.name());
         let c = [(blob.centroid.u + 0.5) as f32, (blob.centroid.v + 0.5) as f32];
-        rec.log(
-            base.as_str(),
-            &rerun::Points2D::new([c])
-                .with_labels([format!("{label} ({:.2}, {:.2})", blob.centroid.u, blob.centroid.v)])
-                .with_class_ids([class])
-                .with_radii([3.0]),
-        )
-        .map_err(rr_err)?;
+        let rgb = if class == TARGET_CLASS {
+            TRUTH_P_RGB
+        } else {
+            TRUTH_Q_RGB
+        };
+        let point = rerun::Points2D::new([c])
+            .with_labels([label])
+            .with_colors([color(rgb)])
+            .with_radii([3.0]);
+        let numbers = rerun::AnyValues::default()
+            .with_component::<rerun::components::Scalar>("u_px", [blob.centroid.u])
+            .with_component::<rerun::components::Scalar>("v_px", [blob.centroid.v])
+            .with_component::<rerun::components::Scalar>("area_px", [blob.area_px as f64])
+            .with_component::<rerun::components::Scalar>("roundness", [blob.roundness])
+            .with_component::<rerun::components::Scalar>("confidence", [blob.confidence]);
+        rec.log(base.as_str(), &[&point as &dyn rerun::AsComponents, &numbers])
+            .map_err(rr_err)?;
         let min = [blob.min_x as f32, blob.min_y as f32];
         let size = [
             (blob.max_x + 1 - blob.min_x) as f32,
@@ -275,12 +301,8 @@ impl RrdSink {
         ];
         rec.log(
             format!("{base}/box"),
-            &rerun::Boxes2D::from_mins_and_sizes([min], [size])
-                .with_labels([format!(
-                    "area {} px, roundness {:.2}, confidence {:.2}",
-                    blob.area_px, blob.roundness, blob.confidence
-                )])
-                .with_class_ids([class]),
+            // No class id: the class's name would be drawn as the box's label.
+            &rerun::Boxes2D::from_mins_and_sizes([min], [size]).with_colors([color(rgb)]),
         )
         .map_err(rr_err)
     }
@@ -341,6 +363,13 @@ impl RrdSink {
             )
             .map_err(rr_err)?;
         }
+        if self.drawn.is_none() {
+            // The first cameras go into the file ahead of the 2-D content under them: the
+            // batcher writes each entity's rows as chunks in no set order, and a viewer
+            // that meets a mark, box or mask before its pinhole (while the file loads)
+            // has 2-D content in the 3-D space and marks the `/rig` view in error.
+            rec.flush_blocking().map_err(rr_err)?;
+        }
         self.drawn = Some(rig);
         Ok(())
     }
@@ -381,7 +410,8 @@ impl RrdSink {
                 &d.end_effector_right,
             )?;
         }
-        self.log_rig(o)?;
+        let rig = self.log_rig(o)?;
+        self.log_frame_text(o, &rig)?;
         self.log_state(o)?;
         // Skipped frames.
         if let Some(reason) = &o.summary.skipped {
@@ -405,16 +435,19 @@ impl RrdSink {
     }
 
     /// The rig in 3-D: the true Q, the measured and estimated P and Q, the command, the
-    /// r_pq error.
-    fn log_rig(&self, o: &FrameOutcome) -> Result<(), String> {
+    /// r_pq error; returns the frame's numbers for the `/frame` text. Only one point of
+    /// each mark is labelled (P, Q): the truth where it is known, else the measured one;
+    /// the rest tell apart by colour (the legend, [`LEGEND_3D`]).
+    fn log_rig(&self, o: &FrameOutcome) -> Result<RigNumbers, String> {
         let rec = self.rec()?;
+        let mut numbers = RigNumbers::default();
         if let Some(truth) = &o.truth {
             log_point(
                 rec,
                 "/rig/truth/q",
                 truth.end_effector_rig_mm,
-                "Q (truth)".into(),
-                [255, 40, 40],
+                Some("Q"),
+                TRUTH_Q_RGB,
                 4.0,
             )?;
         }
@@ -426,11 +459,13 @@ impl RrdSink {
         let mut q_measured = None;
         if let Some(d) = &o.detections {
             if let Some(p) = measured(&d.target_left, &d.target_right) {
-                log_point(rec, "/rig/measured/p", p, "P (measured)".into(), [200, 200, 120], 2.5)?;
+                let label = self.target_truth.is_none().then_some("P");
+                log_point(rec, "/rig/measured/p", p, label, MEASURED_P_RGB, 2.5)?;
             }
             q_measured = measured(&d.end_effector_left, &d.end_effector_right);
             if let Some(q) = q_measured {
-                log_point(rec, "/rig/measured/q", q, "Q (measured)".into(), [200, 120, 120], 2.5)?;
+                let label = o.truth.is_none().then_some("Q");
+                log_point(rec, "/rig/measured/q", q, label, MEASURED_Q_RGB, 2.5)?;
             }
         }
         let decision = o.decision.as_ref();
@@ -442,19 +477,15 @@ impl RrdSink {
             };
             let q_est = [p_est[0] - r.x, p_est[1] - r.y, p_est[2] - r.z];
             q_estimated = Some(q_est);
-            log_point(
-                rec,
-                "/rig/estimate/p",
-                p_est,
-                "P (estimate)".into(),
-                [200, 200, 255],
-                3.0,
-            )?;
-            let label = format!("Q (estimate), r_pq = ({:.1}, {:.1}, {:.1}) mm", r.x, r.y, r.z);
-            log_point(rec, "/rig/estimate/q", q_est, label, [120, 160, 255], 3.0)?;
+            log_point(rec, "/rig/estimate/p", p_est, None, ESTIMATE_P_RGB, 3.0)?;
+            log_point(rec, "/rig/estimate/q", q_est, None, ESTIMATE_Q_RGB, 3.0)?;
+            numbers.r_pq = Some([r.x, r.y, r.z]);
             if let Some(true_r) = true_r_pq(o, self.target_truth) {
                 let e = [r.x - true_r[0], r.y - true_r[1], r.z - true_r[2]];
-                self.scalar("/rig/r_pq_error_mm", (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt())?;
+                let error = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+                numbers.r_pq_true = Some(true_r);
+                numbers.r_pq_error_mm = Some(error);
+                self.scalar("/rig/r_pq_error_mm", error)?;
             }
         }
         if let Some(u) = decision.and_then(|d| d.command_rig_mm) {
@@ -470,11 +501,54 @@ impl RrdSink {
                 "/rig/command",
                 &rerun::Arrows3D::from_vectors([[u.x as f32, u.y as f32, u.z as f32]])
                     .with_origins([to_f32(origin)])
-                    .with_labels([format!("command ({:.2}, {:.2}, {:.2}) mm from {from}", u.x, u.y, u.z)]),
+                    .with_colors([color(COMMAND_RGB)]),
             )
             .map_err(rr_err)?;
+            numbers.command = Some(([u.x, u.y, u.z], from));
         }
-        Ok(())
+        Ok(numbers)
+    }
+
+    /// The frame's numbers as a markdown document at `/frame`: the four marks (pixel
+    /// position in the crate's convention, area, roundness, confidence), the estimated
+    /// and true r_pq, the command and the mode.
+    fn log_frame_text(&self, o: &FrameOutcome, rig: &RigNumbers) -> Result<(), String> {
+        use std::fmt::Write as _;
+        let mut t = format!("**frame {}**, t = {:.3} s, mode {:?}", o.frame, o.t_s, o.summary.mode);
+        if let Some(reason) = &o.summary.skipped {
+            let _ = write!(t, ", skipped: {reason}");
+        }
+        t.push_str("\n\n");
+        if let Some(d) = &o.detections {
+            t.push_str("| mark | u, v (px) | area (px) | roundness | confidence |\n|---|---|---|---|---|\n");
+            for (name, b) in [
+                ("P left", &d.target_left),
+                ("P right", &d.target_right),
+                ("Q left", &d.end_effector_left),
+                ("Q right", &d.end_effector_right),
+            ] {
+                let _ = writeln!(
+                    t,
+                    "| {name} | {:.2}, {:.2} | {} | {:.2} | {:.2} |",
+                    b.centroid.u, b.centroid.v, b.area_px, b.roundness, b.confidence
+                );
+            }
+            t.push('\n');
+        }
+        let v = |x: [f64; 3]| format!("({:.1}, {:.1}, {:.1})", x[0], x[1], x[2]);
+        if let Some(r) = rig.r_pq {
+            let _ = write!(t, "r̂_pq = {} mm", v(r));
+            if let (Some(tr), Some(e)) = (rig.r_pq_true, rig.r_pq_error_mm) {
+                let _ = write!(t, "; true {} mm; error {e:.2} mm", v(tr));
+            }
+            t.push_str("\n\n");
+        }
+        if let Some((u, from)) = rig.command {
+            let _ = writeln!(t, "command ({:.2}, {:.2}, {:.2}) mm from {from}", u[0], u[1], u[2]);
+        }
+        self.rec()?
+            .log("/frame", &rerun::TextDocument::from_markdown(t))
+            .map_err(rr_err)
     }
 
     /// The calibration and the controller's state as scalar series.
@@ -486,6 +560,9 @@ impl RrdSink {
                 for (i, v) in p.0.iter().enumerate() {
                     self.scalar(&format!("/calibration/p{}", i + 1), *v)?;
                 }
+            }
+            if let Some(p) = cal.p {
+                self.scalar("/calibration/zp_mm", p.target_depth_mm())?;
             }
             self.scalar("/calibration/residual_px", cal.rms_residual_px)?;
             self.scalar("/calibration/rel_sigma_zp", cal.rel_sigma_zp)?;
@@ -520,27 +597,46 @@ impl RrdSink {
     }
 }
 
+/// The frame's numbers of the 3-D rig, for the `/frame` text.
+#[derive(Debug, Default)]
+struct RigNumbers {
+    /// Estimated r_pq, mm.
+    r_pq: Option<[f64; 3]>,
+    /// True r_pq, mm, and the error of the estimate against it.
+    r_pq_true: Option<[f64; 3]>,
+    r_pq_error_mm: Option<f64>,
+    /// The command (rig frame, mm) and where its arrow starts.
+    command: Option<([f64; 3], &'static str)>,
+}
+
 fn to_f32(v: [f64; 3]) -> [f32; 3] {
     [v[0] as f32, v[1] as f32, v[2] as f32]
 }
 
-/// One labelled point of the rig, mm.
+fn color(rgb: [u8; 3]) -> rerun::Color {
+    rerun::Color::from_rgb(rgb[0], rgb[1], rgb[2])
+}
+
+fn rgba(rgb: [u8; 3], alpha: u8) -> rerun::Rgba32 {
+    rerun::Rgba32::from_unmultiplied_rgba(rgb[0], rgb[1], rgb[2], alpha)
+}
+
+/// One point of the rig, mm, labelled or not.
 fn log_point(
     rec: &RecordingStream,
     path: &str,
     x_mm: [f64; 3],
-    label: String,
+    label: Option<&str>,
     rgb: [u8; 3],
     radius_mm: f32,
 ) -> Result<(), String> {
-    rec.log(
-        path,
-        &rerun::Points3D::new([to_f32(x_mm)])
-            .with_labels([label])
-            .with_colors([rerun::Color::from_rgb(rgb[0], rgb[1], rgb[2])])
-            .with_radii([radius_mm]),
-    )
-    .map_err(rr_err)
+    let mut point = rerun::Points3D::new([to_f32(x_mm)])
+        .with_colors([color(rgb)])
+        .with_radii([radius_mm]);
+    if let Some(label) = label {
+        point = point.with_labels([label]);
+    }
+    rec.log(path, &point).map_err(rr_err)
 }
 
 impl FrameSink for RrdSink {

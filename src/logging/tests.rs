@@ -101,6 +101,61 @@ fn both_sinks_log_a_run_that_reads_back() {
     check_rrd(&r.rrd, summary, with_images, &reason);
 }
 
+/// What the viewer draws (issue 31): the masks overlay the image instead of tinting it
+/// (class 0 transparent, the mark classes translucent), the labels are the marks' letters
+/// only (the numbers are components and the `/frame` text), and the file carries an
+/// activated default layout. Before: class 0 had no entry (the viewer gave it a colour and
+/// drew it over every pixel at opacity 0.5), labels such as "Q (320.48, 200.87)" and
+/// "area 384 px, roundness 0.98, confidence 0.98", and no blueprint.
+#[test]
+fn rrd_marks_overlay_the_image_with_short_labels_and_a_layout() {
+    let r = run(3);
+    let c = read_rrd(&r.rrd);
+    let background = c.classes.get(&0).expect("class 0 in the annotation context");
+    assert_eq!(background.1[3], 0, "class 0 transparent: {background:?}");
+    for class in [1, 2] {
+        let (label, rgba) = &c.classes[&class];
+        // Modest: the image shows through (under half opacity), and the mark shows.
+        assert!(rgba[3] > 0 && rgba[3] < 128, "class {class} ({label}): {rgba:?}");
+    }
+    let short: BTreeSet<String> = ["P", "Q"].iter().map(|s| s.to_string()).collect();
+    for (entity, labels) in &c.labels {
+        assert!(labels.is_subset(&short), "{entity}: {labels:?}");
+    }
+    for side in ["left", "right"] {
+        for (mark, letter) in [("target", "P"), ("end_effector", "Q")] {
+            let e = format!("/rig/{side}/image/markers/{mark}");
+            assert_eq!(c.labels.get(&e).map(|l| l.len()), Some(1), "{e}: {:?}", c.labels);
+            assert!(c.labels[&e].contains(letter), "{e}");
+            // The numbers as components of the mark, for hover and selection.
+            for n in ["u_px", "v_px", "area_px", "roundness", "confidence"] {
+                assert!(c.cells.contains_key(&(e.clone(), n.to_string())), "{e}: no {n}");
+            }
+            assert!(!c.labels.contains_key(&format!("{e}/box")), "{e}/box labelled");
+        }
+    }
+    // One label per mark in 3-D: the truth (known here).
+    assert!(!c.labels.contains_key("/rig/estimate/q") && !c.labels.contains_key("/rig/command"));
+    assert!(!c.labels.contains_key("/rig/measured/q"));
+    assert!(c.labels["/rig/truth/q"].contains("Q"));
+    assert_eq!(c.rows["/frame"], r.report.summary.frames_total);
+    assert!(c.rows.contains_key("/legend") && c.rows.contains_key("/calibration/zp_mm"));
+    assert!(c.blueprint_activated, "the default layout is activated");
+    // The pinholes come before the 2-D content under them (a viewer loading the file
+    // never holds a mark without its camera). Before: the first Points2D was the
+    // second chunk of the file and the first Pinhole the 15th (fixtures/paper).
+    let pinhole = c.first_chunk["Pinhole"];
+    for archetype in ["Points2D", "Boxes2D", "SegmentationImage", "EncodedImage"] {
+        assert!(pinhole < c.first_chunk[archetype], "{archetype}: {:?}", c.first_chunk);
+    }
+    assert!(c.blueprint_entities.contains("/viewport"), "{:?}", c.blueprint_entities);
+    assert!(
+        c.blueprint_entities.iter().filter(|e| e.starts_with("/view/")).count() >= 6,
+        "{:?}",
+        c.blueprint_entities
+    );
+}
+
 /// The t0 the test recording's `recording.json` is given (ns since the Unix epoch).
 const T0_NS: i64 = 1_765_432_100_987_654_321;
 
@@ -388,6 +443,15 @@ struct RrdContent {
     translations: BTreeMap<String, Vec<[f32; 3]>>,
     /// (frame, value) of `/calibration/valid`.
     valid: Vec<(i64, f64)>,
+    /// Every label (`*:labels` component) per entity.
+    labels: BTreeMap<String, BTreeSet<String>>,
+    /// The annotation context at `/rig`: class id → (label, RGBA).
+    classes: BTreeMap<u16, (String, [u8; 4])>,
+    /// The entities of the blueprint store (the default layout), and whether it is activated.
+    blueprint_entities: BTreeSet<String>,
+    blueprint_activated: bool,
+    /// Per archetype (`Pinhole`, `Points2D`, …), the position of its first chunk in the file.
+    first_chunk: BTreeMap<String, usize>,
 }
 
 fn read_rrd(path: &Path) -> RrdContent {
@@ -395,13 +459,53 @@ fn read_rrd(path: &Path) -> RrdContent {
     use rerun::log::{Chunk, LogMsg};
     let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
     let mut c = RrdContent::default();
-    for msg in re_log_encoding::DecoderApp::decode_lazy(file) {
-        let LogMsg::ArrowMsg(store, arrow) = msg.unwrap() else {
+    for (index, msg) in re_log_encoding::DecoderApp::decode_lazy(file).enumerate() {
+        let msg = msg.unwrap();
+        if let LogMsg::BlueprintActivationCommand(cmd) = &msg {
+            c.blueprint_activated |= cmd.make_active && cmd.make_default;
+            continue;
+        }
+        let LogMsg::ArrowMsg(store, arrow) = msg else {
             continue;
         };
-        c.recording_ids.insert(store.recording_id().to_string());
         let chunk = Chunk::from_arrow_msg(&arrow).unwrap();
         let entity = chunk.entity_path().to_string();
+        if store.is_blueprint() {
+            c.blueprint_entities.insert(entity);
+            continue;
+        }
+        c.recording_ids.insert(store.recording_id().to_string());
+        for column in chunk.components().0.values() {
+            let component = column.descriptor.component.to_string();
+            let archetype = component.split(':').next().unwrap_or_default().to_string();
+            c.first_chunk.entry(archetype).or_insert(index);
+        }
+        let label_ids: Vec<_> = chunk
+            .components()
+            .0
+            .values()
+            .map(|column| column.descriptor.component)
+            .filter(|id| id.to_string().ends_with(":labels"))
+            .collect();
+        for id in label_ids {
+            for batch in chunk.iter_component::<rerun::components::Text>(id) {
+                c.labels
+                    .entry(entity.clone())
+                    .or_default()
+                    .extend(batch.iter().map(|t| t.as_str().to_string()));
+            }
+        }
+        let context = rerun::AnnotationContext::descriptor_context().component;
+        for batch in chunk.iter_component::<rerun::components::AnnotationContext>(context) {
+            for ctx in batch.iter() {
+                for elem in &ctx.0 {
+                    let info = &elem.class_description.info;
+                    let label = info.label.as_ref().map_or_else(String::new, |l| l.to_string());
+                    let rgba = info.color.map_or([0; 4], |c| c.to_array());
+                    c.classes.insert(elem.class_id.0, (label, rgba));
+                }
+            }
+        }
         *c.rows.entry(entity.clone()).or_default() += chunk.num_rows();
         for t in chunk.timelines().keys() {
             c.timelines.insert(t.to_string());
