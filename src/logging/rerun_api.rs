@@ -9,5 +9,4 @@ pub use re_sdk::*;
 pub use re_sdk_types::archetypes::*;
 pub use re_sdk_types::components::{Color, MediaType, TextLogLevel};
 pub use re_sdk_types::datatypes::Rgba32;
-pub use re_sdk_types::{AnyValues, AsComponents};
 pub use re_sdk_types::{components, datatypes};

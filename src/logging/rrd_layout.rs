@@ -6,8 +6,7 @@
 //! against the truth when there is truth, Zp), and a tab of the frame's numbers (the
 //! marks' positions, areas, roundness and confidence, the estimate, the legend), the
 //! summary, the warnings and p1 … p7. The time panel follows the `frame` timeline to its
-//! end; the blueprint and selection panels start collapsed (hovering a mark, or
-//! selecting it, still shows its numbers).
+//! end; the blueprint and selection panels start collapsed.
 
 use super::rerun_api as rerun;
 use rerun::blueprint::components::{PanelState, PlayState};

@@ -244,35 +244,37 @@ impl RrdSink {
                 )
                 .map_err(rr_err)?,
         }
-        for (name, class, id) in [
-            ("target", &self.vision.target, TARGET_CLASS),
-            ("end_effector", &self.vision.end_effector, END_EFFECTOR_CLASS),
-        ] {
-            let mask = class_mask(img, class);
-            let (w, h) = mask.dimensions();
-            let ids: Vec<u8> = mask
-                .into_raw()
-                .into_iter()
-                .map(|m| if m != 0 { id as u8 } else { 0 })
-                .collect();
-            rec.log(
-                format!("{base}/markers/{name}/mask"),
-                &rerun::SegmentationImage::new(
-                    ids,
-                    rerun::datatypes::ImageFormat::segmentation([w, h], rerun::datatypes::ChannelDatatype::U8),
-                )
-                // The classes' own alpha (MASK_ALPHA, 0 for no mark) sets how much shows.
-                .with_opacity(1.0),
+        // One mask of both marks (class 1 target, 2 end-effector, the end-effector where
+        // a pixel is in both colour classes): half the data of one mask per mark.
+        let target = class_mask(img, &self.vision.target);
+        let end_effector = class_mask(img, &self.vision.end_effector);
+        let (w, h) = target.dimensions();
+        let ids: Vec<u8> = target
+            .as_raw()
+            .iter()
+            .zip(end_effector.as_raw())
+            .map(|(&t, &e)| match (t != 0, e != 0) {
+                (_, true) => END_EFFECTOR_CLASS as u8,
+                (true, false) => TARGET_CLASS as u8,
+                (false, false) => BACKGROUND_CLASS as u8,
+            })
+            .collect();
+        rec.log(
+            format!("{base}/markers/mask"),
+            &rerun::SegmentationImage::new(
+                ids,
+                rerun::datatypes::ImageFormat::segmentation([w, h], rerun::datatypes::ChannelDatatype::U8),
             )
-            .map_err(rr_err)?;
-        }
+            // The classes' own alpha (MASK_ALPHA, 0 for no mark) sets how much shows.
+            .with_opacity(1.0),
+        )
+        .map_err(rr_err)?;
         Ok(())
     }
 
-    /// A mark in one image: the centroid labelled with the mark's letter only, its numbers
-    /// (pixel position in the crate's convention, area, roundness, confidence) as
-    /// components of the same entity (the viewer lists them on hover and selection; the
-    /// `/frame` text has them too), and the bounding box, unlabelled.
+    /// A mark in one image: the centroid labelled with the mark's letter only and the
+    /// bounding box, unlabelled; its numbers (pixel position in the crate's convention,
+    /// area, roundness, confidence) are in the frame's `/frame` text.
     fn log_blob(&self, side: Side, name: &str, label: &str, class: u16, blob: &Blob) -> Result<(), String> {
         let rec = self.rec()?;
         let base = format!("/rig/{}/image/markers/{name}", side.name());
@@ -286,14 +288,7 @@ impl RrdSink {
             .with_labels([label])
             .with_colors([color(rgb)])
             .with_radii([3.0]);
-        let numbers = rerun::AnyValues::default()
-            .with_component::<rerun::components::Scalar>("u_px", [blob.centroid.u])
-            .with_component::<rerun::components::Scalar>("v_px", [blob.centroid.v])
-            .with_component::<rerun::components::Scalar>("area_px", [blob.area_px as f64])
-            .with_component::<rerun::components::Scalar>("roundness", [blob.roundness])
-            .with_component::<rerun::components::Scalar>("confidence", [blob.confidence]);
-        rec.log(base.as_str(), &[&point as &dyn rerun::AsComponents, &numbers])
-            .map_err(rr_err)?;
+        rec.log(base.as_str(), &point).map_err(rr_err)?;
         let min = [blob.min_x as f32, blob.min_y as f32];
         let size = [
             (blob.max_x + 1 - blob.min_x) as f32,

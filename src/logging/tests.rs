@@ -103,7 +103,7 @@ fn both_sinks_log_a_run_that_reads_back() {
 
 /// What the viewer draws (issue 31): the masks overlay the image instead of tinting it
 /// (class 0 transparent, the mark classes translucent), the labels are the marks' letters
-/// only (the numbers are components and the `/frame` text), and the file carries an
+/// only (the numbers are in the `/frame` text), and the file carries an
 /// activated default layout. Before: class 0 had no entry (the viewer gave it a colour and
 /// drew it over every pixel at opacity 0.5), labels such as "Q (320.48, 200.87)" and
 /// "area 384 px, roundness 0.98, confidence 0.98", and no blueprint.
@@ -127,10 +127,6 @@ fn rrd_marks_overlay_the_image_with_short_labels_and_a_layout() {
             let e = format!("/rig/{side}/image/markers/{mark}");
             assert_eq!(c.labels.get(&e).map(|l| l.len()), Some(1), "{e}: {:?}", c.labels);
             assert!(c.labels[&e].contains(letter), "{e}");
-            // The numbers as components of the mark, for hover and selection.
-            for n in ["u_px", "v_px", "area_px", "roundness", "confidence"] {
-                assert!(c.cells.contains_key(&(e.clone(), n.to_string())), "{e}: no {n}");
-            }
             assert!(!c.labels.contains_key(&format!("{e}/box")), "{e}/box labelled");
         }
     }
@@ -582,9 +578,10 @@ fn check_rrd(path: &Path, summary: &crate::summary::Summary, with_images: usize,
             cells(&format!("/rig/{side}"), "Transform3D:translation") >= 1,
             "{side}: no transform"
         );
+        // One mask of both marks per image (classes 1 and 2).
+        let mask = format!("{image}/markers/mask");
+        assert_eq!(cells(&mask, "SegmentationImage:buffer"), with_images, "{mask}");
         for m in ["target", "end_effector"] {
-            let mask = format!("{image}/markers/{m}/mask");
-            assert_eq!(cells(&mask, "SegmentationImage:buffer"), with_images, "{mask}");
             let pt = format!("{image}/markers/{m}");
             assert_eq!(cells(&pt, "Points2D:positions"), used, "{pt}");
             let bx = format!("{image}/markers/{m}/box");
