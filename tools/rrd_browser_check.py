@@ -44,6 +44,8 @@ _spec.loader.exec_module(shot_tool)
 
 # The marks' class colours in the log (src/logging/rrd_layout.rs: TRUTH_P_RGB, TRUTH_Q_RGB).
 CLASS_RGB = {"target": (255, 220, 0), "end_effector": (255, 40, 40)}
+# Their class ids in the masks (src/logging/rrd_sink.rs: TARGET_CLASS, END_EFFECTOR_CLASS).
+CLASS_ID = {"target": 1, "end_effector": 2}
 
 # 1. Where no mark is. The viewer draws the PNG's pixels (lossless) as a texture scaled
 # to the panel; against the same image resampled here, the differences are resampling
@@ -65,9 +67,9 @@ MARK_CONTRAST_MIN = 60
 NCC_MIN = 0.8
 
 
-def read_last_images(rrd: Path) -> dict[str, dict]:
+def read_last_images(rrd: Path, at_frame: int | None = None) -> dict[str, dict]:
     """Per side, the last frame's camera image (RGB array) and its two marks' masks (bool
-    arrays), from the log itself."""
+    arrays), from the log itself (or the last at or before `at_frame`)."""
     import pyarrow as pa  # noqa: F401 (rerun's reader returns pyarrow batches)
     from rerun.experimental import RrdReader
 
@@ -85,6 +87,8 @@ def read_last_images(rrd: Path) -> dict[str, dict]:
             if component not in ("EncodedImage:blob", "SegmentationImage:buffer", "SegmentationImage:format"):
                 continue
             for f, v in zip(frames, column.to_pylist()):
+                if at_frame is not None and f > at_frame:
+                    continue
                 if v and (latest.get((entity, component)) is None or f >= latest[(entity, component)][0]):
                     latest[(entity, component)] = (f, v[0])
     out = {}
@@ -96,14 +100,16 @@ def read_last_images(rrd: Path) -> dict[str, dict]:
         frame, data = blob
         rgb = np.asarray(Image.open(io.BytesIO(bytes(data))).convert("RGB"))
         masks = {}
-        for mark in CLASS_RGB:
-            path = f"{base}/markers/{mark}/mask"
-            buf = latest.get((path, "SegmentationImage:buffer"))
-            if buf is None or buf[0] != frame:
-                continue
-            ids = np.frombuffer(bytes(buf[1]), dtype=np.uint8)
-            if ids.size == rgb.shape[0] * rgb.shape[1]:
-                masks[mark] = ids.reshape(rgb.shape[:2]) != 0
+        for mark, class_id in CLASS_ID.items():
+            # One mask of both marks (class ids); logs before 2026-12-24 had one per mark.
+            for path in (f"{base}/markers/mask", f"{base}/markers/{mark}/mask"):
+                buf = latest.get((path, "SegmentationImage:buffer"))
+                if buf is None or buf[0] != frame:
+                    continue
+                ids = np.frombuffer(bytes(buf[1]), dtype=np.uint8)
+                if ids.size == rgb.shape[0] * rgb.shape[1]:
+                    masks[mark] = ids.reshape(rgb.shape[:2]) == class_id
+                break
         out[side] = {"frame": frame, "rgb": rgb, "masks": masks}
     return out
 
