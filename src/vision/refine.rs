@@ -27,6 +27,7 @@ use crate::model::PixelUv;
 
 mod chroma;
 use chroma::{chroma_is_subsampled, chroma_noise_is_white, luma_alpha};
+mod outline;
 
 /// Margin of the working window around the component's bounding box, pixels.
 const PAD: u32 = 3;
@@ -74,7 +75,12 @@ pub(super) fn refine(
                 !chroma_noise_is_white(&win, &kind, &edge) && chroma_is_subsampled(&win, &kind, &edge)
             }
         };
-    measure(&win, &kind, &edge, cfg.soft_edges)
+    let outline = if edge.luma_unmixing {
+        outline::weak_luma_zone(&win, &kind, &edge)
+    } else {
+        None
+    };
+    measure(&win, &kind, &edge, cfg.soft_edges, outline.as_deref())
 }
 
 /// The working window: the component's bounding box grown by [`PAD`], clamped to the
@@ -552,14 +558,16 @@ fn rgb_project(c_in: [u8; 3], c_out: [u8; 3], p: [u8; 3]) -> Option<f64> {
 
 /// The blob over the window: area, bounding box and roundness of the filled mask
 /// (binary), and the centroid with the soft-edge weights on the band (binary weights
-/// when `soft_edges` is off).
-fn measure(win: &Window, kind: &[u8], edge: &SoftEdge<'_>, soft_edges: bool) -> Blob {
+/// when `soft_edges` is off); the pixels of the `outline` zone (holes apart) weighted
+/// by the disc of the blob's own centroid and soft area ([`outline::fill_with_disc`]).
+fn measure(win: &Window, kind: &[u8], edge: &SoftEdge<'_>, soft_edges: bool, outline: Option<&[bool]>) -> Blob {
     let inside = edge.inside;
     let (mut sw, mut swx, mut swy) = (0.0f64, 0.0f64, 0.0f64);
     let (mut bsx, mut bsy) = (0.0f64, 0.0f64);
     let (mut sxx, mut syy, mut sxy) = (0.0f64, 0.0f64, 0.0f64);
     let mut area = 0u32;
     let (mut bx0, mut by0, mut bx1, mut by1) = (u32::MAX, u32::MAX, 0u32, 0u32);
+    let mut zone: Vec<(f64, f64, f64)> = Vec::new();
     for y in win.y0..=win.y1 {
         for x in win.x0..=win.x1 {
             let here = inside[win.idx(x, y)] != OUTSIDE;
@@ -586,12 +594,19 @@ fn measure(win: &Window, kind: &[u8], edge: &SoftEdge<'_>, soft_edges: bool) -> 
             } else {
                 edge.alpha(x, y).or_else(|| edge.strength_ratio(x, y)).unwrap_or(binary)
             };
+            if outline.is_some_and(|z| z[win.idx(x, y)]) && inside[win.idx(x, y)] != HOLE {
+                zone.push((x as f64, y as f64, wgt));
+                continue;
+            }
             if wgt > 0.0 {
                 sw += wgt;
                 swx += wgt * x as f64;
                 swy += wgt * y as f64;
             }
         }
+    }
+    if !zone.is_empty() {
+        [sw, swx, swy] = outline::fill_with_disc([sw, swx, swy], &zone);
     }
     // Binary centroid of the filled mask, for the covariance (area ≥ 1: the
     // component is not empty).

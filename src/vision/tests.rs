@@ -897,14 +897,11 @@ const LEAST_LUMA_CONTRAST: [f64; 2] = [39.0, 20.0];
 /// 0.15 px) ask that a typical pair of views differ by well under 0.15 px: the median
 /// over the 28 pairs of the 8 phases must stay under 0.1 px (measured: ≤ 0.07 px), and
 /// every error under 0.2 px. The worst pair (the spread, max − min over the phases) is
-/// held to [`phase_spread_bound_px`], derived from the luma noise, for the red mark
-/// (measured 0.070 / 0.042 / 0.028 px against 0.095 / 0.075 / 0.062). The yellow one falls short of its derived
-/// bound at r ≥ 16.6 (u: 0.153 px against 0.145, 0.180 against 0.121; a spread that
-/// grows with r is not noise, which shrinks as 1/√r): that is a defect of the front end,
-/// not of the bound, asserted by the ignored
-/// [`yellow_centroid_under_420_jpeg_is_within_its_noise_bound`]; here the yellow spread
-/// is only kept from growing past the former 0.2 px (measured 0.074–0.180; 0.154 when
-/// the rim's shading was taken from the strongest inside pixel). Over radii 10–24 px
+/// held to [`phase_spread_bound_px`], derived from the luma noise, for both marks: red
+/// measured 0.070 / 0.042 / 0.028 px against 0.095 / 0.075 / 0.062, yellow 0.143 /
+/// 0.076 / 0.055 against 0.185 / 0.145 / 0.121 (0.151 / 0.153 / 0.180 before its weak
+/// arcs followed the disc's outline, see
+/// [`yellow_centroid_under_420_jpeg_is_within_its_noise_bound`]). Over radii 10–24 px
 /// the RGB unmixing's worst error is 0.39–0.46 px (the yellow ball) and its spread up
 /// to 0.28 px.
 #[test]
@@ -926,11 +923,7 @@ fn centroids_under_420_jpeg_do_not_depend_on_the_chroma_grid_phase() {
                     median <= 0.1,
                     "{name} r {r}: median pair difference along {coord} {median:.3} px"
                 );
-                let bound = if name == "red" {
-                    phase_spread_bound_px(r, dy)
-                } else {
-                    0.2
-                };
+                let bound = phase_spread_bound_px(r, dy);
                 assert!(
                     spread <= bound,
                     "{name} r {r}: spread along {coord} {spread:.3} px over {bound:.3}"
@@ -943,22 +936,21 @@ fn centroids_under_420_jpeg_do_not_depend_on_the_chroma_grid_phase() {
 }
 
 /// The yellow mark's phase spread under 4:2:0 q85 within [`phase_spread_bound_px`] (ΔY
-/// ≥ 20). Fails today: along u 0.153 px at r = 16.6 (bound 0.145) and 0.180 px at
-/// r = 24.1 (bound 0.121), the errors falling steadily from +0.10 to −0.08 px over the
-/// 8 phases; not the arcs where the yellow's luma crosses the background's (using luma
-/// there down to 2 levels of contrast left the r = 24.1 spread at 0.178 px), nor the
-/// choice of Y_out (the pure-outside median instead of the weakest pixel: 0.187 px), nor
-/// clamped RGB (no rim pixel of these frames has a channel at 0 or 255). It follows the
-/// mark's chroma: the same ball with blue 70 instead of 30 (luma 2 % higher, Cb −70
-/// instead of −90) spreads 0.084 / 0.089 px at r = 16.6 / 24.1; so the chroma still
-/// reaches the luma unmixing, through the mask (which pixels are pure inside, hence the
-/// rim's reference Y_in) or the choice of the weakest outside pixel. Taking Y_in one ring
-/// deeper (the nearest pure-inside pixel whose 3×3 is all pure inside) brought the
-/// yellow spreads to 0.150 / 0.120 / 0.120 px, within the bound, but its common error
-/// to +0.18 px and the red spreads up by half: not adopted.
-/// Ignored until the front end decides membership on that arc independently of the mask.
+/// ≥ 20), along u and v. Failed before the outline fill (`refine/outline.rs`): along u
+/// 0.153 px at r = 16.6 (bound 0.145) and 0.180 px at r = 24.1 (bound 0.121), the
+/// errors falling steadily from +0.10 to −0.08 px over the 8 phases. Per 22.5° sector of
+/// the rim, the phase-dependent part came from the arcs where the rim's luma meets the
+/// background's (lower left, upper right): there the colour test, on chroma spread by
+/// the subsampling, extends the mask 1–2 px past the edge, the band falls back to the
+/// RGB unmixing, and pixels with no coverage weighed 0.3–0.6 while partly covered rim
+/// pixels weighed 1. Widening the unmixing over the chroma transition, on RGB, made it
+/// worse (0.23–0.29 px: q85 chroma quantisation is as phase-dependent as the upsampling);
+/// removing the band-inside pixels that luma calls background, or unmixing one ring
+/// deeper against a deeper Y_in, still failed at one radius and moved the common error
+/// by +0.1–0.3 px. Now those arcs take their coverage from the disc the arcs with luma
+/// contrast fix: 0.143 / 0.076 / 0.052 px along u, 0.130 / 0.065 / 0.055 along v, at
+/// r = 10.3 / 16.6 / 24.1.
 #[test]
-#[ignore = "the yellow mark's 4:2:0 spread exceeds its derived bound at r >= 16.6: the mask follows subsampled chroma where the rim luma meets the background's"]
 fn yellow_centroid_under_420_jpeg_is_within_its_noise_bound() {
     let cfg = VisionConfig::default();
     for r in [10.3, 16.6, 24.1] {
