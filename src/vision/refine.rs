@@ -14,7 +14,8 @@
 //! background differ, the chroma transition is much fuzzier than the luma one
 //! ([`chroma_is_subsampled`]). Then the membership of a band pixel is unmixed on luma
 //! alone, which subsampling does not touch, wherever the luma contrast is enough;
-//! elsewhere (weak luma contrast, or full-resolution chroma) the RGB unmixing stands.
+//! elsewhere the RGB unmixing stands with full-resolution chroma, and with subsampled
+//! chroma the arcs of weak luma contrast follow the disc's own outline ([`outline`]).
 
 use std::ops::RangeInclusive;
 

@@ -878,8 +878,9 @@ fn errors_420(cfg: &VisionConfig, r: f64) -> Vec<(f64, f64)> {
 /// the lit rim, 27 on the dark one) stays under the background's (110 ± 6) all round:
 /// ΔY ≥ 104 − 65 = 39, bound 0.095 / 0.075 / 0.062 px at r = 10.3 / 16.6 / 24.1. The
 /// yellow one's (190 at full shade, 160 lit, 66 dark) crosses the background's on two
-/// arcs, where luma is used down to `MIN_LUMA_CONTRAST` = 20 levels: ΔY ≥ 20, bound 0.185
-/// / 0.145 / 0.121 px.
+/// arcs, where luma is used down to `MIN_LUMA_CONTRAST` = 20 levels (under it the rim
+/// follows the disc's outline, which adds no noise): ΔY ≥ 20, bound 0.185 / 0.145 /
+/// 0.121 px.
 fn phase_spread_bound_px(r: f64, least_luma_contrast: f64) -> f64 {
     let sigma_y = 2.1 * std::f64::consts::SQRT_2;
     5.0 * (sigma_y / least_luma_contrast) * (2.0 / (std::f64::consts::PI * r)).sqrt()

@@ -144,7 +144,12 @@ mod tests {
     /// Σℓ = 2πr: under π/3 px² in all, alike round the rim.
     #[test]
     fn disc_coverage_sums_to_the_area_and_centres_on_the_centre() {
-        for (r, cx, cy) in [(5.0, 0.0, 0.0), (10.3, 0.37, -0.21), (24.1, 0.5, 0.5), (16.6, -0.13, 0.44)] {
+        for (r, cx, cy) in [
+            (5.0, 0.0, 0.0),
+            (10.3, 0.37, -0.21),
+            (24.1, 0.5, 0.5),
+            (16.6, -0.13, 0.44),
+        ] {
             let n = (r as i32) + 3;
             let (mut s, mut sx, mut sy) = (0.0, 0.0, 0.0);
             for y in -n..=n {
@@ -157,7 +162,10 @@ mod tests {
                 }
             }
             let area = std::f64::consts::PI * r * r;
-            assert!((s - area).abs() < std::f64::consts::FRAC_PI_3, "r {r}: area {s} against {area}");
+            assert!(
+                (s - area).abs() < std::f64::consts::FRAC_PI_3,
+                "r {r}: area {s} against {area}"
+            );
             assert!((sx / s - cx).hypot(sy / s - cy) < 1e-3, "r {r}: centre off");
         }
         // a pixel cut in half by a straight rim through its centre, at any angle
