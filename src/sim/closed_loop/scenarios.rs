@@ -1,0 +1,246 @@
+//! The rendered scenarios by name ([`RenderScenario::by_name`]): the paper's scene and its
+//! variants (another rig, lens distortion, clutter over 4:2:0 JPEG, photographs, a bumped
+//! rig, rough or unknown hand-eye rotations, PAL frames).
+
+#[allow(clippy::wildcard_imports)]
+use super::*;
+
+impl RenderScenario {
+    /// The scenario with its frames' look replaced by `render` when given (a
+    /// configuration's `[render]` table).
+    pub fn with_render(mut self, render: Option<RenderConfig>) -> Self {
+        if let Some(r) = render {
+            self.render = r;
+        }
+        self
+    }
+
+    /// Sets the scenario's goal in `control`: r*, the arrival tolerance and the IBVS
+    /// excitation (what `fixtures/pre-grasp.toml` sets for a replay or a live run).
+    pub fn set_goal(&self, control: &mut crate::control::ControlConfig) {
+        control.r_star_rig_mm = self.r_star_rig_mm;
+        control.ibvs_excitation_mm = self.ibvs_excitation_mm;
+        control.arrival_tolerance_mm = self.arrival_tolerance_mm;
+    }
+
+    /// A scenario by name: `paper`, `second-rig`, `distortion`, `cluttered-jpeg`,
+    /// `photo` (the paper's geometry over the bundled photograph `astronaut`; `photo-NAME`
+    /// for another of [`crate::sim::render::BUNDLED_PHOTOS`]) or `bumped-rig` (the paper's
+    /// scene; after the first approach the robot backs away 300 mm and the rig moves by
+    /// (30, −20, 90) mm, no rotation, before a second approach).
+    pub fn by_name(name: &str) -> Option<Self> {
+        let paper = Scenario::paper();
+        let base = |scene: Scenario| Self {
+            scene,
+            render: RenderConfig::default(),
+            r_star_rig_mm: PRE_GRASP_R_STAR_MM,
+            ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
+            arrival_tolerance_mm: PRE_GRASP_ARRIVAL_TOLERANCE_MM,
+            bump: None,
+        };
+        match name {
+            "paper" => Some(base(paper)),
+            "bumped-rig" => Some(Self {
+                bump: Some(RigBump {
+                    retreat_mm: 300.0,
+                    retreat_steps: 3,
+                    translation_rig_mm: Vector3::new(30.0, -20.0, 90.0),
+                    rotation_rig_rad: Vector3::zeros(),
+                }),
+                ..base(Scenario {
+                    name: "bumped-rig".into(),
+                    ..paper
+                })
+            }),
+            "second-rig" => {
+                let rig = StereoRig {
+                    left: Camera {
+                        ku: 820.0,
+                        kv: 818.0,
+                        u0: 331.0,
+                        v0: 228.0,
+                        yaw_rad: 0.02,
+                        k1: 0.0,
+                        k2: 0.0,
+                    },
+                    right: Camera {
+                        ku: 820.0,
+                        kv: 818.0,
+                        u0: 309.0,
+                        v0: 251.0,
+                        yaw_rad: -0.02,
+                        k1: 0.0,
+                        k2: 0.0,
+                    },
+                    baseline_mm: 120.0,
+                };
+                Some(base(Scenario {
+                    name: "second-rig".into(),
+                    rig,
+                    ..paper
+                }))
+            }
+            "distortion" => {
+                let mut rig = paper.rig;
+                rig.left.k1 = -0.15;
+                rig.right.k1 = -0.15;
+                let r = paper.rig_from_robot;
+                let t = paper.robot_origin_rig_mm;
+                // Target in the lower-right quadrant of the images, start near the right
+                // edge: the marks are far from the principal points, where k1 = −0.15
+                // bends the image most.
+                let target_rig = Vector3::new(200.0, 190.0, 1450.0);
+                let start_rig = Vector3::new(150.0, 40.0, 900.0);
+                let scene = Scenario {
+                    name: "distortion".into(),
+                    rig,
+                    target_robot_mm: r.transpose() * (target_rig - t),
+                    start_robot_mm: r.transpose() * (start_rig - t),
+                    ..paper
+                };
+                Some(base(scene))
+            }
+            "cluttered-jpeg" => {
+                let render = RenderConfig {
+                    clutter: ClutterConfig {
+                        count: 6,
+                        ..ClutterConfig::default()
+                    },
+                    ramp: LightingRamp {
+                        spatial_amplitude: 0.2,
+                        ..LightingRamp::default()
+                    },
+                    encoding: ImageEncoding::Jpeg {
+                        quality: 85,
+                        chroma: ChromaSampling::Half,
+                    },
+                    ..RenderConfig::default()
+                };
+                Some(Self {
+                    scene: Scenario {
+                        name: "cluttered-jpeg".into(),
+                        ..paper
+                    },
+                    render,
+                    r_star_rig_mm: PRE_GRASP_R_STAR_MM,
+                    ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
+                    arrival_tolerance_mm: PRE_GRASP_ARRIVAL_TOLERANCE_MM,
+                    bump: None,
+                })
+            }
+            "rough-hand-eye" | "rough-hand-eye-10" | "rough-hand-eye-x" | "unknown-hand-eye" | "pal" => {
+                Self::any_rig(name)
+            }
+            _ => Self::photo(name.strip_prefix("photo")?),
+        }
+    }
+
+    /// The scenarios of a rig the user knows little of:
+    /// - `rough-hand-eye`: the paper's rig; recording.json states eq. (39)'s rotation,
+    ///   the true one is turned 6° further about the rig's Y axis (a rig set up by hand);
+    /// - `rough-hand-eye-10`: the second rig (`second-rig`'s), 10° about the tilted axis
+    ///   (1, 0, 1)/√2 of the rig;
+    /// - `rough-hand-eye-x`: the second rig, 6° about the rig's X axis;
+    /// - `unknown-hand-eye`: the paper's rig and rotation, stated `"unknown"`;
+    /// - `pal`: a CCIR 601 frame grabber's 720×576 frames, pixels 59:54 wide (ku/kv =
+    ///   54/59: kv = 1000 px, ku = 1000·54/59 ≈ 915.3 px), the principal points near
+    ///   the new centre, and the chroma low-passed along rows (σ = 1.6 px).
+    ///
+    /// The target and the start stay where the paper's scene has them in the rig frame
+    /// (both in view); only their robot-frame coordinates follow the true rotation.
+    fn any_rig(name: &str) -> Option<Self> {
+        let paper = Self::by_name("paper")?;
+        let stated = crate::sim::point::paper_rig_from_robot();
+        let turned = |scene: Scenario, axis: Vector3<f64>, deg: f64| {
+            let delta = nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), deg.to_radians());
+            let truth = delta.into_inner() * stated;
+            let t = scene.robot_origin_rig_mm;
+            let (target_rig, start_rig) = (scene.target_rig_mm(), scene.rig_from_robot_point(&scene.start_robot_mm));
+            Scenario {
+                name: name.into(),
+                rig_from_robot: truth,
+                stated_rig_from_robot: Some(stated),
+                target_robot_mm: truth.transpose() * (target_rig - t),
+                start_robot_mm: truth.transpose() * (start_rig - t),
+                ..scene
+            }
+        };
+        let second_rig = Self::by_name("second-rig")?.scene;
+        let scene = match name {
+            "rough-hand-eye" => turned(paper.scene.clone(), Vector3::y(), 6.0),
+            "rough-hand-eye-10" => turned(second_rig, Vector3::new(1.0, 0.0, 1.0), 10.0),
+            "rough-hand-eye-x" => turned(second_rig, Vector3::x(), 6.0),
+            "unknown-hand-eye" => Scenario {
+                name: name.into(),
+                stated_rig_from_robot: None,
+                ..paper.scene.clone()
+            },
+            "pal" => {
+                let (kv, ku) = (1000.0, 1000.0 * 54.0 / 59.0);
+                let camera = |u0: f64, v0: f64, yaw_rad: f64| Camera {
+                    ku,
+                    kv,
+                    u0,
+                    v0,
+                    yaw_rad,
+                    k1: 0.0,
+                    k2: 0.0,
+                };
+                // The paper's offsets from the centre (322 − 320, 238 − 240, …) about
+                // 720×576's (360, 288).
+                let rig = StereoRig {
+                    left: camera(362.0, 286.0, 0.004),
+                    right: camera(357.0, 291.0, -0.003),
+                    baseline_mm: 150.0,
+                };
+                let render = RenderConfig {
+                    width: 720,
+                    height: 576,
+                    chroma_row_sigma_px: 1.6,
+                    ..RenderConfig::default()
+                };
+                return Some(Self {
+                    scene: Scenario {
+                        name: name.into(),
+                        rig,
+                        image_size_px: (720, 576),
+                        ..paper.scene.clone()
+                    },
+                    render,
+                    ..paper
+                });
+            }
+            _ => return None,
+        };
+        Some(Self { scene, ..paper })
+    }
+
+    /// The paper's geometry over a bundled photograph: `""` (astronaut) or `-NAME`. The
+    /// photographs hold large red, orange and yellow regions, some touching the border,
+    /// some not round, some small and round-ish; the markers' paths stay clear of them.
+    fn photo(suffix: &str) -> Option<Self> {
+        let name = match suffix {
+            "" => "astronaut",
+            s => s.strip_prefix('-')?,
+        };
+        BUNDLED_PHOTOS.iter().find(|(n, _)| *n == name)?;
+        let render = RenderConfig {
+            photo: Some(PhotoBackground {
+                image: name.into(),
+                ..PhotoBackground::default()
+            }),
+            ..RenderConfig::default()
+        };
+        Some(Self {
+            scene: Scenario {
+                name: format!("photo-{name}"),
+                ..Scenario::paper()
+            },
+            render,
+            r_star_rig_mm: PRE_GRASP_R_STAR_MM,
+            ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
+            arrival_tolerance_mm: PRE_GRASP_ARRIVAL_TOLERANCE_MM,
+            bump: None,
+        })
+    }
+}
