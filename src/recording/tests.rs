@@ -690,8 +690,8 @@ fn raw_images_are_read_into_the_buffers_given_back() {
 }
 
 /// Frame `i` of two tiny PNGs at 25 Hz, with the robot reading of [`robot`].
-fn write_tiny_frame(w: &mut McapWriter, i: u64) {
-    w.write_frame(&EncodedFrame {
+fn write_tiny_frame(w: &mut dyn FrameWriter, i: u64) {
+    w.write_encoded_frame(&EncodedFrame {
         frame: i,
         t_s: i as f64 * 0.04,
         robot_mm: robot(i),
@@ -1192,16 +1192,7 @@ fn an_unknown_rotation_reads_and_writes_in_both_forms() {
     let dir = tmp.path().join("dir");
     let mut w = DirectoryWriter::create(&dir, &m).unwrap();
     for i in 0..2u64 {
-        w.write_frame(&EncodedFrame {
-            frame: i,
-            t_s: i as f64 * 0.04,
-            robot_mm: robot(i),
-            left: &tiny_png(1),
-            left_ext: "png",
-            right: &tiny_png(2),
-            right_ext: "png",
-        })
-        .unwrap();
+        write_tiny_frame(&mut w, i);
     }
     w.finish(None).unwrap();
     assert_eq!(open_recording(&dir).unwrap().meta().rig_from_robot, None);
