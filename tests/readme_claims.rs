@@ -270,9 +270,10 @@ fn rendered_distortion() {
     }
 }
 
-/// The README's 4:2:0 section, `cluttered-jpeg` seeds 0–4: r_pq median 0.69 / 1.25 /
-/// 0.54 / 0.41 / 1.00 mm over every frame, under the 2 mm bar; centroid medians
-/// under the 0.15 px bar (README: P 0.042–0.050 px, Q 0.079–0.107 px).
+/// The README's 4:2:0 section, `cluttered-jpeg` seeds 0–4 (since the outline fill of the
+/// weak arcs): r_pq median 0.37 / 0.48 / 0.30 / 0.16 / 0.56 mm over every frame, under the
+/// 2 mm bar; centroid medians under the 0.15 px bar (README: P 0.043–0.052 px, Q
+/// 0.080–0.085 px).
 #[test]
 fn rendered_cluttered_jpeg() {
     use stereoservo::sim::render::{ChromaSampling, ImageEncoding};
@@ -287,7 +288,7 @@ fn rendered_cluttered_jpeg() {
         },
         "cluttered-jpeg writes 4:2:0 q85, what cameras write"
     );
-    let readme_rpq = [0.69, 1.25, 0.54, 0.41, 1.00];
+    let readme_rpq = [0.37, 0.48, 0.30, 0.16, 0.56];
     for ((seed, (_, ev)), claimed) in SEEDS.zip(single_approach("cluttered-jpeg", 3)).zip(readme_rpq) {
         let rpq = ev.r_pq.norm_mm.median.expect("r_pq");
         assert!(rpq <= 2.0, "seed {seed}: r_pq median {rpq} mm");
@@ -301,8 +302,8 @@ fn rendered_cluttered_jpeg() {
         );
         assert!(p <= 0.15 && q <= 0.15, "seed {seed}: centroid medians P {p} Q {q} px");
         assert!(
-            (0.042 - 0.0005..=0.050 + 0.0005).contains(&p) && (0.079 - 0.0005..=0.107 + 0.0005).contains(&q),
-            "seed {seed}: centroid medians P {p} Q {q} px (README P 0.042–0.050, Q 0.079–0.107)"
+            (0.043 - 0.0005..=0.052 + 0.0005).contains(&p) && (0.080 - 0.0005..=0.085 + 0.0005).contains(&q),
+            "seed {seed}: centroid medians P {p} Q {q} px (README P 0.043–0.052, Q 0.080–0.085)"
         );
     }
 }

@@ -317,8 +317,11 @@ impl ControlStage {
         };
         outcome.summary = match (&detections, pair.robot_mm) {
             (Err(reason), robot) => {
+                // Only a mark the image border clips has left the view; a hidden one (an
+                // occlusion, a bad image) is waited for.
+                let out_of_view = reason.0.contains("clipped by the image border");
                 let back = robot
-                    .filter(|r| r.iter().all(|x| x.is_finite()))
+                    .filter(|r| out_of_view && r.iter().all(|x| x.is_finite()))
                     .and_then(|_| self.controller.on_lost());
                 match back {
                     // The last move carried a mark out of view: move back by it.
