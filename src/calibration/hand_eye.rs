@@ -361,6 +361,9 @@ pub(super) fn fit_hand_eye(
     })
 }
 
+/// What [`variable_projection`] returns: A, g and ∂p̂/∂θ.
+type Projected = (SMatrix<f64, 4, 4>, SVector<f64, 4>, SMatrix<f64, 7, 4>);
+
 /// The variable-projection normal equations of θ at a trial: A (4×4, held components an
 /// identity block), the gradient g of F (zero on held components) and ∂p̂/∂θ (7×4).
 fn variable_projection(
@@ -370,7 +373,7 @@ fn variable_projection(
     weight_px2: f64,
     mu: &SVector<f64, 4>,
     sigma: &SVector<f64, 4>,
-) -> Result<(SMatrix<f64, 4, 4>, SVector<f64, 4>, SMatrix<f64, 7, 4>), Invalidity> {
+) -> Result<Projected, Invalidity> {
     let data = &t.data;
     let p = &t.refined.p;
     let keys = super::stations::key_stations(data).ok_or(Invalidity::TooFewStations { stations: data.len() })?;
