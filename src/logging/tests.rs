@@ -101,7 +101,7 @@ fn both_sinks_log_a_run_that_reads_back() {
     check_rrd(&r.rrd, summary, with_images, &reason);
 }
 
-/// What the viewer draws (issue 31): the masks overlay the image instead of tinting it
+/// What the viewer draws: the masks overlay the image instead of tinting it
 /// (class 0 transparent, the mark classes translucent), the labels are the marks' letters
 /// only (the numbers are in the `/frame` text), and the file carries an
 /// activated default layout. Before: class 0 had no entry (the viewer gave it a colour and
