@@ -369,7 +369,7 @@ fn report_against_a_baseline_flags_a_degraded_config_and_passes_the_same_one() {
     // The end-effector mark's minimum value raised from 40 to 210: the shaded mark is
     // lost on 80 of fixtures/paper's 120 frames, and on bad-input only the mark's lit cap
     // is segmented, so its calibration at the last station is off (p moved by ≈ 2 % with
-    // the former soft-edge unmixing) or, with the same-hue unmixing of the edge pixels, not valid at all
+    // the former soft-edge unmixing) or, with the later unmixing of the edge pixels, not valid at all
     // ("the motion so far could not calibrate the rig", as on paper's 40 frames): either
     // is a regression.
     let degraded = dir.path().join("degraded.toml");
@@ -444,7 +444,7 @@ fn report_against_a_baseline_flags_a_degraded_config_and_passes_the_same_one() {
     assert_eq!(row["frames_used"], 40);
     // The row carries the truth metrics; with 4 stations of the lit cap alone the
     // calibration, hence an r_pq median, may or may not come (it did with the former
-    // soft-edge unmixing, 0.66 mm; it does not with the same-hue unmixing).
+    // soft-edge unmixing, 0.66 mm; it does not with the later unmixing).
     assert!(row["truth"]["r_pq_frames"].is_number(), "{row}");
     assert!(row["truth"]["final_true_error_mm"].is_number(), "{row}");
 }
