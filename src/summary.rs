@@ -71,6 +71,14 @@ pub struct FrameSummary {
     pub command_robot_mm: Option<[f64; 3]>,
     /// Why the frame was not used, or null.
     pub skipped: Option<String>,
+    /// Whether the end-effector was chosen among same-hue candidates before motion could
+    /// tell them apart (written only when true).
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub end_effector_provisional: bool,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 impl FrameSummary {
@@ -84,6 +92,7 @@ impl FrameSummary {
             r_pq_rig_mm: None,
             command_robot_mm: None,
             skipped: Some(reason.into()),
+            end_effector_provisional: false,
         }
     }
 
@@ -97,6 +106,7 @@ impl FrameSummary {
             r_pq_rig_mm: decision.r_pq_rig_mm.map(|r| [r.x, r.y, r.z]),
             command_robot_mm: decision.command_robot_mm.map(|u| [u.x, u.y, u.z]),
             skipped: None,
+            end_effector_provisional: false,
         }
     }
 }

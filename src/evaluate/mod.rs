@@ -210,6 +210,7 @@ pub fn true_r_pq(truth: &Truth, tf: &TruthFrame) -> [f64; 3] {
 ///     r_pq_rig_mm: Some([30.0, 35.0, 902.0]),
 ///     command_robot_mm: Some([1.0, 0.0, 0.0]),
 ///     skipped: None,
+///     end_effector_provisional: false,
 /// };
 /// let calibration = CalibrationSummary { valid: true, at_frame: Some(0), p: Some(truth.p), k1: None, k2: None };
 /// let ev = evaluate(&Summary::new(vec![frame], calibration), &truth, [0.0, 0.0, 100.0]);

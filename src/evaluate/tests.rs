@@ -71,6 +71,7 @@ fn summary(truth: &Truth) -> Summary {
             r_pq_rig_mm: Some(std::array::from_fn(|k| r[k] + R_ERR[k])),
             command_robot_mm: (i < 9).then_some([1.0, 0.0, 0.0]),
             skipped: None,
+            end_effector_provisional: false,
         });
     }
     let mut p = truth.p;

@@ -7,7 +7,7 @@
 use std::sync::Arc;
 
 use image::RgbImage;
-use nalgebra::Matrix3;
+use nalgebra::{Matrix3, Vector3};
 
 use super::FrameOutcome;
 use super::side_worker::SideWorker;
@@ -18,7 +18,10 @@ use crate::control::{ControlConfig, ControllerKind, MixedController};
 use crate::model::PixelUv;
 use crate::recording::BufferPool;
 use crate::summary::{CalibrationSummary, FrameSummary};
-use crate::vision::{FrameCandidates, ImageCandidates, MarkerTracker, MotionModel, TrackInput, VisionConfig};
+use crate::vision::{
+    Blob, FrameCandidates, ImageCandidates, MAX_HISTORY_FRAMES, MarkerDetections, MarkerTracker, MotionModel,
+    TrackInput, VisionConfig,
+};
 
 /// A decoded stereo pair (left, right).
 pub type ImagePair = [Arc<RgbImage>; 2];
@@ -194,6 +197,21 @@ pub struct ControlStage {
     provisional: Option<ControlStageConfig>,
     /// Where the images' buffers go when no log writer keeps them.
     recycle: Option<Arc<BufferPool>>,
+    /// The frames since the first one whose end-effector was chosen provisionally, until
+    /// motion decides it.
+    span: Option<ProvisionalSpan>,
+}
+
+/// The frames given to the controller since the end-effector was first chosen
+/// provisionally (among same-hue points, before motion could tell them apart): when
+/// motion decides it and a frame had another point, the controller is rebuilt from its
+/// state before the span with the decided mark's points, so that no wrong station stays
+/// in the calibration window.
+struct ProvisionalSpan {
+    /// The controller before the span's first frame.
+    before: MixedController,
+    /// The frames it was given since: (position, frame, robot reading, blobs).
+    frames: Vec<(u64, u64, Vector3<f64>, MarkerDetections)>,
 }
 
 impl ControlStage {
@@ -222,6 +240,7 @@ impl ControlStage {
             nominal,
             provisional,
             recycle: None,
+            span: None,
         }
     }
 
@@ -266,14 +285,19 @@ impl ControlStage {
 
     /// The markers of the frame `seq` chosen among `candidates` with the rules learnt so
     /// far: the prediction mapped through the valid calibration in force, else the
-    /// nominal rig.
+    /// nominal rig; and whether the end-effector's choice is provisional. At the frame
+    /// motion decides the end-effector, the frames of the provisional span are recomputed
+    /// from the decided mark's points when any had another.
     fn choose(
         &mut self,
         seq: u64,
-        robot_mm: Option<nalgebra::Vector3<f64>>,
+        robot_mm: Option<Vector3<f64>>,
         candidates: &Result<FrameCandidates, FrameIssue>,
-    ) -> Result<crate::vision::MarkerDetections, FrameIssue> {
-        let cands = candidates.as_ref().map_err(Clone::clone)?;
+    ) -> (Result<MarkerDetections, FrameIssue>, bool) {
+        let cands = match candidates {
+            Ok(c) => c,
+            Err(e) => return (Err(e.clone()), false),
+        };
         let motion = match self.calibration.as_ref().and_then(|c| c.valid_p()) {
             Some(p) => MotionModel::Calibrated(*p),
             None => self.nominal,
@@ -284,9 +308,49 @@ impl ControlStage {
             rig_from_robot: self.rig_from_robot,
             motion,
         };
-        self.tracker
-            .choose(cands, &input, &self.vision)
-            .map_err(|e| FrameIssue(e.to_string()))
+        let choice = self.tracker.choose_frame(cands, &input, &self.vision);
+        if let Some(track) = &choice.end_effector_correction {
+            self.correct_span(track);
+        }
+        let provisional = choice.end_effector_provisional && choice.detections.is_ok();
+        if provisional && self.span.is_none() {
+            self.span = Some(ProvisionalSpan {
+                before: self.controller.clone(),
+                frames: Vec::new(),
+            });
+        }
+        (choice.detections.map_err(|e| FrameIssue(e.to_string())), provisional)
+    }
+
+    /// Ends the provisional span at the frame motion decided the end-effector, whose
+    /// points on the earlier frames are `track` (by position): when a frame of the span
+    /// had another point, the controller is rebuilt from its state before the span with
+    /// the frames of the span the decided mark was seen on, with its points.
+    fn correct_span(&mut self, track: &[(u64, [Blob; 2])]) {
+        let Some(span) = self.span.take() else { return };
+        let mark_at = |seq: u64| track.iter().find(|(s, _)| *s == seq).map(|(_, b)| *b);
+        let agrees = span.frames.iter().all(|(seq, _, _, det)| {
+            mark_at(*seq).is_some_and(|[l, r]| {
+                l.centroid == det.end_effector_left.centroid && r.centroid == det.end_effector_right.centroid
+            })
+        });
+        if agrees {
+            return;
+        }
+        let mut controller = span.before;
+        for (seq, frame, robot, det) in span.frames {
+            if let Some([l, r]) = mark_at(seq) {
+                let det = MarkerDetections {
+                    end_effector_left: l,
+                    end_effector_right: r,
+                    ..det
+                };
+                controller.on_frame(frame, &det.pixels(), robot);
+            }
+        }
+        self.controller = controller;
+        // What is in force now is the recomputed estimate (none is not a rig change).
+        self.calibration = self.controller.calibration().cloned().map(Arc::new);
     }
 
     /// The frame's outcome: its decision when it is usable, else its skip reason.
@@ -298,7 +362,7 @@ impl ControlStage {
             candidates,
         } = input;
         self.settle_size(&images);
-        let detections = self.choose(seq, pair.robot_mm, &candidates);
+        let (detections, provisional) = self.choose(seq, pair.robot_mm, &candidates);
         let mut outcome = FrameOutcome {
             seq,
             frame: pair.frame,
@@ -317,7 +381,16 @@ impl ControlStage {
             (Ok(det), Some(robot)) if robot.iter().all(|x| x.is_finite()) => {
                 let obs = det.pixels();
                 let decision = self.controller.on_frame(pair.frame, &obs, robot);
-                let summary = FrameSummary::used(pair.frame, &obs, &decision);
+                if let Some(span) = &mut self.span {
+                    if span.frames.len() < MAX_HISTORY_FRAMES {
+                        span.frames.push((seq, pair.frame, robot, *det));
+                    } else {
+                        // Too long to correct: what was chosen stays.
+                        self.span = None;
+                    }
+                }
+                let mut summary = FrameSummary::used(pair.frame, &obs, &decision);
+                summary.end_effector_provisional = provisional;
                 outcome.decision = Some(decision);
                 summary
             }
@@ -333,6 +406,7 @@ impl ControlStage {
             None => {
                 if self.calibration.take().is_some() {
                     self.tracker.forget();
+                    self.span = None;
                 }
             }
         }

@@ -24,8 +24,8 @@ use crate::recording::{
 use crate::rig::{Camera, StereoRig};
 use crate::sim::point::Scenario;
 use crate::sim::render::{
-    BUNDLED_PHOTOS, ChromaSampling, ClutterConfig, ImageEncoding, LightingRamp, MarkerTruth, PhotoBackground,
-    RenderConfig, RenderedPair, StereoRenderer,
+    BUNDLED_PHOTOS, ChromaSampling, ClutterConfig, DistractorSphere, ImageEncoding, LightingRamp, MarkerTruth,
+    PhotoBackground, RenderConfig, RenderedPair, StereoRenderer, Swing,
 };
 use crate::sim::rng::SimRng;
 use crate::summary::SimulationSummary;
@@ -90,13 +90,16 @@ pub const PRE_GRASP_ARRIVAL_TOLERANCE_MM: f64 = 1.0;
 pub const PRE_GRASP_R_STAR_MM: [f64; 3] = [0.0, 110.0, 0.0];
 
 /// The names of the rendered scenarios.
-pub const SCENARIO_NAMES: [&str; 6] = [
+pub const SCENARIO_NAMES: [&str; 8] = [
     "paper",
     "second-rig",
     "distortion",
     "cluttered-jpeg",
     "photo",
     "bumped-rig",
+    // Same-hue objects besides the mark: the end-effector is what moves with the robot.
+    "same-hue-room",
+    "same-hue-jpeg",
 ];
 
 impl RenderScenario {
@@ -121,7 +124,8 @@ impl RenderScenario {
     /// `photo` (the paper's geometry over the bundled photograph `astronaut`; `photo-NAME`
     /// for another of [`crate::sim::render::BUNDLED_PHOTOS`]) or `bumped-rig` (the paper's
     /// scene; after the first approach the robot backs away 300 mm and the rig moves by
-    /// (30, −20, 90) mm, no rotation, before a second approach).
+    /// (30, −20, 90) mm, no rotation, before a second approach), `same-hue-room` and
+    /// `same-hue-jpeg` (same-hue objects besides the mark, see [`Self::same_hue`]).
     pub fn by_name(name: &str) -> Option<Self> {
         let paper = Scenario::paper();
         let base = |scene: Scenario| Self {
@@ -222,7 +226,73 @@ impl RenderScenario {
                     bump: None,
                 })
             }
+            "same-hue-room" | "same-hue-jpeg" => Some(Self::same_hue(name)),
             _ => Self::photo(name.strip_prefix("photo")?),
+        }
+    }
+
+    /// The paper's geometry over a photograph with, of the mark's colour, four still
+    /// objects larger and rounder than the mark near its path (a red ball, a red bin, a
+    /// red lamp and a red-orange cone, as spheres 24–33 px in radius behind the markers)
+    /// and a red cloth (a sphere 32 px in radius) swinging through the upper part of the
+    /// view for 40 frames, from frame 12 on, 114 px either way. `same-hue-room`: over
+    /// `chelsea`, PNG; `same-hue-jpeg`: over `rocket`, 4:2:0 JPEG q85. Every object stays
+    /// clear of the markers' paths by more than 20 px in both views.
+    fn same_hue(name: &str) -> Self {
+        // Placed by their left-view pixel (u, v) at depth Z through the paper's rig
+        // (ku 1000 px, u0 322, v0 238, camera 1 at X = −75 mm): X = (u − 322) Z / 1000 − 75,
+        // Y = (v − 238) Z / 1000; right-view u ≈ u − 5 − 150 000 / Z.
+        let at = |u: f64, v: f64, z: f64| [(u - 322.0) * z / 1000.0 - 75.0, (v - 238.0) * z / 1000.0, z];
+        let still = |centre_rig_mm, radius_mm, rgb| DistractorSphere {
+            centre_rig_mm,
+            radius_mm,
+            rgb,
+            swing: None,
+        };
+        let mut distractors = vec![
+            still(at(200.0, 250.0, 2000.0), 60.0, [200, 30, 30]), // ball
+            still(at(480.0, 330.0, 2400.0), 80.0, [170, 25, 35]), // bin
+            still(at(200.0, 130.0, 2200.0), 50.0, [230, 40, 60]), // lamp
+            still(at(130.0, 440.0, 2300.0), 55.0, [220, 70, 30]), // cone, hue 13°
+        ];
+        distractors.push(DistractorSphere {
+            swing: Some(Swing {
+                amplitude_mm: [250.0, 0.0, 0.0],
+                period_frames: 40.0,
+                first_frame: 12,
+                frames: 40,
+            }),
+            ..still(at(470.0, 100.0, 2200.0), 70.0, [190, 20, 40]) // cloth
+        });
+        let (photo, encoding) = match name {
+            "same-hue-jpeg" => (
+                "rocket",
+                ImageEncoding::Jpeg {
+                    quality: 85,
+                    chroma: ChromaSampling::Half,
+                },
+            ),
+            _ => ("chelsea", ImageEncoding::Png),
+        };
+        let render = RenderConfig {
+            photo: Some(PhotoBackground {
+                image: photo.into(),
+                ..PhotoBackground::default()
+            }),
+            encoding,
+            distractors,
+            ..RenderConfig::default()
+        };
+        Self {
+            scene: Scenario {
+                name: name.into(),
+                ..Scenario::paper()
+            },
+            render,
+            r_star_rig_mm: PRE_GRASP_R_STAR_MM,
+            ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
+            arrival_tolerance_mm: PRE_GRASP_ARRIVAL_TOLERANCE_MM,
+            bump: None,
         }
     }
 

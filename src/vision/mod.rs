@@ -36,10 +36,14 @@
 //!    with its disparity is refused ([`MarkerTracker`]). Segmentation stays stateless
 //!    (it returns every scored candidate, [`FrameCandidates`]), so the result does not
 //!    depend on the number of workers.
+//! 7. Among several same-hue points, the end-effector is the one whose image motion
+//!    follows the robot's reported motion, and the target never one that does (the
+//!    motion cue on the candidate lists of the frames, `motion`); the choice made
+//!    before motion can decide is provisional.
 //!
 //! Files: `classes` (colour classes, configuration, per-pixel labels), `prefilter` (the
 //! row kernels of step 1), `labelling` (steps 1–3), `select` (step 4, one image),
-//! `stereo` (step 4, the pair), `refine` (step 5), `track` (step 6)
+//! `stereo` (step 4, the pair), `refine` (step 5), `track` (step 6), `motion` (step 7)
 //! and, for the tests and benchmarks, `reference` (the reference pipeline).
 //!
 //! Pixel-centre convention: pixel (x, y) covers [x − 0.5, x + 0.5] × [y − 0.5, y + 0.5];
@@ -54,6 +58,7 @@ use crate::rig::Side;
 
 mod classes;
 mod labelling;
+mod motion;
 mod prefilter;
 #[cfg(any(test, feature = "bench-internals"))]
 mod reference;
@@ -72,10 +77,11 @@ pub use classes::{
 pub use reference::{detect_both_reference, segment_only};
 
 use labelling::{CompSource, segment};
+pub use motion::{MAX_HISTORY_FRAMES, MIN_PREDICTED_MOTION_PX};
 use select::{candidates, single};
 use stereo::PairRules;
 pub use stereo::{MAX_NEGATIVE_DISPARITY_PX, MAX_RADIUS_RATIO, MAX_ROW_OFFSET_PX, MAX_SIZE_RATIO};
-pub use track::{FrameCandidates, ImageCandidates, MarkerTracker, MotionModel, TrackInput};
+pub use track::{FrameCandidates, ImageCandidates, MarkerTracker, MotionModel, TrackInput, TrackedChoice};
 
 /// One detected marker blob.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -150,6 +156,15 @@ pub enum MarkerError {
     /// hidden by it.
     #[error("occluded by the other marker")]
     Occluded,
+    /// The end-effector, known by its motion with the robot, is not at the position the
+    /// robot's reported motion predicts, and the only same-hue points elsewhere do not
+    /// move with the robot (see the `motion` module).
+    #[error("not at its predicted position")]
+    NotAtPrediction,
+    /// Every point of the target's colour moves with the robot: none is the target of a
+    /// fixed scene (see the `motion` module).
+    #[error("moves with the robot")]
+    MovesWithRobot,
     /// Both views hold round candidates, but no left one and right one can be the same
     /// sphere (rows, radii or disparity disagree; see [`MAX_ROW_OFFSET_PX`]).
     #[error("no stereo match (best candidates {row_offset_px:.0} px apart in rows, radius ratio {radius_ratio:.2})")]

@@ -11,8 +11,10 @@ use super::labelling::{CompSource, Moments};
 use super::refine::refine;
 use super::{Blob, MarkerError};
 
-/// The most candidates refined and kept per class and image.
-pub(super) const MAX_CANDIDATES: usize = 4;
+/// The most candidates refined and kept per class and image: the mark and, of its
+/// colour, a few larger and rounder objects of a room (a bin, a ball, a lamp, a cone)
+/// and a moving one (a cloth), so that the motion cue can choose among them.
+pub(super) const MAX_CANDIDATES: usize = 8;
 
 /// Fill of the enclosing circle, area / (π (s/2)²) with s the larger side of the
 /// bounding box, accepted for a disc: a digitised disc of radius ≥ 4 px fills 0.77–1.0;

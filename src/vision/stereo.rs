@@ -86,7 +86,7 @@ impl SizeRule {
     }
 
     /// Whether the pair's mean radius agrees with its disparity ([`MAX_SIZE_RATIO`]).
-    fn accepts(&self, l: &Blob, r: &Blob) -> bool {
+    pub(super) fn accepts(&self, l: &Blob, r: &Blob) -> bool {
         let expected = self.expected_radius_px(l, r);
         let mean = pair_radius_px(l, r);
         expected > 0.0 && mean <= MAX_SIZE_RATIO * expected && expected <= MAX_SIZE_RATIO * mean

@@ -31,8 +31,9 @@ use std::collections::VecDeque;
 use image::RgbImage;
 use nalgebra::{Matrix3, Vector3};
 
+use super::motion::{CueVerdict, Motion, MotionCue, same_point};
 use super::stereo::{PairRules, Roi, SizeRule, blob_radius_px, choose_pair, pair_radius_px};
-use super::{ClassCandidates, FrameSkip, Marker, MarkerDetections, VisionConfig, both_candidates};
+use super::{Blob, ClassCandidates, FrameSkip, Marker, MarkerDetections, MarkerError, VisionConfig, both_candidates};
 use crate::model::{ParamVector, PixelUv};
 use crate::rig::Side;
 
@@ -103,21 +104,40 @@ impl FrameCandidates {
     /// The four blobs chosen with `rules` (target, end-effector), or the first failure in
     /// the order target, end-effector.
     pub(super) fn choose(&self, cfg: &VisionConfig, rules: &[PairRules; 2]) -> Result<MarkerDetections, FrameSkip> {
-        let pair = |marker, [l, r]: &[ClassCandidates; 2], colour, rules: &PairRules| {
-            let skip = |side, reason| FrameSkip { marker, side, reason };
-            let l = l.as_ref().map_err(|e| skip(Side::Left, e.clone()))?;
-            let r = r.as_ref().map_err(|e| skip(Side::Right, e.clone()))?;
-            choose_pair(l, r, colour, rules, cfg).map_err(|(side, e)| skip(side, e))
-        };
-        let (target_left, target_right) = pair(Marker::Target, &self.target, self.colours[0], &rules[0])?;
-        let (end_effector_left, end_effector_right) =
-            pair(Marker::EndEffector, &self.end_effector, self.colours[1], &rules[1])?;
-        Ok(MarkerDetections {
-            target_left,
-            target_right,
-            end_effector_left,
-            end_effector_right,
-        })
+        let target = self.pair(Marker::Target, cfg, &rules[0])?;
+        let end_effector = self.pair(Marker::EndEffector, cfg, &rules[1])?;
+        Ok(detections(target, end_effector))
+    }
+
+    /// The (left, right) blobs of `marker` chosen with `rules`, or why there are none.
+    fn pair(&self, marker: Marker, cfg: &VisionConfig, rules: &PairRules) -> Result<(Blob, Blob), FrameSkip> {
+        let k = index(marker);
+        let [l, r] = self.of_marker(marker);
+        let skip = |side, reason| FrameSkip { marker, side, reason };
+        let l = l.as_ref().map_err(|e| skip(Side::Left, e.clone()))?;
+        let r = r.as_ref().map_err(|e| skip(Side::Right, e.clone()))?;
+        choose_pair(l, r, self.colours[k], rules, cfg).map_err(|(side, e)| skip(side, e))
+    }
+
+    /// The candidates of `marker` (left, right).
+    fn of_marker(&self, marker: Marker) -> &[ClassCandidates; 2] {
+        match marker {
+            Marker::Target => &self.target,
+            Marker::EndEffector => &self.end_effector,
+        }
+    }
+}
+
+/// The four blobs from the two markers' pairs.
+fn detections(
+    (target_left, target_right): (Blob, Blob),
+    (end_effector_left, end_effector_right): (Blob, Blob),
+) -> MarkerDetections {
+    MarkerDetections {
+        target_left,
+        target_right,
+        end_effector_left,
+        end_effector_right,
     }
 }
 
@@ -211,6 +231,22 @@ pub struct MarkerTracker {
     tracks: [Option<Track>; 2],
     /// The last r / d' of (target, end-effector), oldest first.
     sizes: [VecDeque<f64>; 2],
+    /// The motion cue of (target, end-effector) ([`super::motion`]).
+    cues: [MotionCue; 2],
+}
+
+/// The choice of one frame's markers in a sequence ([`MarkerTracker::choose_frame`]).
+#[derive(Debug, Clone)]
+pub struct TrackedChoice {
+    /// The four blobs, or why the frame is skipped.
+    pub detections: Result<MarkerDetections, FrameSkip>,
+    /// Whether the end-effector was chosen among same-hue points before motion could tell
+    /// them apart (the summary's `end_effector_provisional`).
+    pub end_effector_provisional: bool,
+    /// At the frame motion first decides the end-effector: the decided mark's (left,
+    /// right) blobs on the earlier frames it was seen on (this one included), oldest
+    /// first, by frame position; the frames chosen before may be recomputed from it.
+    pub end_effector_correction: Option<Vec<(u64, [Blob; 2])>>,
 }
 
 impl MarkerTracker {
@@ -227,13 +263,67 @@ impl MarkerTracker {
         input: &TrackInput,
         cfg: &VisionConfig,
     ) -> Result<MarkerDetections, FrameSkip> {
+        self.choose_frame(cands, input, cfg).detections
+    }
+
+    /// The four blobs of the frame `cands` with the rules learnt so far and the motion
+    /// cue ([`super::motion`]), whether the end-effector's choice is provisional, and the
+    /// decided mark's earlier points at the frame motion first decides it.
+    ///
+    /// The rules of [`MarkerTracker::choose`] choose first; the motion cue overrides
+    /// them only where they disagree with it: the target is never a point that follows
+    /// the robot; once one point alone follows the robot it is the end-effector (when
+    /// it is not seen, the frame is skipped rather than given a point motion refuted);
+    /// before that, a point motion refuted is not chosen, and a frame the rules find
+    /// ambiguous before anything was tracked gets the best point not refuted,
+    /// provisionally.
+    pub fn choose_frame(&mut self, cands: &FrameCandidates, input: &TrackInput, cfg: &VisionConfig) -> TrackedChoice {
         let rules = [0, 1].map(|k| PairRules {
             roi: self.roi(k, input),
             size: self.size_rule(k, input),
         });
-        let det = cands.choose(cfg, &rules)?;
-        self.accept(&det, input);
-        Ok(det)
+        let ee_track_known = self.tracks[1]
+            .as_ref()
+            .is_some_and(|t| input.seq.saturating_sub(t.seq) <= MAX_TRACK_AGE_FRAMES);
+        let verdicts = [Marker::Target, Marker::EndEffector].map(|marker| {
+            let k = index(marker);
+            let [l, r] = cands.of_marker(marker);
+            self.cues[k].update(
+                l.as_ref().ok().map(Vec::as_slice),
+                r.as_ref().ok().map(Vec::as_slice),
+                &rules[k],
+                input,
+            )
+        });
+        let mut choice = TrackedChoice {
+            detections: Err(FrameSkip {
+                marker: Marker::Target,
+                side: Side::Left,
+                reason: MarkerError::NotFound,
+            }),
+            end_effector_provisional: false,
+            end_effector_correction: verdicts[1].correction.clone(),
+        };
+        let target = target_by_motion(cands.pair(Marker::Target, cfg, &rules[0]), &verdicts[0]);
+        let target = match target {
+            Ok(t) => t,
+            Err(e) => {
+                choice.detections = Err(e);
+                return choice;
+            }
+        };
+        let chosen = cands.pair(Marker::EndEffector, cfg, &rules[1]);
+        // Without the robot's reading motion says nothing: the rules alone choose.
+        let (ee, provisional) = match input.robot_mm {
+            Some(_) => end_effector_by_motion(chosen, &verdicts[1], ee_track_known),
+            None => (chosen, false),
+        };
+        choice.end_effector_provisional = provisional;
+        choice.detections = ee.map(|ee| detections(target, ee));
+        if let Ok(det) = &choice.detections {
+            self.accept(det, input);
+        }
+        choice
     }
 
     /// Forgets every track and size sample (the rig moved: positions and p changed).
@@ -306,6 +396,81 @@ impl MarkerTracker {
                 }
             }
         }
+    }
+}
+
+/// The target chosen by the rules, unless motion says it follows the robot: then the
+/// best point of the frame that does not, or the frame skipped when there is none. When
+/// the rules find the frame ambiguous and motion leaves one point that does not follow
+/// the robot among points it has judged, that point.
+fn target_by_motion(chosen: Result<(Blob, Blob), FrameSkip>, verdict: &CueVerdict) -> Result<(Blob, Blob), FrameSkip> {
+    let not_following = || verdict.points.iter().filter(|(_, m)| *m != Motion::Follows);
+    match chosen {
+        Ok(c) if verdict.motion_of(&c) != Motion::Follows => Ok(c),
+        Ok(_) => not_following().next().map(|(b, _)| (b[0], b[1])).ok_or(FrameSkip {
+            marker: Marker::Target,
+            side: Side::Left,
+            reason: MarkerError::MovesWithRobot,
+        }),
+        Err(FrameSkip {
+            reason: MarkerError::Ambiguous { .. },
+            ..
+        }) if verdict.points.iter().any(|(_, m)| *m == Motion::Follows) => {
+            let rest: Vec<_> = not_following().collect();
+            match rest[..] {
+                [(b, Motion::Refuted)] => Ok((b[0], b[1])),
+                _ => chosen,
+            }
+        }
+        Err(e) => Err(e),
+    }
+}
+
+/// The end-effector from the rules' choice `chosen` and the motion cue's verdict, and
+/// whether the choice is provisional (see [`MarkerTracker::choose_frame`]).
+fn end_effector_by_motion(
+    chosen: Result<(Blob, Blob), FrameSkip>,
+    verdict: &CueVerdict,
+    track_known: bool,
+) -> (Result<(Blob, Blob), FrameSkip>, bool) {
+    let not_refuted = |pair: &(Blob, Blob)| verdict.motion_of(pair) != Motion::Refuted;
+    let best_not_refuted = || {
+        verdict
+            .points
+            .iter()
+            .find(|(_, m)| *m != Motion::Refuted)
+            .map(|(b, _)| (b[0], b[1]))
+    };
+    let hidden = FrameSkip {
+        marker: Marker::EndEffector,
+        side: Side::Left,
+        reason: MarkerError::NotAtPrediction,
+    };
+    if verdict.is_decided {
+        return match (verdict.decided, chosen) {
+            (Some(d), Ok(c)) if same_point(&d, &c) => (Ok(c), false),
+            (Some(d), _) => (Ok((d[0], d[1])), false),
+            // Not seen where it is predicted: a point the rules chose that motion has not
+            // refuted is a new one (the mark found again elsewhere, as by a moved rig).
+            (None, Ok(c)) if not_refuted(&c) => (Ok(c), false),
+            (None, Ok(_)) => (Err(hidden), false),
+            (None, Err(e)) => (Err(e), false),
+        };
+    }
+    if !verdict.contested {
+        return (chosen, false);
+    }
+    match chosen {
+        Ok(c) if not_refuted(&c) => (Ok(c), true),
+        Ok(_) => (best_not_refuted().ok_or(hidden), true),
+        Err(FrameSkip {
+            reason: MarkerError::Ambiguous { .. },
+            ..
+        }) if !track_known => match best_not_refuted() {
+            Some(b) => (Ok(b), true),
+            None => (chosen, false),
+        },
+        Err(e) => (Err(e), false),
     }
 }
 

@@ -17,6 +17,52 @@ pub struct SphereStyle {
     pub rgb: [u8; 3],
 }
 
+/// A sphere of the scene besides the two markers, still or swinging: a red bin, ball or
+/// lamp near the mark's path, a red cloth swinging through the view. It is drawn before
+/// the markers (so it must lie behind them where they overlap in an image) and is not
+/// part of the ground truth.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DistractorSphere {
+    /// Centre, rig frame, mm (the middle of the swing).
+    pub centre_rig_mm: [f64; 3],
+    /// Radius, mm.
+    pub radius_mm: f64,
+    /// Albedo as 8-bit RGB.
+    pub rgb: [u8; 3],
+    /// A swing, when it moves; still (and always drawn) otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub swing: Option<Swing>,
+}
+
+/// A sinusoidal swing of a distractor: centre + amplitude × sin(2π (f − first) / period)
+/// at frame f, drawn only for the `frames` frames from `first_frame` on.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Swing {
+    /// Amplitude, rig frame, mm.
+    pub amplitude_mm: [f64; 3],
+    /// Period, frames.
+    pub period_frames: f64,
+    /// The first frame it is in view.
+    pub first_frame: u64,
+    /// How many frames it is in view.
+    pub frames: u64,
+}
+
+impl DistractorSphere {
+    /// Its centre at frame `frame_index`, rig frame, mm, or `None` when it is out of view.
+    pub fn centre_at(&self, frame_index: u64) -> Option<[f64; 3]> {
+        let c = self.centre_rig_mm;
+        let Some(s) = self.swing else { return Some(c) };
+        if frame_index < s.first_frame || frame_index - s.first_frame >= s.frames {
+            return None;
+        }
+        let phase = std::f64::consts::TAU * (frame_index - s.first_frame) as f64 / s.period_frames;
+        Some(std::array::from_fn(|k| c[k] + s.amplitude_mm[k] * phase.sin()))
+    }
+}
+
 /// Background: a grey with a mild low-frequency texture.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -188,6 +234,9 @@ pub struct RenderConfig {
     pub encoding: ImageEncoding,
     /// A photograph in place of the grey background (`[render.photo]`). Default none.
     pub photo: Option<PhotoBackground>,
+    /// Spheres besides the markers (`[[render.distractors]]`). Default none.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub distractors: Vec<DistractorSphere>,
 }
 
 impl Default for RenderConfig {
@@ -211,6 +260,7 @@ impl Default for RenderConfig {
             supersample: 4,
             encoding: ImageEncoding::Png,
             photo: None,
+            distractors: Vec::new(),
         }
     }
 }
@@ -268,6 +318,16 @@ pub(super) fn validate(c: &RenderConfig) -> Result<(), RenderError> {
     }
     if !(c.target.radius_mm > 0.0 && c.end_effector.radius_mm > 0.0) {
         return bad("sphere radii must be positive");
+    }
+    for d in &c.distractors {
+        if !(d.radius_mm > 0.0 && d.radius_mm.is_finite() && d.centre_rig_mm.iter().all(|x| x.is_finite())) {
+            return bad("a distractor needs a finite centre and a positive radius");
+        }
+        if let Some(s) = d.swing
+            && !(s.period_frames > 0.0 && s.period_frames.is_finite() && s.amplitude_mm.iter().all(|x| x.is_finite()))
+        {
+            return bad("a distractor's swing needs a finite amplitude and a positive period");
+        }
     }
     if !(1..=16).contains(&c.supersample) {
         return bad("supersample must be 1..=16");

@@ -34,8 +34,8 @@ use nalgebra::Vector3;
 
 use self::config::validate;
 pub use self::config::{
-    BackgroundStyle, ChromaSampling, ClutterConfig, ImageEncoding, LightStyle, LightingRamp, RenderConfig, RenderError,
-    SphereStyle,
+    BackgroundStyle, ChromaSampling, ClutterConfig, DistractorSphere, ImageEncoding, LightStyle, LightingRamp,
+    RenderConfig, RenderError, SphereStyle, Swing,
 };
 pub use self::photo::{BUNDLED_PHOTOS, PhotoBackground};
 use self::scene::{CameraRaster, prepare_sphere};
@@ -188,8 +188,32 @@ impl StereoRenderer {
             .map(|i| prepare_sphere(&self.rig, cam, &centres[i], &styles[i], (w as f64, h as f64)))
             .collect();
 
+        let distractors: Vec<_> = self
+            .config
+            .distractors
+            .iter()
+            .filter_map(|d| {
+                let c = d.centre_at(frame_index)?;
+                let style = SphereStyle {
+                    radius_mm: d.radius_mm,
+                    rgb: d.rgb,
+                };
+                Some(prepare_sphere(
+                    &self.rig,
+                    cam,
+                    &Vector3::from(c),
+                    &style,
+                    (w as f64, h as f64),
+                ))
+            })
+            .collect();
+
         self.buffer.copy_from_slice(&cam.background);
         let clutter = raster::draw_clutter(&mut self.buffer, w, h, cam, &spheres, &self.config.clutter);
+        // The distractors behind the markers, two at a time (the sphere pass draws two).
+        for pair in distractors.chunks(2) {
+            self.draw_spheres(k, pair);
+        }
         let coverage = self.draw_spheres(k, &spheres);
 
         let [target, end_effector] = [0, 1].map(|i| {

@@ -236,3 +236,135 @@ fn the_calibrated_shift_of_a_point_matches_its_projection() {
     let behind = [PixelUv::new(100.0, 100.0), PixelUv::new(400.0, 100.0)];
     assert!(MotionModel::Calibrated(p).shift_px(behind, &dq).is_none());
 }
+
+/// A pair with red discs `red` and yellow discs `yellow` (left-view u, v, radius), every
+/// disc at the disparity [`DISPARITY_PX`].
+fn scene(seed: u64, red: &[(f64, f64, f64)], yellow: &[(f64, f64, f64)]) -> FrameCandidates {
+    let draw = |seed: u64, du: f64| {
+        let mut img = background(seed);
+        for &(u, v, r) in yellow {
+            paint_sphere(&mut img, u + du, v, r, &YELLOW);
+        }
+        for &(u, v, r) in red {
+            paint_sphere(&mut img, u + du, v, r, &RED);
+        }
+        img
+    };
+    let (left, right) = (draw(seed, 0.0), draw(seed + 1, -DISPARITY_PX));
+    FrameCandidates::of(&left, &right, &VisionConfig::default())
+}
+
+/// The robot's motion along x that moves a point by `px` pixels through [`nominal`]
+/// (ku X / Z with ku 1000 px and Z 1500 mm), mm.
+fn mm_for_px(px: f64) -> f64 {
+    px * 1500.0 / 1000.0
+}
+
+#[test]
+fn the_end_effector_is_the_red_disc_that_moves_with_the_robot_not_the_larger_still_one() {
+    let cfg = VisionConfig::default();
+    let ball = (470.0, 330.0, 32.0); // a still red ball, larger than the mark: it wins by size
+    let yellow = [(YELLOW_AT.u, YELLOW_AT.v, 40.0)];
+    let mark = |du: f64| (RED_AT.u + du, RED_AT.v, 20.0);
+    let mut tracker = MarkerTracker::new();
+    // Before any move motion cannot decide: the rules take the ball, provisionally.
+    for seq in 0..3 {
+        let c = tracker.choose_frame(
+            &scene(100 + 2 * seq, &[mark(0.0), ball], &yellow),
+            &input(seq, Some(0.0), nominal()),
+            &cfg,
+        );
+        let d = c.detections.unwrap();
+        assert!(end_effector_left(&d).distance(&PixelUv::new(ball.0, ball.1)) < 0.5);
+        assert!(c.end_effector_provisional && c.end_effector_correction.is_none());
+    }
+    // The robot moves the mark by 60 px: the ball stays, the mark is decided, and its
+    // points on the earlier frames come back as the correction.
+    let x1 = mm_for_px(60.0);
+    let c = tracker.choose_frame(
+        &scene(110, &[mark(60.0), ball], &yellow),
+        &input(3, Some(x1), nominal()),
+        &cfg,
+    );
+    let d = c.detections.unwrap();
+    assert!(end_effector_left(&d).distance(&PixelUv::new(RED_AT.u + 60.0, RED_AT.v)) < 0.3);
+    assert!(!c.end_effector_provisional);
+    let track = c.end_effector_correction.expect("the decided mark's track");
+    assert_eq!(track.iter().map(|t| t.0).collect::<Vec<_>>(), [0, 1, 2, 3]);
+    for (seq, [l, _]) in &track[..3] {
+        assert!(l.centroid.distance(&RED_AT) < 0.3, "frame {seq}: {:?}", l.centroid);
+    }
+    // Hidden behind something for two frames while the robot moves on: the ball is not
+    // taken instead, the frame is skipped with the reason.
+    for (seq, px) in [(4, 60.0), (5, 120.0)] {
+        let err = tracker
+            .choose_frame(
+                &scene(120 + seq, &[ball], &yellow),
+                &input(seq, Some(mm_for_px(px)), nominal()),
+                &cfg,
+            )
+            .detections
+            .unwrap_err();
+        assert_eq!(err.reason, MarkerError::NotAtPrediction, "{err}");
+        assert_eq!(
+            err.to_string(),
+            "end-effector not at its predicted position in left image"
+        );
+    }
+    // It reappears where the reported motion puts it (120 px from its first place).
+    let c = tracker.choose_frame(
+        &scene(130, &[mark(120.0), ball], &yellow),
+        &input(6, Some(mm_for_px(120.0)), nominal()),
+        &cfg,
+    );
+    let d = c.detections.unwrap();
+    assert!(end_effector_left(&d).distance(&PixelUv::new(RED_AT.u + 120.0, RED_AT.v)) < 0.3);
+    assert!(!c.end_effector_provisional && c.end_effector_correction.is_none());
+}
+
+#[test]
+fn a_red_disc_moving_by_itself_is_not_the_end_effector_and_a_yellow_one_moving_with_the_robot_not_the_target() {
+    let cfg = VisionConfig::default();
+    let mut tracker = MarkerTracker::new();
+    // A cloth (a red disc the mark's size) swinging 15 px a frame while the robot holds
+    // still, then moving up 40 px while the robot moves the mark right by 60 px; and a
+    // second yellow disc, larger than the target, riding on the robot 100 px below the
+    // mark.
+    let cloth = |k: f64| (380.0 + 15.0 * k, 420.0, 22.0);
+    let rider = |du: f64| (RED_AT.u + du, RED_AT.v + 130.0, 45.0);
+    let target = (YELLOW_AT.u, YELLOW_AT.v, 40.0);
+    for seq in 0..4u64 {
+        let c = tracker.choose_frame(
+            &scene(
+                200 + 2 * seq,
+                &[(RED_AT.u, RED_AT.v, 20.0), cloth(seq as f64)],
+                &[target, rider(0.0)],
+            ),
+            &input(seq, Some(0.0), nominal()),
+            &cfg,
+        );
+        assert!(c.end_effector_provisional || c.detections.is_err());
+    }
+    let moved = PixelUv::new(RED_AT.u + 60.0, RED_AT.v);
+    let c = tracker.choose_frame(
+        &scene(
+            220,
+            &[(moved.u, moved.v, 20.0), (cloth(3.0).0, 380.0, 22.0)],
+            &[target, rider(60.0)],
+        ),
+        &input(4, Some(mm_for_px(60.0)), nominal()),
+        &cfg,
+    );
+    let d = c.detections.unwrap();
+    assert!(
+        end_effector_left(&d).distance(&moved) < 0.3,
+        "{:?}",
+        end_effector_left(&d)
+    );
+    assert!(
+        d.target_left.centroid.distance(&YELLOW_AT) < 0.3,
+        "{:?}",
+        d.target_left.centroid
+    );
+    assert!(!c.end_effector_provisional);
+}
