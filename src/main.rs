@@ -63,7 +63,7 @@ enum Command {
         /// Render every frame and run it through the real vision pipeline.
         #[arg(long)]
         render: bool,
-        /// Rendered scenario: paper, second-rig, distortion, cluttered-jpeg, photo (photo-astronaut, photo-chelsea, photo-rocket), bumped-rig.
+        /// Rendered scenario: paper, second-rig, distortion, cluttered-jpeg, photo (photo-astronaut, photo-chelsea, photo-rocket), bumped-rig, same-hue-room, same-hue-jpeg.
         #[arg(long, default_value = "paper", requires = "render")]
         scenario: String,
         /// Record the rendered run as a recording (folder, or .mcap file).

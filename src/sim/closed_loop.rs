@@ -250,7 +250,7 @@ impl RenderScenario {
             swing: None,
         };
         let mut distractors = vec![
-            still(at(200.0, 250.0, 2000.0), 60.0, [200, 30, 30]), // ball
+            still(at(150.0, 200.0, 2000.0), 60.0, [200, 30, 30]), // ball
             still(at(480.0, 330.0, 2400.0), 80.0, [170, 25, 35]), // bin
             still(at(200.0, 130.0, 2200.0), 50.0, [230, 40, 60]), // lamp
             still(at(130.0, 440.0, 2300.0), 55.0, [220, 70, 30]), // cone, hue 13°

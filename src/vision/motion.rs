@@ -17,15 +17,16 @@
 //! to the hypothesis' evidence
 //!
 //! - the predicted motion S += |s_left| + |s_right|,
-//! - the disagreement E += |o_left − s_left| + |o_right − s_right|.
+//! - the sums Σ o·s, Σ |s|², Σ |o|² over the views and frames.
 //!
-//! A still object has o = 0, hence E = S exactly; the mark has E ≈ (the model's share of
-//! error) × S plus the centroid's jitter; a cloth that swings while the robot holds still
-//! gathers E with no S. A hypothesis **follows the robot** once S ≥
-//! [`MIN_PREDICTED_MOTION_PX`] and E ≤ [`ROI_SHIFT_SHARE`] × S: the share the region of
-//! interest allows the model to be off by (a mark inside its region of interest at every
-//! move has E ≤ that share of S plus the base radius per frame), halfway between the
-//! mark (≈ 0) and a still object (1).
+//! The mark's observed motion is the predicted one times a scale k (the nominal rig puts
+//! every point at the target's depth; the mark is nearer or farther: [`SCALE_RANGE`]),
+//! k = Σ o·s / Σ |s|², up to what the model leaves out; a still object has o = 0, hence
+//! k = 0; a cloth that swings while the robot holds still has a large Σ |o|² that no k
+//! explains. A hypothesis **follows the robot** once S ≥ [`MIN_PREDICTED_MOTION_PX`], k
+//! lies in [`SCALE_RANGE`] and the RMS of o − k s is at most [`ROI_SHIFT_SHARE`] of that
+//! of k s: the share the region of interest allows the model to be off by, halfway
+//! between the mark (≈ 0) and an object that does not move with the robot (1 or more).
 //!
 //! The end-effector is **decided** when exactly one hypothesis alive follows the robot.
 //! Before that (before the first move, motion cannot decide) the choice among several
@@ -53,6 +54,11 @@ use crate::model::PixelUv;
 /// per frame and view, ≤ 4 px over a 10-frame hold), and below one step of the
 /// image-based law (tens of pixels).
 pub const MIN_PREDICTED_MOTION_PX: f64 = 2.0 * ROI_BASE_PX;
+/// The scale between the observed and the predicted motion of the mark: the nominal rig
+/// puts every point at one depth (the target's), and the mark is nearer or farther by up
+/// to a factor of 2 in the working range (0.9–2 m for a nominal 1.5 m): the shift scales
+/// as 1 / Z. A still object has k = 0.
+pub const SCALE_RANGE: std::ops::RangeInclusive<f64> = 0.4..=2.5;
 /// The most hypotheses kept per marker: more than the candidates of two views can make
 /// ([`super::select::MAX_CANDIDATES`] per view, each taking at most one point of a
 /// frame) and the recently hidden ones, so a new point is rarely refused.
@@ -87,10 +93,14 @@ struct Hypothesis {
     radius_px: [f64; 2],
     /// The robot's reading then.
     robot_mm: Vector3<f64>,
-    /// Predicted motion S, pixels.
+    /// Predicted motion S = Σ |s|, pixels.
     predicted_px: f64,
-    /// Disagreement E of the observed motion with the predicted, pixels.
-    disagreement_px: f64,
+    /// Σ o·s, px².
+    sum_os: f64,
+    /// Σ |s|², px².
+    sum_ss: f64,
+    /// Σ |o|², px².
+    sum_oo: f64,
     /// Its points, oldest first: (frame position, left blob, right blob).
     history: Vec<(u64, [Blob; 2])>,
 }
@@ -103,14 +113,30 @@ impl Hypothesis {
             radius_px: p.blobs.map(|b| blob_radius_px(&b)),
             robot_mm,
             predicted_px: 0.0,
-            disagreement_px: 0.0,
+            sum_os: 0.0,
+            sum_ss: 0.0,
+            sum_oo: 0.0,
             history: vec![(seq, p.blobs)],
         }
     }
 
-    /// Whether it follows the robot (see the module documentation).
+    /// Whether it follows the robot (see the module documentation): enough predicted
+    /// motion, the observed motion the predicted one times a scale k within
+    /// [`SCALE_RANGE`], and what is left of it at most [`ROI_SHIFT_SHARE`] of k × the
+    /// predicted (RMS).
     fn follows(&self) -> bool {
-        self.predicted_px >= MIN_PREDICTED_MOTION_PX && self.disagreement_px <= ROI_SHIFT_SHARE * self.predicted_px
+        if self.predicted_px < MIN_PREDICTED_MOTION_PX || self.sum_ss <= 0.0 {
+            return false;
+        }
+        let k = self.sum_os / self.sum_ss;
+        let residual = (self.sum_oo - k * self.sum_os).max(0.0);
+        SCALE_RANGE.contains(&k) && residual <= (ROI_SHIFT_SHARE * k).powi(2) * self.sum_ss
+    }
+
+    /// The scale its motion has shown so far (1 before any, or outside [`SCALE_RANGE`]).
+    fn scale(&self) -> f64 {
+        let k = self.sum_os / self.sum_ss;
+        if self.sum_ss > 0.0 && SCALE_RANGE.contains(&k) { k } else { 1.0 }
     }
 
     /// Whether it has been seen recently enough to be searched for.
@@ -208,6 +234,7 @@ impl MotionCue {
         let mut claimed = (Vec::new(), Vec::new());
         let mut matched = vec![None; self.hyps.len()];
         let d_rig_of = |h: &Hypothesis| input.rig_from_robot * (robot - h.robot_mm);
+        let debug = std::env::var_os("STEREOSERVO_MOTION_DEBUG").is_some();
         for &k in &order {
             let h = &self.hyps[k];
             let shift = input.motion.shift_px(h.px, &d_rig_of(h));
@@ -231,7 +258,9 @@ impl MotionCue {
                 for v in 0..2 {
                     let o = PixelUv::new(p.px()[v].u - h.px[v].u, p.px()[v].v - h.px[v].v);
                     h.predicted_px += s[v].u.hypot(s[v].v);
-                    h.disagreement_px += (o.u - s[v].u).hypot(o.v - s[v].v);
+                    h.sum_os += o.u * s[v].u + o.v * s[v].v;
+                    h.sum_ss += s[v].u * s[v].u + s[v].v * s[v].v;
+                    h.sum_oo += o.u * o.u + o.v * o.v;
                 }
             }
             h.seq = seq;
@@ -256,6 +285,21 @@ impl MotionCue {
         }
         // The decision: the one hypothesis alive that follows the robot.
         let followers: Vec<usize> = (0..self.hyps.len()).filter(|&k| self.hyps[k].follows()).collect();
+        if debug {
+            for h in &self.hyps {
+                eprintln!(
+                    "seq {seq} hyp seen {} at {:.1},{:.1} S {:.1} k {:.2} oo {:.1} ss {:.1} follows {}",
+                    h.seq,
+                    h.px[0].u,
+                    h.px[0].v,
+                    h.predicted_px,
+                    h.sum_os / h.sum_ss.max(1e-9),
+                    h.sum_oo,
+                    h.sum_ss,
+                    h.follows()
+                );
+            }
+        }
         self.decided = match followers[..] {
             [k] => Some(k),
             _ => None,
@@ -306,6 +350,9 @@ fn association(h: &Hypothesis, p: &Point, shift: Option<&[PixelUv; 2]>) -> Optio
         d_still = d_still.max(still);
         ok_still &= still <= ROI_BASE_PX + h.radius_px[v];
         if let Some(s) = shift {
+            // moved by the scale its motion has shown so far
+            let k = h.scale();
+            let s = [0, 1].map(|v| PixelUv::new(k * s[v].u, k * s[v].v));
             let c = PixelUv::new(h.px[v].u + s[v].u, h.px[v].v + s[v].v);
             let moved = px[v].distance(&c);
             d_moved = d_moved.max(moved);
