@@ -234,7 +234,6 @@ impl MotionCue {
         let mut claimed = (Vec::new(), Vec::new());
         let mut matched = vec![None; self.hyps.len()];
         let d_rig_of = |h: &Hypothesis| input.rig_from_robot * (robot - h.robot_mm);
-        let debug = std::env::var_os("STEREOSERVO_MOTION_DEBUG").is_some();
         for &k in &order {
             let h = &self.hyps[k];
             let shift = input.motion.shift_px(h.px, &d_rig_of(h));
@@ -285,21 +284,6 @@ impl MotionCue {
         }
         // The decision: the one hypothesis alive that follows the robot.
         let followers: Vec<usize> = (0..self.hyps.len()).filter(|&k| self.hyps[k].follows()).collect();
-        if debug {
-            for h in &self.hyps {
-                eprintln!(
-                    "seq {seq} hyp seen {} at {:.1},{:.1} S {:.1} k {:.2} oo {:.1} ss {:.1} follows {}",
-                    h.seq,
-                    h.px[0].u,
-                    h.px[0].v,
-                    h.predicted_px,
-                    h.sum_os / h.sum_ss.max(1e-9),
-                    h.sum_oo,
-                    h.sum_ss,
-                    h.follows()
-                );
-            }
-        }
         self.decided = match followers[..] {
             [k] => Some(k),
             _ => None,
