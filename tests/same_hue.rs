@@ -93,7 +93,10 @@ fn check(name: &str, seed: u64) -> (usize, f64) {
         .copied()
         .filter(|&f| f >= first_move)
         .collect();
-    assert!(late.is_empty(), "{ctx}: good frames skipped after the first move: {late:?}");
+    assert!(
+        late.is_empty(),
+        "{ctx}: good frames skipped after the first move: {late:?}"
+    );
     assert!(
         summary
             .frames
@@ -106,14 +109,22 @@ fn check(name: &str, seed: u64) -> (usize, f64) {
     for p in ev.params.as_ref().expect("params") {
         let rel = p.relative_error.map_or(0.0, f64::abs);
         // p1..p4 are principal points (hundreds of px): 1 % of them is a few px.
-        assert!(rel <= MAX_P_RELATIVE_ERROR, "{ctx}: {} off by {:.3} %", p.param, 100.0 * rel);
+        assert!(
+            rel <= MAX_P_RELATIVE_ERROR,
+            "{ctx}: {} off by {:.3} %",
+            p.param,
+            100.0 * rel
+        );
     }
     let r = &ev.r_pq.norm_mm;
     assert!(
         r.median.is_some_and(|m| m <= MAX_R_PQ_MEDIAN_MM) && r.p95.is_some_and(|m| m <= MAX_R_PQ_P95_MM),
         "{ctx}: r_pq {r:?}"
     );
-    for (which, s) in [("target", &ev.centroids.target), ("end-effector", &ev.centroids.end_effector)] {
+    for (which, s) in [
+        ("target", &ev.centroids.target),
+        ("end-effector", &ev.centroids.end_effector),
+    ] {
         assert!(
             s.median.is_some_and(|m| m <= MAX_CENTROID_MEDIAN_PX),
             "{ctx}: {which} centroids {s:?}"
@@ -124,7 +135,12 @@ fn check(name: &str, seed: u64) -> (usize, f64) {
         sim.steps,
         sim.final_true_error_mm,
         sim.pbvs_from_step,
-        100.0 * ev.params.as_ref().map_or(f64::NAN, |ps| ps.iter().filter_map(|p| p.relative_error).map(f64::abs).fold(0.0, f64::max)),
+        100.0
+            * ev.params.as_ref().map_or(f64::NAN, |ps| ps
+                .iter()
+                .filter_map(|p| p.relative_error)
+                .map(f64::abs)
+                .fold(0.0, f64::max)),
         r.median,
         r.p95,
         ev.centroids.target.median,
@@ -143,7 +159,7 @@ fn same_hue_room_the_mark_is_what_moves_with_the_robot() {
 }
 
 #[test]
-#[ignore = "open: r_pq p95 7.2 mm on seed 0 (bar 5 mm); the rest of the bars hold"]
+#[ignore = "open: over seeds 0-9, r_pq p95 5.3-9.3 mm (bar 5 mm) and the end-effector centroid median 0.21-0.23 px (bar 0.2 px) on 4:2:0 JPEG; no good frame skipped, p within 0.85 %, r_pq median <= 1.75 mm"]
 fn same_hue_jpeg_the_mark_is_what_moves_with_the_robot() {
     for seed in 0..seeds() {
         check("same-hue-jpeg", seed);
@@ -151,7 +167,7 @@ fn same_hue_jpeg_the_mark_is_what_moves_with_the_robot() {
 }
 
 #[test]
-#[ignore = "open: 14 steps on seed 0 of both (bar 12): the first command is made from a provisional end-effector (a still object larger than the mark) before the first move"]
+#[ignore = "open: 14 steps on seeds 0-9 of both (bar 12): the first command is made from the provisional end-effector (a still object larger than the mark) before the first move, in the opposite direction"]
 fn same_hue_loops_take_at_most_12_steps() {
     for name in ["same-hue-room", "same-hue-jpeg"] {
         for seed in 0..seeds() {

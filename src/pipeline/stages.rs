@@ -593,6 +593,71 @@ mod tests {
         assert_eq!(pool.held().0, 3);
     }
 
+    /// A grey pair with discs (left-view u, v, radius, rgb) at a disparity of 60 px.
+    fn discs(discs: &[(f64, f64, f64, [u8; 3])]) -> ImagePair {
+        let draw = |du: f64| {
+            let mut img = RgbImage::from_pixel(640, 480, image::Rgb([100, 100, 100]));
+            for (x, y, p) in img.enumerate_pixels_mut() {
+                for &(u, v, r, rgb) in discs {
+                    if (x as f64 - u - du).hypot(y as f64 - v) <= r {
+                        *p = image::Rgb(rgb);
+                    }
+                }
+            }
+            Arc::new(img)
+        };
+        [draw(0.0), draw(-60.0)]
+    }
+
+    #[test]
+    fn a_wrong_provisional_end_effector_leaves_no_station_in_the_calibration_window() {
+        // A still red ball larger than the mark: before the robot moves the rules take
+        // it, provisionally; at the first move the mark (which moves by the nominal rig's
+        // prediction: 60 px for 90 mm at ku 1000 px, depth 1500 mm) is decided, and the
+        // first station is recomputed with it. Before the fix the window's first station
+        // held the ball.
+        let mut cfg = stage_config((640, 480), false, false);
+        cfg.control.nominal.ku_px = 1000.0;
+        cfg.control.nominal.target_depth_mm = 1500.0;
+        cfg.control.frames_per_step = 3;
+        let mut stage = ControlStage::new(cfg);
+        let yellow = (420.0, 200.0, 40.0, [230, 200, 30]);
+        let ball = (470.0, 380.0, 32.0, [200, 25, 25]);
+        let mark = |du: f64| (210.0 + du, 240.0, 20.0, [200, 25, 25]);
+        let segment = SegmentStage::new(VisionConfig::default());
+        let mut feed = |seq: u64, robot_x: f64, du: f64| {
+            let images = discs(&[yellow, ball, mark(du)]);
+            let candidates = segment.process(&images);
+            let mut p = pair(grey(8, 6), grey(8, 6), Some(Vector3::new(robot_x, 0.0, 0.0)));
+            p.frame = seq;
+            stage.process(ControlInput {
+                seq,
+                pair: p,
+                images: Ok(images),
+                candidates,
+            })
+        };
+        for seq in 0..3 {
+            let out = feed(seq, 0.0, 0.0);
+            assert!(out.summary.end_effector_provisional, "frame {seq}");
+            let q = out.summary.end_effector_px.expect("chosen").left;
+            assert!(
+                (q[0] - 470.0).abs() < 1.0,
+                "frame {seq}: the rules take the ball, {q:?}"
+            );
+        }
+        let out = feed(3, 90.0, 60.0);
+        assert!(!out.summary.end_effector_provisional);
+        let q = out.summary.end_effector_px.expect("chosen").left;
+        assert!((q[0] - 270.0).abs() < 1.0, "{q:?}");
+        let window = stage.controller.calibrator().window();
+        let first = window.obs[0].end_effector.left;
+        assert!(
+            (first.u - 210.0).abs() < 1.0 && (first.v - 240.0).abs() < 1.0,
+            "the first station holds {first:?}, not the mark"
+        );
+    }
+
     #[test]
     fn control_stage_skips_frames_without_a_usable_robot_reading() {
         let mut stage = ControlStage::new(stage_config((640, 480), false, false));

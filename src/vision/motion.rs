@@ -136,7 +136,11 @@ impl Hypothesis {
     /// The scale its motion has shown so far (1 before any, or outside [`SCALE_RANGE`]).
     fn scale(&self) -> f64 {
         let k = self.sum_os / self.sum_ss;
-        if self.sum_ss > 0.0 && SCALE_RANGE.contains(&k) { k } else { 1.0 }
+        if self.sum_ss > 0.0 && SCALE_RANGE.contains(&k) {
+            k
+        } else {
+            1.0
+        }
     }
 
     /// Whether it has been seen recently enough to be searched for.
