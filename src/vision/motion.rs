@@ -258,11 +258,11 @@ impl MotionCue {
             let p = &points[*i];
             let h = &mut self.hyps[k];
             if let Some(s) = shift {
-                for v in 0..2 {
-                    let o = PixelUv::new(p.px()[v].u - h.px[v].u, p.px()[v].v - h.px[v].v);
-                    h.predicted_px += s[v].u.hypot(s[v].v);
-                    h.sum_os += o.u * s[v].u + o.v * s[v].v;
-                    h.sum_ss += s[v].u * s[v].u + s[v].v * s[v].v;
+                for ((now, was), s) in p.px().iter().zip(h.px).zip(s) {
+                    let o = PixelUv::new(now.u - was.u, now.v - was.v);
+                    h.predicted_px += s.u.hypot(s.v);
+                    h.sum_os += o.u * s.u + o.v * s.v;
+                    h.sum_ss += s.u * s.u + s.v * s.v;
                     h.sum_oo += o.u * o.u + o.v * o.v;
                 }
             }
