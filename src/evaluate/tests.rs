@@ -72,6 +72,7 @@ fn summary(truth: &Truth) -> Summary {
             r_pq_robot_mm: None,
             command_robot_mm: (i < 9).then_some([1.0, 0.0, 0.0]),
             skipped: None,
+            end_effector_provisional: false,
         });
     }
     let mut p = truth.p;

@@ -7,7 +7,7 @@
 use std::sync::Arc;
 
 use image::RgbImage;
-use nalgebra::Matrix3;
+use nalgebra::{Matrix3, Vector3};
 
 use super::FrameOutcome;
 use super::side_worker::SideWorker;
@@ -18,7 +18,10 @@ use crate::control::{ControlConfig, ControllerKind, MixedController};
 use crate::model::PixelUv;
 use crate::recording::BufferPool;
 use crate::summary::{CalibrationSummary, FrameSummary};
-use crate::vision::{FrameCandidates, ImageCandidates, MarkerTracker, MotionModel, TrackInput, VisionConfig};
+use crate::vision::{
+    Blob, FrameCandidates, ImageCandidates, MAX_HISTORY_FRAMES, MarkerDetections, MarkerTracker, MotionModel,
+    TrackInput, VisionConfig,
+};
 
 /// A decoded stereo pair (left, right).
 pub type ImagePair = [Arc<RgbImage>; 2];
@@ -197,6 +200,21 @@ pub struct ControlStage {
     provisional: Option<ControlStageConfig>,
     /// Where the images' buffers go when no log writer keeps them.
     recycle: Option<Arc<BufferPool>>,
+    /// The frames since the first one whose end-effector was chosen provisionally, until
+    /// motion decides it.
+    span: Option<ProvisionalSpan>,
+}
+
+/// The frames given to the controller since the end-effector was first chosen
+/// provisionally (among same-hue points, before motion could tell them apart): when
+/// motion decides it and a frame had another point, the controller is rebuilt from its
+/// state before the span with the decided mark's points, so that no wrong station stays
+/// in the calibration window.
+struct ProvisionalSpan {
+    /// The controller before the span's first frame.
+    before: MixedController,
+    /// The frames it was given since: (position, frame, robot reading, blobs).
+    frames: Vec<(u64, u64, Vector3<f64>, MarkerDetections)>,
 }
 
 impl ControlStage {
@@ -225,6 +243,7 @@ impl ControlStage {
             nominal,
             provisional,
             recycle: None,
+            span: None,
         }
     }
 
@@ -269,14 +288,19 @@ impl ControlStage {
 
     /// The markers of the frame `seq` chosen among `candidates` with the rules learnt so
     /// far: the prediction mapped through the valid calibration in force, else the
-    /// nominal rig.
+    /// nominal rig; and whether the end-effector's choice is provisional. At the frame
+    /// motion decides the end-effector, the frames of the provisional span are recomputed
+    /// from the decided mark's points when any had another.
     fn choose(
         &mut self,
         seq: u64,
-        robot_mm: Option<nalgebra::Vector3<f64>>,
+        robot_mm: Option<Vector3<f64>>,
         candidates: &Result<FrameCandidates, FrameIssue>,
-    ) -> Result<crate::vision::MarkerDetections, FrameIssue> {
-        let cands = candidates.as_ref().map_err(Clone::clone)?;
+    ) -> (Result<MarkerDetections, FrameIssue>, bool) {
+        let cands = match candidates {
+            Ok(c) => c,
+            Err(e) => return (Err(e.clone()), false),
+        };
         let motion = match self.calibration.as_ref().and_then(|c| c.valid_p()) {
             Some(p) => MotionModel::Calibrated(*p),
             None => self.nominal,
@@ -288,9 +312,49 @@ impl ControlStage {
             rig_from_robot: self.controller.rotation_in_force().unwrap_or(self.rig_from_robot),
             motion,
         };
-        self.tracker
-            .choose(cands, &input, &self.vision)
-            .map_err(|e| FrameIssue(e.to_string()))
+        let choice = self.tracker.choose_frame(cands, &input, &self.vision);
+        if let Some(track) = &choice.end_effector_correction {
+            self.correct_span(track);
+        }
+        let provisional = choice.end_effector_provisional && choice.detections.is_ok();
+        if provisional && self.span.is_none() {
+            self.span = Some(ProvisionalSpan {
+                before: self.controller.clone(),
+                frames: Vec::new(),
+            });
+        }
+        (choice.detections.map_err(|e| FrameIssue(e.to_string())), provisional)
+    }
+
+    /// Ends the provisional span at the frame motion decided the end-effector, whose
+    /// points on the earlier frames are `track` (by position): when a frame of the span
+    /// had another point, the controller is rebuilt from its state before the span with
+    /// the frames of the span the decided mark was seen on, with its points.
+    fn correct_span(&mut self, track: &[(u64, [Blob; 2])]) {
+        let Some(span) = self.span.take() else { return };
+        let mark_at = |seq: u64| track.iter().find(|(s, _)| *s == seq).map(|(_, b)| *b);
+        let agrees = span.frames.iter().all(|(seq, _, _, det)| {
+            mark_at(*seq).is_some_and(|[l, r]| {
+                l.centroid == det.end_effector_left.centroid && r.centroid == det.end_effector_right.centroid
+            })
+        });
+        if agrees {
+            return;
+        }
+        let mut controller = span.before;
+        for (seq, frame, robot, det) in span.frames {
+            if let Some([l, r]) = mark_at(seq) {
+                let det = MarkerDetections {
+                    end_effector_left: l,
+                    end_effector_right: r,
+                    ..det
+                };
+                controller.on_frame(frame, &det.pixels(), robot);
+            }
+        }
+        self.controller = controller;
+        // What is in force now is the recomputed estimate (none is not a rig change).
+        self.calibration = self.controller.calibration().cloned().map(Arc::new);
     }
 
     /// The frame's outcome: its decision when it is usable, else its skip reason.
@@ -302,7 +366,7 @@ impl ControlStage {
             candidates,
         } = input;
         self.settle_size(&images);
-        let detections = self.choose(seq, pair.robot_mm, &candidates);
+        let (detections, provisional) = self.choose(seq, pair.robot_mm, &candidates);
         let mut outcome = FrameOutcome {
             seq,
             frame: pair.frame,
@@ -340,7 +404,16 @@ impl ControlStage {
             (Ok(det), Some(robot)) if robot.iter().all(|x| x.is_finite()) => {
                 let obs = det.pixels();
                 let decision = self.controller.on_frame(pair.frame, &obs, robot);
-                let summary = FrameSummary::used(pair.frame, &obs, &decision);
+                if let Some(span) = &mut self.span {
+                    if span.frames.len() < MAX_HISTORY_FRAMES {
+                        span.frames.push((seq, pair.frame, robot, *det));
+                    } else {
+                        // Too long to correct: what was chosen stays.
+                        self.span = None;
+                    }
+                }
+                let mut summary = FrameSummary::used(pair.frame, &obs, &decision);
+                summary.end_effector_provisional = provisional;
                 outcome.decision = Some(decision);
                 summary
             }
@@ -356,6 +429,7 @@ impl ControlStage {
             None => {
                 if self.calibration.take().is_some() {
                     self.tracker.forget();
+                    self.span = None;
                 }
             }
         }
@@ -540,6 +614,71 @@ mod tests {
         let keeping = ControlStage::new(cfg(true)).recycling_into(Some(Arc::clone(&pool)));
         assert!(keeping.release(Ok([image(), image()])).is_some());
         assert_eq!(pool.held().0, 3);
+    }
+
+    /// A grey pair with discs (left-view u, v, radius, rgb) at a disparity of 60 px.
+    fn discs(discs: &[(f64, f64, f64, [u8; 3])]) -> ImagePair {
+        let draw = |du: f64| {
+            let mut img = RgbImage::from_pixel(640, 480, image::Rgb([100, 100, 100]));
+            for (x, y, p) in img.enumerate_pixels_mut() {
+                for &(u, v, r, rgb) in discs {
+                    if (x as f64 - u - du).hypot(y as f64 - v) <= r {
+                        *p = image::Rgb(rgb);
+                    }
+                }
+            }
+            Arc::new(img)
+        };
+        [draw(0.0), draw(-60.0)]
+    }
+
+    #[test]
+    fn a_wrong_provisional_end_effector_leaves_no_station_in_the_calibration_window() {
+        // A still red ball larger than the mark: before the robot moves the rules take
+        // it, provisionally; at the first move the mark (which moves by the nominal rig's
+        // prediction: 60 px for 90 mm at ku 1000 px, depth 1500 mm) is decided, and the
+        // first station is recomputed with it. Before the fix the window's first station
+        // held the ball.
+        let mut cfg = stage_config((640, 480), false, false);
+        cfg.control.nominal.ku_px = 1000.0;
+        cfg.control.nominal.target_depth_mm = 1500.0;
+        cfg.control.frames_per_step = 3;
+        let mut stage = ControlStage::new(cfg);
+        let yellow = (420.0, 200.0, 40.0, [230, 200, 30]);
+        let ball = (470.0, 380.0, 32.0, [200, 25, 25]);
+        let mark = |du: f64| (210.0 + du, 240.0, 20.0, [200, 25, 25]);
+        let segment = SegmentStage::new(VisionConfig::default());
+        let mut feed = |seq: u64, robot_x: f64, du: f64| {
+            let images = discs(&[yellow, ball, mark(du)]);
+            let candidates = segment.process(&images);
+            let mut p = pair(grey(8, 6), grey(8, 6), Some(Vector3::new(robot_x, 0.0, 0.0)));
+            p.frame = seq;
+            stage.process(ControlInput {
+                seq,
+                pair: p,
+                images: Ok(images),
+                candidates,
+            })
+        };
+        for seq in 0..3 {
+            let out = feed(seq, 0.0, 0.0);
+            assert!(out.summary.end_effector_provisional, "frame {seq}");
+            let q = out.summary.end_effector_px.expect("chosen").left;
+            assert!(
+                (q[0] - 470.0).abs() < 1.0,
+                "frame {seq}: the rules take the ball, {q:?}"
+            );
+        }
+        let out = feed(3, 90.0, 60.0);
+        assert!(!out.summary.end_effector_provisional);
+        let q = out.summary.end_effector_px.expect("chosen").left;
+        assert!((q[0] - 270.0).abs() < 1.0, "{q:?}");
+        let window = stage.controller.calibrator().window();
+        let first = window.obs[0].end_effector.left;
+        assert!(
+            (first.u - 210.0).abs() < 1.0 && (first.v - 240.0).abs() < 1.0,
+            "the first station holds {first:?}, not the mark"
+        );
     }
 
     #[test]

@@ -24,8 +24,8 @@ use crate::recording::{
 use crate::rig::{Camera, StereoRig};
 use crate::sim::point::Scenario;
 use crate::sim::render::{
-    BUNDLED_PHOTOS, ChromaSampling, ClutterConfig, ImageEncoding, LightingRamp, MarkerTruth, PhotoBackground,
-    RenderConfig, RenderedPair, StereoRenderer,
+    BUNDLED_PHOTOS, ChromaSampling, ClutterConfig, DistractorSphere, ImageEncoding, LightingRamp, MarkerTruth,
+    PhotoBackground, RenderConfig, RenderedPair, StereoRenderer, Swing,
 };
 use crate::sim::rng::SimRng;
 use crate::summary::SimulationSummary;
@@ -92,7 +92,7 @@ pub const PRE_GRASP_ARRIVAL_TOLERANCE_MM: f64 = 1.0;
 pub const PRE_GRASP_R_STAR_MM: [f64; 3] = [0.0, 110.0, 0.0];
 
 /// The names of the rendered scenarios.
-pub const SCENARIO_NAMES: [&str; 11] = [
+pub const SCENARIO_NAMES: [&str; 13] = [
     "paper",
     "second-rig",
     "distortion",
@@ -105,6 +105,9 @@ pub const SCENARIO_NAMES: [&str; 11] = [
     "rough-hand-eye-x",
     "unknown-hand-eye",
     "pal",
+    // Same-hue objects besides the mark: the end-effector is what moves with the robot.
+    "same-hue-room",
+    "same-hue-jpeg",
 ];
 
 /// Where to write the run as a recording.
