@@ -160,14 +160,23 @@ pub enum MotionModel {
 }
 
 impl MotionModel {
+    /// The disparity d' = (u1 − u01) − (u2 − u02) of a point seen at `px` (left, right),
+    /// pixels, with the principal points of the model: the larger, the nearer the rig
+    /// (Z = D'ku / d', eq. (23)'s depth).
+    pub fn disparity_px(&self, px: [PixelUv; 2]) -> f64 {
+        match *self {
+            MotionModel::Calibrated(p) => (px[0].u - p.p1()) - (px[1].u - p.p3()),
+            MotionModel::Nominal { .. } => px[0].u - px[1].u,
+        }
+    }
+
     /// The shift of a point seen at `px` (left, right) when it moves by `d_rig_mm` in the
     /// rig frame: u − u0 = ku X / Z gives du = (ku dX − (u − u0) dZ) / Z, and the same for
     /// v. `None` when the depth is not known (no positive disparity).
     pub fn shift_px(&self, px: [PixelUv; 2], d_rig_mm: &Vector3<f64>) -> Option<[PixelUv; 2]> {
         let (ku, centres, inv_z) = match *self {
             MotionModel::Calibrated(p) => {
-                let d = (px[0].u - p.p1()) - (px[1].u - p.p3());
-                let inv_z = d / p.p7();
+                let inv_z = self.disparity_px(px) / p.p7();
                 let centres = [PixelUv::new(p.p1(), p.p2()), PixelUv::new(p.p3(), p.p4())];
                 (p.p5(), centres, inv_z)
             }
@@ -315,7 +324,7 @@ impl MarkerTracker {
         let chosen = cands.pair(Marker::EndEffector, cfg, &rules[1]);
         // Without the robot's reading motion says nothing: the rules alone choose.
         let (ee, provisional) = match input.robot_mm {
-            Some(_) => end_effector_by_motion(chosen, &verdicts[1], ee_track_known),
+            Some(_) => end_effector_by_motion(chosen, &verdicts[1], ee_track_known, &input.motion),
             None => (chosen, false),
         };
         choice.end_effector_provisional = provisional;
@@ -432,6 +441,7 @@ fn end_effector_by_motion(
     chosen: Result<(Blob, Blob), FrameSkip>,
     verdict: &CueVerdict,
     track_known: bool,
+    motion: &MotionModel,
 ) -> (Result<(Blob, Blob), FrameSkip>, bool) {
     let not_refuted = |pair: &(Blob, Blob)| verdict.motion_of(pair) != Motion::Refuted;
     let best_not_refuted = || {
@@ -460,6 +470,11 @@ fn end_effector_by_motion(
     if !verdict.contested {
         return (chosen, false);
     }
+    if !track_known && let Some(n) = nearest_not_refuted(verdict, motion) {
+        // The first provisional choice: the nearest point (see `nearest_not_refuted`),
+        // followed by the tracking rules until motion decides.
+        return (Ok((n[0], n[1])), true);
+    }
     match chosen {
         Ok(c) if not_refuted(&c) => (Ok(c), true),
         Ok(_) => (best_not_refuted().ok_or(hidden), true),
@@ -473,6 +488,58 @@ fn end_effector_by_motion(
         Err(e) => (Err(e), false),
     }
 }
+
+/// How much nearer than the best-scoring point another must be to be preferred to it as
+/// the first provisional end-effector, in disparity, pixels: 2 px, ten times a centroid's
+/// jitter in both views (≤ 0.1 px each), so that points at one depth (a tie) keep the
+/// rules' order; at the working depths (d' ≈ 100–150 px for a 1–1.5 m range) it is
+/// 15–30 mm of depth.
+pub const NEARER_MARGIN_PX: f64 = 2.0;
+
+/// The first provisional choice among the frame's same-hue points, before motion can
+/// decide: the nearest to the rig (the largest disparity d' through `motion`) of those
+/// motion has not refuted and that are stereo matches (see [`mutual_best`]), the
+/// best-scoring of those within [`NEARER_MARGIN_PX`] of it. The end-effector is carried
+/// through the working space in front of the rig, and what else has its colour is mostly
+/// behind it (shelves, walls, a photograph's scene); the rules' order by size and shape
+/// would take a larger, rounder object there. When a still same-hue object is nearer
+/// than the mark, the first move is made from it, and the decision at that move corrects
+/// the span.
+fn nearest_not_refuted(verdict: &CueVerdict, motion: &MotionModel) -> Option<[Blob; 2]> {
+    let all: Vec<&[Blob; 2]> = verdict.points.iter().map(|(b, _)| b).collect();
+    let free: Vec<&[Blob; 2]> = verdict
+        .points
+        .iter()
+        .filter(|(b, m)| *m != Motion::Refuted && mutual_best(b, &all))
+        .map(|(b, _)| b)
+        .collect();
+    let d = |b: &[Blob; 2]| motion.disparity_px([b[0].centroid, b[1].centroid]);
+    let nearest = free.iter().map(|b| d(b)).fold(f64::NEG_INFINITY, f64::max);
+    free.into_iter().find(|b| d(b) >= nearest - NEARER_MARGIN_PX).copied()
+}
+
+/// Whether the point `b` is, for its left candidate and for its right one, the point of
+/// `all` whose two views agree best (the least |v_left − v_right| + |r_left − r_right|,
+/// pixels): the mutual best match. A pair made of two objects' candidates (the mark on
+/// the left, a ball of its size at its height on the right) can pass the pair rules, but
+/// each of its candidates agrees better with its own object's other view; its disparity
+/// says nothing of a depth.
+fn mutual_best(b: &[Blob; 2], all: &[&[Blob; 2]]) -> bool {
+    let cost = |p: &[Blob; 2]| {
+        (p[0].centroid.v - p[1].centroid.v).abs() + (blob_radius_px(&p[0]) - blob_radius_px(&p[1])).abs()
+    };
+    let mine = cost(b);
+    all.iter().all(|p| {
+        let shares = p[0].centroid == b[0].centroid || p[1].centroid == b[1].centroid;
+        let itself = p[0].centroid == b[0].centroid && p[1].centroid == b[1].centroid;
+        itself || !shares || cost(p) > mine + MATCH_TIE_PX
+    })
+}
+
+/// Within how much two pairs' agreements ([`mutual_best`]) are a tie, pixels: a few times
+/// the jitter of a centroid's v and of a radius (≤ 0.1 px each). Two objects of one size
+/// at one height tie, and then neither pair is a match.
+const MATCH_TIE_PX: f64 = 0.5;
 
 fn index(marker: Marker) -> usize {
     match marker {

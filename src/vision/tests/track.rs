@@ -368,3 +368,60 @@ fn a_red_disc_moving_by_itself_is_not_the_end_effector_and_a_yellow_one_moving_w
     );
     assert!(!c.end_effector_provisional);
 }
+
+/// A pair with discs (left-view u, v, radius, disparity) of red and the yellow ball at
+/// [`YELLOW_AT`] (disparity [`DISPARITY_PX`]).
+fn scene_at_depths(seed: u64, red: &[(f64, f64, f64, f64)]) -> FrameCandidates {
+    let draw = |seed: u64, right: bool| {
+        let mut img = background(seed);
+        let du = |d: f64| if right { -d } else { 0.0 };
+        paint_sphere(&mut img, YELLOW_AT.u + du(DISPARITY_PX), YELLOW_AT.v, 40.0, &YELLOW);
+        for &(u, v, r, d) in red {
+            paint_sphere(&mut img, u + du(d), v, r, &RED);
+        }
+        img
+    };
+    FrameCandidates::of(&draw(seed, false), &draw(seed + 1, true), &VisionConfig::default())
+}
+
+#[test]
+fn before_any_move_the_nearest_red_point_is_the_provisional_end_effector() {
+    let cfg = VisionConfig::default();
+    // The mark at a disparity of 80 px (≈ 1.1 m for the nominal rig's 60 px at 1.5 m);
+    // a still red ball larger and rounder than it farther away (50 px, ≈ 1.8 m), which
+    // the rules' order by size and shape takes; and a red disc of about the mark's size at
+    // its height, farther still (40 px): the pair of that disc's left view with the mark's
+    // right view passes the pair rules with the largest disparity of all (≈ 280 px), and
+    // is no stereo match.
+    let mark = (RED_AT.u, RED_AT.v, 20.0, 80.0);
+    let ball = (470.0, 360.0, 30.0, 50.0);
+    let twin = (RED_AT.u + 200.0, RED_AT.v, 23.0, 40.0);
+    let mut tracker = MarkerTracker::new();
+    for seq in 0..3 {
+        let c = tracker.choose_frame(
+            &scene_at_depths(300 + 2 * seq, &[mark, ball, twin]),
+            &input(seq, Some(0.0), nominal()),
+            &cfg,
+        );
+        assert!(c.end_effector_provisional, "frame {seq}");
+        let d = c.detections.unwrap();
+        assert!(
+            end_effector_left(&d).distance(&RED_AT) < 0.5,
+            "frame {seq}: {:?}",
+            end_effector_left(&d)
+        );
+        assert!(
+            (d.end_effector_right.centroid.u - (RED_AT.u - 80.0)).abs() < 0.5,
+            "frame {seq}: {:?}",
+            d.end_effector_right.centroid
+        );
+    }
+    // By size and shape alone, the ball.
+    let d = scene_at_depths(310, &[mark, ball, twin])
+        .choose_whole_image(&cfg)
+        .map(|d| end_effector_left(&d));
+    assert!(
+        d.as_ref().is_err() || d.as_ref().is_ok_and(|q| q.distance(&RED_AT) > 50.0),
+        "{d:?}"
+    );
+}
