@@ -1,7 +1,10 @@
 //! The end-effector is what moves with the robot: the rendered scenarios `same-hue-room`
 //! (over `chelsea`, PNG) and `same-hue-jpeg` (over `rocket`, 4:2:0 JPEG q85), with, of
 //! the mark's colour, a red ball, bin and lamp and a red-orange cone larger and rounder
-//! than the mark near its path, and a red cloth swinging through the view for 40 frames.
+//! than the mark near its path behind the working space, and a red cloth swinging
+//! through the view for 40 frames; and `same-hue-workspace` (over `astronaut`, PNG), with
+//! a ball, a cone, a lamp and a cloth in the working space, at the depths the mark passes
+//! through.
 //! By size and shape alone the whole-image rules take one of the still objects; by
 //! motion the mark is found from the first move on.
 //!
@@ -11,6 +14,11 @@
 //! ≤ 0.2 px median; the loop in ≤ 12 steps to ≤ 2 mm. Seeds 0..N with N from
 //! `STEREOSERVO_SAME_HUE_SEEDS` (default 2; the report's 10 seeds: `cargo test --release
 //! --test same_hue` with `STEREOSERVO_SAME_HUE_SEEDS=10`).
+//!
+//! Over seeds 0-9 (release), `same-hue-room` and `same-hue-workspace` take 12 steps each
+//! to 1.38-1.46 mm and 1.01-1.02 mm; `same-hue-room`'s r_pq p95 is 3.2-4.5 mm except on
+//! seed 5 (6.4 mm, the first valid calibrations, frames 30-38): `photo-chelsea`, the same
+//! photograph without the same-hue objects, gives the very same numbers there.
 
 use stereoservo::config::AppConfig;
 use stereoservo::control::ControllerKind;
@@ -151,30 +159,28 @@ fn check(name: &str, seed: u64) -> (usize, f64) {
     (sim.steps, sim.final_true_error_mm)
 }
 
+/// `check` over the seeds, each loop in at most [`MAX_STEPS`] steps.
+fn check_loops(name: &str) {
+    for seed in 0..seeds() {
+        let (steps, _) = check(name, seed);
+        assert!(steps <= MAX_STEPS, "{name} seed {seed}: {steps} steps");
+    }
+}
+
 #[test]
 fn same_hue_room_the_mark_is_what_moves_with_the_robot() {
-    for seed in 0..seeds() {
-        check("same-hue-room", seed);
-    }
+    check_loops("same-hue-room");
 }
 
 #[test]
-#[ignore = "open: over seeds 0-9, r_pq p95 5.3-9.3 mm (bar 5 mm) and the end-effector centroid median 0.21-0.23 px (bar 0.2 px) on 4:2:0 JPEG; no good frame skipped, p within 0.85 %, r_pq median <= 1.75 mm"]
+fn same_hue_workspace_the_mark_is_what_moves_with_the_robot() {
+    check_loops("same-hue-workspace");
+}
+
+#[test]
+#[ignore = "open: over seeds 0-9, 12-13 steps (bar 12), final error up to 2.11 mm (bar 2), r_pq p95 2.3-13.9 mm (bar 5: the first valid calibrations) and centroid medians 0.20-0.25 px (target) and 0.18-0.21 px (end-effector) (bar 0.2) on 4:2:0 JPEG over rocket; no good frame skipped"]
 fn same_hue_jpeg_the_mark_is_what_moves_with_the_robot() {
-    for seed in 0..seeds() {
-        check("same-hue-jpeg", seed);
-    }
-}
-
-#[test]
-#[ignore = "open: 14 steps on seeds 0-9 of both (bar 12): the first command is made from the provisional end-effector (a still object larger than the mark) before the first move, in the opposite direction"]
-fn same_hue_loops_take_at_most_12_steps() {
-    for name in ["same-hue-room", "same-hue-jpeg"] {
-        for seed in 0..seeds() {
-            let (steps, _) = check(name, seed);
-            assert!(steps <= MAX_STEPS, "{name} seed {seed}: {steps} steps");
-        }
-    }
+    check_loops("same-hue-jpeg");
 }
 
 #[test]
@@ -183,7 +189,7 @@ fn by_size_and_shape_alone_the_mark_is_not_chosen() {
     // the frame ambiguous), so the motion cue is what the tests above hold.
     use stereoservo::sim::render::StereoRenderer;
     use stereoservo::vision::{VisionConfig, detect_markers};
-    for name in ["same-hue-room", "same-hue-jpeg"] {
+    for name in ["same-hue-room", "same-hue-jpeg", "same-hue-workspace"] {
         let scn = RenderScenario::by_name(name).expect("scenario");
         let mut r = StereoRenderer::new(&scn.scene.rig, scn.render.clone(), 0).expect("renderer");
         let q = scn.scene.rig_from_robot_point(&scn.scene.start_robot_mm);

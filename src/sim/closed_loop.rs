@@ -92,7 +92,7 @@ pub const PRE_GRASP_ARRIVAL_TOLERANCE_MM: f64 = 1.0;
 pub const PRE_GRASP_R_STAR_MM: [f64; 3] = [0.0, 110.0, 0.0];
 
 /// The names of the rendered scenarios.
-pub const SCENARIO_NAMES: [&str; 13] = [
+pub const SCENARIO_NAMES: [&str; 14] = [
     "paper",
     "second-rig",
     "distortion",
@@ -108,6 +108,7 @@ pub const SCENARIO_NAMES: [&str; 13] = [
     // Same-hue objects besides the mark: the end-effector is what moves with the robot.
     "same-hue-room",
     "same-hue-jpeg",
+    "same-hue-workspace",
 ];
 
 /// Where to write the run as a recording.

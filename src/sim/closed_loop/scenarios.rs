@@ -133,7 +133,7 @@ impl RenderScenario {
             "rough-hand-eye" | "rough-hand-eye-10" | "rough-hand-eye-x" | "unknown-hand-eye" | "pal" => {
                 Self::any_rig(name)
             }
-            "same-hue-room" | "same-hue-jpeg" => Some(Self::same_hue(name)),
+            "same-hue-room" | "same-hue-jpeg" | "same-hue-workspace" => Some(Self::same_hue(name)),
             _ => Self::photo(name.strip_prefix("photo")?),
         }
     }
@@ -223,8 +223,12 @@ impl RenderScenario {
     /// red lamp and a red-orange cone, as spheres 24–33 px in radius behind the markers)
     /// and a red cloth (a sphere 32 px in radius) swinging through the upper part of the
     /// view for 40 frames, from frame 12 on, 114 px either way. `same-hue-room`: over
-    /// `chelsea`, PNG; `same-hue-jpeg`: over `rocket`, 4:2:0 JPEG q85. Every object stays
-    /// clear of the markers' paths by more than 20 px in both views.
+    /// `chelsea`, PNG; `same-hue-jpeg`: over `rocket`, 4:2:0 JPEG q85. Those are behind
+    /// the working space (2.0–2.4 m); `same-hue-workspace` (over `astronaut`, PNG) has them
+    /// in it instead, at the depths the mark passes through (1.2–1.45 m: a ball beside the
+    /// target, a cone and a lamp near the path, 28–37 px in radius, and a cloth swinging
+    /// below the path, ±125 px). Every object stays clear of the markers' paths by more
+    /// than 20 px in both views.
     fn same_hue(name: &str) -> Self {
         // Placed by their left-view pixel (u, v) at depth Z through the paper's rig
         // (ku 1000 px, u0 322, v0 238, camera 1 at X = −75 mm): X = (u − 322) Z / 1000 − 75,
@@ -236,21 +240,34 @@ impl RenderScenario {
             rgb,
             swing: None,
         };
-        let mut distractors = vec![
-            still(at(150.0, 200.0, 2000.0), 60.0, [200, 30, 30]), // ball
-            still(at(480.0, 330.0, 2400.0), 80.0, [170, 25, 35]), // bin
-            still(at(200.0, 130.0, 2200.0), 50.0, [230, 40, 60]), // lamp
-            still(at(130.0, 440.0, 2300.0), 55.0, [220, 70, 30]), // cone, hue 13°
-        ];
-        distractors.push(DistractorSphere {
+        let swinging = |sphere: DistractorSphere, amplitude_x_mm: f64| DistractorSphere {
             swing: Some(Swing {
-                amplitude_mm: [250.0, 0.0, 0.0],
+                amplitude_mm: [amplitude_x_mm, 0.0, 0.0],
                 period_frames: 40.0,
                 first_frame: 12,
                 frames: 40,
             }),
-            ..still(at(470.0, 100.0, 2200.0), 70.0, [190, 20, 40]) // cloth
-        });
+            ..sphere
+        };
+        let distractors = if name == "same-hue-workspace" {
+            // In the working space, between the mark's start (Z ≈ 1050 mm) and the target
+            // (≈ 1450 mm): a red ball on the table beside the target, an orange cone and a
+            // red lamp near the path, and a cloth swinging below it (±125 px).
+            vec![
+                still(at(520.0, 300.0, 1450.0), 40.0, [200, 30, 30]), // ball
+                still(at(190.0, 150.0, 1250.0), 45.0, [220, 70, 30]), // cone, hue 13°
+                still(at(560.0, 140.0, 1350.0), 50.0, [230, 40, 60]), // lamp
+                swinging(still(at(470.0, 440.0, 1200.0), 50.0, [190, 20, 40]), 150.0), // cloth
+            ]
+        } else {
+            vec![
+                still(at(150.0, 200.0, 2000.0), 60.0, [200, 30, 30]), // ball
+                still(at(480.0, 330.0, 2400.0), 80.0, [170, 25, 35]), // bin
+                still(at(200.0, 130.0, 2200.0), 50.0, [230, 40, 60]), // lamp
+                still(at(130.0, 440.0, 2300.0), 55.0, [220, 70, 30]), // cone, hue 13°
+                swinging(still(at(470.0, 100.0, 2200.0), 70.0, [190, 20, 40]), 250.0), // cloth
+            ]
+        };
         let (photo, encoding) = match name {
             "same-hue-jpeg" => (
                 "rocket",
@@ -259,6 +276,7 @@ impl RenderScenario {
                     chroma: ChromaSampling::Half,
                 },
             ),
+            "same-hue-workspace" => ("astronaut", ImageEncoding::Png),
             _ => ("chelsea", ImageEncoding::Png),
         };
         let render = RenderConfig {
