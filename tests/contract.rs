@@ -606,13 +606,9 @@ fn document_paths(v: &Value, prefix: &str, out: &mut BTreeSet<String>) {
 /// Optional fields the doc lists that the program does not write yet, with what they
 /// will carry. A field written without being taken off this list fails the test, so
 /// the list cannot outlive what it says.
-const NOT_YET_WRITTEN: [(&str, &str); 3] = [
+const NOT_YET_WRITTEN: [(&str, &str); 2] = [
     ("calibration.robot_lag_s", "late robot readings"),
     ("frames[].moving", "frames taken while the robot moves"),
-    (
-        "frames[].end_effector_provisional",
-        "the end-effector chosen before motion tells same-hue candidates apart",
-    ),
 ];
 
 /// Fields the program writes that the contract does not list, each with where it is
@@ -671,10 +667,22 @@ fn summaries_have_every_field_the_contract_lists_with_its_type() {
     let simulated = dir.path().join("simulate.json");
     run_ok(bin().args(["process", "fixtures/paper", "--summary"]).arg(&processed));
     run_ok(bin().args(["simulate", "--summary"]).arg(&simulated));
+    // Same-hue objects besides the mark: the first frames' end-effector is provisional.
+    let same_hue = dir.path().join("same-hue.json");
+    run_ok(
+        bin()
+            .args(["simulate", "--render", "--scenario", "same-hue-room", "--max-steps", "1", "--summary"])
+            .arg(&same_hue),
+    );
     let documents = [
         ("process fixtures/paper --summary", read_json(&processed), false),
         ("simulate --summary", read_json(&simulated), true),
         ("a rig change (RigChange)", a_rig_change(), false),
+        (
+            "simulate --render --scenario same-hue-room --summary",
+            read_json(&same_hue),
+            true,
+        ),
     ];
     let mut problems = Vec::new();
     let mut seen = BTreeSet::new();
