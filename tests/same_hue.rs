@@ -12,13 +12,14 @@
 //! and evaluated against its truth. The bars are the issue's: no good frame skipped after
 //! the first move; p within 1 %; r_pq median ≤ 2 mm and p95 ≤ 5 mm; centroid errors
 //! ≤ 0.2 px median; the loop in ≤ 12 steps to ≤ 2 mm. Seeds 0..N with N from
-//! `STEREOSERVO_SAME_HUE_SEEDS` (default 2; the report's 10 seeds: `cargo test --release
-//! --test same_hue` with `STEREOSERVO_SAME_HUE_SEEDS=10`).
+//! `STEREOSERVO_SAME_HUE_SEEDS` (default 2; the README's 10 seeds: `cargo test --release
+//! --all-features --test same_hue` with `STEREOSERVO_SAME_HUE_SEEDS=10`).
 //!
 //! Over seeds 0-9 (release), `same-hue-room` and `same-hue-workspace` take 12 steps each
-//! to 1.38-1.46 mm and 1.01-1.02 mm; `same-hue-room`'s r_pq p95 is 3.2-4.5 mm except on
+//! to 1.38-1.46 mm and 1.00-1.04 mm; `same-hue-room`'s r_pq p95 is 3.2-4.5 mm except on
 //! seed 5 (6.4 mm, the first valid calibrations, frames 30-38): `photo-chelsea`, the same
-//! photograph without the same-hue objects, gives the very same numbers there.
+//! photograph without the same-hue objects, gives the very same numbers there, so the
+//! 10-seed run of the room's test fails there, on that bar alone.
 
 use stereoservo::config::AppConfig;
 use stereoservo::control::ControllerKind;
