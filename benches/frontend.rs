@@ -27,7 +27,7 @@ use image::{GrayImage, Luma, RgbImage};
 use imageproc::region_labelling::{Connectivity, connected_components};
 use nalgebra::{Matrix3, Vector3};
 use stereoservo::calibration::{
-    CalibrationConfig, ParameterPrior, RelativePositionEstimator, Station, UsableCalibration, WindowData, calibrate,
+    CalibrationConfig, HandEyeMode, ParameterPrior, RelativePositionEstimator, Station, UsableCalibration, WindowData, calibrate,
     estimate_relative_position, linear_p1_p5,
 };
 use stereoservo::model::{MarkerPixels, estimate_r_pq_rig_mm};
@@ -303,6 +303,18 @@ fn calibration(c: &mut Criterion) {
     paper_only.distortion.estimate_toe = false;
     g.bench_function("ours_calibrate_30_stations_without_k1_and_toe_in", |b| {
         b.iter(|| calibrate(black_box(&st), &paper_only, prior.as_ref()))
+    });
+    // The hand-eye rotation (and then kv/ku too) as unknowns of eq. (38), profiled out by
+    // Gauss–Newton (`calibration::hand_eye`): the stated rotation is the truth here.
+    let mut rotation = cfg.clone();
+    rotation.hand_eye = HandEyeMode::Estimate;
+    g.bench_function("ours_calibrate_30_stations_hand_eye_estimated", |b| {
+        b.iter(|| calibrate(black_box(&st), &rotation, prior.as_ref()))
+    });
+    let mut rotation_and_aspect = rotation.clone();
+    rotation_and_aspect.estimate_kv_over_ku = true;
+    g.bench_function("ours_calibrate_30_stations_hand_eye_and_kv_over_ku_estimated", |b| {
+        b.iter(|| calibrate(black_box(&st), &rotation_and_aspect, prior.as_ref()))
     });
     g.bench_function("baseline_linear_p1_p5_only", |b| {
         b.iter(|| linear_p1_p5(black_box(&data), &steps, p.p6(), p.p7(), Some((&PRIOR, 0.1))))
