@@ -118,17 +118,7 @@ impl RenderScenario {
                     },
                     ..RenderConfig::default()
                 };
-                Some(Self {
-                    scene: Scenario {
-                        name: "cluttered-jpeg".into(),
-                        ..paper
-                    },
-                    render,
-                    r_star_rig_mm: PRE_GRASP_R_STAR_MM,
-                    ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
-                    arrival_tolerance_mm: PRE_GRASP_ARRIVAL_TOLERANCE_MM,
-                    bump: None,
-                })
+                Some(Self::paper_scene_as("cluttered-jpeg".into(), render))
             }
             "rough-hand-eye" | "rough-hand-eye-10" | "rough-hand-eye-x" | "unknown-hand-eye" | "pal" => {
                 Self::any_rig(name)
@@ -288,9 +278,15 @@ impl RenderScenario {
             distractors,
             ..RenderConfig::default()
         };
+        Self::paper_scene_as(name.into(), render)
+    }
+
+    /// The paper's scene named `name`, its frames rendered with `render`, with the
+    /// pre-grasp goal.
+    fn paper_scene_as(name: String, render: RenderConfig) -> Self {
         Self {
             scene: Scenario {
-                name: name.into(),
+                name,
                 ..Scenario::paper()
             },
             render,
@@ -317,16 +313,6 @@ impl RenderScenario {
             }),
             ..RenderConfig::default()
         };
-        Some(Self {
-            scene: Scenario {
-                name: format!("photo-{name}"),
-                ..Scenario::paper()
-            },
-            render,
-            r_star_rig_mm: PRE_GRASP_R_STAR_MM,
-            ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
-            arrival_tolerance_mm: PRE_GRASP_ARRIVAL_TOLERANCE_MM,
-            bump: None,
-        })
+        Some(Self::paper_scene_as(format!("photo-{name}"), render))
     }
 }
