@@ -608,6 +608,7 @@ fn print_sim(sim: &stereoservo::summary::SimulationSummary) {
 }
 
 fn main() -> ExitCode {
+    restore_sigpipe();
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
@@ -617,3 +618,17 @@ fn main() -> ExitCode {
         }
     }
 }
+
+/// Gives SIGPIPE its default action back (Rust ignores it, so a write to a closed pipe is
+/// an error that `println!` turns into a panic): `stereoservo … | head` then ends quietly
+/// when `head` has read enough, as other Unix tools do.
+#[cfg(unix)]
+fn restore_sigpipe() {
+    // SAFETY: signal(2) with SIG_DFL installs no handler; it runs before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
+#[cfg(not(unix))]
+fn restore_sigpipe() {}

@@ -626,3 +626,27 @@ fn an_unknown_rotation_is_taken_on_the_command_line_and_in_the_table() {
         assert!(!stderr.contains("read as the identity"), "{stderr}");
     }
 }
+
+#[cfg(unix)]
+#[test]
+fn a_reader_that_closes_the_output_early_ends_the_program_without_a_panic() {
+    // `stereoservo simulate | head -3`: the reader goes away after the first lines. Before,
+    // the next println! panicked ("failed printing to stdout: Broken pipe").
+    use std::io::Read;
+    use std::os::unix::process::ExitStatusExt;
+    let mut child = bin()
+        .args(["simulate", "--max-steps", "60"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn");
+    drop(child.stdout.take());
+    let mut err = String::new();
+    child.stderr.take().expect("stderr").read_to_string(&mut err).expect("stderr");
+    let status = child.wait().expect("wait");
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(
+        status.success() || status.signal() == Some(libc::SIGPIPE),
+        "{status:?}: {err}"
+    );
+}
