@@ -154,6 +154,15 @@ impl HandEyeEstimate {
         (k * self.rotation_covariance * k.transpose()).trace().max(0.0).sqrt()
     }
 
+    /// Predicted standard deviation of the goal offset `goal_rig_mm` (r*) as the
+    /// estimate reads it, mm: its turn into the robot frame ([`Self::sigma_turned_mm`])
+    /// and, when kv/ku is estimated, its Y entry, read from v / (kv/ku) (δY = −Y δa / a);
+    /// the two taken as independent.
+    pub fn sigma_goal_mm(&self, goal_rig_mm: &Vector3<f64>) -> f64 {
+        let aspect = goal_rig_mm.y * self.sigma_kv_over_ku / self.frame.kv_over_ku;
+        self.sigma_turned_mm(goal_rig_mm).hypot(aspect)
+    }
+
     /// Predicted standard deviation of the direction of a move through the rotation in
     /// use, degrees: its largest angular σ about any axis.
     pub fn sigma_direction_deg(&self) -> f64 {
@@ -497,7 +506,7 @@ pub fn rotation_from_motions(
 mod tests {
     use nalgebra::{Matrix3, Rotation3, Vector3};
 
-    use super::super::{CalibrationConfig, HandEyeMode, ParameterPrior, Station, WindowData, calibrate};
+    use super::super::{CalibrationConfig, CalibrationEstimate, HandEyeMode, ParameterPrior, Station, WindowData, calibrate};
     use super::*;
     use crate::model::MarkerPixels;
     use crate::rig::{Camera, StereoRig};
@@ -643,6 +652,113 @@ mod tests {
         let r_true = truth.transpose() * (target - path[last]);
         let rotation_error = angle_deg(&(frame.rig_from_robot * truth.transpose()));
         (est.is_valid(), (r_robot - r_true).norm(), rotation_error)
+    }
+
+    /// [`approach`] with every other pair of sideways steps vertical (along the rig's Y):
+    /// the image-based start's excitation while the rotation or kv/ku is estimated.
+    fn approach_with_vertical_steps(target: &Vector3<f64>) -> Vec<Vector3<f64>> {
+        let goal = target + Vector3::new(0.0, -110.0, 0.0);
+        let mut q = Vector3::new(-150.0, 120.0, 1000.0);
+        let mut out = vec![q];
+        for k in 0..14 {
+            let dir = if (k / 2) % 2 == 1 {
+                Vector3::y()
+            } else {
+                Vector3::new(1.0, 0.0, -0.3).normalize()
+            };
+            q += (goal - q) * 0.35 + dir * if k % 2 == 0 { 20.0 } else { -20.0 };
+            out.push(q);
+        }
+        out
+    }
+
+    /// Rigs of non-square pixels (`pal`'s 54:59 and kv/ku = 1.04) and square ones, the
+    /// paper's principal points, with their kv/ku.
+    fn aspect_rigs() -> [(StereoRig, f64); 3] {
+        [(1000.0, 1000.0), (1000.0 * 54.0 / 59.0, 1000.0), (1000.0, 1040.0)].map(|(ku, kv)| {
+            let cam = |u0: f64, v0: f64| Camera {
+                ku,
+                kv,
+                u0,
+                v0,
+                yaw_rad: 0.0,
+                k1: 0.0,
+                k2: 0.0,
+            };
+            let rig = StereoRig {
+                left: cam(322.0, 238.0),
+                right: cam(317.0, 243.0),
+                baseline_mm: 150.0,
+            };
+            (rig, kv / ku)
+        })
+    }
+
+    /// The calibration of `path` with kv/ku estimated and the rotation `rotation` (the
+    /// true one stated), judged on the goal r* = (0, 110, 0) mm.
+    fn joint_estimate(
+        rig: &StereoRig,
+        path: &[Vector3<f64>],
+        target: &Vector3<f64>,
+        noise: f64,
+        rotation: HandEyeMode,
+    ) -> CalibrationEstimate {
+        let st = stations(rig, &eq39(), &eq39(), path, target, noise, 1);
+        let cfg = CalibrationConfig {
+            hand_eye: rotation,
+            estimate_kv_over_ku: true,
+            ..CalibrationConfig::default()
+        };
+        let mut est = calibrate(&st, &cfg, prior().as_ref());
+        est.judge_hand_eye(&cfg, &Vector3::new(0.0, 110.0, 0.0));
+        est
+    }
+
+    #[test]
+    fn kv_over_ku_is_judged_uncertain_where_the_motion_cannot_tell_it() {
+        // kv/ku scales v, so only Q's vertical motion in the rig tells it (its height Y
+        // is known only up to the unknown translation, so its v through depth does not).
+        // - No vertical motion at all (an approach level with the goal), kv/ku alone
+        //   estimated: its σ is the prior's (0.1), ≈ 11 mm on r*'s 110 mm along Y. Before
+        //   σ of kv/ku counted, such an estimate was valid (kv/ku found 1.37 on square
+        //   pixels, at 0.1 px).
+        // - Vertical motion proportional to depth (an approach that zig-zags only
+        //   sideways), kv/ku and the rotation estimated: scaling v and turning the motions
+        //   about the rig's X axis explain it equally (the rotation's σ alone made these
+        //   uncertain before too, ≈ 4 mm on r*; with kv/ku's, 12–23 mm).
+        let target = Vector3::new(40.0, 30.0, 1500.0);
+        let level: Vec<Vector3<f64>> = approach(&target).iter().map(|q| Vector3::new(q.x, -80.0, q.z)).collect();
+        let sideways = approach(&target);
+        for (rig, aspect) in aspect_rigs() {
+            for (path, rotation) in [(&level, HandEyeMode::Fixed), (&sideways, HandEyeMode::Estimate)] {
+                let est = joint_estimate(&rig, path, &target, 0.1, rotation);
+                assert!(
+                    matches!(est.invalidity, Some(Invalidity::RotationUncertain { goal_sigma_mm, .. }) if goal_sigma_mm > 5.0),
+                    "kv/ku {aspect:.4}, rotation {rotation:?}: {:?}, kv/ku found {:.4}",
+                    est.invalidity,
+                    est.frame().kv_over_ku
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn with_vertical_steps_kv_over_ku_is_found_with_the_rotation() {
+        // Vertical steps independent of depth separate kv/ku from the rotation about X.
+        // Without noise both are exact; at 0.1 px kv/ku is within 3 σ of its prediction.
+        let target = Vector3::new(40.0, 30.0, 1500.0);
+        let path = approach_with_vertical_steps(&target);
+        for (rig, aspect) in aspect_rigs() {
+            let exact = joint_estimate(&rig, &path, &target, 0.0, HandEyeMode::Estimate);
+            let found = exact.frame().kv_over_ku;
+            assert!(exact.is_valid() && (found - aspect).abs() < 1e-3, "{aspect:.4}: {found:.4}");
+            let noisy = joint_estimate(&rig, &path, &target, 0.1, HandEyeMode::Estimate);
+            let (found, sigma) = (noisy.frame().kv_over_ku, noisy.hand_eye.sigma_kv_over_ku);
+            assert!(
+                sigma > 0.0 && (found - aspect).abs() <= 3.0 * sigma,
+                "{aspect:.4}: {found:.4} ± {sigma:.4}"
+            );
+        }
     }
 
     fn turned(axis: Vector3<f64>, deg: f64) -> Matrix3<f64> {

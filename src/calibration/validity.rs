@@ -207,15 +207,18 @@ impl CalibrationEstimate {
         self.p.map(|p| self.frame().reported_p(&p))
     }
 
-    /// Judges the estimated rotation where it matters: σ of the goal `goal_rig_mm` (r*)
-    /// read in the robot frame against [`CalibrationConfig::max_goal_sigma_mm`], and σ of
-    /// a command's direction against [`CalibrationConfig::max_direction_sigma_deg`]; a
-    /// valid estimate that fails either becomes invalid.
+    /// Judges the estimated rotation and kv/ku where they matter: σ of the goal
+    /// `goal_rig_mm` (r*) as read in the robot frame (its turn, and its Y entry through
+    /// kv/ku: [`HandEyeEstimate::sigma_goal_mm`]) against
+    /// [`CalibrationConfig::max_goal_sigma_mm`], and σ of a command's direction against
+    /// [`CalibrationConfig::max_direction_sigma_deg`]; a valid estimate that fails either
+    /// becomes invalid.
     pub fn judge_hand_eye(&mut self, cfg: &CalibrationConfig, goal_rig_mm: &Vector3<f64>) {
-        if self.invalidity.is_some() || !self.hand_eye.rotation_estimated {
+        let estimated = self.hand_eye.rotation_estimated || self.hand_eye.aspect_estimated;
+        if self.invalidity.is_some() || !estimated {
             return;
         }
-        let goal_sigma_mm = self.hand_eye.sigma_turned_mm(goal_rig_mm);
+        let goal_sigma_mm = self.hand_eye.sigma_goal_mm(goal_rig_mm);
         let direction_sigma_deg = self.hand_eye.sigma_direction_deg();
         let ok = goal_sigma_mm <= cfg.max_goal_sigma_mm && direction_sigma_deg <= cfg.max_direction_sigma_deg;
         if !ok || !goal_sigma_mm.is_finite() || !direction_sigma_deg.is_finite() {

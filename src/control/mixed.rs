@@ -393,14 +393,15 @@ impl MixedController {
         let mut u = mixed_u(t_p, &u1, &u2);
         if self.kind == ControllerKind::Mixed && estimate.is_none() && self.cfg.ibvs_excitation_mm > 0.0 {
             // Perpendicular to the command, in the plane that contains the rig's Y axis. While
-            // the hand-eye rotation is estimated, every other pair of steps goes the other
-            // way perpendicular to the command (vertical on an approach in depth): the
+            // the hand-eye rotation or kv/ku is estimated, every other pair of steps goes the
+            // other way perpendicular to the command (vertical on an approach in depth): the
             // rotation about the rig's X axis trades with the principal points' v entries
-            // as the one about Y with the u entries, and only lateral motion on both axes
-            // tells them apart (`calibration::hand_eye`).
+            // as the one about Y with the u entries, kv/ku with the rotation about X, and
+            // only lateral motion on both axes tells them apart (`calibration::hand_eye`).
             let dir = u.try_normalize(1e-9).unwrap_or_else(Vector3::z);
             let horizontal = dir.cross(&Vector3::y()).try_normalize(1e-6).unwrap_or_else(Vector3::x);
-            let estimating = self.calibrator.config().hand_eye == crate::calibration::HandEyeMode::Estimate;
+            let cal = self.calibrator.config();
+            let estimating = cal.hand_eye == crate::calibration::HandEyeMode::Estimate || cal.estimate_kv_over_ku;
             let side = if estimating && (self.commands / 2) % 2 == 1 {
                 dir.cross(&horizontal).try_normalize(1e-6).unwrap_or_else(Vector3::y)
             } else {
