@@ -98,6 +98,11 @@ pub struct FrameSummary {
     /// tell them apart (written only when true).
     #[serde(default, skip_serializing_if = "is_false")]
     pub end_effector_provisional: bool,
+    /// Whether the frame was taken while the robot moved (its reading changing from frame
+    /// to frame, or the marks moving in the images with the reading still): it keeps its
+    /// centroids and r_pq but is not used for the calibration (written only when true).
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub moving: bool,
 }
 
 fn is_false(b: &bool) -> bool {
@@ -117,6 +122,7 @@ impl FrameSummary {
             command_robot_mm: None,
             skipped: Some(reason.into()),
             end_effector_provisional: false,
+            moving: false,
         }
     }
 
@@ -132,6 +138,7 @@ impl FrameSummary {
             command_robot_mm: decision.command_robot_mm.map(|u| [u.x, u.y, u.z]),
             skipped: None,
             end_effector_provisional: false,
+            moving: decision.moving,
         }
     }
 }

@@ -52,7 +52,7 @@ pub use config::{CalibrationConfig, HandEyeMode, ParameterPrior};
 pub use distortion::{DistortionConfig, DistortionEstimate, LensDistortion};
 pub use estimate::{calibrate, calibrate_window};
 pub use hand_eye::{HandEyeEstimate, ModelFrame};
-pub use online::OnlineCalibrator;
+pub use online::{FrameUse, OnlineCalibrator};
 pub use refine::{Refined, refine_eq38};
 pub use relative_position::{
     RelativePosition, RelativePositionEstimator, UsableCalibration, estimate_relative_position,

@@ -35,7 +35,56 @@ pub struct OnlineCalibrator {
     latest: Option<CalibrationEstimate>,
     latest_valid: Option<(CalibrationEstimate, u64)>,
     stations_started: u64,
+    /// The frame number of the last frame given ([`Self::add_frame_at`]).
+    last_frame: Option<u64>,
+    /// The frame that started the newest station, while it is its only frame and may yet
+    /// turn out to have been taken in transit.
+    newest_first_frame: Option<u64>,
+    /// The stations the newest one's arrival drained from the window (put back when it
+    /// turns out to have been taken in transit).
+    drained: Vec<Station>,
+    /// A frame taken in transit whose reading may be the first of a station: it becomes
+    /// one when the next frame holds its reading and its marks.
+    pending: Option<(u64, MarkerPixels, Vector3<f64>)>,
 }
+
+/// How a frame given to [`OnlineCalibrator::add_frame_at`] was used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FrameUse {
+    /// The frame started a new station (the robot had moved and is settled there, as far
+    /// as this frame can tell).
+    pub new_station: bool,
+    /// The frame was taken in transit (the end-effector's image moved while the reading
+    /// held): not in any station.
+    pub moving: bool,
+    /// The frame's reading differs from the frame before's, which was itself not held: it
+    /// waits, in no station, for the next frame to tell whether it was in transit (that
+    /// frame's [`Self::earlier_moving`]) or the first of a station (which then starts with
+    /// it).
+    pub pending: bool,
+    /// The frame before, found by this one to have been taken in transit (its reading was
+    /// not held by this frame): its station, if it had started one, is gone.
+    pub earlier_moving: Option<u64>,
+}
+
+impl FrameUse {
+    /// Whether the frame is in no station (in transit, or not yet known).
+    pub fn outside_stations(&self) -> bool {
+        self.moving || self.pending
+    }
+}
+
+/// The false-alarm probability of the stillness test of one frame ([`OnlineCalibrator::
+/// is_still`]): that of a χ²₄ beyond ≈ 47.9, as the rig-change test's default.
+const STILL_FALSE_ALARM: f64 = 1e-9;
+
+/// The floor of the per-coordinate centroid noise the stillness test assumes, px, when
+/// the window's scatter is smaller (or not yet measured): with the χ²₄ threshold of
+/// [`STILL_FALSE_ALARM`] a frame is moving once its end-effector is ≈ 0.5 px
+/// (√(47.9 · 2) · 0.05) from the station's mean. A mark that moved by less blurs by less
+/// than half a pixel over the frame, below the centroid's 0.2 px bar of the rendered
+/// scenarios (`pal_frames_go_through_the_front_end_with_good_centroids`) twice over.
+const STILL_NOISE_FLOOR_PX: f64 = 0.05;
 
 impl OnlineCalibrator {
     /// A calibrator for a rig whose hand-eye rotation is stated as `rig_from_robot`
@@ -54,6 +103,10 @@ impl OnlineCalibrator {
             latest: None,
             latest_valid: None,
             stations_started: 0,
+            last_frame: None,
+            newest_first_frame: None,
+            drained: Vec::new(),
+            pending: None,
         }
     }
 
@@ -102,21 +155,123 @@ impl OnlineCalibrator {
     }
 
     /// Adds one frame: its marker pixels and the robot's reading. Returns whether the
-    /// frame started a new station (the robot had moved).
+    /// frame started a new station (the robot had moved). Every frame is taken as settled
+    /// (no frame numbers: see [`Self::add_frame_at`] for frames in transit).
     pub fn add_frame(&mut self, obs: &MarkerPixels, robot_mm: Vector3<f64>) -> bool {
+        let tolerance = self.cfg.station_tolerance_mm;
         if let Some(last) = self.stations.last_mut()
-            && (last.robot_mm - robot_mm).norm() <= self.cfg.station_tolerance_mm
+            && (last.robot_mm - robot_mm).norm() <= tolerance
         {
             last.add(obs);
             return false;
         }
+        self.push_station(obs, robot_mm);
+        true
+    }
+
+    /// Whether two robot readings are the same station's.
+    fn same_reading(&self, a: &Vector3<f64>, b: &Vector3<f64>) -> bool {
+        (a - b).norm() <= self.cfg.station_tolerance_mm
+    }
+
+    /// Starts a new station with `obs`, draining the oldest beyond the window.
+    fn push_station(&mut self, obs: &MarkerPixels, robot_mm: Vector3<f64>) {
         self.stations.push(Station::new(robot_mm, &self.rig_from_robot, obs));
         self.stations_started += 1;
         let excess = self.stations.len().saturating_sub(self.cfg.window_stations.max(3));
-        if excess > 0 {
-            self.stations.drain(..excess);
+        self.drained = self.stations.drain(..excess).collect();
+    }
+
+    /// Whether the end-effector of `obs` is where it was on the `n` frames whose mean
+    /// pixels are `mean`: |q − mean|² over its four coordinates within the χ²₄ quantile of
+    /// [`STILL_FALSE_ALARM`] of the difference's variance σ² (1 + 1/n), σ the window's
+    /// pooled scatter of one frame about its station's mean (floored at
+    /// [`STILL_NOISE_FLOOR_PX`]). Only the end-effector: it is what moves in transit (the
+    /// target moving under a held reading is the rig moving, which the rig-change test
+    /// sees).
+    fn is_still(&self, mean: &crate::model::StereoPixels, n: usize, obs: &MarkerPixels) -> bool {
+        let (q, m) = (obs.end_effector.as_array(), mean.as_array());
+        let d2: f64 = q.iter().zip(m.iter()).map(|(a, b)| (a - b).powi(2)).sum();
+        let sigma = self.scatter_noise_px().max(STILL_NOISE_FLOOR_PX);
+        let var = sigma * sigma * (1.0 + 1.0 / n.max(1) as f64);
+        d2 <= super::change::chi2_4_quantile_upper(STILL_FALSE_ALARM) * var
+    }
+
+    /// Adds frame number `frame`: its marker pixels and the robot's reading, with the
+    /// stations taken from what a recording holds. A station is a run of consecutive
+    /// frames whose reading is the same (within `station_tolerance_mm`) and whose
+    /// end-effector is still in the images ([`Self::is_still`]). A frame whose reading
+    /// differs from the station's starts a new one; when the next frame's reading differs
+    /// again, that frame was taken in transit: its station is taken back (and the stations
+    /// its arrival drained put back), and the frames after it wait (pending) until one is
+    /// held by the next frame, which then starts the station with it. Frames in transit
+    /// are in no station. A recording made stop-and-go (each reading held for two frames
+    /// or more) gives the stations [`Self::add_frame`] gives.
+    pub fn add_frame_at(&mut self, frame: u64, obs: &MarkerPixels, robot_mm: Vector3<f64>) -> FrameUse {
+        let follows = self.last_frame.is_some_and(|f| f.checked_add(1) == Some(frame));
+        self.last_frame = Some(frame);
+        let newest_first = self.newest_first_frame.take();
+        if let Some((p_frame, p_obs, p_robot)) = self.pending.take()
+            && follows
+        {
+            if self.same_reading(&p_robot, &robot_mm) && self.is_still(&p_obs.end_effector, 1, obs) {
+                // The pending frame's reading is held: a station starts with it.
+                self.push_station(&p_obs, p_robot);
+                self.drained.clear();
+                if let Some(s) = self.stations.last_mut() {
+                    s.add(obs);
+                }
+                return FrameUse {
+                    new_station: true,
+                    ..FrameUse::default()
+                };
+            }
+            // The pending frame was in transit; this one waits in turn.
+            self.pending = Some((frame, *obs, robot_mm));
+            return FrameUse {
+                pending: true,
+                earlier_moving: Some(p_frame),
+                ..FrameUse::default()
+            };
         }
-        true
+        if let Some(last) = self.stations.last()
+            && self.same_reading(&last.robot_mm, &robot_mm)
+        {
+            if !self.is_still(&last.end_effector(), last.n_frames, obs) {
+                // The reading holds but the end-effector moved: in transit.
+                return FrameUse {
+                    moving: true,
+                    ..FrameUse::default()
+                };
+            }
+            if let Some(last) = self.stations.last_mut() {
+                last.add(obs);
+            }
+            return FrameUse::default();
+        }
+        let newest_was_transit = follows
+            && newest_first.is_some_and(|f| f.checked_add(1) == Some(frame))
+            && self.stations.last().is_some_and(|s| s.n_frames == 1);
+        if newest_was_transit {
+            // The frame before started a station this one does not hold: it was in transit.
+            self.stations.pop();
+            let mut back = std::mem::take(&mut self.drained);
+            back.append(&mut self.stations);
+            self.stations = back;
+            self.stations_started = self.stations_started.saturating_sub(1);
+            self.pending = Some((frame, *obs, robot_mm));
+            return FrameUse {
+                pending: true,
+                earlier_moving: newest_first,
+                ..FrameUse::default()
+            };
+        }
+        self.push_station(obs, robot_mm);
+        self.newest_first_frame = Some(frame);
+        FrameUse {
+            new_station: true,
+            ..FrameUse::default()
+        }
     }
 
     /// The stations in the window, oldest first.
@@ -191,6 +346,10 @@ impl OnlineCalibrator {
     pub fn restart(&mut self, obs: &MarkerPixels, robot_mm: Vector3<f64>) -> usize {
         let dropped = self.stations.len();
         self.stations.clear();
+        self.drained.clear();
+        self.pending = None;
+        // The station it restarts with is this frame alone: it may yet prove in transit.
+        self.newest_first_frame = self.last_frame;
         self.stations.push(Station::new(robot_mm, &self.rig_from_robot, obs));
         self.stations_started += 1;
         self.latest = None;

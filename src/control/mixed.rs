@@ -65,6 +65,8 @@ pub struct MixedController {
     /// against it (only later ones), even after a later estimate turned invalid.
     reference: Option<(CalibrationEstimate, u64, u64)>,
     rig_changes: Vec<RigChange>,
+    /// The frame of the last re-estimate.
+    updated_at: Option<u64>,
 }
 
 impl MixedController {
@@ -102,6 +104,7 @@ impl MixedController {
             tested_station: 0,
             reference: None,
             rig_changes: Vec::new(),
+            updated_at: None,
         }
     }
 
@@ -219,8 +222,24 @@ impl MixedController {
     /// The calibrator's window in the frame of the calibration in force (its rotation and
     /// kv/ku, when valid), with its centroids undistorted by the distortion in force:
     /// what eq. (30) and the image feature f_pq of eq. (32) are computed from.
-    fn undistorted_window(&self) -> WindowData {
-        let raw = self.calibrator.window();
+    /// A frame in transit, when given, is appended as the window's newest entry (one
+    /// frame, the window's mean target): where that frame's r_pq is estimated.
+    fn undistorted_window_with(&self, in_transit: Option<(&MarkerPixels, Vector3<f64>)>) -> WindowData {
+        let mut raw = self.calibrator.window();
+        if let Some((obs, robot_mm)) = in_transit {
+            let target = raw.obs.first().map_or(obs.target, |o| o.target);
+            raw.obs.push(MarkerPixels {
+                target,
+                end_effector: obs.end_effector,
+            });
+            raw.q_rig_mm.push(raw.rig_from_robot * robot_mm);
+            raw.robot_mm.push(robot_mm);
+            raw.n_frames.push(1);
+            if raw.len() == 1 {
+                raw.rig_from_robot = self.calibrator.prior_rotation().unwrap_or(raw.rig_from_robot);
+                raw.q_rig_mm[0] = raw.rig_from_robot * robot_mm;
+            }
+        }
         let framed = match (self.kind, self.calibration.as_ref()) {
             (ControllerKind::Mixed, Some(est)) if est.is_valid() => est.frame().window(&raw),
             _ => raw,
@@ -245,7 +264,8 @@ impl MixedController {
 
     /// One frame with both markers found and a robot reading. Returns the decision.
     pub fn on_frame(&mut self, frame: u64, obs: &MarkerPixels, robot_mm: Vector3<f64>) -> Decision {
-        let new_station = self.calibrator.add_frame(obs, robot_mm);
+        let used = self.calibrator.add_frame_at(frame, obs, robot_mm);
+        let new_station = used.new_station;
         if new_station {
             self.commanded_at_station = false;
         }
@@ -254,12 +274,21 @@ impl MixedController {
             // The move led where both marks are seen: commands go full length again.
             self.moves_back = 0;
         }
-        let rig_change = self.detect_rig_change(frame, obs, robot_mm, new_station);
-        let command_now = self.station_settled() && !self.commanded_at_station;
+        let outside = used.outside_stations();
+        let rig_change = if outside {
+            None
+        } else {
+            self.detect_rig_change(frame, obs, robot_mm, new_station)
+        };
+        // Commands only at settled stations, never in transit.
+        let command_now = !outside && self.station_settled() && !self.commanded_at_station;
         // Re-estimate before a command, and when a station is complete (the robot moved)
         // so that r_pq is known even when the robot never holds still long enough for a
-        // command. Once per frame at most.
-        let refresh = command_now || (new_station && self.calibrator.stations().len() > 3);
+        // command; and when the estimate in force counted a frame now found in transit
+        // as a station. Once per frame at most.
+        let counted_transit = used.earlier_moving.is_some() && used.earlier_moving == self.updated_at;
+        let refresh =
+            command_now || (new_station && self.calibrator.stations().len() > 3) || counted_transit;
         if refresh && self.kind == ControllerKind::Mixed {
             let newest = self.calibrator.stations_started();
             let through = if self.station_settled() {
@@ -268,13 +297,14 @@ impl MixedController {
                 newest.saturating_sub(1)
             };
             let est = self.calibrator.update(frame).clone();
+            self.updated_at = Some(frame);
             self.calibration_frame = est.is_valid().then_some(frame);
             if est.is_valid() {
                 self.reference = Some((est.clone(), frame, through));
             }
             self.calibration = Some(est);
         }
-        let data = self.undistorted_window();
+        let data = self.undistorted_window_with(outside.then_some((obs, robot_mm)));
         let current = data.len().saturating_sub(1);
         let usable = self.usable_p();
         let estimate = usable
@@ -292,6 +322,8 @@ impl MixedController {
             arrived: false,
             calibration_frame: usable.and(self.calibration_frame),
             rig_change,
+            moving: used.moving,
+            earlier_moving: used.earlier_moving,
         };
         if !command_now {
             return decision;

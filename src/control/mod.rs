@@ -347,6 +347,12 @@ pub struct Decision {
     /// A change of the rig detected at this frame: the window was restarted and the
     /// calibration dropped before this frame's decision.
     pub rig_change: Option<RigChange>,
+    /// Whether this frame is known, at this frame, to have been taken in transit (see
+    /// [`crate::calibration::FrameUse`]): not used for the calibration.
+    pub moving: bool,
+    /// An earlier frame found at this one to have been taken in transit (its reading was
+    /// not held by the next frame): the summary marks it `moving`.
+    pub earlier_moving: Option<u64>,
 }
 
 impl Decision {
@@ -364,6 +370,8 @@ impl Decision {
             arrived: false,
             calibration_frame: None,
             rig_change: None,
+            moving: false,
+            earlier_moving: None,
         }
     }
 }

@@ -225,6 +225,7 @@ pub fn true_r_pq(truth: &Truth, tf: &TruthFrame) -> [f64; 3] {
 ///     command_robot_mm: Some([1.0, 0.0, 0.0]),
 ///     skipped: None,
 ///     end_effector_provisional: false,
+///     moving: false,
 /// };
 /// let calibration = CalibrationSummary { valid: true, at_frame: Some(0), p: Some(truth.p), k1: None, k2: None, ..Default::default() };
 /// let ev = evaluate(&Summary::new(vec![frame], calibration), &truth, [0.0, 0.0, 100.0]);

@@ -73,6 +73,7 @@ fn summary(truth: &Truth) -> Summary {
             command_robot_mm: (i < 9).then_some([1.0, 0.0, 0.0]),
             skipped: None,
             end_effector_provisional: false,
+            moving: false,
         });
     }
     let mut p = truth.p;

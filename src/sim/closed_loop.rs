@@ -50,6 +50,11 @@ pub struct RenderScenario {
     pub arrival_tolerance_mm: f64,
     /// A rig moved between two approaches, if any.
     pub bump: Option<RigBump>,
+    /// Frames filmed while the robot moves, per commanded move (0: stop-and-go, the robot
+    /// at its new station on the frame after the command). The end-effector is rendered,
+    /// and the robot read, at the positions linear in the robot frame between the two
+    /// stations: the k-th of N at k/(N + 1) of the way.
+    pub transit_frames: usize,
 }
 
 /// A rig moved mid-run: after the first approach arrives, the robot backs away in
@@ -250,6 +255,10 @@ struct RenderSource {
     truth_frames: Vec<TruthFrame>,
     render_s: f64,
     bump: Option<BumpState>,
+    /// Frames in transit per move.
+    transit_frames: usize,
+    /// The move under way: from, to (robot frame, mm), and the frames in transit filmed.
+    transit: Option<(Vector3<f64>, Vector3<f64>, usize)>,
 }
 
 /// Where a run with a moved rig is.
@@ -317,7 +326,24 @@ impl RenderSource {
     /// The rig-frame positions of the target and of Q now (after the move of the rig
     /// when it has moved).
     fn scene_now(&self) -> (Vector3<f64>, Vector3<f64>) {
-        let q_rig = self.scene.rig_from_robot_point(&self.arm.robot_mm);
+        self.scene_at(&self.arm.robot_mm)
+    }
+
+    /// Where the end-effector is filmed and read on the next frame, robot frame, mm: on
+    /// its way to the arm's new station while a move is in transit, else there.
+    fn shown_robot_mm(&self) -> Vector3<f64> {
+        match self.transit {
+            Some((from, to, filmed)) if filmed < self.transit_frames => {
+                let s = (filmed + 1) as f64 / (self.transit_frames + 1) as f64;
+                from + (to - from) * s
+            }
+            _ => self.arm.robot_mm,
+        }
+    }
+
+    /// [`Self::scene_now`] with the end-effector at `robot_mm`.
+    fn scene_at(&self, robot_mm: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+        let q_rig = self.scene.rig_from_robot_point(robot_mm);
         match self.bump {
             Some(b) if b.moved() => (b.bump.moved_rig_point(&self.target_rig), b.bump.moved_rig_point(&q_rig)),
             _ => (self.target_rig, q_rig),
@@ -400,7 +426,14 @@ impl Source for RenderSource {
             return Ok(None);
         }
         let frame = self.frame;
-        let (target_rig, q_rig) = self.scene_now();
+        let robot_mm = self.shown_robot_mm();
+        if let Some((_, _, filmed)) = self.transit.as_mut() {
+            *filmed += 1;
+            if *filmed > self.transit_frames {
+                self.transit = None;
+            }
+        }
+        let (target_rig, q_rig) = self.scene_at(&robot_mm);
         let t0 = std::time::Instant::now();
         let pair = self.renderer.render_pair(target_rig, q_rig, frame);
         let t_s = frame as f64 / FRAME_RATE_HZ;
@@ -422,7 +455,7 @@ impl Source for RenderSource {
             w.write_encoded_frame(&EncodedFrame {
                 frame,
                 t_s,
-                robot_mm: Some(self.arm.robot_mm),
+                robot_mm: Some(robot_mm),
                 left: l,
                 left_ext: ext,
                 right: r,
@@ -433,7 +466,7 @@ impl Source for RenderSource {
         Ok(Some(SourceEvent::Pair(SourcePair {
             frame,
             t_s,
-            robot_mm: Some(self.arm.robot_mm),
+            robot_mm: Some(robot_mm),
             left,
             right,
             truth: Some(truth),
@@ -457,7 +490,16 @@ impl Source for RenderSource {
             return Ok(Flow::Stop);
         }
         if let Some(u) = fb.command_robot_mm {
+            if self.transit.is_some() {
+                // A command while the robot moves (the controller commands only at settled
+                // stations): not obeyed.
+                return Ok(Flow::Continue);
+            }
+            let from = self.arm.robot_mm;
             self.arm.execute(&u);
+            if self.transit_frames > 0 {
+                self.transit = Some((from, self.arm.robot_mm, 0));
+            }
             self.steps += 1;
             if self.steps >= self.max_steps {
                 return Ok(Flow::Stop);
@@ -502,7 +544,9 @@ pub fn run_rendered(
         encoding: scn.render.encoding,
         writer,
         frames_per_step,
-        max_frames: ((opts.max_steps + 1 + scn.bump.map_or(0, |b| b.retreat_steps + 1)) * frames_per_step * 3) as u64,
+        max_frames: ((opts.max_steps + 1 + scn.bump.map_or(0, |b| b.retreat_steps + 1))
+            * (frames_per_step + scn.transit_frames)
+            * 3) as u64,
         max_steps: opts.max_steps,
         frame: 0,
         steps: 0,
@@ -514,6 +558,8 @@ pub fn run_rendered(
             bump,
             phase: BumpPhase::First,
         }),
+        transit_frames: scn.transit_frames,
+        transit: None,
         scene,
     };
     let run_opts = RunOptions {

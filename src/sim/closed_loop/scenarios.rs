@@ -29,7 +29,8 @@ impl RenderScenario {
     /// scene; after the first approach the robot backs away 300 mm and the rig moves by
     /// (30, −20, 90) mm, no rotation, before a second approach), the any-rig scenarios
     /// ([`Self::any_rig`]), `same-hue-room` and `same-hue-jpeg` (same-hue objects besides
-    /// the mark, see [`Self::same_hue`]).
+    /// the mark, see [`Self::same_hue`]), `transit` (the paper's scene filmed while it
+    /// moves: 3 frames in transit per move, see [`RenderScenario::transit_frames`]).
     pub fn by_name(name: &str) -> Option<Self> {
         let paper = Scenario::paper();
         let base = |scene: Scenario| Self {
@@ -39,9 +40,19 @@ impl RenderScenario {
             ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
             arrival_tolerance_mm: PRE_GRASP_ARRIVAL_TOLERANCE_MM,
             bump: None,
+            transit_frames: 0,
         };
         match name {
             "paper" => Some(base(paper)),
+            // Filmed while it moves (issue 28): the paper's scene with 3 frames in transit
+            // per move, progressive frames, square pixels, readings on time.
+            "transit" => Some(Self {
+                transit_frames: 3,
+                ..base(Scenario {
+                    name: "transit".into(),
+                    ..paper
+                })
+            }),
             "bumped-rig" => Some(Self {
                 bump: Some(RigBump {
                     retreat_mm: 300.0,
@@ -128,6 +139,7 @@ impl RenderScenario {
                     ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
                     arrival_tolerance_mm: PRE_GRASP_ARRIVAL_TOLERANCE_MM,
                     bump: None,
+                    transit_frames: 0,
                 })
             }
             "rough-hand-eye" | "rough-hand-eye-10" | "rough-hand-eye-x" | "unknown-hand-eye" | "pal" => {
@@ -298,6 +310,7 @@ impl RenderScenario {
             ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
             arrival_tolerance_mm: PRE_GRASP_ARRIVAL_TOLERANCE_MM,
             bump: None,
+            transit_frames: 0,
         }
     }
 
@@ -327,6 +340,7 @@ impl RenderScenario {
             ibvs_excitation_mm: PRE_GRASP_EXCITATION_MM,
             arrival_tolerance_mm: PRE_GRASP_ARRIVAL_TOLERANCE_MM,
             bump: None,
+            transit_frames: 0,
         })
     }
 }
