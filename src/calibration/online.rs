@@ -362,3 +362,109 @@ impl OnlineCalibrator {
         WindowData::from_stations(&self.stations)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::StereoPixels;
+
+    /// An observation with the end-effector at left-view u = `u` (the right view 50 px to
+    /// the left), the target still.
+    fn obs(u: f64) -> MarkerPixels {
+        MarkerPixels {
+            target: StereoPixels::from_array([400.0, 250.0, 340.0, 250.0]),
+            end_effector: StereoPixels::from_array([u, 200.0, u - 50.0, 200.0]),
+        }
+    }
+
+    fn calibrator() -> OnlineCalibrator {
+        OnlineCalibrator::new(CalibrationConfig::default(), Some(Matrix3::identity()), (640, 480))
+    }
+
+    /// Before: there was no `add_frame_at`; `add_frame` made each frame in transit a
+    /// station of one frame (five stations here instead of two).
+    #[test]
+    fn frames_in_transit_are_in_no_station_and_the_next_frame_says_so() {
+        let mut cal = calibrator();
+        let x = |mm: f64| Vector3::new(mm, 0.0, 0.0);
+        // Station a (frames 0-3), three frames in transit (4-6), station b (7-9); the
+        // centroid jitters by 0.01 px on the stations.
+        let mut uses = Vec::new();
+        for f in 0..4u64 {
+            uses.push(cal.add_frame_at(f, &obs(300.0 + 0.01 * (f % 2) as f64), x(0.0)));
+        }
+        for (f, k) in [(4u64, 1.0), (5, 2.0), (6, 3.0)] {
+            uses.push(cal.add_frame_at(f, &obs(300.0 + 10.0 * k), x(10.0 * k)));
+        }
+        for f in 7..10u64 {
+            uses.push(cal.add_frame_at(f, &obs(340.0 + 0.01 * (f % 2) as f64), x(40.0)));
+        }
+        let new = FrameUse {
+            new_station: true,
+            ..FrameUse::default()
+        };
+        let pending = |earlier| FrameUse {
+            pending: true,
+            earlier_moving: Some(earlier),
+            ..FrameUse::default()
+        };
+        let held = FrameUse::default();
+        assert_eq!(
+            uses,
+            [
+                new,
+                held,
+                held,
+                held,
+                new, // frame 4: as far as it can tell, the first of a station
+                pending(4),
+                pending(5),
+                pending(6), // frame 7: b's first, known at frame 8
+                new,
+                held
+            ]
+        );
+        let n: Vec<usize> = cal.stations().iter().map(|s| s.n_frames).collect();
+        assert_eq!(n, [4, 3]);
+        assert_eq!(cal.stations_started(), 2);
+        assert!((cal.stations()[1].robot_mm - x(40.0)).norm() < 1e-12);
+        // The reading holds but the end-effector moved by 2 px (the χ²₄ bound is ≈ 0.5 px
+        // at the noise floor): in transit, not added.
+        let late = cal.add_frame_at(10, &obs(342.0), x(40.0));
+        assert_eq!(
+            late,
+            FrameUse {
+                moving: true,
+                ..FrameUse::default()
+            }
+        );
+        assert_eq!(cal.stations()[1].n_frames, 3);
+    }
+
+    /// Stations of one frame each are kept when frames between them are missing (skipped):
+    /// only a frame followed at once by another reading is in transit.
+    #[test]
+    fn one_frame_stations_apart_are_stations() {
+        let mut cal = calibrator();
+        for (k, f) in [0u64, 2, 4, 6].into_iter().enumerate() {
+            let u = cal.add_frame_at(f, &obs(300.0 + 10.0 * k as f64), Vector3::new(10.0 * k as f64, 0.0, 0.0));
+            assert!(u.new_station && !u.outside_stations() && u.earlier_moving.is_none(), "{f}: {u:?}");
+        }
+        assert_eq!(cal.stations().len(), 4);
+    }
+
+    /// A stop-and-go run gives `add_frame_at` the stations `add_frame` gives.
+    #[test]
+    fn stop_and_go_stations_are_those_of_add_frame() {
+        let (mut a, mut b) = (calibrator(), calibrator());
+        for f in 0..40u64 {
+            let station = (f / 4) as f64;
+            let o = obs(300.0 + 7.0 * station + 0.02 * (f % 3) as f64);
+            let r = Vector3::new(5.0 * station, 0.0, -3.0 * station);
+            let u = a.add_frame_at(f, &o, r);
+            assert_eq!(u.new_station, b.add_frame(&o, r), "{f}");
+            assert!(!u.outside_stations() && u.earlier_moving.is_none(), "{f}");
+        }
+        assert_eq!(a.stations(), b.stations());
+    }
+}
