@@ -606,10 +606,7 @@ fn document_paths(v: &Value, prefix: &str, out: &mut BTreeSet<String>) {
 /// Optional fields the doc lists that the program does not write yet, with what they
 /// will carry. A field written without being taken off this list fails the test, so
 /// the list cannot outlive what it says.
-const NOT_YET_WRITTEN: [(&str, &str); 2] = [
-    ("calibration.robot_lag_s", "late robot readings"),
-    ("frames[].moving", "frames taken while the robot moves"),
-];
+const NOT_YET_WRITTEN: [(&str, &str); 1] = [("calibration.robot_lag_s", "late robot readings")];
 
 /// Fields the program writes that the contract does not list, each with where it is
 /// documented instead. A new field written without a line here (or in the contract) fails.
@@ -674,6 +671,13 @@ fn summaries_have_every_field_the_contract_lists_with_its_type() {
             .args(["simulate", "--render", "--scenario", "same-hue-room", "--max-steps", "1", "--summary"])
             .arg(&same_hue),
     );
+    // Filmed while it moves: the frames in transit are `moving`.
+    let transit = dir.path().join("transit.json");
+    run_ok(
+        bin()
+            .args(["simulate", "--render", "--scenario", "transit", "--max-steps", "2", "--summary"])
+            .arg(&transit),
+    );
     let documents = [
         ("process fixtures/paper --summary", read_json(&processed), false),
         ("simulate --summary", read_json(&simulated), true),
@@ -681,6 +685,11 @@ fn summaries_have_every_field_the_contract_lists_with_its_type() {
         (
             "simulate --render --scenario same-hue-room --summary",
             read_json(&same_hue),
+            true,
+        ),
+        (
+            "simulate --render --scenario transit --summary",
+            read_json(&transit),
             true,
         ),
     ];
