@@ -312,13 +312,15 @@ pub(crate) fn plant(args: PlantArgs) -> Result<(), Failure> {
         )));
     }
     let config = load_config(args.config.as_deref())?;
+    // The plant cannot move the rig, nor film a move yet: every scenario but the bumped
+    // one and those with frames in transit.
+    let plantable = |s: &RenderScenario| s.bump.is_none() && s.transit_frames == 0;
     let scenario = RenderScenario::by_name(&args.scenario)
-        .filter(|s| s.bump.is_none())
+        .filter(plantable)
         .ok_or_else(|| {
-            // The plant cannot move the rig: every scenario but the bumped one.
             let names: Vec<String> = accepted_scenario_names()
                 .into_iter()
-                .filter(|n| RenderScenario::by_name(n).is_some_and(|s| s.bump.is_none()))
+                .filter(|n| RenderScenario::by_name(n).is_some_and(|s| plantable(&s)))
                 .collect();
             usage(anyhow::anyhow!(
                 "--scenario {:?}: unknown scenario for the plant; one of {}",
