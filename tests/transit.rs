@@ -57,7 +57,11 @@ fn a_run_filmed_in_transit_calibrates_from_its_settled_frames_and_converges() {
         let s = &replay.summary;
         assert_eq!(s.frames.len(), live.frames.len(), "seed {seed}");
         for (a, b) in live.frames.iter().zip(&s.frames) {
-            assert!(a == b, "seed {seed}: frame {} differs between the loop and its replay", a.frame);
+            assert!(
+                a == b,
+                "seed {seed}: frame {} differs between the loop and its replay",
+                a.frame
+            );
         }
         assert!(s.calibration.valid, "seed {seed}");
         let first = s
@@ -65,10 +69,18 @@ fn a_run_filmed_in_transit_calibrates_from_its_settled_frames_and_converges() {
             .iter()
             .position(|f| f.r_pq_rig_mm.is_some())
             .expect("r_pq once valid");
-        assert!(first <= s.frames.len() / 2, "seed {seed}: valid from frame {first} of {}", s.frames.len());
+        assert!(
+            first <= s.frames.len() / 2,
+            "seed {seed}: valid from frame {first} of {}",
+            s.frames.len()
+        );
         // Frames in transit keep their centroids and their r_pq once the calibration is valid.
         for f in s.frames[first..].iter().filter(|f| f.moving) {
-            assert!(f.end_effector_px.is_some() && f.target_px.is_some(), "seed {seed}: frame {}", f.frame);
+            assert!(
+                f.end_effector_px.is_some() && f.target_px.is_some(),
+                "seed {seed}: frame {}",
+                f.frame
+            );
             assert!(f.r_pq_rig_mm.is_some(), "seed {seed}: frame {}", f.frame);
         }
         let opened = open_recording(&rec).unwrap();

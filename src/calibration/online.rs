@@ -447,8 +447,15 @@ mod tests {
     fn one_frame_stations_apart_are_stations() {
         let mut cal = calibrator();
         for (k, f) in [0u64, 2, 4, 6].into_iter().enumerate() {
-            let u = cal.add_frame_at(f, &obs(300.0 + 10.0 * k as f64), Vector3::new(10.0 * k as f64, 0.0, 0.0));
-            assert!(u.new_station && !u.outside_stations() && u.earlier_moving.is_none(), "{f}: {u:?}");
+            let u = cal.add_frame_at(
+                f,
+                &obs(300.0 + 10.0 * k as f64),
+                Vector3::new(10.0 * k as f64, 0.0, 0.0),
+            );
+            assert!(
+                u.new_station && !u.outside_stations() && u.earlier_moving.is_none(),
+                "{f}: {u:?}"
+            );
         }
         assert_eq!(cal.stations().len(), 4);
     }

@@ -287,8 +287,7 @@ impl MixedController {
         // command; and when the estimate in force counted a frame now found in transit
         // as a station. Once per frame at most.
         let counted_transit = used.earlier_moving.is_some() && used.earlier_moving == self.updated_at;
-        let refresh =
-            command_now || (new_station && self.calibrator.stations().len() > 3) || counted_transit;
+        let refresh = command_now || (new_station && self.calibrator.stations().len() > 3) || counted_transit;
         if refresh && self.kind == ControllerKind::Mixed {
             let newest = self.calibrator.stations_started();
             let through = if self.station_settled() {
