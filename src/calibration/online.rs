@@ -75,15 +75,23 @@ impl FrameUse {
 }
 
 /// The false-alarm probability of the stillness test of one frame ([`OnlineCalibrator::
-/// is_still`]): that of a χ²₄ beyond ≈ 47.9, as the rig-change test's default.
-const STILL_FALSE_ALARM: f64 = 1e-9;
+/// is_still`]): a χ²₄ beyond ≈ 61 (1e-12), a margin over the rig-change test's 1e-9 for
+/// the error of a noise measured from ≥ [`STILL_MIN_DOF`] degrees of freedom (±1/√(2 ·
+/// 72) ≈ 8 % in σ; 20 % low would still leave a false alarm below 1e-8 per frame).
+const STILL_FALSE_ALARM: f64 = 1e-12;
+
+/// The fewest degrees of freedom of the pooled scatter for the stillness test to be made:
+/// those of one station of ten frames (the default `frames_per_step`), 8 · 9. With fewer
+/// the pixel noise is not known, and every frame whose reading holds is taken as still
+/// (a point simulation with 1 px of noise has no noise floor to go by).
+const STILL_MIN_DOF: usize = 72;
 
 /// The floor of the per-coordinate centroid noise the stillness test assumes, px, when
-/// the window's scatter is smaller (or not yet measured): with the χ²₄ threshold of
-/// [`STILL_FALSE_ALARM`] a frame is moving once its end-effector is ≈ 0.5 px
-/// (√(47.9 · 2) · 0.05) from the station's mean. A mark that moved by less blurs by less
-/// than half a pixel over the frame, below the centroid's 0.2 px bar of the rendered
-/// scenarios (`pal_frames_go_through_the_front_end_with_good_centroids`) twice over.
+/// the window's scatter is smaller: with the χ²₄ threshold of [`STILL_FALSE_ALARM`] a
+/// frame is moving once its end-effector is ≈ 0.55 px (√(61 · 2) · 0.05) from a frame
+/// before. A mark that moved by less blurs by less than the centroid's 0.2 px bar of the
+/// rendered scenarios (`pal_frames_go_through_the_front_end_with_good_centroids`) would
+/// see across a frame's exposure.
 const STILL_NOISE_FLOOR_PX: f64 = 0.05;
 
 impl OnlineCalibrator {
@@ -190,9 +198,13 @@ impl OnlineCalibrator {
     /// target moving under a held reading is the rig moving, which the rig-change test
     /// sees).
     fn is_still(&self, mean: &crate::model::StereoPixels, n: usize, obs: &MarkerPixels) -> bool {
+        let (sigma, dof) = self.pooled_scatter();
+        if dof < STILL_MIN_DOF {
+            return true;
+        }
         let (q, m) = (obs.end_effector.as_array(), mean.as_array());
         let d2: f64 = q.iter().zip(m.iter()).map(|(a, b)| (a - b).powi(2)).sum();
-        let sigma = self.scatter_noise_px().max(STILL_NOISE_FLOOR_PX);
+        let sigma = sigma.max(STILL_NOISE_FLOOR_PX);
         let var = sigma * sigma * (1.0 + 1.0 / n.max(1) as f64);
         d2 <= super::change::chi2_4_quantile_upper(STILL_FALSE_ALARM) * var
     }
@@ -211,7 +223,8 @@ impl OnlineCalibrator {
         let follows = self.last_frame.is_some_and(|f| f.checked_add(1) == Some(frame));
         self.last_frame = Some(frame);
         let newest_first = self.newest_first_frame.take();
-        if let Some((p_frame, p_obs, p_robot)) = self.pending.take()
+        let pending = self.pending.take();
+        if let Some((p_frame, p_obs, p_robot)) = pending
             && follows
         {
             if self.same_reading(&p_robot, &robot_mm) && self.is_still(&p_obs.end_effector, 1, obs) {
@@ -234,6 +247,9 @@ impl OnlineCalibrator {
                 ..FrameUse::default()
             };
         }
+        // A pending frame whose next frame is missing (skipped) was never held: it counts
+        // as in transit, as the frame before it was.
+        let unheld = pending.map(|(f, _, _)| f);
         if let Some(last) = self.stations.last()
             && self.same_reading(&last.robot_mm, &robot_mm)
         {
@@ -241,13 +257,17 @@ impl OnlineCalibrator {
                 // The reading holds but the end-effector moved: in transit.
                 return FrameUse {
                     moving: true,
+                    earlier_moving: unheld,
                     ..FrameUse::default()
                 };
             }
             if let Some(last) = self.stations.last_mut() {
                 last.add(obs);
             }
-            return FrameUse::default();
+            return FrameUse {
+                earlier_moving: unheld,
+                ..FrameUse::default()
+            };
         }
         let newest_was_transit = follows
             && newest_first.is_some_and(|f| f.checked_add(1) == Some(frame))
@@ -270,6 +290,7 @@ impl OnlineCalibrator {
         self.newest_first_frame = Some(frame);
         FrameUse {
             new_station: true,
+            earlier_moving: unheld,
             ..FrameUse::default()
         }
     }
@@ -332,12 +353,17 @@ impl OnlineCalibrator {
     /// The pixel noise of one frame, px, from the scatter of the frames about their
     /// station's mean, pooled over the window (0 when no station has two frames).
     pub fn scatter_noise_px(&self) -> f64 {
+        self.pooled_scatter().0
+    }
+
+    /// [`Self::scatter_noise_px`] and its degrees of freedom.
+    fn pooled_scatter(&self) -> (f64, usize) {
         let (ss, dof) = self
             .stations
             .iter()
             .map(Station::scatter)
             .fold((0.0, 0usize), |(s, d), (ss, dof)| (s + ss, d + dof));
-        if dof == 0 { 0.0 } else { (ss / dof as f64).sqrt() }
+        (if dof == 0 { 0.0 } else { (ss / dof as f64).sqrt() }, dof)
     }
 
     /// Forgets every station and estimate (the rig moved: what was seen before no longer
@@ -387,16 +413,16 @@ mod tests {
     fn frames_in_transit_are_in_no_station_and_the_next_frame_says_so() {
         let mut cal = calibrator();
         let x = |mm: f64| Vector3::new(mm, 0.0, 0.0);
-        // Station a (frames 0-3), three frames in transit (4-6), station b (7-9); the
+        // Station a (frames 0-9), three frames in transit (10-12), station b (13-15); the
         // centroid jitters by 0.01 px on the stations.
         let mut uses = Vec::new();
-        for f in 0..4u64 {
+        for f in 0..10u64 {
             uses.push(cal.add_frame_at(f, &obs(300.0 + 0.01 * (f % 2) as f64), x(0.0)));
         }
-        for (f, k) in [(4u64, 1.0), (5, 2.0), (6, 3.0)] {
+        for (f, k) in [(10u64, 1.0), (11, 2.0), (12, 3.0)] {
             uses.push(cal.add_frame_at(f, &obs(300.0 + 10.0 * k), x(10.0 * k)));
         }
-        for f in 7..10u64 {
+        for f in 13..16u64 {
             uses.push(cal.add_frame_at(f, &obs(340.0 + 0.01 * (f % 2) as f64), x(40.0)));
         }
         let new = FrameUse {
@@ -409,28 +435,25 @@ mod tests {
             ..FrameUse::default()
         };
         let held = FrameUse::default();
-        assert_eq!(
-            uses,
-            [
-                new,
-                held,
-                held,
-                held,
-                new, // frame 4: as far as it can tell, the first of a station
-                pending(4),
-                pending(5),
-                pending(6), // frame 7: b's first, known at frame 8
-                new,
-                held
-            ]
-        );
+        let mut expected = vec![new];
+        expected.extend([held; 9]);
+        expected.extend([
+            new, // frame 10: as far as it can tell, the first of a station
+            pending(10),
+            pending(11),
+            pending(12), // frame 13: b's first, known at frame 14
+            new,
+            held,
+        ]);
+        assert_eq!(uses, expected);
         let n: Vec<usize> = cal.stations().iter().map(|s| s.n_frames).collect();
-        assert_eq!(n, [4, 3]);
+        assert_eq!(n, [10, 3]);
         assert_eq!(cal.stations_started(), 2);
         assert!((cal.stations()[1].robot_mm - x(40.0)).norm() < 1e-12);
-        // The reading holds but the end-effector moved by 2 px (the χ²₄ bound is ≈ 0.5 px
-        // at the noise floor): in transit, not added.
-        let late = cal.add_frame_at(10, &obs(342.0), x(40.0));
+        // The reading holds but the end-effector moved by 2 px (the χ²₄ bound is ≈ 0.55 px
+        // at the noise floor, the scatter of station a's ten frames measured): in transit,
+        // not added.
+        let late = cal.add_frame_at(16, &obs(342.0), x(40.0));
         assert_eq!(
             late,
             FrameUse {
@@ -439,6 +462,27 @@ mod tests {
             }
         );
         assert_eq!(cal.stations()[1].n_frames, 3);
+        // Another move, filmed twice; the frame after the second in transit is missing
+        // (skipped): that frame, pending, counts as in transit when the next one comes.
+        assert!(cal.add_frame_at(17, &obs(350.0), x(50.0)).new_station);
+        assert_eq!(cal.add_frame_at(18, &obs(360.0), x(60.0)), pending(17));
+        let after_gap = cal.add_frame_at(20, &obs(370.0), x(70.0));
+        assert!(
+            after_gap.new_station && after_gap.earlier_moving == Some(18),
+            "{after_gap:?}"
+        );
+        assert_eq!(cal.stations().len(), 3);
+    }
+
+    /// Before the noise is measured (fewer than ten frames' scatter) a held reading is
+    /// still whatever the pixels: a point simulation with 1 px of noise settles.
+    #[test]
+    fn a_held_reading_is_still_until_the_noise_is_measured() {
+        let mut cal = calibrator();
+        let r = Vector3::new(1.0, 2.0, 3.0);
+        assert!(cal.add_frame_at(0, &obs(300.0), r).new_station);
+        assert_eq!(cal.add_frame_at(1, &obs(302.0), r), FrameUse::default());
+        assert_eq!(cal.stations()[0].n_frames, 2);
     }
 
     /// Stations of one frame each are kept when frames between them are missing (skipped):

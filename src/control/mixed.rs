@@ -65,7 +65,8 @@ pub struct MixedController {
     /// against it (only later ones), even after a later estimate turned invalid.
     reference: Option<(CalibrationEstimate, u64, u64)>,
     rig_changes: Vec<RigChange>,
-    /// The frame of the last re-estimate.
+    /// The frame of the last re-estimate when that frame had just started a station (one
+    /// frame long, which the next frame may find in transit).
     updated_at: Option<u64>,
 }
 
@@ -264,7 +265,17 @@ impl MixedController {
 
     /// One frame with both markers found and a robot reading. Returns the decision.
     pub fn on_frame(&mut self, frame: u64, obs: &MarkerPixels, robot_mm: Vector3<f64>) -> Decision {
-        let used = self.calibrator.add_frame_at(frame, obs, robot_mm);
+        // A frame in transit is told from a station's first frame by the next frame not
+        // holding its reading; with one frame per step every station is one frame long,
+        // and every reading is taken as held.
+        let used = if self.cfg.frames_per_step > 1 {
+            self.calibrator.add_frame_at(frame, obs, robot_mm)
+        } else {
+            FrameUse {
+                new_station: self.calibrator.add_frame(obs, robot_mm),
+                ..FrameUse::default()
+            }
+        };
         let new_station = used.new_station;
         if new_station {
             self.commanded_at_station = false;
@@ -296,7 +307,7 @@ impl MixedController {
                 newest.saturating_sub(1)
             };
             let est = self.calibrator.update(frame).clone();
-            self.updated_at = Some(frame);
+            self.updated_at = new_station.then_some(frame);
             self.calibration_frame = est.is_valid().then_some(frame);
             if est.is_valid() {
                 self.reference = Some((est.clone(), frame, through));

@@ -10,8 +10,8 @@ use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::calibration::{
-    CalibrationConfig, CalibrationEstimate, LensDistortion, OnlineCalibrator, RelativePositionEstimator, RigChange,
-    UsableCalibration, WindowData, estimate_relative_position,
+    CalibrationConfig, CalibrationEstimate, FrameUse, LensDistortion, OnlineCalibrator, RelativePositionEstimator,
+    RigChange, UsableCalibration, WindowData, estimate_relative_position,
 };
 use crate::model::{MarkerPixels, ParamVector, a_pq};
 
