@@ -51,6 +51,11 @@ fn a_run_filmed_in_transit_calibrates_from_its_settled_frames_and_converges() {
         let moving = live.frames.iter().filter(|f| f.moving).count();
         assert_eq!(moving, 3 * sim.steps, "seed {seed}");
         assert!(live.frames.iter().all(|f| f.skipped.is_none()), "seed {seed}");
+        // Commands only at settled stations.
+        assert!(
+            live.frames.iter().all(|f| !f.moving || f.command_robot_mm.is_none()),
+            "seed {seed}"
+        );
 
         // The recording alone: the same stations, the same frames.
         let replay = process_recording(&rec, cfg.stages(), false, Vec::new(), None).expect("replay");

@@ -3,7 +3,8 @@
 //! and the command moves the simulated robot. The loop closes through channels: the
 //! pipeline's control stage sends a [`Feedback`] after each frame, and the render source
 //! waits for it before it renders the next. The robot holds still for
-//! `control.frames_per_step` frames per step, as a real controller at 25 Hz would.
+//! `control.frames_per_step` frames per step, as a real controller at 25 Hz would; a
+//! scenario with [`RenderScenario::transit_frames`] also films each move on its way.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
