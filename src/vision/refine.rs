@@ -15,7 +15,8 @@
 //! ([`chroma_is_subsampled`]). Then the membership of a band pixel is unmixed on luma
 //! alone, which subsampling does not touch, wherever the luma contrast is enough;
 //! elsewhere the RGB unmixing stands with full-resolution chroma, and with subsampled
-//! chroma the arcs of weak luma contrast follow the disc's own outline ([`outline`]).
+//! chroma the arcs of weak luma contrast are unmixed linearly in RGB over the whole
+//! chroma transition, against references from beyond it ([`outline`]).
 
 use std::ops::RangeInclusive;
 
@@ -27,7 +28,7 @@ use super::labelling::{CompSource, Moments, roundness_from_cov};
 use crate::model::PixelUv;
 
 mod chroma;
-use chroma::{chroma_is_subsampled, chroma_noise_is_white, luma_alpha};
+use chroma::{chroma_is_subsampled, chroma_noise_is_white, chroma_shows_the_2x2_grid, luma, luma_alpha, luma_alpha_of};
 mod outline;
 
 /// Margin of the working window around the component's bounding box, pixels.
@@ -64,7 +65,9 @@ pub(super) fn refine(
     let px = window_pixels(image, &win);
     let strength: Vec<i32> = px.iter().map(|&p| class.strength(p)).collect();
     let kind = pixel_kinds(&win, &inside);
-    let mut edge = SoftEdge::new(&win, &inside, &kind, &px, &strength);
+    let n = m.n.max(1) as f64;
+    let centre = (m.sx as f64 / n, m.sy as f64 / n);
+    let mut edge = SoftEdge::new(&win, &inside, &kind, &px, &strength, centre);
     if cfg.soft_edges {
         edge.cache_references(&kind);
     }
@@ -72,8 +75,11 @@ pub(super) fn refine(
         && match cfg.edge_unmixing {
             EdgeUnmixing::Rgb => false,
             EdgeUnmixing::Luma => true,
+            // Noise that looks white (a lossless frame, or a textured photograph under
+            // JPEG) keeps the RGB unmixing unless the chroma shows the 2×2 grid itself.
             EdgeUnmixing::Auto => {
-                !chroma_noise_is_white(&win, &kind, &edge) && chroma_is_subsampled(&win, &kind, &edge)
+                chroma_is_subsampled(&win, &kind, &edge)
+                    && (!chroma_noise_is_white(&win, &kind, &edge) || chroma_shows_the_2x2_grid(&win, &edge))
             }
         };
     let outline = if edge.luma_unmixing {
@@ -289,10 +295,15 @@ fn pixel_kinds(win: &Window, inside: &[u8]) -> Vec<u8> {
 /// [`rgb_project`]; the strongest pixel (the lit side's) took the shaded side of the
 /// rim for background and pulled the centroid towards the light: on `cluttered-jpeg`
 /// the static ball's disparity bias was 0.106 px (1.5 mm of depth at 1.5 m), now
-/// 0.083 px, and the vertical bias 0.05–0.08 px, now under 0.03 px. Y_out is the luma
-/// of the weakest pure-outside pixel, not of the median: the marker's chroma, spread
-/// 3–4 px by the upsampling, reaches the pure-outside pixels next to the band, and the
-/// least marker-like of them is the least touched.
+/// 0.083 px, and the vertical bias 0.05–0.08 px, now under 0.03 px. Y_out is the mean
+/// luma of the first two pure-outside pixels outward on the ray from the blob's centre
+/// through the band pixel ([`SoftEdge::radial_out_luma`]): the background just beyond
+/// that pixel. Subsampling leaves luma at full resolution, so the marker's chroma spread
+/// over them does not matter; over a textured photograph any other pixel of the
+/// neighbourhood (until 2026-12-24 the weakest by class strength) has another luma than
+/// the background under the band pixel (on `same-hue-jpeg`, seed 0, frame 24, the red
+/// mark's left-view error went from 0.16 to 0.11 px with the ray). Where the ray holds
+/// no pure-outside pixel in the window, the weakest pure-outside pixel stands in.
 struct SoftEdge<'a> {
     win: &'a Window,
     inside: &'a [u8],
@@ -306,6 +317,11 @@ struct SoftEdge<'a> {
     out_s: Vec<i32>,
     /// Whether band pixels are unmixed on luma where its contrast allows.
     luma_unmixing: bool,
+    /// The kind of each window pixel.
+    kind: &'a [u8],
+    /// The component's binary centroid (x, y), pixels: the origin of the rays of
+    /// [`Self::radial_out_luma`].
+    centre: (f64, f64),
     /// The references over the 5×5 of every band pixel (holes apart), by window index,
     /// once [`Self::cache_references`] has run: the test of subsampled chroma and the
     /// unmixing both read them, and each costs three medians.
@@ -313,7 +329,14 @@ struct SoftEdge<'a> {
 }
 
 impl<'a> SoftEdge<'a> {
-    fn new(win: &'a Window, inside: &'a [u8], kind: &[u8], px: &'a [[u8; 3]], strength: &'a [i32]) -> Self {
+    fn new(
+        win: &'a Window,
+        inside: &'a [u8],
+        kind: &'a [u8],
+        px: &'a [[u8; 3]],
+        strength: &'a [i32],
+        centre: (f64, f64),
+    ) -> Self {
         let in_s: Vec<i32> = (0..win.len())
             .map(|i| {
                 if kind[i] == PURE_IN && inside[i] == COMPONENT {
@@ -334,6 +357,8 @@ impl<'a> SoftEdge<'a> {
             in_s,
             out_s,
             luma_unmixing: false,
+            kind,
+            centre,
             near: None,
         }
     }
@@ -432,7 +457,7 @@ impl<'a> SoftEdge<'a> {
         let refs = self.references(x, y)?;
         let p = self.px[self.win.idx(x, y)];
         if self.luma_unmixing
-            && let Some(a) = luma_alpha(refs.c_near, refs.c_weak, p)
+            && let Some(a) = self.luma_membership(x, y, &refs, p)
         {
             return Some(a);
         }
@@ -440,6 +465,102 @@ impl<'a> SoftEdge<'a> {
             .map(|(_, a)| a)
             .or_else(|| rgb_project(refs.c_near, refs.c_out, p))
             .map(|a| a.clamp(0.0, 1.0))
+    }
+
+    /// α of the band pixel (x, y), colour `p`, on luma alone: Y_in of the nearest
+    /// pure-inside pixel, Y_out of the background beyond it on its ray
+    /// ([`Self::radial_out_luma`], or the weakest pure-outside pixel); `None` under
+    /// [`chroma::MIN_LUMA_CONTRAST`].
+    fn luma_membership(&self, x: u32, y: u32, refs: &References, p: [u8; 3]) -> Option<f64> {
+        match self.radial_out_luma(x, y) {
+            Some(y_out) => luma_alpha_of(luma(refs.c_near), y_out, p),
+            None => luma_alpha(refs.c_near, refs.c_weak, p),
+        }
+    }
+
+    /// The mean luma of the first [`RAY_OUT_PIXELS`] distinct pure-outside pixels met
+    /// outward from (x, y) along the ray from the component's centre (steps of half a
+    /// pixel, rounded to pixels, within the window); `None` when there is none.
+    fn radial_out_luma(&self, x: u32, y: u32) -> Option<f64> {
+        let win = self.win;
+        let (dx, dy) = (x as f64 - self.centre.0, y as f64 - self.centre.1);
+        let d = dx.hypot(dy);
+        if d < 1e-9 {
+            return None;
+        }
+        let (ux, uy) = (dx / d, dy / d);
+        let (mut sum, mut n, mut last) = (0.0, 0usize, usize::MAX);
+        // the window reaches PAD pixels beyond the component's bounding box
+        for k in 1..=4 * PAD as usize {
+            let t = 0.5 * k as f64;
+            let (qx, qy) = ((x as f64 + t * ux).round(), (y as f64 + t * uy).round());
+            if qx < win.x0 as f64 || qy < win.y0 as f64 || qx > win.x1 as f64 || qy > win.y1 as f64 {
+                break;
+            }
+            let i = win.idx(qx as u32, qy as u32);
+            if i != last && self.kind[i] == PURE_OUT {
+                sum += luma(self.px[i]);
+                n += 1;
+                last = i;
+                if n == RAY_OUT_PIXELS {
+                    break;
+                }
+            }
+        }
+        (n > 0).then(|| sum / n as f64)
+    }
+
+    /// α of the pixel (x, y) of the weak-luma zone ([`outline`]): the RGB unmixing with
+    /// a free shading ([`rgb_unmix`]), unclamped, against references from outside the
+    /// zone, beyond the chroma transition: c_in the nearest pure-inside component pixel,
+    /// c_out the per-channel median of the pure-outside pixels, both outside the zone,
+    /// within [`ZONE_REFERENCE_REACH_PX`] (the nearer reach first). `None` when either is
+    /// missing, the colours do not separate, or the pixel lies off the plane of the
+    /// two colours by more than [`ZONE_MAX_RESIDUAL`] (a background pixel of another
+    /// colour than the median, such as a bright streak of a photograph).
+    fn zone_alpha(&self, x: u32, y: u32, zone: &[bool]) -> Option<f64> {
+        let win = self.win;
+        let mut outs = [[0u8; 3]; ZONE_OUTS_CAPACITY];
+        let mut found = None;
+        for r in ZONE_REFERENCE_REACH_PX {
+            let mut n = 0usize;
+            let (mut near_d2, mut near) = (u32::MAX, None);
+            for yy in win.rows_within(y, r) {
+                for xx in win.cols_within(x, r) {
+                    let i = win.idx(xx, yy);
+                    if zone[i] {
+                        continue;
+                    }
+                    if self.kind[i] == PURE_OUT && n < ZONE_OUTS_CAPACITY {
+                        outs[n] = self.px[i];
+                        n += 1;
+                    } else if self.kind[i] == PURE_IN && self.inside[i] == COMPONENT {
+                        let d2 = xx.abs_diff(x).pow(2) + yy.abs_diff(y).pow(2);
+                        if d2 < near_d2 {
+                            near_d2 = d2;
+                            near = Some(i);
+                        }
+                    }
+                }
+            }
+            if n > 0
+                && let Some(i) = near
+            {
+                found = Some((n, i));
+                break;
+            }
+        }
+        let (n, near) = found?;
+        let c_in = self.px[near];
+        // the lower median for an even count (an integer colour)
+        let c_out = kth_smallest_rgb(&outs[..n], (n - 1) / 2);
+        let p = self.px[win.idx(x, y)];
+        let (beta, alpha) = rgb_unmix(c_in, c_out, p)?;
+        let residual = (0..3)
+            .map(|k| (p[k] as f64 - beta * c_in[k] as f64 - (1.0 - alpha) * c_out[k] as f64).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        (residual <= ZONE_MAX_RESIDUAL).then_some(alpha)
     }
 
     /// The fallback when a band pixel has no pure pixel of one kind nearby: the class
@@ -471,6 +592,28 @@ struct References {
     /// The first weakest (by class strength) pure-outside pixel.
     c_weak: [u8; 3],
 }
+
+/// Pure-outside pixels averaged for a band pixel's Y_out along its ray
+/// ([`SoftEdge::radial_out_luma`]): two halve the background's noise power against one
+/// and stay within about 2 px of the band.
+const RAY_OUT_PIXELS: usize = 2;
+
+/// Reaches searched, in order, for the references of a weak-luma zone pixel
+/// ([`SoftEdge::zone_alpha`]), pixels: the zone reaches [`outline::OUTLINE_REACH_PX`]
+/// beyond the band pixels, so a 9×9 holds pixels beyond it on either side for most zone
+/// pixels, a 13×13 for those in its middle.
+const ZONE_REFERENCE_REACH_PX: [u32; 2] = [4, 6];
+
+/// Pixels of the widest zone reference neighbourhood, 13² (under 256, as
+/// [`kth_smallest_rgb`] needs).
+const ZONE_OUTS_CAPACITY: usize = 169;
+
+/// Largest distance (levels) of a zone pixel from the plane of its two reference
+/// colours for its unmixing to count: with σ ≈ 3 levels of noise per channel after q85
+/// coding (the renderer's σ 2 and about as much from quantisation, see
+/// [`chroma::MIN_LUMA_CONTRAST`]) the one residual degree of freedom exceeds 4σ = 12 in
+/// under 1 in 10⁴ pixels; a pixel further off is not a mixture of these two colours.
+const ZONE_MAX_RESIDUAL: f64 = 12.0;
 
 /// Reach of the wider search for reference pixels, pixels (a 9×9 neighbourhood).
 const REFERENCE_REACH_PX: u32 = 4;
@@ -559,8 +702,9 @@ fn rgb_project(c_in: [u8; 3], c_out: [u8; 3], p: [u8; 3]) -> Option<f64> {
 
 /// The blob over the window: area, bounding box and roundness of the filled mask
 /// (binary), and the centroid with the soft-edge weights on the band (binary weights
-/// when `soft_edges` is off); the pixels of the `outline` zone (holes apart) weighted
-/// by the disc of the blob's own centroid and soft area ([`outline::fill_with_disc`]).
+/// when `soft_edges` is off); the pixels of the `outline` zone (holes apart), pure ones
+/// too, weighted by their unclamped unmixing against references from beyond the zone
+/// ([`SoftEdge::zone_alpha`], their usual weight where it fails).
 fn measure(win: &Window, kind: &[u8], edge: &SoftEdge<'_>, soft_edges: bool, outline: Option<&[bool]>) -> Blob {
     let inside = edge.inside;
     let (mut sw, mut swx, mut swy) = (0.0f64, 0.0f64, 0.0f64);
@@ -568,7 +712,6 @@ fn measure(win: &Window, kind: &[u8], edge: &SoftEdge<'_>, soft_edges: bool, out
     let (mut sxx, mut syy, mut sxy) = (0.0f64, 0.0f64, 0.0f64);
     let mut area = 0u32;
     let (mut bx0, mut by0, mut bx1, mut by1) = (u32::MAX, u32::MAX, 0u32, 0u32);
-    let mut zone: Vec<(f64, f64, f64)> = Vec::new();
     for y in win.y0..=win.y1 {
         for x in win.x0..=win.x1 {
             let here = inside[win.idx(x, y)] != OUTSIDE;
@@ -595,19 +738,16 @@ fn measure(win: &Window, kind: &[u8], edge: &SoftEdge<'_>, soft_edges: bool, out
             } else {
                 edge.alpha(x, y).or_else(|| edge.strength_ratio(x, y)).unwrap_or(binary)
             };
-            if outline.is_some_and(|z| z[win.idx(x, y)]) && inside[win.idx(x, y)] != HOLE {
-                zone.push((x as f64, y as f64, wgt));
-                continue;
-            }
-            if wgt > 0.0 {
+            let wgt = match outline {
+                Some(z) if z[win.idx(x, y)] && inside[win.idx(x, y)] != HOLE => edge.zone_alpha(x, y, z).unwrap_or(wgt),
+                _ => wgt,
+            };
+            if wgt != 0.0 {
                 sw += wgt;
                 swx += wgt * x as f64;
                 swy += wgt * y as f64;
             }
         }
-    }
-    if !zone.is_empty() {
-        [sw, swx, swy] = outline::fill_with_disc([sw, swx, swy], &zone);
     }
     // Binary centroid of the filled mask, for the covariance (area ≥ 1: the
     // component is not empty).

@@ -1,6 +1,6 @@
 //! The chroma side of the soft edges: luma and chroma of a pixel, memberships on luma or
-//! chroma alone, and the two tests that choose the unmixing of a window (is its chroma
-//! subsampled; does it carry white sensor noise).
+//! chroma alone, and the three tests that choose the unmixing of a window (is its chroma
+//! subsampled; does it carry white sensor noise; does its chroma show the 2×2 grid).
 
 use super::{BAND_IN, BAND_OUT, HOLE, PURE_OUT, References, SoftEdge, Window};
 
@@ -54,7 +54,12 @@ pub(super) fn chroma(p: [u8; 3]) -> [f64; 2] {
 /// α of `p` between `c_in` and `c_out` on luma alone, clamped to [0, 1]; `None` when
 /// their luma contrast is under [`MIN_LUMA_CONTRAST`].
 pub(super) fn luma_alpha(c_in: [u8; 3], c_out: [u8; 3], p: [u8; 3]) -> Option<f64> {
-    let (yi, yo) = (luma(c_in), luma(c_out));
+    luma_alpha_of(luma(c_in), luma(c_out), p)
+}
+
+/// α of `p` between the lumas `yi` (marker) and `yo` (background), clamped to [0, 1];
+/// `None` when their contrast is under [`MIN_LUMA_CONTRAST`].
+pub(super) fn luma_alpha_of(yi: f64, yo: f64, p: [u8; 3]) -> Option<f64> {
     ((yi - yo).abs() >= MIN_LUMA_CONTRAST).then(|| ((luma(p) - yo) / (yi - yo)).clamp(0.0, 1.0))
 }
 
@@ -155,6 +160,60 @@ pub(super) fn chroma_noise_is_white(win: &Window, kind: &[u8], edge: &SoftEdge<'
     // The median of ‖ΔΔ(Cb, Cr)‖ is the root of the median squared norm (same order).
     let (my, mc) = (median(&mut dy), median(&mut dc).sqrt());
     my >= MIN_LUMA_ROUGHNESS && mc >= WHITE_CHROMA_NOISE_RATIO * my
+}
+
+/// Least ratio of the chroma roughness at the two phases of the 2×2 grid for
+/// [`chroma_shows_the_2x2_grid`] (the root of the ratio of the energies). Without a grid
+/// the two phases are alike but for which rim crossings fall on which: a disc of radius
+/// r crosses about 8r rows and columns, each crossing's energy on one phase or the other,
+/// so the energy ratio strays from 1 by about ±2/√(8r) (±0.22 at r = 10), and its root by
+/// half that; 1.5 is 4.5 such deviations at r = 10. Measured: 1.00–1.06 on the lossless
+/// `same-hue-room` / `photo-rocket` windows, 2.0–3.2 on the 4:2:0 q85 `same-hue-jpeg` ones.
+const GRID_RATIO_SUBSAMPLED: f64 = 1.5;
+
+/// Whether the window's chroma carries the 2×2 grid of subsampled chroma, whatever the
+/// background's texture. Decoders rebuild full-resolution chroma from the grid's values:
+/// a centred triangle filter (zune-jpeg's, libjpeg's "fancy" upsampling) puts each
+/// output pair (2k, 2k + 1) at ¾ of its own grid value and ¼ of the next one's, so the
+/// third difference c(2k − 1) − 3c(2k) + 3c(2k + 1) − c(2k + 2) vanishes for every k
+/// (up to rounding) while the one at the other phase does not; replication makes the
+/// first difference within each pair vanish. Over every run of four (two) pixels of the
+/// window along rows and columns (absolute image parity: the grid starts at the image's
+/// origin), the chroma energy ‖ΔCb, ΔCr‖² of each difference is summed per phase; the
+/// grid shows when, for either difference, the larger sum's root exceeds the smaller's
+/// by [`GRID_RATIO_SUBSAMPLED`]. The marker's own rim dominates the sums, so a textured
+/// background (which [`chroma_noise_is_white`] can take for white noise: median ratio
+/// 1.3–1.5 over the `rocket` photograph at 4:2:0 q85) does not hide it.
+pub(super) fn chroma_shows_the_2x2_grid(win: &Window, edge: &SoftEdge<'_>) -> bool {
+    let c: Vec<[f64; 2]> = edge.px.iter().map(|&p| chroma(p)).collect();
+    let energy = |a: [f64; 2]| a[0] * a[0] + a[1] * a[1];
+    let d1 = |a: [f64; 2], b: [f64; 2]| [b[0] - a[0], b[1] - a[1]];
+    let d3 = |a: [f64; 2], b: [f64; 2], e: [f64; 2], f: [f64; 2]| {
+        [0, 1].map(|k| f[k] - 3.0 * e[k] + 3.0 * b[k] - a[k])
+    };
+    let (mut e1, mut e3) = ([0.0f64; 2], [0.0f64; 2]);
+    // along rows (phase: the first pixel's column parity), then along columns (row parity)
+    for (len, step, outer, inner, origin) in [
+        (win.ww, 1, win.wh, win.ww, win.x0 as usize),
+        (win.wh, win.ww, win.ww, 1, win.y0 as usize),
+    ] {
+        for o in 0..outer {
+            let base = o * inner;
+            for t in 0..len.saturating_sub(1) {
+                let i = base + t * step;
+                let phase = (origin + t) % 2;
+                e1[phase] += energy(d1(c[i], c[i + step]));
+                if t + 3 < len {
+                    e3[phase] += energy(d3(c[i], c[i + step], c[i + 2 * step], c[i + 3 * step]));
+                }
+            }
+        }
+    }
+    let shows = |e: [f64; 2]| {
+        let (lo, hi) = (e[0].min(e[1]), e[0].max(e[1]));
+        hi > 0.0 && hi >= GRID_RATIO_SUBSAMPLED * GRID_RATIO_SUBSAMPLED * lo
+    };
+    shows(e1) || shows(e3)
 }
 
 /// The median of a non-empty slice (reordered).
