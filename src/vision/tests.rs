@@ -11,6 +11,7 @@ use crate::sim::rng::SimRng;
 use image::Rgb;
 use image::codecs::jpeg::JpegEncoder;
 
+mod photo_420;
 mod track;
 
 const W: u32 = 640;
