@@ -803,3 +803,80 @@ mod median_tests {
         }
     }
 }
+
+#[cfg(test)]
+mod grid_tests {
+    use image::RgbImage;
+
+    use super::chroma::chroma_shows_the_2x2_grid;
+    use super::{SoftEdge, Window, component_mask, pixel_kinds, window_pixels};
+    use crate::codec::{ChromaSampling, CompressedFormat, EncodedImage, Limits, decode_image, encode_jpeg_with};
+    use crate::rig::Side;
+    use crate::sim::closed_loop::RenderScenario;
+    use crate::sim::render::StereoRenderer;
+    use crate::vision::classes::{IntClass, VisionConfig};
+    use crate::vision::labelling::{CompSource, segment};
+
+    /// Whether each window of `img` (every component of either marker colour of at least
+    /// 100 px, as refined) shows the 2×2 grid.
+    fn grid_flags(img: &RgbImage) -> Vec<bool> {
+        let cfg = VisionConfig::default();
+        let classes = [IntClass::new(&cfg.target), IntClass::new(&cfg.end_effector)];
+        let seg = segment(img, &[&cfg.target, &cfg.end_effector]);
+        let (w, h) = img.dimensions();
+        let mut flags = Vec::new();
+        for (label, m) in seg.moments.iter().enumerate().skip(1) {
+            if m.n < 100 || m.class == 0 {
+                continue;
+            }
+            let win = Window::around(m, w, h);
+            let inside = component_mask(&win, CompSource::Runs(&seg), label as u32, m);
+            let px = window_pixels(img, &win);
+            let class = &classes[usize::from(m.class - 1)];
+            let strength: Vec<i32> = px.iter().map(|&p| class.strength(p)).collect();
+            let kind = pixel_kinds(&win, &inside);
+            let n = m.n as f64;
+            let edge = SoftEdge::new(&win, &inside, &kind, &px, &strength, (m.sx as f64 / n, m.sy as f64 / n));
+            flags.push(chroma_shows_the_2x2_grid(&win, &edge));
+        }
+        flags
+    }
+
+    fn jpeg(img: &RgbImage, chroma: ChromaSampling) -> RgbImage {
+        let bytes = encode_jpeg_with(img, 85, chroma).expect("encodes");
+        let encoded = EncodedImage::Compressed {
+            format: CompressedFormat::Jpeg,
+            bytes,
+            source: "rendered".into(),
+        };
+        decode_image(&encoded, &Limits::default()).expect("decodes")
+    }
+
+    /// The grid test (what lets a window the white-noise test vetoes be unmixed on luma)
+    /// holds on every window of the rendered `same-hue-jpeg` scene at 4:2:0 q85 (the
+    /// marks and the distractor spheres over the `rocket` photograph, both views, two
+    /// seeds) and on none of the same frames lossless or at 4:4:4 q85, so that those
+    /// keep the unmixing they had (see [`super::chroma::GRID_RATIO_SUBSAMPLED`]).
+    #[test]
+    fn the_2x2_grid_shows_at_420_only() {
+        let scn = RenderScenario::by_name("same-hue-jpeg").expect("scenario");
+        for seed in 0..2u64 {
+            let mut r = StereoRenderer::new(&scn.scene.rig, scn.render.clone(), seed).expect("renderer");
+            let q = scn.scene.rig_from_robot_point(&scn.scene.start_robot_mm);
+            let pair = r.render_pair(scn.scene.target_rig_mm(), q, 0);
+            for side in [Side::Left, Side::Right] {
+                let raw = pair.image(side);
+                for (name, img, want) in [
+                    ("lossless", raw.clone(), false),
+                    ("4:4:4 q85", jpeg(raw, ChromaSampling::Full), false),
+                    ("4:2:0 q85", jpeg(raw, ChromaSampling::Half), true),
+                ] {
+                    let flags = grid_flags(&img);
+                    assert!(flags.len() >= 4, "seed {seed} {}: {} windows", side.name(), flags.len());
+                    let hits = flags.iter().filter(|&&f| f == want).count();
+                    assert_eq!(hits, flags.len(), "seed {seed} {} {name}: {flags:?}", side.name());
+                }
+            }
+        }
+    }
+}
