@@ -270,10 +270,9 @@ fn rendered_distortion() {
     }
 }
 
-/// The README's 4:2:0 section, `cluttered-jpeg` seeds 0–4 (since the outline fill of the
-/// weak arcs): r_pq median 0.37 / 0.48 / 0.30 / 0.16 / 0.56 mm over every frame, under the
-/// 2 mm bar; centroid medians under the 0.15 px bar (README: P 0.043–0.052 px, Q
-/// 0.080–0.085 px).
+/// The README's 4:2:0 section, `cluttered-jpeg` seeds 0–4 (since the 2×2 grid test):
+/// r_pq median 0.63 / 0.32 / 0.47 / 0.42 / 0.63 mm over every frame, under the 2 mm bar;
+/// centroid medians under the 0.15 px bar (README: P 0.041–0.045 px, Q 0.074–0.081 px).
 #[test]
 fn rendered_cluttered_jpeg() {
     use stereoservo::sim::render::{ChromaSampling, ImageEncoding};
@@ -288,7 +287,7 @@ fn rendered_cluttered_jpeg() {
         },
         "cluttered-jpeg writes 4:2:0 q85, what cameras write"
     );
-    let readme_rpq = [0.37, 0.48, 0.30, 0.16, 0.56];
+    let readme_rpq = [0.63, 0.32, 0.47, 0.42, 0.63];
     for ((seed, (_, ev)), claimed) in SEEDS.zip(single_approach("cluttered-jpeg", 3)).zip(readme_rpq) {
         let rpq = ev.r_pq.norm_mm.median.expect("r_pq");
         assert!(rpq <= 2.0, "seed {seed}: r_pq median {rpq} mm");
@@ -302,8 +301,8 @@ fn rendered_cluttered_jpeg() {
         );
         assert!(p <= 0.15 && q <= 0.15, "seed {seed}: centroid medians P {p} Q {q} px");
         assert!(
-            (0.043 - 0.0005..=0.052 + 0.0005).contains(&p) && (0.080 - 0.0005..=0.085 + 0.0005).contains(&q),
-            "seed {seed}: centroid medians P {p} Q {q} px (README P 0.043–0.052, Q 0.080–0.085)"
+            (0.041 - 0.0005..=0.045 + 0.0005).contains(&p) && (0.074 - 0.0005..=0.081 + 0.0005).contains(&q),
+            "seed {seed}: centroid medians P {p} Q {q} px (README P 0.041–0.045, Q 0.074–0.081)"
         );
     }
 }

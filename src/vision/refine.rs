@@ -82,12 +82,17 @@ pub(super) fn refine(
                     && (!chroma_noise_is_white(&win, &kind, &edge) || chroma_shows_the_2x2_grid(&win, &edge))
             }
         };
+    edge.ray_background = edge.luma_unmixing && background_is_textured(&kind, &px);
     let outline = if edge.luma_unmixing {
         outline::weak_luma_zone(&win, &kind, &edge)
     } else {
         None
     };
-    measure(&win, &kind, &edge, cfg.soft_edges, outline.as_deref())
+    let zone = outline.as_ref().map(|(z, share)| Zone {
+        pixels: z,
+        linear: *share >= outline::LINEAR_ZONE_SHARE,
+    });
+    measure(&win, &kind, &edge, cfg.soft_edges, zone)
 }
 
 /// The working window: the component's bounding box grown by [`PAD`], clamped to the
@@ -322,6 +327,8 @@ struct SoftEdge<'a> {
     /// The component's binary centroid (x, y), pixels: the origin of the rays of
     /// [`Self::radial_out_luma`].
     centre: (f64, f64),
+    /// Whether Y_out is read on the band pixel's ray ([`background_is_textured`]).
+    ray_background: bool,
     /// The references over the 5×5 of every band pixel (holes apart), by window index,
     /// once [`Self::cache_references`] has run: the test of subsampled chroma and the
     /// unmixing both read them, and each costs three medians.
@@ -359,6 +366,7 @@ impl<'a> SoftEdge<'a> {
             luma_unmixing: false,
             kind,
             centre,
+            ray_background: false,
             near: None,
         }
     }
@@ -472,7 +480,7 @@ impl<'a> SoftEdge<'a> {
     /// ([`Self::radial_out_luma`], or the weakest pure-outside pixel); `None` under
     /// [`chroma::MIN_LUMA_CONTRAST`].
     fn luma_membership(&self, x: u32, y: u32, refs: &References, p: [u8; 3]) -> Option<f64> {
-        match self.radial_out_luma(x, y) {
+        match self.radial_out_luma(x, y).filter(|_| self.ray_background) {
             Some(y_out) => luma_alpha_of(luma(refs.c_near), y_out, p),
             None => luma_alpha(refs.c_near, refs.c_weak, p),
         }
@@ -593,6 +601,34 @@ struct References {
     c_weak: [u8; 3],
 }
 
+/// Whether the window's background is textured beyond its noise: the robust spread
+/// (1.4826 × the median absolute deviation) of the pure-outside pixels' luma exceeds
+/// [`TEXTURE_LUMA_SPREAD`]. Then the luma unmixing reads Y_out on each band pixel's ray;
+/// over a flat or mildly textured background the weakest pure-outside pixel of the
+/// neighbourhood stands (as before 2026-12-24), whose luma is the background's within
+/// its noise.
+fn background_is_textured(kind: &[u8], px: &[[u8; 3]]) -> bool {
+    let mut y: Vec<f64> = kind
+        .iter()
+        .zip(px)
+        .filter(|(k, _)| **k == PURE_OUT)
+        .map(|(_, &p)| luma(p))
+        .collect();
+    if y.len() < 2 {
+        return false;
+    }
+    let mid = y.len() / 2;
+    let med = *y.select_nth_unstable_by(mid, f64::total_cmp).1;
+    let mut dev: Vec<f64> = y.iter().map(|v| (v - med).abs()).collect();
+    let mad = *dev.select_nth_unstable_by(mid, f64::total_cmp).1;
+    1.4826 * mad > TEXTURE_LUMA_SPREAD
+}
+
+/// Luma spread (levels) of a background that counts as textured: 3σ_Y, with σ_Y ≈ 3 the
+/// luma noise after q85 coding ([`chroma::MIN_LUMA_CONTRAST`]). The renderer's grey
+/// background (110 ± 6, a slow texture, and noise) spreads by about 5.
+const TEXTURE_LUMA_SPREAD: f64 = 9.0;
+
 /// Pure-outside pixels averaged for a band pixel's Y_out along its ray
 /// ([`SoftEdge::radial_out_luma`]): two halve the background's noise power against one
 /// and stay within about 2 px of the band.
@@ -700,18 +736,31 @@ fn rgb_project(c_in: [u8; 3], c_out: [u8; 3], p: [u8; 3]) -> Option<f64> {
     (dd >= MIN_RGB_CONTRAST * MIN_RGB_CONTRAST).then(|| (e[0] * d[0] + e[1] * d[1] + e[2] * d[2]) / dd)
 }
 
+/// The weak-luma zone of a window ([`outline`]) and how it is weighted.
+#[derive(Clone, Copy)]
+struct Zone<'a> {
+    /// Whether each window pixel is in the zone.
+    pixels: &'a [bool],
+    /// Linear unmixing ([`SoftEdge::zone_alpha`]) rather than the disc fill
+    /// ([`outline::fill_with_disc`]).
+    linear: bool,
+}
+
 /// The blob over the window: area, bounding box and roundness of the filled mask
 /// (binary), and the centroid with the soft-edge weights on the band (binary weights
-/// when `soft_edges` is off); the pixels of the `outline` zone (holes apart), pure ones
-/// too, weighted by their unclamped unmixing against references from beyond the zone
-/// ([`SoftEdge::zone_alpha`], their usual weight where it fails).
-fn measure(win: &Window, kind: &[u8], edge: &SoftEdge<'_>, soft_edges: bool, outline: Option<&[bool]>) -> Blob {
+/// when `soft_edges` is off); the pixels of the `outline` zone (holes apart) weighted
+/// by the disc of the blob's own centroid and soft area ([`outline::fill_with_disc`])
+/// or, where the zone is [`Zone::linear`], pure ones too by their unclamped unmixing
+/// against references from beyond the zone ([`SoftEdge::zone_alpha`], their usual
+/// weight where it fails).
+fn measure(win: &Window, kind: &[u8], edge: &SoftEdge<'_>, soft_edges: bool, outline: Option<Zone<'_>>) -> Blob {
     let inside = edge.inside;
     let (mut sw, mut swx, mut swy) = (0.0f64, 0.0f64, 0.0f64);
     let (mut bsx, mut bsy) = (0.0f64, 0.0f64);
     let (mut sxx, mut syy, mut sxy) = (0.0f64, 0.0f64, 0.0f64);
     let mut area = 0u32;
     let (mut bx0, mut by0, mut bx1, mut by1) = (u32::MAX, u32::MAX, 0u32, 0u32);
+    let mut zone: Vec<(f64, f64, f64)> = Vec::new();
     for y in win.y0..=win.y1 {
         for x in win.x0..=win.x1 {
             let here = inside[win.idx(x, y)] != OUTSIDE;
@@ -739,7 +788,13 @@ fn measure(win: &Window, kind: &[u8], edge: &SoftEdge<'_>, soft_edges: bool, out
                 edge.alpha(x, y).or_else(|| edge.strength_ratio(x, y)).unwrap_or(binary)
             };
             let wgt = match outline {
-                Some(z) if z[win.idx(x, y)] && inside[win.idx(x, y)] != HOLE => edge.zone_alpha(x, y, z).unwrap_or(wgt),
+                Some(z) if z.pixels[win.idx(x, y)] && inside[win.idx(x, y)] != HOLE => {
+                    if !z.linear {
+                        zone.push((x as f64, y as f64, wgt));
+                        continue;
+                    }
+                    edge.zone_alpha(x, y, z.pixels).unwrap_or(wgt)
+                }
                 _ => wgt,
             };
             if wgt != 0.0 {
@@ -748,6 +803,9 @@ fn measure(win: &Window, kind: &[u8], edge: &SoftEdge<'_>, soft_edges: bool, out
                 swy += wgt * y as f64;
             }
         }
+    }
+    if !zone.is_empty() {
+        [sw, swx, swy] = outline::fill_with_disc([sw, swx, swy], &zone);
     }
     // Binary centroid of the filled mask, for the covariance (area ≥ 1: the
     // component is not empty).
