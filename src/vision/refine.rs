@@ -480,7 +480,8 @@ impl<'a> SoftEdge<'a> {
     /// ([`Self::radial_out_luma`], or the weakest pure-outside pixel); `None` under
     /// [`chroma::MIN_LUMA_CONTRAST`].
     fn luma_membership(&self, x: u32, y: u32, refs: &References, p: [u8; 3]) -> Option<f64> {
-        match self.radial_out_luma(x, y).filter(|_| self.ray_background) {
+        let ray = if self.ray_background { self.radial_out_luma(x, y) } else { None };
+        match ray {
             Some(y_out) => luma_alpha_of(luma(refs.c_near), y_out, p),
             None => luma_alpha(refs.c_near, refs.c_weak, p),
         }

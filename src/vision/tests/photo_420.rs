@@ -77,7 +77,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// linear unmixing into account: median 0.309 px for the target (left on the RGB
 /// unmixing: the white-noise test took the photograph's texture for sensor noise) and
 /// 0.163 px for the end-effector (whose weak-luma half followed the disc fill's
-/// ill-pinned fixed point); now 0.071 and 0.098 px.
+/// ill-pinned fixed point); now 0.065 and 0.142 px.
 #[test]
 fn centroids_over_a_textured_photograph_under_420_jpeg() {
     let (target, end_effector) = errors_over_rocket_420();
