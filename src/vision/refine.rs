@@ -300,15 +300,16 @@ fn pixel_kinds(win: &Window, inside: &[u8]) -> Vec<u8> {
 /// [`rgb_project`]; the strongest pixel (the lit side's) took the shaded side of the
 /// rim for background and pulled the centroid towards the light: on `cluttered-jpeg`
 /// the static ball's disparity bias was 0.106 px (1.5 mm of depth at 1.5 m), now
-/// 0.083 px, and the vertical bias 0.05–0.08 px, now under 0.03 px. Y_out is the mean
-/// luma of the first two pure-outside pixels outward on the ray from the blob's centre
-/// through the band pixel ([`SoftEdge::radial_out_luma`]): the background just beyond
-/// that pixel. Subsampling leaves luma at full resolution, so the marker's chroma spread
-/// over them does not matter; over a textured photograph any other pixel of the
-/// neighbourhood (until 2026-12-24 the weakest by class strength) has another luma than
-/// the background under the band pixel (on `same-hue-jpeg`, seed 0, frame 24, the red
-/// mark's left-view error went from 0.16 to 0.11 px with the ray). Where the ray holds
-/// no pure-outside pixel in the window, the weakest pure-outside pixel stands in.
+/// 0.083 px, and the vertical bias 0.05–0.08 px, now under 0.03 px. Y_out is the luma
+/// of the weakest pure-outside pixel, not of the median: the marker's chroma, spread
+/// 3–4 px by the upsampling, reaches the pure-outside pixels next to the band, and the
+/// least marker-like of them is the least touched. Over a textured background
+/// ([`background_is_textured`]) that pixel's luma is not the background's under the
+/// band pixel; there Y_out is the mean luma of the first two pure-outside pixels outward
+/// on the ray from the blob's centre through the band pixel
+/// ([`SoftEdge::radial_out_luma`]; subsampling leaves luma at full resolution, so the
+/// chroma spread over them does not matter): on `same-hue-jpeg` (seed 0, the start) the
+/// red mark's left-view error went from 0.16 to 0.11 px with the ray.
 struct SoftEdge<'a> {
     win: &'a Window,
     inside: &'a [u8],

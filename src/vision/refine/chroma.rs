@@ -167,8 +167,8 @@ pub(super) fn chroma_noise_is_white(win: &Window, kind: &[u8], edge: &SoftEdge<'
 /// the two phases are alike but for which rim crossings fall on which: a disc of radius
 /// r crosses about 8r rows and columns, each crossing's energy on one phase or the other,
 /// so the energy ratio strays from 1 by about ±2/√(8r) (±0.22 at r = 10), and its root by
-/// half that; 1.5 is 4.5 such deviations at r = 10. Measured: 1.00–1.06 on the lossless
-/// `same-hue-room` / `photo-rocket` windows, 2.0–3.2 on the 4:2:0 q85 `same-hue-jpeg` ones.
+/// half that; 1.5 is 4.5 such deviations at r = 10. Measured on the `same-hue-jpeg` scene
+/// (seed 0, first frame): 1.01–1.03 on its windows lossless, 2.0–3.2 at 4:2:0 q85.
 const GRID_RATIO_SUBSAMPLED: f64 = 1.5;
 
 /// Whether the window's chroma carries the 2×2 grid of subsampled chroma, whatever the
