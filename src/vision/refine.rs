@@ -15,7 +15,8 @@
 //! ([`chroma_is_subsampled`]). Then the membership of a band pixel is unmixed on luma
 //! alone, which subsampling does not touch, wherever the luma contrast is enough;
 //! elsewhere the RGB unmixing stands with full-resolution chroma, and with subsampled
-//! chroma the arcs of weak luma contrast follow the disc's own outline ([`outline`]).
+//! chroma the arcs of weak luma contrast are unmixed linearly in RGB over the whole
+//! chroma transition, against references from beyond it ([`outline`]).
 
 use std::ops::RangeInclusive;
 
@@ -27,7 +28,7 @@ use super::labelling::{CompSource, Moments, roundness_from_cov};
 use crate::model::PixelUv;
 
 mod chroma;
-use chroma::{chroma_is_subsampled, chroma_noise_is_white, luma_alpha};
+use chroma::{chroma_is_subsampled, chroma_noise_is_white, chroma_shows_the_2x2_grid, luma, luma_alpha, luma_alpha_of};
 mod outline;
 
 /// Margin of the working window around the component's bounding box, pixels.
@@ -64,7 +65,9 @@ pub(super) fn refine(
     let px = window_pixels(image, &win);
     let strength: Vec<i32> = px.iter().map(|&p| class.strength(p)).collect();
     let kind = pixel_kinds(&win, &inside);
-    let mut edge = SoftEdge::new(&win, &inside, &kind, &px, &strength);
+    let n = m.n.max(1) as f64;
+    let centre = (m.sx as f64 / n, m.sy as f64 / n);
+    let mut edge = SoftEdge::new(&win, &inside, &kind, &px, &strength, centre);
     if cfg.soft_edges {
         edge.cache_references(&kind);
     }
@@ -72,16 +75,24 @@ pub(super) fn refine(
         && match cfg.edge_unmixing {
             EdgeUnmixing::Rgb => false,
             EdgeUnmixing::Luma => true,
+            // Noise that looks white (a lossless frame, or a textured photograph under
+            // JPEG) keeps the RGB unmixing unless the chroma shows the 2×2 grid itself.
             EdgeUnmixing::Auto => {
-                !chroma_noise_is_white(&win, &kind, &edge) && chroma_is_subsampled(&win, &kind, &edge)
+                chroma_is_subsampled(&win, &kind, &edge)
+                    && (!chroma_noise_is_white(&win, &kind, &edge) || chroma_shows_the_2x2_grid(&win, &edge))
             }
         };
+    edge.ray_background = edge.luma_unmixing && background_is_textured(&kind, &px);
     let outline = if edge.luma_unmixing {
         outline::weak_luma_zone(&win, &kind, &edge)
     } else {
         None
     };
-    measure(&win, &kind, &edge, cfg.soft_edges, outline.as_deref())
+    let zone = outline.as_ref().map(|(z, share)| Zone {
+        pixels: z,
+        linear: *share >= outline::LINEAR_ZONE_SHARE,
+    });
+    measure(&win, &kind, &edge, cfg.soft_edges, zone)
 }
 
 /// The working window: the component's bounding box grown by [`PAD`], clamped to the
@@ -292,7 +303,13 @@ fn pixel_kinds(win: &Window, inside: &[u8]) -> Vec<u8> {
 /// 0.083 px, and the vertical bias 0.05–0.08 px, now under 0.03 px. Y_out is the luma
 /// of the weakest pure-outside pixel, not of the median: the marker's chroma, spread
 /// 3–4 px by the upsampling, reaches the pure-outside pixels next to the band, and the
-/// least marker-like of them is the least touched.
+/// least marker-like of them is the least touched. Over a textured background
+/// ([`background_is_textured`]) that pixel's luma is not the background's under the
+/// band pixel; there Y_out is the mean luma of the first two pure-outside pixels outward
+/// on the ray from the blob's centre through the band pixel
+/// ([`SoftEdge::radial_out_luma`]; subsampling leaves luma at full resolution, so the
+/// chroma spread over them does not matter): on `same-hue-jpeg` (seed 0, the start) the
+/// red mark's left-view error went from 0.16 to 0.11 px with the ray.
 struct SoftEdge<'a> {
     win: &'a Window,
     inside: &'a [u8],
@@ -306,6 +323,13 @@ struct SoftEdge<'a> {
     out_s: Vec<i32>,
     /// Whether band pixels are unmixed on luma where its contrast allows.
     luma_unmixing: bool,
+    /// The kind of each window pixel.
+    kind: &'a [u8],
+    /// The component's binary centroid (x, y), pixels: the origin of the rays of
+    /// [`Self::radial_out_luma`].
+    centre: (f64, f64),
+    /// Whether Y_out is read on the band pixel's ray ([`background_is_textured`]).
+    ray_background: bool,
     /// The references over the 5×5 of every band pixel (holes apart), by window index,
     /// once [`Self::cache_references`] has run: the test of subsampled chroma and the
     /// unmixing both read them, and each costs three medians.
@@ -313,7 +337,14 @@ struct SoftEdge<'a> {
 }
 
 impl<'a> SoftEdge<'a> {
-    fn new(win: &'a Window, inside: &'a [u8], kind: &[u8], px: &'a [[u8; 3]], strength: &'a [i32]) -> Self {
+    fn new(
+        win: &'a Window,
+        inside: &'a [u8],
+        kind: &'a [u8],
+        px: &'a [[u8; 3]],
+        strength: &'a [i32],
+        centre: (f64, f64),
+    ) -> Self {
         let in_s: Vec<i32> = (0..win.len())
             .map(|i| {
                 if kind[i] == PURE_IN && inside[i] == COMPONENT {
@@ -334,6 +365,9 @@ impl<'a> SoftEdge<'a> {
             in_s,
             out_s,
             luma_unmixing: false,
+            kind,
+            centre,
+            ray_background: false,
             near: None,
         }
     }
@@ -432,7 +466,7 @@ impl<'a> SoftEdge<'a> {
         let refs = self.references(x, y)?;
         let p = self.px[self.win.idx(x, y)];
         if self.luma_unmixing
-            && let Some(a) = luma_alpha(refs.c_near, refs.c_weak, p)
+            && let Some(a) = self.luma_membership(x, y, &refs, p)
         {
             return Some(a);
         }
@@ -440,6 +474,103 @@ impl<'a> SoftEdge<'a> {
             .map(|(_, a)| a)
             .or_else(|| rgb_project(refs.c_near, refs.c_out, p))
             .map(|a| a.clamp(0.0, 1.0))
+    }
+
+    /// α of the band pixel (x, y), colour `p`, on luma alone: Y_in of the nearest
+    /// pure-inside pixel, Y_out of the background beyond it on its ray
+    /// ([`Self::radial_out_luma`], or the weakest pure-outside pixel); `None` under
+    /// [`chroma::MIN_LUMA_CONTRAST`].
+    fn luma_membership(&self, x: u32, y: u32, refs: &References, p: [u8; 3]) -> Option<f64> {
+        let ray = if self.ray_background { self.radial_out_luma(x, y) } else { None };
+        match ray {
+            Some(y_out) => luma_alpha_of(luma(refs.c_near), y_out, p),
+            None => luma_alpha(refs.c_near, refs.c_weak, p),
+        }
+    }
+
+    /// The mean luma of the first [`RAY_OUT_PIXELS`] distinct pure-outside pixels met
+    /// outward from (x, y) along the ray from the component's centre (steps of half a
+    /// pixel, rounded to pixels, within the window); `None` when there is none.
+    fn radial_out_luma(&self, x: u32, y: u32) -> Option<f64> {
+        let win = self.win;
+        let (dx, dy) = (x as f64 - self.centre.0, y as f64 - self.centre.1);
+        let d = dx.hypot(dy);
+        if d < 1e-9 {
+            return None;
+        }
+        let (ux, uy) = (dx / d, dy / d);
+        let (mut sum, mut n, mut last) = (0.0, 0usize, usize::MAX);
+        // the window reaches PAD pixels beyond the component's bounding box
+        for k in 1..=4 * PAD as usize {
+            let t = 0.5 * k as f64;
+            let (qx, qy) = ((x as f64 + t * ux).round(), (y as f64 + t * uy).round());
+            if qx < win.x0 as f64 || qy < win.y0 as f64 || qx > win.x1 as f64 || qy > win.y1 as f64 {
+                break;
+            }
+            let i = win.idx(qx as u32, qy as u32);
+            if i != last && self.kind[i] == PURE_OUT {
+                sum += luma(self.px[i]);
+                n += 1;
+                last = i;
+                if n == RAY_OUT_PIXELS {
+                    break;
+                }
+            }
+        }
+        (n > 0).then(|| sum / n as f64)
+    }
+
+    /// α of the pixel (x, y) of the weak-luma zone ([`outline`]): the RGB unmixing with
+    /// a free shading ([`rgb_unmix`]), unclamped, against references from outside the
+    /// zone, beyond the chroma transition: c_in the nearest pure-inside component pixel,
+    /// c_out the per-channel median of the pure-outside pixels, both outside the zone,
+    /// within [`ZONE_REFERENCE_REACH_PX`] (the nearer reach first). `None` when either is
+    /// missing, the colours do not separate, or the pixel lies off the plane of the
+    /// two colours by more than [`ZONE_MAX_RESIDUAL`] (a background pixel of another
+    /// colour than the median, such as a bright streak of a photograph).
+    fn zone_alpha(&self, x: u32, y: u32, zone: &[bool]) -> Option<f64> {
+        let win = self.win;
+        let mut outs = [[0u8; 3]; ZONE_OUTS_CAPACITY];
+        let mut found = None;
+        for r in ZONE_REFERENCE_REACH_PX {
+            let mut n = 0usize;
+            let (mut near_d2, mut near) = (u32::MAX, None);
+            for yy in win.rows_within(y, r) {
+                for xx in win.cols_within(x, r) {
+                    let i = win.idx(xx, yy);
+                    if zone[i] {
+                        continue;
+                    }
+                    if self.kind[i] == PURE_OUT && n < ZONE_OUTS_CAPACITY {
+                        outs[n] = self.px[i];
+                        n += 1;
+                    } else if self.kind[i] == PURE_IN && self.inside[i] == COMPONENT {
+                        let d2 = xx.abs_diff(x).pow(2) + yy.abs_diff(y).pow(2);
+                        if d2 < near_d2 {
+                            near_d2 = d2;
+                            near = Some(i);
+                        }
+                    }
+                }
+            }
+            if n > 0
+                && let Some(i) = near
+            {
+                found = Some((n, i));
+                break;
+            }
+        }
+        let (n, near) = found?;
+        let c_in = self.px[near];
+        // the lower median for an even count (an integer colour)
+        let c_out = kth_smallest_rgb(&outs[..n], (n - 1) / 2);
+        let p = self.px[win.idx(x, y)];
+        let (beta, alpha) = rgb_unmix(c_in, c_out, p)?;
+        let residual = (0..3)
+            .map(|k| (p[k] as f64 - beta * c_in[k] as f64 - (1.0 - alpha) * c_out[k] as f64).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        (residual <= ZONE_MAX_RESIDUAL).then_some(alpha)
     }
 
     /// The fallback when a band pixel has no pure pixel of one kind nearby: the class
@@ -471,6 +602,56 @@ struct References {
     /// The first weakest (by class strength) pure-outside pixel.
     c_weak: [u8; 3],
 }
+
+/// Whether the window's background is textured beyond its noise: the robust spread
+/// (1.4826 × the median absolute deviation) of the pure-outside pixels' luma exceeds
+/// [`TEXTURE_LUMA_SPREAD`]. Then the luma unmixing reads Y_out on each band pixel's ray;
+/// over a flat or mildly textured background the weakest pure-outside pixel of the
+/// neighbourhood stands (as before 2026-12-24), whose luma is the background's within
+/// its noise.
+fn background_is_textured(kind: &[u8], px: &[[u8; 3]]) -> bool {
+    let mut y: Vec<f64> = kind
+        .iter()
+        .zip(px)
+        .filter(|(k, _)| **k == PURE_OUT)
+        .map(|(_, &p)| luma(p))
+        .collect();
+    if y.len() < 2 {
+        return false;
+    }
+    let mid = y.len() / 2;
+    let med = *y.select_nth_unstable_by(mid, f64::total_cmp).1;
+    let mut dev: Vec<f64> = y.iter().map(|v| (v - med).abs()).collect();
+    let mad = *dev.select_nth_unstable_by(mid, f64::total_cmp).1;
+    1.4826 * mad > TEXTURE_LUMA_SPREAD
+}
+
+/// Luma spread (levels) of a background that counts as textured: 3σ_Y, with σ_Y ≈ 3 the
+/// luma noise after q85 coding ([`chroma::MIN_LUMA_CONTRAST`]). The renderer's grey
+/// background (110 ± 6, a slow texture, and noise) spreads by about 5.
+const TEXTURE_LUMA_SPREAD: f64 = 9.0;
+
+/// Pure-outside pixels averaged for a band pixel's Y_out along its ray
+/// ([`SoftEdge::radial_out_luma`]): two halve the background's noise power against one
+/// and stay within about 2 px of the band.
+const RAY_OUT_PIXELS: usize = 2;
+
+/// Reaches searched, in order, for the references of a weak-luma zone pixel
+/// ([`SoftEdge::zone_alpha`]), pixels: the zone reaches [`outline::OUTLINE_REACH_PX`]
+/// beyond the band pixels, so a 9×9 holds pixels beyond it on either side for most zone
+/// pixels, a 13×13 for those in its middle.
+const ZONE_REFERENCE_REACH_PX: [u32; 2] = [4, 6];
+
+/// Pixels of the widest zone reference neighbourhood, 13² (under 256, as
+/// [`kth_smallest_rgb`] needs).
+const ZONE_OUTS_CAPACITY: usize = 169;
+
+/// Largest distance (levels) of a zone pixel from the plane of its two reference
+/// colours for its unmixing to count: with σ ≈ 3 levels of noise per channel after q85
+/// coding (the renderer's σ 2 and about as much from quantisation, see
+/// [`chroma::MIN_LUMA_CONTRAST`]) the one residual degree of freedom exceeds 4σ = 12 in
+/// under 1 in 10⁴ pixels; a pixel further off is not a mixture of these two colours.
+const ZONE_MAX_RESIDUAL: f64 = 12.0;
 
 /// Reach of the wider search for reference pixels, pixels (a 9×9 neighbourhood).
 const REFERENCE_REACH_PX: u32 = 4;
@@ -557,11 +738,24 @@ fn rgb_project(c_in: [u8; 3], c_out: [u8; 3], p: [u8; 3]) -> Option<f64> {
     (dd >= MIN_RGB_CONTRAST * MIN_RGB_CONTRAST).then(|| (e[0] * d[0] + e[1] * d[1] + e[2] * d[2]) / dd)
 }
 
+/// The weak-luma zone of a window ([`outline`]) and how it is weighted.
+#[derive(Clone, Copy)]
+struct Zone<'a> {
+    /// Whether each window pixel is in the zone.
+    pixels: &'a [bool],
+    /// Linear unmixing ([`SoftEdge::zone_alpha`]) rather than the disc fill
+    /// ([`outline::fill_with_disc`]).
+    linear: bool,
+}
+
 /// The blob over the window: area, bounding box and roundness of the filled mask
 /// (binary), and the centroid with the soft-edge weights on the band (binary weights
 /// when `soft_edges` is off); the pixels of the `outline` zone (holes apart) weighted
-/// by the disc of the blob's own centroid and soft area ([`outline::fill_with_disc`]).
-fn measure(win: &Window, kind: &[u8], edge: &SoftEdge<'_>, soft_edges: bool, outline: Option<&[bool]>) -> Blob {
+/// by the disc of the blob's own centroid and soft area ([`outline::fill_with_disc`])
+/// or, where the zone is [`Zone::linear`], pure ones too by their unclamped unmixing
+/// against references from beyond the zone ([`SoftEdge::zone_alpha`], their usual
+/// weight where it fails).
+fn measure(win: &Window, kind: &[u8], edge: &SoftEdge<'_>, soft_edges: bool, outline: Option<Zone<'_>>) -> Blob {
     let inside = edge.inside;
     let (mut sw, mut swx, mut swy) = (0.0f64, 0.0f64, 0.0f64);
     let (mut bsx, mut bsy) = (0.0f64, 0.0f64);
@@ -595,11 +789,17 @@ fn measure(win: &Window, kind: &[u8], edge: &SoftEdge<'_>, soft_edges: bool, out
             } else {
                 edge.alpha(x, y).or_else(|| edge.strength_ratio(x, y)).unwrap_or(binary)
             };
-            if outline.is_some_and(|z| z[win.idx(x, y)]) && inside[win.idx(x, y)] != HOLE {
-                zone.push((x as f64, y as f64, wgt));
-                continue;
-            }
-            if wgt > 0.0 {
+            let wgt = match outline {
+                Some(z) if z.pixels[win.idx(x, y)] && inside[win.idx(x, y)] != HOLE => {
+                    if !z.linear {
+                        zone.push((x as f64, y as f64, wgt));
+                        continue;
+                    }
+                    edge.zone_alpha(x, y, z.pixels).unwrap_or(wgt)
+                }
+                _ => wgt,
+            };
+            if wgt != 0.0 {
                 sw += wgt;
                 swx += wgt * x as f64;
                 swy += wgt * y as f64;
@@ -659,6 +859,83 @@ mod median_tests {
                     *v.select_nth_unstable(k).1
                 });
                 assert_eq!(kth_smallest_rgb(&px, k), want, "n {n}, k {k}");
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod grid_tests {
+    use image::RgbImage;
+
+    use super::chroma::chroma_shows_the_2x2_grid;
+    use super::{SoftEdge, Window, component_mask, pixel_kinds, window_pixels};
+    use crate::codec::{ChromaSampling, CompressedFormat, EncodedImage, Limits, decode_image, encode_jpeg_with};
+    use crate::rig::Side;
+    use crate::sim::closed_loop::RenderScenario;
+    use crate::sim::render::StereoRenderer;
+    use crate::vision::classes::{IntClass, VisionConfig};
+    use crate::vision::labelling::{CompSource, segment};
+
+    /// Whether each window of `img` (every component of either marker colour of at least
+    /// 100 px, as refined) shows the 2×2 grid.
+    fn grid_flags(img: &RgbImage) -> Vec<bool> {
+        let cfg = VisionConfig::default();
+        let classes = [IntClass::new(&cfg.target), IntClass::new(&cfg.end_effector)];
+        let seg = segment(img, &[&cfg.target, &cfg.end_effector]);
+        let (w, h) = img.dimensions();
+        let mut flags = Vec::new();
+        for (label, m) in seg.moments.iter().enumerate().skip(1) {
+            if m.n < 100 || m.class == 0 {
+                continue;
+            }
+            let win = Window::around(m, w, h);
+            let inside = component_mask(&win, CompSource::Runs(&seg), label as u32, m);
+            let px = window_pixels(img, &win);
+            let class = &classes[usize::from(m.class - 1)];
+            let strength: Vec<i32> = px.iter().map(|&p| class.strength(p)).collect();
+            let kind = pixel_kinds(&win, &inside);
+            let n = m.n as f64;
+            let edge = SoftEdge::new(&win, &inside, &kind, &px, &strength, (m.sx as f64 / n, m.sy as f64 / n));
+            flags.push(chroma_shows_the_2x2_grid(&win, &edge));
+        }
+        flags
+    }
+
+    fn jpeg(img: &RgbImage, chroma: ChromaSampling) -> RgbImage {
+        let bytes = encode_jpeg_with(img, 85, chroma).expect("encodes");
+        let encoded = EncodedImage::Compressed {
+            format: CompressedFormat::Jpeg,
+            bytes,
+            source: "rendered".into(),
+        };
+        decode_image(&encoded, &Limits::default()).expect("decodes")
+    }
+
+    /// The grid test (what lets a window the white-noise test vetoes be unmixed on luma)
+    /// holds on every window of the rendered `same-hue-jpeg` scene at 4:2:0 q85 (the
+    /// marks and the distractor spheres over the `rocket` photograph, both views, two
+    /// seeds) and on none of the same frames lossless or at 4:4:4 q85, so that those
+    /// keep the unmixing they had (see [`super::chroma::GRID_RATIO_SUBSAMPLED`]).
+    #[test]
+    fn the_2x2_grid_shows_at_420_only() {
+        let scn = RenderScenario::by_name("same-hue-jpeg").expect("scenario");
+        for seed in 0..2u64 {
+            let mut r = StereoRenderer::new(&scn.scene.rig, scn.render.clone(), seed).expect("renderer");
+            let q = scn.scene.rig_from_robot_point(&scn.scene.start_robot_mm);
+            let pair = r.render_pair(scn.scene.target_rig_mm(), q, 0);
+            for side in [Side::Left, Side::Right] {
+                let raw = pair.image(side);
+                for (name, img, want) in [
+                    ("lossless", raw.clone(), false),
+                    ("4:4:4 q85", jpeg(raw, ChromaSampling::Full), false),
+                    ("4:2:0 q85", jpeg(raw, ChromaSampling::Half), true),
+                ] {
+                    let flags = grid_flags(&img);
+                    assert!(flags.len() >= 4, "seed {seed} {}: {} windows", side.name(), flags.len());
+                    let hits = flags.iter().filter(|&&f| f == want).count();
+                    assert_eq!(hits, flags.len(), "seed {seed} {} {name}: {flags:?}", side.name());
+                }
             }
         }
     }

@@ -1,33 +1,42 @@
-//! The disc's own outline on the arcs of a subsampled-chroma window where nothing at full
-//! resolution tells the rim from the background.
+//! The arcs of a subsampled-chroma window where nothing at full resolution tells the rim
+//! from the background.
 //!
 //! With 4:2:0 chroma the soft edge is unmixed on luma ([`super::chroma::luma_alpha`]).
 //! Where the rim's luma comes within [`super::chroma::MIN_LUMA_CONTRAST`] of the
 //! background's (a yellow ball's rim, shaded from 160 to 66 grey levels, crosses a 110
-//! background on two arcs) only the RGB unmixing is left, and it reads the subsampled
-//! chroma: spread over 3–4 px by the 2×2 means and the decoder's upsampling, that chroma
-//! reaches 1–2 px past the true edge, and the colour test extends the mask as far,
-//! depending on the phase of the 2×2 grid against the edge. The band of that arc then
-//! weighs pixels 1–2 px outside the disc by 0.3–0.6 and the partly covered rim pixels by
-//! 1, and the centroid follows the phase (up to 0.18 px on a rendered 24 px ball, against
-//! a luma-noise bound of 0.12 px). Widening the chroma unmixing over the whole transition
-//! does not help: at q85 the chroma quantisation errors are as phase-dependent as the
-//! upsampling.
+//! background on two arcs; over a dark photograph its whole shaded half) only colour is
+//! left, and the chroma is subsampled: spread over 3–4 px by the 2×2 means and the
+//! decoder's upsampling, it reaches 1–2 px past the true edge, and the colour test
+//! extends or shrinks the mask as far, depending on the phase of the 2×2 grid against
+//! the edge. Clamped memberships on the one-pixel band then lose the part of the
+//! marker's colour spread beyond it and count the background's spread into it.
 //!
-//! The marker is a sphere, so its image is a disc: on those arcs (the band pixels whose
-//! luma contrast is too weak, grown by [`OUTLINE_REACH_PX`] to cover the whole chroma
-//! transition and the mask's excursion) each pixel's weight is its coverage by the disc
+//! On those arcs (the band pixels whose luma contrast is too weak, grown by
+//! [`OUTLINE_REACH_PX`] to cover the whole chroma transition and the mask's excursion)
+//! the marker is a sphere, so its image is a disc: where the arcs are short (under
+//! [`LINEAR_ZONE_SHARE`] of the band), each pixel's weight is its coverage by the disc
 //! with the blob's own soft centroid and the radius of its soft area, iterated to the
-//! fixed point ([`fill_with_disc`]). The arcs with luma contrast fix the disc; the weak
+//! fixed point ([`fill_with_disc`]); the arcs with luma contrast fix the disc, the weak
 //! arcs follow it, with no noise and no dependence on the mask.
+//!
+//! Where the weak arcs are a large part of the rim (the yellow target's shaded half over
+//! the dark `rocket` photograph: 0.41–0.46 of its band) that fixed point no longer pins
+//! the centre along the zone's axis and keeps the starting (clamped) memberships' error,
+//! 0.2–0.3 px. There every zone pixel, pure ones too, takes its RGB membership with a
+//! free shading, unclamped, against a marker and a background colour from beyond the
+//! zone ([`super::SoftEdge::zone_alpha`]). That membership is linear in the pixel's
+//! colour, and both the 2×2 box mean and either upsampling (the centred triangle filter
+//! or replication) keep the sum and the first moment of a linear quantity over a region
+//! that holds the whole transition: the zone's Σα and Σα·x are those of the
+//! full-resolution image, up to the within-block moments, which change sign with the
+//! phase round the rim, and the coding noise (0.03–0.10 px on that target).
 
-use super::chroma::luma_alpha;
 use super::{BAND_IN, BAND_OUT, HOLE, SoftEdge, Window};
 
 /// Reach of the outline zone beyond the weak band pixels, pixels (chessboard): the chroma
 /// transition is 3–4 px wide (±2 px about the edge), and the band pixels lie within 1 px
 /// of the mask's boundary, itself up to 2 px past the true edge.
-const OUTLINE_REACH_PX: usize = 2;
+pub(super) const OUTLINE_REACH_PX: usize = 2;
 
 /// The most fixed-point steps of [`fill_with_disc`]; each shrinks the centre's error by
 /// about the zone's share of the rim (under a half), so 8 leave well under 0.01 of it.
@@ -36,30 +45,45 @@ const MAX_STEPS: usize = 8;
 /// Change of the disc's centre, pixels, under which [`fill_with_disc`] stops.
 const CENTRE_TOLERANCE_PX: f64 = 1e-4;
 
+/// Least share of a window's band pixels without luma contrast for its zone to be
+/// unmixed linearly ([`super::SoftEdge::zone_alpha`]) instead of following the disc
+/// ([`fill_with_disc`]). The fill pins the centre along the zone's axis only through the
+/// arcs outside it, and each fixed-point step shrinks the centre's error by about the
+/// zone's share; a third keeps that factor, and the amplification 1/(1 − share) of the
+/// fixed arcs' errors, at 1.5 or under. Measured shares (4:2:0 q85): the yellow mark over
+/// the grey `cluttered-jpeg` background 0.17–0.23, the red one ≤ 0.22 (there the fill is
+/// the better estimate: no noise; unmixed linearly, seed 3's red median went from 0.083
+/// to 0.102 px); the yellow target over the dark `rocket` photograph 0.41–0.46, where the
+/// fill kept 0.2 px of error and the linear unmixing leaves 0.06 px.
+pub(super) const LINEAR_ZONE_SHARE: f64 = 1.0 / 3.0;
+
 /// The outline zone of a window unmixed on luma: the window pixels within
 /// [`OUTLINE_REACH_PX`] of a band pixel (holes apart) whose luma cannot be unmixed (too
 /// little luma contrast, or no pure pixel of either kind nearby); `None` when every band
-/// pixel has luma contrast.
-pub(super) fn weak_luma_zone(win: &Window, kind: &[u8], edge: &SoftEdge<'_>) -> Option<Vec<bool>> {
+/// pixel has luma contrast. With it, the weak pixels' share of the band pixels.
+pub(super) fn weak_luma_zone(win: &Window, kind: &[u8], edge: &SoftEdge<'_>) -> Option<(Vec<bool>, f64)> {
     let mut weak = vec![false; win.len()];
     let mut any = false;
+    let (mut n_band, mut n_weak) = (0usize, 0usize);
     for y in win.y0..=win.y1 {
         for x in win.x0..=win.x1 {
             let i = win.idx(x, y);
             if !(kind[i] == BAND_IN || kind[i] == BAND_OUT) || edge.inside[i] == HOLE {
                 continue;
             }
+            n_band += 1;
             let p = edge.px[i];
             let on_luma = edge
                 .references(x, y)
-                .is_some_and(|refs| luma_alpha(refs.c_near, refs.c_weak, p).is_some());
+                .is_some_and(|refs| edge.luma_membership(x, y, &refs, p).is_some());
             if !on_luma {
                 weak[i] = true;
                 any = true;
+                n_weak += 1;
             }
         }
     }
-    any.then(|| dilate(&weak, win.ww, win.wh, OUTLINE_REACH_PX))
+    any.then(|| (dilate(&weak, win.ww, win.wh, OUTLINE_REACH_PX), n_weak as f64 / n_band as f64))
 }
 
 /// `mask` grown by `r` pixels (chessboard), row-major `ww` × `wh`, clamped to it.
