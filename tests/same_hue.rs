@@ -179,7 +179,7 @@ fn same_hue_workspace_the_mark_is_what_moves_with_the_robot() {
 }
 
 #[test]
-#[ignore = "open: over seeds 0-9, 12-13 steps (bar 12), final error up to 2.11 mm (bar 2), r_pq p95 2.3-13.9 mm (bar 5: the first valid calibrations) and centroid medians 0.20-0.25 px (target) and 0.18-0.21 px (end-effector) (bar 0.2) on 4:2:0 JPEG over rocket; no good frame skipped"]
+#[ignore = "open: over seeds 0-9, 12-13 steps (bar 12) and r_pq p95 3.8-16.3 mm (bar 5: one calibration update of 4-5 stations, 10 frames, 6-10 mm off in depth); final error 0.53-1.00 mm, r_pq median 0.63-1.30 mm, centroid medians 0.058-0.064 / 0.103-0.123 px on 4:2:0 JPEG over rocket"]
 fn same_hue_jpeg_the_mark_is_what_moves_with_the_robot() {
     check_loops("same-hue-jpeg");
 }
