@@ -27,8 +27,8 @@ use image::{GrayImage, Luma, RgbImage};
 use imageproc::region_labelling::{Connectivity, connected_components};
 use nalgebra::{Matrix3, Vector3};
 use stereoservo::calibration::{
-    CalibrationConfig, HandEyeMode, ParameterPrior, RelativePositionEstimator, Station, UsableCalibration, WindowData, calibrate,
-    estimate_relative_position, linear_p1_p5,
+    CalibrationConfig, HandEyeMode, ParameterPrior, RelativePositionEstimator, Station, UsableCalibration, WindowData,
+    calibrate, estimate_relative_position, linear_p1_p5,
 };
 use stereoservo::model::{MarkerPixels, estimate_r_pq_rig_mm};
 use stereoservo::recording::{CompressedFormat, EncodedImage, RecordingMeta, decode_image};

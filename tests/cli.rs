@@ -642,7 +642,12 @@ fn a_reader_that_closes_the_output_early_ends_the_program_without_a_panic() {
         .expect("spawn");
     drop(child.stdout.take());
     let mut err = String::new();
-    child.stderr.take().expect("stderr").read_to_string(&mut err).expect("stderr");
+    child
+        .stderr
+        .take()
+        .expect("stderr")
+        .read_to_string(&mut err)
+        .expect("stderr");
     let status = child.wait().expect("wait");
     assert!(!err.contains("panicked"), "{err}");
     assert!(

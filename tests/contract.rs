@@ -668,14 +668,30 @@ fn summaries_have_every_field_the_contract_lists_with_its_type() {
     let same_hue = dir.path().join("same-hue.json");
     run_ok(
         bin()
-            .args(["simulate", "--render", "--scenario", "same-hue-room", "--max-steps", "1", "--summary"])
+            .args([
+                "simulate",
+                "--render",
+                "--scenario",
+                "same-hue-room",
+                "--max-steps",
+                "1",
+                "--summary",
+            ])
             .arg(&same_hue),
     );
     // Filmed while it moves: the frames in transit are `moving`.
     let transit = dir.path().join("transit.json");
     run_ok(
         bin()
-            .args(["simulate", "--render", "--scenario", "transit", "--max-steps", "2", "--summary"])
+            .args([
+                "simulate",
+                "--render",
+                "--scenario",
+                "transit",
+                "--max-steps",
+                "2",
+                "--summary",
+            ])
             .arg(&transit),
     );
     let documents = [

@@ -506,7 +506,9 @@ pub fn rotation_from_motions(
 mod tests {
     use nalgebra::{Matrix3, Rotation3, Vector3};
 
-    use super::super::{CalibrationConfig, CalibrationEstimate, HandEyeMode, ParameterPrior, Station, WindowData, calibrate};
+    use super::super::{
+        CalibrationConfig, CalibrationEstimate, HandEyeMode, ParameterPrior, Station, WindowData, calibrate,
+    };
     use super::*;
     use crate::model::MarkerPixels;
     use crate::rig::{Camera, StereoRig};
@@ -727,7 +729,10 @@ mod tests {
         //   about the rig's X axis explain it equally (the rotation's σ alone made these
         //   uncertain before too, ≈ 4 mm on r*; with kv/ku's, 12–23 mm).
         let target = Vector3::new(40.0, 30.0, 1500.0);
-        let level: Vec<Vector3<f64>> = approach(&target).iter().map(|q| Vector3::new(q.x, -80.0, q.z)).collect();
+        let level: Vec<Vector3<f64>> = approach(&target)
+            .iter()
+            .map(|q| Vector3::new(q.x, -80.0, q.z))
+            .collect();
         let sideways = approach(&target);
         for (rig, aspect) in aspect_rigs() {
             for (path, rotation) in [(&level, HandEyeMode::Fixed), (&sideways, HandEyeMode::Estimate)] {
@@ -751,7 +756,10 @@ mod tests {
         for (rig, aspect) in aspect_rigs() {
             let exact = joint_estimate(&rig, &path, &target, 0.0, HandEyeMode::Estimate);
             let found = exact.frame().kv_over_ku;
-            assert!(exact.is_valid() && (found - aspect).abs() < 1e-3, "{aspect:.4}: {found:.4}");
+            assert!(
+                exact.is_valid() && (found - aspect).abs() < 1e-3,
+                "{aspect:.4}: {found:.4}"
+            );
             let noisy = joint_estimate(&rig, &path, &target, 0.1, HandEyeMode::Estimate);
             let (found, sigma) = (noisy.frame().kv_over_ku, noisy.hand_eye.sigma_kv_over_ku);
             assert!(

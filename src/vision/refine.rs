@@ -481,7 +481,11 @@ impl<'a> SoftEdge<'a> {
     /// ([`Self::radial_out_luma`], or the weakest pure-outside pixel); `None` under
     /// [`chroma::MIN_LUMA_CONTRAST`].
     fn luma_membership(&self, x: u32, y: u32, refs: &References, p: [u8; 3]) -> Option<f64> {
-        let ray = if self.ray_background { self.radial_out_luma(x, y) } else { None };
+        let ray = if self.ray_background {
+            self.radial_out_luma(x, y)
+        } else {
+            None
+        };
         match ray {
             Some(y_out) => luma_alpha_of(luma(refs.c_near), y_out, p),
             None => luma_alpha(refs.c_near, refs.c_weak, p),

@@ -188,9 +188,7 @@ pub(super) fn chroma_shows_the_2x2_grid(win: &Window, edge: &SoftEdge<'_>) -> bo
     let c: Vec<[f64; 2]> = edge.px.iter().map(|&p| chroma(p)).collect();
     let energy = |a: [f64; 2]| a[0] * a[0] + a[1] * a[1];
     let d1 = |a: [f64; 2], b: [f64; 2]| [b[0] - a[0], b[1] - a[1]];
-    let d3 = |a: [f64; 2], b: [f64; 2], e: [f64; 2], f: [f64; 2]| {
-        [0, 1].map(|k| f[k] - 3.0 * e[k] + 3.0 * b[k] - a[k])
-    };
+    let d3 = |a: [f64; 2], b: [f64; 2], e: [f64; 2], f: [f64; 2]| [0, 1].map(|k| f[k] - 3.0 * e[k] + 3.0 * b[k] - a[k]);
     let (mut e1, mut e3) = ([0.0f64; 2], [0.0f64; 2]);
     // along rows (phase: the first pixel's column parity), then along columns (row parity)
     for (len, step, outer, inner, origin) in [

@@ -83,7 +83,12 @@ pub(super) fn weak_luma_zone(win: &Window, kind: &[u8], edge: &SoftEdge<'_>) -> 
             }
         }
     }
-    any.then(|| (dilate(&weak, win.ww, win.wh, OUTLINE_REACH_PX), n_weak as f64 / n_band as f64))
+    any.then(|| {
+        (
+            dilate(&weak, win.ww, win.wh, OUTLINE_REACH_PX),
+            n_weak as f64 / n_band as f64,
+        )
+    })
 }
 
 /// `mask` grown by `r` pixels (chessboard), row-major `ww` × `wh`, clamped to it.

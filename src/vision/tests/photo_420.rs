@@ -59,7 +59,11 @@ fn errors_over_rocket_420() -> (Vec<f64>, Vec<f64>) {
                         .iter()
                         .map(|c| c.blob.centroid.distance(&truth))
                         .fold(f64::INFINITY, f64::min);
-                    assert!(err < 2.0, "seed {seed}, station {k}, {}: no candidate at the mark", side.name());
+                    assert!(
+                        err < 2.0,
+                        "seed {seed}, station {k}, {}: no candidate at the mark",
+                        side.name()
+                    );
                     errs.push(err);
                 }
             }
