@@ -664,36 +664,28 @@ fn summaries_have_every_field_the_contract_lists_with_its_type() {
     let simulated = dir.path().join("simulate.json");
     run_ok(bin().args(["process", "fixtures/paper", "--summary"]).arg(&processed));
     run_ok(bin().args(["simulate", "--summary"]).arg(&simulated));
+    // A short rendered run of `scenario` (its summary).
+    let rendered = |scenario: &str, steps: &str| {
+        let path = dir.path().join(format!("{scenario}.json"));
+        run_ok(
+            bin()
+                .args([
+                    "simulate",
+                    "--render",
+                    "--scenario",
+                    scenario,
+                    "--max-steps",
+                    steps,
+                    "--summary",
+                ])
+                .arg(&path),
+        );
+        path
+    };
     // Same-hue objects besides the mark: the first frames' end-effector is provisional.
-    let same_hue = dir.path().join("same-hue.json");
-    run_ok(
-        bin()
-            .args([
-                "simulate",
-                "--render",
-                "--scenario",
-                "same-hue-room",
-                "--max-steps",
-                "1",
-                "--summary",
-            ])
-            .arg(&same_hue),
-    );
+    let same_hue = rendered("same-hue-room", "1");
     // Filmed while it moves: the frames in transit are `moving`.
-    let transit = dir.path().join("transit.json");
-    run_ok(
-        bin()
-            .args([
-                "simulate",
-                "--render",
-                "--scenario",
-                "transit",
-                "--max-steps",
-                "2",
-                "--summary",
-            ])
-            .arg(&transit),
-    );
+    let transit = rendered("transit", "2");
     let documents = [
         ("process fixtures/paper --summary", read_json(&processed), false),
         ("simulate --summary", read_json(&simulated), true),
