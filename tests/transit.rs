@@ -1,4 +1,4 @@
-//! Filmed while it moves (issue 28, first part): the rendered scenario `transit` films
+//! Filmed while it moves, first part: the rendered scenario `transit` films
 //! three frames in transit per move (the paper's geometry, progressive frames, square
 //! pixels, readings on time). From its recording alone the stations are found, the frames
 //! in transit are marked `moving` and kept out of the calibration, and the loop converges.

@@ -44,7 +44,7 @@ impl RenderScenario {
         };
         match name {
             "paper" => Some(base(paper)),
-            // Filmed while it moves (issue 28): the paper's scene with 3 frames in transit
+            // Filmed while it moves: the paper's scene with 3 frames in transit
             // per move, progressive frames, square pixels, readings on time.
             "transit" => Some(Self {
                 transit_frames: 3,
