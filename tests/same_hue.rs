@@ -16,10 +16,9 @@
 //! --all-features --test same_hue` with `STEREOSERVO_SAME_HUE_SEEDS=10`).
 //!
 //! Over seeds 0-9 (release), `same-hue-room` and `same-hue-workspace` take 12 steps each
-//! to 1.38-1.46 mm and 1.00-1.04 mm; `same-hue-room`'s r_pq p95 is 3.2-4.5 mm except on
-//! seed 5 (6.4 mm, the first valid calibrations, frames 30-38): `photo-chelsea`, the same
-//! photograph without the same-hue objects, gives the very same numbers there, so the
-//! 10-seed run of the room's test fails there, on that bar alone.
+//! to 1.38-1.46 mm and 1.00-1.04 mm; `same-hue-room`'s r_pq p95 is 0.8-3.8 mm (seed 5
+//! was 6.4 mm before a weak k1 over four stations was kept waiting, see the seed-5 test
+//! below).
 
 use stereoservo::config::AppConfig;
 use stereoservo::control::ControllerKind;
@@ -171,6 +170,16 @@ fn check_loops(name: &str) {
 #[test]
 fn same_hue_room_the_mark_is_what_moves_with_the_robot() {
     check_loops("same-hue-room");
+}
+
+/// Seed 5 of `same-hue-room` (outside the default seeds): over four stations of the
+/// `chelsea` photograph the centroids' position-dependent bias (≈ 0.05 px a station, the
+/// same over its 10 frames) looked like a lens distortion, k1 −0.070 at 3.7 of its σ with
+/// the toe-in free. Kept, it moved Zp by 26 mm, and r_pq was 6.4 mm off for a station's
+/// 9 frames: a p95 of 6.4 mm against the bar's 5.
+#[test]
+fn same_hue_room_a_weak_k1_over_four_stations_is_not_taken_for_a_lens() {
+    check("same-hue-room", 5);
 }
 
 #[test]

@@ -55,14 +55,15 @@ pub struct DistortionConfig {
     /// Largest predicted standard deviation of a kept k1 for a valid estimate (default
     /// 0.02): a k1 the data find significant but cannot pin down leaves p uncertain in a
     /// way the covariance at fixed k1 does not show, so the estimate waits for more
-    /// stations. σ is taken at the floored noise (`min_noise_px`), or, for a k1 at least
-    /// √`min_chi2` (4) of that σ from `nominal_k1`, at the window's own scatter
-    /// ([`DistortionEstimate::sigma_k1_at_scatter`]): on noise-free frames the floor is
-    /// 2–3 times the scatter, and judged at the floor alone the bundled
-    /// `fixtures/distortion` (k1 −0.154, 7 of its σ from 0; σ 0.021–0.024 at the floor,
-    /// about 0.01 at its 0.008–0.009 px) was refused at every window and the toe-in took
-    /// the lens up. The significance keeps a weak k1 that the scatter alone would pass
-    /// (−0.05 at 2.3 σ on `cluttered-jpeg`, no lens) waiting, as before.
+    /// stations. σ is taken at the window's own scatter
+    /// ([`DistortionEstimate::sigma_k1_at_scatter`]), and a kept k1 must also stand
+    /// √`min_chi2` (4) of its σ at the floored noise (`min_noise_px`) from `nominal_k1`:
+    /// on noise-free frames the floor is 2–3 times the scatter, and judged at the floor
+    /// alone the bundled `fixtures/distortion` (k1 −0.154, 7 of its σ from 0; σ
+    /// 0.021–0.024 at the floor, about 0.01 at its 0.008–0.009 px) was refused at every
+    /// window and the toe-in took the lens up. The significance keeps a weak k1 waiting:
+    /// −0.05 at 2.3 σ on `cluttered-jpeg`, and −0.070 at 3.7 σ (σ 0.019, under the bound)
+    /// over four stations of the `chelsea` photograph, no lens in either.
     pub max_sigma_k1: f64,
     /// Fewest stations in the window before k1 is estimated (default 4, the first window
     /// that calibrates); below it k1 is the nominal value.

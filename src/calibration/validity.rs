@@ -237,18 +237,24 @@ impl CalibrationEstimate {
     }
 
     /// Records the distortion the estimate was made with and judges it: an estimated k1
-    /// at the edge of its plausible range, or with a predicted σ above the configured
-    /// bound (see [`DistortionConfig::max_sigma_k1`]), makes a valid estimate invalid.
+    /// at the edge of its plausible range, with a predicted σ above the configured bound
+    /// (see [`DistortionConfig::max_sigma_k1`]), or less than √`min_chi2` of its σ from
+    /// nominal, makes a valid estimate invalid.
     pub(super) fn judge_distortion(&mut self, d: DistortionEstimate, cfg: &DistortionConfig) {
         self.distortion = Some(d);
         let k1 = d.distortion.k1;
         let at_edge = k1 <= cfg.k1_range[0] + 1e-9 || k1 >= cfg.k1_range[1] - 1e-9;
-        // Precise enough: σ ≤ the bound at the floored noise, or, on frames cleaner than
-        // the floor, at their own scatter, for a k1 that stands √min_chi2 of its floored
-        // σ from nominal (NaN fails both).
+        // Precise enough: σ ≤ the bound at the window's own scatter, and a k1 that stands
+        // √min_chi2 of its floored σ from nominal (NaN fails both). σ is that of k1 with
+        // the toe-in free where the toe-in was tested (`DistortionEstimate::sigma_k1`):
+        // over a few stations the two explain the same second-order term, and the choice's
+        // own test, made at the chosen model's σ, passes a k1 that the window cannot tell
+        // from a toe-in or from the centroids' position-dependent bias over a textured
+        // background. Such a k1 (−0.070 at 3.7 σ, σ 0.019, four stations over the `chelsea`
+        // photograph, no lens) moved Zp by 26 mm; the estimate waits for more stations.
         let bound = cfg.max_sigma_k1;
         let significant = (k1 - cfg.nominal_k1).abs() >= cfg.min_chi2.sqrt() * d.sigma_k1;
-        let precise = d.sigma_k1_at_scatter <= bound && (d.sigma_k1 <= bound || significant);
+        let precise = d.sigma_k1_at_scatter <= bound && significant;
         if self.invalidity.is_none() && d.estimated && (at_edge || !precise) {
             self.invalidity = Some(Invalidity::Distortion {
                 k1,
