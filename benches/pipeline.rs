@@ -228,6 +228,7 @@ fn decision_latency(paced: bool) {
                 size_from_first_images: false,
                 keep_images: false,
                 vision: stages.vision.clone(),
+                robot_lag_s: None,
             });
             for (seq, (pair, images)) in pairs.iter().zip(&decoded).enumerate() {
                 if paced {

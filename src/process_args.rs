@@ -78,6 +78,7 @@ impl BagArgs {
             rig_from_robot: self.rig_from_robot,
             target_colour: self.target_colour.clone(),
             end_effector_colour: self.end_effector_colour.clone(),
+            robot_lag_s: None,
         }
     }
 }

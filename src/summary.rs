@@ -40,6 +40,11 @@ pub struct CalibrationSummary {
     /// kv/ku of the latest valid estimate (1 for square pixels).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub kv_over_ku: Option<f64>,
+    /// How late the robot's readings were behind the images, s (given, or found from the
+    /// moves); written when given, found other than 0, or when the run had frames in
+    /// transit.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot_lag_s: Option<f64>,
 }
 
 impl CalibrationSummary {
@@ -57,6 +62,7 @@ impl CalibrationSummary {
                     rig_from_robot: Some(std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)]))),
                     rig_from_robot_estimated: Some(est.hand_eye.rotation_estimated),
                     kv_over_ku: Some(est.frame().kv_over_ku),
+                    robot_lag_s: None,
                 }
             }
             None => Self {
@@ -68,6 +74,7 @@ impl CalibrationSummary {
                 rig_from_robot: None,
                 rig_from_robot_estimated: None,
                 kv_over_ku: None,
+                robot_lag_s: None,
             },
         }
     }

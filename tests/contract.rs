@@ -606,7 +606,7 @@ fn document_paths(v: &Value, prefix: &str, out: &mut BTreeSet<String>) {
 /// Optional fields the doc lists that the program does not write yet, with what they
 /// will carry. A field written without being taken off this list fails the test, so
 /// the list cannot outlive what it says.
-const NOT_YET_WRITTEN: [(&str, &str); 1] = [("calibration.robot_lag_s", "late robot readings")];
+const NOT_YET_WRITTEN: [(&str, &str); 0] = [];
 
 /// Fields the program writes that the contract does not list, each with where it is
 /// documented instead. A new field written without a line here (or in the contract) fails.
@@ -684,7 +684,8 @@ fn summaries_have_every_field_the_contract_lists_with_its_type() {
     };
     // Same-hue objects besides the mark: the first frames' end-effector is provisional.
     let same_hue = rendered("same-hue-room", "1");
-    // Filmed while it moves: the frames in transit are `moving`.
+    // Filmed while it moves: the frames in transit are `moving`, and the robot's lag
+    // (found, 0 s) is reported as `calibration.robot_lag_s`.
     let transit = rendered("transit", "2");
     let documents = [
         ("process fixtures/paper --summary", read_json(&processed), false),

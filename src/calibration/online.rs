@@ -209,6 +209,21 @@ impl OnlineCalibrator {
         d2 <= super::change::chi2_4_quantile_upper(STILL_FALSE_ALARM) * var
     }
 
+    /// Whether the end-effector moved between two frames `a` and `b` beyond the stillness
+    /// test's noise bound ([`Self::is_still`] of `b` against the one frame `a`); `None`
+    /// while the noise is not measured (fewer than [`STILL_MIN_DOF`] degrees of freedom).
+    pub fn moved_between(&self, a: &MarkerPixels, b: &MarkerPixels) -> Option<bool> {
+        (self.pooled_scatter().1 >= STILL_MIN_DOF).then(|| !self.is_still(&a.end_effector, 1, b))
+    }
+
+    /// Whether the end-effector of `obs` is where the newest station's is (the stillness
+    /// test of [`Self::add_frame_at`]); false without a station.
+    pub fn still_at_newest(&self, obs: &MarkerPixels) -> bool {
+        self.stations
+            .last()
+            .is_some_and(|s| self.is_still(&s.end_effector(), s.n_frames, obs))
+    }
+
     /// Adds frame number `frame`: its marker pixels and the robot's reading, with the
     /// stations taken from what a recording holds. A station is a run of consecutive
     /// frames whose reading is the same (within `station_tolerance_mm`) and whose

@@ -68,6 +68,12 @@ pub struct MixedController {
     /// The frame of the last re-estimate when that frame had just started a station (one
     /// frame long, which the next frame may find in transit).
     updated_at: Option<u64>,
+    /// How late the robot's readings are, and the recent images they are paired with.
+    lag: ReadingLag,
+    /// The last image paired with a reading (given to the calibrator).
+    last_paired: Option<u64>,
+    /// Whether a frame was found in transit.
+    saw_transit: bool,
 }
 
 impl MixedController {
@@ -87,6 +93,7 @@ impl MixedController {
             image_size_px,
             calibration.focal_length_prior_px,
         );
+        let lag = ReadingLag::new(None, calibration.station_tolerance_mm);
         let mut calibrator = OnlineCalibrator::new(calibration, rig_from_robot, image_size_px);
         calibrator.set_goal(Vector3::from(cfg.r_star_rig_mm));
         Self {
@@ -106,7 +113,29 @@ impl MixedController {
             reference: None,
             rig_changes: Vec::new(),
             updated_at: None,
+            lag,
+            last_paired: None,
+            saw_transit: false,
         }
+    }
+
+    /// Gives the lag of the robot's readings, frames (`[recording] robot_lag_s`): it is
+    /// then not estimated.
+    pub fn set_robot_lag_frames(&mut self, frames: usize) {
+        self.lag.set_given(frames);
+    }
+
+    /// How late the robot's readings are and how that was found.
+    pub fn reading_lag(&self) -> &ReadingLag {
+        &self.lag
+    }
+
+    /// The lag of the robot's readings to report, frames: when it was given, found other
+    /// than 0, or the run had frames in transit (a stop-and-go run whose readings are on
+    /// time reports none).
+    pub fn robot_lag_frames(&self) -> Option<usize> {
+        let l = self.lag.frames();
+        (self.lag.given() || l != 0 || self.saw_transit).then_some(l)
     }
 
     /// The changes of the rig detected so far, in order.
@@ -264,7 +293,92 @@ impl MixedController {
     }
 
     /// One frame with both markers found and a robot reading. Returns the decision.
+    ///
+    /// The reading is paired with the image it belongs to, [`ReadingLag::frames`] frames
+    /// earlier (this frame's with readings on time), before the stations are formed; the
+    /// decision's r_pq is this frame's own image's: the newest station's estimate while
+    /// the end-effector is still there, else the single-frame estimate from its pixels
+    /// (the frame's own reading is yet to come).
     pub fn on_frame(&mut self, frame: u64, obs: &MarkerPixels, robot_mm: Vector3<f64>) -> Decision {
+        self.lag.observe(frame, obs, robot_mm, &self.calibrator);
+        if self.lag.frames() == 0 && self.last_paired.is_none_or(|p| p < frame) {
+            self.last_paired = Some(frame);
+            let d = self.on_paired(frame, obs, robot_mm);
+            self.saw_transit |= d.moving || d.earlier_moving.is_some();
+            return d;
+        }
+        // Late readings: this one is the position of an earlier image. An image already
+        // paired (the lag found longer than assumed) is not paired again.
+        let paired = self
+            .lag
+            .image_for(frame)
+            .filter(|(j, _)| self.last_paired.is_none_or(|p| p < *j));
+        let mut decision = match paired {
+            Some((j, paired_obs)) => {
+                self.last_paired = Some(j);
+                let mut d = self.on_paired(j, &paired_obs, robot_mm);
+                if j == frame {
+                    self.saw_transit |= d.moving || d.earlier_moving.is_some();
+                    return d;
+                }
+                d.paired_moving = d.moving.then_some(j);
+                d.moving = false;
+                d
+            }
+            None => self.held_decision(),
+        };
+        self.saw_transit |= decision.paired_moving.is_some() || decision.earlier_moving.is_some();
+        let estimate = self.image_estimate(obs, robot_mm);
+        let robot_from_rig = self.rotation_in_force().map(|r| r.transpose());
+        decision.r_pq_rig_mm = estimate.map(|e| e.r_pq_rig_mm);
+        decision.r_pq_robot_mm = estimate.zip(robot_from_rig).map(|(e, r)| r * e.r_pq_rig_mm);
+        decision.r_pq_sigma_mm = estimate.map(|e| e.sigma_rig_mm);
+        decision
+    }
+
+    /// The decision of a frame whose reading belongs to no image not yet paired: no
+    /// command, nothing new in the stations.
+    fn held_decision(&self) -> Decision {
+        Decision {
+            mode: Mode::None,
+            t_p: [false; 3],
+            r_pq_rig_mm: None,
+            r_pq_robot_mm: None,
+            r_pq_sigma_mm: None,
+            command_rig_mm: None,
+            command_robot_mm: None,
+            arrived: false,
+            calibration_frame: self.usable_p().and(self.calibration_frame),
+            rig_change: None,
+            moving: false,
+            earlier_moving: None,
+            paired_moving: None,
+        }
+    }
+
+    /// r_pq of an image `obs` whose reading is not known yet (`robot_mm` is an earlier
+    /// frame's): the newest station's estimate while its end-effector is still there, else
+    /// the single-frame estimate from its pixels.
+    fn image_estimate(
+        &self,
+        obs: &MarkerPixels,
+        robot_mm: Vector3<f64>,
+    ) -> Option<crate::calibration::RelativePosition> {
+        let usable = self.usable_p()?;
+        let (data, estimator) = if self.calibrator.still_at_newest(obs) {
+            (self.undistorted_window_with(None), self.cfg.estimator)
+        } else {
+            (
+                self.undistorted_window_with(Some((obs, robot_mm))),
+                RelativePositionEstimator::SingleFrame,
+            )
+        };
+        estimate_relative_position(&data, data.len().checked_sub(1)?, estimator, &usable)
+    }
+
+    /// [`Self::on_frame`] with the reading paired with the image it belongs to, frame
+    /// `frame`'s.
+    fn on_paired(&mut self, frame: u64, obs: &MarkerPixels, robot_mm: Vector3<f64>) -> Decision {
         // A frame in transit is told from a station's first frame by the next frame not
         // holding its reading; with one frame per step every station is one frame long,
         // and every reading is taken as held.
@@ -334,6 +448,7 @@ impl MixedController {
             rig_change,
             moving: used.moving,
             earlier_moving: used.earlier_moving,
+            paired_moving: None,
         };
         if !command_now {
             return decision;

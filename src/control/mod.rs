@@ -353,6 +353,10 @@ pub struct Decision {
     /// An earlier frame found at this one to have been taken in transit (its reading was
     /// not held by the next frame): the summary marks it `moving`.
     pub earlier_moving: Option<u64>,
+    /// With late readings: the earlier frame this frame's reading belongs to
+    /// ([`ReadingLag`]), found in transit when paired with it; the summary marks it
+    /// `moving` (`moving` itself is then false: this frame's own reading is yet to come).
+    pub paired_moving: Option<u64>,
 }
 
 impl Decision {
@@ -372,11 +376,14 @@ impl Decision {
             rig_change: None,
             moving: false,
             earlier_moving: None,
+            paired_moving: None,
         }
     }
 }
 
+mod lag;
 mod mixed;
+pub use lag::{MAX_FOUND_LAG_FRAMES, ReadingLag};
 pub use mixed::MixedController;
 
 #[cfg(test)]

@@ -452,6 +452,7 @@ pub fn run_pipeline(
         size_from_first_images: source.image_size_provisional(),
         keep_images: sink_stage.has_writers(),
         vision: opts.stages.vision.clone(),
+        robot_lag_s: opts.stages.recording.robot_lag_s,
     })
     .recycling_into(source.buffer_pool());
     let clock: &dyn Clock = opts.clock.as_ref();

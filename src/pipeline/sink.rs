@@ -81,11 +81,15 @@ impl SinkStage {
         }
         self.rig_changes
             .extend(outcome.decision.as_ref().and_then(|d| d.rig_change));
-        // A frame found, at this one, to have been taken in transit.
-        if let Some(earlier) = outcome.decision.as_ref().and_then(|d| d.earlier_moving)
-            && let Some(f) = self.frames.iter_mut().rev().find(|f| f.frame == earlier)
-        {
-            f.moving = true;
+        // Frames found, at this one, to have been taken in transit.
+        let earlier = outcome
+            .decision
+            .as_ref()
+            .map_or([None, None], |d| [d.earlier_moving, d.paired_moving]);
+        for earlier in earlier.into_iter().flatten() {
+            if let Some(f) = self.frames.iter_mut().rev().find(|f| f.frame == earlier) {
+                f.moving = true;
+            }
         }
         self.frames.push(outcome.summary);
         Ok(())

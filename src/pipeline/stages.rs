@@ -166,6 +166,9 @@ pub struct ControlStageConfig {
     pub keep_images: bool,
     /// The vision settings the candidates were found with (ambiguity ratio).
     pub vision: VisionConfig,
+    /// How late the robot's readings are, s, when known (`[recording] robot_lag_s`);
+    /// `None`: found from the moves.
+    pub robot_lag_s: Option<f64>,
 }
 
 /// One frame as it reaches the control stage: the pair, its images and its marker
@@ -203,6 +206,12 @@ pub struct ControlStage {
     /// The frames since the first one whose end-effector was chosen provisionally, until
     /// motion decides it.
     span: Option<ProvisionalSpan>,
+    /// The given lag of the robot's readings, s.
+    robot_lag_s: Option<f64>,
+    /// The first frame's number and time, s, until the frame period is known.
+    first_frame_time: Option<(u64, f64)>,
+    /// The frame period, s, from the first two frames' times.
+    frame_period_s: Option<f64>,
 }
 
 /// The frames given to the controller since the end-effector was first chosen
@@ -244,6 +253,29 @@ impl ControlStage {
             provisional,
             recycle: None,
             span: None,
+            robot_lag_s: cfg.robot_lag_s,
+            first_frame_time: None,
+            frame_period_s: None,
+        }
+    }
+
+    /// Notes frame `frame`'s time: from the first two frames, the frame period, and with
+    /// it a given lag of the robot's readings in frames (before the second frame's
+    /// reading, the first that can belong to an earlier image).
+    fn note_time(&mut self, frame: u64, t_s: f64) {
+        if self.frame_period_s.is_some() || !t_s.is_finite() {
+            return;
+        }
+        match self.first_frame_time {
+            None => self.first_frame_time = Some((frame, t_s)),
+            Some((f0, t0)) if frame > f0 && t_s > t0 => {
+                let period = (t_s - t0) / (frame - f0) as f64;
+                self.frame_period_s = Some(period);
+                if let Some(lag) = self.robot_lag_s {
+                    self.controller.set_robot_lag_frames((lag / period).round() as usize);
+                }
+            }
+            Some(_) => {}
         }
     }
 
@@ -366,6 +398,7 @@ impl ControlStage {
             candidates,
         } = input;
         self.settle_size(&images);
+        self.note_time(pair.frame, pair.t_s);
         let (detections, provisional) = self.choose(seq, pair.robot_mm, &candidates);
         let mut outcome = FrameOutcome {
             seq,
@@ -439,7 +472,14 @@ impl ControlStage {
 
     /// The calibration part of the summary at the end of the run.
     pub fn finish(&self) -> CalibrationSummary {
-        CalibrationSummary::latest_valid(self.controller.calibrator())
+        let mut summary = CalibrationSummary::latest_valid(self.controller.calibrator());
+        // In seconds, to the microsecond (the frame period from the frames' times).
+        let period = self.frame_period_s.unwrap_or(1.0 / crate::recording::FRAME_RATE_HZ);
+        summary.robot_lag_s = self
+            .controller
+            .robot_lag_frames()
+            .map(|l| (l as f64 * period * 1e6).round() / 1e6);
+        summary
     }
 }
 
@@ -563,6 +603,7 @@ mod tests {
             size_from_first_images,
             keep_images,
             vision: VisionConfig::default(),
+            robot_lag_s: None,
         }
     }
 

@@ -159,7 +159,16 @@ pub struct RecordingOptions {
     /// Colour of the end-effector mark Q (default red).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub end_effector_colour: Option<String>,
+    /// How late the robot's readings are behind the images they come with, s (any
+    /// recording, not only a bag; rounded to whole frames): each reading is paired with
+    /// the image that many frames earlier. Default: estimated from the moves
+    /// (`control::ReadingLag`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub robot_lag_s: Option<f64>,
 }
+
+/// The longest robot lag `[recording] robot_lag_s` may give, s.
+pub const MAX_ROBOT_LAG_S: f64 = 1.0;
 
 impl RecordingOptions {
     /// No option set.
@@ -180,6 +189,7 @@ impl RecordingOptions {
             rig_from_robot: over.rig_from_robot.or(self.rig_from_robot),
             target_colour: pick(&self.target_colour, &over.target_colour),
             end_effector_colour: pick(&self.end_effector_colour, &over.end_effector_colour),
+            robot_lag_s: over.robot_lag_s.or(self.robot_lag_s),
         }
     }
 
@@ -227,6 +237,13 @@ impl RecordingOptions {
         {
             return Err(format!(
                 "[recording] rig_from_robot = [{r}]: must be a rotation matrix, row-major (orthonormal, determinant +1, to 1e-3), or \"{UNKNOWN_ROTATION}\""
+            ));
+        }
+        if let Some(lag) = self.robot_lag_s
+            && !(lag.is_finite() && (0.0..=MAX_ROBOT_LAG_S).contains(&lag))
+        {
+            return Err(format!(
+                "[recording] robot_lag_s = {lag}: must be a number of seconds from 0 to {MAX_ROBOT_LAG_S}"
             ));
         }
         if self.tf_parent.is_some() != self.tf_child.is_some() {

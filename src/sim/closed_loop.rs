@@ -56,6 +56,11 @@ pub struct RenderScenario {
     /// and the robot read, at the positions linear in the robot frame between the two
     /// stations: the k-th of N at k/(N + 1) of the way.
     pub transit_frames: usize,
+    /// How many frames late the robot's readings are (0: on time): the reading written
+    /// with frame k is the position of frame k − L (of the first frame before frame L),
+    /// as a controller whose reading arrives a frame or two after the image it is paired
+    /// with.
+    pub reading_lag_frames: usize,
 }
 
 /// A rig moved mid-run: after the first approach arrives, the robot backs away in
@@ -260,6 +265,10 @@ struct RenderSource {
     transit_frames: usize,
     /// The move under way: from, to (robot frame, mm), and the frames in transit filmed.
     transit: Option<(Vector3<f64>, Vector3<f64>, usize)>,
+    /// How many frames late the readings are.
+    reading_lag_frames: usize,
+    /// The positions filmed on the last `reading_lag_frames + 1` frames, oldest first.
+    filmed: std::collections::VecDeque<Vector3<f64>>,
 }
 
 /// Where a run with a moved rig is.
@@ -340,6 +349,20 @@ impl RenderSource {
             }
             _ => self.arm.robot_mm,
         }
+    }
+
+    /// The reading sent with the frame filmed at `robot_mm`: that position itself, or,
+    /// with readings `reading_lag_frames` late, the one filmed that many frames before
+    /// (the first frame's before there were so many).
+    fn reading_of(&mut self, robot_mm: Vector3<f64>) -> Vector3<f64> {
+        if self.reading_lag_frames == 0 {
+            return robot_mm;
+        }
+        self.filmed.push_back(robot_mm);
+        if self.filmed.len() > self.reading_lag_frames + 1 {
+            self.filmed.pop_front();
+        }
+        self.filmed.front().copied().unwrap_or(robot_mm)
     }
 
     /// [`Self::scene_now`] with the end-effector at `robot_mm`.
@@ -435,6 +458,7 @@ impl Source for RenderSource {
             }
         }
         let (target_rig, q_rig) = self.scene_at(&robot_mm);
+        let reading_mm = self.reading_of(robot_mm);
         let t0 = std::time::Instant::now();
         let pair = self.renderer.render_pair(target_rig, q_rig, frame);
         let t_s = frame as f64 / FRAME_RATE_HZ;
@@ -456,7 +480,7 @@ impl Source for RenderSource {
             w.write_encoded_frame(&EncodedFrame {
                 frame,
                 t_s,
-                robot_mm: Some(robot_mm),
+                robot_mm: Some(reading_mm),
                 left: l,
                 left_ext: ext,
                 right: r,
@@ -467,7 +491,7 @@ impl Source for RenderSource {
         Ok(Some(SourceEvent::Pair(SourcePair {
             frame,
             t_s,
-            robot_mm: Some(robot_mm),
+            robot_mm: Some(reading_mm),
             left,
             right,
             truth: Some(truth),
@@ -561,6 +585,8 @@ pub fn run_rendered(
         }),
         transit_frames: scn.transit_frames,
         transit: None,
+        reading_lag_frames: scn.reading_lag_frames,
+        filmed: std::collections::VecDeque::new(),
         scene,
     };
     let run_opts = RunOptions {

@@ -30,7 +30,9 @@ impl RenderScenario {
     /// (30, −20, 90) mm, no rotation, before a second approach), the any-rig scenarios
     /// ([`Self::any_rig`]), `same-hue-room` and `same-hue-jpeg` (same-hue objects besides
     /// the mark, see [`Self::same_hue`]), `transit` (the paper's scene filmed while it
-    /// moves: 3 frames in transit per move, see [`RenderScenario::transit_frames`]).
+    /// moves: 3 frames in transit per move, see [`RenderScenario::transit_frames`]),
+    /// `transit-lag1` and `transit-lag2` (the same with the robot's readings 1 and 2
+    /// frames late, see [`RenderScenario::reading_lag_frames`]).
     pub fn by_name(name: &str) -> Option<Self> {
         let paper = Scenario::paper();
         let base = |scene: Scenario| Self {
@@ -41,6 +43,7 @@ impl RenderScenario {
             arrival_tolerance_mm: PRE_GRASP_ARRIVAL_TOLERANCE_MM,
             bump: None,
             transit_frames: 0,
+            reading_lag_frames: 0,
         };
         match name {
             "paper" => Some(base(paper)),
@@ -50,6 +53,15 @@ impl RenderScenario {
                 transit_frames: 3,
                 ..base(Scenario {
                     name: "transit".into(),
+                    ..paper
+                })
+            }),
+            // The same with the robot's readings one or two frames (40, 80 ms) late.
+            "transit-lag1" | "transit-lag2" => Some(Self {
+                transit_frames: 3,
+                reading_lag_frames: if name == "transit-lag1" { 1 } else { 2 },
+                ..base(Scenario {
+                    name: name.into(),
                     ..paper
                 })
             }),
@@ -306,6 +318,7 @@ impl RenderScenario {
             arrival_tolerance_mm: PRE_GRASP_ARRIVAL_TOLERANCE_MM,
             bump: None,
             transit_frames: 0,
+            reading_lag_frames: 0,
         }
     }
 
