@@ -156,6 +156,12 @@ pub(crate) struct PlantArgs {
     /// Render frames FROM..FROM+COUNT without the end-effector's mark, as FROM:COUNT.
     #[arg(long, value_parser = parse_range)]
     hide_mark: Option<(u64, u64)>,
+    /// Film each move on its way: N frames between two stations [default: the scenario's].
+    #[arg(long)]
+    transit_frames: Option<usize>,
+    /// Publish with each frame the pose of the frame N before [default: the scenario's].
+    #[arg(long)]
+    reading_lag_frames: Option<usize>,
     /// Configuration file ([render] replaces the scenario's look).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -312,9 +318,8 @@ pub(crate) fn plant(args: PlantArgs) -> Result<(), Failure> {
         )));
     }
     let config = load_config(args.config.as_deref())?;
-    // The plant cannot move the rig, nor film a move yet: every scenario but the bumped
-    // one and those with frames in transit.
-    let plantable = |s: &RenderScenario| s.bump.is_none() && s.transit_frames == 0;
+    // The plant cannot move the rig: every scenario but the bumped one.
+    let plantable = |s: &RenderScenario| s.bump.is_none();
     let scenario = RenderScenario::by_name(&args.scenario)
         .filter(plantable)
         .ok_or_else(|| {
@@ -329,6 +334,14 @@ pub(crate) fn plant(args: PlantArgs) -> Result<(), Failure> {
             ))
         })?
         .with_render(config.render.clone());
+    let transit_frames = args.transit_frames.unwrap_or(scenario.transit_frames);
+    let reading_lag_frames = args.reading_lag_frames.unwrap_or(scenario.reading_lag_frames);
+    // A lag beyond a second of frames is no controller's.
+    if reading_lag_frames > 25 || transit_frames > 25 {
+        return Err(usage(anyhow::anyhow!(
+            "--transit-frames {transit_frames}, --reading-lag-frames {reading_lag_frames}: at most 25 each"
+        )));
+    }
     let opts = PlantOptions {
         zenoh: args.zenoh.options(),
         keys: args.topics.keys(&config.recording),
@@ -340,6 +353,8 @@ pub(crate) fn plant(args: PlantArgs) -> Result<(), Failure> {
         max_step_mm: args.max_step_mm,
         max_seconds: args.max_seconds,
         hide_mark: args.hide_mark,
+        transit_frames,
+        reading_lag_frames,
         stop: stop_flag()?,
     };
     let report = run_plant(&opts).map_err(|e| match e {

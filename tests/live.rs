@@ -427,3 +427,42 @@ fn a_peer_publishing_fixtures_paper_gets_the_commands_of_process() {
         }
     }
 }
+
+/// Filmed while it moves, over Zenoh: the plant films each move (`--transit-frames 3`)
+/// and publishes the pose late (`--reading-lag-frames`); `run` finds the lag from the
+/// moves (its summary's `calibration.robot_lag_s`, over the frame period the stamps give,
+/// to the frame) and meets the bars of the readings on time (≤ 12 steps, ≤ 2 mm). Before:
+/// the plant refused a scenario with frames in transit and had neither flag.
+#[test]
+fn transit_with_late_readings_converges_over_zenoh() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    for (scenario, lag, extra) in [
+        ("transit-lag1", 1.0, &[][..]),
+        (
+            "paper",
+            2.0,
+            &["--transit-frames", "3", "--reading-lag-frames", "2"][..],
+        ),
+    ] {
+        let o = approach(dir.path(), scenario, 0, extra);
+        let what = format!("{scenario} {extra:?}");
+        assert_converged(&o, &what);
+        let found = o.summary["calibration"]["robot_lag_s"].as_f64().expect("robot_lag_s");
+        // 25 fps on the wall clock: the frame period the run measures is 40 ms give or take
+        // the first frames' scheduling (a few ms), far less than half a frame at lag 2.
+        let frames = found * 25.0;
+        eprintln!("{what}: robot_lag_s {found} ({frames:.2} frames)");
+        assert!((frames - lag).abs() < 0.5, "{what}: lag {found} s\n{}", o.log);
+        let moving = o.summary["frames"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|f| f["moving"] == true)
+            .count();
+        assert!(
+            moving >= 3 * o.report["steps"].as_u64().unwrap() as usize,
+            "{what}: {moving} moving"
+        );
+    }
+}

@@ -115,10 +115,10 @@ fn late_readings_are_paired_with_their_images_and_the_loop_converges() {
                 "{name} seed {seed}: lag {found} frames"
             );
             assert!(s.calibration.valid, "{name} seed {seed}");
-            // Every move is filmed three times in transit; with late readings the frame
-            // after them, the first settled one, is paired with the last in-transit pose.
+            // Every move is filmed three times in transit, and those frames (paired with
+            // their own, later readings) are moving; the settled ones are not.
             let moving = s.frames.iter().filter(|f| f.moving).count();
-            assert!(moving >= 3 * sim.steps, "{name} seed {seed}: {moving} moving");
+            assert_eq!(moving, 3 * sim.steps, "{name} seed {seed}");
             let (median, p95, first) = settled_r_pq(&s, &rec);
             eprintln!(
                 "{name} seed {seed}: lag {found:.0} frames; {} steps to {:.2} mm; valid from frame {first} of {}; settled r_pq median {median:.2} p95 {p95:.2} mm; {moving} moving",

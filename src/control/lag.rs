@@ -136,3 +136,88 @@ impl ReadingLag {
         self.recent.iter().find(|(f, _, _)| *f == at).map(|(f, o, _)| (*f, *o))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Matrix3;
+
+    use super::*;
+    use crate::calibration::CalibrationConfig;
+    use crate::model::StereoPixels;
+
+    /// The marks with the end-effector at left-view u = `u` (1 px per mm of the robot's
+    /// x here), the target still.
+    fn obs(u: f64) -> MarkerPixels {
+        MarkerPixels {
+            target: StereoPixels::from_array([400.0, 250.0, 340.0, 250.0]),
+            end_effector: StereoPixels::from_array([u, 200.0, u - 50.0, 200.0]),
+        }
+    }
+
+    /// A calibrator whose noise is measured: one station of ten frames, 0.02 px apart.
+    fn calibrator() -> OnlineCalibrator {
+        let mut cal = OnlineCalibrator::new(CalibrationConfig::default(), Some(Matrix3::identity()), (640, 480));
+        for f in 0..10u64 {
+            cal.add_frame_at(f, &obs(300.0 + 0.02 * (f % 2) as f64), Vector3::zeros());
+        }
+        cal
+    }
+
+    /// The robot's x on every frame: moves of `step_mm` each held ten frames, with
+    /// `transit` frames on the way between two stations.
+    fn poses(steps: &[f64], transit: usize) -> Vec<f64> {
+        let mut out = vec![0.0; 10];
+        let mut x = 0.0;
+        for step in steps {
+            out.extend((1..=transit).map(|k| x + step * k as f64 / (transit + 1) as f64));
+            x += step;
+            out.extend([x; 10]);
+        }
+        out
+    }
+
+    /// Before: nothing estimated the lag. Each move votes for the lag of the readings,
+    /// 0–3 frames, filmed in transit or stop-and-go; a move too small for the images
+    /// (0.1 mm: 0.1 px) does not vote; each reading is paired with the image `lag` frames
+    /// earlier.
+    #[test]
+    fn each_move_votes_for_the_lag_of_its_readings() {
+        let cal = calibrator();
+        for transit in [0usize, 3] {
+            for lag in 0..=MAX_FOUND_LAG_FRAMES {
+                let mut found = ReadingLag::new(None, 0.05);
+                let x = poses(&[40.0, -25.0, 0.1, 12.0], transit);
+                for (f, &p) in x.iter().enumerate() {
+                    let reading = Vector3::new(x[f.saturating_sub(lag)], 0.0, 0.0);
+                    found.observe(f as u64, &obs(300.0 + p + 0.02 * (f % 2) as f64), reading, &cal);
+                }
+                let mut votes = [0; MAX_FOUND_LAG_FRAMES + 1];
+                votes[lag] = 3;
+                assert_eq!(found.votes(), votes, "transit {transit}, lag {lag}");
+                assert_eq!(found.frames(), lag);
+                let last = x.len() as u64 - 1;
+                assert_eq!(found.image_for(last).map(|(f, _)| f), Some(last - lag as u64));
+            }
+        }
+    }
+
+    /// A given lag is used as it is, without votes; before the noise is measured no move
+    /// votes.
+    #[test]
+    fn a_given_lag_is_not_voted_on_and_no_vote_before_the_noise_is_known() {
+        let x = poses(&[40.0, 30.0], 3);
+        let (measured, unmeasured) = (
+            calibrator(),
+            OnlineCalibrator::new(CalibrationConfig::default(), Some(Matrix3::identity()), (640, 480)),
+        );
+        let (mut given, mut found) = (ReadingLag::new(Some(2), 0.05), ReadingLag::new(None, 0.05));
+        for (f, &p) in x.iter().enumerate() {
+            let reading = Vector3::new(x[f.saturating_sub(1)], 0.0, 0.0);
+            given.observe(f as u64, &obs(300.0 + p), reading, &measured);
+            found.observe(f as u64, &obs(300.0 + p), reading, &unmeasured);
+        }
+        assert_eq!((given.frames(), given.votes()), (2, [0; 4]));
+        assert!(given.given() && !found.given());
+        assert_eq!((found.frames(), found.votes()), (0, [0; 4]));
+    }
+}

@@ -9,6 +9,10 @@
 //! the next tick (one `step`: the move clamped to `max_step_mm`, plus the actuation noise
 //! of [`SimArm`]) when its increment is non-zero and it was computed from a frame rendered
 //! after the last move (an older one is stale and ignored); otherwise the arm holds still.
+//! With `--transit-frames N` each move is filmed on its way (N frames between the two
+//! stations, as [`RenderScenario::transit_frames`], targets ignored meanwhile), and with
+//! `--reading-lag-frames L` the pose published with a frame is that of the frame L
+//! earlier (as [`RenderScenario::reading_lag_frames`]).
 //! It ends on a status with `arrived: true`, on `--max-seconds`, or on a signal.
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -52,6 +56,11 @@ pub struct PlantOptions {
     pub max_seconds: Option<f64>,
     /// Frames `[from, from + count)` are rendered without the end-effector's mark.
     pub hide_mark: Option<(u64, u64)>,
+    /// Frames filmed while the arm moves, per move (0: it is at its new station on the
+    /// next frame).
+    pub transit_frames: usize,
+    /// How many frames late the published pose is behind the images.
+    pub reading_lag_frames: usize,
     /// Set by SIGINT / SIGTERM.
     pub stop: Arc<AtomicBool>,
 }
@@ -171,6 +180,10 @@ struct Robot {
     /// an earlier frame is stale).
     fresh_from_ns: i64,
     moved: bool,
+    /// Frames filmed per move on its way.
+    transit_frames: usize,
+    /// The move under way: from, to (robot frame, mm), and its frames filmed so far.
+    transit: Option<(Vector3<f64>, Vector3<f64>, usize)>,
 }
 
 impl Robot {
@@ -190,7 +203,9 @@ impl Robot {
             if increment == Vector3::zeros() {
                 continue; // a hold: stay still
             }
-            if stamp < self.fresh_from_ns {
+            if stamp < self.fresh_from_ns || self.transit.is_some() {
+                // Stale, or the arm is still on its way (the controller commands from
+                // settled frames only).
                 self.stale += 1;
                 continue;
             }
@@ -202,7 +217,11 @@ impl Robot {
             if norm > self.max_step_mm {
                 step *= self.max_step_mm / norm;
             }
+            let from = self.arm.robot_mm;
             self.arm.execute(&step);
+            if self.transit_frames > 0 {
+                self.transit = Some((from, self.arm.robot_mm, 0));
+            }
             self.steps += 1;
             self.moved = true;
         }
@@ -217,6 +236,20 @@ impl Robot {
             let excess = list.len().saturating_sub(MAX_WAITING);
             list.drain(..excess);
         }
+    }
+}
+
+impl Robot {
+    /// Where the next frame films the arm, robot frame, mm: on its way while a move is in
+    /// transit (the k-th of N frames at k/(N + 1) of the way), else where it is; the move
+    /// is over once its N frames are filmed.
+    fn filmed_mm(&mut self) -> Vector3<f64> {
+        let Some((from, to, filmed)) = self.transit else {
+            return self.arm.robot_mm;
+        };
+        let s = (filmed + 1) as f64 / (self.transit_frames + 1) as f64;
+        self.transit = (filmed + 1 < self.transit_frames).then_some((from, to, filmed + 1));
+        from + (to - from) * s
     }
 }
 
@@ -295,7 +328,11 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
         stale: 0,
         fresh_from_ns: i64::MIN,
         moved: false,
+        transit_frames: opts.transit_frames,
+        transit: None,
     };
+    // The positions filmed on the last `reading_lag_frames + 1` frames, oldest first.
+    let mut filmed = std::collections::VecDeque::new();
     let period = Duration::from_secs_f64(1.0 / opts.fps.max(1e-3));
     let max = opts.max_seconds.map(Duration::from_secs_f64);
     let (mut frame, mut hidden) = (0u64, 0u64);
@@ -320,10 +357,15 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
         let hide = opts
             .hide_mark
             .is_some_and(|(from, n)| frame >= from && frame < from + n);
+        let at_mm = robot.filmed_mm();
+        filmed.push_back(at_mm);
+        if filmed.len() > opts.reading_lag_frames + 1 {
+            filmed.pop_front();
+        }
         let q_rig = match hide {
             // Far behind the cameras: not in either image.
             true => Vector3::new(0.0, 0.0, -1.0e5),
-            false => scn.scene.rig_from_robot_point(&robot.arm.robot_mm),
+            false => scn.scene.rig_from_robot_point(&at_mm),
         };
         hidden += u64::from(hide);
         let pair = renderer.render_pair(target_rig, q_rig, frame);
@@ -338,7 +380,8 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
         }
         let reading = RobotReading {
             stamp_ns,
-            position_robot_mm: robot.arm.robot_mm,
+            // The pose of the frame `reading_lag_frames` before (the first's before then).
+            position_robot_mm: filmed.front().copied().unwrap_or(at_mm),
         };
         let pose = encode_robot(opts.keys.robot_type, &reading).map_err(|e| PlantError::Zenoh {
             what: "encoding the pose".into(),
@@ -403,7 +446,35 @@ mod tests {
             stale: 0,
             fresh_from_ns: 100,
             moved: false,
+            transit_frames: 0,
+            transit: None,
         }
+    }
+
+    /// A move filmed in transit: three frames on its way at 1/4, 2/4, 3/4, then at its
+    /// station; a target while it moves is not executed.
+    #[test]
+    fn a_move_in_transit_is_filmed_on_its_way_and_refuses_targets() {
+        let to = |stamp: i64, x: f64| Incoming {
+            increments: vec![(stamp, Vector3::new(x, 0.0, 0.0))],
+            targets: vec![(stamp, Vector3::new(x, 0.0, 0.0))],
+            ..Incoming::default()
+        };
+        let mut r = Robot {
+            transit_frames: 3,
+            ..robot()
+        };
+        r.execute(&mut to(200, 8.0));
+        let xs: Vec<f64> = (0..5).map(|_| r.filmed_mm().x).collect();
+        assert_eq!(xs, [2.0, 4.0, 6.0, 8.0, 8.0]);
+        let mut r = Robot {
+            transit_frames: 3,
+            ..robot()
+        };
+        r.execute(&mut to(200, 8.0));
+        r.filmed_mm();
+        r.execute(&mut to(300, 1.0));
+        assert_eq!((r.steps, r.stale), (1, 1));
     }
 
     #[test]
