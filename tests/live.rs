@@ -449,10 +449,17 @@ fn transit_with_late_readings_converges_over_zenoh() {
         let what = format!("{scenario} {extra:?}");
         assert_converged(&o, &what);
         let found = o.summary["calibration"]["robot_lag_s"].as_f64().expect("robot_lag_s");
-        // 25 fps on the wall clock: the frame period the run measures is 40 ms give or take
-        // the first frames' scheduling (a few ms), far less than half a frame at lag 2.
-        let frames = found * 25.0;
-        eprintln!("{what}: robot_lag_s {found} ({frames:.2} frames)");
+        // In frames of the plant's own period (its wall time over the frames it published:
+        // 40 ms at --fps 25 when it keeps up, longer on a loaded machine, where a late tick
+        // moves the grid); its start-up is in the wall time too, a few per cent of it, far
+        // less than the half frame that would round to another lag.
+        let period = o.report["wall_s"].as_f64().unwrap() / o.report["frames_published"].as_f64().unwrap();
+        let frames = found / period;
+        eprintln!(
+            "{what}: robot_lag_s {found} ({frames:.2} frames of {:.1} ms); frames dropped {}",
+            period * 1e3,
+            o.summary["live"]["frames_dropped"]
+        );
         assert!((frames - lag).abs() < 0.5, "{what}: lag {found} s\n{}", o.log);
         let moving = o.summary["frames"]
             .as_array()

@@ -208,10 +208,12 @@ pub struct ControlStage {
     span: Option<ProvisionalSpan>,
     /// The given lag of the robot's readings, s.
     robot_lag_s: Option<f64>,
-    /// The first frame's number and time, s, until the frame period is known.
+    /// The first frame's number and time, s.
     first_frame_time: Option<(u64, f64)>,
-    /// The frame period, s, from the first two frames' times.
-    frame_period_s: Option<f64>,
+    /// The latest frame's number and time, s (after the first).
+    last_frame_time: Option<(u64, f64)>,
+    /// Whether the given lag was set (at the second frame).
+    lag_set: bool,
 }
 
 /// The frames given to the controller since the end-effector was first chosen
@@ -255,27 +257,41 @@ impl ControlStage {
             span: None,
             robot_lag_s: cfg.robot_lag_s,
             first_frame_time: None,
-            frame_period_s: None,
+            last_frame_time: None,
+            lag_set: false,
         }
     }
 
-    /// Notes frame `frame`'s time: from the first two frames, the frame period, and with
-    /// it a given lag of the robot's readings in frames (before the second frame's
-    /// reading, the first that can belong to an earlier image).
+    /// Notes frame `frame`'s time: the first and the latest frame's, and at the second
+    /// frame (before its reading, the first that can belong to an earlier image) a given
+    /// lag of the robot's readings in frames of the period the two give.
     fn note_time(&mut self, frame: u64, t_s: f64) {
-        if self.frame_period_s.is_some() || !t_s.is_finite() {
+        if !t_s.is_finite() {
             return;
         }
-        match self.first_frame_time {
-            None => self.first_frame_time = Some((frame, t_s)),
-            Some((f0, t0)) if frame > f0 && t_s > t0 => {
+        let Some((f0, t0)) = self.first_frame_time else {
+            self.first_frame_time = Some((frame, t_s));
+            return;
+        };
+        if frame <= f0 || t_s <= t0 {
+            return;
+        }
+        self.last_frame_time = Some((frame, t_s));
+        if !self.lag_set {
+            self.lag_set = true;
+            if let Some(lag) = self.robot_lag_s {
                 let period = (t_s - t0) / (frame - f0) as f64;
-                self.frame_period_s = Some(period);
-                if let Some(lag) = self.robot_lag_s {
-                    self.controller.set_robot_lag_frames((lag / period).round() as usize);
-                }
+                self.controller.set_robot_lag_frames((lag / period).round() as usize);
             }
-            Some(_) => {}
+        }
+    }
+
+    /// The frame period, s: the mean over the frames seen (a recording's own, a live
+    /// run's as the stamps came), 1/25 s before two frames.
+    fn frame_period_s(&self) -> f64 {
+        match (self.first_frame_time, self.last_frame_time) {
+            (Some((f0, t0)), Some((f1, t1))) => (t1 - t0) / (f1 - f0) as f64,
+            _ => 1.0 / crate::recording::FRAME_RATE_HZ,
         }
     }
 
@@ -474,7 +490,7 @@ impl ControlStage {
     pub fn finish(&self) -> CalibrationSummary {
         let mut summary = CalibrationSummary::latest_valid(self.controller.calibrator());
         // In seconds, to the microsecond (the frame period from the frames' times).
-        let period = self.frame_period_s.unwrap_or(1.0 / crate::recording::FRAME_RATE_HZ);
+        let period = self.frame_period_s();
         summary.robot_lag_s = self
             .controller
             .robot_lag_frames()
