@@ -160,7 +160,7 @@ struct Segmented {
 enum ControlOut {
     /// A decided frame, with its ticket while the outcome still holds the images.
     Frame(Box<FrameOutcome>, Option<Ticket>),
-    End(CalibrationSummary),
+    End(Box<CalibrationSummary>),
 }
 
 /// What the control thread measured.
@@ -326,7 +326,7 @@ fn run_control(
             next += 1;
         }
     }
-    let _ = tx.send(ControlOut::End(stage.finish()));
+    let _ = tx.send(ControlOut::End(Box::new(stage.finish())));
     t
 }
 
@@ -377,7 +377,7 @@ fn run_sinks(
                 }
                 times_ms.push(t0.elapsed().as_secs_f64() * 1e3);
             }
-            ControlOut::End(cal) => calibration = Some(cal),
+            ControlOut::End(cal) => calibration = Some(*cal),
         }
     }
     SinkResult {
