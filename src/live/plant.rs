@@ -15,6 +15,7 @@
 //! earlier (as [`RenderScenario::reading_lag_frames`]).
 //! It ends on a status with `arrived: true`, on `--max-seconds`, or on a signal.
 
+use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -184,6 +185,10 @@ struct Robot {
     transit_frames: usize,
     /// The move under way: from, to (robot frame, mm), and its frames filmed so far.
     transit: Option<(Vector3<f64>, Vector3<f64>, usize)>,
+    /// How many frames late the published pose is.
+    reading_lag_frames: usize,
+    /// The positions filmed on the last `reading_lag_frames + 1` frames, oldest first.
+    filmed: VecDeque<Vector3<f64>>,
 }
 
 impl Robot {
@@ -240,6 +245,34 @@ impl Robot {
 }
 
 impl Robot {
+    /// The arm at the scenario's start, as `opts` sets it up.
+    fn new(opts: &PlantOptions) -> Self {
+        let scn = &opts.scenario;
+        Self {
+            arm: SimArm::new(scn.scene.start_robot_mm, opts.seed, opts.actuation_noise_mm),
+            max_step_mm: opts.max_step_mm,
+            steps: 0,
+            stale: 0,
+            fresh_from_ns: i64::MIN,
+            moved: false,
+            transit_frames: opts.transit_frames,
+            transit: None,
+            reading_lag_frames: opts.reading_lag_frames,
+            filmed: VecDeque::new(),
+        }
+    }
+
+    /// Where the next frame films the arm ([`Self::filmed_mm`]) and the pose published
+    /// with it: that of the frame `reading_lag_frames` before (the first's before then).
+    fn film(&mut self) -> (Vector3<f64>, Vector3<f64>) {
+        let at = self.filmed_mm();
+        self.filmed.push_back(at);
+        if self.filmed.len() > self.reading_lag_frames + 1 {
+            self.filmed.pop_front();
+        }
+        (at, self.filmed.front().copied().unwrap_or(at))
+    }
+
     /// Where the next frame films the arm, robot frame, mm: on its way while a move is in
     /// transit (the k-th of N frames at k/(N + 1) of the way), else where it is; the move
     /// is over once its N frames are filmed.
@@ -321,18 +354,7 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
         subscribe(&session, TARGET_KEY, &incoming, on_target)?,
         subscribe(&session, STATUS_KEY, &incoming, on_status)?,
     ];
-    let mut robot = Robot {
-        arm: SimArm::new(scn.scene.start_robot_mm, opts.seed, opts.actuation_noise_mm),
-        max_step_mm: opts.max_step_mm,
-        steps: 0,
-        stale: 0,
-        fresh_from_ns: i64::MIN,
-        moved: false,
-        transit_frames: opts.transit_frames,
-        transit: None,
-    };
-    // The positions filmed on the last `reading_lag_frames + 1` frames, oldest first.
-    let mut filmed = std::collections::VecDeque::new();
+    let mut robot = Robot::new(opts);
     let period = Duration::from_secs_f64(1.0 / opts.fps.max(1e-3));
     let max = opts.max_seconds.map(Duration::from_secs_f64);
     let (mut frame, mut hidden) = (0u64, 0u64);
@@ -357,11 +379,7 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
         let hide = opts
             .hide_mark
             .is_some_and(|(from, n)| frame >= from && frame < from + n);
-        let at_mm = robot.filmed_mm();
-        filmed.push_back(at_mm);
-        if filmed.len() > opts.reading_lag_frames + 1 {
-            filmed.pop_front();
-        }
+        let (at_mm, read_mm) = robot.film();
         let q_rig = match hide {
             // Far behind the cameras: not in either image.
             true => Vector3::new(0.0, 0.0, -1.0e5),
@@ -380,8 +398,7 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
         }
         let reading = RobotReading {
             stamp_ns,
-            // The pose of the frame `reading_lag_frames` before (the first's before then).
-            position_robot_mm: filmed.front().copied().unwrap_or(at_mm),
+            position_robot_mm: read_mm,
         };
         let pose = encode_robot(opts.keys.robot_type, &reading).map_err(|e| PlantError::Zenoh {
             what: "encoding the pose".into(),
@@ -448,6 +465,8 @@ mod tests {
             moved: false,
             transit_frames: 0,
             transit: None,
+            reading_lag_frames: 0,
+            filmed: VecDeque::new(),
         }
     }
 
@@ -467,6 +486,15 @@ mod tests {
         r.execute(&mut to(200, 8.0));
         let xs: Vec<f64> = (0..5).map(|_| r.filmed_mm().x).collect();
         assert_eq!(xs, [2.0, 4.0, 6.0, 8.0, 8.0]);
+        // Published two frames late: the first frame's pose until there are three.
+        let mut r = Robot {
+            transit_frames: 3,
+            reading_lag_frames: 2,
+            ..robot()
+        };
+        r.execute(&mut to(200, 8.0));
+        let read: Vec<(f64, f64)> = (0..5).map(|_| r.film()).map(|(a, b)| (a.x, b.x)).collect();
+        assert_eq!(read, [(2.0, 2.0), (4.0, 2.0), (6.0, 2.0), (8.0, 4.0), (8.0, 6.0)]);
         let mut r = Robot {
             transit_frames: 3,
             ..robot()
