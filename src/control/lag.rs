@@ -109,20 +109,21 @@ impl ReadingLag {
     /// The vote of the newest frame, if its reading is an onset.
     fn vote(&self, calibrator: &OnlineCalibrator) -> Option<usize> {
         let n = MAX_FOUND_LAG_FRAMES + 2;
-        let last: Vec<&(u64, MarkerPixels, Vector3<f64>)> = self.recent.iter().rev().take(n).rev().collect();
-        if last.len() < n || last.windows(2).any(|w| w[0].0.checked_add(1) != Some(w[1].0)) {
+        // The last n frames, oldest first (index 0 ..= k).
+        let first = self.recent.len().checked_sub(n)?;
+        let at = |i: usize| &self.recent[first + i];
+        let k = n - 1;
+        let changed = |i: usize| (at(i).2 - at(i - 1).2).norm() > self.tolerance_mm;
+        if !changed(k) || changed(k - 1) {
             return None;
         }
-        let reading = |i: usize| last[i].2;
-        let k = n - 1;
-        let changed = |i: usize| (reading(i) - reading(i - 1)).norm() > self.tolerance_mm;
-        if !changed(k) || changed(k - 1) {
+        if (1..n).any(|i| at(i - 1).0.checked_add(1) != Some(at(i).0)) {
             return None;
         }
         // The image's onset: the first frame of the window that moved from the one before.
         for lag in (0..=MAX_FOUND_LAG_FRAMES).rev() {
             let i = k - lag;
-            if calibrator.moved_between(&last[i - 1].1, &last[i].1)? {
+            if calibrator.moved_between(&at(i - 1).1, &at(i).1)? {
                 return Some(lag);
             }
         }
