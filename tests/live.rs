@@ -427,3 +427,49 @@ fn a_peer_publishing_fixtures_paper_gets_the_commands_of_process() {
         }
     }
 }
+
+/// Filmed while it moves, over Zenoh: the plant films each move (`--transit-frames 3`)
+/// and publishes the pose late (`--reading-lag-frames`); `run` finds the lag from the
+/// moves (its summary's `calibration.robot_lag_s`, over the frame period the stamps give,
+/// to the frame) and meets the bars of the readings on time (≤ 12 steps, ≤ 2 mm). Before:
+/// the plant refused a scenario with frames in transit and had neither flag.
+#[test]
+fn transit_with_late_readings_converges_over_zenoh() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    for (scenario, lag, extra) in [
+        ("transit-lag1", 1.0, &[][..]),
+        (
+            "paper",
+            2.0,
+            &["--transit-frames", "3", "--reading-lag-frames", "2"][..],
+        ),
+    ] {
+        let o = approach(dir.path(), scenario, 0, extra);
+        let what = format!("{scenario} {extra:?}");
+        assert_converged(&o, &what);
+        let found = o.summary["calibration"]["robot_lag_s"].as_f64().expect("robot_lag_s");
+        // In frames of the plant's own period (its wall time over the frames it published:
+        // 40 ms at --fps 25 when it keeps up, longer on a loaded machine, where a late tick
+        // moves the grid); its start-up is in the wall time too, a few per cent of it, far
+        // less than the half frame that would round to another lag.
+        let period = o.report["wall_s"].as_f64().unwrap() / o.report["frames_published"].as_f64().unwrap();
+        let frames = found / period;
+        eprintln!(
+            "{what}: robot_lag_s {found} ({frames:.2} frames of {:.1} ms); frames dropped {}",
+            period * 1e3,
+            o.summary["live"]["frames_dropped"]
+        );
+        assert!((frames - lag).abs() < 0.5, "{what}: lag {found} s\n{}", o.log);
+        let moving = o.summary["frames"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|f| f["moving"] == true)
+            .count();
+        assert!(
+            moving >= 3 * o.report["steps"].as_u64().unwrap() as usize,
+            "{what}: {moving} moving"
+        );
+    }
+}

@@ -166,6 +166,9 @@ pub struct ControlStageConfig {
     pub keep_images: bool,
     /// The vision settings the candidates were found with (ambiguity ratio).
     pub vision: VisionConfig,
+    /// How late the robot's readings are, s, when known (`[recording] robot_lag_s`);
+    /// `None`: found from the moves.
+    pub robot_lag_s: Option<f64>,
 }
 
 /// One frame as it reaches the control stage: the pair, its images and its marker
@@ -203,6 +206,14 @@ pub struct ControlStage {
     /// The frames since the first one whose end-effector was chosen provisionally, until
     /// motion decides it.
     span: Option<ProvisionalSpan>,
+    /// The given lag of the robot's readings, s.
+    robot_lag_s: Option<f64>,
+    /// The first frame's number and time, s.
+    first_frame_time: Option<(u64, f64)>,
+    /// The latest frame's number and time, s (after the first).
+    last_frame_time: Option<(u64, f64)>,
+    /// Whether the given lag was set (at the second frame).
+    lag_set: bool,
 }
 
 /// The frames given to the controller since the end-effector was first chosen
@@ -244,6 +255,43 @@ impl ControlStage {
             provisional,
             recycle: None,
             span: None,
+            robot_lag_s: cfg.robot_lag_s,
+            first_frame_time: None,
+            last_frame_time: None,
+            lag_set: false,
+        }
+    }
+
+    /// Notes frame `frame`'s time: the first and the latest frame's, and at the second
+    /// frame (before its reading, the first that can belong to an earlier image) a given
+    /// lag of the robot's readings in frames of the period the two give.
+    fn note_time(&mut self, frame: u64, t_s: f64) {
+        if !t_s.is_finite() {
+            return;
+        }
+        let Some((f0, t0)) = self.first_frame_time else {
+            self.first_frame_time = Some((frame, t_s));
+            return;
+        };
+        if frame <= f0 || t_s <= t0 {
+            return;
+        }
+        self.last_frame_time = Some((frame, t_s));
+        if !self.lag_set {
+            self.lag_set = true;
+            if let Some(lag) = self.robot_lag_s {
+                let period = (t_s - t0) / (frame - f0) as f64;
+                self.controller.set_robot_lag_frames((lag / period).round() as usize);
+            }
+        }
+    }
+
+    /// The frame period, s: the mean over the frames seen (a recording's own, a live
+    /// run's as the stamps came), 1/25 s before two frames.
+    fn frame_period_s(&self) -> f64 {
+        match (self.first_frame_time, self.last_frame_time) {
+            (Some((f0, t0)), Some((f1, t1))) => (t1 - t0) / (f1 - f0) as f64,
+            _ => 1.0 / crate::recording::FRAME_RATE_HZ,
         }
     }
 
@@ -366,6 +414,7 @@ impl ControlStage {
             candidates,
         } = input;
         self.settle_size(&images);
+        self.note_time(pair.frame, pair.t_s);
         let (detections, provisional) = self.choose(seq, pair.robot_mm, &candidates);
         let mut outcome = FrameOutcome {
             seq,
@@ -439,7 +488,14 @@ impl ControlStage {
 
     /// The calibration part of the summary at the end of the run.
     pub fn finish(&self) -> CalibrationSummary {
-        CalibrationSummary::latest_valid(self.controller.calibrator())
+        let mut summary = CalibrationSummary::latest_valid(self.controller.calibrator());
+        // In seconds, to the microsecond (the frame period from the frames' times).
+        let period = self.frame_period_s();
+        summary.robot_lag_s = self
+            .controller
+            .robot_lag_frames()
+            .map(|l| (l as f64 * period * 1e6).round() / 1e6);
+        summary
     }
 }
 
@@ -563,6 +619,7 @@ mod tests {
             size_from_first_images,
             keep_images,
             vision: VisionConfig::default(),
+            robot_lag_s: None,
         }
     }
 
