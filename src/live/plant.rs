@@ -32,7 +32,7 @@ use crate::live::run::LiveKeys;
 use crate::live::transport::{TransportError, ZenohOptions};
 use crate::logging::camera_frame;
 use crate::rig::Side;
-use crate::sim::closed_loop::{RenderScenario, SimArm};
+use crate::sim::closed_loop::{RenderScenario, SimArm, field_positions};
 use crate::sim::render::{ImageEncoding, StereoRenderer};
 
 /// What `plant` needs.
@@ -189,6 +189,8 @@ struct Robot {
     reading_lag_frames: usize,
     /// The positions filmed on the last `reading_lag_frames + 1` frames, oldest first.
     filmed: VecDeque<Vector3<f64>>,
+    /// Interlaced frames: a move in transit is filmed on two fields.
+    interlaced: bool,
 }
 
 impl Robot {
@@ -259,18 +261,25 @@ impl Robot {
             transit: None,
             reading_lag_frames: opts.reading_lag_frames,
             filmed: VecDeque::new(),
+            interlaced: opts.scenario.interlaced,
         }
     }
 
     /// Where the next frame films the arm ([`Self::filmed_mm`]) and the pose published
     /// with it: that of the frame `reading_lag_frames` before (the first's before then).
-    fn film(&mut self) -> (Vector3<f64>, Vector3<f64>) {
+    /// With interlaced frames, a move in transit is also filmed on the frame's two fields
+    /// (their positions, [`field_positions`]).
+    fn film(&mut self) -> (Vector3<f64>, Vector3<f64>, Option<[Vector3<f64>; 2]>) {
+        let fields = match self.transit {
+            Some((from, to, filmed)) if self.interlaced => Some(field_positions(from, to, filmed, self.transit_frames)),
+            _ => None,
+        };
         let at = self.filmed_mm();
         self.filmed.push_back(at);
         if self.filmed.len() > self.reading_lag_frames + 1 {
             self.filmed.pop_front();
         }
-        (at, self.filmed.front().copied().unwrap_or(at))
+        (at, self.filmed.front().copied().unwrap_or(at), fields)
     }
 
     /// Where the next frame films the arm, robot frame, mm: on its way while a move is in
@@ -379,14 +388,20 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
         let hide = opts
             .hide_mark
             .is_some_and(|(from, n)| frame >= from && frame < from + n);
-        let (at_mm, read_mm) = robot.film();
+        let (at_mm, read_mm, fields) = robot.film();
         let q_rig = match hide {
             // Far behind the cameras: not in either image.
             true => Vector3::new(0.0, 0.0, -1.0e5),
             false => scn.scene.rig_from_robot_point(&at_mm),
         };
         hidden += u64::from(hide);
-        let pair = renderer.render_pair(target_rig, q_rig, frame);
+        let pair = match fields {
+            Some([early, late]) if !hide => {
+                let field = |p: &Vector3<f64>| scn.scene.rig_from_robot_point(p);
+                renderer.render_interlaced_pair(target_rig, [field(&early), q_rig, field(&late)], frame)
+            }
+            _ => renderer.render_pair(target_rig, q_rig, frame),
+        };
         let enc = scn.render.encoding;
         let left = ReadyImage::new(&renderer, enc, &opts.keys.left, pair.left);
         let right = ReadyImage::new(&renderer, enc, &opts.keys.right, pair.right);
@@ -467,6 +482,7 @@ mod tests {
             transit: None,
             reading_lag_frames: 0,
             filmed: VecDeque::new(),
+            interlaced: false,
         }
     }
 
@@ -493,7 +509,7 @@ mod tests {
             ..robot()
         };
         r.execute(&mut to(200, 8.0));
-        let read: Vec<(f64, f64)> = (0..5).map(|_| r.film()).map(|(a, b)| (a.x, b.x)).collect();
+        let read: Vec<(f64, f64)> = (0..5).map(|_| r.film()).map(|(a, b, _)| (a.x, b.x)).collect();
         assert_eq!(read, [(2.0, 2.0), (4.0, 2.0), (6.0, 2.0), (8.0, 4.0), (8.0, 6.0)]);
         let mut r = Robot {
             transit_frames: 3,

@@ -61,6 +61,27 @@ pub struct RenderScenario {
     /// as a controller whose reading arrives a frame or two after the image it is paired
     /// with.
     pub reading_lag_frames: usize,
+    /// Interlaced frames (PAL): the even rows exposed a field (20 ms) before the odd ones,
+    /// so a move in transit is filmed a quarter of a frame's way before and after the
+    /// frame's mid time, whose truth the frame carries. Settled frames are the same either
+    /// way.
+    pub interlaced: bool,
+}
+
+/// Where an interlaced frame's two fields film a move from `from` to `to` on the
+/// `filmed`-th (0-based) of its `transit_frames` frames in transit: a quarter of a frame's
+/// way (half a field period, 10 ms at 25 Hz) before and after the frame's mid time, at
+/// (filmed + 1)/(transit_frames + 1) of the way.
+pub fn field_positions(
+    from: Vector3<f64>,
+    to: Vector3<f64>,
+    filmed: usize,
+    transit_frames: usize,
+) -> [Vector3<f64>; 2] {
+    let n = (transit_frames + 1) as f64;
+    let at = |s: f64| from + (to - from) * s.clamp(0.0, 1.0);
+    let s = (filmed + 1) as f64 / n;
+    [at(s - 0.25 / n), at(s + 0.25 / n)]
 }
 
 /// A rig moved mid-run: after the first approach arrives, the robot backs away in
@@ -269,6 +290,8 @@ struct RenderSource {
     reading_lag_frames: usize,
     /// The positions filmed on the last `reading_lag_frames + 1` frames, oldest first.
     filmed: std::collections::VecDeque<Vector3<f64>>,
+    /// Whether the frames are interlaced.
+    interlaced: bool,
 }
 
 /// Where a run with a moved rig is.
@@ -348,6 +371,18 @@ impl RenderSource {
                 from + (to - from) * s
             }
             _ => self.arm.robot_mm,
+        }
+    }
+
+    /// Where the end-effector is on the next frame's two fields (robot frame, mm), when
+    /// the frames are interlaced and a move is in transit: a quarter of a frame's way
+    /// (half a field period) before and after [`Self::shown_robot_mm`].
+    fn field_robot_mm(&self) -> Option<[Vector3<f64>; 2]> {
+        match self.transit {
+            Some((from, to, filmed)) if self.interlaced && filmed < self.transit_frames => {
+                Some(field_positions(from, to, filmed, self.transit_frames))
+            }
+            _ => None,
         }
     }
 
@@ -451,6 +486,7 @@ impl Source for RenderSource {
         }
         let frame = self.frame;
         let robot_mm = self.shown_robot_mm();
+        let fields = self.field_robot_mm();
         if let Some((_, _, filmed)) = self.transit.as_mut() {
             *filmed += 1;
             if *filmed > self.transit_frames {
@@ -460,7 +496,14 @@ impl Source for RenderSource {
         let (target_rig, q_rig) = self.scene_at(&robot_mm);
         let reading_mm = self.reading_of(robot_mm);
         let t0 = std::time::Instant::now();
-        let pair = self.renderer.render_pair(target_rig, q_rig, frame);
+        let pair = match fields {
+            Some([early, late]) => {
+                let (_, early) = self.scene_at(&early);
+                let (_, late) = self.scene_at(&late);
+                self.renderer.render_interlaced_pair(target_rig, [early, q_rig, late], frame)
+            }
+            None => self.renderer.render_pair(target_rig, q_rig, frame),
+        };
         let t_s = frame as f64 / FRAME_RATE_HZ;
         let mut truth = Self::truth_frame(frame, q_rig, &pair.truth);
         if self.bump.is_some() {
@@ -586,6 +629,7 @@ pub fn run_rendered(
         transit_frames: scn.transit_frames,
         transit: None,
         reading_lag_frames: scn.reading_lag_frames,
+        interlaced: scn.interlaced,
         filmed: std::collections::VecDeque::new(),
         scene,
     };

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use super::Marker;
+use super::interlace::Interlace;
 use super::prefilter::Prefilter;
 
 /// The marker colours a recording may name in its `markers` (case and surrounding spaces
@@ -245,6 +246,11 @@ pub struct VisionConfig {
     /// How a boundary pixel's membership is unmixed (with `soft_edges`). Default
     /// [`EdgeUnmixing::Auto`].
     pub edge_unmixing: EdgeUnmixing,
+    /// Whether the frames are interlaced (`"auto"`, `true`, `false`). Default `"auto"`:
+    /// an image whose mark's two fields are apart (filmed while it moves) is measured per
+    /// field, at the frame's mid time; `true` measures every image per field, `false`
+    /// never looks (see [`crate::vision::Interlace`]).
+    pub interlaced: Interlace,
     /// The `[vision.target]` and `[vision.end_effector]` tables as the file gave them
     /// (empty by default): laid over another colour's preset when a recording names one.
     #[serde(skip)]
@@ -263,6 +269,7 @@ impl Default for VisionConfig {
             border_margin_px: 2,
             soft_edges: true,
             edge_unmixing: EdgeUnmixing::Auto,
+            interlaced: Interlace::Auto,
             tables: MarkerTables::default(),
         }
     }
@@ -338,6 +345,7 @@ struct VisionFile {
     border_margin_px: u32,
     soft_edges: bool,
     edge_unmixing: EdgeUnmixing,
+    interlaced: Interlace,
 }
 
 impl Default for VisionFile {
@@ -353,6 +361,7 @@ impl Default for VisionFile {
             border_margin_px: d.border_margin_px,
             soft_edges: d.soft_edges,
             edge_unmixing: d.edge_unmixing,
+            interlaced: d.interlaced,
         }
     }
 }
@@ -370,6 +379,7 @@ impl From<VisionFile> for VisionConfig {
             border_margin_px: f.border_margin_px,
             soft_edges: f.soft_edges,
             edge_unmixing: f.edge_unmixing,
+            interlaced: f.interlaced,
             tables: MarkerTables {
                 target: f.target,
                 end_effector: f.end_effector,

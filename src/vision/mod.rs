@@ -36,6 +36,9 @@
 //!    with its disparity is refused ([`MarkerTracker`]). Segmentation stays stateless
 //!    (it returns every scored candidate, [`FrameCandidates`]), so the result does not
 //!    depend on the number of workers.
+//! 4b. An image whose marks are combed (an interlaced frame filmed while the mark
+//!    moves: its two fields 20 ms apart) is measured per field, each mark at the frame's
+//!    mid time (`interlace`; `[vision] interlaced`).
 //! 7. Among several same-hue points, the end-effector is the one whose image motion
 //!    follows the robot's reported motion, and the target never one that does (the
 //!    motion cue on the candidate lists of the frames, `motion`); the choice made
@@ -43,7 +46,7 @@
 //!
 //! Files: `classes` (colour classes, configuration, per-pixel labels), `prefilter` (the
 //! row kernels of step 1), `labelling` (steps 1–3), `select` (step 4, one image),
-//! `stereo` (step 4, the pair), `refine` (step 5), `track` (step 6), `motion` (step 7)
+//! `stereo` (step 4, the pair), `interlace` (step 4b), `refine` (step 5), `track` (step 6), `motion` (step 7)
 //! and, for the tests and benchmarks, `reference` (the reference pipeline).
 //!
 //! Pixel-centre convention: pixel (x, y) covers [x − 0.5, x + 0.5] × [y − 0.5, y + 0.5];
@@ -57,6 +60,7 @@ use crate::model::{MarkerPixels, PixelUv, StereoPixels};
 use crate::rig::Side;
 
 mod classes;
+mod interlace;
 mod labelling;
 mod motion;
 mod prefilter;
@@ -77,6 +81,7 @@ pub use classes::{
 pub use reference::{detect_both_reference, segment_only};
 
 use labelling::{CompSource, segment};
+pub use interlace::{COMB_PX, Interlace};
 pub use motion::{MAX_HISTORY_FRAMES, MIN_PREDICTED_MOTION_PX};
 use select::{candidates, single};
 use stereo::PairRules;
@@ -345,9 +350,33 @@ fn both_candidates(image: &RgbImage, cfg: &VisionConfig) -> (ClassCandidates, Cl
         return (Err(MarkerError::NotFound), Err(MarkerError::NotFound));
     }
     let seg = segment(image, &[&cfg.target, &cfg.end_effector]);
-    let source = CompSource::Runs(&seg);
-    (
+    let per_field = match cfg.interlaced {
+        Interlace::Never => false,
+        Interlace::Always => image.height() >= 2,
+        Interlace::Auto => {
+            interlace::shows_combing(&seg, &[1, 2], (u64::from(cfg.min_area_px), u64::from(cfg.max_area_px)))
+        }
+    };
+    if per_field {
+        // Each field line-doubled and measured as a progressive image; each mark the
+        // mean of its two fields (see the `interlace` module).
+        let [f0, f1] = [0, 1].map(|f| {
+            let field = interlace::bob_field(image, f);
+            let seg = segment(&field, &[&cfg.target, &cfg.end_effector]);
+            candidates_of(&field, &seg, cfg)
+        });
+        let ([t0, e0], [t1, e1]) = (f0, f1);
+        return (interlace::merge_fields(t0, t1), interlace::merge_fields(e0, e1));
+    }
+    let [t, e] = candidates_of(image, &seg, cfg);
+    (t, e)
+}
+
+/// Both classes' candidates among the components `seg` of `image` (target, end-effector).
+fn candidates_of(image: &RgbImage, seg: &labelling::Segmentation, cfg: &VisionConfig) -> [ClassCandidates; 2] {
+    let source = CompSource::Runs(seg);
+    [
         candidates(image, &seg.moments, source, 1, &cfg.target, cfg),
         candidates(image, &seg.moments, source, 2, &cfg.end_effector, cfg),
-    )
+    ]
 }

@@ -11,6 +11,7 @@ use crate::sim::rng::SimRng;
 use image::Rgb;
 use image::codecs::jpeg::JpegEncoder;
 
+mod interlace;
 mod photo_420;
 mod track;
 

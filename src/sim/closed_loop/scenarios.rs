@@ -32,7 +32,10 @@ impl RenderScenario {
     /// the mark, see [`Self::same_hue`]), `transit` (the paper's scene filmed while it
     /// moves: 3 frames in transit per move, see [`RenderScenario::transit_frames`]),
     /// `transit-lag1` and `transit-lag2` (the same with the robot's readings 1 and 2
-    /// frames late, see [`RenderScenario::reading_lag_frames`]).
+    /// frames late, see [`RenderScenario::reading_lag_frames`]), `transit-interlaced`
+    /// and `pal-transit` (interlaced, see [`RenderScenario::interlaced`]: the paper's
+    /// frames and PAL's, 3 frames in transit, readings a frame late), `pal-transit-lag2`
+    /// (two frames late) and `pal-transit-progressive` (PAL, progressive, a frame late).
     pub fn by_name(name: &str) -> Option<Self> {
         let paper = Scenario::paper();
         let base = |scene: Scenario| Self {
@@ -44,6 +47,7 @@ impl RenderScenario {
             bump: None,
             transit_frames: 0,
             reading_lag_frames: 0,
+            interlaced: false,
         };
         match name {
             "paper" => Some(base(paper)),
@@ -147,6 +151,18 @@ impl RenderScenario {
                 Self::any_rig(name)
             }
             "same-hue-room" | "same-hue-jpeg" | "same-hue-workspace" => Some(Self::same_hue(name)),
+            // Filmed while it moves on an interlaced camera: the paper's scene (square
+            // pixels) or PAL frames, 3 frames in transit per move, the readings one
+            // frame late (two: `-lag2`); `pal-transit-progressive` with progressive frames.
+            "transit-interlaced" | "pal-transit" | "pal-transit-lag2" | "pal-transit-progressive" => {
+                let base = if name == "transit-interlaced" { "paper" } else { "pal" };
+                let mut s = Self::by_name(base)?;
+                s.scene.name = name.into();
+                s.transit_frames = 3;
+                s.reading_lag_frames = if name == "pal-transit-lag2" { 2 } else { 1 };
+                s.interlaced = name != "pal-transit-progressive";
+                Some(s)
+            }
             _ => Self::photo(name.strip_prefix("photo")?),
         }
     }
@@ -319,6 +335,7 @@ impl RenderScenario {
             bump: None,
             transit_frames: 0,
             reading_lag_frames: 0,
+            interlaced: false,
         }
     }
 

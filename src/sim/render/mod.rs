@@ -24,6 +24,7 @@
 //! centroid and area, clipping, occlusion and the visible centroid).
 
 mod config;
+mod interlace;
 mod photo;
 mod raster;
 mod scene;
@@ -37,6 +38,7 @@ pub use self::config::{
     BackgroundStyle, ChromaSampling, ClutterConfig, DistractorSphere, ImageEncoding, LightStyle, LightingRamp,
     RenderConfig, RenderError, SphereStyle, Swing,
 };
+pub use self::interlace::weave;
 pub use self::photo::{BUNDLED_PHOTOS, PhotoBackground};
 use self::scene::{CameraRaster, prepare_sphere};
 use self::truth::marker_truth;

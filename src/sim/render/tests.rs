@@ -538,3 +538,26 @@ fn a_missing_or_bad_photo_is_an_error() {
     };
     assert!(matches!(StereoRenderer::new(&rig, cfg, 1), Err(RenderError::Photo(_))));
 }
+
+#[test]
+fn an_interlaced_pair_weaves_its_two_fields_and_carries_the_mid_times_truth() {
+    let rig = StereoRig::paper_nominal();
+    let mut r = flat_renderer(&rig);
+    let target = Vector3::new(-75.0, 0.0, 1500.0);
+    let (early, late) = (Vector3::new(60.0, 20.0, 1200.0), Vector3::new(72.0, 26.0, 1180.0));
+    let mid = (early + late) / 2.0;
+    let pair = r.render_interlaced_pair(target, [early, mid, late], 3);
+    let a = r.render_pair(target, early, 3);
+    let b = r.render_pair(target, late, 3);
+    for (y, row) in pair.left.rows().enumerate() {
+        let from = if y % 2 == 0 { &a.left } else { &b.left };
+        assert!(row.eq(from.rows().nth(y).unwrap()), "row {y}");
+    }
+    let q = pair.truth.end_effector.left;
+    assert_eq!(q.projected_centre, rig.project_side(Side::Left, &mid));
+    let (qa, qb) = (a.truth.end_effector.left, b.truth.end_effector.left);
+    let mean_u = (qa.visible_centroid.unwrap().u + qb.visible_centroid.unwrap().u) / 2.0;
+    assert!((q.visible_centroid.unwrap().u - mean_u).abs() < 1e-12);
+    // The still target is the same in both fields.
+    assert_eq!(pair.truth.target.right, a.truth.target.right);
+}
