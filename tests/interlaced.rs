@@ -127,9 +127,11 @@ fn combed_frames_in_transit_are_measured_at_their_mid_time_and_the_loop_converge
         let p = replay(&scn, cfg, &rec);
         let worse = centroid_errors(&p, &rec)
             .iter()
-            .filter(|e| e.0)
-            .filter(|e| e.1.is_none_or(|x| x > 0.4))
+            .zip(&errors)
+            .filter(|(_, e)| e.0)
+            .filter(|(p, _)| p.1.is_none_or(|x| x > 0.4))
             .count();
+        eprintln!("seed {seed}: measured as progressive, {worse} of the moving frames lost or over 0.4 px");
         assert!(worse > 0, "seed {seed}: progressive measurement of the combed frames as good");
     }
 }
