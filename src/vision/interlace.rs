@@ -10,7 +10,8 @@
 //! still object's within a row) and exactly in u, and a still slanted object's disagree
 //! in u only along its slant (taken out by the component's own regression of u on v).
 //! When a component of a marker class is apart by more than [`COMB_PX`] in u, or by more
-//! than a row and [`COMB_PX`] in v, the image is measured per field: each field is
+//! than a row and [`COMB_PX`] in v, and its box is a disc's widened by that offset, the
+//! image is measured per field: each field is
 //! line-doubled (its missing rows the mean of the rows above and below, "bob"), the
 //! candidates are found in each as in a progressive image, and each mark is the mean of
 //! its two field measurements: the frame's mid time. Settled frames have no combed
@@ -116,7 +117,14 @@ pub(super) fn shows_combing(seg: &Segmentation, classes: &[u8], (min_area_px, ma
         let dv = s.sv[1] / s.n[1] - s.sv[0] / s.n[0];
         // A still object's odd rows sit up to a row below its even ones (a bar of even
         // width: 1; a disc: ≤ 0.4), so 1 px of dv is the rows' sampling.
-        (du - slant * dv).abs() > COMB_PX || dv.abs() > 1.0 + COMB_PX
+        let apart = (du - slant * dv).abs() > COMB_PX || dv.abs() > 1.0 + COMB_PX;
+        // A combed mark is a disc in each field: its box is the disc's (of the
+        // component's area) widened by the fields' offset, within a quarter of the
+        // diameter (the rim's digitisation and the colour threshold). Irregular still
+        // regions of a photograph whose fields happen to differ are not.
+        let diameter = 2.0 * (n / std::f64::consts::PI).sqrt();
+        let fits = |side: u32, offset: f64| (f64::from(side) - (diameter + offset.abs())).abs() <= 0.25 * diameter;
+        apart && fits(m.max_x - m.min_x + 1, du) && fits(m.max_y - m.min_y + 1, dv)
     })
 }
 
