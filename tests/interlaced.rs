@@ -69,7 +69,11 @@ fn settled_r_pq(s: &Summary, rec: &std::path::Path) -> (f64, f64, usize) {
         })
         .collect();
     assert!(!settled.is_empty(), "no r_pq on a settled frame");
-    let first = s.frames.iter().position(|f| f.r_pq_rig_mm.is_some()).expect("r_pq once valid");
+    let first = s
+        .frames
+        .iter()
+        .position(|f| f.r_pq_rig_mm.is_some())
+        .expect("r_pq once valid");
     (quantile(&mut settled, 0.5), quantile(&mut settled, 0.95), first)
 }
 
@@ -92,21 +96,39 @@ fn combed_frames_in_transit_are_measured_at_their_mid_time_and_the_loop_converge
             record: Some(RecordTo::Directory(rec.clone())),
             ..RenderedRunOptions::default()
         };
-        let run = run_rendered(&scn, AppConfig::default().stages(), ControllerKind::Mixed, &opts, Vec::new())
-            .expect("rendered run");
+        let run = run_rendered(
+            &scn,
+            AppConfig::default().stages(),
+            ControllerKind::Mixed,
+            &opts,
+            Vec::new(),
+        )
+        .expect("rendered run");
         let sim = &run.simulation;
         assert!(sim.converged && sim.steps <= 12, "seed {seed}: {sim:?}");
         assert!(sim.final_true_error_mm <= 2.0, "seed {seed}: {sim:?}");
 
         let s = replay(&scn, AppConfig::default(), &rec);
-        let lag = s.calibration.robot_lag_s.map(|l| l * FRAME_RATE_HZ).expect("robot_lag_s");
+        let lag = s
+            .calibration
+            .robot_lag_s
+            .map(|l| l * FRAME_RATE_HZ)
+            .expect("robot_lag_s");
         assert!((lag - 1.0).abs() < 1e-3, "seed {seed}: lag {lag} frames");
         assert!(s.calibration.valid, "seed {seed}");
         let errors = centroid_errors(&s, &rec);
         let moving: Vec<Option<f64>> = errors.iter().filter(|e| e.0).map(|e| e.1).collect();
-        assert_eq!(moving.len(), 3 * sim.steps, "seed {seed}: every move filmed three times in transit");
+        assert_eq!(
+            moving.len(),
+            3 * sim.steps,
+            "seed {seed}: every move filmed three times in transit"
+        );
         let mut measured: Vec<f64> = moving.iter().flatten().copied().collect();
-        assert_eq!(measured.len(), moving.len(), "seed {seed}: a moving frame without its mark");
+        assert_eq!(
+            measured.len(),
+            moving.len(),
+            "seed {seed}: a moving frame without its mark"
+        );
         let worst = quantile(&mut measured, 1.0);
         let median = quantile(&mut measured, 0.5);
         let (r_median, r_p95, first) = settled_r_pq(&s, &rec);
@@ -116,9 +138,15 @@ fn combed_frames_in_transit_are_measured_at_their_mid_time_and_the_loop_converge
             sim.final_true_error_mm,
             s.frames.len()
         );
-        assert!(worst <= 0.4, "seed {seed}: a moving frame's mark {worst:.3} px off its mid time");
+        assert!(
+            worst <= 0.4,
+            "seed {seed}: a moving frame's mark {worst:.3} px off its mid time"
+        );
         assert!(first <= s.frames.len() / 2, "seed {seed}: valid from {first}");
-        assert!(r_median <= 2.0 && r_p95 <= 5.0, "seed {seed}: r_pq {r_median} / {r_p95}");
+        assert!(
+            r_median <= 2.0 && r_p95 <= 5.0,
+            "seed {seed}: r_pq {r_median} / {r_p95}"
+        );
 
         // The same recording measured as progressive frames: the combed marks are lost
         // or off their mid time on the moves that comb them.
@@ -132,6 +160,9 @@ fn combed_frames_in_transit_are_measured_at_their_mid_time_and_the_loop_converge
             .filter(|(p, _)| p.1.is_none_or(|x| x > 0.4))
             .count();
         eprintln!("seed {seed}: measured as progressive, {worse} of the moving frames lost or over 0.4 px");
-        assert!(worse > 0, "seed {seed}: progressive measurement of the combed frames as good");
+        assert!(
+            worse > 0,
+            "seed {seed}: progressive measurement of the combed frames as good"
+        );
     }
 }

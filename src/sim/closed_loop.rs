@@ -500,7 +500,8 @@ impl Source for RenderSource {
             Some([early, late]) => {
                 let (_, early) = self.scene_at(&early);
                 let (_, late) = self.scene_at(&late);
-                self.renderer.render_interlaced_pair(target_rig, [early, q_rig, late], frame)
+                self.renderer
+                    .render_interlaced_pair(target_rig, [early, q_rig, late], frame)
             }
             None => self.renderer.render_pair(target_rig, q_rig, frame),
         };

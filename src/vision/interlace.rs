@@ -146,7 +146,7 @@ pub(super) fn bob_field(image: &RgbImage, f: u32) -> RgbImage {
         match (y.checked_sub(1), (y + 1 < h).then_some(y + 1)) {
             (Some(a), Some(b)) => {
                 for ((d, &p), &q) in dst.iter_mut().zip(row(a)).zip(row(b)) {
-                    *d = ((u16::from(p) + u16::from(q) + 1) / 2) as u8;
+                    *d = (u16::from(p) + u16::from(q)).div_ceil(2) as u8;
                 }
             }
             (Some(a), None) | (None, Some(a)) => dst.copy_from_slice(row(a)),
@@ -181,7 +181,11 @@ pub(super) fn merge_fields(
             out.push(mean_candidate(ca, &b[j]));
         }
     }
-    if out.is_empty() { Err(MarkerError::NotFound) } else { Ok(out) }
+    if out.is_empty() {
+        Err(MarkerError::NotFound)
+    } else {
+        Ok(out)
+    }
 }
 
 fn distance(a: PixelUv, b: PixelUv) -> f64 {

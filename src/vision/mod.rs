@@ -20,7 +20,10 @@
 //!    competes), scored by size × roundness², the best few refined; in a stereo pair the
 //!    (left, right) blobs of each marker are then chosen jointly (same row, same size,
 //!    plausible disparity), the frame skipped when that choice is ambiguous, occluded,
-//!    clipped or has no consistent pair.
+//!    clipped or has no consistent pair. An image whose marks are combed (an
+//!    interlaced frame filmed while the mark moves: its two fields 20 ms apart) is
+//!    measured per field, each mark at the frame's mid time (`interlace`; `[vision]
+//!    interlaced`).
 //! 5. Refinement of each kept candidate: holes (the white specular highlight) are
 //!    filled, and the centroid is computed with fractional (soft-edge) weights on the
 //!    one-pixel band either side of the mask's boundary, so that anti-aliased edges,
@@ -36,9 +39,6 @@
 //!    with its disparity is refused ([`MarkerTracker`]). Segmentation stays stateless
 //!    (it returns every scored candidate, [`FrameCandidates`]), so the result does not
 //!    depend on the number of workers.
-//! 4b. An image whose marks are combed (an interlaced frame filmed while the mark
-//!    moves: its two fields 20 ms apart) is measured per field, each mark at the frame's
-//!    mid time (`interlace`; `[vision] interlaced`).
 //! 7. Among several same-hue points, the end-effector is the one whose image motion
 //!    follows the robot's reported motion, and the target never one that does (the
 //!    motion cue on the candidate lists of the frames, `motion`); the choice made
@@ -46,7 +46,7 @@
 //!
 //! Files: `classes` (colour classes, configuration, per-pixel labels), `prefilter` (the
 //! row kernels of step 1), `labelling` (steps 1–3), `select` (step 4, one image),
-//! `stereo` (step 4, the pair), `interlace` (step 4b), `refine` (step 5), `track` (step 6), `motion` (step 7)
+//! `stereo` (step 4, the pair), `interlace` (step 4, interlaced frames), `refine` (step 5), `track` (step 6), `motion` (step 7)
 //! and, for the tests and benchmarks, `reference` (the reference pipeline).
 //!
 //! Pixel-centre convention: pixel (x, y) covers [x − 0.5, x + 0.5] × [y − 0.5, y + 0.5];
@@ -80,8 +80,8 @@ pub use classes::{
 #[cfg(any(test, feature = "bench-internals"))]
 pub use reference::{detect_both_reference, segment_only};
 
-use labelling::{CompSource, segment};
 pub use interlace::{COMB_PX, Interlace};
+use labelling::{CompSource, segment};
 pub use motion::{MAX_HISTORY_FRAMES, MIN_PREDICTED_MOTION_PX};
 use select::{candidates, single};
 use stereo::PairRules;

@@ -5,8 +5,8 @@
 use image::RgbImage;
 use nalgebra::Vector3;
 
-use super::{RenderedPair, StereoRenderer};
 use super::truth::{MarkerTruth, StereoMarkerTruth};
+use super::{RenderedPair, StereoRenderer};
 use crate::rig::Side;
 
 impl StereoRenderer {
@@ -28,10 +28,16 @@ impl StereoRenderer {
             mean_truth(a.side(side), b.side(side), rig.project_side(side, centre))
         };
         let mut truth = even.truth.clone();
-        for (side, out) in [(Side::Left, &mut truth.end_effector.left), (Side::Right, &mut truth.end_effector.right)] {
+        for (side, out) in [
+            (Side::Left, &mut truth.end_effector.left),
+            (Side::Right, &mut truth.end_effector.right),
+        ] {
             *out = mean(side, &even.truth.end_effector, &odd.truth.end_effector, &mid);
         }
-        for (side, out) in [(Side::Left, &mut truth.target.left), (Side::Right, &mut truth.target.right)] {
+        for (side, out) in [
+            (Side::Left, &mut truth.target.left),
+            (Side::Right, &mut truth.target.right),
+        ] {
             *out = mean(side, &even.truth.target, &odd.truth.target, &target_rig_mm);
         }
         RenderedPair {
@@ -71,9 +77,16 @@ fn mean_truth(a: &MarkerTruth, b: &MarkerTruth, projected: Option<crate::model::
     MarkerTruth {
         projected_centre: projected,
         silhouette_centroid: mean_px(a.silhouette_centroid, b.silhouette_centroid),
-        silhouette_area_px: a.silhouette_area_px.zip(b.silhouette_area_px).map(|(x, y)| (x + y) / 2.0),
+        silhouette_area_px: a
+            .silhouette_area_px
+            .zip(b.silhouette_area_px)
+            .map(|(x, y)| (x + y) / 2.0),
         visible_centroid: mean_px(a.visible_centroid, b.visible_centroid),
         visible_area_px: (a.visible_area_px + b.visible_area_px) / 2.0,
-        visibility: if matches!(a.visibility, super::Visibility::Full) { b.visibility } else { a.visibility },
+        visibility: if matches!(a.visibility, super::Visibility::Full) {
+            b.visibility
+        } else {
+            a.visibility
+        },
     }
 }

@@ -24,9 +24,18 @@ fn a_combed_mark_is_measured_at_the_frames_mid_time() {
         ..VisionConfig::default()
     };
     // Apart by 2–14 px between its fields (up to 0.7 of its radius), along u, v and both.
-    for (k, d) in [(4.0, 0.0), (8.0, 0.0), (14.0, 0.0), (0.0, 6.0), (0.0, -10.0), (7.0, 7.0), (-9.0, 4.0), (2.0, 0.0)]
-        .into_iter()
-        .enumerate()
+    for (k, d) in [
+        (4.0, 0.0),
+        (8.0, 0.0),
+        (14.0, 0.0),
+        (0.0, 6.0),
+        (0.0, -10.0),
+        (7.0, 7.0),
+        (-9.0, 4.0),
+        (2.0, 0.0),
+    ]
+    .into_iter()
+    .enumerate()
     {
         let img = combed(k as u64, RED_AT, d);
         let (t, e) = detect_both(&img, &cfg);
@@ -36,7 +45,12 @@ fn a_combed_mark_is_measured_at_the_frames_mid_time() {
         // centroid is off by at most the rows' sampling of a still disc (0.4 px in v,
         // see the `interlace` module); the mean of two fields by less.
         let err = (e.centroid.u - RED_AT.u).hypot(e.centroid.v - RED_AT.v);
-        assert!(err < 0.4, "d = {d:?}: mark at ({:.2}, {:.2}), {err:.2} px off", e.centroid.u, e.centroid.v);
+        assert!(
+            err < 0.4,
+            "d = {d:?}: mark at ({:.2}, {:.2}), {err:.2} px off",
+            e.centroid.u,
+            e.centroid.v
+        );
         let err_t = (t.centroid.u - YELLOW_AT.u).hypot(t.centroid.v - YELLOW_AT.v);
         assert!(err_t < 0.4, "d = {d:?}: the still target {err_t:.2} px off");
         // Progressive, the union of the fields is no disc once they are half a radius
@@ -44,7 +58,8 @@ fn a_combed_mark_is_measured_at_the_frames_mid_time() {
         if d.0.hypot(d.1) >= 10.0 {
             let p = detect_both(&img, &progressive).1;
             assert!(
-                p.as_ref().map_or(true, |b| (b.centroid.u - RED_AT.u).hypot(b.centroid.v - RED_AT.v) > err),
+                p.as_ref()
+                    .map_or(true, |b| (b.centroid.u - RED_AT.u).hypot(b.centroid.v - RED_AT.v) > err),
                 "d = {d:?}: progressive {p:?}"
             );
         }
@@ -70,7 +85,10 @@ fn settled_frames_and_still_slanted_objects_keep_the_progressive_path() {
             }
         }
         let seg = segment(&img, &[&auto.target, &auto.end_effector]);
-        assert!(!crate::vision::interlace::shows_combing(&seg, &[1, 2], (50, 40_000)), "seed {seed}: slope {slope}");
+        assert!(
+            !crate::vision::interlace::shows_combing(&seg, &[1, 2], (50, 40_000)),
+            "seed {seed}: slope {slope}"
+        );
         assert_eq!(detect_both(&img, &auto), detect_both(&img, &progressive), "seed {seed}");
     }
 }
