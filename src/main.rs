@@ -454,6 +454,7 @@ fn simulate_points(run: SimRun, summary: Option<&Path>) -> Result<(), Failure> {
         seed: run.seed,
         control,
         calibration: run.config.calibration,
+        biased_station: None,
     };
     let r = simulate(&scn, kind, &cfg);
     let s = r.summary();

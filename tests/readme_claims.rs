@@ -386,12 +386,16 @@ fn rendered_bumped_rig() {
             100.0 * p6
         );
         assert!(median <= 2.0, "seed {seed}: r_pq median {median} mm");
-        // What the README measured on seeds 0 and 3: detected at the bump's own frame,
-        // p6 0.19 % / 0.35 %, r_pq median 0.63 / 0.70 mm.
-        assert_eq!(change, bump, "seed {seed}: the README says the bump's own frame");
+        // What the README measured on seeds 0 and 3: confirmed one station after the
+        // bump's own frame, p6 0.31 % / 0.17 %, r_pq median 0.56 / 0.65 mm.
+        assert_eq!(
+            change,
+            bump + frames_per_step,
+            "seed {seed}: the README says one station after the bump's own frame"
+        );
         if let Some((p6_readme, median_readme)) = match seed {
-            0 => Some((0.19, 0.63)),
-            3 => Some((0.35, 0.70)),
+            0 => Some((0.31, 0.56)),
+            3 => Some((0.17, 0.65)),
             _ => None,
         } {
             assert!(

@@ -152,3 +152,35 @@ fn no_change_is_declared_when_the_rig_stays_put() {
     // The test only means something when the runs calibrate (the test needs a valid p).
     assert!(tested_runs >= 150, "{tested_runs} runs calibrated");
 }
+
+/// One station off by itself is no moved rig: the point simulator's approaches with the
+/// end-effector's right-view u off by 1–3 px on all the frames of one station (the 7th),
+/// 0.25 px of noise. Its step fails the test (χ²₄ in the hundreds), but the step over it,
+/// from the station before to the next, does not: no change is declared and the approach
+/// converges with its calibration. Before (the first station over the threshold was a
+/// change) such runs declared one (the first: 1 px, seed 6, χ²₄ 49 at frame 69).
+#[test]
+fn one_station_off_by_itself_is_no_rig_change() {
+    for du in [1.0, -2.0, 3.0] {
+        for seed in 0..8 {
+            let cfg = SimConfig {
+                noise_px: 0.25,
+                seed,
+                biased_station: Some((6, du)),
+                ..SimConfig::default()
+            };
+            let r = simulate(&Scenario::paper(), ControllerKind::Mixed, &cfg);
+            let s = r.summary();
+            assert!(
+                s.rig_changes.is_empty(),
+                "bias {du} px, seed {seed}: {:?}",
+                s.rig_changes
+            );
+            assert!(
+                r.converged && s.calibration.valid,
+                "bias {du} px, seed {seed}: {} steps",
+                r.steps
+            );
+        }
+    }
+}

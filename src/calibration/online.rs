@@ -365,6 +365,25 @@ impl OnlineCalibrator {
         )
     }
 
+    /// Tests the step from station number `from` to station number `to` (see
+    /// [`Self::test_station`]) against `est`: `None` when either is no longer in the
+    /// window, they are not in order, or `est` is not valid.
+    pub fn test_span(&self, from: u64, to: u64, est: &CalibrationEstimate) -> Option<StationTest> {
+        let index = |number: u64| {
+            let back = usize::try_from(self.stations_started.checked_sub(number)?).ok()?;
+            self.stations.len().checked_sub(1 + back)
+        };
+        let (older, newer) = (index(from)?, index(to)?);
+        (older < newer).then_some(())?;
+        test_step(
+            &self.stations[older],
+            &self.stations[newer],
+            est,
+            self.scatter_noise_px(),
+            &self.cfg.rig_change,
+        )
+    }
+
     /// The pixel noise of one frame, px, from the scatter of the frames about their
     /// station's mean, pooled over the window (0 when no station has two frames).
     pub fn scatter_noise_px(&self) -> f64 {
@@ -393,6 +412,19 @@ impl OnlineCalibrator {
         self.newest_first_frame = self.last_frame;
         self.stations.push(Station::new(robot_mm, &self.rig_from_robot, obs));
         self.stations_started += 1;
+        self.latest = None;
+        self.latest_valid = None;
+        dropped
+    }
+
+    /// Forgets the stations before station number `number` and every estimate (the rig
+    /// moved before that station): the window goes on with that station and the later
+    /// ones. Returns how many stations were dropped.
+    pub fn restart_from(&mut self, number: u64) -> usize {
+        let keep = usize::try_from((self.stations_started + 1).saturating_sub(number)).unwrap_or(usize::MAX);
+        let dropped = self.stations.len().saturating_sub(keep);
+        self.stations.drain(..dropped);
+        self.drained.clear();
         self.latest = None;
         self.latest_valid = None;
         dropped

@@ -65,6 +65,9 @@ pub struct MixedController {
     /// against it (only later ones), even after a later estimate turned invalid.
     reference: Option<(CalibrationEstimate, u64, u64)>,
     rig_changes: Vec<RigChange>,
+    /// The number of a station whose step failed the rig-change test, while it waits for
+    /// the next station to confirm the change (no PBVS meanwhile).
+    suspect_station: Option<u64>,
     /// The frame of the last re-estimate when that frame had just started a station (one
     /// frame long, which the next frame may find in transit).
     updated_at: Option<u64>,
@@ -112,6 +115,7 @@ impl MixedController {
             tested_station: 0,
             reference: None,
             rig_changes: Vec::new(),
+            suspect_station: None,
             updated_at: None,
             lag,
             last_paired: None,
@@ -155,6 +159,12 @@ impl MixedController {
     /// its first frame, before any estimate includes it; once settled; and once complete
     /// when a next one starts), and on a change restarts the window with this frame and
     /// drops the calibration, so that nothing computed from it drives the robot again.
+    ///
+    /// A change is declared only when confirmed: a station whose step fails the test is a
+    /// suspect (no PBVS move is made meanwhile), and the change is declared when the step
+    /// from the station before the suspect to a later one fails too. A moved rig moves
+    /// every later station; one station off by itself (a centroid bias, a reading out of
+    /// place) does not, and the run goes on with its calibration.
     fn detect_rig_change(
         &mut self,
         frame: u64,
@@ -179,17 +189,37 @@ impl MixedController {
             if number <= *through || (marks && number <= self.tested_station) {
                 continue;
             }
+            if let Some(suspect) = self.suspect_station {
+                if number <= suspect {
+                    continue;
+                }
+                // The step over the suspect, from the station before it.
+                let span = self.calibrator.test_span(suspect.saturating_sub(1), number, est);
+                if span.is_some_and(|t| t.is_change()) {
+                    found = span;
+                    break;
+                }
+                if marks {
+                    self.tested_station = number;
+                    self.suspect_station = None;
+                }
+                continue;
+            }
             if marks {
                 self.tested_station = number;
             }
             if let Some(test) = self.calibrator.test_station(number, est)
                 && test.is_change()
             {
-                found = Some(test);
+                self.suspect_station = Some(number);
+                self.tested_station = self.tested_station.max(number);
                 break;
             }
         }
         let test = found?;
+        // The rig moved before the suspect: its station and the later ones are the moved
+        // rig's.
+        let suspect = self.suspect_station.take();
         let change = RigChange {
             frame,
             statistic: test.chi2,
@@ -199,7 +229,10 @@ impl MixedController {
             stale_calibration_frame: Some(*est_frame),
         };
         let change = RigChange {
-            stations_dropped: self.calibrator.restart(obs, robot_mm),
+            stations_dropped: match suspect {
+                Some(number) => self.calibrator.restart_from(number),
+                None => self.calibrator.restart(obs, robot_mm),
+            },
             ..change
         };
         self.tested_station = self.calibrator.stations_started();
@@ -288,6 +321,7 @@ impl MixedController {
                 covariance: None,
             }),
             ControllerKind::Ibvs => None,
+            ControllerKind::Mixed if self.suspect_station.is_some() => None,
             ControllerKind::Mixed => UsableCalibration::from_estimate(self.calibration.as_ref()?),
         }
     }

@@ -122,6 +122,10 @@ pub struct SimConfig {
     pub control: ControlConfig,
     /// Calibration settings.
     pub calibration: CalibrationConfig,
+    /// One station whose end-effector centroid is off by a constant: (the station, by the
+    /// commands made before it; px added to the right view's u on all its frames), as a
+    /// mark's rim against a background edge biases it there.
+    pub biased_station: Option<(usize, f64)>,
 }
 
 impl Default for SimConfig {
@@ -133,6 +137,7 @@ impl Default for SimConfig {
             seed: 0,
             control: ControlConfig::default(),
             calibration: CalibrationConfig::default(),
+            biased_station: None,
         }
     }
 }
@@ -239,9 +244,12 @@ pub fn simulate_stated(
         let mut moved = false;
         for _ in 0..frames_per_step {
             let q_rig = scn.rig_from_robot_point(&robot);
-            let Some((measured, truth_px)) = observe(scn, &q_rig, cfg.noise_px, &mut pixel_rng) else {
+            let Some((mut measured, truth_px)) = observe(scn, &q_rig, cfg.noise_px, &mut pixel_rng) else {
                 break 'run; // a mark left the view: the approach failed
             };
+            if let Some((_, du)) = cfg.biased_station.filter(|b| b.0 == steps) {
+                measured.end_effector.right.u += du;
+            }
             let decision = controller.on_frame(frame, &measured, robot);
             let command = decision.command_robot_mm;
             let arrived = decision.arrived;

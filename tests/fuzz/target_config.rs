@@ -354,6 +354,7 @@ fn control_within_clamp(cfg: &AppConfig, digest: u64) -> Result<(), String> {
         seed: digest,
         control: cfg.control.clone(),
         calibration: cfg.calibration.clone(),
+        biased_station: None,
     };
     let scn = if digest & 16 == 0 {
         Scenario::paper()
