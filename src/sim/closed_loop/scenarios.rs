@@ -69,15 +69,25 @@ impl RenderScenario {
                     ..paper
                 })
             }),
-            "bumped-rig" => Some(Self {
+            // The bump's variants: 100 mm the other way, and the first bump with the rig
+            // also turned 3° about its vertical axis (Y).
+            "bumped-rig" | "bumped-rig-100" | "bumped-rig-turned" => Some(Self {
                 bump: Some(RigBump {
                     retreat_mm: 300.0,
                     retreat_steps: 3,
-                    translation_rig_mm: Vector3::new(30.0, -20.0, 90.0),
-                    rotation_rig_rad: Vector3::zeros(),
+                    translation_rig_mm: if name == "bumped-rig-100" {
+                        Vector3::new(-50.0, 30.0, -80.0)
+                    } else {
+                        Vector3::new(30.0, -20.0, 90.0)
+                    },
+                    rotation_rig_rad: if name == "bumped-rig-turned" {
+                        Vector3::new(0.0, 3.0_f64.to_radians(), 0.0)
+                    } else {
+                        Vector3::zeros()
+                    },
                 }),
                 ..base(Scenario {
-                    name: "bumped-rig".into(),
+                    name: name.into(),
                     ..paper
                 })
             }),
