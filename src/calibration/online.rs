@@ -404,6 +404,7 @@ impl OnlineCalibrator {
     /// fits): the window starts again with this frame as its only station. Returns how
     /// many stations were dropped.
     pub fn restart(&mut self, obs: &MarkerPixels, robot_mm: Vector3<f64>) -> usize {
+        self.estimate_rotation_after_a_move();
         let dropped = self.stations.len();
         self.stations.clear();
         self.drained.clear();
@@ -417,10 +418,17 @@ impl OnlineCalibrator {
         dropped
     }
 
+    /// A rig that moved may have turned: from now on its rotation is estimated with p
+    /// (as `hand_eye = "estimate"`), the rotation in force the prior's mean.
+    fn estimate_rotation_after_a_move(&mut self) {
+        self.cfg.hand_eye = super::config::HandEyeMode::Estimate;
+    }
+
     /// Forgets the stations before station number `number` and every estimate (the rig
     /// moved before that station): the window goes on with that station and the later
     /// ones. Returns how many stations were dropped.
     pub fn restart_from(&mut self, number: u64) -> usize {
+        self.estimate_rotation_after_a_move();
         let keep = usize::try_from((self.stations_started + 1).saturating_sub(number)).unwrap_or(usize::MAX);
         let dropped = self.stations.len().saturating_sub(keep);
         self.stations.drain(..dropped);
