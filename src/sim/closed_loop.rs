@@ -727,6 +727,44 @@ mod tests {
         }
     }
 
+    /// The scenarios filmed while the arm moves are their base scenes filmed so, and the
+    /// bumped ones differ from `bumped-rig` only in the rig's move.
+    #[test]
+    fn the_filmed_and_bumped_variants_are_their_bases_but_for_what_they_name() {
+        for (name, base, lag, interlaced) in [
+            ("transit-interlaced", "paper", 1, true),
+            ("pal-transit", "pal", 1, true),
+            ("pal-transit-lag2", "pal", 2, true),
+            ("pal-transit-progressive", "pal", 1, false),
+        ] {
+            let (s, b) = (
+                RenderScenario::by_name(name).unwrap(),
+                RenderScenario::by_name(base).unwrap(),
+            );
+            assert_eq!(
+                (s.transit_frames, s.reading_lag_frames, s.interlaced),
+                (3, lag, interlaced),
+                "{name}"
+            );
+            assert_eq!(
+                (s.scene.rig, s.scene.image_size_px),
+                (b.scene.rig, b.scene.image_size_px),
+                "{name}"
+            );
+            assert_eq!(s.render, b.render, "{name}");
+            assert_eq!(s.scene.name, name);
+        }
+        let bump = |name: &str| RenderScenario::by_name(name).unwrap().bump.unwrap();
+        let (first, far, turned) = (bump("bumped-rig"), bump("bumped-rig-100"), bump("bumped-rig-turned"));
+        assert!((far.translation_rig_mm.norm() - 99.0).abs() < 1.0 && far.rotation_rig_rad == Vector3::zeros());
+        assert_eq!(turned.translation_rig_mm, first.translation_rig_mm);
+        assert!((turned.rotation_rig_rad - Vector3::new(0.0, 3.0_f64.to_radians(), 0.0)).norm() < 1e-15);
+        assert_eq!(
+            (far.retreat_mm, turned.retreat_steps),
+            (first.retreat_mm, first.retreat_steps)
+        );
+    }
+
     /// The start and the goal of each new scenario are in view of both cameras, with
     /// the marks' image radius of margin.
     #[test]
