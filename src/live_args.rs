@@ -162,6 +162,10 @@ pub(crate) struct PlantArgs {
     /// Publish with each frame the pose of the frame N before [default: the scenario's].
     #[arg(long)]
     reading_lag_frames: Option<usize>,
+    /// Interlaced frames: a move in transit filmed on two fields 20 ms apart [default:
+    /// the scenario's].
+    #[arg(long)]
+    interlaced: bool,
     /// Configuration file ([render] replaces the scenario's look).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -335,6 +339,7 @@ pub(crate) fn plant(args: PlantArgs) -> Result<(), Failure> {
         })?
         .with_render(config.render.clone());
     let transit_frames = args.transit_frames.unwrap_or(scenario.transit_frames);
+    let scenario_interlaced = scenario.interlaced;
     let reading_lag_frames = args.reading_lag_frames.unwrap_or(scenario.reading_lag_frames);
     // A lag beyond a second of frames is no controller's.
     if reading_lag_frames > 25 || transit_frames > 25 {
@@ -355,6 +360,7 @@ pub(crate) fn plant(args: PlantArgs) -> Result<(), Failure> {
         hide_mark: args.hide_mark,
         transit_frames,
         reading_lag_frames,
+        interlaced: args.interlaced || scenario_interlaced,
         stop: stop_flag()?,
     };
     let report = run_plant(&opts).map_err(|e| match e {

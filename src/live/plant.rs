@@ -12,7 +12,9 @@
 //! With `--transit-frames N` each move is filmed on its way (N frames between the two
 //! stations, as [`RenderScenario::transit_frames`], targets ignored meanwhile), and with
 //! `--reading-lag-frames L` the pose published with a frame is that of the frame L
-//! earlier (as [`RenderScenario::reading_lag_frames`]).
+//! earlier (as [`RenderScenario::reading_lag_frames`]); with `--interlaced` (or an
+//! interlaced scenario) a move in transit is filmed on two fields 20 ms apart (as
+//! [`RenderScenario::interlaced`]).
 //! It ends on a status with `arrived: true`, on `--max-seconds`, or on a signal.
 
 use std::collections::VecDeque;
@@ -62,6 +64,8 @@ pub struct PlantOptions {
     pub transit_frames: usize,
     /// How many frames late the published pose is behind the images.
     pub reading_lag_frames: usize,
+    /// Interlaced frames: a move in transit is filmed on two fields 20 ms apart.
+    pub interlaced: bool,
     /// Set by SIGINT / SIGTERM.
     pub stop: Arc<AtomicBool>,
 }
@@ -261,7 +265,7 @@ impl Robot {
             transit: None,
             reading_lag_frames: opts.reading_lag_frames,
             filmed: VecDeque::new(),
-            interlaced: opts.scenario.interlaced,
+            interlaced: opts.interlaced,
         }
     }
 
