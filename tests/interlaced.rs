@@ -8,32 +8,17 @@
 
 use stereoservo::config::AppConfig;
 use stereoservo::control::ControllerKind;
-use stereoservo::evaluate::true_r_pq;
-use stereoservo::pipeline::process_recording;
 use stereoservo::recording::{FRAME_RATE_HZ, RecordingSource, open_recording};
 use stereoservo::sim::closed_loop::{RecordTo, RenderScenario, RenderedRunOptions, run_rendered};
 use stereoservo::summary::Summary;
 use stereoservo::vision::Interlace;
 
+#[path = "support/filmed.rs"]
+mod filmed;
+use filmed::{quantile, replay, settled_r_pq};
+
 fn seeds() -> u64 {
-    std::env::var("STEREOSERVO_INTERLACE_SEEDS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(2)
-}
-
-/// The q-quantile of `v` (nearest rank).
-fn quantile(v: &mut [f64], q: f64) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
-    v[rank - 1]
-}
-
-fn replay(scn: &RenderScenario, mut cfg: AppConfig, rec: &std::path::Path) -> Summary {
-    scn.set_goal(&mut cfg.control);
-    process_recording(rec, cfg.stages(), false, Vec::new(), None)
-        .expect("replay")
-        .summary
+    filmed::seeds("STEREOSERVO_INTERLACE_SEEDS", 2)
 }
 
 /// Per frame of `s` the end-effector's centroid error against the truth (the larger of
@@ -52,29 +37,6 @@ fn centroid_errors(s: &Summary, rec: &std::path::Path) -> Vec<(bool, Option<f64>
             (f.moving, e)
         })
         .collect()
-}
-
-/// Settled frames' r_pq errors (median, p95), mm, and the first frame with r_pq.
-fn settled_r_pq(s: &Summary, rec: &std::path::Path) -> (f64, f64, usize) {
-    let opened = open_recording(rec).unwrap();
-    let truth = opened.truth().expect("truth.json");
-    let mut settled: Vec<f64> = s
-        .frames
-        .iter()
-        .filter(|f| !f.moving)
-        .filter_map(|f| {
-            let r = f.r_pq_rig_mm?;
-            let t = true_r_pq(truth, truth.frames.iter().find(|t| t.frame == f.frame)?);
-            Some((0..3).map(|k| (r[k] - t[k]).powi(2)).sum::<f64>().sqrt())
-        })
-        .collect();
-    assert!(!settled.is_empty(), "no r_pq on a settled frame");
-    let first = s
-        .frames
-        .iter()
-        .position(|f| f.r_pq_rig_mm.is_some())
-        .expect("r_pq once valid");
-    (quantile(&mut settled, 0.5), quantile(&mut settled, 0.95), first)
 }
 
 /// Before: there was no interlaced rendering; measured as progressive frames

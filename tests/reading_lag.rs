@@ -8,24 +8,17 @@
 
 use stereoservo::config::AppConfig;
 use stereoservo::control::ControllerKind;
-use stereoservo::evaluate::true_r_pq;
 use stereoservo::pipeline::process_recording;
-use stereoservo::recording::{FRAME_RATE_HZ, RecordingSource, open_recording};
+use stereoservo::recording::FRAME_RATE_HZ;
 use stereoservo::sim::closed_loop::{RecordTo, RenderScenario, RenderedRun, RenderedRunOptions, run_rendered};
-use stereoservo::summary::{FrameSummary, Summary};
+use stereoservo::summary::Summary;
+
+#[path = "support/filmed.rs"]
+mod filmed;
+use filmed::{replay, settled_r_pq};
 
 fn seeds() -> u64 {
-    std::env::var("STEREOSERVO_LAG_SEEDS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(3)
-}
-
-/// The q-quantile of `v` (nearest rank).
-fn quantile(v: &mut [f64], q: f64) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
-    v[rank - 1]
+    filmed::seeds("STEREOSERVO_LAG_SEEDS", 3)
 }
 
 /// One rendered run of `scn` with the mixed controller, recorded into `rec`.
@@ -45,39 +38,10 @@ fn run(scn: &RenderScenario, seed: u64, rec: &std::path::Path) -> RenderedRun {
     .expect("rendered run")
 }
 
-/// The recording `rec` processed alone with `cfg` and the scenario's goal.
-fn replay(scn: &RenderScenario, mut cfg: AppConfig, rec: &std::path::Path) -> Summary {
-    scn.set_goal(&mut cfg.control);
-    process_recording(rec, cfg.stages(), false, Vec::new(), None)
-        .expect("replay")
-        .summary
-}
-
 /// The lag a summary reports, in frames of the recording's 25 Hz (to the microsecond:
 /// the summary rounds it so).
 fn lag_frames(s: &Summary) -> Option<f64> {
     s.calibration.robot_lag_s.map(|l| l * FRAME_RATE_HZ)
-}
-
-/// The settled frames' r_pq errors against the truth (median, p95), mm, and the frame
-/// from which r_pq is given.
-fn settled_r_pq(s: &Summary, rec: &std::path::Path) -> (f64, f64, usize) {
-    let opened = open_recording(rec).unwrap();
-    let truth = opened.truth().expect("truth.json");
-    let error = |f: &FrameSummary| {
-        let r = f.r_pq_rig_mm?;
-        let tf = truth.frames.iter().find(|t| t.frame == f.frame)?;
-        let t = true_r_pq(truth, tf);
-        Some((0..3).map(|k| (r[k] - t[k]).powi(2)).sum::<f64>().sqrt())
-    };
-    let mut settled: Vec<f64> = s.frames.iter().filter(|f| !f.moving).filter_map(error).collect();
-    assert!(!settled.is_empty(), "no r_pq on a settled frame");
-    let first = s
-        .frames
-        .iter()
-        .position(|f| f.r_pq_rig_mm.is_some())
-        .expect("r_pq once valid");
-    (quantile(&mut settled, 0.5), quantile(&mut settled, 0.95), first)
 }
 
 /// Before: there were no scenarios `transit-lag1` / `transit-lag2` (by_name None), and

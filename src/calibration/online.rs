@@ -353,16 +353,7 @@ impl OnlineCalibrator {
     /// estimate `est` over the step from the station before it: `None` when either is
     /// no longer in the window or `est` is not valid.
     pub fn test_station(&self, number: u64, est: &CalibrationEstimate) -> Option<StationTest> {
-        let back = usize::try_from(self.stations_started.checked_sub(number)?).ok()?;
-        let newer = self.stations.len().checked_sub(1 + back)?;
-        let older = newer.checked_sub(1)?;
-        test_step(
-            &self.stations[older],
-            &self.stations[newer],
-            est,
-            self.scatter_noise_px(),
-            &self.cfg.rig_change,
-        )
+        self.test_span(number.checked_sub(1)?, number, est)
     }
 
     /// Tests the step from station number `from` to station number `to` (see
