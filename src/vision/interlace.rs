@@ -10,8 +10,9 @@
 //! still object's within a row) and exactly in u, and a still slanted object's disagree
 //! in u only along its slant (taken out by the component's own regression of u on v).
 //! When a component of a marker class is apart by more than [`COMB_PX`] in u, or by more
-//! than a row and [`COMB_PX`] in v, and its box is a disc's widened by that offset, the
-//! image is measured per field: each field is
+//! than a row and [`COMB_PX`] in v, and its box is a disc's widened by that offset (of 12
+//! rows at least: a smaller mark is measured as in a progressive frame), the image is
+//! measured per field: each field is
 //! line-doubled (its missing rows the mean of the rows above and below, "bob"), the
 //! candidates are found in each as in a progressive image, and each mark is the mean of
 //! its two field measurements: the frame's mid time. Settled frames have no combed
@@ -28,6 +29,12 @@ use super::{Blob, MarkerError, PixelUv};
 /// slant is taken out), or than a row and this in v, is combed: 2.5× the 0.4 px that the
 /// rows' sampling leaves between a still disc's fields.
 pub const COMB_PX: f64 = 1.0;
+
+/// The fewest rows of a component tested for combing: a disc of radius 6 px, the
+/// smallest for which its fields' sampling is bounded by 0.4 px.
+const MIN_COMBED_ROWS: u32 = 12;
+/// The smallest area tested for combing, px: half a disc of radius 6 px.
+const MIN_COMBED_AREA_PX: u64 = 56;
 
 /// Whether frames are interlaced (`[vision] interlaced`: `"auto"`, `true` or `false`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -84,9 +91,13 @@ struct FieldSums {
 /// Whether a component of class label `classes` (of area `min_area_px`..=`max_area_px`)
 /// in `seg` is combed (see the module documentation).
 pub(super) fn shows_combing(seg: &Segmentation, classes: &[u8], (min_area_px, max_area_px): (u64, u64)) -> bool {
+    // The 0.4 px of a still disc's fields holds from a radius of 6 px (12 rows) on; a
+    // smaller mark is measured as a progressive one.
     let counted = |label: usize| {
         let m = &seg.moments[label];
-        classes.contains(&m.class) && (min_area_px..=max_area_px).contains(&m.n)
+        classes.contains(&m.class)
+            && (min_area_px.max(MIN_COMBED_AREA_PX)..=max_area_px).contains(&m.n)
+            && m.max_y - m.min_y + 1 >= MIN_COMBED_ROWS
     };
     let mut sums = vec![FieldSums::default(); seg.moments.len()];
     for (run, &label) in seg.runs.iter().zip(&seg.run_label) {
