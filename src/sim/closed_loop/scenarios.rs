@@ -69,28 +69,7 @@ impl RenderScenario {
                     ..paper
                 })
             }),
-            // The bump's variants: 100 mm the other way, and the first bump with the rig
-            // also turned 3° about its vertical axis (Y).
-            "bumped-rig" | "bumped-rig-100" | "bumped-rig-turned" => Some(Self {
-                bump: Some(RigBump {
-                    retreat_mm: 300.0,
-                    retreat_steps: 3,
-                    translation_rig_mm: if name == "bumped-rig-100" {
-                        Vector3::new(-50.0, 30.0, -80.0)
-                    } else {
-                        Vector3::new(30.0, -20.0, 90.0)
-                    },
-                    rotation_rig_rad: if name == "bumped-rig-turned" {
-                        Vector3::new(0.0, 3.0_f64.to_radians(), 0.0)
-                    } else {
-                        Vector3::zeros()
-                    },
-                }),
-                ..base(Scenario {
-                    name: name.into(),
-                    ..paper
-                })
-            }),
+            "bumped-rig" | "bumped-rig-100" | "bumped-rig-turned" => Some(Self::bumped(name)),
             "second-rig" => {
                 let rig = StereoRig {
                     left: Camera {
@@ -161,17 +140,8 @@ impl RenderScenario {
                 Self::any_rig(name)
             }
             "same-hue-room" | "same-hue-jpeg" | "same-hue-workspace" => Some(Self::same_hue(name)),
-            // Filmed while it moves on an interlaced camera: the paper's scene (square
-            // pixels) or PAL frames, 3 frames in transit per move, the readings one
-            // frame late (two: `-lag2`); `pal-transit-progressive` with progressive frames.
             "transit-interlaced" | "pal-transit" | "pal-transit-lag2" | "pal-transit-progressive" => {
-                let base = if name == "transit-interlaced" { "paper" } else { "pal" };
-                let mut s = Self::by_name(base)?;
-                s.scene.name = name.into();
-                s.transit_frames = 3;
-                s.reading_lag_frames = if name == "pal-transit-lag2" { 2 } else { 1 };
-                s.interlaced = name != "pal-transit-progressive";
-                Some(s)
+                Self::filmed_interlaced(name)
             }
             _ => Self::photo(name.strip_prefix("photo")?),
         }
@@ -328,6 +298,44 @@ impl RenderScenario {
             ..RenderConfig::default()
         };
         Self::paper_scene_as(name.into(), render)
+    }
+
+    /// `bumped-rig` (after the first approach the robot backs away 300 mm and the rig
+    /// moves by (30, −20, 90) mm), and its variants: `bumped-rig-100` (100 mm the other
+    /// way) and `bumped-rig-turned` (the first move, the rig also turned 3° about its
+    /// vertical axis Y).
+    fn bumped(name: &str) -> Self {
+        Self {
+            bump: Some(RigBump {
+                retreat_mm: 300.0,
+                retreat_steps: 3,
+                translation_rig_mm: if name == "bumped-rig-100" {
+                    Vector3::new(-50.0, 30.0, -80.0)
+                } else {
+                    Vector3::new(30.0, -20.0, 90.0)
+                },
+                rotation_rig_rad: if name == "bumped-rig-turned" {
+                    Vector3::new(0.0, 3.0_f64.to_radians(), 0.0)
+                } else {
+                    Vector3::zeros()
+                },
+            }),
+            ..Self::paper_scene_as(name.into(), RenderConfig::default())
+        }
+    }
+
+    /// Filmed while it moves on an interlaced camera: the paper's scene (square pixels,
+    /// `transit-interlaced`) or PAL frames (`pal-transit`), 3 frames in transit per move,
+    /// the readings one frame late (two: `pal-transit-lag2`); `pal-transit-progressive`
+    /// with progressive frames.
+    fn filmed_interlaced(name: &str) -> Option<Self> {
+        let base = if name == "transit-interlaced" { "paper" } else { "pal" };
+        let mut s = Self::by_name(base)?;
+        s.scene.name = name.into();
+        s.transit_frames = 3;
+        s.reading_lag_frames = if name == "pal-transit-lag2" { 2 } else { 1 };
+        s.interlaced = name != "pal-transit-progressive";
+        Some(s)
     }
 
     /// The paper's scene named `name`, its frames rendered with `render`, with the
