@@ -37,7 +37,7 @@ mod distortion;
 mod estimate;
 mod hand_eye;
 mod nuisance;
-mod online;
+pub(crate) mod online;
 mod refine;
 mod relative_position;
 mod residual;

@@ -391,35 +391,14 @@ impl OnlineCalibrator {
         (if dof == 0 { 0.0 } else { (ss / dof as f64).sqrt() }, dof)
     }
 
-    /// Forgets every station and estimate (the rig moved: what was seen before no longer
-    /// fits): the window starts again with this frame as its only station. Returns how
-    /// many stations were dropped.
-    pub fn restart(&mut self, obs: &MarkerPixels, robot_mm: Vector3<f64>) -> usize {
-        self.estimate_rotation_after_a_move();
-        let dropped = self.stations.len();
-        self.stations.clear();
-        self.drained.clear();
-        self.pending = None;
-        // The station it restarts with is this frame alone: it may yet prove in transit.
-        self.newest_first_frame = self.last_frame;
-        self.stations.push(Station::new(robot_mm, &self.rig_from_robot, obs));
-        self.stations_started += 1;
-        self.latest = None;
-        self.latest_valid = None;
-        dropped
-    }
-
-    /// A rig that moved may have turned: from now on its rotation is estimated with p
-    /// (as `hand_eye = "estimate"`), the rotation in force the prior's mean.
-    fn estimate_rotation_after_a_move(&mut self) {
-        self.cfg.hand_eye = super::config::HandEyeMode::Estimate;
-    }
-
     /// Forgets the stations before station number `number` and every estimate (the rig
     /// moved before that station): the window goes on with that station and the later
-    /// ones. Returns how many stations were dropped.
+    /// ones, and the rotation is estimated from now on. Returns how many stations were
+    /// dropped.
     pub fn restart_from(&mut self, number: u64) -> usize {
-        self.estimate_rotation_after_a_move();
+        // A rig that moved may have turned: from now on its rotation is estimated with p
+        // (as `hand_eye = "estimate"`), the rotation in force the prior's mean.
+        self.cfg.hand_eye = super::config::HandEyeMode::Estimate;
         let keep = usize::try_from((self.stations_started + 1).saturating_sub(number)).unwrap_or(usize::MAX);
         let dropped = self.stations.len().saturating_sub(keep);
         self.stations.drain(..dropped);
@@ -436,13 +415,13 @@ impl OnlineCalibrator {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::model::StereoPixels;
 
     /// An observation with the end-effector at left-view u = `u` (the right view 50 px to
     /// the left), the target still.
-    fn obs(u: f64) -> MarkerPixels {
+    pub(crate) fn obs(u: f64) -> MarkerPixels {
         MarkerPixels {
             target: StereoPixels::from_array([400.0, 250.0, 340.0, 250.0]),
             end_effector: StereoPixels::from_array([u, 200.0, u - 50.0, 200.0]),

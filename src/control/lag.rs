@@ -44,8 +44,6 @@ pub struct ReadingLag {
     votes: [usize; MAX_FOUND_LAG_FRAMES + 1],
     /// The latest frames with both marks: number, marks, reading; oldest first.
     recent: VecDeque<(u64, MarkerPixels, Vector3<f64>)>,
-    /// How many frames `recent` keeps.
-    keep: usize,
     /// The station tolerance, mm: what a held reading repeats within.
     tolerance_mm: f64,
 }
@@ -58,7 +56,6 @@ impl ReadingLag {
             given,
             votes: [0; MAX_FOUND_LAG_FRAMES + 1],
             recent: VecDeque::new(),
-            keep: given.unwrap_or(0).max(MAX_FOUND_LAG_FRAMES) + 2,
             tolerance_mm,
         }
     }
@@ -66,7 +63,6 @@ impl ReadingLag {
     /// Gives the lag, frames: it is then used as it is, not found.
     pub fn set_given(&mut self, frames: usize) {
         self.given = Some(frames);
-        self.keep = frames.max(MAX_FOUND_LAG_FRAMES) + 2;
     }
 
     /// The lag in use, frames.
@@ -96,7 +92,9 @@ impl ReadingLag {
             self.recent.clear();
         }
         self.recent.push_back((frame, *obs, robot_mm));
-        while self.recent.len() > self.keep {
+        // The frames a vote looks at, and those a given lag reaches back to.
+        let keep = self.given.unwrap_or(0).max(MAX_FOUND_LAG_FRAMES) + 2;
+        while self.recent.len() > keep {
             self.recent.pop_front();
         }
         if self.given.is_none()
@@ -144,16 +142,9 @@ mod tests {
 
     use super::*;
     use crate::calibration::CalibrationConfig;
-    use crate::model::StereoPixels;
-
-    /// The marks with the end-effector at left-view u = `u` (1 px per mm of the robot's
-    /// x here), the target still.
-    fn obs(u: f64) -> MarkerPixels {
-        MarkerPixels {
-            target: StereoPixels::from_array([400.0, 250.0, 340.0, 250.0]),
-            end_effector: StereoPixels::from_array([u, 200.0, u - 50.0, 200.0]),
-        }
-    }
+    // The marks with the end-effector at left-view u = `u` (1 px per mm of the robot's x
+    // here), the target still.
+    use crate::calibration::online::tests::obs;
 
     /// A calibrator whose noise is measured: one station of ten frames, 0.02 px apart.
     fn calibrator() -> OnlineCalibrator {

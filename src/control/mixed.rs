@@ -157,21 +157,16 @@ impl MixedController {
 
     /// Tests the new stations against the latest valid calibration (the newest station on
     /// its first frame, before any estimate includes it; once settled; and once complete
-    /// when a next one starts), and on a change restarts the window with this frame and
-    /// drops the calibration, so that nothing computed from it drives the robot again.
+    /// when a next one starts), and on a change restarts the window at the station the rig
+    /// moved before and drops the calibration, so that nothing computed from it drives the
+    /// robot again.
     ///
     /// A change is declared only when confirmed: a station whose step fails the test is a
     /// suspect (no PBVS move is made meanwhile), and the change is declared when the step
     /// from the station before the suspect to a later one fails too. A moved rig moves
     /// every later station; one station off by itself (a centroid bias, a reading out of
     /// place) does not, and the run goes on with its calibration.
-    fn detect_rig_change(
-        &mut self,
-        frame: u64,
-        obs: &MarkerPixels,
-        robot_mm: Vector3<f64>,
-        new_station: bool,
-    ) -> Option<RigChange> {
+    fn detect_rig_change(&mut self, frame: u64, new_station: bool) -> Option<RigChange> {
         if self.kind != ControllerKind::Mixed || !self.calibrator.config().rig_change.enabled {
             return None;
         }
@@ -184,56 +179,49 @@ impl MixedController {
             new_station.then_some((newest, false)),
             settled.then_some((newest, true)),
         ];
+        // (the suspect, the test over it that confirmed the change)
         let mut found = None;
         for (number, marks) in candidates.into_iter().flatten() {
             if number <= *through || (marks && number <= self.tested_station) {
                 continue;
             }
-            if let Some(suspect) = self.suspect_station {
-                if number <= suspect {
-                    continue;
+            let Some(suspect) = self.suspect_station else {
+                if marks {
+                    self.tested_station = number;
                 }
-                // The step over the suspect, from the station before it.
-                let span = self.calibrator.test_span(suspect.saturating_sub(1), number, est);
-                if span.is_some_and(|t| t.is_change()) {
-                    found = span;
+                if self.calibrator.test_station(number, est).is_some_and(|t| t.is_change()) {
+                    self.suspect_station = Some(number);
                     break;
                 }
-                if marks {
+                continue;
+            };
+            if number <= suspect {
+                continue;
+            }
+            // The step over the suspect, from the station before it.
+            match self.calibrator.test_span(suspect.saturating_sub(1), number, est) {
+                Some(test) if test.is_change() => {
+                    found = Some((suspect, test));
+                    break;
+                }
+                _ if marks => {
                     self.tested_station = number;
                     self.suspect_station = None;
                 }
-                continue;
-            }
-            if marks {
-                self.tested_station = number;
-            }
-            if let Some(test) = self.calibrator.test_station(number, est)
-                && test.is_change()
-            {
-                self.suspect_station = Some(number);
-                self.tested_station = self.tested_station.max(number);
-                break;
+                _ => {}
             }
         }
-        let test = found?;
-        // The rig moved before the suspect: its station and the later ones are the moved
-        // rig's.
-        let suspect = self.suspect_station.take();
+        let (suspect, test) = found?;
+        self.suspect_station = None;
         let change = RigChange {
             frame,
             statistic: test.chi2,
             threshold: test.threshold,
             residual_rms_px: test.residual_rms_px,
-            stations_dropped: 0,
+            // The rig moved before the suspect: its station and the later ones are the
+            // moved rig's.
+            stations_dropped: self.calibrator.restart_from(suspect),
             stale_calibration_frame: Some(*est_frame),
-        };
-        let change = RigChange {
-            stations_dropped: match suspect {
-                Some(number) => self.calibrator.restart_from(number),
-                None => self.calibrator.restart(obs, robot_mm),
-            },
-            ..change
         };
         self.tested_station = self.calibrator.stations_started();
         self.reference = None;
@@ -335,11 +323,16 @@ impl MixedController {
     /// (the frame's own reading is yet to come).
     pub fn on_frame(&mut self, frame: u64, obs: &MarkerPixels, robot_mm: Vector3<f64>) -> Decision {
         self.lag.observe(frame, obs, robot_mm, &self.calibrator);
+        let d = self.pair_and_decide(frame, obs, robot_mm);
+        self.saw_transit |= d.moving || d.earlier_moving.is_some() || d.paired_moving.is_some();
+        d
+    }
+
+    /// [`Self::on_frame`] once the lag has seen the frame.
+    fn pair_and_decide(&mut self, frame: u64, obs: &MarkerPixels, robot_mm: Vector3<f64>) -> Decision {
         if self.lag.frames() == 0 && self.last_paired.is_none_or(|p| p < frame) {
             self.last_paired = Some(frame);
-            let d = self.on_paired(frame, obs, robot_mm);
-            self.saw_transit |= d.moving || d.earlier_moving.is_some();
-            return d;
+            return self.on_paired(frame, obs, robot_mm);
         }
         // Late readings: this one is the position of an earlier image. An image already
         // paired (the lag found longer than assumed) is not paired again.
@@ -352,7 +345,6 @@ impl MixedController {
                 self.last_paired = Some(j);
                 let mut d = self.on_paired(j, &paired_obs, robot_mm);
                 if j == frame {
-                    self.saw_transit |= d.moving || d.earlier_moving.is_some();
                     return d;
                 }
                 d.paired_moving = d.moving.then_some(j);
@@ -361,7 +353,6 @@ impl MixedController {
             }
             None => self.held_decision(),
         };
-        self.saw_transit |= decision.paired_moving.is_some() || decision.earlier_moving.is_some();
         let estimate = self.image_estimate(obs, robot_mm);
         let robot_from_rig = self.rotation_in_force().map(|r| r.transpose());
         decision.r_pq_rig_mm = estimate.map(|e| e.r_pq_rig_mm);
@@ -437,7 +428,7 @@ impl MixedController {
         let rig_change = if outside {
             None
         } else {
-            self.detect_rig_change(frame, obs, robot_mm, new_station)
+            self.detect_rig_change(frame, new_station)
         };
         // Commands only at settled stations, never in transit.
         let command_now = !outside && self.station_settled() && !self.commanded_at_station;

@@ -212,8 +212,6 @@ pub struct ControlStage {
     first_frame_time: Option<(u64, f64)>,
     /// The latest frame's number and time, s (after the first).
     last_frame_time: Option<(u64, f64)>,
-    /// Whether the given lag was set (at the second frame).
-    lag_set: bool,
 }
 
 /// The frames given to the controller since the end-effector was first chosen
@@ -258,7 +256,6 @@ impl ControlStage {
             robot_lag_s: cfg.robot_lag_s,
             first_frame_time: None,
             last_frame_time: None,
-            lag_set: false,
         }
     }
 
@@ -276,13 +273,12 @@ impl ControlStage {
         if frame <= f0 || t_s <= t0 {
             return;
         }
-        self.last_frame_time = Some((frame, t_s));
-        if !self.lag_set {
-            self.lag_set = true;
-            if let Some(lag) = self.robot_lag_s {
-                let period = (t_s - t0) / (frame - f0) as f64;
-                self.controller.set_robot_lag_frames((lag / period).round() as usize);
-            }
+        // The given lag is set at the second frame, the first with a last time.
+        if self.last_frame_time.replace((frame, t_s)).is_none()
+            && let Some(lag) = self.robot_lag_s
+        {
+            let period = (t_s - t0) / (frame - f0) as f64;
+            self.controller.set_robot_lag_frames((lag / period).round() as usize);
         }
     }
 

@@ -99,6 +99,9 @@ pub(super) fn shows_combing(seg: &Segmentation, classes: &[u8], (min_area_px, ma
             && (min_area_px.max(MIN_COMBED_AREA_PX)..=max_area_px).contains(&m.n)
             && m.max_y - m.min_y + 1 >= MIN_COMBED_ROWS
     };
+    if !(1..seg.moments.len()).any(counted) {
+        return false;
+    }
     let mut sums = vec![FieldSums::default(); seg.moments.len()];
     for (run, &label) in seg.runs.iter().zip(&seg.run_label) {
         let label = label as usize;
