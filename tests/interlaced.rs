@@ -7,14 +7,15 @@
 //! Seeds 0–1 by default; `STEREOSERVO_INTERLACE_SEEDS=10` for ten.
 
 use stereoservo::config::AppConfig;
-use stereoservo::control::ControllerKind;
 use stereoservo::recording::{FRAME_RATE_HZ, RecordingSource, open_recording};
-use stereoservo::sim::closed_loop::{RecordTo, RenderScenario, RenderedRunOptions, run_rendered};
+use stereoservo::sim::closed_loop::{RecordTo, RenderScenario};
 use stereoservo::summary::Summary;
 use stereoservo::vision::Interlace;
 
 #[path = "support/filmed.rs"]
 mod filmed;
+#[path = "support/rendered.rs"]
+mod support;
 use filmed::{quantile, replay, settled_r_pq};
 
 fn seeds() -> u64 {
@@ -53,19 +54,7 @@ fn combed_frames_in_transit_are_measured_at_their_mid_time_and_the_loop_converge
     for seed in 0..seeds() {
         let dir = tempfile::tempdir().unwrap();
         let rec = dir.path().join("run");
-        let opts = RenderedRunOptions {
-            seed,
-            record: Some(RecordTo::Directory(rec.clone())),
-            ..RenderedRunOptions::default()
-        };
-        let run = run_rendered(
-            &scn,
-            AppConfig::default().stages(),
-            ControllerKind::Mixed,
-            &opts,
-            Vec::new(),
-        )
-        .expect("rendered run");
+        let run = support::run_scenario(&scn, seed, Some(RecordTo::Directory(rec.clone())));
         let sim = &run.simulation;
         assert!(sim.converged && sim.steps <= 12, "seed {seed}: {sim:?}");
         assert!(sim.final_true_error_mm <= 2.0, "seed {seed}: {sim:?}");

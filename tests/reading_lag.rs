@@ -7,14 +7,15 @@
 //! Seeds 0–2 by default; `STEREOSERVO_LAG_SEEDS=10` for ten.
 
 use stereoservo::config::AppConfig;
-use stereoservo::control::ControllerKind;
 use stereoservo::pipeline::process_recording;
 use stereoservo::recording::FRAME_RATE_HZ;
-use stereoservo::sim::closed_loop::{RecordTo, RenderScenario, RenderedRun, RenderedRunOptions, run_rendered};
+use stereoservo::sim::closed_loop::{RecordTo, RenderScenario, RenderedRun};
 use stereoservo::summary::Summary;
 
 #[path = "support/filmed.rs"]
 mod filmed;
+#[path = "support/rendered.rs"]
+mod support;
 use filmed::{replay, settled_r_pq};
 
 fn seeds() -> u64 {
@@ -23,19 +24,7 @@ fn seeds() -> u64 {
 
 /// One rendered run of `scn` with the mixed controller, recorded into `rec`.
 fn run(scn: &RenderScenario, seed: u64, rec: &std::path::Path) -> RenderedRun {
-    let opts = RenderedRunOptions {
-        seed,
-        record: Some(RecordTo::Directory(rec.to_path_buf())),
-        ..RenderedRunOptions::default()
-    };
-    run_rendered(
-        scn,
-        AppConfig::default().stages(),
-        ControllerKind::Mixed,
-        &opts,
-        Vec::new(),
-    )
-    .expect("rendered run")
+    support::run_scenario(scn, seed, Some(RecordTo::Directory(rec.to_path_buf())))
 }
 
 /// The lag a summary reports, in frames of the recording's 25 Hz (to the microsecond:

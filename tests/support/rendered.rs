@@ -1,5 +1,6 @@
 //! What the rendered closed-loop tests share (`tests/readme_claims.rs`,
-//! `tests/rendered_loop.rs`, `tests/rig_change.rs`).
+//! `tests/rendered_loop.rs`, `tests/rig_change.rs`, `tests/reading_lag.rs`,
+//! `tests/interlaced.rs`).
 #![allow(dead_code)] // each test binary uses its own part
 
 use stereoservo::config::AppConfig;
@@ -10,14 +11,18 @@ use stereoservo::sim::closed_loop::{RecordTo, RenderScenario, RenderedRun, Rende
 /// One rendered run of scenario `name` with the mixed controller and the scenario's goal,
 /// recorded where `record` says.
 pub fn run_mixed(name: &str, seed: u64, record: Option<RecordTo>) -> RenderedRun {
-    let scn = RenderScenario::by_name(name).expect("scenario");
+    run_scenario(&RenderScenario::by_name(name).expect("scenario"), seed, record)
+}
+
+/// [`run_mixed`] of a scenario as given (one changed from its name's).
+pub fn run_scenario(scn: &RenderScenario, seed: u64, record: Option<RecordTo>) -> RenderedRun {
     let opts = RenderedRunOptions {
         seed,
         record,
         ..RenderedRunOptions::default()
     };
     run_rendered(
-        &scn,
+        scn,
         AppConfig::default().stages(),
         ControllerKind::Mixed,
         &opts,
