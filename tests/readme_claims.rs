@@ -270,9 +270,9 @@ fn rendered_distortion() {
     }
 }
 
-/// The README's 4:2:0 section, `cluttered-jpeg` seeds 0–4 (since the 2×2 grid test):
-/// r_pq median 0.63 / 0.32 / 0.47 / 0.42 / 0.63 mm over every frame, under the 2 mm bar;
-/// centroid medians under the 0.15 px bar (README: P 0.041–0.045 px, Q 0.074–0.081 px).
+/// The README's 4:2:0 section, `cluttered-jpeg` seeds 0–4 (since the weak arcs' ellipse
+/// fill): r_pq median 0.78 / 0.63 / 0.71 / 0.31 / 0.53 mm over every frame, under the 2 mm
+/// bar; centroid medians under the 0.15 px bar (README: P 0.038–0.045 px, Q 0.073–0.085 px).
 #[test]
 fn rendered_cluttered_jpeg() {
     use stereoservo::sim::render::{ChromaSampling, ImageEncoding};
@@ -287,7 +287,7 @@ fn rendered_cluttered_jpeg() {
         },
         "cluttered-jpeg writes 4:2:0 q85, what cameras write"
     );
-    let readme_rpq = [0.63, 0.32, 0.47, 0.42, 0.63];
+    let readme_rpq = [0.78, 0.63, 0.71, 0.31, 0.53];
     for ((seed, (_, ev)), claimed) in SEEDS.zip(single_approach("cluttered-jpeg", 3)).zip(readme_rpq) {
         let rpq = ev.r_pq.norm_mm.median.expect("r_pq");
         assert!(rpq <= 2.0, "seed {seed}: r_pq median {rpq} mm");
@@ -301,8 +301,8 @@ fn rendered_cluttered_jpeg() {
         );
         assert!(p <= 0.15 && q <= 0.15, "seed {seed}: centroid medians P {p} Q {q} px");
         assert!(
-            (0.041 - 0.0005..=0.045 + 0.0005).contains(&p) && (0.074 - 0.0005..=0.081 + 0.0005).contains(&q),
-            "seed {seed}: centroid medians P {p} Q {q} px (README P 0.041–0.045, Q 0.074–0.081)"
+            (0.038 - 0.0005..=0.045 + 0.0005).contains(&p) && (0.073 - 0.0005..=0.085 + 0.0005).contains(&q),
+            "seed {seed}: centroid medians P {p} Q {q} px (README P 0.038–0.045, Q 0.073–0.085)"
         );
     }
 }

@@ -188,7 +188,7 @@ fn same_hue_workspace_the_mark_is_what_moves_with_the_robot() {
 }
 
 #[test]
-#[ignore = "open: over seeds 0-9, 12-13 steps (bar 12) and r_pq p95 3.8-16.3 mm (bar 5: one calibration update of 4-5 stations, 10 frames, 6-10 mm off in depth); final error 0.53-1.00 mm, r_pq median 0.63-1.30 mm, centroid medians 0.058-0.064 / 0.103-0.123 px on 4:2:0 JPEG over rocket"]
+#[ignore = "open: over seeds 0-9, 12 steps on 2, 14 on 7, 15 on 1 (bar 12): near the goal the estimate carries a 0.6-1.5 mm bias, mostly in height, and comes under the 1 mm arrival a step or two after the true error; p up to 1.7-3.1 % off on 8 of 10 (principal points, p6, p7; the old path: within 0.82 %); r_pq p95 1.2-3.1 mm, median 0.52-1.12 mm, final error 0.52-1.43 mm, centroid medians 0.059-0.064 / 0.097-0.131 px on 4:2:0 JPEG over rocket"]
 fn same_hue_jpeg_the_mark_is_what_moves_with_the_robot() {
     check_loops("same-hue-jpeg");
 }

@@ -350,25 +350,45 @@ fn both_candidates(image: &RgbImage, cfg: &VisionConfig) -> (ClassCandidates, Cl
         return (Err(MarkerError::NotFound), Err(MarkerError::NotFound));
     }
     let seg = segment(image, &[&cfg.target, &cfg.end_effector]);
-    let per_field = match cfg.interlaced {
+    let areas = (u64::from(cfg.min_area_px), u64::from(cfg.max_area_px));
+    // Per class (target 1, end-effector 2): whether it is measured per field.
+    let per_field = [1u8, 2].map(|class| match cfg.interlaced {
         Interlace::Never => false,
         Interlace::Always => image.height() >= 2,
-        Interlace::Auto => {
-            interlace::shows_combing(&seg, &[1, 2], (u64::from(cfg.min_area_px), u64::from(cfg.max_area_px)))
-        }
-    };
-    if per_field {
-        // Each field line-doubled and measured as a progressive image; each mark the
-        // mean of its two fields (see the `interlace` module).
-        let [f0, f1] = [0, 1].map(|f| {
-            let field = interlace::bob_field(image, f);
-            let seg = segment(&field, &[&cfg.target, &cfg.end_effector]);
-            candidates_of(&field, &seg, cfg)
-        });
-        let ([t0, e0], [t1, e1]) = (f0, f1);
-        return (interlace::merge_fields(t0, t1), interlace::merge_fields(e0, e1));
+        Interlace::Auto => interlace::shows_combing(&seg, &[class], areas),
+    });
+    if per_field == [false, false] {
+        let [t, e] = candidates_of(image, &seg, cfg);
+        return (t, e);
     }
-    let [t, e] = candidates_of(image, &seg, cfg);
+    // Each field line-doubled and measured as a progressive image; each mark of a class
+    // measured per field the mean of its two fields (see the `interlace` module). A class
+    // with no combed mark keeps the frame's measurement: a still mark is where it is in
+    // both fields, and the line-doubled fields' interpolated rows moved a still yellow
+    // target's centroid 0.2 px.
+    let [f0, f1] = [0, 1].map(|f| {
+        let field = interlace::bob_field(image, f);
+        let seg = segment(&field, &[&cfg.target, &cfg.end_effector]);
+        candidates_of(&field, &seg, cfg)
+    });
+    let ([t0, e0], [t1, e1]) = (f0, f1);
+    let [t, e] = if per_field == [true, true] {
+        [interlace::merge_fields(t0, t1), interlace::merge_fields(e0, e1)]
+    } else {
+        let [t, e] = candidates_of(image, &seg, cfg);
+        [
+            if per_field[0] {
+                interlace::merge_fields(t0, t1)
+            } else {
+                t
+            },
+            if per_field[1] {
+                interlace::merge_fields(e0, e1)
+            } else {
+                e
+            },
+        ]
+    };
     (t, e)
 }
 

@@ -577,7 +577,10 @@ impl<'a> SoftEdge<'a> {
             .map(|k| (p[k] as f64 - beta * c_in[k] as f64 - (1.0 - alpha) * c_out[k] as f64).powi(2))
             .sum::<f64>()
             .sqrt();
-        (residual <= ZONE_MAX_RESIDUAL).then_some(alpha)
+        // A dark background detail (a shadow line, a tower's dark edge under the rim)
+        // unmixes as much marker of little brightness: not a mix of these two colours.
+        let too_dark = alpha >= ZONE_SHADING_MIN_ALPHA && beta < ZONE_MIN_SHADING * alpha;
+        (residual <= ZONE_MAX_RESIDUAL && !too_dark).then_some(alpha)
     }
 
     /// The fallback when a band pixel has no pure pixel of one kind nearby: the class
@@ -610,6 +613,20 @@ const ZONE_REFERENCE_REACH_PX: [u32; 2] = [4, 6];
 /// Pixels of the widest zone reference neighbourhood, 13² (under 256, as
 /// [`kth_smallest_rgb`] needs).
 const ZONE_OUTS_CAPACITY: usize = 169;
+
+/// Least brightness of the marker a zone pixel's unmixing may imply, against its nearest
+/// pure-inside pixel (β/α of [`SoftEdge::zone_alpha`]): that pixel lies within 3 px, over
+/// which a sphere's shading towards its rim falls by less than half (the lit and the
+/// shaded rims of the rendered marks: β/α of 0.6–1.1 on their zone pixels). A dark
+/// background pixel next to the rim (the `rocket` tower's dark edge beside the red mark
+/// in the right view) unmixed with the median background as the other colour reads as
+/// much marker of a third of its brightness (α 0.5–0.85, β/α 0.28–0.40): 0.6 px of
+/// centroid error over a whole station. Such a pixel keeps its usual weight.
+const ZONE_MIN_SHADING: f64 = 0.5;
+
+/// Least α for [`ZONE_MIN_SHADING`] to be tested: under it β/α is mostly coding noise
+/// (σ ≈ 3 levels against a marker of 150–200, 0.02 in β, so 0.08 in β/α at α = 0.25).
+const ZONE_SHADING_MIN_ALPHA: f64 = 0.25;
 
 /// Largest distance (levels) of a zone pixel from the plane of its two reference
 /// colours for its unmixing to count: with σ ≈ 3 levels of noise per channel after q85

@@ -10,15 +10,16 @@ use crate::model::PixelUv;
 pub(super) struct Zone<'a> {
     /// Whether each window pixel is in the zone.
     pub(super) pixels: &'a [bool],
-    /// Linear unmixing ([`SoftEdge::zone_alpha`]) rather than the disc fill
-    /// ([`outline::fill_with_disc`]).
+    /// Linear unmixing ([`SoftEdge::zone_alpha`]) rather than the ellipse fill
+    /// ([`outline::fill_with_ellipse`]).
     pub(super) linear: bool,
 }
 
 /// The blob over the window: area, bounding box and roundness of the filled mask
 /// (binary), and the centroid with the soft-edge weights on the band (binary weights
 /// when `soft_edges` is off); the pixels of the `outline` zone (holes apart) weighted
-/// by the disc of the blob's own centroid and soft area ([`outline::fill_with_disc`])
+/// by the ellipse of the blob's own centroid, second moments and soft area
+/// ([`outline::fill_with_ellipse`])
 /// or, where the zone is [`Zone::linear`], pure ones too by their unclamped unmixing
 /// against references from beyond the zone ([`SoftEdge::zone_alpha`], their usual
 /// weight where it fails).
@@ -31,6 +32,8 @@ pub(super) fn measure(
 ) -> Blob {
     let inside = edge.inside;
     let (mut sw, mut swx, mut swy) = (0.0f64, 0.0f64, 0.0f64);
+    // Weighted second moments about the window's origin (for the zone's ellipse).
+    let (mut swxx, mut swxy, mut swyy) = (0.0f64, 0.0f64, 0.0f64);
     let (mut bsx, mut bsy) = (0.0f64, 0.0f64);
     let (mut sxx, mut syy, mut sxy) = (0.0f64, 0.0f64, 0.0f64);
     let mut area = 0u32;
@@ -65,7 +68,7 @@ pub(super) fn measure(
             let wgt = match outline {
                 Some(z) if z.pixels[win.idx(x, y)] && inside[win.idx(x, y)] != HOLE => {
                     if !z.linear {
-                        zone.push((x as f64, y as f64, wgt));
+                        zone.push(((x - win.x0) as f64, (y - win.y0) as f64, wgt));
                         continue;
                     }
                     edge.zone_alpha(x, y, z.pixels).unwrap_or(wgt)
@@ -73,14 +76,22 @@ pub(super) fn measure(
                 _ => wgt,
             };
             if wgt != 0.0 {
+                let (lx, ly) = ((x - win.x0) as f64, (y - win.y0) as f64);
                 sw += wgt;
                 swx += wgt * x as f64;
                 swy += wgt * y as f64;
+                swxx += wgt * lx * lx;
+                swxy += wgt * lx * ly;
+                swyy += wgt * ly * ly;
             }
         }
     }
     if !zone.is_empty() {
-        [sw, swx, swy] = outline::fill_with_disc([sw, swx, swy], &zone);
+        // In window coordinates (small numbers for the second moments), then back.
+        let (ox, oy) = (win.x0 as f64, win.y0 as f64);
+        let fixed = [sw, swx - ox * sw, swy - oy * sw, swxx, swxy, swyy];
+        let [s, sx, sy] = outline::fill_with_ellipse(fixed, &zone);
+        [sw, swx, swy] = [s, sx + ox * s, sy + oy * s];
     }
     // Binary centroid of the filled mask, for the covariance (area ≥ 1: the
     // component is not empty).

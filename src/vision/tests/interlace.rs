@@ -53,6 +53,15 @@ fn a_combed_mark_is_measured_at_the_frames_mid_time() {
         );
         let err_t = (t.centroid.u - YELLOW_AT.u).hypot(t.centroid.v - YELLOW_AT.v);
         assert!(err_t < 0.4, "d = {d:?}: the still target {err_t:.2} px off");
+        // A class with no combed mark keeps the frame's measurement: the still target is
+        // measured as in a progressive frame (on PAL frames the line-doubled fields' rows
+        // moved it 0.2 px, and its steps in transit failed the rig-change test).
+        let still = detect_both(&img, &progressive).0.expect("target");
+        assert_eq!(
+            (t.centroid.u, t.centroid.v),
+            (still.centroid.u, still.centroid.v),
+            "d = {d:?}: the still target not measured on the frame"
+        );
         // Progressive, the union of the fields is no disc once they are half a radius
         // apart, or its centroid is not the mid time's.
         if d.0.hypot(d.1) >= 10.0 {
