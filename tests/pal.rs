@@ -9,11 +9,11 @@
 //! (median), a disparity bias of 0.13 px, 2 mm of r_pq at 1.5 m, and `pal` seed 2 ended
 //! 2.73 mm from its goal.
 //!
-//! Seeds 0–2 (`pal`) and 0–1 (`pal-transit-lag2`) by default; `STEREOSERVO_PAL_SEEDS=10`
-//! for ten of each.
+//! Seeds 0–2 (`pal`) and 0 and 9 (`pal-transit-lag2`) by default;
+//! `STEREOSERVO_PAL_SEEDS=10` for ten of each.
 
 use stereoservo::config::AppConfig;
-use stereoservo::control::ControllerKind;
+use stereoservo::control::{ControllerKind, Mode};
 use stereoservo::recording::{FRAME_RATE_HZ, RecordingSource, open_recording};
 use stereoservo::sim::closed_loop::{RecordTo, RenderScenario, RenderedRunOptions, run_rendered};
 use stereoservo::summary::Summary;
@@ -92,6 +92,22 @@ fn meets_the_bars(name: &str, seed: u64, lag_frames: f64) {
     );
     assert!((lag - lag_frames).abs() < 1e-3, "{name} seed {seed}: lag {lag} frames");
     assert!(s.rig_changes.is_empty(), "{name} seed {seed}: {:?}", s.rig_changes);
+    // Once position-based, the loop stays so: an estimate that crosses an uncertainty
+    // bound by a hair near the goal leaves the valid one in force.
+    let first_pbvs = s
+        .frames
+        .iter()
+        .position(|f| f.mode == Mode::Pbvs)
+        .expect("a PBVS command");
+    let back: Vec<u64> = s.frames[first_pbvs..]
+        .iter()
+        .filter(|f| f.mode == Mode::Ibvs)
+        .map(|f| f.frame)
+        .collect();
+    assert!(
+        back.is_empty(),
+        "{name} seed {seed}: image-based again at frames {back:?}"
+    );
     assert!(
         tl <= MAX_TARGET_MEDIAN_PX && tr <= MAX_TARGET_MEDIAN_PX,
         "{name} seed {seed}: target centroid median {tl:.3} / {tr:.3} px"
@@ -105,9 +121,16 @@ fn pal_frames_calibrate_and_converge() {
     }
 }
 
+/// Seeds 0 and 9 by default: seed 9 is the one of ten whose estimate near the goal went
+/// over the bound on σ of r* through kv/ku (0.51–0.62 mm against 0.5) after a valid one;
+/// the loop went back to image-based control, 40 mm away, and took 16 steps.
 #[test]
 fn pal_frames_filmed_while_they_move_calibrate_and_converge() {
-    for seed in 0..filmed::seeds("STEREOSERVO_PAL_SEEDS", 2) {
+    let seeds: Vec<u64> = match std::env::var("STEREOSERVO_PAL_SEEDS") {
+        Ok(_) => (0..filmed::seeds("STEREOSERVO_PAL_SEEDS", 2)).collect(),
+        Err(_) => vec![0, 9],
+    };
+    for seed in seeds {
         meets_the_bars("pal-transit-lag2", seed, 2.0);
     }
 }

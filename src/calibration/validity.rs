@@ -126,6 +126,18 @@ impl std::fmt::Display for Invalidity {
     }
 }
 
+impl Invalidity {
+    /// Whether the estimate failed only on its predicted uncertainty (of Zp and p7, or of
+    /// the hand-eye rotation and kv/ku where they matter): its model fitted the data, it
+    /// is the bound that it did not meet.
+    pub fn is_uncertainty(&self) -> bool {
+        matches!(
+            self,
+            Invalidity::Uncertain { .. } | Invalidity::RotationUncertain { .. }
+        )
+    }
+}
+
 /// One self-calibration estimate over a window of stations.
 #[derive(Debug, Clone)]
 pub struct CalibrationEstimate {

@@ -447,11 +447,26 @@ impl MixedController {
             };
             let est = self.calibrator.update(frame).clone();
             self.updated_at = new_station.then_some(frame);
-            self.calibration_frame = est.is_valid().then_some(frame);
-            if est.is_valid() {
-                self.reference = Some((est.clone(), frame, through));
+            // An estimate too uncertain by its predicted uncertainty alone, after a valid
+            // one whose stations the new ones fitted (the rig-change test, no suspect),
+            // leaves that one in force: it is as valid as it was, and the bound crossed by
+            // a hair near the goal (σ of r* through kv/ku at 0.51–0.62 mm against 0.5 on
+            // PAL frames) would send the robot back to image-based control and its
+            // excitation, 40 mm away.
+            let holds = !est.is_valid()
+                && est
+                    .invalidity
+                    .as_ref()
+                    .is_some_and(crate::calibration::Invalidity::is_uncertainty)
+                && self.suspect_station.is_none()
+                && self.calibration.as_ref().is_some_and(CalibrationEstimate::is_valid);
+            if !holds {
+                self.calibration_frame = est.is_valid().then_some(frame);
+                if est.is_valid() {
+                    self.reference = Some((est.clone(), frame, through));
+                }
+                self.calibration = Some(est);
             }
-            self.calibration = Some(est);
         }
         let data = self.undistorted_window_with(outside.then_some((obs, robot_mm)));
         let current = data.len().saturating_sub(1);
