@@ -88,9 +88,11 @@ struct FieldSums {
     sv: [f64; 2],
 }
 
-/// Whether a component of class label `classes` (of area `min_area_px`..=`max_area_px`)
-/// in `seg` is combed (see the module documentation).
-pub(super) fn shows_combing(seg: &Segmentation, classes: &[u8], (min_area_px, max_area_px): (u64, u64)) -> bool {
+/// For the marker classes 1 and 2 (target, end-effector), whether a component of that
+/// class (of area `min_area_px`..=`max_area_px`) in `seg` is combed (see the module
+/// documentation); one pass over the runs for both.
+pub(super) fn combed_classes(seg: &Segmentation, (min_area_px, max_area_px): (u64, u64)) -> [bool; 2] {
+    let classes = [1u8, 2];
     // The 0.4 px of a still disc's fields holds from a radius of 6 px (12 rows) on; a
     // smaller mark is measured as a progressive one.
     let counted = |label: usize| {
@@ -100,7 +102,7 @@ pub(super) fn shows_combing(seg: &Segmentation, classes: &[u8], (min_area_px, ma
             && m.max_y - m.min_y + 1 >= MIN_COMBED_ROWS
     };
     if !(1..seg.moments.len()).any(counted) {
-        return false;
+        return [false, false];
     }
     let mut sums = vec![FieldSums::default(); seg.moments.len()];
     for (run, &label) in seg.runs.iter().zip(&seg.run_label) {
@@ -115,7 +117,7 @@ pub(super) fn shows_combing(seg: &Segmentation, classes: &[u8], (min_area_px, ma
         s.su[f] += n * (f64::from(run.x0) + f64::from(run.x1) - 1.0) / 2.0;
         s.sv[f] += n * f64::from(run.y);
     }
-    sums.iter().enumerate().any(|(label, s)| {
+    let is_combed = |(label, s): (usize, &FieldSums)| {
         if s.n[0] < 1.0 || s.n[1] < 1.0 {
             return false;
         }
@@ -139,7 +141,18 @@ pub(super) fn shows_combing(seg: &Segmentation, classes: &[u8], (min_area_px, ma
         let diameter = 2.0 * (n / std::f64::consts::PI).sqrt();
         let fits = |side: u32, offset: f64| (f64::from(side) - (diameter + offset.abs())).abs() <= 0.25 * diameter;
         apart && fits(m.max_x - m.min_x + 1, du) && fits(m.max_y - m.min_y + 1, dv)
-    })
+    };
+    let mut combed = [false, false];
+    for (label, s) in sums.iter().enumerate() {
+        let class = seg.moments[label].class;
+        if let Some(k) = classes.iter().position(|&c| c == class)
+            && !combed[k]
+            && is_combed((label, s))
+        {
+            combed[k] = true;
+        }
+    }
+    combed
 }
 
 /// Field `f` (0: the even rows, 1: the odd rows) of `image` at full height, its missing

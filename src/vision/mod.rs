@@ -351,12 +351,12 @@ fn both_candidates(image: &RgbImage, cfg: &VisionConfig) -> (ClassCandidates, Cl
     }
     let seg = segment(image, &[&cfg.target, &cfg.end_effector]);
     let areas = (u64::from(cfg.min_area_px), u64::from(cfg.max_area_px));
-    // Per class (target 1, end-effector 2): whether it is measured per field.
-    let per_field = [1u8, 2].map(|class| match cfg.interlaced {
-        Interlace::Never => false,
-        Interlace::Always => image.height() >= 2,
-        Interlace::Auto => interlace::shows_combing(&seg, &[class], areas),
-    });
+    // Per class (target, end-effector): whether it is measured per field.
+    let per_field = match cfg.interlaced {
+        Interlace::Never => [false, false],
+        Interlace::Always => [image.height() >= 2; 2],
+        Interlace::Auto => interlace::combed_classes(&seg, areas),
+    };
     if per_field == [false, false] {
         let [t, e] = candidates_of(image, &seg, cfg);
         return (t, e);
@@ -372,24 +372,12 @@ fn both_candidates(image: &RgbImage, cfg: &VisionConfig) -> (ClassCandidates, Cl
         candidates_of(&field, &seg, cfg)
     });
     let ([t0, e0], [t1, e1]) = (f0, f1);
-    let [t, e] = if per_field == [true, true] {
-        [interlace::merge_fields(t0, t1), interlace::merge_fields(e0, e1)]
-    } else {
-        let [t, e] = candidates_of(image, &seg, cfg);
-        [
-            if per_field[0] {
-                interlace::merge_fields(t0, t1)
-            } else {
-                t
-            },
-            if per_field[1] {
-                interlace::merge_fields(e0, e1)
-            } else {
-                e
-            },
-        ]
-    };
-    (t, e)
+    let (ft, fe) = (interlace::merge_fields(t0, t1), interlace::merge_fields(e0, e1));
+    if per_field == [true, true] {
+        return (ft, fe);
+    }
+    let [t, e] = candidates_of(image, &seg, cfg);
+    (if per_field[0] { ft } else { t }, if per_field[1] { fe } else { e })
 }
 
 /// Both classes' candidates among the components `seg` of `image` (target, end-effector).

@@ -131,14 +131,15 @@ fn dilate(mask: &[bool], ww: usize, wh: usize, r: usize) -> Vec<bool> {
 pub(super) fn fill_with_ellipse(fixed: [f64; 6], zone: &[(f64, f64, f64)]) -> [f64; 3] {
     let start = zone_sums(fixed, zone, |_, _, w0| w0);
     match Ellipse::of_moments(&start) {
-        Some(e) => fill_with_shape(fixed, zone, e.shape()),
+        Some(e) => fill_with_shape(fixed, zone, start, e.shape()),
         None => [start[0], start[1], start[2]],
     }
 }
 
 /// The sums of [`fill_with_ellipse`] with the ellipse's shape S⁻¹ (determinant 1) given.
-fn fill_with_shape(fixed: [f64; 6], zone: &[(f64, f64, f64)], shape: [f64; 3]) -> [f64; 3] {
-    let mut sums = zone_sums(fixed, zone, |_, _, w0| w0);
+/// `start` is `fixed` with the zone's starting weights.
+fn fill_with_shape(fixed: [f64; 6], zone: &[(f64, f64, f64)], start: [f64; 6], shape: [f64; 3]) -> [f64; 3] {
+    let mut sums = start;
     for _ in 0..MAX_STEPS {
         let [s, sx, sy, ..] = sums;
         if s <= 0.0 {
@@ -291,7 +292,7 @@ fn half_plane_coverage(t: f64, nx: f64, ny: f64) -> f64 {
 
 #[cfg(test)]
 mod tests {
-    use super::{Ellipse, dilate, fill_with_ellipse, fill_with_shape, half_plane_coverage};
+    use super::{Ellipse, dilate, fill_with_ellipse, fill_with_shape, half_plane_coverage, zone_sums};
 
     /// The ellipse {d : dᵀ M d ≤ 1} of semi-axes (a, b), the a axis at `deg` from u.
     fn ellipse(cx: f64, cy: f64, a: f64, b: f64, deg: f64) -> Ellipse {
@@ -415,7 +416,8 @@ mod tests {
                 "{a}×{b} at {deg}°: the ellipse {ellipse_err:.3} px off"
             );
             for (what, zone) in [("binary", &binary), ("exact", &zone_true)] {
-                let disc_err = off(fill_with_shape(fixed, zone, [1.0, 0.0, 1.0]));
+                let start = zone_sums(fixed, zone, |_, _, w0| w0);
+                let disc_err = off(fill_with_shape(fixed, zone, start, [1.0, 0.0, 1.0]));
                 assert!(
                     disc_err > 0.3,
                     "{a}×{b}: the disc from the {what} start only {disc_err:.3} px off"

@@ -95,7 +95,7 @@ fn settled_frames_and_still_slanted_objects_keep_the_progressive_path() {
         }
         let seg = segment(&img, &[&auto.target, &auto.end_effector]);
         assert!(
-            !crate::vision::interlace::shows_combing(&seg, &[1, 2], (50, 40_000)),
+            crate::vision::interlace::combed_classes(&seg, (50, 40_000)) == [false, false],
             "seed {seed}: slope {slope}"
         );
         assert_eq!(detect_both(&img, &auto), detect_both(&img, &progressive), "seed {seed}");
