@@ -117,6 +117,11 @@ pub(crate) struct RunArgs {
     /// Save every intermediate as ROS 2 messages in an MCAP file here.
     #[arg(long)]
     mcap: Option<PathBuf>,
+    /// End at the N-th arrival: after each but the last the run goes on, and an arrival
+    /// counts again once a move has been commanded since (the robot taken away and
+    /// servoed back; 2 for `plant`'s bumped scenarios).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    approaches: u64,
     /// End after this many seconds (also while waiting for the first frame) [default: no limit].
     #[arg(long)]
     max_seconds: Option<f64>,
@@ -135,7 +140,8 @@ pub(crate) struct PlantArgs {
     zenoh: ZenohArgs,
     #[command(flatten)]
     topics: TopicArgs,
-    /// Rendered scenario: paper, second-rig, distortion, cluttered-jpeg, photo (photo-astronaut, photo-chelsea, photo-rocket).
+    /// Rendered scenario: any of `simulate --render`'s (a bumped one plays its retreat and
+    /// the rig's move after the first arrival: `run --approaches 2`).
     #[arg(long, default_value = "paper")]
     scenario: String,
     /// Seed of the renderer and the actuation noise.
@@ -166,6 +172,10 @@ pub(crate) struct PlantArgs {
     /// the scenario's].
     #[arg(long)]
     interlaced: bool,
+    /// The shutter's time per frame (per field when interlaced), ms: a move in transit is
+    /// smeared over it (motion blur) [default: the scenario's].
+    #[arg(long)]
+    shutter_ms: Option<f64>,
     /// Configuration file ([render] replaces the scenario's look).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -262,6 +272,7 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         stages,
         live,
         max_seconds: args.max_seconds,
+        approaches: args.approaches as usize,
         stop: stop_flag()?,
     };
     let run = run_live(opts, sinks).map_err(live_failure)?;
@@ -322,15 +333,9 @@ pub(crate) fn plant(args: PlantArgs) -> Result<(), Failure> {
         )));
     }
     let config = load_config(args.config.as_deref())?;
-    // The plant cannot move the rig: every scenario but the bumped one.
-    let plantable = |s: &RenderScenario| s.bump.is_none();
     let scenario = RenderScenario::by_name(&args.scenario)
-        .filter(plantable)
         .ok_or_else(|| {
-            let names: Vec<String> = accepted_scenario_names()
-                .into_iter()
-                .filter(|n| RenderScenario::by_name(n).is_some_and(|s| plantable(&s)))
-                .collect();
+            let names = accepted_scenario_names();
             usage(anyhow::anyhow!(
                 "--scenario {:?}: unknown scenario for the plant; one of {}",
                 args.scenario,
@@ -347,6 +352,16 @@ pub(crate) fn plant(args: PlantArgs) -> Result<(), Failure> {
             "--transit-frames {transit_frames}, --reading-lag-frames {reading_lag_frames}: at most 25 each"
         )));
     }
+    let shutter_s = match args.shutter_ms {
+        Some(ms) if !(ms.is_finite() && (0.0..=1000.0 / args.fps).contains(&ms)) => {
+            return Err(usage(anyhow::anyhow!(
+                "--shutter-ms must be within 0 and a frame period ({:.1} ms), got {ms}",
+                1000.0 / args.fps
+            )));
+        }
+        Some(ms) => ms / 1e3,
+        None => scenario.shutter_s,
+    };
     let opts = PlantOptions {
         zenoh: args.zenoh.options(),
         keys: args.topics.keys(&config.recording),
@@ -361,6 +376,8 @@ pub(crate) fn plant(args: PlantArgs) -> Result<(), Failure> {
         transit_frames,
         reading_lag_frames,
         interlaced: args.interlaced || scenario_interlaced,
+        shutter_s,
+        retreat_hold_frames: config.control.frames_per_step,
         stop: stop_flag()?,
     };
     let report = run_plant(&opts).map_err(|e| match e {

@@ -351,12 +351,15 @@ fn a_bad_endpoint_or_scenario_exits_2_with_one_line_naming_flag_value_and_choice
     assert_eq!(err.lines().count(), 1, "{err}");
     let listed = err.rsplit_once("one of ").map_or("", |(_, l)| l.trim());
     let listed: Vec<&str> = listed.split(", ").collect();
-    // Every name the plant accepts, and only those (it cannot move the rig: no bumped-rig).
+    // Every name `simulate --render` accepts, the bumped ones too (the plant scripts
+    // their retreat and the rig's move).
     for name in stereoservo::sim::accepted_scenario_names() {
-        let accepted = stereoservo::sim::closed_loop::RenderScenario::by_name(&name).is_some_and(|s| s.bump.is_none());
-        assert_eq!(listed.contains(&name.as_str()), accepted, "{name} in {err}");
+        assert!(listed.contains(&name.as_str()), "{name} in {err}");
     }
-    assert!(listed.contains(&"photo-rocket"), "{err}");
+    assert!(
+        listed.contains(&"photo-rocket") && listed.contains(&"bumped-rig"),
+        "{err}"
+    );
 }
 
 /// The contract the Python peer (tools/live_peer.py) checks, from Rust: `fixtures/paper`
@@ -471,5 +474,67 @@ fn transit_with_late_readings_converges_over_zenoh() {
             moving >= 3 * o.report["steps"].as_u64().unwrap() as usize,
             "{what}: {moving} moving"
         );
+    }
+}
+
+/// A rig bumped between two approaches, live: `plant --scenario bumped-rig…` plays the
+/// first approach, backs the arm away 300 mm in three scripted moves, moves the rig with
+/// the last of them (30, −20, 90 mm; 100 mm the other way; or the first turned 3° about
+/// its Y axis) and lets the second approach follow; `run --approaches 2` servoes both.
+/// The bars: one rig change, each approach ≤ 12 steps, ≤ 2 mm at the end, and the final
+/// calibration the moved rig's (p6 within 1 %). Before: the plant refused the bumped
+/// scenarios, and `run` ended at the first arrival.
+#[test]
+fn a_rig_bumped_between_two_approaches_is_recalibrated_over_zenoh() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    for scenario in ["bumped-rig", "bumped-rig-turned"] {
+        let port = free_port();
+        let (summary, report) = (
+            dir.path().join(format!("{scenario}-summary.json")),
+            dir.path().join(format!("{scenario}-plant.json")),
+        );
+        let mut run = Guard::spawn(
+            "run",
+            &run_args(port, &summary, &["--max-seconds", "120", "--approaches", "2"]),
+        );
+        let mut plant = Guard::spawn(
+            "plant",
+            &plant_args(port, scenario, 0, &report, &["--max-seconds", "120"]),
+        );
+        let (run_status, run_log) = run.wait(HANG_GUARD);
+        let (plant_status, plant_log) = plant.wait(Duration::from_secs(10));
+        let log = format!("{run_log}\n{plant_log}");
+        let (summary, report) = (read_json(&summary), read_json(&report));
+        assert_eq!(run_status.code(), Some(0), "{scenario}: run exit\n{log}");
+        assert_eq!(plant_status.code(), Some(0), "{scenario}: plant exit\n{log}");
+        let approaches: Vec<u64> = report["approach_steps"]
+            .as_array()
+            .expect("approach_steps")
+            .iter()
+            .map(|v| v.as_u64().unwrap())
+            .collect();
+        let err = report["final_true_error_mm"].as_f64().expect("error");
+        let changes = summary["rig_changes"].as_array().expect("rig_changes");
+        let p6 = summary["calibration"]["p"][5]
+            .as_f64()
+            .expect("a valid calibration at the end");
+        let true_p6 = report["true_p"][5].as_f64().expect("true_p");
+        eprintln!(
+            "{scenario}: steps per approach {approaches:?}, {} retreat moves, final true error {err:.3} mm, rig changes {changes:?}, p6 {p6:.3} against {true_p6:.3}",
+            report["retreat_moves"]
+        );
+        assert_eq!(report["retreat_moves"], 3, "{scenario}\n{log}");
+        assert!(
+            approaches.len() == 2 && approaches.iter().all(|&n| (1..=12).contains(&n)),
+            "{scenario}: {approaches:?}\n{log}"
+        );
+        assert!(err <= 2.0, "{scenario}: final true error {err} mm\n{log}");
+        assert_eq!(changes.len(), 1, "{scenario}: {changes:?}");
+        assert!(
+            (p6 / true_p6 - 1.0).abs() <= 0.01,
+            "{scenario}: p6 {p6} against {true_p6}"
+        );
+        assert_eq!(summary["live"]["ended"], "arrived");
     }
 }

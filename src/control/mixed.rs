@@ -228,6 +228,9 @@ impl MixedController {
         self.calibration = None;
         self.calibration_frame = None;
         self.commanded_at_station = false;
+        // The excitation's pattern starts afresh with the new window: its stations then
+        // see the same lateral moves whatever came before the change.
+        self.commands = 0;
         self.rig_changes.push(change);
         Some(change)
     }

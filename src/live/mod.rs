@@ -9,8 +9,10 @@
 //!   [`source::LiveSource`], a closed-loop [`crate::pipeline::Source`];
 //! - [`publisher`]: increment, target and status per decision; holds; the watchdog;
 //! - [`safety`]: fresh readings, the step clamp and the workspace box;
-//! - [`run`]: `run` wired up; [`plant`]: `plant`.
+//! - [`run`]: `run` wired up; [`plant`]: `plant`, and [`bump`] its script of a bumped
+//!   scenario (the retreat and the rig's move between two approaches).
 
+pub mod bump;
 pub mod messages;
 pub mod plant;
 pub mod publisher;

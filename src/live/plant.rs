@@ -15,7 +15,12 @@
 //! earlier (as [`RenderScenario::reading_lag_frames`]); with `--interlaced` (or an
 //! interlaced scenario) a move in transit is filmed on two fields 20 ms apart (as
 //! [`RenderScenario::interlaced`]).
-//! It ends on a status with `arrived: true`, on `--max-seconds`, or on a signal.
+//! A bumped scenario (`bumped-rig`, `-100`, `-turned`) is played as `simulate --render`
+//! plays it ([`crate::live::bump`]): after the first arrival the arm backs away in
+//! scripted moves, the rig moves with the last of them, and a second approach follows
+//! (`run --approaches 2`).
+//! It ends on a status with `arrived: true` (a bumped scenario's second approach: on a
+//! frame filmed through the moved rig), on `--max-seconds`, or on a signal.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -26,6 +31,7 @@ use nalgebra::Vector3;
 use serde::Serialize;
 use zenoh::Wait;
 
+use crate::live::bump::{BumpScript, Tick};
 use crate::live::messages::{
     INCREMENT_KEY, RobotReading, STATUS_KEY, TARGET_KEY, decode_increment, decode_status, decode_target,
     encode_compressed_image, encode_raw_image, encode_robot, is_compressed_key, wall_clock_ns,
@@ -34,7 +40,7 @@ use crate::live::run::LiveKeys;
 use crate::live::transport::{TransportError, ZenohOptions};
 use crate::logging::camera_frame;
 use crate::rig::Side;
-use crate::sim::closed_loop::{RenderScenario, SimArm, field_positions};
+use crate::sim::closed_loop::{RenderScenario, SimArm, filmed_exposures};
 use crate::sim::render::{ImageEncoding, StereoRenderer};
 
 /// What `plant` needs.
@@ -66,6 +72,12 @@ pub struct PlantOptions {
     pub reading_lag_frames: usize,
     /// Interlaced frames: a move in transit is filmed on two fields 20 ms apart.
     pub interlaced: bool,
+    /// How long the shutter is open on each frame (field), s: a mark in transit is
+    /// smeared over its path meanwhile (as [`RenderScenario::shutter_s`]).
+    pub shutter_s: f64,
+    /// A bumped scenario: frames held at each station of its retreat (the controller's
+    /// `[control] frames_per_step`).
+    pub retreat_hold_frames: usize,
     /// Set by SIGINT / SIGTERM.
     pub stop: Arc<AtomicBool>,
 }
@@ -79,8 +91,14 @@ pub struct PlantReport {
     pub seed: u64,
     /// Targets executed (moves made).
     pub steps: usize,
-    /// |(P − Q) − r*| at the end, mm (truth).
+    /// Of them, each approach's (one for every scenario but the bumped ones: two).
+    pub approach_steps: Vec<usize>,
+    /// Scripted moves of a bumped scenario's retreat (not in `steps`).
+    pub retreat_moves: usize,
+    /// |(P − Q) − r*| at the end, mm (truth; seen from the moved rig once it has moved).
     pub final_true_error_mm: f64,
+    /// p1..p7 of the rig as it is at the end (truth: the moved rig's once it has moved).
+    pub true_p: [f64; 7],
     /// Whether the controller reported arrival.
     pub arrived: bool,
     /// Target messages received.
@@ -132,7 +150,8 @@ struct Incoming {
     increments: Vec<(i64, Vector3<f64>)>,
     targets: Vec<(i64, Vector3<f64>)>,
     holds: u64,
-    arrived: bool,
+    /// The stamp of the newest frame a status declared arrival on.
+    arrived_ns: Option<i64>,
     targets_received: u64,
 }
 
@@ -171,7 +190,9 @@ fn on_target(i: &mut Incoming, b: &[u8]) {
 fn on_status(i: &mut Incoming, b: &[u8]) {
     if let Ok(s) = decode_status(b) {
         i.holds += u64::from(s.mode == "hold");
-        i.arrived |= s.arrived;
+        if s.arrived {
+            i.arrived_ns = i.arrived_ns.max(Some(s.stamp_ns));
+        }
     }
 }
 
@@ -195,6 +216,12 @@ struct Robot {
     filmed: VecDeque<Vector3<f64>>,
     /// Interlaced frames: a move in transit is filmed on two fields.
     interlaced: bool,
+    /// The shutter's time over the frame period (a move in transit is smeared over it).
+    shutter_frames: f64,
+    /// A bumped scenario's script.
+    script: Option<BumpScript>,
+    /// Scripted moves made.
+    retreat_moves: usize,
 }
 
 impl Robot {
@@ -266,17 +293,91 @@ impl Robot {
             reading_lag_frames: opts.reading_lag_frames,
             filmed: VecDeque::new(),
             interlaced: opts.interlaced,
+            shutter_frames: opts.shutter_s * opts.fps,
+            script: scn
+                .bump
+                .map(|b| BumpScript::new(b, scn.scene.rig_from_robot, opts.retreat_hold_frames)),
+            retreat_moves: 0,
         }
+    }
+
+    /// The tick's part of the script: obeys the controller's targets, or makes the
+    /// scripted move and drops the targets; `true` when the last approach has arrived.
+    fn tick(&mut self, incoming: &mut Incoming) -> bool {
+        let decision = match self.script.as_mut() {
+            None if incoming.arrived_ns.is_some() => Tick::Done,
+            None => Tick::Obey,
+            Some(s) => s.tick(incoming.arrived_ns, self.steps, self.transit.is_some()),
+        };
+        match decision {
+            Tick::Done => return true,
+            Tick::Obey => self.execute(incoming),
+            Tick::Scripted(step) => {
+                incoming.targets.clear();
+                incoming.increments.clear();
+                if let Some(step) = step {
+                    let from = self.arm.robot_mm;
+                    self.arm.robot_mm += step;
+                    if self.transit_frames > 0 {
+                        self.transit = Some((from, self.arm.robot_mm, 0));
+                    }
+                    self.retreat_moves += 1;
+                    self.moved = true;
+                }
+            }
+        }
+        false
+    }
+
+    /// A point of the scene (rig frame before any move, mm) as the rig sees it now.
+    fn seen(&self, x_rig_mm: Vector3<f64>) -> Vector3<f64> {
+        match self.script.as_ref().and_then(BumpScript::moved) {
+            Some(b) => b.moved_rig_point(&x_rig_mm),
+            None => x_rig_mm,
+        }
+    }
+
+    /// Renders the next frame (without the mark when `hide`) through the rig as it is
+    /// now; with it, the pose to publish ([`Self::film`]).
+    fn render_next(
+        &mut self,
+        renderer: &mut StereoRenderer,
+        scn: &RenderScenario,
+        hide: bool,
+        frame: u64,
+    ) -> (crate::sim::render::RenderedPair, Vector3<f64>) {
+        let (at_mm, read_mm, exposures) = self.film();
+        let target_rig = self.seen(scn.scene.target_rig_mm());
+        if hide {
+            // Far behind the cameras: not in either image.
+            return (
+                renderer.render_pair(target_rig, Vector3::new(0.0, 0.0, -1.0e5), frame),
+                read_mm,
+            );
+        }
+        let q_rig = self.seen(scn.scene.rig_from_robot_point(&at_mm));
+        let exposures: Vec<Vec<Vector3<f64>>> = exposures
+            .iter()
+            .map(|e| e.iter().map(|p| self.seen(scn.scene.rig_from_robot_point(p))).collect())
+            .collect();
+        (renderer.render_filmed(target_rig, q_rig, &exposures, frame), read_mm)
     }
 
     /// Where the next frame films the arm ([`Self::filmed_mm`]) and the pose published
     /// with it: that of the frame `reading_lag_frames` before (the first's before then).
-    /// With interlaced frames, a move in transit is also filmed on the frame's two fields
-    /// (their positions, [`field_positions`]).
-    fn film(&mut self) -> (Vector3<f64>, Vector3<f64>, Option<[Vector3<f64>; 2]>) {
+    /// While a move is in transit, with interlaced frames or a shutter open for a while,
+    /// also what the frame's exposures film ([`filmed_exposures`]; empty otherwise).
+    fn film(&mut self) -> (Vector3<f64>, Vector3<f64>, Vec<Vec<Vector3<f64>>>) {
         let fields = match self.transit {
-            Some((from, to, filmed)) if self.interlaced => Some(field_positions(from, to, filmed, self.transit_frames)),
-            _ => None,
+            Some((from, to, filmed)) if self.interlaced || self.shutter_frames > 0.0 => filmed_exposures(
+                from,
+                to,
+                filmed,
+                self.transit_frames,
+                self.interlaced,
+                self.shutter_frames,
+            ),
+            _ => Vec::new(),
         };
         let at = self.filmed_mm();
         self.filmed.push_back(at);
@@ -371,17 +472,15 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
     let period = Duration::from_secs_f64(1.0 / opts.fps.max(1e-3));
     let max = opts.max_seconds.map(Duration::from_secs_f64);
     let (mut frame, mut hidden) = (0u64, 0u64);
-    let target_rig = scn.scene.target_rig_mm();
     // The real-time grid starts with the first frame, once the session is up (not when
     // the process started: that would publish the first frames in a burst).
     let mut tick = Instant::now();
     let ended = loop {
         {
             let mut g = incoming.lock().unwrap_or_else(|p| p.into_inner());
-            if g.arrived {
+            if robot.tick(&mut g) {
                 break "arrived";
             }
-            robot.execute(&mut g);
         }
         if opts.stop.load(Ordering::Relaxed) {
             break "signal";
@@ -392,20 +491,8 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
         let hide = opts
             .hide_mark
             .is_some_and(|(from, n)| frame >= from && frame < from + n);
-        let (at_mm, read_mm, fields) = robot.film();
-        let q_rig = match hide {
-            // Far behind the cameras: not in either image.
-            true => Vector3::new(0.0, 0.0, -1.0e5),
-            false => scn.scene.rig_from_robot_point(&at_mm),
-        };
+        let (pair, read_mm) = robot.render_next(&mut renderer, scn, hide, frame);
         hidden += u64::from(hide);
-        let pair = match fields {
-            Some([early, late]) if !hide => {
-                let field = |p: &Vector3<f64>| scn.scene.rig_from_robot_point(p);
-                renderer.render_interlaced_pair(target_rig, [field(&early), q_rig, field(&late)], frame)
-            }
-            _ => renderer.render_pair(target_rig, q_rig, frame),
-        };
         let enc = scn.render.encoding;
         let left = ReadyImage::new(&renderer, enc, &opts.keys.left, pair.left);
         let right = ReadyImage::new(&renderer, enc, &opts.keys.right, pair.right);
@@ -414,6 +501,9 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
         let stamp_ns = wall_clock_ns();
         if std::mem::take(&mut robot.moved) {
             robot.fresh_from_ns = stamp_ns;
+        }
+        if let Some(s) = robot.script.as_mut() {
+            s.filmed(stamp_ns);
         }
         let reading = RobotReading {
             stamp_ns,
@@ -454,12 +544,20 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
     drop(subs);
     let _ = session.close().wait();
     let g = incoming.lock().unwrap_or_else(|p| p.into_inner());
+    let moved = robot.script.as_ref().and_then(BumpScript::moved);
+    let approach_steps = match &robot.script {
+        Some(s) => s.approach_steps.clone(),
+        None => vec![robot.steps],
+    };
     Ok(PlantReport {
         scenario: opts.scenario_name.clone(),
         seed: opts.seed,
         steps: robot.steps,
-        final_true_error_mm: scn.true_error_mm(&robot.arm.robot_mm),
-        arrived: g.arrived,
+        approach_steps,
+        retreat_moves: robot.retreat_moves,
+        final_true_error_mm: scn.true_error_after_mm(&robot.arm.robot_mm, moved),
+        true_p: scn.scene.rig.p_vector(robot.seen(scn.scene.target_rig_mm()).z).0,
+        arrived: ended == "arrived",
         commands_received: g.targets_received,
         holds: g.holds,
         stale_commands_ignored: robot.stale,
@@ -487,6 +585,9 @@ mod tests {
             reading_lag_frames: 0,
             filmed: VecDeque::new(),
             interlaced: false,
+            shutter_frames: 0.0,
+            script: None,
+            retreat_moves: 0,
         }
     }
 

@@ -49,6 +49,9 @@ pub struct LiveRunOptions {
     pub live: LiveConfig,
     /// The longest run, s.
     pub max_seconds: Option<f64>,
+    /// The run ends at this arrival (1: the first; a task that takes the robot away and
+    /// back between approaches, as the bumped scenarios, needs more).
+    pub approaches: usize,
     /// Set by SIGINT / SIGTERM.
     pub stop: Arc<AtomicBool>,
 }
@@ -193,7 +196,7 @@ fn subscribers(session: &zenoh::Session, keys: &LiveKeys, inbox: &Arc<Inbox>) ->
     Ok(out)
 }
 
-/// Runs the live pipeline until arrival, a lost source, `max_seconds` or a signal; in
+/// Runs the live pipeline until the last approach's arrival, a lost source, `max_seconds` or a signal; in
 /// every case publishes a final hold and returns the summary with its `live` object.
 pub fn run_live(opts: LiveRunOptions, sinks: Vec<Box<dyn FrameSink>>) -> Result<LiveRun, LiveError> {
     let started = Instant::now();
@@ -208,6 +211,7 @@ pub fn run_live(opts: LiveRunOptions, sinks: Vec<Box<dyn FrameSink>>) -> Result<
         started,
         max_duration: opts.max_seconds.map(Duration::from_secs_f64),
         lost_after: Duration::from_secs_f64(opts.live.lost_after_s),
+        approaches: opts.approaches,
     };
     let watchdog_stop = Arc::new(AtomicBool::new(false));
     let watchdog = {

@@ -238,6 +238,9 @@ pub struct StopRules {
     pub max_duration: Option<Duration>,
     /// No frame for this long, once frames have come: the source is lost.
     pub lost_after: Duration,
+    /// The run ends at this arrival (≥ 1): an arrival counts once, and the next only
+    /// after a move has been commanded since (the robot taken away and servoed back).
+    pub approaches: usize,
 }
 
 impl StopRules {
@@ -279,6 +282,10 @@ pub struct LiveSource {
     pub stale_readings: u64,
     /// Steps shortened by the limits.
     pub clamped: u64,
+    /// Arrivals so far.
+    pub arrivals: usize,
+    /// Whether the last arrival still stands (no move commanded since).
+    at_goal: bool,
 }
 
 impl LiveSource {
@@ -296,6 +303,8 @@ impl LiveSource {
             ended: None,
             stale_readings: 0,
             clamped: 0,
+            arrivals: 0,
+            at_goal: false,
         }
     }
 
@@ -436,7 +445,13 @@ impl Source for LiveSource {
         };
         p.publish(&d).map_err(|e| SourceError::Failed(e.to_string()))?;
         p.latencies_ms.push((wall_clock_ns() - f.stamp_ns) as f64 / 1e6);
-        if fb.arrived {
+        if fb.arrived && !self.at_goal {
+            self.at_goal = true;
+            self.arrivals += 1;
+        } else if d.status.moving {
+            self.at_goal = false;
+        }
+        if fb.arrived && self.arrivals >= self.rules.approaches.max(1) {
             self.ended = Some(EndReason::Arrived);
             return Ok(Flow::Stop);
         }
@@ -503,6 +518,7 @@ mod tests {
             started: Instant::now(),
             max_duration: Some(Duration::from_millis(30)),
             lost_after: Duration::from_secs(2),
+            approaches: 1,
         };
         assert_eq!(
             LiveSource::wait_pair(&inbox, &rules, None).err(),

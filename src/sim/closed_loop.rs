@@ -31,7 +31,10 @@ use crate::sim::render::{
 use crate::sim::rng::SimRng;
 use crate::summary::SimulationSummary;
 
+mod filming;
 mod scenarios;
+
+pub use self::filming::{EXPOSURE_SAMPLES, field_positions, filmed_exposures};
 
 /// A rendered scenario: the geometry of the point simulator plus how the frames look and
 /// the approach goal r*.
@@ -66,22 +69,11 @@ pub struct RenderScenario {
     /// frame's mid time, whose truth the frame carries. Settled frames are the same either
     /// way.
     pub interlaced: bool,
-}
-
-/// Where an interlaced frame's two fields film a move from `from` to `to` on the
-/// `filmed`-th (0-based) of its `transit_frames` frames in transit: a quarter of a frame's
-/// way (half a field period, 10 ms at 25 Hz) before and after the frame's mid time, at
-/// (filmed + 1)/(transit_frames + 1) of the way.
-pub fn field_positions(
-    from: Vector3<f64>,
-    to: Vector3<f64>,
-    filmed: usize,
-    transit_frames: usize,
-) -> [Vector3<f64>; 2] {
-    let n = (transit_frames + 1) as f64;
-    let at = |s: f64| from + (to - from) * s.clamp(0.0, 1.0);
-    let s = (filmed + 1) as f64 / n;
-    [at(s - 0.25 / n), at(s + 0.25 / n)]
+    /// How long the shutter is open on each frame (each field when interlaced), s: a mark
+    /// in transit is smeared over the path it travels meanwhile (motion blur), the light
+    /// of [`EXPOSURE_SAMPLES`] positions evenly over it integrated. 0: an instantaneous
+    /// shutter. Settled frames are the same either way.
+    pub shutter_s: f64,
 }
 
 /// A rig moved mid-run: after the first approach arrives, the robot backs away in
@@ -251,6 +243,18 @@ impl RenderScenario {
         let q_rig = self.scene.rig_from_robot_point(robot_mm);
         ((self.scene.target_rig_mm() - q_rig) - Vector3::from(self.r_star_rig_mm)).norm()
     }
+
+    /// [`Self::true_error_mm`] once the rig has made `moved` (`None`: not moved): P − Q
+    /// seen from the moved rig, against r* in its frame, mm.
+    pub fn true_error_after_mm(&self, robot_mm: &Vector3<f64>, moved: Option<&RigBump>) -> f64 {
+        let q_rig = self.scene.rig_from_robot_point(robot_mm);
+        let p_rig = self.scene.target_rig_mm();
+        let (p_rig, q_rig) = match moved {
+            Some(b) => (b.moved_rig_point(&p_rig), b.moved_rig_point(&q_rig)),
+            None => (p_rig, q_rig),
+        };
+        ((p_rig - q_rig) - Vector3::from(self.r_star_rig_mm)).norm()
+    }
 }
 
 /// A rendered pair as the pipeline takes it, with the encoded bytes when they are needed.
@@ -292,6 +296,8 @@ struct RenderSource {
     filmed: std::collections::VecDeque<Vector3<f64>>,
     /// Whether the frames are interlaced.
     interlaced: bool,
+    /// The shutter's time over the frame period.
+    shutter_frames: f64,
 }
 
 /// Where a run with a moved rig is.
@@ -374,13 +380,22 @@ impl RenderSource {
         }
     }
 
-    /// Where the end-effector is on the next frame's two fields (robot frame, mm), when
-    /// the frames are interlaced and a move is in transit: a quarter of a frame's way
-    /// (half a field period) before and after [`Self::shown_robot_mm`].
-    fn field_robot_mm(&self) -> Option<[Vector3<f64>; 2]> {
+    /// What the next frame's exposures film of the end-effector (robot frame, mm), when
+    /// a move is in transit and the frames are interlaced or the shutter is not
+    /// instantaneous ([`filmed_exposures`]).
+    fn exposures_robot_mm(&self) -> Option<Vec<Vec<Vector3<f64>>>> {
         match self.transit {
-            Some((from, to, filmed)) if self.interlaced && filmed < self.transit_frames => {
-                Some(field_positions(from, to, filmed, self.transit_frames))
+            Some((from, to, filmed))
+                if (self.interlaced || self.shutter_frames > 0.0) && filmed < self.transit_frames =>
+            {
+                Some(filmed_exposures(
+                    from,
+                    to,
+                    filmed,
+                    self.transit_frames,
+                    self.interlaced,
+                    self.shutter_frames,
+                ))
             }
             _ => None,
         }
@@ -486,7 +501,7 @@ impl Source for RenderSource {
         }
         let frame = self.frame;
         let robot_mm = self.shown_robot_mm();
-        let fields = self.field_robot_mm();
+        let exposures = self.exposures_robot_mm();
         if let Some((_, _, filmed)) = self.transit.as_mut() {
             *filmed += 1;
             if *filmed > self.transit_frames {
@@ -496,15 +511,12 @@ impl Source for RenderSource {
         let (target_rig, q_rig) = self.scene_at(&robot_mm);
         let reading_mm = self.reading_of(robot_mm);
         let t0 = std::time::Instant::now();
-        let pair = match fields {
-            Some([early, late]) => {
-                let (_, early) = self.scene_at(&early);
-                let (_, late) = self.scene_at(&late);
-                self.renderer
-                    .render_interlaced_pair(target_rig, [early, q_rig, late], frame)
-            }
-            None => self.renderer.render_pair(target_rig, q_rig, frame),
-        };
+        let exposures: Vec<Vec<Vector3<f64>>> = exposures
+            .unwrap_or_default()
+            .iter()
+            .map(|e| e.iter().map(|p| self.scene_at(p).1).collect())
+            .collect();
+        let pair = self.renderer.render_filmed(target_rig, q_rig, &exposures, frame);
         let t_s = frame as f64 / FRAME_RATE_HZ;
         let mut truth = Self::truth_frame(frame, q_rig, &pair.truth);
         if self.bump.is_some() {
@@ -631,6 +643,7 @@ pub fn run_rendered(
         transit: None,
         reading_lag_frames: scn.reading_lag_frames,
         interlaced: scn.interlaced,
+        shutter_frames: scn.shutter_s * FRAME_RATE_HZ,
         filmed: std::collections::VecDeque::new(),
         scene,
     };

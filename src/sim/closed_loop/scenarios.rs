@@ -48,6 +48,7 @@ impl RenderScenario {
             transit_frames: 0,
             reading_lag_frames: 0,
             interlaced: false,
+            shutter_s: 0.0,
         };
         match name {
             "paper" => Some(base(paper)),
@@ -354,6 +355,7 @@ impl RenderScenario {
             transit_frames: 0,
             reading_lag_frames: 0,
             interlaced: false,
+            shutter_s: 0.0,
         }
     }
 

@@ -153,9 +153,29 @@ impl StereoRenderer {
         end_effector_rig_mm: Vector3<f64>,
         frame_index: u64,
     ) -> RenderedPair {
-        let centres = [target_rig_mm, end_effector_rig_mm];
-        let left = self.render_side(0, &centres, frame_index);
-        let right = self.render_side(1, &centres, frame_index);
+        self.render_exposed_pair(target_rig_mm, &[end_effector_rig_mm], end_effector_rig_mm, frame_index)
+    }
+
+    /// [`Self::render_pair`] with the end-effector moving while the shutter is open: the
+    /// light of its positions `exposure_rig_mm` (sampled evenly over the exposure, rig
+    /// frame, mm) integrated, each sample weighted alike, before the sensor noise and the
+    /// quantisation (motion blur). The truth's projected centre is `mid_rig_mm`'s (the
+    /// exposure's mid time); its silhouette and visible centroids and areas the mean of the
+    /// samples'. One sample is [`Self::render_pair`] exactly.
+    pub fn render_exposed_pair(
+        &mut self,
+        target_rig_mm: Vector3<f64>,
+        exposure_rig_mm: &[Vector3<f64>],
+        mid_rig_mm: Vector3<f64>,
+        frame_index: u64,
+    ) -> RenderedPair {
+        let exposure = if exposure_rig_mm.is_empty() {
+            std::slice::from_ref(&mid_rig_mm)
+        } else {
+            exposure_rig_mm
+        };
+        let left = self.render_side(0, target_rig_mm, exposure, mid_rig_mm, frame_index);
+        let right = self.render_side(1, target_rig_mm, exposure, mid_rig_mm, frame_index);
         RenderedPair {
             left: left.image,
             right: right.image,
@@ -180,8 +200,61 @@ impl StereoRenderer {
         encode_image(image, self.config.encoding)
     }
 
-    /// Renders camera `k`'s image of the spheres at `centres` (target, end-effector).
-    fn render_side(&mut self, k: usize, centres: &[Vector3<f64>; 2], frame_index: u64) -> SideRender {
+    /// Renders camera `k`'s image of the target at `target` and the end-effector over
+    /// its `exposure` positions (at `mid` for the truth's projected centre): each sample
+    /// composed in the working buffer, the buffers averaged when there are several.
+    fn render_side(
+        &mut self,
+        k: usize,
+        target_centre: Vector3<f64>,
+        exposure: &[Vector3<f64>],
+        mid: Vector3<f64>,
+        frame_index: u64,
+    ) -> SideRender {
+        let side = self.cams[k].side;
+        let first = exposure.first().copied().unwrap_or(mid);
+        let (target, first_ee, clutter) = self.compose_side(k, &[target_centre, first], frame_index);
+        if exposure.len() <= 1 {
+            return SideRender {
+                image: self.finish(side, frame_index),
+                target,
+                end_effector: first_ee,
+                clutter,
+            };
+        }
+        let mut sum = self.buffer.clone();
+        let mut ees = vec![first_ee];
+        for q in &exposure[1..] {
+            let (_, ee, _) = self.compose_side(k, &[target_centre, *q], frame_index);
+            ees.push(ee);
+            for (acc, px) in sum.iter_mut().zip(&self.buffer) {
+                for (a, &p) in acc.iter_mut().zip(px) {
+                    *a += p;
+                }
+            }
+        }
+        let w = 1.0 / exposure.len() as f32;
+        for (dst, acc) in self.buffer.iter_mut().zip(sum) {
+            *dst = acc.map(|a| a * w);
+        }
+        let end_effector = truth::mean_truth(&ees, self.rig.project_side(side, &mid));
+        SideRender {
+            image: self.finish(side, frame_index),
+            target,
+            end_effector,
+            clutter,
+        }
+    }
+
+    /// Composes camera `k`'s scene with the spheres at `centres` (target, end-effector)
+    /// in the working buffer (before the ramp and the noise); the two markers' truth and
+    /// the clutter drawn.
+    fn compose_side(
+        &mut self,
+        k: usize,
+        centres: &[Vector3<f64>; 2],
+        frame_index: u64,
+    ) -> (MarkerTruth, MarkerTruth, Vec<ClutterBlob>) {
         let cam = &self.cams[k];
         let side = cam.side;
         let (w, h) = (self.config.width as usize, self.config.height as usize);
@@ -225,12 +298,7 @@ impl StereoRenderer {
                 &coverage[i],
             )
         });
-        SideRender {
-            image: self.finish(side, frame_index),
-            target,
-            end_effector,
-            clutter,
-        }
+        (target, end_effector, clutter)
     }
 }
 

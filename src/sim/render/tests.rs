@@ -561,3 +561,48 @@ fn an_interlaced_pair_weaves_its_two_fields_and_carries_the_mid_times_truth() {
     // The still target is the same in both fields.
     assert_eq!(pair.truth.target.right, a.truth.target.right);
 }
+
+#[test]
+fn an_exposed_pair_smears_the_moving_mark_along_its_path() {
+    // The mark moves 12 mm along the rig's X at 1.2 m during the exposure (≈ 10 px): the
+    // blurred image is the mean of the samples' (to their 8-bit rounding), longer along u
+    // than along v by about the path's length, its coverage centroid the samples' mean;
+    // one sample is `render_pair` byte for byte.
+    let rig = StereoRig::paper_nominal();
+    let mut r = flat_renderer(&rig);
+    let target = Vector3::new(-75.0, 0.0, 1500.0);
+    let (a, b) = (Vector3::new(40.0, 20.0, 1200.0), Vector3::new(52.0, 20.0, 1200.0));
+    let path: Vec<_> = (0..9).map(|i| a + (b - a) * ((i as f64 + 0.5) / 9.0)).collect();
+    let mid = (a + b) / 2.0;
+    let one = r.render_exposed_pair(target, &[mid], mid, 2);
+    assert_eq!(one.left, r.render_pair(target, mid, 2).left);
+    let blurred = r.render_exposed_pair(target, &path, mid, 2);
+    let samples: Vec<_> = path.iter().map(|q| r.render_pair(target, *q, 2).left).collect();
+    for (i, p) in blurred.left.as_raw().iter().enumerate() {
+        let mean = samples.iter().map(|s| s.as_raw()[i] as f64).sum::<f64>() / 9.0;
+        // Each sample rounded to 8 bits (±½), and the blurred mean rounded once (±½).
+        assert!((*p as f64 - mean).abs() <= 1.0 + 1e-9, "byte {i}: {p} against {mean}");
+    }
+    let cfg = r.config().clone();
+    let q = blurred.truth.end_effector.left;
+    let centre = q.projected_centre.unwrap();
+    // Only the mark's neighbourhood (the yellow target projects on red too).
+    let cov: Vec<_> = coverage_map(&blurred.left, cfg.end_effector.rgb, cfg.background.rgb)
+        .into_iter()
+        .filter(|&(x, y, _)| (x - centre.u).hypot(y - centre.v) < 40.0)
+        .collect();
+    let ((area, c), _) = measure(&cov);
+    assert_eq!(q.projected_centre, rig.project_side(Side::Left, &mid));
+    assert!(c.distance(&q.visible_centroid.unwrap()) < 0.05, "{c:?} against {q:?}");
+    let (du, dv) = cov.iter().fold((0.0f64, 0.0f64), |(su, sv), &(x, y, w)| {
+        (su + w * (x - c.u).powi(2), sv + w * (y - c.v).powi(2))
+    });
+    let (su, sv) = ((du / area).sqrt(), (dv / area).sqrt());
+    // A disc of radius ρ smeared over L: var_u = ρ²/4 + L²/12, var_v = ρ²/4.
+    let length_px = 1000.0 * 12.0 / 1200.0;
+    let expected_su = (sv * sv + length_px * length_px / 12.0).sqrt();
+    assert!(
+        (su / expected_su - 1.0).abs() < 0.05,
+        "σu {su} against {expected_su} (σv {sv})"
+    );
+}

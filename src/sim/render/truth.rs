@@ -262,3 +262,34 @@ pub(super) fn marker_truth(projected: Option<PixelUv>, outline: &OutlineTruth, c
         visibility,
     }
 }
+
+/// One marker's truth over several exposures (the two fields of an interlaced frame, the
+/// samples of a moving mark's exposure): `projected` (the mid time's), the mean of their
+/// centroids and areas, and the first's visibility unless it is full and a later one's
+/// is not.
+pub(super) fn mean_truth(samples: &[MarkerTruth], projected: Option<PixelUv>) -> MarkerTruth {
+    let mean_px = |f: fn(&MarkerTruth) -> Option<PixelUv>| {
+        let pts: Option<Vec<PixelUv>> = samples.iter().map(f).collect();
+        let pts = pts.filter(|p| !p.is_empty())?;
+        let n = pts.len() as f64;
+        Some(PixelUv {
+            u: pts.iter().map(|p| p.u).sum::<f64>() / n,
+            v: pts.iter().map(|p| p.v).sum::<f64>() / n,
+        })
+    };
+    let n = samples.len().max(1) as f64;
+    let areas: Option<Vec<f64>> = samples.iter().map(|m| m.silhouette_area_px).collect();
+    let visibility = samples
+        .iter()
+        .map(|m| m.visibility)
+        .find(|v| !matches!(v, Visibility::Full))
+        .unwrap_or(Visibility::Full);
+    MarkerTruth {
+        projected_centre: projected,
+        silhouette_centroid: mean_px(|m| m.silhouette_centroid),
+        silhouette_area_px: areas.filter(|a| !a.is_empty()).map(|a| a.iter().sum::<f64>() / n),
+        visible_centroid: mean_px(|m| m.visible_centroid),
+        visible_area_px: samples.iter().map(|m| m.visible_area_px).sum::<f64>() / n,
+        visibility,
+    }
+}
