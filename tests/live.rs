@@ -442,6 +442,8 @@ fn transit_with_late_readings_converges_over_zenoh() {
     let dir = tempfile::tempdir().unwrap();
     for (scenario, lag, extra) in [
         ("transit-lag1", 1.0, &[][..]),
+        // The same filmed with the shutter open the whole frame (motion blur).
+        ("transit-blur", 1.0, &[][..]),
         (
             "paper",
             2.0,

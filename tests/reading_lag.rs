@@ -1,6 +1,7 @@
 //! Filmed while it moves, second part: late robot readings. The rendered scenarios
 //! `transit-lag1` and `transit-lag2` are `transit` (three frames in transit per move) with
-//! every robot reading the pose of one or two frames earlier. From the recording alone
+//! every robot reading the pose of one or two frames earlier; `transit-blur` is
+//! `transit-lag1` with the moving mark smeared by a shutter open the whole frame. From the recording alone
 //! the lag is found to the frame, each reading is paired with the image it belongs to,
 //! and the calibration and the loop meet the bars of the readings on time.
 //!
@@ -42,7 +43,9 @@ fn lag_frames(s: &Summary) -> Option<f64> {
 /// the recording alone gives the loop's frames.
 #[test]
 fn late_readings_are_paired_with_their_images_and_the_loop_converges() {
-    for (name, lag) in [("transit-lag1", 1usize), ("transit-lag2", 2)] {
+    // `transit-blur`: `transit-lag1` filmed with the shutter open the whole frame, the
+    // moving mark smeared over 40 ms of its path (up to 13 px a frame on the first moves).
+    for (name, lag) in [("transit-lag1", 1usize), ("transit-lag2", 2), ("transit-blur", 1)] {
         let scn = RenderScenario::by_name(name).expect("scenario");
         assert_eq!((scn.transit_frames, scn.reading_lag_frames), (3, lag));
         for seed in 0..seeds() {
@@ -72,6 +75,14 @@ fn late_readings_are_paired_with_their_images_and_the_loop_converges() {
             // their own, later readings) are moving; the settled ones are not.
             let moving = s.frames.iter().filter(|f| f.moving).count();
             assert_eq!(moving, 3 * sim.steps, "{name} seed {seed}");
+            // Smeared or not, each mark in transit is measured.
+            assert!(
+                s.frames
+                    .iter()
+                    .filter(|f| f.moving)
+                    .all(|f| f.end_effector_px.is_some()),
+                "{name} seed {seed}: a frame in transit without its mark"
+            );
             let (median, p95, first) = settled_r_pq(&s, &rec);
             eprintln!(
                 "{name} seed {seed}: lag {found:.0} frames; {} steps to {:.2} mm; valid from frame {first} of {}; settled r_pq median {median:.2} p95 {p95:.2} mm; {moving} moving",

@@ -744,19 +744,20 @@ mod tests {
     /// bumped ones differ from `bumped-rig` only in the rig's move.
     #[test]
     fn the_filmed_and_bumped_variants_are_their_bases_but_for_what_they_name() {
-        for (name, base, lag, interlaced) in [
-            ("transit-interlaced", "paper", 1, true),
-            ("pal-transit", "pal", 1, true),
-            ("pal-transit-lag2", "pal", 2, true),
-            ("pal-transit-progressive", "pal", 1, false),
+        for (name, base, lag, interlaced, shutter_s) in [
+            ("transit-interlaced", "paper", 1, true, 0.0),
+            ("transit-blur", "paper", 1, false, 0.040),
+            ("pal-transit", "pal", 1, true, 0.020),
+            ("pal-transit-lag2", "pal", 2, true, 0.020),
+            ("pal-transit-progressive", "pal", 1, false, 0.020),
         ] {
             let (s, b) = (
                 RenderScenario::by_name(name).unwrap(),
                 RenderScenario::by_name(base).unwrap(),
             );
             assert_eq!(
-                (s.transit_frames, s.reading_lag_frames, s.interlaced),
-                (3, lag, interlaced),
+                (s.transit_frames, s.reading_lag_frames, s.interlaced, s.shutter_s),
+                (3, lag, interlaced, shutter_s),
                 "{name}"
             );
             assert_eq!(

@@ -61,3 +61,43 @@ pub fn filmed_exposures(
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_exposure_spans_the_shutter_time_of_the_move_around_each_field() {
+        let (from, to) = (Vector3::zeros(), Vector3::new(400.0, 0.0, 0.0));
+        // Instantaneous, progressive: the frame's own position, k/(N + 1) of the way.
+        assert_eq!(
+            filmed_exposures(from, to, 1, 3, false, 0.0),
+            vec![vec![Vector3::new(200.0, 0.0, 0.0)]]
+        );
+        // Instantaneous, interlaced: the two fields of `field_positions`.
+        let fields = field_positions(from, to, 0, 3);
+        assert_eq!(
+            filmed_exposures(from, to, 0, 3, true, 0.0),
+            vec![vec![fields[0]], vec![fields[1]]]
+        );
+        // A 20 ms shutter at 25 Hz (half a frame) over a move of 4 frame periods: 1/8 of
+        // the move (50 mm), centred on each field, in evenly spaced samples.
+        for (interlaced, centres) in [(false, vec![100.0]), (true, vec![75.0, 125.0])] {
+            let e = filmed_exposures(from, to, 0, 3, interlaced, 0.5);
+            assert_eq!(e.len(), centres.len());
+            for (samples, c) in e.iter().zip(centres) {
+                assert_eq!(samples.len(), EXPOSURE_SAMPLES);
+                let xs: Vec<f64> = samples.iter().map(|p| p.x).collect();
+                let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+                assert!((mean - c).abs() < 1e-9, "{xs:?}");
+                let step = 50.0 / EXPOSURE_SAMPLES as f64;
+                assert!(xs.windows(2).all(|w| (w[1] - w[0] - step).abs() < 1e-9), "{xs:?}");
+                assert!((xs[0] - (c - 25.0 + step / 2.0)).abs() < 1e-9, "{xs:?}");
+            }
+        }
+        // Clamped to the move's ends.
+        let last = filmed_exposures(from, to, 2, 3, false, 4.0);
+        assert!(last[0].iter().all(|p| (0.0..=400.0).contains(&p.x)));
+        assert_eq!(last[0].last().unwrap().x, 400.0);
+    }
+}

@@ -35,7 +35,10 @@ impl RenderScenario {
     /// frames late, see [`RenderScenario::reading_lag_frames`]), `transit-interlaced`
     /// and `pal-transit` (interlaced, see [`RenderScenario::interlaced`]: the paper's
     /// frames and PAL's, 3 frames in transit, readings a frame late), `pal-transit-lag2`
-    /// (two frames late) and `pal-transit-progressive` (PAL, progressive, a frame late).
+    /// (two frames late) and `pal-transit-progressive` (PAL, progressive, a frame late),
+    /// the PAL ones with a 20 ms shutter per field (frame) that smears the moving mark
+    /// (see [`RenderScenario::shutter_s`]), and `transit-blur` (the paper's frames,
+    /// progressive, a frame late, the shutter open the whole 40 ms frame).
     pub fn by_name(name: &str) -> Option<Self> {
         let paper = Scenario::paper();
         let base = |scene: Scenario| Self {
@@ -141,8 +144,8 @@ impl RenderScenario {
                 Self::any_rig(name)
             }
             "same-hue-room" | "same-hue-jpeg" | "same-hue-workspace" => Some(Self::same_hue(name)),
-            "transit-interlaced" | "pal-transit" | "pal-transit-lag2" | "pal-transit-progressive" => {
-                Self::filmed_interlaced(name)
+            "transit-interlaced" | "transit-blur" | "pal-transit" | "pal-transit-lag2" | "pal-transit-progressive" => {
+                Self::filmed(name)
             }
             _ => Self::photo(name.strip_prefix("photo")?),
         }
@@ -325,17 +328,26 @@ impl RenderScenario {
         }
     }
 
-    /// Filmed while it moves on an interlaced camera: the paper's scene (square pixels,
-    /// `transit-interlaced`) or PAL frames (`pal-transit`), 3 frames in transit per move,
-    /// the readings one frame late (two: `pal-transit-lag2`); `pal-transit-progressive`
-    /// with progressive frames.
-    fn filmed_interlaced(name: &str) -> Option<Self> {
-        let base = if name == "transit-interlaced" { "paper" } else { "pal" };
+    /// Filmed while it moves, 3 frames in transit per move, the readings one frame late
+    /// (two: `pal-transit-lag2`): on an interlaced camera, the paper's scene (square
+    /// pixels, `transit-interlaced`) or PAL frames (`pal-transit`, `pal-transit-lag2`);
+    /// `pal-transit-progressive` with progressive frames; `transit-blur`, the paper's
+    /// scene on a progressive camera whose shutter is open the whole frame (40 ms: the
+    /// most a 25 Hz camera smears a move).
+    fn filmed(name: &str) -> Option<Self> {
+        let base = if name.starts_with("pal") { "pal" } else { "paper" };
         let mut s = Self::by_name(base)?;
         s.scene.name = name.into();
         s.transit_frames = 3;
         s.reading_lag_frames = if name == "pal-transit-lag2" { 2 } else { 1 };
-        s.interlaced = name != "pal-transit-progressive";
+        s.interlaced = matches!(name, "transit-interlaced" | "pal-transit" | "pal-transit-lag2");
+        s.shutter_s = match name {
+            "transit-blur" => 0.040,
+            // A PAL camera integrates each field (each frame, progressive at 1/50 s) for
+            // 20 ms: the mark in transit is smeared over its path meanwhile.
+            "transit-interlaced" => 0.0,
+            _ => 0.020,
+        };
         Some(s)
     }
 
