@@ -184,3 +184,93 @@ fn one_station_off_by_itself_is_no_rig_change() {
         }
     }
 }
+
+/// A rig moved while a step of the approach is under way (no retreat): the change is
+/// declared within three stations of the bump, the window restarts with the moved rig's
+/// stations, and the rest of the approach takes ≤ 12 steps to ≤ 2 mm; with `p6_bar`, the
+/// moved rig's p6 within 1 % too. Returns (steps after the change, final error).
+fn moved_mid_approach(name: &str, seed: u64, p6_bar: bool) -> (usize, f64) {
+    let scn = RenderScenario::by_name(name).expect("scenario");
+    let opts = RenderedRunOptions {
+        seed,
+        max_steps: 60,
+        ..RenderedRunOptions::default()
+    };
+    let run = run_rendered(
+        &scn,
+        AppConfig::default().stages(),
+        ControllerKind::Mixed,
+        &opts,
+        Vec::new(),
+    )
+    .expect("run");
+    let summary = &run.report.summary;
+    let bump = support::bump_frame(&run.truth);
+    let frames_per_step = AppConfig::default().control.frames_per_step as u64;
+    assert_eq!(
+        summary.rig_changes.len(),
+        1,
+        "{name} seed {seed}: {:?}",
+        summary.rig_changes
+    );
+    let change = summary.rig_changes[0].frame;
+    assert!(
+        change >= bump && change < bump + 3 * frames_per_step,
+        "{name} seed {seed}: bump at frame {bump}, detected at {change}"
+    );
+    let after = summary
+        .frames
+        .iter()
+        .filter(|f| f.frame >= change && f.command_robot_mm.is_some())
+        .count();
+    let sim = &run.simulation;
+    let p = summary.calibration.p.expect("a valid calibration at the end");
+    let true_p = run.truth.frames.last().and_then(|f| f.p).expect("per-frame p");
+    let p6 = (p[5] / true_p[5] - 1.0).abs();
+    eprintln!(
+        "{name} seed {seed}: bump {bump}, change {change}, {} steps ({after} after it), final {:.2} mm, p6 {:.2} %",
+        sim.steps,
+        sim.final_true_error_mm,
+        100.0 * p6
+    );
+    assert!(
+        sim.converged && sim.final_true_error_mm <= 2.0,
+        "{name} seed {seed}: {sim:?}"
+    );
+    assert!(after <= 12, "{name} seed {seed}: {after} steps after the change");
+    assert!(
+        !p6_bar || p6 <= 0.01,
+        "{name} seed {seed}: p6 off by {:.2} %",
+        100.0 * p6
+    );
+    (after, sim.final_true_error_mm)
+}
+
+/// Seeds 0–9 (release): the change declared at frame 70 (one station after the bump) on
+/// all, 17 steps (10 after the change), 1.26–1.37 mm, r_pq median 0.62–0.75 mm over the
+/// second half.
+#[test]
+fn a_rig_moved_while_a_step_is_under_way_is_detected_and_recalibrated() {
+    // Seeds 0–2 by default; `STEREOSERVO_BUMP_SEEDS=10` for ten.
+    let seeds = std::env::var("STEREOSERVO_BUMP_SEEDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(3u64);
+    for seed in 0..seeds {
+        moved_mid_approach("bumped-mid-approach", seed, false);
+    }
+}
+
+#[test]
+#[ignore = "open: after a change declared mid-approach the new window holds only the stations near the goal, whose depth span is short: p6 is 2.16 % and 1.19 % off on seeds 7 and 9 (within 0.06-0.89 % on the other 8), although r_pq stays within 0.75 mm"]
+fn a_rig_moved_while_a_step_is_under_way_is_calibrated_to_the_issues_p6_bar() {
+    for seed in 0..10 {
+        moved_mid_approach("bumped-mid-approach", seed, true);
+    }
+}
+
+#[test]
+#[ignore = "open: a rig moved during the 4th (or 5th) step, while the calibration in force has fewer than the 6 stations a test needs ([calibration.rig_change] min_stations), is never tested: the fits over old and new stations fail on their residual, the loop goes back to IBVS and calibrates again only once the old stations have left the 30-station window (39-40 steps, seeds 0 and 1; no rig change declared)"]
+fn a_rig_moved_before_the_calibration_can_test_it_is_detected_and_recalibrated() {
+    moved_mid_approach("bumped-early", 0, true);
+}

@@ -63,6 +63,15 @@ impl BumpScript {
         matches!(self.phase, Phase::Second { .. }).then_some(&self.bump)
     }
 
+    /// The controller's `steps` so far, once the tick's targets are executed: a rig that
+    /// moves while a step of the approach is under way moves with that step (its next
+    /// frame is filmed through the moved rig).
+    pub fn stepped(&mut self, steps: usize) {
+        if self.phase == Phase::First && self.bump.with_step.is_some_and(|k| steps >= k) {
+            self.phase = Phase::Second { from_ns: None };
+        }
+    }
+
     /// A frame stamped `stamp_ns` is being published.
     pub fn filmed(&mut self, stamp_ns: i64) {
         if let Phase::Second { from_ns: from @ None } = &mut self.phase {
@@ -75,7 +84,7 @@ impl BumpScript {
     /// the arm is still on its way (a scripted move waits for it).
     pub fn tick(&mut self, arrived_ns: Option<i64>, steps: usize, in_transit: bool) -> Tick {
         match self.phase {
-            Phase::First if arrived_ns.is_some() => {
+            Phase::First if arrived_ns.is_some() && self.bump.with_step.is_none() => {
                 self.approach_steps.push(steps);
                 self.phase = Phase::Retreat {
                     moves_left: self.bump.retreat_steps.max(1),
@@ -124,6 +133,7 @@ mod tests {
             retreat_steps: 3,
             translation_rig_mm: Vector3::new(30.0, -20.0, 90.0),
             rotation_rig_rad: Vector3::zeros(),
+            with_step: None,
         };
         BumpScript::new(bump, nalgebra::Matrix3::identity(), 10)
     }

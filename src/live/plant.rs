@@ -311,7 +311,12 @@ impl Robot {
         };
         match decision {
             Tick::Done => return true,
-            Tick::Obey => self.execute(incoming),
+            Tick::Obey => {
+                self.execute(incoming);
+                if let Some(s) = self.script.as_mut() {
+                    s.stepped(self.steps);
+                }
+            }
             Tick::Scripted(step) => {
                 incoming.targets.clear();
                 incoming.increments.clear();

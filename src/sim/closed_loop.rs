@@ -90,6 +90,9 @@ pub struct RigBump {
     /// The rig's rotation, as axis × angle in the rig frame before the move, rad (zero:
     /// the hand-eye rotation `rig_from_robot` stays true).
     pub rotation_rig_rad: Vector3<f64>,
+    /// `Some(k)`: the rig moves instead while the controller's k-th move (1-based) of the
+    /// first approach is under way, and there is no retreat (one approach).
+    pub with_step: Option<usize>,
 }
 
 impl RigBump {
@@ -429,7 +432,7 @@ impl RenderSource {
     fn scripted_feedback(&mut self, fb: &Feedback) -> Option<Flow> {
         let state = self.bump.as_mut()?;
         match state.phase {
-            BumpPhase::First if fb.arrived => {
+            BumpPhase::First if fb.arrived && state.bump.with_step.is_none() => {
                 state.phase = BumpPhase::Retreat {
                     moves_left: state.bump.retreat_steps.max(1),
                     held: 0,
@@ -582,6 +585,12 @@ impl Source for RenderSource {
                 self.transit = Some((from, self.arm.robot_mm, 0));
             }
             self.steps += 1;
+            if let Some(b) = self.bump.as_mut()
+                && b.phase == BumpPhase::First
+                && b.bump.with_step.is_some_and(|k| self.steps >= k)
+            {
+                b.phase = BumpPhase::Second;
+            }
             if self.steps >= self.max_steps {
                 return Ok(Flow::Stop);
             }

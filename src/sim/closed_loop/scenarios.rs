@@ -73,7 +73,9 @@ impl RenderScenario {
                     ..paper
                 })
             }),
-            "bumped-rig" | "bumped-rig-100" | "bumped-rig-turned" => Some(Self::bumped(name)),
+            "bumped-rig" | "bumped-rig-100" | "bumped-rig-turned" | "bumped-mid-approach" | "bumped-early" => {
+                Some(Self::bumped(name))
+            }
             "second-rig" => {
                 let rig = StereoRig {
                     left: Camera {
@@ -306,8 +308,9 @@ impl RenderScenario {
 
     /// `bumped-rig` (after the first approach the robot backs away 300 mm and the rig
     /// moves by (30, −20, 90) mm), and its variants: `bumped-rig-100` (100 mm the other
-    /// way) and `bumped-rig-turned` (the first move, the rig also turned 3° about its
-    /// vertical axis Y).
+    /// way), `bumped-rig-turned` (the first move, the rig also turned 3° about its
+    /// vertical axis Y), and `bumped-mid-approach` / `bumped-early` (the first move while
+    /// the approach's 6th / 4th step is under way, no retreat: one approach).
     fn bumped(name: &str) -> Self {
         Self {
             bump: Some(RigBump {
@@ -322,6 +325,11 @@ impl RenderScenario {
                     Vector3::new(0.0, 3.0_f64.to_radians(), 0.0)
                 } else {
                     Vector3::zeros()
+                },
+                with_step: match name {
+                    "bumped-mid-approach" => Some(6),
+                    "bumped-early" => Some(4),
+                    _ => None,
                 },
             }),
             ..Self::paper_scene_as(name.into(), RenderConfig::default())
