@@ -482,7 +482,8 @@ fn transit_with_late_readings_converges_over_zenoh() {
 /// A rig bumped between two approaches, live: `plant --scenario bumped-rig…` plays the
 /// first approach, backs the arm away 300 mm in three scripted moves, moves the rig with
 /// the last of them (30, −20, 90 mm; 100 mm the other way; or the first turned 3° about
-/// its Y axis) and lets the second approach follow; `run --approaches 2` servoes both.
+/// its Y axis; or four frames after the arm has stopped, the robot still) and lets the
+/// second approach follow; `run --approaches 2` servoes both.
 /// The bars: one rig change, each approach ≤ 12 steps, ≤ 2 mm at the end, and the final
 /// calibration the moved rig's (p6 within 1 %). Before: the plant refused the bumped
 /// scenarios, and `run` ended at the first arrival.
@@ -490,7 +491,7 @@ fn transit_with_late_readings_converges_over_zenoh() {
 fn a_rig_bumped_between_two_approaches_is_recalibrated_over_zenoh() {
     let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
-    for scenario in ["bumped-rig", "bumped-rig-turned"] {
+    for scenario in ["bumped-rig", "bumped-rig-turned", "bumped-rig-still"] {
         let port = free_port();
         let (summary, report) = (
             dir.path().join(format!("{scenario}-summary.json")),

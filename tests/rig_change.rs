@@ -185,11 +185,11 @@ fn one_station_off_by_itself_is_no_rig_change() {
     }
 }
 
-/// A rig moved while a step of the approach is under way (no retreat): the change is
-/// declared within three stations of the bump, the window restarts with the moved rig's
-/// stations, and the rest of the approach takes ≤ 12 steps to ≤ 2 mm; with `p6_bar`, the
+/// A rig moved mid-run: the change is declared within three stations of the bump, the
+/// window restarts with the moved rig's stations, and the approach after the change
+/// takes ≤ 12 steps to ≤ 2 mm; with `p6_bar`, the
 /// moved rig's p6 within 1 % too. Returns (steps after the change, final error).
-fn moved_mid_approach(name: &str, seed: u64, p6_bar: bool) -> (usize, f64) {
+fn moved_and_recalibrated(name: &str, seed: u64, p6_bar: bool) -> (usize, f64) {
     let scn = RenderScenario::by_name(name).expect("scenario");
     let opts = RenderedRunOptions {
         seed,
@@ -257,7 +257,7 @@ fn a_rig_moved_while_a_step_is_under_way_is_detected_and_recalibrated() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(3u64);
     for seed in 0..seeds {
-        moved_mid_approach("bumped-mid-approach", seed, false);
+        moved_and_recalibrated("bumped-mid-approach", seed, false);
     }
 }
 
@@ -265,12 +265,26 @@ fn a_rig_moved_while_a_step_is_under_way_is_detected_and_recalibrated() {
 #[ignore = "open: after a change declared mid-approach the new window holds only the stations near the goal, whose depth span is short: p6 is 2.16 % and 1.19 % off on seeds 7 and 9 (within 0.06-0.89 % on the other 8), although r_pq stays within 0.75 mm"]
 fn a_rig_moved_while_a_step_is_under_way_is_calibrated_to_the_issues_p6_bar() {
     for seed in 0..10 {
-        moved_mid_approach("bumped-mid-approach", seed, true);
+        moved_and_recalibrated("bumped-mid-approach", seed, true);
     }
 }
 
 #[test]
 #[ignore = "open: a rig moved during the 4th (or 5th) step, while the calibration in force has fewer than the 6 stations a test needs ([calibration.rig_change] min_stations), is never tested: the fits over old and new stations fail on their residual, the loop goes back to IBVS and calibrates again only once the old stations have left the 30-station window (39-40 steps, seeds 0 and 1; no rig change declared)"]
 fn a_rig_moved_before_the_calibration_can_test_it_is_detected_and_recalibrated() {
-    moved_mid_approach("bumped-early", 0, true);
+    moved_and_recalibrated("bumped-early", 0, true);
+}
+
+/// A rig knocked while the robot is away and holds still (`bumped-rig-still`: four frames
+/// into the retreat's last station, not with a move): the marks settle at their new place
+/// under the held reading, a new station starts there, and the change is declared and
+/// recalibrated as after `bumped-rig`. Before: every frame after the knock was "moving"
+/// (off its station's marks under a held reading), no station settled, and the loop held
+/// for good 300 mm from the goal (no change declared). Seeds 0 and 1: the change at frame
+/// 176, 22 steps, 0.85 / 0.87 mm.
+#[test]
+fn a_rig_knocked_while_the_robot_holds_still_is_detected_and_recalibrated() {
+    for seed in 0..2 {
+        moved_and_recalibrated("bumped-rig-still", seed, true);
+    }
 }

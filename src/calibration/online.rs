@@ -46,7 +46,17 @@ pub struct OnlineCalibrator {
     /// A frame taken in transit whose reading may be the first of a station: it becomes
     /// one when the next frame holds its reading and its marks.
     pending: Option<(u64, MarkerPixels, Vector3<f64>)>,
+    /// Frames off the newest station's marks under its held reading, still among
+    /// themselves: (the last one's number, the first one's pixels, how many).
+    resettling: Option<(u64, MarkerPixels, usize)>,
 }
+
+/// Consecutive frames, still among themselves but off their station's end-effector under
+/// its held reading, that start a new station there: the marks moved while the robot
+/// did not (the rig knocked while the robot held still). More than the 3 frames of lag
+/// the lag estimate looks for, so that the frames after a move whose readings are late
+/// never make one.
+pub const RESETTLE_FRAMES: usize = 4;
 
 /// How a frame given to [`OnlineCalibrator::add_frame_at`] was used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -115,6 +125,7 @@ impl OnlineCalibrator {
             newest_first_frame: None,
             drained: Vec::new(),
             pending: None,
+            resettling: None,
         }
     }
 
@@ -239,6 +250,7 @@ impl OnlineCalibrator {
         self.last_frame = Some(frame);
         let newest_first = self.newest_first_frame.take();
         let pending = self.pending.take();
+        let resettling = self.resettling.take();
         if let Some((p_frame, p_obs, p_robot)) = pending
             && follows
         {
@@ -269,7 +281,27 @@ impl OnlineCalibrator {
             && self.same_reading(&last.robot_mm, &robot_mm)
         {
             if !self.is_still(&last.end_effector(), last.n_frames, obs) {
-                // The reading holds but the end-effector moved: in transit.
+                // The reading holds but the end-effector moved: in transit, unless it has
+                // settled at its new place (the rig moved while the robot held still).
+                let run = match resettling {
+                    Some((f, first, n)) if follows && f + 1 == frame && self.is_still(&first.end_effector, 1, obs) => {
+                        (frame, first, n + 1)
+                    }
+                    _ => (frame, *obs, 1),
+                };
+                if run.2 >= RESETTLE_FRAMES {
+                    self.push_station(&run.1, robot_mm);
+                    self.drained.clear();
+                    if let Some(s) = self.stations.last_mut() {
+                        s.add(obs);
+                    }
+                    return FrameUse {
+                        new_station: true,
+                        earlier_moving: unheld,
+                        ..FrameUse::default()
+                    };
+                }
+                self.resettling = Some(run);
                 return FrameUse {
                     moving: true,
                     earlier_moving: unheld,
@@ -497,6 +529,57 @@ pub(crate) mod tests {
             "{after_gap:?}"
         );
         assert_eq!(cal.stations().len(), 3);
+    }
+
+    /// The marks move under a held reading and stay there (the rig knocked while the robot
+    /// holds still): after [`RESETTLE_FRAMES`] frames still among themselves a new station
+    /// starts at the new place, with the same reading. Frames that keep moving, or that
+    /// settle for fewer frames (a move whose readings are up to 3 frames late), make none.
+    /// Before: every later frame was "moving" and the controller, waiting for a settled
+    /// station, held for good.
+    #[test]
+    fn marks_that_move_and_settle_under_a_held_reading_start_a_station() {
+        let x = Vector3::new(0.0, 0.0, 0.0);
+        let station_a = |cal: &mut OnlineCalibrator| {
+            for f in 0..10u64 {
+                cal.add_frame_at(f, &obs(300.0 + 0.01 * (f % 2) as f64), x);
+            }
+        };
+        let mut cal = calibrator();
+        station_a(&mut cal);
+        let uses: Vec<FrameUse> = (10..16u64)
+            .map(|f| cal.add_frame_at(f, &obs(308.0 + 0.01 * (f % 2) as f64), x))
+            .collect();
+        let moving = FrameUse {
+            moving: true,
+            ..FrameUse::default()
+        };
+        assert_eq!(uses[..RESETTLE_FRAMES - 1], vec![moving; RESETTLE_FRAMES - 1][..]);
+        assert!(uses[RESETTLE_FRAMES - 1].new_station, "{uses:?}");
+        assert_eq!(uses[RESETTLE_FRAMES], FrameUse::default());
+        assert_eq!(cal.stations().len(), 2);
+        assert!((cal.stations()[1].end_effector().as_array()[0] - 308.0).abs() < 0.01);
+        assert_eq!(cal.stations()[1].robot_mm, x);
+        // Still moving under the held reading (a move in transit, its readings late): no
+        // station, however long.
+        let mut cal = calibrator();
+        station_a(&mut cal);
+        for f in 10..20u64 {
+            let u = cal.add_frame_at(f, &obs(300.0 + 3.0 * (f - 9) as f64), x);
+            assert_eq!(u, moving, "frame {f}");
+        }
+        // Settled for 3 frames, then the reading follows (3 frames late): the station is
+        // the reading's, as before.
+        let mut cal = calibrator();
+        station_a(&mut cal);
+        for f in 10..13u64 {
+            assert_eq!(cal.add_frame_at(f, &obs(308.0), x), moving, "frame {f}");
+        }
+        assert!(
+            cal.add_frame_at(13, &obs(308.0), Vector3::new(8.0, 0.0, 0.0))
+                .new_station
+        );
+        assert_eq!(cal.stations().len(), 2);
     }
 
     /// Before the noise is measured (fewer than ten frames' scatter) a held reading is

@@ -14,6 +14,8 @@ enum Phase {
     First,
     /// Backing away: moves still to make, frames held at the current station.
     Retreat { moves_left: usize, held: usize },
+    /// At the retreat's last station, still, the rig not yet moved: frames left.
+    Still { frames_left: usize },
     /// The rig has moved; `from_ns`: the stamp of the first frame filmed through it (an
     /// arrival judged on an earlier frame is the first approach's).
     Second { from_ns: Option<i64> },
@@ -93,7 +95,14 @@ impl BumpScript {
                 Tick::Scripted(None)
             }
             Phase::First => Tick::Obey,
-            Phase::Retreat { .. } if in_transit => Tick::Scripted(None),
+            Phase::Retreat { .. } | Phase::Still { .. } if in_transit => Tick::Scripted(None),
+            Phase::Still { frames_left } => {
+                self.phase = match frames_left {
+                    0 | 1 => Phase::Second { from_ns: None },
+                    n => Phase::Still { frames_left: n - 1 },
+                };
+                Tick::Scripted(None)
+            }
             Phase::Retreat { moves_left, held } => {
                 if held + 1 < self.hold_frames {
                     self.phase = Phase::Retreat {
@@ -105,6 +114,9 @@ impl BumpScript {
                 let n = self.bump.retreat_steps.max(1) as f64;
                 let back = self.robot_from_rig * Vector3::new(0.0, 0.0, -self.bump.retreat_mm / n);
                 self.phase = match moves_left {
+                    0 | 1 if self.bump.still_frames > 0 => Phase::Still {
+                        frames_left: self.bump.still_frames,
+                    },
                     0 | 1 => Phase::Second { from_ns: None },
                     _ => Phase::Retreat {
                         moves_left: moves_left - 1,
@@ -134,6 +146,7 @@ mod tests {
             translation_rig_mm: Vector3::new(30.0, -20.0, 90.0),
             rotation_rig_rad: Vector3::zeros(),
             with_step: None,
+            still_frames: 0,
         };
         BumpScript::new(bump, nalgebra::Matrix3::identity(), 10)
     }

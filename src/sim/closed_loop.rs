@@ -31,9 +31,11 @@ use crate::sim::render::{
 use crate::sim::rng::SimRng;
 use crate::summary::SimulationSummary;
 
+mod bump;
 mod filming;
 mod scenarios;
 
+pub use self::bump::RigBump;
 pub use self::filming::{EXPOSURE_SAMPLES, field_positions, filmed_exposures};
 
 /// A rendered scenario: the geometry of the point simulator plus how the frames look and
@@ -74,33 +76,6 @@ pub struct RenderScenario {
     /// of [`EXPOSURE_SAMPLES`] positions evenly over it integrated. 0: an instantaneous
     /// shutter. Settled frames are the same either way.
     pub shutter_s: f64,
-}
-
-/// A rig moved mid-run: after the first approach arrives, the robot backs away in
-/// `retreat_steps` scripted moves (the controller's commands are not obeyed then), and
-/// with the last of them the rig moves; the loop then runs a second approach.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RigBump {
-    /// How far the robot backs away along the rig's −Z axis, mm.
-    pub retreat_mm: f64,
-    /// In how many moves.
-    pub retreat_steps: usize,
-    /// Where the rig's origin moves, in the rig frame before the move, mm.
-    pub translation_rig_mm: Vector3<f64>,
-    /// The rig's rotation, as axis × angle in the rig frame before the move, rad (zero:
-    /// the hand-eye rotation `rig_from_robot` stays true).
-    pub rotation_rig_rad: Vector3<f64>,
-    /// `Some(k)`: the rig moves instead while the controller's k-th move (1-based) of the
-    /// first approach is under way, and there is no retreat (one approach).
-    pub with_step: Option<usize>,
-}
-
-impl RigBump {
-    /// A point given in the rig frame before the move, in the rig frame after it, mm.
-    pub fn moved_rig_point(&self, x_rig_mm: &Vector3<f64>) -> Vector3<f64> {
-        let r = nalgebra::Rotation3::new(self.rotation_rig_rad);
-        r.inverse() * (x_rig_mm - self.translation_rig_mm)
-    }
 }
 
 /// The excitation the pre-grasp scenarios use, mm.
@@ -310,6 +285,8 @@ enum BumpPhase {
     First,
     /// Backing away: moves still to make, frames held at the current one.
     Retreat { moves_left: usize, held: usize },
+    /// At the retreat's last station, still, the rig not yet moved: frames left.
+    Still { frames_left: usize },
     /// The rig has moved: the second approach.
     Second,
 }
@@ -440,6 +417,13 @@ impl RenderSource {
                 Some(Flow::Continue)
             }
             BumpPhase::First | BumpPhase::Second => None,
+            BumpPhase::Still { frames_left } => {
+                state.phase = match frames_left {
+                    0 | 1 => BumpPhase::Second,
+                    n => BumpPhase::Still { frames_left: n - 1 },
+                };
+                Some(Flow::Continue)
+            }
             BumpPhase::Retreat { moves_left, held } => {
                 let held = held + 1;
                 if held < self.frames_per_step {
@@ -449,7 +433,11 @@ impl RenderSource {
                 let n = state.bump.retreat_steps.max(1) as f64;
                 let back_rig = Vector3::new(0.0, 0.0, -state.bump.retreat_mm / n);
                 self.arm.robot_mm += self.scene.rig_from_robot.transpose() * back_rig;
-                state.phase = if moves_left <= 1 {
+                state.phase = if moves_left <= 1 && state.bump.still_frames > 0 {
+                    BumpPhase::Still {
+                        frames_left: state.bump.still_frames,
+                    }
+                } else if moves_left <= 1 {
                     BumpPhase::Second
                 } else {
                     BumpPhase::Retreat {

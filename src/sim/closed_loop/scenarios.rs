@@ -73,9 +73,12 @@ impl RenderScenario {
                     ..paper
                 })
             }),
-            "bumped-rig" | "bumped-rig-100" | "bumped-rig-turned" | "bumped-mid-approach" | "bumped-early" => {
-                Some(Self::bumped(name))
-            }
+            "bumped-rig"
+            | "bumped-rig-100"
+            | "bumped-rig-turned"
+            | "bumped-rig-still"
+            | "bumped-mid-approach"
+            | "bumped-early" => Some(Self::bumped(name)),
             "second-rig" => {
                 let rig = StereoRig {
                     left: Camera {
@@ -331,6 +334,7 @@ impl RenderScenario {
                     "bumped-early" => Some(4),
                     _ => None,
                 },
+                still_frames: if name == "bumped-rig-still" { 4 } else { 0 },
             }),
             ..Self::paper_scene_as(name.into(), RenderConfig::default())
         }
