@@ -560,7 +560,7 @@ pub fn run_plant(opts: &PlantOptions) -> Result<PlantReport, PlantError> {
         steps: robot.steps,
         approach_steps,
         retreat_moves: robot.retreat_moves,
-        final_true_error_mm: scn.true_error_after_mm(&robot.arm.robot_mm, moved),
+        final_true_error_mm: scn.true_error_mm(&robot.arm.robot_mm, moved),
         true_p: scn.scene.rig.p_vector(robot.seen(scn.scene.target_rig_mm()).z).0,
         arrived: ended == "arrived",
         commands_received: g.targets_received,

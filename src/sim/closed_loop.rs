@@ -36,7 +36,7 @@ mod filming;
 mod scenarios;
 
 pub use self::bump::RigBump;
-pub use self::filming::{EXPOSURE_SAMPLES, field_positions, filmed_exposures};
+pub use self::filming::{EXPOSURE_SAMPLES, filmed_exposures};
 
 /// A rendered scenario: the geometry of the point simulator plus how the frames look and
 /// the approach goal r*.
@@ -215,16 +215,10 @@ impl SimArm {
 }
 
 impl RenderScenario {
-    /// The true error of the approach with the end-effector at `robot_mm` (the rig not
-    /// moved): |(P − Q) − r*|, mm, as `simulate --render` reports it.
-    pub fn true_error_mm(&self, robot_mm: &Vector3<f64>) -> f64 {
-        let q_rig = self.scene.rig_from_robot_point(robot_mm);
-        ((self.scene.target_rig_mm() - q_rig) - Vector3::from(self.r_star_rig_mm)).norm()
-    }
-
-    /// [`Self::true_error_mm`] once the rig has made `moved` (`None`: not moved): P − Q
-    /// seen from the moved rig, against r* in its frame, mm.
-    pub fn true_error_after_mm(&self, robot_mm: &Vector3<f64>, moved: Option<&RigBump>) -> f64 {
+    /// The true error of the approach with the end-effector at `robot_mm`, once the rig
+    /// has made `moved` (`None`: not moved): |(P − Q) − r*| seen from the rig as it is,
+    /// r* in its frame, mm, as `simulate --render` reports it.
+    pub fn true_error_mm(&self, robot_mm: &Vector3<f64>, moved: Option<&RigBump>) -> f64 {
         let q_rig = self.scene.rig_from_robot_point(robot_mm);
         let p_rig = self.scene.target_rig_mm();
         let (p_rig, q_rig) = match moved {

@@ -4,29 +4,14 @@
 
 use nalgebra::Vector3;
 
-/// Where an interlaced frame's two fields film a move from `from` to `to` on the
-/// `filmed`-th (0-based) of its `transit_frames` frames in transit: a quarter of a frame's
-/// way (half a field period, 10 ms at 25 Hz) before and after the frame's mid time, at
-/// (filmed + 1)/(transit_frames + 1) of the way.
-pub fn field_positions(
-    from: Vector3<f64>,
-    to: Vector3<f64>,
-    filmed: usize,
-    transit_frames: usize,
-) -> [Vector3<f64>; 2] {
-    let n = (transit_frames + 1) as f64;
-    let at = |s: f64| from + (to - from) * s.clamp(0.0, 1.0);
-    let s = (filmed + 1) as f64 / n;
-    [at(s - 0.25 / n), at(s + 0.25 / n)]
-}
-
 /// Positions sampled over a moving mark's exposure (motion blur): at 20 ms of a 100 mm
 /// move in 4 frames the mark travels 12.5 mm, ~10 px at 1.2 m, about a pixel apart.
 pub const EXPOSURE_SAMPLES: usize = 9;
 
 /// What a frame in transit films of a move from `from` to `to` on the `filmed`-th
 /// (0-based) of its `transit_frames` frames: each field's exposure (one for a progressive
-/// frame; the even and the odd rows' for an interlaced one, at [`field_positions`]),
+/// frame; the even and the odd rows' for an interlaced one, a quarter of a frame's way
+/// — half a field period, 10 ms at 25 Hz — before and after the frame's mid time),
 /// each `shutter_frames` frame periods long (the shutter's time over the frame's) and
 /// sampled at [`EXPOSURE_SAMPLES`] evenly spaced times (one position when the shutter
 /// is instantaneous). Positions in the frame of `from` and `to`; the move is linear in
@@ -74,11 +59,11 @@ mod tests {
             filmed_exposures(from, to, 1, 3, false, 0.0),
             vec![vec![Vector3::new(200.0, 0.0, 0.0)]]
         );
-        // Instantaneous, interlaced: the two fields of `field_positions`.
-        let fields = field_positions(from, to, 0, 3);
+        // Instantaneous, interlaced: the two fields, a quarter of a frame (1/16 of the
+        // move) before and after the frame's 1/4 of the way.
         assert_eq!(
             filmed_exposures(from, to, 0, 3, true, 0.0),
-            vec![vec![fields[0]], vec![fields[1]]]
+            vec![vec![Vector3::new(75.0, 0.0, 0.0)], vec![Vector3::new(125.0, 0.0, 0.0)]]
         );
         // A 20 ms shutter at 25 Hz (half a frame) over a move of 4 frame periods: 1/8 of
         // the move (50 mm), centred on each field, in evenly spaced samples.
