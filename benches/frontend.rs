@@ -247,8 +247,8 @@ fn segment_pair(c: &mut Criterion) {
 }
 
 const PRIOR: ParameterPrior = ParameterPrior {
-    mean: [319.5, 239.5, 319.5, 239.5, 1000.0],
-    sigma: [40.0, 40.0, 40.0, 40.0, 500.0],
+    mean: [319.5, 239.5, 319.5, 239.5, 1000.0, 0.0, 0.0],
+    sigma: [40.0, 40.0, 40.0, 40.0, 500.0, 0.0, 0.0],
 };
 
 /// 30 stations of an approach of the nominal rig (identity hand-eye), 3 frames each,

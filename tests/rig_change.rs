@@ -246,33 +246,41 @@ fn moved_and_recalibrated(name: &str, seed: u64, p6_bar: bool) -> (usize, f64) {
     (after, sim.final_true_error_mm)
 }
 
-/// Seeds 0–9 (release): the change declared at frame 70 (one station after the bump) on
-/// all, 17 steps (10 after the change), 1.26–1.37 mm, r_pq median 0.62–0.75 mm over the
-/// second half.
+/// A rig moved during the approach's 6th step (`bumped-mid-approach`): the change is
+/// declared at frame 70, one station after the bump, and the window restarts near the
+/// goal with the prior the calibration before the change carries (p1..p5 and p7: see
+/// `carried_prior`). Seeds 0–9 (release): 14 steps (7 after the change), 0.90–0.94 mm,
+/// p6 0.03–0.18 % off the moved rig's. Before the carried prior, the short window's p6
+/// was 2.16 % and 1.19 % off on seeds 7 and 9 (17 steps, 1.26–1.37 mm).
 #[test]
 fn a_rig_moved_while_a_step_is_under_way_is_detected_and_recalibrated() {
     // Seeds 0–2 by default; `STEREOSERVO_BUMP_SEEDS=10` for ten.
-    let seeds = std::env::var("STEREOSERVO_BUMP_SEEDS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(3u64);
-    for seed in 0..seeds {
-        moved_and_recalibrated("bumped-mid-approach", seed, false);
-    }
-}
-
-#[test]
-#[ignore = "open: after a change declared mid-approach the new window holds only the stations near the goal, whose depth span is short: p6 is 2.16 % and 1.19 % off on seeds 7 and 9 (within 0.06-0.89 % on the other 8), although r_pq stays within 0.75 mm"]
-fn a_rig_moved_while_a_step_is_under_way_is_calibrated_to_the_issues_p6_bar() {
-    for seed in 0..10 {
+    for seed in 0..bump_seeds() {
         moved_and_recalibrated("bumped-mid-approach", seed, true);
     }
 }
 
+/// A rig moved during the 4th step (`bumped-early`), when the calibration in force has
+/// four stations, fewer than an ordinary test needs ([calibration.rig_change]
+/// min_stations = 6): the window's next fit misfits (its stations no longer fit one rig),
+/// which admits the test of the step against that calibration; the change is declared at
+/// frame 50, one station after the bump. Seeds 0–9 (release): 12 steps, 0.49–0.55 mm, p6
+/// 0.02–0.39 % off. Before, the change went undetected: the fits over old and new
+/// stations failed on their residual until the old ones left the 30-station window
+/// (39–40 steps).
 #[test]
-#[ignore = "open: a rig moved during the 4th (or 5th) step, while the calibration in force has fewer than the 6 stations a test needs ([calibration.rig_change] min_stations), is never tested: the fits over old and new stations fail on their residual, the loop goes back to IBVS and calibrates again only once the old stations have left the 30-station window (39-40 steps, seeds 0 and 1; no rig change declared)"]
-fn a_rig_moved_before_the_calibration_can_test_it_is_detected_and_recalibrated() {
-    moved_and_recalibrated("bumped-early", 0, true);
+fn a_rig_moved_before_the_calibration_has_six_stations_is_detected_and_recalibrated() {
+    for seed in 0..bump_seeds().min(2) {
+        moved_and_recalibrated("bumped-early", seed, true);
+    }
+}
+
+/// `STEREOSERVO_BUMP_SEEDS` (default 3).
+fn bump_seeds() -> u64 {
+    std::env::var("STEREOSERVO_BUMP_SEEDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(3)
 }
 
 /// A rig knocked while the robot is away and holds still (`bumped-rig-still`: four frames

@@ -128,17 +128,40 @@ fn with_coordinates(c: &[f64; 8]) -> MarkerPixels {
     }
 }
 
+/// The fewest stations a valid estimate is tested against when the window's newest fit
+/// failed on its residual ([`TestGate::Misfit`]): those of any valid estimate.
+pub const MIN_STATIONS_ON_MISFIT: usize = 3;
+
+/// Which estimates a step may be tested against.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TestGate {
+    /// Estimates from at least [`RigChangeConfig::min_stations`] stations.
+    Ordinary,
+    /// Estimates from at least [`MIN_STATIONS_ON_MISFIT`] stations: the window's newest
+    /// fit, over the estimate's stations and the later ones, failed on its residual (they
+    /// no longer fit one rig), a sign of a change independent of the step's own. A rig
+    /// moved before the calibration had the stations of an ordinary test is then tested
+    /// too, and a fit over few stations, whose noise estimate is poor, can raise an alarm
+    /// only with the window's misfit behind it.
+    Misfit,
+}
+
 /// Tests the step (`a` → `b`) against the valid estimate `est`: `None` when `est` is not
-/// valid or the numbers are not finite.
+/// valid, has fewer stations than `gate` admits, or the numbers are not finite.
 pub fn test_step(
     a: &Station,
     b: &Station,
     est: &CalibrationEstimate,
     scatter_noise_px: f64,
     cfg: &RigChangeConfig,
+    gate: TestGate,
 ) -> Option<StationTest> {
     let p = est.valid_p()?;
-    if est.stations < cfg.min_stations {
+    let fewest = match gate {
+        TestGate::Ordinary => cfg.min_stations,
+        TestGate::Misfit => cfg.min_stations.min(MIN_STATIONS_ON_MISFIT),
+    };
+    if est.stations < fewest {
         return None;
     }
     // The centroids as the estimate's model of eq. (12) sees them: undistorted by the
@@ -280,7 +303,7 @@ mod tests {
         assert!(est.is_valid(), "{:?}", est.invalidity);
         let test_cfg = RigChangeConfig::default();
         let still = stations(&path[6..8], |x| x);
-        let t = test_step(&still[0], &still[1], &est, 0.0, &test_cfg).expect("a test");
+        let t = test_step(&still[0], &still[1], &est, 0.0, &test_cfg, TestGate::Ordinary).expect("a test");
         assert!(!t.is_change(), "{t:?}");
         // Moves far smaller than a bump: 5 mm sideways, 10 mm in depth, 2° of yaw about
         // the rig origin (a rotation shifts P and Q alike, so s_pq sees only a little of it).
@@ -291,9 +314,34 @@ mod tests {
         ];
         for (k, moved) in moves.iter().enumerate() {
             let after = stations(&path[7..8], moved);
-            let t = test_step(&still[0], &after[0], &est, 0.0, &test_cfg).expect("a test");
+            let t = test_step(&still[0], &after[0], &est, 0.0, &test_cfg, TestGate::Ordinary).expect("a test");
             assert!(t.is_change(), "move {k}: {t:?}");
         }
+    }
+
+    #[test]
+    fn a_calibration_from_few_stations_is_tested_only_behind_a_misfit() {
+        let path: Vec<Vector3<f64>> = (0..6)
+            .map(|k| {
+                let side = if k % 2 == 0 { 30.0 } else { -30.0 };
+                Vector3::new(-150.0 + 12.0 * k as f64 + side, 120.0 - side, 900.0 + 60.0 * k as f64)
+            })
+            .collect();
+        let cfg = crate::calibration::CalibrationConfig::default();
+        let prior = ParameterPrior::from_config(&cfg, 640, 480);
+        let est = calibrate(&stations(&path[..4], |x| x), &cfg, prior.as_ref());
+        assert!(est.is_valid(), "{:?}", est.invalidity);
+        assert_eq!(est.stations, 4);
+        let test_cfg = RigChangeConfig::default();
+        let still = stations(&path[3..5], |x| x);
+        let moved = stations(&path[4..5], |x| x - Vector3::new(30.0, -20.0, 90.0));
+        // Fewer stations than an ordinary test needs: not tested.
+        assert!(test_step(&still[0], &moved[0], &est, 0.0, &test_cfg, TestGate::Ordinary).is_none());
+        // Behind a misfit of the window: tested, the moved rig a change, the still one not.
+        let t = test_step(&still[0], &moved[0], &est, 0.0, &test_cfg, TestGate::Misfit).expect("a test");
+        assert!(t.is_change(), "{t:?}");
+        let t = test_step(&still[0], &still[1], &est, 0.0, &test_cfg, TestGate::Misfit).expect("a test");
+        assert!(!t.is_change(), "{t:?}");
     }
 
     #[test]

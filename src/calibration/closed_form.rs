@@ -153,7 +153,7 @@ pub fn linear_p1_p5(
     let mut atb = SVector::<f64, 5>::zeros();
     if let Some((prior, noise)) = prior {
         // The rows below are the equations of (28) multiplied by p7: scale the prior alike.
-        for (k, w2) in prior.weights2(noise).into_iter().enumerate() {
+        for (k, w2) in prior.weights2(noise).into_iter().enumerate().take(5) {
             let w2 = w2 * p7 * p7;
             ata[(k, k)] += w2;
             atb[k] += w2 * prior.mean[k];

@@ -127,12 +127,18 @@ pub enum HandEyeMode {
 /// pseudo-observation per parameter, weighted σ_n/σ_k against the data (σ_n the noise
 /// level of the data's residuals): a maximum a-posteriori estimate, whose pull vanishes
 /// where the data determine p and whose bias on exact data is nil.
+///
+/// After a change of the rig it is the moved rig's own: p1..p5 and p7 = D'ku are the
+/// cameras' and the baseline's, which a knock that moves or turns the rig leaves as they
+/// were, and the calibration before the change measured them (see
+/// [`super::OnlineCalibrator::restart_from`]); p6 = D'ku/Zp changes with the rig's depth
+/// and has no prior.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ParameterPrior {
-    /// Prior means of p1..p5, px.
-    pub mean: [f64; 5],
-    /// Prior standard deviations of p1..p5, px (0 or less: no prior on that one).
-    pub sigma: [f64; 5],
+    /// Prior means of p1..p7, px (p7 px·mm).
+    pub mean: [f64; 7],
+    /// Prior standard deviations of p1..p7 (0 or less: no prior on that one).
+    pub sigma: [f64; 7],
 }
 
 impl ParameterPrior {
@@ -143,13 +149,13 @@ impl ParameterPrior {
         let s = cfg.principal_point_prior_sigma_px;
         let f = cfg.focal_length_prior_sigma_px;
         (s > 0.0 || f > 0.0).then_some(Self {
-            mean: [u, v, u, v, cfg.focal_length_prior_px],
-            sigma: [s, s, s, s, f],
+            mean: [u, v, u, v, cfg.focal_length_prior_px, 0.0, 0.0],
+            sigma: [s, s, s, s, f, 0.0, 0.0],
         })
     }
 
     /// Squared weights of the pseudo-observations against data of noise `noise_px`.
-    pub fn weights2(&self, noise_px: f64) -> [f64; 5] {
+    pub fn weights2(&self, noise_px: f64) -> [f64; 7] {
         self.sigma.map(|s| if s > 0.0 { (noise_px / s).powi(2) } else { 0.0 })
     }
 }

@@ -46,13 +46,15 @@ mod stations;
 mod tests;
 mod validity;
 
-pub use change::{RigChange, RigChangeConfig, StationTest, chi2_4_quantile_upper, test_step};
+pub use change::{
+    MIN_STATIONS_ON_MISFIT, RigChange, RigChangeConfig, StationTest, TestGate, chi2_4_quantile_upper, test_step,
+};
 pub use closed_form::{DisparityFit, closed_form_p6_p7, fit_disparity_model, linear_p1_p5};
 pub use config::{CalibrationConfig, HandEyeMode, ParameterPrior};
 pub use distortion::{DistortionConfig, DistortionEstimate, LensDistortion};
 pub use estimate::{calibrate, calibrate_window};
 pub use hand_eye::{HandEyeEstimate, ModelFrame};
-pub use online::{FrameUse, OnlineCalibrator};
+pub use online::{CARRIED_PRIOR_INFLATION, FrameUse, OnlineCalibrator, carried_prior};
 pub use refine::{Refined, refine_eq38};
 pub use relative_position::{
     RelativePosition, RelativePositionEstimator, UsableCalibration, estimate_relative_position,

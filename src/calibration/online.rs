@@ -3,7 +3,7 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use super::change::{StationTest, test_step};
+use super::change::{StationTest, TestGate, test_step};
 use super::config::{CalibrationConfig, ParameterPrior};
 use super::estimate::calibrate;
 use super::hand_eye::{HandEyeEstimate, ModelFrame, rotation_from_motions};
@@ -384,14 +384,14 @@ impl OnlineCalibrator {
     /// Tests station number `number` (see [`Self::stations_started`]) against the
     /// estimate `est` over the step from the station before it: `None` when either is
     /// no longer in the window or `est` is not valid.
-    pub fn test_station(&self, number: u64, est: &CalibrationEstimate) -> Option<StationTest> {
-        self.test_span(number.checked_sub(1)?, number, est)
+    pub fn test_station(&self, number: u64, est: &CalibrationEstimate, gate: TestGate) -> Option<StationTest> {
+        self.test_span(number.checked_sub(1)?, number, est, gate)
     }
 
     /// Tests the step from station number `from` to station number `to` (see
     /// [`Self::test_station`]) against `est`: `None` when either is no longer in the
     /// window, they are not in order, or `est` is not valid.
-    pub fn test_span(&self, from: u64, to: u64, est: &CalibrationEstimate) -> Option<StationTest> {
+    pub fn test_span(&self, from: u64, to: u64, est: &CalibrationEstimate, gate: TestGate) -> Option<StationTest> {
         let index = |number: u64| {
             let back = usize::try_from(self.stations_started.checked_sub(number)?).ok()?;
             self.stations.len().checked_sub(1 + back)
@@ -404,6 +404,7 @@ impl OnlineCalibrator {
             est,
             self.scatter_noise_px(),
             &self.cfg.rig_change,
+            gate,
         )
     }
 
@@ -425,9 +426,15 @@ impl OnlineCalibrator {
 
     /// Forgets the stations before station number `number` and every estimate (the rig
     /// moved before that station): the window goes on with that station and the later
-    /// ones, and the rotation is estimated from now on. Returns how many stations were
-    /// dropped.
-    pub fn restart_from(&mut self, number: u64) -> usize {
+    /// ones, and the rotation is estimated from now on. The `stale` calibration, the rig's
+    /// before it moved, gives the prior of p1..p5 and p7 (see [`ParameterPrior`] and
+    /// [`carried_prior`]): a window that restarts near the goal spans little depth, and
+    /// would leave the scale p6/p7 = 1/Zp to trade off against p5 and p7. Returns how
+    /// many stations were dropped.
+    pub fn restart_from(&mut self, number: u64, stale: Option<&CalibrationEstimate>) -> usize {
+        if let Some(prior) = stale.and_then(carried_prior) {
+            self.prior = Some(prior);
+        }
         // A rig that moved may have turned: from now on its rotation is estimated with p
         // (as `hand_eye = "estimate"`), the rotation in force the prior's mean.
         self.cfg.hand_eye = super::config::HandEyeMode::Estimate;
@@ -440,10 +447,45 @@ impl OnlineCalibrator {
         dropped
     }
 
+    /// The prior of p the estimates are made with.
+    pub fn prior(&self) -> Option<&ParameterPrior> {
+        self.prior.as_ref()
+    }
+
     /// The window's data as the estimators use it.
     pub fn window(&self) -> WindowData {
         WindowData::from_stations(&self.stations)
     }
+}
+
+/// How much wider than the stale calibration's predicted standard deviations the prior
+/// carried across a change of the rig is: the prediction holds for the noise model of
+/// the fit, and model error (segmentation bias, an unmodelled distortion) comes on top.
+pub const CARRIED_PRIOR_INFLATION: f64 = 2.0;
+
+/// The prior of p1..p5 and p7 (measured pixels) a valid calibration gives the rig's
+/// next one after a change (the cameras and the baseline are as they were): its means,
+/// and [`CARRIED_PRIOR_INFLATION`] times its standard deviations; p6 free. `None` when
+/// `stale` has no valid p or no finite covariance.
+pub fn carried_prior(stale: &CalibrationEstimate) -> Option<ParameterPrior> {
+    let p = stale.valid_p().and(stale.reported_p())?;
+    let cov = stale.covariance?;
+    let kv_over_ku = stale.frame().kv_over_ku;
+    let mut prior = ParameterPrior {
+        mean: p.0,
+        sigma: [0.0; 7],
+    };
+    for k in [0, 1, 2, 3, 4, 6] {
+        // The covariance is in the estimate's frame: its v entries in pixels divided by kv/ku.
+        let to_measured = if k == 1 || k == 3 { kv_over_ku } else { 1.0 };
+        let sigma = CARRIED_PRIOR_INFLATION * cov[(k, k)].max(0.0).sqrt() * to_measured;
+        if !(sigma.is_finite() && sigma > 0.0) {
+            return None;
+        }
+        prior.sigma[k] = sigma;
+    }
+    prior.mean[5] = 0.0;
+    Some(prior)
 }
 
 #[cfg(test)]

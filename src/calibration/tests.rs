@@ -10,8 +10,8 @@ use crate::rig::StereoRig;
 use crate::sim::rng::SimRng;
 
 const PRIOR: Option<ParameterPrior> = Some(ParameterPrior {
-    mean: [319.5, 239.5, 319.5, 239.5, 1000.0],
-    sigma: [40.0, 40.0, 40.0, 40.0, 500.0],
+    mean: [319.5, 239.5, 319.5, 239.5, 1000.0, 0.0, 0.0],
+    sigma: [40.0, 40.0, 40.0, 40.0, 500.0, 0.0, 0.0],
 });
 
 fn obs(rig: &StereoRig, target: &Vector3<f64>, q: &Vector3<f64>) -> MarkerPixels {
@@ -302,4 +302,60 @@ fn window_estimator_matches_single_frame_on_exact_data_and_beats_it_with_noise()
             .norm_squared();
     }
     assert!(ew < 0.5 * e1, "window {ew} single {e1}");
+}
+
+/// The prior a calibration carries across a change of the rig: a window that restarts
+/// near the goal (80 mm of depth) finds the moved rig's p6 = D'ku/Zp to within 1 % with
+/// it, within 3σ of its predicted uncertainty, and that uncertainty is a third or less of
+/// the same window's without it (the scale p6/p7 = 1/Zp then trades off against p5 and
+/// p7). The rig moved by (30, −20, 90) mm: Zp 1500 → 1410 mm. Centroid noise 0.1 px a
+/// frame (rendered marks measure 0.06 px).
+#[test]
+fn a_window_near_the_goal_finds_the_moved_rigs_p6_with_the_carried_prior() {
+    let rig = StereoRig::paper_nominal();
+    let cfg = CalibrationConfig::default();
+    let zigzag = |n: usize, dz: f64| -> Vec<Vector3<f64>> {
+        (0..n)
+            .map(|k| {
+                let side = if k % 2 == 0 { 40.0 } else { -40.0 };
+                Vector3::new(side, -side, dz)
+            })
+            .collect()
+    };
+    let target = Vector3::new(40.0, 30.0, 1500.0);
+    let before = stations_along(&rig, target, Vector3::new(-150.0, 120.0, 900.0), &zigzag(7, 60.0), 0.1, 10, 1);
+    let stale = calibrate(&before, &cfg, PRIOR.as_ref());
+    assert!(stale.is_valid(), "{:?}", stale.invalidity);
+    let carried = carried_prior(&stale).expect("a prior from a valid calibration");
+    let p_stale = stale.reported_p().expect("p");
+    for k in [0, 1, 2, 3, 4, 6] {
+        assert_eq!(carried.mean[k], p_stale.0[k]);
+        assert!(carried.sigma[k] > 0.0, "p{}: {}", k + 1, carried.sigma[k]);
+    }
+    assert_eq!(carried.sigma[5], 0.0, "p6 changes with the rig's depth: no prior");
+
+    let moved_target = target - Vector3::new(30.0, -20.0, 90.0);
+    let truth = rig.p_vector(moved_target.z);
+    // Five stations 20 mm apart in depth (the least span the calibration takes), 80 mm
+    // from side to side, 160–80 mm before P.
+    let start = moved_target - Vector3::new(20.0, 20.0, 160.0);
+    let near = stations_along(&rig, moved_target, start, &zigzag(4, 20.0), 0.1, 10, 2);
+    let sigma_p6 = |e: &CalibrationEstimate| e.covariance.map(|c| c[(5, 5)].sqrt()).expect("a covariance");
+    let est = calibrate(&near, &cfg, Some(&carried));
+    assert!(est.is_valid(), "{:?}", est.invalidity);
+    let free = calibrate(&near, &cfg, PRIOR.as_ref());
+    let p6 = est.reported_p().expect("p").p6();
+    let error = (p6 - truth.p6()).abs();
+    assert!(
+        error <= 0.01 * truth.p6() && error <= 3.0 * sigma_p6(&est),
+        "p6 {p6} against {} (σ {})",
+        truth.p6(),
+        sigma_p6(&est)
+    );
+    assert!(
+        3.0 * sigma_p6(&est) <= sigma_p6(&free),
+        "σ of p6 {} with the prior, {} without",
+        sigma_p6(&est),
+        sigma_p6(&free)
+    );
 }

@@ -171,6 +171,20 @@ impl MixedController {
             return None;
         }
         let (est, est_frame, through) = self.reference.as_ref()?;
+        // A calibration from fewer stations than an ordinary test needs is tested only
+        // once the window's newest fit, over its stations and the later ones, misfits.
+        let misfit = self
+            .calibration
+            .as_ref()
+            .is_some_and(|c| matches!(c.invalidity, Some(Invalidity::ResidualTooLarge { .. })));
+        let gate = if misfit { TestGate::Misfit } else { TestGate::Ordinary };
+        let fewest = match gate {
+            TestGate::Ordinary => self.calibrator.config().rig_change.min_stations,
+            TestGate::Misfit => MIN_STATIONS_ON_MISFIT,
+        };
+        if est.stations < fewest {
+            return None;
+        }
         let newest = self.calibrator.stations_started();
         let settled = self.station_settled();
         // (station number, whether a pass marks it tested).
@@ -189,7 +203,7 @@ impl MixedController {
                 if marks {
                     self.tested_station = number;
                 }
-                if self.calibrator.test_station(number, est).is_some_and(|t| t.is_change()) {
+                if self.calibrator.test_station(number, est, gate).is_some_and(|t| t.is_change()) {
                     self.suspect_station = Some(number);
                     break;
                 }
@@ -199,7 +213,7 @@ impl MixedController {
                 continue;
             }
             // The step over the suspect, from the station before it.
-            match self.calibrator.test_span(suspect.saturating_sub(1), number, est) {
+            match self.calibrator.test_span(suspect.saturating_sub(1), number, est, gate) {
                 Some(test) if test.is_change() => {
                     found = Some((suspect, test));
                     break;
@@ -220,7 +234,7 @@ impl MixedController {
             residual_rms_px: test.residual_rms_px,
             // The rig moved before the suspect: its station and the later ones are the
             // moved rig's.
-            stations_dropped: self.calibrator.restart_from(suspect),
+            stations_dropped: self.calibrator.restart_from(suspect, Some(est)),
             stale_calibration_frame: Some(*est_frame),
         };
         self.tested_station = self.calibrator.stations_started();
