@@ -63,7 +63,7 @@ enum Command {
         /// Render every frame and run it through the real vision pipeline.
         #[arg(long)]
         render: bool,
-        /// Rendered scenario: paper, second-rig, distortion, cluttered-jpeg, photo (photo-astronaut, photo-chelsea, photo-rocket), bumped-rig, rough-hand-eye, rough-hand-eye-10, rough-hand-eye-x, unknown-hand-eye, pal, same-hue-room, same-hue-jpeg, same-hue-workspace.
+        /// Rendered scenario: paper, second-rig, distortion, cluttered-jpeg, photo (photo-astronaut, photo-chelsea, photo-rocket), bumped-rig, rough-hand-eye, rough-hand-eye-10, rough-hand-eye-x, unknown-hand-eye, pal, same-hue-room, same-hue-jpeg, same-hue-workspace; filmed in motion: transit, transit-lag1, transit-lag2, transit-interlaced, transit-blur, pal-transit, pal-transit-lag2, pal-transit-progressive; the rig moved: bumped-rig-100, bumped-rig-turned, bumped-rig-still, bumped-mid-approach, bumped-early.
         #[arg(long, default_value = "paper", requires = "render")]
         scenario: String,
         /// Record the rendered run as a recording (folder, or .mcap file).

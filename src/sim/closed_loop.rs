@@ -113,6 +113,25 @@ pub const SCENARIO_NAMES: [&str; 14] = [
     "same-hue-workspace",
 ];
 
+/// The other rendered scenarios [`RenderScenario::by_name`] accepts, kept out of the
+/// rendered table ([`SCENARIO_NAMES`]): filmed while the arm moves (frames in transit, late
+/// readings, PAL fields, motion blur) and the rig moved between or during approaches.
+pub const FILMED_AND_BUMPED_SCENARIO_NAMES: [&str; 13] = [
+    "transit",
+    "transit-lag1",
+    "transit-lag2",
+    "transit-interlaced",
+    "transit-blur",
+    "pal-transit",
+    "pal-transit-lag2",
+    "pal-transit-progressive",
+    "bumped-rig-100",
+    "bumped-rig-turned",
+    "bumped-rig-still",
+    "bumped-mid-approach",
+    "bumped-early",
+];
+
 /// Where to write the run as a recording.
 #[derive(Debug, Clone, PartialEq)]
 pub enum RecordTo {
