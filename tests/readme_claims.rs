@@ -128,7 +128,7 @@ fn rendered_claim(name: &str) -> RenderedClaim {
         "photo" => (12, 1.01, 1.04),
         "photo-chelsea" => (12, 1.43, 1.46),
         "photo-rocket" => (12, 1.14, 1.17),
-        "bumped-rig" => (22, 0.86, 0.89),
+        "bumped-rig" => (21, 1.41, 1.47),
         _ => panic!("no README row for {name}"),
     };
     RenderedClaim {
@@ -342,7 +342,7 @@ fn rendered_photo_rocket() {
     photo("photo-rocket", 3);
 }
 
-/// The bumped rig, seeds 0–4: both approaches and the retreat in the README's 22 steps,
+/// The bumped rig, seeds 0–4: both approaches and the retreat in the README's 21 steps,
 /// ending within 2 mm; one change declared, within three stations of the bump; p6 of
 /// the final calibration within 1 % of the moved rig's; r_pq median ≤ 2 mm over the
 /// second half of the second approach (the README's table, which measured seeds 0 and
@@ -387,15 +387,15 @@ fn rendered_bumped_rig() {
         );
         assert!(median <= 2.0, "seed {seed}: r_pq median {median} mm");
         // What the README measured on seeds 0 and 3: confirmed one station after the
-        // bump's own frame, p6 0.20 % / 0.37 %, r_pq median 0.66 / 0.67 mm.
+        // bump's own frame, p6 0.01 % / 0.06 %, r_pq median 0.58 / 0.62 mm.
         assert_eq!(
             change,
             bump + frames_per_step,
             "seed {seed}: the README says one station after the bump's own frame"
         );
         if let Some((p6_readme, median_readme)) = match seed {
-            0 => Some((0.20, 0.66)),
-            3 => Some((0.37, 0.67)),
+            0 => Some((0.01, 0.58)),
+            3 => Some((0.06, 0.62)),
             _ => None,
         } {
             assert!(
