@@ -153,8 +153,8 @@ pub fn linear_p1_p5(
     let mut atb = SVector::<f64, 5>::zeros();
     if let Some((prior, noise)) = prior {
         // The rows below are the equations of (28) multiplied by p7: scale the prior alike.
-        for (k, w2) in prior.weights2(noise).into_iter().enumerate().take(5) {
-            let w2 = w2 * p7 * p7;
+        for k in 0..5 {
+            let w2 = prior.weight2(k, noise) * p7 * p7;
             ata[(k, k)] += w2;
             atb[k] += w2 * prior.mean[k];
         }

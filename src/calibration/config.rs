@@ -156,6 +156,12 @@ impl ParameterPrior {
 
     /// Squared weights of the pseudo-observations against data of noise `noise_px`.
     pub fn weights2(&self, noise_px: f64) -> [f64; 7] {
-        self.sigma.map(|s| if s > 0.0 { (noise_px / s).powi(2) } else { 0.0 })
+        std::array::from_fn(|k| self.weight2(k, noise_px))
+    }
+
+    /// The squared weight of p_(k+1)'s pseudo-observation alone (0: no prior on it).
+    pub fn weight2(&self, k: usize, noise_px: f64) -> f64 {
+        let s = self.sigma[k];
+        if s > 0.0 { (noise_px / s).powi(2) } else { 0.0 }
     }
 }
