@@ -354,7 +354,14 @@ fn an_unknown_scenario_lists_every_accepted_name() {
     let listed: Vec<&str> = line.rsplit_once("one of ").map_or("", |(_, l)| l).split(", ").collect();
     let accepted = stereoservo::sim::accepted_scenario_names();
     assert_eq!(listed, accepted, "{line}");
-    for name in ["photo-astronaut", "photo-chelsea", "photo-rocket", "bumped-rig", "pal-transit", "bumped-early"] {
+    for name in [
+        "photo-astronaut",
+        "photo-chelsea",
+        "photo-rocket",
+        "bumped-rig",
+        "pal-transit",
+        "bumped-early",
+    ] {
         assert!(accepted.iter().any(|a| a == name), "{name}");
     }
     for name in &accepted {

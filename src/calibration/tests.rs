@@ -323,7 +323,15 @@ fn a_window_near_the_goal_finds_the_moved_rigs_p6_with_the_carried_prior() {
             .collect()
     };
     let target = Vector3::new(40.0, 30.0, 1500.0);
-    let before = stations_along(&rig, target, Vector3::new(-150.0, 120.0, 900.0), &zigzag(7, 60.0), 0.1, 10, 1);
+    let before = stations_along(
+        &rig,
+        target,
+        Vector3::new(-150.0, 120.0, 900.0),
+        &zigzag(7, 60.0),
+        0.1,
+        10,
+        1,
+    );
     let stale = calibrate(&before, &cfg, PRIOR.as_ref());
     assert!(stale.is_valid(), "{:?}", stale.invalidity);
     let carried = carried_prior(&stale).expect("a prior from a valid calibration");

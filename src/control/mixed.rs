@@ -203,7 +203,11 @@ impl MixedController {
                 if marks {
                     self.tested_station = number;
                 }
-                if self.calibrator.test_station(number, est, gate).is_some_and(|t| t.is_change()) {
+                if self
+                    .calibrator
+                    .test_station(number, est, gate)
+                    .is_some_and(|t| t.is_change())
+                {
                     self.suspect_station = Some(number);
                     break;
                 }

@@ -17,6 +17,10 @@ pub fn accepted_scenario_names() -> Vec<String> {
     let mut names: Vec<String> = closed_loop::SCENARIO_NAMES.iter().map(|n| n.to_string()).collect();
     let at = names.iter().position(|n| n == "photo").map_or(names.len(), |k| k + 1);
     names.splice(at..at, render::BUNDLED_PHOTOS.iter().map(|(p, _)| format!("photo-{p}")));
-    names.extend(closed_loop::FILMED_AND_BUMPED_SCENARIO_NAMES.iter().map(|n| n.to_string()));
+    names.extend(
+        closed_loop::FILMED_AND_BUMPED_SCENARIO_NAMES
+            .iter()
+            .map(|n| n.to_string()),
+    );
     names
 }
