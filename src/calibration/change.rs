@@ -146,6 +146,16 @@ pub enum TestGate {
     Misfit,
 }
 
+impl TestGate {
+    /// The fewest stations an estimate needs to be tested behind this gate.
+    pub fn fewest_stations(self, cfg: &RigChangeConfig) -> usize {
+        match self {
+            TestGate::Ordinary => cfg.min_stations,
+            TestGate::Misfit => cfg.min_stations.min(MIN_STATIONS_ON_MISFIT),
+        }
+    }
+}
+
 /// Tests the step (`a` → `b`) against the valid estimate `est`: `None` when `est` is not
 /// valid, has fewer stations than `gate` admits, or the numbers are not finite.
 pub fn test_step(
@@ -157,11 +167,7 @@ pub fn test_step(
     gate: TestGate,
 ) -> Option<StationTest> {
     let p = est.valid_p()?;
-    let fewest = match gate {
-        TestGate::Ordinary => cfg.min_stations,
-        TestGate::Misfit => cfg.min_stations.min(MIN_STATIONS_ON_MISFIT),
-    };
-    if est.stations < fewest {
+    if est.stations < gate.fewest_stations(cfg) {
         return None;
     }
     // The centroids as the estimate's model of eq. (12) sees them: undistorted by the

@@ -178,11 +178,7 @@ impl MixedController {
             .as_ref()
             .is_some_and(|c| matches!(c.invalidity, Some(Invalidity::ResidualTooLarge { .. })));
         let gate = if misfit { TestGate::Misfit } else { TestGate::Ordinary };
-        let fewest = match gate {
-            TestGate::Ordinary => self.calibrator.config().rig_change.min_stations,
-            TestGate::Misfit => MIN_STATIONS_ON_MISFIT,
-        };
-        if est.stations < fewest {
+        if est.stations < gate.fewest_stations(&self.calibrator.config().rig_change) {
             return None;
         }
         let newest = self.calibrator.stations_started();

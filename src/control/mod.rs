@@ -10,9 +10,8 @@ use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::calibration::{
-    CalibrationConfig, CalibrationEstimate, FrameUse, Invalidity, LensDistortion, MIN_STATIONS_ON_MISFIT,
-    OnlineCalibrator, RelativePositionEstimator, RigChange, TestGate, UsableCalibration, WindowData,
-    estimate_relative_position,
+    CalibrationConfig, CalibrationEstimate, FrameUse, Invalidity, LensDistortion, OnlineCalibrator,
+    RelativePositionEstimator, RigChange, TestGate, UsableCalibration, WindowData, estimate_relative_position,
 };
 use crate::model::{MarkerPixels, ParamVector, a_pq};
 
