@@ -256,11 +256,7 @@ impl OnlineCalibrator {
         {
             if self.same_reading(&p_robot, &robot_mm) && self.is_still(&p_obs.end_effector, 1, obs) {
                 // The pending frame's reading is held: a station starts with it.
-                self.push_station(&p_obs, p_robot);
-                self.drained.clear();
-                if let Some(s) = self.stations.last_mut() {
-                    s.add(obs);
-                }
+                self.start_held_station(&p_obs, p_robot, obs);
                 return FrameUse {
                     new_station: true,
                     ..FrameUse::default()
@@ -290,11 +286,7 @@ impl OnlineCalibrator {
                     _ => (frame, *obs, 1),
                 };
                 if run.2 >= RESETTLE_FRAMES {
-                    self.push_station(&run.1, robot_mm);
-                    self.drained.clear();
-                    if let Some(s) = self.stations.last_mut() {
-                        s.add(obs);
-                    }
+                    self.start_held_station(&run.1, robot_mm, obs);
                     return FrameUse {
                         new_station: true,
                         earlier_moving: unheld,
@@ -379,6 +371,16 @@ impl OnlineCalibrator {
     /// counting from 1; dropped stations count).
     pub fn stations_started(&self) -> u64 {
         self.stations_started
+    }
+
+    /// Starts a station at `first` under `robot_mm`, held by the frame `obs` after it:
+    /// the stations drained in waiting for it are gone for good.
+    fn start_held_station(&mut self, first: &MarkerPixels, robot_mm: Vector3<f64>, obs: &MarkerPixels) {
+        self.push_station(first, robot_mm);
+        self.drained.clear();
+        if let Some(s) = self.stations.last_mut() {
+            s.add(obs);
+        }
     }
 
     /// Tests station number `number` (see [`Self::stations_started`]) against the
