@@ -5,17 +5,15 @@
 
 use nalgebra::Vector3;
 
-use crate::sim::closed_loop::RigBump;
+use crate::sim::closed_loop::{Retreat, RigBump};
 
 /// Where a bumped scenario is.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Phase {
     /// The first approach.
     First,
-    /// Backing away: moves still to make, frames held at the current station.
-    Retreat { moves_left: usize, held: usize },
-    /// At the retreat's last station, still, the rig not yet moved: frames left.
-    Still { frames_left: usize },
+    /// The scripted retreat, the rig not yet moved.
+    Away(Retreat),
     /// The rig has moved; `from_ns`: the stamp of the first frame filmed through it (an
     /// arrival judged on an earlier frame is the first approach's).
     Second { from_ns: Option<i64> },
@@ -88,42 +86,15 @@ impl BumpScript {
         match self.phase {
             Phase::First if arrived_ns.is_some() && self.bump.with_step.is_none() => {
                 self.approach_steps.push(steps);
-                self.phase = Phase::Retreat {
-                    moves_left: self.bump.retreat_steps.max(1),
-                    held: 0,
-                };
+                self.phase = Phase::Away(self.bump.retreat_start());
                 Tick::Scripted(None)
             }
             Phase::First => Tick::Obey,
-            Phase::Retreat { .. } | Phase::Still { .. } if in_transit => Tick::Scripted(None),
-            Phase::Still { frames_left } => {
-                self.phase = match frames_left {
-                    0 | 1 => Phase::Second { from_ns: None },
-                    n => Phase::Still { frames_left: n - 1 },
-                };
-                Tick::Scripted(None)
-            }
-            Phase::Retreat { moves_left, held } => {
-                if held + 1 < self.hold_frames {
-                    self.phase = Phase::Retreat {
-                        moves_left,
-                        held: held + 1,
-                    };
-                    return Tick::Scripted(None);
-                }
-                let n = self.bump.retreat_steps.max(1) as f64;
-                let back = self.robot_from_rig * Vector3::new(0.0, 0.0, -self.bump.retreat_mm / n);
-                self.phase = match moves_left {
-                    0 | 1 if self.bump.still_frames > 0 => Phase::Still {
-                        frames_left: self.bump.still_frames,
-                    },
-                    0 | 1 => Phase::Second { from_ns: None },
-                    _ => Phase::Retreat {
-                        moves_left: moves_left - 1,
-                        held: 0,
-                    },
-                };
-                Tick::Scripted(Some(back))
+            Phase::Away(_) if in_transit => Tick::Scripted(None),
+            Phase::Away(at) => {
+                let (moves, next) = self.bump.retreat_frame(at, self.hold_frames);
+                self.phase = next.map_or(Phase::Second { from_ns: None }, Phase::Away);
+                Tick::Scripted(moves.then(|| self.robot_from_rig * self.bump.retreat_move_rig_mm()))
             }
             Phase::Second { from_ns: Some(from) } if arrived_ns.is_some_and(|t| t >= from) => {
                 let before: usize = self.approach_steps.iter().sum();

@@ -35,7 +35,7 @@ mod bump;
 mod filming;
 mod scenarios;
 
-pub use self::bump::RigBump;
+pub use self::bump::{Retreat, RigBump};
 pub use self::filming::{EXPOSURE_SAMPLES, filmed_exposures};
 
 /// A rendered scenario: the geometry of the point simulator plus how the frames look and
@@ -296,10 +296,8 @@ struct RenderSource {
 enum BumpPhase {
     /// The first approach, before the rig moves.
     First,
-    /// Backing away: moves still to make, frames held at the current one.
-    Retreat { moves_left: usize, held: usize },
-    /// At the retreat's last station, still, the rig not yet moved: frames left.
-    Still { frames_left: usize },
+    /// The scripted retreat, the rig not yet moved.
+    Away(Retreat),
     /// The rig has moved: the second approach.
     Second,
 }
@@ -423,41 +421,16 @@ impl RenderSource {
         let state = self.bump.as_mut()?;
         match state.phase {
             BumpPhase::First if fb.arrived && state.bump.with_step.is_none() => {
-                state.phase = BumpPhase::Retreat {
-                    moves_left: state.bump.retreat_steps.max(1),
-                    held: 0,
-                };
+                state.phase = BumpPhase::Away(state.bump.retreat_start());
                 Some(Flow::Continue)
             }
             BumpPhase::First | BumpPhase::Second => None,
-            BumpPhase::Still { frames_left } => {
-                state.phase = match frames_left {
-                    0 | 1 => BumpPhase::Second,
-                    n => BumpPhase::Still { frames_left: n - 1 },
-                };
-                Some(Flow::Continue)
-            }
-            BumpPhase::Retreat { moves_left, held } => {
-                let held = held + 1;
-                if held < self.frames_per_step {
-                    state.phase = BumpPhase::Retreat { moves_left, held };
-                    return Some(Flow::Continue);
+            BumpPhase::Away(at) => {
+                let (moves, next) = state.bump.retreat_frame(at, self.frames_per_step);
+                if moves {
+                    self.arm.robot_mm += self.scene.rig_from_robot.transpose() * state.bump.retreat_move_rig_mm();
                 }
-                let n = state.bump.retreat_steps.max(1) as f64;
-                let back_rig = Vector3::new(0.0, 0.0, -state.bump.retreat_mm / n);
-                self.arm.robot_mm += self.scene.rig_from_robot.transpose() * back_rig;
-                state.phase = if moves_left <= 1 && state.bump.still_frames > 0 {
-                    BumpPhase::Still {
-                        frames_left: state.bump.still_frames,
-                    }
-                } else if moves_left <= 1 {
-                    BumpPhase::Second
-                } else {
-                    BumpPhase::Retreat {
-                        moves_left: moves_left - 1,
-                        held: 0,
-                    }
-                };
+                state.phase = next.map_or(BumpPhase::Second, BumpPhase::Away);
                 Some(Flow::Continue)
             }
         }
