@@ -312,7 +312,7 @@ fn calibration(c: &mut Criterion) {
         b.iter(|| calibrate(black_box(&st), &rotation, prior.as_ref()))
     });
     let mut rotation_and_aspect = rotation.clone();
-    rotation_and_aspect.estimate_kv_over_ku = true;
+    rotation_and_aspect.estimate_kv_over_ku = stereoservo::calibration::KvOverKuEstimation::Estimate;
     g.bench_function("ours_calibrate_30_stations_hand_eye_and_kv_over_ku_estimated", |b| {
         b.iter(|| calibrate(black_box(&st), &rotation_and_aspect, prior.as_ref()))
     });

@@ -562,6 +562,11 @@ mod tests {
             ("[calibration]\nkv_over_ku = -1.09\n", "kv_over_ku"),
             ("[calibration]\nkv_over_ku = nan\n", "kv_over_ku"),
             ("[calibration]\nhand_eye = \"guess\"\n", "hand_eye"),
+            (
+                "[calibration]\nestimate_kv_over_ku = \"maybe\"\n",
+                "estimate_kv_over_ku",
+            ),
+            ("[calibration]\nestimate_kv_over_ku = 1\n", "estimate_kv_over_ku"),
         ] {
             let e = refused(toml);
             assert!(e.contains("c.toml") && e.contains(key), "{toml}: {e}");
@@ -572,6 +577,43 @@ mod tests {
         ] {
             assert!(AppConfig::from_toml(ok, Path::new("c.toml")).is_ok(), "{ok}");
         }
+    }
+
+    #[test]
+    fn kv_over_ku_estimation_is_true_false_or_auto_and_auto_follows_the_frame_size() {
+        use crate::calibration::KvOverKuEstimation as K;
+        let parsed = |v: &str| {
+            AppConfig::from_toml(
+                &format!("[calibration]\nestimate_kv_over_ku = {v}\n"),
+                Path::new("c.toml"),
+            )
+            .unwrap()
+            .calibration
+            .estimate_kv_over_ku
+        };
+        assert_eq!(parsed("true"), K::Estimate);
+        assert_eq!(parsed("false"), K::Hold);
+        assert_eq!(parsed("\"auto\""), K::Auto);
+        assert_eq!(AppConfig::default().calibration.estimate_kv_over_ku, K::Auto);
+        let resolved = |k: K, size| {
+            let cfg = crate::calibration::CalibrationConfig {
+                estimate_kv_over_ku: k,
+                ..Default::default()
+            };
+            cfg.resolved_for(size).estimate_kv_over_ku
+        };
+        // BT.601 digitisations (PAL, NTSC; 720 or 704 samples a line) estimate it.
+        for size in [(720, 576), (704, 576), (720, 480), (720, 486), (704, 480)] {
+            assert_eq!(resolved(K::Auto, size), K::Estimate, "{size:?}");
+        }
+        // Square-pixel sizes (VGA, 768×576 square-pixel PAL, HD) hold it.
+        for size in [(640, 480), (768, 576), (1280, 720), (1920, 1080), (576, 720)] {
+            assert_eq!(resolved(K::Auto, size), K::Hold, "{size:?}");
+        }
+        // A stated choice is kept whatever the size.
+        assert_eq!(resolved(K::Hold, (720, 576)), K::Hold);
+        assert_eq!(resolved(K::Estimate, (640, 480)), K::Estimate);
+        assert!(!K::Auto.is_estimated());
     }
 
     #[test]

@@ -1,4 +1,5 @@
-//! PAL frames with kv/ku estimated (`[calibration] estimate_kv_over_ku = true`): 720×576,
+//! PAL frames with kv/ku estimated (by default: `[calibration] estimate_kv_over_ku =
+//! "auto"` estimates it on a BT.601 frame size such as these 720×576),
 //! pixels 59:54 wide (ku/kv = 54/59), the chroma low-passed along rows as a composite
 //! signal's is. Still (`pal`), and filmed while it moves (`pal-transit-lag2`: interlaced,
 //! three frames in transit per move, the readings two frames late).
@@ -26,10 +27,9 @@ use filmed::{quantile, replay, settled_r_pq};
 /// 0.2 px centroid bar, and under the 0.13 px disparity bias that cost 2 mm of r_pq.
 const MAX_TARGET_MEDIAN_PX: f64 = 0.1;
 
+/// The default configuration: kv/ku is estimated because the frames are 720×576.
 fn pal_config() -> AppConfig {
-    let mut cfg = AppConfig::default();
-    cfg.calibration.estimate_kv_over_ku = true;
-    cfg
+    AppConfig::default()
 }
 
 /// The target's centroid errors against the truth over the frames of `s`, per view

@@ -61,8 +61,10 @@ pub struct CalibrationConfig {
     /// value when `estimate_kv_over_ku` is set.
     pub kv_over_ku: f64,
     /// Whether kv/ku is estimated with p, from `kv_over_ku` under a prior of
-    /// `kv_over_ku_prior_sigma` about 1 (default false).
-    pub estimate_kv_over_ku: bool,
+    /// `kv_over_ku_prior_sigma` about 1: `true`, `false`, or `"auto"` (the default:
+    /// estimated on frames of a BT.601 digitisation size, whose pixels are not square, held
+    /// on every other size; see [`KvOverKuEstimation`]).
+    pub estimate_kv_over_ku: KvOverKuEstimation,
     /// Standard deviation of the prior on kv/ku about 1 when it is estimated (default 0.1).
     pub kv_over_ku_prior_sigma: f64,
     /// Largest predicted standard deviation of the goal r* turned into the robot frame by
@@ -99,13 +101,89 @@ impl Default for CalibrationConfig {
             hand_eye: HandEyeMode::Fixed,
             hand_eye_prior_deg: 10.0,
             kv_over_ku: 1.0,
-            estimate_kv_over_ku: false,
+            estimate_kv_over_ku: KvOverKuEstimation::Auto,
             kv_over_ku_prior_sigma: 0.1,
             max_goal_sigma_mm: 0.5,
             max_direction_sigma_deg: 5.0,
             distortion: DistortionConfig::default(),
             rig_change: RigChangeConfig::default(),
         }
+    }
+}
+
+/// Whether kv/ku is estimated ([`CalibrationConfig::estimate_kv_over_ku`]); in a
+/// configuration file `true`, `false` or `"auto"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum KvOverKuEstimation {
+    /// Estimated on frames of a size that ITU-R BT.601 digitises with non-square pixels
+    /// ([`is_bt601_size`]: a PAL or NTSC frame grabber's 720 or 704 × 576, 486 or 480),
+    /// held everywhere else. The calibrator resolves it from the frames' size
+    /// ([`CalibrationConfig::resolved_for`]); unresolved, it holds kv/ku.
+    #[default]
+    Auto,
+    /// Estimated with p (`true`).
+    Estimate,
+    /// Held at `kv_over_ku` (`false`).
+    Hold,
+}
+
+impl KvOverKuEstimation {
+    /// Whether kv/ku is a free parameter of the refinement (`Auto` unresolved: no).
+    pub fn is_estimated(self) -> bool {
+        self == Self::Estimate
+    }
+}
+
+impl Serialize for KvOverKuEstimation {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Self::Auto => s.serialize_str("auto"),
+            Self::Estimate => s.serialize_bool(true),
+            Self::Hold => s.serialize_bool(false),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for KvOverKuEstimation {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Flag(bool),
+            Word(String),
+        }
+        match Raw::deserialize(d)? {
+            Raw::Flag(true) => Ok(Self::Estimate),
+            Raw::Flag(false) => Ok(Self::Hold),
+            Raw::Word(w) if w == "auto" => Ok(Self::Auto),
+            Raw::Word(w) => Err(serde::de::Error::custom(format!(
+                "estimate_kv_over_ku = \"{w}\": expected true, false or \"auto\""
+            ))),
+        }
+    }
+}
+
+/// Whether `width × height` is a frame size that ITU-R BT.601 digitises with non-square
+/// pixels: 720 or 704 samples a line (13.5 MHz) over 576 lines (625-line PAL/SECAM) or
+/// 486 or 480 (525-line NTSC). A PAL pixel is 59:54 wide (kv/ku = 59/54 over 720×576 of
+/// a 4:3 picture), an NTSC one 10:11.
+pub fn is_bt601_size(width: u32, height: u32) -> bool {
+    matches!(width, 720 | 704) && matches!(height, 576 | 486 | 480)
+}
+
+impl CalibrationConfig {
+    /// This configuration for frames of `image_size_px` = (width, height): `"auto"` kv/ku
+    /// estimation resolved (estimated on a BT.601 size, held otherwise).
+    pub fn resolved_for(&self, image_size_px: (u32, u32)) -> Self {
+        let mut cfg = self.clone();
+        if cfg.estimate_kv_over_ku == KvOverKuEstimation::Auto {
+            cfg.estimate_kv_over_ku = if is_bt601_size(image_size_px.0, image_size_px.1) {
+                KvOverKuEstimation::Estimate
+            } else {
+                KvOverKuEstimation::Hold
+            };
+        }
+        cfg
     }
 }
 

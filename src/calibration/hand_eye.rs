@@ -236,7 +236,7 @@ pub(super) fn free_components(cfg: &CalibrationConfig) -> Vec<usize> {
     if cfg.hand_eye == HandEyeMode::Estimate {
         free.extend([OMEGA, OMEGA + 1, OMEGA + 2]);
     }
-    if cfg.estimate_kv_over_ku {
+    if cfg.estimate_kv_over_ku.is_estimated() {
         free.push(ASPECT);
     }
     free
@@ -708,7 +708,7 @@ mod tests {
         let st = stations(rig, &eq39(), &eq39(), path, target, noise, 1);
         let cfg = CalibrationConfig {
             hand_eye: rotation,
-            estimate_kv_over_ku: true,
+            estimate_kv_over_ku: crate::calibration::KvOverKuEstimation::Estimate,
             ..CalibrationConfig::default()
         };
         let mut est = calibrate(&st, &cfg, prior().as_ref());

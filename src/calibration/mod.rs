@@ -50,7 +50,7 @@ pub use change::{
     MIN_STATIONS_ON_MISFIT, RigChange, RigChangeConfig, StationTest, TestGate, chi2_4_quantile_upper, test_step,
 };
 pub use closed_form::{DisparityFit, closed_form_p6_p7, fit_disparity_model, linear_p1_p5};
-pub use config::{CalibrationConfig, HandEyeMode, ParameterPrior};
+pub use config::{CalibrationConfig, HandEyeMode, KvOverKuEstimation, ParameterPrior, is_bt601_size};
 pub use distortion::{DistortionConfig, DistortionEstimate, LensDistortion};
 pub use estimate::{calibrate, calibrate_window};
 pub use hand_eye::{HandEyeEstimate, ModelFrame};

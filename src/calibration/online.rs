@@ -109,6 +109,7 @@ impl OnlineCalibrator {
     /// (`None`: not known at all; it is then found from the first motions), with images of
     /// `image_size_px` = (width, height) pixels (for the principal-point prior).
     pub fn new(cfg: CalibrationConfig, rig_from_robot: Option<Matrix3<f64>>, image_size_px: (u32, u32)) -> Self {
+        let cfg = cfg.resolved_for(image_size_px);
         let prior = ParameterPrior::from_config(&cfg, image_size_px.0, image_size_px.1);
         Self {
             cfg,

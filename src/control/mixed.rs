@@ -615,7 +615,8 @@ impl MixedController {
             let dir = u.try_normalize(1e-9).unwrap_or_else(Vector3::z);
             let horizontal = dir.cross(&Vector3::y()).try_normalize(1e-6).unwrap_or_else(Vector3::x);
             let cal = self.calibrator.config();
-            let estimating = cal.hand_eye == crate::calibration::HandEyeMode::Estimate || cal.estimate_kv_over_ku;
+            let estimating =
+                cal.hand_eye == crate::calibration::HandEyeMode::Estimate || cal.estimate_kv_over_ku.is_estimated();
             let side = if estimating && (self.commands / 2) % 2 == 1 {
                 dir.cross(&horizontal).try_normalize(1e-6).unwrap_or_else(Vector3::y)
             } else {
