@@ -27,11 +27,6 @@ use filmed::{quantile, replay, settled_r_pq};
 /// 0.2 px centroid bar, and under the 0.13 px disparity bias that cost 2 mm of r_pq.
 const MAX_TARGET_MEDIAN_PX: f64 = 0.1;
 
-/// The default configuration: kv/ku is estimated because the frames are 720×576.
-fn pal_config() -> AppConfig {
-    AppConfig::default()
-}
-
 /// The target's centroid errors against the truth over the frames of `s`, per view
 /// (left, right), px.
 fn target_errors(s: &Summary, rec: &std::path::Path) -> [Vec<f64>; 2] {
@@ -57,7 +52,8 @@ fn target_errors(s: &Summary, rec: &std::path::Path) -> [Vec<f64>; 2] {
 /// frame; no rig change; and the target's centroid under [`MAX_TARGET_MEDIAN_PX`].
 fn meets_the_bars(name: &str, seed: u64, lag_frames: f64) {
     let scn = RenderScenario::by_name(name).expect("scenario");
-    let cfg = pal_config();
+    // The default configuration: kv/ku is estimated because the frames are 720×576.
+    let cfg = AppConfig::default();
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("run");
     let opts = RenderedRunOptions {

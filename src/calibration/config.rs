@@ -151,14 +151,15 @@ impl<'de> Deserialize<'de> for KvOverKuEstimation {
         enum Raw {
             Flag(bool),
             Word(String),
+            Other(serde::de::IgnoredAny),
         }
         match Raw::deserialize(d)? {
             Raw::Flag(true) => Ok(Self::Estimate),
             Raw::Flag(false) => Ok(Self::Hold),
             Raw::Word(w) if w == "auto" => Ok(Self::Auto),
-            Raw::Word(w) => Err(serde::de::Error::custom(format!(
-                "estimate_kv_over_ku = \"{w}\": expected true, false or \"auto\""
-            ))),
+            Raw::Word(_) | Raw::Other(_) => Err(serde::de::Error::custom(
+                "estimate_kv_over_ku: expected true, false or \"auto\"",
+            )),
         }
     }
 }
