@@ -9,7 +9,8 @@ use super::distortion::DistortionConfig;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CalibrationConfig {
-    /// How many of the most recent stations the estimate uses (default 30).
+    /// How many of the most recent stations the estimate uses (default 30; up to twice
+    /// that while the newer ones alone would span too little depth, see `online`).
     pub window_stations: usize,
     /// Two robot readings closer than this are the same station, mm (default 0.05).
     pub station_tolerance_mm: f64,
