@@ -28,6 +28,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 const DIGESTS: &str = "tests/golden/digests.txt";
+#[cfg(feature = "live")]
 const DIGESTS_LIVE: &str = "tests/golden/digests-live.txt";
 
 /// Keys whose values depend on the machine and its load, not on the run's results.

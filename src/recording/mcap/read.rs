@@ -471,7 +471,8 @@ pub(crate) fn open(
     Ok((meta, pass.truth, frames, own_meta))
 }
 
-#[cfg(test)]
+/// The one test here is of the live pipeline's decoding (feature `live`).
+#[cfg(all(test, feature = "live"))]
 mod tests {
     use super::*;
     use crate::recording::ros2::{Bytes, Header};
