@@ -195,11 +195,11 @@ impl OnlineCalibrator {
     }
 
     /// Starts a new station with `obs`, draining the oldest beyond the window (as many
-    /// as [`span_keeping_drain`] lets go).
+    /// as [`span_keeping_drain`](super::stations::span_keeping_drain) lets go).
     fn push_station(&mut self, obs: &MarkerPixels, robot_mm: Vector3<f64>) {
         self.stations.push(Station::new(robot_mm, &self.rig_from_robot, obs));
         self.stations_started += 1;
-        let drain = span_keeping_drain(
+        let drain = super::stations::span_keeping_drain(
             &self.stations,
             self.cfg.window_stations.max(3),
             self.cfg.min_depth_span_mm,
@@ -466,42 +466,6 @@ impl OnlineCalibrator {
     }
 }
 
-/// How many times [`CalibrationConfig::min_depth_span_mm`] of depth the window keeps
-/// while it dwells: p7's predicted σ goes as the inverse of the span, and at the minimum
-/// (60 mm) it is at its bound (3 %); at three times it is near 1 %.
-pub const KEPT_DEPTH_SPANS: f64 = 3.0;
-
-/// The depth span of `stations`: the spread of their Q's rig Z, mm (0 for none).
-fn depth_span_mm(stations: &[Station]) -> f64 {
-    let (lo, hi) = stations.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), s| {
-        (lo.min(s.q_rig_mm.z), hi.max(s.q_rig_mm.z))
-    });
-    if stations.is_empty() { 0.0 } else { hi - lo }
-}
-
-/// How many of the oldest `stations` to drain for a window of `window` stations: those
-/// beyond it, but fewer when draining them would leave less depth than the window has
-/// or than [`KEPT_DEPTH_SPANS`] × `min_depth_span_mm` (the smaller): a robot that dwells
-/// near its goal (excitation about one depth, a long approach's last steps) would
-/// otherwise drain the approach that made p6 and p7 observable, and the calibration
-/// would fall invalid at the goal (a 45 mm span, σ(p7) 3.7 %) and stay so. The window
-/// then grows, to twice its size at most, and drains again once its newer stations
-/// span that depth themselves. Only the oldest are drained: the stations stay
-/// consecutive.
-fn span_keeping_drain(stations: &[Station], window: usize, min_depth_span_mm: f64) -> usize {
-    let excess = stations.len().saturating_sub(window);
-    if excess == 0 {
-        return 0;
-    }
-    let at_most = stations.len().saturating_sub(2 * window);
-    let keep_mm = depth_span_mm(stations).min(KEPT_DEPTH_SPANS * min_depth_span_mm);
-    let mut drain = excess;
-    while drain > at_most && depth_span_mm(&stations[drain..]) < keep_mm {
-        drain -= 1;
-    }
-    drain
-}
-
 /// How much wider than the stale calibration's predicted standard deviations the prior
 /// carried across a change of the rig is: the prediction holds for the noise model of
 /// the fit, and model error (segmentation bias, an unmodelled distortion) comes on top.
@@ -548,52 +512,6 @@ pub(crate) mod tests {
 
     fn calibrator() -> OnlineCalibrator {
         OnlineCalibrator::new(CalibrationConfig::default(), Some(Matrix3::identity()), (640, 480))
-    }
-
-    /// Before: the window drained its oldest stations whatever they held. An approach
-    /// of 10 stations over 450 mm of depth, then 50 at the goal (±40 mm sideways, one
-    /// depth): from the 21st at the goal on, the window forgot the approach, and once the
-    /// goal's stations alone were left it spanned no depth at all.
-    #[test]
-    fn a_window_that_dwells_near_the_goal_keeps_its_depth() {
-        let mut cal = calibrator();
-        let window = cal.cfg.window_stations;
-        let keep_mm = KEPT_DEPTH_SPANS * cal.cfg.min_depth_span_mm;
-        let goal = |k: usize| Vector3::new(if k % 2 == 0 { 40.0 } else { -40.0 } + 0.01 * k as f64, 0.0, 1450.0);
-        for k in 0..10 {
-            cal.add_frame(&obs(300.0), Vector3::new(0.0, 0.0, 1000.0 + 50.0 * k as f64));
-        }
-        for k in 0..2 * window - 10 {
-            cal.add_frame(&obs(300.0), goal(k));
-            let span = depth_span_mm(&cal.stations);
-            assert!(
-                span >= keep_mm,
-                "goal station {k}: {span:.0} mm over {}",
-                cal.stations.len()
-            );
-        }
-        // Kept: the approach from 1250 mm on (the shallowest station 180 mm or more
-        // from the goal's depth), and every goal station.
-        assert_eq!(cal.stations.len(), 5 + 2 * window - 10);
-        assert!((cal.stations[0].q_rig_mm.z - 1250.0).abs() < 1e-9);
-        // Five more fill it to twice the window; beyond that the oldest go whatever they
-        // hold.
-        for k in 2 * window - 10..2 * window - 4 {
-            cal.add_frame(&obs(300.0), goal(k));
-        }
-        assert_eq!(cal.stations.len(), 2 * window);
-        assert!((cal.stations[0].q_rig_mm.z - 1300.0).abs() < 1e-9);
-    }
-
-    /// A window whose newer stations span the depth drains as before: to its size.
-    #[test]
-    fn a_window_that_keeps_moving_in_depth_drains_to_its_size() {
-        let mut cal = calibrator();
-        for k in 0..50 {
-            cal.add_frame(&obs(300.0), Vector3::new(0.0, 0.0, 1000.0 + 20.0 * k as f64));
-        }
-        assert_eq!(cal.stations.len(), cal.cfg.window_stations);
-        assert!((cal.stations[0].q_rig_mm.z - 1400.0).abs() < 1e-9);
     }
 
     /// Before: there was no `add_frame_at`; `add_frame` made each frame in transit a

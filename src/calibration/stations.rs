@@ -199,6 +199,42 @@ impl WindowData {
     }
 }
 
+/// How many times [`CalibrationConfig::min_depth_span_mm`](super::CalibrationConfig::min_depth_span_mm)
+/// of depth the window keeps while it dwells: p7's predicted σ goes as the inverse of the span, and at the minimum
+/// (60 mm) it is at its bound (3 %); at three times it is near 1 %.
+pub const KEPT_DEPTH_SPANS: f64 = 3.0;
+
+/// The depth span of `stations`: the spread of their Q's rig Z, mm (0 for none).
+pub(super) fn depth_span_mm(stations: &[Station]) -> f64 {
+    let (lo, hi) = stations.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), s| {
+        (lo.min(s.q_rig_mm.z), hi.max(s.q_rig_mm.z))
+    });
+    if stations.is_empty() { 0.0 } else { hi - lo }
+}
+
+/// How many of the oldest `stations` to drain for a window of `window` stations: those
+/// beyond it, but fewer when draining them would leave less depth than the window has
+/// or than [`KEPT_DEPTH_SPANS`] × `min_depth_span_mm` (the smaller): a robot that dwells
+/// near its goal (excitation about one depth, a long approach's last steps) would
+/// otherwise drain the approach that made p6 and p7 observable, and the calibration
+/// would fall invalid at the goal (a 45 mm span, σ(p7) 3.7 %) and stay so. The window
+/// then grows, to twice its size at most, and drains again once its newer stations
+/// span that depth themselves. Only the oldest are drained: the stations stay
+/// consecutive.
+pub(super) fn span_keeping_drain(stations: &[Station], window: usize, min_depth_span_mm: f64) -> usize {
+    let excess = stations.len().saturating_sub(window);
+    if excess == 0 {
+        return 0;
+    }
+    let at_most = stations.len().saturating_sub(2 * window);
+    let keep_mm = depth_span_mm(stations).min(KEPT_DEPTH_SPANS * min_depth_span_mm);
+    let mut drain = excess;
+    while drain > at_most && depth_span_mm(&stations[drain..]) < keep_mm {
+        drain -= 1;
+    }
+    drain
+}
+
 /// The three key stations: nearest, farthest, and the one nearest the middle depth.
 /// `None` when fewer than three distinct stations exist.
 pub fn key_stations(data: &WindowData) -> Option<[usize; 3]> {
@@ -214,4 +250,67 @@ pub fn key_stations(data: &WindowData) -> Option<[usize; 3]> {
         .filter(|&j| j != near && j != far)
         .min_by(|&a, &b| (z(a) - mid_z).abs().total_cmp(&(z(b) - mid_z).abs()))?;
     Some([near, mid, far])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The window of `window` stations as the online calibrator keeps it, after each of
+    /// the stations at `robot_mm` (rig frame = robot frame) arrived.
+    fn windows(robot_mm: &[Vector3<f64>], window: usize) -> Vec<Vec<Station>> {
+        let obs = MarkerPixels {
+            target: StereoPixels::from_array([400.0, 250.0, 340.0, 250.0]),
+            end_effector: StereoPixels::from_array([300.0, 200.0, 250.0, 200.0]),
+        };
+        let mut kept: Vec<Station> = Vec::new();
+        robot_mm
+            .iter()
+            .map(|q| {
+                kept.push(Station::new(*q, &Matrix3::identity(), &obs));
+                let drain = span_keeping_drain(&kept, window, 60.0);
+                kept.drain(..drain);
+                kept.clone()
+            })
+            .collect()
+    }
+
+    /// Before: the window drained its oldest stations whatever they held. An approach
+    /// of 10 stations over 450 mm of depth, then 55 at the goal (±40 mm sideways, one
+    /// depth): from the 21st at the goal on, the window forgot the approach, and once the
+    /// goal's stations alone were left it spanned no depth at all.
+    #[test]
+    fn a_window_that_dwells_near_the_goal_keeps_its_depth() {
+        let keep_mm = KEPT_DEPTH_SPANS * 60.0;
+        let approach = (0..10).map(|k| Vector3::new(0.0, 0.0, 1000.0 + 50.0 * k as f64));
+        let goal = (0..56).map(|k| Vector3::new(if k % 2 == 0 { 40.0 } else { -40.0 }, 0.0, 1450.0));
+        let path: Vec<Vector3<f64>> = approach.chain(goal).collect();
+        let all = windows(&path, 30);
+        for (k, w) in all.iter().enumerate().take(65) {
+            assert!(w.len() <= 60, "station {k}: {} kept", w.len());
+            assert!(
+                k < 10 || depth_span_mm(w) >= keep_mm,
+                "station {k}: {:.0} mm",
+                depth_span_mm(w)
+            );
+        }
+        // Kept after the 50th at the goal: the approach from 1250 mm on (the shallowest
+        // station 180 mm or more from the goal's depth), and every goal station.
+        assert_eq!(all[59].len(), 55);
+        assert!((all[59][0].q_rig_mm.z - 1250.0).abs() < 1e-9);
+        // At twice the window the oldest go whatever they hold.
+        assert_eq!(all[65].len(), 60);
+        assert!((all[65][0].q_rig_mm.z - 1300.0).abs() < 1e-9);
+    }
+
+    /// A window whose newer stations span the depth drains as before: to its size.
+    #[test]
+    fn a_window_that_keeps_moving_in_depth_drains_to_its_size() {
+        let path: Vec<Vector3<f64>> = (0..50)
+            .map(|k| Vector3::new(0.0, 0.0, 1000.0 + 20.0 * k as f64))
+            .collect();
+        let last = windows(&path, 30).pop().expect("windows");
+        assert_eq!(last.len(), 30);
+        assert!((last[0].q_rig_mm.z - 1400.0).abs() < 1e-9);
+    }
 }
