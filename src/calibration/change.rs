@@ -12,8 +12,9 @@
 //! fit of eq. 38 estimates from its own residuals, so it also absorbs model error such as
 //! an unmodelled lens distortion), divided by the frames each station averaged, carried
 //! through the derivatives of e with respect to the 16 measured pixel coordinates, plus
-//! the uncertainty of p itself (J_p Σ_p J_pᵀ) and the fit's RMS residual on each row (what
-//! the model leaves unexplained). The pixel noise is the larger of the fit's estimate and
+//! the uncertainty of p itself (J_p Σ_p J_pᵀ), that of the hand-eye rotation where it is
+//! estimated (J_ω Σ_ω J_ωᵀ: the step's Δr_pq is the robot's motion turned by it), and the
+//! fit's RMS residual on each row (what the model leaves unexplained). The pixel noise is the larger of the fit's estimate and
 //! the scatter of the frames about their station's mean over the window: a fit over a
 //! short window overfits and underestimates it. Only the four image rows (u1, v1, u2, v2)
 //! of e are tested: the fifth, dx', is the difference of the two u rows. The statistic
@@ -206,6 +207,9 @@ pub fn test_step(
     if let Some(cov_p) = est.covariance {
         cov += jac_p * cov_p * jac_p.transpose();
     }
+    if est.hand_eye.rotation_estimated {
+        cov += rotation_term(&data, p, &est.hand_eye.rotation_covariance);
+    }
     // What the model leaves unexplained over the window's steps (lens distortion,
     // segmentation bias), on each row.
     cov += SMatrix::<f64, 4, 4>::identity() * model2;
@@ -215,6 +219,38 @@ pub fn test_step(
         threshold: cfg.threshold(),
         residual_rms_px: (e.norm_squared() / 4.0).sqrt(),
     })
+}
+
+/// The covariance the rotation's own uncertainty gives the residual e of the step in
+/// `data` (J_ω Σ_ω J_ωᵀ): the step's Δr_pq is the robot's motion turned by the rotation
+/// in use, and Σ_ω (a rotation vector in the rig frame, as
+/// [`HandEyeEstimate::rotation_covariance`](super::hand_eye::HandEyeEstimate)) is how well
+/// that turn is known. J_ω by central differences, both stations turned about each rig
+/// axis. Without it, a calibration whose rotation was estimated over a few stations (σ
+/// ≈ 1°) saw a 100 mm step 1° off as a moved rig (`rough-hand-eye`, `hand_eye =
+/// "estimate"`, `max_goal_sigma_mm = 1.5`: χ² 87 at 0.70 px, a false change that dropped
+/// the window and left the rotation 3° off).
+fn rotation_term(
+    data: &WindowData,
+    p: &crate::model::ParamVector,
+    cov_omega: &nalgebra::Matrix3<f64>,
+) -> SMatrix<f64, 4, 4> {
+    let h = 1e-5;
+    let mut jac = SMatrix::<f64, 4, 3>::zeros();
+    for axis in 0..3 {
+        let turned = |angle: f64| {
+            let mut omega = nalgebra::Vector3::zeros();
+            omega[axis] = angle;
+            let turn = nalgebra::Rotation3::new(omega);
+            let mut d = data.clone();
+            for q in &mut d.q_rig_mm {
+                *q = turn * *q;
+            }
+            eq23_residual(&d, 0, 1, p).0.fixed_rows::<4>(0).into_owned()
+        };
+        jac.set_column(axis, &((turned(h) - turned(-h)) / (2.0 * h)));
+    }
+    jac * cov_omega * jac.transpose()
 }
 
 /// eᵀ C⁻¹ e with the eigenvalues of C floored at `floor` times the largest.
@@ -323,6 +359,54 @@ mod tests {
             let t = test_step(&still[0], &after[0], &est, 0.0, &test_cfg, TestGate::Ordinary).expect("a test");
             assert!(t.is_change(), "move {k}: {t:?}");
         }
+    }
+
+    /// Before: the rotation in use was taken as exact, and a step 2σ of the rotation's
+    /// own uncertainty off was a change.
+    #[test]
+    fn a_step_as_far_off_as_the_rotations_uncertainty_is_no_change() {
+        let path: Vec<Vector3<f64>> = (0..7)
+            .map(|k| {
+                let side = if k % 2 == 0 { 30.0 } else { -30.0 };
+                Vector3::new(
+                    -150.0 + 12.0 * k as f64 + side,
+                    120.0 - 8.0 * k as f64 - side,
+                    900.0 + 50.0 * k as f64,
+                )
+            })
+            .collect();
+        let cfg = crate::calibration::CalibrationConfig::default();
+        let prior = ParameterPrior::from_config(&cfg, 640, 480);
+        let mut est = calibrate(&stations(&path, |x| x), &cfg, prior.as_ref());
+        assert!(est.is_valid(), "{:?}", est.invalidity);
+        // A 100 mm step along the robot's x whose motion in the rig is turned 2° about
+        // the optical axis (Z) from what the rotation in use says.
+        let a = stations(&path[6..7], |x| x);
+        let reported = path[6] + Vector3::new(100.0, 0.0, 0.0);
+        let turned =
+            path[6] + Rotation3::from_axis_angle(&Vector3::z_axis(), 2f64.to_radians()) * Vector3::new(100.0, 0.0, 0.0);
+        let seen = stations(&[turned], |x| x);
+        let mut b = Station::new(reported, &Matrix3::identity(), &seen[0].observation());
+        for _ in 1..10 {
+            b.add(&seen[0].observation());
+        }
+        let test_cfg = RigChangeConfig::default();
+        let held = test_step(&a[0], &b, &est, 0.0, &test_cfg, TestGate::Ordinary).expect("a test");
+        assert!(held.is_change(), "the rotation held exact: {held:?}");
+        // The same rotation, estimated to 1° (σ about each rig axis): the step is 2σ off.
+        est.hand_eye.rotation_estimated = true;
+        est.hand_eye.rotation_covariance = Matrix3::identity() * 1f64.to_radians().powi(2);
+        let t = test_step(&a[0], &b, &est, 0.0, &test_cfg, TestGate::Ordinary).expect("a test");
+        assert!(!t.is_change(), "{t:?}");
+        assert!(t.chi2 < 9.4877, "within the χ²₄ 5 % quantile: {t:?}");
+        // A rig moved as `bumped-rig`'s, (30, −20, 90) mm, still shows after the same step.
+        let moved = stations(&[turned], |x| x - Vector3::new(30.0, -20.0, 90.0));
+        let mut c = Station::new(reported, &Matrix3::identity(), &moved[0].observation());
+        for _ in 1..10 {
+            c.add(&moved[0].observation());
+        }
+        let t = test_step(&a[0], &c, &est, 0.0, &test_cfg, TestGate::Ordinary).expect("a test");
+        assert!(t.is_change(), "{t:?}");
     }
 
     #[test]
