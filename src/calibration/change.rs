@@ -316,20 +316,26 @@ mod tests {
                     target: rig.project(&move_rig(target)).expect("target in view"),
                     end_effector: rig.project(&move_rig(*q)).expect("mark in view"),
                 };
-                let mut s = Station::new(*q, &Matrix3::identity(), &obs);
-                for _ in 1..10 {
-                    s.add(&obs);
-                }
-                s
+                station(*q, &obs)
             })
             .collect()
     }
 
-    #[test]
-    fn a_moved_rig_fails_the_test_and_a_still_one_passes() {
-        let path: Vec<Vector3<f64>> = (0..8)
+    /// A station of 10 frames of `obs` under the robot reading `robot_mm` (the rig frame
+    /// the robot's).
+    fn station(robot_mm: Vector3<f64>, obs: &MarkerPixels) -> Station {
+        let mut s = Station::new(robot_mm, &Matrix3::identity(), obs);
+        for _ in 1..10 {
+            s.add(obs);
+        }
+        s
+    }
+
+    /// A zig-zag approach of `n` stations, as the excitation of the image-based phase
+    /// makes.
+    fn zig_zag(n: usize) -> Vec<Vector3<f64>> {
+        (0..n)
             .map(|k| {
-                // A zig-zag approach, as the excitation of the image-based phase makes.
                 let side = if k % 2 == 0 { 30.0 } else { -30.0 };
                 Vector3::new(
                     -150.0 + 12.0 * k as f64 + side,
@@ -337,7 +343,12 @@ mod tests {
                     900.0 + 50.0 * k as f64,
                 )
             })
-            .collect();
+            .collect()
+    }
+
+    #[test]
+    fn a_moved_rig_fails_the_test_and_a_still_one_passes() {
+        let path = zig_zag(8);
         let window = stations(&path[..7], |x| x);
         let cfg = crate::calibration::CalibrationConfig::default();
         let prior = ParameterPrior::from_config(&cfg, 640, 480);
@@ -365,16 +376,7 @@ mod tests {
     /// own uncertainty off was a change.
     #[test]
     fn a_step_as_far_off_as_the_rotations_uncertainty_is_no_change() {
-        let path: Vec<Vector3<f64>> = (0..7)
-            .map(|k| {
-                let side = if k % 2 == 0 { 30.0 } else { -30.0 };
-                Vector3::new(
-                    -150.0 + 12.0 * k as f64 + side,
-                    120.0 - 8.0 * k as f64 - side,
-                    900.0 + 50.0 * k as f64,
-                )
-            })
-            .collect();
+        let path = zig_zag(7);
         let cfg = crate::calibration::CalibrationConfig::default();
         let prior = ParameterPrior::from_config(&cfg, 640, 480);
         let mut est = calibrate(&stations(&path, |x| x), &cfg, prior.as_ref());
@@ -386,10 +388,7 @@ mod tests {
         let turned =
             path[6] + Rotation3::from_axis_angle(&Vector3::z_axis(), 2f64.to_radians()) * Vector3::new(100.0, 0.0, 0.0);
         let seen = stations(&[turned], |x| x);
-        let mut b = Station::new(reported, &Matrix3::identity(), &seen[0].observation());
-        for _ in 1..10 {
-            b.add(&seen[0].observation());
-        }
+        let b = station(reported, &seen[0].observation());
         let test_cfg = RigChangeConfig::default();
         let held = test_step(&a[0], &b, &est, 0.0, &test_cfg, TestGate::Ordinary).expect("a test");
         assert!(held.is_change(), "the rotation held exact: {held:?}");
@@ -401,10 +400,7 @@ mod tests {
         assert!(t.chi2 < 9.4877, "within the χ²₄ 5 % quantile: {t:?}");
         // A rig moved as `bumped-rig`'s, (30, −20, 90) mm, still shows after the same step.
         let moved = stations(&[turned], |x| x - Vector3::new(30.0, -20.0, 90.0));
-        let mut c = Station::new(reported, &Matrix3::identity(), &moved[0].observation());
-        for _ in 1..10 {
-            c.add(&moved[0].observation());
-        }
+        let c = station(reported, &moved[0].observation());
         let t = test_step(&a[0], &c, &est, 0.0, &test_cfg, TestGate::Ordinary).expect("a test");
         assert!(t.is_change(), "{t:?}");
     }
