@@ -11,7 +11,7 @@ use super::distortion::DistortionEstimate;
 use super::hand_eye::{HandEyeEstimate, ModelFrame, fit_hand_eye, free_components};
 use super::nuisance::{K1, Profile, ProfileFit, TOE};
 use super::refine::{RefineRun, Refined, refine_eq38_from};
-use super::stations::{Station, WindowData, key_stations};
+use super::stations::{Station, WindowData, depth_span_mm, key_stations};
 use super::validity::{CalibrationEstimate, Invalidity};
 use crate::model::ParamVector;
 
@@ -64,13 +64,7 @@ pub fn calibrate_window(
     prior: Option<&ParameterPrior>,
 ) -> CalibrationEstimate {
     let n = data.len();
-    let (zmin, zmax) = data
-        .q_rig_mm
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), q| {
-            (lo.min(q.z), hi.max(q.z))
-        });
-    let span = if n > 0 { zmax - zmin } else { 0.0 };
+    let span = depth_span_mm(&data.q_rig_mm);
     match fit_in_frame(data, cfg, prior, span) {
         Ok((fit, hand_eye)) => {
             let mut est = CalibrationEstimate::from_refined(&fit.data, &fit.refined, cfg, span);

@@ -204,12 +204,20 @@ impl WindowData {
 /// (60 mm) it is at its bound (3 %); at three times it is near 1 %.
 pub const KEPT_DEPTH_SPANS: f64 = 3.0;
 
-/// The depth span of `stations`: the spread of their Q's rig Z, mm (0 for none).
-pub(super) fn depth_span_mm(stations: &[Station]) -> f64 {
-    let (lo, hi) = stations.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), s| {
-        (lo.min(s.q_rig_mm.z), hi.max(s.q_rig_mm.z))
-    });
-    if stations.is_empty() { 0.0 } else { hi - lo }
+/// The depth span of the rig-frame positions `q_rig_mm`: the spread of their Z, mm (0
+/// for none). What the validity test calls the window's depth (`min_depth_span_mm`).
+pub(super) fn depth_span_mm<'a>(q_rig_mm: impl IntoIterator<Item = &'a Vector3<f64>>) -> f64 {
+    let (lo, hi) = q_rig_mm
+        .into_iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), q| {
+            (lo.min(q.z), hi.max(q.z))
+        });
+    if hi >= lo { hi - lo } else { 0.0 }
+}
+
+/// [`depth_span_mm`] of the stations' Q.
+fn stations_depth_span_mm(stations: &[Station]) -> f64 {
+    depth_span_mm(stations.iter().map(|s| &s.q_rig_mm))
 }
 
 /// How many of the oldest `stations` to drain for a window of `window` stations: those
@@ -227,9 +235,9 @@ pub(super) fn span_keeping_drain(stations: &[Station], window: usize, min_depth_
         return 0;
     }
     let at_most = stations.len().saturating_sub(2 * window);
-    let keep_mm = depth_span_mm(stations).min(KEPT_DEPTH_SPANS * min_depth_span_mm);
+    let keep_mm = stations_depth_span_mm(stations).min(KEPT_DEPTH_SPANS * min_depth_span_mm);
     let mut drain = excess;
-    while drain > at_most && depth_span_mm(&stations[drain..]) < keep_mm {
+    while drain > at_most && stations_depth_span_mm(&stations[drain..]) < keep_mm {
         drain -= 1;
     }
     drain
@@ -289,9 +297,9 @@ mod tests {
         for (k, w) in all.iter().enumerate().take(65) {
             assert!(w.len() <= 60, "station {k}: {} kept", w.len());
             assert!(
-                k < 10 || depth_span_mm(w) >= keep_mm,
+                k < 10 || stations_depth_span_mm(w) >= keep_mm,
                 "station {k}: {:.0} mm",
-                depth_span_mm(w)
+                stations_depth_span_mm(w)
             );
         }
         // Kept after the 50th at the goal: the approach from 1250 mm on (the shallowest
