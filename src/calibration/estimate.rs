@@ -6,9 +6,9 @@
 use nalgebra::SVector;
 
 use super::closed_form::{closed_form_p6_p7, fit_disparity_model, linear_p1_p5};
-use super::config::{CalibrationConfig, ParameterPrior};
+use super::config::{CalibrationConfig, HandEyeMode, ParameterPrior};
 use super::distortion::DistortionEstimate;
-use super::hand_eye::{HandEyeEstimate, ModelFrame, fit_hand_eye, free_components};
+use super::hand_eye::{HandEyeEstimate, HandEyeFit, HandEyeStart, ModelFrame, fit_hand_eye, free_components, theta_prior_term};
 use super::nuisance::{K1, Profile, ProfileFit, TOE};
 use super::refine::{RefineRun, Refined, refine_eq38_from};
 use super::stations::{Station, WindowData, depth_span_mm, key_stations};
@@ -112,8 +112,28 @@ fn fit_in_frame(
     let first = lean(data, prior, None)?;
     let weight_px2 = (first.rss_px2 / first.rows.max(1) as f64).max(cfg.min_noise_px.powi(2));
     let independence = (4.0 * (data.len() + 1) as f64 / first.rows.max(1) as f64).min(1.0);
-    let he = fit_hand_eye(data, cfg, prior, &lean, weight_px2, independence)?;
-    let mut fit = fit_with_distortion(&he.data, cfg, he.prior.as_ref(), span)?;
+    // One round: θ on the window corrected by `from`'s lens, then the lens in the frame
+    // found; its objective is the fit's RSS with θ's prior term.
+    let round = |from: HandEyeStart| -> Result<Candidate, Invalidity> {
+        let he = fit_hand_eye(data, cfg, prior, &lean, weight_px2, independence, from)?;
+        let frame = he.estimate.frame;
+        let fit = fit_with_distortion(&frame.window(data), cfg, prior.map(|pr| frame.prior(pr)).as_ref(), span)?;
+        // On the χ² scale of the lens's model choice, with its penalty for each kept
+        // component: a start whose lens keeps a toe-in or k1 fits better by that alone.
+        let d = &fit.distortion;
+        let penalty = [(d.toe_estimated, cfg.distortion.toe_min_chi2), (d.estimated, cfg.distortion.min_chi2)]
+            .iter()
+            .filter(|(kept, _)| *kept)
+            .map(|(_, chi2)| chi2)
+            .sum::<f64>();
+        let objective = independence * (fit.refined.rss_px2 + theta_prior_term(cfg, &he.theta, weight_px2)) / weight_px2 + penalty;
+        Ok(Candidate { he, fit, objective })
+    };
+    let Candidate { he, mut fit, .. } = if cfg.hand_eye == HandEyeMode::Estimate {
+        fit_rotation_and_lens(data, cfg, prior, span, &round)?
+    } else {
+        round(HandEyeStart::stated(cfg))?
+    };
     if let Some(cov) = &he.covariance {
         for &i in &he.free {
             for &j in &he.free {
@@ -123,6 +143,71 @@ fn fit_in_frame(
         }
     }
     Ok((fit, he.estimate))
+}
+
+/// A fit of θ (the hand-eye rotation, kv/ku) and of the lens in the frame found, with
+/// its objective.
+struct Candidate {
+    he: HandEyeFit,
+    fit: DistortedFit,
+    objective: f64,
+}
+
+/// Most rounds of θ and the lens in turn ([`fit_rotation_and_lens`]).
+const LENS_ROUNDS: usize = 3;
+
+/// A round that moves θ less than this (rad, or kv/ku) ends them.
+const SETTLED_THETA: f64 = 1e-4;
+
+/// The hand-eye rotation and the lens (with the rig's toe-in) fitted in turn by `round`,
+/// each round from the θ and lens of the one before, until θ settles; from two starts,
+/// the candidate of least objective kept. Eq. (12) is first order in the cameras' yaws:
+/// the second-order term of a toed-in rig, left in the window the rotation is fitted on,
+/// is taken up by a turned rig and shifted principal points (the rendered `second-rig`,
+/// toed in ±20 mrad, its rotation stated right, came out 6.8° turned, at 4 times the
+/// centroids' residual), and the toe-in found in a wrong frame is wrong. So one start is
+/// the window as measured (right where the stated rotation is far off: the lens the
+/// stated frame sees then takes up part of the turn), the other the lens the stated
+/// frame sees (right where the stated rotation is near).
+fn fit_rotation_and_lens(
+    data: &WindowData,
+    cfg: &CalibrationConfig,
+    prior: Option<&ParameterPrior>,
+    span: f64,
+    round: &dyn Fn(HandEyeStart) -> Result<Candidate, Invalidity>,
+) -> Result<Candidate, Invalidity> {
+    let settle = |mut from: HandEyeStart| -> Result<Candidate, Invalidity> {
+        let mut rounds = 1;
+        loop {
+            let c = round(from)?;
+            if rounds == LENS_ROUNDS || (c.he.theta - from.theta).amax() < SETTLED_THETA {
+                return Ok(c);
+            }
+            rounds += 1;
+            from = HandEyeStart {
+                theta: c.he.theta,
+                lens: Some(c.fit.distortion.distortion),
+            };
+        }
+    };
+    let stated = ModelFrame {
+        kv_over_ku: cfg.kv_over_ku,
+        ..ModelFrame::of_window(data)
+    };
+    let held = fit_with_distortion(&stated.window(data), cfg, prior.map(|pr| stated.prior(pr)).as_ref(), span)
+        .map(|f| f.distortion.distortion);
+    let from_held = held.and_then(|lens| {
+        settle(HandEyeStart {
+            lens: Some(lens),
+            ..HandEyeStart::stated(cfg)
+        })
+    });
+    let from_measured = settle(HandEyeStart::stated(cfg));
+    match (from_measured, from_held) {
+        (Ok(a), Ok(b)) => Ok(if a.objective <= b.objective { a } else { b }),
+        (Ok(c), Err(_)) | (Err(_), Ok(c)) => Ok(c),
+        (Err(e), Err(_)) => Err(e),
+    }
 }
 
 /// A fit of p on the window undistorted by one distortion.
