@@ -8,7 +8,9 @@ use nalgebra::SVector;
 use super::closed_form::{closed_form_p6_p7, fit_disparity_model, linear_p1_p5};
 use super::config::{CalibrationConfig, HandEyeMode, ParameterPrior};
 use super::distortion::DistortionEstimate;
-use super::hand_eye::{HandEyeEstimate, HandEyeFit, HandEyeStart, ModelFrame, fit_hand_eye, free_components, theta_prior_term};
+use super::hand_eye::{
+    HandEyeEstimate, HandEyeFit, HandEyeStart, ModelFrame, fit_hand_eye, free_components, theta_prior_term,
+};
 use super::nuisance::{K1, Profile, ProfileFit, TOE};
 use super::refine::{RefineRun, Refined, refine_eq38_from};
 use super::stations::{Station, WindowData, depth_span_mm, key_stations};
@@ -121,12 +123,16 @@ fn fit_in_frame(
         // On the χ² scale of the lens's model choice, with its penalty for each kept
         // component: a start whose lens keeps a toe-in or k1 fits better by that alone.
         let d = &fit.distortion;
-        let penalty = [(d.toe_estimated, cfg.distortion.toe_min_chi2), (d.estimated, cfg.distortion.min_chi2)]
-            .iter()
-            .filter(|(kept, _)| *kept)
-            .map(|(_, chi2)| chi2)
-            .sum::<f64>();
-        let objective = independence * (fit.refined.rss_px2 + theta_prior_term(cfg, &he.theta, weight_px2)) / weight_px2 + penalty;
+        let penalty = [
+            (d.toe_estimated, cfg.distortion.toe_min_chi2),
+            (d.estimated, cfg.distortion.min_chi2),
+        ]
+        .iter()
+        .filter(|(kept, _)| *kept)
+        .map(|(_, chi2)| chi2)
+        .sum::<f64>();
+        let objective =
+            independence * (fit.refined.rss_px2 + theta_prior_term(cfg, &he.theta, weight_px2)) / weight_px2 + penalty;
         Ok(Candidate { he, fit, objective })
     };
     let Candidate { he, mut fit, .. } = if cfg.hand_eye == HandEyeMode::Estimate {
@@ -194,8 +200,13 @@ fn fit_rotation_and_lens(
         kv_over_ku: cfg.kv_over_ku,
         ..ModelFrame::of_window(data)
     };
-    let held = fit_with_distortion(&stated.window(data), cfg, prior.map(|pr| stated.prior(pr)).as_ref(), span)
-        .map(|f| f.distortion.distortion);
+    let held = fit_with_distortion(
+        &stated.window(data),
+        cfg,
+        prior.map(|pr| stated.prior(pr)).as_ref(),
+        span,
+    )
+    .map(|f| f.distortion.distortion);
     let from_held = held.and_then(|lens| {
         settle(HandEyeStart {
             lens: Some(lens),

@@ -860,12 +860,18 @@ mod tests {
                     if axis.x.abs() > 0.5 || axis.z.abs() > 0.5 {
                         let (_, held, _) = approach_errors(&rig, &truth, HandEyeMode::Fixed, &path, 0.02, seed);
                         assert!(held >= 10.0, "held {deg}° about {axis:?}: only {held:.2} mm");
-                        assert!(estimated <= 0.5 * held, "{deg}° about {axis:?}, seed {seed}: {estimated:.2} mm against {held:.2} held");
+                        assert!(
+                            estimated <= 0.5 * held,
+                            "{deg}° about {axis:?}, seed {seed}: {estimated:.2} mm against {held:.2} held"
+                        );
                     }
                     estimated_mm.push(estimated);
                 }
                 let median = crate::stats::median(&estimated_mm);
-                assert!(median <= 5.0, "{deg}° about {axis:?}: median {median:.2} mm ({estimated_mm:.2?})");
+                assert!(
+                    median <= 5.0,
+                    "{deg}° about {axis:?}: median {median:.2} mm ({estimated_mm:.2?})"
+                );
             }
         }
     }
