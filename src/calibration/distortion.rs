@@ -258,6 +258,17 @@ pub struct DistortionEstimate {
     pub toe_estimated: bool,
 }
 
+impl DistortionEstimate {
+    /// The model choice's penalty for what this estimate kept (χ² units):
+    /// [`DistortionConfig::toe_min_chi2`] for the toe-in, [`DistortionConfig::min_chi2`]
+    /// for k1.
+    pub(super) fn kept_penalty(&self, cfg: &DistortionConfig) -> f64 {
+        let toe = if self.toe_estimated { cfg.toe_min_chi2 } else { 0.0 };
+        let k1 = if self.estimated { cfg.min_chi2 } else { 0.0 };
+        toe + k1
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -95,13 +95,8 @@ fn fit_in_frame(
 ) -> Result<(DistortedFit, HandEyeEstimate), Invalidity> {
     let free = free_components(cfg);
     if free.is_empty() {
-        let frame = ModelFrame {
-            kv_over_ku: cfg.kv_over_ku,
-            ..ModelFrame::of_window(data)
-        };
-        let data = frame.window(data);
-        let prior = prior.map(|pr| frame.prior(pr));
-        let fit = fit_with_distortion(&data, cfg, prior.as_ref(), span)?;
+        let frame = stated_frame(data, cfg);
+        let fit = fit_lens_in(&frame, data, cfg, prior, span)?;
         return Ok((fit, HandEyeEstimate::held(frame)));
     }
     let lean = |d: &WindowData, pr: Option<&ParameterPrior>, warm: Option<&ParamVector>| {
@@ -118,21 +113,12 @@ fn fit_in_frame(
     // found; its objective is the fit's RSS with θ's prior term.
     let round = |from: HandEyeStart| -> Result<Candidate, Invalidity> {
         let he = fit_hand_eye(data, cfg, prior, &lean, weight_px2, independence, from)?;
-        let frame = he.estimate.frame;
-        let fit = fit_with_distortion(&frame.window(data), cfg, prior.map(|pr| frame.prior(pr)).as_ref(), span)?;
+        let fit = fit_lens_in(&he.estimate.frame, data, cfg, prior, span)?;
         // On the χ² scale of the lens's model choice, with its penalty for each kept
         // component: a start whose lens keeps a toe-in or k1 fits better by that alone.
-        let d = &fit.distortion;
-        let penalty = [
-            (d.toe_estimated, cfg.distortion.toe_min_chi2),
-            (d.estimated, cfg.distortion.min_chi2),
-        ]
-        .iter()
-        .filter(|(kept, _)| *kept)
-        .map(|(_, chi2)| chi2)
-        .sum::<f64>();
-        let objective =
-            independence * (fit.refined.rss_px2 + theta_prior_term(cfg, &he.theta, weight_px2)) / weight_px2 + penalty;
+        let objective = independence * (fit.refined.rss_px2 + theta_prior_term(cfg, &he.theta(), weight_px2))
+            / weight_px2
+            + fit.distortion.kept_penalty(&cfg.distortion);
         Ok(Candidate { he, fit, objective })
     };
     let Candidate { he, mut fit, .. } = if cfg.hand_eye == HandEyeMode::Estimate {
@@ -186,27 +172,17 @@ fn fit_rotation_and_lens(
         let mut rounds = 1;
         loop {
             let c = round(from)?;
-            if rounds == LENS_ROUNDS || (c.he.theta - from.theta).amax() < SETTLED_THETA {
+            if rounds == LENS_ROUNDS || (c.he.theta() - from.theta).amax() < SETTLED_THETA {
                 return Ok(c);
             }
             rounds += 1;
             from = HandEyeStart {
-                theta: c.he.theta,
+                theta: c.he.theta(),
                 lens: Some(c.fit.distortion.distortion),
             };
         }
     };
-    let stated = ModelFrame {
-        kv_over_ku: cfg.kv_over_ku,
-        ..ModelFrame::of_window(data)
-    };
-    let held = fit_with_distortion(
-        &stated.window(data),
-        cfg,
-        prior.map(|pr| stated.prior(pr)).as_ref(),
-        span,
-    )
-    .map(|f| f.distortion.distortion);
+    let held = fit_lens_in(&stated_frame(data, cfg), data, cfg, prior, span).map(|f| f.distortion.distortion);
     let from_held = held.and_then(|lens| {
         settle(HandEyeStart {
             lens: Some(lens),
@@ -219,6 +195,27 @@ fn fit_rotation_and_lens(
         (Ok(c), Err(_)) | (Err(_), Ok(c)) => Ok(c),
         (Err(e), Err(_)) => Err(e),
     }
+}
+
+/// The stated rotation at the configured kv/ku: the frame of a held estimate, and where
+/// an estimated one starts.
+fn stated_frame(data: &WindowData, cfg: &CalibrationConfig) -> ModelFrame {
+    ModelFrame {
+        kv_over_ku: cfg.kv_over_ku,
+        ..ModelFrame::of_window(data)
+    }
+}
+
+/// [`fit_with_distortion`] on the measured window `data` read in `frame` (its rotation and
+/// kv/ku), with the prior in that frame's pixels.
+fn fit_lens_in(
+    frame: &ModelFrame,
+    data: &WindowData,
+    cfg: &CalibrationConfig,
+    prior: Option<&ParameterPrior>,
+    span: f64,
+) -> Result<DistortedFit, Invalidity> {
+    fit_with_distortion(&frame.window(data), cfg, prior.map(|pr| frame.prior(pr)).as_ref(), span)
 }
 
 /// A fit of p on the window undistorted by one distortion.

@@ -207,8 +207,6 @@ impl HandEyeStart {
 
 /// The result of [`fit_hand_eye`].
 pub(super) struct HandEyeFit {
-    /// The estimate of θ (`estimate.rotation_from_stated_rad` and kv/ku).
-    pub(super) theta: SVector<f64, 4>,
     /// The estimate of θ.
     pub(super) estimate: HandEyeEstimate,
     /// Covariance of the free components of θ (rad², and kv/ku²), in `free`'s order, and
@@ -216,6 +214,14 @@ pub(super) struct HandEyeFit {
     pub(super) free: Vec<usize>,
     pub(super) covariance: Option<SMatrix<f64, 4, 4>>,
     pub(super) dp_dtheta: SMatrix<f64, 7, 4>,
+}
+
+impl HandEyeFit {
+    /// θ = (ω, kv/ku) of the estimate: its rotation from the stated one and its kv/ku.
+    pub(super) fn theta(&self) -> SVector<f64, 4> {
+        let w = self.estimate.rotation_from_stated_rad;
+        SVector::<f64, 4>::new(w.x, w.y, w.z, self.estimate.frame.kv_over_ku)
+    }
 }
 
 /// The derivatives of eq. (23)'s residual for the step (a → b) at p with respect to
@@ -395,7 +401,6 @@ pub(super) fn fit_hand_eye(
             rotation_covariance,
             sigma_kv_over_ku: sigma_aspect,
         },
-        theta: current.theta,
         free,
         covariance,
         dp_dtheta: dp_full,
