@@ -6,7 +6,7 @@ use nalgebra::{SMatrix, SVector};
 
 use super::config::ParameterPrior;
 use super::covariance::sandwich_covariance;
-use super::residual::eq23_residual;
+use super::residual::StepTerms;
 use super::stations::WindowData;
 use crate::model::ParamVector;
 
@@ -56,6 +56,8 @@ pub(super) fn scale_symmetric(a: &SMatrix<f64, 7, 7>, scales: &SVector<f64, 7>) 
 pub(super) struct Problem<'a> {
     pub(super) data: &'a WindowData,
     pub(super) steps: &'a [(usize, usize)],
+    /// What eq. (23) reads of the window for each of `steps`, in their order.
+    pub(super) terms: &'a [StepTerms],
     pub(super) prior: Option<(&'a ParameterPrior, f64)>,
 }
 
@@ -77,40 +79,55 @@ pub(super) struct NormalEquations {
 impl Problem<'_> {
     /// The normal equations at p.
     pub(super) fn normal_equations(&self, p: &ParamVector) -> NormalEquations {
-        let mut jtj = SMatrix::<f64, 7, 7>::zeros();
-        let mut jte = SVector::<f64, 7>::zeros();
+        // The upper triangle of JᵀJ, accumulated in the order of the steps and rows (the
+        // lower one is its mirror: the same products).
+        let mut jtj = [[0.0f64; 7]; 7];
+        let mut jte = [0.0f64; 7];
         let mut rss = 0.0;
         let mut prior_rss = 0.0;
         if let Some((prior, noise)) = self.prior {
             for (k, w2) in prior.weights2(noise).into_iter().enumerate() {
                 let mu = prior.mean[k];
-                jtj[(k, k)] += w2;
+                jtj[k][k] += w2;
                 jte[k] += w2 * (p.0[k] - mu);
                 prior_rss += w2 * (p.0[k] - mu).powi(2);
             }
         }
         // J is sparse: row r < 4 of a step has entries in columns r, 4, 5, 6 only, row 4 in 5, 6.
-        for &(a, b) in self.steps {
-            let (e, j) = eq23_residual(self.data, a, b, p);
-            for r in 0..5 {
-                let cols: &[usize] = if r < 4 { &[r, 4, 5, 6][..] } else { &[5, 6][..] };
-                for &c1 in cols {
-                    let v = j[(r, c1)];
-                    jte[c1] += v * e[r];
-                    for &c2 in cols {
-                        jtj[(c1, c2)] += v * j[(r, c2)];
+        for t in self.terms {
+            let (e, lateral_rows, disparity_row) = t.residual_and_jacobian(p);
+            for (r, values) in lateral_rows.iter().enumerate() {
+                let cols = [r, 4, 5, 6];
+                for i in 0..4 {
+                    jte[cols[i]] += values[i] * e[r];
+                    for k in i..4 {
+                        jtj[cols[i]][cols[k]] += values[i] * values[k];
                     }
                 }
             }
+            let [d5, d6] = disparity_row;
+            jte[5] += d5 * e[4];
+            jte[6] += d6 * e[4];
+            jtj[5][5] += d5 * d5;
+            jtj[5][6] += d5 * d6;
+            jtj[6][6] += d6 * d6;
             rss += e.norm_squared();
         }
         NormalEquations {
-            jtj,
-            jte,
+            jtj: SMatrix::<f64, 7, 7>::from_fn(|r, c| jtj[r.min(c)][r.max(c)]),
+            jte: SVector::<f64, 7>::from(jte),
             rss,
-            rows: self.steps.len() * 5,
+            rows: self.terms.len() * 5,
             prior_rss,
         }
+    }
+
+    /// The residual sum of squares of the data alone at p, px².
+    fn data_rss(&self, p: &ParamVector) -> f64 {
+        self.terms
+            .iter()
+            .map(|t| t.residual(p).norm_squared())
+            .fold(0.0, |acc, x| acc + x)
     }
 
     /// Levenberg–Marquardt from `start` on the scaled unknowns, for at most `iterations`
@@ -227,19 +244,18 @@ pub(super) fn refine_eq38_from(
     prior: Option<&ParameterPrior>,
 ) -> Option<Refined> {
     let scales = column_scales(&start);
-    // The prior's weight is fixed from the data's residual at the start.
-    let at_start = Problem {
+    let terms: Vec<StepTerms> = steps.iter().map(|&(a, b)| StepTerms::of(data, a, b)).collect();
+    let mut problem = Problem {
         data,
         steps,
+        terms: &terms,
         prior: None,
-    }
-    .normal_equations(&start);
-    let noise0 = (at_start.rss / at_start.rows.max(1) as f64).sqrt().max(1e-6);
-    let problem = Problem {
-        data,
-        steps,
-        prior: prior.map(|pr| (pr, noise0)),
     };
+    // The prior's weight is fixed from the data's residual at the start.
+    let noise0 = (problem.data_rss(&start) / (5 * steps.len()).max(1) as f64)
+        .sqrt()
+        .max(1e-6);
+    problem.prior = prior.map(|pr| (pr, noise0));
     let from = match run.warm {
         Some(w) if iterations > 0 && w.is_physical() => w,
         _ => start,
@@ -254,8 +270,8 @@ pub(super) fn refine_eq38_from(
         (condition_number(&scaled), covariance, sigma2)
     };
     let mut residuals_px = Vec::with_capacity(5 * steps.len());
-    for &(a, b) in steps {
-        residuals_px.extend(eq23_residual(data, a, b, &p).0.iter());
+    for t in &terms {
+        residuals_px.extend(t.residual(&p).iter());
     }
     Some(Refined {
         p,

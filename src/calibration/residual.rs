@@ -1,7 +1,7 @@
 //! Eq. (23) over one step (a → b): the vector m, the residual Δs_pq − g(s_b, s_a, p) Δr_pq
 //! and its derivatives with respect to p and to the measured pixels.
 
-use nalgebra::{SMatrix, SVector};
+use nalgebra::{SMatrix, SVector, Vector3};
 
 use super::stations::WindowData;
 use crate::model::ParamVector;
@@ -10,40 +10,94 @@ use crate::model::ParamVector;
 /// c·m with c = (p6 − dx'_b)/p7: rows 1–4 m_r = p5 Δr_lat − (q_{a,r} − p_r) Δr_z (Δr_lat
 /// the x increment for the u rows, y for the v rows), row 5 m_5 = −(p6 − dx'_a) Δr_z.
 pub(super) fn eq23_m(data: &WindowData, a: usize, b: usize, p: &ParamVector) -> SVector<f64, 5> {
-    let dr = data.delta_r(a, b);
-    let qa = data.obs[a].end_effector.as_array();
-    let mut m = SVector::<f64, 5>::zeros();
-    for row in 0..4 {
-        let lateral = if row % 2 == 0 { dr.x } else { dr.y };
-        m[row] = p.p5() * lateral - (qa[row] - p.0[row]) * dr.z;
-    }
-    m[4] = -(p.p6() - data.dx(a)) * dr.z;
-    m
+    SVector::<f64, 5>::from(StepTerms::of(data, a, b).c_and_m(p).1)
 }
 
 /// The residual of eq. (23) for the step (a → b): Δs_pq − g(s_b, s_a, p) Δr_pq, px, and
 /// its Jacobian with respect to p (5×7).
 pub fn eq23_residual(data: &WindowData, a: usize, b: usize, p: &ParamVector) -> (SVector<f64, 5>, SMatrix<f64, 5, 7>) {
-    let dr = data.delta_r(a, b);
-    let ds = data.obs[b].s_pq() - data.obs[a].s_pq();
-    let (dx_a, dx_b) = (data.dx(a), data.dx(b));
-    let (p6, p7) = (p.p6(), p.p7());
-    let c = (p6 - dx_b) / p7;
-    let m = eq23_m(data, a, b, p);
-    let mut e = SVector::<f64, 5>::zeros();
+    let (e, lateral_rows, disparity_row) = StepTerms::of(data, a, b).residual_and_jacobian(p);
     let mut jac = SMatrix::<f64, 5, 7>::zeros();
-    for row in 0..4 {
-        let lateral = if row % 2 == 0 { dr.x } else { dr.y };
-        e[row] = ds[row] - c * m[row];
-        jac[(row, row)] = -c * dr.z;
-        jac[(row, 4)] = -c * lateral;
-        jac[(row, 5)] = -m[row] / p7;
-        jac[(row, 6)] = c * m[row] / p7;
+    for (row, [d_own, d_p5, d_p6, d_p7]) in lateral_rows.into_iter().enumerate() {
+        jac[(row, row)] = d_own;
+        jac[(row, 4)] = d_p5;
+        jac[(row, 5)] = d_p6;
+        jac[(row, 6)] = d_p7;
     }
-    e[4] = ds[4] - c * m[4];
-    jac[(4, 5)] = ((p6 - dx_a) + (p6 - dx_b)) * dr.z / p7;
-    jac[(4, 6)] = -(p6 - dx_b) * (p6 - dx_a) * dr.z / (p7 * p7);
+    jac[(4, 5)] = disparity_row[0];
+    jac[(4, 6)] = disparity_row[1];
     (e, jac)
+}
+
+/// What eq. (23) reads of the window for one step (a → b), gathered once so that the
+/// refinement's many evaluations at new p read it from one place: Δr_pq (eq. 15), Δs_pq,
+/// the end-effector's pixels at a and the relative disparities dx' at a and b.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct StepTerms {
+    dr: Vector3<f64>,
+    ds: SVector<f64, 5>,
+    qa: [f64; 4],
+    dx_a: f64,
+    dx_b: f64,
+}
+
+/// The non-zero entries of eq. (23)'s Jacobian with respect to p, rows 1–4: columns
+/// (the row's own principal coordinate, p5, p6, p7).
+pub(super) type LateralRows = [[f64; 4]; 4];
+
+impl StepTerms {
+    /// The step (a → b) of `data`.
+    pub(super) fn of(data: &WindowData, a: usize, b: usize) -> Self {
+        Self {
+            dr: data.delta_r(a, b),
+            ds: data.obs[b].s_pq() - data.obs[a].s_pq(),
+            qa: data.obs[a].end_effector.as_array(),
+            dx_a: data.dx(a),
+            dx_b: data.dx(b),
+        }
+    }
+
+    /// c = (p6 − dx'_b)/p7 and the vector m of eq. (23) (see [`eq23_m`]).
+    #[inline]
+    fn c_and_m(&self, p: &ParamVector) -> (f64, [f64; 5]) {
+        let dr = &self.dr;
+        let mut m = [0.0; 5];
+        for row in 0..4 {
+            let lateral = if row % 2 == 0 { dr.x } else { dr.y };
+            m[row] = p.p5() * lateral - (self.qa[row] - p.0[row]) * dr.z;
+        }
+        m[4] = -(p.p6() - self.dx_a) * dr.z;
+        ((p.p6() - self.dx_b) / p.p7(), m)
+    }
+
+    /// The residual of eq. (23) at p, px.
+    #[inline]
+    pub(super) fn residual(&self, p: &ParamVector) -> SVector<f64, 5> {
+        let (c, m) = self.c_and_m(p);
+        SVector::<f64, 5>::from_fn(|row, _| self.ds[row] - c * m[row])
+    }
+
+    /// The residual of eq. (23) at p and its Jacobian's non-zero entries: rows 1–4
+    /// ([`LateralRows`]) and row 5's (p6, p7).
+    #[inline]
+    pub(super) fn residual_and_jacobian(&self, p: &ParamVector) -> (SVector<f64, 5>, LateralRows, [f64; 2]) {
+        let dr = &self.dr;
+        let (p6, p7) = (p.p6(), p.p7());
+        let (c, m) = self.c_and_m(p);
+        let mut e = SVector::<f64, 5>::zeros();
+        let mut rows = [[0.0; 4]; 4];
+        for row in 0..4 {
+            let lateral = if row % 2 == 0 { dr.x } else { dr.y };
+            e[row] = self.ds[row] - c * m[row];
+            rows[row] = [-c * dr.z, -c * lateral, -m[row] / p7, c * m[row] / p7];
+        }
+        e[4] = self.ds[4] - c * m[4];
+        let disparity = [
+            ((p6 - self.dx_a) + (p6 - self.dx_b)) * dr.z / p7,
+            -(p6 - self.dx_b) * (p6 - self.dx_a) * dr.z / (p7 * p7),
+        ];
+        (e, rows, disparity)
+    }
 }
 
 /// Derivatives of the residual of eq. (23) for the step (a → b) with respect to the
