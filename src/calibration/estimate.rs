@@ -152,8 +152,9 @@ const LENS_ROUNDS: usize = 3;
 const SETTLED_THETA: f64 = 1e-4;
 
 /// The hand-eye rotation and the lens (with the rig's toe-in) fitted in turn by `round`,
-/// each round from the θ and lens of the one before, until θ settles; from two starts,
-/// the candidate of least objective kept. Eq. (12) is first order in the cameras' yaws:
+/// each round from the θ and lens of the one before, until θ settles (or the lens found
+/// is the one the round corrected by); from two starts (one, where the stated frame sees
+/// no lens), the candidate of least objective kept. Eq. (12) is first order in the cameras' yaws:
 /// the second-order term of a toed-in rig, left in the window the rotation is fitted on,
 /// is taken up by a turned rig and shifted principal points (the rendered `second-rig`,
 /// toed in ±20 mrad, its rotation stated right, came out 6.8° turned, at 4 times the
@@ -172,7 +173,10 @@ fn fit_rotation_and_lens(
         let mut rounds = 1;
         loop {
             let c = round(from)?;
-            if rounds == LENS_ROUNDS || (c.he.theta() - from.theta).amax() < SETTLED_THETA {
+            // A round whose lens is the one it corrected by would be followed by the same
+            // fit from its own θ: settled too.
+            let same_lens = from.corrects_as(&c.fit.distortion.distortion);
+            if rounds == LENS_ROUNDS || same_lens || (c.he.theta() - from.theta).amax() < SETTLED_THETA {
                 return Ok(c);
             }
             rounds += 1;
@@ -182,18 +186,21 @@ fn fit_rotation_and_lens(
             };
         }
     };
-    let held = fit_lens_in(&stated_frame(data, cfg), data, cfg, prior, span).map(|f| f.distortion.distortion);
-    let from_held = held.and_then(|lens| {
-        settle(HandEyeStart {
-            lens: Some(lens),
-            ..HandEyeStart::stated(cfg)
-        })
-    });
-    let from_measured = settle(HandEyeStart::stated(cfg));
+    let measured = HandEyeStart::stated(cfg);
+    let from_measured = settle(measured);
+    // Where the stated frame sees no lens, the second start is the first.
+    let from_held = match fit_lens_in(&stated_frame(data, cfg), data, cfg, prior, span) {
+        Ok(fit) if measured.corrects_as(&fit.distortion.distortion) => None,
+        Ok(fit) => Some(settle(HandEyeStart {
+            lens: Some(fit.distortion.distortion),
+            ..measured
+        })),
+        Err(e) => Some(Err(e)),
+    };
     match (from_measured, from_held) {
-        (Ok(a), Ok(b)) => Ok(if a.objective <= b.objective { a } else { b }),
-        (Ok(c), Err(_)) | (Err(_), Ok(c)) => Ok(c),
-        (Err(e), Err(_)) => Err(e),
+        (Ok(a), Some(Ok(b))) => Ok(if a.objective <= b.objective { a } else { b }),
+        (Ok(c), _) | (Err(_), Some(Ok(c))) => Ok(c),
+        (Err(e), _) => Err(e),
     }
 }
 

@@ -203,6 +203,15 @@ impl HandEyeStart {
             lens: None,
         }
     }
+
+    /// Whether this start corrects each trial frame's window exactly as `lens` would (no
+    /// lens, and a lens that is none, leave it as measured).
+    pub(super) fn corrects_as(&self, lens: &LensDistortion) -> bool {
+        match &self.lens {
+            Some(own) => own == lens || (own.is_none() && lens.is_none()),
+            None => lens.is_none(),
+        }
+    }
 }
 
 /// The result of [`fit_hand_eye`].
