@@ -61,12 +61,15 @@ impl StepTerms {
     #[inline]
     fn c_and_m(&self, p: &ParamVector) -> (f64, [f64; 5]) {
         let dr = &self.dr;
-        let mut m = [0.0; 5];
-        for row in 0..4 {
-            let lateral = if row % 2 == 0 { dr.x } else { dr.y };
-            m[row] = p.p5() * lateral - (self.qa[row] - p.0[row]) * dr.z;
-        }
-        m[4] = -(p.p6() - self.dx_a) * dr.z;
+        // Δr_lat: the x increment for the u rows, y for the v rows.
+        let lateral_m = |row: usize, lateral: f64| p.p5() * lateral - (self.qa[row] - p.0[row]) * dr.z;
+        let m = [
+            lateral_m(0, dr.x),
+            lateral_m(1, dr.y),
+            lateral_m(2, dr.x),
+            lateral_m(3, dr.y),
+            -(p.p6() - self.dx_a) * dr.z,
+        ];
         ((p.p6() - self.dx_b) / p.p7(), m)
     }
 
