@@ -152,8 +152,8 @@ const LENS_ROUNDS: usize = 3;
 const SETTLED_THETA: f64 = 1e-4;
 
 /// The hand-eye rotation and the lens (with the rig's toe-in) fitted in turn by `round`,
-/// each round from the θ and lens of the one before, until θ settles (or the lens found
-/// is the one the round corrected by); from two starts (one, where the stated frame sees
+/// each round from the θ and lens of the one before, until θ settles (or θ converged
+/// and the lens found is the one the round corrected by); from two starts (one, where the stated frame sees
 /// no lens), the candidate of least objective kept. Eq. (12) is first order in the cameras' yaws:
 /// the second-order term of a toed-in rig, left in the window the rotation is fitted on,
 /// is taken up by a turned rig and shifted principal points (the rendered `second-rig`,
@@ -173,9 +173,9 @@ fn fit_rotation_and_lens(
         let mut rounds = 1;
         loop {
             let c = round(from)?;
-            // A round whose lens is the one it corrected by would be followed by the same
-            // fit from its own θ: settled too.
-            let same_lens = from.corrects_as(&c.fit.distortion.distortion);
+            // A round that converged to a lens that is the one it corrected by would be
+            // followed by the same fit from its own θ: settled too.
+            let same_lens = c.he.converged && from.corrects_as(&c.fit.distortion.distortion);
             if rounds == LENS_ROUNDS || same_lens || (c.he.theta() - from.theta).amax() < SETTLED_THETA {
                 return Ok(c);
             }

@@ -223,6 +223,9 @@ pub(super) struct HandEyeFit {
     pub(super) free: Vec<usize>,
     pub(super) covariance: Option<SMatrix<f64, 4, 4>>,
     pub(super) dp_dtheta: SMatrix<f64, 7, 4>,
+    /// Whether Gauss–Newton stopped at its minimum (a negligible step, or none that
+    /// lowers the objective) rather than at its most iterations.
+    pub(super) converged: bool,
 }
 
 impl HandEyeFit {
@@ -351,10 +354,12 @@ pub(super) fn fit_hand_eye(
     };
     let mut current = trial(from.theta, None)?;
     let mut normal: Option<(SMatrix<f64, 4, 4>, SMatrix<f64, 7, 4>)> = None;
+    let mut converged = false;
     for iteration in 0..=MAX_ITERATIONS {
         let (a, g, dp) = variable_projection(&current, &free, prior, weight_px2, &mu, &sigma)?;
         normal = Some((a, dp));
         if free.is_empty() || iteration == MAX_ITERATIONS {
+            converged = free.is_empty();
             break;
         }
         let Some(inverse) = a.try_inverse() else { break };
@@ -374,9 +379,13 @@ pub(super) fn fit_hand_eye(
             }
             fraction *= 0.5;
         }
-        let Some(next) = accepted else { break };
+        let Some(next) = accepted else {
+            converged = true;
+            break;
+        };
         current = next;
         if small {
+            converged = true;
             break;
         }
     }
@@ -413,6 +422,7 @@ pub(super) fn fit_hand_eye(
         free,
         covariance,
         dp_dtheta: dp_full,
+        converged,
     })
 }
 
