@@ -316,6 +316,19 @@ fn calibration(c: &mut Criterion) {
     g.bench_function("ours_calibrate_30_stations_hand_eye_and_kv_over_ku_estimated", |b| {
         b.iter(|| calibrate(black_box(&st), &rotation_and_aspect, prior.as_ref()))
     });
+    // A rig toed in ±20 mrad, whose lens model keeps a toe-in: with the rotation estimated,
+    // the lens found moves from round to round, so every round of
+    // `fit_rotation_and_lens` runs, from both starts.
+    let mut toed_in = StereoRig::paper_nominal();
+    toed_in.left.yaw_rad = 0.02;
+    toed_in.right.yaw_rad = -0.02;
+    let st_toed_in = stations(&toed_in);
+    g.bench_function("ours_calibrate_30_stations_toed_in", |b| {
+        b.iter(|| calibrate(black_box(&st_toed_in), &cfg, prior.as_ref()))
+    });
+    g.bench_function("ours_calibrate_30_stations_toed_in_hand_eye_estimated", |b| {
+        b.iter(|| calibrate(black_box(&st_toed_in), &rotation, prior.as_ref()))
+    });
     g.bench_function("baseline_linear_p1_p5_only", |b| {
         b.iter(|| linear_p1_p5(black_box(&data), &steps, p.p6(), p.p7(), Some((&PRIOR, 0.1))))
     });
