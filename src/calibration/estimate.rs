@@ -153,12 +153,13 @@ const SETTLED_THETA: f64 = 1e-4;
 
 /// The hand-eye rotation and the lens (with the rig's toe-in) fitted in turn by `round`,
 /// each round from the θ and lens of the one before, until θ settles (or θ converged
-/// and the lens found is the one the round corrected by); from two starts (one, where the stated frame sees
-/// no lens), the candidate of least objective kept. Eq. (12) is first order in the cameras' yaws:
-/// the second-order term of a toed-in rig, left in the window the rotation is fitted on,
-/// is taken up by a turned rig and shifted principal points (the rendered `second-rig`,
-/// toed in ±20 mrad, its rotation stated right, came out 6.8° turned, at 4 times the
-/// centroids' residual), and the toe-in found in a wrong frame is wrong. So one start is
+/// and the lens found is the one the round corrected by); from two starts (one, where
+/// the stated frame sees no lens), the candidate of least objective kept. Eq. (12) is
+/// first order in the cameras' yaws: the second-order term of a toed-in rig, left in the
+/// window the rotation is fitted on, is taken up by a turned rig and shifted principal
+/// points (the rendered `second-rig`, toed in ±20 mrad, its rotation stated right, came
+/// out 6.8° turned, at 4 times the centroids' residual), and the toe-in found in a wrong
+/// frame is wrong. So one start is
 /// the window as measured (right where the stated rotation is far off: the lens the
 /// stated frame sees then takes up part of the turn), the other the lens the stated
 /// frame sees (right where the stated rotation is near).
