@@ -57,49 +57,52 @@ impl StepTerms {
         }
     }
 
+    /// Δr_lat of rows 1–4: the x increment for the u rows, y for the v rows.
+    #[inline]
+    fn lateral(&self) -> [f64; 4] {
+        [self.dr.x, self.dr.y, self.dr.x, self.dr.y]
+    }
+
     /// c = (p6 − dx'_b)/p7 and the vector m of eq. (23) (see [`eq23_m`]).
     #[inline]
     fn c_and_m(&self, p: &ParamVector) -> (f64, [f64; 5]) {
-        let dr = &self.dr;
-        // Δr_lat: the x increment for the u rows, y for the v rows.
-        let lateral_m = |row: usize, lateral: f64| p.p5() * lateral - (self.qa[row] - p.0[row]) * dr.z;
-        let m = [
-            lateral_m(0, dr.x),
-            lateral_m(1, dr.y),
-            lateral_m(2, dr.x),
-            lateral_m(3, dr.y),
-            -(p.p6() - self.dx_a) * dr.z,
-        ];
+        let dz = self.dr.z;
+        let mut m = [-(p.p6() - self.dx_a) * dz; 5];
+        for (row, lateral) in self.lateral().into_iter().enumerate() {
+            m[row] = p.p5() * lateral - (self.qa[row] - p.0[row]) * dz;
+        }
         ((p.p6() - self.dx_b) / p.p7(), m)
+    }
+
+    /// The residual Δs_pq − c·m of eq. (23), px.
+    #[inline]
+    fn residual_of(&self, c: f64, m: &[f64; 5]) -> SVector<f64, 5> {
+        SVector::<f64, 5>::from_fn(|row, _| self.ds[row] - c * m[row])
     }
 
     /// The residual of eq. (23) at p, px.
     #[inline]
     pub(super) fn residual(&self, p: &ParamVector) -> SVector<f64, 5> {
         let (c, m) = self.c_and_m(p);
-        SVector::<f64, 5>::from_fn(|row, _| self.ds[row] - c * m[row])
+        self.residual_of(c, &m)
     }
 
     /// The residual of eq. (23) at p and its Jacobian's non-zero entries: rows 1–4
     /// ([`LateralRows`]) and row 5's (p6, p7).
     #[inline]
     pub(super) fn residual_and_jacobian(&self, p: &ParamVector) -> (SVector<f64, 5>, LateralRows, [f64; 2]) {
-        let dr = &self.dr;
+        let dz = self.dr.z;
         let (p6, p7) = (p.p6(), p.p7());
         let (c, m) = self.c_and_m(p);
-        let mut e = SVector::<f64, 5>::zeros();
         let mut rows = [[0.0; 4]; 4];
-        for row in 0..4 {
-            let lateral = if row % 2 == 0 { dr.x } else { dr.y };
-            e[row] = self.ds[row] - c * m[row];
-            rows[row] = [-c * dr.z, -c * lateral, -m[row] / p7, c * m[row] / p7];
+        for (row, lateral) in self.lateral().into_iter().enumerate() {
+            rows[row] = [-c * dz, -c * lateral, -m[row] / p7, c * m[row] / p7];
         }
-        e[4] = self.ds[4] - c * m[4];
         let disparity = [
-            ((p6 - self.dx_a) + (p6 - self.dx_b)) * dr.z / p7,
-            -(p6 - self.dx_b) * (p6 - self.dx_a) * dr.z / (p7 * p7),
+            ((p6 - self.dx_a) + (p6 - self.dx_b)) * dz / p7,
+            -(p6 - self.dx_b) * (p6 - self.dx_a) * dz / (p7 * p7),
         ];
-        (e, rows, disparity)
+        (self.residual_of(c, &m), rows, disparity)
     }
 }
 
