@@ -309,10 +309,21 @@ pub(super) fn theta_prior_term(cfg: &CalibrationConfig, theta: &SVector<f64, 4>,
         .sum()
 }
 
-/// One trial of the fit: θ, its window, prior and refined p, and the objective F(θ) =
-/// RSS + σ² Σ ((θ_k − μ_k)/σ_k)².
+/// θ of the joint fit: (ω, kv/ku) and the rig's toe-in τ (cameras' yaws tan α = ±τ).
+type Joint = SVector<f64, 5>;
+
+/// Index of the toe-in τ in the joint θ.
+const TOE_IN: usize = 4;
+
+/// Forward-difference step of τ for its column of the Jacobian (the correction is nearly
+/// linear in τ: ≈ 0.1 px per 0.001 at the image's edge).
+const TOE_STEP: f64 = 1e-4;
+
+/// One trial of the fit: θ, the correction its window was made with, its window, and
+/// refined p, and the objective F(θ) = RSS + σ² Σ ((θ_k − μ_k)/σ_k)².
 struct Trial {
-    theta: SVector<f64, 4>,
+    theta: Joint,
+    lens: Option<LensDistortion>,
     data: WindowData,
     refined: Refined,
     objective: f64,
@@ -323,6 +334,14 @@ struct Trial {
 /// 1): see the module's documentation. `weight_px2` is the noise level the priors are
 /// weighed against, `independence` the correction of the statistics for the steps'
 /// shared stations (`estimate`).
+///
+/// While the rotation is estimated and the lens model's toe-in is (and the window has its
+/// stations), the toe-in τ is fitted jointly with it, its correction of the window
+/// re-centred on each iteration's p and its column of the Jacobian by forward differences
+/// at fixed p: the second-order term of a toed-in rig trades with a turn about the rig's
+/// X and Y axes and with the principal points, so fitting the one with the other held
+/// (rounds in turn) creeps along that valley. The lens fit in the frame found
+/// (`estimate`) then decides whether a toe-in is kept.
 pub(super) fn fit_hand_eye(
     raw: &WindowData,
     cfg: &CalibrationConfig,
@@ -333,12 +352,44 @@ pub(super) fn fit_hand_eye(
     from: HandEyeStart,
 ) -> Result<HandEyeFit, Invalidity> {
     let stated = raw.rig_from_robot;
-    let free = free_components(cfg);
-    let (mu, sigma) = theta_prior(cfg);
-    let prior_term = |theta: &SVector<f64, 4>| theta_prior_term(cfg, theta, weight_px2);
-    let trial = |theta: SVector<f64, 4>, warm: Option<&ParamVector>| -> Result<Trial, Invalidity> {
-        let frame = frame_of(&stated, &theta);
-        let data = match &from.lens {
+    let mut free = free_components(cfg);
+    let dc = &cfg.distortion;
+    let joint = free.contains(&OMEGA) && dc.estimate_toe && raw.len() >= dc.min_stations;
+    if joint {
+        free.push(TOE_IN);
+    }
+    let (mu4, sigma4) = theta_prior(cfg);
+    let toe_sigma = if dc.toe_prior_sigma > 0.0 {
+        dc.toe_prior_sigma
+    } else {
+        f64::INFINITY
+    };
+    let mu = Joint::new(mu4[0], mu4[1], mu4[2], mu4[3], 0.0);
+    let sigma = Joint::new(sigma4[0], sigma4[1], sigma4[2], sigma4[3], toe_sigma);
+    let prior_term = |theta: &Joint| {
+        let toe = if joint {
+            weight_px2 * (theta[TOE_IN] / toe_sigma).powi(2)
+        } else {
+            0.0
+        };
+        theta_prior_term(cfg, &theta.fixed_rows::<4>(0).into_owned(), weight_px2) + toe
+    };
+    // The correction of a trial's window with the toe-in fitted: the start's radial
+    // term (none: no radial term) about the principal points and focal length of `about`,
+    // toed in by θ's τ.
+    let lens_at = |theta: &Joint, about: &ParamVector| -> LensDistortion {
+        let radial = match from.lens {
+            Some(l) => LensDistortion {
+                centre_px: [about.p1(), about.p2(), about.p3(), about.p4()],
+                ..l.renormalised(about.p5())
+            },
+            None => LensDistortion::about(about, 0.0, 0.0),
+        };
+        radial.with_toe([theta[TOE_IN], -theta[TOE_IN]])
+    };
+    let trial = |theta: Joint, lens: Option<LensDistortion>, warm: Option<&ParamVector>| -> Result<Trial, Invalidity> {
+        let frame = frame_of(&stated, &theta.fixed_rows::<4>(0).into_owned());
+        let data = match &lens {
             Some(lens) => lens.undistort_window(&frame.window(raw)),
             None => frame.window(raw),
         };
@@ -347,31 +398,45 @@ pub(super) fn fit_hand_eye(
         let objective = refined.rss_px2 + prior_term(&theta);
         Ok(Trial {
             theta,
+            lens,
             data,
             refined,
             objective,
         })
     };
-    let mut current = trial(from.theta, None)?;
-    let mut normal: Option<(SMatrix<f64, 4, 4>, SMatrix<f64, 7, 4>)> = None;
+    let toe0 = from.lens.map_or(0.0, |l| l.toe_tan[0]);
+    let t0 = from.theta;
+    let mut current = trial(Joint::new(t0[0], t0[1], t0[2], t0[3], toe0), from.lens, None)?;
+    let mut normal: Option<(SMatrix<f64, 5, 5>, SMatrix<f64, 7, 5>)> = None;
     let mut converged = false;
     for iteration in 0..=MAX_ITERATIONS {
-        let (a, g, dp) = variable_projection(&current, &free, prior, weight_px2, &mu, &sigma)?;
+        let moved = joint.then(|| MovedWindows::of(raw, &stated, &current, &lens_at));
+        let (a, g, dp, dp0) = variable_projection(&current, moved.as_ref(), &free, prior, weight_px2, &mu, &sigma)?;
         normal = Some((a, dp));
         if free.is_empty() || iteration == MAX_ITERATIONS {
             converged = free.is_empty();
             break;
         }
-        let Some(inverse) = a.try_inverse() else { break };
+        let Some(inverse) = inverse_of(&a, joint) else { break };
         let step = -(inverse * g);
-        let small = step.fixed_rows::<3>(OMEGA).amax() < 1e-6 && step[ASPECT].abs() < 1e-7;
+        let small = step.fixed_rows::<3>(OMEGA).amax() < 1e-6 && step[ASPECT].abs() < 1e-7 && step[TOE_IN].abs() < 1e-7;
         let mut accepted = None;
         let mut fraction = 1.0;
         for _ in 0..4 {
-            let theta = current.theta + step * fraction;
+            let mut theta = current.theta + step * fraction;
+            theta[TOE_IN] = theta[TOE_IN].clamp(dc.toe_range[0], dc.toe_range[1]);
+            // With the toe-in fitted, its correction is centred on p predicted at θ (the
+            // joint step's δp): the centre follows the principal points as the frame turns.
+            let lens = if joint {
+                let shift = dp0 + dp * (theta - current.theta);
+                let predicted = ParamVector(std::array::from_fn(|k| current.refined.p.0[k] + shift[k]));
+                Some(lens_at(&theta, &predicted))
+            } else {
+                from.lens
+            };
             if theta[ASPECT] > 0.2
                 && theta[ASPECT] < 5.0
-                && let Ok(next) = trial(theta, Some(&current.refined.p))
+                && let Ok(next) = trial(theta, lens, Some(&current.refined.p))
                 && next.objective <= current.objective
             {
                 accepted = Some(next);
@@ -392,9 +457,12 @@ pub(super) fn fit_hand_eye(
     let (a, dp_full) = normal.ok_or_else(|| Invalidity::NoSolution {
         stage: "the hand-eye fit".into(),
     })?;
-    // Covariance of the free components: σ² A⁻¹ over the independence correction.
+    // Covariance of the free components: σ² A⁻¹ over the independence correction (with
+    // the toe-in fitted, the marginal of (ω, kv/ku): the block of the joint inverse).
     let noise2 = (current.refined.rss_px2 / current.refined.rows.max(1) as f64).max(cfg.min_noise_px.powi(2));
-    let covariance = a.try_inverse().map(|inv| inv * (noise2 / independence.max(1e-12)));
+    let covariance =
+        inverse_of(&a, joint).map(|inv| inv.fixed_view::<4, 4>(0, 0).into_owned() * (noise2 / independence.max(1e-12)));
+    free.retain(|&k| k != TOE_IN);
     let mut rotation_covariance = Matrix3::zeros();
     let mut sigma_aspect = 0.0;
     if let Some(cov) = &covariance {
@@ -409,7 +477,8 @@ pub(super) fn fit_hand_eye(
             sigma_aspect = cov[(ASPECT, ASPECT)].max(0.0).sqrt();
         }
     }
-    let frame = frame_of(&stated, &current.theta);
+    let theta4 = current.theta.fixed_rows::<4>(0).into_owned();
+    let frame = frame_of(&stated, &theta4);
     Ok(HandEyeFit {
         estimate: HandEyeEstimate {
             frame,
@@ -421,35 +490,108 @@ pub(super) fn fit_hand_eye(
         },
         free,
         covariance,
-        dp_dtheta: dp_full,
+        dp_dtheta: dp_full.fixed_view::<7, 4>(0, 0).into_owned(),
         converged,
     })
 }
 
-/// What [`variable_projection`] returns: A, g and ∂p̂/∂θ.
-type Projected = (SMatrix<f64, 4, 4>, SVector<f64, 4>, SMatrix<f64, 7, 4>);
+/// The inverse of the joint normal matrix: of its (ω, kv/ku) block alone (the toe-in's an
+/// identity block) unless the toe-in is fitted.
+fn inverse_of(a: &SMatrix<f64, 5, 5>, joint: bool) -> Option<SMatrix<f64, 5, 5>> {
+    if joint {
+        return a.try_inverse();
+    }
+    let block = a.fixed_view::<4, 4>(0, 0).into_owned().try_inverse()?;
+    let mut out = SMatrix::<f64, 5, 5>::identity();
+    out.fixed_view_mut::<4, 4>(0, 0).copy_from(&block);
+    Some(out)
+}
 
-/// The variable-projection normal equations of θ at a trial: A (4×4, held components an
-/// identity block), the gradient g of F (zero on held components) and ∂p̂/∂θ (7×4).
+/// Forward-difference step of the correction's centre and focal length, px (the
+/// correction is nearly linear in them over a pixel).
+const CENTRE_STEP_PX: f64 = 1.0;
+
+/// The trial's window corrected as it is but with τ moved by [`TOE_STEP`], and with each
+/// of the correction's centre coordinates and its focal length (p1..p5's place in it)
+/// moved by [`CENTRE_STEP_PX`]: what the toe-in's column of the Jacobian, and the
+/// correction's share of p's, are differenced from.
+struct MovedWindows {
+    toe: WindowData,
+    centre: [WindowData; 5],
+}
+
+impl MovedWindows {
+    fn of(
+        raw: &WindowData,
+        stated: &Matrix3<f64>,
+        t: &Trial,
+        lens_at: &dyn Fn(&Joint, &ParamVector) -> LensDistortion,
+    ) -> Self {
+        let lens = t.lens.unwrap_or_else(|| lens_at(&t.theta, &t.refined.p));
+        let window = frame_of(stated, &t.theta.fixed_rows::<4>(0).into_owned()).window(raw);
+        let toe = lens.with_toe([lens.toe_tan[0] + TOE_STEP, lens.toe_tan[1] - TOE_STEP]);
+        let centre = std::array::from_fn(|k| {
+            let mut moved = lens;
+            if k < 4 {
+                moved.centre_px[k] += CENTRE_STEP_PX;
+            } else {
+                moved.focal_px += CENTRE_STEP_PX;
+            }
+            moved.undistort_window(&window)
+        });
+        Self {
+            toe: toe.undistort_window(&window),
+            centre,
+        }
+    }
+}
+
+/// What [`variable_projection`] returns: A, g, ∂p̂/∂θ and the joint step's δp at δθ = 0.
+type Projected = (SMatrix<f64, 5, 5>, Joint, SMatrix<f64, 7, 5>, SVector<f64, 7>);
+
+/// The variable-projection normal equations of θ at a trial: A (5×5, held components an
+/// identity block), the gradient g of F (zero on held components), ∂p̂/∂θ (7×5), and δp₀,
+/// p's share of the joint Gauss–Newton step that does not follow θ's.
+///
+/// With the toe-in fitted (`moved`, see [`MovedWindows`]), the window's correction is
+/// centred on p's principal points and focal length, so the residual depends on p1..p5
+/// through it too: p's Jacobian is eq. (23)'s plus the correction's (J_c), the toe-in's
+/// column of θ's is differenced, and the p gradient J_cᵀe the refinement (which holds the
+/// centre) leaves enters g and δp₀: the joint Gauss–Newton step in (p, θ), reduced to θ.
 fn variable_projection(
     t: &Trial,
+    moved: Option<&MovedWindows>,
     free: &[usize],
     prior: Option<&ParameterPrior>,
     weight_px2: f64,
-    mu: &SVector<f64, 4>,
-    sigma: &SVector<f64, 4>,
+    mu: &Joint,
+    sigma: &Joint,
 ) -> Result<Projected, Invalidity> {
     let data = &t.data;
     let p = &t.refined.p;
     let keys = super::stations::key_stations(data).ok_or(Invalidity::TooFewStations { stations: data.len() })?;
     let steps = data.steps(&keys);
     let mut h_p = SMatrix::<f64, 7, 7>::zeros();
-    let mut c = SMatrix::<f64, 7, 4>::zeros();
-    let mut d = SMatrix::<f64, 4, 4>::zeros();
-    let mut g = SVector::<f64, 4>::zeros();
+    let mut c = SMatrix::<f64, 7, 5>::zeros();
+    let mut d = SMatrix::<f64, 5, 5>::zeros();
+    let mut g = Joint::zeros();
+    let mut g_p = SVector::<f64, 7>::zeros();
     for &(a, b) in &steps {
-        let (e, jp) = eq23_residual(data, a, b, p);
-        let jt = eq23_theta_jacobian(data, a, b, p);
+        let (e, mut jp) = eq23_residual(data, a, b, p);
+        let mut jt = SMatrix::<f64, 5, 5>::zeros();
+        jt.fixed_view_mut::<5, 4>(0, 0)
+            .copy_from(&eq23_theta_jacobian(data, a, b, p));
+        if let Some(m) = moved {
+            let (e_toe, _) = eq23_residual(&m.toe, a, b, p);
+            jt.set_column(TOE_IN, &((e_toe - e) / TOE_STEP));
+            let mut jc = SMatrix::<f64, 5, 7>::zeros();
+            for (k, w) in m.centre.iter().enumerate() {
+                let (e_k, _) = eq23_residual(w, a, b, p);
+                jc.set_column(k, &((e_k - e) / CENTRE_STEP_PX));
+            }
+            jp += jc;
+            g_p += jp.transpose() * e;
+        }
         h_p += jp.transpose() * jp;
         c += jp.transpose() * jt;
         d += jt.transpose() * jt;
@@ -458,6 +600,7 @@ fn variable_projection(
     if let Some(pr) = prior.map(|pr| ModelFrame::of_window(data).prior(pr)) {
         for (k, w2) in pr.weights2(weight_px2.sqrt()).into_iter().enumerate() {
             h_p[(k, k)] += w2;
+            g_p[k] += w2 * (p.0[k] - pr.mean[k]);
         }
     }
     let h_inv = h_p.try_inverse().ok_or_else(|| Invalidity::NoSolution {
@@ -465,7 +608,12 @@ fn variable_projection(
     })?;
     let dp = -(h_inv * c);
     let mut a = d - c.transpose() * h_inv * c;
-    for k in 0..4 {
+    let mut dp0 = SVector::<f64, 7>::zeros();
+    if moved.is_some() {
+        g -= c.transpose() * h_inv * g_p;
+        dp0 = -(h_inv * g_p);
+    }
+    for k in 0..5 {
         if free.contains(&k) {
             let w = weight_px2 / sigma[k].powi(2);
             a[(k, k)] += w;
@@ -473,9 +621,9 @@ fn variable_projection(
         }
     }
     // Held components: an identity block and no gradient, so that they do not move.
-    for k in 0..4 {
+    for k in 0..5 {
         if !free.contains(&k) {
-            for j in 0..4 {
+            for j in 0..5 {
                 a[(k, j)] = 0.0;
                 a[(j, k)] = 0.0;
             }
@@ -484,84 +632,19 @@ fn variable_projection(
         }
     }
     let mut dp_free = dp;
-    for k in 0..4 {
+    for k in 0..5 {
         if !free.contains(&k) {
             dp_free.set_column(k, &SVector::<f64, 7>::zeros());
         }
     }
-    Ok((a, g, dp_free))
-}
-
-/// Least robot move that counts for the closed form of the rotation, mm.
-const MIN_MOVE_MM: f64 = 5.0;
-
-/// The closed form of the hand-eye rotation from the first motions, when none is known:
-/// each move between consecutive stations gives the robot's reported direction and, from
-/// the end-effector's pixels, its direction in the rig frame through a nominal model (the
-/// image centre `centre_px` as principal point, `focal_px` as focal length, the disparity
-/// u1 − u2 for the depth up to the baseline's scale, which a direction does not need).
-/// The rotation that best turns the one set of directions into the other is Kabsch's
-/// (Procrustes): R = V diag(1, 1, det(V Uᵀ)) Uᵀ for Σ a_i b_iᵀ = U S Vᵀ. Err with the
-/// number of moves seen while fewer than three moves in at least two directions exist.
-pub fn rotation_from_motions(
-    stations: &[super::Station],
-    centre_px: (f64, f64),
-    focal_px: f64,
-) -> Result<Matrix3<f64>, usize> {
-    let rough = |s: &super::Station| -> Option<Vector3<f64>> {
-        let [u1, v1, u2, v2] = s.end_effector().as_array();
-        let d = u1 - u2;
-        if !(d > 1e-6 && focal_px > 0.0) {
-            return None;
-        }
-        let z = focal_px / d;
-        let (u, v) = (0.5 * (u1 + u2), 0.5 * (v1 + v2));
-        Some(Vector3::new((u - centre_px.0) / d, (v - centre_px.1) / d, z))
-    };
-    let mut h = Matrix3::<f64>::zeros();
-    let mut spread = Matrix3::<f64>::zeros();
-    let mut moves = 0usize;
-    for pair in stations.windows(2) {
-        let robot = pair[1].robot_mm - pair[0].robot_mm;
-        let (Some(qa), Some(qb)) = (rough(&pair[0]), rough(&pair[1])) else {
-            continue;
-        };
-        if robot.norm() < MIN_MOVE_MM {
-            continue;
-        }
-        let (a, Some(b)) = (robot.normalize(), (qb - qa).try_normalize(1e-12)) else {
-            continue;
-        };
-        h += a * b.transpose();
-        spread += a * a.transpose();
-        moves += 1;
-    }
-    let eig = spread.symmetric_eigenvalues();
-    let mut sorted = [eig[0], eig[1], eig[2]];
-    sorted.sort_by(f64::total_cmp);
-    // Two directions at least 25° apart give a second eigenvalue of ≥ sin²(25°)/2 ≈ 0.09
-    // of the moves' count.
-    if moves < 3 || sorted[1] < 0.05 * moves as f64 {
-        return Err(moves);
-    }
-    let svd = h.svd(true, true);
-    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
-        return Err(moves);
-    };
-    let v = v_t.transpose();
-    let d = (v * u.transpose()).determinant().signum();
-    let r = v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
-    if r.iter().all(|x| x.is_finite()) {
-        Ok(r)
-    } else {
-        Err(moves)
-    }
+    Ok((a, g, dp_free, dp0))
 }
 
 #[cfg(test)]
 mod tests {
     use nalgebra::{Matrix3, Rotation3, Vector3};
 
+    use super::super::exploration::rotation_from_motions;
     use super::super::{
         CalibrationConfig, CalibrationEstimate, HandEyeMode, ParameterPrior, Station, WindowData, calibrate,
     };
@@ -906,12 +989,13 @@ mod tests {
         // rig leaves is what the lens model's toe-in takes up. Fitted on the window as
         // measured, the rotation took it up instead, with the principal points: the
         // rendered `second-rig` (toed in ±20 mrad), its rotation stated right, came out
-        // 6.8° turned about the rig's X and Y at 4 times the centroids' residual. The
-        // rotation and the lens are now fitted in turn, from the window as measured and
-        // from the lens the stated frame sees, the better kept. Without noise, on the
-        // image-based start's path (its vertical steps too), both rigs, toed in 10 and 20
-        // mrad, the rotation stated right or 6° off about the rig's X or Y: within 0.5°
-        // (what is left is the toe-in's own trade with the rotation over 15 stations).
+        // 6.8° turned about the rig's X and Y at 4 times the centroids' residual. Fitted
+        // in turn with the lens, the rotation crept along the valley of the toe-in and
+        // the turn (0.17° here, 1.9° on the rendered `rough-hand-eye-x`); the toe-in is
+        // now fitted jointly with the rotation. Without noise, on the image-based start's
+        // path (its vertical steps too), both rigs, toed in 10 and 20 mrad, the rotation
+        // stated right or 6° off about the rig's X or Y: within 0.25° (0.16° at most;
+        // what is left is the priors' pull along that valley at the noise floor).
         let target = Vector3::new(40.0, 30.0, 1500.0);
         let path = approach_with_vertical_steps(&target);
         for base in rigs() {
@@ -928,7 +1012,7 @@ mod tests {
                     let est = calibrate(&st, &cfg, prior().as_ref());
                     let err = angle_deg(&(est.frame().rig_from_robot * truth.transpose()));
                     assert!(
-                        est.p.is_some() && err <= 0.5,
+                        est.p.is_some() && err <= 0.25,
                         "toe {toe}, truth {:.1}° from stated: {err:.2}° off ({:?})",
                         angle_deg(&(truth * eq39().transpose())),
                         est.invalidity

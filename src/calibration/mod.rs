@@ -35,6 +35,7 @@ mod config;
 mod covariance;
 mod distortion;
 mod estimate;
+mod exploration;
 mod hand_eye;
 mod nuisance;
 pub(crate) mod online;
