@@ -104,12 +104,57 @@ fn squares(obs: &MarkerPixels) -> [f64; 8] {
     [q[0], q[1], q[2], q[3], p[0], p[1], p[2], p[3]].map(|x| x * x)
 }
 
-/// The target pixels averaged over all frames of `stations`: the target is still (eq.
-/// 14), so every frame measures it.
+/// How far a station's mean target pixel may lie from the stations' median, in standard
+/// deviations of that mean, before its frames are left out of the target's average (see
+/// [`mean_target`]).
+const TARGET_OUTLIER_SIGMAS: f64 = 5.0;
+
+/// Floor of that standard deviation, px: a station's frames agree to a few thousandths
+/// of a pixel on a still, clear rendered target, while its mean may differ from the
+/// others' by the centroid's few hundredths (the rendered and JPEG centroids' 0.02–0.07
+/// px), so a station is left out only beyond a quarter of a pixel.
+const TARGET_SIGMA_FLOOR_PX: f64 = 0.05;
+
+/// The target pixels averaged over the frames of `stations`: the target is still (eq.
+/// 14), so every frame measures it. A station whose mean target lies further than
+/// [`TARGET_OUTLIER_SIGMAS`] standard deviations of its own mean (the frames' scatter about
+/// their stations' means, pooled over the window, over √frames; floored at
+/// [`TARGET_SIGMA_FLOOR_PX`]) from the stations' median in any coordinate is left out
+/// (with three stations or more, and frames enough to measure the scatter): a target
+/// seen partly hidden — the mark passing in front of the ball moved its centroid by a
+/// pixel at one station of a rendered approach, and those ten frames moved the window's
+/// average by 0.07 px of disparity, over 1 mm of depth at 1.5 m.
 pub fn mean_target(stations: &[Station]) -> StereoPixels {
+    let (mut ss, mut dof) = (0.0, 0usize);
+    for s in stations {
+        let n = s.n_frames as f64;
+        for k in 0..4 {
+            ss += (s.square_sum[4 + k] - s.target_sum[k] * s.target_sum[k] / n).max(0.0);
+        }
+        dof += 4 * s.n_frames.saturating_sub(1);
+    }
+    let means: Vec<[f64; 4]> = stations.iter().map(|s| s.target().as_array()).collect();
+    let mut kept = vec![true; stations.len()];
+    if stations.len() >= 3 && dof > 0 {
+        let frame_var = ss / dof as f64;
+        let median = |mut v: Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            let n = v.len();
+            if n % 2 == 1 {
+                v[n / 2]
+            } else {
+                0.5 * (v[n / 2 - 1] + v[n / 2])
+            }
+        };
+        let centre: [f64; 4] = std::array::from_fn(|k| median(means.iter().map(|m| m[k]).collect()));
+        for ((keep, m), s) in kept.iter_mut().zip(&means).zip(stations) {
+            let sigma = (frame_var / s.n_frames as f64).sqrt().max(TARGET_SIGMA_FLOOR_PX);
+            *keep = (0..4).all(|k| (m[k] - centre[k]).abs() <= TARGET_OUTLIER_SIGMAS * sigma);
+        }
+    }
     let mut sum = [0.0; 4];
     let mut n = 0usize;
-    for s in stations {
+    for (s, _) in stations.iter().zip(&kept).filter(|(_, k)| **k) {
         for (acc, x) in sum.iter_mut().zip(s.target_sum) {
             *acc += x;
         }
@@ -281,6 +326,86 @@ mod tests {
                 kept.clone()
             })
             .collect()
+    }
+
+    /// Stations of `frames` frames each at a still target `truth`, every coordinate with
+    /// Gaussian noise `noise`, and station `hidden`'s target moved by `shift` in
+    /// coordinate `coordinate` (a ball partly hidden by the mark for that station).
+    fn target_stations(
+        n: usize,
+        frames: usize,
+        noise: f64,
+        hidden: usize,
+        coordinate: usize,
+        shift: f64,
+        seed: u64,
+    ) -> Vec<Station> {
+        let truth = [400.0, 250.0, 340.0, 252.0];
+        let mut rng = crate::sim::rng::SimRng::new(seed);
+        (0..n)
+            .map(|j| {
+                let mut station: Option<Station> = None;
+                for _ in 0..frames {
+                    let mut t = truth.map(|x| x + rng.gaussian(noise));
+                    if j == hidden {
+                        t[coordinate] += shift;
+                    }
+                    let obs = MarkerPixels {
+                        target: StereoPixels::from_array(t),
+                        end_effector: StereoPixels::from_array([300.0, 200.0, 250.0, 200.0]),
+                    };
+                    let q = Vector3::new(0.0, 0.0, 1000.0 + 30.0 * j as f64);
+                    match &mut station {
+                        Some(s) => s.add(&obs),
+                        None => station = Some(Station::new(q, &Matrix3::identity(), &obs)),
+                    }
+                }
+                station.expect("frames")
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_station_whose_target_is_partly_hidden_is_left_out_of_its_average() {
+        // The rendered `rough-hand-eye`: the mark passed in front of the ball for one
+        // station, its centroid 0.9 px off in u1 and 1.0 px in v1 over ten frames; the
+        // window's average took 1/14 of it (≈ 0.07 px of disparity, 1 mm of depth).
+        // Any station, any coordinate, shifts from 0.3 to 3 px, 6 to 20 stations, at the
+        // rendered centroids' noise: the average is the others' to their noise.
+        for n in [6, 14, 20] {
+            for (hidden, coordinate) in [(0, 0), (n / 2, 1), (n - 1, 2), (1, 3)] {
+                for shift in [0.3, -1.0, 3.0] {
+                    let st = target_stations(n, 10, 0.02, hidden, coordinate, shift, n as u64);
+                    let got = mean_target(&st).as_array()[coordinate];
+                    let truth = [400.0, 250.0, 340.0, 252.0][coordinate];
+                    // Noise of the others' mean: 0.02 / √(10 (n − 1)) ≤ 0.003 px; 4σ.
+                    assert!(
+                        (got - truth).abs() <= 0.012,
+                        "{n} stations, station {hidden} moved {shift} px in {coordinate}: {got} vs {truth}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn noisy_targets_keep_every_station() {
+        // At 1 px of noise a frame (the point simulator's heaviest), ten frames a station:
+        // a station's mean scatters by 0.32 px, and none lies 5σ out, so the average is
+        // the plain one (bit for bit) over 200 windows.
+        for seed in 0..200 {
+            let st = target_stations(8, 10, 1.0, 0, 0, 0.0, seed);
+            let mut sum = [0.0; 4];
+            let mut frames = 0usize;
+            for s in &st {
+                for (acc, x) in sum.iter_mut().zip(s.target_sum) {
+                    *acc += x;
+                }
+                frames += s.n_frames;
+            }
+            let plain = sum.map(|x| x / frames as f64);
+            assert_eq!(mean_target(&st).as_array(), plain, "seed {seed}");
+        }
     }
 
     /// Before: the window drained its oldest stations whatever they held. An approach
