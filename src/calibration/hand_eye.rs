@@ -454,14 +454,29 @@ pub(super) fn fit_hand_eye(
             break;
         }
     }
-    let (a, dp_full) = normal.ok_or_else(|| Invalidity::NoSolution {
+    let normal = normal.ok_or_else(|| Invalidity::NoSolution {
         stage: "the hand-eye fit".into(),
     })?;
-    // Covariance of the free components: σ² A⁻¹ over the independence correction (with
-    // the toe-in fitted, the marginal of (ω, kv/ku): the block of the joint inverse).
     let noise2 = (current.refined.rss_px2 / current.refined.rows.max(1) as f64).max(cfg.min_noise_px.powi(2));
-    let covariance =
-        inverse_of(&a, joint).map(|inv| inv.fixed_view::<4, 4>(0, 0).into_owned() * (noise2 / independence.max(1e-12)));
+    let scale = noise2 / independence.max(1e-12);
+    Ok(fit_of(&current, normal, free, joint, scale, &stated, converged))
+}
+
+/// The fit's result at its last trial `current`: θ's covariance from the normal matrix
+/// `normal.0` (`scale` A⁻¹, `scale` being σ² over the independence correction; with the toe-in
+/// fitted, the marginal of (ω, kv/ku): the block of the joint inverse) and ∂p/∂θ from
+/// `normal.1`.
+fn fit_of(
+    current: &Trial,
+    normal: (SMatrix<f64, 5, 5>, SMatrix<f64, 7, 5>),
+    mut free: Vec<usize>,
+    joint: bool,
+    scale: f64,
+    stated: &Matrix3<f64>,
+    converged: bool,
+) -> HandEyeFit {
+    let (a, dp_full) = normal;
+    let covariance = inverse_of(&a, joint).map(|inv| inv.fixed_view::<4, 4>(0, 0).into_owned() * scale);
     free.retain(|&k| k != TOE_IN);
     let mut rotation_covariance = Matrix3::zeros();
     let mut sigma_aspect = 0.0;
@@ -478,8 +493,8 @@ pub(super) fn fit_hand_eye(
         }
     }
     let theta4 = current.theta.fixed_rows::<4>(0).into_owned();
-    let frame = frame_of(&stated, &theta4);
-    Ok(HandEyeFit {
+    let frame = frame_of(stated, &theta4);
+    HandEyeFit {
         estimate: HandEyeEstimate {
             frame,
             rotation_estimated: free.contains(&OMEGA),
@@ -492,7 +507,7 @@ pub(super) fn fit_hand_eye(
         covariance,
         dp_dtheta: dp_full.fixed_view::<7, 4>(0, 0).into_owned(),
         converged,
-    })
+    }
 }
 
 /// The inverse of the joint normal matrix: of its (ω, kv/ku) block alone (the toe-in's an
