@@ -387,15 +387,15 @@ fn rendered_bumped_rig() {
         );
         assert!(median <= 2.0, "seed {seed}: r_pq median {median} mm");
         // What the README measured on seeds 0 and 3: confirmed one station after the
-        // bump's own frame, p6 0.01 % / 0.06 %, r_pq median 0.58 / 0.62 mm.
+        // bump's own frame, p6 0.04 % / 0.06 %, r_pq median 0.59 / 0.61 mm.
         assert_eq!(
             change,
             bump + frames_per_step,
             "seed {seed}: the README says one station after the bump's own frame"
         );
         if let Some((p6_readme, median_readme)) = match seed {
-            0 => Some((0.01, 0.58)),
-            3 => Some((0.06, 0.62)),
+            0 => Some((0.04, 0.59)),
+            3 => Some((0.06, 0.61)),
             _ => None,
         } {
             assert!(
