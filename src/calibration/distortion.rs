@@ -157,6 +157,16 @@ impl LensDistortion {
         }
     }
 
+    /// The same radial model about the effective principal points of `p`, normalised by
+    /// p5 ([`Self::renormalised`]), its toe-in kept: the correction centred where the
+    /// calibration puts the principal points.
+    pub fn recentred(&self, p: &ParamVector) -> Self {
+        Self {
+            centre_px: [p.p1(), p.p2(), p.p3(), p.p4()],
+            ..self.renormalised(p.p5())
+        }
+    }
+
     /// Whether the mapping is the identity.
     pub fn is_none(&self) -> bool {
         self.k1 == 0.0 && self.k2 == 0.0 && self.toe_tan == [0.0; 2]

@@ -319,6 +319,10 @@ const TOE_IN: usize = 4;
 /// linear in τ: ≈ 0.1 px per 0.001 at the image's edge).
 const TOE_STEP: f64 = 1e-4;
 
+/// Forward-difference step of the correction's centre and focal length, px (the
+/// correction is nearly linear in them over a pixel).
+const CENTRE_STEP_PX: f64 = 1.0;
+
 /// One trial of the fit: θ, the correction its window was made with, its window, and
 /// refined p, and the objective F(θ) = RSS + σ² Σ ((θ_k − μ_k)/σ_k)².
 struct Trial {
@@ -366,25 +370,18 @@ pub(super) fn fit_hand_eye(
     };
     let mu = Joint::new(mu4[0], mu4[1], mu4[2], mu4[3], 0.0);
     let sigma = Joint::new(sigma4[0], sigma4[1], sigma4[2], sigma4[3], toe_sigma);
-    let prior_term = |theta: &Joint| {
-        let toe = if joint {
-            weight_px2 * (theta[TOE_IN] / toe_sigma).powi(2)
-        } else {
-            0.0
-        };
-        theta_prior_term(cfg, &theta.fixed_rows::<4>(0).into_owned(), weight_px2) + toe
+    let prior_term = |theta: &Joint| -> f64 {
+        free.iter()
+            .map(|&k| weight_px2 * ((theta[k] - mu[k]) / sigma[k]).powi(2))
+            .sum()
     };
     // The correction of a trial's window with the toe-in fitted: the start's radial
     // term (none: no radial term) about the principal points and focal length of `about`,
     // toed in by θ's τ.
     let lens_at = |theta: &Joint, about: &ParamVector| -> LensDistortion {
-        let radial = match from.lens {
-            Some(l) => LensDistortion {
-                centre_px: [about.p1(), about.p2(), about.p3(), about.p4()],
-                ..l.renormalised(about.p5())
-            },
-            None => LensDistortion::about(about, 0.0, 0.0),
-        };
+        let radial = from
+            .lens
+            .map_or_else(|| LensDistortion::about(about, 0.0, 0.0), |l| l.recentred(about));
         radial.with_toe([theta[TOE_IN], -theta[TOE_IN]])
     };
     let trial = |theta: Joint, lens: Option<LensDistortion>, warm: Option<&ParamVector>| -> Result<Trial, Invalidity> {
@@ -521,10 +518,6 @@ fn inverse_of(a: &SMatrix<f64, 5, 5>, joint: bool) -> Option<SMatrix<f64, 5, 5>>
     out.fixed_view_mut::<4, 4>(0, 0).copy_from(&block);
     Some(out)
 }
-
-/// Forward-difference step of the correction's centre and focal length, px (the
-/// correction is nearly linear in them over a pixel).
-const CENTRE_STEP_PX: f64 = 1.0;
 
 /// The trial's window corrected as it is but with τ moved by [`TOE_STEP`], and with each
 /// of the correction's centre coordinates and its focal length (p1..p5's place in it)

@@ -133,20 +133,14 @@ pub fn mean_target(stations: &[Station]) -> StereoPixels {
         }
         dof += 4 * s.n_frames.saturating_sub(1);
     }
-    let means: Vec<[f64; 4]> = stations.iter().map(|s| s.target().as_array()).collect();
     let mut kept = vec![true; stations.len()];
     if stations.len() >= 3 && dof > 0 {
         let frame_var = ss / dof as f64;
-        let median = |mut v: Vec<f64>| {
-            v.sort_by(f64::total_cmp);
-            let n = v.len();
-            if n % 2 == 1 {
-                v[n / 2]
-            } else {
-                0.5 * (v[n / 2 - 1] + v[n / 2])
-            }
-        };
-        let centre: [f64; 4] = std::array::from_fn(|k| median(means.iter().map(|m| m[k]).collect()));
+        let means: Vec<[f64; 4]> = stations.iter().map(|s| s.target().as_array()).collect();
+        let centre: [f64; 4] = std::array::from_fn(|k| {
+            let coordinate: Vec<f64> = means.iter().map(|m| m[k]).collect();
+            crate::stats::median(&coordinate)
+        });
         for ((keep, m), s) in kept.iter_mut().zip(&means).zip(stations) {
             let sigma = (frame_var / s.n_frames as f64).sqrt().max(TARGET_SIGMA_FLOOR_PX);
             *keep = (0..4).all(|k| (m[k] - centre[k]).abs() <= TARGET_OUTLIER_SIGMAS * sigma);
