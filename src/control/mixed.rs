@@ -162,10 +162,12 @@ impl MixedController {
     /// robot again.
     ///
     /// A change is declared only when confirmed: a station whose step fails the test is a
-    /// suspect (no PBVS move is made meanwhile), and the change is declared when the step
-    /// from the station before the suspect to a later one fails too. A moved rig moves
-    /// every later station; one station off by itself (a centroid bias, a reading out of
-    /// place) does not, and the run goes on with its calibration.
+    /// suspect (no PBVS move is made meanwhile), and the change is declared when the steps
+    /// from the station before the suspect and from the one before that (where the window
+    /// has it) to a later one fail too. A moved rig moves every later station, so it shows
+    /// on both sides of the suspect; one station off by itself (a centroid bias, a reading
+    /// out of place), the suspect or the one before it, does not, and the run goes on with
+    /// its calibration.
     fn detect_rig_change(&mut self, frame: u64, new_station: bool) -> Option<RigChange> {
         if self.kind != ControllerKind::Mixed || !self.calibrator.config().rig_change.enabled {
             return None;
@@ -212,9 +214,16 @@ impl MixedController {
             if number <= suspect {
                 continue;
             }
-            // The step over the suspect, from the station before it.
-            match self.calibrator.test_span(suspect.saturating_sub(1), number, est, gate) {
-                Some(test) if test.is_change() => {
+            // The step over the suspect, from the station before it, and from the one
+            // before that: a station off by itself just before the suspect (the target
+            // partly hidden by the mark passing in front of it) fails the first too.
+            let before = suspect.saturating_sub(1);
+            let span = |from: u64| self.calibrator.test_span(from, number, est, gate);
+            let confirmed = |test: &StationTest| {
+                test.is_change() && (before == 0 || span(before - 1).is_none_or(|t| t.is_change()))
+            };
+            match span(before) {
+                Some(test) if confirmed(&test) => {
                     found = Some((suspect, test));
                     break;
                 }

@@ -11,7 +11,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::calibration::{
     CalibrationConfig, CalibrationEstimate, FrameUse, Invalidity, LensDistortion, OnlineCalibrator,
-    RelativePositionEstimator, RigChange, TestGate, UsableCalibration, WindowData, estimate_relative_position,
+    RelativePositionEstimator, RigChange, StationTest, TestGate, UsableCalibration, WindowData,
+    estimate_relative_position,
 };
 use crate::model::{MarkerPixels, ParamVector, a_pq};
 
@@ -431,6 +432,79 @@ mod tests {
             (second.norm() - 0.5 * first.norm()).abs() <= 0.1 * first.norm(),
             "{second:?} after {first:?}"
         );
+    }
+
+    /// A closed loop on the paper's point scene (exact projections) whose target's pixels
+    /// are moved by `shift` at station `from` and, when `persistent`, at every later one
+    /// too (the rig turned there), else at that station alone (the ball partly hidden by
+    /// the mark). Returns the rig changes the controller declared.
+    fn rig_changes_with_target_shift(from: usize, shift: [f64; 4], persistent: bool) -> Vec<RigChange> {
+        use crate::sim::point::Scenario;
+        let scn = Scenario::paper();
+        let cfg = ControlConfig {
+            max_step_mm: 60.0,
+            ..ControlConfig::default()
+        };
+        let per_station = cfg.frames_per_step as u64;
+        let mut ctl = MixedController::new(
+            ControllerKind::Mixed,
+            cfg,
+            CalibrationConfig::default(),
+            Some(scn.rig_from_robot),
+            scn.image_size_px,
+        );
+        let mut robot = scn.start_robot_mm;
+        for frame in 0..20 * per_station {
+            let station = (frame / per_station) as usize;
+            let mut target = scn
+                .rig
+                .project(&scn.target_rig_mm())
+                .expect("target in view")
+                .as_array();
+            if station == from || (persistent && station > from) {
+                target = std::array::from_fn(|k| target[k] + shift[k]);
+            }
+            let obs = MarkerPixels {
+                target: crate::model::StereoPixels::from_array(target),
+                end_effector: scn
+                    .rig
+                    .project(&scn.rig_from_robot_point(&robot))
+                    .expect("mark in view"),
+            };
+            let decision = ctl.on_frame(frame, &obs, robot);
+            if decision.arrived {
+                break;
+            }
+            if let Some(u) = decision.command_robot_mm {
+                robot += u;
+            }
+        }
+        ctl.rig_changes().to_vec()
+    }
+
+    #[test]
+    fn one_station_with_its_target_off_is_no_rig_change_before_or_at_the_suspect() {
+        // The station moved may come before the calibration has the stations of a test
+        // (it is then the one before the suspect), be tested itself, or come later; the
+        // target moved in either image, along u or v, by 1 or 3 px.
+        let shifts = [
+            [1.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, -1.0, 0.0],
+            [0.0, 3.0, 0.0, 0.0],
+            [-3.0, 0.0, -3.0, 0.0],
+        ];
+        for from in 3..10 {
+            for shift in shifts {
+                let alone = rig_changes_with_target_shift(from, shift, false);
+                assert!(alone.is_empty(), "station {from} alone, shift {shift:?}: {alone:?}");
+                // The same shift kept from there on is a moved rig, declared once (from
+                // station 5: a station sooner is inside the first fit that is tested).
+                if from >= 5 {
+                    let moved = rig_changes_with_target_shift(from, shift, true);
+                    assert_eq!(moved.len(), 1, "station {from} on, shift {shift:?}: {moved:?}");
+                }
+            }
+        }
     }
 
     #[test]
