@@ -391,6 +391,18 @@ pub use mixed::MixedController;
 mod tests {
     use super::*;
 
+    /// The mixed controller of `scn`'s rig, its rotation stated right, the default
+    /// calibration.
+    fn paper_controller(scn: &crate::sim::point::Scenario, cfg: ControlConfig) -> MixedController {
+        MixedController::new(
+            ControllerKind::Mixed,
+            cfg,
+            CalibrationConfig::default(),
+            Some(scn.rig_from_robot),
+            scn.image_size_px,
+        )
+    }
+
     #[test]
     fn a_move_that_loses_the_marks_is_undone_once_and_the_next_is_halved() {
         use crate::sim::point::Scenario;
@@ -401,13 +413,7 @@ mod tests {
             max_step_mm: 1000.0,
             ..ControlConfig::default()
         };
-        let mut ctl = MixedController::new(
-            ControllerKind::Mixed,
-            cfg,
-            CalibrationConfig::default(),
-            Some(scn.rig_from_robot),
-            scn.image_size_px,
-        );
+        let mut ctl = paper_controller(&scn, cfg);
         let robot = scn.start_robot_mm;
         let seen = |ctl: &mut MixedController, frame: u64| {
             let obs = MarkerPixels {
@@ -446,13 +452,7 @@ mod tests {
             ..ControlConfig::default()
         };
         let per_station = cfg.frames_per_step as u64;
-        let mut ctl = MixedController::new(
-            ControllerKind::Mixed,
-            cfg,
-            CalibrationConfig::default(),
-            Some(scn.rig_from_robot),
-            scn.image_size_px,
-        );
+        let mut ctl = paper_controller(&scn, cfg);
         let mut robot = scn.start_robot_mm;
         for frame in 0..20 * per_station {
             let station = (frame / per_station) as usize;
