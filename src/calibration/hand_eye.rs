@@ -303,8 +303,19 @@ fn theta_prior(cfg: &CalibrationConfig) -> (SVector<f64, 4>, SVector<f64, 4>) {
 /// weight_px2 Σ ((θ_k − μ_k)/σ_k)² over θ's free components.
 pub(super) fn theta_prior_term(cfg: &CalibrationConfig, theta: &SVector<f64, 4>, weight_px2: f64) -> f64 {
     let (mu, sigma) = theta_prior(cfg);
-    free_components(cfg)
-        .iter()
+    prior_sum(&free_components(cfg), theta, &mu, &sigma, weight_px2)
+}
+
+/// weight_px2 Σ ((θ_k − μ_k)/σ_k)² over the components `free` of θ (4 or, with the toe-in,
+/// 5 of them).
+fn prior_sum<const N: usize>(
+    free: &[usize],
+    theta: &SVector<f64, N>,
+    mu: &SVector<f64, N>,
+    sigma: &SVector<f64, N>,
+    weight_px2: f64,
+) -> f64 {
+    free.iter()
         .map(|&k| weight_px2 * ((theta[k] - mu[k]) / sigma[k]).powi(2))
         .sum()
 }
@@ -370,11 +381,7 @@ pub(super) fn fit_hand_eye(
     };
     let mu = Joint::new(mu4[0], mu4[1], mu4[2], mu4[3], 0.0);
     let sigma = Joint::new(sigma4[0], sigma4[1], sigma4[2], sigma4[3], toe_sigma);
-    let prior_term = |theta: &Joint| -> f64 {
-        free.iter()
-            .map(|&k| weight_px2 * ((theta[k] - mu[k]) / sigma[k]).powi(2))
-            .sum()
-    };
+    let prior_term = |theta: &Joint| prior_sum(&free, theta, &mu, &sigma, weight_px2);
     // The correction of a trial's window with the toe-in fitted: the start's radial
     // term (none: no radial term) about the principal points and focal length of `about`,
     // toed in by θ's τ.

@@ -220,7 +220,7 @@ impl MixedController {
             let before = suspect.saturating_sub(1);
             let span = |from: u64| self.calibrator.test_span(from, number, est, gate);
             let confirmed = |test: &StationTest| {
-                test.is_change() && (before == 0 || span(before - 1).is_none_or(|t| t.is_change()))
+                test.is_change() && before.checked_sub(1).and_then(span).is_none_or(|t| t.is_change())
             };
             match span(before) {
                 Some(test) if confirmed(&test) => {
